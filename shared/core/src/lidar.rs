@@ -1,0 +1,1 @@
+//! LiDAR simulation (thesis 2.4).
