@@ -1,1 +1,174 @@
-//! Helpers shared by the end-to-end tests.
+//! Helpers shared by the end-to-end tests: find (and build) the real `stem` binary, run it,
+//! and look at what it printed.
+//!
+//! `env!("CARGO_BIN_EXE_stem")` exists only in the tests of the package that owns the binary
+//! (`stem-cli`), and cargo does not build other packages' binaries for this package's tests.
+//! So [`stem_bin`] builds the binary itself, once per test process, with
+//! `cargo build -p stem-cli --bin stem` in the same target directory and profile as the test
+//! executable (cargo releases its build lock before it runs the tests, so this does not
+//! deadlock; when the binary is up to date it costs a fraction of a second). Set `STEM_BIN` to
+//! use a given binary instead and skip the build.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+/// The workspace root (the parent of this package's directory).
+pub fn workspace_root() -> PathBuf {
+    let here = Path::new(env!("CARGO_MANIFEST_DIR"));
+    here.parent()
+        .map_or_else(|| here.to_path_buf(), Path::to_path_buf)
+}
+
+/// A path relative to the workspace root, e.g. `launch/scenarios/thesis-known.toml`.
+pub fn workspace_path(relative: &str) -> PathBuf {
+    workspace_root().join(relative)
+}
+
+/// The profile directory of the running test executable, `<target>/<profile>`, found from
+/// `<target>/<profile>/deps/<test>-<hash>`.
+fn profile_dir() -> Result<PathBuf, String> {
+    let exe = std::env::current_exe().map_err(|e| format!("current_exe: {e}"))?;
+    exe.parent()
+        .and_then(Path::parent)
+        .map(Path::to_path_buf)
+        .ok_or_else(|| format!("unexpected test executable path {}", exe.display()))
+}
+
+/// Builds the `stem` binary next to the test executable and returns its path.
+fn build_stem() -> Result<PathBuf, String> {
+    if let Some(bin) = std::env::var_os("STEM_BIN") {
+        return Ok(PathBuf::from(bin));
+    }
+    let dir = profile_dir()?;
+    let target_dir = dir
+        .parent()
+        .ok_or_else(|| format!("no target directory above {}", dir.display()))?;
+    let profile = match dir.file_name().and_then(|n| n.to_str()) {
+        Some("debug") => "dev".to_string(),
+        Some(name) => name.to_string(),
+        None => return Err(format!("no profile name in {}", dir.display())),
+    };
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".to_string());
+    let output = Command::new(&cargo)
+        .current_dir(workspace_root())
+        .args([
+            "build",
+            "--quiet",
+            "-p",
+            "stem-cli",
+            "--bin",
+            "stem",
+            "--profile",
+            &profile,
+        ])
+        .arg("--target-dir")
+        .arg(target_dir)
+        .output()
+        .map_err(|e| format!("running {cargo}: {e}"))?;
+    if !output.status.success() {
+        return Err(format!(
+            "cargo build -p stem-cli failed:\n{}",
+            String::from_utf8_lossy(&output.stderr)
+        ));
+    }
+    let bin = dir.join(format!("stem{}", std::env::consts::EXE_SUFFIX));
+    if bin.is_file() {
+        Ok(bin)
+    } else {
+        Err(format!("{} is missing after the build", bin.display()))
+    }
+}
+
+/// The path of an up-to-date `stem` binary (built once per test process).
+///
+/// # Panics
+///
+/// If the binary cannot be built; the message says why. Test-only helper.
+pub fn stem_bin() -> &'static Path {
+    static BIN: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    match BIN.get_or_init(build_stem) {
+        Ok(p) => p,
+        Err(e) => panic!("cannot provide the stem binary: {e}"),
+    }
+}
+
+/// What a run of `stem` did.
+#[derive(Debug)]
+pub struct Run {
+    /// Exit code; `None` if a signal ended the process.
+    pub code: Option<i32>,
+    /// Standard output.
+    pub stdout: String,
+    /// Standard error.
+    pub stderr: String,
+}
+
+impl Run {
+    fn from_output(o: Output) -> Run {
+        Run {
+            code: o.status.code(),
+            stdout: String::from_utf8_lossy(&o.stdout).into_owned(),
+            stderr: String::from_utf8_lossy(&o.stderr).into_owned(),
+        }
+    }
+
+    /// True if the process panicked (Rust's panic message on stderr) or died of a signal.
+    pub fn panicked(&self) -> bool {
+        self.code.is_none() || self.stderr.contains("panicked")
+    }
+
+    /// The non-empty lines of stderr.
+    pub fn stderr_lines(&self) -> Vec<&str> {
+        self.stderr
+            .lines()
+            .filter(|l| !l.trim().is_empty())
+            .collect()
+    }
+
+    /// The value column of the first stdout line whose first word is `field` (the layout of
+    /// `stem check`'s summary table), e.g. `"3"` for `drones  3 (Nd; ...)`.
+    pub fn field(&self, field: &str) -> Option<&str> {
+        self.stdout.lines().find_map(|l| {
+            let mut words = l.split_whitespace();
+            (words.next() == Some(field))
+                .then(|| words.next())
+                .flatten()
+        })
+    }
+}
+
+/// Runs `stem` with `args` from the workspace root.
+///
+/// # Panics
+///
+/// If the binary cannot be built or started. Test-only helper.
+pub fn stem<I, S>(args: I) -> Run
+where
+    I: IntoIterator<Item = S>,
+    S: AsRef<std::ffi::OsStr>,
+{
+    let output = Command::new(stem_bin())
+        .current_dir(workspace_root())
+        .args(args)
+        .output();
+    match output {
+        Ok(o) => Run::from_output(o),
+        Err(e) => panic!("cannot run {}: {e}", stem_bin().display()),
+    }
+}
+
+/// A scratch directory for one test, emptied first: `<target>/<profile>/e2e/<name>`.
+///
+/// # Panics
+///
+/// If the directory cannot be created. Test-only helper.
+pub fn scratch_dir(name: &str) -> PathBuf {
+    let base = profile_dir().unwrap_or_else(|_| std::env::temp_dir());
+    let dir = base.join("e2e").join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    if let Err(e) = std::fs::create_dir_all(&dir) {
+        panic!("cannot create {}: {e}", dir.display());
+    }
+    dir
+}

@@ -1,2 +1,84 @@
-//! The `stem` command.
-fn main() {}
+//! The `stem` command: validate, draw and run STEM scenarios (design 3.2).
+//!
+//! Exit codes: 0 the mission completed (or the command succeeded); 3 the mission ended
+//! otherwise; 2 invalid input or usage, nothing run; 1 an internal failure.
+
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+mod check;
+mod figures;
+mod plot;
+mod show;
+mod sim;
+
+/// Navigation stack for systems of tethered multicopters.
+#[derive(Parser, Debug)]
+#[command(name = "stem", version, about, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Validate a scenario file and print what it describes and every parameter in force.
+    Check {
+        /// Scenario file (TOML).
+        scenario: PathBuf,
+    },
+    /// Draw the world, the chain and the LiDAR readings of every sensor to a PNG.
+    Show(show::ShowArgs),
+    /// Run the mission in process (deterministic) and write the run directory.
+    Sim(sim::SimArgs),
+}
+
+/// An error that ends the command, with its exit code.
+#[derive(Debug)]
+pub enum CliError {
+    /// Invalid input or usage (exit 2): the message names the file, the place and the problem.
+    Input(String),
+    /// An internal failure (exit 1).
+    Internal(String),
+}
+
+impl CliError {
+    fn exit_code(&self) -> u8 {
+        match self {
+            CliError::Input(_) => 2,
+            CliError::Internal(_) => 1,
+        }
+    }
+}
+
+impl std::fmt::Display for CliError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CliError::Input(m) | CliError::Internal(m) => f.write_str(m),
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let code = if e.use_stderr() { 2 } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    let result = match cli.command {
+        Command::Check { scenario } => check::run(&scenario),
+        Command::Show(args) => show::run(&args),
+        Command::Sim(args) => sim::run(&args),
+    };
+    match result {
+        Ok(code) => ExitCode::from(code),
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(e.exit_code())
+        }
+    }
+}

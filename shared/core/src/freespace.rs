@@ -1,1 +1,2295 @@
 //! Convex approximation of the free space from merged LiDAR readings (thesis 3.3).
+//!
+//! One [`PairPolygon`] per tether `j = 1..Nd` (tether `j` joins drone `j` and drone `j+1`, tether
+//! `Nd` joins drone `Nd` and the ground station). For each pair the stage
+//!
+//! 1. **merges** the two scans (3.14-3.15): every hit of either sensor is kept; a max-range
+//!    reading of one sensor (nothing hit) is dropped when it lies strictly inside the range disc
+//!    of the other sensor, if that sensor scanned ([`merge_scans`]);
+//! 2. **removes the encumbrance** by treating every merged reading as a disc of radius
+//!    `drone_radius`: the polygon is built to keep its every point at least `drone_radius` from
+//!    every reading, so a drone disc centred anywhere in it contains no reading;
+//! 3. solves the **ellipse LP** (3.16-3.26) in `k1 = 1/a^2`, `k2 = 1/b^2`, centred on the tether
+//!    midpoint and aligned with the tether, exactly ([`solve_ellipse_lp`], a walk along the
+//!    convex piecewise-linear objective; [`solve_ellipse_lp_clarabel`] solves the same LP with
+//!    Clarabel and is kept for comparison);
+//! 4. **discretises** the ellipse into `Np` vertices at a constant polar angle step from the
+//!    centre, starting on the tether axis; shrinks that seed just enough to keep `drone_radius`
+//!    from every reading (a homothety about the centre, or the convex hull with the drones);
+//! 5. **expands** the vertices one at a time along their centre rays by steps of `epsilon`, as
+//!    far as the polygon stays convex, free of readings and within `expansion_limit` of the
+//!    centre, and repeats passes until no vertex moves;
+//! 6. **shrinks** the polygon by `d_emergency` (3.28-3.31) when the caller asks for it, never so
+//!    far that a drone of the pair leaves it.
+//!
+//! See `docs/freespace.md` for the choices where the thesis is vague and what is guaranteed.
+//!
+//! The geometry helpers at the end ([`convex_polygon_unit_disc_area`],
+//! [`polygon_ellipse_overlap_area`]) belong with `geometry.rs`; they live here because this stage
+//! is their only user so far.
+
+use crate::Vec2;
+use crate::geometry::{ConvexPolygon, Ellipse, Halfspace, cross};
+use crate::lidar::Scan;
+use crate::scenario::{LidarParams, Params};
+use rand::{Rng, SeedableRng};
+use std::f64::consts::TAU;
+
+/// Lower bound of `k1` and `k2` in the ellipse LP (1/m^2): the strict inequalities `k > 0` of
+/// (3.24) become `k >= K_MIN`, so the semi-axes never exceed `1/sqrt(K_MIN)` (about 31.6 km).
+pub const K_MIN: f64 = 1e-9;
+
+/// Margin, m, by which a drone stays inside an edge whose `d_emergency` shrink was limited.
+pub const SHRINK_MARGIN: f64 = 1e-6;
+
+/// Below this distance, m, the two drones of a pair count as coincident: the tether direction
+/// is meaningless and the world x axis is used instead.
+pub const DEGENERATE_LENGTH: f64 = 1e-6;
+
+/// Smallest clearance, m, kept between the polygon and every reading (used when
+/// `drone_radius` is 0, so that a reading never lies in the closed polygon).
+pub const MIN_CLEARANCE: f64 = 1e-9;
+
+/// Halvings of the seed scale tried before a pair is declared blocked.
+const SEED_HALVINGS: usize = 48;
+
+/// Which solver the production path uses for the ellipse LP.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LpMethod {
+    /// The exact two-variable solver [`solve_ellipse_lp`] (default; several hundred times
+    /// faster than Clarabel on 720 readings).
+    Exact,
+    /// Clarabel, [`solve_ellipse_lp_clarabel`].
+    Clarabel,
+}
+
+/// Parameters of the free-space stage.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FreeSpaceParams {
+    /// m, vehicle encumbrance: every reading is a disc of this radius (3.3).
+    pub drone_radius: f64,
+    /// m, offset of the reduction (3.28-3.31).
+    pub d_emergency: f64,
+    /// Axis-ratio bound `q` of the ellipse, `a/b >= q`, i.e. `k1 q^2 <= k2` (3.24).
+    pub q: f64,
+    /// Requested vertex count `Np`; see [`FreeSpaceParams::vertex_count`].
+    pub np: usize,
+    /// m, vertex expansion step `epsilon`; 0 disables the expansion.
+    pub epsilon: f64,
+    /// m, largest distance of a vertex from the ellipse centre (default: the LiDAR range).
+    pub expansion_limit: f64,
+    /// Solver of the ellipse LP.
+    pub lp: LpMethod,
+}
+
+impl FreeSpaceParams {
+    /// The stage's parameters from a scenario's `[params]` and `[lidar]`.
+    pub fn new(p: &Params, l: &LidarParams) -> Self {
+        Self {
+            drone_radius: p.drone_radius,
+            d_emergency: p.d_emergency,
+            q: p.ellipse_q,
+            np: p.np,
+            epsilon: p.epsilon,
+            expansion_limit: l.range,
+            lp: LpMethod::Exact,
+        }
+    }
+
+    /// Vertices actually used: `np` rounded up to an even number, at least 4, so that both
+    /// tether-axis directions carry a vertex (the drones lie on the axis).
+    pub fn vertex_count(&self) -> usize {
+        let n = self.np.max(4);
+        n + n % 2
+    }
+
+    /// Clearance kept from every reading: `drone_radius`, at least [`MIN_CLEARANCE`].
+    pub fn clearance(&self) -> f64 {
+        if self.drone_radius.is_finite() {
+            self.drone_radius.max(MIN_CLEARANCE)
+        } else {
+            MIN_CLEARANCE
+        }
+    }
+}
+
+/// What happened while building one pair's polygon.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct PolygonFlags {
+    /// The `d_emergency` shrink was requested and applied.
+    pub shrunk: bool,
+    /// At least one edge moved less than `d_emergency` to keep both drones inside.
+    pub shrink_limited: bool,
+    /// The ellipse LP (3.16-3.26) is infeasible (a reading on the open tether segment or at the
+    /// centre); [`PairPolygon::ellipse`] is `None`.
+    pub lp_infeasible: bool,
+    /// The drones nearly coincide (closer than [`DEGENERATE_LENGTH`]); the x axis replaced the
+    /// tether direction.
+    pub degenerate_pair: bool,
+    /// No merged reading is a hit: both scans saw nothing.
+    pub all_max_range: bool,
+    /// No safe polygon exists: a reading is closer than `drone_radius` to the tether segment
+    /// (or no polygon of positive area clears the readings). The polygon ignores those readings
+    /// and still contains the pair; the MPC must fall back to its last feasible set (3.4.4).
+    pub blocked: bool,
+    /// The ellipse seed could not be scaled about the centre without losing a drone; the seed is
+    /// the convex hull of a smaller copy and the drones.
+    pub hull_seed: bool,
+}
+
+impl PolygonFlags {
+    /// True when the polygon may be used as a safe set: not blocked.
+    pub fn is_safe(&self) -> bool {
+        !self.blocked
+    }
+}
+
+/// The free-space polygon `D_j` of one tether.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PairPolygon {
+    /// The polygon, counter-clockwise vertices and one unit-normal half-plane per edge.
+    pub polygon: ConvexPolygon,
+    /// The optimal LP ellipse (3.16-3.26), for plots; `None` when the LP is infeasible.
+    pub ellipse: Option<Ellipse>,
+    /// What happened.
+    pub flags: PolygonFlags,
+    /// Area of `polygon`, m^2.
+    pub area: f64,
+}
+
+/// One reading of a merged pair scan `L_{i,i+1}` (3.15).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MergedReading {
+    /// World position of the reading.
+    pub point: Vec2,
+    /// 0 for the first sensor of the pair (drone `j`), 1 for the second (drone `j+1` or the GS).
+    pub sensor: u8,
+    /// Beam index in its scan.
+    pub beam: u32,
+    /// The beam hit something (its range is below `R_L`).
+    pub hit: bool,
+}
+
+/// The two ends of pair `j` (0-based: pair `j` is tether `j+1`) and their scans.
+#[derive(Clone, Copy, Debug)]
+pub struct PairInput<'a> {
+    /// Drone `j+1` (1-based), position.
+    pub a: Vec2,
+    /// Drone `j+2` (1-based) or, for the last pair, the ground station.
+    pub b: Vec2,
+    /// Scan of `a`, if any.
+    pub scan_a: Option<&'a Scan>,
+    /// Scan of `b`, if any (the GS may carry no LiDAR).
+    pub scan_b: Option<&'a Scan>,
+}
+
+/// Pair `j` (0-based, `j < positions.len()`) of a chain: drone `j` and drone `j+1`, or drone
+/// `Nd` and the ground station for the last pair. A drone without a scan in `drone_scans`
+/// contributes no readings.
+pub fn pair_input<'a>(
+    j: usize,
+    positions: &[Vec2],
+    ground_station: Vec2,
+    drone_scans: &'a [Scan],
+    gs_scan: Option<&'a Scan>,
+) -> PairInput<'a> {
+    let nd = positions.len();
+    let a = positions.get(j).copied().unwrap_or(ground_station);
+    let (b, scan_b) = if j + 1 < nd {
+        (positions[j + 1], drone_scans.get(j + 1))
+    } else {
+        (ground_station, gs_scan)
+    };
+    PairInput {
+        a,
+        b,
+        scan_a: drone_scans.get(j),
+        scan_b,
+    }
+}
+
+#[inline]
+fn keeps(p: Vec2, at_max: bool, other: Option<&Scan>) -> bool {
+    // (3.14): a max-range reading strictly inside the other sensor's range disc is in L_d.
+    !at_max || other.is_none_or(|o| (p - o.origin).norm_squared() >= o.range_max * o.range_max)
+}
+
+/// Merges the scans of a pair (3.14-3.15) into `out` (cleared first): every hit of either
+/// sensor, and every max-range reading of one sensor that is not strictly inside the range disc
+/// of the other (`||d - P_other|| < R_L`). A sensor without a scan removes nothing. Readings that
+/// are not finite are dropped. Allocation-free once `out` has grown.
+pub fn merge_scans(a: Option<&Scan>, b: Option<&Scan>, out: &mut Vec<MergedReading>) {
+    out.clear();
+    for (sensor, scan, other) in [(0u8, a, b), (1u8, b, a)] {
+        let Some(s) = scan else { continue };
+        for i in 0..s.len() {
+            let p = s.point(i);
+            let at_max = s.is_max(i);
+            if p.x.is_finite() && p.y.is_finite() && keeps(p, at_max, other) {
+                out.push(MergedReading {
+                    point: p,
+                    sensor,
+                    beam: i as u32,
+                    hit: !at_max,
+                });
+            }
+        }
+    }
+}
+
+/// The merged readings of every pair of a chain, pair 1 first (see [`pair_input`]).
+pub fn merged_readings(
+    positions: &[Vec2],
+    ground_station: Vec2,
+    drone_scans: &[Scan],
+    gs_scan: Option<&Scan>,
+) -> Vec<Vec<MergedReading>> {
+    (0..positions.len())
+        .map(|j| {
+            let p = pair_input(j, positions, ground_station, drone_scans, gs_scan);
+            let mut out = Vec::new();
+            merge_scans(p.scan_a, p.scan_b, &mut out);
+            out
+        })
+        .collect()
+}
+
+/// The readings of the obstacle check (3.37): the merged readings strictly within `range` of
+/// both drones of the pair. (The text asks for the readings "not at maximum distance"; the
+/// formula is stricter and also drops hits farther than `range` from the other drone. For the
+/// text's reading, filter [`MergedReading::hit`].)
+pub fn obstacle_readings(merged: &[MergedReading], a: Vec2, b: Vec2, range: f64) -> Vec<Vec2> {
+    let r2 = range * range;
+    merged
+        .iter()
+        .map(|m| m.point)
+        .filter(|p| (p - a).norm_squared() < r2 && (p - b).norm_squared() < r2)
+        .collect()
+}
+
+// ---------------------------------------------------------------------------------------------
+// The ellipse LP (3.16-3.26)
+// ---------------------------------------------------------------------------------------------
+
+/// An optimal point of the ellipse LP.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LpSolution {
+    /// `1/a^2`, along the tether.
+    pub k1: f64,
+    /// `1/b^2`, across the tether.
+    pub k2: f64,
+}
+
+impl LpSolution {
+    /// The objective `k1 + k2` (3.16a).
+    pub fn objective(&self) -> f64 {
+        self.k1 + self.k2
+    }
+
+    /// Semi-axes `(a, b)`.
+    pub fn semi_axes(&self) -> (f64, f64) {
+        (1.0 / self.k1.sqrt(), 1.0 / self.k2.sqrt())
+    }
+}
+
+/// Solves the LP (3.16-3.26) exactly. `local` are the readings in the tether frame (origin at
+/// the midpoint, x along the tether), the drones are at `(+-half_length, 0)`:
+///
+/// `min k1 + k2` s.t. `k1 x^2 + k2 y^2 >= 1` for every reading, `k1 half_length^2 <= 1` (both
+/// drones inside), `k1 q^2 <= k2`, `k1, k2 >= k_min`.
+///
+/// Returns `None` when infeasible (a reading on the open segment between the drones or at the
+/// midpoint). For fixed `k1` the best `k2` is the largest of the lower bounds, a convex
+/// piecewise-linear function of `k1`; the solver walks its breakpoints from the smallest
+/// feasible `k1` while the objective decreases. Exact up to rounding (no tolerance); `O(n)` per
+/// breakpoint, a handful of breakpoints in practice. Allocates one buffer of `n` lines.
+pub fn solve_ellipse_lp(
+    local: &[Vec2],
+    half_length: f64,
+    q: f64,
+    k_min: f64,
+) -> Option<LpSolution> {
+    let mut lines = Vec::with_capacity(local.len() + 2);
+    lp_exact(local, half_length, q, k_min, &mut lines)
+}
+
+fn lp_exact(
+    local: &[Vec2],
+    half_length: f64,
+    q: f64,
+    k_min: f64,
+    lines: &mut Vec<(f64, f64)>,
+) -> Option<LpSolution> {
+    // Lower bounds of k2 as lines k2 >= c + m k1.
+    lines.clear();
+    let mut lo = k_min;
+    for p in local {
+        let (x2, y2) = (p.x * p.x, p.y * p.y);
+        if y2 > 0.0 {
+            lines.push((1.0 / y2, -x2 / y2));
+        } else if x2 > 0.0 {
+            lo = lo.max(1.0 / x2);
+        } else {
+            return None;
+        }
+    }
+    lines.push((k_min, 0.0));
+    lines.push((0.0, q * q));
+    let hi = if half_length > 0.0 {
+        1.0 / (half_length * half_length)
+    } else {
+        f64::INFINITY
+    };
+    // Also rejects NaN bounds.
+    if lo
+        .partial_cmp(&hi)
+        .is_none_or(|o| o == std::cmp::Ordering::Greater)
+    {
+        return None;
+    }
+    // The active line at lo (ties: the steeper one, which stays active to the right).
+    let mut k = lo;
+    let (mut ca, mut ma) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
+    let mut best = f64::NEG_INFINITY;
+    for &(c, m) in lines.iter() {
+        let v = c + m * k;
+        if v > best || (v == best && m > ma) {
+            best = v;
+            ca = c;
+            ma = m;
+        }
+    }
+    // Walk right while the objective's slope 1 + ma is negative. Every step strictly increases
+    // the active slope, so at most n steps.
+    while 1.0 + ma < 0.0 && k < hi {
+        let va = ca + ma * k;
+        let mut next_k = f64::INFINITY;
+        let mut next = (ca, ma);
+        for &(c, m) in lines.iter() {
+            if m <= ma {
+                continue;
+            }
+            let kj = if c + m * k >= va {
+                k
+            } else {
+                (ca - c) / (m - ma)
+            };
+            if kj < next_k || (kj == next_k && m > next.1) {
+                next_k = kj;
+                next = (c, m);
+            }
+        }
+        if next_k >= hi {
+            k = hi;
+            break;
+        }
+        k = next_k.max(k);
+        (ca, ma) = next;
+    }
+    let k2 = lines
+        .iter()
+        .map(|&(c, m)| c + m * k)
+        .fold(f64::NEG_INFINITY, f64::max);
+    Some(LpSolution { k1: k, k2 })
+}
+
+/// Result of [`solve_ellipse_lp_clarabel`].
+#[derive(Clone, Debug, PartialEq)]
+pub enum ClarabelLp {
+    /// Solved (or almost solved) to the tightened tolerances.
+    Solved(LpSolution),
+    /// Clarabel found a certificate of primal infeasibility.
+    Infeasible,
+    /// Any other status, or a setup error, as text.
+    Failed(String),
+}
+
+/// The same LP as [`solve_ellipse_lp`] in the matrix form of (3.26), `A k <= b`, solved by
+/// Clarabel with tolerances tightened to 1e-12 (no warm start). Kept to cross-check the exact
+/// solver; about two orders of magnitude slower.
+pub fn solve_ellipse_lp_clarabel(
+    local: &[Vec2],
+    half_length: f64,
+    q: f64,
+    k_min: f64,
+) -> ClarabelLp {
+    use clarabel::algebra::CscMatrix;
+    use clarabel::solver::{
+        DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,
+    };
+    let n_r = local.len();
+    let m = n_r + 5;
+    // Column-major A: rows 0..n_r readings (A1), 2 drones (A2), 3 rows of A3.
+    let mut colptr = vec![0usize];
+    let mut rowval = Vec::with_capacity(2 * m);
+    let mut nzval = Vec::with_capacity(2 * m);
+    let h2 = half_length * half_length;
+    let push = |row: usize, v: f64, rowval: &mut Vec<usize>, nzval: &mut Vec<f64>| {
+        if v != 0.0 {
+            rowval.push(row);
+            nzval.push(v);
+        }
+    };
+    for (i, p) in local.iter().enumerate() {
+        push(i, -p.x * p.x, &mut rowval, &mut nzval);
+    }
+    push(n_r, h2, &mut rowval, &mut nzval);
+    push(n_r + 1, h2, &mut rowval, &mut nzval);
+    push(n_r + 2, -1.0, &mut rowval, &mut nzval);
+    push(n_r + 4, q * q, &mut rowval, &mut nzval);
+    colptr.push(rowval.len());
+    for (i, p) in local.iter().enumerate() {
+        push(i, -p.y * p.y, &mut rowval, &mut nzval);
+    }
+    push(n_r + 3, -1.0, &mut rowval, &mut nzval);
+    push(n_r + 4, -1.0, &mut rowval, &mut nzval);
+    colptr.push(rowval.len());
+    let a = CscMatrix::new(m, 2, colptr, rowval, nzval);
+    let mut b = vec![-1.0; n_r];
+    b.extend_from_slice(&[1.0, 1.0, -k_min, -k_min, 0.0]);
+    let p = CscMatrix::<f64>::zeros((2, 2));
+    let cost = [1.0, 1.0];
+    let cones = [NonnegativeConeT(m)];
+    let settings = match DefaultSettingsBuilder::default()
+        .verbose(false)
+        .tol_gap_abs(1e-12)
+        .tol_gap_rel(1e-12)
+        .tol_feas(1e-12)
+        .max_iter(200)
+        .build()
+    {
+        Ok(s) => s,
+        Err(e) => return ClarabelLp::Failed(e.to_string()),
+    };
+    let mut solver = match DefaultSolver::new(&p, &cost, &a, &b, &cones, settings) {
+        Ok(s) => s,
+        Err(e) => return ClarabelLp::Failed(e.to_string()),
+    };
+    solver.solve();
+    let sol = &solver.solution;
+    match sol.status {
+        SolverStatus::Solved | SolverStatus::AlmostSolved => ClarabelLp::Solved(LpSolution {
+            k1: sol.x[0],
+            k2: sol.x[1],
+        }),
+        SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+            ClarabelLp::Infeasible
+        }
+        s => ClarabelLp::Failed(format!("{s:?}")),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The stage
+// ---------------------------------------------------------------------------------------------
+
+/// Tether frame: origin at the midpoint, x along the tether.
+#[derive(Clone, Copy, Debug)]
+struct Frame {
+    c: Vec2,
+    e1: Vec2,
+}
+
+impl Frame {
+    #[inline]
+    fn to_local(self, p: Vec2) -> Vec2 {
+        let d = p - self.c;
+        Vec2::new(d.dot(&self.e1), cross(self.e1, d))
+    }
+
+    #[inline]
+    fn to_world(self, q: Vec2) -> Vec2 {
+        self.c + self.e1 * q.x + Vec2::new(-self.e1.y, self.e1.x) * q.y
+    }
+}
+
+/// Reused buffers: the stage allocates only its outputs once these have grown.
+#[derive(Clone, Debug, Default)]
+struct Work {
+    /// Every merged reading, tether frame (the LP's readings).
+    all: Vec<Vec2>,
+    /// The readings the polygon keeps clear of, tether frame.
+    pts: Vec<Vec2>,
+    /// `|p|^2` of `pts`.
+    n2: Vec<f64>,
+    /// First sector and sector count of each reading's disc.
+    span: Vec<(u32, u32)>,
+    /// CSR of the readings whose disc meets each sector cone.
+    sec_start: Vec<u32>,
+    sec_items: Vec<u32>,
+    fill: Vec<u32>,
+    lines: Vec<(f64, f64)>,
+    ellipse_radii: Vec<f64>,
+    seed: Vec<f64>,
+    rad: Vec<f64>,
+    steps: Vec<u32>,
+    frozen: Vec<bool>,
+    hull: Vec<usize>,
+    clip: Vec<Vec2>,
+    clip_tmp: Vec<Vec2>,
+}
+
+/// The free-space stage: a plain struct with a step function ([`FreeSpace::compute`]).
+#[derive(Clone, Debug)]
+pub struct FreeSpace {
+    params: FreeSpaceParams,
+    /// Unit rays of the vertices in the tether frame, angle `2 pi i / Np`.
+    rays: Vec<Vec2>,
+    /// Beam directions of a scan of `beams.len()` beams, as [`Scan::point`] computes them.
+    beams: Vec<Vec2>,
+    work: Work,
+}
+
+impl FreeSpace {
+    /// The stage for a scenario's parameters.
+    pub fn new(p: &Params, l: &LidarParams) -> Self {
+        Self::with_params(FreeSpaceParams::new(p, l))
+    }
+
+    /// The stage for explicit parameters.
+    pub fn with_params(params: FreeSpaceParams) -> Self {
+        let np = params.vertex_count();
+        let rays = (0..np)
+            .map(|i| {
+                let t = TAU * i as f64 / np as f64;
+                Vec2::new(t.cos(), t.sin())
+            })
+            .collect();
+        Self {
+            params,
+            rays,
+            beams: Vec::new(),
+            work: Work::default(),
+        }
+    }
+
+    /// The parameters in force.
+    pub fn params(&self) -> &FreeSpaceParams {
+        &self.params
+    }
+
+    /// One polygon per tether, tether 1 first (see [`pair_input`] for the numbering).
+    ///
+    /// `positions` are the drones, leader first; `drone_scans[i]` is drone `i+1`'s scan;
+    /// `gs_scan` is the ground station's, if it carries a LiDAR; `shrink[j]` asks for the
+    /// `d_emergency` shrink of pair `j` (the thesis's rule: while a drone of the pair is farther
+    /// than `shrink_distance` from its target; a missing entry counts as `true`). The polygons
+    /// contain the pair's current positions; the scans' own origins are used for the merge.
+    pub fn compute(
+        &mut self,
+        positions: &[Vec2],
+        ground_station: Vec2,
+        drone_scans: &[Scan],
+        gs_scan: Option<&Scan>,
+        shrink: &[bool],
+    ) -> Vec<PairPolygon> {
+        (0..positions.len())
+            .map(|j| {
+                let p = pair_input(j, positions, ground_station, drone_scans, gs_scan);
+                let s = shrink.get(j).copied().unwrap_or(true);
+                self.compute_pair(p.a, p.b, p.scan_a, p.scan_b, s)
+            })
+            .collect()
+    }
+
+    /// The polygon of one pair with drones at `a` and `b`.
+    pub fn compute_pair(
+        &mut self,
+        a: Vec2,
+        b: Vec2,
+        scan_a: Option<&Scan>,
+        scan_b: Option<&Scan>,
+        shrink: bool,
+    ) -> PairPolygon {
+        let Self {
+            params,
+            rays,
+            beams,
+            work,
+        } = self;
+        build_pair(
+            params, rays, beams, work, a, b, scan_a, scan_b, shrink, expand,
+        )
+    }
+}
+
+/// The expansion step of [`build_pair`]: `(rays, work, epsilon, cap, clearance)`.
+type Expander = fn(&[Vec2], &mut Work, f64, f64, f64);
+
+#[allow(clippy::too_many_arguments)]
+/// The whole stage for one pair (the steps of the module docs); `expander` is [`expand`] except
+/// in the test that compares it with the literal stepping.
+fn build_pair(
+    params: &FreeSpaceParams,
+    rays: &[Vec2],
+    beams: &mut Vec<Vec2>,
+    w: &mut Work,
+    a: Vec2,
+    b: Vec2,
+    scan_a: Option<&Scan>,
+    scan_b: Option<&Scan>,
+    shrink: bool,
+    expander: Expander,
+) -> PairPolygon {
+    let mut flags = PolygonFlags::default();
+    let np = rays.len();
+    let r = params.clearance();
+
+    // Tether frame.
+    let d = b - a;
+    let len = d.norm();
+    let (e1, half) = if len.is_finite() && len >= DEGENERATE_LENGTH {
+        (d / len, 0.5 * len)
+    } else {
+        flags.degenerate_pair = true;
+        (Vec2::new(1.0, 0.0), 0.0)
+    };
+    let frame = Frame {
+        c: (a + b) * 0.5,
+        e1,
+    };
+    let (la, lb) = if flags.degenerate_pair {
+        (frame.to_local(a), frame.to_local(b))
+    } else {
+        (Vec2::new(-half, 0.0), Vec2::new(half, 0.0))
+    };
+    // Radius every vertex keeps so that coincident drones stay inside (degenerate pairs only).
+    let floor_all = if flags.degenerate_pair {
+        let h = 0.5 * (lb - la).norm();
+        if h.is_finite() {
+            h / (std::f64::consts::PI / np as f64).cos() * (1.0 + 1e-9) + 1e-12
+        } else {
+            0.0
+        }
+    } else {
+        0.0
+    };
+
+    // 1. Merge (3.14-3.15), straight into the tether frame.
+    w.all.clear();
+    let mut any_hit = false;
+    for (scan, other) in [(scan_a, scan_b), (scan_b, scan_a)] {
+        let Some(s) = scan else { continue };
+        let n = s.len();
+        if beams.len() != n {
+            beams.clear();
+            beams.extend((0..n).map(|i| {
+                let t = Scan::angle(i, n);
+                Vec2::new(t.cos(), t.sin())
+            }));
+        }
+        for (i, (&range, &dir)) in s.ranges.iter().zip(beams.iter()).enumerate() {
+            // Bit for bit `s.point(i)`, without its cos and sin.
+            let p = s.origin + dir * range;
+            let at_max = s.is_max(i);
+            if p.x.is_finite() && p.y.is_finite() && keeps(p, at_max, other) {
+                any_hit |= !at_max;
+                w.all.push(frame.to_local(p));
+            }
+        }
+    }
+    flags.all_max_range = !any_hit;
+
+    // 2. The LP on every merged reading (thesis), for the plotted ellipse.
+    let lp_all = match params.lp {
+        LpMethod::Exact => lp_exact(&w.all, half, params.q, K_MIN, &mut w.lines),
+        LpMethod::Clarabel => match solve_ellipse_lp_clarabel(&w.all, half, params.q, K_MIN) {
+            ClarabelLp::Solved(s) => Some(s),
+            _ => None,
+        },
+    };
+    flags.lp_infeasible = lp_all.is_none();
+    let angle = e1.y.atan2(e1.x);
+    let ellipse = lp_all.map(|s| {
+        let (ea, eb) = s.semi_axes();
+        Ellipse::new(frame.c, ea, eb, angle)
+    });
+
+    // 3. Encumbrance: readings closer than r to the segment make the pair blocked; the polygon
+    // ignores them (best effort).
+    w.pts.clear();
+    w.n2.clear();
+    let r2 = r * r;
+    for &p in &w.all {
+        if seg_dist2(p, la, lb) < r2 {
+            flags.blocked = true;
+        } else {
+            w.pts.push(p);
+            w.n2.push(p.norm_squared());
+        }
+    }
+    let seed_lp = if flags.blocked {
+        lp_exact(&w.pts, half, params.q, K_MIN, &mut w.lines)
+    } else {
+        lp_all
+    };
+    let (k1, k2) = match seed_lp {
+        Some(s) => (s.k1, s.k2),
+        // Only without encumbrance: a reading exactly on the segment. A needle along it.
+        None => (if half > 0.0 { 1.0 / (half * half) } else { 1.0 }, 1e12),
+    };
+
+    // 4. Sector candidate lists (rays are fixed from here on).
+    build_sectors(rays, w, r);
+
+    // 5. Seed: the ellipse polygon on the rays, capped, scaled to clear the readings.
+    let cap = if params.expansion_limit.is_finite() && params.expansion_limit > 0.0 {
+        params.expansion_limit.max(half).max(floor_all)
+    } else {
+        1e6_f64.max(half).max(floor_all)
+    };
+    w.ellipse_radii.clear();
+    for u in rays {
+        let rho = 1.0 / (k1 * u.x * u.x + k2 * u.y * u.y).sqrt();
+        w.ellipse_radii
+            .push(if rho.is_finite() { rho.min(cap) } else { cap });
+    }
+    let floor = |i: usize| {
+        if i == 0 || 2 * i == np {
+            half.max(floor_all)
+        } else {
+            floor_all
+        }
+    };
+    // A relative margin of 1e-9 keeps the seed strictly clear of the contact readings, so that
+    // rounding never puts one a hair inside the clearance.
+    let sigma_h = (homothety_limit(rays, w, r) * (1.0 - 1e-9)).min(1.0);
+    w.seed.clear();
+    let homothety_ok = (0..np).all(|i| sigma_h * w.ellipse_radii[i] >= floor(i));
+    let mut seed_valid = true;
+    if homothety_ok {
+        for i in 0..np {
+            w.seed.push(sigma_h * w.ellipse_radii[i]);
+        }
+    } else {
+        flags.hull_seed = true;
+        let mut sigma = if sigma_h > 0.0 { sigma_h } else { 1.0 };
+        seed_valid = false;
+        let widest = w.ellipse_radii.iter().fold(0.0_f64, |m, &x| m.max(x));
+        for _ in 0..SEED_HALVINGS {
+            w.seed.clear();
+            for i in 0..np {
+                w.seed.push((sigma * w.ellipse_radii[i]).max(floor(i)));
+            }
+            convexify_star(rays, &mut w.seed, &mut w.hull);
+            if star_valid(rays, w, &w.seed, r) {
+                seed_valid = true;
+                break;
+            }
+            // Below a nanometre of width the seed is the segment itself: give up.
+            if sigma * widest < 1e-9 {
+                break;
+            }
+            sigma *= 0.5;
+        }
+        if !seed_valid {
+            flags.blocked = true;
+        }
+    }
+
+    // 6. Expansion.
+    w.steps.clear();
+    w.steps.resize(np, 0);
+    w.frozen.clear();
+    w.frozen.resize(np, false);
+    w.rad.clear();
+    w.rad.extend_from_slice(&w.seed);
+    let eps = params.epsilon;
+    if seed_valid && eps.is_finite() && eps > 0.0 {
+        expander(rays, w, eps, cap, r);
+    }
+
+    // 7. World polygon, shrink.
+    let vertices: Vec<Vec2> = (0..np)
+        .map(|i| frame.to_world(rays[i] * w.rad[i]))
+        .collect();
+    let mut polygon = ConvexPolygon::from_ccw(vertices);
+    if shrink && params.d_emergency.is_finite() && params.d_emergency > 0.0 {
+        let (p, limited) = shrink_with(
+            &polygon,
+            params.d_emergency,
+            a,
+            b,
+            &mut w.clip,
+            &mut w.clip_tmp,
+        );
+        polygon = p;
+        flags.shrunk = true;
+        flags.shrink_limited = limited;
+    }
+    if !(polygon.contains(a, 1e-9) && polygon.contains(b, 1e-9)) {
+        flags.blocked = true;
+    }
+    let area = polygon.area();
+    PairPolygon {
+        polygon,
+        ellipse,
+        flags,
+        area,
+    }
+}
+
+#[inline]
+fn seg_dist2(p: Vec2, a: Vec2, b: Vec2) -> f64 {
+    let d = b - a;
+    let len2 = d.norm_squared();
+    let t = if len2 > 0.0 {
+        ((p - a).dot(&d) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (a + d * t - p).norm_squared()
+}
+
+/// Squared distance from `p` to the triangle `(0, v1, v2)` (counter-clockwise, cone angle below
+/// pi).
+#[inline]
+fn fan_triangle_dist2(p: Vec2, v1: Vec2, v2: Vec2) -> f64 {
+    if cross(v1, p) >= 0.0 && cross(p, v2) >= 0.0 && cross(v2 - v1, p - v1) >= 0.0 {
+        return 0.0;
+    }
+    seg_dist2(p, Vec2::zeros(), v1)
+        .min(seg_dist2(p, v1, v2))
+        .min(seg_dist2(p, v2, Vec2::zeros()))
+}
+
+/// Approximate polar angle in `[0, 2 pi)`, error below 1e-4 rad (corrected by exact tests).
+#[inline]
+fn approx_angle(p: Vec2) -> f64 {
+    let (ax, ay) = (p.x.abs(), p.y.abs());
+    let (mn, mx) = if ax < ay { (ax, ay) } else { (ay, ax) };
+    if mx == 0.0 {
+        return 0.0;
+    }
+    let z = mn / mx;
+    let s = z * z;
+    let mut t = ((-0.046_496_474_9 * s + 0.159_314_22) * s - 0.327_622_764) * s * z + z;
+    if ay > ax {
+        t = std::f64::consts::FRAC_PI_2 - t;
+    }
+    if p.x < 0.0 {
+        t = std::f64::consts::PI - t;
+    }
+    if p.y < 0.0 {
+        t = TAU - t;
+    }
+    t
+}
+
+/// True if the closed disc `D(p, r)` meets the ray `{t u : t >= 0}`.
+#[inline]
+fn disc_meets_ray(p: Vec2, u: Vec2, r: f64) -> bool {
+    let t = u.dot(&p);
+    if t > 0.0 {
+        cross(u, p).abs() <= r
+    } else {
+        p.norm_squared() <= r * r
+    }
+}
+
+/// For every reading, the sector cones its disc meets (sector `j` lies between rays `j` and
+/// `j+1`); then the CSR lists per sector.
+fn build_sectors(rays: &[Vec2], w: &mut Work, r: f64) {
+    let np = rays.len();
+    let step = TAU / np as f64;
+    w.span.clear();
+    w.sec_start.clear();
+    w.sec_start.resize(np + 1, 0);
+    for &p in &w.pts {
+        let mut j = ((approx_angle(p) / step) as usize).min(np - 1);
+        for _ in 0..np {
+            if cross(rays[j], p) < 0.0 {
+                j = (j + np - 1) % np;
+            } else if cross(rays[(j + 1) % np], p) > 0.0 {
+                j = (j + 1) % np;
+            } else {
+                break;
+            }
+        }
+        // Walk down while the disc crosses the lower boundary ray, up likewise.
+        let mut lo = 0usize;
+        while lo + 1 < np && disc_meets_ray(p, rays[(j + np - lo) % np], r) {
+            lo += 1;
+        }
+        let mut hi = 0usize;
+        while lo + hi + 1 < np && disc_meets_ray(p, rays[(j + 1 + hi) % np], r) {
+            hi += 1;
+        }
+        let first = (j + np - lo) % np;
+        let count = lo + hi + 1;
+        w.span.push((first as u32, count as u32));
+        for k in 0..count {
+            w.sec_start[(first + k) % np + 1] += 1;
+        }
+    }
+    for j in 0..np {
+        w.sec_start[j + 1] += w.sec_start[j];
+    }
+    w.sec_items.clear();
+    w.sec_items.resize(w.sec_start[np] as usize, 0);
+    w.fill.clear();
+    w.fill.extend_from_slice(&w.sec_start[..np]);
+    for (idx, &(first, count)) in w.span.iter().enumerate() {
+        for k in 0..count as usize {
+            let s = (first as usize + k) % np;
+            w.sec_items[w.fill[s] as usize] = idx as u32;
+            w.fill[s] += 1;
+        }
+    }
+}
+
+#[inline]
+fn sector(w: &Work, j: usize) -> &[u32] {
+    &w.sec_items[w.sec_start[j] as usize..w.sec_start[j + 1] as usize]
+}
+
+/// Largest `sigma` such that the polygon with radii `sigma * ellipse_radii` keeps every reading
+/// at least `r` away (exact: the first contact of a reading's disc with a growing fan triangle
+/// is at a scaled vertex or on the scaled outer edge).
+fn homothety_limit(rays: &[Vec2], w: &Work, r: f64) -> f64 {
+    let np = rays.len();
+    let mut best = f64::INFINITY;
+    for j in 0..np {
+        let jn = (j + 1) % np;
+        let (u1, u2) = (rays[j], rays[jn]);
+        let (rho1, rho2) = (w.ellipse_radii[j], w.ellipse_radii[jn]);
+        let (v1, v2) = (u1 * rho1, u2 * rho2);
+        let e = v2 - v1;
+        let el = e.norm();
+        if el <= 0.0 {
+            continue;
+        }
+        let n = Vec2::new(e.y, -e.x) / el;
+        let bb = n.dot(&v1);
+        let e2 = e.norm_squared();
+        for &idx in sector(w, j) {
+            let p = w.pts[idx as usize];
+            let mut s = f64::INFINITY;
+            for (u, rho) in [(u1, rho1), (u2, rho2)] {
+                let perp = cross(u, p);
+                if perp.abs() <= r {
+                    let t = u.dot(&p);
+                    let h = (r * r - perp * perp).sqrt();
+                    if t + h >= 0.0 {
+                        s = s.min((t - h).max(0.0) / rho);
+                    }
+                }
+            }
+            let dist = n.dot(&p) - r;
+            if dist > 0.0 && bb > 0.0 {
+                let sig = dist / bb;
+                let foot = p - n * r;
+                let along = (foot - v1 * sig).dot(&e);
+                if along >= 0.0 && along <= sig * e2 {
+                    s = s.min(sig);
+                }
+            }
+            best = best.min(s);
+        }
+    }
+    best
+}
+
+/// Replaces a star polygon on the rays by its convex hull, still one vertex per ray (vertices
+/// that are not extreme move out onto the hull's edges).
+fn convexify_star(rays: &[Vec2], radii: &mut [f64], hull: &mut Vec<usize>) {
+    let np = rays.len();
+    let pt = |radii: &[f64], i: usize| rays[i % np] * radii[i % np];
+    let mut s = 0;
+    for i in 1..np {
+        if radii[i] > radii[s] {
+            s = i;
+        }
+    }
+    hull.clear();
+    hull.push(s);
+    for k in 1..=np {
+        let i = s + k;
+        while hull.len() >= 2 {
+            let o = pt(radii, hull[hull.len() - 2]);
+            let m = pt(radii, hull[hull.len() - 1]);
+            if cross(m - o, pt(radii, i) - m) < 0.0 {
+                hull.pop();
+            } else {
+                break;
+            }
+        }
+        hull.push(i);
+    }
+    // hull runs from s to s + np (the same vertex); fill the rays between hull vertices.
+    for h in 0..hull.len() - 1 {
+        let (i0, i1) = (hull[h], hull[h + 1]);
+        let p0 = pt(radii, i0);
+        let p1 = pt(radii, i1);
+        let e = p1 - p0;
+        for i in i0 + 1..i1 {
+            let u = rays[i % np];
+            let den = cross(u, e);
+            if den > 0.0 {
+                let rho = cross(p0, e) / den;
+                if rho > radii[i % np] {
+                    radii[i % np] = rho;
+                }
+            }
+        }
+    }
+}
+
+/// True if every reading is at least `r` from the star polygon with `radii` (exact).
+fn star_valid(rays: &[Vec2], w: &Work, radii: &[f64], r: f64) -> bool {
+    let np = rays.len();
+    let r2 = r * r;
+    (0..np).all(|j| {
+        let jn = (j + 1) % np;
+        let v1 = rays[j] * radii[j];
+        let v2 = rays[jn] * radii[jn];
+        sector(w, j)
+            .iter()
+            .all(|&idx| fan_triangle_dist2(w.pts[idx as usize], v1, v2) >= r2)
+    })
+}
+
+/// First radius `rho >= 0` of the vertex `rho u` at which the triangle `(0, a, rho u)` comes
+/// within `r` of `p` (the disc `D(p, r)` first touches it), or infinity. Exact: the first contact
+/// of a growing fan triangle is at its moving vertex or tangent to its moving edge `a - rho u`.
+#[inline]
+fn contact_radius(p: Vec2, a: Vec2, u: Vec2, r: f64) -> f64 {
+    let mut best = f64::INFINITY;
+    let perp = cross(u, p);
+    if perp.abs() <= r {
+        let t = u.dot(&p);
+        let h = (r * r - perp * perp).sqrt();
+        if t + h >= 0.0 {
+            best = t - h;
+        }
+    }
+    let e = p - a;
+    let d2 = e.norm_squared();
+    if d2 <= r * r {
+        return f64::NEG_INFINITY;
+    }
+    let l = (d2 - r * r).sqrt();
+    let je = Vec2::new(-e.y, e.x);
+    for s in [-r, r] {
+        let wv = (e * l + je * s) / d2;
+        let den = cross(u, wv);
+        if den == 0.0 {
+            continue;
+        }
+        let lam = cross(a, u) / den;
+        let rho = cross(a, wv) / den;
+        if lam >= l && rho >= 0.0 && rho < best {
+            best = rho;
+        }
+    }
+    best
+}
+
+/// Smallest contact radius of the readings of sector `j` for the vertex on ray `u` with fixed
+/// neighbour `a`, looking no farther than `bound`.
+fn sector_contact(w: &Work, j: usize, a: Vec2, u: Vec2, bound: f64, r: f64) -> f64 {
+    let far = a.norm().max(bound) + r;
+    let far2 = far * far;
+    // Outward normal of the edge a -> bound u: readings at least r beyond it never touch.
+    let vb = u * bound;
+    let e = vb - a;
+    let mut n = Vec2::new(e.y, -e.x);
+    let nl = n.norm();
+    let (n, off) = if nl > 0.0 {
+        n /= nl;
+        if n.dot(&a) < 0.0 {
+            n = -n;
+        }
+        (n, n.dot(&a))
+    } else {
+        (Vec2::zeros(), f64::NEG_INFINITY)
+    };
+    let mut best = f64::INFINITY;
+    for &idx in sector(w, j) {
+        let i = idx as usize;
+        if w.n2[i] >= far2 {
+            continue;
+        }
+        let p = w.pts[i];
+        if n.dot(&p) - off >= r {
+            continue;
+        }
+        best = best.min(contact_radius(p, a, u, r));
+    }
+    best
+}
+
+/// Vertex-by-vertex expansion by steps of `eps` (thesis 3.3, figure 3.6).
+///
+/// Passes over the vertices in order until a pass moves none. Each visit advances one vertex
+/// along its ray by the largest whole number of `eps` steps that keeps the polygon convex (the
+/// angles at both neighbours: a linear bound), within `cap` of the centre, and at least `r` from
+/// every reading (the exact contact radius of every candidate reading of the two fan triangles
+/// that move). That is exactly what moving the vertex `eps` at a time and checking the whole
+/// polygon after each step would do (the checks are monotone in the radius); the test
+/// `fast_expansion_equals_literal_stepping` compares the two step by step. A vertex stopped by a
+/// reading or by `cap` is frozen (neighbours only grow, so it stays stopped); one stopped by
+/// convexity is retried in the next pass. Cost per visit: `O(readings of two sectors)`.
+fn expand(rays: &[Vec2], w: &mut Work, eps: f64, cap: f64, r: f64) {
+    let np = rays.len();
+    loop {
+        let mut moved = false;
+        for i in 0..np {
+            if w.frozen[i] {
+                continue;
+            }
+            let rho = w.seed[i] + w.steps[i] as f64 * eps;
+            let ip = (i + np - 1) % np;
+            let ipp = (i + np - 2) % np;
+            let inx = (i + 1) % np;
+            let inn = (i + 2) % np;
+            let v = |k: usize| rays[k] * w.rad[k];
+            let u = rays[i];
+            // Convexity at the neighbours (the angle at this vertex only grows).
+            let mut bound = cap;
+            let e1 = v(ip) - v(ipp);
+            let c1 = cross(e1, u);
+            if c1 < 0.0 {
+                bound = bound.min(cross(e1, v(ip)) / c1);
+            }
+            let e2 = v(inn) - v(inx);
+            let c2 = cross(u, e2);
+            if c2 > 0.0 {
+                bound = bound.min(cross(v(inx), e2) / c2);
+            }
+            let cap_bound = bound >= cap;
+            if bound < rho + eps {
+                if cap_bound {
+                    w.frozen[i] = true;
+                }
+                continue;
+            }
+            let tau = sector_contact(w, ip, v(ip), u, bound, r).min(sector_contact(
+                w,
+                i,
+                v(inx),
+                u,
+                bound,
+                r,
+            ));
+            let lim = bound.min(tau);
+            let k = ((lim - rho) / eps).floor();
+            if k >= 1.0 {
+                w.steps[i] += k as u32;
+                w.rad[i] = w.seed[i] + w.steps[i] as f64 * eps;
+                moved = true;
+            }
+            let now = w.rad[i];
+            if tau < now + eps || (cap_bound && cap < now + eps) {
+                w.frozen[i] = true;
+            }
+        }
+        if !moved {
+            break;
+        }
+    }
+}
+
+/// Moves every edge of `poly` inward by `d` (3.28-3.31 with unit normals: `b_i := b_i - d`),
+/// but never past the drones `a`, `b`: where the full shrink would cut a drone out, the edge
+/// moves by half of the room between it and the farther drone (less [`SHRINK_MARGIN`]), so a
+/// pair in a tight spot keeps room to stop and move (and no edge ever moves outward). Returns the polygon (vertices recomputed by clipping `poly` with
+/// the moved half-planes, half-planes rebuilt per edge) and whether any edge was limited.
+pub fn shrink_polygon(poly: &ConvexPolygon, d: f64, a: Vec2, b: Vec2) -> (ConvexPolygon, bool) {
+    let (mut buf, mut tmp) = (Vec::new(), Vec::new());
+    shrink_with(poly, d, a, b, &mut buf, &mut tmp)
+}
+
+/// [`shrink_polygon`] with reused clipping buffers.
+fn shrink_with(
+    poly: &ConvexPolygon,
+    d: f64,
+    a: Vec2,
+    b: Vec2,
+    buf: &mut Vec<Vec2>,
+    tmp: &mut Vec<Vec2>,
+) -> (ConvexPolygon, bool) {
+    let mut limited = false;
+    buf.clear();
+    buf.extend_from_slice(&poly.vertices);
+    for h in &poly.halfspaces {
+        // Room between the pair and the edge; a limited shrink takes at most half of it, so
+        // the drones keep room to stop and manoeuvre instead of sitting on the boundary.
+        let room = h.b - h.n.dot(&a).max(h.n.dot(&b)) - SHRINK_MARGIN;
+        let shift = d.min(0.5 * room).max(0.0);
+        if shift < d {
+            limited = true;
+        }
+        let nb = h.b - shift;
+        // Sutherland-Hodgman step into `tmp`.
+        let hs = Halfspace { n: h.n, b: nb };
+        tmp.clear();
+        let n = buf.len();
+        for i in 0..n {
+            let p = buf[i];
+            let q = buf[(i + 1) % n];
+            let (fp, fq) = (hs.eval(p), hs.eval(q));
+            if fp <= 0.0 {
+                tmp.push(p);
+            }
+            if (fp < 0.0 && fq > 0.0) || (fp > 0.0 && fq < 0.0) {
+                tmp.push(p + (q - p) * (fp / (fp - fq)));
+            }
+        }
+        std::mem::swap(buf, tmp);
+    }
+    (ConvexPolygon::from_ccw(buf.clone()), limited)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Exact overlap area of a convex polygon and an ellipse
+// ---------------------------------------------------------------------------------------------
+
+/// Signed area of `triangle(0, p, q) ∩ unit disc`.
+fn edge_disc_area(p: Vec2, q: Vec2) -> f64 {
+    let d = q - p;
+    let a = d.norm_squared();
+    // The line p + t d is inside the disc for t in [t1, t2] (empty when it misses or touches).
+    let (mut t1, mut t2) = (f64::INFINITY, f64::NEG_INFINITY);
+    if a > 0.0 {
+        let bq = p.dot(&d);
+        let c = p.norm_squared() - 1.0;
+        let disc = bq * bq - a * c;
+        if disc > 0.0 {
+            let sq = disc.sqrt();
+            t1 = (-bq - sq) / a;
+            t2 = (-bq + sq) / a;
+        }
+    } else {
+        return 0.0;
+    }
+    let mut ts = [0.0; 4];
+    let mut n = 1;
+    for t in [t1, t2] {
+        if t > 0.0 && t < 1.0 {
+            ts[n] = t;
+            n += 1;
+        }
+    }
+    ts[n] = 1.0;
+    let mut area = 0.0;
+    for k in 0..n {
+        let x = p + d * ts[k];
+        let y = p + d * ts[k + 1];
+        let mid = 0.5 * (ts[k] + ts[k + 1]);
+        if mid >= t1 && mid <= t2 {
+            area += 0.5 * cross(x, y);
+        } else {
+            area += 0.5 * cross(x, y).atan2(x.dot(&y));
+        }
+    }
+    area
+}
+
+/// Exact area of the intersection of the unit disc at the origin with the polygon of
+/// counter-clockwise `vertices` (any simple polygon; clockwise gives the negative). Sum over
+/// edges of the signed area of `triangle(0, edge) ∩ disc`: a triangle piece where the edge is
+/// inside the disc, a circular sector where it is outside. `O(n)`, no allocation.
+pub fn convex_polygon_unit_disc_area(vertices: &[Vec2]) -> f64 {
+    let n = vertices.len();
+    if n < 3 {
+        return 0.0;
+    }
+    (0..n)
+        .map(|i| edge_disc_area(vertices[i], vertices[(i + 1) % n]))
+        .sum()
+}
+
+/// Exact area of `polygon ∩ e`: the affine map to the ellipse's unit-disc frame scales areas by
+/// `1/(a b)`, so the overlap is `a b` times [`convex_polygon_unit_disc_area`] of the mapped
+/// vertices. Allocation-free.
+pub fn polygon_ellipse_overlap_area(vertices: &[Vec2], e: &Ellipse) -> f64 {
+    let (ea, eb) = e.semi_axes();
+    let n = vertices.len();
+    if n < 3 {
+        return 0.0;
+    }
+    let map = |p: Vec2| {
+        let q = e.to_local(p);
+        Vec2::new(q.x / ea, q.y / eb)
+    };
+    let area: f64 = (0..n)
+        .map(|i| edge_disc_area(map(vertices[i]), map(vertices[(i + 1) % n])))
+        .sum();
+    area * ea * eb
+}
+
+// ---------------------------------------------------------------------------------------------
+// The seeded benchmark set
+// ---------------------------------------------------------------------------------------------
+
+/// A random world and a safe pair in it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BenchWorld {
+    /// The obstacles (all seen by the LiDAR).
+    pub obstacles: Vec<Ellipse>,
+    /// First drone of the pair.
+    pub a: Vec2,
+    /// Second drone of the pair.
+    pub b: Vec2,
+}
+
+/// How [`random_world`] draws a world.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WorldSpec {
+    /// Number of ellipses.
+    pub obstacles: usize,
+    /// m, the world is the box `[0, size]^2` (ellipse centres and drones).
+    pub size: f64,
+    /// Semi-axes are drawn in this range, m.
+    pub semi_axes: (f64, f64),
+    /// m, both drones and the segment between them keep more than this from every ellipse.
+    pub clearance: f64,
+    /// Tether length range, m.
+    pub length: (f64, f64),
+}
+
+impl Default for WorldSpec {
+    /// The benchmark set: 8 ellipses with semi-axes 0.3-2 m in a 20 x 20 m box, tethers of
+    /// 1-6 m, clearance `drone_radius + 0.05` with the default `drone_radius` 0.25 m.
+    fn default() -> Self {
+        Self {
+            obstacles: 8,
+            size: 20.0,
+            semi_axes: (0.3, 2.0),
+            clearance: 0.3,
+            length: (1.0, 6.0),
+        }
+    }
+}
+
+/// Draws a world and a safe pair from `rng` (rejection sampling; a world without a safe pair
+/// after 1000 tries is redrawn).
+pub fn random_world<R: Rng>(rng: &mut R, spec: &WorldSpec) -> BenchWorld {
+    loop {
+        let obstacles: Vec<Ellipse> = (0..spec.obstacles)
+            .map(|_| {
+                let c = Vec2::new(
+                    rng.random_range(0.0..spec.size),
+                    rng.random_range(0.0..spec.size),
+                );
+                let ea = rng.random_range(spec.semi_axes.0..spec.semi_axes.1);
+                let eb = rng.random_range(spec.semi_axes.0..spec.semi_axes.1);
+                Ellipse::new(
+                    c,
+                    ea,
+                    eb,
+                    rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
+                )
+            })
+            .collect();
+        for _ in 0..1000 {
+            let a = Vec2::new(
+                rng.random_range(0.0..spec.size),
+                rng.random_range(0.0..spec.size),
+            );
+            let th: f64 = rng.random_range(0.0..TAU);
+            let l = rng.random_range(spec.length.0..spec.length.1);
+            let b = a + Vec2::new(th.cos(), th.sin()) * l;
+            let inside = |p: Vec2| p.x >= 0.0 && p.y >= 0.0 && p.x <= spec.size && p.y <= spec.size;
+            if !inside(b) {
+                continue;
+            }
+            let safe = obstacles.iter().all(|e| {
+                e.signed_distance(a) > spec.clearance
+                    && e.signed_distance(b) > spec.clearance
+                    && e.segment_distance(a, b) > spec.clearance
+            });
+            if safe {
+                return BenchWorld { obstacles, a, b };
+            }
+        }
+    }
+}
+
+/// The seeded benchmark set: `count` worlds of [`WorldSpec::default`] drawn from ChaCha8
+/// seeded with `seed`. The bench and later methods use `benchmark_worlds(1, 200)`.
+pub fn benchmark_worlds(seed: u64, count: usize) -> Vec<BenchWorld> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let spec = WorldSpec::default();
+    (0..count).map(|_| random_world(&mut rng, &spec)).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::lidar::Lidar;
+    use proptest::prelude::*;
+    use rand_chacha::ChaCha8Rng;
+    use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
+
+    /// Exact distance from `p` to a convex polygon (0 inside).
+    fn poly_dist(poly: &ConvexPolygon, p: Vec2) -> f64 {
+        if poly.max_violation(p) <= 0.0 {
+            return 0.0;
+        }
+        let n = poly.vertices.len();
+        (0..n)
+            .map(|i| {
+                crate::geometry::point_segment_distance(
+                    p,
+                    poly.vertices[i],
+                    poly.vertices[(i + 1) % n],
+                )
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    fn scan_of(origin: Vec2, ranges: Vec<f64>, range_max: f64) -> Scan {
+        Scan {
+            origin,
+            ranges,
+            range_max,
+        }
+    }
+
+    fn params(drone_radius: f64) -> FreeSpaceParams {
+        FreeSpaceParams {
+            drone_radius,
+            d_emergency: 0.5,
+            q: 1.0,
+            np: 16,
+            epsilon: 0.1,
+            expansion_limit: 8.0,
+            lp: LpMethod::Exact,
+        }
+    }
+
+    // ---- LP ----
+
+    #[test]
+    fn lp_known_solution() {
+        // Readings on the axes: the ellipse through (3, 0) and (0, 2).
+        let pts = [
+            Vec2::new(3.0, 0.0),
+            Vec2::new(-3.0, 0.0),
+            Vec2::new(0.0, 2.0),
+            Vec2::new(0.0, -2.0),
+        ];
+        let s = solve_ellipse_lp(&pts, 1.0, 1.0, K_MIN).expect("feasible");
+        assert!(
+            (s.k1 - 1.0 / 9.0).abs() < 1e-15 && (s.k2 - 0.25).abs() < 1e-15,
+            "{s:?}"
+        );
+        let (a, b) = s.semi_axes();
+        assert!((a - 3.0).abs() < 1e-12 && (b - 2.0).abs() < 1e-12);
+        // The axis-ratio bound binds when the across reading is farther than the along one.
+        let pts = [Vec2::new(2.0, 0.0), Vec2::new(0.0, 5.0)];
+        let s = solve_ellipse_lp(&pts, 1.0, 1.0, K_MIN).expect("feasible");
+        assert!(
+            (s.k1 - 0.25).abs() < 1e-15 && (s.k2 - 0.25).abs() < 1e-15,
+            "{s:?}"
+        );
+        match solve_ellipse_lp_clarabel(&pts, 1.0, 1.0, K_MIN) {
+            ClarabelLp::Solved(c) => assert!((c.objective() - s.objective()).abs() < 1e-9, "{c:?}"),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn lp_drones_bound_the_major_axis() {
+        // Nothing along the axis: k1 stops at the drone constraint 1/half^2 only if pushed
+        // there; here a diagonal reading makes the objective prefer a = half.
+        let pts = [Vec2::new(1.0, 0.5)];
+        let s = solve_ellipse_lp(&pts, 1.0, 0.1, K_MIN).expect("feasible");
+        assert!(s.k1 <= 1.0 + 1e-15);
+        assert!(s.k1 + s.k2 * 0.25 >= 1.0 - 1e-12);
+        match solve_ellipse_lp_clarabel(&pts, 1.0, 0.1, K_MIN) {
+            ClarabelLp::Solved(c) => {
+                assert!((c.objective() - s.objective()).abs() < 1e-9, "{c:?} {s:?}")
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn lp_reading_on_the_tether_is_infeasible() {
+        let pts = [Vec2::new(0.3, 0.0), Vec2::new(4.0, 4.0)];
+        assert!(solve_ellipse_lp(&pts, 1.0, 1.0, K_MIN).is_none());
+        assert_eq!(
+            solve_ellipse_lp_clarabel(&pts, 1.0, 1.0, K_MIN),
+            ClarabelLp::Infeasible
+        );
+        assert!(solve_ellipse_lp(&[Vec2::zeros()], 1.0, 1.0, K_MIN).is_none());
+        // Beyond the drones on the axis it is feasible: a = 1.5.
+        let s = solve_ellipse_lp(&[Vec2::new(1.5, 0.0)], 1.0, 1.0, K_MIN).expect("feasible");
+        assert!((s.k1 - 1.0 / 2.25).abs() < 1e-15);
+    }
+
+    fn arb_lp() -> impl Strategy<Value = (Vec<Vec2>, f64, f64)> {
+        (
+            0.05..4.0f64,
+            0.2..3.0f64,
+            prop::collection::vec((-9.0..9.0f64, -9.0..9.0f64), 1..400),
+        )
+            .prop_map(|(half, q, raw)| {
+                let pts = raw
+                    .into_iter()
+                    .map(|(x, y)| Vec2::new(x, y))
+                    // Keep the LP feasible: nothing within 1 cm of the segment.
+                    .filter(|p| seg_dist2(*p, Vec2::new(-half, 0.0), Vec2::new(half, 0.0)) > 1e-4)
+                    .collect();
+                (pts, half, q)
+            })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(150))]
+
+        /// The exact solver and Clarabel agree to 1e-9 (relative to the objective), and the
+        /// exact optimum is feasible.
+        #[test]
+        fn lp_exact_matches_clarabel((pts, half, q) in arb_lp()) {
+            let exact = solve_ellipse_lp(&pts, half, q, K_MIN);
+            let s = exact.expect("feasible by construction");
+            for p in &pts {
+                prop_assert!(s.k1 * p.x * p.x + s.k2 * p.y * p.y >= 1.0 - 1e-12);
+            }
+            prop_assert!(s.k1 * half * half <= 1.0 + 1e-12);
+            prop_assert!(s.k1 * q * q <= s.k2 * (1.0 + 1e-12));
+            match solve_ellipse_lp_clarabel(&pts, half, q, K_MIN) {
+                ClarabelLp::Solved(c) => {
+                    let scale = s.objective().max(1.0);
+                    prop_assert!((c.objective() - s.objective()).abs() <= 1e-9 * scale,
+                        "exact {:?} clarabel {:?}", s, c);
+                }
+                other => prop_assert!(false, "clarabel: {:?}", other),
+            }
+        }
+    }
+
+    // ---- merge ----
+
+    #[test]
+    fn merge_drops_max_range_points_inside_the_other_disc() {
+        // Sensor a at the origin, b at (3, 0), range 4, four beams (0, 90, 180, 270 degrees).
+        let a = scan_of(Vec2::zeros(), vec![4.0, 4.0, 1.0, 4.0], 4.0);
+        let b = scan_of(Vec2::new(3.0, 0.0), vec![4.0, 2.0, 4.0, 4.0], 4.0);
+        let mut out = Vec::new();
+        merge_scans(Some(&a), Some(&b), &mut out);
+        let pts: Vec<(u8, u32)> = out.iter().map(|m| (m.sensor, m.beam)).collect();
+        // a: beam 0 ends at (4, 0), 1 from b: dropped. Beam 1 at (0, 4), 5 from b: kept.
+        // Beam 2 is a hit: kept. Beam 3 at (0, -4): kept.
+        // b: beam 0 at (7, 0), 7 from a: kept. Beam 1 is a hit. Beam 2 at (-1, 0), 1 from a:
+        // dropped. Beam 3 at (3, -4), 5 from a: kept.
+        assert_eq!(pts, vec![(0, 1), (0, 2), (0, 3), (1, 0), (1, 1), (1, 3)]);
+        assert!(
+            out.iter()
+                .find(|m| m.sensor == 0 && m.beam == 2)
+                .is_some_and(|m| m.hit)
+        );
+        // Without the second scan nothing is removed (no sensor sees the other disc).
+        merge_scans(Some(&a), None, &mut out);
+        assert_eq!(out.len(), 4);
+        // (3.37): within range of both drones.
+        merge_scans(Some(&a), Some(&b), &mut out);
+        let obs = obstacle_readings(&out, a.origin, b.origin, 4.0);
+        assert_eq!(obs, vec![Vec2::new(3.0, 2.0)]);
+    }
+
+    #[test]
+    fn pair_numbering() {
+        let pos = [
+            Vec2::new(3.0, 0.0),
+            Vec2::new(1.5, 0.0),
+            Vec2::new(0.5, 1.5),
+        ];
+        let scans: Vec<Scan> = pos.iter().map(|p| scan_of(*p, vec![8.0; 4], 8.0)).collect();
+        let gs = scan_of(Vec2::zeros(), vec![8.0; 4], 8.0);
+        let p0 = pair_input(0, &pos, Vec2::zeros(), &scans, Some(&gs));
+        assert_eq!((p0.a, p0.b), (pos[0], pos[1]));
+        let p2 = pair_input(2, &pos, Vec2::zeros(), &scans, Some(&gs));
+        assert_eq!((p2.a, p2.b), (pos[2], Vec2::zeros()));
+        assert!(p2.scan_b.is_some_and(|s| s.origin == Vec2::zeros()));
+        let p2 = pair_input(2, &pos, Vec2::zeros(), &scans, None);
+        assert!(p2.scan_b.is_none() && p2.scan_a.is_some());
+        assert_eq!(merged_readings(&pos, Vec2::zeros(), &scans, None).len(), 3);
+    }
+
+    // ---- overlap area ----
+
+    #[test]
+    fn overlap_area_known_cases() {
+        let e = Ellipse::new(Vec2::new(1.0, -2.0), 2.0, 0.5, 0.7);
+        let square = |c: Vec2, h: f64| {
+            vec![
+                c + Vec2::new(-h, -h),
+                c + Vec2::new(h, -h),
+                c + Vec2::new(h, h),
+                c + Vec2::new(-h, h),
+            ]
+        };
+        // Containing the ellipse: pi a b.
+        let big = square(Vec2::new(1.0, -2.0), 5.0);
+        assert!((polygon_ellipse_overlap_area(&big, &e) - PI).abs() < 1e-12);
+        // Disjoint.
+        assert!(
+            polygon_ellipse_overlap_area(&square(Vec2::new(10.0, 10.0), 1.0), &e).abs() < 1e-15
+        );
+        // A half-plane through the centre (a rectangle on one side of the major axis): half.
+        let (c, s) = (0.7f64.cos(), 0.7f64.sin());
+        let ux = Vec2::new(c, s);
+        let uy = Vec2::new(-s, c);
+        let o = Vec2::new(1.0, -2.0);
+        let half = vec![
+            o - ux * 9.0,
+            o + ux * 9.0,
+            o + ux * 9.0 + uy * 9.0,
+            o - ux * 9.0 + uy * 9.0,
+        ];
+        assert!((polygon_ellipse_overlap_area(&half, &e) - PI / 2.0).abs() < 1e-12);
+        // Unit disc: inscribed square has its own area; a square with corners outside.
+        let sq = square(Vec2::zeros(), FRAC_PI_4.sin());
+        assert!((convex_polygon_unit_disc_area(&sq) - 2.0).abs() < 1e-12);
+        // Square of half-side 1 minus ... : exact value 4 * (segment areas): the square [-1,1]^2
+        // contains the disc: pi.
+        let v = convex_polygon_unit_disc_area(&square(Vec2::zeros(), 1.0));
+        assert!((v - PI).abs() < 1e-12, "{v}");
+        // A chord: the region x >= 0.5 of the disc has area acos(0.5) - 0.5 sqrt(0.75).
+        let cap = vec![
+            Vec2::new(0.5, -2.0),
+            Vec2::new(3.0, -2.0),
+            Vec2::new(3.0, 2.0),
+            Vec2::new(0.5, 2.0),
+        ];
+        let want = 0.5f64.acos() - 0.5 * 0.75f64.sqrt();
+        assert!((convex_polygon_unit_disc_area(&cap) - want).abs() < 1e-12);
+        // A polygon inside: its own area; a thin triangle crossing the disc.
+        let tri = vec![
+            Vec2::new(-0.2, -0.1),
+            Vec2::new(0.3, -0.1),
+            Vec2::new(0.0, 0.4),
+        ];
+        assert!(
+            (convex_polygon_unit_disc_area(&tri) - crate::geometry::polygon_area(&tri)).abs()
+                < 1e-15
+        );
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(60))]
+
+        /// The exact overlap agrees with a fine grid count.
+        #[test]
+        fn overlap_area_matches_grid(cx in -1.5..1.5f64, cy in -1.5..1.5f64, h in 0.1..1.5f64, th in -PI..PI) {
+            let (c, s) = (th.cos(), th.sin());
+            let ctr = Vec2::new(cx, cy);
+            let v: Vec<Vec2> = [(-1.0, -0.6), (1.0, -0.6), (0.7, 0.8), (-0.5, 1.0)]
+                .iter()
+                .map(|&(x, y)| ctr + Vec2::new(c * x - s * y, s * x + c * y) * h)
+                .collect();
+            let poly = ConvexPolygon::from_ccw(v.clone());
+            let exact = convex_polygon_unit_disc_area(&v);
+            let n = 600;
+            let mut count = 0usize;
+            for i in 0..n {
+                for j in 0..n {
+                    let p = Vec2::new(-1.0 + (i as f64 + 0.5) * 2.0 / n as f64, -1.0 + (j as f64 + 0.5) * 2.0 / n as f64);
+                    if p.norm_squared() <= 1.0 && poly.contains(p, 0.0) {
+                        count += 1;
+                    }
+                }
+            }
+            let grid = count as f64 * 4.0 / (n * n) as f64;
+            prop_assert!((exact - grid).abs() < 0.02, "exact {} grid {}", exact, grid);
+        }
+    }
+
+    // ---- kernels ----
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(150))]
+
+        /// The contact radius of a growing fan triangle is where the distance first reaches r
+        /// (bisection on the monotone distance).
+        #[test]
+        fn contact_radius_matches_bisection(
+            px in -6.0..6.0f64, py in -6.0..6.0f64, ax in -3.0..3.0f64, ay in -3.0..3.0f64,
+            th in -PI..PI, r in 0.05..0.6f64,
+        ) {
+            let p = Vec2::new(px, py);
+            let a = Vec2::new(ax, ay);
+            let u = Vec2::new(th.cos(), th.sin());
+            let tri_d2 = |rho: f64| {
+                let v = u * rho;
+                let (v1, v2) = if cross(a, v) >= 0.0 { (a, v) } else { (v, a) };
+                if cross(v1, v2).abs() < 1e-12 {
+                    return seg_dist2(p, Vec2::zeros(), a).min(seg_dist2(p, Vec2::zeros(), v)).min(seg_dist2(p, a, v));
+                }
+                fan_triangle_dist2(p, v1, v2)
+            };
+            // Only configurations that start clear (the expansion's invariant), triangle < pi.
+            prop_assume!(tri_d2(0.0) > r * r * 1.0001);
+            let got = contact_radius(p, a, u, r);
+            let hi = 30.0;
+            if tri_d2(hi) >= r * r {
+                prop_assert!(got >= hi - 1e-9 || (got.is_finite() && tri_d2(got) >= r * r * (1.0 - 1e-9)),
+                    "no contact expected below {}, got {}", hi, got);
+            } else {
+                let (mut lo, mut up) = (0.0, hi);
+                for _ in 0..200 {
+                    let m = 0.5 * (lo + up);
+                    if tri_d2(m) < r * r { up = m } else { lo = m }
+                }
+                prop_assert!((got - lo).abs() < 1e-7, "contact {} bisection {}", got, lo);
+            }
+        }
+    }
+
+    // ---- the stage on hand-made scans ----
+
+    #[test]
+    fn all_max_range_is_bounded_by_the_ring() {
+        let mut fs = FreeSpace::with_params(params(0.25));
+        let a = Vec2::new(0.0, 0.0);
+        let b = Vec2::new(2.0, 0.0);
+        let sa = scan_of(a, vec![8.0; 360], 8.0);
+        let sb = scan_of(b, vec![8.0; 360], 8.0);
+        let out = fs.compute_pair(a, b, Some(&sa), Some(&sb), false);
+        assert!(
+            out.flags.all_max_range && !out.flags.blocked && !out.flags.lp_infeasible,
+            "{:?}",
+            out.flags
+        );
+        assert!(out.polygon.is_convex(1e-9));
+        assert!(out.polygon.contains(a, 1e-9) && out.polygon.contains(b, 1e-9));
+        // Within the expansion limit of the centre, and at least drone_radius inside the ring.
+        for v in &out.polygon.vertices {
+            assert!((v - Vec2::new(1.0, 0.0)).norm() <= 8.0 + 1e-9);
+        }
+        let mut merged = Vec::new();
+        merge_scans(Some(&sa), Some(&sb), &mut merged);
+        for m in &merged {
+            assert!(poly_dist(&out.polygon, m.point) >= 0.25 - 1e-9);
+        }
+        // A large polygon: more than 80 % of the disc of radius 7.
+        assert!(out.area > 0.8 * PI * 49.0, "area {}", out.area);
+        let e = out.ellipse.expect("ellipse");
+        assert!(e.semi_axes().0 >= e.semi_axes().1 - 1e-12);
+    }
+
+    #[test]
+    fn reading_on_the_tether_blocks_the_pair() {
+        let mut fs = FreeSpace::with_params(params(0.25));
+        let a = Vec2::new(0.0, 0.0);
+        let b = Vec2::new(2.0, 0.0);
+        // Beam 0 of a (direction +x) hits at 1 m: on the tether.
+        let mut ranges = vec![8.0; 360];
+        ranges[0] = 1.0;
+        let sa = scan_of(a, ranges, 8.0);
+        let sb = scan_of(b, vec![8.0; 360], 8.0);
+        for shrink in [false, true] {
+            let out = fs.compute_pair(a, b, Some(&sa), Some(&sb), shrink);
+            assert!(
+                out.flags.lp_infeasible && out.flags.blocked && out.ellipse.is_none(),
+                "{:?}",
+                out.flags
+            );
+            assert!(!out.flags.is_safe());
+            assert!(out.polygon.is_convex(1e-9));
+            assert!(out.polygon.contains(a, 1e-9) && out.polygon.contains(b, 1e-9));
+        }
+        // A reading 0.1 m beside the tether: LP feasible, but still blocked.
+        let mut ranges = vec![8.0; 360];
+        ranges[6] = 1.0 / (6.0f64.to_radians()).cos();
+        let sa = scan_of(a, ranges, 8.0);
+        let out = fs.compute_pair(a, b, Some(&sa), Some(&sb), false);
+        assert!(
+            !out.flags.lp_infeasible && out.flags.blocked,
+            "{:?}",
+            out.flags
+        );
+        assert!(out.polygon.contains(a, 1e-9) && out.polygon.contains(b, 1e-9));
+    }
+
+    #[test]
+    fn coincident_drones() {
+        let mut fs = FreeSpace::with_params(params(0.25));
+        let world = [Ellipse::new(Vec2::new(2.0, 1.0), 0.5, 0.8, 0.3)];
+        let lidar = Lidar::new(&LidarParams::default());
+        for b in [Vec2::new(0.0, 0.0), Vec2::new(3e-7, -2e-7)] {
+            let a = Vec2::zeros();
+            let sa = lidar.scan(a, &world, 0, 1);
+            let sb = lidar.scan(b, &world, 0, 2);
+            for shrink in [false, true] {
+                let out = fs.compute_pair(a, b, Some(&sa), Some(&sb), shrink);
+                assert!(
+                    out.flags.degenerate_pair && !out.flags.blocked,
+                    "{:?}",
+                    out.flags
+                );
+                assert!(out.polygon.is_convex(1e-9));
+                assert!(out.polygon.contains(a, 1e-12) && out.polygon.contains(b, 1e-12));
+                // The x axis: the ellipse is axis-aligned.
+                assert_eq!(out.ellipse.map(|e| e.angle()), Some(0.0));
+                assert!(polygon_ellipse_overlap_area(&out.polygon.vertices, &world[0]) <= 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn shrink_is_limited_next_to_an_obstacle() {
+        let mut fs = FreeSpace::with_params(params(0.25));
+        // An obstacle 0.45 m beside drone a: the shrink by 0.5 would cut a out.
+        let a = Vec2::new(0.0, 0.0);
+        let b = Vec2::new(3.0, 0.0);
+        let world = [Ellipse::new(Vec2::new(0.0, 1.45), 1.0, 1.0, 0.0)];
+        let lidar = Lidar::new(&LidarParams::default());
+        let sa = lidar.scan(a, &world, 0, 1);
+        let sb = lidar.scan(b, &world, 0, 2);
+        let out = fs.compute_pair(a, b, Some(&sa), Some(&sb), true);
+        assert!(
+            out.flags.shrunk && out.flags.shrink_limited && !out.flags.blocked,
+            "{:?}",
+            out.flags
+        );
+        assert!(out.polygon.contains(a, 1e-9) && out.polygon.contains(b, 1e-9));
+        assert!(out.polygon.is_convex(1e-9));
+        let full = fs.compute_pair(a, b, Some(&sa), Some(&sb), false);
+        assert!(out.area < full.area);
+        // Far from everything the shrink is complete: every edge moved by d_emergency.
+        let c = Vec2::new(10.0, 0.0);
+        let far = fs.compute_pair(
+            a + c,
+            b + c,
+            Some(&lidar.scan(a + c, &[], 0, 1)),
+            Some(&lidar.scan(b + c, &[], 0, 2)),
+            true,
+        );
+        assert!(far.flags.shrunk && !far.flags.shrink_limited);
+    }
+
+    #[test]
+    fn clarabel_path_matches_the_exact_path() {
+        let world = thesis_known();
+        let lp = LidarParams::default();
+        let lidar = Lidar::new(&lp);
+        let (a, b) = (Vec2::new(3.0, 0.0), Vec2::new(1.5, 0.0));
+        let sa = lidar.scan(a, &world, 0, 1);
+        let sb = lidar.scan(b, &world, 0, 2);
+        let exact =
+            FreeSpace::new(&Params::default(), &lp).compute_pair(a, b, Some(&sa), Some(&sb), true);
+        let mut p = FreeSpaceParams::new(&Params::default(), &lp);
+        p.lp = LpMethod::Clarabel;
+        let clar = FreeSpace::with_params(p).compute_pair(a, b, Some(&sa), Some(&sb), true);
+        let (ea, eb) = (
+            exact.ellipse.expect("exact"),
+            clar.ellipse.expect("clarabel"),
+        );
+        assert!((ea.semi_axes().0 - eb.semi_axes().0).abs() < 1e-6);
+        assert!((ea.semi_axes().1 - eb.semi_axes().1).abs() < 1e-6);
+        assert_eq!(exact.flags, clar.flags);
+        assert!(
+            (exact.area - clar.area).abs() < 1e-3 * exact.area,
+            "{} {}",
+            exact.area,
+            clar.area
+        );
+    }
+
+    // ---- the reference expansion (literal epsilon steps) ----
+
+    fn star_dist2(rays: &[Vec2], rad: &[f64], p: Vec2) -> f64 {
+        let np = rays.len();
+        (0..np)
+            .map(|j| {
+                fan_triangle_dist2(p, rays[j] * rad[j], rays[(j + 1) % np] * rad[(j + 1) % np])
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    fn star_convex(rays: &[Vec2], rad: &[f64]) -> bool {
+        let np = rays.len();
+        (0..np).all(|i| {
+            let a = rays[(i + np - 1) % np] * rad[(i + np - 1) % np];
+            let b = rays[i] * rad[i];
+            let c = rays[(i + 1) % np] * rad[(i + 1) % np];
+            // Hull seeds have collinear vertices: allow rounding.
+            cross(b - a, c - b) >= -1e-12
+        })
+    }
+
+    /// The thesis's procedure, literally: move one vertex by epsilon, check the whole polygon
+    /// against every reading, move back and freeze on a reading, stop on convexity.
+    fn expand_reference(rays: &[Vec2], w: &mut Work, eps: f64, cap: f64, r: f64) {
+        let np = rays.len();
+        loop {
+            let mut moved = false;
+            for i in 0..np {
+                while !w.frozen[i] {
+                    let cand = w.seed[i] + (w.steps[i] + 1) as f64 * eps;
+                    if cand > cap {
+                        w.frozen[i] = true;
+                        break;
+                    }
+                    let mut rad = w.rad.clone();
+                    rad[i] = cand;
+                    if w.pts.iter().any(|&p| star_dist2(rays, &rad, p) < r * r) {
+                        w.frozen[i] = true;
+                        break;
+                    }
+                    if !star_convex(rays, &rad) {
+                        break;
+                    }
+                    w.steps[i] += 1;
+                    w.rad[i] = cand;
+                    moved = true;
+                }
+            }
+            if !moved {
+                break;
+            }
+        }
+    }
+
+    fn run_with(
+        fs: &mut FreeSpace,
+        world: &BenchWorld,
+        lidar: &Lidar,
+        shrink: bool,
+        e: Expander,
+    ) -> (PairPolygon, Vec<u32>) {
+        let sa = lidar.scan(world.a, &world.obstacles, 0, 1);
+        let sb = lidar.scan(world.b, &world.obstacles, 0, 2);
+        let FreeSpace {
+            params,
+            rays,
+            beams,
+            work,
+        } = fs;
+        let out = build_pair(
+            params,
+            rays,
+            beams,
+            work,
+            world.a,
+            world.b,
+            Some(&sa),
+            Some(&sb),
+            shrink,
+            e,
+        );
+        (out, work.steps.clone())
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+
+        /// The fast expansion (exact contact radii, one evaluation per vertex and pass) takes
+        /// exactly the steps of the literal epsilon stepping.
+        #[test]
+        fn fast_expansion_equals_literal_stepping(seed in any::<u64>(), np in 4usize..12, eps in 0.15..0.4f64) {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let spec = WorldSpec { obstacles: 6, size: 12.0, semi_axes: (0.3, 1.5), clearance: 0.3, length: (1.0, 4.0) };
+            let world = random_world(&mut rng, &spec);
+            let lidar = Lidar::new(&LidarParams { rays: 90, range: 5.0, ..LidarParams::default() });
+            let mut fs = FreeSpace::with_params(FreeSpaceParams { np, epsilon: eps, expansion_limit: 5.0, ..params(0.25) });
+            let (fast, fast_steps) = run_with(&mut fs, &world, &lidar, false, expand);
+            let (slow, slow_steps) = run_with(&mut fs, &world, &lidar, false, expand_reference);
+            prop_assert_eq!(&fast_steps, &slow_steps);
+            prop_assert!((fast.area - slow.area).abs() < 1e-12);
+        }
+    }
+
+    // ---- invariants on random worlds with the real LiDAR ----
+
+    #[derive(Clone, Debug)]
+    struct Case {
+        seed: u64,
+        obstacles: usize,
+        np: usize,
+        eps: f64,
+        q: f64,
+        drone_radius: f64,
+        d_emergency: f64,
+        rays: usize,
+        range: f64,
+        b_scans: bool,
+        noise_std: f64,
+    }
+
+    fn arb_case() -> impl Strategy<Value = Case> {
+        (
+            any::<u64>(),
+            0usize..14,
+            3usize..25,
+            0.05..0.3f64,
+            0.5..2.0f64,
+            0.05..0.4f64,
+            0.0..0.8f64,
+            prop::sample::select(vec![120usize, 360, 720]),
+            6.0..10.0f64,
+            any::<bool>(),
+            prop::sample::select(vec![0.0, 0.0, 0.03]),
+        )
+            .prop_map(
+                |(
+                    seed,
+                    obstacles,
+                    np,
+                    eps,
+                    q,
+                    drone_radius,
+                    d_emergency,
+                    rays,
+                    range,
+                    b_scans,
+                    noise_std,
+                )| {
+                    Case {
+                        noise_std,
+                        seed,
+                        obstacles,
+                        np,
+                        eps,
+                        q,
+                        drone_radius,
+                        d_emergency,
+                        rays,
+                        range,
+                        b_scans,
+                    }
+                },
+            )
+    }
+
+    /// Checks every guarantee of one pair; returns the area.
+    fn check_pair(
+        fs: &mut FreeSpace,
+        a: Vec2,
+        b: Vec2,
+        sa: &Scan,
+        sb: Option<&Scan>,
+    ) -> Result<f64, TestCaseError> {
+        let p = fs.params().clone();
+        let r = p.clearance();
+        let full = fs.compute_pair(a, b, Some(sa), sb, false);
+        let shrunk = fs.compute_pair(a, b, Some(sa), sb, true);
+        let mut merged = Vec::new();
+        merge_scans(Some(sa), sb, &mut merged);
+        prop_assert!(!full.flags.blocked, "safe pair blocked: {:?}", full.flags);
+        let centre = (a + b) * 0.5;
+        let cap = p.expansion_limit.max(0.5 * (b - a).norm());
+        for out in [&full, &shrunk] {
+            let poly = &out.polygon;
+            prop_assert!(poly.is_convex(1e-9), "not convex: {:?}", poly.vertices);
+            prop_assert_eq!(poly.halfspaces.len(), poly.vertices.len());
+            for t in [0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 1.0] {
+                let s = a + (b - a) * t;
+                prop_assert!(
+                    poly.contains(s, 1e-9),
+                    "segment point {} outside: {}",
+                    t,
+                    poly.max_violation(s)
+                );
+            }
+            for v in &poly.vertices {
+                prop_assert!((v - centre).norm() <= cap + 1e-9);
+            }
+            prop_assert!(out.area > 0.0 && (out.area - poly.area()).abs() < 1e-12);
+        }
+        // Encumbrance: every merged reading at least drone_radius from the polygon; after a
+        // complete shrink, drone_radius + d_emergency.
+        let extra = if shrunk.flags.shrunk && !shrunk.flags.shrink_limited {
+            p.d_emergency
+        } else {
+            0.0
+        };
+        for m in &merged {
+            let d = poly_dist(&full.polygon, m.point);
+            prop_assert!(d >= r - 1e-9, "reading {:?} at {} < {}", m, d, r);
+            let d = poly_dist(&shrunk.polygon, m.point);
+            prop_assert!(
+                d >= r + extra - 1e-9,
+                "shrunk: reading {:?} at {} < {}",
+                m,
+                d,
+                r + extra
+            );
+        }
+        prop_assert!(shrunk.area <= full.area + 1e-9);
+        Ok(full.area)
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(500))]
+
+        /// Convex, contains the pair and its tether, every merged reading at least drone_radius
+        /// outside (plus d_emergency after a complete shrink), within the expansion limit.
+        #[test]
+        fn polygon_invariants(c in arb_case()) {
+            let mut rng = ChaCha8Rng::seed_from_u64(c.seed);
+            let spec = WorldSpec {
+                obstacles: c.obstacles,
+                size: 16.0,
+                semi_axes: (0.2, 2.5),
+                // Noisy hits come closer than the obstacles: 8 sigma.
+                clearance: c.drone_radius + 0.02 + 8.0 * c.noise_std,
+                length: (0.5, 6.0f64.min(c.range - 1.0)),
+            };
+            let world = random_world(&mut rng, &spec);
+            let lidar = Lidar::new(&LidarParams {
+                rays: c.rays,
+                range: c.range,
+                noise_std: c.noise_std,
+                seed: c.seed,
+                ..LidarParams::default()
+            });
+            let mut fs = FreeSpace::with_params(FreeSpaceParams {
+                drone_radius: c.drone_radius,
+                d_emergency: c.d_emergency,
+                q: c.q,
+                np: c.np,
+                epsilon: c.eps,
+                expansion_limit: c.range,
+                lp: LpMethod::Exact,
+            });
+            let sa = lidar.scan(world.a, &world.obstacles, 0, 1);
+            let sb = lidar.scan(world.b, &world.obstacles, 0, 2);
+            check_pair(&mut fs, world.a, world.b, &sa, c.b_scans.then_some(&sb))?;
+        }
+    }
+
+    // ---- the thesis-known world, tick by tick ----
+
+    fn thesis_known() -> Vec<Ellipse> {
+        [
+            (3.5, 3.0, 1.5, 1.0, 0.0),
+            (12.0, 11.0, 2.0, 1.0, 0.0),
+            (11.5, 4.0, 2.5, 1.0, FRAC_PI_2),
+            (7.0, 5.0, 1.0, 1.25, FRAC_PI_2),
+            (6.5, 9.0, 2.0, 1.0, FRAC_PI_4),
+            (1.0, 9.0, 1.0, 2.5, PI),
+        ]
+        .iter()
+        .map(|&(x, y, a, b, t)| Ellipse::new(Vec2::new(x, y), a, b, t))
+        .collect()
+    }
+
+    #[test]
+    fn thesis_known_chain_never_overlaps_an_obstacle() {
+        let world = thesis_known();
+        let lp = LidarParams::default();
+        let lidar = Lidar::new(&lp);
+        let mut fs = FreeSpace::new(&Params::default(), &lp);
+        let gs = Vec2::zeros();
+        let start = [
+            Vec2::new(3.0, 0.0),
+            Vec2::new(1.5, 0.0),
+            Vec2::new(0.5, 1.5),
+        ];
+        // Translate the chain along +x by 5 cm per tick for 120 ticks (6 m): it passes under
+        // obstacle 1 and towards obstacle 3 while staying clear of everything.
+        let mut min_clear = f64::INFINITY;
+        for tick in 0..=120u64 {
+            let shift = Vec2::new(0.05 * tick as f64, 0.0);
+            let pos: Vec<Vec2> = start.iter().map(|p| p + shift).collect();
+            let ends: Vec<(Vec2, Vec2)> = (0..3)
+                .map(|j| (pos[j], if j + 1 < 3 { pos[j + 1] } else { gs }))
+                .collect();
+            for (p, q) in &ends {
+                for e in &world {
+                    min_clear = min_clear.min(e.segment_distance(*p, *q));
+                }
+            }
+            let scans: Vec<Scan> = pos
+                .iter()
+                .enumerate()
+                .map(|(i, p)| lidar.scan(*p, &world, tick, i + 1))
+                .collect();
+            let gs_scan = lidar.scan(gs, &world, tick, 0);
+            for shrink in [false, true] {
+                let out = fs.compute(&pos, gs, &scans, Some(&gs_scan), &[shrink; 3]);
+                assert_eq!(out.len(), 3);
+                for (j, pp) in out.iter().enumerate() {
+                    assert!(!pp.flags.blocked, "tick {tick} pair {j}: {:?}", pp.flags);
+                    assert!(
+                        pp.polygon.contains(ends[j].0, 1e-9)
+                            && pp.polygon.contains(ends[j].1, 1e-9)
+                    );
+                    for (k, e) in world.iter().enumerate() {
+                        let ov = polygon_ellipse_overlap_area(&pp.polygon.vertices, e);
+                        assert!(
+                            ov <= 1e-12,
+                            "tick {tick} pair {j} overlaps obstacle {k} by {ov}"
+                        );
+                    }
+                }
+            }
+        }
+        // The script is meaningful: the chain came within 1.5 m of an obstacle.
+        assert!(
+            min_clear > 0.25 && min_clear < 1.5,
+            "min clearance {min_clear}"
+        );
+    }
+
+    /// The GS without a LiDAR: the last pair uses drone Nd's readings only.
+    #[test]
+    fn ground_station_without_lidar() {
+        let world = thesis_known();
+        let lp = LidarParams::default();
+        let lidar = Lidar::new(&lp);
+        let mut fs = FreeSpace::new(&Params::default(), &lp);
+        let pos = [
+            Vec2::new(3.0, 0.0),
+            Vec2::new(1.5, 0.0),
+            Vec2::new(0.5, 1.5),
+        ];
+        let scans: Vec<Scan> = pos
+            .iter()
+            .enumerate()
+            .map(|(i, p)| lidar.scan(*p, &world, 0, i + 1))
+            .collect();
+        let out = fs.compute(&pos, Vec2::zeros(), &scans, None, &[true; 3]);
+        let last = &out[2];
+        assert!(!last.flags.blocked && last.polygon.contains(Vec2::zeros(), 1e-9));
+        for e in &world {
+            assert!(polygon_ellipse_overlap_area(&last.polygon.vertices, e) <= 1e-12);
+        }
+    }
+
+    /// The seeded benchmark set: every polygon valid; prints the mean area (compare methods
+    /// with `cargo test -p stem-core --lib freespace::tests::benchmark_set -- --nocapture`).
+    #[test]
+    fn benchmark_set_mean_area() {
+        let worlds = benchmark_worlds(1, 200);
+        assert_eq!(worlds, benchmark_worlds(1, 200), "the set is deterministic");
+        let lp = LidarParams::default();
+        let lidar = Lidar::new(&lp);
+        let mut fs = FreeSpace::new(&Params::default(), &lp);
+        let (mut full_sum, mut shrunk_sum, mut hull, mut limited) = (0.0, 0.0, 0, 0);
+        for w in &worlds {
+            let sa = lidar.scan(w.a, &w.obstacles, 0, 1);
+            let sb = lidar.scan(w.b, &w.obstacles, 0, 2);
+            let full = fs.compute_pair(w.a, w.b, Some(&sa), Some(&sb), false);
+            let shrunk = fs.compute_pair(w.a, w.b, Some(&sa), Some(&sb), true);
+            assert!(
+                !full.flags.blocked
+                    && full.polygon.contains(w.a, 1e-9)
+                    && full.polygon.contains(w.b, 1e-9)
+            );
+            for e in &w.obstacles {
+                assert!(polygon_ellipse_overlap_area(&full.polygon.vertices, e) <= 1e-12);
+            }
+            full_sum += full.area;
+            shrunk_sum += shrunk.area;
+            hull += full.flags.hull_seed as usize;
+            limited += shrunk.flags.shrink_limited as usize;
+        }
+        let n = worlds.len() as f64;
+        println!(
+            "benchmark_worlds(1, 200): mean area {:.3} m^2 (after the d_emergency shrink {:.3} m^2); hull seeds {hull}, limited shrinks {limited}",
+            full_sum / n,
+            shrunk_sum / n
+        );
+        assert!(full_sum / n > 10.0);
+        // Both seed paths are exercised by the set.
+        assert!(hull > 0 && hull < worlds.len());
+    }
+}

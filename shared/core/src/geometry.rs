@@ -22,7 +22,14 @@ impl Ellipse {
     /// An ellipse with semi-axis `a` along the rotated x axis and `b` along the rotated y axis.
     /// The caller guarantees `a > 0`, `b > 0` and finite values (the scenario loader checks this).
     pub fn new(center: Vec2, a: f64, b: f64, angle: f64) -> Self {
-        Self { center, a, b, angle, cos: angle.cos(), sin: angle.sin() }
+        Self {
+            center,
+            a,
+            b,
+            angle,
+            cos: angle.cos(),
+            sin: angle.sin(),
+        }
     }
 
     /// Centre of the ellipse.
@@ -49,19 +56,29 @@ impl Ellipse {
     #[inline]
     pub fn to_local(&self, p: Vec2) -> Vec2 {
         let d = p - self.center;
-        Vec2::new(d.x * self.cos + d.y * self.sin, d.y * self.cos - d.x * self.sin)
+        Vec2::new(
+            d.x * self.cos + d.y * self.sin,
+            d.y * self.cos - d.x * self.sin,
+        )
     }
 
     /// World direction to the ellipse frame (rotation only).
     #[inline]
     pub fn dir_to_local(&self, d: Vec2) -> Vec2 {
-        Vec2::new(d.x * self.cos + d.y * self.sin, d.y * self.cos - d.x * self.sin)
+        Vec2::new(
+            d.x * self.cos + d.y * self.sin,
+            d.y * self.cos - d.x * self.sin,
+        )
     }
 
     /// Ellipse-frame point to world.
     #[inline]
     pub fn to_world(&self, q: Vec2) -> Vec2 {
-        self.center + Vec2::new(q.x * self.cos - q.y * self.sin, q.x * self.sin + q.y * self.cos)
+        self.center
+            + Vec2::new(
+                q.x * self.cos - q.y * self.sin,
+                q.x * self.sin + q.y * self.cos,
+            )
     }
 
     /// The implicit function `(X/a)^2 + (Y/b)^2`: below 1 inside, 1 on the boundary.
@@ -193,7 +210,7 @@ fn point_ellipse_first_quadrant(e0: f64, e1: f64, y0: f64, y1: f64) -> (f64, f64
                 (0.0, y0, y1)
             }
         } else {
-            (( y1 - e1).abs(), 0.0, e1)
+            ((y1 - e1).abs(), 0.0, e1)
         }
     } else {
         let numer0 = e0 * y0;
@@ -245,7 +262,11 @@ pub fn cross(a: Vec2, b: Vec2) -> f64 {
 pub fn point_segment_distance(p: Vec2, a: Vec2, b: Vec2) -> f64 {
     let d = b - a;
     let len2 = d.norm_squared();
-    let t = if len2 > 0.0 { ((p - a).dot(&d) / len2).clamp(0.0, 1.0) } else { 0.0 };
+    let t = if len2 > 0.0 {
+        ((p - a).dot(&d) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     (a + d * t - p).norm()
 }
 
@@ -266,7 +287,11 @@ pub fn point_in_triangle(p: Vec2, a: Vec2, b: Vec2, c: Vec2) -> bool {
     // Degenerate: all three orientations are zero only for points on the supporting line.
     let longest = [(a, b), (b, c), (c, a)]
         .into_iter()
-        .max_by(|x, y| (x.1 - x.0).norm_squared().total_cmp(&(y.1 - y.0).norm_squared()))
+        .max_by(|x, y| {
+            (x.1 - x.0)
+                .norm_squared()
+                .total_cmp(&(y.1 - y.0).norm_squared())
+        })
         .unwrap_or((a, b));
     point_segment_distance(p, longest.0, longest.1) == 0.0
 }
@@ -313,9 +338,15 @@ impl ConvexPolygon {
                 continue;
             }
             let normal = Vec2::new(e.y, -e.x) / len;
-            halfspaces.push(Halfspace { n: normal, b: normal.dot(&a) });
+            halfspaces.push(Halfspace {
+                n: normal,
+                b: normal.dot(&a),
+            });
         }
-        Self { vertices, halfspaces }
+        Self {
+            vertices,
+            halfspaces,
+        }
     }
 
     /// Builds a polygon from half-planes by clipping a large box; vertices are recomputed.
@@ -333,12 +364,18 @@ impl ConvexPolygon {
                 break;
             }
         }
-        Self { vertices: poly, halfspaces }
+        Self {
+            vertices: poly,
+            halfspaces,
+        }
     }
 
     /// Max over half-planes of `n . p - b`: <= 0 inside or on the boundary.
     pub fn max_violation(&self, p: Vec2) -> f64 {
-        self.halfspaces.iter().map(|h| h.eval(p)).fold(f64::NEG_INFINITY, f64::max)
+        self.halfspaces
+            .iter()
+            .map(|h| h.eval(p))
+            .fold(f64::NEG_INFINITY, f64::max)
     }
 
     /// True if `p` is inside up to `tol` (a point at distance `tol` outside an edge passes).
@@ -373,7 +410,9 @@ pub fn polygon_area(vertices: &[Vec2]) -> f64 {
     if n < 3 {
         return 0.0;
     }
-    0.5 * (0..n).map(|i| cross(vertices[i], vertices[(i + 1) % n])).sum::<f64>()
+    0.5 * (0..n)
+        .map(|i| cross(vertices[i], vertices[(i + 1) % n]))
+        .sum::<f64>()
 }
 
 /// Sutherland-Hodgman clip of a convex polygon by one half-plane.
@@ -394,6 +433,157 @@ pub fn clip_by_halfspace(poly: &[Vec2], h: &Halfspace) -> Vec<Vec2> {
         }
     }
     out
+}
+
+/// Outward unit normal of `e` at the boundary point `q` (the normalised gradient of
+/// [`Ellipse::implicit`]); at a boundary point it is also the gradient of
+/// [`Ellipse::signed_distance`] at every point whose closest boundary point is `q`.
+/// Falls back to the rotated x axis if `q` is the centre (never the case on the boundary).
+pub fn ellipse_outward_normal(e: &Ellipse, q: Vec2) -> Vec2 {
+    let l = e.to_local(q);
+    let (a, b) = e.semi_axes();
+    let g = Vec2::new(l.x / (a * a), l.y / (b * b));
+    let n = g.norm();
+    let local = if n > 0.0 { g / n } else { Vec2::new(1.0, 0.0) };
+    let (c, s) = (e.angle().cos(), e.angle().sin());
+    Vec2::new(local.x * c - local.y * s, local.x * s + local.y * c)
+}
+
+/// Signed distance from a point to an ellipse with its gradient.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PointEllipseClosest {
+    /// Exact signed distance, as [`Ellipse::signed_distance`]: positive outside.
+    pub distance: f64,
+    /// The closest boundary point.
+    pub ellipse_point: Vec2,
+    /// Outward unit normal at `ellipse_point`: the gradient of the signed distance.
+    pub normal: Vec2,
+}
+
+/// Exact signed distance from `p` to `e`, the closest boundary point and the gradient
+/// (outward normal there). Cost: one [`Ellipse::closest_boundary_point`].
+pub fn point_ellipse_closest(e: &Ellipse, p: Vec2) -> PointEllipseClosest {
+    let (d, q) = e.closest_boundary_point(p);
+    let distance = if e.implicit(p) < 1.0 { -d } else { d };
+    PointEllipseClosest {
+        distance,
+        ellipse_point: q,
+        normal: ellipse_outward_normal(e, q),
+    }
+}
+
+/// Closest points between a closed segment and an ellipse, with a signed distance.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SegmentEllipseClosest {
+    /// When the segment misses the ellipse: the exact segment-ellipse distance (as
+    /// [`Ellipse::segment_distance`]). When they meet: a penetration measure `<= 0`,
+    /// `-(1 - r) * min(a, b)` with `r` the distance from the centre to the segment in the
+    /// ellipse frame scaled to the unit disc (`r = 1` touching, `r = 0` through the centre).
+    /// Continuous in `p0, p1`, 1-Lipschitz in each endpoint.
+    pub distance: f64,
+    /// Parameter `t*` of the minimising segment point.
+    pub t: f64,
+    /// The minimising segment point `s* = p0 + t* (p1 - p0)`: the segment point nearest the
+    /// ellipse when apart, the one of least implicit value (deepest in the scaled frame) when
+    /// they meet.
+    pub segment_point: Vec2,
+    /// The boundary point `q*` closest to `s*` when apart; when they meet, the boundary
+    /// point on the ray from the centre through `s*` in the scaled frame.
+    pub ellipse_point: Vec2,
+    /// `n`, the gradient of `distance` with respect to the segment point: the outward unit
+    /// normal at `q*` when apart, `min(a, b)` times the gradient of the scaled radius when they
+    /// meet (length <= 1). By the envelope theorem the gradient of `distance` is
+    /// `(1 - t*) n` with respect to `p0` and `t* n` with respect to `p1`.
+    pub normal: Vec2,
+}
+
+/// Signed segment-ellipse distance with its minimising points (see [`SegmentEllipseClosest`]).
+///
+/// When the segment misses the ellipse the minimum is attained at an endpoint or at the
+/// projection of one of the two boundary points whose tangent is parallel to the segment; every
+/// candidate is an attained distance `|s - q|`, so the smallest is exact (closed form, as
+/// [`Ellipse::segment_distance`]). When they meet, the largest Euclidean depth along the
+/// segment is not used: its maximiser sits on the ellipse's medial axis, where the nearest
+/// boundary point, hence the gradient, jumps from one side to the other. The scaled-frame
+/// measure is smooth there and its gradient pushes the segment out on the side of the
+/// shorter chord. Cost: at most three point distances.
+pub fn segment_ellipse_closest(e: &Ellipse, p0: Vec2, p1: Vec2) -> SegmentEllipseClosest {
+    let d = p1 - p0;
+    let len2 = d.norm_squared();
+    let at = |t: f64| {
+        let s = p0 + d * t;
+        let pc = point_ellipse_closest(e, s);
+        SegmentEllipseClosest {
+            distance: pc.distance,
+            t,
+            segment_point: s,
+            ellipse_point: pc.ellipse_point,
+            normal: pc.normal,
+        }
+    };
+    if len2 <= f64::MIN_POSITIVE {
+        return at(0.0);
+    }
+    if !e.segment_intersects(p0, p1) {
+        let c0 = at(0.0);
+        let c1 = at(1.0);
+        let mut best = if c1.distance < c0.distance { c1 } else { c0 };
+        let u = e.dir_to_local(d);
+        let (a, b) = e.semi_axes();
+        let theta = (-b * u.x).atan2(a * u.y);
+        for th in [theta, theta + std::f64::consts::PI] {
+            let q = e.boundary_point(th);
+            let t = (q - p0).dot(&d) / len2;
+            if t > 0.0 && t < 1.0 {
+                let s = p0 + d * t;
+                let dist = (s - q).norm();
+                if dist < best.distance {
+                    best = SegmentEllipseClosest {
+                        distance: dist,
+                        t,
+                        segment_point: s,
+                        ellipse_point: q,
+                        normal: ellipse_outward_normal(e, q),
+                    };
+                }
+            }
+        }
+        return best;
+    }
+    // They meet: distance from the centre to the segment in the frame where the ellipse is
+    // the unit disc.
+    let (a, b) = e.semi_axes();
+    let l0 = e.to_local(p0);
+    let l1 = e.to_local(p1);
+    let s0 = Vec2::new(l0.x / a, l0.y / b);
+    let s1 = Vec2::new(l1.x / a, l1.y / b);
+    let sd = s1 - s0;
+    let sl2 = sd.norm_squared();
+    let t = if sl2 > 0.0 {
+        (-s0.dot(&sd) / sl2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let c = s0 + sd * t;
+    let r = c.norm();
+    // Unit direction from the centre in the scaled frame; through the centre, the left normal.
+    let u = if r > 1e-12 {
+        c / r
+    } else if sl2 > 0.0 {
+        Vec2::new(-sd.y, sd.x) / sl2.sqrt()
+    } else {
+        Vec2::new(1.0, 0.0)
+    };
+    let m = a.min(b);
+    let (cs, sn) = (e.angle().cos(), e.angle().sin());
+    let rot = |v: Vec2| Vec2::new(v.x * cs - v.y * sn, v.x * sn + v.y * cs);
+    SegmentEllipseClosest {
+        distance: -(1.0 - r) * m,
+        t,
+        segment_point: p0 + d * t,
+        ellipse_point: e.center() + rot(Vec2::new(u.x * a, u.y * b)),
+        normal: rot(Vec2::new(u.x / a, u.y / b)) * m,
+    }
 }
 
 #[cfg(test)]
@@ -435,7 +625,13 @@ mod tests {
     }
 
     fn arb_ellipse() -> impl Strategy<Value = Ellipse> {
-        (-5.0..5.0f64, -5.0..5.0f64, 0.05..4.0f64, 0.05..4.0f64, -PI..PI)
+        (
+            -5.0..5.0f64,
+            -5.0..5.0f64,
+            0.05..4.0f64,
+            0.05..4.0f64,
+            -PI..PI,
+        )
             .prop_map(|(x, y, a, b, t)| Ellipse::new(Vec2::new(x, y), a, b, t))
     }
 

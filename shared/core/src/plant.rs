@@ -1,1 +1,816 @@
-//! The plant and its safety audit.
+//! The plant and its safety audit (design section 1, "physics").
+//!
+//! [`Plant`] integrates every drone in closed loop with its low-level controller (2.10-2.11),
+//! holding the position reference of the tick, at `n = ceil(ts / substep)` substeps of `ts / n`
+//! seconds (`substep` is capped at [`MAX_SUBSTEP`]), each one an exact zero-order-hold step of
+//! [`crate::model`]. The plant has no contact physics: drones and tethers pass through obstacles,
+//! and the [`Audit`] counts it.
+//!
+//! [`Audit`] checks every substep instant against the true world (known and unknown ellipses)
+//! with exact distances ([`Ellipse::signed_distance`], [`Ellipse::segment_distance`]). A bounding
+//! circle test skips the exact distance only when it cannot change any result, so the summary is
+//! the same as a brute-force check of every pair.
+
+use crate::Vec2;
+use crate::geometry::{Ellipse, point_segment_distance};
+use crate::model::{Discrete, DroneModel, DroneState};
+use crate::scenario::{Params, Scenario};
+use serde::{Deserialize, Serialize};
+
+/// Largest physics substep, s (design: "10 ms or finer").
+pub const MAX_SUBSTEP: f64 = 0.01;
+
+/// Slack above `tether_max` before a tether counts as over-length, m.
+pub const TETHER_OVERLENGTH_TOL: f64 = 1e-9;
+
+/// Why a [`Plant::step`] was refused. The state is left unchanged.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum PlantError {
+    /// The number of references is not the number of drones.
+    ReferenceCount {
+        /// Number of drones.
+        expected: usize,
+        /// Number of references given.
+        got: usize,
+    },
+    /// The reference of drone `drone` (1-based, leader = 1) is NaN or infinite.
+    NonFiniteReference {
+        /// 1-based drone index.
+        drone: usize,
+    },
+}
+
+impl std::fmt::Display for PlantError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::ReferenceCount { expected, got } => {
+                write!(f, "expected {expected} position references, got {got}")
+            }
+            Self::NonFiniteReference { drone } => {
+                write!(f, "position reference of drone {drone} is not finite")
+            }
+        }
+    }
+}
+
+impl std::error::Error for PlantError {}
+
+/// Number of substeps of one tick: `ceil(ts / min(substep, MAX_SUBSTEP))`, at least 1. A
+/// non-positive or NaN `substep` means [`MAX_SUBSTEP`]. The ratio is rounded up only when it
+/// exceeds an integer by more than 1e-9, so `ts = 0.5`, `substep = 0.01` gives 50.
+pub fn substep_count(ts: f64, substep: f64) -> usize {
+    let h = if substep > 0.0 {
+        substep.min(MAX_SUBSTEP)
+    } else {
+        MAX_SUBSTEP
+    };
+    let ratio = ts / h;
+    if ratio.is_finite() && ratio > 1.0 {
+        (ratio - 1e-9).ceil() as usize
+    } else {
+        1
+    }
+}
+
+/// The simulated chain: true states of every drone, leader first.
+#[derive(Clone, Debug)]
+pub struct Plant {
+    states: Vec<DroneState>,
+    model: DroneModel,
+    sub: Discrete,
+    substeps: usize,
+    ts: f64,
+    ticks: u64,
+    ground_station: Vec2,
+    params: Params,
+}
+
+impl Plant {
+    /// The plant of a scenario: drones at rest at their initial positions, `t = 0`.
+    pub fn new(scenario: &Scenario) -> Self {
+        Self::with_params(&scenario.initial, scenario.ground_station, &scenario.params)
+    }
+
+    /// A plant with drones at rest at `initial` (leader first), the GS at `ground_station`,
+    /// and the gains, `ts`, `substep`, `drone_radius` and `tether_max` of `params`.
+    pub fn with_params(initial: &[Vec2], ground_station: Vec2, params: &Params) -> Self {
+        let model = DroneModel::from_params(params);
+        let substeps = substep_count(params.ts, params.substep);
+        let sub = model.discretize(params.ts / substeps as f64);
+        Self {
+            states: initial.iter().map(|p| DroneState::at_rest(*p)).collect(),
+            model,
+            sub,
+            substeps,
+            ts: params.ts,
+            ticks: 0,
+            ground_station,
+            params: params.clone(),
+        }
+    }
+
+    /// True states, leader first.
+    pub fn states(&self) -> &[DroneState] {
+        &self.states
+    }
+
+    /// Replaces the states (tests, scripted starts). The time is unchanged.
+    pub fn set_states(&mut self, states: &[DroneState]) {
+        self.states = states.to_vec();
+    }
+
+    /// Simulated time, s: `ticks * ts`.
+    pub fn time(&self) -> f64 {
+        self.ticks as f64 * self.ts
+    }
+
+    /// Ticks integrated so far.
+    pub fn ticks(&self) -> u64 {
+        self.ticks
+    }
+
+    /// Substeps per tick.
+    pub fn substeps_per_tick(&self) -> usize {
+        self.substeps
+    }
+
+    /// Substep length `ts / substeps_per_tick()`, s.
+    pub fn substep(&self) -> f64 {
+        self.ts / self.substeps as f64
+    }
+
+    /// The closed-loop model in use.
+    pub fn model(&self) -> &DroneModel {
+        &self.model
+    }
+
+    /// Ground-station position.
+    pub fn ground_station(&self) -> Vec2 {
+        self.ground_station
+    }
+
+    /// A new audit for this plant with the current state recorded as its first instant.
+    /// `world` is the true world (every ellipse, known and unknown).
+    pub fn new_audit(&self, world: &[Ellipse]) -> Audit {
+        let mut audit = Audit::new(self.ground_station, &self.params);
+        audit.record_state(self.time(), &self.states, world);
+        audit
+    }
+
+    /// Integrates one tick of `ts`, holding `references[i]` for drone `i + 1`.
+    ///
+    /// The audit gets the acceleration just after the reference switches (at the tick's start,
+    /// where (3.46) jumps), then every substep instant: state and geometry against `world`
+    /// (the true world) and the acceleration under the held reference. `on_substep(t, states)`
+    /// is called after each substep (for `trajectory.csv`); the last call has `t = time()`.
+    ///
+    /// Refused, with nothing changed, if the reference count is wrong or a reference is not
+    /// finite.
+    pub fn step(
+        &mut self,
+        references: &[Vec2],
+        world: &[Ellipse],
+        audit: &mut Audit,
+        on_substep: &mut dyn FnMut(f64, &[DroneState]),
+    ) -> Result<(), PlantError> {
+        if references.len() != self.states.len() {
+            return Err(PlantError::ReferenceCount {
+                expected: self.states.len(),
+                got: references.len(),
+            });
+        }
+        if let Some(i) = references
+            .iter()
+            .position(|r| !(r.x.is_finite() && r.y.is_finite()))
+        {
+            return Err(PlantError::NonFiniteReference { drone: i + 1 });
+        }
+        audit.record_acceleration(&self.states, references);
+        let t0 = self.time();
+        let h = self.substep();
+        for j in 1..=self.substeps {
+            for (s, r) in self.states.iter_mut().zip(references) {
+                *s = self.sub.step(s, *r);
+            }
+            let t = if j == self.substeps {
+                (self.ticks + 1) as f64 * self.ts
+            } else {
+                t0 + j as f64 * h
+            };
+            audit.record(t, &self.states, references, world);
+            on_substep(t, &self.states);
+        }
+        self.ticks += 1;
+        Ok(())
+    }
+}
+
+/// The safety figures of a run (design 3.3 `safety`, plus per-axis maxima and counts).
+///
+/// Quantities that are undefined for a run are `None` (JSON `null`): the clearances when the
+/// world has no obstacle, the inter-drone distance for a single drone. With no instant recorded
+/// the lengths and maxima are 0.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SafetySummary {
+    /// Substep instants at which a drone disc overlapped an obstacle or a tether met one.
+    pub collisions: u64,
+    /// m, min over instants, drones and obstacles of `signed_distance(p) - drone_radius`.
+    pub min_drone_clearance: Option<f64>,
+    /// m, min over instants, tethers (GS tether included) and obstacles of the exact
+    /// segment-to-ellipse distance (0 when they meet).
+    pub min_tether_clearance: Option<f64>,
+    /// m, min over instants of the distance between consecutive drones `i`, `i + 1`.
+    pub min_inter_drone_distance: Option<f64>,
+    /// m, longest tether (GS tether included) over all instants.
+    pub max_tether_length: f64,
+    /// m, shortest tether (GS tether included) over all instants.
+    pub min_tether_length: f64,
+    /// m/s, largest `|V|` component, either axis.
+    pub max_abs_velocity: f64,
+    /// m/s^2, largest `|A|` component of (3.46), either axis.
+    pub max_abs_acceleration: f64,
+    /// m/s, largest `|Vx|`, `|Vy|`.
+    pub max_abs_velocity_xy: [f64; 2],
+    /// m/s^2, largest `|Ax|`, `|Ay|`.
+    pub max_abs_acceleration_xy: [f64; 2],
+    /// Substep instants at which a tether was longer than `tether_max` + 1e-9.
+    pub tether_overlength: u64,
+    /// Instants audited (the initial state included when recorded).
+    pub substeps: u64,
+}
+
+/// Running safety audit; see [`SafetySummary`] for the figures.
+#[derive(Clone, Debug)]
+pub struct Audit {
+    ground_station: Vec2,
+    drone_radius: f64,
+    tether_max: f64,
+    model: DroneModel,
+    collisions: u64,
+    first_collision: Option<f64>,
+    min_drone_clearance: f64,
+    min_tether_clearance: f64,
+    min_inter_drone: f64,
+    max_tether: f64,
+    min_tether: f64,
+    max_v: [f64; 2],
+    max_a: [f64; 2],
+    tether_overlength: u64,
+    instants: u64,
+}
+
+impl Audit {
+    /// An empty audit for a chain anchored at `ground_station`, with `drone_radius`,
+    /// `tether_max` and the gains of `params`.
+    pub fn new(ground_station: Vec2, params: &Params) -> Self {
+        Self {
+            ground_station,
+            drone_radius: params.drone_radius,
+            tether_max: params.tether_max,
+            model: DroneModel::from_params(params),
+            collisions: 0,
+            first_collision: None,
+            min_drone_clearance: f64::INFINITY,
+            min_tether_clearance: f64::INFINITY,
+            min_inter_drone: f64::INFINITY,
+            max_tether: f64::NEG_INFINITY,
+            min_tether: f64::INFINITY,
+            max_v: [0.0; 2],
+            max_a: [0.0; 2],
+            tether_overlength: 0,
+            instants: 0,
+        }
+    }
+
+    /// Records one instant: [`Audit::record_state`] then [`Audit::record_acceleration`].
+    pub fn record(
+        &mut self,
+        t: f64,
+        states: &[DroneState],
+        references: &[Vec2],
+        world: &[Ellipse],
+    ) {
+        self.record_state(t, states, world);
+        self.record_acceleration(states, references);
+    }
+
+    /// Records the geometry and velocities of one instant `t` against `world` (the true
+    /// world). Cost: `O(Nd * obstacles)` bounding-circle tests, exact distances only where a
+    /// result can change.
+    pub fn record_state(&mut self, t: f64, states: &[DroneState], world: &[Ellipse]) {
+        self.instants += 1;
+        let mut collided = false;
+        for s in states {
+            for e in world {
+                // signed_distance >= |p - c| - R (the ellipse lies in its bounding circle).
+                let lower = (s.p - e.center()).norm() - e.bounding_radius() - self.drone_radius;
+                if lower < 0.0 || lower < self.min_drone_clearance {
+                    let c = e.signed_distance(s.p) - self.drone_radius;
+                    collided |= c < 0.0;
+                    self.min_drone_clearance = self.min_drone_clearance.min(c);
+                }
+            }
+            for k in 0..2 {
+                self.max_v[k] = self.max_v[k].max(s.v[k].abs());
+            }
+        }
+        let mut over = false;
+        for (i, (p0, p1)) in tethers(states, self.ground_station).enumerate() {
+            let len = (p1 - p0).norm();
+            self.max_tether = self.max_tether.max(len);
+            self.min_tether = self.min_tether.min(len);
+            over |= len > self.tether_max + TETHER_OVERLENGTH_TOL;
+            if i + 1 < states.len() {
+                self.min_inter_drone = self.min_inter_drone.min(len);
+            }
+            for e in world {
+                // segment_distance >= dist(c, segment) - R.
+                let lower = point_segment_distance(e.center(), p0, p1) - e.bounding_radius();
+                if lower <= 0.0 || lower < self.min_tether_clearance {
+                    let c = e.segment_distance(p0, p1);
+                    collided |= c <= 0.0;
+                    self.min_tether_clearance = self.min_tether_clearance.min(c);
+                }
+            }
+        }
+        if collided {
+            self.collisions += 1;
+            self.first_collision.get_or_insert(t);
+        }
+        if over {
+            self.tether_overlength += 1;
+        }
+    }
+
+    /// Records the accelerations (3.46) of `states` under `references` (pairs beyond the
+    /// shorter slice are ignored).
+    pub fn record_acceleration(&mut self, states: &[DroneState], references: &[Vec2]) {
+        for (s, r) in states.iter().zip(references) {
+            let a = self.model.acceleration(s, *r);
+            for k in 0..2 {
+                self.max_a[k] = self.max_a[k].max(a[k].abs());
+            }
+        }
+    }
+
+    /// Time of the first instant with a collision, if any.
+    pub fn first_collision(&self) -> Option<f64> {
+        self.first_collision
+    }
+
+    /// The figures so far.
+    pub fn summary(&self) -> SafetySummary {
+        let finite = |x: f64| x.is_finite().then_some(x);
+        let (max_tether, min_tether) = if self.max_tether.is_finite() {
+            (self.max_tether, self.min_tether)
+        } else {
+            (0.0, 0.0)
+        };
+        SafetySummary {
+            collisions: self.collisions,
+            min_drone_clearance: finite(self.min_drone_clearance),
+            min_tether_clearance: finite(self.min_tether_clearance),
+            min_inter_drone_distance: finite(self.min_inter_drone),
+            max_tether_length: max_tether,
+            min_tether_length: min_tether,
+            max_abs_velocity: self.max_v[0].max(self.max_v[1]),
+            max_abs_acceleration: self.max_a[0].max(self.max_a[1]),
+            max_abs_velocity_xy: self.max_v,
+            max_abs_acceleration_xy: self.max_a,
+            tether_overlength: self.tether_overlength,
+            substeps: self.instants,
+        }
+    }
+}
+
+/// The tether segments of a chain, tether 1 first: drone `i` to drone `i + 1`, then drone `Nd`
+/// to the ground station. Empty for no drones.
+pub fn tethers(
+    states: &[DroneState],
+    ground_station: Vec2,
+) -> impl Iterator<Item = (Vec2, Vec2)> + '_ {
+    let n = states.len();
+    (0..n).map(move |i| {
+        (
+            states[i].p,
+            if i + 1 < n {
+                states[i + 1].p
+            } else {
+                ground_station
+            },
+        )
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::FRAC_PI_2;
+
+    fn params() -> Params {
+        Params {
+            ts: 0.5,
+            substep: 0.01,
+            k_pos: 1.0,
+            k_vel: 4.0,
+            drone_radius: 0.25,
+            tether_max: 8.0,
+            ..Params::default()
+        }
+    }
+
+    fn circle(x: f64, y: f64, r: f64) -> Ellipse {
+        Ellipse::new(Vec2::new(x, y), r, r, 0.0)
+    }
+
+    /// Brute-force reference of the audit's geometry for one instant.
+    fn brute(states: &[DroneState], gs: Vec2, world: &[Ellipse], radius: f64) -> (f64, f64, bool) {
+        let mut dmin = f64::INFINITY;
+        let mut tmin = f64::INFINITY;
+        let mut hit = false;
+        for s in states {
+            for e in world {
+                let c = e.signed_distance(s.p) - radius;
+                dmin = dmin.min(c);
+                hit |= c < 0.0;
+            }
+        }
+        for (p0, p1) in tethers(states, gs) {
+            for e in world {
+                tmin = tmin.min(e.segment_distance(p0, p1));
+                hit |= e.segment_intersects(p0, p1);
+            }
+        }
+        (dmin, tmin, hit)
+    }
+
+    #[test]
+    fn substep_count_divides_the_tick() {
+        assert_eq!(substep_count(0.5, 0.01), 50);
+        assert_eq!(substep_count(0.5, 0.005), 100);
+        assert_eq!(substep_count(0.5, 0.007), 72);
+        assert_eq!(substep_count(0.5, 0.03), 50, "capped at 10 ms");
+        assert_eq!(substep_count(0.5, 0.1), 50, "capped at 10 ms");
+        assert_eq!(substep_count(0.5, 0.0), 50);
+        assert_eq!(substep_count(0.5, f64::NAN), 50);
+        assert_eq!(substep_count(0.005, 0.01), 1);
+        let plant = Plant::with_params(&[Vec2::new(1.0, 0.0)], Vec2::zeros(), &params());
+        assert_eq!(plant.substeps_per_tick(), 50);
+        assert!((plant.substep() - 0.01).abs() < 1e-15);
+    }
+
+    #[test]
+    fn one_tick_calls_back_every_substep_and_ends_on_the_tick() {
+        let mut plant = Plant::with_params(
+            &[Vec2::new(1.0, 0.0), Vec2::new(0.5, 0.0)],
+            Vec2::zeros(),
+            &params(),
+        );
+        let mut audit = plant.new_audit(&[]);
+        let mut times = Vec::new();
+        for _ in 0..3 {
+            let refs = [Vec2::new(2.0, 1.0), Vec2::new(1.0, 0.5)];
+            plant
+                .step(&refs, &[], &mut audit, &mut |t, s| {
+                    assert_eq!(s.len(), 2);
+                    times.push(t);
+                })
+                .expect("valid references");
+        }
+        assert_eq!(times.len(), 150);
+        assert_eq!(audit.summary().substeps, 151);
+        assert_eq!(plant.ticks(), 3);
+        assert_eq!(plant.time(), 1.5);
+        assert_eq!(times[49], 0.5);
+        assert_eq!(times[149], 1.5);
+        for (j, t) in times.iter().enumerate() {
+            assert!((t - 0.01 * (j + 1) as f64).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn bad_references_are_refused_without_change() {
+        let mut plant = Plant::with_params(
+            &[Vec2::new(1.0, 0.0), Vec2::new(0.5, 0.0)],
+            Vec2::zeros(),
+            &params(),
+        );
+        let mut audit = plant.new_audit(&[]);
+        let before = plant.states().to_vec();
+        let r = plant.step(&[Vec2::new(1.0, 1.0)], &[], &mut audit, &mut |_, _| {});
+        assert_eq!(
+            r,
+            Err(PlantError::ReferenceCount {
+                expected: 2,
+                got: 1
+            })
+        );
+        let r = plant.step(
+            &[Vec2::new(1.0, 1.0), Vec2::new(f64::NAN, 0.0)],
+            &[],
+            &mut audit,
+            &mut |_, _| {},
+        );
+        assert_eq!(r, Err(PlantError::NonFiniteReference { drone: 2 }));
+        assert_eq!(plant.states(), &before[..]);
+        assert_eq!(plant.ticks(), 0);
+        assert_eq!(audit.summary().substeps, 1);
+    }
+
+    #[test]
+    fn tick_equals_one_zoh_step_of_ts() {
+        let p = Params {
+            substep: 0.003,
+            ..params()
+        };
+        let mut plant = Plant::with_params(&[Vec2::new(1.0, 2.0)], Vec2::zeros(), &p);
+        assert_eq!(plant.substeps_per_tick(), 167);
+        let s0 = DroneState {
+            p: Vec2::new(1.0, 2.0),
+            v: Vec2::new(0.3, -0.2),
+        };
+        plant.set_states(&[s0]);
+        let r = Vec2::new(-1.0, 4.0);
+        let mut audit = plant.new_audit(&[]);
+        plant
+            .step(&[r], &[], &mut audit, &mut |_, _| {})
+            .expect("valid");
+        let expect = DroneModel::new(1.0, 4.0).discretize(0.5).step(&s0, r);
+        assert!((plant.states()[0].to_vector() - expect.to_vector()).amax() < 1e-12);
+    }
+
+    #[test]
+    fn step_response_matches_the_critically_damped_solution() {
+        // k_pos = 1, k_vel = 4: p(t) = r - (r - p0)(1 + 2t) e^{-2t}, v = (r - p0) 4t e^{-2t},
+        // a = (r - p0) 4 (1 - 2t) e^{-2t}; |v| peaks at t = 0.5 (2/e |r - p0|), |a| at t = 0+.
+        let p0 = Vec2::new(1.0, 2.0);
+        let r = Vec2::new(3.0, 1.0);
+        let mut plant = Plant::with_params(&[p0], Vec2::zeros(), &params());
+        let mut audit = plant.new_audit(&[]);
+        let mut worst: f64 = 0.0;
+        for _ in 0..20 {
+            plant
+                .step(&[r], &[], &mut audit, &mut |t, s| {
+                    let e = (-2.0 * t).exp();
+                    let p = r - (r - p0) * ((1.0 + 2.0 * t) * e);
+                    let v = (r - p0) * (4.0 * t * e);
+                    worst = worst.max((s[0].p - p).amax()).max((s[0].v - v).amax());
+                })
+                .expect("valid");
+        }
+        assert!(
+            worst < 1e-11,
+            "deviation from the analytic response {worst}"
+        );
+        let s = audit.summary();
+        let d = r - p0;
+        let vpeak = 2.0 / std::f64::consts::E;
+        assert!((s.max_abs_velocity_xy[0] - vpeak * d.x.abs()).abs() < 1e-12);
+        assert!((s.max_abs_velocity_xy[1] - vpeak * d.y.abs()).abs() < 1e-12);
+        assert!((s.max_abs_acceleration_xy[0] - 4.0 * d.x.abs()).abs() < 1e-12);
+        assert!((s.max_abs_acceleration_xy[1] - 4.0 * d.y.abs()).abs() < 1e-12);
+        assert_eq!(s.max_abs_velocity, s.max_abs_velocity_xy[0]);
+        assert_eq!(s.max_abs_acceleration, 8.0);
+        // The single tether runs from the drone to the GS.
+        // |p(t)| grows monotonically here (the segment p0-r moves away from the GS).
+        assert!((s.max_tether_length - plant.states()[0].p.norm()).abs() < 1e-12);
+        assert!((s.max_tether_length - r.norm()).abs() < 1e-6);
+        assert!((s.min_tether_length - p0.norm()).abs() < 1e-12);
+        assert_eq!(s.min_inter_drone_distance, None);
+        assert_eq!(s.min_drone_clearance, None);
+        assert_eq!(s.collisions, 0);
+    }
+
+    #[test]
+    fn drone_collides_exactly_within_its_radius() {
+        // Unit circle at (5, 0): a drone at x has clearance 5 - x - 1 - 0.25. The critically
+        // damped response never overshoots, so a reference at x = 3.75 -+ 0.01 stops the
+        // drone 0.01 short of contact, or overlaps the obstacle by 0.01.
+        let world = [circle(5.0, 0.0, 1.0)];
+        let gs = Vec2::new(-1.0, 0.0);
+        for (rx, expect_hit) in [(3.74, false), (3.76, true)] {
+            let mut plant = Plant::with_params(&[Vec2::zeros()], gs, &params());
+            let mut audit = plant.new_audit(&world);
+            let mut hits = 0u64;
+            let mut first = None;
+            for _ in 0..40 {
+                plant
+                    .step(&[Vec2::new(rx, 0.0)], &world, &mut audit, &mut |t, s| {
+                        if 5.0 - s[0].p.x - 1.0 - 0.25 < 0.0 {
+                            hits += 1;
+                            first.get_or_insert(t);
+                        }
+                    })
+                    .expect("valid");
+            }
+            let s = audit.summary();
+            assert_eq!(s.collisions, hits);
+            assert_eq!(audit.first_collision(), first);
+            assert_eq!(s.collisions > 0, expect_hit, "reference {rx}");
+            let final_clearance = 5.0 - plant.states()[0].p.x - 1.25;
+            let c = s.min_drone_clearance.expect("one obstacle");
+            assert!(
+                (c - final_clearance).abs() < 1e-12,
+                "{c} vs {final_clearance}"
+            );
+            assert!((c - (3.75 - rx)).abs() < 1e-6);
+            // The tether to the GS points away from the obstacle: its clearance is the drone's.
+            let tc = s.min_tether_clearance.expect("one obstacle");
+            assert!((tc - (c + 0.25)).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn hand_placed_collisions() {
+        let p = params();
+        let world = [circle(5.0, 0.0, 1.0)];
+        let at = |x: f64, y: f64| DroneState::at_rest(Vec2::new(x, y));
+        // Clearance -0.01: the disc overlaps although the centre is outside the obstacle.
+        let mut a = Audit::new(Vec2::new(-2.0, 0.0), &p);
+        a.record_state(0.0, &[at(3.76, 0.0)], &world);
+        assert_eq!(a.summary().collisions, 1);
+        assert!((a.summary().min_drone_clearance.unwrap_or(f64::NAN) + 0.01).abs() < 1e-12);
+        // Clearance +0.01, and exactly 0 (touching): no collision.
+        let mut a = Audit::new(Vec2::new(-2.0, 0.0), &p);
+        a.record_state(0.0, &[at(3.74, 0.0)], &world);
+        a.record_state(0.01, &[at(5.0, 1.25)], &world);
+        assert_eq!(a.summary().collisions, 0);
+        assert_eq!(a.summary().min_drone_clearance, Some(0.0));
+        assert_eq!(a.first_collision(), None);
+        // A drone far away: the bounding-circle skip leaves the minimum exact.
+        let mut a = Audit::new(Vec2::new(-2.0, 0.0), &p);
+        a.record_state(0.0, &[at(3.0, 0.0)], &world);
+        a.record_state(0.01, &[at(30.0, 0.0)], &world);
+        assert!((a.summary().min_drone_clearance.unwrap_or(f64::NAN) - 0.75).abs() < 1e-12);
+    }
+
+    #[test]
+    fn tether_crossing_an_ellipse_collides_with_both_drones_outside() {
+        let p = params();
+        // Flat ellipse centred at (5, 0): x in [3, 7], y in [-0.5, 0.5].
+        let world = [Ellipse::new(Vec2::new(5.0, 0.0), 2.0, 0.5, 0.0)];
+        let chain = [
+            DroneState::at_rest(Vec2::new(5.0, 2.0)),
+            DroneState::at_rest(Vec2::new(5.0, -2.0)),
+        ];
+        let gs = Vec2::new(5.0, -10.0);
+        let mut a = Audit::new(gs, &p);
+        a.record_state(0.0, &chain, &world);
+        let s = a.summary();
+        assert_eq!(s.collisions, 1);
+        assert_eq!(a.first_collision(), Some(0.0));
+        assert_eq!(s.min_tether_clearance, Some(0.0));
+        assert!((s.min_drone_clearance.unwrap_or(f64::NAN) - 1.25).abs() < 1e-12);
+        assert_eq!(s.max_tether_length, 8.0);
+        assert_eq!(s.min_tether_length, 4.0);
+        assert_eq!(s.tether_overlength, 0);
+        // The GS tether alone crossing counts too: move the chain above, the GS below.
+        let chain = [
+            DroneState::at_rest(Vec2::new(5.0, 3.0)),
+            DroneState::at_rest(Vec2::new(5.0, 1.0)),
+        ];
+        let mut a = Audit::new(Vec2::new(5.0, -1.0), &p);
+        a.record_state(0.0, &chain, &world);
+        assert_eq!(a.summary().collisions, 1);
+        // Shift the tether sideways off the ellipse's end: no collision, clearance 0.1.
+        let chain = [
+            DroneState::at_rest(Vec2::new(7.1, 2.0)),
+            DroneState::at_rest(Vec2::new(7.1, -2.0)),
+        ];
+        let mut a = Audit::new(Vec2::new(7.1, -10.0), &p);
+        a.record_state(0.0, &chain, &world);
+        assert_eq!(a.summary().collisions, 0);
+        assert!((a.summary().min_tether_clearance.unwrap_or(f64::NAN) - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn minima_match_hand_computed_values() {
+        let p = params();
+        // Circle radius 1 at (0, 4); ellipse at (3, -3) with its 1.5 semi-axis vertical, so its
+        // top is (3, -1.5). Chain d1 (3, 4), d2 (3, 0), d3 (1, 0), GS (0, 0).
+        let world = [
+            circle(0.0, 4.0, 1.0),
+            Ellipse::new(Vec2::new(3.0, -3.0), 1.5, 0.5, FRAC_PI_2),
+        ];
+        let chain = [
+            DroneState {
+                p: Vec2::new(3.0, 4.0),
+                v: Vec2::new(0.5, -0.2),
+            },
+            DroneState {
+                p: Vec2::new(3.0, 0.0),
+                v: Vec2::new(-0.7, 0.1),
+            },
+            DroneState {
+                p: Vec2::new(1.0, 0.0),
+                v: Vec2::new(0.0, 0.3),
+            },
+        ];
+        let refs = [
+            Vec2::new(3.5, 4.0),
+            Vec2::new(3.0, 0.0),
+            Vec2::new(1.0, -0.25),
+        ];
+        let mut a = Audit::new(Vec2::zeros(), &p);
+        a.record(0.0, &chain, &refs, &world);
+        let s = a.summary();
+        // d1 to the circle 2, d2 to the ellipse top 1.5; minus the radius.
+        assert!((s.min_drone_clearance.unwrap_or(f64::NAN) - 1.25).abs() < 1e-12);
+        // Tether 1 (x = 3, y in [0, 4]) and tether 2 (y = 0, x in [1, 3]) reach the ellipse
+        // top at 1.5; tether 1 is 2 from the circle, tether 3 is 3 from it.
+        assert!((s.min_tether_clearance.unwrap_or(f64::NAN) - 1.5).abs() < 1e-12);
+        assert_eq!(s.min_inter_drone_distance, Some(2.0));
+        assert_eq!(s.max_tether_length, 4.0);
+        assert_eq!(s.min_tether_length, 1.0);
+        assert_eq!(s.max_abs_velocity_xy, [0.7, 0.3]);
+        assert_eq!(s.max_abs_velocity, 0.7);
+        // a = 4 ((r - p) - v): d1 (4 (0.5 - 0.5), 4 (0 + 0.2)) = (0, 0.8), d2 (2.8, -0.4),
+        // d3 (0, 4 (-0.25 - 0.3)) = (0, -2.2).
+        assert!((s.max_abs_acceleration_xy[0] - 2.8).abs() < 1e-12);
+        assert!((s.max_abs_acceleration_xy[1] - 2.2).abs() < 1e-12);
+        assert!((s.max_abs_acceleration - 2.8).abs() < 1e-12);
+        assert_eq!(s.collisions, 0);
+        assert_eq!(s.substeps, 1);
+        let (d, t, hit) = brute(&chain, Vec2::zeros(), &world, 0.25);
+        assert_eq!(s.min_drone_clearance, Some(d));
+        assert_eq!(s.min_tether_clearance, Some(t));
+        assert!(!hit);
+    }
+
+    #[test]
+    fn tether_overlength_is_counted_per_instant() {
+        let p = params();
+        let mut a = Audit::new(Vec2::zeros(), &p);
+        a.record_state(0.0, &[DroneState::at_rest(Vec2::new(8.0, 0.0))], &[]);
+        a.record_state(
+            0.01,
+            &[DroneState::at_rest(Vec2::new(8.0 + 1e-6, 0.0))],
+            &[],
+        );
+        a.record_state(0.02, &[DroneState::at_rest(Vec2::new(0.0, 9.0))], &[]);
+        let s = a.summary();
+        assert_eq!(s.tether_overlength, 2);
+        assert_eq!(s.max_tether_length, 9.0);
+        assert_eq!(s.min_tether_length, 8.0);
+        assert_eq!(s.collisions, 0);
+    }
+
+    #[test]
+    fn audit_over_a_flight_equals_brute_force() {
+        // A 3-drone chain flying across a field of ellipses; the culled audit equals an
+        // exhaustive check of every pair at every substep.
+        let world = [
+            Ellipse::new(Vec2::new(3.5, 3.0), 1.5, 1.0, 0.0),
+            Ellipse::new(Vec2::new(7.0, 5.0), 1.0, 1.25, FRAC_PI_2),
+            Ellipse::new(Vec2::new(6.5, 9.0), 2.0, 1.0, std::f64::consts::FRAC_PI_4),
+            Ellipse::new(Vec2::new(11.5, 4.0), 2.5, 1.0, FRAC_PI_2),
+        ];
+        let gs = Vec2::zeros();
+        let initial = [
+            Vec2::new(3.0, 0.0),
+            Vec2::new(1.5, 0.0),
+            Vec2::new(0.5, 1.5),
+        ];
+        let mut plant = Plant::with_params(&initial, gs, &params());
+        let mut audit = plant.new_audit(&world);
+        let (mut dmin, mut tmin, hit0) = brute(plant.states(), gs, &world, 0.25);
+        let mut hits = u64::from(hit0);
+        let refs = [
+            Vec2::new(11.0, 8.0),
+            Vec2::new(6.0, 4.0),
+            Vec2::new(2.0, 2.0),
+        ];
+        for _ in 0..30 {
+            plant
+                .step(&refs, &world, &mut audit, &mut |_, s| {
+                    let (d, t, hit) = brute(s, gs, &world, 0.25);
+                    dmin = dmin.min(d);
+                    tmin = tmin.min(t);
+                    hits += u64::from(hit);
+                })
+                .expect("valid");
+        }
+        let s = audit.summary();
+        assert!(hits > 0, "the test flight should cross obstacles");
+        assert_eq!(s.collisions, hits);
+        assert_eq!(s.min_drone_clearance, Some(dmin));
+        assert_eq!(s.min_tether_clearance, Some(tmin));
+        assert_eq!(s.substeps, 1 + 30 * 50);
+    }
+
+    #[test]
+    fn summary_round_trips_through_json() {
+        let mut a = Audit::new(Vec2::zeros(), &params());
+        a.record_state(0.0, &[DroneState::at_rest(Vec2::new(1.0, 1.0))], &[]);
+        let s = a.summary();
+        let json = serde_json::to_string(&s).expect("serialisable");
+        assert!(json.contains("\"min_inter_drone_distance\":null"), "{json}");
+        assert!(json.contains("\"min_drone_clearance\":null"), "{json}");
+        let back: SafetySummary = serde_json::from_str(&json).expect("parses");
+        assert_eq!(back, s);
+        let empty = Audit::new(Vec2::zeros(), &params()).summary();
+        assert_eq!(empty.substeps, 0);
+        assert_eq!(empty.max_tether_length, 0.0);
+        assert!(serde_json::to_string(&empty).is_ok());
+    }
+}

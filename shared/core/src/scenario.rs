@@ -1,8 +1,11 @@
 //! Scenario files (design 3.1): the TOML format, defaults and validation.
 //!
-//! [`Scenario::from_toml_str`] parses and validates; every parameter left out of the file takes
-//! the default documented in `docs/parameters.md`, and [`Scenario::param_table`] says, for each
-//! one, the value in force and whether it came from the file or the default.
+//! [`Scenario::load`] and [`Scenario::from_toml_str`] parse and validate; every parameter left
+//! out of the file takes the default documented in `docs/parameters.md`, and
+//! [`Scenario::param_table`] says, for each one, the value in force and whether it came from the
+//! file or the default. A rejected file gives a [`ScenarioError`]: one line per problem,
+//! `FILE:LINE:COLUMN: message`, naming the field and its value. The rules are listed in
+//! `docs/scenarios.md` ("Validation").
 
 use crate::Vec2;
 use crate::geometry::Ellipse;
@@ -77,8 +80,48 @@ macro_rules! param_struct {
                 };
                 (v, rows)
             }
+
+            /// Names of the fields written with a NaN or infinite value, in declaration order.
+            pub fn non_finite_fields(&self) -> Vec<&'static str> {
+                let mut out = Vec::new();
+                $( if let Some(x) = &self.$field {
+                    if !FiniteValue::is_finite_value(x) {
+                        out.push(stringify!($field));
+                    }
+                } )*
+                out
+            }
         }
     };
+}
+
+/// Values of parameter fields that can be checked for NaN and infinity.
+trait FiniteValue {
+    fn is_finite_value(&self) -> bool;
+}
+
+impl FiniteValue for f64 {
+    fn is_finite_value(&self) -> bool {
+        self.is_finite()
+    }
+}
+
+impl FiniteValue for usize {
+    fn is_finite_value(&self) -> bool {
+        true
+    }
+}
+
+impl FiniteValue for u64 {
+    fn is_finite_value(&self) -> bool {
+        true
+    }
+}
+
+impl FiniteValue for bool {
+    fn is_finite_value(&self) -> bool {
+        true
+    }
 }
 
 param_struct! {
@@ -117,7 +160,8 @@ param_struct! {
         near_target: f64 = 1.0, "m, within this distance of C*_i the target replaces the path goal (3.4.2)";
         rest_speed: f64 = 0.02, "m/s, every drone slower than this per axis counts as at rest";
         goal_spacing: usize = 4, "path-index spacing between consecutive drones' goals (3.36, 3.66)";
-        backtrack_exit_distance: f64 = 2.0, "m, backtrack_1 ends when |P1 - P2| is below this (figure 3.25 epsilon)";
+        backtrack_exit_distance: f64 = 0.5, "m, a backtrack ends once the leader is this close to the end of its backtrack path, the chain reeled in (figure 3.25 epsilon)";
+        backtrack_resume_distance: f64 = 3.0, "m, an exit triangle ends a backtrack only once the leader is this close to the point where the second path following resumes (3.69)";
     }
 }
 
@@ -238,7 +282,11 @@ impl Scenario {
 
     /// The known obstacles (the planner's map).
     pub fn known_obstacles(&self) -> Vec<Ellipse> {
-        self.obstacles.iter().filter(|o| o.known).map(|o| o.ellipse).collect()
+        self.obstacles
+            .iter()
+            .filter(|o| o.known)
+            .map(|o| o.ellipse)
+            .collect()
     }
 
     /// Every obstacle (the true world).
@@ -249,5 +297,1330 @@ impl Scenario {
     /// Every parameter in force with its source, `[params]` then `[lidar]`.
     pub fn param_table(&self) -> &[ParamRow] {
         &self.param_rows
+    }
+}
+
+/// Largest number of LiDAR beams accepted in `[lidar] rays` (a quarter of a degree).
+pub const MAX_RAYS: usize = 1440;
+
+/// Largest prediction horizon accepted in `[params] horizon` (a typo guard: the FHOCP grows
+/// with the horizon and 100 steps are 50 s at the thesis's `ts`).
+pub const MAX_HORIZON: usize = 100;
+
+/// Largest vertex count accepted in `[params] np` (a typo guard for the free-space polygon).
+pub const MAX_NP: usize = 256;
+
+/// Most problems listed in one [`ScenarioError`]; the rest are counted in a last line.
+pub const MAX_LISTED_ISSUES: usize = 20;
+
+/// A 1-based line and column (in characters) of a scenario file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Location {
+    /// Line, from 1.
+    pub line: usize,
+    /// Column in characters, from 1.
+    pub column: usize,
+}
+
+impl Location {
+    /// The line and column of byte `offset` of `text` (clamped to the text's end).
+    pub fn from_offset(text: &str, offset: usize) -> Location {
+        let mut end = offset.min(text.len());
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        let before = &text[..end];
+        let line = before.matches('\n').count() + 1;
+        let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+        let column = before[line_start..].chars().count() + 1;
+        Location { line, column }
+    }
+}
+
+/// What kind of problem a [`ScenarioError`] reports.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ErrorKind {
+    /// The file could not be read.
+    Io,
+    /// The TOML is malformed, a value has the wrong type, a required key is missing or a key is
+    /// unknown.
+    Syntax,
+    /// The file is well-formed TOML of the right shape, but a value is out of range or the
+    /// scenario is unsafe to start (design 3.1).
+    Invalid,
+}
+
+/// One problem of a scenario file.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Issue {
+    /// Where in the file, when known.
+    pub location: Option<Location>,
+    /// What is wrong: names the field and the value.
+    pub message: String,
+}
+
+/// Why a scenario file was rejected. Displays one line per problem, each
+/// `FILE:LINE:COLUMN: message` (or `FILE: message` when the place is unknown).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ScenarioError {
+    /// The file, as given by the caller.
+    pub file: String,
+    /// The kind of the problems.
+    pub kind: ErrorKind,
+    /// The problems, at least one, in file order as far as it is known.
+    pub issues: Vec<Issue>,
+}
+
+impl ScenarioError {
+    fn single(file: &str, kind: ErrorKind, location: Option<Location>, message: String) -> Self {
+        ScenarioError {
+            file: file.to_string(),
+            kind,
+            issues: vec![Issue { location, message }],
+        }
+    }
+}
+
+impl std::fmt::Display for ScenarioError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        for (i, issue) in self.issues.iter().take(MAX_LISTED_ISSUES).enumerate() {
+            if i > 0 {
+                writeln!(f)?;
+            }
+            match issue.location {
+                Some(l) => write!(
+                    f,
+                    "{}:{}:{}: {}",
+                    self.file, l.line, l.column, issue.message
+                )?,
+                None => write!(f, "{}: {}", self.file, issue.message)?,
+            }
+        }
+        if self.issues.len() > MAX_LISTED_ISSUES {
+            write!(
+                f,
+                "\n{}: and {} more problems",
+                self.file,
+                self.issues.len() - MAX_LISTED_ISSUES
+            )?;
+        }
+        Ok(())
+    }
+}
+
+impl std::error::Error for ScenarioError {}
+
+/// One step of a path into the TOML document.
+#[derive(Clone, Copy, Debug)]
+enum Seg<'a> {
+    Key(&'a str),
+    Index(usize),
+}
+
+use Seg::{Index as I, Key as K};
+
+/// Finds places in the file from key paths, by a second, span-keeping parse of the text.
+struct Locator<'t> {
+    text: &'t str,
+    doc: Option<toml::Spanned<toml::de::DeTable<'t>>>,
+}
+
+impl<'t> Locator<'t> {
+    fn new(text: &'t str) -> Self {
+        Locator {
+            text,
+            doc: toml::de::DeTable::parse(text).ok(),
+        }
+    }
+
+    /// No file: every place is unknown.
+    fn none() -> Self {
+        Locator {
+            text: "",
+            doc: None,
+        }
+    }
+
+    /// The place of the deepest part of `path` present in the file (the key itself when that
+    /// part is a key, the element when it is an index), and whether all of `path` is present.
+    fn walk(&self, path: &[Seg<'_>]) -> (Option<Location>, bool) {
+        let Some(doc) = self.doc.as_ref() else {
+            return (None, false);
+        };
+        let mut table: Option<&toml::de::DeTable<'t>> = Some(doc.get_ref());
+        let mut value: Option<&toml::de::DeValue<'t>> = None;
+        let mut best: Option<usize> = None;
+        let mut complete = true;
+        for seg in path {
+            let found = match *seg {
+                Seg::Key(k) => table
+                    .and_then(|t| t.get_key_value(k))
+                    .map(|(key, v)| (key.span().start, v.get_ref())),
+                Seg::Index(i) => value
+                    .and_then(|v| v.as_array())
+                    .and_then(|a| a.get(i))
+                    .map(|item| (item.span().start, item.get_ref())),
+            };
+            let Some((start, v)) = found else {
+                complete = false;
+                break;
+            };
+            best = Some(start);
+            table = v.as_table();
+            value = Some(v);
+        }
+        (best.map(|o| Location::from_offset(self.text, o)), complete)
+    }
+
+    /// The place of the deepest part of `path` present in the file.
+    fn find(&self, path: &[Seg<'_>]) -> Option<Location> {
+        self.walk(path).0
+    }
+
+    /// The place of the first of `paths` written in full in the file, else the place of the
+    /// first path's deepest present part.
+    fn find_any(&self, paths: &[&[Seg<'_>]]) -> Option<Location> {
+        paths
+            .iter()
+            .find_map(|p| match self.walk(p) {
+                (Some(l), true) => Some(l),
+                _ => None,
+            })
+            .or_else(|| paths.first().and_then(|p| self.find(p)))
+    }
+
+    /// What the byte `offset` of the file falls on: a key of a table or a value, with the
+    /// path of tables leading to it (an element `k` of an array of tables as `obstacle k`,
+    /// 1-based).
+    fn context_at(&self, offset: usize) -> Option<Context> {
+        fn walk(
+            table: &toml::de::DeTable<'_>,
+            offset: usize,
+            prefix: &mut Vec<String>,
+        ) -> Option<Context> {
+            for (k, v) in table.iter() {
+                let name = k.get_ref().to_string();
+                if k.span().contains(&offset) {
+                    return Some(Context::Key {
+                        table: prefix.clone(),
+                    });
+                }
+                let inner = match v.get_ref() {
+                    toml::de::DeValue::Table(t) => {
+                        prefix.push(name.clone());
+                        let r = walk(t, offset, prefix);
+                        prefix.pop();
+                        r
+                    }
+                    toml::de::DeValue::Array(a) => a.iter().enumerate().find_map(|(i, item)| {
+                        let t = item.get_ref().as_table()?;
+                        prefix.push(format!("{name} {}", i + 1));
+                        let r = walk(t, offset, prefix);
+                        prefix.pop();
+                        r
+                    }),
+                    _ => None,
+                };
+                if inner.is_some() {
+                    return inner;
+                }
+                if v.span().contains(&offset) && !v.get_ref().is_table() {
+                    let mut path = prefix.clone();
+                    path.push(name);
+                    return Some(Context::Value { path });
+                }
+            }
+            None
+        }
+        walk(self.doc.as_ref()?.get_ref(), offset, &mut Vec::new())
+    }
+}
+
+/// See [`Locator::context_at`].
+enum Context {
+    /// On a key of the table at this path (empty: the top level).
+    Key { table: Vec<String> },
+    /// On the value of this key path.
+    Value { path: Vec<String> },
+}
+
+fn fmt_point(p: [f64; 2]) -> String {
+    format!("({}, {})", p[0], p[1])
+}
+
+impl RawScenario {
+    /// Parses the TOML text of a scenario file into its raw, unvalidated form.
+    ///
+    /// Errors ([`ErrorKind::Syntax`]): malformed TOML, wrong types, missing required keys and
+    /// unknown keys, each with the line and column and what was expected. `file` only names the
+    /// file in the messages.
+    pub fn from_toml_str(text: &str, file: &str) -> Result<RawScenario, ScenarioError> {
+        toml::from_str::<RawScenario>(text).map_err(|e| {
+            let offset = e.span().map(|s| s.start);
+            let location = offset.map(|o| Location::from_offset(text, o));
+            let context = offset.and_then(|o| Locator::new(text).context_at(o));
+            let message = e.message().trim().replace('\n', " ");
+            let message = match context {
+                // On the offending key itself (unknown field, duplicate key): name its table.
+                Some(Context::Key { table }) if !table.is_empty() => {
+                    format!("{message} (in [{}])", table.join("."))
+                }
+                Some(Context::Value { path }) => format!("{}: {message}", path.join(".")),
+                _ => message,
+            };
+            ScenarioError::single(file, ErrorKind::Syntax, location, message)
+        })
+    }
+}
+
+impl Scenario {
+    /// Parses and validates a scenario file's text (design 3.1).
+    ///
+    /// `file` names the file in the messages. Errors: [`ErrorKind::Syntax`] as
+    /// [`RawScenario::from_toml_str`]; [`ErrorKind::Invalid`] with every problem found by
+    /// the checks of `docs/scenarios.md` ("Validation"), each with its line and column.
+    pub fn from_toml_str(text: &str, file: &str) -> Result<Scenario, ScenarioError> {
+        let raw = RawScenario::from_toml_str(text, file)?;
+        validate(&raw, file, &Locator::new(text))
+    }
+
+    /// Reads, parses and validates a scenario file. A missing or unreadable file is an
+    /// [`ErrorKind::Io`] error naming the path.
+    pub fn load(path: &std::path::Path) -> Result<Scenario, ScenarioError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            ScenarioError::single(
+                &file,
+                ErrorKind::Io,
+                None,
+                format!("cannot read the scenario file: {e}"),
+            )
+        })?;
+        Scenario::from_toml_str(&text, &file)
+    }
+
+    /// Validates a scenario built in code (no file, so no line numbers); the same checks as
+    /// [`Scenario::from_toml_str`]. `file` names the scenario in the messages.
+    pub fn from_raw(raw: &RawScenario, file: &str) -> Result<Scenario, ScenarioError> {
+        validate(raw, file, &Locator::none())
+    }
+}
+
+/// Collects the problems of one validation pass.
+struct Checker<'l, 't> {
+    loc: &'l Locator<'t>,
+    issues: Vec<Issue>,
+}
+
+impl Checker<'_, '_> {
+    fn push(&mut self, location: Option<Location>, message: String) {
+        self.issues.push(Issue { location, message });
+    }
+
+    fn at(&mut self, path: &[Seg<'_>], message: String) {
+        let location = self.loc.find(path);
+        self.push(location, message);
+    }
+
+    fn finite_point(&mut self, path: &[Seg<'_>], what: &str, p: [f64; 2]) {
+        if !(p[0].is_finite() && p[1].is_finite()) {
+            self.at(
+                path,
+                format!("{what} = {} must be finite (no nan or inf)", fmt_point(p)),
+            );
+        }
+    }
+}
+
+/// A range rule for one parameter.
+enum Rule {
+    Positive,
+    NonNegative,
+}
+
+fn check_f64(c: &mut Checker<'_, '_>, section: &str, name: &str, value: f64, rule: Rule) {
+    let (ok, want) = match rule {
+        Rule::Positive => (value > 0.0, "must be positive"),
+        Rule::NonNegative => (value >= 0.0, "must be zero or positive"),
+    };
+    if !ok {
+        c.at(
+            &[K(section), K(name)],
+            format!("{section}.{name} = {value} {want}"),
+        );
+    }
+}
+
+fn check_count(
+    c: &mut Checker<'_, '_>,
+    section: &str,
+    name: &str,
+    value: usize,
+    lo: usize,
+    hi: usize,
+) {
+    if value < lo || value > hi {
+        let want = if hi == usize::MAX {
+            format!("must be at least {lo}")
+        } else {
+            format!("must be in {lo}..={hi}")
+        };
+        c.at(
+            &[K(section), K(name)],
+            format!("{section}.{name} = {value} {want}"),
+        );
+    }
+}
+
+fn check_params(c: &mut Checker<'_, '_>, p: &Params, l: &LidarParams) {
+    use Rule::{NonNegative as NN, Positive as Pos};
+    let f = [
+        ("ts", p.ts, Pos),
+        ("d_emergency", p.d_emergency, NN),
+        ("tether_max", p.tether_max, Pos),
+        ("tether_min", p.tether_min, NN),
+        ("d_min", p.d_min, NN),
+        ("v_max", p.v_max, Pos),
+        ("a_max", p.a_max, Pos),
+        ("delta", p.delta, NN),
+        ("sigma", p.sigma, NN),
+        ("tau", p.tau, Pos),
+        ("drone_radius", p.drone_radius, NN),
+        ("k_pos", p.k_pos, Pos),
+        ("k_vel", p.k_vel, Pos),
+        ("substep", p.substep, Pos),
+        ("alpha", p.alpha, Pos),
+        ("beta", p.beta, NN),
+        ("q_weight", p.q_weight, Pos),
+        ("tu_weight", p.tu_weight, Pos),
+        ("ellipse_q", p.ellipse_q, Pos),
+        ("epsilon", p.epsilon, Pos),
+        ("shrink_distance", p.shrink_distance, NN),
+        ("lambda", p.lambda, Pos),
+        ("check_distance", p.check_distance, Pos),
+        ("goal_tolerance", p.goal_tolerance, Pos),
+        ("target_tolerance", p.target_tolerance, Pos),
+        ("near_target", p.near_target, NN),
+        ("rest_speed", p.rest_speed, Pos),
+        ("backtrack_exit_distance", p.backtrack_exit_distance, Pos),
+        (
+            "backtrack_resume_distance",
+            p.backtrack_resume_distance,
+            Pos,
+        ),
+    ];
+    for (name, value, rule) in f {
+        check_f64(c, "params", name, value, rule);
+    }
+    check_count(c, "params", "horizon", p.horizon, 1, MAX_HORIZON);
+    check_count(c, "params", "v_follow", p.v_follow, 1, usize::MAX);
+    check_count(c, "params", "v_backtrack", p.v_backtrack, 1, usize::MAX);
+    check_count(c, "params", "np", p.np, 3, MAX_NP);
+    check_count(c, "params", "goal_spacing", p.goal_spacing, 1, usize::MAX);
+    if p.tether_max > 0.0 && p.tether_min > p.tether_max {
+        let location = c.loc.find_any(&[
+            &[K("params"), K("tether_min")],
+            &[K("params"), K("tether_max")],
+        ]);
+        c.push(
+            location,
+            format!(
+                "params.tether_min = {} must not exceed params.tether_max = {}",
+                p.tether_min, p.tether_max
+            ),
+        );
+    }
+    if p.substep > 0.0 && p.ts > 0.0 {
+        if p.substep > 0.01 {
+            c.at(
+                &[K("params"), K("substep")],
+                format!(
+                    "params.substep = {} s must be at most 0.01 s (design: 10 ms or finer)",
+                    p.substep
+                ),
+            );
+        } else if p.substep > p.ts {
+            let location = c
+                .loc
+                .find_any(&[&[K("params"), K("substep")], &[K("params"), K("ts")]]);
+            c.push(
+                location,
+                format!(
+                    "params.substep = {} s must not exceed params.ts = {} s",
+                    p.substep, p.ts
+                ),
+            );
+        }
+    }
+    check_count(c, "lidar", "rays", l.rays, 1, MAX_RAYS);
+    check_f64(c, "lidar", "range", l.range, Rule::Positive);
+    check_f64(c, "lidar", "noise_std", l.noise_std, Rule::NonNegative);
+}
+
+/// The scenario name becomes part of the run directory `runs/<name>-<time>` (design 3.3).
+fn check_name(c: &mut Checker<'_, '_>, name: &str) {
+    let path = [K("name")];
+    if name.trim().is_empty() {
+        c.at(&path, "name must not be empty".to_string());
+    } else if name
+        .chars()
+        .any(|ch| ch == '/' || ch == '\\' || ch.is_control())
+        || name == "."
+        || name == ".."
+    {
+        c.at(
+            &path,
+            format!("name = {name:?} must be usable as a directory name (no '/', '\\' or control characters)"),
+        );
+    }
+}
+
+/// All checks of design 3.1, in two passes: shapes and ranges first; geometry only when the
+/// first pass found nothing (it needs finite values and valid parameters).
+fn validate(raw: &RawScenario, file: &str, loc: &Locator<'_>) -> Result<Scenario, ScenarioError> {
+    let mut c = Checker {
+        loc,
+        issues: Vec::new(),
+    };
+    check_name(&mut c, &raw.name);
+
+    let nd = raw.chain.initial.len();
+    if !(1..=MAX_DRONES).contains(&nd) {
+        c.at(
+            &[K("chain"), K("initial")],
+            format!("chain.initial lists {nd} drones; Nd must be in 1..={MAX_DRONES}"),
+        );
+    }
+    let gs_raw = raw.chain.ground_station.unwrap_or([0.0, 0.0]);
+    c.finite_point(
+        &[K("chain"), K("ground_station")],
+        "chain.ground_station",
+        gs_raw,
+    );
+    for (i, p) in raw.chain.initial.iter().enumerate() {
+        c.finite_point(
+            &[K("chain"), K("initial"), I(i)],
+            &format!("drone {} position", i + 1),
+            *p,
+        );
+    }
+    if raw.mission.targets.is_empty() {
+        c.at(
+            &[K("mission"), K("targets")],
+            "mission.targets is empty: give at least one leader target".to_string(),
+        );
+    }
+    for (i, p) in raw.mission.targets.iter().enumerate() {
+        c.finite_point(
+            &[K("mission"), K("targets"), I(i)],
+            &format!("target {}", i + 1),
+            *p,
+        );
+    }
+    if raw.mission.max_ticks == Some(0) {
+        c.at(
+            &[K("mission"), K("max_ticks")],
+            "mission.max_ticks = 0 must be at least 1".to_string(),
+        );
+    }
+    for (j, o) in raw.obstacles.iter().enumerate() {
+        let n = j + 1;
+        c.finite_point(
+            &[K("obstacle"), I(j), K("center")],
+            &format!("obstacle {n} center"),
+            o.center,
+        );
+        let [a, b] = o.semi_axes;
+        if !(a.is_finite() && b.is_finite()) {
+            c.at(
+                &[K("obstacle"), I(j), K("semi_axes")],
+                format!(
+                    "obstacle {n} semi_axes = {} must be finite (no nan or inf)",
+                    fmt_point(o.semi_axes)
+                ),
+            );
+        } else if a <= 0.0 || b <= 0.0 {
+            c.at(
+                &[K("obstacle"), I(j), K("semi_axes")],
+                format!(
+                    "obstacle {n} semi_axes = {} must both be positive",
+                    fmt_point(o.semi_axes)
+                ),
+            );
+        }
+        if !o.angle.is_finite() {
+            c.at(
+                &[K("obstacle"), I(j), K("angle")],
+                format!(
+                    "obstacle {n} angle = {} must be finite (no nan or inf)",
+                    o.angle
+                ),
+            );
+        }
+    }
+    for (section, names) in [
+        ("params", raw.params.non_finite_fields()),
+        ("lidar", raw.lidar.non_finite_fields()),
+    ] {
+        for name in names {
+            c.at(
+                &[K(section), K(name)],
+                format!("{section}.{name} must be finite (no nan or inf)"),
+            );
+        }
+    }
+    let (params, mut param_rows) = raw.params.resolve();
+    let (lidar, lidar_rows) = raw.lidar.resolve();
+    param_rows.extend(lidar_rows);
+    if c.issues.is_empty() {
+        check_params(&mut c, &params, &lidar);
+    }
+    if !c.issues.is_empty() {
+        return Err(ScenarioError {
+            file: file.to_string(),
+            kind: ErrorKind::Invalid,
+            issues: c.issues,
+        });
+    }
+
+    let v = |p: [f64; 2]| Vec2::new(p[0], p[1]);
+    let scenario = Scenario {
+        name: raw.name.clone(),
+        description: raw.description.clone().unwrap_or_default(),
+        ground_station: v(gs_raw),
+        initial: raw.chain.initial.iter().copied().map(v).collect(),
+        targets: raw.mission.targets.iter().copied().map(v).collect(),
+        max_ticks: raw.mission.max_ticks.unwrap_or(DEFAULT_MAX_TICKS),
+        obstacles: raw
+            .obstacles
+            .iter()
+            .map(|o| Obstacle {
+                ellipse: Ellipse::new(v(o.center), o.semi_axes[0], o.semi_axes[1], o.angle),
+                known: o.known.unwrap_or(true),
+            })
+            .collect(),
+        params,
+        lidar,
+        param_rows,
+    };
+    check_geometry(&mut c, &scenario);
+    if c.issues.is_empty() {
+        Ok(scenario)
+    } else {
+        Err(ScenarioError {
+            file: file.to_string(),
+            kind: ErrorKind::Invalid,
+            issues: c.issues,
+        })
+    }
+}
+
+/// A vehicle of the chain: drone `i` (1-based) or the ground station.
+#[derive(Clone, Copy, PartialEq)]
+enum Vehicle {
+    Drone(usize),
+    Gs,
+}
+
+impl std::fmt::Display for Vehicle {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Vehicle::Drone(i) => write!(f, "drone {i}"),
+            Vehicle::Gs => f.write_str("the ground station"),
+        }
+    }
+}
+
+fn check_geometry(c: &mut Checker<'_, '_>, s: &Scenario) {
+    let r = s.params.drone_radius;
+    let vehicles: Vec<(Vehicle, Vec2)> = s
+        .initial
+        .iter()
+        .enumerate()
+        .map(|(i, p)| (Vehicle::Drone(i + 1), *p))
+        .chain(std::iter::once((Vehicle::Gs, s.ground_station)))
+        .collect();
+    let path_of = |v: Vehicle| -> Vec<Seg<'static>> {
+        match v {
+            Vehicle::Drone(i) => vec![K("chain"), K("initial"), I(i - 1)],
+            Vehicle::Gs => vec![K("chain"), K("ground_station")],
+        }
+    };
+    let pt = |p: Vec2| fmt_point([p.x, p.y]);
+    let kind = |o: &Obstacle| if o.known { "known" } else { "unknown" };
+
+    // Vehicles inside an obstacle inflated by the vehicle radius (known or not: the true world).
+    let mut inside: Vec<(Vehicle, usize)> = Vec::new();
+    for &(who, p) in &vehicles {
+        for (j, o) in s.obstacles.iter().enumerate() {
+            let d = o.ellipse.signed_distance(p);
+            if d < r {
+                inside.push((who, j));
+                let what = if d < 0.0 {
+                    format!("is inside {} obstacle {}", kind(o), j + 1)
+                } else {
+                    format!(
+                        "is {d:.3} m from {} obstacle {}, closer than params.drone_radius = {r} m",
+                        kind(o),
+                        j + 1
+                    )
+                };
+                c.at(&path_of(who), format!("{who} at {} {what}", pt(p)));
+            }
+        }
+    }
+
+    // Overlapping vehicles: any two closer than two radii (or coinciding).
+    for (a, &(va, pa)) in vehicles.iter().enumerate() {
+        for &(vb, pb) in &vehicles[a + 1..] {
+            let d = (pa - pb).norm();
+            if d < 2.0 * r || d == 0.0 {
+                let at = match (va, vb) {
+                    (_, Vehicle::Drone(_)) => path_of(vb),
+                    _ => path_of(va),
+                };
+                c.at(
+                    &at,
+                    format!(
+                        "{va} at {} and {vb} at {} overlap: {d:.3} m apart, less than 2 * params.drone_radius = {} m",
+                        pt(pa),
+                        pt(pb),
+                        2.0 * r
+                    ),
+                );
+            }
+        }
+    }
+
+    // Tethers: i joins drone i and drone i+1; tether Nd joins drone Nd and the GS.
+    let nd = s.initial.len();
+    for i in 0..nd {
+        let (p0, v0) = (s.initial[i], Vehicle::Drone(i + 1));
+        let (p1, v1) = if i + 1 < nd {
+            (s.initial[i + 1], Vehicle::Drone(i + 2))
+        } else {
+            (s.ground_station, Vehicle::Gs)
+        };
+        let len = (p1 - p0).norm();
+        if len > s.params.tether_max {
+            c.at(
+                &path_of(v0),
+                format!(
+                    "tether {} from {v0} at {} to {v1} at {} is {len:.3} m long, more than params.tether_max = {} m",
+                    i + 1,
+                    pt(p0),
+                    pt(p1),
+                    s.params.tether_max
+                ),
+            );
+        }
+        for (j, o) in s.obstacles.iter().enumerate() {
+            let already = inside.contains(&(v0, j)) || inside.contains(&(v1, j));
+            if !already && o.ellipse.segment_distance(p0, p1) == 0.0 {
+                c.at(
+                    &path_of(v0),
+                    format!(
+                        "tether {} from {v0} at {} to {v1} at {} crosses {} obstacle {}",
+                        i + 1,
+                        pt(p0),
+                        pt(p1),
+                        kind(o),
+                        j + 1
+                    ),
+                );
+            }
+        }
+    }
+
+    // Targets inside a known obstacle inflated by the drone radius.
+    for (t, p) in s.targets.iter().enumerate() {
+        for (j, o) in s.obstacles.iter().enumerate().filter(|(_, o)| o.known) {
+            let d = o.ellipse.signed_distance(*p);
+            if d < r {
+                let what = if d < 0.0 {
+                    "is inside".to_string()
+                } else {
+                    format!("is {d:.3} m, closer than params.drone_radius = {r} m, from")
+                };
+                c.at(
+                    &[K("mission"), K("targets"), I(t)],
+                    format!(
+                        "target {} at {} {what} known obstacle {}",
+                        t + 1,
+                        pt(*p),
+                        j + 1
+                    ),
+                );
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A valid scenario: three drones, one known obstacle well away from the chain.
+    const BASE: &str = r#"name = "t"
+[chain]
+initial = [[3.0, 0.0], [1.5, 0.0], [0.5, 1.5]]
+[mission]
+targets = [[11.5, 8.5]]
+[[obstacle]]
+center = [6.0, 4.0]
+semi_axes = [1.5, 1.0]
+"#;
+
+    fn parse(text: &str) -> Result<Scenario, ScenarioError> {
+        Scenario::from_toml_str(text, "x.toml")
+    }
+
+    /// The error of `text`, asserting its kind and a single problem.
+    fn error(text: &str, kind: ErrorKind) -> ScenarioError {
+        match parse(text) {
+            Ok(s) => panic!("expected an error, got a scenario named {}", s.name),
+            Err(e) => {
+                assert_eq!(e.kind, kind, "{e}");
+                assert_eq!(e.issues.len(), 1, "expected one problem, got:\n{e}");
+                e
+            }
+        }
+    }
+
+    /// `BASE` with `[params]` holding `params`.
+    fn with_params(params: &str) -> String {
+        format!("{BASE}[params]\n{params}\n")
+    }
+
+    fn assert_at(e: &ScenarioError, line: usize, column: usize) {
+        assert_eq!(e.issues[0].location, Some(Location { line, column }), "{e}");
+    }
+
+    #[test]
+    fn valid_file_reports_every_default() {
+        let s = parse(BASE).expect("BASE is valid");
+        assert_eq!(s.name, "t");
+        assert_eq!(s.description, "");
+        assert_eq!(s.nd(), 3);
+        assert_eq!(s.ground_station, Vec2::zeros());
+        assert_eq!(s.initial[0], Vec2::new(3.0, 0.0));
+        assert_eq!(s.targets, vec![Vec2::new(11.5, 8.5)]);
+        assert_eq!(s.max_ticks, DEFAULT_MAX_TICKS);
+        assert_eq!(s.obstacles.len(), 1);
+        assert!(s.obstacles[0].known);
+        assert_eq!(s.obstacles[0].ellipse.angle(), 0.0);
+        assert_eq!(s.params, Params::default());
+        assert_eq!(s.lidar, LidarParams::default());
+        // 34 [params] fields and 5 [lidar] fields, all defaults, params first.
+        assert_eq!(s.param_table().len(), 39);
+        assert!(s.param_table().iter().all(|r| r.source == Source::Default));
+        assert!(
+            s.param_table()[..34]
+                .iter()
+                .all(|r| r.key.starts_with("params."))
+        );
+        assert!(
+            s.param_table()[34..]
+                .iter()
+                .all(|r| r.key.starts_with("lidar."))
+        );
+        let ts = &s.param_table()[0];
+        assert_eq!((ts.key.as_str(), ts.value.as_str()), ("params.ts", "0.5"));
+    }
+
+    #[test]
+    fn written_values_are_reported_as_file() {
+        let text = format!(
+            "{}[lidar]\nrays = 720\n",
+            with_params("ts = 0.25\nhorizon = 8")
+        );
+        let s = parse(&text).expect("valid");
+        assert_eq!(s.params.ts, 0.25);
+        assert_eq!(s.params.horizon, 8);
+        assert_eq!(s.lidar.rays, 720);
+        let from_file: Vec<&str> = s
+            .param_table()
+            .iter()
+            .filter(|r| r.source == Source::File)
+            .map(|r| r.key.as_str())
+            .collect();
+        assert_eq!(from_file, ["params.ts", "params.horizon", "lidar.rays"]);
+    }
+
+    #[test]
+    fn integers_are_accepted_for_reals() {
+        let s = parse(&with_params("tether_max = 7")).expect("valid");
+        assert_eq!(s.params.tether_max, 7.0);
+    }
+
+    #[test]
+    fn syntax_error_has_line_and_column() {
+        let text = "name = \"t\"\n[chain\ninitial = [[1.0, 0.0]]\n";
+        let e = error(text, ErrorKind::Syntax);
+        assert_at(&e, 2, 7);
+        let shown = e.to_string();
+        assert!(shown.starts_with("x.toml:2:7: "), "{shown}");
+        assert!(shown.contains("expected `]`"), "{shown}");
+        assert!(!shown.contains('\n'), "one line: {shown}");
+    }
+
+    #[test]
+    fn unknown_key_names_the_key_its_table_and_the_expected_ones() {
+        let e = error(&with_params("spee = 1.0"), ErrorKind::Syntax);
+        assert_at(&e, 10, 1);
+        let shown = e.to_string();
+        assert!(shown.contains("unknown field `spee`"), "{shown}");
+        assert!(shown.contains("`tether_max`"), "{shown}");
+        assert!(shown.contains("(in [params])"), "{shown}");
+    }
+
+    #[test]
+    fn unknown_key_in_an_obstacle_names_the_obstacle() {
+        let text = format!("{BASE}colour = \"red\"\n");
+        let e = error(&text, ErrorKind::Syntax);
+        assert_at(&e, 9, 1);
+        assert!(e.to_string().contains("(in [obstacle 1])"), "{e}");
+    }
+
+    #[test]
+    fn wrong_type_names_the_key() {
+        let e = error(&with_params("ts = \"fast\""), ErrorKind::Syntax);
+        assert_at(&e, 10, 6);
+        let shown = e.to_string();
+        assert!(
+            shown.contains("params.ts: invalid type: string \"fast\""),
+            "{shown}"
+        );
+        let e = error(&with_params("horizon = -3"), ErrorKind::Syntax);
+        assert!(
+            e.to_string().contains("params.horizon: invalid value"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn missing_required_key_is_named() {
+        let e = error(&BASE.replacen("name = \"t\"\n", "", 1), ErrorKind::Syntax);
+        assert!(e.to_string().contains("missing field `name`"), "{e}");
+    }
+
+    #[test]
+    fn nan_and_infinity_are_rejected_where_they_are() {
+        let e = error(&with_params("ts = nan"), ErrorKind::Invalid);
+        assert_at(&e, 10, 1);
+        assert!(e.to_string().contains("params.ts must be finite"), "{e}");
+
+        let text = BASE.replace("[1.5, 0.0]", "[1.5, -inf]");
+        let e = error(&text, ErrorKind::Invalid);
+        assert_at(&e, 3, 24);
+        assert!(
+            e.to_string()
+                .contains("drone 2 position = (1.5, -inf) must be finite"),
+            "{e}"
+        );
+
+        let e = error(
+            &BASE.replace("[6.0, 4.0]", "[6.0, +nan]"),
+            ErrorKind::Invalid,
+        );
+        assert_at(&e, 7, 1);
+        assert!(e.to_string().contains("obstacle 1 center"), "{e}");
+
+        let e = error(&format!("{BASE}angle = inf\n"), ErrorKind::Invalid);
+        assert!(
+            e.to_string()
+                .contains("obstacle 1 angle = inf must be finite"),
+            "{e}"
+        );
+
+        // An overflowing literal is caught by the TOML parser itself.
+        let text = BASE.replace("[[11.5, 8.5]]", "[[1e400, 8.5]]");
+        let e = error(&text, ErrorKind::Syntax);
+        let want = "x.toml:5:13: mission.targets: floating-point number overflowed";
+        assert!(e.to_string().contains(want), "{e}");
+
+        let text = format!("{BASE}[lidar]\nnoise_std = nan\n");
+        let e = error(&text, ErrorKind::Invalid);
+        assert!(
+            e.to_string().contains("lidar.noise_std must be finite"),
+            "{e}"
+        );
+
+        let text = BASE.replace("[chain]\n", "[chain]\nground_station = [nan, 0.0]\n");
+        let e = error(&text, ErrorKind::Invalid);
+        assert!(
+            e.to_string()
+                .contains("chain.ground_station = (NaN, 0) must be finite"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn semi_axes_must_be_positive() {
+        let e = error(
+            &BASE.replace("[1.5, 1.0]", "[1.5, 0.0]"),
+            ErrorKind::Invalid,
+        );
+        assert_at(&e, 8, 1);
+        assert!(
+            e.to_string()
+                .contains("obstacle 1 semi_axes = (1.5, 0) must both be positive"),
+            "{e}"
+        );
+        let e = error(
+            &BASE.replace("[1.5, 1.0]", "[-1.5, 1.0]"),
+            ErrorKind::Invalid,
+        );
+        assert!(e.to_string().contains("must both be positive"), "{e}");
+    }
+
+    #[test]
+    fn drone_count_must_be_1_to_16() {
+        let e = error(
+            &BASE.replace("[[3.0, 0.0], [1.5, 0.0], [0.5, 1.5]]", "[]"),
+            ErrorKind::Invalid,
+        );
+        assert_at(&e, 3, 1);
+        assert!(
+            e.to_string()
+                .contains("lists 0 drones; Nd must be in 1..=16"),
+            "{e}"
+        );
+
+        // 17 drones on a line 1 m apart, tethers of 1 m.
+        let line: Vec<String> = (0..17).map(|i| format!("[{}.0, -1.0]", 17 - i)).collect();
+        let text = format!(
+            "name = \"t\"\n[chain]\ninitial = [{}]\n[mission]\ntargets = [[5.0, 5.0]]\n",
+            line.join(", ")
+        );
+        let e = error(&text, ErrorKind::Invalid);
+        assert!(
+            e.to_string()
+                .contains("lists 17 drones; Nd must be in 1..=16"),
+            "{e}"
+        );
+        // 16 is fine.
+        let text = text.replacen("[17.0, -1.0], ", "", 1);
+        assert_eq!(parse(&text).expect("16 drones").nd(), 16);
+    }
+
+    #[test]
+    fn name_must_be_a_plain_nonempty_word() {
+        let e = error(
+            &BASE.replace("name = \"t\"", "name = \"  \""),
+            ErrorKind::Invalid,
+        );
+        assert_at(&e, 1, 1);
+        assert!(e.to_string().contains("name must not be empty"), "{e}");
+        let e = error(
+            &BASE.replace("name = \"t\"", "name = \"a/b\""),
+            ErrorKind::Invalid,
+        );
+        assert!(e.to_string().contains("usable as a directory name"), "{e}");
+    }
+
+    #[test]
+    fn drone_inside_an_inflated_obstacle_is_rejected() {
+        // Drone 2 at (1.5, 0) inside a circle of radius 1 about (1.5, 0.5).
+        let text = BASE
+            .replace("[6.0, 4.0]", "[1.5, 0.5]")
+            .replace("[1.5, 1.0]", "[1.0, 1.0]");
+        let e = parse(&text).expect_err("drone inside");
+        assert!(
+            e.to_string()
+                .contains("drone 2 at (1.5, 0) is inside known obstacle 1"),
+            "{e}"
+        );
+        assert_eq!(
+            e.issues[0].location,
+            Some(Location {
+                line: 3,
+                column: 24
+            })
+        );
+
+        // Drone 1 at (3, 0) 0.2 m from the ellipse: closer than the 0.25 m radius.
+        let text = BASE.replace("[6.0, 4.0]", "[4.7, 0.0]");
+        let e = error(&text, ErrorKind::Invalid);
+        assert!(
+            e.to_string().contains("drone 1 at (3, 0) is 0.200 m from known obstacle 1, closer than params.drone_radius = 0.25 m"),
+            "{e}"
+        );
+        // With a radius of 0.1 m the same place is fine.
+        assert!(parse(&format!("{text}[params]\ndrone_radius = 0.1\n")).is_ok());
+
+        // An unknown obstacle counts as well: it is in the true world.
+        let text = format!(
+            "{}known = false\n",
+            BASE.replace("[6.0, 4.0]", "[4.7, 0.0]")
+        );
+        let e = error(&text, ErrorKind::Invalid);
+        assert!(e.to_string().contains("unknown obstacle 1"), "{e}");
+    }
+
+    #[test]
+    fn ground_station_inside_an_obstacle_is_rejected() {
+        let text = BASE.replace("[chain]\n", "[chain]\nground_station = [6.0, 4.5]\n");
+        let e = parse(&text).expect_err("GS inside");
+        assert!(
+            e.to_string()
+                .contains("the ground station at (6, 4.5) is inside known obstacle 1"),
+            "{e}"
+        );
+        assert_eq!(e.issues[0].location, Some(Location { line: 3, column: 1 }));
+    }
+
+    #[test]
+    fn overlapping_vehicles_are_rejected() {
+        let text = BASE.replace("[1.5, 0.0]", "[2.7, 0.0]");
+        let e = error(&text, ErrorKind::Invalid);
+        assert!(
+            e.to_string()
+                .contains("drone 1 at (3, 0) and drone 2 at (2.7, 0) overlap: 0.300 m apart"),
+            "{e}"
+        );
+        assert_at(&e, 3, 24);
+        // Closer than d_min (1.5 m) but not overlapping: accepted (the MPC restores d_min).
+        let s = parse(&BASE.replace("[1.5, 0.0]", "[2.0, 0.0]")).expect("1 m apart is fine");
+        assert_eq!(s.initial[1], Vec2::new(2.0, 0.0));
+        // Drone Nd on the ground station.
+        let e = error(
+            &BASE.replace("[0.5, 1.5]", "[0.0, 0.1]"),
+            ErrorKind::Invalid,
+        );
+        assert!(
+            e.to_string()
+                .contains("drone 3 at (0, 0.1) and the ground station at (0, 0) overlap"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn tethers_longer_than_tether_max_are_rejected() {
+        let text = BASE.replace("[[3.0, 0.0], [1.5, 0.0]", "[[10.0, 0.0], [1.5, 0.0]");
+        let e = error(&text, ErrorKind::Invalid);
+        assert!(
+            e.to_string().contains("tether 1 from drone 1 at (10, 0) to drone 2 at (1.5, 0) is 8.500 m long, more than params.tether_max = 8 m"),
+            "{e}"
+        );
+        // The last tether reaches the ground station: 7.5 m is fine with the default 8 m...
+        let text = BASE.replace("[0.5, 1.5]]", "[0.5, 1.5]]\nground_station = [-7.0, 1.5]");
+        assert!(parse(&text).is_ok());
+        // ...and too long with 7 m.
+        let e = error(
+            &format!("{text}[params]\ntether_max = 7.0\n"),
+            ErrorKind::Invalid,
+        );
+        assert!(
+            e.to_string().contains(
+                "tether 3 from drone 3 at (0.5, 1.5) to the ground station at (-7, 1.5) is 7.500 m long, more than params.tether_max = 7 m"
+            ),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn tether_crossing_an_obstacle_is_rejected() {
+        // Tether 1 from (3, 0) to (1.5, 0) crosses a thin ellipse about (2.25, 0).
+        let text = BASE
+            .replace("[6.0, 4.0]", "[2.25, 0.0]")
+            .replace("[1.5, 1.0]", "[0.1, 0.5]");
+        let e = error(&text, ErrorKind::Invalid);
+        assert!(
+            e.to_string().contains(
+                "tether 1 from drone 1 at (3, 0) to drone 2 at (1.5, 0) crosses known obstacle 1"
+            ),
+            "{e}"
+        );
+        assert_at(&e, 3, 12);
+    }
+
+    #[test]
+    fn targets_are_required_and_must_be_outside_known_obstacles() {
+        let e = error(&BASE.replace("[[11.5, 8.5]]", "[]"), ErrorKind::Invalid);
+        assert!(e.to_string().contains("mission.targets is empty"), "{e}");
+        assert_at(&e, 5, 1);
+
+        let text = BASE.replace("[[11.5, 8.5]]", "[[11.5, 8.5], [6.0, 4.2]]");
+        let e = error(&text, ErrorKind::Invalid);
+        assert!(
+            e.to_string()
+                .contains("target 2 at (6, 4.2) is inside known obstacle 1"),
+            "{e}"
+        );
+        assert_at(&e, 5, 25);
+
+        // Inside an unknown obstacle is allowed: the planner cannot know (thesis 4.2).
+        let text = format!("{text}known = false\n");
+        assert!(parse(&text).is_ok());
+    }
+
+    #[test]
+    fn max_ticks_must_be_positive() {
+        let text = BASE.replace("[[11.5, 8.5]]", "[[11.5, 8.5]]\nmax_ticks = 0");
+        let e = error(&text, ErrorKind::Invalid);
+        assert!(e.to_string().contains("mission.max_ticks = 0"), "{e}");
+        assert_at(&e, 6, 1);
+        let text = BASE.replace("[[11.5, 8.5]]", "[[11.5, 8.5]]\nmax_ticks = 12");
+        assert_eq!(parse(&text).expect("valid").max_ticks, 12);
+    }
+
+    #[test]
+    fn invalid_parameters_are_rejected_with_their_value() {
+        let cases = [
+            ("ts = 0.0", "params.ts = 0 must be positive"),
+            ("ts = -0.5", "params.ts = -0.5 must be positive"),
+            ("horizon = 0", "params.horizon = 0 must be in 1..=100"),
+            ("horizon = 1000", "params.horizon = 1000 must be in 1..=100"),
+            ("tau = 0.0", "params.tau = 0 must be positive"),
+            ("substep = 0.0", "params.substep = 0 must be positive"),
+            (
+                "substep = 0.02",
+                "params.substep = 0.02 s must be at most 0.01 s",
+            ),
+            (
+                "ts = 0.005",
+                "params.substep = 0.01 s must not exceed params.ts = 0.005 s",
+            ),
+            ("v_max = 0.0", "params.v_max = 0 must be positive"),
+            ("a_max = -2.0", "params.a_max = -2 must be positive"),
+            ("tether_max = 0.0", "params.tether_max = 0 must be positive"),
+            (
+                "tether_min = 9.0",
+                "params.tether_min = 9 must not exceed params.tether_max = 8",
+            ),
+            (
+                "tether_min = -1.0",
+                "params.tether_min = -1 must be zero or positive",
+            ),
+            (
+                "d_min = -0.1",
+                "params.d_min = -0.1 must be zero or positive",
+            ),
+            ("k_pos = 0.0", "params.k_pos = 0 must be positive"),
+            ("k_vel = -4.0", "params.k_vel = -4 must be positive"),
+            ("np = 2", "params.np = 2 must be in 3..=256"),
+            ("epsilon = 0.0", "params.epsilon = 0 must be positive"),
+            (
+                "goal_spacing = 0",
+                "params.goal_spacing = 0 must be at least 1",
+            ),
+            ("v_follow = 0", "params.v_follow = 0 must be at least 1"),
+            (
+                "v_backtrack = 0",
+                "params.v_backtrack = 0 must be at least 1",
+            ),
+            ("ellipse_q = 0.0", "params.ellipse_q = 0 must be positive"),
+            (
+                "drone_radius = -0.25",
+                "params.drone_radius = -0.25 must be zero or positive",
+            ),
+            (
+                "d_emergency = -0.5",
+                "params.d_emergency = -0.5 must be zero or positive",
+            ),
+            (
+                "goal_tolerance = 0.0",
+                "params.goal_tolerance = 0 must be positive",
+            ),
+            ("q_weight = 0.0", "params.q_weight = 0 must be positive"),
+        ];
+        for (line, want) in cases {
+            let e = error(&with_params(line), ErrorKind::Invalid);
+            assert!(e.to_string().contains(want), "{line}: {e}");
+            assert_at(&e, 10, 1);
+        }
+        let lidar = [
+            ("rays = 0", "lidar.rays = 0 must be in 1..=1440"),
+            ("rays = 1441", "lidar.rays = 1441 must be in 1..=1440"),
+            ("range = 0.0", "lidar.range = 0 must be positive"),
+            (
+                "noise_std = -0.01",
+                "lidar.noise_std = -0.01 must be zero or positive",
+            ),
+        ];
+        for (line, want) in lidar {
+            let e = error(&format!("{BASE}[lidar]\n{line}\n"), ErrorKind::Invalid);
+            assert!(e.to_string().contains(want), "{line}: {e}");
+            assert_at(&e, 10, 1);
+        }
+        // Boundary values that are allowed.
+        let s = parse(&with_params(
+            "substep = 0.01\nd_min = 0.0\ntether_min = 8.0",
+        ))
+        .expect("valid");
+        assert_eq!(s.params.tether_min, 8.0);
+        assert!(parse(&format!("{BASE}[lidar]\nrays = 1440\n")).is_ok());
+    }
+
+    #[test]
+    fn every_problem_of_a_pass_is_listed_on_its_own_line() {
+        let e = parse(&with_params("ts = -1.0\nv_max = 0.0")).expect_err("two problems");
+        assert_eq!(e.issues.len(), 2);
+        let shown = e.to_string();
+        let lines: Vec<&str> = shown.lines().collect();
+        assert_eq!(lines.len(), 2, "{shown}");
+        assert!(lines[0].starts_with("x.toml:10:1: params.ts"), "{shown}");
+        assert!(lines[1].starts_with("x.toml:11:1: params.v_max"), "{shown}");
+    }
+
+    #[test]
+    fn long_lists_are_cut() {
+        let many: Vec<String> = (0..30)
+            .map(|_| "[[obstacle]]\ncenter = [50.0, 50.0]\nsemi_axes = [0.0, 1.0]".into())
+            .collect();
+        let e = parse(&format!("{BASE}{}\n", many.join("\n"))).expect_err("30 problems");
+        assert_eq!(e.issues.len(), 30);
+        let shown = e.to_string();
+        assert_eq!(shown.lines().count(), MAX_LISTED_ISSUES + 1);
+        assert!(shown.ends_with("x.toml: and 10 more problems"), "{shown}");
+    }
+
+    #[test]
+    fn location_counts_characters_from_one() {
+        let text = "ab\né = 1\n";
+        assert_eq!(
+            Location::from_offset(text, 0),
+            Location { line: 1, column: 1 }
+        );
+        assert_eq!(
+            Location::from_offset(text, 3),
+            Location { line: 2, column: 1 }
+        );
+        // Byte 5 is the space after the two-byte `é`: column 2; byte 6 is `=`: column 3.
+        let at = |o| Location::from_offset(text, o);
+        assert_eq!(at(5), Location { line: 2, column: 2 });
+        assert_eq!(at(6), Location { line: 2, column: 3 });
+        // Inside a multi-byte character, and past the end, clamp.
+        assert_eq!(at(4), Location { line: 2, column: 1 });
+        assert_eq!(
+            Location::from_offset(text, 99),
+            Location { line: 3, column: 1 }
+        );
+    }
+
+    #[test]
+    fn load_names_a_missing_file() {
+        let path = std::path::Path::new("/nonexistent/dir/scenario.toml");
+        let e = Scenario::load(path).expect_err("missing");
+        assert_eq!(e.kind, ErrorKind::Io);
+        let shown = e.to_string();
+        assert!(
+            shown.starts_with("/nonexistent/dir/scenario.toml: cannot read the scenario file"),
+            "{shown}"
+        );
+    }
+
+    #[test]
+    fn from_raw_validates_without_places() {
+        let mut raw = RawScenario::from_toml_str(BASE, "x.toml").expect("parses");
+        assert!(Scenario::from_raw(&raw, "generated").is_ok());
+        raw.chain.initial[0] = [f64::NAN, 0.0];
+        let e = Scenario::from_raw(&raw, "generated").expect_err("nan");
+        assert_eq!(e.issues[0].location, None);
+        assert!(
+            e.to_string().starts_with("generated: drone 1 position"),
+            "{e}"
+        );
     }
 }

@@ -1,0 +1,1016 @@
+//! The MPC path follower (thesis 3.32-3.33) with the recursive-feasibility fallback of the
+//! path-following algorithm in 3.4.4, for any number of drones, as one sparse conic program
+//! solved by Clarabel.
+//!
+//! Decision variables `z = [u(0) .. u(N-1) | x(1) .. x(N)]`, `u(j)` the position references of
+//! every drone (2 Nd) and `x(j)` the stacked states (4 Nd, `[P1 V1 P2 V2 ..]`).
+//!
+//! Constraints:
+//! - dynamics (3.32b) with the exact ZOH model, `x(0)` the measured state (3.32c);
+//! - the applied interval `[0, Ts]` is constrained **exactly at every physics substep**: the
+//!   velocity and acceleration bounds (3.47-3.48) become an interval for each component of
+//!   `u(0)`, the polygon constraints one half-plane per polygon edge on `u(0)`, and a tether
+//!   that could reach `tether_max` within the tick gets one second-order cone per substep. What
+//!   the plant does during the tick therefore satisfies every bound, not only the samples;
+//! - at the predicted samples `j = 1..N`: velocity bounds, acceleration bounds at the start of
+//!   each interval, the polygons with the visibility rule of 3.4.4 in our numbering (drone `i`
+//!   in the polygons of both of its tethers, so both ends of every tether lie in that tether's
+//!   convex polygon and the whole tether does), the minimum distance between consecutive
+//!   drones (3.32h) linearised around the shifted previous plan (a conservative half-plane:
+//!   `n . (p_i - p_{i+1}) >= d_min` with `|n| = 1` implies `|p_i - p_{i+1}| >= d_min`), every
+//!   tether no longer than `tether_max` (second-order cones, beyond the thesis), and terminal
+//!   rest (3.32j);
+//! - a box around each drone's current position per step (`v_max t + 0.3` per axis) that
+//!   never binds in practice and makes pruning far polygon edges exact.
+//!
+//! Cost (3.33): `sum_j sum_i q |p_i(j) - g_i|^2 + t_u sum_j |u(j) - u(j-1)|^2`, with `u(-1)` the
+//! reference applied at the previous tick (the current position at the first tick, 3.44).
+
+use crate::Vec2;
+use crate::geometry::{ConvexPolygon, Halfspace};
+use crate::model::{DroneModel, DroneState};
+use crate::scenario::Scenario;
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+};
+use nalgebra::{Matrix4, Matrix4x2};
+use serde::{Deserialize, Serialize};
+
+/// Static configuration of the MPC.
+#[derive(Clone, Debug)]
+pub struct MpcConfig {
+    /// Number of drones.
+    pub nd: usize,
+    /// Prediction horizon N.
+    pub horizon: usize,
+    /// Sampling time, s.
+    pub ts: f64,
+    /// Low-level closed-loop model.
+    pub model: DroneModel,
+    /// Physics substeps per tick at which the applied interval is constrained.
+    pub substeps: usize,
+    /// Velocity bound per axis.
+    pub v_max: f64,
+    /// Acceleration bound per axis.
+    pub a_max: f64,
+    /// Minimum distance between consecutive drones.
+    pub d_min: f64,
+    /// Maximum tether length.
+    pub tether_max: f64,
+    /// Tracking weight Q.
+    pub q_weight: f64,
+    /// Input-rate weight T_u.
+    pub tu_weight: f64,
+    /// Ground-station position.
+    pub ground_station: Vec2,
+    /// Margin by which the solver's bounds are tightened, so that solver tolerance never shows
+    /// as a violation in the audit.
+    pub margin: f64,
+    /// Extra margin, m, of the predicted positions (j >= 1) inside their polygons: room to
+    /// stop that keeps the next tick's exact interval feasible.
+    pub predicted_margin: f64,
+    /// Instants inside each predicted interval at which the polygons are also imposed.
+    pub inner_samples: usize,
+}
+
+impl MpcConfig {
+    /// The configuration of a scenario.
+    pub fn from_scenario(s: &Scenario) -> Self {
+        let p = &s.params;
+        Self {
+            nd: s.nd(),
+            horizon: p.horizon,
+            ts: p.ts,
+            model: DroneModel::new(p.k_pos, p.k_vel),
+            substeps: (p.ts / p.substep).ceil().max(1.0) as usize,
+            v_max: p.v_max,
+            a_max: p.a_max,
+            d_min: p.d_min,
+            tether_max: p.tether_max,
+            q_weight: p.q_weight,
+            tu_weight: p.tu_weight,
+            ground_station: s.ground_station,
+            margin: 1e-5,
+            predicted_margin: 0.02,
+            inner_samples: 2,
+        }
+    }
+}
+
+/// Everything the MPC needs at tick k.
+#[derive(Clone, Copy, Debug)]
+pub struct MpcInput<'a> {
+    /// Measured state of every drone, leader first.
+    pub states: &'a [DroneState],
+    /// Goal of every drone (x_g).
+    pub goals: &'a [Vec2],
+    /// The safe set S(k): one polygon per tether (tether Nd joins drone Nd and the GS).
+    pub polygons: &'a [ConvexPolygon],
+}
+
+/// A predicted plan: `inputs[j][i]` is `u_i(j|k)`, `states[j][i]` is `x_i(j|k)`, j = 0..N.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Plan {
+    /// N inputs per drone.
+    pub inputs: Vec<Vec<[f64; 2]>>,
+    /// N + 1 states per drone (`[px, py, vx, vy]`), the first the measured one.
+    pub states: Vec<Vec<[f64; 4]>>,
+}
+
+impl Plan {
+    /// The plan one tick later: drop the first step and append rest at the last position.
+    pub fn shifted(&self) -> Plan {
+        let mut inputs: Vec<Vec<[f64; 2]>> = self.inputs.iter().skip(1).cloned().collect();
+        let mut states: Vec<Vec<[f64; 4]>> = self.states.iter().skip(1).cloned().collect();
+        if let Some(last) = states.last().cloned() {
+            inputs.push(last.iter().map(|s| [s[0], s[1]]).collect());
+            states.push(last.iter().map(|s| [s[0], s[1], 0.0, 0.0]).collect());
+        }
+        Plan { inputs, states }
+    }
+
+    /// Predicted position of drone `i` at step `j`.
+    pub fn position(&self, j: usize, i: usize) -> Vec2 {
+        let s = self.states[j][i];
+        Vec2::new(s[0], s[1])
+    }
+}
+
+/// Which branch of the algorithm of 3.4.4 produced the reference.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MpcOutcome {
+    /// The FHOCP with S(k) was solved.
+    Solved,
+    /// S(k) was infeasible; the FHOCP with the last feasible set S(k_) was solved.
+    LastFeasibleSet,
+    /// Both failed; the shifted tail of the last plan (which ends at rest) was applied.
+    Tail,
+    /// No plan exists yet and nothing could be solved: every drone holds its position.
+    Hold,
+}
+
+/// The MPC's answer at tick k.
+#[derive(Clone, Debug)]
+pub struct MpcOutput {
+    /// `u(0|k)` of every drone: the position references applied to the plant.
+    pub references: Vec<Vec2>,
+    /// The whole predicted plan.
+    pub plan: Plan,
+    /// Which branch produced it.
+    pub outcome: MpcOutcome,
+    /// Conic programs solved this tick.
+    pub solves: usize,
+    /// Clarabel status of the first solve.
+    pub status: String,
+}
+
+/// Counters over a run.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct MpcStats {
+    /// Ticks at which the reference did not come from the FHOCP with the current S(k).
+    pub fallback_ticks: u64,
+    /// Ticks at which the FHOCP with S(k) was infeasible.
+    pub infeasible_ticks: u64,
+    /// Ticks at which the tail of the last plan was applied.
+    pub tail_ticks: u64,
+}
+
+/// The MPC stage: configuration plus the internal state of 3.49 (last feasible set, last plan,
+/// last applied reference).
+#[derive(Clone, Debug)]
+pub struct Mpc {
+    cfg: MpcConfig,
+    tick_f: Matrix4<f64>,
+    tick_g: Matrix4x2<f64>,
+    sub: Vec<(Matrix4<f64>, Matrix4x2<f64>)>,
+    last_feasible: Option<Vec<ConvexPolygon>>,
+    last_plan: Option<Plan>,
+    last_u: Option<Vec<Vec2>>,
+    stats: MpcStats,
+}
+
+/// Variable layout of the conic program.
+struct Layout {
+    nd: usize,
+    n: usize,
+}
+
+impl Layout {
+    fn u(&self, j: usize, i: usize, c: usize) -> usize {
+        j * 2 * self.nd + 2 * i + c
+    }
+    /// State component `c` (0,1 position; 2,3 velocity) of drone `i` at step `j >= 1`.
+    fn x(&self, j: usize, i: usize, c: usize) -> usize {
+        self.n * 2 * self.nd + (j - 1) * 4 * self.nd + 4 * i + c
+    }
+    fn len(&self) -> usize {
+        self.n * 6 * self.nd
+    }
+}
+
+/// Rows of one cone kind, as triplets.
+#[derive(Default)]
+struct Rows {
+    i: Vec<usize>,
+    j: Vec<usize>,
+    v: Vec<f64>,
+    b: Vec<f64>,
+}
+
+impl Rows {
+    fn push(&mut self, coeffs: &[(usize, f64)], rhs: f64) {
+        let r = self.b.len();
+        for &(c, v) in coeffs {
+            if v != 0.0 {
+                self.i.push(r);
+                self.j.push(c);
+                self.v.push(v);
+            }
+        }
+        self.b.push(rhs);
+    }
+    fn len(&self) -> usize {
+        self.b.len()
+    }
+}
+
+/// The polygons (indices into S) that constrain drone `i`: both of its tethers.
+pub fn incident_tethers(i: usize) -> std::ops::RangeInclusive<usize> {
+    i.saturating_sub(1)..=i
+}
+
+impl Mpc {
+    /// A new MPC with no history.
+    pub fn new(cfg: MpcConfig) -> Self {
+        let d = cfg.model.discretize(cfg.ts);
+        let h = cfg.ts / cfg.substeps as f64;
+        let sub = (0..=cfg.substeps)
+            .map(|s| {
+                let ds = cfg.model.discretize(h * s as f64);
+                (ds.f, ds.g)
+            })
+            .collect();
+        Self {
+            cfg,
+            tick_f: d.f,
+            tick_g: d.g,
+            sub,
+            last_feasible: None,
+            last_plan: None,
+            last_u: None,
+            stats: MpcStats::default(),
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &MpcConfig {
+        &self.cfg
+    }
+
+    /// Counters so far.
+    pub fn stats(&self) -> MpcStats {
+        self.stats
+    }
+
+    /// The last plan applied, if any.
+    pub fn last_plan(&self) -> Option<&Plan> {
+        self.last_plan.as_ref()
+    }
+
+    /// One tick of the algorithm of 3.4.4.
+    pub fn step(&mut self, input: &MpcInput<'_>) -> MpcOutput {
+        let lin = self.linearisation_points(input.states);
+        let (first, status) = self.solve(input, input.polygons, &lin);
+        let mut solves = 1;
+        if let Some(plan) = first {
+            self.last_feasible = Some(input.polygons.to_vec());
+            return self.apply(plan, MpcOutcome::Solved, solves, status);
+        }
+        self.stats.infeasible_ticks += 1;
+        self.stats.fallback_ticks += 1;
+        if let Some(last) = self.last_feasible.take() {
+            let (second, _) = self.solve(input, &last, &lin);
+            solves += 1;
+            self.last_feasible = Some(last);
+            if let Some(plan) = second {
+                return self.apply(plan, MpcOutcome::LastFeasibleSet, solves, status);
+            }
+        }
+        self.stats.tail_ticks += 1;
+        match &self.last_plan {
+            Some(p) => {
+                let tail = p.shifted();
+                self.apply(tail, MpcOutcome::Tail, solves, status)
+            }
+            None => {
+                let plan = hold_plan(input.states, self.cfg.horizon);
+                self.apply(plan, MpcOutcome::Hold, solves, status)
+            }
+        }
+    }
+
+    /// Like [`Mpc::step`] but without solving: the tail of the last plan (or hold). Used when
+    /// the stage has no fresh data in time (a late or missing upstream stage).
+    pub fn fallback(&mut self, states: &[DroneState]) -> MpcOutput {
+        self.stats.fallback_ticks += 1;
+        self.stats.tail_ticks += 1;
+        let plan = match &self.last_plan {
+            Some(p) => p.shifted(),
+            None => hold_plan(states, self.cfg.horizon),
+        };
+        let outcome = if self.last_plan.is_some() {
+            MpcOutcome::Tail
+        } else {
+            MpcOutcome::Hold
+        };
+        self.apply(plan, outcome, 0, "not solved".into())
+    }
+
+    fn apply(
+        &mut self,
+        plan: Plan,
+        outcome: MpcOutcome,
+        solves: usize,
+        status: String,
+    ) -> MpcOutput {
+        let references: Vec<Vec2> = plan
+            .inputs
+            .first()
+            .map(|u| u.iter().map(|r| Vec2::new(r[0], r[1])).collect())
+            .unwrap_or_default();
+        self.last_u = Some(references.clone());
+        self.last_plan = Some(plan.clone());
+        MpcOutput {
+            references,
+            plan,
+            outcome,
+            solves,
+            status,
+        }
+    }
+
+    /// Positions around which (3.32h) is linearised: the shifted previous plan, or the current
+    /// positions at the first tick.
+    fn linearisation_points(&self, states: &[DroneState]) -> Vec<Vec<Vec2>> {
+        let n = self.cfg.horizon;
+        match &self.last_plan {
+            Some(p) if p.states.len() == n + 1 && p.states[0].len() == states.len() => {
+                let s = p.shifted();
+                (0..=n)
+                    .map(|j| (0..states.len()).map(|i| s.position(j, i)).collect())
+                    .collect()
+            }
+            _ => (0..=n)
+                .map(|_| states.iter().map(|s| s.p).collect())
+                .collect(),
+        }
+    }
+
+    /// Builds and solves the conic program with safe set `polys`. `None` when not solved.
+    fn solve(
+        &self,
+        input: &MpcInput<'_>,
+        polys: &[ConvexPolygon],
+        lin: &[Vec<Vec2>],
+    ) -> (Option<Plan>, String) {
+        let cfg = &self.cfg;
+        let nd = cfg.nd;
+        let n = cfg.horizon;
+        let lay = Layout { nd, n };
+        let nz = lay.len();
+        let m = cfg.margin;
+        let (kp, kv) = (cfg.model.k_pos, cfg.model.k_vel);
+        let x0 = input.states;
+        let u_prev: Vec<Vec2> = match &self.last_u {
+            Some(u) if u.len() == nd => u.clone(),
+            _ => x0.iter().map(|s| s.p).collect(),
+        };
+
+        // Cost.
+        let mut pi = Vec::new();
+        let mut pj = Vec::new();
+        let mut pv = Vec::new();
+        let mut q = vec![0.0; nz];
+        let qw = cfg.q_weight;
+        let tu = cfg.tu_weight;
+        for j in 1..=n {
+            for i in 0..nd {
+                for c in 0..2 {
+                    let k = lay.x(j, i, c);
+                    pi.push(k);
+                    pj.push(k);
+                    pv.push(2.0 * qw);
+                    q[k] -= 2.0 * qw * input.goals[i][c];
+                }
+            }
+        }
+        for j in 0..n {
+            for i in 0..nd {
+                for c in 0..2 {
+                    let k = lay.u(j, i, c);
+                    // Diagonal: one rate term with the previous input, one with the next.
+                    let mut diag = 2.0 * tu;
+                    if j + 1 < n {
+                        diag += 2.0 * tu;
+                    }
+                    pi.push(k);
+                    pj.push(k);
+                    pv.push(diag);
+                    if j == 0 {
+                        q[k] -= 2.0 * tu * u_prev[i][c];
+                    } else {
+                        let kprev = lay.u(j - 1, i, c);
+                        pi.push(kprev);
+                        pj.push(k);
+                        pv.push(-2.0 * tu);
+                    }
+                }
+            }
+        }
+        let p_mat = CscMatrix::new_from_triplets(nz, nz, pi, pj, pv);
+
+        let mut eq = Rows::default();
+        let mut ineq = Rows::default();
+        let mut soc: Vec<Rows> = Vec::new();
+
+        // Dynamics (3.32b): x(j+1) = F x(j) + G u(j).
+        let f = &self.tick_f;
+        let g = &self.tick_g;
+        for j in 0..n {
+            for i in 0..nd {
+                let xi = x0[i].to_vector();
+                for r in 0..4 {
+                    let mut coeffs = vec![(lay.x(j + 1, i, r), 1.0)];
+                    for c in 0..2 {
+                        coeffs.push((lay.u(j, i, c), -g[(r, c)]));
+                    }
+                    let mut rhs = 0.0;
+                    if j == 0 {
+                        rhs = (f.row(r) * xi)[0];
+                    } else {
+                        for c in 0..4 {
+                            coeffs.push((lay.x(j, i, c), -f[(r, c)]));
+                        }
+                    }
+                    eq.push(&coeffs, rhs);
+                }
+            }
+        }
+        // Terminal rest (3.32j).
+        for i in 0..nd {
+            for c in 2..4 {
+                eq.push(&[(lay.x(n, i, c), 1.0)], 0.0);
+            }
+        }
+
+        // Each drone's constraint set: the non-redundant edges of the polygons of its tethers.
+        let drone_hs: Vec<Vec<Halfspace>> =
+            (0..nd).map(|i| drone_halfspaces(polys, i, nd)).collect();
+
+        // The applied interval, exactly at every substep.
+        for i in 0..nd {
+            let xi = x0[i].to_vector();
+            for c in 0..2 {
+                let mut lo = f64::NEG_INFINITY;
+                let mut hi = f64::INFINITY;
+                for (s, (fs, gs)) in self.sub.iter().enumerate() {
+                    let pos_free = (fs.row(c) * xi)[0];
+                    let pos_gain = gs[(c, c)];
+                    let vel_free = (fs.row(c + 2) * xi)[0];
+                    let vel_gain = gs[(c + 2, c)];
+                    if s > 0 {
+                        bound_interval(vel_free, vel_gain, cfg.v_max - m, &mut lo, &mut hi);
+                    }
+                    // a = kv kp u - kv kp p - kv v.
+                    let acc_free = -kv * kp * pos_free - kv * vel_free;
+                    let acc_gain = kv * kp - kv * kp * pos_gain - kv * vel_gain;
+                    bound_interval(acc_free, acc_gain, cfg.a_max - m, &mut lo, &mut hi);
+                }
+                if lo > hi {
+                    // The bounds cannot all hold over the whole tick: keep the thesis's sampled
+                    // acceleration bound at the start of the interval only.
+                    lo = f64::NEG_INFINITY;
+                    hi = f64::INFINITY;
+                    let acc_free = -kv * kp * xi[c] - kv * xi[c + 2];
+                    bound_interval(acc_free, kv * kp, cfg.a_max - m, &mut lo, &mut hi);
+                }
+                ineq.push(&[(lay.u(0, i, c), 1.0)], hi);
+                ineq.push(&[(lay.u(0, i, c), -1.0)], -lo);
+            }
+            // Polygons of both tethers of drone i over the applied interval.
+            {
+                for h in &drone_hs[i] {
+                    let mut best = f64::INFINITY;
+                    for (fs, gs) in self.sub.iter().skip(1) {
+                        let free = Vec2::new((fs.row(0) * xi)[0], (fs.row(1) * xi)[0]);
+                        let gain = gs[(0, 0)];
+                        if gain > 1e-12 {
+                            best = best.min((h.b - h.n.dot(&free)) / gain);
+                        }
+                    }
+                    // The margin applies to u itself: dividing it by the small gains of the
+                    // first substeps would demand centimetres of room from a drone at rest on
+                    // an edge.
+                    if best.is_finite() {
+                        ineq.push(
+                            &[(lay.u(0, i, 0), h.n.x), (lay.u(0, i, 1), h.n.y)],
+                            best - m,
+                        );
+                    }
+                }
+            }
+        }
+        // Tethers that could reach tether_max within the tick (the length changes at most by the
+        // relative speed, below 2 sqrt(2) v_max, times ts): a cone every fifth substep, with
+        // 2 mm of margin for the curvature of the length between those instants (at most
+        // |l''| dt^2 / 8 < 2 mm for dt = 50 ms with the acceleration bound).
+        let reach = 2.0 * std::f64::consts::SQRT_2 * cfg.v_max * cfg.ts + 0.05;
+        let cone_every = 5;
+        for i in 0..nd {
+            let other = if i + 1 < nd { Some(i + 1) } else { None };
+            let pa = x0[i].p;
+            let pb = other.map_or(cfg.ground_station, |o| x0[o].p);
+            if (pa - pb).norm() + reach < cfg.tether_max {
+                continue;
+            }
+            let xa = x0[i].to_vector();
+            let xb = other.map(|o| x0[o].to_vector());
+            for (s_idx, (fs, gs)) in self.sub.iter().enumerate().skip(1) {
+                let gain = gs[(0, 0)];
+                if gain <= 1e-12 || (s_idx % cone_every != 0 && s_idx != cfg.substeps) {
+                    continue;
+                }
+                let fa = Vec2::new((fs.row(0) * xa)[0], (fs.row(1) * xa)[0]);
+                let fb = match xb {
+                    Some(xb) => Vec2::new((fs.row(0) * xb)[0], (fs.row(1) * xb)[0]),
+                    None => cfg.ground_station,
+                };
+                // |fa - fb + gain (ua - ub)| <= L   <=>   [L/gain; (ua - ub) + (fa - fb)/gain] in SOC.
+                let mut rows = Rows::default();
+                rows.push(&[], (cfg.tether_max - TETHER_CURVATURE_MARGIN - m) / gain);
+                let d = (fa - fb) / gain;
+                for c in 0..2 {
+                    let mut coeffs = vec![(lay.u(0, i, c), -1.0)];
+                    if let Some(o) = other {
+                        coeffs.push((lay.u(0, o, c), 1.0));
+                    } else {
+                        // ub = 0 for the GS term: its position is in fb.
+                    }
+                    rows.push(&coeffs, d[c]);
+                }
+                soc.push(rows);
+            }
+        }
+
+        // Predicted samples j = 1..N.
+        let k_in = cfg.inner_samples;
+        let inner: Vec<usize> = (1..=k_in)
+            .map(|r| r * cfg.substeps / (k_in + 1))
+            .filter(|&s| s > 0)
+            .collect();
+        for j in 1..=n {
+            let t = j as f64 * cfg.ts;
+            let box_r = reach_box(cfg, t);
+            for i in 0..nd {
+                let p0 = x0[i].p;
+                // Velocity bounds (3.48); at j = N the terminal rest fixes them.
+                if j < n {
+                    for c in 2..4 {
+                        ineq.push(&[(lay.x(j, i, c), 1.0)], cfg.v_max - m);
+                        ineq.push(&[(lay.x(j, i, c), -1.0)], cfg.v_max - m);
+                    }
+                    // Acceleration at the start of interval j (3.47).
+                    for c in 0..2 {
+                        let coeffs = [
+                            (lay.u(j, i, c), kv * kp),
+                            (lay.x(j, i, c), -kv * kp),
+                            (lay.x(j, i, c + 2), -kv),
+                        ];
+                        ineq.push(&coeffs, cfg.a_max - m);
+                        let neg: Vec<(usize, f64)> = coeffs.iter().map(|&(k, v)| (k, -v)).collect();
+                        ineq.push(&neg, cfg.a_max - m);
+                    }
+                }
+                // Reach box (makes pruning exact).
+                for c in 0..2 {
+                    ineq.push(&[(lay.x(j, i, c), 1.0)], p0[c] + box_r);
+                    ineq.push(&[(lay.x(j, i, c), -1.0)], -(p0[c] - box_r));
+                }
+                // Polygons (visibility rule), pruned to the edges the box can reach, at the
+                // sample and at instants inside the interval that starts there.
+                let pm = m + cfg.predicted_margin;
+                let next_r = reach_box(cfg, t + cfg.ts);
+                {
+                    for h in &drone_hs[i] {
+                        let l1 = h.n.x.abs() + h.n.y.abs();
+                        if h.n.dot(&p0) + box_r * l1 > h.b - pm {
+                            ineq.push(
+                                &[(lay.x(j, i, 0), h.n.x), (lay.x(j, i, 1), h.n.y)],
+                                h.b - pm,
+                            );
+                        }
+                        // Inner instants of every predicted interval: a plan constrained only at
+                        // the samples could commit to a speed towards an edge that no input can
+                        // stop within the edge once the interval becomes the applied one.
+                        if j == n || h.n.dot(&p0) + next_r * l1 <= h.b - pm {
+                            continue;
+                        }
+                        for &sidx in &inner {
+                            let (fs, gs) = &self.sub[sidx];
+                            ineq.push(
+                                &[
+                                    (lay.x(j, i, 0), h.n.x * fs[(0, 0)]),
+                                    (lay.x(j, i, 2), h.n.x * fs[(0, 2)]),
+                                    (lay.x(j, i, 1), h.n.y * fs[(1, 1)]),
+                                    (lay.x(j, i, 3), h.n.y * fs[(1, 3)]),
+                                    (lay.u(j, i, 0), h.n.x * gs[(0, 0)]),
+                                    (lay.u(j, i, 1), h.n.y * gs[(1, 1)]),
+                                ],
+                                h.b - pm,
+                            );
+                        }
+                    }
+                }
+            }
+            // Drone Nd keeps d_min from the GS as from a drone (beyond the thesis: a drone
+            // parked on the GS would sit on its winch), linearised the same way.
+            {
+                let i = nd - 1;
+                let dir =
+                    lin_direction(lin[j][i] - cfg.ground_station, x0[i].p - cfg.ground_station);
+                ineq.push(
+                    &[(lay.x(j, i, 0), -dir.x), (lay.x(j, i, 1), -dir.y)],
+                    -(cfg.d_min + m) - dir.dot(&cfg.ground_station),
+                );
+            }
+            // Minimum distance between consecutive drones (3.32h), linearised.
+            for i in 0..nd.saturating_sub(1) {
+                let dir = lin_direction(lin[j][i] - lin[j][i + 1], x0[i].p - x0[i + 1].p);
+                // dir . (p_i - p_{i+1}) >= d_min.
+                ineq.push(
+                    &[
+                        (lay.x(j, i, 0), -dir.x),
+                        (lay.x(j, i, 1), -dir.y),
+                        (lay.x(j, i + 1, 0), dir.x),
+                        (lay.x(j, i + 1, 1), dir.y),
+                    ],
+                    -(cfg.d_min + m),
+                );
+            }
+            // Tether length (beyond the thesis).
+            for i in 0..nd {
+                let mut rows = Rows::default();
+                rows.push(&[], cfg.tether_max - m);
+                for c in 0..2 {
+                    if i + 1 < nd {
+                        rows.push(&[(lay.x(j, i, c), -1.0), (lay.x(j, i + 1, c), 1.0)], 0.0);
+                    } else {
+                        rows.push(&[(lay.x(j, i, c), -1.0)], -cfg.ground_station[c]);
+                    }
+                }
+                soc.push(rows);
+            }
+        }
+
+        // Assemble A and b.
+        let mut ai = Vec::new();
+        let mut aj = Vec::new();
+        let mut av = Vec::new();
+        let mut b = Vec::new();
+        let mut cones = Vec::new();
+        let mut offset = 0;
+        let mut append = |rows: &Rows, offset: &mut usize| {
+            ai.extend(rows.i.iter().map(|r| r + *offset));
+            aj.extend_from_slice(&rows.j);
+            av.extend_from_slice(&rows.v);
+            b.extend_from_slice(&rows.b);
+            *offset += rows.len();
+        };
+        append(&eq, &mut offset);
+        cones.push(SupportedConeT::ZeroConeT(eq.len()));
+        append(&ineq, &mut offset);
+        cones.push(SupportedConeT::NonnegativeConeT(ineq.len()));
+        for r in &soc {
+            append(r, &mut offset);
+            cones.push(SupportedConeT::SecondOrderConeT(r.len()));
+        }
+        let a_mat = CscMatrix::new_from_triplets(offset, nz, ai, aj, av);
+
+        let Ok(settings) = DefaultSettingsBuilder::default()
+            .verbose(false)
+            .max_iter(100)
+            .tol_gap_abs(1e-6)
+            .tol_gap_rel(1e-6)
+            .tol_feas(1e-6)
+            .equilibrate_enable(false)
+            .build()
+        else {
+            return (None, "invalid settings".into());
+        };
+        let mut solver = match DefaultSolver::new(&p_mat, &q, &a_mat, &b, &cones, settings) {
+            Ok(s) => s,
+            Err(e) => return (None, format!("setup failed: {e}")),
+        };
+        solver.solve();
+        let status = solver.solution.status;
+        let name = format!("{status:?}");
+        if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
+            return (None, name);
+        }
+        let z = &solver.solution.x;
+        if z.iter().any(|v| !v.is_finite()) {
+            return (None, "non-finite solution".into());
+        }
+        let inputs = (0..n)
+            .map(|j| {
+                (0..nd)
+                    .map(|i| [z[lay.u(j, i, 0)], z[lay.u(j, i, 1)]])
+                    .collect()
+            })
+            .collect();
+        let mut states = vec![x0.iter().map(|s| [s.p.x, s.p.y, s.v.x, s.v.y]).collect()];
+        for j in 1..=n {
+            states.push(
+                (0..nd)
+                    .map(|i| {
+                        [
+                            z[lay.x(j, i, 0)],
+                            z[lay.x(j, i, 1)],
+                            z[lay.x(j, i, 2)],
+                            z[lay.x(j, i, 3)],
+                        ]
+                    })
+                    .collect(),
+            );
+        }
+        (Some(Plan { inputs, states }), name)
+    }
+}
+
+/// Half-width per axis of the box each drone's predicted position stays in, around its
+/// current position, at time `t` ahead: what the velocity bound allows plus 0.3 m for the
+/// overshoot between samples. It never binds in practice and lets the polygon edges beyond it
+/// be dropped exactly.
+fn reach_box(cfg: &MpcConfig, t: f64) -> f64 {
+    cfg.v_max * t + 0.3
+}
+
+/// The half-planes constraining drone `i`: the non-redundant edges of the intersection of the
+/// polygons of its tethers (each kept exactly as given). When the intersection is empty (a
+/// stale set that no longer contains the drone) every half-plane is kept: the program is then
+/// infeasible as it should be.
+fn drone_halfspaces(polys: &[ConvexPolygon], i: usize, nd: usize) -> Vec<Halfspace> {
+    let all: Vec<Halfspace> = incident_tethers(i)
+        .filter(|&t| t < nd)
+        .filter_map(|t| polys.get(t))
+        .flat_map(|p| p.halfspaces.iter().copied())
+        .collect();
+    let bound = 1e4;
+    let clipped = ConvexPolygon::from_halfspaces(all.clone(), bound);
+    if clipped.vertices.len() < 3 {
+        return all;
+    }
+    let tol = 1e-9 * (1.0 + bound);
+    let mut kept: Vec<Halfspace> = all
+        .iter()
+        .filter(|h| {
+            clipped
+                .vertices
+                .iter()
+                .filter(|v| h.eval(**v).abs() <= tol)
+                .count()
+                >= 2
+        })
+        .copied()
+        .collect();
+    kept.dedup();
+    kept
+}
+
+/// Margin, m, of the tether-length cones of the applied interval (see the cone sampling).
+const TETHER_CURVATURE_MARGIN: f64 = 0.002;
+
+/// Narrows `[lo, hi]` to the `u` with `|free + gain u| <= bound`.
+fn bound_interval(free: f64, gain: f64, bound: f64, lo: &mut f64, hi: &mut f64) {
+    if gain.abs() < 1e-12 {
+        return;
+    }
+    let a = (-bound - free) / gain;
+    let b = (bound - free) / gain;
+    *lo = lo.max(a.min(b));
+    *hi = hi.min(a.max(b));
+}
+
+/// Unit direction for the linearised distance constraint: the linearisation point's, else the
+/// current one's, else x.
+fn lin_direction(preferred: Vec2, current: Vec2) -> Vec2 {
+    if preferred.norm() > 1e-9 {
+        preferred.normalize()
+    } else if current.norm() > 1e-9 {
+        current.normalize()
+    } else {
+        Vec2::new(1.0, 0.0)
+    }
+}
+
+/// A plan that holds every drone where it is (used before any plan exists).
+fn hold_plan(states: &[DroneState], n: usize) -> Plan {
+    let u: Vec<[f64; 2]> = states.iter().map(|s| [s.p.x, s.p.y]).collect();
+    let x: Vec<[f64; 4]> = states
+        .iter()
+        .map(|s| [s.p.x, s.p.y, s.v.x, s.v.y])
+        .collect();
+    Plan {
+        inputs: vec![u; n],
+        states: vec![x; n + 1],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::ConvexPolygon;
+
+    fn square(c: Vec2, r: f64) -> ConvexPolygon {
+        ConvexPolygon::from_ccw(vec![
+            c + Vec2::new(-r, -r),
+            c + Vec2::new(r, -r),
+            c + Vec2::new(r, r),
+            c + Vec2::new(-r, r),
+        ])
+    }
+
+    fn cfg(nd: usize) -> MpcConfig {
+        MpcConfig {
+            nd,
+            horizon: 5,
+            ts: 0.5,
+            model: DroneModel::new(1.0, 4.0),
+            substeps: 50,
+            v_max: 1.0,
+            a_max: 2.0,
+            d_min: 1.5,
+            tether_max: 100.0,
+            q_weight: 1.0,
+            tu_weight: 0.5,
+            // Far away, so that the drone-Nd-to-GS distance bound plays no part.
+            ground_station: Vec2::new(-50.0, 0.0),
+            margin: 1e-5,
+            predicted_margin: 0.02,
+            inner_samples: 2,
+        }
+    }
+
+    /// Simulates one tick at the substeps and checks every bound and polygon.
+    fn check_tick(mpc: &Mpc, states: &[DroneState], refs: &[Vec2], polys: &[ConvexPolygon]) {
+        let c = mpc.config();
+        for (i, s) in states.iter().enumerate() {
+            for (fs, gs) in &mpc.sub {
+                let x = fs * s.to_vector() + gs * nalgebra::Vector2::new(refs[i].x, refs[i].y);
+                let st = DroneState::from_vector(&x);
+                let a = c.model.acceleration(&st, refs[i]);
+                assert!(st.v.x.abs() <= c.v_max + 1e-6 && st.v.y.abs() <= c.v_max + 1e-6);
+                assert!(
+                    a.x.abs() <= c.a_max + 1e-6 && a.y.abs() <= c.a_max + 1e-6,
+                    "{a:?}"
+                );
+                for t in incident_tethers(i).filter(|&t| t < c.nd) {
+                    assert!(
+                        polys[t].contains(st.p, 1e-6),
+                        "drone {i} leaves polygon {t}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn incident_tethers_follow_the_numbering() {
+        assert_eq!(incident_tethers(0).collect::<Vec<_>>(), vec![0]);
+        assert_eq!(incident_tethers(2).collect::<Vec<_>>(), vec![1, 2]);
+    }
+
+    #[test]
+    fn single_drone_reaches_goal_within_bounds() {
+        let mut mpc = Mpc::new(cfg(1));
+        let mut s = vec![DroneState::at_rest(Vec2::new(1.0, 0.0))];
+        let goal = [Vec2::new(4.0, 2.0)];
+        let polys = [square(Vec2::new(2.0, 1.0), 4.0)];
+        let d = mpc.config().model.discretize(0.5);
+        for _ in 0..40 {
+            let out = mpc.step(&MpcInput {
+                states: &s,
+                goals: &goal,
+                polygons: &polys,
+            });
+            assert_eq!(out.outcome, MpcOutcome::Solved, "{}", out.status);
+            check_tick(&mpc, &s, &out.references, &polys);
+            s[0] = d.step(&s[0], out.references[0]);
+        }
+        assert!((s[0].p - goal[0]).norm() < 1e-3, "{:?}", s[0]);
+        assert!(s[0].v.norm() < 1e-3);
+    }
+
+    #[test]
+    fn polygon_wall_is_never_crossed() {
+        // Goal outside the polygon: the drone must stop at the wall, never beyond, at every substep.
+        let mut mpc = Mpc::new(cfg(1));
+        let mut s = vec![DroneState::at_rest(Vec2::new(0.0, 0.0))];
+        let goal = [Vec2::new(10.0, 0.0)];
+        let polys = [square(Vec2::zeros(), 2.0)];
+        let d = mpc.config().model.discretize(0.5);
+        for _ in 0..30 {
+            let out = mpc.step(&MpcInput {
+                states: &s,
+                goals: &goal,
+                polygons: &polys,
+            });
+            assert_eq!(
+                out.outcome,
+                MpcOutcome::Solved,
+                "{} at {:?}",
+                out.status,
+                s[0]
+            );
+            check_tick(&mpc, &s, &out.references, &polys);
+            s[0] = d.step(&s[0], out.references[0]);
+        }
+        assert!(s[0].p.x <= 2.0 + 1e-6 && s[0].p.x > 1.9, "{:?}", s[0]);
+    }
+
+    #[test]
+    fn consecutive_drones_keep_d_min_and_tether() {
+        // Two drones whose goals swap: the linearised constraint must keep them 1.5 m apart.
+        let mut c = cfg(2);
+        c.ground_station = Vec2::new(-3.0, 0.0);
+        c.tether_max = 8.0;
+        let mut mpc = Mpc::new(c);
+        let mut s = vec![
+            DroneState::at_rest(Vec2::new(1.0, 0.0)),
+            DroneState::at_rest(Vec2::new(-1.0, 0.0)),
+        ];
+        let goal = [Vec2::new(-1.0, 0.0), Vec2::new(1.0, 0.0)];
+        let polys = [square(Vec2::zeros(), 5.0), square(Vec2::zeros(), 5.0)];
+        let d = mpc.config().model.discretize(0.5);
+        let mut min_dist = f64::INFINITY;
+        for _ in 0..40 {
+            let out = mpc.step(&MpcInput {
+                states: &s,
+                goals: &goal,
+                polygons: &polys,
+            });
+            check_tick(&mpc, &s, &out.references, &polys);
+            for i in 0..2 {
+                s[i] = d.step(&s[i], out.references[i]);
+            }
+            min_dist = min_dist.min((s[0].p - s[1].p).norm());
+            assert!((s[1].p - Vec2::new(-3.0, 0.0)).norm() <= 8.0 + 1e-6);
+        }
+        assert!(min_dist >= 1.5 - 1e-6, "{min_dist}");
+    }
+
+    #[test]
+    fn infeasible_set_falls_back_to_last_feasible_then_tail() {
+        let mut mpc = Mpc::new(cfg(1));
+        let s = vec![DroneState::at_rest(Vec2::new(0.0, 0.0))];
+        let goal = [Vec2::new(1.0, 0.0)];
+        let good = [square(Vec2::zeros(), 3.0)];
+        let out = mpc.step(&MpcInput {
+            states: &s,
+            goals: &goal,
+            polygons: &good,
+        });
+        assert_eq!(out.outcome, MpcOutcome::Solved);
+        // A polygon that excludes the drone: infeasible, so the last feasible set is used.
+        let bad = [square(Vec2::new(10.0, 10.0), 1.0)];
+        let out = mpc.step(&MpcInput {
+            states: &s,
+            goals: &goal,
+            polygons: &bad,
+        });
+        assert_eq!(out.outcome, MpcOutcome::LastFeasibleSet);
+        assert_eq!(mpc.stats().infeasible_ticks, 1);
+        // A state the last set cannot hold either (outside it, moving fast): the tail is applied.
+        let far = vec![DroneState {
+            p: Vec2::new(20.0, 0.0),
+            v: Vec2::new(1.0, 0.0),
+        }];
+        let out = mpc.step(&MpcInput {
+            states: &far,
+            goals: &goal,
+            polygons: &bad,
+        });
+        assert_eq!(out.outcome, MpcOutcome::Tail);
+        assert_eq!(mpc.stats().tail_ticks, 1);
+        // The tail ends at rest.
+        let last = out
+            .plan
+            .states
+            .last()
+            .map(|x| x[0])
+            .unwrap_or([f64::NAN; 4]);
+        assert!(last[2].abs() < 1e-9 && last[3].abs() < 1e-9);
+    }
+}

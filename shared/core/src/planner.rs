@@ -1,0 +1,2440 @@
+//! The offline planner (thesis 3.2, eqs 3.3-3.13) and the replanning problem with `NF` free
+//! drones (3.5, eqs 3.53-3.58).
+//!
+//! Given the known ellipses and a leader target, [`plan`] finds an admissible configuration
+//! `C*` (leader first) minimising (3.6)
+//!
+//! ```text
+//! f(x) = alpha |x_1 - x_T|^2 + beta * sum over the Nd tethers of |tether|^2
+//! ```
+//!
+//! subject to `tether_min <= |tether| <= tether_max` for every tether including the one to the
+//! ground station (3.7), every drone at least `delta` metres from every known ellipse (3.10, in
+//! metres: see `docs/planner.md`), and every tether at least `sigma` metres from every known
+//! ellipse (3.12, with the exact segment-ellipse distance instead of the perpendicular-line
+//! method). Drones `NF+1 .. Nd` are held where they are (3.54-3.58) and eliminated from the
+//! variables; `NF = Nd` is problem (3.3).
+//!
+//! The solver is a trust-region SQP in elastic mode: every step is a Clarabel QP with the
+//! exact (constant) Hessian of the cost, the tether-length upper bounds as exact second-order
+//! cones, the other constraints linearised with a slack each (penalised by `penalty` in the
+//! l-infinity merit), and a box trust region. Several deterministic starts (the current chain, the
+//! leader on the target, the straight line, and chains laid along grid A* paths around the
+//! inflated ellipses) are solved and the best verified configuration is kept. Every returned
+//! configuration is checked with exact geometry ([`violations`]).
+//!
+//! Everything here is pure and deterministic: same input, bit-identical output.
+
+use crate::Vec2;
+use crate::geometry::{
+    Ellipse, point_ellipse_closest, point_segment_distance, segment_ellipse_closest,
+};
+use crate::scenario::{MAX_DRONES, Params, Scenario};
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
+use serde::{Deserialize, Serialize};
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+
+/// Everything the planner needs besides the request: weights, bounds, the known map.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlannerConfig {
+    /// Ground-station position `P0`.
+    pub ground_station: Vec2,
+    /// The known ellipses (the planner's map).
+    pub obstacles: Vec<Ellipse>,
+    /// Number of each obstacle in messages (1-based), parallel to `obstacles`: its position in
+    /// the scenario file when built by [`PlannerConfig::from_scenario`], else `1..`.
+    pub obstacle_ids: Vec<usize>,
+    /// Weight of the leader-to-target term of (3.6).
+    pub alpha: f64,
+    /// Weight of the tether-length term of (3.6).
+    pub beta: f64,
+    /// m, minimum tether length (3.7).
+    pub tether_min: f64,
+    /// m, maximum tether length (3.7).
+    pub tether_max: f64,
+    /// m, clearance of every drone from every known ellipse (3.10, metres).
+    pub delta: f64,
+    /// m, clearance of every tether from every known ellipse (3.12).
+    pub sigma: f64,
+    /// m, the leader is on the target when `|C*_1 - target| <= target_tolerance`.
+    pub target_tolerance: f64,
+    /// Tolerance of the exact check of every constraint that involves a free drone (m).
+    pub check_tolerance: f64,
+    /// Tolerance of the check of constraints among held drones only (m): they cannot be
+    /// changed by the solve, and a drone that reached its `C*` may sit up to
+    /// `Params::target_tolerance` away from it. Default `2 * Params::target_tolerance`.
+    pub held_tolerance: f64,
+    /// SQP iterations per start.
+    pub max_iterations: usize,
+    /// Initial l-infinity penalty on constraint violation (merit function and elastic slacks). It is
+    /// multiplied by 10, up to `penalty * 1e6`, whenever the elastic QP leaves a slack
+    /// saturated, and raised to twice the largest multiplier.
+    pub penalty: f64,
+}
+
+impl PlannerConfig {
+    /// The planner configuration of `params` (table 4.2 defaults), with the given ground
+    /// station and known ellipses (numbered `1..` in messages).
+    pub fn new(params: &Params, ground_station: Vec2, known: Vec<Ellipse>) -> Self {
+        let ids = (1..=known.len()).collect();
+        Self {
+            ground_station,
+            obstacles: known,
+            obstacle_ids: ids,
+            alpha: params.alpha,
+            beta: params.beta,
+            tether_min: params.tether_min,
+            tether_max: params.tether_max,
+            delta: params.delta,
+            sigma: params.sigma,
+            target_tolerance: 0.05,
+            check_tolerance: 1e-6,
+            held_tolerance: 2.0 * params.target_tolerance,
+            max_iterations: 100,
+            penalty: 10.0,
+        }
+    }
+
+    /// The configuration of a scenario: its parameters, ground station and known obstacles,
+    /// numbered by their position in the file.
+    pub fn from_scenario(s: &Scenario) -> Self {
+        let mut cfg = Self::new(&s.params, s.ground_station, Vec::new());
+        for (i, o) in s.obstacles.iter().enumerate() {
+            if o.known {
+                cfg.obstacles.push(o.ellipse);
+                cfg.obstacle_ids.push(i + 1);
+            }
+        }
+        cfg
+    }
+
+    fn id(&self, k: usize) -> usize {
+        self.obstacle_ids.get(k).copied().unwrap_or(k + 1)
+    }
+}
+
+/// A planning request.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlanRequest {
+    /// Current drone positions, leader first (drone 1 .. Nd).
+    #[serde(with = "vec2_list")]
+    pub current: Vec<Vec2>,
+    /// The leader's target.
+    #[serde(with = "vec2_one")]
+    pub target: Vec2,
+    /// `NF`: drones `1..=NF` are free, drones `NF+1..=Nd` are held (3.54-3.58); `1..=Nd`.
+    pub free: usize,
+}
+
+/// Outcome of a plan.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum PlanStatus {
+    /// The SQP stopped because no step improves the merit (small step or predicted decrease,
+    /// or a trust region below 1e-9 m) and the configuration satisfies every constraint by
+    /// exact geometry ([`violations`], 1e-6). Whether the leader is on the target is
+    /// [`PlanResult::reached`].
+    Solved,
+    /// No admissible configuration was found or none can exist; each string names a violated
+    /// constraint or the reason, e.g. `"tether 2 length 8.700 > 8"`,
+    /// `"drone 1 within 0.400 m of obstacle 3 (need 1)"`,
+    /// `"target (30, 0) is 30.000 m from the ground station, beyond 3 x 8 = 24 m"`.
+    Infeasible {
+        /// The violated constraints or reasons.
+        violated: Vec<String>,
+    },
+    /// The best configuration satisfies every constraint (exact check) but its SQP hit
+    /// `max_iterations` before stopping.
+    IterationLimit,
+}
+
+/// Result of a plan.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlanResult {
+    /// Outcome.
+    pub status: PlanStatus,
+    /// `C*`, leader first, all `Nd` drones; held drones are copied bit for bit from the
+    /// request. On `Infeasible` it is the least-violating iterate, or the request's positions
+    /// when the request was rejected before solving.
+    #[serde(with = "vec2_list")]
+    pub configuration: Vec<Vec2>,
+    /// The cost (3.6) of `configuration`, all `Nd` tethers included.
+    pub cost: f64,
+    /// `NF`, the number of free drones of this solve.
+    pub free: usize,
+    /// SQP iterations of the start that gave `configuration`.
+    pub iterations: usize,
+    /// Starts solved (0 when the request was rejected before solving).
+    pub starts_tried: usize,
+    /// `|C*_1 - target|`, m.
+    pub leader_error: f64,
+    /// Status `Solved` (or `IterationLimit`) and `leader_error <= target_tolerance`.
+    pub reached: bool,
+}
+
+impl PlanResult {
+    /// True when the status is `Solved` and the leader is on the target.
+    pub fn solved_on_target(&self) -> bool {
+        self.status == PlanStatus::Solved && self.reached
+    }
+}
+
+/// The initial guesses of the multi-start, in the order they are solved.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum StartKind {
+    /// The free drones where they are.
+    Current,
+    /// The free drones where they are, the leader moved onto the target.
+    LeaderOnTarget,
+    /// The free drones evenly spaced on the segment from the anchor (drone `NF+1`, or the
+    /// ground station) to the target.
+    StraightLine,
+    /// A zig-zag from the anchor to the target with every tether `1.1 * tether_min` long
+    /// (alternate drones offset to the left, `true`, or right of the line): the folded
+    /// chains a target closer than `NF * tether_min` needs. The straight line otherwise.
+    ZigZag(bool),
+    /// Evenly spaced (arc length) along a grid A* path from the anchor to the target around
+    /// the inflated ellipses, shortcut by line of sight.
+    GridArc(Inflation),
+    /// On the corners of the same shortcut path (a chain bends only at drones), the drones
+    /// left over splitting the longest pieces; equal arc length when the path has more
+    /// corners than drones.
+    GridCorners(Inflation),
+}
+
+/// How much the grid A* of a [`StartKind`] inflates the ellipses, with `c = max(delta, sigma)`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Inflation {
+    /// `c / 2`: keeps gaps narrower than the clearances open (the solver pushes the chain out).
+    Tight,
+    /// `c`: the gaps the constraints allow.
+    Exact,
+    /// `c + 1.5` m: closes narrow gaps, so another homotopy class.
+    Wide,
+}
+
+impl Inflation {
+    /// The inflation radius for the clearance `c`, m.
+    pub fn radius(self, c: f64) -> f64 {
+        match self {
+            Inflation::Tight => 0.5 * c,
+            Inflation::Exact => c,
+            Inflation::Wide => c + 1.5,
+        }
+    }
+}
+
+/// The starts [`plan`] always solves, in order: the set chosen by the start study of
+/// `docs/planner.md` (each of them is the only one to find the best configuration on some
+/// problem of the study).
+pub const PRIMARY_STARTS: [StartKind; 6] = [
+    StartKind::GridCorners(Inflation::Exact),
+    StartKind::GridCorners(Inflation::Tight),
+    StartKind::StraightLine,
+    StartKind::ZigZag(true),
+    StartKind::ZigZag(false),
+    StartKind::GridArc(Inflation::Wide),
+];
+
+/// The starts [`plan`] adds when no primary start put the leader on the target: a local
+/// solve from where the chain is (the thesis's own method), so the planner is never worse
+/// than it, and the same with the leader moved onto the target. Costly (they start far from
+/// the solution) and rarely better, hence not always run.
+pub const FALLBACK_STARTS: [StartKind; 2] = [StartKind::Current, StartKind::LeaderOnTarget];
+
+/// Every start kind, for studies.
+pub const ALL_STARTS: [StartKind; 11] = [
+    StartKind::Current,
+    StartKind::LeaderOnTarget,
+    StartKind::StraightLine,
+    StartKind::ZigZag(true),
+    StartKind::ZigZag(false),
+    StartKind::GridArc(Inflation::Tight),
+    StartKind::GridArc(Inflation::Exact),
+    StartKind::GridArc(Inflation::Wide),
+    StartKind::GridCorners(Inflation::Tight),
+    StartKind::GridCorners(Inflation::Exact),
+    StartKind::GridCorners(Inflation::Wide),
+];
+
+/// How one local SQP solve ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum LocalStatus {
+    /// Small step (`<= 1e-7` m) or no predicted decrease, at a point whose largest violation
+    /// is `<= 1e-9`.
+    Converged,
+    /// `max_iterations` reached.
+    IterationLimit,
+    /// No acceptable step although the point violates a constraint by more than `1e-9`: the
+    /// trust region collapsed below `1e-9` m, or no step reduces the linearised violation (a
+    /// local minimum of the violation). The exact check decides whether the point is usable.
+    Stalled,
+}
+
+/// One local solve of the multi-start.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StartReport {
+    /// Which start.
+    pub kind: StartKind,
+    /// How the SQP ended.
+    pub status: LocalStatus,
+    /// The end point passed the exact check.
+    pub feasible: bool,
+    /// Cost (3.6) at the end point.
+    pub cost: f64,
+    /// `|C_1 - target|` at the end point.
+    pub leader_error: f64,
+    /// SQP iterations.
+    pub iterations: usize,
+    /// Clarabel QPs solved (more than `iterations` when the penalty is steered).
+    pub qp_solves: usize,
+    /// The end configuration, all `Nd` drones, leader first.
+    #[serde(with = "vec2_list")]
+    pub configuration: Vec<Vec2>,
+}
+
+/// The cost (3.6) of a whole configuration (leader first, all `Nd` tethers).
+pub fn configuration_cost(cfg: &PlannerConfig, configuration: &[Vec2], target: Vec2) -> f64 {
+    let Some(&leader) = configuration.first() else {
+        return 0.0;
+    };
+    let mut tether = 0.0;
+    for i in 0..configuration.len() {
+        let next = configuration
+            .get(i + 1)
+            .copied()
+            .unwrap_or(cfg.ground_station);
+        tether += (configuration[i] - next).norm_squared();
+    }
+    cfg.alpha * (leader - target).norm_squared() + cfg.beta * tether
+}
+
+/// Every violated constraint of `configuration` (leader first), by exact geometry
+/// ([`Ellipse::signed_distance`], [`Ellipse::segment_distance`]). Constraints involving one of
+/// the drones `1..=free` are checked with `check_tolerance`, those among held drones only
+/// (drones `free+1..`, tethers `free+1..`) with `held_tolerance` and marked `(held)`.
+/// Empty when the configuration is admissible.
+pub fn violations(cfg: &PlannerConfig, configuration: &[Vec2], free: usize) -> Vec<String> {
+    let mut out = Vec::new();
+    let nd = configuration.len();
+    let tol = |held: bool| {
+        if held {
+            cfg.held_tolerance
+        } else {
+            cfg.check_tolerance
+        }
+    };
+    let tag = |held: bool| if held { " (held)" } else { "" };
+    for i in 0..nd {
+        let held = i >= free;
+        let p = configuration[i];
+        let q = configuration
+            .get(i + 1)
+            .copied()
+            .unwrap_or(cfg.ground_station);
+        let len = (p - q).norm();
+        if len > cfg.tether_max + tol(held) {
+            out.push(format!(
+                "tether {} length {:.3} > {}{}",
+                i + 1,
+                len,
+                cfg.tether_max,
+                tag(held)
+            ));
+        }
+        if len < cfg.tether_min - tol(held) {
+            out.push(format!(
+                "tether {} length {:.3} < {}{}",
+                i + 1,
+                len,
+                cfg.tether_min,
+                tag(held)
+            ));
+        }
+    }
+    for (i, &p) in configuration.iter().enumerate() {
+        let held = i >= free;
+        for (k, e) in cfg.obstacles.iter().enumerate() {
+            let sd = e.signed_distance(p);
+            if sd < cfg.delta - tol(held) {
+                out.push(if sd < 0.0 {
+                    format!("drone {} inside obstacle {}{}", i + 1, cfg.id(k), tag(held))
+                } else {
+                    format!(
+                        "drone {} within {:.3} m of obstacle {} (need {}){}",
+                        i + 1,
+                        sd,
+                        cfg.id(k),
+                        cfg.delta,
+                        tag(held)
+                    )
+                });
+            }
+        }
+    }
+    for i in 0..nd {
+        let held = i >= free;
+        let p = configuration[i];
+        let q = configuration
+            .get(i + 1)
+            .copied()
+            .unwrap_or(cfg.ground_station);
+        for (k, e) in cfg.obstacles.iter().enumerate() {
+            let d = e.segment_distance(p, q);
+            if d < cfg.sigma - tol(held) {
+                out.push(if d <= 0.0 {
+                    format!(
+                        "tether {} crosses obstacle {}{}",
+                        i + 1,
+                        cfg.id(k),
+                        tag(held)
+                    )
+                } else {
+                    format!(
+                        "tether {} within {:.3} m of obstacle {} (need {}){}",
+                        i + 1,
+                        d,
+                        cfg.id(k),
+                        cfg.sigma,
+                        tag(held)
+                    )
+                });
+            }
+        }
+    }
+    out
+}
+
+/// Solves the offline problem (3.3) (`free == Nd`) or the replanning problem (3.53) with
+/// `NF = free` free drones, from every start of the multi-start, and returns the
+/// lowest-cost configuration that passes the exact check. Pure and deterministic.
+pub fn plan(cfg: &PlannerConfig, req: &PlanRequest) -> PlanResult {
+    plan_with_report(cfg, req).0
+}
+
+/// [`plan`], also returning one [`StartReport`] per start solved.
+pub fn plan_with_report(cfg: &PlannerConfig, req: &PlanRequest) -> (PlanResult, Vec<StartReport>) {
+    if let Some(reasons) = reject(cfg, req) {
+        return (rejected(cfg, req, reasons), Vec::new());
+    }
+    let problem = Problem::new(cfg, req);
+    let current = &req.current[..req.free];
+    let primary = start_set_of(&problem, current, &PRIMARY_STARTS);
+    let mut reports = Vec::with_capacity(primary.len() + FALLBACK_STARTS.len());
+    for (kind, start) in &primary {
+        let local = problem.solve(start);
+        reports.push(problem.report(*kind, req, &local));
+    }
+    let reached = |r: &StartReport| r.feasible && r.leader_error <= cfg.target_tolerance;
+    if !reports.iter().any(reached) {
+        let mut all = PRIMARY_STARTS.to_vec();
+        all.extend(FALLBACK_STARTS);
+        // Guesses identical to a primary one are dropped.
+        for (kind, start) in start_set_of(&problem, current, &all)
+            .into_iter()
+            .skip(primary.len())
+        {
+            let local = problem.solve(&start);
+            reports.push(problem.report(kind, req, &local));
+        }
+    }
+    (select(cfg, req, &reports), reports)
+}
+
+/// One local SQP solve of `req` from `start` (the free drones' initial guesses, leader
+/// first, `req.free` of them), without the multi-start. For studies of the starts.
+pub fn solve_from(cfg: &PlannerConfig, req: &PlanRequest, start: &[Vec2]) -> StartReport {
+    if let Some(reasons) = reject(cfg, req) {
+        let r = rejected(cfg, req, reasons);
+        return StartReport {
+            kind: StartKind::Current,
+            status: LocalStatus::Stalled,
+            feasible: false,
+            cost: r.cost,
+            leader_error: r.leader_error,
+            iterations: 0,
+            qp_solves: 0,
+            configuration: r.configuration,
+        };
+    }
+    let problem = Problem::new(cfg, req);
+    let mut s: Vec<Vec2> = start.iter().take(req.free).copied().collect();
+    while s.len() < req.free {
+        s.push(req.current[s.len()]);
+    }
+    let local = problem.solve(&s);
+    problem.report(StartKind::Current, req, &local)
+}
+
+/// The initial guesses [`plan`] may solve for `req` (primary, then fallback), each with all
+/// `Nd` drones (held ones copied). Empty when the request is rejected before solving.
+pub fn starts_for(cfg: &PlannerConfig, req: &PlanRequest) -> Vec<(StartKind, Vec<Vec2>)> {
+    if reject(cfg, req).is_some() {
+        return Vec::new();
+    }
+    let problem = Problem::new(cfg, req);
+    let mut all = PRIMARY_STARTS.to_vec();
+    all.extend(FALLBACK_STARTS);
+    start_set_of(&problem, &req.current[..req.free], &all)
+        .into_iter()
+        .map(|(k, s)| (k, problem.full(&s, req)))
+        .collect()
+}
+
+/// Replanning (3.5): tries `NF = 1, 2, ..., Nd` in order and returns the first plan that
+/// solves with the leader on the target (status `Solved` and
+/// `leader_error <= target_tolerance`). If none does, returns the feasible plan
+/// (`Solved` or `IterationLimit`, `reached == false`) of lowest cost, with its `NF`; if no
+/// `NF` gives a feasible plan, the `Infeasible` result of `NF = Nd`.
+pub fn plan_replan(cfg: &PlannerConfig, current: &[Vec2], target: Vec2) -> PlanResult {
+    let nd = current.len();
+    let mut best: Option<PlanResult> = None;
+    let mut last: Option<PlanResult> = None;
+    for free in 1..=nd.max(1) {
+        let req = PlanRequest {
+            current: current.to_vec(),
+            target,
+            free,
+        };
+        let r = plan(cfg, &req);
+        if r.solved_on_target() {
+            return r;
+        }
+        if !matches!(r.status, PlanStatus::Infeasible { .. })
+            && best.as_ref().is_none_or(|b| r.cost < b.cost)
+        {
+            best = Some(r.clone());
+        }
+        last = Some(r);
+    }
+    match (best, last) {
+        (Some(b), _) => b,
+        (None, Some(l)) => l,
+        (None, None) => rejected(
+            cfg,
+            &PlanRequest {
+                current: current.to_vec(),
+                target,
+                free: 0,
+            },
+            vec!["no drones".to_string()],
+        ),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Request checks
+
+/// Reasons that make the request unsolvable before any solve: malformed input, a target no
+/// admissible leader position within `target_tolerance` can reach, held constraints violated.
+fn reject(cfg: &PlannerConfig, req: &PlanRequest) -> Option<Vec<String>> {
+    let nd = req.current.len();
+    let mut out = Vec::new();
+    if nd == 0 || nd > MAX_DRONES {
+        out.push(format!("Nd = {nd} outside 1..={MAX_DRONES}"));
+        return Some(out);
+    }
+    if req.free == 0 || req.free > nd {
+        out.push(format!("free = {} outside 1..={nd}", req.free));
+        return Some(out);
+    }
+    let finite = |p: &Vec2| p.x.is_finite() && p.y.is_finite();
+    if !req.current.iter().all(finite) || !finite(&req.target) || !finite(&cfg.ground_station) {
+        out.push("non-finite coordinates in the request".to_string());
+        return Some(out);
+    }
+    let t = req.target;
+    let tt = cfg.target_tolerance;
+    let (anchor, anchor_name) = if req.free < nd {
+        (req.current[req.free], format!("drone {}", req.free + 1))
+    } else {
+        (cfg.ground_station, "the ground station".to_string())
+    };
+    let reach = req.free as f64 * cfg.tether_max;
+    let dist = (t - anchor).norm();
+    if dist > reach + tt {
+        out.push(format!(
+            "target ({}, {}) is {:.3} m from {}, beyond {} x {} = {} m",
+            t.x, t.y, dist, anchor_name, req.free, cfg.tether_max, reach
+        ));
+    }
+    if req.free == 1 && dist < cfg.tether_min - tt {
+        out.push(format!(
+            "target ({}, {}) is {:.3} m from {}, within the minimum tether length {} m",
+            t.x, t.y, dist, anchor_name, cfg.tether_min
+        ));
+    }
+    for (k, e) in cfg.obstacles.iter().enumerate() {
+        let sd = e.signed_distance(t);
+        if sd < cfg.delta - tt {
+            out.push(if sd < 0.0 {
+                format!("target ({}, {}) is inside obstacle {}", t.x, t.y, cfg.id(k))
+            } else {
+                format!(
+                    "target ({}, {}) is within {:.3} m of obstacle {} (need {})",
+                    t.x,
+                    t.y,
+                    sd,
+                    cfg.id(k),
+                    cfg.delta
+                )
+            });
+        }
+    }
+    // Constraints among held drones only: the solve cannot change them.
+    if req.free < nd {
+        out.extend(
+            violations(cfg, &req.current, req.free)
+                .into_iter()
+                .filter(|v| v.ends_with("(held)")),
+        );
+    }
+    if out.is_empty() { None } else { Some(out) }
+}
+
+fn rejected(cfg: &PlannerConfig, req: &PlanRequest, reasons: Vec<String>) -> PlanResult {
+    let leader_error = req
+        .current
+        .first()
+        .map_or(f64::INFINITY, |p| (p - req.target).norm());
+    PlanResult {
+        status: PlanStatus::Infeasible { violated: reasons },
+        configuration: req.current.clone(),
+        cost: configuration_cost(cfg, &req.current, req.target),
+        free: req.free,
+        iterations: 0,
+        starts_tried: 0,
+        leader_error,
+        reached: false,
+    }
+}
+
+fn select(cfg: &PlannerConfig, req: &PlanRequest, reports: &[StartReport]) -> PlanResult {
+    let mut best: Option<&StartReport> = None;
+    for r in reports.iter().filter(|r| r.feasible) {
+        // The lowest cost; a converged solve wins over an unconverged one of the same cost
+        // (within 1e-9 relative); the first on ties.
+        let better = match best {
+            None => true,
+            Some(b) => {
+                let same = (r.cost - b.cost).abs() <= 1e-9 * b.cost.abs().max(1.0);
+                let rc = r.status != LocalStatus::IterationLimit;
+                let bc = b.status != LocalStatus::IterationLimit;
+                if same { rc && !bc } else { r.cost < b.cost }
+            }
+        };
+        if better {
+            best = Some(r);
+        }
+    }
+    if let Some(b) = best {
+        // A stall at a point that passes the exact check (violation between 1e-9 and the
+        // check tolerance) is as final as convergence: no step improves the merit there.
+        let status = if b.status == LocalStatus::IterationLimit {
+            PlanStatus::IterationLimit
+        } else {
+            PlanStatus::Solved
+        };
+        return PlanResult {
+            status,
+            configuration: b.configuration.clone(),
+            cost: b.cost,
+            free: req.free,
+            iterations: b.iterations,
+            starts_tried: reports.len(),
+            leader_error: b.leader_error,
+            reached: b.leader_error <= cfg.target_tolerance,
+        };
+    }
+    // Nothing feasible: report the least-violating end point.
+    let mut least: Option<(usize, &StartReport)> = None;
+    for r in reports {
+        let v = violations(cfg, &r.configuration, req.free).len();
+        if least.is_none_or(|(lv, _)| v < lv) {
+            least = Some((v, r));
+        }
+    }
+    match least {
+        Some((_, r)) => PlanResult {
+            status: PlanStatus::Infeasible {
+                violated: violations(cfg, &r.configuration, req.free),
+            },
+            configuration: r.configuration.clone(),
+            cost: r.cost,
+            free: req.free,
+            iterations: r.iterations,
+            starts_tried: reports.len(),
+            leader_error: r.leader_error,
+            reached: false,
+        },
+        None => rejected(cfg, req, vec!["no start could be built".to_string()]),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The nonlinear program with the held drones eliminated
+
+/// A constraint `c(x) >= 0` linearised: value and gradients with respect to one or two free
+/// drones.
+#[derive(Clone, Copy, Debug)]
+struct Lin {
+    value: f64,
+    a: usize,
+    ga: Vec2,
+    b: Option<usize>,
+    gb: Vec2,
+    /// Largest change of the linearisation over the box `|d_i| <= D`, divided by `D`.
+    lipschitz: f64,
+}
+
+/// Constraint values and gradients at one iterate.
+struct Eval {
+    f: f64,
+    grad: Vec<f64>,
+    /// Nonconvex and convex-lower-bound constraints: tether minimum length, drone and tether
+    /// clearances.
+    lins: Vec<Lin>,
+    /// Tether vectors `x_i - next_i`, one per free tether.
+    tethers: Vec<Vec2>,
+    /// Largest violation over every constraint (0 when feasible).
+    violation: f64,
+}
+
+struct Problem<'a> {
+    cfg: &'a PlannerConfig,
+    target: Vec2,
+    n: usize,
+    anchor: Vec2,
+    /// Cost of the tethers among held drones (constant).
+    held_cost: f64,
+    /// Constant Hessian of the cost, `K (x) I2`, K is `n x n` row-major.
+    k: Vec<f64>,
+    /// QPs solved by the current local solve.
+    qp_solves: std::cell::Cell<usize>,
+}
+
+/// One QP step: the step, the constraints used and their multipliers.
+struct Qp {
+    d: Vec<f64>,
+    used: Vec<usize>,
+    lambda: Vec<f64>,
+    /// Largest elastic slack.
+    slack: f64,
+}
+
+/// `d' H d` for a dense row-major `H`.
+fn quad_form(h: &[f64], d: &[f64]) -> f64 {
+    let m = d.len();
+    let mut s = 0.0;
+    for i in 0..m {
+        let mut r = 0.0;
+        for j in 0..m {
+            r += h[i * m + j] * d[j];
+        }
+        s += d[i] * r;
+    }
+    s
+}
+
+struct Local {
+    x: Vec<Vec2>,
+    status: LocalStatus,
+    iterations: usize,
+    qp_solves: usize,
+}
+
+impl<'a> Problem<'a> {
+    fn new(cfg: &'a PlannerConfig, req: &PlanRequest) -> Self {
+        let nd = req.current.len();
+        let n = req.free;
+        let anchor = if n < nd {
+            req.current[n]
+        } else {
+            cfg.ground_station
+        };
+        let mut held_cost = 0.0;
+        for i in n..nd {
+            let next = req
+                .current
+                .get(i + 1)
+                .copied()
+                .unwrap_or(cfg.ground_station);
+            held_cost += cfg.beta * (req.current[i] - next).norm_squared();
+        }
+        let mut k = vec![0.0; n * n];
+        k[0] += 2.0 * cfg.alpha;
+        for i in 0..n {
+            k[i * n + i] += 2.0 * cfg.beta;
+            if i + 1 < n {
+                k[(i + 1) * n + i + 1] += 2.0 * cfg.beta;
+                k[i * n + i + 1] -= 2.0 * cfg.beta;
+                k[(i + 1) * n + i] -= 2.0 * cfg.beta;
+            }
+        }
+        Self {
+            cfg,
+            target: req.target,
+            n,
+            anchor,
+            held_cost,
+            k,
+            qp_solves: std::cell::Cell::new(0),
+        }
+    }
+
+    fn next(&self, x: &[Vec2], i: usize) -> (Vec2, Option<usize>) {
+        if i + 1 < self.n {
+            (x[i + 1], Some(i + 1))
+        } else {
+            (self.anchor, None)
+        }
+    }
+
+    fn full(&self, x: &[Vec2], req: &PlanRequest) -> Vec<Vec2> {
+        let mut c = x.to_vec();
+        c.extend_from_slice(&req.current[self.n..]);
+        c
+    }
+
+    fn cost(&self, x: &[Vec2]) -> f64 {
+        let mut t = 0.0;
+        for i in 0..self.n {
+            t += (x[i] - self.next(x, i).0).norm_squared();
+        }
+        self.cfg.alpha * (x[0] - self.target).norm_squared() + self.cfg.beta * t + self.held_cost
+    }
+
+    fn eval(&self, x: &[Vec2]) -> Eval {
+        let cfg = self.cfg;
+        let n = self.n;
+        let mut grad = vec![0.0; 2 * n];
+        let lead = 2.0 * cfg.alpha * (x[0] - self.target);
+        grad[0] += lead.x;
+        grad[1] += lead.y;
+        let mut lins = Vec::new();
+        let mut tethers = Vec::with_capacity(n);
+        let mut violation = 0.0_f64;
+        for i in 0..n {
+            let (q, qi) = self.next(x, i);
+            let v = x[i] - q;
+            tethers.push(v);
+            let g = 2.0 * cfg.beta * v;
+            grad[2 * i] += g.x;
+            grad[2 * i + 1] += g.y;
+            if let Some(j) = qi {
+                grad[2 * j] -= g.x;
+                grad[2 * j + 1] -= g.y;
+            }
+            let len = v.norm();
+            let u = if len > 1e-12 {
+                v / len
+            } else {
+                Vec2::new(1.0, 0.0)
+            };
+            violation = violation.max(len - cfg.tether_max);
+            let lip = if qi.is_some() { 2.0 } else { 1.0 } * std::f64::consts::SQRT_2;
+            lins.push(Lin {
+                value: len - cfg.tether_min,
+                a: i,
+                ga: u,
+                b: qi,
+                gb: -u,
+                lipschitz: lip,
+            });
+        }
+        for (i, &p) in x.iter().enumerate() {
+            for e in &cfg.obstacles {
+                let pc = point_ellipse_closest(e, p);
+                lins.push(Lin {
+                    value: pc.distance - cfg.delta,
+                    a: i,
+                    ga: pc.normal,
+                    b: None,
+                    gb: Vec2::zeros(),
+                    lipschitz: std::f64::consts::SQRT_2,
+                });
+            }
+        }
+        for i in 0..n {
+            let (q, qi) = self.next(x, i);
+            for e in &cfg.obstacles {
+                let sc = segment_ellipse_closest(e, x[i], q);
+                let (ga, gb) = match qi {
+                    Some(_) => ((1.0 - sc.t) * sc.normal, sc.t * sc.normal),
+                    None => ((1.0 - sc.t) * sc.normal, Vec2::zeros()),
+                };
+                lins.push(Lin {
+                    value: sc.distance - cfg.sigma,
+                    a: i,
+                    ga,
+                    b: qi,
+                    gb,
+                    lipschitz: std::f64::consts::SQRT_2,
+                });
+            }
+        }
+        for l in &lins {
+            violation = violation.max(-l.value);
+        }
+        Eval {
+            f: self.cost(x),
+            grad,
+            lins,
+            tethers,
+            violation,
+        }
+    }
+
+    fn merit(&self, e: &Eval, mu: f64) -> f64 {
+        e.f + mu * e.violation
+    }
+
+    /// The exact Hessian of the cost, `K (x) I2`, dense `2n x 2n` row-major.
+    fn cost_hessian(&self) -> Vec<f64> {
+        let n = self.n;
+        let m = 2 * n;
+        let mut h = vec![0.0; m * m];
+        for i in 0..n {
+            for j in 0..n {
+                for c in 0..2 {
+                    h[(2 * i + c) * m + 2 * j + c] = self.k[i * n + j];
+                }
+            }
+        }
+        h
+    }
+
+    /// Value of the model of the merit at step `d`, over the constraints `used`.
+    fn model(&self, e: &Eval, hess: &[f64], used: &[usize], d: &[f64], mu: f64) -> f64 {
+        let mut m = e.f + 0.5 * quad_form(hess, d);
+        for (g, di) in e.grad.iter().zip(d) {
+            m += g * di;
+        }
+        m + mu * self.model_violation(e, used, d)
+    }
+
+    /// Largest violation of the linearised constraints `used` and of the tether cones at step
+    /// `d` (0 when they all hold).
+    fn model_violation(&self, e: &Eval, used: &[usize], d: &[f64]) -> f64 {
+        let step = |i: usize| Vec2::new(d[2 * i], d[2 * i + 1]);
+        let mut viol = 0.0_f64;
+        for &j in used {
+            let l = &e.lins[j];
+            let mut v = l.value + l.ga.dot(&step(l.a));
+            if let Some(b) = l.b {
+                v += l.gb.dot(&step(b));
+            }
+            viol = viol.max(-v);
+        }
+        for i in 0..self.n {
+            let mut t = e.tethers[i] + step(i);
+            if i + 1 < self.n {
+                t -= step(i + 1);
+            }
+            viol = viol.max(t.norm() - self.cfg.tether_max);
+        }
+        viol
+    }
+
+    /// The elastic QP of one SQP step within the box `|d_i| <= radius`. Returns the step
+    /// and the constraints it used, or `None` if Clarabel did not solve it.
+    fn qp(&self, e: &Eval, hess: &[f64], radius: f64, mu: f64) -> Option<Qp> {
+        self.qp_solves.set(self.qp_solves.get() + 1);
+        let n = self.n;
+        let nv = 2 * n;
+        // Constraints that can become active within the box.
+        let used: Vec<usize> = e
+            .lins
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| l.value <= l.lipschitz * radius + 1e-6)
+            .map(|(j, _)| j)
+            .collect();
+        let ml = used.len();
+        let ns = 1; // one elastic slack shared by every constraint (l-infinity penalty)
+        let nvar = nv + ns;
+        // Objective.
+        let (mut pi, mut pj, mut pv) = (Vec::new(), Vec::new(), Vec::new());
+        for i in 0..nv {
+            for j in i..nv {
+                let hij = hess[i * nv + j];
+                if hij != 0.0 {
+                    pi.push(i);
+                    pj.push(j);
+                    pv.push(hij);
+                }
+            }
+        }
+        let p = CscMatrix::new_from_triplets(nvar, nvar, pi, pj, pv);
+        let mut q = e.grad.clone();
+        q.resize(nvar, mu);
+        // Constraints A x + s = b, s in cones.
+        let (mut ai, mut aj, mut av) = (Vec::new(), Vec::new(), Vec::new());
+        let mut b = Vec::new();
+        let mut row = 0;
+        for &j in &used {
+            // -J d - s <= c
+            let l = &e.lins[j];
+            for (drone, g) in [(Some(l.a), l.ga), (l.b, l.gb)] {
+                if let Some(dr) = drone {
+                    for c in 0..2 {
+                        if g[c] != 0.0 {
+                            ai.push(row);
+                            aj.push(2 * dr + c);
+                            av.push(-g[c]);
+                        }
+                    }
+                }
+            }
+            ai.push(row);
+            aj.push(nv);
+            av.push(-1.0);
+            b.push(l.value);
+            row += 1;
+        }
+        for s in 0..ns {
+            ai.push(row);
+            aj.push(nv + s);
+            av.push(-1.0);
+            b.push(0.0);
+            row += 1;
+        }
+        for v in 0..nv {
+            ai.push(row);
+            aj.push(v);
+            av.push(1.0);
+            b.push(radius);
+            row += 1;
+            ai.push(row);
+            aj.push(v);
+            av.push(-1.0);
+            b.push(radius);
+            row += 1;
+        }
+        let nonneg = row;
+        for i in 0..n {
+            // (tether_max + s, v + d_i - d_next) in the second-order cone.
+            ai.push(row);
+            aj.push(nv);
+            av.push(-1.0);
+            b.push(self.cfg.tether_max);
+            row += 1;
+            for c in 0..2 {
+                ai.push(row);
+                aj.push(2 * i + c);
+                av.push(-1.0);
+                if i + 1 < n {
+                    ai.push(row);
+                    aj.push(2 * (i + 1) + c);
+                    av.push(1.0);
+                }
+                b.push(e.tethers[i][c]);
+                row += 1;
+            }
+        }
+        let a = CscMatrix::new_from_triplets(row, nvar, ai, aj, av);
+        let mut cones = vec![SupportedConeT::NonnegativeConeT(nonneg)];
+        cones.extend((0..n).map(|_| SupportedConeT::SecondOrderConeT(3)));
+        // Iterative refinement stays on: without it the static regularisation leaves
+        // residuals of ~1e-5 on the linearised rows (the penalty entry of the cost amplifies
+        // it), and the SQP stalls slightly infeasible.
+        let settings = DefaultSettings::<f64> {
+            verbose: false,
+            max_iter: 100,
+            ..DefaultSettings::default()
+        };
+        let mut solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings).ok()?;
+        solver.solve();
+        match solver.solution.status {
+            SolverStatus::Solved | SolverStatus::AlmostSolved => {
+                let d: Vec<f64> = solver.solution.x[..nv]
+                    .iter()
+                    .map(|v| v.clamp(-radius, radius))
+                    .collect();
+                let lambda: Vec<f64> = solver.solution.z[..ml].iter().map(|z| z.max(0.0)).collect();
+                let slack = solver.solution.x[nv..]
+                    .iter()
+                    .fold(0.0_f64, |m, v| m.max(*v));
+                if d.iter().all(|v| v.is_finite()) {
+                    Some(Qp {
+                        d,
+                        used,
+                        lambda,
+                        slack,
+                    })
+                } else {
+                    None
+                }
+            }
+            _ => None,
+        }
+    }
+
+    /// Trust-region SQP from `start` (the free drones).
+    fn solve(&self, start: &[Vec2]) -> Local {
+        self.qp_solves.set(0);
+        const FEAS_TOL: f64 = 1e-9;
+        const STEP_TOL: f64 = 1e-7;
+        const ETA: f64 = 0.1;
+        const NEAR_FEASIBLE: f64 = 1e-4;
+        let radius_max = 2.0 * self.cfg.tether_max;
+        let mut x = start.to_vec();
+        let mut e = self.eval(&x);
+        let mut radius = 4.0_f64.min(radius_max);
+        let mut hess = self.cost_hessian();
+        let mu_max = self.cfg.penalty * 1e6;
+        let mut mu = self.cfg.penalty;
+        // Largest multiplier of the last QP whose slack vanished.
+        let mut lambda_est = 0.0_f64;
+        let mut it = 0;
+        while it < self.cfg.max_iterations {
+            it += 1;
+            // Penalty steering (after Byrd, Nocedal and Waltz): near feasibility start from
+            // twice the last multiplier estimate (a larger penalty there only causes the
+            // Maratos effect); while the elastic QP keeps slack, raise the penalty by 10 until
+            // the step achieves a tenth of the linearised-violation reduction that the largest
+            // penalty would.
+            if e.violation <= NEAR_FEASIBLE {
+                mu = self.cfg.penalty.max(2.0 * lambda_est).min(mu_max);
+            }
+            let mut sol = self.qp(&e, &hess, radius, mu);
+            if let Some(q) = &sol
+                && q.slack > 1e-9
+                && mu < mu_max
+            {
+                let zero = vec![0.0; q.d.len()];
+                let v0 = self.model_violation(&e, &q.used, &zero);
+                let best = self
+                    .qp(&e, &hess, radius, mu_max)
+                    .map(|b| self.model_violation(&e, &b.used, &b.d))
+                    .unwrap_or(0.0);
+                if v0 > FEAS_TOL && v0 - best <= 1e-9 + 1e-6 * v0 && radius >= 1e-3 {
+                    // No step in the trust region reduces the linearised violation: a
+                    // stationary point of the violation, locally infeasible.
+                    return self.end(x, &e, FEAS_TOL, it);
+                }
+                let mut vd = self.model_violation(&e, &q.used, &q.d);
+                while vd - best > 0.1 * (v0 - best).max(0.0) + 1e-12 && mu < mu_max {
+                    mu = (mu * 10.0).min(mu_max);
+                    sol = self.qp(&e, &hess, radius, mu);
+                    match &sol {
+                        Some(q) => vd = self.model_violation(&e, &q.used, &q.d),
+                        None => break,
+                    }
+                }
+            }
+            if let Some(q) = &sol
+                && q.slack <= 1e-9
+            {
+                let lmax = q.lambda.iter().fold(0.0_f64, |m, v| m.max(*v));
+                lambda_est = lmax;
+                mu = mu.max(2.0 * lmax).min(mu_max);
+            }
+            let phi = self.merit(&e, mu);
+            let Some(Qp {
+                d, used, lambda, ..
+            }) = sol
+            else {
+                radius *= 0.25;
+                if radius < 1e-9 {
+                    return self.end(x, &e, FEAS_TOL, it);
+                }
+                continue;
+            };
+            let step = d.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+            let pred = phi - self.model(&e, &hess, &used, &d, mu);
+            if step <= STEP_TOL || pred <= 1e-12 * (1.0 + phi.abs()) {
+                return self.end(x, &e, FEAS_TOL, it);
+            }
+            let trial: Vec<Vec2> = x
+                .iter()
+                .enumerate()
+                .map(|(i, p)| p + Vec2::new(d[2 * i], d[2 * i + 1]))
+                .collect();
+            let mut et = self.eval(&trial);
+            let mut rho = (phi - self.merit(&et, mu)) / pred;
+            let mut trial = trial;
+            let mut d = d;
+            if rho < 0.75 && et.violation > 0.0 {
+                // Second-order correction: the curvature of the active constraints made the
+                // step infeasible (the Maratos effect); project it back onto them.
+                if let Some(c) = self.correction(&e, &et, &used, &d) {
+                    let dc: Vec<f64> = d.iter().zip(&c).map(|(a, b)| a + b).collect();
+                    let tc: Vec<Vec2> = x
+                        .iter()
+                        .enumerate()
+                        .map(|(i, p)| p + Vec2::new(dc[2 * i], dc[2 * i + 1]))
+                        .collect();
+                    let ec = self.eval(&tc);
+                    let rc = (phi - self.merit(&ec, mu)) / pred;
+                    if rc > rho {
+                        rho = rc;
+                        trial = tc;
+                        et = ec;
+                        d = dc;
+                    }
+                }
+            }
+            if rho >= ETA {
+                self.bfgs(&mut hess, &e, &et, &used, &lambda, &d);
+                x = trial;
+                e = et;
+            }
+            if rho < 0.25 {
+                radius = 0.25 * step;
+            } else if rho > 0.75 && step > 0.99 * radius {
+                radius = (2.0 * radius).min(radius_max);
+            }
+            if radius < 1e-9 {
+                return self.end(x, &e, FEAS_TOL, it);
+            }
+        }
+        Local {
+            status: LocalStatus::IterationLimit,
+            x,
+            iterations: it,
+            qp_solves: self.qp_solves.get(),
+        }
+    }
+
+    /// Second-order correction `c`: the least-norm step with `J_A c = -c_A(x + d)` for the
+    /// constraints `A` that the QP step `d` made active (linearised value within 1e-7 of 0,
+    /// tether cones within 1e-7 of `tether_max`), with `J_A` their gradients at `x`: it moves
+    /// them back onto their boundary.
+    fn correction(&self, e: &Eval, et: &Eval, used: &[usize], d: &[f64]) -> Option<Vec<f64>> {
+        let m = d.len();
+        let step = |i: usize| Vec2::new(d[2 * i], d[2 * i + 1]);
+        let mut rows: Vec<(Vec<f64>, f64)> = Vec::new();
+        for &j in used {
+            let l = &e.lins[j];
+            let mut lin = l.value + l.ga.dot(&step(l.a));
+            if let Some(b) = l.b {
+                lin += l.gb.dot(&step(b));
+            }
+            let actual = et.lins[j].value;
+            if lin.abs() <= 1e-7 {
+                let mut g = vec![0.0; m];
+                g[2 * l.a] += l.ga.x;
+                g[2 * l.a + 1] += l.ga.y;
+                if let Some(b) = l.b {
+                    g[2 * b] += l.gb.x;
+                    g[2 * b + 1] += l.gb.y;
+                }
+                rows.push((g, -actual));
+            }
+        }
+        for i in 0..self.n {
+            let mut t = e.tethers[i] + step(i);
+            if i + 1 < self.n {
+                t -= step(i + 1);
+            }
+            let len = e.tethers[i].norm();
+            if t.norm() >= self.cfg.tether_max - 1e-7 && len > 1e-12 {
+                let u = e.tethers[i] / len;
+                let mut g = vec![0.0; m];
+                g[2 * i] = -u.x;
+                g[2 * i + 1] = -u.y;
+                if i + 1 < self.n {
+                    g[2 * (i + 1)] = u.x;
+                    g[2 * (i + 1) + 1] = u.y;
+                }
+                // c(x) = tether_max - |v| >= 0.
+                rows.push((g, -(self.cfg.tether_max - et.tethers[i].norm())));
+            }
+        }
+        if rows.is_empty() || rows.len() > m {
+            return None;
+        }
+        let k = rows.len();
+        let jj = nalgebra::DMatrix::from_fn(k, k, |a, b| {
+            rows[a]
+                .0
+                .iter()
+                .zip(&rows[b].0)
+                .map(|(x, y)| x * y)
+                .sum::<f64>()
+                + if a == b { 1e-12 } else { 0.0 }
+        });
+        let rhs = nalgebra::DVector::from_fn(k, |a, _| rows[a].1);
+        let w = jj.cholesky()?.solve(&rhs);
+        let c: Vec<f64> = (0..m)
+            .map(|i| (0..k).map(|a| rows[a].0[i] * w[a]).sum())
+            .collect();
+        if c.iter().all(|v| v.is_finite()) {
+            Some(c)
+        } else {
+            None
+        }
+    }
+
+    /// Damped BFGS update (Powell) of the Hessian of the Lagrangian of the linearised
+    /// constraints (the tether cones are exact in the QP and need no curvature).
+    fn bfgs(
+        &self,
+        hess: &mut [f64],
+        e0: &Eval,
+        e1: &Eval,
+        used: &[usize],
+        lambda: &[f64],
+        s: &[f64],
+    ) {
+        let m = s.len();
+        let mut y: Vec<f64> = e1.grad.iter().zip(&e0.grad).map(|(a, b)| a - b).collect();
+        for (&j, &lam) in used.iter().zip(lambda) {
+            if lam == 0.0 {
+                continue;
+            }
+            let (l0, l1) = (&e0.lins[j], &e1.lins[j]);
+            for c in 0..2 {
+                y[2 * l0.a + c] -= lam * (l1.ga[c] - l0.ga[c]);
+                if let Some(b) = l0.b {
+                    y[2 * b + c] -= lam * (l1.gb[c] - l0.gb[c]);
+                }
+            }
+        }
+        let bs: Vec<f64> = (0..m)
+            .map(|i| (0..m).map(|j| hess[i * m + j] * s[j]).sum())
+            .collect();
+        let sbs: f64 = s.iter().zip(&bs).map(|(a, b)| a * b).sum();
+        let sy: f64 = s.iter().zip(&y).map(|(a, b)| a * b).sum();
+        if !(sbs > 1e-16) {
+            return;
+        }
+        let theta = if sy >= 0.2 * sbs {
+            1.0
+        } else {
+            0.8 * sbs / (sbs - sy)
+        };
+        let r: Vec<f64> = y
+            .iter()
+            .zip(&bs)
+            .map(|(yi, bi)| theta * yi + (1.0 - theta) * bi)
+            .collect();
+        let sr: f64 = s.iter().zip(&r).map(|(a, b)| a * b).sum();
+        if !(sr > 1e-16) || !r.iter().all(|v| v.is_finite()) {
+            return;
+        }
+        for i in 0..m {
+            for j in 0..m {
+                hess[i * m + j] += r[i] * r[j] / sr - bs[i] * bs[j] / sbs;
+            }
+        }
+        // Keep it exactly symmetric.
+        for i in 0..m {
+            for j in 0..i {
+                let a = 0.5 * (hess[i * m + j] + hess[j * m + i]);
+                hess[i * m + j] = a;
+                hess[j * m + i] = a;
+            }
+        }
+    }
+
+    fn end(&self, x: Vec<Vec2>, e: &Eval, feas_tol: f64, it: usize) -> Local {
+        let status = if e.violation <= feas_tol {
+            LocalStatus::Converged
+        } else {
+            LocalStatus::Stalled
+        };
+        Local {
+            x,
+            status,
+            iterations: it,
+            qp_solves: self.qp_solves.get(),
+        }
+    }
+
+    fn report(&self, kind: StartKind, req: &PlanRequest, local: &Local) -> StartReport {
+        let configuration = self.full(&local.x, req);
+        let feasible = violations(self.cfg, &configuration, req.free).is_empty();
+        StartReport {
+            kind,
+            status: local.status,
+            feasible,
+            cost: configuration_cost(self.cfg, &configuration, req.target),
+            leader_error: (configuration[0] - req.target).norm(),
+            iterations: local.iterations,
+            qp_solves: local.qp_solves,
+            configuration,
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Starts
+
+/// The guesses of `kinds` (free drones only), duplicates (within 1e-9 m) dropped.
+fn start_set_of(
+    problem: &Problem,
+    current: &[Vec2],
+    kinds: &[StartKind],
+) -> Vec<(StartKind, Vec<Vec2>)> {
+    let n = problem.n;
+    let cfg = problem.cfg;
+    let anchor = problem.anchor;
+    let target = problem.target;
+    let clear = cfg.delta.max(cfg.sigma);
+    let mut grid: Option<Grid> = None;
+    let mut paths: Vec<(Inflation, Option<Vec<Vec2>>)> = Vec::new();
+    let mut path_for = |inf: Inflation| -> Option<Vec<Vec2>> {
+        if let Some((_, p)) = paths.iter().find(|(i, _)| *i == inf) {
+            return p.clone();
+        }
+        let g =
+            grid.get_or_insert_with(|| Grid::new(anchor, target, Inflation::Wide.radius(clear)));
+        let p = g.path(cfg, anchor, target, inf.radius(clear));
+        paths.push((inf, p.clone()));
+        p
+    };
+    let mut out: Vec<(StartKind, Vec<Vec2>)> = Vec::new();
+    for &kind in kinds {
+        let guess = match kind {
+            StartKind::Current => Some(current.to_vec()),
+            StartKind::LeaderOnTarget => {
+                let mut lot = current.to_vec();
+                lot[0] = target;
+                Some(lot)
+            }
+            StartKind::StraightLine => Some(along(&[anchor, target], n)),
+            StartKind::ZigZag(left) => Some(zigzag(anchor, target, n, 1.1 * cfg.tether_min, left)),
+            StartKind::GridArc(inf) => path_for(inf).map(|p| along(&p, n)),
+            StartKind::GridCorners(inf) => path_for(inf).map(|p| at_corners(&p, n)),
+        };
+        if let Some(s) = guess {
+            let dup = out
+                .iter()
+                .any(|(_, o)| o.iter().zip(&s).all(|(a, b)| (a - b).norm() <= 1e-9));
+            if !dup && s.len() == n {
+                out.push((kind, s));
+            }
+        }
+    }
+    out
+}
+
+/// `n` points from `anchor` to `target` (leader on it, first) whose consecutive distances are
+/// all `len` (or `|target - anchor| / n` if larger): every other point is offset sideways.
+fn zigzag(anchor: Vec2, target: Vec2, n: usize, len: f64, left: bool) -> Vec<Vec2> {
+    let d = target - anchor;
+    let dist = d.norm();
+    let u = if dist > 1e-12 {
+        d / dist
+    } else {
+        Vec2::new(1.0, 0.0)
+    };
+    let perp = Vec2::new(-u.y, u.x) * if left { 1.0 } else { -1.0 };
+    let step = dist / n as f64;
+    let h = (len * len - step * step).max(0.0).sqrt();
+    // Points k = 1..n from the anchor; the offset alternates so that the last (the leader) is
+    // on the line: point k is offset when n - k is odd.
+    (0..n)
+        .map(|i| {
+            let k = n - i;
+            let off = if (n - k) % 2 == 1 { h } else { 0.0 };
+            anchor + u * (step * k as f64) + perp * off
+        })
+        .collect()
+}
+
+/// `n` points on the polyline `path` (anchor to target), leader (on the target) first: one on
+/// each interior corner, the rest splitting the longest pieces; [`along`] when there are more
+/// corners than `n - 1`.
+fn at_corners(path: &[Vec2], n: usize) -> Vec<Vec2> {
+    let interior = path.len().saturating_sub(2);
+    if path.len() < 2 || interior + 1 > n {
+        return along(path, n);
+    }
+    let lens: Vec<f64> = path.windows(2).map(|w| (w[1] - w[0]).norm()).collect();
+    let mut pieces = vec![1usize; lens.len()];
+    for _ in 0..(n - 1 - interior) {
+        let mut best = 0;
+        for i in 1..lens.len() {
+            if lens[i] / pieces[i] as f64 > lens[best] / pieces[best] as f64 {
+                best = i;
+            }
+        }
+        pieces[best] += 1;
+    }
+    let mut pts = Vec::with_capacity(n);
+    for i in 0..lens.len() {
+        for k in 1..=pieces[i] {
+            pts.push(path[i] + (path[i + 1] - path[i]) * (k as f64 / pieces[i] as f64));
+        }
+    }
+    pts.reverse();
+    pts
+}
+
+/// `n` points on the polyline `path` (from the anchor to the target) at equal arc length,
+/// leader (on the target) first, the last one `1/n` of the way from the anchor.
+fn along(path: &[Vec2], n: usize) -> Vec<Vec2> {
+    let seg: Vec<f64> = path.windows(2).map(|w| (w[1] - w[0]).norm()).collect();
+    let total: f64 = seg.iter().sum();
+    (0..n)
+        .map(|k| {
+            // Arc length from the anchor.
+            let mut s = total * (n - k) as f64 / n as f64;
+            for (i, &l) in seg.iter().enumerate() {
+                if s <= l || i + 1 == seg.len() {
+                    let t = if l > 0.0 {
+                        (s / l).clamp(0.0, 1.0)
+                    } else {
+                        0.0
+                    };
+                    return path[i] + (path[i + 1] - path[i]) * t;
+                }
+                s -= l;
+            }
+            path.last().copied().unwrap_or(Vec2::zeros())
+        })
+        .collect()
+}
+
+/// A distance grid over the box around the anchor and the target: the signed distance from
+/// each cell centre to the nearest known ellipse, capped at `cap` (exact below it).
+struct Grid {
+    lo: Vec2,
+    h: f64,
+    nx: usize,
+    ny: usize,
+    cap: f64,
+    /// Per cell, NaN until computed.
+    dist: std::cell::RefCell<Vec<f64>>,
+}
+
+impl Grid {
+    /// 0.25 m cells (coarser if the box would exceed 40 000 cells), `4 + cap` m of margin.
+    fn new(from: Vec2, to: Vec2, cap: f64) -> Self {
+        let margin = 4.0 + cap;
+        let lo = Vec2::new(from.x.min(to.x) - margin, from.y.min(to.y) - margin);
+        let hi = Vec2::new(from.x.max(to.x) + margin, from.y.max(to.y) + margin);
+        let mut h = 0.25;
+        while ((hi.x - lo.x) / h) * ((hi.y - lo.y) / h) > 40_000.0 {
+            h *= 1.5;
+        }
+        let nx = ((hi.x - lo.x) / h).ceil() as usize + 1;
+        let ny = ((hi.y - lo.y) / h).ceil() as usize + 1;
+        Self {
+            lo,
+            h,
+            nx,
+            ny,
+            cap,
+            dist: std::cell::RefCell::new(vec![f64::NAN; nx * ny]),
+        }
+    }
+
+    /// The capped distance of cell `c`, computed on first use (A* visits a fraction of the box).
+    fn dist_at(&self, cfg: &PlannerConfig, c: usize) -> f64 {
+        let mut dist = self.dist.borrow_mut();
+        if dist[c].is_nan() {
+            let p = self.center(c);
+            let mut d = self.cap;
+            for e in &cfg.obstacles {
+                if (p - e.center()).norm() <= e.bounding_radius() + self.cap {
+                    d = d.min(e.signed_distance(p));
+                }
+            }
+            dist[c] = d;
+        }
+        dist[c]
+    }
+
+    fn center(&self, c: usize) -> Vec2 {
+        Vec2::new(
+            self.lo.x + (c % self.nx) as f64 * self.h,
+            self.lo.y + (c / self.nx) as f64 * self.h,
+        )
+    }
+
+    fn cell(&self, p: Vec2) -> usize {
+        let i = (((p.x - self.lo.x) / self.h).round().max(0.0) as usize).min(self.nx - 1);
+        let j = (((p.y - self.lo.y) / self.h).round().max(0.0) as usize).min(self.ny - 1);
+        j * self.nx + i
+    }
+
+    /// 8-connected A* from `from` to `to` through cells at least `inflate` from every
+    /// ellipse (the end cells always allowed), then shortcut by line of sight keeping
+    /// `0.9 * inflate` from every ellipse. `None` when the goal is walled off.
+    fn path(&self, cfg: &PlannerConfig, from: Vec2, to: Vec2, inflate: f64) -> Option<Vec<Vec2>> {
+        let (nx, ny, h) = (self.nx, self.ny, self.h);
+        let (s, g) = (self.cell(from), self.cell(to));
+        let gpos = self.center(g);
+        let mut cost = vec![f64::INFINITY; nx * ny];
+        let mut prev = vec![usize::MAX; nx * ny];
+        let mut heap = BinaryHeap::new();
+        cost[s] = 0.0;
+        // Keys: non-negative finite f64 bits order like the values; the cell index breaks ties.
+        heap.push(Reverse(((self.center(s) - gpos).norm().to_bits(), s)));
+        while let Some(Reverse((_, c))) = heap.pop() {
+            if c == g {
+                break;
+            }
+            let (ci, cj) = ((c % nx) as i64, (c / nx) as i64);
+            for (di, dj) in [
+                (1, 0),
+                (-1, 0),
+                (0, 1),
+                (0, -1),
+                (1, 1),
+                (1, -1),
+                (-1, 1),
+                (-1, -1),
+            ] {
+                let (ni, nj) = (ci + di, cj + dj);
+                if ni < 0 || nj < 0 || ni >= nx as i64 || nj >= ny as i64 {
+                    continue;
+                }
+                let nc = nj as usize * nx + ni as usize;
+                if nc != g && self.dist_at(cfg, nc) < inflate {
+                    continue;
+                }
+                let step = if di != 0 && dj != 0 {
+                    h * std::f64::consts::SQRT_2
+                } else {
+                    h
+                };
+                let nd = cost[c] + step;
+                if nd < cost[nc] {
+                    cost[nc] = nd;
+                    prev[nc] = c;
+                    heap.push(Reverse((
+                        (nd + (self.center(nc) - gpos).norm()).to_bits(),
+                        nc,
+                    )));
+                }
+            }
+        }
+        if !cost[g].is_finite() {
+            return None;
+        }
+        let mut cells = vec![g];
+        while let Some(&c) = cells.last() {
+            if c == s || cells.len() > nx * ny {
+                break;
+            }
+            cells.push(prev[c]);
+        }
+        cells.reverse();
+        let mut pts: Vec<Vec2> = cells.iter().map(|&c| self.center(c)).collect();
+        pts[0] = from;
+        if let Some(last) = pts.last_mut() {
+            *last = to;
+        }
+        // Line-of-sight shortcut, scanning forward from each kept point.
+        let clear = 0.9 * inflate;
+        let visible = |a: Vec2, b: Vec2| {
+            cfg.obstacles.iter().all(|e| {
+                point_segment_distance(e.center(), a, b) > e.bounding_radius() + clear
+                    || e.segment_distance(a, b) >= clear
+            })
+        };
+        let mut out = vec![pts[0]];
+        let mut i = 0;
+        while i + 1 < pts.len() {
+            let mut j = i + 1;
+            while j + 1 < pts.len() && visible(pts[i], pts[j + 1]) {
+                j += 1;
+            }
+            out.push(pts[j]);
+            i = j;
+        }
+        Some(out)
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// serde helpers: `Vec2` as `[x, y]`
+
+mod vec2_one {
+    use crate::Vec2;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &Vec2, s: S) -> Result<S::Ok, S::Error> {
+        [v.x, v.y].serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec2, D::Error> {
+        let a = <[f64; 2]>::deserialize(d)?;
+        Ok(Vec2::new(a[0], a[1]))
+    }
+}
+
+mod vec2_list {
+    use crate::Vec2;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &[Vec2], s: S) -> Result<S::Ok, S::Error> {
+        v.iter()
+            .map(|p| [p.x, p.y])
+            .collect::<Vec<_>>()
+            .serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<Vec2>, D::Error> {
+        let a = Vec::<[f64; 2]>::deserialize(d)?;
+        Ok(a.into_iter().map(|p| Vec2::new(p[0], p[1])).collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::PI;
+
+    fn v(x: f64, y: f64) -> Vec2 {
+        Vec2::new(x, y)
+    }
+
+    /// Table 4.1, all known.
+    fn thesis_world() -> Vec<Ellipse> {
+        vec![
+            Ellipse::new(v(3.5, 3.0), 1.5, 1.0, 0.0),
+            Ellipse::new(v(12.0, 11.0), 2.0, 1.0, 0.0),
+            Ellipse::new(v(11.5, 4.0), 2.5, 1.0, PI / 2.0),
+            Ellipse::new(v(7.0, 5.0), 1.0, 1.25, PI / 2.0),
+            Ellipse::new(v(6.5, 9.0), 2.0, 1.0, PI / 4.0),
+            Ellipse::new(v(1.0, 9.0), 1.0, 2.5, PI),
+        ]
+    }
+
+    fn thesis_cfg() -> PlannerConfig {
+        PlannerConfig::new(&Params::default(), Vec2::zeros(), thesis_world())
+    }
+
+    /// Section 4.1 initial chain.
+    fn initial() -> Vec<Vec2> {
+        vec![v(3.0, 0.0), v(1.5, 0.0), v(0.5, 1.5)]
+    }
+
+    /// Section 4.2 initial chain.
+    fn initial_42() -> Vec<Vec2> {
+        vec![v(-1.5, 0.0), v(-1.5, 1.5), v(-3.5, 2.0)]
+    }
+
+    /// Lattice of rotated ellipses (7 m pitch) over `[0, extent]^2`, as in the bench.
+    fn lattice_world(extent: f64) -> Vec<Ellipse> {
+        let mut out = Vec::new();
+        let k = (extent / 7.0).ceil() as usize;
+        for i in 0..k {
+            for j in 0..k {
+                let c = v(3.5 + 7.0 * i as f64, 3.5 + 7.0 * j as f64);
+                let angle = ((i * 3 + j * 5) % 7) as f64 * PI / 7.0;
+                out.push(Ellipse::new(c, 1.6, 0.9, angle));
+            }
+        }
+        out
+    }
+
+    /// `nd` drones folded near the ground station, 2.5 m tethers.
+    fn folded_chain(nd: usize) -> Vec<Vec2> {
+        (0..nd)
+            .map(|k| v(-1.5 * (k % 2) as f64 - 0.5, 2.0 * (nd - k) as f64))
+            .collect()
+    }
+
+    /// Every constraint of (3.7), (3.10), (3.12) by exact geometry, independently of
+    /// [`violations`], to 1e-6.
+    fn assert_admissible(cfg: &PlannerConfig, c: &[Vec2]) {
+        for i in 0..c.len() {
+            let q = c.get(i + 1).copied().unwrap_or(cfg.ground_station);
+            let len = (c[i] - q).norm();
+            assert!(
+                len <= cfg.tether_max + 1e-6 && len >= cfg.tether_min - 1e-6,
+                "tether {} length {len}",
+                i + 1
+            );
+            for (k, e) in cfg.obstacles.iter().enumerate() {
+                let sd = e.signed_distance(c[i]);
+                assert!(
+                    sd >= cfg.delta - 1e-6,
+                    "drone {} at {sd} from obstacle {}",
+                    i + 1,
+                    k + 1
+                );
+                let d = e.segment_distance(c[i], q);
+                assert!(
+                    d >= cfg.sigma - 1e-6,
+                    "tether {} at {d} from obstacle {}",
+                    i + 1,
+                    k + 1
+                );
+            }
+        }
+        assert!(violations(cfg, c, c.len()).is_empty());
+    }
+
+    fn assert_on_target(cfg: &PlannerConfig, r: &PlanResult, target: Vec2) {
+        assert_eq!(r.status, PlanStatus::Solved, "{r:?}");
+        assert!(r.reached, "{r:?}");
+        let err = (r.configuration[0] - target).norm();
+        assert!(
+            err <= cfg.target_tolerance,
+            "leader {err} m from the target"
+        );
+        assert!((err - r.leader_error).abs() < 1e-12);
+        assert_admissible(cfg, &r.configuration);
+        let cost = configuration_cost(cfg, &r.configuration, target);
+        assert!((cost - r.cost).abs() <= 1e-12 * cost.max(1.0));
+    }
+
+    fn first_solution() -> PlanResult {
+        plan(
+            &thesis_cfg(),
+            &PlanRequest {
+                current: initial(),
+                target: v(11.5, 8.5),
+                free: 3,
+            },
+        )
+    }
+
+    #[test]
+    fn thesis_known_target1_from_the_initial_chain() {
+        let cfg = thesis_cfg();
+        let r = first_solution();
+        assert_on_target(&cfg, &r, v(11.5, 8.5));
+        assert_eq!(r.free, 3);
+        // The leader sits at alpha/beta-balanced distance from the target: well within 1 cm.
+        assert!(r.leader_error < 0.01, "{}", r.leader_error);
+    }
+
+    #[test]
+    fn a_local_solve_from_the_initial_chain_stops_short_of_target1() {
+        // The multimodality the multi-start exists for (docs/planner.md).
+        let cfg = thesis_cfg();
+        let req = PlanRequest {
+            current: initial(),
+            target: v(11.5, 8.5),
+            free: 3,
+        };
+        let local = solve_from(&cfg, &req, &initial());
+        assert!(local.feasible);
+        assert!(local.leader_error > 0.4, "{}", local.leader_error);
+        assert!(local.cost > 4.0 * first_solution().cost);
+    }
+
+    #[test]
+    fn thesis_known_target2_from_the_first_solution() {
+        let cfg = thesis_cfg();
+        let first = first_solution();
+        let r = plan(
+            &cfg,
+            &PlanRequest {
+                current: first.configuration.clone(),
+                target: v(14.0, 6.0),
+                free: 3,
+            },
+        );
+        assert_on_target(&cfg, &r, v(14.0, 6.0));
+        let rr = plan_replan(&cfg, &first.configuration, v(14.0, 6.0));
+        assert_on_target(&cfg, &rr, v(14.0, 6.0));
+        // Held drones are copied bit for bit.
+        for i in rr.free..3 {
+            assert_eq!(rr.configuration[i], first.configuration[i]);
+        }
+    }
+
+    #[test]
+    fn section_4_2_target1() {
+        let cfg = thesis_cfg();
+        let r = plan(
+            &cfg,
+            &PlanRequest {
+                current: initial_42(),
+                target: v(1.0, 14.0),
+                free: 3,
+            },
+        );
+        assert_on_target(&cfg, &r, v(1.0, 14.0));
+    }
+
+    #[test]
+    fn scale_factor_reading_of_delta_would_reject_target1() {
+        // (3.10) with (1 + delta)^2 = 4 asks (X/a)^2 + (Y/b)^2 >= 4; obstacle 3 gives 3.24 at
+        // (11.5, 8.5), which is 2 m from it in metres (docs/planner.md).
+        let e = thesis_world()[2];
+        let t = v(11.5, 8.5);
+        assert!((e.implicit(t) - 3.24).abs() < 1e-9);
+        assert!((e.signed_distance(t) - 2.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn target_beyond_reach_is_infeasible() {
+        let cfg = thesis_cfg();
+        let r = plan(
+            &cfg,
+            &PlanRequest {
+                current: initial(),
+                target: v(30.0, 0.0),
+                free: 3,
+            },
+        );
+        let PlanStatus::Infeasible { violated } = &r.status else {
+            panic!("{r:?}")
+        };
+        assert!(
+            violated.iter().any(|m| m.contains("beyond 3 x 8 = 24 m")),
+            "{violated:?}"
+        );
+        assert!(!r.reached);
+        assert_eq!(r.starts_tried, 0);
+        let rr = plan_replan(&cfg, &initial(), v(30.0, 0.0));
+        assert!(matches!(rr.status, PlanStatus::Infeasible { .. }));
+        assert_eq!(rr.free, 3);
+    }
+
+    #[test]
+    fn target_inside_a_known_obstacle_is_infeasible() {
+        let cfg = thesis_cfg();
+        let r = plan(
+            &cfg,
+            &PlanRequest {
+                current: initial(),
+                target: v(3.5, 3.0),
+                free: 3,
+            },
+        );
+        assert_eq!(
+            r.status,
+            PlanStatus::Infeasible {
+                violated: vec!["target (3.5, 3) is inside obstacle 1".to_string()]
+            }
+        );
+        // Too close, not inside: 0.5 m from obstacle 1's right vertex (5, 3).
+        let r = plan(
+            &cfg,
+            &PlanRequest {
+                current: initial(),
+                target: v(5.5, 3.0),
+                free: 3,
+            },
+        );
+        let PlanStatus::Infeasible { violated } = &r.status else {
+            panic!("{r:?}")
+        };
+        assert_eq!(
+            violated,
+            &vec!["target (5.5, 3) is within 0.500 m of obstacle 1 (need 1)".to_string()]
+        );
+    }
+
+    #[test]
+    fn replanning_moves_only_the_leader_when_that_suffices() {
+        let cfg = thesis_cfg();
+        let first = first_solution();
+        let target = v(11.0, 9.0);
+        let r = plan_replan(&cfg, &first.configuration, target);
+        assert_on_target(&cfg, &r, target);
+        assert_eq!(r.free, 1);
+        assert_eq!(r.configuration[1..], first.configuration[1..]);
+        for i in 1..3 {
+            assert_eq!(
+                r.configuration[i].x.to_bits(),
+                first.configuration[i].x.to_bits()
+            );
+            assert_eq!(
+                r.configuration[i].y.to_bits(),
+                first.configuration[i].y.to_bits()
+            );
+        }
+    }
+
+    #[test]
+    fn replanning_increases_nf_when_the_leader_alone_cannot_reach() {
+        let cfg = thesis_cfg();
+        let first = first_solution();
+        // Beyond one tether (8 m) from drone 2.
+        let target = v(18.0, 9.0);
+        assert!((target - first.configuration[1]).norm() > 8.0);
+        let one = plan(
+            &cfg,
+            &PlanRequest {
+                current: first.configuration.clone(),
+                target,
+                free: 1,
+            },
+        );
+        assert!(matches!(one.status, PlanStatus::Infeasible { .. }));
+        let r = plan_replan(&cfg, &first.configuration, target);
+        assert_on_target(&cfg, &r, target);
+        assert!(r.free >= 2);
+        assert_eq!(r.configuration[r.free..], first.configuration[r.free..]);
+    }
+
+    #[test]
+    fn held_drones_that_violate_a_constraint_are_reported() {
+        let cfg = thesis_cfg();
+        // Drone 2 held 0.3 m from obstacle 1 (its top vertex is (3.5, 4)).
+        let current = vec![v(3.5, 7.0), v(3.5, 4.3), v(1.0, 0.5)];
+        let r = plan(
+            &cfg,
+            &PlanRequest {
+                current: current.clone(),
+                target: v(4.0, 9.0),
+                free: 1,
+            },
+        );
+        let PlanStatus::Infeasible { violated } = &r.status else {
+            panic!("{r:?}")
+        };
+        assert!(
+            violated
+                .iter()
+                .any(|m| m == "drone 2 within 0.300 m of obstacle 1 (need 1) (held)"),
+            "{violated:?}"
+        );
+        // With every drone free the planner moves it away.
+        let all = plan(
+            &cfg,
+            &PlanRequest {
+                current,
+                target: v(4.0, 9.0),
+                free: 3,
+            },
+        );
+        assert!(all.solved_on_target(), "{all:?}");
+    }
+
+    #[test]
+    fn malformed_requests_are_rejected_with_a_reason() {
+        let cfg = thesis_cfg();
+        let r = plan(
+            &cfg,
+            &PlanRequest {
+                current: initial(),
+                target: v(5.0, 0.0),
+                free: 0,
+            },
+        );
+        assert_eq!(
+            r.status,
+            PlanStatus::Infeasible {
+                violated: vec!["free = 0 outside 1..=3".to_string()]
+            }
+        );
+        let r = plan(
+            &cfg,
+            &PlanRequest {
+                current: Vec::new(),
+                target: v(5.0, 0.0),
+                free: 1,
+            },
+        );
+        assert!(
+            matches!(&r.status, PlanStatus::Infeasible { violated } if violated[0].starts_with("Nd = 0"))
+        );
+        let r = plan(
+            &cfg,
+            &PlanRequest {
+                current: initial(),
+                target: v(f64::NAN, 0.0),
+                free: 3,
+            },
+        );
+        assert!(
+            matches!(&r.status, PlanStatus::Infeasible { violated } if violated[0].contains("non-finite"))
+        );
+    }
+
+    #[test]
+    fn one_drone() {
+        let cfg = thesis_cfg();
+        let target = v(-4.0, 3.0);
+        let r = plan(
+            &cfg,
+            &PlanRequest {
+                current: vec![v(2.0, 0.0)],
+                target,
+                free: 1,
+            },
+        );
+        assert_on_target(&cfg, &r, target);
+        let far = plan(
+            &cfg,
+            &PlanRequest {
+                current: vec![v(2.0, 0.0)],
+                target: v(-9.0, 0.0),
+                free: 1,
+            },
+        );
+        assert!(matches!(far.status, PlanStatus::Infeasible { .. }));
+        let rr = plan_replan(&cfg, &[v(2.0, 0.0)], target);
+        assert_eq!(rr, r);
+    }
+
+    #[test]
+    fn five_drones_through_a_lattice() {
+        let cfg = PlannerConfig::new(&Params::default(), Vec2::zeros(), lattice_world(28.0));
+        let target = v(24.5, 21.0);
+        let r = plan(
+            &cfg,
+            &PlanRequest {
+                current: folded_chain(5),
+                target,
+                free: 5,
+            },
+        );
+        assert_on_target(&cfg, &r, target);
+        assert_eq!(r.configuration.len(), 5);
+    }
+
+    #[test]
+    fn folded_chain_for_a_near_target() {
+        // 5 m from the ground station with three tethers of at least 2 m: the chain must fold.
+        let cfg = thesis_cfg();
+        let target = v(-3.0, 4.0);
+        let r = plan(
+            &cfg,
+            &PlanRequest {
+                current: initial(),
+                target,
+                free: 3,
+            },
+        );
+        assert_on_target(&cfg, &r, target);
+    }
+
+    #[test]
+    fn plans_are_deterministic() {
+        let cfg = thesis_cfg();
+        let req = PlanRequest {
+            current: initial(),
+            target: v(11.5, 8.5),
+            free: 3,
+        };
+        let a = plan_with_report(&cfg, &req);
+        let b = plan_with_report(&cfg, &req);
+        assert_eq!(a, b);
+        for (p, q) in a.0.configuration.iter().zip(&b.0.configuration) {
+            assert_eq!(
+                (p.x.to_bits(), p.y.to_bits()),
+                (q.x.to_bits(), q.y.to_bits())
+            );
+        }
+        assert_eq!(a.0.cost.to_bits(), b.0.cost.to_bits());
+        let c = plan_replan(&cfg, &a.0.configuration, v(14.0, 6.0));
+        let d = plan_replan(&cfg, &a.0.configuration, v(14.0, 6.0));
+        assert_eq!(c, d);
+    }
+
+    #[test]
+    fn request_and_result_round_trip_through_json() {
+        let req = PlanRequest {
+            current: initial(),
+            target: v(11.5, 8.5),
+            free: 3,
+        };
+        let text = serde_json::to_string(&req).unwrap_or_default();
+        assert!(text.contains("[3.0,0.0]"), "{text}");
+        let back: Option<PlanRequest> = serde_json::from_str(&text).ok();
+        assert_eq!(back.as_ref(), Some(&req));
+        let r = plan(
+            &thesis_cfg(),
+            &PlanRequest {
+                current: initial(),
+                target: v(30.0, 0.0),
+                free: 3,
+            },
+        );
+        let text = serde_json::to_string(&r).unwrap_or_default();
+        let back: Option<PlanResult> = serde_json::from_str(&text).ok();
+        assert_eq!(back.as_ref(), Some(&r));
+    }
+
+    #[test]
+    fn from_scenario_numbers_obstacles_by_file_position() {
+        let text = r#"
+            name = "t"
+            [chain]
+            initial = [[3.0, 0.0]]
+            [mission]
+            targets = [[5.0, 5.0]]
+            [[obstacle]]
+            center = [20.0, 20.0]
+            semi_axes = [1.0, 1.0]
+            known = false
+            [[obstacle]]
+            center = [3.5, 3.0]
+            semi_axes = [1.5, 1.0]
+        "#;
+        let Ok(s) = Scenario::from_toml_str(text, "t.toml") else {
+            panic!("scenario did not parse")
+        };
+        let cfg = PlannerConfig::from_scenario(&s);
+        assert_eq!(cfg.obstacles.len(), 1);
+        assert_eq!(cfg.obstacle_ids, vec![2]);
+        let r = plan(
+            &cfg,
+            &PlanRequest {
+                current: s.initial.clone(),
+                target: v(3.5, 3.0),
+                free: 1,
+            },
+        );
+        assert_eq!(
+            r.status,
+            PlanStatus::Infeasible {
+                violated: vec!["target (3.5, 3) is inside obstacle 2".to_string()]
+            }
+        );
+    }
+
+    #[test]
+    fn segment_gradient_matches_finite_differences() {
+        // Apart and crossing, every ellipse of table 4.1 (the crossing measure is smooth where
+        // the segment misses the centre).
+        let world = thesis_world();
+        let h = 1e-6;
+        for e in &world {
+            for i in 0..60 {
+                let a = v(-2.0 + 0.37 * i as f64, 1.0 + 0.29 * ((i * 7) % 13) as f64);
+                let b = v(12.0 - 0.21 * i as f64, 9.0 - 0.41 * ((i * 3) % 11) as f64);
+                let c = segment_ellipse_closest(e, a, b);
+                let f = |a: Vec2, b: Vec2| segment_ellipse_closest(e, a, b).distance;
+                let fd = |da: Vec2, db: Vec2| (f(a + da, b + db) - f(a - da, b - db)) / (2.0 * h);
+                let ga = v(fd(v(h, 0.0), Vec2::zeros()), fd(v(0.0, h), Vec2::zeros()));
+                let gb = v(fd(Vec2::zeros(), v(h, 0.0)), fd(Vec2::zeros(), v(0.0, h)));
+                assert!(
+                    (ga - (1.0 - c.t) * c.normal).norm() < 1e-5,
+                    "{a:?} {b:?} {c:?} {ga:?}"
+                );
+                assert!(
+                    (gb - c.t * c.normal).norm() < 1e-5,
+                    "{a:?} {b:?} {c:?} {gb:?}"
+                );
+                if c.distance > 0.0 {
+                    assert!((c.distance - e.segment_distance(a, b)).abs() < 1e-9);
+                } else {
+                    assert!(e.segment_intersects(a, b));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn segment_measure_is_continuous_at_contact() {
+        // A horizontal segment sliding down onto the top of a circle of radius 2: the
+        // distance goes through 0 with slope 1 on both sides.
+        let e = Ellipse::new(Vec2::zeros(), 2.0, 2.0, 0.3);
+        for &y in &[2.0 + 1e-7, 2.0, 2.0 - 1e-7] {
+            let c = segment_ellipse_closest(&e, v(-3.0, y), v(3.0, y));
+            assert!((c.distance - (y - 2.0)).abs() < 1e-9, "{y} {c:?}");
+        }
+    }
+
+    /// The start study of docs/planner.md: for random admissible targets, which start kinds
+    /// reach the best configuration found by any of them, checked against 60 random starts.
+    /// `cargo test --release -p stem-core --lib planner::tests::start_study -- --ignored --nocapture`
+    #[test]
+    #[ignore]
+    fn start_study() {
+        use rand::{Rng, SeedableRng};
+        let thesis = thesis_cfg();
+        let lattice = PlannerConfig::new(&Params::default(), Vec2::zeros(), lattice_world(28.0));
+        let first = first_solution();
+        let sets: Vec<(&str, &PlannerConfig, Vec<Vec2>, f64)> = vec![
+            (
+                "thesis world, Nd = 3, from the initial chain",
+                &thesis,
+                initial(),
+                20.0,
+            ),
+            (
+                "thesis world, Nd = 3, from C* of (11.5, 8.5)",
+                &thesis,
+                first.configuration.clone(),
+                20.0,
+            ),
+            (
+                "lattice world, Nd = 5, folded chain",
+                &lattice,
+                folded_chain(5),
+                30.0,
+            ),
+        ];
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let kinds = ALL_STARTS.len();
+        for (name, cfg, current, extent) in sets {
+            let nd = current.len();
+            let reach = nd as f64 * cfg.tether_max;
+            let (mut wins, mut on_target, mut iters, mut qps, mut solved) = (
+                vec![0usize; kinds],
+                vec![0usize; kinds],
+                vec![0usize; kinds],
+                vec![0usize; kinds],
+                vec![0usize; kinds],
+            );
+            let (mut good_sets, mut on_sets, mut qp_sets) = (Vec::new(), Vec::new(), Vec::new());
+            let (mut problems, mut oracle_better, mut oracle_reached) = (0, 0, 0);
+            while problems < 100 {
+                let t = v(
+                    rng.random_range(-5.0..extent),
+                    rng.random_range(-5.0..extent),
+                );
+                if t.norm() > reach - 0.5
+                    || cfg
+                        .obstacles
+                        .iter()
+                        .any(|e| e.signed_distance(t) < cfg.delta + 0.05)
+                {
+                    continue;
+                }
+                problems += 1;
+                let req = PlanRequest {
+                    current: current.clone(),
+                    target: t,
+                    free: nd,
+                };
+                let problem = Problem::new(cfg, &req);
+                let starts = start_set_of(&problem, &current, &ALL_STARTS);
+                let mut res: Vec<Option<StartReport>> = vec![None; kinds];
+                let mut qv = vec![0usize; kinds];
+                for (kind, st) in &starts {
+                    let rep = problem.report(*kind, &req, &problem.solve(st));
+                    if let Some(k) = ALL_STARTS.iter().position(|x| x == kind) {
+                        qv[k] = rep.qp_solves;
+                        qps[k] += rep.qp_solves;
+                        iters[k] += rep.iterations;
+                        solved[k] += 1;
+                        res[k] = Some(rep);
+                    }
+                }
+                // A guess identical to an earlier one shares its result (and costs nothing).
+                for k in 0..kinds {
+                    if res[k].is_none()
+                        && let Some((_, g)) =
+                            start_set_of(&problem, &current, &ALL_STARTS[k..=k]).first()
+                        && let Some((kk, _)) = starts
+                            .iter()
+                            .find(|(_, s)| s.iter().zip(g).all(|(a, b)| (a - b).norm() <= 1e-9))
+                        && let Some(p) = ALL_STARTS.iter().position(|x| x == kk)
+                    {
+                        res[k] = res[p].clone();
+                    }
+                }
+                let mut best = res
+                    .iter()
+                    .flatten()
+                    .filter(|r| r.feasible)
+                    .map(|r| r.cost)
+                    .fold(f64::INFINITY, f64::min);
+                // The oracle: 60 random chains in the box.
+                let mut orng = rand_chacha::ChaCha8Rng::seed_from_u64(problems as u64);
+                let (mut ob, mut oreach) = (f64::INFINITY, false);
+                for _ in 0..60 {
+                    let st: Vec<Vec2> = (0..nd)
+                        .map(|_| {
+                            v(
+                                orng.random_range(-5.0..extent),
+                                orng.random_range(-5.0..extent),
+                            )
+                        })
+                        .collect();
+                    let rep = problem.report(StartKind::Current, &req, &problem.solve(&st));
+                    if rep.feasible {
+                        ob = ob.min(rep.cost);
+                        oreach |= rep.leader_error <= cfg.target_tolerance;
+                    }
+                }
+                oracle_reached += usize::from(oreach);
+                if ob < best - 1e-6 * best.max(1.0) {
+                    oracle_better += 1;
+                    println!("  oracle better at {t:?}: {ob:.4} < {best:.4}");
+                }
+                best = best.min(ob);
+                let good = |r: &StartReport| r.feasible && r.cost <= best + 1e-6 * best.max(1.0);
+                let on = |r: &StartReport| r.feasible && r.leader_error <= cfg.target_tolerance;
+                good_sets.push(
+                    res.iter()
+                        .map(|r| r.as_ref().is_some_and(good))
+                        .collect::<Vec<_>>(),
+                );
+                on_sets.push(
+                    res.iter()
+                        .map(|r| r.as_ref().is_some_and(on))
+                        .collect::<Vec<_>>(),
+                );
+                qp_sets.push(qv);
+                for k in 0..kinds {
+                    if let Some(r) = &res[k] {
+                        wins[k] += usize::from(good(r));
+                        on_target[k] += usize::from(on(r));
+                    }
+                }
+            }
+            println!(
+                "\n{name}: {problems} targets; the oracle (60 random starts) reaches {oracle_reached}, beats all kinds on {oracle_better}"
+            );
+            println!("| start | finds the best | leader on target | mean iterations | mean QPs |");
+            println!("|---|---|---|---|---|");
+            for k in 0..kinds {
+                let n = solved[k].max(1) as f64;
+                println!(
+                    "| {:?} | {} | {} | {:.1} | {:.1} |",
+                    ALL_STARTS[k],
+                    wins[k],
+                    on_target[k],
+                    iters[k] as f64 / n,
+                    qps[k] as f64 / n
+                );
+            }
+            let idx = |set: &[StartKind]| -> Vec<usize> {
+                set.iter()
+                    .filter_map(|k| ALL_STARTS.iter().position(|x| x == k))
+                    .collect()
+            };
+            let (pi, fi) = (idx(&PRIMARY_STARTS), idx(&FALLBACK_STARTS));
+            let (mut cover, mut reached, mut fell, mut q_total, mut q_max) =
+                (0, 0, 0, 0usize, 0usize);
+            for p in 0..problems {
+                let mut ks = pi.clone();
+                if !pi.iter().any(|&k| on_sets[p][k]) {
+                    ks.extend(&fi);
+                    fell += 1;
+                }
+                cover += usize::from(ks.iter().any(|&k| good_sets[p][k]));
+                reached += usize::from(ks.iter().any(|&k| on_sets[p][k]));
+                let q: usize = ks.iter().map(|&k| qp_sets[p][k]).sum();
+                q_total += q;
+                q_max = q_max.max(q);
+            }
+            let all = idx(&ALL_STARTS);
+            let all_cover = (0..problems)
+                .filter(|&p| all.iter().any(|&k| good_sets[p][k]))
+                .count();
+            let all_q: usize = (0..problems)
+                .map(|p| qp_sets[p].iter().sum::<usize>())
+                .sum();
+            println!(
+                "plan (primary, fallback when needed): finds the best {cover}, leader on target {reached}, fallback ran {fell}, QPs mean {:.1} max {q_max}",
+                q_total as f64 / problems as f64
+            );
+            println!(
+                "every kind: finds the best {all_cover}, QPs mean {:.1}",
+                all_q as f64 / problems as f64
+            );
+            // Greedy cover of "finds the best".
+            let mut covered = vec![false; problems];
+            let mut chosen = Vec::new();
+            loop {
+                let gain = |k: usize| {
+                    (0..problems)
+                        .filter(|&p| good_sets[p][k] && !covered[p])
+                        .count()
+                };
+                let Some(k) = (0..kinds).max_by_key(|&k| (gain(k), std::cmp::Reverse(k))) else {
+                    break;
+                };
+                if gain(k) == 0 {
+                    break;
+                }
+                for p in 0..problems {
+                    covered[p] |= good_sets[p][k];
+                }
+                chosen.push((ALL_STARTS[k], covered.iter().filter(|c| **c).count()));
+            }
+            println!("greedy cover: {chosen:?}");
+        }
+    }
+}

@@ -1,0 +1,508 @@
+//! The closed loop of one tick, in process: physics state -> LiDAR -> free space -> supervisor
+//! (with the planner) -> MPC -> physics. The process graph runs the same stage functions in
+//! separate processes; in lockstep both produce the same [`TickRecord`]s.
+//!
+//! The core reads no clock: the host passes a [`Clock`] and stage times are differences of
+//! its readings (a test can pass a clock that always says 0).
+
+use crate::Vec2;
+use crate::freespace::{FreeSpace, PairPolygon};
+use crate::geometry::Ellipse;
+use crate::lidar::{GROUND_STATION_SENSOR, Lidar, Scan};
+use crate::model::DroneState;
+use crate::mpc::{Mpc, MpcConfig, MpcOutcome, MpcStats};
+use crate::planner::{self, PlanRequest, PlannerConfig};
+use crate::plant::{Audit, Plant, SafetySummary};
+use crate::scenario::Scenario;
+use crate::supervisor::{
+    Directive, Observation, Outcome, PhaseRecord, PlanAnswer, PlanQuery, Supervisor,
+    SupervisorConfig,
+};
+use serde::{Deserialize, Serialize};
+
+/// A monotonic clock in nanoseconds, supplied by the host.
+pub trait Clock {
+    /// Nanoseconds since an arbitrary origin.
+    fn now_ns(&self) -> u64;
+}
+
+/// A clock that always reads 0 (deterministic tests).
+pub struct NoClock;
+
+impl Clock for NoClock {
+    fn now_ns(&self) -> u64 {
+        0
+    }
+}
+
+/// Stage compute times of one tick, milliseconds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct StageTimes {
+    /// Every LiDAR scan of the tick.
+    pub lidar: f64,
+    /// Free-space estimation, every pair.
+    pub freespace: f64,
+    /// Supervisor, excluding the planner.
+    pub supervisor: f64,
+    /// Planner, when it was called this tick (else 0).
+    pub planner: f64,
+    /// MPC, every solve of the tick.
+    pub mpc: f64,
+    /// Physics over the tick.
+    pub physics: f64,
+    /// The whole tick.
+    pub tick: f64,
+}
+
+/// One line of `ticks.jsonl` (design 3.3).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TickRecord {
+    /// Tick k.
+    pub tick: u64,
+    /// Simulated time at the start of the tick, s.
+    pub t: f64,
+    /// Supervisor phase.
+    pub phase: String,
+    /// Strategy of the phase.
+    pub strategy: String,
+    /// Drone positions at the start of the tick, leader first.
+    pub positions: Vec<[f64; 2]>,
+    /// Drone velocities at the start of the tick.
+    pub velocities: Vec<[f64; 2]>,
+    /// References applied over the tick (u(0|k)).
+    pub references: Vec<[f64; 2]>,
+    /// Goals x_g.
+    pub goals: Vec<[f64; 2]>,
+    /// Current C* (empty before the first plan).
+    pub targets: Vec<[f64; 2]>,
+    /// One vertex list per tether (the polygon D_j).
+    pub polytopes: Vec<Vec<[f64; 2]>>,
+    /// MPC branch.
+    pub mpc: MpcOutcome,
+    /// Predicted positions of the MPC plan, `[step][drone]`.
+    pub predicted: Vec<Vec<[f64; 2]>>,
+    /// Stage times, ms.
+    pub times_ms: StageTimes,
+}
+
+/// Percentiles of a series.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Percentiles {
+    /// Mean.
+    pub mean: f64,
+    /// Median.
+    pub p50: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Maximum.
+    pub max: f64,
+}
+
+impl Percentiles {
+    /// Of a sample (nearest-rank percentiles); zeros for an empty one.
+    pub fn of(values: &[f64]) -> Self {
+        if values.is_empty() {
+            return Self::default();
+        }
+        let mut v = values.to_vec();
+        v.sort_by(f64::total_cmp);
+        let rank = |q: f64| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
+        Self {
+            mean: v.iter().sum::<f64>() / v.len() as f64,
+            p50: rank(0.5),
+            p99: rank(0.99),
+            max: v[v.len() - 1],
+        }
+    }
+}
+
+/// Timing section of the summary.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TimingSummary {
+    /// Whole tick.
+    pub tick: Percentiles,
+    /// MPC per tick.
+    pub mpc: Percentiles,
+    /// Free space per tick.
+    pub freespace: Percentiles,
+    /// LiDAR per tick (all sensors).
+    pub lidar: Percentiles,
+    /// Planner per call.
+    pub planner: Percentiles,
+    /// Supervisor per tick.
+    pub supervisor: Percentiles,
+    /// Physics per tick.
+    pub physics: Percentiles,
+}
+
+/// A recorded fault (process graph; empty in process).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FaultRecord {
+    /// Role.
+    pub role: String,
+    /// Tick at which it was detected.
+    pub detected_tick: u64,
+    /// Tick at which it recovered.
+    pub recovered_tick: Option<u64>,
+    /// Ticks held.
+    pub held_ticks: u64,
+}
+
+/// `summary.json` (design 3.3).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Scenario name.
+    pub scenario: String,
+    /// Nd.
+    pub drones: usize,
+    /// Outcome.
+    pub outcome: Outcome,
+    /// Why, in words.
+    pub message: String,
+    /// Ticks run.
+    pub ticks: u64,
+    /// Phases, one per target attempted.
+    pub phases: Vec<PhaseRecord>,
+    /// Safety audit over every physics substep.
+    pub safety: SafetySummary,
+    /// Stage times.
+    pub timing_ms: TimingSummary,
+    /// MPC counters.
+    pub mpc: MpcStats,
+    /// Faults (process graph).
+    pub faults: Vec<FaultRecord>,
+}
+
+/// The whole in-process stack.
+pub struct Stack {
+    scenario: Scenario,
+    world: Vec<Ellipse>,
+    plant: Plant,
+    audit: Audit,
+    lidar: Lidar,
+    freespace: FreeSpace,
+    mpc: Mpc,
+    supervisor: Supervisor,
+    planner: PlannerConfig,
+    last_directive: Option<Directive>,
+    times: Vec<StageTimes>,
+    planner_times: Vec<f64>,
+    tick: u64,
+    finished: Option<Outcome>,
+}
+
+impl Stack {
+    /// A stack for a validated scenario, nothing run yet.
+    pub fn new(scenario: &Scenario) -> Self {
+        let world = scenario.all_obstacles();
+        let plant = Plant::new(scenario);
+        let audit = plant.new_audit(&world);
+        Self {
+            world,
+            audit,
+            plant,
+            lidar: Lidar::new(&scenario.lidar),
+            freespace: FreeSpace::new(&scenario.params, &scenario.lidar),
+            mpc: Mpc::new(MpcConfig::from_scenario(scenario)),
+            supervisor: Supervisor::new(SupervisorConfig {
+                params: scenario.params.clone(),
+                ground_station: scenario.ground_station,
+                targets: scenario.targets.clone(),
+                max_ticks: scenario.max_ticks,
+            }),
+            planner: planner_config(scenario),
+            scenario: scenario.clone(),
+            last_directive: None,
+            times: Vec::new(),
+            planner_times: Vec::new(),
+            tick: 0,
+            finished: None,
+        }
+    }
+
+    /// The outcome once the mission has ended.
+    pub fn finished(&self) -> Option<Outcome> {
+        self.finished
+    }
+
+    /// Ticks run so far.
+    pub fn ticks(&self) -> u64 {
+        self.tick
+    }
+
+    /// The true world.
+    pub fn world(&self) -> &[Ellipse] {
+        &self.world
+    }
+
+    /// Current drone states.
+    pub fn states(&self) -> &[DroneState] {
+        self.plant.states()
+    }
+
+    /// Every scan of the current state: drones (leader first) and, if configured, the GS.
+    pub fn scans(&self) -> (Vec<Scan>, Option<Scan>) {
+        scan_all(
+            &self.lidar,
+            &self.scenario,
+            self.plant.states(),
+            &self.world,
+            self.tick,
+        )
+    }
+
+    /// Runs one tick. `on_substep(t, states)` sees every physics substep.
+    pub fn tick(
+        &mut self,
+        clock: &dyn Clock,
+        on_substep: &mut dyn FnMut(f64, &[DroneState]),
+    ) -> TickRecord {
+        let t_start = clock.now_ns();
+        let k = self.tick;
+        let states: Vec<DroneState> = self.plant.states().to_vec();
+        let positions: Vec<Vec2> = states.iter().map(|s| s.p).collect();
+
+        let t0 = clock.now_ns();
+        let (drone_scans, gs_scan) = scan_all(&self.lidar, &self.scenario, &states, &self.world, k);
+        let t1 = clock.now_ns();
+
+        let shrink = shrink_flags(
+            &positions,
+            self.last_directive
+                .as_ref()
+                .and_then(|d| d.targets.as_deref()),
+            self.scenario.params.shrink_distance,
+        );
+        let pairs = self.freespace.compute(
+            &positions,
+            self.scenario.ground_station,
+            &drone_scans,
+            gs_scan.as_ref(),
+            &shrink,
+        );
+        let polygons: Vec<_> = pairs
+            .iter()
+            .map(|p: &PairPolygon| p.polygon.clone())
+            .collect();
+        let t2 = clock.now_ns();
+
+        let hits = collect_hits(&drone_scans, gs_scan.as_ref());
+        let obs = Observation {
+            tick: k,
+            states: &states,
+            hits: &hits,
+        };
+        let mut planner_ns = 0u64;
+        let planner_cfg = &self.planner;
+        let mut ask = |q: &PlanQuery| {
+            let a = clock.now_ns();
+            let ans = answer(planner_cfg, q);
+            planner_ns += clock.now_ns().saturating_sub(a);
+            ans
+        };
+        let directive = self.supervisor.step(&obs, &mut ask);
+        let t3 = clock.now_ns();
+        if planner_ns > 0 || directive.phase == "planning" {
+            self.planner_times.push(planner_ns as f64 * 1e-6);
+        }
+
+        let out = self.mpc.step(&crate::mpc::MpcInput {
+            states: &states,
+            goals: &directive.goals,
+            polygons: &polygons,
+        });
+        let t4 = clock.now_ns();
+
+        let references = out.references.clone();
+        if directive.outcome.is_none() {
+            // The references are finite and one per drone by construction; a refusal would be a
+            // bug, and then the plant holds (nothing integrated) and the run is aborted.
+            if self
+                .plant
+                .step(&references, &self.world, &mut self.audit, on_substep)
+                .is_err()
+            {
+                self.supervisor.stop(Outcome::Aborted, k);
+                self.finished = Some(Outcome::Aborted);
+            }
+        } else {
+            self.finished = directive.outcome;
+        }
+        let t5 = clock.now_ns();
+        let ms = |a: u64, b: u64| b.saturating_sub(a) as f64 * 1e-6;
+        let times = StageTimes {
+            lidar: ms(t0, t1),
+            freespace: ms(t1, t2),
+            supervisor: ms(t2, t3) - planner_ns as f64 * 1e-6,
+            planner: planner_ns as f64 * 1e-6,
+            mpc: ms(t3, t4),
+            physics: ms(t4, t5),
+            tick: ms(t_start, t5),
+        };
+        self.times.push(times);
+        let v2 = |v: &Vec2| [v.x, v.y];
+        let record = TickRecord {
+            tick: k,
+            t: k as f64 * self.scenario.params.ts,
+            phase: directive.phase.clone(),
+            strategy: directive.strategy.clone(),
+            positions: positions.iter().map(v2).collect(),
+            velocities: states.iter().map(|s| v2(&s.v)).collect(),
+            references: references.iter().map(v2).collect(),
+            goals: directive.goals.iter().map(v2).collect(),
+            targets: directive
+                .targets
+                .as_deref()
+                .unwrap_or(&[])
+                .iter()
+                .map(v2)
+                .collect(),
+            polytopes: polygons
+                .iter()
+                .map(|p| p.vertices.iter().map(v2).collect())
+                .collect(),
+            mpc: out.outcome,
+            predicted: out
+                .plan
+                .states
+                .iter()
+                .map(|st| st.iter().map(|s| [s[0], s[1]]).collect())
+                .collect(),
+            times_ms: times,
+        };
+        self.last_directive = Some(directive);
+        if self.finished.is_none() {
+            self.tick += 1;
+        } else {
+            self.tick = k + 1;
+        }
+        record
+    }
+
+    /// Ends the run from outside (e.g. a tick limit imposed by the host).
+    pub fn abort(&mut self, outcome: Outcome) {
+        self.supervisor.stop(outcome, self.tick);
+        self.finished = Some(outcome);
+    }
+
+    /// The summary so far.
+    pub fn summary(&self) -> Summary {
+        let col = |f: fn(&StageTimes) -> f64| -> Vec<f64> { self.times.iter().map(f).collect() };
+        let outcome = self.finished.unwrap_or(Outcome::Aborted);
+        let phases = self.supervisor.phases().to_vec();
+        let message = match outcome {
+            Outcome::Completed => format!("all {} targets reached", self.scenario.targets.len()),
+            _ => phases
+                .last()
+                .map(|p| p.note.clone())
+                .filter(|n| !n.is_empty())
+                .unwrap_or_else(|| outcome.name().into()),
+        };
+        Summary {
+            scenario: self.scenario.name.clone(),
+            drones: self.scenario.nd(),
+            outcome,
+            message,
+            ticks: self.tick,
+            phases,
+            safety: self.audit.summary(),
+            timing_ms: TimingSummary {
+                tick: Percentiles::of(&col(|t| t.tick)),
+                mpc: Percentiles::of(&col(|t| t.mpc)),
+                freespace: Percentiles::of(&col(|t| t.freespace)),
+                lidar: Percentiles::of(&col(|t| t.lidar)),
+                planner: Percentiles::of(&self.planner_times),
+                supervisor: Percentiles::of(&col(|t| t.supervisor)),
+                physics: Percentiles::of(&col(|t| t.physics)),
+            },
+            mpc: self.mpc.stats(),
+            faults: Vec::new(),
+        }
+    }
+}
+
+/// Scans of every drone (sensor i for drone i) and of the GS (sensor 0) when it has a LiDAR.
+pub fn scan_all(
+    lidar: &Lidar,
+    scenario: &Scenario,
+    states: &[DroneState],
+    world: &[Ellipse],
+    tick: u64,
+) -> (Vec<Scan>, Option<Scan>) {
+    let drones = states
+        .iter()
+        .enumerate()
+        .map(|(i, s)| lidar.scan(s.p, world, tick, i + 1))
+        .collect();
+    let gs = scenario
+        .lidar
+        .ground_station
+        .then(|| lidar.scan(scenario.ground_station, world, tick, GROUND_STATION_SENSOR));
+    (drones, gs)
+}
+
+/// Every reading that hit something (L_n of 3.38).
+pub fn collect_hits(drones: &[Scan], gs: Option<&Scan>) -> Vec<Vec2> {
+    drones
+        .iter()
+        .chain(gs)
+        .flat_map(|s| {
+            (0..s.len())
+                .filter(|&i| !s.is_max(i))
+                .map(move |i| s.point(i))
+        })
+        .collect()
+}
+
+/// The shrink rule of 3.3: the `d_emergency` shrink of pair j applies while either drone of the
+/// pair is farther than `distance` from its target (always before the first plan).
+pub fn shrink_flags(positions: &[Vec2], targets: Option<&[Vec2]>, distance: f64) -> Vec<bool> {
+    let nd = positions.len();
+    (0..nd)
+        .map(|j| match targets {
+            None => true,
+            Some(t) => {
+                let far = |i: usize| (positions[i] - t[i]).norm() > distance;
+                far(j) || (j + 1 < nd && far(j + 1))
+            }
+        })
+        .collect()
+}
+
+/// Margin, m, below `tether_max` the planner plans with, so the configurations the MPC tracks
+/// never sit on the tether limit (where the MPC's cones leave no room to move).
+pub const PLANNER_TETHER_MARGIN: f64 = 0.05;
+
+/// The planner configuration of a scenario as the stack uses it.
+pub fn planner_config(scenario: &Scenario) -> PlannerConfig {
+    let mut cfg = PlannerConfig::from_scenario(scenario);
+    cfg.tether_max -= PLANNER_TETHER_MARGIN;
+    cfg
+}
+
+/// Answers a supervisor's query with the planner (the first problem, or replanning).
+pub fn answer(cfg: &PlannerConfig, q: &PlanQuery) -> PlanAnswer {
+    let result = if q.replan {
+        planner::plan_replan(cfg, &q.current, q.target)
+    } else {
+        planner::plan(
+            cfg,
+            &PlanRequest {
+                current: q.current.clone(),
+                target: q.target,
+                free: q.current.len(),
+            },
+        )
+    };
+    let solved = result.solved_on_target();
+    PlanAnswer {
+        solved,
+        configuration: result.configuration.clone(),
+        free: result.free,
+        message: if solved {
+            String::new()
+        } else {
+            format!("planner: {:?}", result.status)
+        },
+    }
+}

@@ -1,0 +1,654 @@
+//! The mission supervisor: phases, the path and its goal indices (3.34-3.36), the obstacle
+//! check (3.37-3.42), replanning and the follow/backtrack strategies (3.5), termination.
+//!
+//! The supervisor never calls the planner itself: it asks through a callback
+//! (`&mut dyn FnMut(&PlanQuery) -> PlanAnswer`), which the in-process loop answers by calling
+//! the planner directly and the process graph by a request to the planner process.
+
+use crate::Vec2;
+use crate::geometry::point_in_triangle;
+use crate::model::DroneState;
+use crate::path::{Path, initial_indices};
+use crate::scenario::Params;
+use crate::strategy::{self, Move, Strategy};
+use serde::{Deserialize, Serialize};
+
+/// A request to the planner.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlanQuery {
+    /// Current drone positions, leader first.
+    pub current: Vec<Vec2>,
+    /// Leader target.
+    pub target: Vec2,
+    /// `false`: the first offline problem (every drone free, 3.3); `true`: replanning with the
+    /// fewest free drones (3.53).
+    pub replan: bool,
+}
+
+/// The planner's answer.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlanAnswer {
+    /// An admissible configuration with the leader on the target was found.
+    pub solved: bool,
+    /// The configuration C*, leader first (meaningful when `solved`).
+    pub configuration: Vec<Vec2>,
+    /// Free drones NF of the solution.
+    pub free: usize,
+    /// Why it failed, when it did.
+    pub message: String,
+}
+
+/// How a run ends (design 3.3).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Outcome {
+    /// Every target reached.
+    Completed,
+    /// The obstacle check stopped the chain before an insurmountable obstacle.
+    Blocked,
+    /// The planner found no admissible configuration for a target.
+    Infeasible,
+    /// The tick limit was reached.
+    Timeout,
+    /// Stopped from outside.
+    Aborted,
+}
+
+impl Outcome {
+    /// The lowercase name used in the summary.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Outcome::Completed => "completed",
+            Outcome::Blocked => "blocked",
+            Outcome::Infeasible => "infeasible",
+            Outcome::Timeout => "timeout",
+            Outcome::Aborted => "aborted",
+        }
+    }
+}
+
+/// One phase of the summary (design 3.3).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PhaseRecord {
+    /// Leader target of the phase.
+    pub target: [f64; 2],
+    /// Free drones NF.
+    pub free_drones: usize,
+    /// Strategy name (`path_follow`, `direct_follow_N`, `backtrack_N`, `d2t2-d1t1`, ...).
+    pub strategy: String,
+    /// Whether every drone reached its C*.
+    pub reached: bool,
+    /// Tick at which the phase ended (or the run stopped).
+    pub end_tick: u64,
+    /// The configuration C*, leader first.
+    pub configuration: Vec<[f64; 2]>,
+    /// Tick at which the phase started.
+    pub start_tick: u64,
+    /// Tick at which a backtrack ended and its second path following started, if any.
+    pub backtrack_exit_tick: Option<u64>,
+    /// How the backtrack ended: `distance` or `triangle`.
+    pub backtrack_exit: Option<String>,
+    /// Free-text note (why a phase failed).
+    pub note: String,
+}
+
+/// What the supervisor observes at tick k.
+#[derive(Clone, Copy, Debug)]
+pub struct Observation<'a> {
+    /// Tick index.
+    pub tick: u64,
+    /// Drone states, leader first.
+    pub states: &'a [DroneState],
+    /// Every LiDAR reading of tick k that hit something (not at max range), all sensors:
+    /// the matrix L_n of (3.38).
+    pub hits: &'a [Vec2],
+}
+
+/// The supervisor's directive for tick k.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Directive {
+    /// Goal x_g of every drone.
+    pub goals: Vec<Vec2>,
+    /// Current C* (targets), for the free-space shrink rule; `None` before the first plan.
+    pub targets: Option<Vec<Vec2>>,
+    /// Phase name: `planning`, `path_follow`, `follow`, `backtrack`, `blocked`, `done`.
+    pub phase: String,
+    /// Strategy of the current phase.
+    pub strategy: String,
+    /// Set once the mission has ended.
+    pub outcome: Option<Outcome>,
+}
+
+/// Static configuration.
+#[derive(Clone, Debug)]
+pub struct SupervisorConfig {
+    /// Parameters in force.
+    pub params: Params,
+    /// Ground-station position P0.
+    pub ground_station: Vec2,
+    /// Leader targets in order.
+    pub targets: Vec<Vec2>,
+    /// Tick limit.
+    pub max_ticks: u64,
+}
+
+/// Path following towards C* (the first phase, a second path following after a backtrack,
+/// and the moves of the follow strategies).
+#[derive(Clone, Debug)]
+struct Following {
+    path: Path,
+    /// Goal index t_i of every drone.
+    t: Vec<usize>,
+    /// Sample index of every drone's own target (its cap).
+    caps: Vec<usize>,
+    /// Drones that move (the others hold their position).
+    moving: Vec<bool>,
+}
+
+#[derive(Clone, Debug)]
+enum Stage {
+    /// Waiting to plan for the target `mission_index`.
+    Plan,
+    /// Path following to C* with the drones in `Following.moving`.
+    Follow(Following),
+    /// A sequence strategy: each move in order, the next starting when the previous drone
+    /// has reached its target.
+    Sequence { order: Vec<usize>, current: usize },
+    /// Backtrack towards drone NF+1 (or the GS) along `path` (3.65-3.66): goal indices `t`,
+    /// each capped at `caps` so a drone stops one goal spacing short of the one ahead of it.
+    Backtrack {
+        path: Path,
+        t: Vec<usize>,
+        caps: Vec<usize>,
+        free: usize,
+        advanced: bool,
+    },
+    /// The obstacle check fired: hold `goals` until at rest.
+    Blocked { goals: Vec<Vec2> },
+    /// Every drone holds; the mission is over.
+    Done,
+}
+
+/// The supervisor stage.
+#[derive(Clone, Debug)]
+pub struct Supervisor {
+    cfg: SupervisorConfig,
+    mission_index: usize,
+    stage: Stage,
+    strategy: Strategy,
+    config_star: Option<Vec<Vec2>>,
+    /// Positions held by drones that do not move in the current phase.
+    held: Vec<Vec2>,
+    phases: Vec<PhaseRecord>,
+    outcome: Option<Outcome>,
+    last_goals: Vec<Vec2>,
+}
+
+impl Supervisor {
+    /// A supervisor for a mission; nothing is planned until the first step.
+    pub fn new(cfg: SupervisorConfig) -> Self {
+        Self {
+            cfg,
+            mission_index: 0,
+            stage: Stage::Plan,
+            strategy: Strategy::PathFollow,
+            config_star: None,
+            held: Vec::new(),
+            phases: Vec::new(),
+            outcome: None,
+            last_goals: Vec::new(),
+        }
+    }
+
+    /// The phases so far.
+    pub fn phases(&self) -> &[PhaseRecord] {
+        &self.phases
+    }
+
+    /// The outcome, once the mission has ended.
+    pub fn outcome(&self) -> Option<Outcome> {
+        self.outcome
+    }
+
+    /// Ends the mission from outside (tick limit, abort) and closes the open phase.
+    pub fn stop(&mut self, outcome: Outcome, tick: u64) {
+        if self.outcome.is_none() {
+            self.close_phase(tick, false, outcome.name());
+            self.outcome = Some(outcome);
+            self.stage = Stage::Done;
+        }
+    }
+
+    /// One tick.
+    pub fn step(
+        &mut self,
+        obs: &Observation<'_>,
+        planner: &mut dyn FnMut(&PlanQuery) -> PlanAnswer,
+    ) -> Directive {
+        let positions: Vec<Vec2> = obs.states.iter().map(|s| s.p).collect();
+        if self.last_goals.len() != positions.len() {
+            self.last_goals = positions.clone();
+        }
+        if self.outcome.is_none() && obs.tick >= self.cfg.max_ticks {
+            self.stop(Outcome::Timeout, obs.tick);
+        }
+        // A stage may hand over to another within the same tick (plan -> follow, ...); the loop
+        // is bounded because every hand-over moves forward in the mission.
+        let mut goals = None;
+        for _ in 0..8 {
+            match self.advance(obs, &positions, planner) {
+                Some(g) => {
+                    goals = Some(g);
+                    break;
+                }
+                None => continue,
+            }
+        }
+        let goals = goals.unwrap_or_else(|| self.last_goals.clone());
+        self.last_goals = goals.clone();
+        Directive {
+            goals,
+            targets: self.config_star.clone(),
+            phase: self.phase_name().into(),
+            strategy: self.strategy.name(),
+            outcome: self.outcome,
+        }
+    }
+
+    fn phase_name(&self) -> &'static str {
+        match &self.stage {
+            Stage::Plan => "planning",
+            Stage::Follow(_) if self.mission_index == 0 => "path_follow",
+            Stage::Follow(_) | Stage::Sequence { .. } => "follow",
+            Stage::Backtrack { .. } => "backtrack",
+            Stage::Blocked { .. } => "blocked",
+            Stage::Done => "done",
+        }
+    }
+
+    /// Runs the current stage; `None` means "the stage changed, run again".
+    fn advance(
+        &mut self,
+        obs: &Observation<'_>,
+        pos: &[Vec2],
+        planner: &mut dyn FnMut(&PlanQuery) -> PlanAnswer,
+    ) -> Option<Vec<Vec2>> {
+        let p = self.cfg.params.clone();
+        let nd = pos.len();
+        match &mut self.stage {
+            Stage::Done => Some(self.last_goals.clone()),
+            Stage::Blocked { goals } => {
+                let goals = goals.clone();
+                if at_rest(obs.states, p.rest_speed) {
+                    self.close_phase(obs.tick, false, "blocked by an obstacle on the path");
+                    self.outcome = Some(Outcome::Blocked);
+                    self.stage = Stage::Done;
+                }
+                Some(goals)
+            }
+            Stage::Plan => {
+                let Some(&target) = self.cfg.targets.get(self.mission_index) else {
+                    self.outcome = Some(Outcome::Completed);
+                    self.stage = Stage::Done;
+                    return Some(pos.to_vec());
+                };
+                let replan = self.mission_index > 0;
+                let answer = planner(&PlanQuery {
+                    current: pos.to_vec(),
+                    target,
+                    replan,
+                });
+                if !answer.solved || answer.configuration.len() != nd {
+                    self.phases.push(PhaseRecord {
+                        target: [target.x, target.y],
+                        free_drones: answer.free,
+                        strategy: "none".into(),
+                        reached: false,
+                        end_tick: obs.tick,
+                        configuration: answer.configuration.iter().map(|c| [c.x, c.y]).collect(),
+                        start_tick: obs.tick,
+                        backtrack_exit_tick: None,
+                        backtrack_exit: None,
+                        note: answer.message,
+                    });
+                    self.outcome = Some(Outcome::Infeasible);
+                    self.stage = Stage::Done;
+                    return Some(pos.to_vec());
+                }
+                let cstar = answer.configuration.clone();
+                let free = answer.free.clamp(1, nd);
+                self.held = pos.to_vec();
+                self.config_star = Some(cstar.clone());
+                self.strategy = if replan {
+                    strategy::choose(&strategy::ChoiceInput {
+                        positions: pos,
+                        targets: &cstar,
+                        ground_station: self.cfg.ground_station,
+                        free,
+                        hits: obs.hits,
+                    })
+                } else {
+                    Strategy::PathFollow
+                };
+                self.phases.push(PhaseRecord {
+                    target: [target.x, target.y],
+                    free_drones: free,
+                    strategy: self.strategy.name(),
+                    reached: false,
+                    end_tick: obs.tick,
+                    configuration: cstar.iter().map(|c| [c.x, c.y]).collect(),
+                    start_tick: obs.tick,
+                    backtrack_exit_tick: None,
+                    backtrack_exit: None,
+                    note: String::new(),
+                });
+                self.stage = match self.strategy.clone() {
+                    Strategy::PathFollow => {
+                        Stage::Follow(following(&self.cfg, pos, &cstar, vec![true; nd], None))
+                    }
+                    Strategy::DirectFollow(_) => Stage::Sequence {
+                        order: (0..free).collect(),
+                        current: usize::MAX,
+                    },
+                    Strategy::Sequence(moves) => Stage::Sequence {
+                        order: moves.iter().map(|Move(d)| *d).collect(),
+                        current: 0,
+                    },
+                    Strategy::Backtrack(nf) => {
+                        let nf = nf.clamp(1, nd);
+                        let path = backtrack_path(
+                            &pos[..nf],
+                            if nf < nd {
+                                pos[nf]
+                            } else {
+                                self.cfg.ground_station
+                            },
+                            p.tau,
+                        );
+                        // Each free drone starts at its own vertex of the path and the chain reels
+                        // in along itself: arc spacing is kept, so no tether lengthens, and the
+                        // path is the current tether line, inside the current polygons. Caps keep
+                        // one goal spacing between drones at the anchor end.
+                        let t: Vec<usize> = (0..nf).map(|i| path.vertex_index[i]).collect();
+                        let mut caps = vec![0; nf];
+                        let mut cap = path.last_index();
+                        for i in (0..nf).rev() {
+                            cap = cap.saturating_sub(p.goal_spacing).max(t[i]);
+                            caps[i] = cap;
+                        }
+                        Stage::Backtrack {
+                            path,
+                            t,
+                            caps,
+                            free: nf,
+                            advanced: false,
+                        }
+                    }
+                };
+                None
+            }
+            Stage::Follow(f) => {
+                let cstar = self.config_star.clone().unwrap_or_else(|| pos.to_vec());
+                let mut goals = vec![Vec2::zeros(); nd];
+                // From the GS end forward, so each goal can keep clear of the one behind it.
+                for i in (0..nd).rev() {
+                    goals[i] = if !f.moving[i] {
+                        self.held[i]
+                    } else if f.t[i] >= f.caps[i] || (pos[i] - cstar[i]).norm() < p.near_target {
+                        cstar[i]
+                    } else {
+                        let behind = if i + 1 < nd {
+                            goals[i + 1]
+                        } else {
+                            self.cfg.ground_station
+                        };
+                        separate(
+                            &f.path,
+                            &mut f.t[i],
+                            f.caps[i],
+                            behind,
+                            p.d_min + GOAL_SEPARATION,
+                        );
+                        if f.t[i] >= f.caps[i] {
+                            cstar[i]
+                        } else {
+                            f.path.at(f.t[i])
+                        }
+                    };
+                }
+                if obstacle_check(pos, &goals, self.cfg.ground_station, obs.hits, &p) {
+                    self.stage = Stage::Blocked {
+                        goals: pos.to_vec(),
+                    };
+                    return None;
+                }
+                if (0..nd).all(|i| (pos[i] - goals[i]).norm() < p.goal_tolerance) {
+                    for i in 0..nd {
+                        f.t[i] = (f.t[i] + p.v_follow).min(f.caps[i]);
+                    }
+                }
+                if reached(pos, &cstar, obs.states, &p) {
+                    self.finish_phase(obs.tick);
+                    return None;
+                }
+                Some(goals)
+            }
+            Stage::Sequence { order, current } => {
+                let cstar = self.config_star.clone().unwrap_or_else(|| pos.to_vec());
+                let mut goals = self.held.clone();
+                if *current == usize::MAX {
+                    // Direct follow: every free drone at once.
+                    for &d in order.iter() {
+                        goals[d] = cstar[d];
+                    }
+                    if obstacle_check(pos, &goals, self.cfg.ground_station, obs.hits, &p) {
+                        self.stage = Stage::Blocked {
+                            goals: pos.to_vec(),
+                        };
+                        return None;
+                    }
+                    if reached(pos, &cstar, obs.states, &p) {
+                        self.finish_phase(obs.tick);
+                        return None;
+                    }
+                    return Some(goals);
+                }
+                // Drones earlier in the order hold their targets; the current one moves.
+                for &d in order.iter().take(*current + 1) {
+                    goals[d] = cstar[d];
+                }
+                if obstacle_check(pos, &goals, self.cfg.ground_station, obs.hits, &p) {
+                    self.stage = Stage::Blocked {
+                        goals: pos.to_vec(),
+                    };
+                    return None;
+                }
+                let d = order[*current];
+                if (pos[d] - cstar[d]).norm() < p.target_tolerance
+                    && obs.states[d].v.amax() < p.rest_speed
+                {
+                    self.held[d] = cstar[d];
+                    *current += 1;
+                    if *current >= order.len() {
+                        self.finish_phase(obs.tick);
+                        return None;
+                    }
+                }
+                Some(goals)
+            }
+            Stage::Backtrack {
+                path,
+                t,
+                caps,
+                free,
+                advanced,
+            } => {
+                let cstar = self.config_star.clone().unwrap_or_else(|| pos.to_vec());
+                let free = (*free).min(nd);
+                // Goals: drones 1..free walk back along the path; the others hold.
+                let mut goals = self.held.clone();
+                for i in 0..free {
+                    if i > 0 {
+                        separate(
+                            path,
+                            &mut t[i],
+                            caps[i],
+                            goals[i - 1],
+                            p.d_min + GOAL_SEPARATION,
+                        );
+                    }
+                    goals[i] = path.at(t[i]);
+                }
+                // Exit by distance (figure 3.25, generalised from backtrack_1's |P1 - P2| < eps):
+                // the chain has reeled in, the leader within eps of the end of its backtrack path
+                // (one goal spacing per drone short of the anchor), so the second path following
+                // starts, as the first one does, with the chain gathered at the anchor.
+                let leader_end = path.at(caps[0]);
+                let by_distance = (t[0] >= caps[0]
+                    && (pos[0] - leader_end).norm() < p.backtrack_exit_distance)
+                    || ((0..free).all(|i| t[i] >= caps[i]) && at_rest(obs.states, p.rest_speed));
+                // Exit by triangle (figure 3.26), once the chain has moved back and the leader is
+                // near the point where the second path following resumes.
+                let resume = following(&self.cfg, pos, &cstar, vec![true; nd], None);
+                let by_triangle = if *advanced && free >= 2 {
+                    strategy::exit_triangle(pos, &cstar, free, obs.hits).filter(|&j| {
+                        let f = following(&self.cfg, pos, &cstar, vec![true; nd], Some(j));
+                        (pos[0] - f.path.at(f.t[0])).norm() < p.backtrack_resume_distance
+                    })
+                } else {
+                    None
+                };
+                if by_triangle.is_some() || by_distance {
+                    let how = if by_triangle.is_some() {
+                        "triangle"
+                    } else {
+                        "distance"
+                    };
+                    if let Some(rec) = self.phases.last_mut() {
+                        rec.backtrack_exit_tick = Some(obs.tick);
+                        rec.backtrack_exit = Some(how.into());
+                    }
+                    // Second path following (3.68-3.70), every drone of the chain free.
+                    self.held = pos.to_vec();
+                    self.stage = Stage::Follow(match by_triangle {
+                        Some(j) => following(&self.cfg, pos, &cstar, vec![true; nd], Some(j)),
+                        None => resume,
+                    });
+                    return None;
+                }
+                if (0..free).all(|i| (pos[i] - goals[i]).norm() < p.goal_tolerance) {
+                    for i in 0..free {
+                        t[i] = (t[i] + p.v_backtrack).min(caps[i]);
+                    }
+                    *advanced = true;
+                }
+                Some(goals)
+            }
+        }
+    }
+
+    /// Path following from the GS through C*_Nd .. C*_1 (3.36 / 3.68). With `reachable =
+    /// Some(j)` (a backtrack ended because the leader can reach C*_j, 3.69) the leader's goal
+    /// starts at the sample before C*_j and the others behind it.
+
+    fn finish_phase(&mut self, tick: u64) {
+        self.close_phase(tick, true, "");
+        self.held = self.config_star.clone().unwrap_or_default();
+        self.mission_index += 1;
+        self.stage = Stage::Plan;
+    }
+
+    fn close_phase(&mut self, tick: u64, reached: bool, note: &str) {
+        if let Some(rec) = self.phases.last_mut()
+            && rec.end_tick <= tick
+            && !rec.reached
+        {
+            rec.end_tick = tick;
+            rec.reached = reached;
+            if rec.note.is_empty() {
+                rec.note = note.into();
+            }
+        }
+    }
+}
+
+/// Path following from the GS through C*_Nd .. C*_1 (3.36 / 3.68). With `reachable =
+/// Some(j)` (a backtrack ended because the leader can reach C*_j, 3.69) the leader's goal
+/// starts at the sample before C*_j and the others behind it.
+fn following(
+    cfg: &SupervisorConfig,
+    pos: &[Vec2],
+    cstar: &[Vec2],
+    moving: Vec<bool>,
+    reachable: Option<usize>,
+) -> Following {
+    let nd = pos.len();
+    let mut vertices = vec![cfg.ground_station];
+    vertices.extend(cstar.iter().rev());
+    let path = Path::sample(&vertices, cfg.params.tau);
+    // Drone i's target C*_i is vertex nd - i.
+    let caps: Vec<usize> = (0..nd).map(|i| path.vertex_index[nd - i]).collect();
+    let spacing = cfg.params.goal_spacing;
+    let t = match reachable {
+        Some(j) => {
+            let before = caps[j].saturating_sub(1);
+            (0..nd)
+                .map(|i| before.saturating_sub(spacing * i).min(caps[i]))
+                .collect()
+        }
+        None => initial_indices(&path, pos, &caps, spacing),
+    };
+    Following {
+        path,
+        t,
+        caps,
+        moving,
+    }
+}
+
+/// Extra distance, m, beyond `d_min` kept between the goals of consecutive drones.
+pub const GOAL_SEPARATION: f64 = 0.2;
+
+/// Advances the goal index `t` (up to `cap`) until its sample is at least `min_dist` from
+/// `other`: goals of consecutive drones closer than `d_min` could never both be reached (the
+/// MPC keeps the drones `d_min` apart) and would stall the path following.
+fn separate(path: &Path, t: &mut usize, cap: usize, other: Vec2, min_dist: f64) {
+    while *t < cap && (path.at(*t) - other).norm() < min_dist {
+        *t += 1;
+    }
+}
+
+/// Every drone within `target_tolerance` of its C* and slower than `rest_speed` per axis.
+fn reached(pos: &[Vec2], cstar: &[Vec2], states: &[DroneState], p: &Params) -> bool {
+    pos.iter()
+        .zip(cstar)
+        .all(|(a, b)| (a - b).norm() < p.target_tolerance)
+        && at_rest(states, p.rest_speed)
+}
+
+fn at_rest(states: &[DroneState], rest: f64) -> bool {
+    states.iter().all(|s| s.v.amax() < rest)
+}
+
+/// The obstacle check of 3.4.3: a reading inside the triangle `(x_g1, P1 + (lambda, lambda),
+/// P2)` stops the chain. Active only while the leader is within `check_distance` of its goal.
+/// For a single drone the tether's other end, the GS, plays P2.
+pub fn obstacle_check(pos: &[Vec2], goals: &[Vec2], gs: Vec2, hits: &[Vec2], p: &Params) -> bool {
+    let (Some(&p1), Some(&g1)) = (pos.first(), goals.first()) else {
+        return false;
+    };
+    if (p1 - g1).norm() >= p.check_distance || (p1 - g1).norm() < 1e-9 {
+        return false;
+    }
+    let p2 = pos.get(1).copied().unwrap_or(gs);
+    let p1p = p1 + Vec2::new(p.lambda, p.lambda);
+    hits.iter().any(|&h| point_in_triangle(h, g1, p1p, p2))
+}
+
+/// The backtrack path (3.65): from P1 through the free drones' positions to `anchor` (drone
+/// NF+1, or the GS for backtrack_Nd), sampled every `tau`.
+pub fn backtrack_path(free_positions: &[Vec2], anchor: Vec2, tau: f64) -> Path {
+    let mut vertices: Vec<Vec2> = free_positions.to_vec();
+    vertices.push(anchor);
+    Path::sample(&vertices, tau)
+}
