@@ -12,6 +12,7 @@ mod figures;
 mod plot;
 mod show;
 mod sim;
+mod sweep;
 
 /// Navigation stack for systems of tethered multicopters.
 #[derive(Parser, Debug)]
@@ -32,6 +33,8 @@ enum Command {
     Show(show::ShowArgs),
     /// Run the mission in process (deterministic) and write the run directory.
     Sim(sim::SimArgs),
+    /// Generate random scenarios, run them in parallel and write a safety table.
+    Sweep(sweep::SweepArgs),
 }
 
 /// An error that ends the command, with its exit code.
@@ -73,6 +76,7 @@ fn main() -> ExitCode {
         Command::Check { scenario } => check::run(&scenario),
         Command::Show(args) => show::run(&args),
         Command::Sim(args) => sim::run(&args),
+        Command::Sweep(args) => sweep::run(&args),
     };
     match result {
         Ok(code) => ExitCode::from(code),

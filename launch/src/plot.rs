@@ -21,8 +21,6 @@
 //! Nothing here panics on bad data: non-finite coordinates are skipped, an empty figure gets a
 //! unit view, and every failure is a [`PlotError`] naming the output file.
 
-// The map and time-series layers not used by `stem show` serve `stem sim`'s figures.
-#![allow(dead_code)]
 
 use plotters::coord::Shift;
 use plotters::coord::ranged1d::{KeyPointHint, NoDefaultFormatting, Ranged, ValueFormatter};
@@ -34,6 +32,7 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 use stem_core::Vec2;
+use stem_core::freespace::{MergedReading, PairPolygon};
 use stem_core::geometry::{ConvexPolygon, Ellipse};
 use stem_core::lidar::{GROUND_STATION_SENSOR, Scan};
 use stem_core::scenario::Obstacle;
@@ -701,6 +700,15 @@ pub enum Swatch {
         /// Width, pixels.
         width: u32,
     },
+    /// A solid line with a marker on it (a predicted trajectory).
+    LineMarker {
+        /// Colour.
+        color: RGBColor,
+        /// Shape of the marker.
+        marker: Marker,
+        /// Size of the marker, pixels.
+        size: f64,
+    },
     /// A dashed line.
     Dashed {
         /// Colour.
@@ -811,8 +819,51 @@ fn draw_marker(
     }
 }
 
-/// Draws `text` next to a marker of size `size` at pixel `q`: beside it, up right, or centred
-/// below it; on a translucent white box so it stays readable over dots and lines.
+/// Where a point label sits relative to its marker.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum LabelSpot {
+    UpRight,
+    DownRight,
+    UpLeft,
+    DownLeft,
+    Below,
+}
+
+/// A label's box in pixels: left, top, width, height (text only, without the padding).
+type LabelBox = (i32, i32, i32, i32);
+
+/// The box of `text` (of pixel size `w` x `h`) at `spot` around a marker of size `size` at
+/// pixel `q`.
+fn label_box(q: (f64, f64), size: f64, (w, h): (i32, i32), spot: LabelSpot) -> LabelBox {
+    let right = (q.0 + size * 0.7).round() as i32;
+    let left = (q.0 - size * 0.7).round() as i32 - w;
+    let up = (q.1 - size * 0.5).round() as i32 - h;
+    let down = (q.1 + size * 0.5).round() as i32;
+    let (x, y) = match spot {
+        LabelSpot::UpRight => (right, up),
+        LabelSpot::DownRight => (right, down),
+        LabelSpot::UpLeft => (left, up),
+        LabelSpot::DownLeft => (left, down),
+        LabelSpot::Below => (
+            (q.0.round() as i32) - w / 2,
+            (q.1 + size * 1.2).round() as i32,
+        ),
+    };
+    (x, y, w, h)
+}
+
+/// True if two label boxes (grown by `pad` pixels) intersect.
+fn boxes_overlap(a: LabelBox, b: LabelBox, pad: i32) -> bool {
+    a.0 - pad < b.0 + b.2 + pad
+        && b.0 - pad < a.0 + a.2 + pad
+        && a.1 - pad < b.1 + b.3 + pad
+        && b.1 - pad < a.1 + a.3 + pad
+}
+
+/// Draws `text` next to a marker of size `size` at pixel `q`, on a translucent white box so it
+/// stays readable over dots and lines. The label goes to the first of its preferred spots
+/// (centred below when `below`, else up right, then the other corners) whose box does not
+/// overlap a label in `placed`; the box taken is appended to `placed`.
 fn draw_label(
     root: &Root<'_>,
     text: &str,
@@ -820,22 +871,26 @@ fn draw_label(
     size: f64,
     below: bool,
     px: f64,
+    placed: &mut Vec<LabelBox>,
 ) -> Result<(), String> {
     let style = font(px).pos(Pos::new(HPos::Left, VPos::Top));
     let (w, h) = root.estimate_text_size(text, &style).map_err(msg)?;
-    let (w, h) = (w as i32, h as i32);
-    let (x, y) = if below {
-        (
-            (q.0.round() as i32) - w / 2,
-            (q.1 + size * 1.2).round() as i32,
-        )
+    let dims = (w as i32, h as i32);
+    use LabelSpot::{Below, DownLeft, DownRight, UpLeft, UpRight};
+    let spots: [LabelSpot; 5] = if below {
+        [Below, UpRight, DownRight, UpLeft, DownLeft]
     } else {
-        (
-            (q.0 + size * 0.7).round() as i32,
-            (q.1 - size * 0.5).round() as i32 - h,
-        )
+        [UpRight, DownRight, UpLeft, DownLeft, Below]
     };
     let pad = 2;
+    let first = label_box(q, size, dims, spots[0]);
+    let chosen = spots
+        .iter()
+        .map(|s| label_box(q, size, dims, *s))
+        .find(|b| !placed.iter().any(|p| boxes_overlap(*b, *p, pad)))
+        .unwrap_or(first);
+    placed.push(chosen);
+    let (x, y, w, h) = chosen;
     root.draw(&Rectangle::new(
         [(x - pad, y - pad), (x + w + pad, y + h + pad)],
         WHITE.mix(0.6).filled(),
@@ -917,6 +972,24 @@ fn draw_legend(
                 ))
                 .map_err(msg)?;
             }
+            Swatch::LineMarker {
+                color,
+                marker,
+                size,
+            } => {
+                root.draw(&PathElement::new(
+                    vec![(sx, cy), (sx + sw, cy)],
+                    color.stroke_width(2),
+                ))
+                .map_err(msg)?;
+                draw_marker(
+                    root,
+                    *marker,
+                    (f64::from(sx + sw / 2), f64::from(cy)),
+                    *size,
+                    *color,
+                )?;
+            }
             Swatch::Dashed { color } => {
                 let segs = dash_segments(
                     &[
@@ -991,17 +1064,39 @@ enum Layer {
         e: Ellipse,
         color: RGBColor,
     },
+    /// A dashed polyline (closed if its first and last points coincide).
+    DashedLine {
+        points: Vec<Vec2>,
+        color: RGBColor,
+    },
+    /// Text centred on a point, on a translucent white box, above everything.
+    Text {
+        p: Vec2,
+        text: String,
+        color: RGBColor,
+    },
     Scan {
         scan: Scan,
         color: RGBColor,
         max_range: bool,
     },
+    /// Free points of one colour (merged LiDAR readings); `widen`: they enlarge the view.
+    Dots {
+        points: Vec<Vec2>,
+        color: RGBColor,
+        radius: f64,
+        widen: bool,
+    },
     Path {
         points: Vec<Vec2>,
+        color: RGBColor,
+        radius: f64,
     },
     Trajectory {
         points: Vec<Vec2>,
         color: RGBColor,
+        /// A marker at every point (predicted trajectories), with its size in pixels.
+        marker: Option<(Marker, f64)>,
     },
     Segments {
         segments: Vec<(Vec2, Vec2)>,
@@ -1027,13 +1122,16 @@ impl Layer {
         match self {
             Layer::Ellipse { .. } => 0,
             Layer::Polygon { .. } => 1,
-            Layer::DashedEllipse { .. } => 2,
+            Layer::DashedEllipse { .. } | Layer::DashedLine { .. } => 2,
+            Layer::Text { .. } => 11,
             Layer::Scan {
                 max_range: true, ..
             } => 3,
             Layer::Scan {
                 max_range: false, ..
             } => 4,
+            Layer::Dots { widen: false, .. } => 3,
+            Layer::Dots { widen: true, .. } => 4,
             Layer::Path { .. } => 5,
             Layer::Trajectory { .. } => 6,
             Layer::Segments { .. } => 7,
@@ -1053,8 +1151,14 @@ impl Layer {
                 b.include_bounds(&Bounds::of_ellipse(e));
             }
             Layer::Polygon { vertices: v, .. }
-            | Layer::Path { points: v }
-            | Layer::Trajectory { points: v, .. } => v.iter().for_each(|p| b.include_point(*p)),
+            | Layer::Path { points: v, .. }
+            | Layer::Trajectory { points: v, .. }
+            | Layer::Dots {
+                points: v,
+                widen: true,
+                ..
+            } => v.iter().for_each(|p| b.include_point(*p)),
+            Layer::Dots { widen: false, .. } => {}
             Layer::Scan {
                 scan, max_range, ..
             } => {
@@ -1068,7 +1172,8 @@ impl Layer {
                 b.include_point(*p);
                 b.include_point(*q);
             }),
-            Layer::Point { p, .. } => b.include_point(*p),
+            Layer::Point { p, .. } | Layer::Text { p, .. } => b.include_point(*p),
+            Layer::DashedLine { points, .. } => points.iter().for_each(|p| b.include_point(*p)),
         }
     }
 }
@@ -1100,7 +1205,13 @@ const DRONE_PX: f64 = 13.0;
 const TARGET_PX: f64 = 9.0;
 const STAR_PX: f64 = 14.0;
 const GOAL_PX: f64 = 5.0;
+/// Size of the crosses of the leader's mission targets in the run figures.
+const CROSS_PX: f64 = 14.0;
 const HIT_PX: f64 = 2.5;
+/// Dot radius of the first pair's merged readings; later pairs' dots are smaller.
+const READING_PX: f64 = 4.2;
+/// Cross size of the MPC's predicted positions.
+const PREDICTED_PX: f64 = 5.0;
 const MAX_RANGE_PX: f64 = 1.0;
 /// How far towards white max-range readings are faded.
 const MAX_RANGE_FADE: f64 = 0.55;
@@ -1357,25 +1468,36 @@ impl WorldMap {
     /// The leader's mission targets, visited in order: stars in the leader's colour labelled
     /// "T1", "T2", ...
     pub fn leader_targets(&mut self, targets: &[Vec2]) -> &mut Self {
+        self.leader_targets_as(targets, Marker::Star)
+    }
+
+    /// The leader's mission targets drawn with `marker` (a [`Marker::Cross`] keeps them apart
+    /// from the stars of the configurations C*), labelled "T1", "T2", ...
+    pub fn leader_targets_as(&mut self, targets: &[Vec2], marker: Marker) -> &mut Self {
         if targets.is_empty() {
             return self;
         }
         let color = drone_color(1);
+        let size = if marker == Marker::Cross {
+            CROSS_PX
+        } else {
+            STAR_PX
+        };
         self.add_legend(
             4,
             "leader target (in order)",
             Swatch::Marker {
-                marker: Marker::Star,
+                marker,
                 color,
-                size: STAR_PX * 0.8,
+                size: size * 0.8,
             },
         );
         for (k, t) in targets.iter().enumerate() {
             self.layers.push(Layer::Point {
                 p: *t,
-                marker: Marker::Star,
+                marker,
                 color,
-                size: STAR_PX,
+                size,
                 label: Some(format!("T{}", k + 1)),
                 label_below: false,
                 on_top: false,
@@ -1477,30 +1599,47 @@ impl WorldMap {
         self
     }
 
-    /// The free-space optimal ellipses, one per tether, dashed in the colour of drone `j`.
-    pub fn optimal_ellipses(&mut self, ellipses: &[Ellipse]) -> &mut Self {
-        if !ellipses.is_empty() {
-            self.add_legend(7, "optimal ellipse", Swatch::Dashed { color: BLACK });
+    /// The free-space optimal LP ellipses, one per tether (`None` where the LP had no
+    /// solution), dashed in the colour of drone `j`.
+    pub fn optimal_ellipses(&mut self, ellipses: &[Option<Ellipse>]) -> &mut Self {
+        if ellipses.iter().any(Option::is_some) {
+            self.add_legend(7, "optimal LP ellipse", Swatch::Dashed { color: BLACK });
         }
         for (k, e) in ellipses.iter().enumerate() {
-            self.dashed_ellipse(e, darken(drone_color(k + 1), 0.2));
+            if let Some(e) = e {
+                self.dashed_ellipse(e, darken(drone_color(k + 1), 0.2));
+            }
         }
         self
     }
 
-    /// A path `Γ`: small black dots.
+    /// A path `Γ`: small black dots, legend "path Γ".
     pub fn path(&mut self, points: &[Vec2]) -> &mut Self {
+        self.samples(points, "path Γ", BLACK, 2.0)
+    }
+
+    /// Path samples as dots of `radius` pixels in `color`, with the legend row `legend` (e.g. a
+    /// backtrack path next to the path `Γ`). Drawn under the tethers and the chain.
+    pub fn samples(
+        &mut self,
+        points: &[Vec2],
+        legend: &str,
+        color: RGBColor,
+        radius: f64,
+    ) -> &mut Self {
         self.add_legend(
             8,
-            "path",
+            legend,
             Swatch::Marker {
                 marker: Marker::Dot,
-                color: BLACK,
-                size: 2.0,
+                color,
+                size: radius.max(2.5),
             },
         );
         self.layers.push(Layer::Path {
             points: points.to_vec(),
+            color,
+            radius,
         });
         self
     }
@@ -1518,14 +1657,150 @@ impl WorldMap {
         self.layers.push(Layer::Trajectory {
             points: points.to_vec(),
             color: drone_color(drone),
+            marker: None,
         });
         self
     }
 
-    /// A polyline in `color` without a legend row (e.g. a predicted trajectory).
+    /// The trajectory the MPC predicts for drone `drone` (1-based) over its horizon, first
+    /// point the current position: a line with a cross at every predicted position, in the
+    /// drone's colour (the thesis's "line with '*'", figures 4.2 and 4.9).
+    pub fn predicted(&mut self, drone: usize, points: &[Vec2]) -> &mut Self {
+        self.add_legend(
+            9,
+            "MPC prediction",
+            Swatch::LineMarker {
+                color: drone_color(1),
+                marker: Marker::Cross,
+                size: PREDICTED_PX,
+            },
+        );
+        self.layers.push(Layer::Trajectory {
+            points: points.to_vec(),
+            color: darken(drone_color(drone), 0.15),
+            marker: Some((Marker::Cross, PREDICTED_PX)),
+        });
+        self
+    }
+
+    /// A polyline in `color` without a legend row.
     pub fn polyline(&mut self, points: &[Vec2], color: RGBColor) -> &mut Self {
         self.layers.push(Layer::Trajectory {
             points: points.to_vec(),
+            color,
+            marker: None,
+        });
+        self
+    }
+
+    /// The merged readings `L_{j,j+1}` of pair `pair` (1-based, the tether of drone `pair`), as
+    /// dots in the colour of drone `pair` (thesis figures 3.4, 4.2, 4.8). Readings that hit
+    /// nothing (at `R_L` from their sensor) are drawn smaller and lighter, only if `no_hits`,
+    /// and do not widen the view. Later pairs get smaller dots, so a reading shared by two
+    /// pairs (a hit of the drone between them) shows as a dot in a ring.
+    pub fn merged_readings(
+        &mut self,
+        pair: usize,
+        readings: &[MergedReading],
+        no_hits: bool,
+    ) -> &mut Self {
+        let color = drone_color(pair);
+        let radius = (READING_PX - 0.8 * pair.saturating_sub(1) as f64).max(HIT_PX * 0.7);
+        let hits: Vec<Vec2> = readings.iter().filter(|r| r.hit).map(|r| r.point).collect();
+        if !hits.is_empty() {
+            self.reading_legend(10, "merged readings L_j,j+1", color);
+            self.layers.push(Layer::Dots {
+                points: hits,
+                color,
+                radius,
+                widen: true,
+            });
+        }
+        let misses: Vec<Vec2> = readings
+            .iter()
+            .filter(|r| !r.hit)
+            .map(|r| r.point)
+            .collect();
+        if no_hits && !misses.is_empty() {
+            let faded = lighten(color, MAX_RANGE_FADE);
+            self.reading_legend(11, "merged readings at R_L (no hit)", faded);
+            self.layers.push(Layer::Dots {
+                points: misses,
+                color: faded,
+                radius: MAX_RANGE_PX + 0.5,
+                widen: false,
+            });
+        }
+        self
+    }
+
+    /// Adds `color` to the dots of the legend row `label` (created at `rank` if missing), at
+    /// most four colours.
+    fn reading_legend(&mut self, rank: u8, label: &str, color: RGBColor) {
+        let row = self
+            .legend
+            .iter_mut()
+            .map(|(_, e)| e)
+            .find(|e| e.label == label);
+        match row {
+            Some(LegendEntry {
+                swatch: Swatch::Dots { colors, .. },
+                ..
+            }) => {
+                if colors.len() < 4 && !colors.contains(&color) {
+                    colors.push(color);
+                }
+            }
+            Some(_) => {}
+            None => self.add_legend(
+                rank,
+                label,
+                Swatch::Dots {
+                    colors: vec![color],
+                    radius: HIT_PX,
+                },
+            ),
+        }
+    }
+
+    /// The free space of a chain (thesis figures 3.4-3.6, 4.1): for every pair `j` (tether
+    /// `j`), the polygon `D_j` translucent and its optimal LP ellipse dashed, both in the colour
+    /// of drone `j`, and the merged readings `merged[j]` as in [`WorldMap::merged_readings`]
+    /// (`no_hits`: also the readings at `R_L`). `merged` may be shorter than `pairs` (or
+    /// empty: polygons and ellipses only).
+    pub fn free_space(
+        &mut self,
+        pairs: &[PairPolygon],
+        merged: &[Vec<MergedReading>],
+        no_hits: bool,
+    ) -> &mut Self {
+        let polys: Vec<ConvexPolygon> = pairs.iter().map(|p| p.polygon.clone()).collect();
+        let ellipses: Vec<Option<Ellipse>> = pairs.iter().map(|p| p.ellipse).collect();
+        self.polytopes(&polys).optimal_ellipses(&ellipses);
+        for (k, m) in merged.iter().enumerate() {
+            self.merged_readings(k + 1, m, no_hits);
+        }
+        self
+    }
+
+    /// A dashed polyline in `color` without a legend row; repeat the first point at the end to
+    /// close it.
+    pub fn dashed_polyline(&mut self, points: &[Vec2], color: RGBColor) -> &mut Self {
+        if points.len() >= 2 {
+            self.layers.push(Layer::DashedLine {
+                points: points.to_vec(),
+                color,
+            });
+        }
+        self
+    }
+
+    /// `text` centred on `p` in `color`, on a translucent white box, drawn above everything
+    /// (names of regions, e.g. triangle labels).
+    pub fn text(&mut self, p: Vec2, text: impl Into<String>, color: RGBColor) -> &mut Self {
+        self.layers.push(Layer::Text {
+            p,
+            text: text.into(),
             color,
         });
         self
@@ -1653,7 +1928,8 @@ impl WorldMap {
         order.sort_by_key(|l| l.z()); // stable: insertion order within a kind
         let to_i = |p: (f64, f64)| (p.0.round() as i32, p.1.round() as i32);
         let px_of = |v: &Vec2| to_i(proj.project(v.x, v.y));
-        let mut labels: Vec<(String, (f64, f64), f64, bool)> = Vec::new();
+        let mut labels: Vec<(String, (f64, f64), f64, bool, bool)> = Vec::new();
+        let mut texts: Vec<(String, (f64, f64), RGBColor)> = Vec::new();
         for layer in order {
             match layer {
                 Layer::Ellipse { e, known } => {
@@ -1712,6 +1988,20 @@ impl WorldMap {
                         .map_err(msg)?;
                     }
                 }
+                Layer::DashedLine { points, color } => {
+                    let pts: Vec<(f64, f64)> =
+                        points.iter().map(|p| proj.project(p.x, p.y)).collect();
+                    for [a, b] in dash_segments(&pts, 9.0, 6.0, (1.0, 1.0)) {
+                        root.draw(&PathElement::new(
+                            vec![to_i(a), to_i(b)],
+                            color.stroke_width(2),
+                        ))
+                        .map_err(msg)?;
+                    }
+                }
+                Layer::Text { p, text, color } => {
+                    texts.push((text.clone(), proj.project(p.x, p.y), *color));
+                }
                 Layer::Scan {
                     scan,
                     color,
@@ -1730,19 +2020,45 @@ impl WorldMap {
                         }
                     }
                 }
-                Layer::Path { points } => {
+                Layer::Dots {
+                    points,
+                    color,
+                    radius,
+                    widen,
+                } => {
                     for p in points {
-                        draw_marker(root, Marker::Dot, proj.project(p.x, p.y), 2.0, BLACK)?;
+                        let q = proj.project(p.x, p.y);
+                        if *widen || clip(q) {
+                            draw_marker(root, Marker::Dot, q, *radius, *color)?;
+                        }
                     }
                 }
-                Layer::Trajectory { points, color } => {
-                    let pts: Vec<(i32, i32)> = points
+                Layer::Path {
+                    points,
+                    color,
+                    radius,
+                } => {
+                    for p in points {
+                        draw_marker(root, Marker::Dot, proj.project(p.x, p.y), *radius, *color)?;
+                    }
+                }
+                Layer::Trajectory {
+                    points,
+                    color,
+                    marker,
+                } => {
+                    let finite: Vec<&Vec2> = points
                         .iter()
                         .filter(|p| p.x.is_finite() && p.y.is_finite())
-                        .map(px_of)
                         .collect();
+                    let pts: Vec<(i32, i32)> = finite.iter().map(|p| px_of(p)).collect();
                     root.draw(&PathElement::new(pts, color.stroke_width(2)))
                         .map_err(msg)?;
+                    if let Some((m, size)) = marker {
+                        for p in finite {
+                            draw_marker(root, *m, proj.project(p.x, p.y), *size, *color)?;
+                        }
+                    }
                 }
                 Layer::Segments {
                     segments,
@@ -1764,19 +2080,34 @@ impl WorldMap {
                     size,
                     label,
                     label_below,
-                    ..
+                    on_top,
                 } => {
                     let q = proj.project(p.x, p.y);
                     draw_marker(root, *marker, q, *size, *color)?;
                     if let Some(text) = label {
-                        labels.push((text.clone(), q, *size, *label_below));
+                        labels.push((text.clone(), q, *size, *label_below, *on_top));
                     }
                 }
             }
         }
-        // Labels last, so no marker covers them.
-        for (text, q, size, below) in labels {
-            draw_label(root, &text, q, size, below, px)?;
+        // Labels last, so no marker covers them; drone labels first (they move the least).
+        labels.sort_by_key(|l| !l.4);
+        let mut placed = Vec::new();
+        for (text, q, size, below, _) in labels {
+            draw_label(root, &text, q, size, below, px, &mut placed)?;
+        }
+        let style = font(px).pos(Pos::new(HPos::Center, VPos::Center));
+        for (text, q, color) in texts {
+            let (w, h) = root.estimate_text_size(&text, &style).map_err(msg)?;
+            let (x, y) = (q.0.round() as i32, q.1.round() as i32);
+            let (hw, hh) = (w as i32 / 2 + 3, h as i32 / 2 + 2);
+            root.draw(&Rectangle::new(
+                [(x - hw, y - hh), (x + hw, y + hh)],
+                WHITE.mix(0.75).filled(),
+            ))
+            .map_err(msg)?;
+            root.draw_text(&text, &style.color(&color), (x, y))
+                .map_err(msg)?;
         }
         let (lx, ly) = legend_area.get_base_pixel();
         let (lwid, lh) = legend_area.dim_in_pixel();
@@ -1892,6 +2223,26 @@ impl HLine {
     }
 }
 
+/// A dotted vertical line across a panel marking an event (a phase start), labelled at the
+/// top of the panel.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VLine {
+    /// Time of the event.
+    pub x: f64,
+    /// Text written at the top of the line (empty: no text).
+    pub label: String,
+}
+
+impl VLine {
+    /// An event line at `x` labelled `label`.
+    pub fn new(x: f64, label: impl Into<String>) -> Self {
+        Self {
+            x,
+            label: label.into(),
+        }
+    }
+}
+
 /// One panel of a time-series figure.
 #[derive(Clone, Debug, PartialEq, Default)]
 pub struct Panel {
@@ -1901,6 +2252,15 @@ pub struct Panel {
     pub series: Vec<Series>,
     /// Dashed horizontal lines.
     pub hlines: Vec<HLine>,
+    /// Dotted vertical event lines (drawn under the curves).
+    pub vlines: Vec<VLine>,
+    /// The legend rows: `None` lists every series and line by name (one row per distinct
+    /// name); `Some(rows)` shows exactly `rows` (empty: no legend, e.g. under a panel whose
+    /// legend already explains it).
+    pub legend: Option<Vec<LegendEntry>>,
+    /// Fixed y range; `None` fits every sample. Samples outside are drawn on the nearest edge,
+    /// dots as small triangles.
+    pub y_range: Option<(f64, f64)>,
 }
 
 /// A single-panel time series into the PNG `path` (1200 x 700): series in palette order
@@ -1923,6 +2283,7 @@ pub fn time_series(
             .iter()
             .map(|(n, y)| HLine::new(n.clone(), *y))
             .collect(),
+        ..Panel::default()
     };
     time_series_panels(
         path,
@@ -1976,6 +2337,63 @@ fn padded_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
+/// Draws the event lines of a panel (dotted grey, full height) and their labels along the top
+/// edge, inside the plotting area; a label that would overlap the previous one goes a row lower.
+fn draw_vlines(root: &Root<'_>, proj: &Projection, lines: &[VLine], px: f64) -> Result<(), String> {
+    let grey = RGBColor(110, 110, 110);
+    let b = proj.bounds;
+    let style = font(px * 0.85).pos(Pos::new(HPos::Left, VPos::Top));
+    let mut sorted: Vec<&VLine> = lines
+        .iter()
+        .filter(|l| l.x.is_finite() && l.x >= b.x_min && l.x <= b.x_max)
+        .collect();
+    sorted.sort_by(|a, c| a.x.total_cmp(&c.x));
+    // Right end of the last label of each text row.
+    let mut rows: Vec<i32> = Vec::new();
+    let right_edge = proj.px_x.1;
+    for l in sorted {
+        let top = proj.project(l.x, b.y_max);
+        let bottom = proj.project(l.x, b.y_min);
+        for [p, q] in dash_segments(&[top, bottom], 3.0, 4.0, (1.0, 1.0)) {
+            root.draw(&PathElement::new(
+                vec![
+                    (p.0.round() as i32, p.1.round() as i32),
+                    (q.0.round() as i32, q.1.round() as i32),
+                ],
+                grey.stroke_width(1),
+            ))
+            .map_err(msg)?;
+        }
+        if l.label.is_empty() {
+            continue;
+        }
+        let (w, h) = root.estimate_text_size(&l.label, &style).map_err(msg)?;
+        let (w, h) = (w as i32, h as i32);
+        let x_line = top.0.round() as i32;
+        // Right of the line, or left of it near the right edge.
+        let x = if x_line + 4 + w < right_edge {
+            x_line + 4
+        } else {
+            x_line - 4 - w
+        };
+        let row = rows.iter().position(|end| *end < x).unwrap_or(rows.len());
+        if row == rows.len() {
+            rows.push(x + w + 6);
+        } else {
+            rows[row] = x + w + 6;
+        }
+        let y = top.1.round() as i32 + 3 + row as i32 * (h + 4);
+        root.draw(&Rectangle::new(
+            [(x - 2, y - 1), (x + w + 2, y + h + 1)],
+            WHITE.mix(0.8).filled(),
+        ))
+        .map_err(msg)?;
+        root.draw_text(&l.label, &style.color(&grey), (x, y))
+            .map_err(msg)?;
+    }
+    Ok(())
+}
+
 fn paint_time_series(
     root: &Root<'_>,
     title: &str,
@@ -2009,6 +2427,10 @@ fn paint_time_series(
     // One legend width for all panels, so the time axes line up.
     let mut all_legends: Vec<Vec<LegendEntry>> = Vec::new();
     for p in panels {
+        if let Some(rows) = &p.legend {
+            all_legends.push(rows.clone());
+            continue;
+        }
         let mut legend = Vec::new();
         for s in &p.series {
             let swatch = match s.kind {
@@ -2046,13 +2468,16 @@ fn paint_time_series(
     for (k, ((panel, legend), cell)) in panels.iter().zip(&all_legends).zip(&rows).enumerate() {
         let (cw, _) = cell.dim_in_pixel();
         let (chart_area, legend_area) = cell.split_horizontally(cw.saturating_sub(lw + gap));
-        let (y0, y1) = padded_range(
-            panel
-                .series
-                .iter()
-                .flat_map(|s| s.points.iter().map(|q| q.1))
-                .chain(panel.hlines.iter().map(|h| h.y)),
-        );
+        let (y0, y1) = match panel.y_range {
+            Some((lo, hi)) if lo.is_finite() && hi.is_finite() && hi > lo => (lo, hi),
+            _ => padded_range(
+                panel
+                    .series
+                    .iter()
+                    .flat_map(|s| s.points.iter().map(|q| q.1))
+                    .chain(panel.hlines.iter().map(|h| h.y)),
+            ),
+        };
         let last = k + 1 == panels.len();
         let x_label_h = (px * if last { 2.8 } else { 1.8 }) as u32;
         let y_label_w = (px * 4.6) as u32;
@@ -2088,6 +2513,7 @@ fn paint_time_series(
         frame(root, chart.plotting_area().get_pixel_range())?;
         let scale = (1.0, 1.0);
         let to_i = |p: (f64, f64)| (p.0.round() as i32, p.1.round() as i32);
+        draw_vlines(root, &proj, &panel.vlines, px)?;
         for h in &panel.hlines {
             let a = proj.project(x0, h.y);
             let b = proj.project(x1, h.y);
@@ -2102,10 +2528,17 @@ fn paint_time_series(
         for s in &panel.series {
             // Finite runs of samples, in pixels.
             let mut runs: Vec<Vec<(f64, f64)>> = vec![Vec::new()];
+            // Samples beyond a fixed range: on the edge, dots marked as such.
+            let mut outside: Vec<(f64, f64)> = Vec::new();
             for &(t, v) in &s.points {
                 if t.is_finite() && v.is_finite() {
+                    let vc = v.clamp(y0, y1);
+                    if vc != v && s.kind == LineKind::Dots {
+                        outside.push(proj.project(t, vc));
+                        continue;
+                    }
                     if let Some(run) = runs.last_mut() {
-                        run.push(proj.project(t, v));
+                        run.push(proj.project(t, vc));
                     }
                 } else if runs.last().is_some_and(|r| !r.is_empty()) {
                     runs.push(Vec::new());
@@ -2133,6 +2566,9 @@ fn paint_time_series(
                         }
                     }
                 }
+            }
+            for p in &outside {
+                draw_marker(root, Marker::Triangle, (p.0, p.1 + 5.0), 6.0, s.color)?;
             }
         }
         let (lx, ly) = legend_area.get_base_pixel();
@@ -2378,12 +2814,13 @@ mod tests {
                     Series::line("drone 1", v.clone(), drone_color(1)),
                     Series::dashed("target 1", vec![(0.0, 0.5), (24.5, 0.5)], drone_color(1)),
                 ],
-                hlines: vec![],
+                ..Panel::default()
             },
             Panel {
                 y_label: "y [m]".into(),
                 series: vec![Series::dots("u*", v, drone_color(2))],
                 hlines: vec![HLine::new("bound", 2.0)],
+                ..Panel::default()
             },
         ];
         let (buf, projs) =
@@ -2436,7 +2873,8 @@ mod tests {
                 ConvexPolygon::from_ccw(v)
             })
             .collect();
-        map.polytopes(&polys).optimal_ellipses(&ellipses);
+        let some: Vec<Option<Ellipse>> = ellipses.iter().copied().map(Some).collect();
+        map.polytopes(&polys).optimal_ellipses(&some);
         let path: Vec<Vec2> = (0..30)
             .map(|k| p(0.35 * f64::from(k), 0.3 * f64::from(k)))
             .collect();
@@ -2490,6 +2928,8 @@ mod tests {
                 )])
                 .collect(),
             hlines: vec![HLine::new("±v_max", bound), HLine::new("±v_max", -bound)],
+            vlines: vec![VLine::new(20.0, "phase 2"), VLine::new(21.0, "close event")],
+            ..Panel::default()
         };
         time_series_panels(
             &dir.join("showcase-velocities.png"),

@@ -4,13 +4,24 @@
 //! initial positions, the tethers, the leader's targets and the LiDAR readings of every sensor
 //! at tick 0: each drone's, and the ground station's when `[lidar] ground_station` is true,
 //! cast against all obstacles (the true world).
+//!
+//! With `--freespace`, the free space of the initial chain instead of the raw readings, as in
+//! the thesis's figures 3.4-3.6 and 4.1: for every pair `j` (tether `j`) its merged readings
+//! `L_{j,j+1}` (dots in the colour of drone `j`), its optimal LP ellipse (dashed) and its
+//! polygon `D_j` (translucent), computed exactly as tick 0 of `stem sim` computes them (same
+//! scans, `d_emergency` shrink applied since no target is planned yet). `--lidar` then selects
+//! the merged readings drawn: `all` adds the readings at range `R_L` (faint), `hits` draws only
+//! those that hit an obstacle, `none` none.
 
 use crate::CliError;
 use crate::plot::{FigureStyle, PlotErrorKind, SIZE_RANGE, WorldMap};
 use std::path::PathBuf;
 use stem_core::Vec2;
+use stem_core::freespace::{FreeSpace, MergedReading, PairPolygon, merged_readings};
 use stem_core::lidar::{GROUND_STATION_SENSOR, Lidar};
+use stem_core::model::DroneState;
 use stem_core::scenario::Scenario;
+use stem_core::sim::{scan_all, shrink_flags};
 
 /// Arguments of `stem show`.
 #[derive(clap::Args, Debug)]
@@ -29,6 +40,10 @@ pub struct ShowArgs {
     /// Which LiDAR readings to draw.
     #[arg(long, value_enum, default_value_t = LidarDrawing::All)]
     pub lidar: LidarDrawing,
+    /// Overlay the free space of the initial chain: merged readings, optimal LP ellipses and
+    /// polygons of every pair (thesis figures 3.4-3.6, 4.1).
+    #[arg(long)]
+    pub freespace: bool,
 }
 
 /// Which LiDAR readings `stem show` draws.
@@ -48,11 +63,12 @@ pub enum LidarDrawing {
 /// [`CliError::Input`] (exit 2); any other drawing failure is [`CliError::Internal`].
 pub fn run(args: &ShowArgs) -> Result<u8, CliError> {
     let scenario = Scenario::load(&args.scenario).map_err(|e| CliError::Input(e.to_string()))?;
-    let map = world_map(
-        &scenario,
-        FigureStyle::sized(args.width, args.height),
-        args.lidar,
-    );
+    let style = FigureStyle::sized(args.width, args.height);
+    let map = if args.freespace {
+        free_space_map(&scenario, style, args.lidar)
+    } else {
+        world_map(&scenario, style, args.lidar)
+    };
     map.save(&args.out).map_err(|e| match e.kind {
         PlotErrorKind::Output => CliError::Input(e.to_string()),
         PlotErrorKind::Draw => CliError::Internal(e.to_string()),
@@ -104,10 +120,74 @@ pub fn world_map(scenario: &Scenario, style: FigureStyle, lidar: LidarDrawing) -
     map
 }
 
+/// The free space of `scenario`'s initial chain, as tick 0 of `stem sim` computes it: the
+/// scans of every sensor against the true world, the polygons with the `d_emergency` shrink.
+/// Returns one pair per tether (tether 1 first) and the merged readings of each.
+pub fn initial_free_space(scenario: &Scenario) -> (Vec<PairPolygon>, Vec<Vec<MergedReading>>) {
+    let states: Vec<DroneState> = scenario
+        .initial
+        .iter()
+        .map(|p| DroneState::at_rest(*p))
+        .collect();
+    let lidar = Lidar::new(&scenario.lidar);
+    let world = scenario.all_obstacles();
+    let (scans, gs_scan) = scan_all(&lidar, scenario, &states, &world, 0);
+    let shrink = shrink_flags(&scenario.initial, None, scenario.params.shrink_distance);
+    let pairs = FreeSpace::new(&scenario.params, &scenario.lidar).compute(
+        &scenario.initial,
+        scenario.ground_station,
+        &scans,
+        gs_scan.as_ref(),
+        &shrink,
+    );
+    let merged = merged_readings(
+        &scenario.initial,
+        scenario.ground_station,
+        &scans,
+        gs_scan.as_ref(),
+    );
+    (pairs, merged)
+}
+
+/// The map of `scenario` at tick 0 with the free space of the initial chain (`stem show
+/// --freespace`): obstacles, chain, leader targets, and for every pair its polygon, optimal
+/// ellipse and the merged readings selected by `lidar`.
+pub fn free_space_map(scenario: &Scenario, style: FigureStyle, lidar: LidarDrawing) -> WorldMap {
+    let (pairs, merged) = initial_free_space(scenario);
+    let nd = scenario.nd();
+    let blocked = pairs.iter().filter(|p| p.flags.blocked).count();
+    let title = format!(
+        "{}: free space of the initial chain, {nd} polygon{} D_j shrunk by d_emergency = {} m{}",
+        scenario.name,
+        if nd == 1 { "" } else { "s" },
+        scenario.params.d_emergency,
+        if blocked > 0 {
+            format!(" ({blocked} blocked)")
+        } else {
+            String::new()
+        },
+    );
+    let mut map = WorldMap::with_style(title, style);
+    map.obstacles(&scenario.obstacles);
+    map.ground_station(scenario.ground_station);
+    map.drones(&scenario.initial);
+    map.tethers(scenario.ground_station, &scenario.initial);
+    map.leader_targets(&scenario.targets);
+    let readings: &[Vec<MergedReading>] = if lidar == LidarDrawing::None {
+        &[]
+    } else {
+        &merged
+    };
+    map.free_space(&pairs, readings, lidar == LidarDrawing::All);
+    map
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::plot::{POLYGON_ALPHA, drone_color};
     use std::path::Path;
+    use stem_core::freespace::polygon_ellipse_overlap_area;
     use stem_core::geometry::Ellipse;
     use stem_core::scenario::{LidarParams, Obstacle, Params};
 
@@ -197,6 +277,126 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 
+    fn thesis_known() -> Scenario {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/thesis-known.toml");
+        Scenario::load(&path).expect("thesis-known loads")
+    }
+
+    #[test]
+    fn freespace_polygons_of_thesis_known_hold_their_tether_and_no_obstacle() {
+        let s = thesis_known();
+        let (pairs, merged) = initial_free_space(&s);
+        assert_eq!(pairs.len(), 3);
+        assert_eq!(merged.len(), 3);
+        for (j, p) in pairs.iter().enumerate() {
+            assert!(!p.flags.blocked, "pair {} blocked", j + 1);
+            assert!(p.ellipse.is_some(), "pair {} has its LP ellipse", j + 1);
+            let a = s.initial[j];
+            let b = s.initial.get(j + 1).copied().unwrap_or(s.ground_station);
+            // Convex, so holding both ends means holding the whole tether.
+            assert!(
+                p.polygon.contains(a, 1e-9) && p.polygon.contains(b, 1e-9),
+                "D_{} holds its tether",
+                j + 1
+            );
+            for o in &s.obstacles {
+                let overlap = polygon_ellipse_overlap_area(&p.polygon.vertices, &o.ellipse);
+                assert!(
+                    overlap < 1e-9,
+                    "D_{} overlaps an obstacle by {overlap} m^2",
+                    j + 1
+                );
+            }
+            assert!(
+                merged[j].iter().any(|r| r.hit),
+                "pair {} sees obstacles",
+                j + 1
+            );
+        }
+    }
+
+    #[test]
+    fn freespace_render_shows_each_polygon_in_its_colour() {
+        let s = thesis_known();
+        let style = FigureStyle::default();
+        let w = style.width;
+        let map = free_space_map(&s, style, LidarDrawing::All);
+        let (buf, proj) = map.render_rgb().expect("renders");
+        let (pairs, _) = initial_free_space(&s);
+        // Inside D_j only (0.2 m from every edge, 0.2 m outside the others): white under the
+        // polygon's fill, alpha POLYGON_ALPHA, except where a reading, an ellipse, a grid line,
+        // the chain or a label is drawn over it. Most such pixels must have exactly that tint.
+        for (j, p) in pairs.iter().enumerate() {
+            let c = drone_color(j + 1);
+            let tint = |v: u8| f64::from(v) * POLYGON_ALPHA + 255.0 * (1.0 - POLYGON_ALPHA);
+            let expected = (tint(c.0), tint(c.1), tint(c.2));
+            let mut b = crate::plot::Bounds::EMPTY;
+            p.polygon.vertices.iter().for_each(|v| b.include_point(*v));
+            let (mut total, mut tinted) = (0usize, 0usize);
+            let step = 0.1;
+            let mut y = b.y_min;
+            while y <= b.y_max {
+                let mut x = b.x_min;
+                while x <= b.x_max {
+                    let q = Vec2::new(x, y);
+                    let only_here = p.polygon.max_violation(q) < -0.2
+                        && pairs
+                            .iter()
+                            .enumerate()
+                            .all(|(k, o)| k == j || o.polygon.max_violation(q) > 0.2);
+                    if only_here {
+                        total += 1;
+                        let (r, g, bl) = rgb_at(&buf, w, proj.pixel(q));
+                        let close = |v: u8, e: f64| (f64::from(v) - e).abs() <= 3.0;
+                        if close(r, expected.0) && close(g, expected.1) && close(bl, expected.2) {
+                            tinted += 1;
+                        }
+                    }
+                    x += step;
+                }
+                y += step;
+            }
+            assert!(total >= 50, "D_{}: {total} sample points", j + 1);
+            assert!(
+                tinted * 2 > total,
+                "D_{}: {tinted} of {total} pixels in the colour of drone {} ({expected:?})",
+                j + 1,
+                j + 1
+            );
+        }
+    }
+
+    #[test]
+    fn freespace_flag_keeps_the_plain_picture_otherwise() {
+        let dir = unique_dir();
+        let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/thesis-known.toml");
+        let mut args = ShowArgs {
+            scenario,
+            out: dir.join("plain.png"),
+            width: 600,
+            height: 500,
+            lidar: LidarDrawing::All,
+            freespace: false,
+        };
+        assert!(matches!(run(&args), Ok(0)));
+        args.out = dir.join("freespace.png");
+        args.freespace = true;
+        assert!(matches!(run(&args), Ok(0)));
+        let plain = std::fs::read(dir.join("plain.png")).expect("plain written");
+        let fs = std::fs::read(dir.join("freespace.png")).expect("freespace written");
+        assert_ne!(plain, fs, "--freespace draws another picture");
+        // The plain picture is world_map's.
+        let s = thesis_known();
+        let (a, _) = world_map(&s, FigureStyle::sized(600, 500), LidarDrawing::All)
+            .render_rgb()
+            .expect("renders");
+        let (b, _) = free_space_map(&s, FigureStyle::sized(600, 500), LidarDrawing::All)
+            .render_rgb()
+            .expect("renders");
+        assert_ne!(a, b);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
     #[test]
     fn bad_scenario_is_an_input_error() {
         let args = ShowArgs {
@@ -205,6 +405,7 @@ mod tests {
             width: 1200,
             height: 1000,
             lidar: LidarDrawing::All,
+            freespace: false,
         };
         match run(&args) {
             Err(CliError::Input(m)) => {
@@ -233,6 +434,7 @@ mod tests {
             width: 400,
             height: 300,
             lidar: LidarDrawing::Hits,
+            freespace: false,
         };
         match run(&args) {
             Err(CliError::Input(m)) => assert!(m.contains("world.png"), "{m}"),

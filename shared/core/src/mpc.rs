@@ -72,6 +72,11 @@ pub struct MpcConfig {
     pub predicted_margin: f64,
     /// Instants inside each predicted interval at which the polygons are also imposed.
     pub inner_samples: usize,
+    /// Solve the condensed program (states eliminated through the model, only the inputs are
+    /// variables) rather than the sparse one (states and inputs, dynamics as equalities). Both
+    /// describe the same problem; the sparse one has far fewer nonzeros and solves faster for
+    /// N = 5, so it is the default.
+    pub condensed: bool,
 }
 
 impl MpcConfig {
@@ -92,8 +97,14 @@ impl MpcConfig {
             tu_weight: p.tu_weight,
             ground_station: s.ground_station,
             margin: 1e-5,
-            predicted_margin: 0.02,
-            inner_samples: 2,
+            // Between two samples a trajectory leaves the chord between them by at most
+            // a_max ts^2 / 8 (6.25 cm with table 4.2): predicted positions that keep this much
+            // room inside their polygons keep the next tick's exactly constrained interval
+            // inside too, without constraining instants between the samples.
+            predicted_margin: p.a_max * p.ts * p.ts / 8.0,
+            inner_samples: 0,
+            // Measured on thesis-known: the sparse program solves faster (fewer nonzeros).
+            condensed: false,
         }
     }
 }
@@ -207,6 +218,77 @@ impl Layout {
     }
     fn len(&self) -> usize {
         self.n * 6 * self.nd
+    }
+    /// Number of input variables (the first indices).
+    fn inputs(&self) -> usize {
+        self.n * 2 * self.nd
+    }
+    /// `(j, i, c)` of a state index.
+    fn decode_x(&self, k: usize) -> (usize, usize, usize) {
+        let r = k - self.inputs();
+        (r / (4 * self.nd) + 1, (r % (4 * self.nd)) / 4, r % 4)
+    }
+}
+
+/// The states as affine functions of the inputs: `x_i(j) = F^j x_i(0) + sum_l F^(j-1-l) G u_i(l)`.
+struct Condenser<'a> {
+    lay: &'a Layout,
+    /// `F^j x_i(0)` for every step j = 0..N and drone i.
+    free: Vec<Vec<nalgebra::Vector4<f64>>>,
+    /// `F^k G` for k = 0..N-1.
+    fg: Vec<Matrix4x2<f64>>,
+}
+
+impl Condenser<'_> {
+    /// Rewrites a row over states and inputs as a row over inputs: `coeffs . z <= rhs` with the
+    /// state entries expanded and their constant part moved to the right-hand side.
+    fn lower(&self, coeffs: &[(usize, f64)], rhs: f64, out: &mut Vec<(usize, f64)>) -> f64 {
+        out.clear();
+        let mut rhs = rhs;
+        for &(k, a) in coeffs {
+            if k < self.lay.inputs() {
+                out.push((k, a));
+                continue;
+            }
+            let (j, i, c) = self.lay.decode_x(k);
+            rhs -= a * self.free[j][i][c];
+            for l in 0..j {
+                let m = &self.fg[j - 1 - l];
+                for cc in 0..2 {
+                    let v = a * m[(c, cc)];
+                    if v != 0.0 {
+                        out.push((self.lay.u(l, i, cc), v));
+                    }
+                }
+            }
+        }
+        out.sort_unstable_by_key(|e| e.0);
+        out.dedup_by(|b, a| {
+            if a.0 == b.0 {
+                a.1 += b.1;
+                true
+            } else {
+                false
+            }
+        });
+        rhs
+    }
+
+    fn lower_rows(&self, rows: &Rows) -> Rows {
+        let mut out = Rows::default();
+        let mut buf = Vec::new();
+        let mut start = 0;
+        let mut tmp = Vec::new();
+        for r in 0..rows.len() {
+            tmp.clear();
+            while start < rows.i.len() && rows.i[start] == r {
+                tmp.push((rows.j[start], rows.v[start]));
+                start += 1;
+            }
+            let rhs = self.lower(&tmp, rows.b[r], &mut buf);
+            out.push(&buf, rhs);
+        }
+        out
     }
 }
 
@@ -429,7 +511,7 @@ impl Mpc {
                 }
             }
         }
-        let p_mat = CscMatrix::new_from_triplets(nz, nz, pi, pj, pv);
+        let p_tri = (pi, pj, pv);
 
         let mut eq = Rows::default();
         let mut ineq = Rows::default();
@@ -438,7 +520,7 @@ impl Mpc {
         // Dynamics (3.32b): x(j+1) = F x(j) + G u(j).
         let f = &self.tick_f;
         let g = &self.tick_g;
-        for j in 0..n {
+        for j in 0..if cfg.condensed { 0 } else { n } {
             for i in 0..nd {
                 let xi = x0[i].to_vector();
                 for r in 0..4 {
@@ -600,10 +682,14 @@ impl Mpc {
                 }
                 // Polygons (visibility rule), pruned to the edges the box can reach, at the
                 // sample and at instants inside the interval that starts there.
-                let pm = m + cfg.predicted_margin;
                 let next_r = reach_box(cfg, t + cfg.ts);
                 {
                     for h in &drone_hs[i] {
+                        // The predicted margin never asks for more room than the drone has now:
+                        // a drone already close to an edge may stay there (gently), one farther
+                        // away keeps the whole margin when it approaches.
+                        let room = (h.b - h.n.dot(&p0)).max(0.0);
+                        let pm = m + cfg.predicted_margin.min(room);
                         let l1 = h.n.x.abs() + h.n.y.abs();
                         if h.n.dot(&p0) + box_r * l1 > h.b - pm {
                             ineq.push(
@@ -674,6 +760,100 @@ impl Mpc {
             }
         }
 
+        // The condensed program: inputs only; the dynamics are built into every row.
+        let (nz, p_mat, q, eq, ineq, soc) = if cfg.condensed {
+            let mut free = Vec::with_capacity(n + 1);
+            let mut fpow = nalgebra::Matrix4::<f64>::identity();
+            for _ in 0..=n {
+                free.push(x0.iter().map(|s| fpow * s.to_vector()).collect());
+                fpow = f * fpow;
+            }
+            let mut fg = Vec::with_capacity(n);
+            let mut m = *g;
+            for _ in 0..n {
+                fg.push(m);
+                m = f * m;
+            }
+            let cond = Condenser {
+                lay: &lay,
+                free,
+                fg,
+            };
+            let nu = lay.inputs();
+            // Cost: every state entry of P is diagonal (the tracking terms).
+            let mut dense = nalgebra::DMatrix::<f64>::zeros(nu, nu);
+            let mut qu = vec![0.0; nu];
+            let mut buf = Vec::new();
+            for ((&r, &c), &v) in p_tri.0.iter().zip(&p_tri.1).zip(&p_tri.2) {
+                if r < nu && c < nu {
+                    dense[(r, c)] += v;
+                    if r != c {
+                        dense[(c, r)] += v;
+                    }
+                } else {
+                    // 0.5 v x^2 with x = k + a.u: 0.5 v (a.u)^2 + v k a.u.
+                    let k = -cond.lower(&[(r, 1.0)], 0.0, &mut buf);
+                    for &(a_idx, a) in &buf {
+                        qu[a_idx] += v * k * a;
+                        for &(b_idx, bb) in &buf {
+                            dense[(a_idx, b_idx)] += v * a * bb;
+                        }
+                    }
+                }
+            }
+            for (k, &qk) in q.iter().enumerate() {
+                if qk == 0.0 {
+                    continue;
+                }
+                if k < nu {
+                    qu[k] += qk;
+                } else {
+                    cond.lower(&[(k, 1.0)], 0.0, &mut buf);
+                    for &(a_idx, a) in &buf {
+                        qu[a_idx] += qk * a;
+                    }
+                }
+            }
+            let (mut ti, mut tj, mut tv) = (Vec::new(), Vec::new(), Vec::new());
+            for c in 0..nu {
+                for r in 0..=c {
+                    if dense[(r, c)] != 0.0 {
+                        ti.push(r);
+                        tj.push(c);
+                        tv.push(dense[(r, c)]);
+                    }
+                }
+            }
+            // Only the terminal rest remains as equalities.
+            let mut eq_c = Rows::default();
+            for i in 0..nd {
+                for c in 2..4 {
+                    let rhs = cond.lower(&[(lay.x(n, i, c), 1.0)], 0.0, &mut buf);
+                    eq_c.push(&buf, rhs);
+                }
+            }
+            let ineq_c = cond.lower_rows(&ineq);
+            let soc_c: Vec<Rows> = soc.iter().map(|r| cond.lower_rows(r)).collect();
+            (
+                nu,
+                CscMatrix::new_from_triplets(nu, nu, ti, tj, tv),
+                qu,
+                eq_c,
+                ineq_c,
+                soc_c,
+            )
+        } else {
+            let (pi, pj, pv) = p_tri;
+            (
+                nz,
+                CscMatrix::new_from_triplets(nz, nz, pi, pj, pv),
+                q,
+                eq,
+                ineq,
+                soc,
+            )
+        };
+
         // Assemble A and b.
         let mut ai = Vec::new();
         let mut aj = Vec::new();
@@ -705,6 +885,7 @@ impl Mpc {
             .tol_gap_rel(1e-6)
             .tol_feas(1e-6)
             .equilibrate_enable(false)
+            .iterative_refinement_enable(false)
             .build()
         else {
             return (None, "invalid settings".into());
@@ -723,7 +904,7 @@ impl Mpc {
         if z.iter().any(|v| !v.is_finite()) {
             return (None, "non-finite solution".into());
         }
-        let inputs = (0..n)
+        let inputs: Vec<Vec<[f64; 2]>> = (0..n)
             .map(|j| {
                 (0..nd)
                     .map(|i| [z[lay.u(j, i, 0)], z[lay.u(j, i, 1)]])
@@ -731,19 +912,29 @@ impl Mpc {
             })
             .collect();
         let mut states = vec![x0.iter().map(|s| [s.p.x, s.p.y, s.v.x, s.v.y]).collect()];
-        for j in 1..=n {
-            states.push(
-                (0..nd)
-                    .map(|i| {
-                        [
-                            z[lay.x(j, i, 0)],
-                            z[lay.x(j, i, 1)],
-                            z[lay.x(j, i, 2)],
-                            z[lay.x(j, i, 3)],
-                        ]
-                    })
-                    .collect(),
-            );
+        if cfg.condensed {
+            let mut x: Vec<nalgebra::Vector4<f64>> = x0.iter().map(|s| s.to_vector()).collect();
+            for u in &inputs {
+                for (xi, ui) in x.iter_mut().zip(u) {
+                    *xi = f * *xi + g * nalgebra::Vector2::new(ui[0], ui[1]);
+                }
+                states.push(x.iter().map(|v| [v[0], v[1], v[2], v[3]]).collect());
+            }
+        } else {
+            for j in 1..=n {
+                states.push(
+                    (0..nd)
+                        .map(|i| {
+                            [
+                                z[lay.x(j, i, 0)],
+                                z[lay.x(j, i, 1)],
+                                z[lay.x(j, i, 2)],
+                                z[lay.x(j, i, 3)],
+                            ]
+                        })
+                        .collect(),
+                );
+            }
         }
         (Some(Plan { inputs, states }), name)
     }
@@ -858,8 +1049,13 @@ mod tests {
             // Far away, so that the drone-Nd-to-GS distance bound plays no part.
             ground_station: Vec2::new(-50.0, 0.0),
             margin: 1e-5,
-            predicted_margin: 0.02,
-            inner_samples: 2,
+            // Between two samples a trajectory leaves the chord between them by at most
+            // a_max ts^2 / 8 (6.25 cm with table 4.2): predicted positions that keep this much
+            // room inside their polygons keep the next tick's exactly constrained interval
+            // inside too, without constraining instants between the samples.
+            predicted_margin: 2.0 * 0.5 * 0.5 / 8.0,
+            inner_samples: 0,
+            condensed: true,
         }
     }
 
@@ -882,6 +1078,50 @@ mod tests {
                         "drone {i} leaves polygon {t}"
                     );
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn condensed_and_sparse_programs_agree() {
+        let mut c = cfg(2);
+        c.ground_station = Vec2::new(-3.0, 0.0);
+        c.tether_max = 8.0;
+        let s = vec![
+            DroneState {
+                p: Vec2::new(1.0, 0.5),
+                v: Vec2::new(0.3, -0.2),
+            },
+            DroneState {
+                p: Vec2::new(-1.0, 0.0),
+                v: Vec2::zeros(),
+            },
+        ];
+        let goal = [Vec2::new(2.5, 2.0), Vec2::new(0.5, 1.0)];
+        let polys = [
+            square(Vec2::new(0.5, 0.5), 2.2),
+            square(Vec2::new(-1.0, 0.0), 2.5),
+        ];
+        let mut sparse_cfg = c.clone();
+        sparse_cfg.condensed = false;
+        let a = Mpc::new(c).step(&MpcInput {
+            states: &s,
+            goals: &goal,
+            polygons: &polys,
+        });
+        let b = Mpc::new(sparse_cfg).step(&MpcInput {
+            states: &s,
+            goals: &goal,
+            polygons: &polys,
+        });
+        assert_eq!(a.outcome, MpcOutcome::Solved);
+        assert_eq!(b.outcome, MpcOutcome::Solved);
+        for (ua, ub) in a.plan.inputs.iter().zip(&b.plan.inputs) {
+            for (x, y) in ua.iter().zip(ub) {
+                assert!(
+                    (x[0] - y[0]).abs() < 1e-4 && (x[1] - y[1]).abs() < 1e-4,
+                    "{x:?} {y:?}"
+                );
             }
         }
     }

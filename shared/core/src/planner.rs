@@ -314,7 +314,7 @@ pub fn configuration_cost(cfg: &PlannerConfig, configuration: &[Vec2], target: V
 /// ([`Ellipse::signed_distance`], [`Ellipse::segment_distance`]). Constraints involving one of
 /// the drones `1..=free` are checked with `check_tolerance`, those among held drones only
 /// (drones `free+1..`, tethers `free+1..`) with `held_tolerance` and marked `(held)`.
-/// Empty when the configuration is admissible.
+/// A non-finite coordinate is reported alone. Empty when the configuration is admissible.
 pub fn violations(cfg: &PlannerConfig, configuration: &[Vec2], free: usize) -> Vec<String> {
     let mut out = Vec::new();
     let nd = configuration.len();
@@ -326,6 +326,18 @@ pub fn violations(cfg: &PlannerConfig, configuration: &[Vec2], free: usize) -> V
         }
     };
     let tag = |held: bool| if held { " (held)" } else { "" };
+    for (i, p) in configuration.iter().enumerate() {
+        if !(p.x.is_finite() && p.y.is_finite()) {
+            out.push(format!(
+                "drone {} has non-finite coordinates{}",
+                i + 1,
+                tag(i >= free)
+            ));
+        }
+    }
+    if !out.is_empty() {
+        return out;
+    }
     for i in 0..nd {
         let held = i >= free;
         let p = configuration[i];
@@ -1298,7 +1310,7 @@ impl<'a> Problem<'a> {
             .collect();
         let sbs: f64 = s.iter().zip(&bs).map(|(a, b)| a * b).sum();
         let sy: f64 = s.iter().zip(&y).map(|(a, b)| a * b).sum();
-        if !(sbs > 1e-16) {
+        if sbs.is_nan() || sbs <= 1e-16 {
             return;
         }
         let theta = if sy >= 0.2 * sbs {
@@ -1312,7 +1324,7 @@ impl<'a> Problem<'a> {
             .map(|(yi, bi)| theta * yi + (1.0 - theta) * bi)
             .collect();
         let sr: f64 = s.iter().zip(&r).map(|(a, b)| a * b).sum();
-        if !(sr > 1e-16) || !r.iter().all(|v| v.is_finite()) {
+        if sr.is_nan() || sr <= 1e-16 || !r.iter().all(|v| v.is_finite()) {
             return;
         }
         for i in 0..m {
@@ -2038,6 +2050,18 @@ mod tests {
     }
 
     #[test]
+    fn non_finite_configurations_fail_the_check() {
+        let cfg = thesis_cfg();
+        let mut c = first_solution().configuration;
+        assert!(violations(&cfg, &c, 3).is_empty());
+        c[1].y = f64::NAN;
+        assert_eq!(
+            violations(&cfg, &c, 3),
+            vec!["drone 2 has non-finite coordinates".to_string()]
+        );
+    }
+
+    #[test]
     fn one_drone() {
         let cfg = thesis_cfg();
         let target = v(-4.0, 3.0);
@@ -2077,6 +2101,21 @@ mod tests {
         );
         assert_on_target(&cfg, &r, target);
         assert_eq!(r.configuration.len(), 5);
+    }
+
+    #[test]
+    fn ten_drones_through_a_lattice() {
+        let cfg = PlannerConfig::new(&Params::default(), Vec2::zeros(), lattice_world(49.0));
+        let target = v(42.0, 38.5);
+        let r = plan(
+            &cfg,
+            &PlanRequest {
+                current: folded_chain(10),
+                target,
+                free: 10,
+            },
+        );
+        assert_on_target(&cfg, &r, target);
     }
 
     #[test]

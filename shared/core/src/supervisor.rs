@@ -143,6 +143,9 @@ struct Following {
     caps: Vec<usize>,
     /// Drones that move (the others hold their position).
     moving: Vec<bool>,
+    /// While gathering onto the first goals, the positions the drones hold until every drone
+    /// ahead of them (towards the leader) has reached its goal; `None` once gathered.
+    gather: Option<Vec<Vec2>>,
 }
 
 #[derive(Clone, Debug)]
@@ -344,7 +347,7 @@ impl Supervisor {
                 });
                 self.stage = match self.strategy.clone() {
                     Strategy::PathFollow => {
-                        Stage::Follow(following(&self.cfg, pos, &cstar, vec![true; nd], None))
+                        Stage::Follow(following(&self.cfg, pos, &cstar, free, None))
                     }
                     Strategy::DirectFollow(_) => Stage::Sequence {
                         order: (0..free).collect(),
@@ -416,13 +419,34 @@ impl Supervisor {
                         }
                     };
                 }
+                // Gathering: from the leader inward, a drone heads for its goal only once every
+                // moving drone ahead of it has reached its own, so that no two drones converge
+                // onto the path at once and push each other past their goals (in the plane two
+                // tethered drones cannot swap order).
+                if let Some(hold) = &f.gather {
+                    let mut settled = true;
+                    for i in 0..nd {
+                        if !f.moving[i] {
+                            continue;
+                        }
+                        if !settled {
+                            goals[i] = hold[i];
+                        }
+                        settled &= (pos[i] - goals[i]).norm() < p.goal_tolerance;
+                    }
+                    if settled {
+                        f.gather = None;
+                    }
+                }
                 if obstacle_check(pos, &goals, self.cfg.ground_station, obs.hits, &p) {
                     self.stage = Stage::Blocked {
                         goals: pos.to_vec(),
                     };
                     return None;
                 }
-                if (0..nd).all(|i| (pos[i] - goals[i]).norm() < p.goal_tolerance) {
+                if f.gather.is_none()
+                    && (0..nd).all(|i| (pos[i] - goals[i]).norm() < p.goal_tolerance)
+                {
                     for i in 0..nd {
                         f.t[i] = (f.t[i] + p.v_follow).min(f.caps[i]);
                     }
@@ -509,10 +533,10 @@ impl Supervisor {
                     || ((0..free).all(|i| t[i] >= caps[i]) && at_rest(obs.states, p.rest_speed));
                 // Exit by triangle (figure 3.26), once the chain has moved back and the leader is
                 // near the point where the second path following resumes.
-                let resume = following(&self.cfg, pos, &cstar, vec![true; nd], None);
+                let resume = following(&self.cfg, pos, &cstar, free, None);
                 let by_triangle = if *advanced && free >= 2 {
                     strategy::exit_triangle(pos, &cstar, free, obs.hits).filter(|&j| {
-                        let f = following(&self.cfg, pos, &cstar, vec![true; nd], Some(j));
+                        let f = following(&self.cfg, pos, &cstar, free, Some(j));
                         (pos[0] - f.path.at(f.t[0])).norm() < p.backtrack_resume_distance
                     })
                 } else {
@@ -528,10 +552,12 @@ impl Supervisor {
                         rec.backtrack_exit_tick = Some(obs.tick);
                         rec.backtrack_exit = Some(how.into());
                     }
-                    // Second path following (3.68-3.70), every drone of the chain free.
+                    // Second path following (3.68-3.70) of the free drones from the anchor; the
+                    // held drones keep their targets (C*_i = P_i).
                     self.held = pos.to_vec();
+                    self.held[free..].copy_from_slice(&cstar[free..]);
                     self.stage = Stage::Follow(match by_triangle {
-                        Some(j) => following(&self.cfg, pos, &cstar, vec![true; nd], Some(j)),
+                        Some(j) => following(&self.cfg, pos, &cstar, free, Some(j)),
                         None => resume,
                     });
                     return None;
@@ -572,37 +598,59 @@ impl Supervisor {
     }
 }
 
-/// Path following from the GS through C*_Nd .. C*_1 (3.36 / 3.68). With `reachable =
-/// Some(j)` (a backtrack ended because the leader can reach C*_j, 3.69) the leader's goal
-/// starts at the sample before C*_j and the others behind it.
+/// Path following of the first `free` drones (3.36 / 3.68) along the path from `start` (the
+/// GS, or the held drone `free + 1` after a `backtrack_free`) through C*_free .. C*_1; the
+/// other drones hold. With `reachable = Some(j)` (a backtrack ended because the leader can
+/// reach C*_j, 3.69) the leader's goal starts at the sample before C*_j and the others behind
+/// it; otherwise the indices best match the current positions (3.36, 3.70).
 fn following(
     cfg: &SupervisorConfig,
     pos: &[Vec2],
     cstar: &[Vec2],
-    moving: Vec<bool>,
+    free: usize,
     reachable: Option<usize>,
 ) -> Following {
     let nd = pos.len();
-    let mut vertices = vec![cfg.ground_station];
-    vertices.extend(cstar.iter().rev());
+    let free = free.clamp(1, nd);
+    let start = if free < nd {
+        cstar[free]
+    } else {
+        cfg.ground_station
+    };
+    let mut vertices = vec![start];
+    vertices.extend(cstar[..free].iter().rev());
     let path = Path::sample(&vertices, cfg.params.tau);
-    // Drone i's target C*_i is vertex nd - i.
-    let caps: Vec<usize> = (0..nd).map(|i| path.vertex_index[nd - i]).collect();
+    // Drone i's target C*_i is vertex free - i; held drones are capped at their own target.
+    let caps: Vec<usize> = (0..nd)
+        .map(|i| {
+            if i < free {
+                path.vertex_index[free - i]
+            } else {
+                0
+            }
+        })
+        .collect();
     let spacing = cfg.params.goal_spacing;
-    let t = match reachable {
-        Some(j) => {
+    let mut t = match reachable {
+        Some(j) if j < free => {
             let before = caps[j].saturating_sub(1);
             (0..nd)
                 .map(|i| before.saturating_sub(spacing * i).min(caps[i]))
                 .collect()
         }
-        None => initial_indices(&path, pos, &caps, spacing),
+        _ => {
+            let mut t = initial_indices(&path, &pos[..free], &caps[..free], spacing);
+            t.resize(nd, 0);
+            t
+        }
     };
+    t.truncate(nd);
     Following {
         path,
         t,
         caps,
-        moving,
+        moving: (0..nd).map(|i| i < free).collect(),
+        gather: Some(pos.to_vec()),
     }
 }
 
