@@ -20,7 +20,11 @@
 //!
 //! Nothing here panics on bad data: non-finite coordinates are skipped, an empty figure gets a
 //! unit view, and every failure is a [`PlotError`] naming the output file.
-
+//!
+//! A few items are used only by tests (the in-memory rendering [`WorldMap::render_rgb`] /
+//! [`time_series_rgb`] and what checks its pixels) or only by the documentation figures, which
+//! are drawn by tests (`docs/strategies.md`): they carry
+//! `#[cfg_attr(not(test), allow(dead_code))]`, so an unused item anywhere else still warns.
 
 use plotters::coord::Shift;
 use plotters::coord::ranged1d::{KeyPointHint, NoDefaultFormatting, Ranged, ValueFormatter};
@@ -155,6 +159,7 @@ fn render_file<T>(
 }
 
 /// Renders `paint` into an RGB buffer (3 bytes per pixel, row-major, top row first).
+#[cfg_attr(not(test), allow(dead_code))] // in-memory rendering, for tests
 fn render_buffer<T>(
     size: (u32, u32),
     paint: impl FnOnce(&Root<'_>) -> Result<T, String>,
@@ -344,6 +349,7 @@ impl Bounds {
     }
 
     /// True if `(x, y)` lies inside (boundary included).
+    #[cfg_attr(not(test), allow(dead_code))] // in-memory rendering, for tests
     pub fn contains(&self, x: f64, y: f64) -> bool {
         x >= self.x_min && x <= self.x_max && y >= self.y_min && y <= self.y_max
     }
@@ -584,6 +590,7 @@ impl Projection {
     }
 
     /// Pixel of `p`, rounded.
+    #[cfg_attr(not(test), allow(dead_code))] // in-memory rendering, for tests
     pub fn pixel(&self, p: Vec2) -> (i32, i32) {
         let (x, y) = self.project(p.x, p.y);
         (x.round() as i32, y.round() as i32)
@@ -654,15 +661,13 @@ impl FigureStyle {
     }
 }
 
-/// The style of the map is the style of any figure.
-pub type MapStyle = FigureStyle;
-
 /// Shape of a point marker; sizes are in pixels.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Marker {
     /// A filled disc.
     Dot,
     /// A filled disc with a black rim (targets).
+    #[cfg_attr(not(test), allow(dead_code))] // for tracked targets; the run figures use stars
     BigDot,
     /// A filled upward triangle with a black outline (drones, ground station).
     Triangle,
@@ -850,6 +855,19 @@ fn label_box(q: (f64, f64), size: f64, (w, h): (i32, i32), spot: LabelSpot) -> L
         ),
     };
     (x, y, w, h)
+}
+
+/// A point label waiting to be placed (labels are drawn after every marker).
+struct PendingLabel {
+    text: String,
+    /// Pixel position of the marker.
+    at: (f64, f64),
+    /// Marker size, pixels.
+    size: f64,
+    /// Centred below the marker first.
+    below: bool,
+    /// A label of the chain (drones, GS): placed before the others.
+    chain: bool,
 }
 
 /// True if two label boxes (grown by `pad` pixels) intersect.
@@ -1065,11 +1083,13 @@ enum Layer {
         color: RGBColor,
     },
     /// A dashed polyline (closed if its first and last points coincide).
+    #[cfg_attr(not(test), allow(dead_code))] // used by the docs figures (tests) only
     DashedLine {
         points: Vec<Vec2>,
         color: RGBColor,
     },
     /// Text centred on a point, on a translucent white box, above everything.
+    #[cfg_attr(not(test), allow(dead_code))] // used by the docs figures (tests) only
     Text {
         p: Vec2,
         text: String,
@@ -1243,12 +1263,8 @@ impl WorldMap {
         }
     }
 
-    /// The style in force.
-    pub fn style(&self) -> &FigureStyle {
-        &self.style
-    }
-
     /// Sets the minimum margin in metres around everything drawn (default 1 m).
+    #[cfg_attr(not(test), allow(dead_code))] // used by the docs figures (tests) only
     pub fn pad(&mut self, metres: f64) -> &mut Self {
         if metres.is_finite() && metres >= 0.0 {
             self.pad = metres;
@@ -1684,6 +1700,7 @@ impl WorldMap {
     }
 
     /// A polyline in `color` without a legend row.
+    #[cfg_attr(not(test), allow(dead_code))] // used by the docs figures (tests) only
     pub fn polyline(&mut self, points: &[Vec2], color: RGBColor) -> &mut Self {
         self.layers.push(Layer::Trajectory {
             points: points.to_vec(),
@@ -1785,6 +1802,7 @@ impl WorldMap {
 
     /// A dashed polyline in `color` without a legend row; repeat the first point at the end to
     /// close it.
+    #[cfg_attr(not(test), allow(dead_code))] // used by the docs figures (tests) only
     pub fn dashed_polyline(&mut self, points: &[Vec2], color: RGBColor) -> &mut Self {
         if points.len() >= 2 {
             self.layers.push(Layer::DashedLine {
@@ -1797,6 +1815,7 @@ impl WorldMap {
 
     /// `text` centred on `p` in `color`, on a translucent white box, drawn above everything
     /// (names of regions, e.g. triangle labels).
+    #[cfg_attr(not(test), allow(dead_code))] // used by the docs figures (tests) only
     pub fn text(&mut self, p: Vec2, text: impl Into<String>, color: RGBColor) -> &mut Self {
         self.layers.push(Layer::Text {
             p,
@@ -1807,6 +1826,7 @@ impl WorldMap {
     }
 
     /// A single marker of `size` pixels, with an optional text label beside it.
+    #[cfg_attr(not(test), allow(dead_code))] // used by the docs figures (tests) only
     pub fn point(
         &mut self,
         p: Vec2,
@@ -1854,6 +1874,7 @@ impl WorldMap {
 
     /// Draws the map into an RGB buffer (3 bytes per pixel, rows top to bottom) of the style's
     /// size; returns it with the projection used.
+    #[cfg_attr(not(test), allow(dead_code))] // in-memory rendering, for tests
     pub fn render_rgb(&self) -> Result<(Vec<u8>, Projection), PlotError> {
         render_buffer((self.style.width, self.style.height), |root| {
             self.paint(root)
@@ -1928,7 +1949,7 @@ impl WorldMap {
         order.sort_by_key(|l| l.z()); // stable: insertion order within a kind
         let to_i = |p: (f64, f64)| (p.0.round() as i32, p.1.round() as i32);
         let px_of = |v: &Vec2| to_i(proj.project(v.x, v.y));
-        let mut labels: Vec<(String, (f64, f64), f64, bool, bool)> = Vec::new();
+        let mut labels: Vec<PendingLabel> = Vec::new();
         let mut texts: Vec<(String, (f64, f64), RGBColor)> = Vec::new();
         for layer in order {
             match layer {
@@ -2085,16 +2106,22 @@ impl WorldMap {
                     let q = proj.project(p.x, p.y);
                     draw_marker(root, *marker, q, *size, *color)?;
                     if let Some(text) = label {
-                        labels.push((text.clone(), q, *size, *label_below, *on_top));
+                        labels.push(PendingLabel {
+                            text: text.clone(),
+                            at: q,
+                            size: *size,
+                            below: *label_below,
+                            chain: *on_top,
+                        });
                     }
                 }
             }
         }
         // Labels last, so no marker covers them; drone labels first (they move the least).
-        labels.sort_by_key(|l| !l.4);
+        labels.sort_by_key(|l| !l.chain);
         let mut placed = Vec::new();
-        for (text, q, size, below, _) in labels {
-            draw_label(root, &text, q, size, below, px, &mut placed)?;
+        for l in labels {
+            draw_label(root, &l.text, l.at, l.size, l.below, px, &mut placed)?;
         }
         let style = font(px).pos(Pos::new(HPos::Center, VPos::Center));
         for (text, q, color) in texts {
@@ -2265,6 +2292,7 @@ pub struct Panel {
 
 /// A single-panel time series into the PNG `path` (1200 x 700): series in palette order
 /// (series `k` in [`drone_color`]`(k + 1)`), solid; `hlines` dashed dark grey. X axis "t [s]".
+#[cfg_attr(not(test), allow(dead_code))] // the one-panel shorthand, used by tests only
 pub fn time_series(
     path: &Path,
     title: &str,
@@ -2309,6 +2337,7 @@ pub fn time_series_panels(
 }
 
 /// [`time_series_panels`] into an RGB buffer; returns it with one projection per panel.
+#[cfg_attr(not(test), allow(dead_code))] // in-memory rendering, for tests
 pub fn time_series_rgb(
     title: &str,
     x_label: &str,
@@ -2902,6 +2931,24 @@ mod tests {
             1,
         );
         map.lidar(1, &scan);
+        let merged: Vec<MergedReading> = (0..scan.len())
+            .map(|i| MergedReading {
+                point: scan.point(i) + p(0.0, -6.0),
+                sensor: 0,
+                beam: i as u32,
+                hit: !scan.is_max(i),
+            })
+            .collect();
+        map.merged_readings(2, &merged, true);
+        map.predicted(1, &[chain[0], p(6.3, 5.2), p(6.6, 5.4), p(6.9, 5.5)]);
+        map.samples(
+            &[p(1.0, 6.0), p(1.5, 6.0), p(2.0, 6.0)],
+            "backtrack path",
+            RGBColor(120, 120, 120),
+            4.0,
+        );
+        map.text(p(8.0, 1.0), "T1", BLACK);
+        map.dashed_polyline(&[p(7.0, 0.0), p(9.0, 0.0), p(8.0, 1.5), p(7.0, 0.0)], BLACK);
         let proj = map.save(&dir.join("showcase-map.png")).expect("map");
         let (sx, sy) = proj.scale();
         assert!((sx - sy).abs() < 0.05, "{sx} vs {sy}");
@@ -2953,6 +3000,85 @@ mod tests {
         if keep.is_none() {
             let _ = std::fs::remove_dir_all(&dir);
         }
+    }
+
+    #[test]
+    fn labels_keep_clear_of_each_other() {
+        // Regression: a leader at its mission target printed "1" over "T1" ("11").
+        let mut map = WorldMap::with_style("labels", FigureStyle::sized(500, 400));
+        let at = Vec2::new(2.0, 2.0);
+        map.leader_targets_as(&[at], Marker::Cross);
+        map.drones(&[at]);
+        map.ground_station(Vec2::zeros());
+        let (buf, proj) = map.render_rgb().expect("renders");
+        let (x, y) = proj.pixel(at);
+        // Both labels are drawn: dark text pixels up right of the marker (the drone's "1",
+        // placed first) and elsewhere around it (the target's "T1").
+        let dark = |x0: i32, y0: i32, x1: i32, y1: i32| {
+            let mut n = 0;
+            for yy in y0.max(0)..y1.min(400) {
+                for xx in x0.max(0)..x1.min(500) {
+                    let (r, g, b) = rgb_at(&buf, 500, (xx, yy));
+                    if r < 60 && g < 60 && b < 60 {
+                        n += 1;
+                    }
+                }
+            }
+            n
+        };
+        let up_right = dark(x + 9, y - 30, x + 40, y - 6);
+        // Below the marker's outline, or up left of it.
+        let others = dark(x - 60, y + 12, x + 60, y + 40) + dark(x - 60, y - 30, x - 14, y - 6);
+        assert!(up_right > 5, "drone label up right: {up_right}");
+        assert!(others > 5, "target label moved aside: {others}");
+        let a = (0, 0, 10, 10);
+        assert!(boxes_overlap(a, (9, 9, 5, 5), 0));
+        assert!(!boxes_overlap(a, (13, 0, 5, 5), 0));
+        assert!(boxes_overlap(a, (11, 0, 5, 5), 2));
+    }
+
+    #[test]
+    fn panels_draw_event_lines_fixed_ranges_and_custom_legends() {
+        let pts: Vec<(f64, f64)> = (0..40).map(|k| (f64::from(k), 1.0)).collect();
+        let mut spike = pts.clone();
+        spike[20].1 = 50.0;
+        let color = drone_color(3);
+        let panel = Panel {
+            y_label: "ms".into(),
+            series: vec![Series::dots("tick", spike, color)],
+            vlines: vec![
+                VLine::new(10.0, "T2: backtrack_3"),
+                VLine::new(11.0, "exit"),
+            ],
+            legend: Some(vec![LegendEntry {
+                label: "only row".into(),
+                swatch: Swatch::Dashed { color: BLACK },
+            }]),
+            y_range: Some((0.0, 5.0)),
+            ..Panel::default()
+        };
+        let (buf, projs) = time_series_rgb("x", "t [s]", &[panel], &FigureStyle::sized(800, 500))
+            .expect("renders");
+        let proj = projs[0];
+        assert_eq!((proj.bounds.y_min, proj.bounds.y_max), (0.0, 5.0));
+        // The event line: grey pixels along the column of t = 10, low in the panel (below
+        // its label).
+        let (x, y_top) = proj.pixel(Vec2::new(10.0, 5.0));
+        let (_, y_bottom) = proj.pixel(Vec2::new(10.0, 0.0));
+        let grey = ((y_top + 60)..y_bottom)
+            .filter(|y| {
+                let (r, g, b) = rgb_at(&buf, 800, (x, *y));
+                r == g && g == b && r < 150
+            })
+            .count();
+        assert!(grey > 20, "dotted event line: {grey} px");
+        // The spike is off the scale: a triangle in the series colour at the top edge.
+        let (sx, _) = proj.pixel(Vec2::new(20.0, 5.0));
+        let near_top = (y_top..y_top + 12)
+            .flat_map(|y| (sx - 4..=sx + 4).map(move |x| (x, y)))
+            .filter(|q| rgb_at(&buf, 800, *q) == (color.0, color.1, color.2))
+            .count();
+        assert!(near_top > 10, "off-scale marker: {near_top} px");
     }
 
     #[test]

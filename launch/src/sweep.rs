@@ -24,9 +24,10 @@ use std::io::{BufRead, BufReader, IsTerminal};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use stem_core::Vec2;
+use stem_core::geometry::ConvexPolygon;
 use stem_core::scenario::{MAX_DRONES, Scenario};
 use stem_core::sim::{Summary, TickRecord};
-use stem_core::supervisor::Outcome;
+use stem_core::supervisor::{Outcome, PhaseRecord};
 use stem_core::sweep::{TargetKind, generate};
 
 /// Arguments of `stem sweep`.
@@ -81,6 +82,12 @@ struct Stuck {
     window: usize,
     /// Leader's distance to its C* at the last tick, m.
     leader_to_goal: f64,
+    /// Drones (1-based) farther than `goal_tolerance` from their goal point at the last active
+    /// tick: the supervisor advances the goals only when every drone is on its goal.
+    short: Vec<usize>,
+    /// Those of `short` whose goal lies outside the free-space polygon of one of their
+    /// tethers: the MPC cannot bring them there, whatever the tick.
+    goal_outside: Vec<usize>,
 }
 
 impl Stuck {
@@ -96,22 +103,34 @@ impl Stuck {
         } else {
             ""
         };
-        format!(
-            "timeout in {} ({}), {motion}{mpc}",
-            self.phase,
-            family(&self.strategy)
-        )
+        let family = family(&self.strategy);
+        let after = if family == self.phase {
+            String::new()
+        } else {
+            format!(" ({family})")
+        };
+        let drones = if self.short.is_empty() {
+            ", every drone on its goal"
+        } else if self.goal_outside.is_empty() {
+            ", a drone short of its goal"
+        } else {
+            ", a drone short of a goal outside its polygons"
+        };
+        format!("timeout in {}{after}, {motion}{mpc}{drones}", self.phase)
     }
 
     fn describe(&self) -> String {
         format!(
-            "{}: leader moved {:.2} m in the last {} ticks, {:.2} m from its C*; MPC fallback {}/{}",
+            "{}: leader moved {:.2} m in the last {} ticks, {:.2} m from its C*; MPC fallback {}/{}; \
+             drones short of their goals {:?}, goal outside a polygon {:?}",
             self.key(),
             self.leader_moved,
             self.window,
             self.leader_to_goal,
             self.mpc_fallback,
-            self.window
+            self.window,
+            self.short,
+            self.goal_outside
         )
     }
 }
@@ -213,14 +232,11 @@ impl Row {
                 format!("planner infeasible ({})", generalise(&phase.note)),
                 phase.note.clone(),
             ),
-            Outcome::Blocked => {
-                let (key, detail) = self.blocked_reason(phase);
-                (key, detail)
-            }
+            Outcome::Blocked => self.blocked_reason(phase),
             Outcome::Timeout => match &self.result {
                 RunResult::Ran {
                     stuck: Some(st), ..
-                } => (st.key(), st.describe()),
+                } => self.timeout_reason(phase, st),
                 _ => ("timeout".into(), phase.note.clone()),
             },
             Outcome::Aborted => ("aborted".into(), phase.note.clone()),
@@ -228,12 +244,10 @@ impl Row {
         }
     }
 
-    /// A blocked phase: is there an unknown obstacle across (or near) the planned path
-    /// `Γ = [P0, C*_Nd, .., C*_1]` (3.36)?
-    fn blocked_reason(&self, phase: &stem_core::supervisor::PhaseRecord) -> (String, String) {
-        let Some(sc) = &self.scenario else {
-            return ("blocked".into(), phase.note.clone());
-        };
+    /// The unknown obstacle nearest to the planned path `Γ = [P0, C*_Nd, .., C*_1]` (3.36) of
+    /// `phase`, and its distance (0 when it crosses the path).
+    fn nearest_unknown(&self, phase: &PhaseRecord) -> Option<(usize, f64)> {
+        let sc = self.scenario.as_ref()?;
         let mut gamma = vec![sc.ground_station];
         gamma.extend(
             phase
@@ -242,18 +256,7 @@ impl Row {
                 .rev()
                 .map(|c| Vec2::new(c[0], c[1])),
         );
-        let mut best: Option<(usize, bool, f64)> = None;
-        for (j, o) in sc.obstacles.iter().enumerate() {
-            let d = gamma
-                .windows(2)
-                .map(|w| o.ellipse.segment_distance(w[0], w[1]))
-                .fold(f64::INFINITY, f64::min);
-            if best.is_none_or(|(_, _, bd)| d < bd) {
-                best = Some((j, o.known, d));
-            }
-        }
-        let unknown_near = sc
-            .obstacles
+        sc.obstacles
             .iter()
             .enumerate()
             .filter(|(_, o)| !o.known)
@@ -264,25 +267,46 @@ impl Row {
                     .fold(f64::INFINITY, f64::min);
                 (j, d)
             })
-            .min_by(|a, b| a.1.total_cmp(&b.1));
-        let key = match unknown_near {
-            Some((_, d)) if d <= 0.0 => "blocked: unknown obstacle across the planned path",
-            Some((_, d)) if d < NEAR_PATH => "blocked: unknown obstacle near the planned path",
-            _ => "blocked: no unknown obstacle near the planned path",
-        };
-        let detail = match (unknown_near, best) {
-            (Some((j, d)), _) => format!(
-                "nearest unknown obstacle {} at {d:.2} m from the planned path",
-                j + 1
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+    }
+
+    /// Where the nearest unknown obstacle is with respect to the planned path of `phase`: a
+    /// grouping phrase and a detail.
+    fn unknown_relation(&self, phase: &PhaseRecord) -> (&'static str, String) {
+        match self.nearest_unknown(phase) {
+            Some((j, d)) => (
+                if d <= 0.0 {
+                    "unknown obstacle across the planned path"
+                } else if d < NEAR_PATH {
+                    "unknown obstacle near the planned path"
+                } else {
+                    "no unknown obstacle near the planned path"
+                },
+                format!(
+                    "nearest unknown obstacle {} at {d:.2} m from the planned path",
+                    j + 1
+                ),
             ),
-            (None, Some((j, known, d))) => format!(
-                "nearest obstacle {} ({}) at {d:.2} m from the planned path",
-                j + 1,
-                if known { "known" } else { "unknown" }
+            None => (
+                "no unknown obstacle near the planned path",
+                "no unknown obstacle".into(),
             ),
-            (None, None) => "no obstacle".into(),
-        };
-        (key.into(), detail)
+        }
+    }
+
+    /// A blocked phase: grouped by where the unknown obstacles are with respect to its path.
+    fn blocked_reason(&self, phase: &PhaseRecord) -> (String, String) {
+        let (relation, detail) = self.unknown_relation(phase);
+        (format!("blocked: {relation}"), detail)
+    }
+
+    /// A timed-out phase: where the chain was stuck, and the unknown obstacles.
+    fn timeout_reason(&self, phase: &PhaseRecord, stuck: &Stuck) -> (String, String) {
+        let (relation, detail) = self.unknown_relation(phase);
+        (
+            format!("{}; {relation}", stuck.key()),
+            format!("{}; {detail}", stuck.describe()),
+        )
     }
 }
 
@@ -306,8 +330,9 @@ fn generalise(message: &str) -> String {
     out
 }
 
-/// Reads the last [`STUCK_WINDOW`] ticks of `ticks.jsonl`.
-fn stuck(ticks: &Path) -> Result<Stuck, String> {
+/// Reads the last [`STUCK_WINDOW`] ticks of `ticks.jsonl`; `goal_tolerance` as the
+/// supervisor's (m).
+fn stuck(ticks: &Path, goal_tolerance: f64) -> Result<Stuck, String> {
     let file = std::fs::File::open(ticks).map_err(|e| format!("{}: {e}", ticks.display()))?;
     let mut window: std::collections::VecDeque<TickRecord> =
         std::collections::VecDeque::with_capacity(STUCK_WINDOW + 1);
@@ -338,7 +363,34 @@ fn stuck(ticks: &Path) -> Result<Stuck, String> {
         .rev()
         .find(|r| r.phase != "done")
         .unwrap_or(last);
+    let v = |q: &[f64; 2]| Vec2::new(q[0], q[1]);
+    let nd = active.positions.len();
+    let polygons: Vec<ConvexPolygon> = active
+        .polytopes
+        .iter()
+        .map(|vs| ConvexPolygon::from_ccw(vs.iter().map(v).collect()))
+        .collect();
+    let mut short = Vec::new();
+    let mut goal_outside = Vec::new();
+    for (i, (pos, goal)) in active.positions.iter().zip(&active.goals).enumerate() {
+        if (v(pos) - v(goal)).norm() <= goal_tolerance {
+            continue;
+        }
+        short.push(i + 1);
+        // Drone i (0-based) is an end of tethers i - 1 and i (tether nd - 1 to the GS).
+        let outside = [i.checked_sub(1), Some(i)]
+            .into_iter()
+            .flatten()
+            .filter(|&t| t < nd)
+            .filter_map(|t| polygons.get(t))
+            .any(|poly| !poly.contains(v(goal), 0.0));
+        if outside {
+            goal_outside.push(i + 1);
+        }
+    }
     Ok(Stuck {
+        short,
+        goal_outside,
         phase: active.phase.clone(),
         strategy: active.strategy.clone(),
         leader_moved: (p(last) - p(first)).norm(),
@@ -360,7 +412,7 @@ fn run_one(scenario: &Scenario, runs: &Path) -> RunResult {
     match run {
         Ok(Ok(summary)) => {
             let stuck = if summary.outcome == Outcome::Timeout {
-                stuck(&out.join("ticks.jsonl")).ok()
+                stuck(&out.join("ticks.jsonl"), scenario.params.goal_tolerance).ok()
             } else {
                 None
             };

@@ -201,6 +201,9 @@ pub enum StartKind {
     /// left over splitting the longest pieces; equal arc length when the path has more
     /// corners than drones.
     GridCorners(Inflation),
+    /// The `GridCorners` placement with every drone but the leader moved halfway toward the
+    /// next one along the path.
+    GridShifted(Inflation),
 }
 
 /// How much the grid A* of a [`StartKind`] inflates the ellipses, with `c = max(delta, sigma)`.
@@ -244,7 +247,7 @@ pub const PRIMARY_STARTS: [StartKind; 6] = [
 pub const FALLBACK_STARTS: [StartKind; 2] = [StartKind::Current, StartKind::LeaderOnTarget];
 
 /// Every start kind, for studies.
-pub const ALL_STARTS: [StartKind; 11] = [
+pub const ALL_STARTS: [StartKind; 14] = [
     StartKind::Current,
     StartKind::LeaderOnTarget,
     StartKind::StraightLine,
@@ -256,6 +259,9 @@ pub const ALL_STARTS: [StartKind; 11] = [
     StartKind::GridCorners(Inflation::Tight),
     StartKind::GridCorners(Inflation::Exact),
     StartKind::GridCorners(Inflation::Wide),
+    StartKind::GridShifted(Inflation::Tight),
+    StartKind::GridShifted(Inflation::Exact),
+    StartKind::GridShifted(Inflation::Wide),
 ];
 
 /// How one local SQP solve ended.
@@ -277,6 +283,9 @@ pub enum LocalStatus {
 pub struct StartReport {
     /// Which start.
     pub kind: StartKind,
+    /// Solved in the pinned phase: the leader held on the target, the other free drones
+    /// optimised (see [`plan`]).
+    pub pinned: bool,
     /// How the SQP ended.
     pub status: LocalStatus,
     /// The end point passed the exact check.
@@ -430,7 +439,7 @@ pub fn plan_with_report(cfg: &PlannerConfig, req: &PlanRequest) -> (PlanResult, 
     if let Some(reasons) = reject(cfg, req) {
         return (rejected(cfg, req, reasons), Vec::new());
     }
-    let problem = Problem::new(cfg, req);
+    let problem = Problem::new(cfg, req, false);
     let current = &req.current[..req.free];
     let primary = start_set_of(&problem, current, &PRIMARY_STARTS);
     let mut reports = Vec::with_capacity(primary.len() + FALLBACK_STARTS.len());
@@ -439,16 +448,42 @@ pub fn plan_with_report(cfg: &PlannerConfig, req: &PlanRequest) -> (PlanResult, 
         reports.push(problem.report(*kind, req, &local));
     }
     let reached = |r: &StartReport| r.feasible && r.leader_error <= cfg.target_tolerance;
+    let mut all = PRIMARY_STARTS.to_vec();
+    all.extend(FALLBACK_STARTS);
+    let guesses = start_set_of(&problem, current, &all);
     if !reports.iter().any(reached) {
-        let mut all = PRIMARY_STARTS.to_vec();
-        all.extend(FALLBACK_STARTS);
         // Guesses identical to a primary one are dropped.
-        for (kind, start) in start_set_of(&problem, current, &all)
-            .into_iter()
-            .skip(primary.len())
-        {
-            let local = problem.solve(&start);
-            reports.push(problem.report(kind, req, &local));
+        for (kind, start) in guesses.iter().skip(primary.len()) {
+            let local = problem.solve(start);
+            reports.push(problem.report(*kind, req, &local));
+        }
+    }
+    if !reports.iter().any(reached) && req.free > 1 {
+        // Pinned phase: (3.6) is a penalty form of C*_1 = P_target (3.1); its optimum may
+        // leave the leader off the target (a shorter chain) although an on-target
+        // configuration exists. Hold the leader on the target and optimise the others, from
+        // every guess and every end point so far.
+        let pinned = Problem::new(cfg, req, true);
+        let mut seeds: Vec<(StartKind, Vec<Vec2>)> = guesses
+            .iter()
+            .map(|(k, g)| (*k, pinned.vars_of(g)))
+            .collect();
+        for r in &reports {
+            seeds.push((r.kind, pinned.vars_of(&r.configuration[..req.free])));
+        }
+        let mut tried: Vec<Vec<Vec2>> = Vec::new();
+        for (kind, seed) in seeds {
+            if tried
+                .iter()
+                .any(|t| t.iter().zip(&seed).all(|(a, b)| (a - b).norm() <= 1e-9))
+            {
+                continue;
+            }
+            let local = pinned.solve(&seed);
+            let mut rep = pinned.report(kind, req, &local);
+            rep.pinned = true;
+            reports.push(rep);
+            tried.push(seed);
         }
     }
     (select(cfg, req, &reports), reports)
@@ -461,6 +496,7 @@ pub fn solve_from(cfg: &PlannerConfig, req: &PlanRequest, start: &[Vec2]) -> Sta
         let r = rejected(cfg, req, reasons);
         return StartReport {
             kind: StartKind::Current,
+            pinned: false,
             status: LocalStatus::Stalled,
             feasible: false,
             cost: r.cost,
@@ -470,7 +506,7 @@ pub fn solve_from(cfg: &PlannerConfig, req: &PlanRequest, start: &[Vec2]) -> Sta
             configuration: r.configuration,
         };
     }
-    let problem = Problem::new(cfg, req);
+    let problem = Problem::new(cfg, req, false);
     let mut s: Vec<Vec2> = start.iter().take(req.free).copied().collect();
     while s.len() < req.free {
         s.push(req.current[s.len()]);
@@ -485,7 +521,7 @@ pub fn starts_for(cfg: &PlannerConfig, req: &PlanRequest) -> Vec<(StartKind, Vec
     if reject(cfg, req).is_some() {
         return Vec::new();
     }
-    let problem = Problem::new(cfg, req);
+    let problem = Problem::new(cfg, req, false);
     let mut all = PRIMARY_STARTS.to_vec();
     all.extend(FALLBACK_STARTS);
     start_set_of(&problem, &req.current[..req.free], &all)
@@ -624,11 +660,13 @@ fn rejected(cfg: &PlannerConfig, req: &PlanRequest, reasons: Vec<String>) -> Pla
 
 fn select(cfg: &PlannerConfig, req: &PlanRequest, reports: &[StartReport]) -> PlanResult {
     let mut best: Option<&StartReport> = None;
+    let on = |r: &StartReport| r.leader_error <= cfg.target_tolerance;
     for r in reports.iter().filter(|r| r.feasible) {
-        // The lowest cost; a converged solve wins over an unconverged one of the same cost
-        // (within 1e-9 relative); the first on ties.
+        // Leader on the target first (3.1), then the lowest cost; a finished solve wins over
+        // an unfinished one of the same cost (within 1e-9 relative); the first on ties.
         let better = match best {
             None => true,
+            Some(b) if on(r) != on(b) => on(r),
             Some(b) => {
                 let same = (r.cost - b.cost).abs() <= 1e-9 * b.cost.abs().max(1.0);
                 let rc = r.status != LocalStatus::IterationLimit;
@@ -692,12 +730,37 @@ fn select(cfg: &PlannerConfig, req: &PlanRequest, reports: &[StartReport]) -> Pl
 #[derive(Clone, Copy, Debug)]
 struct Lin {
     value: f64,
-    a: usize,
+    a: Option<usize>,
     ga: Vec2,
     b: Option<usize>,
     gb: Vec2,
     /// Largest change of the linearisation over the box `|d_i| <= D`, divided by `D`.
     lipschitz: f64,
+}
+
+impl Lin {
+    /// The linearisation at step `d`.
+    fn at(&self, d: &[f64]) -> f64 {
+        let mut v = self.value;
+        for (var, g) in [(self.a, self.ga), (self.b, self.gb)] {
+            if let Some(i) = var {
+                v += g.x * d[2 * i] + g.y * d[2 * i + 1];
+            }
+        }
+        v
+    }
+
+    /// The gradient as a dense vector of length `m`.
+    fn dense(&self, m: usize) -> Vec<f64> {
+        let mut g = vec![0.0; m];
+        for (var, gv) in [(self.a, self.ga), (self.b, self.gb)] {
+            if let Some(i) = var {
+                g[2 * i] += gv.x;
+                g[2 * i + 1] += gv.y;
+            }
+        }
+        g
+    }
 }
 
 /// Constraint values and gradients at one iterate.
@@ -716,7 +779,15 @@ struct Eval {
 struct Problem<'a> {
     cfg: &'a PlannerConfig,
     target: Vec2,
+    /// `NF`, the free drones (chain slots `0..slots`, leader first).
+    slots: usize,
+    /// The leader is fixed on the target (the pinned phase), not a variable.
+    pinned: bool,
+    /// Number of variable drones: `slots`, or `slots - 1` when pinned.
     n: usize,
+    /// The free tethers with at least one variable end: (tether index, variable of its
+    /// leader-side end, variable of its ground-side end).
+    ends: Vec<(usize, Option<usize>, Option<usize>)>,
     anchor: Vec2,
     /// Cost of the tethers among held drones (constant).
     held_cost: f64,
@@ -757,16 +828,18 @@ struct Local {
 }
 
 impl<'a> Problem<'a> {
-    fn new(cfg: &'a PlannerConfig, req: &PlanRequest) -> Self {
+    /// The problem of `req` with drones `free+1..` held; with `pinned`, the leader too is
+    /// held, on the target.
+    fn new(cfg: &'a PlannerConfig, req: &PlanRequest, pinned: bool) -> Self {
         let nd = req.current.len();
-        let n = req.free;
-        let anchor = if n < nd {
-            req.current[n]
+        let slots = req.free;
+        let anchor = if slots < nd {
+            req.current[slots]
         } else {
             cfg.ground_station
         };
         let mut held_cost = 0.0;
-        for i in n..nd {
+        for i in slots..nd {
             let next = req
                 .current
                 .get(i + 1)
@@ -774,20 +847,37 @@ impl<'a> Problem<'a> {
                 .unwrap_or(cfg.ground_station);
             held_cost += cfg.beta * (req.current[i] - next).norm_squared();
         }
+        let pinned = pinned && slots > 0;
+        let n = slots - usize::from(pinned);
+        let var = |s: usize| if pinned { s.checked_sub(1) } else { Some(s) };
+        let mut ends = Vec::new();
+        for t in 0..slots {
+            let a = var(t);
+            let b = if t + 1 < slots { var(t + 1) } else { None };
+            if a.is_some() || b.is_some() {
+                ends.push((t, a, b));
+            }
+        }
         let mut k = vec![0.0; n * n];
-        k[0] += 2.0 * cfg.alpha;
-        for i in 0..n {
-            k[i * n + i] += 2.0 * cfg.beta;
-            if i + 1 < n {
-                k[(i + 1) * n + i + 1] += 2.0 * cfg.beta;
-                k[i * n + i + 1] -= 2.0 * cfg.beta;
-                k[(i + 1) * n + i] -= 2.0 * cfg.beta;
+        if !pinned && n > 0 {
+            k[0] += 2.0 * cfg.alpha;
+        }
+        for &(_, a, b) in &ends {
+            for i in [a, b].into_iter().flatten() {
+                k[i * n + i] += 2.0 * cfg.beta;
+            }
+            if let (Some(a), Some(b)) = (a, b) {
+                k[a * n + b] -= 2.0 * cfg.beta;
+                k[b * n + a] -= 2.0 * cfg.beta;
             }
         }
         Self {
             cfg,
             target: req.target,
+            slots,
+            pinned,
             n,
+            ends,
             anchor,
             held_cost,
             k,
@@ -795,46 +885,62 @@ impl<'a> Problem<'a> {
         }
     }
 
-    fn next(&self, x: &[Vec2], i: usize) -> (Vec2, Option<usize>) {
-        if i + 1 < self.n {
-            (x[i + 1], Some(i + 1))
+    /// Position of chain slot `s` (`s == slots` is the anchor).
+    fn slot_pos(&self, x: &[Vec2], s: usize) -> Vec2 {
+        if s >= self.slots {
+            self.anchor
+        } else if self.pinned {
+            if s == 0 { self.target } else { x[s - 1] }
         } else {
-            (self.anchor, None)
+            x[s]
         }
     }
 
+    /// The variables of a guess of the free drones (leader first): all of them, or all but
+    /// the leader when pinned.
+    fn vars_of(&self, guess: &[Vec2]) -> Vec<Vec2> {
+        guess
+            .get(usize::from(self.pinned)..)
+            .unwrap_or_default()
+            .to_vec()
+    }
+
     fn full(&self, x: &[Vec2], req: &PlanRequest) -> Vec<Vec2> {
-        let mut c = x.to_vec();
-        c.extend_from_slice(&req.current[self.n..]);
+        let mut c: Vec<Vec2> = (0..self.slots).map(|s| self.slot_pos(x, s)).collect();
+        c.extend_from_slice(&req.current[self.slots..]);
         c
     }
 
     fn cost(&self, x: &[Vec2]) -> f64 {
         let mut t = 0.0;
-        for i in 0..self.n {
-            t += (x[i] - self.next(x, i).0).norm_squared();
+        for s in 0..self.slots {
+            t += (self.slot_pos(x, s) - self.slot_pos(x, s + 1)).norm_squared();
         }
-        self.cfg.alpha * (x[0] - self.target).norm_squared() + self.cfg.beta * t + self.held_cost
+        let lead = self.slot_pos(x, 0) - self.target;
+        self.cfg.alpha * lead.norm_squared() + self.cfg.beta * t + self.held_cost
     }
 
     fn eval(&self, x: &[Vec2]) -> Eval {
         let cfg = self.cfg;
         let n = self.n;
         let mut grad = vec![0.0; 2 * n];
-        let lead = 2.0 * cfg.alpha * (x[0] - self.target);
-        grad[0] += lead.x;
-        grad[1] += lead.y;
+        if !self.pinned && n > 0 {
+            let lead = 2.0 * cfg.alpha * (x[0] - self.target);
+            grad[0] += lead.x;
+            grad[1] += lead.y;
+        }
         let mut lins = Vec::new();
-        let mut tethers = Vec::with_capacity(n);
+        let mut tethers = Vec::with_capacity(self.ends.len());
         let mut violation = 0.0_f64;
-        for i in 0..n {
-            let (q, qi) = self.next(x, i);
-            let v = x[i] - q;
+        for &(t, a, b) in &self.ends {
+            let v = self.slot_pos(x, t) - self.slot_pos(x, t + 1);
             tethers.push(v);
             let g = 2.0 * cfg.beta * v;
-            grad[2 * i] += g.x;
-            grad[2 * i + 1] += g.y;
-            if let Some(j) = qi {
+            if let Some(i) = a {
+                grad[2 * i] += g.x;
+                grad[2 * i + 1] += g.y;
+            }
+            if let Some(j) = b {
                 grad[2 * j] -= g.x;
                 grad[2 * j + 1] -= g.y;
             }
@@ -845,14 +951,14 @@ impl<'a> Problem<'a> {
                 Vec2::new(1.0, 0.0)
             };
             violation = violation.max(len - cfg.tether_max);
-            let lip = if qi.is_some() { 2.0 } else { 1.0 } * std::f64::consts::SQRT_2;
+            let ends = usize::from(a.is_some()) + usize::from(b.is_some());
             lins.push(Lin {
                 value: len - cfg.tether_min,
-                a: i,
+                a,
                 ga: u,
-                b: qi,
+                b,
                 gb: -u,
-                lipschitz: lip,
+                lipschitz: ends as f64 * std::f64::consts::SQRT_2,
             });
         }
         for (i, &p) in x.iter().enumerate() {
@@ -860,7 +966,7 @@ impl<'a> Problem<'a> {
                 let pc = point_ellipse_closest(e, p);
                 lins.push(Lin {
                     value: pc.distance - cfg.delta,
-                    a: i,
+                    a: Some(i),
                     ga: pc.normal,
                     b: None,
                     gb: Vec2::zeros(),
@@ -868,20 +974,16 @@ impl<'a> Problem<'a> {
                 });
             }
         }
-        for i in 0..n {
-            let (q, qi) = self.next(x, i);
+        for &(t, a, b) in &self.ends {
+            let (p, q) = (self.slot_pos(x, t), self.slot_pos(x, t + 1));
             for e in &cfg.obstacles {
-                let sc = segment_ellipse_closest(e, x[i], q);
-                let (ga, gb) = match qi {
-                    Some(_) => ((1.0 - sc.t) * sc.normal, sc.t * sc.normal),
-                    None => ((1.0 - sc.t) * sc.normal, Vec2::zeros()),
-                };
+                let sc = segment_ellipse_closest(e, p, q);
                 lins.push(Lin {
                     value: sc.distance - cfg.sigma,
-                    a: i,
-                    ga,
-                    b: qi,
-                    gb,
+                    a,
+                    ga: (1.0 - sc.t) * sc.normal,
+                    b,
+                    gb: sc.t * sc.normal,
                     lipschitz: std::f64::consts::SQRT_2,
                 });
             }
@@ -896,6 +998,19 @@ impl<'a> Problem<'a> {
             tethers,
             violation,
         }
+    }
+
+    /// Tether vector `idx` of `ends` after the step `d`.
+    fn tether_after(&self, e: &Eval, idx: usize, d: &[f64]) -> Vec2 {
+        let (_, a, b) = self.ends[idx];
+        let mut t = e.tethers[idx];
+        if let Some(i) = a {
+            t += Vec2::new(d[2 * i], d[2 * i + 1]);
+        }
+        if let Some(j) = b {
+            t -= Vec2::new(d[2 * j], d[2 * j + 1]);
+        }
+        t
     }
 
     fn merit(&self, e: &Eval, mu: f64) -> f64 {
@@ -929,22 +1044,12 @@ impl<'a> Problem<'a> {
     /// Largest violation of the linearised constraints `used` and of the tether cones at step
     /// `d` (0 when they all hold).
     fn model_violation(&self, e: &Eval, used: &[usize], d: &[f64]) -> f64 {
-        let step = |i: usize| Vec2::new(d[2 * i], d[2 * i + 1]);
         let mut viol = 0.0_f64;
         for &j in used {
-            let l = &e.lins[j];
-            let mut v = l.value + l.ga.dot(&step(l.a));
-            if let Some(b) = l.b {
-                v += l.gb.dot(&step(b));
-            }
-            viol = viol.max(-v);
+            viol = viol.max(-e.lins[j].at(d));
         }
-        for i in 0..self.n {
-            let mut t = e.tethers[i] + step(i);
-            if i + 1 < self.n {
-                t -= step(i + 1);
-            }
-            viol = viol.max(t.norm() - self.cfg.tether_max);
+        for idx in 0..self.ends.len() {
+            viol = viol.max(self.tether_after(e, idx, d).norm() - self.cfg.tether_max);
         }
         viol
     }
@@ -988,7 +1093,7 @@ impl<'a> Problem<'a> {
         for &j in &used {
             // -J d - s <= c
             let l = &e.lins[j];
-            for (drone, g) in [(Some(l.a), l.ga), (l.b, l.gb)] {
+            for (drone, g) in [(l.a, l.ga), (l.b, l.gb)] {
                 if let Some(dr) = drone {
                     for c in 0..2 {
                         if g[c] != 0.0 {
@@ -1025,29 +1130,35 @@ impl<'a> Problem<'a> {
             row += 1;
         }
         let nonneg = row;
-        for i in 0..n {
-            // (tether_max + s, v + d_i - d_next) in the second-order cone.
+        for (idx, &(_, ta, tb)) in self.ends.iter().enumerate() {
+            // (tether_max + s, v + d_a - d_b) in the second-order cone.
             ai.push(row);
             aj.push(nv);
             av.push(-1.0);
             b.push(self.cfg.tether_max);
             row += 1;
             for c in 0..2 {
-                ai.push(row);
-                aj.push(2 * i + c);
-                av.push(-1.0);
-                if i + 1 < n {
+                if let Some(i) = ta {
                     ai.push(row);
-                    aj.push(2 * (i + 1) + c);
+                    aj.push(2 * i + c);
+                    av.push(-1.0);
+                }
+                if let Some(j) = tb {
+                    ai.push(row);
+                    aj.push(2 * j + c);
                     av.push(1.0);
                 }
-                b.push(e.tethers[i][c]);
+                b.push(e.tethers[idx][c]);
                 row += 1;
             }
         }
         let a = CscMatrix::new_from_triplets(row, nvar, ai, aj, av);
         let mut cones = vec![SupportedConeT::NonnegativeConeT(nonneg)];
-        cones.extend((0..n).map(|_| SupportedConeT::SecondOrderConeT(3)));
+        cones.extend(
+            self.ends
+                .iter()
+                .map(|_| SupportedConeT::SecondOrderConeT(3)),
+        );
         // Iterative refinement stays on: without it the static regularisation leaves
         // residuals of ~1e-5 on the linearised rows (the penalty entry of the cost amplifies
         // it), and the SQP stalls slightly infeasible.
@@ -1086,6 +1197,15 @@ impl<'a> Problem<'a> {
     /// Trust-region SQP from `start` (the free drones).
     fn solve(&self, start: &[Vec2]) -> Local {
         self.qp_solves.set(0);
+        if self.n == 0 {
+            // Nothing to move (the pinned leader alone): the exact check decides.
+            return Local {
+                x: Vec::new(),
+                status: LocalStatus::Converged,
+                iterations: 0,
+                qp_solves: 0,
+            };
+        }
         const FEAS_TOL: f64 = 1e-9;
         const STEP_TOL: f64 = 1e-7;
         const ETA: f64 = 0.1;
@@ -1216,43 +1336,30 @@ impl<'a> Problem<'a> {
     /// them back onto their boundary.
     fn correction(&self, e: &Eval, et: &Eval, used: &[usize], d: &[f64]) -> Option<Vec<f64>> {
         let m = d.len();
-        let step = |i: usize| Vec2::new(d[2 * i], d[2 * i + 1]);
         let mut rows: Vec<(Vec<f64>, f64)> = Vec::new();
         for &j in used {
             let l = &e.lins[j];
-            let mut lin = l.value + l.ga.dot(&step(l.a));
-            if let Some(b) = l.b {
-                lin += l.gb.dot(&step(b));
-            }
-            let actual = et.lins[j].value;
-            if lin.abs() <= 1e-7 {
-                let mut g = vec![0.0; m];
-                g[2 * l.a] += l.ga.x;
-                g[2 * l.a + 1] += l.ga.y;
-                if let Some(b) = l.b {
-                    g[2 * b] += l.gb.x;
-                    g[2 * b + 1] += l.gb.y;
-                }
-                rows.push((g, -actual));
+            if l.at(d).abs() <= 1e-7 {
+                rows.push((l.dense(m), -et.lins[j].value));
             }
         }
-        for i in 0..self.n {
-            let mut t = e.tethers[i] + step(i);
-            if i + 1 < self.n {
-                t -= step(i + 1);
-            }
-            let len = e.tethers[i].norm();
-            if t.norm() >= self.cfg.tether_max - 1e-7 && len > 1e-12 {
-                let u = e.tethers[i] / len;
-                let mut g = vec![0.0; m];
-                g[2 * i] = -u.x;
-                g[2 * i + 1] = -u.y;
-                if i + 1 < self.n {
-                    g[2 * (i + 1)] = u.x;
-                    g[2 * (i + 1) + 1] = u.y;
-                }
-                // c(x) = tether_max - |v| >= 0.
-                rows.push((g, -(self.cfg.tether_max - et.tethers[i].norm())));
+        for (idx, &(_, a, b)) in self.ends.iter().enumerate() {
+            let len = e.tethers[idx].norm();
+            if self.tether_after(e, idx, d).norm() >= self.cfg.tether_max - 1e-7 && len > 1e-12 {
+                // c(x) = tether_max - |v| >= 0, gradient -u at the leader-side end.
+                let u = e.tethers[idx] / len;
+                let cone = Lin {
+                    value: 0.0,
+                    a,
+                    ga: -u,
+                    b,
+                    gb: u,
+                    lipschitz: 0.0,
+                };
+                rows.push((
+                    cone.dense(m),
+                    -(self.cfg.tether_max - et.tethers[idx].norm()),
+                ));
             }
         }
         if rows.is_empty() || rows.len() > m {
@@ -1297,12 +1404,9 @@ impl<'a> Problem<'a> {
             if lam == 0.0 {
                 continue;
             }
-            let (l0, l1) = (&e0.lins[j], &e1.lins[j]);
-            for c in 0..2 {
-                y[2 * l0.a + c] -= lam * (l1.ga[c] - l0.ga[c]);
-                if let Some(b) = l0.b {
-                    y[2 * b + c] -= lam * (l1.gb[c] - l0.gb[c]);
-                }
+            let (g0, g1) = (e0.lins[j].dense(m), e1.lins[j].dense(m));
+            for i in 0..m {
+                y[i] -= lam * (g1[i] - g0[i]);
             }
         }
         let bs: Vec<f64> = (0..m)
@@ -1361,6 +1465,7 @@ impl<'a> Problem<'a> {
         let feasible = violations(self.cfg, &configuration, req.free).is_empty();
         StartReport {
             kind,
+            pinned: self.pinned,
             status: local.status,
             feasible,
             cost: configuration_cost(self.cfg, &configuration, req.target),
@@ -1411,6 +1516,7 @@ fn start_set_of(
             StartKind::ZigZag(left) => Some(zigzag(anchor, target, n, 1.1 * cfg.tether_min, left)),
             StartKind::GridArc(inf) => path_for(inf).map(|p| along(&p, n)),
             StartKind::GridCorners(inf) => path_for(inf).map(|p| at_corners(&p, n)),
+            StartKind::GridShifted(inf) => path_for(inf).map(|p| corners_shifted(&p, n)),
         };
         if let Some(s) = guess {
             let dup = out
@@ -1452,11 +1558,35 @@ fn zigzag(anchor: Vec2, target: Vec2, n: usize, len: f64, left: bool) -> Vec<Vec
 /// each interior corner, the rest splitting the longest pieces; [`along`] when there are more
 /// corners than `n - 1`.
 fn at_corners(path: &[Vec2], n: usize) -> Vec<Vec2> {
+    let arcs = corner_arcs(path, n);
+    arcs.iter().map(|&a| point_at(path, a)).collect()
+}
+
+/// The corner placement of [`at_corners`] with every drone but the leader moved halfway
+/// along the path toward the next drone (toward the target): a chain bends at its drones,
+/// and the best bend is often past the path's corner.
+fn corners_shifted(path: &[Vec2], n: usize) -> Vec<Vec2> {
+    let arcs = corner_arcs(path, n);
+    (0..n)
+        .map(|k| {
+            let a = if k == 0 {
+                arcs[0]
+            } else {
+                0.5 * (arcs[k] + arcs[k - 1])
+            };
+            point_at(path, a)
+        })
+        .collect()
+}
+
+/// Arc lengths from the anchor of the corner placement, leader (the whole length) first.
+fn corner_arcs(path: &[Vec2], n: usize) -> Vec<f64> {
+    let lens: Vec<f64> = path.windows(2).map(|w| (w[1] - w[0]).norm()).collect();
+    let total: f64 = lens.iter().sum();
     let interior = path.len().saturating_sub(2);
     if path.len() < 2 || interior + 1 > n {
-        return along(path, n);
+        return (0..n).map(|k| total * (n - k) as f64 / n as f64).collect();
     }
-    let lens: Vec<f64> = path.windows(2).map(|w| (w[1] - w[0]).norm()).collect();
     let mut pieces = vec![1usize; lens.len()];
     for _ in 0..(n - 1 - interior) {
         let mut best = 0;
@@ -1467,38 +1597,41 @@ fn at_corners(path: &[Vec2], n: usize) -> Vec<Vec2> {
         }
         pieces[best] += 1;
     }
-    let mut pts = Vec::with_capacity(n);
+    let mut arcs = Vec::with_capacity(n);
+    let mut start = 0.0;
     for i in 0..lens.len() {
         for k in 1..=pieces[i] {
-            pts.push(path[i] + (path[i + 1] - path[i]) * (k as f64 / pieces[i] as f64));
+            arcs.push(start + lens[i] * (k as f64 / pieces[i] as f64));
         }
+        start += lens[i];
     }
-    pts.reverse();
-    pts
+    if let Some(last) = arcs.last_mut() {
+        *last = total;
+    }
+    arcs.reverse();
+    arcs
+}
+
+/// The point at arc length `s` from the start of the polyline `path` (clamped to its ends).
+fn point_at(path: &[Vec2], s: f64) -> Vec2 {
+    let mut rest = s.max(0.0);
+    for w in path.windows(2) {
+        let l = (w[1] - w[0]).norm();
+        if rest <= l {
+            let t = if l > 0.0 { rest / l } else { 0.0 };
+            return w[0] + (w[1] - w[0]) * t;
+        }
+        rest -= l;
+    }
+    path.last().copied().unwrap_or(Vec2::zeros())
 }
 
 /// `n` points on the polyline `path` (from the anchor to the target) at equal arc length,
 /// leader (on the target) first, the last one `1/n` of the way from the anchor.
 fn along(path: &[Vec2], n: usize) -> Vec<Vec2> {
-    let seg: Vec<f64> = path.windows(2).map(|w| (w[1] - w[0]).norm()).collect();
-    let total: f64 = seg.iter().sum();
+    let total: f64 = path.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
     (0..n)
-        .map(|k| {
-            // Arc length from the anchor.
-            let mut s = total * (n - k) as f64 / n as f64;
-            for (i, &l) in seg.iter().enumerate() {
-                if s <= l || i + 1 == seg.len() {
-                    let t = if l > 0.0 {
-                        (s / l).clamp(0.0, 1.0)
-                    } else {
-                        0.0
-                    };
-                    return path[i] + (path[i + 1] - path[i]) * t;
-                }
-                s -= l;
-            }
-            path.last().copied().unwrap_or(Vec2::zeros())
-        })
+        .map(|k| point_at(path, total * (n - k) as f64 / n as f64))
         .collect()
 }
 
@@ -2325,7 +2458,7 @@ mod tests {
                     target: t,
                     free: nd,
                 };
-                let problem = Problem::new(cfg, &req);
+                let problem = Problem::new(cfg, &req, false);
                 let starts = start_set_of(&problem, &current, &ALL_STARTS);
                 let mut res: Vec<Option<StartReport>> = vec![None; kinds];
                 let mut qv = vec![0usize; kinds];
@@ -2475,5 +2608,86 @@ mod tests {
             }
             println!("greedy cover: {chosen:?}");
         }
+    }
+}
+#[cfg(test)]
+mod probe {
+    use super::*;
+    #[test]
+    fn probe_print() {
+        let v = Vec2::new;
+        let cfg = PlannerConfig::new(
+            &Params::default(),
+            Vec2::zeros(),
+            vec![
+                Ellipse::new(v(3.5, 3.0), 1.5, 1.0, 0.0),
+                Ellipse::new(v(12.0, 11.0), 2.0, 1.0, 0.0),
+                Ellipse::new(v(11.5, 4.0), 2.5, 1.0, std::f64::consts::PI / 2.0),
+                Ellipse::new(v(7.0, 5.0), 1.0, 1.25, std::f64::consts::PI / 2.0),
+                Ellipse::new(v(6.5, 9.0), 2.0, 1.0, std::f64::consts::PI / 4.0),
+                Ellipse::new(v(1.0, 9.0), 1.0, 2.5, std::f64::consts::PI),
+            ],
+        );
+        for t in [v(11.0, 8.5)] {
+            let (r, reps) = plan_with_report(
+                &cfg,
+                &PlanRequest {
+                    current: vec![v(0.5, 1.5), v(1.5, 0.0), v(3.0, 0.0)],
+                    target: t,
+                    free: 3,
+                },
+            );
+            println!(
+                "{t:?}: {:?} err {:.4} cost {:.4}",
+                r.status, r.leader_error, r.cost
+            );
+            for rep in reps {
+                println!(
+                    "   {:?} pinned {} {:?} feas {} cost {:.4} err {:.4} it {} {:?} {:?}",
+                    rep.kind,
+                    rep.pinned,
+                    rep.status,
+                    rep.feasible,
+                    rep.cost,
+                    rep.leader_error,
+                    rep.iterations,
+                    rep.configuration
+                        .iter()
+                        .map(|p| format!("({:.3}, {:.3})", p.x, p.y))
+                        .collect::<Vec<_>>(),
+                    violations(&cfg, &rep.configuration, 3)
+                );
+            }
+        }
+        let req = PlanRequest {
+            current: vec![v(0.5, 1.5), v(1.5, 0.0), v(3.0, 0.0)],
+            target: v(11.0, 8.5),
+            free: 3,
+        };
+        let pinned = Problem::new(&cfg, &req, true);
+        for seed in [
+            vec![v(10.027, 6.535), v(7.889, 1.327)],
+            vec![v(10.0, 6.2), v(6.95, 2.5)],
+        ] {
+            let l = pinned.solve(&seed);
+            let r = pinned.report(StartKind::Current, &req, &l);
+            println!(
+                "pinned from {seed:?}: {:?} feas {} cost {:.4} {:?} {:?}",
+                r.status,
+                r.feasible,
+                r.cost,
+                r.configuration
+                    .iter()
+                    .map(|p| format!("({:.3}, {:.3})", p.x, p.y))
+                    .collect::<Vec<_>>(),
+                violations(&cfg, &r.configuration, 3)
+            );
+        }
+        let c = vec![v(11.0, 8.5), v(9.9, 6.45), v(7.9, 1.33)];
+        println!(
+            "manual {:?} cost {}",
+            violations(&cfg, &c, 3),
+            configuration_cost(&cfg, &c, v(11.0, 8.5))
+        );
     }
 }

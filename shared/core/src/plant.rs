@@ -154,6 +154,7 @@ impl Plant {
     pub fn new_audit(&self, world: &[Ellipse]) -> Audit {
         let mut audit = Audit::new(self.ground_station, &self.params);
         audit.record_state(self.time(), &self.states, world);
+        audit.record_tick(&self.states);
         audit
     }
 
@@ -201,6 +202,7 @@ impl Plant {
             on_substep(t, &self.states);
         }
         self.ticks += 1;
+        audit.record_tick(&self.states);
         Ok(())
     }
 }
@@ -221,6 +223,8 @@ pub struct SafetySummary {
     pub min_tether_clearance: Option<f64>,
     /// m, min over instants of the distance between consecutive drones `i`, `i + 1`.
     pub min_inter_drone_distance: Option<f64>,
+    /// m, the same minimum over the tick instants only (where the MPC imposes `d_min`, 3.32h).
+    pub min_inter_drone_distance_ticks: Option<f64>,
     /// m, longest tether (GS tether included) over all instants.
     pub max_tether_length: f64,
     /// m, shortest tether (GS tether included) over all instants.
@@ -251,6 +255,7 @@ pub struct Audit {
     min_drone_clearance: f64,
     min_tether_clearance: f64,
     min_inter_drone: f64,
+    min_inter_drone_ticks: f64,
     max_tether: f64,
     min_tether: f64,
     max_v: [f64; 2],
@@ -273,6 +278,7 @@ impl Audit {
             min_drone_clearance: f64::INFINITY,
             min_tether_clearance: f64::INFINITY,
             min_inter_drone: f64::INFINITY,
+            min_inter_drone_ticks: f64::INFINITY,
             max_tether: f64::NEG_INFINITY,
             min_tether: f64::INFINITY,
             max_v: [0.0; 2],
@@ -353,6 +359,14 @@ impl Audit {
         }
     }
 
+    /// Records a tick instant (the start of the run and the end of every tick): the
+    /// consecutive inter-drone distances, where the MPC imposes `d_min`.
+    pub fn record_tick(&mut self, states: &[DroneState]) {
+        for w in states.windows(2) {
+            self.min_inter_drone_ticks = self.min_inter_drone_ticks.min((w[0].p - w[1].p).norm());
+        }
+    }
+
     /// Time of the first instant with a collision, if any.
     pub fn first_collision(&self) -> Option<f64> {
         self.first_collision
@@ -371,6 +385,7 @@ impl Audit {
             min_drone_clearance: finite(self.min_drone_clearance),
             min_tether_clearance: finite(self.min_tether_clearance),
             min_inter_drone_distance: finite(self.min_inter_drone),
+            min_inter_drone_distance_ticks: finite(self.min_inter_drone_ticks),
             max_tether_length: max_tether,
             min_tether_length: min_tether,
             max_abs_velocity: self.max_v[0].max(self.max_v[1]),
