@@ -582,9 +582,9 @@ pub fn write_all(
 }
 
 /// `compute.png`: the whole tick, the MPC and the free-space stage per tick, the planner on
-/// the ticks it ran, with the means. Rare outliers (more than 30% above the 99th percentile of
-/// the whole tick) would flatten everything else: the axis then stops there and they are drawn
-/// as triangles on its top edge.
+/// the ticks it ran, with the means. When rare outliers would flatten everything else (the
+/// slowest tick more than 2.6 times the 99th percentile), the axis stops at 1.3 times the 99th
+/// percentile and the samples above are drawn as triangles on its top edge.
 fn write_compute(
     records: &[TickRecord],
     summary: &Summary,
@@ -628,7 +628,7 @@ fn write_compute(
     ];
     let max = tick.iter().map(|q| q.1).fold(0.0, f64::max);
     let cut = 1.3 * t.tick.p99;
-    let (y_range, above) = if cut > 0.0 && max > cut {
+    let (y_range, above) = if cut > 0.0 && max > 2.0 * cut {
         let n = tick.iter().filter(|q| q.1 > cut).count();
         (Some((0.0, cut)), Some((n, max)))
     } else {

@@ -605,11 +605,12 @@ impl Mpc {
             }
         }
         // Tethers that could reach tether_max within the tick (the length changes at most by the
-        // relative speed, below 2 sqrt(2) v_max, times ts): a cone every fifth substep, with
-        // 2 mm of margin for the curvature of the length between those instants (at most
-        // |l''| dt^2 / 8 < 2 mm for dt = 50 ms with the acceleration bound).
+        // relative speed, below 2 sqrt(2) v_max, times ts): a cone every tenth substep, with
+        // 8 mm of margin for the curvature of the length between those instants (at most
+        // |l''| dt^2 / 8 < 8 mm for dt = 0.1 s with the acceleration bound). The planner keeps
+        // 5 cm below tether_max, so a chain parked at its targets never sits in that margin.
         let reach = 2.0 * std::f64::consts::SQRT_2 * cfg.v_max * cfg.ts + 0.05;
-        let cone_every = 5;
+        let cone_every = 10;
         for i in 0..nd {
             let other = if i + 1 < nd { Some(i + 1) } else { None };
             let pa = x0[i].p;
@@ -981,7 +982,7 @@ fn drone_halfspaces(polys: &[ConvexPolygon], i: usize, nd: usize) -> Vec<Halfspa
 }
 
 /// Margin, m, of the tether-length cones of the applied interval (see the cone sampling).
-const TETHER_CURVATURE_MARGIN: f64 = 0.002;
+const TETHER_CURVATURE_MARGIN: f64 = 0.008;
 
 /// Narrows `[lo, hi]` to the `u` with `|free + gain u| <= bound`.
 fn bound_interval(free: f64, gain: f64, bound: f64, lo: &mut f64, hi: &mut f64) {

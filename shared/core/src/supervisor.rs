@@ -573,10 +573,6 @@ impl Supervisor {
         }
     }
 
-    /// Path following from the GS through C*_Nd .. C*_1 (3.36 / 3.68). With `reachable =
-    /// Some(j)` (a backtrack ended because the leader can reach C*_j, 3.69) the leader's goal
-    /// starts at the sample before C*_j and the others behind it.
-
     fn finish_phase(&mut self, tick: u64) {
         self.close_phase(tick, true, "");
         self.held = self.config_star.clone().unwrap_or_default();
@@ -699,4 +695,139 @@ pub fn backtrack_path(free_positions: &[Vec2], anchor: Vec2, tau: f64) -> Path {
     let mut vertices: Vec<Vec2> = free_positions.to_vec();
     vertices.push(anchor);
     Path::sample(&vertices, tau)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params() -> Params {
+        Params::default()
+    }
+
+    #[test]
+    fn obstacle_check_fires_only_for_a_reading_in_the_triangle_near_the_goal() {
+        let p = params();
+        let pos = [Vec2::new(2.0, 0.0), Vec2::new(0.0, 0.0)];
+        let goals = [Vec2::new(3.0, 0.5), Vec2::new(0.0, 0.0)];
+        let gs = Vec2::new(-2.0, 0.0);
+        // Inside the triangle (x_g1, P1 + (λ, λ), P2).
+        assert!(obstacle_check(&pos, &goals, gs, &[Vec2::new(2.0, 0.1)], &p));
+        // Outside it.
+        assert!(!obstacle_check(
+            &pos,
+            &goals,
+            gs,
+            &[Vec2::new(2.0, -1.0)],
+            &p
+        ));
+        // The leader far from its goal: the check is off (figure 3.11).
+        let far = [Vec2::new(9.0, 0.5), Vec2::new(0.0, 0.0)];
+        assert!(!obstacle_check(&pos, &far, gs, &[Vec2::new(2.0, 0.1)], &p));
+        // One drone: the GS plays P2.
+        assert!(obstacle_check(
+            &pos[..1],
+            &goals[..1],
+            gs,
+            &[Vec2::new(1.0, 0.05)],
+            &p
+        ));
+    }
+
+    #[test]
+    fn separation_advances_a_goal_that_crowds_the_one_behind() {
+        let path = Path::sample(&[Vec2::zeros(), Vec2::new(10.0, 0.0)], 0.5);
+        let mut t = 2; // 1 m from the origin
+        separate(&path, &mut t, path.last_index(), Vec2::zeros(), 1.7);
+        assert!((path.at(t) - Vec2::zeros()).norm() >= 1.7);
+        assert_eq!(t, 4);
+        // Never past the cap.
+        let mut t = 0;
+        separate(&path, &mut t, 1, Vec2::zeros(), 5.0);
+        assert_eq!(t, 1);
+    }
+
+    #[test]
+    fn backtrack_path_runs_from_the_leader_through_the_chain_to_the_anchor() {
+        let pos = [Vec2::new(4.0, 0.0), Vec2::new(2.0, 0.0)];
+        let path = backtrack_path(&pos, Vec2::zeros(), 0.5);
+        assert_eq!(path.points[0], pos[0]);
+        assert_eq!(path.points[path.vertex_index[1]], pos[1]);
+        assert_eq!(path.points[path.last_index()], Vec2::zeros());
+        assert_eq!(path.len(), 9);
+    }
+
+    /// A one-drone mission in open space, driven by hand (goal reached = drone moved there):
+    /// plan, path following to C*, completion, and the phase record.
+    #[test]
+    fn a_mission_runs_its_phases_in_order() {
+        let mut p = params();
+        p.near_target = 0.5;
+        let target = Vec2::new(6.0, 0.0);
+        let mut sup = Supervisor::new(SupervisorConfig {
+            params: p,
+            ground_station: Vec2::zeros(),
+            targets: vec![target],
+            max_ticks: 500,
+        });
+        let mut planner = |q: &PlanQuery| PlanAnswer {
+            solved: true,
+            configuration: vec![q.target],
+            free: 1,
+            message: String::new(),
+        };
+        let mut state = [DroneState::at_rest(Vec2::new(2.0, 0.0))];
+        let mut last = None;
+        for tick in 0..200 {
+            let d = sup.step(
+                &Observation {
+                    tick,
+                    states: &state,
+                    hits: &[],
+                },
+                &mut planner,
+            );
+            if d.outcome.is_some() {
+                last = d.outcome;
+                break;
+            }
+            // An ideal follower: reach the goal at once, at rest.
+            state[0] = DroneState::at_rest(d.goals[0]);
+        }
+        assert_eq!(last, Some(Outcome::Completed));
+        let ph = sup.phases();
+        assert_eq!(ph.len(), 1);
+        assert_eq!(ph[0].strategy, "path_follow");
+        assert!(ph[0].reached);
+        assert_eq!(ph[0].configuration, vec![[6.0, 0.0]]);
+    }
+
+    #[test]
+    fn an_unsolvable_target_ends_the_mission_infeasible() {
+        let mut sup = Supervisor::new(SupervisorConfig {
+            params: params(),
+            ground_station: Vec2::zeros(),
+            targets: vec![Vec2::new(100.0, 0.0)],
+            max_ticks: 10,
+        });
+        let mut planner = |_: &PlanQuery| PlanAnswer {
+            solved: false,
+            configuration: vec![],
+            free: 1,
+            message: "beyond reach".into(),
+        };
+        let state = [DroneState::at_rest(Vec2::new(2.0, 0.0))];
+        let d = sup.step(
+            &Observation {
+                tick: 0,
+                states: &state,
+                hits: &[],
+            },
+            &mut planner,
+        );
+        assert_eq!(d.outcome, Some(Outcome::Infeasible));
+        assert_eq!(sup.phases()[0].note, "beyond reach");
+        // The chain holds.
+        assert_eq!(d.goals, vec![Vec2::new(2.0, 0.0)]);
+    }
 }
