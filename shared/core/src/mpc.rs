@@ -608,7 +608,7 @@ impl Mpc {
         // relative speed, below 2 sqrt(2) v_max, times ts): a cone every tenth substep, with
         // 8 mm of margin for the curvature of the length between those instants (at most
         // |l''| dt^2 / 8 < 8 mm for dt = 0.1 s with the acceleration bound). The planner keeps
-        // 5 cm below tether_max, so a chain parked at its targets never sits in that margin.
+        // 15 cm below tether_max, so a chain parked at its targets never sits in that margin.
         let reach = 2.0 * std::f64::consts::SQRT_2 * cfg.v_max * cfg.ts + 0.05;
         let cone_every = 10;
         for i in 0..nd {
@@ -686,11 +686,11 @@ impl Mpc {
                 let next_r = reach_box(cfg, t + cfg.ts);
                 {
                     for h in &drone_hs[i] {
-                        // The predicted margin never asks for more room than the drone has now:
-                        // a drone already close to an edge may stay there (gently), one farther
-                        // away keeps the whole margin when it approaches.
+                        // The predicted margin never asks for more than half the room the drone
+                        // has now: a drone near an edge may still close in on it (halving its
+                        // distance each tick at most), one farther away keeps the whole margin.
                         let room = (h.b - h.n.dot(&p0)).max(0.0);
-                        let pm = m + cfg.predicted_margin.min(room);
+                        let pm = m + cfg.predicted_margin.min(0.5 * room);
                         let l1 = h.n.x.abs() + h.n.y.abs();
                         if h.n.dot(&p0) + box_r * l1 > h.b - pm {
                             ineq.push(
@@ -746,10 +746,21 @@ impl Mpc {
                     -(cfg.d_min + m),
                 );
             }
-            // Tether length (beyond the thesis).
+            // Tether length (beyond the thesis), with braking room at the predicted samples:
+            // both ends may leave their chord by the predicted margin between samples, so a
+            // tether keeps twice that below its limit (never more than half the room it has now),
+            // and the next tick's exactly constrained interval, or the tail of this plan, stays
+            // below.
             for i in 0..nd {
+                let other = if i + 1 < nd {
+                    x0[i + 1].p
+                } else {
+                    cfg.ground_station
+                };
+                let room = (cfg.tether_max - (x0[i].p - other).norm()).max(0.0);
+                let keep = (2.0 * cfg.predicted_margin).min(0.5 * room);
                 let mut rows = Rows::default();
-                rows.push(&[], cfg.tether_max - m);
+                rows.push(&[], cfg.tether_max - m - keep);
                 for c in 0..2 {
                     if i + 1 < nd {
                         rows.push(&[(lay.x(j, i, c), -1.0), (lay.x(j, i + 1, c), 1.0)], 0.0);

@@ -240,11 +240,16 @@ pub const PRIMARY_STARTS: [StartKind; 6] = [
     StartKind::GridArc(Inflation::Wide),
 ];
 
-/// The starts [`plan`] adds when no primary start put the leader on the target: a local
-/// solve from where the chain is (the thesis's own method), so the planner is never worse
-/// than it, and the same with the leader moved onto the target. Costly (they start far from
-/// the solution) and rarely better, hence not always run.
-pub const FALLBACK_STARTS: [StartKind; 2] = [StartKind::Current, StartKind::LeaderOnTarget];
+/// The starts [`plan`] adds when no primary start put the leader on the target: the path
+/// corners shifted toward the target (the bend of the chain past a gap's corner), a local
+/// solve from where the chain is (the thesis's own method, so the planner is never worse than
+/// it), and the same with the leader moved onto the target. Costly or rarely better, hence not
+/// always run.
+pub const FALLBACK_STARTS: [StartKind; 3] = [
+    StartKind::GridShifted(Inflation::Exact),
+    StartKind::Current,
+    StartKind::LeaderOnTarget,
+];
 
 /// Every start kind, for studies.
 pub const ALL_STARTS: [StartKind; 14] = [
@@ -458,7 +463,7 @@ pub fn plan_with_report(cfg: &PlannerConfig, req: &PlanRequest) -> (PlanResult, 
             reports.push(problem.report(*kind, req, &local));
         }
     }
-    if !reports.iter().any(reached) && req.free > 1 {
+    if !reports.iter().any(reached) {
         // Pinned phase: (3.6) is a penalty form of C*_1 = P_target (3.1); its optimum may
         // leave the leader off the target (a shorter chain) although an on-target
         // configuration exists. Hold the leader on the target and optimise the others, from
@@ -2195,6 +2200,66 @@ mod tests {
     }
 
     #[test]
+    fn the_leader_is_pinned_on_the_target_when_the_penalty_optimum_leaves_it_off() {
+        // alpha = beta = 1 and no obstacles: (3.6)'s optimum is (4, 0), (2, 0), 2 m short of
+        // (6, 0); the pinned phase puts the leader on it with the chain (6, 0), (3, 0).
+        let mut cfg = PlannerConfig::new(&Params::default(), Vec2::zeros(), Vec::new());
+        cfg.alpha = 1.0;
+        cfg.beta = 1.0;
+        let req = PlanRequest {
+            current: vec![v(2.0, 1.0), v(1.0, 2.0)],
+            target: v(6.0, 0.0),
+            free: 2,
+        };
+        let (r, reports) = plan_with_report(&cfg, &req);
+        let soft = reports
+            .iter()
+            .filter(|r| !r.pinned && r.feasible)
+            .map(|r| r.leader_error)
+            .fold(f64::INFINITY, f64::min);
+        assert!((soft - 2.0).abs() < 1e-3, "{soft}");
+        assert!(reports.iter().any(|r| r.pinned && r.feasible));
+        assert_on_target(&cfg, &r, v(6.0, 0.0));
+        assert!(
+            (r.configuration[1] - v(3.0, 0.0)).norm() < 1e-3,
+            "{:?}",
+            r.configuration
+        );
+        // One drone: the pinned configuration is the target itself.
+        let one = plan(
+            &cfg,
+            &PlanRequest {
+                current: vec![v(2.0, 1.0)],
+                target: v(6.0, 0.0),
+                free: 1,
+            },
+        );
+        assert_on_target(&cfg, &one, v(6.0, 0.0));
+        assert_eq!(one.configuration[0], v(6.0, 0.0));
+    }
+
+    #[test]
+    fn section_4_2_occluding_case_target1_is_reached() {
+        // Target (11, 8.5) of launch/scenarios/thesis-unknown-occluding.toml: every primary
+        // start ends 0.15 m short; the shifted-corner fallback finds a cheaper configuration on
+        // the target.
+        let cfg = thesis_cfg();
+        let req = PlanRequest {
+            current: vec![v(0.5, 1.5), v(1.5, 0.0), v(3.0, 0.0)],
+            target: v(11.0, 8.5),
+            free: 3,
+        };
+        let (r, reports) = plan_with_report(&cfg, &req);
+        assert_on_target(&cfg, &r, v(11.0, 8.5));
+        let short = reports
+            .iter()
+            .filter(|p| p.feasible && p.leader_error > 0.1)
+            .map(|p| p.cost)
+            .fold(f64::INFINITY, f64::min);
+        assert!(r.cost < short, "{} {short}", r.cost);
+    }
+
+    #[test]
     fn one_drone() {
         let cfg = thesis_cfg();
         let target = v(-4.0, 3.0);
@@ -2608,86 +2673,5 @@ mod tests {
             }
             println!("greedy cover: {chosen:?}");
         }
-    }
-}
-#[cfg(test)]
-mod probe {
-    use super::*;
-    #[test]
-    fn probe_print() {
-        let v = Vec2::new;
-        let cfg = PlannerConfig::new(
-            &Params::default(),
-            Vec2::zeros(),
-            vec![
-                Ellipse::new(v(3.5, 3.0), 1.5, 1.0, 0.0),
-                Ellipse::new(v(12.0, 11.0), 2.0, 1.0, 0.0),
-                Ellipse::new(v(11.5, 4.0), 2.5, 1.0, std::f64::consts::PI / 2.0),
-                Ellipse::new(v(7.0, 5.0), 1.0, 1.25, std::f64::consts::PI / 2.0),
-                Ellipse::new(v(6.5, 9.0), 2.0, 1.0, std::f64::consts::PI / 4.0),
-                Ellipse::new(v(1.0, 9.0), 1.0, 2.5, std::f64::consts::PI),
-            ],
-        );
-        for t in [v(11.0, 8.5)] {
-            let (r, reps) = plan_with_report(
-                &cfg,
-                &PlanRequest {
-                    current: vec![v(0.5, 1.5), v(1.5, 0.0), v(3.0, 0.0)],
-                    target: t,
-                    free: 3,
-                },
-            );
-            println!(
-                "{t:?}: {:?} err {:.4} cost {:.4}",
-                r.status, r.leader_error, r.cost
-            );
-            for rep in reps {
-                println!(
-                    "   {:?} pinned {} {:?} feas {} cost {:.4} err {:.4} it {} {:?} {:?}",
-                    rep.kind,
-                    rep.pinned,
-                    rep.status,
-                    rep.feasible,
-                    rep.cost,
-                    rep.leader_error,
-                    rep.iterations,
-                    rep.configuration
-                        .iter()
-                        .map(|p| format!("({:.3}, {:.3})", p.x, p.y))
-                        .collect::<Vec<_>>(),
-                    violations(&cfg, &rep.configuration, 3)
-                );
-            }
-        }
-        let req = PlanRequest {
-            current: vec![v(0.5, 1.5), v(1.5, 0.0), v(3.0, 0.0)],
-            target: v(11.0, 8.5),
-            free: 3,
-        };
-        let pinned = Problem::new(&cfg, &req, true);
-        for seed in [
-            vec![v(10.027, 6.535), v(7.889, 1.327)],
-            vec![v(10.0, 6.2), v(6.95, 2.5)],
-        ] {
-            let l = pinned.solve(&seed);
-            let r = pinned.report(StartKind::Current, &req, &l);
-            println!(
-                "pinned from {seed:?}: {:?} feas {} cost {:.4} {:?} {:?}",
-                r.status,
-                r.feasible,
-                r.cost,
-                r.configuration
-                    .iter()
-                    .map(|p| format!("({:.3}, {:.3})", p.x, p.y))
-                    .collect::<Vec<_>>(),
-                violations(&cfg, &r.configuration, 3)
-            );
-        }
-        let c = vec![v(11.0, 8.5), v(9.9, 6.45), v(7.9, 1.33)];
-        println!(
-            "manual {:?} cost {}",
-            violations(&cfg, &c, 3),
-            configuration_cost(&cfg, &c, v(11.0, 8.5))
-        );
     }
 }

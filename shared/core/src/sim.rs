@@ -470,8 +470,9 @@ pub fn shrink_flags(positions: &[Vec2], targets: Option<&[Vec2]>, distance: f64)
 }
 
 /// Margin, m, below `tether_max` the planner plans with, so the configurations the MPC tracks
-/// never sit on the tether limit (where the MPC's cones leave no room to move).
-pub const PLANNER_TETHER_MARGIN: f64 = 0.05;
+/// never sit on the tether limit: the MPC keeps `a_max ts^2 / 4` (12.5 cm) of braking room on
+/// every predicted tether length, so a C* closer to the limit could not be reached.
+pub const PLANNER_TETHER_MARGIN: f64 = 0.15;
 
 /// The planner configuration of a scenario as the stack uses it.
 pub fn planner_config(scenario: &Scenario) -> PlannerConfig {
