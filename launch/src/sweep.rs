@@ -25,7 +25,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 use stem_core::Vec2;
 use stem_core::geometry::ConvexPolygon;
-use stem_core::scenario::{MAX_DRONES, Scenario};
+use stem_core::scenario::{MAX_DRONES, Params, Scenario};
 use stem_core::sim::{Summary, TickRecord};
 use stem_core::supervisor::{Outcome, PhaseRecord};
 use stem_core::sweep::{TargetKind, generate};
@@ -88,6 +88,12 @@ struct Stuck {
     /// Those of `short` whose goal lies outside the free-space polygon of one of their
     /// tethers: the MPC cannot bring them there, whatever the tick.
     goal_outside: Vec<usize>,
+    /// Those of `short` whose goal is farther than `tether_max` from the goal of a neighbour
+    /// (the GS for drone Nd): the goal set itself is out of reach of the tethers.
+    goal_too_far: Vec<usize>,
+    /// Those of `short` whose goal is closer than `d_min` to the goal of a neighbour (the GS
+    /// for drone Nd): the MPC keeps them `d_min` apart (3.32h).
+    goal_too_close: Vec<usize>,
 }
 
 impl Stuck {
@@ -111,10 +117,14 @@ impl Stuck {
         };
         let drones = if self.short.is_empty() {
             ", every drone on its goal"
-        } else if self.goal_outside.is_empty() {
-            ", a drone short of its goal"
-        } else {
+        } else if !self.goal_too_far.is_empty() {
+            ", goals of neighbours farther apart than tether_max"
+        } else if !self.goal_too_close.is_empty() {
+            ", goals of neighbours closer than d_min"
+        } else if !self.goal_outside.is_empty() {
             ", a drone short of a goal outside its polygons"
+        } else {
+            ", a drone short of its goal"
         };
         format!("timeout in {}{after}, {motion}{mpc}{drones}", self.phase)
     }
@@ -122,7 +132,8 @@ impl Stuck {
     fn describe(&self) -> String {
         format!(
             "{}: leader moved {:.2} m in the last {} ticks, {:.2} m from its C*; MPC fallback {}/{}; \
-             drones short of their goals {:?}, goal outside a polygon {:?}",
+             drones short of their goals {:?}: goal outside a polygon {:?}, goal beyond \
+             tether_max of a neighbour's {:?}, goal within d_min of a neighbour's {:?}",
             self.key(),
             self.leader_moved,
             self.window,
@@ -130,7 +141,9 @@ impl Stuck {
             self.mpc_fallback,
             self.window,
             self.short,
-            self.goal_outside
+            self.goal_outside,
+            self.goal_too_far,
+            self.goal_too_close
         )
     }
 }
@@ -330,9 +343,8 @@ fn generalise(message: &str) -> String {
     out
 }
 
-/// Reads the last [`STUCK_WINDOW`] ticks of `ticks.jsonl`; `goal_tolerance` as the
-/// supervisor's (m).
-fn stuck(ticks: &Path, goal_tolerance: f64) -> Result<Stuck, String> {
+/// Reads the last [`STUCK_WINDOW`] ticks of `ticks.jsonl`; `params` those of the scenario.
+fn stuck(ticks: &Path, params: &Params, ground_station: Vec2) -> Result<Stuck, String> {
     let file = std::fs::File::open(ticks).map_err(|e| format!("{}: {e}", ticks.display()))?;
     let mut window: std::collections::VecDeque<TickRecord> =
         std::collections::VecDeque::with_capacity(STUCK_WINDOW + 1);
@@ -370,20 +382,39 @@ fn stuck(ticks: &Path, goal_tolerance: f64) -> Result<Stuck, String> {
         .iter()
         .map(|vs| ConvexPolygon::from_ccw(vs.iter().map(v).collect()))
         .collect();
+    let goals: Vec<Vec2> = active.goals.iter().map(v).collect();
     let mut short = Vec::new();
     let mut goal_outside = Vec::new();
-    for (i, (pos, goal)) in active.positions.iter().zip(&active.goals).enumerate() {
-        if (v(pos) - v(goal)).norm() <= goal_tolerance {
+    let mut goal_too_far = Vec::new();
+    let mut goal_too_close = Vec::new();
+    for (i, (pos, goal)) in active.positions.iter().zip(&goals).enumerate() {
+        if (v(pos) - goal).norm() <= params.goal_tolerance {
             continue;
         }
         short.push(i + 1);
+        // Goals of the neighbours: drone i - 1 (none for the leader), drone i + 1 or the GS.
+        let neighbours = [
+            i.checked_sub(1).and_then(|j| goals.get(j)).copied(),
+            Some(goals.get(i + 1).copied().unwrap_or(ground_station)),
+        ];
+        let gaps: Vec<f64> = neighbours
+            .iter()
+            .flatten()
+            .map(|n| (goal - n).norm())
+            .collect();
+        if gaps.iter().any(|&g| g > params.tether_max) {
+            goal_too_far.push(i + 1);
+        }
+        if gaps.iter().any(|&g| g < params.d_min) {
+            goal_too_close.push(i + 1);
+        }
         // Drone i (0-based) is an end of tethers i - 1 and i (tether nd - 1 to the GS).
         let outside = [i.checked_sub(1), Some(i)]
             .into_iter()
             .flatten()
             .filter(|&t| t < nd)
             .filter_map(|t| polygons.get(t))
-            .any(|poly| !poly.contains(v(goal), 0.0));
+            .any(|poly| !poly.contains(*goal, 0.0));
         if outside {
             goal_outside.push(i + 1);
         }
@@ -391,6 +422,8 @@ fn stuck(ticks: &Path, goal_tolerance: f64) -> Result<Stuck, String> {
     Ok(Stuck {
         short,
         goal_outside,
+        goal_too_far,
+        goal_too_close,
         phase: active.phase.clone(),
         strategy: active.strategy.clone(),
         leader_moved: (p(last) - p(first)).norm(),
@@ -412,7 +445,12 @@ fn run_one(scenario: &Scenario, runs: &Path) -> RunResult {
     match run {
         Ok(Ok(summary)) => {
             let stuck = if summary.outcome == Outcome::Timeout {
-                stuck(&out.join("ticks.jsonl"), scenario.params.goal_tolerance).ok()
+                stuck(
+                    &out.join("ticks.jsonl"),
+                    &scenario.params,
+                    scenario.ground_station,
+                )
+                .ok()
             } else {
                 None
             };

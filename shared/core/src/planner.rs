@@ -15,13 +15,16 @@
 //! method). Drones `NF+1 .. Nd` are held where they are (3.54-3.58) and eliminated from the
 //! variables; `NF = Nd` is problem (3.3).
 //!
-//! The solver is a trust-region SQP in elastic mode: every step is a Clarabel QP with the
-//! exact (constant) Hessian of the cost, the tether-length upper bounds as exact second-order
-//! cones, the other constraints linearised with a slack each (penalised by `penalty` in the
-//! l-infinity merit), and a box trust region. Several deterministic starts (the current chain, the
-//! leader on the target, the straight line, and chains laid along grid A* paths around the
-//! inflated ellipses) are solved and the best verified configuration is kept. Every returned
-//! configuration is checked with exact geometry ([`violations`]).
+//! The solver is a trust-region SQP in elastic mode: every step is a Clarabel QP with a damped
+//! BFGS Hessian of the Lagrangian (started from the exact, constant Hessian of the cost), the
+//! tether-length upper bounds as exact second-order cones, the other constraints linearised
+//! with one shared slack (an l-infinity exact penalty with steering), a second-order
+//! correction, and a box trust region. Several deterministic starts (chains laid along grid A*
+//! paths around the inflated ellipses, the straight line, folded zig-zags; then, if the leader
+//! is still off the target, shifted corners, the current chain and the leader moved onto the
+//! target; then a phase with the leader pinned on the target) are solved and the best verified
+//! configuration is kept. Every returned configuration is checked with exact geometry
+//! ([`violations`]).
 //!
 //! Everything here is pure and deterministic: same input, bit-identical output.
 
@@ -433,8 +436,12 @@ pub fn violations(cfg: &PlannerConfig, configuration: &[Vec2], free: usize) -> V
 }
 
 /// Solves the offline problem (3.3) (`free == Nd`) or the replanning problem (3.53) with
-/// `NF = free` free drones, from every start of the multi-start, and returns the
-/// lowest-cost configuration that passes the exact check. Pure and deterministic.
+/// `NF = free` free drones. Phases: the [`PRIMARY_STARTS`]; if no end point has the leader on
+/// the target, the [`FALLBACK_STARTS`]; if still none, the pinned phase (leader held on the
+/// target, the other free drones optimised from every guess and end point so far; (3.6) is a
+/// penalty form of `C*_1 = P_target` (3.1) and its optimum may leave the leader off). Among the
+/// configurations that pass the exact check it returns one with the leader on the target if
+/// any, the lowest cost first. Pure and deterministic.
 pub fn plan(cfg: &PlannerConfig, req: &PlanRequest) -> PlanResult {
     plan_with_report(cfg, req).0
 }

@@ -146,6 +146,8 @@ struct Following {
     /// While gathering onto the first goals, the positions the drones hold until every drone
     /// ahead of them (towards the leader) has reached its goal; `None` once gathered.
     gather: Option<Vec<Vec2>>,
+    /// The goals of the previous tick.
+    last_goals: Option<Vec<Vec2>>,
 }
 
 #[derive(Clone, Debug)]
@@ -392,11 +394,34 @@ impl Supervisor {
             }
             Stage::Follow(f) => {
                 let cstar = self.config_star.clone().unwrap_or_else(|| pos.to_vec());
+                // Gathering: from the leader inward, a drone heads for its goal only once every
+                // moving drone ahead of it has reached its own (judged on the previous tick's
+                // goals), so that no two drones converge onto the path at once and push each
+                // other past their goals: in the plane two tethered drones cannot swap order.
+                let holding: Vec<bool> = match (&f.gather, &f.last_goals) {
+                    (Some(_), Some(last)) => {
+                        let mut ahead_settled = true;
+                        (0..nd)
+                            .map(|i| {
+                                let hold = f.moving[i] && !ahead_settled;
+                                if f.moving[i] {
+                                    ahead_settled &= (pos[i] - last[i]).norm() < p.goal_tolerance;
+                                }
+                                hold
+                            })
+                            .collect()
+                    }
+                    (Some(_), None) => (0..nd).map(|i| i > 0 && f.moving[i]).collect(),
+                    (None, _) => vec![false; nd],
+                };
                 let mut goals = vec![Vec2::zeros(); nd];
-                // From the GS end forward, so each goal can keep clear of the one behind it.
+                // From the anchor end forward, so each goal can keep clear of the final goal
+                // of the drone behind it.
                 for i in (0..nd).rev() {
                     goals[i] = if !f.moving[i] {
                         self.held[i]
+                    } else if holding[i] {
+                        f.gather.as_ref().map_or(pos[i], |h| h[i])
                     } else if f.t[i] >= f.caps[i] || (pos[i] - cstar[i]).norm() < p.near_target {
                         cstar[i]
                     } else {
@@ -419,25 +444,13 @@ impl Supervisor {
                         }
                     };
                 }
-                // Gathering: from the leader inward, a drone heads for its goal only once every
-                // moving drone ahead of it has reached its own, so that no two drones converge
-                // onto the path at once and push each other past their goals (in the plane two
-                // tethered drones cannot swap order).
-                if let Some(hold) = &f.gather {
-                    let mut settled = true;
-                    for i in 0..nd {
-                        if !f.moving[i] {
-                            continue;
-                        }
-                        if !settled {
-                            goals[i] = hold[i];
-                        }
-                        settled &= (pos[i] - goals[i]).norm() < p.goal_tolerance;
-                    }
-                    if settled {
-                        f.gather = None;
-                    }
+                if f.gather.is_some()
+                    && !holding.iter().any(|&h| h)
+                    && (0..nd).all(|i| (pos[i] - goals[i]).norm() < p.goal_tolerance)
+                {
+                    f.gather = None;
                 }
+                f.last_goals = Some(goals.clone());
                 if obstacle_check(pos, &goals, self.cfg.ground_station, obs.hits, &p) {
                     self.stage = Stage::Blocked {
                         goals: pos.to_vec(),
@@ -647,6 +660,7 @@ fn following(
         caps,
         moving: (0..nd).map(|i| i < free).collect(),
         gather: Some(pos.to_vec()),
+        last_goals: None,
     }
 }
 
