@@ -115,18 +115,27 @@ impl Stuck {
         } else {
             format!(" ({family})")
         };
-        let drones = if self.short.is_empty() {
-            ", every drone on its goal"
+        format!(
+            "timeout in {}{after}, {motion}{mpc}, {}",
+            self.phase,
+            self.cause()
+        )
+    }
+
+    /// Why the goals stopped advancing, in the order the checks are made: the first that holds
+    /// for some drone short of its goal.
+    fn cause(&self) -> &'static str {
+        if self.short.is_empty() {
+            "every drone on its goal"
         } else if !self.goal_too_far.is_empty() {
-            ", goals of neighbours farther apart than tether_max"
+            "goals of neighbours farther apart than tether_max"
         } else if !self.goal_too_close.is_empty() {
-            ", goals of neighbours closer than d_min"
+            "goals of neighbours closer than d_min"
         } else if !self.goal_outside.is_empty() {
-            ", a drone short of a goal outside its polygons"
+            "a drone short of a goal outside its polygons"
         } else {
-            ", a drone short of its goal"
-        };
-        format!("timeout in {}{after}, {motion}{mpc}{drones}", self.phase)
+            "a drone short of its goal"
+        }
     }
 
     fn describe(&self) -> String {
@@ -159,6 +168,27 @@ fn family(strategy: &str) -> String {
         .trim_end_matches(|c: char| c.is_ascii_digit())
         .trim_end_matches('_')
         .to_string()
+}
+
+/// Why a target was not reached.
+#[derive(Debug)]
+struct Reason {
+    /// Coarse cause, to count by.
+    cause: String,
+    /// Finer grouping key (the cause with where it happened).
+    key: String,
+    /// Details of this case.
+    detail: String,
+}
+
+impl Reason {
+    fn new(cause: impl Into<String>, key: impl Into<String>, detail: impl Into<String>) -> Self {
+        Self {
+            cause: cause.into(),
+            key: key.into(),
+            detail: detail.into(),
+        }
+    }
 }
 
 /// What happened to one scenario of the sweep.
@@ -220,11 +250,13 @@ impl Row {
             .is_some_and(|p| p.reached && p.target == [t.x, t.y])
     }
 
-    /// Why target `i` (not reached) was not reached: a short key to group by, and details.
-    fn reason(&self, i: usize) -> (String, String) {
+    /// Why target `i` (not reached) was not reached.
+    fn reason(&self, i: usize) -> Reason {
         let s = match &self.result {
-            RunResult::Invalid(m) => return ("invalid scenario file".into(), m.clone()),
-            RunResult::Error(m) => return ("run failed".into(), m.clone()),
+            RunResult::Invalid(m) => {
+                return Reason::new("invalid scenario file", "invalid scenario file", m.clone());
+            }
+            RunResult::Error(m) => return Reason::new("run failed", "run failed", m.clone()),
             RunResult::Ran { summary, .. } => summary,
         };
         let t = self.targets[i];
@@ -232,7 +264,8 @@ impl Row {
             // The mission stops at the first target it does not reach.
             let failed = (0..i).find(|&j| !self.reached(j));
             let kind = failed.map_or("earlier", |j| self.kinds[j].name());
-            return (
+            return Reason::new(
+                "not attempted: an earlier target ended the mission",
                 format!(
                     "not attempted: an earlier {kind} target ended the mission ({})",
                     s.outcome.name()
@@ -241,19 +274,38 @@ impl Row {
             );
         };
         match s.outcome {
-            Outcome::Infeasible => (
+            Outcome::Infeasible => Reason::new(
+                "planner infeasible",
                 format!("planner infeasible ({})", generalise(&phase.note)),
                 phase.note.clone(),
             ),
-            Outcome::Blocked => self.blocked_reason(phase),
+            Outcome::Blocked => {
+                let (relation, detail) = self.unknown_relation(phase);
+                Reason::new(
+                    "blocked by the obstacle check",
+                    format!("blocked: {relation}"),
+                    detail,
+                )
+            }
             Outcome::Timeout => match &self.result {
                 RunResult::Ran {
                     stuck: Some(st), ..
-                } => self.timeout_reason(phase, st),
-                _ => ("timeout".into(), phase.note.clone()),
+                } => {
+                    let (relation, detail) = self.unknown_relation(phase);
+                    Reason::new(
+                        format!("timeout: {}", st.cause()),
+                        format!("{}; {relation}", st.key()),
+                        format!("{}; {detail}", st.describe()),
+                    )
+                }
+                _ => Reason::new("timeout", "timeout", phase.note.clone()),
             },
-            Outcome::Aborted => ("aborted".into(), phase.note.clone()),
-            Outcome::Completed => ("completed without reaching it".into(), phase.note.clone()),
+            Outcome::Aborted => Reason::new("aborted", "aborted", phase.note.clone()),
+            Outcome::Completed => Reason::new(
+                "completed without reaching it",
+                "completed without reaching it",
+                phase.note.clone(),
+            ),
         }
     }
 
@@ -305,21 +357,6 @@ impl Row {
                 "no unknown obstacle".into(),
             ),
         }
-    }
-
-    /// A blocked phase: grouped by where the unknown obstacles are with respect to its path.
-    fn blocked_reason(&self, phase: &PhaseRecord) -> (String, String) {
-        let (relation, detail) = self.unknown_relation(phase);
-        (format!("blocked: {relation}"), detail)
-    }
-
-    /// A timed-out phase: where the chain was stuck, and the unknown obstacles.
-    fn timeout_reason(&self, phase: &PhaseRecord, stuck: &Stuck) -> (String, String) {
-        let (relation, detail) = self.unknown_relation(phase);
-        (
-            format!("{}; {relation}", stuck.key()),
-            format!("{}; {detail}", stuck.describe()),
-        )
     }
 }
 
@@ -481,6 +518,7 @@ const HEADER: [&str; 27] = [
     "ticks",
     "reached",
     "unreached_reason",
+    "unreached_detail",
     "strategies",
     "free_drones",
     "collisions",
@@ -493,7 +531,6 @@ const HEADER: [&str; 27] = [
     "tether_overlength",
     "mpc_fallback_ticks",
     "mpc_infeasible_ticks",
-    "stuck",
     "leader_to_goal",
     "tick_p50_ms",
     "tick_p99_ms",
@@ -521,7 +558,13 @@ fn csv_row(row: &Row) -> String {
         .map(|i| if row.reached(i) { "yes" } else { "no" })
         .collect();
     let first_unreached = (0..row.targets.len()).find(|&i| !row.reached(i));
-    let reason = first_unreached.map_or_else(String::new, |i| row.reason(i).0);
+    let (reason, detail) = first_unreached.map_or_else(
+        || (String::new(), String::new()),
+        |i| {
+            let r = row.reason(i);
+            (r.key, r.detail)
+        },
+    );
     let mut f: Vec<String> = vec![
         row.name.clone(),
         row.file.display().to_string(),
@@ -534,6 +577,7 @@ fn csv_row(row: &Row) -> String {
             f.push(String::new());
             f.push(reached.join(";"));
             f.push(reason);
+            f.push(detail);
             f.extend(std::iter::repeat_n(String::new(), HEADER.len() - f.len()));
         }
         RunResult::Ran { summary: s, stuck } => {
@@ -545,6 +589,7 @@ fn csv_row(row: &Row) -> String {
                 s.ticks.to_string(),
                 reached.join(";"),
                 reason,
+                detail,
                 strategies.join(";"),
                 nf.join(";"),
                 sf.collisions.to_string(),
@@ -557,7 +602,6 @@ fn csv_row(row: &Row) -> String {
                 sf.tether_overlength.to_string(),
                 s.mpc.fallback_ticks.to_string(),
                 s.mpc.infeasible_ticks.to_string(),
-                stuck.as_ref().map_or_else(String::new, Stuck::describe),
                 stuck
                     .as_ref()
                     .map_or_else(String::new, |st| format!("{:.3}", st.leader_to_goal)),
@@ -596,7 +640,9 @@ struct SweepSummary {
     tether_overlength_total: u64,
     targets: BTreeMap<String, KindCount>,
     reachable_reached_share: f64,
-    /// Reachable targets not reached, grouped by reason, most frequent first.
+    /// Reachable targets not reached, grouped by coarse cause, most frequent first.
+    unreached_reachable_by_cause: Vec<ReasonCount>,
+    /// The same, grouped by the finer key (where, MPC branch, unknown obstacles).
     unreached_reachable: Vec<ReasonCount>,
     min_drone_clearance: Option<f64>,
     min_tether_clearance: Option<f64>,
@@ -624,6 +670,20 @@ fn min_opt(a: Option<f64>, b: Option<f64>) -> Option<f64> {
     }
 }
 
+/// Groups into [`ReasonCount`]s, most frequent first (ties by name).
+fn grouped(groups: BTreeMap<String, Vec<String>>) -> Vec<ReasonCount> {
+    let mut out: Vec<ReasonCount> = groups
+        .into_iter()
+        .map(|(reason, targets)| ReasonCount {
+            reason,
+            count: targets.len(),
+            targets,
+        })
+        .collect();
+    out.sort_by(|a, b| b.count.cmp(&a.count).then_with(|| a.reason.cmp(&b.reason)));
+    out
+}
+
 fn summarise(args: &SweepArgs, rows: &[Row], wall: f64) -> SweepSummary {
     let mut outcomes: BTreeMap<String, usize> =
         OUTCOMES.iter().map(|o| (o.to_string(), 0)).collect();
@@ -636,6 +696,7 @@ fn summarise(args: &SweepArgs, rows: &[Row], wall: f64) -> SweepSummary {
         targets.insert(k.name().into(), KindCount::default());
     }
     let mut reasons: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    let mut causes: BTreeMap<String, Vec<String>> = BTreeMap::new();
     let mut s = SweepSummary {
         seed: args.seed,
         drones: args.drones,
@@ -648,6 +709,7 @@ fn summarise(args: &SweepArgs, rows: &[Row], wall: f64) -> SweepSummary {
         tether_overlength_total: 0,
         targets: BTreeMap::new(),
         reachable_reached_share: 0.0,
+        unreached_reachable_by_cause: Vec::new(),
         unreached_reachable: Vec::new(),
         min_drone_clearance: None,
         min_tether_clearance: None,
@@ -686,11 +748,10 @@ fn summarise(args: &SweepArgs, rows: &[Row], wall: f64) -> SweepSummary {
                 k.reached += usize::from(reached);
             }
             if *kind == TargetKind::Reachable && !reached {
-                let (key, _) = row.reason(i);
-                reasons
-                    .entry(key)
-                    .or_default()
-                    .push(format!("{} target {}", row.name, i + 1));
+                let reason = row.reason(i);
+                let which = format!("{} target {}", row.name, i + 1);
+                causes.entry(reason.cause).or_default().push(which.clone());
+                reasons.entry(reason.key).or_default().push(which);
             }
         }
     }
@@ -702,16 +763,8 @@ fn summarise(args: &SweepArgs, rows: &[Row], wall: f64) -> SweepSummary {
         };
     }
     s.reachable_reached_share = targets.get("reachable").map_or(0.0, |k| k.share);
-    let mut grouped: Vec<ReasonCount> = reasons
-        .into_iter()
-        .map(|(reason, targets)| ReasonCount {
-            reason,
-            count: targets.len(),
-            targets,
-        })
-        .collect();
-    grouped.sort_by(|a, b| b.count.cmp(&a.count).then_with(|| a.reason.cmp(&b.reason)));
-    s.unreached_reachable = grouped;
+    s.unreached_reachable_by_cause = grouped(causes);
+    s.unreached_reachable = grouped(reasons);
     s.outcomes = outcomes;
     s.targets = targets;
     s
@@ -762,9 +815,12 @@ fn report(s: &SweepSummary, dir: &Path) -> String {
             100.0 * k.share
         );
     }
-    if !s.unreached_reachable.is_empty() {
-        let _ = writeln!(o, "  reachable targets not reached, by reason:");
-        for r in &s.unreached_reachable {
+    if !s.unreached_reachable_by_cause.is_empty() {
+        let _ = writeln!(
+            o,
+            "  reachable targets not reached, by cause (details in summary.json):"
+        );
+        for r in &s.unreached_reachable_by_cause {
             let _ = writeln!(o, "  {:>6}  {}", r.count, r.reason);
         }
     }

@@ -453,19 +453,22 @@ pub fn plan_with_report(cfg: &PlannerConfig, req: &PlanRequest) -> (PlanResult, 
     }
     let problem = Problem::new(cfg, req, false);
     let current = &req.current[..req.free];
-    let primary = start_set_of(&problem, current, &PRIMARY_STARTS);
-    let mut reports = Vec::with_capacity(primary.len() + FALLBACK_STARTS.len());
-    for (kind, start) in &primary {
+    let mut all = PRIMARY_STARTS.to_vec();
+    all.extend(FALLBACK_STARTS);
+    // Primary guesses come first; a guess identical to an earlier one is dropped.
+    let guesses = start_set_of(&problem, current, &all);
+    let primary = guesses
+        .iter()
+        .take_while(|(k, _)| PRIMARY_STARTS.contains(k))
+        .count();
+    let mut reports = Vec::with_capacity(guesses.len());
+    for (kind, start) in &guesses[..primary] {
         let local = problem.solve(start);
         reports.push(problem.report(*kind, req, &local));
     }
     let reached = |r: &StartReport| r.feasible && r.leader_error <= cfg.target_tolerance;
-    let mut all = PRIMARY_STARTS.to_vec();
-    all.extend(FALLBACK_STARTS);
-    let guesses = start_set_of(&problem, current, &all);
     if !reports.iter().any(reached) {
-        // Guesses identical to a primary one are dropped.
-        for (kind, start) in guesses.iter().skip(primary.len()) {
+        for (kind, start) in &guesses[primary..] {
             let local = problem.solve(start);
             reports.push(problem.report(*kind, req, &local));
         }
