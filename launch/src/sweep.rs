@@ -509,7 +509,7 @@ fn run_one(scenario: &Scenario, runs: &Path) -> RunResult {
 }
 
 /// The table's header, in column order.
-const HEADER: [&str; 27] = [
+const HEADER: [&str; 28] = [
     "name",
     "scenario",
     "target_kinds",
@@ -525,6 +525,7 @@ const HEADER: [&str; 27] = [
     "min_drone_clearance",
     "min_tether_clearance",
     "min_inter_drone_distance",
+    "min_inter_drone_distance_ticks",
     "max_tether_length",
     "max_abs_velocity",
     "max_abs_acceleration",
@@ -596,6 +597,7 @@ fn csv_row(row: &Row) -> String {
                 opt(sf.min_drone_clearance),
                 opt(sf.min_tether_clearance),
                 opt(sf.min_inter_drone_distance),
+                opt(sf.min_inter_drone_distance_ticks),
                 sf.max_tether_length.to_string(),
                 sf.max_abs_velocity.to_string(),
                 sf.max_abs_acceleration.to_string(),
@@ -647,6 +649,8 @@ struct SweepSummary {
     min_drone_clearance: Option<f64>,
     min_tether_clearance: Option<f64>,
     min_inter_drone_distance: Option<f64>,
+    /// The same minimum over the tick instants only, where the MPC imposes `d_min` (3.32h).
+    min_inter_drone_distance_ticks: Option<f64>,
     max_tether_length: f64,
     max_abs_velocity: f64,
     max_abs_acceleration: f64,
@@ -714,6 +718,7 @@ fn summarise(args: &SweepArgs, rows: &[Row], wall: f64) -> SweepSummary {
         min_drone_clearance: None,
         min_tether_clearance: None,
         min_inter_drone_distance: None,
+        min_inter_drone_distance_ticks: None,
         max_tether_length: 0.0,
         max_abs_velocity: 0.0,
         max_abs_acceleration: 0.0,
@@ -736,6 +741,10 @@ fn summarise(args: &SweepArgs, rows: &[Row], wall: f64) -> SweepSummary {
                 s.min_tether_clearance = min_opt(s.min_tether_clearance, sf.min_tether_clearance);
                 s.min_inter_drone_distance =
                     min_opt(s.min_inter_drone_distance, sf.min_inter_drone_distance);
+                s.min_inter_drone_distance_ticks = min_opt(
+                    s.min_inter_drone_distance_ticks,
+                    sf.min_inter_drone_distance_ticks,
+                );
                 s.max_tether_length = s.max_tether_length.max(sf.max_tether_length);
                 s.max_abs_velocity = s.max_abs_velocity.max(sf.max_abs_velocity);
                 s.max_abs_acceleration = s.max_abs_acceleration.max(sf.max_abs_acceleration);
@@ -826,10 +835,12 @@ fn report(s: &SweepSummary, dir: &Path) -> String {
     }
     let _ = writeln!(
         o,
-        "  min clearance: drone {}, tether {}; min inter-drone distance {}; max tether {:.3} m",
+        "  min clearance: drone {}, tether {}; min inter-drone distance {} ({} at ticks); \
+         max tether {:.3} m",
         fmt_m(s.min_drone_clearance),
         fmt_m(s.min_tether_clearance),
         fmt_m(s.min_inter_drone_distance),
+        fmt_m(s.min_inter_drone_distance_ticks),
         s.max_tether_length
     );
     let _ = writeln!(
@@ -842,8 +853,10 @@ fn report(s: &SweepSummary, dir: &Path) -> String {
     o
 }
 
+/// A file of the sweep directory could not be written: a usage problem (`--out`), exit 2, as
+/// for `stem sim`.
 fn io_err(path: &Path, e: std::io::Error) -> CliError {
-    CliError::Internal(format!("{}: {e}", path.display()))
+    CliError::Input(format!("{}: {e}", path.display()))
 }
 
 /// Runs `stem sweep`; returns the exit code (0 ran, 3 a collision happened, 1 a run failed or
