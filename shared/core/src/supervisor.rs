@@ -398,12 +398,16 @@ impl Supervisor {
                 // moving drone ahead of it has reached its own (judged on the previous tick's
                 // goals), so that no two drones converge onto the path at once and push each
                 // other past their goals: in the plane two tethered drones cannot swap order.
+                // A drone holds only while the goal of the drone ahead stays within tether reach
+                // of its held position: otherwise the leader could never get there.
+                let reach = p.tether_max - GATHER_TETHER_MARGIN;
                 let holding: Vec<bool> = match (&f.gather, &f.last_goals) {
-                    (Some(_), Some(last)) => {
+                    (Some(hold_at), Some(last)) => {
                         let mut ahead_settled = true;
                         (0..nd)
                             .map(|i| {
-                                let hold = f.moving[i] && !ahead_settled;
+                                let within = i == 0 || (last[i - 1] - hold_at[i]).norm() < reach;
+                                let hold = f.moving[i] && !ahead_settled && within;
                                 if f.moving[i] {
                                     ahead_settled &= (pos[i] - last[i]).norm() < p.goal_tolerance;
                                 }
@@ -663,6 +667,10 @@ fn following(
         last_goals: None,
     }
 }
+
+/// Margin, m, below `tether_max` within which a gathering drone may hold while the drone ahead
+/// goes to its goal.
+pub const GATHER_TETHER_MARGIN: f64 = 0.5;
 
 /// Extra distance, m, beyond `d_min` kept between the goals of consecutive drones.
 pub const GOAL_SEPARATION: f64 = 0.2;
