@@ -383,7 +383,7 @@ impl Mpc {
         self.stats.tail_ticks += 1;
         match &self.last_plan {
             Some(p) => {
-                let tail = p.shifted();
+                let tail = self.clamped(p.shifted(), input.states);
                 self.apply(tail, MpcOutcome::Tail, solves, status)
             }
             None => {
@@ -399,7 +399,7 @@ impl Mpc {
         self.stats.fallback_ticks += 1;
         self.stats.tail_ticks += 1;
         let plan = match &self.last_plan {
-            Some(p) => p.shifted(),
+            Some(p) => self.clamped(p.shifted(), states),
             None => hold_plan(states, self.cfg.horizon),
         };
         let outcome = if self.last_plan.is_some() {
@@ -448,6 +448,55 @@ impl Mpc {
                 .map(|_| states.iter().map(|s| s.p).collect())
                 .collect(),
         }
+    }
+
+    /// The references `u` of component `c` (0 = x, 1 = y) for which the velocity and
+    /// acceleration bounds hold at every physics substep of the coming tick from state `s`
+    /// (each bound is affine in `u`). When they cannot all hold, only the thesis's sampled
+    /// acceleration bound at the start of the interval is kept.
+    fn applied_interval(&self, s: &DroneState, c: usize) -> (f64, f64) {
+        let cfg = &self.cfg;
+        let m = cfg.margin;
+        let (kp, kv) = (cfg.model.k_pos, cfg.model.k_vel);
+        let xi = s.to_vector();
+        let mut lo = f64::NEG_INFINITY;
+        let mut hi = f64::INFINITY;
+        for (k, (fs, gs)) in self.sub.iter().enumerate() {
+            let pos_free = (fs.row(c) * xi)[0];
+            let pos_gain = gs[(c, c)];
+            let vel_free = (fs.row(c + 2) * xi)[0];
+            let vel_gain = gs[(c + 2, c)];
+            if k > 0 {
+                bound_interval(vel_free, vel_gain, cfg.v_max - m, &mut lo, &mut hi);
+            }
+            // a = kv kp u - kv kp p - kv v.
+            let acc_free = -kv * kp * pos_free - kv * vel_free;
+            let acc_gain = kv * kp - kv * kp * pos_gain - kv * vel_gain;
+            bound_interval(acc_free, acc_gain, cfg.a_max - m, &mut lo, &mut hi);
+        }
+        if lo > hi {
+            lo = f64::NEG_INFINITY;
+            hi = f64::INFINITY;
+            let acc_free = -kv * kp * xi[c] - kv * xi[c + 2];
+            bound_interval(acc_free, kv * kp, cfg.a_max - m, &mut lo, &mut hi);
+        }
+        (lo, hi)
+    }
+
+    /// A tail plan whose first reference is clamped into the exact velocity and acceleration
+    /// intervals of the current state: the tail's intervals were only checked at the samples.
+    fn clamped(&self, mut plan: Plan, states: &[DroneState]) -> Plan {
+        if let Some(u0) = plan.inputs.first_mut() {
+            for (u, s) in u0.iter_mut().zip(states) {
+                for c in 0..2 {
+                    let (lo, hi) = self.applied_interval(s, c);
+                    if lo <= hi {
+                        u[c] = u[c].clamp(lo, hi);
+                    }
+                }
+            }
+        }
+        plan
     }
 
     /// Builds and solves the conic program with safe set `polys`. `None` when not solved.
@@ -555,29 +604,7 @@ impl Mpc {
         for i in 0..nd {
             let xi = x0[i].to_vector();
             for c in 0..2 {
-                let mut lo = f64::NEG_INFINITY;
-                let mut hi = f64::INFINITY;
-                for (s, (fs, gs)) in self.sub.iter().enumerate() {
-                    let pos_free = (fs.row(c) * xi)[0];
-                    let pos_gain = gs[(c, c)];
-                    let vel_free = (fs.row(c + 2) * xi)[0];
-                    let vel_gain = gs[(c + 2, c)];
-                    if s > 0 {
-                        bound_interval(vel_free, vel_gain, cfg.v_max - m, &mut lo, &mut hi);
-                    }
-                    // a = kv kp u - kv kp p - kv v.
-                    let acc_free = -kv * kp * pos_free - kv * vel_free;
-                    let acc_gain = kv * kp - kv * kp * pos_gain - kv * vel_gain;
-                    bound_interval(acc_free, acc_gain, cfg.a_max - m, &mut lo, &mut hi);
-                }
-                if lo > hi {
-                    // The bounds cannot all hold over the whole tick: keep the thesis's sampled
-                    // acceleration bound at the start of the interval only.
-                    lo = f64::NEG_INFINITY;
-                    hi = f64::INFINITY;
-                    let acc_free = -kv * kp * xi[c] - kv * xi[c + 2];
-                    bound_interval(acc_free, kv * kp, cfg.a_max - m, &mut lo, &mut hi);
-                }
+                let (lo, hi) = self.applied_interval(&x0[i], c);
                 ineq.push(&[(lay.u(0, i, c), 1.0)], hi);
                 ineq.push(&[(lay.u(0, i, c), -1.0)], -lo);
             }
@@ -1256,6 +1283,16 @@ mod tests {
         });
         assert_eq!(out.outcome, MpcOutcome::Tail);
         assert_eq!(mpc.stats().tail_ticks, 1);
+        // The tail's reference is clamped so the velocity and acceleration bounds still hold at
+        // every substep of the tick.
+        for (fs, gs) in &mpc.sub {
+            let r = out.references[0];
+            let x = fs * far[0].to_vector() + gs * nalgebra::Vector2::new(r.x, r.y);
+            let st = DroneState::from_vector(&x);
+            let a = mpc.config().model.acceleration(&st, r);
+            assert!(st.v.amax() <= 1.0 + 1e-6, "{st:?}");
+            assert!(a.amax() <= 2.0 + 1e-6, "{a:?}");
+        }
         // The tail ends at rest.
         let last = out
             .plan
