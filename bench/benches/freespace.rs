@@ -12,7 +12,6 @@
 //! `cargo bench -p stem-bench --bench freespace`
 
 use divan::{Bencher, black_box};
-use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
 use stem_core::Vec2;
 use stem_core::freespace::{
     BenchWorld, FreeSpace, K_MIN, benchmark_worlds, merge_scans, solve_ellipse_lp,
@@ -33,17 +32,7 @@ fn main() {
 
 /// Thesis table 4.1.
 fn thesis_world() -> Vec<Ellipse> {
-    [
-        (3.5, 3.0, 1.5, 1.0, 0.0),
-        (12.0, 11.0, 2.0, 1.0, 0.0),
-        (11.5, 4.0, 2.5, 1.0, FRAC_PI_2),
-        (7.0, 5.0, 1.0, 1.25, FRAC_PI_2),
-        (6.5, 9.0, 2.0, 1.0, FRAC_PI_4),
-        (1.0, 9.0, 1.0, 2.5, PI),
-    ]
-    .iter()
-    .map(|&(x, y, a, b, t)| Ellipse::new(Vec2::new(x, y), a, b, t))
-    .collect()
+    stem_core::scenario::thesis_table_4_1()
 }
 
 const CHAIN: [[f64; 2]; 3] = [[3.0, 0.0], [1.5, 0.0], [0.5, 1.5]];

@@ -1421,7 +1421,7 @@ mod tests {
     use crate::lidar::Lidar;
     use proptest::prelude::*;
     use rand_chacha::ChaCha8Rng;
-    use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
+    use std::f64::consts::{FRAC_PI_4, PI};
 
     /// Exact distance from `p` to a convex polygon (0 inside).
     fn poly_dist(poly: &ConvexPolygon, p: Vec2) -> f64 {
@@ -2157,18 +2157,9 @@ mod tests {
 
     // ---- the thesis-known world, tick by tick ----
 
+    /// Thesis table 4.1.
     fn thesis_known() -> Vec<Ellipse> {
-        [
-            (3.5, 3.0, 1.5, 1.0, 0.0),
-            (12.0, 11.0, 2.0, 1.0, 0.0),
-            (11.5, 4.0, 2.5, 1.0, FRAC_PI_2),
-            (7.0, 5.0, 1.0, 1.25, FRAC_PI_2),
-            (6.5, 9.0, 2.0, 1.0, FRAC_PI_4),
-            (1.0, 9.0, 1.0, 2.5, PI),
-        ]
-        .iter()
-        .map(|&(x, y, a, b, t)| Ellipse::new(Vec2::new(x, y), a, b, t))
-        .collect()
+        crate::scenario::thesis_table_4_1()
     }
 
     #[test]

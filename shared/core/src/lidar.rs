@@ -227,7 +227,7 @@ impl RayCaster {
 mod tests {
     use super::*;
     use crate::scenario::Obstacle;
-    use std::f64::consts::{FRAC_PI_2, FRAC_PI_4};
+    use std::f64::consts::FRAC_PI_2;
 
     fn lidar(rays: usize, range: f64, noise_std: f64, seed: u64) -> Lidar {
         Lidar::new(&LidarParams {
@@ -247,18 +247,9 @@ mod tests {
             .fold(range, f64::min)
     }
 
+    /// Thesis table 4.1.
     fn thesis_world() -> Vec<Ellipse> {
-        [
-            (3.5, 3.0, 1.5, 1.0, 0.0),
-            (12.0, 11.0, 2.0, 1.0, 0.0),
-            (11.5, 4.0, 2.5, 1.0, FRAC_PI_2),
-            (7.0, 5.0, 1.0, 1.25, FRAC_PI_2),
-            (6.5, 9.0, 2.0, 1.0, FRAC_PI_4),
-            (1.0, 9.0, 1.0, 2.5, std::f64::consts::PI),
-        ]
-        .iter()
-        .map(|&(x, y, a, b, t)| Ellipse::new(Vec2::new(x, y), a, b, t))
-        .collect()
+        crate::scenario::thesis_table_4_1()
     }
 
     #[test]

@@ -243,6 +243,22 @@ pub struct Obstacle {
     pub known: bool,
 }
 
+/// The six ellipses of thesis table 4.1 (the world of chapter 4), in table order.
+pub fn thesis_table_4_1() -> Vec<Ellipse> {
+    use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
+    [
+        (3.5, 3.0, 1.5, 1.0, 0.0),
+        (12.0, 11.0, 2.0, 1.0, 0.0),
+        (11.5, 4.0, 2.5, 1.0, FRAC_PI_2),
+        (7.0, 5.0, 1.0, 1.25, FRAC_PI_2),
+        (6.5, 9.0, 2.0, 1.0, FRAC_PI_4),
+        (1.0, 9.0, 1.0, 2.5, PI),
+    ]
+    .iter()
+    .map(|&(x, y, a, b, t)| Ellipse::new(Vec2::new(x, y), a, b, t))
+    .collect()
+}
+
 /// Default tick limit when `[mission] max_ticks` is absent.
 pub const DEFAULT_MAX_TICKS: u64 = 3000;
 
