@@ -9,7 +9,10 @@ use std::process::ExitCode;
 
 mod check;
 mod figures;
+mod graph;
+mod launch;
 mod plot;
+mod record;
 mod show;
 mod sim;
 mod sweep;
@@ -35,6 +38,59 @@ enum Command {
     Sim(sim::SimArgs),
     /// Generate random scenarios, run them in parallel and write a safety table.
     Sweep(sweep::SweepArgs),
+    /// Run the mission as a process graph over iceoryx2 and write the run directory.
+    Launch(launch::LaunchArgs),
+    /// Record a process graph started by hand (`launch/graph.sh`) into a run directory.
+    Record(RecordArgs),
+}
+
+/// Arguments of `stem record`.
+#[derive(clap::Args, Debug)]
+struct RecordArgs {
+    /// Scenario file the graph runs.
+    scenario: PathBuf,
+    /// Run name of the graph (its `--run`).
+    #[arg(long)]
+    run: String,
+    /// Run directory.
+    #[arg(long)]
+    out: PathBuf,
+    /// Skip the plots.
+    #[arg(long)]
+    no_plots: bool,
+}
+
+fn record(args: &RecordArgs) -> Result<u8, CliError> {
+    let scenario = stem_core::scenario::Scenario::load(&args.scenario)
+        .map_err(|e| CliError::Input(e.to_string()))?;
+    let mut rec = record::Recorder::new(&scenario, &args.run, &args.out)?;
+    eprintln!("stem record: waiting for run `{}`", args.run);
+    rec.run(
+        std::time::Duration::from_secs(10),
+        &mut |p| {
+            if p.tick % 20 == 0 {
+                eprintln!("tick {} {}", p.tick, p.phase);
+            }
+        },
+        &mut |_| false,
+    )?;
+    let summary = rec.finish(!args.no_plots)?;
+    println!(
+        "{}: {} after {} ticks ({}); collisions {}; run directory {}",
+        summary.scenario,
+        summary.outcome.name(),
+        summary.ticks,
+        summary.message,
+        summary.safety.collisions,
+        args.out.display()
+    );
+    Ok(
+        if summary.outcome == stem_core::supervisor::Outcome::Completed {
+            0
+        } else {
+            3
+        },
+    )
 }
 
 /// An error that ends the command, with its exit code.
@@ -77,6 +133,8 @@ fn main() -> ExitCode {
         Command::Show(args) => show::run(&args),
         Command::Sim(args) => sim::run(&args),
         Command::Sweep(args) => sweep::run(&args),
+        Command::Launch(args) => launch::run(&args),
+        Command::Record(args) => record(&args),
     };
     match result {
         Ok(code) => ExitCode::from(code),

@@ -212,7 +212,7 @@ impl Plant {
 /// Quantities that are undefined for a run are `None` (JSON `null`): the clearances when the
 /// world has no obstacle, the inter-drone distance for a single drone. With no instant recorded
 /// the lengths and maxima are 0.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct SafetySummary {
     /// Substep instants at which a drone disc overlapped an obstacle or a tether met one.
     pub collisions: u64,

@@ -387,37 +387,46 @@ impl Stack {
 
     /// The summary so far.
     pub fn summary(&self) -> Summary {
-        let col = |f: fn(&StageTimes) -> f64| -> Vec<f64> { self.times.iter().map(f).collect() };
         let outcome = self.finished.unwrap_or(Outcome::Aborted);
         let phases = self.supervisor.phases().to_vec();
-        let message = match outcome {
-            Outcome::Completed => format!("all {} targets reached", self.scenario.targets.len()),
-            _ => phases
-                .last()
-                .map(|p| p.note.clone())
-                .filter(|n| !n.is_empty())
-                .unwrap_or_else(|| outcome.name().into()),
-        };
         Summary {
             scenario: self.scenario.name.clone(),
             drones: self.scenario.nd(),
             outcome,
-            message,
+            message: summary_message(outcome, self.scenario.targets.len(), &phases),
             ticks: self.tick,
             phases,
             safety: self.audit.summary(),
-            timing_ms: TimingSummary {
-                tick: Percentiles::of(&col(|t| t.tick)),
-                mpc: Percentiles::of(&col(|t| t.mpc)),
-                freespace: Percentiles::of(&col(|t| t.freespace)),
-                lidar: Percentiles::of(&col(|t| t.lidar)),
-                planner: Percentiles::of(&self.planner_times),
-                supervisor: Percentiles::of(&col(|t| t.supervisor)),
-                physics: Percentiles::of(&col(|t| t.physics)),
-            },
+            timing_ms: timing_summary(&self.times, &self.planner_times),
             mpc: self.mpc.stats(),
             faults: Vec::new(),
         }
+    }
+}
+
+/// The summary's message: why the run ended, in words.
+pub fn summary_message(outcome: Outcome, targets: usize, phases: &[PhaseRecord]) -> String {
+    match outcome {
+        Outcome::Completed => format!("all {targets} targets reached"),
+        _ => phases
+            .last()
+            .map(|p| p.note.clone())
+            .filter(|n| !n.is_empty())
+            .unwrap_or_else(|| outcome.name().into()),
+    }
+}
+
+/// Percentiles of every stage over a run's ticks; `planner` holds one time per planner call.
+pub fn timing_summary(times: &[StageTimes], planner: &[f64]) -> TimingSummary {
+    let col = |f: fn(&StageTimes) -> f64| -> Vec<f64> { times.iter().map(f).collect() };
+    TimingSummary {
+        tick: Percentiles::of(&col(|t| t.tick)),
+        mpc: Percentiles::of(&col(|t| t.mpc)),
+        freespace: Percentiles::of(&col(|t| t.freespace)),
+        lidar: Percentiles::of(&col(|t| t.lidar)),
+        planner: Percentiles::of(planner),
+        supervisor: Percentiles::of(&col(|t| t.supervisor)),
+        physics: Percentiles::of(&col(|t| t.physics)),
     }
 }
 

@@ -1,0 +1,324 @@
+//! Process-graph files (`launch/graphs/*.toml`): role -> command, arguments, restart policy.
+//! See `launch/graphs/default.toml` for the format.
+
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+use stem_core::scenario::Scenario;
+
+/// The default graph, built in (the same text as `launch/graphs/default.toml`).
+pub const DEFAULT_GRAPH: &str = include_str!("../graphs/default.toml");
+
+/// What the launcher does when a process dies before the run ends.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Policy {
+    /// The run is aborted.
+    Never,
+    /// Started again, with backoff, at most `max` times.
+    OnFailure,
+}
+
+/// A restart policy.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Restart {
+    /// What to do.
+    pub policy: Policy,
+    /// Most restarts over the run.
+    #[serde(default = "default_max")]
+    pub max: u32,
+    /// Wait before the first restart, ms (doubled each time).
+    #[serde(default = "default_backoff")]
+    pub backoff_ms: u64,
+}
+
+fn default_max() -> u32 {
+    3
+}
+fn default_backoff() -> u64 {
+    100
+}
+
+impl Default for Restart {
+    fn default() -> Self {
+        Self {
+            policy: Policy::Never,
+            max: 0,
+            backoff_ms: default_backoff(),
+        }
+    }
+}
+
+/// When a process entry applies.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum When {
+    /// Only when the ground station carries a LiDAR.
+    GsLidar,
+}
+
+/// Expansion of a process entry.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Per {
+    /// One process per drone.
+    Drone,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Defaults {
+    #[serde(default)]
+    restart: Option<Restart>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Entry {
+    role: String,
+    command: String,
+    #[serde(default)]
+    args: Vec<String>,
+    #[serde(default)]
+    per: Option<Per>,
+    #[serde(default)]
+    when: Option<When>,
+    #[serde(default)]
+    restart: Option<Restart>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct GraphFile {
+    #[serde(default)]
+    defaults: Option<Defaults>,
+    #[serde(default)]
+    process: Vec<Entry>,
+}
+
+/// One process of an expanded graph.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Process {
+    /// Role name (`physics`, `lidar-2`, ...).
+    pub role: String,
+    /// Program.
+    pub command: String,
+    /// Arguments, substituted.
+    pub args: Vec<String>,
+    /// Restart policy.
+    pub restart: Restart,
+}
+
+/// A graph file, parsed and checked, not yet expanded for a scenario.
+#[derive(Debug)]
+pub struct Graph {
+    entries: Vec<Entry>,
+    default_restart: Restart,
+    /// Where it came from (for messages).
+    pub source: String,
+}
+
+/// Line and column (1-based) of a byte offset.
+fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let col = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+    (line, col)
+}
+
+/// The roles every graph must have (design 3.2); `lidar-N` per drone comes on top.
+pub const CORE_ROLES: [&str; 5] = ["physics", "freespace", "mpc", "planner", "supervisor"];
+
+impl Graph {
+    /// The built-in default graph.
+    pub fn default_graph() -> Result<Self, String> {
+        Self::parse(DEFAULT_GRAPH, "launch/graphs/default.toml (built in)")
+    }
+
+    /// Reads a graph file.
+    pub fn load(path: &Path) -> Result<Self, String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// Parses a graph text; `source` names it in messages (`FILE:LINE:COL: problem`).
+    pub fn parse(text: &str, source: &str) -> Result<Self, String> {
+        let file: GraphFile = toml::from_str(text).map_err(|e| {
+            let (l, c) = e.span().map_or((1, 1), |s| line_col(text, s.start));
+            format!("{source}:{l}:{c}: {}", e.message())
+        })?;
+        let default_restart = file.defaults.and_then(|d| d.restart).unwrap_or_default();
+        let locate = |needle: &str| text.find(needle).map_or((1, 1), |o| line_col(text, o));
+        let mut seen: Vec<&str> = Vec::new();
+        for e in &file.process {
+            let (l, c) = locate(&format!("\"{}\"", e.role));
+            if e.role.is_empty() || e.command.trim().is_empty() {
+                return Err(format!(
+                    "{source}:{l}:{c}: a process needs a role and a command"
+                ));
+            }
+            if e.per == Some(Per::Drone) && !e.role.contains("{drone}") {
+                return Err(format!(
+                    "{source}:{l}:{c}: role `{}` is started per drone, so its name must contain {{drone}}",
+                    e.role
+                ));
+            }
+            if e.per.is_none() && e.role.contains("{drone}") {
+                return Err(format!(
+                    "{source}:{l}:{c}: role `{}` names {{drone}} but has no `per = \"drone\"`",
+                    e.role
+                ));
+            }
+            if seen.contains(&e.role.as_str()) {
+                return Err(format!("{source}:{l}:{c}: role `{}` appears twice", e.role));
+            }
+            seen.push(&e.role);
+            for a in &e.args {
+                let mut rest = a.as_str();
+                while let Some(i) = rest.find('{') {
+                    let Some(j) = rest[i..].find('}') else { break };
+                    let name = &rest[i + 1..i + j];
+                    if !["scenario", "run", "rate", "drone"].contains(&name) {
+                        return Err(format!(
+                            "{source}:{l}:{c}: role `{}`: unknown placeholder {{{name}}} (expected {{scenario}}, {{run}}, {{rate}} or {{drone}})",
+                            e.role
+                        ));
+                    }
+                    rest = &rest[i + j + 1..];
+                }
+            }
+        }
+        for r in CORE_ROLES {
+            if !seen.contains(&r) {
+                return Err(format!("{source}: the graph has no `{r}` process"));
+            }
+        }
+        if !seen.contains(&"lidar-{drone}") {
+            return Err(format!(
+                "{source}: the graph has no per-drone `lidar-{{drone}}` process"
+            ));
+        }
+        Ok(Self {
+            entries: file.process,
+            default_restart,
+            source: source.into(),
+        })
+    }
+
+    /// Every process for `scenario`, with placeholders replaced.
+    pub fn expand(
+        &self,
+        scenario: &Scenario,
+        scenario_path: &Path,
+        run: &str,
+        rate: &str,
+    ) -> Vec<Process> {
+        let sub = |s: &str, drone: Option<usize>| {
+            let mut s = s
+                .replace("{scenario}", &scenario_path.display().to_string())
+                .replace("{run}", run)
+                .replace("{rate}", rate);
+            if let Some(d) = drone {
+                s = s.replace("{drone}", &d.to_string());
+            }
+            s
+        };
+        let mut out = Vec::new();
+        for e in &self.entries {
+            if e.when == Some(When::GsLidar) && !scenario.lidar.ground_station {
+                continue;
+            }
+            let drones: Vec<Option<usize>> = match e.per {
+                Some(Per::Drone) => (1..=scenario.nd()).map(Some).collect(),
+                None => vec![None],
+            };
+            for d in drones {
+                out.push(Process {
+                    role: sub(&e.role, d),
+                    command: e.command.clone(),
+                    args: e.args.iter().map(|a| sub(a, d)).collect(),
+                    restart: e.restart.unwrap_or(self.default_restart),
+                });
+            }
+        }
+        out
+    }
+}
+
+/// Resolves a command: one without a `/` is looked up next to the running `stem` binary
+/// first, then left to PATH.
+pub fn resolve(command: &str) -> PathBuf {
+    if !command.contains('/')
+        && let Ok(exe) = std::env::current_exe()
+        && let Some(dir) = exe.parent()
+    {
+        let here = dir.join(command);
+        if here.is_file() {
+            return here;
+        }
+    }
+    PathBuf::from(command)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_graph_parses_and_expands() {
+        let g = Graph::default_graph().expect("default graph");
+        let sc = stem_core::scenario::Scenario::from_toml_str(
+            "name = \"t\"\n[chain]\ninitial = [[3.0, 0.0], [1.5, 0.0]]\n[mission]\ntargets = [[5.0, 0.0]]\n",
+            "t.toml",
+        )
+        .expect("scenario");
+        let p = g.expand(&sc, Path::new("s.toml"), "r1", "lockstep");
+        let roles: Vec<&str> = p.iter().map(|p| p.role.as_str()).collect();
+        assert_eq!(
+            roles,
+            [
+                "physics",
+                "lidar-1",
+                "lidar-2",
+                "lidar-gs",
+                "freespace",
+                "planner",
+                "supervisor",
+                "mpc"
+            ]
+        );
+        assert!(p[1].args.windows(2).any(|w| w == ["--drone", "1"]));
+        assert!(p[0].args.windows(2).any(|w| w == ["--run", "r1"]));
+        assert_eq!(p[0].restart.policy, Policy::Never);
+        assert_eq!(p[4].restart.policy, Policy::OnFailure);
+    }
+
+    #[test]
+    fn bad_graphs_name_the_place() {
+        let e = Graph::parse(
+            "[[process]]\nrole = \"physics\"\ncomand = \"x\"\n",
+            "g.toml",
+        )
+        .expect_err("unknown key");
+        assert!(
+            e.starts_with("g.toml:1:1") || e.starts_with("g.toml:"),
+            "{e}"
+        );
+        assert!(e.contains("comand"), "{e}");
+        let e = Graph::parse(
+            "[[process]]\nrole = \"physics\"\ncommand = \"x\"\n",
+            "g.toml",
+        )
+        .expect_err("missing roles");
+        assert!(e.contains("no `freespace`"), "{e}");
+        let e = Graph::parse(
+            "[[process]]\nrole = \"lidar\"\nper = \"drone\"\ncommand = \"x\"\n",
+            "g.toml",
+        )
+        .expect_err("per drone without {drone}");
+        assert!(e.starts_with("g.toml:2:8"), "{e}");
+        let text = DEFAULT_GRAPH.replace("\"{run}\", \"--rate\"", "\"{rnu}\", \"--rate\"");
+        let e = Graph::parse(&text, "g.toml").expect_err("placeholder");
+        assert!(e.contains("{rnu}"), "{e}");
+    }
+}

@@ -1,0 +1,398 @@
+//! `stem launch [SCENARIO] [--graph FILE] [--swap ROLE=CMD]... [--rate R] [--out DIR]`: runs the
+//! mission as a process graph over iceoryx2 and writes the same run directory as `stem sim`.
+//!
+//! The launcher subscribes its recorder to every topic first (so each topic exists with its
+//! contract payload type, and a process that opens one with another type fails at once and is
+//! reported), starts every process of the graph with its output in `DIR/logs/<role>.log`,
+//! watches them (restarting per the graph's policy), records every tick, and stops them all at
+//! the end or on Ctrl-C.
+
+use crate::CliError;
+use crate::graph::{Graph, Policy, Process, resolve};
+use crate::record::Recorder;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+use stem_core::scenario::Scenario;
+use stem_core::sim::FaultRecord;
+use stem_core::supervisor::Outcome;
+use stem_runtime::Rate;
+
+/// Arguments of `stem launch`.
+#[derive(clap::Args, Debug)]
+pub struct LaunchArgs {
+    /// Scenario file (TOML); default `launch/scenarios/thesis-known.toml`.
+    pub scenario: Option<PathBuf>,
+    /// Process graph (TOML); default `launch/graphs/default.toml` (built in).
+    #[arg(long)]
+    pub graph: Option<PathBuf>,
+    /// Run CMD in ROLE instead of the graph's command, with the same arguments
+    /// (e.g. `--swap mpc=stem-mpc-nolin`, `--swap "lidar-2=python3 my_lidar.py"`).
+    #[arg(long = "swap", value_name = "ROLE=CMD")]
+    pub swap: Vec<String>,
+    /// Pacing: lockstep (deterministic, as fast as possible), realtime, or xN.
+    #[arg(long, default_value = "lockstep")]
+    pub rate: Rate,
+    /// Run directory (default `runs/<name>-<time>`).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Run name: the service-name prefix (default `<scenario name>-<pid>`).
+    #[arg(long)]
+    pub run: Option<String>,
+    /// Skip the plots.
+    #[arg(long)]
+    pub no_plots: bool,
+    /// Fault injection: SIGKILL ROLE when tick TICK is recorded (`ROLE@TICK`).
+    #[arg(long = "kill", value_name = "ROLE@TICK")]
+    pub kill: Vec<String>,
+    /// Fault injection: ROLE sleeps MS ms before publishing tick TICK (`ROLE@TICK:MS`).
+    #[arg(long = "stall", value_name = "ROLE@TICK:MS")]
+    pub stall: Vec<String>,
+}
+
+/// The default scenario of `stem launch`.
+pub fn default_scenario() -> PathBuf {
+    let rel = PathBuf::from("launch/scenarios/thesis-known.toml");
+    if rel.is_file() {
+        return rel;
+    }
+    let built = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/thesis-known.toml");
+    if built.is_file() { built } else { rel }
+}
+
+/// A running process of the graph.
+struct Running {
+    spec: Process,
+    child: Option<Child>,
+    restarts: u32,
+    /// Tick at which it was seen dead, while it is down.
+    down_since: Option<u64>,
+    /// When to start it again.
+    restart_at: Option<Instant>,
+}
+
+fn spawn(p: &Process, logs: &Path) -> Result<Child, CliError> {
+    let mut words = p.command.split_whitespace();
+    let program = words.next().unwrap_or_default();
+    let log_path = logs.join(format!("{}.log", p.role));
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .map_err(|e| CliError::Input(format!("{}: {e}", log_path.display())))?;
+    let err = log
+        .try_clone()
+        .map_err(|e| CliError::Internal(format!("{}: {e}", log_path.display())))?;
+    Command::new(resolve(program))
+        .args(words)
+        .args(&p.args)
+        .stdin(Stdio::null())
+        .stdout(log)
+        .stderr(err)
+        .spawn()
+        .map_err(|e| {
+            CliError::Input(format!(
+                "role {}: cannot start `{}`: {e}",
+                p.role, p.command
+            ))
+        })
+}
+
+fn terminate(children: &mut [Running], grace: Duration) {
+    for r in children.iter_mut() {
+        if let Some(c) = r.child.as_mut()
+            && matches!(c.try_wait(), Ok(None))
+        {
+            let _ = rustix::process::kill_process(
+                rustix::process::Pid::from_child(c),
+                rustix::process::Signal::TERM,
+            );
+        }
+    }
+    let until = Instant::now() + grace;
+    for r in children.iter_mut() {
+        if let Some(c) = r.child.as_mut() {
+            while matches!(c.try_wait(), Ok(None)) && Instant::now() < until {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            if matches!(c.try_wait(), Ok(None)) {
+                let _ = c.kill();
+                let _ = c.wait();
+            }
+        }
+    }
+}
+
+fn log_tail(logs: &Path, role: &str, lines: usize) -> String {
+    let text = std::fs::read_to_string(logs.join(format!("{role}.log"))).unwrap_or_default();
+    let all: Vec<&str> = text.lines().collect();
+    all[all.len().saturating_sub(lines)..].join("\n")
+}
+
+/// `ROLE@TICK` or `ROLE@TICK:MS`.
+fn parse_fault(s: &str, with_ms: bool) -> Result<(String, u64, u64), CliError> {
+    let bad = || {
+        CliError::Input(format!(
+            "`{s}`: expected {}",
+            if with_ms { "ROLE@TICK:MS" } else { "ROLE@TICK" }
+        ))
+    };
+    let (role, rest) = s.split_once('@').ok_or_else(bad)?;
+    let (tick, ms) = if with_ms {
+        let (t, m) = rest.split_once(':').ok_or_else(bad)?;
+        (t, m.parse::<u64>().map_err(|_| bad())?)
+    } else {
+        (rest, 0)
+    };
+    Ok((role.to_string(), tick.parse().map_err(|_| bad())?, ms))
+}
+
+/// Runs `stem launch`; returns the exit code (0 completed, 3 otherwise).
+pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
+    let scenario_path = args.scenario.clone().unwrap_or_else(default_scenario);
+    let scenario = Scenario::load(&scenario_path).map_err(|e| CliError::Input(e.to_string()))?;
+    if scenario.nd() > stem_msgs::MAX_DRONES || scenario.lidar.rays > stem_msgs::MAX_RAYS {
+        return Err(CliError::Input(format!(
+            "{}: the process graph carries at most {} drones and {} rays",
+            scenario_path.display(),
+            stem_msgs::MAX_DRONES,
+            stem_msgs::MAX_RAYS
+        )));
+    }
+    let graph = match &args.graph {
+        Some(p) => Graph::load(p),
+        None => Graph::default_graph(),
+    }
+    .map_err(CliError::Input)?;
+    let run_name = args.run.clone().unwrap_or_else(|| {
+        let clean: String = scenario
+            .name
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '-' {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect();
+        format!("{clean}-{}", std::process::id())
+    });
+    let mut procs = graph.expand(&scenario, &scenario_path, &run_name, &args.rate.to_string());
+    let roles: Vec<String> = procs.iter().map(|p| p.role.clone()).collect();
+    let unknown_role = |r: &str| {
+        CliError::Input(format!(
+            "role `{r}` is not in the graph {} (roles: {})",
+            graph.source,
+            roles.join(", ")
+        ))
+    };
+    for s in &args.swap {
+        let (role, cmd) = s
+            .split_once('=')
+            .ok_or_else(|| CliError::Input(format!("--swap `{s}`: expected ROLE=CMD")))?;
+        if cmd.trim().is_empty() {
+            return Err(CliError::Input(format!("--swap `{s}`: empty command")));
+        }
+        let p = procs
+            .iter_mut()
+            .find(|p| p.role == role)
+            .ok_or_else(|| unknown_role(role))?;
+        p.command = cmd.to_string();
+    }
+    let mut kills: Vec<(String, u64)> = Vec::new();
+    for k in &args.kill {
+        let (role, tick, _) = parse_fault(k, false)?;
+        if !roles.contains(&role) {
+            return Err(unknown_role(&role));
+        }
+        kills.push((role, tick));
+    }
+    for s in &args.stall {
+        let (role, tick, ms) = parse_fault(s, true)?;
+        let p = procs
+            .iter_mut()
+            .find(|p| p.role == role)
+            .ok_or_else(|| unknown_role(&role))?;
+        p.args.push("--stall".into());
+        p.args.push(format!("{tick}:{ms}"));
+    }
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| crate::sim::default_run_dir(&scenario.name));
+    let logs = out.join("logs");
+    std::fs::create_dir_all(&logs)
+        .map_err(|e| CliError::Input(format!("{}: {e}", logs.display())))?;
+
+    // The recorder subscribes first: every topic then exists with its contract payload type.
+    let mut recorder = Recorder::new(&scenario, &run_name, &out)?;
+    let mut children: Vec<Running> = Vec::new();
+    for p in procs {
+        match spawn(&p, &logs) {
+            Ok(c) => children.push(Running {
+                spec: p,
+                child: Some(c),
+                restarts: 0,
+                down_since: None,
+                restart_at: None,
+            }),
+            Err(e) => {
+                terminate(&mut children, Duration::from_secs(2));
+                return Err(e);
+            }
+        }
+    }
+    eprintln!(
+        "stem launch: run `{run_name}`, {} processes ({}), rate {}, logs in {}",
+        children.len(),
+        roles.join(" "),
+        args.rate,
+        logs.display()
+    );
+    let bar = ProgressBar::new(scenario.max_ticks);
+    if let Ok(style) =
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] tick {pos} {msg}")
+    {
+        bar.set_style(style);
+    }
+    let mut failure: Option<String> = None;
+    let mut faults: Vec<FaultRecord> = Vec::new();
+    let mut input_failure = false;
+    let result = {
+        let mut progress = |p: crate::record::Progress| {
+            bar.set_position(p.tick);
+            bar.set_message(p.phase);
+        };
+        let mut stop = |rec: &Recorder| -> bool {
+            let ticks = rec.ticks();
+            // Injected kills.
+            kills.retain(|(role, tick)| {
+                if ticks < *tick {
+                    return true;
+                }
+                if let Some(r) = children.iter_mut().find(|r| &r.spec.role == role)
+                    && let Some(c) = r.child.as_mut()
+                {
+                    let _ = c.kill();
+                }
+                false
+            });
+            for r in children.iter_mut() {
+                // Recovered: a restarted process is up and ticks move again.
+                if let (Some(since), None) = (r.down_since, r.restart_at)
+                    && r.child.is_some()
+                    && ticks > since + 1
+                {
+                    if let Some(f) = faults
+                        .iter_mut()
+                        .rev()
+                        .find(|f| f.role == r.spec.role && f.recovered_tick.is_none())
+                    {
+                        f.recovered_tick = Some(ticks);
+                        f.held_ticks = ticks - f.detected_tick;
+                    }
+                    r.down_since = None;
+                }
+                if let Some(at) = r.restart_at
+                    && Instant::now() >= at
+                {
+                    r.restart_at = None;
+                    match spawn(&r.spec, &logs) {
+                        Ok(c) => r.child = Some(c),
+                        Err(e) => {
+                            failure = Some(e.to_string());
+                            return true;
+                        }
+                    }
+                }
+                let Some(c) = r.child.as_mut() else { continue };
+                let Ok(Some(status)) = c.try_wait() else {
+                    continue;
+                };
+                r.child = None;
+                faults.push(FaultRecord {
+                    role: r.spec.role.clone(),
+                    detected_tick: ticks,
+                    recovered_tick: None,
+                    held_ticks: 0,
+                });
+                r.down_since = Some(ticks);
+                let can_restart = r.spec.restart.policy == Policy::OnFailure
+                    && r.restarts < r.spec.restart.max
+                    && status.code() != Some(2);
+                if can_restart {
+                    let wait = r
+                        .spec
+                        .restart
+                        .backoff_ms
+                        .saturating_mul(1 << r.restarts.min(10));
+                    r.restarts += 1;
+                    r.restart_at = Some(Instant::now() + Duration::from_millis(wait));
+                    bar.println(format!(
+                        "{}: exited ({status}) at tick {ticks}; restart {} of {} in {wait} ms",
+                        r.spec.role, r.restarts, r.spec.restart.max
+                    ));
+                } else {
+                    input_failure |= status.code() == Some(2);
+                    failure = Some(format!(
+                        "{} exited ({status}) at tick {ticks}; last lines of its log:\n{}",
+                        r.spec.role,
+                        log_tail(&logs, &r.spec.role, 15)
+                    ));
+                    return true;
+                }
+            }
+            false
+        };
+        recorder.run(Duration::from_secs(10), &mut progress, &mut stop)
+    };
+    bar.finish_and_clear();
+    let ended = match result {
+        Ok(e) => e,
+        Err(e) => {
+            terminate(&mut children, Duration::from_secs(2));
+            return Err(e);
+        }
+    };
+    // At the end every stage exits by itself; stragglers get SIGTERM, then SIGKILL.
+    let grace = if ended {
+        Duration::from_secs(5)
+    } else {
+        Duration::from_secs(2)
+    };
+    let until = Instant::now() + grace;
+    if ended {
+        for r in children.iter_mut() {
+            if let Some(c) = r.child.as_mut() {
+                while matches!(c.try_wait(), Ok(None)) && Instant::now() < until {
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+            }
+        }
+    }
+    terminate(&mut children, Duration::from_secs(2));
+    recorder.faults = faults;
+    let summary = recorder.finish(!args.no_plots)?;
+    if let Some(f) = &failure {
+        eprintln!("stem launch: {f}");
+        if input_failure && summary.ticks == 0 {
+            return Err(CliError::Input(format!("the graph could not start: {f}")));
+        }
+    }
+    println!(
+        "{}: {} after {} ticks ({}); collisions {}; run directory {}",
+        summary.scenario,
+        summary.outcome.name(),
+        summary.ticks,
+        summary.message,
+        summary.safety.collisions,
+        out.display()
+    );
+    Ok(if summary.outcome == Outcome::Completed {
+        0
+    } else {
+        3
+    })
+}

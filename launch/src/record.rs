@@ -1,0 +1,499 @@
+//! The recorder of the process graph: subscribes to every topic, rebuilds each tick's
+//! [`TickRecord`] from the messages of that tick, and writes the run directory of design 3.3
+//! (`ticks.jsonl` and `trajectory.csv` flushed every tick, `summary.json` and `plots/` at the
+//! end): the same files `stem sim` writes. `stem launch` runs it in the launcher; `stem record`
+//! runs it alone for a graph started by hand (`launch/graph.sh`).
+
+use crate::CliError;
+use crate::figures;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+use stem_core::lidar::GROUND_STATION_SENSOR;
+use stem_core::mpc::{MpcOutcome, MpcStats};
+use stem_core::plant::SafetySummary;
+use stem_core::scenario::Scenario;
+use stem_core::sim::{
+    FaultRecord, StageTimes, Summary, TickRecord, summary_message, timing_summary,
+};
+use stem_core::supervisor::{Outcome, PhaseRecord};
+use stem_msgs::{
+    DirectiveMsg, PhysicsMsg, PolytopesMsg, ReferenceMsg, ReportMsg, ScanMsg, StateMsg, topic,
+};
+use stem_runtime::{Bus, In, RuntimeError, Wake, wait, waitset};
+
+/// The MPC's part of a tick: branch, predicted positions, references, compute ns, counters.
+type RefPart = (MpcOutcome, Vec<Vec<[f64; 2]>>, Vec<[f64; 2]>, u64, MpcStats);
+
+/// The state of a tick: time, positions, velocities, publish stamp.
+type StatePart = (f64, Vec<[f64; 2]>, Vec<[f64; 2]>, u64);
+
+/// Everything of one tick that has arrived so far.
+#[derive(Default)]
+struct Slot {
+    state: Option<StatePart>,
+    directive: Option<DirectiveMsg>,
+    polygons: Option<(Vec<Vec<[f64; 2]>>, u64)>,
+    reference: Option<RefPart>,
+    lidar_ns: u64,
+    physics: Vec<(f64, Vec<[f64; 4]>)>,
+    physics_done: Option<(Vec<[f64; 2]>, u64, u64, bool)>,
+}
+
+/// What a stage said at the end of the run.
+#[derive(Default, Debug)]
+struct Reports {
+    safety: Option<SafetySummary>,
+    aborted: bool,
+    missed_ticks: u64,
+    phases: Option<Vec<PhaseRecord>>,
+    outcome: Option<Outcome>,
+    mpc: Option<MpcStats>,
+    mpc_deadline_misses: u64,
+}
+
+/// Per-tick progress a host can show.
+pub struct Progress {
+    /// Tick just written.
+    pub tick: u64,
+    /// Phase and strategy.
+    pub phase: String,
+}
+
+/// The recorder: its ports, the files and what it has rebuilt.
+pub struct Recorder {
+    scenario: Scenario,
+    out: PathBuf,
+    /// Keeps the recorder's node (and so its ports) alive.
+    _bus: Bus,
+    state: In<StateMsg>,
+    scans: Vec<In<ScanMsg>>,
+    polytopes: In<PolytopesMsg>,
+    directive: In<DirectiveMsg>,
+    reference: In<ReferenceMsg>,
+    physics: In<PhysicsMsg>,
+    report: In<ReportMsg>,
+    ticks_file: BufWriter<File>,
+    traj_file: BufWriter<File>,
+    slots: BTreeMap<u64, Slot>,
+    records: Vec<TickRecord>,
+    times: Vec<StageTimes>,
+    planner_times: Vec<f64>,
+    reports: Reports,
+    done_at: Option<u64>,
+    wrote_initial: bool,
+    last_collisions: u64,
+    /// Faults seen by the host (the launcher fills them in).
+    pub faults: Vec<FaultRecord>,
+}
+
+fn io_err(path: &Path, e: std::io::Error) -> CliError {
+    CliError::Input(format!("{}: {e}", path.display()))
+}
+
+fn rt(e: RuntimeError) -> CliError {
+    match e {
+        RuntimeError::Input(m) => CliError::Input(m),
+        RuntimeError::Ipc(m) => CliError::Internal(m),
+    }
+}
+
+impl Recorder {
+    /// Subscribes to every topic of run `run` and creates the run directory.
+    pub fn new(scenario: &Scenario, run: &str, out: &Path) -> Result<Self, CliError> {
+        std::fs::create_dir_all(out).map_err(|e| io_err(out, e))?;
+        let ticks_path = out.join("ticks.jsonl");
+        let traj_path = out.join("trajectory.csv");
+        let ticks_file =
+            BufWriter::new(File::create(&ticks_path).map_err(|e| io_err(&ticks_path, e))?);
+        let mut traj_file =
+            BufWriter::new(File::create(&traj_path).map_err(|e| io_err(&traj_path, e))?);
+        writeln!(traj_file, "t,drone,x,y,vx,vy").map_err(|e| io_err(&traj_path, e))?;
+        let bus = Bus::new(run, "recorder").map_err(rt)?;
+        let mut sensors: Vec<usize> = (1..=scenario.nd()).collect();
+        if scenario.lidar.ground_station {
+            sensors.push(GROUND_STATION_SENSOR);
+        }
+        let scans = sensors
+            .iter()
+            .map(|&s| bus.subscriber::<ScanMsg>(&topic::scan(s)))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(rt)?;
+        Ok(Self {
+            scenario: scenario.clone(),
+            out: out.to_path_buf(),
+            state: bus.subscriber(topic::STATE).map_err(rt)?,
+            scans,
+            polytopes: bus.subscriber(topic::POLYTOPES).map_err(rt)?,
+            directive: bus.subscriber(topic::DIRECTIVE).map_err(rt)?,
+            reference: bus.subscriber(topic::REFERENCE).map_err(rt)?,
+            physics: bus.subscriber(topic::PHYSICS).map_err(rt)?,
+            report: bus.subscriber(topic::REPORT).map_err(rt)?,
+            _bus: bus,
+            ticks_file,
+            traj_file,
+            slots: BTreeMap::new(),
+            records: Vec::new(),
+            times: Vec::new(),
+            planner_times: Vec::new(),
+            reports: Reports::default(),
+            done_at: None,
+            wrote_initial: false,
+            last_collisions: 0,
+            faults: Vec::new(),
+        })
+    }
+
+    /// Ticks written so far.
+    pub fn ticks(&self) -> u64 {
+        self.records.len() as u64
+    }
+
+    /// Whether the physics has announced the end of the run.
+    pub fn done(&self) -> bool {
+        self.done_at.is_some()
+    }
+
+    /// Whether the end-of-run reports of physics, supervisor and mpc are all in.
+    pub fn reports_complete(&self) -> bool {
+        self.reports.safety.is_some() && self.reports.phases.is_some() && self.reports.mpc.is_some()
+    }
+
+    /// Waits for messages (at most `timeout`), takes every waiting one and writes every
+    /// complete tick. Returns `Ok(false)` on SIGINT or SIGTERM.
+    pub fn step(
+        &mut self,
+        timeout: Duration,
+        progress: &mut dyn FnMut(Progress),
+    ) -> Result<bool, CliError> {
+        let ws = waitset().map_err(rt)?;
+        let attach = |l| {
+            ws.attach_notification(l)
+                .map_err(|e| CliError::Internal(format!("recorder: attach: {e:?}")))
+        };
+        let g = [
+            attach(self.physics.listener())?,
+            attach(self.state.listener())?,
+            attach(self.report.listener())?,
+        ];
+        let wake = wait(&ws, timeout).map_err(rt)?;
+        drop(g);
+        if wake == Wake::Stop {
+            return Ok(false);
+        }
+        self.take()?;
+        self.flush_complete(progress)?;
+        Ok(true)
+    }
+
+    /// Takes every waiting message, physics first: whatever a tick's physics message follows
+    /// (its state, scans, polygons, directive and reference) is already in the queues then.
+    fn take(&mut self) -> Result<(), CliError> {
+        let slots = &mut self.slots;
+        let last_collisions = &mut self.last_collisions;
+        self.physics
+            .drain(|m, _| {
+                let slot = slots.entry(m.header.tick).or_default();
+                let nd = m.nd as usize;
+                for s in 0..(m.substeps as usize).min(stem_msgs::MAX_SUBSTEPS) {
+                    slot.physics.push((m.times[s], m.states[s][..nd].to_vec()));
+                }
+                *last_collisions = m.collisions;
+                if m.last != 0 {
+                    slot.physics_done = Some((
+                        m.applied[..nd].to_vec(),
+                        m.header.compute_ns,
+                        m.header.stamp_ns,
+                        m.missed != 0,
+                    ));
+                }
+            })
+            .map_err(rt)?;
+        let nd = self.scenario.nd();
+        let mut done_at = self.done_at;
+        self.state
+            .drain(|m, _| {
+                if m.done() {
+                    done_at = Some(m.header.tick);
+                } else {
+                    slots.entry(m.header.tick).or_default().state = Some((
+                        m.header.t,
+                        m.positions[..nd].to_vec(),
+                        m.velocities[..nd].to_vec(),
+                        m.header.stamp_ns,
+                    ));
+                }
+            })
+            .map_err(rt)?;
+        self.done_at = done_at;
+        for s in &self.scans {
+            s.drain(|m, _| {
+                slots.entry(m.header.tick).or_default().lidar_ns += m.header.compute_ns;
+            })
+            .map_err(rt)?;
+        }
+        self.polytopes
+            .drain(|m, _| {
+                let polys = (0..(m.count as usize).min(stem_msgs::MAX_DRONES))
+                    .map(|j| m.vertices[j][..m.vertex_counts[j] as usize].to_vec())
+                    .collect();
+                slots.entry(m.header.tick).or_default().polygons =
+                    Some((polys, m.header.compute_ns));
+            })
+            .map_err(rt)?;
+        self.directive
+            .drain(|m, _| {
+                slots.entry(m.header.tick).or_default().directive = Some(*m);
+            })
+            .map_err(rt)?;
+        self.reference
+            .drain(|m, _| {
+                let plan = m.plan();
+                let predicted = plan
+                    .states
+                    .iter()
+                    .map(|st| st.iter().map(|s| [s[0], s[1]]).collect())
+                    .collect();
+                let refs = m.references.iter().take(nd).copied().collect();
+                slots.entry(m.header.tick).or_default().reference = Some((
+                    m.mpc_outcome(),
+                    predicted,
+                    refs,
+                    m.header.compute_ns,
+                    m.mpc_stats(),
+                ));
+            })
+            .map_err(rt)?;
+        let reports = &mut self.reports;
+        let mut bad: Option<String> = None;
+        self.report
+            .drain(|m, _| {
+                let text = m.text();
+                match serde_json::from_str::<serde_json::Value>(&text) {
+                    Ok(v) => absorb(reports, &v),
+                    Err(e) => bad = Some(format!("report of {}: {e}", m.header.role())),
+                }
+            })
+            .map_err(rt)?;
+        if let Some(b) = bad {
+            return Err(CliError::Internal(b));
+        }
+        Ok(())
+    }
+
+    fn flush_complete(&mut self, progress: &mut dyn FnMut(Progress)) -> Result<(), CliError> {
+        let ticks_path = self.out.join("ticks.jsonl");
+        let traj_path = self.out.join("trajectory.csv");
+        while let Some((&tick, slot)) = self.slots.iter().next() {
+            if slot.physics_done.is_none() {
+                break;
+            }
+            let Some(slot) = self.slots.remove(&tick) else {
+                break;
+            };
+            let Some(rec) = self.assemble(tick, &slot) else {
+                continue;
+            };
+            if !self.wrote_initial {
+                self.wrote_initial = true;
+                for (i, (p, v)) in rec.positions.iter().zip(&rec.velocities).enumerate() {
+                    writeln!(
+                        self.traj_file,
+                        "0,{},{},{},{},{}",
+                        i + 1,
+                        p[0],
+                        p[1],
+                        v[0],
+                        v[1]
+                    )
+                    .map_err(|e| io_err(&traj_path, e))?;
+                }
+            }
+            for (t, st) in &slot.physics {
+                for (i, s) in st.iter().enumerate() {
+                    writeln!(
+                        self.traj_file,
+                        "{t},{},{},{},{},{}",
+                        i + 1,
+                        s[0],
+                        s[1],
+                        s[2],
+                        s[3]
+                    )
+                    .map_err(|e| io_err(&traj_path, e))?;
+                }
+            }
+            let line =
+                serde_json::to_string(&rec).map_err(|e| CliError::Internal(e.to_string()))?;
+            writeln!(self.ticks_file, "{line}").map_err(|e| io_err(&ticks_path, e))?;
+            self.ticks_file
+                .flush()
+                .map_err(|e| io_err(&ticks_path, e))?;
+            self.traj_file.flush().map_err(|e| io_err(&traj_path, e))?;
+            progress(Progress {
+                tick,
+                phase: format!("{} {}", rec.phase, rec.strategy),
+            });
+            self.times.push(rec.times_ms);
+            self.records.push(rec);
+        }
+        Ok(())
+    }
+
+    fn assemble(&mut self, tick: u64, slot: &Slot) -> Option<TickRecord> {
+        let (t, positions, velocities, state_stamp) = slot.state.clone()?;
+        let (applied, physics_ns, physics_stamp, missed) = slot.physics_done.clone()?;
+        let ms = |ns: u64| ns as f64 * 1e-6;
+        let d = slot.directive.as_ref().map(|m| m.directive());
+        let (planner_ns, planner_called, supervisor_ns) =
+            slot.directive.as_ref().map_or((0, false, 0), |m| {
+                (m.planner_ns, m.planner_called != 0, m.header.compute_ns)
+            });
+        if planner_called {
+            self.planner_times.push(ms(planner_ns));
+        }
+        let (mpc, predicted, mpc_ns) = match &slot.reference {
+            Some((o, p, _, ns, _)) if !missed => (*o, p.clone(), *ns),
+            _ => (MpcOutcome::Tail, Vec::new(), 0),
+        };
+        let times = StageTimes {
+            lidar: ms(slot.lidar_ns),
+            freespace: slot.polygons.as_ref().map_or(0.0, |p| ms(p.1)),
+            supervisor: ms(supervisor_ns),
+            planner: ms(planner_ns),
+            mpc: ms(mpc_ns),
+            physics: ms(physics_ns),
+            tick: ms(physics_stamp.saturating_sub(state_stamp)),
+        };
+        Some(TickRecord {
+            tick,
+            t,
+            phase: d.as_ref().map_or(String::new(), |d| d.phase.clone()),
+            strategy: d.as_ref().map_or(String::new(), |d| d.strategy.clone()),
+            positions,
+            velocities,
+            references: applied,
+            goals: d
+                .as_ref()
+                .map_or(Vec::new(), |d| d.goals.iter().map(|g| [g.x, g.y]).collect()),
+            targets: d
+                .as_ref()
+                .and_then(|d| d.targets.as_ref())
+                .map_or(Vec::new(), |t| t.iter().map(|g| [g.x, g.y]).collect()),
+            polytopes: slot.polygons.as_ref().map_or(Vec::new(), |p| p.0.clone()),
+            mpc,
+            predicted,
+            times_ms: times,
+        })
+    }
+
+    /// Runs until the physics announces the end and every report is in (or `grace` has passed
+    /// since the end), or until a signal or `stop()` says to stop. Returns whether the run
+    /// reached its end.
+    pub fn run(
+        &mut self,
+        grace: Duration,
+        progress: &mut dyn FnMut(Progress),
+        stop: &mut dyn FnMut(&Recorder) -> bool,
+    ) -> Result<bool, CliError> {
+        let mut end_seen: Option<Instant> = None;
+        loop {
+            if !self.step(Duration::from_millis(50), progress)? {
+                return Ok(false);
+            }
+            if self.done() {
+                let since = *end_seen.get_or_insert_with(Instant::now);
+                if self.reports_complete() || since.elapsed() > grace {
+                    // One more pass: anything published just before the end.
+                    self.take()?;
+                    self.flush_complete(progress)?;
+                    return Ok(true);
+                }
+            } else if stop(self) {
+                return Ok(false);
+            }
+        }
+    }
+
+    /// The summary of what was recorded (outcome `aborted` when the run did not end).
+    pub fn summary(&self) -> Summary {
+        let r = &self.reports;
+        let outcome = if r.aborted || self.done_at.is_none() {
+            Outcome::Aborted
+        } else {
+            r.outcome.unwrap_or(Outcome::Aborted)
+        };
+        let phases = r.phases.clone().unwrap_or_default();
+        let last_stats = self
+            .slots
+            .values()
+            .filter_map(|s| s.reference.as_ref().map(|r| r.4))
+            .next_back();
+        let mut message = summary_message(outcome, self.scenario.targets.len(), &phases);
+        if self.done_at.is_none() {
+            message = "the run was stopped before its end".into();
+        }
+        Summary {
+            scenario: self.scenario.name.clone(),
+            drones: self.scenario.nd(),
+            outcome,
+            message,
+            ticks: self.records.len() as u64,
+            phases,
+            safety: r.safety.clone().unwrap_or_default(),
+            timing_ms: timing_summary(&self.times, &self.planner_times),
+            mpc: r.mpc.or(last_stats).unwrap_or_default(),
+            faults: self.faults.clone(),
+        }
+    }
+
+    /// Writes `summary.json` (and `plots/` when asked); returns the summary.
+    pub fn finish(&mut self, plots: bool) -> Result<Summary, CliError> {
+        let summary = self.summary();
+        let path = self.out.join("summary.json");
+        let text = serde_json::to_string_pretty(&summary)
+            .map_err(|e| CliError::Internal(e.to_string()))?;
+        std::fs::write(&path, text + "\n").map_err(|e| io_err(&path, e))?;
+        if plots {
+            figures::write_all(
+                &self.scenario,
+                &self.records,
+                &summary,
+                &self.out.join("plots"),
+            )?;
+        }
+        Ok(summary)
+    }
+}
+
+fn absorb(r: &mut Reports, v: &serde_json::Value) {
+    match v.get("role").and_then(|x| x.as_str()) {
+        Some("physics") => {
+            r.safety = v
+                .get("safety")
+                .and_then(|s| serde_json::from_value(s.clone()).ok());
+            r.aborted = v.get("aborted").and_then(|x| x.as_bool()).unwrap_or(false);
+            r.missed_ticks = v.get("missed_ticks").and_then(|x| x.as_u64()).unwrap_or(0);
+        }
+        Some("supervisor") => {
+            r.phases = v
+                .get("phases")
+                .and_then(|s| serde_json::from_value(s.clone()).ok());
+            r.outcome = v
+                .get("outcome")
+                .and_then(|s| serde_json::from_value(s.clone()).ok());
+        }
+        Some("mpc") => {
+            r.mpc = v
+                .get("mpc")
+                .and_then(|s| serde_json::from_value(s.clone()).ok());
+            r.mpc_deadline_misses = v
+                .get("deadline_misses")
+                .and_then(|x| x.as_u64())
+                .unwrap_or(0);
+        }
+        _ => {}
+    }
+}

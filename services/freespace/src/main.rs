@@ -1,0 +1,166 @@
+//! `stem-freespace`: the convex free-space estimate of every tether (3.14-3.31).
+//!
+//! Subscribes to `state`, every `scan/<sensor>` and `directive`; for tick k, once the state
+//! and every scan of tick k are in (and, in lockstep, the directive of tick k-1, whose C*
+//! decides the `d_emergency` shrink as in `stem sim`), runs [`stem_core::freespace::FreeSpace`]
+//! and publishes `polytopes`. In a real-time mode, a tick whose scans are not all in by half a
+//! period after its state is skipped and counted: the MPC then falls back (3.4.4).
+
+use clap::Parser;
+use stem_core::Vec2;
+use stem_core::lidar::{GROUND_STATION_SENSOR, Scan};
+use stem_core::sim::shrink_flags;
+use stem_msgs::{DirectiveMsg, PolytopesMsg, ScanMsg, StateMsg, topic};
+use stem_runtime::{
+    Bus, Gather, POLL, Rate, Result, RuntimeError, StageArgs, Wake, now_ns, wait, waitset,
+};
+
+/// Free-space stage of the STEM process graph.
+#[derive(Parser, Debug)]
+#[command(name = "stem-freespace", version, about)]
+struct Cli {
+    #[command(flatten)]
+    stage: StageArgs,
+}
+
+#[derive(Default)]
+struct Slot {
+    state: Option<(f64, Vec<Vec2>, u64)>,
+    scans: Vec<Option<Scan>>,
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let sc = cli.stage.scenario()?;
+    let nd = sc.nd();
+    let role = "freespace";
+    let bus = Bus::new(&cli.stage.run, role)?;
+    let state = bus.subscriber::<StateMsg>(topic::STATE)?;
+    let directive = bus.subscriber::<DirectiveMsg>(topic::DIRECTIVE)?;
+    let mut sensors: Vec<usize> = (1..=nd).collect();
+    if sc.lidar.ground_station {
+        sensors.push(GROUND_STATION_SENSOR);
+    }
+    let scans = sensors
+        .iter()
+        .map(|&s| bus.subscriber::<ScanMsg>(&topic::scan(s)))
+        .collect::<Result<Vec<_>>>()?;
+    let out = bus.publisher::<PolytopesMsg>(topic::POLYTOPES)?;
+    let ws = waitset()?;
+    let attach_err = |e| RuntimeError::Ipc(format!("{role}: attach: {e:?}"));
+    let mut guards = vec![
+        ws.attach_notification(state.listener())
+            .map_err(attach_err)?,
+    ];
+    guards.push(
+        ws.attach_notification(directive.listener())
+            .map_err(attach_err)?,
+    );
+    for s in &scans {
+        guards.push(ws.attach_notification(s.listener()).map_err(attach_err)?);
+    }
+    let period = cli.stage.rate.period(sc.params.ts);
+    let lockstep = cli.stage.rate == Rate::Lockstep;
+    let mut fs = stem_core::freespace::FreeSpace::new(&sc.params, &sc.lidar);
+    // The C* of the latest directives by tick (the supervisor runs beside this stage, so the
+    // directive of tick k may be in before the polygons of tick k are computed: those use
+    // the one of tick k-1, as in `stem sim`).
+    let mut directives: std::collections::BTreeMap<u64, Option<Vec<Vec2>>> =
+        std::collections::BTreeMap::new();
+    let mut gather: Gather<Slot> = Gather::default();
+    let mut next_tick = 0u64;
+    let mut missed = 0u64;
+    let slots = sensors.len();
+    loop {
+        let timeout = period.map_or(POLL, |p| (p / 4).min(POLL));
+        if wait(&ws, timeout)? == Wake::Stop {
+            return Ok(());
+        }
+        directive.drain(|m, _| {
+            directives.insert(m.header.tick, m.directive().targets);
+        })?;
+        for (idx, s) in scans.iter().enumerate() {
+            s.drain(|m, _| {
+                if m.header.tick >= next_tick {
+                    let slot = gather.slot(m.header.tick);
+                    slot.scans.resize(slots, None);
+                    slot.scans[idx] = Some(m.scan());
+                }
+            })?;
+        }
+        let mut done = false;
+        state.drain(|m, recv| {
+            if m.done() {
+                done = true;
+            } else if m.header.tick >= next_tick {
+                let positions = m.states().iter().map(|s| s.p).collect();
+                gather.slot(m.header.tick).state = Some((m.header.t, positions, recv));
+            }
+        })?;
+        if done {
+            if missed > 0 {
+                eprintln!("{role}: {missed} ticks skipped (scans late)");
+            }
+            return Ok(());
+        }
+        let directive_tick = directives.keys().next_back().copied();
+        while let Some((tick, slot)) = gather.take_ready(|tick, s| {
+            s.state.is_some()
+                && s.scans.len() == slots
+                && s.scans.iter().all(Option::is_some)
+                && (!lockstep || tick == 0 || directive_tick.is_some_and(|d| d + 1 >= tick))
+        }) {
+            missed += gather.drop_before(tick) as u64;
+            next_tick = tick + 1;
+            let Some((t, positions, _)) = slot.state else {
+                continue;
+            };
+            let all: Vec<Scan> = slot.scans.into_iter().flatten().collect();
+            let (drone_scans, gs_scan) = all.split_at(nd);
+            let t0 = now_ns();
+            // Directives older than the one of tick k-1 are no longer needed.
+            while directives.len() > 1
+                && directives
+                    .keys()
+                    .nth(1)
+                    .is_some_and(|&second| second < tick)
+            {
+                directives.pop_first();
+            }
+            let targets = directives
+                .range(..tick)
+                .next_back()
+                .and_then(|(_, t)| t.as_deref());
+            let shrink = shrink_flags(&positions, targets, sc.params.shrink_distance);
+            let pairs = fs.compute(
+                &positions,
+                sc.ground_station,
+                drone_scans,
+                gs_scan.first(),
+                &shrink,
+            );
+            let polygons: Vec<_> = pairs.into_iter().map(|p| p.polygon).collect();
+            let compute = now_ns().saturating_sub(t0);
+            cli.stage.maybe_stall(tick);
+            out.publish(tick, t, compute, |m| m.set(&polygons))?;
+        }
+        // Real time: a tick whose inputs are not all in by half a period is given up.
+        if let Some(p) = period {
+            let late = (p / 2).as_nanos() as u64;
+            let now = now_ns();
+            while let Some((tick, _)) = gather.take_ready(|_, s| {
+                s.state
+                    .as_ref()
+                    .is_some_and(|(_, _, recv)| now.saturating_sub(*recv) > late)
+            }) {
+                missed += 1;
+                next_tick = next_tick.max(tick + 1);
+            }
+        }
+    }
+}
+
+fn main() -> std::process::ExitCode {
+    stem_runtime::exit_with_parent();
+    let cli = Cli::parse();
+    stem_runtime::main_of("freespace", || run(&cli))
+}

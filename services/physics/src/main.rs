@@ -1,0 +1,303 @@
+//! `stem-physics`: the plant and the scheduler of the graph.
+//!
+//! Owns the true world and the [`stem_core::plant::Plant`] of `stem sim`: at tick k it
+//! publishes `state`, waits for the `reference` and `directive` of tick k, integrates the
+//! closed loop over the tick at every substep while the [`stem_core::plant::Audit`] checks
+//! every substep against every obstacle by exact geometry, and publishes the substeps on
+//! `physics`. Pacing (`--rate`): in lockstep the next tick starts as soon as the references
+//! of this one are in; in a real-time mode every `Ts / N` of wall time, and a reference that is
+//! not in by the end of the period is replaced by the next step of the last plan received (the
+//! tail fallback of 3.4.4, which ends at rest inside its polygons) and counted.
+//!
+//! Before tick 0 it waits until every topic of the graph has its publishers and subscribers,
+//! so no stage misses a message. At the end it publishes a `state` with the done flag and its
+//! safety summary on `report`.
+
+use clap::Parser;
+use std::time::{Duration, Instant};
+use stem_core::Vec2;
+use stem_core::lidar::GROUND_STATION_SENSOR;
+use stem_core::mpc::Plan;
+use stem_core::plant::Plant;
+use stem_msgs::{
+    DirectiveMsg, FLAG_ABORTED, FLAG_DONE, MAX_SUBSTEPS, PhysicsMsg, PolytopesMsg, ReferenceMsg,
+    ReportMsg, ScanMsg, StateMsg, topic,
+};
+use stem_runtime::{Bus, POLL, Result, RuntimeError, StageArgs, Wake, now_ns, wait, waitset};
+
+/// One substep: its end time and `[px, py, vx, vy]` of every drone.
+type Substep = (f64, Vec<[f64; 4]>);
+
+/// Physics stage (plant and scheduler) of the STEM process graph.
+#[derive(Parser, Debug)]
+#[command(name = "stem-physics", version, about)]
+struct Cli {
+    #[command(flatten)]
+    stage: StageArgs,
+    /// Seconds to wait for every stage to connect before tick 0.
+    #[arg(long, default_value_t = 60.0)]
+    ready_timeout: f64,
+}
+
+/// What is still missing before tick 0, in words (empty when the graph is complete).
+fn missing(bus: &Bus, sensors: &[usize]) -> Result<Vec<String>> {
+    let mut out = Vec::new();
+    let mut need = |name: &str, (p, s): (usize, usize), np: usize, ns: usize| {
+        if p < np || s < ns {
+            out.push(format!(
+                "{name}: {p} publishers (need {np}), {s} subscribers (need {ns})"
+            ));
+        }
+    };
+    for &s in sensors {
+        let t = topic::scan(s);
+        need(&t, bus.topic_counts::<ScanMsg>(&t)?, 1, 2);
+    }
+    need(
+        topic::STATE,
+        bus.topic_counts::<StateMsg>(topic::STATE)?,
+        1,
+        sensors.len() + 4,
+    );
+    need(
+        topic::POLYTOPES,
+        bus.topic_counts::<PolytopesMsg>(topic::POLYTOPES)?,
+        1,
+        1,
+    );
+    need(
+        topic::DIRECTIVE,
+        bus.topic_counts::<DirectiveMsg>(topic::DIRECTIVE)?,
+        1,
+        3,
+    );
+    need(
+        topic::REFERENCE,
+        bus.topic_counts::<ReferenceMsg>(topic::REFERENCE)?,
+        1,
+        1,
+    );
+    need(
+        topic::PHYSICS,
+        bus.topic_counts::<PhysicsMsg>(topic::PHYSICS)?,
+        1,
+        1,
+    );
+    let servers = bus.plan_servers()?;
+    if servers < 1 {
+        out.push("plan: no planner server".into());
+    }
+    Ok(out)
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let sc = cli.stage.scenario()?;
+    let nd = sc.nd();
+    let role = "physics";
+    let bus = Bus::new(&cli.stage.run, role)?;
+    let state_out = bus.publisher::<StateMsg>(topic::STATE)?;
+    let physics_out = bus.publisher::<PhysicsMsg>(topic::PHYSICS)?;
+    let report = bus.publisher::<ReportMsg>(topic::REPORT)?;
+    let reference = bus.subscriber::<ReferenceMsg>(topic::REFERENCE)?;
+    let directive = bus.subscriber::<DirectiveMsg>(topic::DIRECTIVE)?;
+    let ws = waitset()?;
+    let attach_err = |e| RuntimeError::Ipc(format!("{role}: attach: {e:?}"));
+    let _g1 = ws
+        .attach_notification(reference.listener())
+        .map_err(attach_err)?;
+    let _g2 = ws
+        .attach_notification(directive.listener())
+        .map_err(attach_err)?;
+
+    let mut sensors: Vec<usize> = (1..=nd).collect();
+    if sc.lidar.ground_station {
+        sensors.push(GROUND_STATION_SENSOR);
+    }
+    let started = Instant::now();
+    loop {
+        let m = missing(&bus, &sensors)?;
+        if m.is_empty() {
+            break;
+        }
+        if bus.termination_requested() {
+            return Ok(());
+        }
+        if started.elapsed().as_secs_f64() > cli.ready_timeout {
+            return Err(RuntimeError::Ipc(format!(
+                "the graph did not come up within {} s: {}",
+                cli.ready_timeout,
+                m.join("; ")
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+
+    let world = sc.all_obstacles();
+    let mut plant = Plant::new(&sc);
+    let mut audit = plant.new_audit(&world);
+    let ts = sc.params.ts;
+    let period = cli.stage.rate.period(ts);
+    let mut last_plan: Option<(u64, Plan)> = None;
+    let mut missed_ticks = 0u64;
+    let mut aborted = false;
+    let mut tick = 0u64;
+    let mut next_start = Instant::now();
+    loop {
+        let t = tick as f64 * ts;
+        let states = plant.states().to_vec();
+        state_out.publish(tick, t, 0, |m| m.set(&states))?;
+        let deadline = period.map(|p| next_start + p);
+        let mut refs: Option<(Vec<Vec2>, Plan)> = None;
+        let mut outcome = None;
+        let mut have_directive = false;
+        loop {
+            reference.drain(|m, _| {
+                if m.header.tick == tick {
+                    refs = Some((m.references(), m.plan()));
+                }
+            })?;
+            directive.drain(|m, _| {
+                if m.header.tick == tick {
+                    have_directive = true;
+                    outcome = stem_msgs::outcome_of(m.outcome);
+                }
+            })?;
+            if refs.is_some() && have_directive {
+                break;
+            }
+            let timeout = match deadline {
+                None => POLL,
+                Some(d) => {
+                    let now = Instant::now();
+                    if now >= d {
+                        break;
+                    }
+                    (d - now).min(POLL)
+                }
+            };
+            if wait(&ws, timeout)? == Wake::Stop {
+                return Ok(());
+            }
+        }
+        if outcome.is_some() {
+            // The mission has ended: nothing more is integrated (as in `stem sim`).
+            let applied = refs.map(|r| r.0).unwrap_or_default();
+            physics_out.publish(tick, t, 0, |m| {
+                m.nd = nd as u32;
+                for (i, r) in applied.iter().enumerate().take(stem_msgs::MAX_DRONES) {
+                    m.applied[i] = [r.x, r.y];
+                }
+                m.collisions = audit.summary().collisions;
+                Ok(())
+            })?;
+            tick += 1;
+            break;
+        }
+        let (applied, missed) = match refs {
+            Some((r, plan)) => {
+                last_plan = Some((tick, plan));
+                (r, false)
+            }
+            None => {
+                missed_ticks += 1;
+                // The tail of the last plan: step (tick - planned tick), held at its end.
+                let r = match &last_plan {
+                    Some((k0, p)) if !p.inputs.is_empty() => {
+                        let s = ((tick - k0) as usize).min(p.inputs.len() - 1);
+                        p.inputs[s].iter().map(|u| Vec2::new(u[0], u[1])).collect()
+                    }
+                    _ => states.iter().map(|s| s.p).collect(),
+                };
+                (r, true)
+            }
+        };
+        cli.stage.maybe_stall(tick);
+        let t0 = now_ns();
+        let mut subs: Vec<Substep> = Vec::new();
+        let stepped = plant.step(&applied, &world, &mut audit, &mut |ts, st| {
+            subs.push((
+                ts,
+                st.iter().map(|s| [s.p.x, s.p.y, s.v.x, s.v.y]).collect(),
+            ));
+        });
+        let compute = now_ns().saturating_sub(t0);
+        if stepped.is_err() {
+            aborted = true;
+        }
+        let collisions = audit.summary().collisions;
+        let chunks: Vec<&[Substep]> = if subs.is_empty() {
+            vec![&subs[..]]
+        } else {
+            subs.chunks(MAX_SUBSTEPS).collect()
+        };
+        let last = chunks.len() - 1;
+        for (c, chunk) in chunks.iter().enumerate() {
+            physics_out.publish(tick, t, if c == last { compute } else { 0 }, |m| {
+                m.nd = nd as u32;
+                m.substeps = chunk.len() as u32;
+                m.chunk = c as u32;
+                m.last = u32::from(c == last);
+                m.collisions = collisions;
+                m.missed = u32::from(missed);
+                for (i, r) in applied.iter().enumerate().take(stem_msgs::MAX_DRONES) {
+                    m.applied[i] = [r.x, r.y];
+                }
+                for (s, (ts, st)) in chunk.iter().enumerate() {
+                    m.times[s] = *ts;
+                    for (i, x) in st.iter().enumerate().take(stem_msgs::MAX_DRONES) {
+                        m.states[s][i] = *x;
+                    }
+                }
+                Ok(())
+            })?;
+        }
+        tick += 1;
+        if aborted {
+            break;
+        }
+        if let Some(p) = period {
+            next_start += p;
+            let now = Instant::now();
+            if next_start > now {
+                std::thread::sleep(next_start - now);
+            } else {
+                next_start = now;
+            }
+        }
+    }
+    let flags = FLAG_DONE | if aborted { FLAG_ABORTED } else { 0 };
+    let states = plant.states().to_vec();
+    state_out.publish(tick, tick as f64 * ts, 0, |m| {
+        m.set(&states)?;
+        m.flags = flags;
+        Ok(())
+    })?;
+    let text = serde_json::json!({
+        "role": role,
+        "safety": audit.summary(),
+        "aborted": aborted,
+        "missed_ticks": missed_ticks,
+    })
+    .to_string();
+    report.publish(tick, 0.0, 0, |m| m.set(&text))?;
+    // Stay until the recorder has taken the report (it unsubscribes when it is done), at most
+    // a few seconds, so the last samples are not torn down before they are read.
+    let until = Instant::now() + Duration::from_secs(5);
+    while Instant::now() < until
+        && bus
+            .topic_counts::<ReportMsg>(topic::REPORT)
+            .is_ok_and(|(_, s)| s > 0)
+    {
+        if bus.termination_requested() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Ok(())
+}
+
+fn main() -> std::process::ExitCode {
+    stem_runtime::exit_with_parent();
+    let cli = Cli::parse();
+    stem_runtime::main_of("physics", || run(&cli))
+}

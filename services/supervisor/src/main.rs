@@ -1,0 +1,169 @@
+//! `stem-supervisor`: the mission (phases, path and goal indices, obstacle check, triangle
+//! method and strategy choice, backtrack and exit conditions, termination).
+//!
+//! Subscribes to `state` and every `scan/<sensor>`; for tick k, once the state and every scan
+//! of tick k are in, runs [`stem_core::supervisor::Supervisor::step`] (asking the planner over
+//! request-response when it needs a configuration) and publishes `directive`. At the end it
+//! publishes the phases on `report`.
+
+use clap::Parser;
+use std::time::Duration;
+use stem_core::lidar::{GROUND_STATION_SENSOR, Scan};
+use stem_core::model::DroneState;
+use stem_core::sim::collect_hits;
+use stem_core::supervisor::{Observation, Outcome, PlanAnswer, Supervisor, SupervisorConfig};
+use stem_msgs::{DirectiveMsg, FLAG_ABORTED, ReportMsg, ScanMsg, StateMsg, topic};
+use stem_runtime::{
+    Bus, Gather, POLL, Result, RuntimeError, StageArgs, Wake, now_ns, wait, waitset,
+};
+
+/// Supervisor stage of the STEM process graph.
+#[derive(Parser, Debug)]
+#[command(name = "stem-supervisor", version, about)]
+struct Cli {
+    #[command(flatten)]
+    stage: StageArgs,
+}
+
+#[derive(Default)]
+struct Slot {
+    state: Option<(f64, Vec<DroneState>)>,
+    scans: Vec<Option<Scan>>,
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let sc = cli.stage.scenario()?;
+    let nd = sc.nd();
+    let role = "supervisor";
+    let bus = Bus::new(&cli.stage.run, role)?;
+    let state = bus.subscriber::<StateMsg>(topic::STATE)?;
+    let mut sensors: Vec<usize> = (1..=nd).collect();
+    if sc.lidar.ground_station {
+        sensors.push(GROUND_STATION_SENSOR);
+    }
+    let scans = sensors
+        .iter()
+        .map(|&s| bus.subscriber::<ScanMsg>(&topic::scan(s)))
+        .collect::<Result<Vec<_>>>()?;
+    let out = bus.publisher::<DirectiveMsg>(topic::DIRECTIVE)?;
+    let report = bus.publisher::<ReportMsg>(topic::REPORT)?;
+    let mut planner = bus.plan_client()?;
+    let ws = waitset()?;
+    let attach_err = |e| RuntimeError::Ipc(format!("{role}: attach: {e:?}"));
+    let mut guards = vec![
+        ws.attach_notification(state.listener())
+            .map_err(attach_err)?,
+    ];
+    for s in &scans {
+        guards.push(ws.attach_notification(s.listener()).map_err(attach_err)?);
+    }
+    let mut sup = Supervisor::new(SupervisorConfig {
+        params: sc.params.clone(),
+        ground_station: sc.ground_station,
+        targets: sc.targets.clone(),
+        max_ticks: sc.max_ticks,
+    });
+    let mut gather: Gather<Slot> = Gather::default();
+    let mut next_tick = 0u64;
+    let slots = sensors.len();
+    loop {
+        if wait(&ws, POLL)? == Wake::Stop {
+            return Ok(());
+        }
+        for (idx, s) in scans.iter().enumerate() {
+            s.drain(|m, _| {
+                if m.header.tick >= next_tick {
+                    let slot = gather.slot(m.header.tick);
+                    slot.scans.resize(slots, None);
+                    slot.scans[idx] = Some(m.scan());
+                }
+            })?;
+        }
+        let mut end: Option<(u64, u32)> = None;
+        state.drain(|m, _| {
+            if m.done() {
+                end = Some((m.header.tick, m.flags));
+            } else if m.header.tick >= next_tick {
+                gather.slot(m.header.tick).state = Some((m.header.t, m.states()));
+            }
+        })?;
+        if let Some((tick, flags)) = end {
+            if flags & FLAG_ABORTED != 0 {
+                sup.stop(Outcome::Aborted, tick.saturating_sub(1));
+            }
+            let text = serde_json::json!({
+                "role": role,
+                "outcome": sup.outcome(),
+                "phases": sup.phases(),
+            })
+            .to_string();
+            report.publish(tick, 0.0, 0, |m| m.set(&text))?;
+            return Ok(());
+        }
+        while let Some((tick, slot)) = gather.take_ready(|_, s| {
+            s.state.is_some() && s.scans.len() == slots && s.scans.iter().all(Option::is_some)
+        }) {
+            gather.drop_before(tick);
+            next_tick = tick + 1;
+            let Some((t, states)) = slot.state else {
+                continue;
+            };
+            let all: Vec<Scan> = slot.scans.into_iter().flatten().collect();
+            let (drone_scans, gs_scan) = all.split_at(nd);
+            let hits = collect_hits(drone_scans, gs_scan.first());
+            let obs = Observation {
+                tick,
+                states: &states,
+                hits: &hits,
+            };
+            let t0 = now_ns();
+            let mut planner_ns = 0u64;
+            let mut failure: Option<RuntimeError> = None;
+            let mut ask = |q: &stem_core::supervisor::PlanQuery| {
+                let a = now_ns();
+                let answer = match planner.ask(tick, q, Duration::from_millis(50), &mut || {
+                    !bus.termination_requested()
+                }) {
+                    Ok(Some(ans)) => ans,
+                    Ok(None) => PlanAnswer {
+                        solved: false,
+                        configuration: q.current.clone(),
+                        free: 0,
+                        message: "planner: no answer (stopped)".into(),
+                    },
+                    Err(e) => {
+                        let msg = format!("planner: {e}");
+                        failure = Some(e);
+                        PlanAnswer {
+                            solved: false,
+                            configuration: q.current.clone(),
+                            free: 0,
+                            message: msg,
+                        }
+                    }
+                };
+                planner_ns += now_ns().saturating_sub(a);
+                answer
+            };
+            let d = sup.step(&obs, &mut ask);
+            if let Some(e) = failure {
+                return Err(e);
+            }
+            let compute = now_ns().saturating_sub(t0).saturating_sub(planner_ns);
+            let called = planner_ns > 0 || d.phase == "planning";
+            cli.stage.maybe_stall(tick);
+            out.publish(tick, t, compute, |m| {
+                m.set(&d)?;
+                m.planner_ns = planner_ns;
+                m.planner_called = u32::from(called);
+                Ok(())
+            })?;
+        }
+    }
+}
+
+fn main() -> std::process::ExitCode {
+    stem_runtime::exit_with_parent();
+    let cli = Cli::parse();
+    stem_runtime::main_of("supervisor", || run(&cli))
+}

@@ -1,0 +1,899 @@
+//! Message types of the STEM process graph: `#[repr(C)]` [`ZeroCopySend`] structs with fixed
+//! capacities, exchanged over iceoryx2 shared memory, and the service (topic) names.
+//!
+//! # Layout (for replacements written in C, C++ or Python)
+//!
+//! Every struct is `#[repr(C)]`: fields in declaration order, natural alignment, little-endian
+//! on the supported targets. Sizes are fixed ([`MAX_DRONES`], [`MAX_RAYS`], ...), and a count
+//! field says how many leading entries are meaningful; the rest are zero. Floating-point fields
+//! are IEEE-754 `f64`, positions in metres in the world frame, velocities in m/s. Text fields
+//! are UTF-8, zero padded. The iceoryx2 type name of each struct is given by its
+//! `#[type_name]` (`stem::StateMsg`, ...): a replacement must register the same name, size and
+//! alignment, which the launcher checks before the first tick (`docs/graph.md` has the byte
+//! offsets of every field).
+//!
+//! Indices: drones leader first (drone 1 at index 0); tether `j` (index `j-1`) joins drone `j`
+//! and drone `j+1`, the last one the ground station (GS); LiDAR sensor 0 is the GS, sensor `i`
+//! drone `i`.
+
+use iceoryx2::prelude::ZeroCopySend;
+use stem_core::Vec2;
+use stem_core::geometry::{ConvexPolygon, Halfspace};
+use stem_core::lidar::Scan;
+use stem_core::model::DroneState;
+use stem_core::mpc::{MpcOutcome, MpcStats, Plan};
+use stem_core::supervisor::{Directive, Outcome, PlanAnswer, PlanQuery};
+
+/// Most drones in a chain (design 1: 1 <= Nd <= 16).
+pub const MAX_DRONES: usize = 16;
+/// Most LiDAR beams per scan.
+pub const MAX_RAYS: usize = 1440;
+/// Most vertices (and edges) of one free-space polygon.
+pub const MAX_VERTICES: usize = 64;
+/// Longest MPC horizon carried in a reference message.
+pub const MAX_HORIZON: usize = 32;
+/// Most physics substeps per tick carried in a physics message.
+pub const MAX_SUBSTEPS: usize = 128;
+/// Bytes of a short text field (phase, strategy, message).
+pub const TEXT: usize = 128;
+/// Bytes of the JSON body of an end-of-run report.
+pub const REPORT_BYTES: usize = 65536;
+
+/// Why a message could not be built from core data.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum MsgError {
+    /// A count exceeds the fixed capacity.
+    Capacity {
+        /// What overflowed.
+        what: &'static str,
+        /// How many were given.
+        len: usize,
+        /// The capacity.
+        max: usize,
+    },
+}
+
+impl std::fmt::Display for MsgError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            MsgError::Capacity { what, len, max } => {
+                write!(f, "{what}: {len} exceeds the message capacity {max}")
+            }
+        }
+    }
+}
+
+impl std::error::Error for MsgError {}
+
+fn check(what: &'static str, len: usize, max: usize) -> Result<(), MsgError> {
+    if len > max {
+        Err(MsgError::Capacity { what, len, max })
+    } else {
+        Ok(())
+    }
+}
+
+/// Writes `s` into a zero-padded text field (cut at a character boundary if too long).
+pub fn put_text<const N: usize>(field: &mut [u8; N], s: &str) {
+    *field = [0; N];
+    let mut end = s.len().min(N);
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    field[..end].copy_from_slice(&s.as_bytes()[..end]);
+}
+
+/// Reads a zero-padded text field.
+pub fn get_text(field: &[u8]) -> String {
+    let end = field.iter().position(|&b| b == 0).unwrap_or(field.len());
+    String::from_utf8_lossy(&field[..end]).into_owned()
+}
+
+/// Header of every message.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("stem::Header")]
+pub struct Header {
+    /// Tick k the message belongs to.
+    pub tick: u64,
+    /// Simulated time of tick k, s (`k * Ts`).
+    pub t: f64,
+    /// Publish stamp: CLOCK_MONOTONIC, ns (comparable across processes of one machine).
+    pub stamp_ns: u64,
+    /// Compute time of the stage for this message, ns.
+    pub compute_ns: u64,
+    /// Source role (`physics`, `lidar-2`, ...), zero padded.
+    pub role: [u8; 16],
+}
+
+impl Header {
+    /// A header for tick `tick` at simulated time `t` from `role`; stamps are set on publish.
+    pub fn new(tick: u64, t: f64, role: &str) -> Self {
+        let mut h = Self {
+            tick,
+            t,
+            stamp_ns: 0,
+            compute_ns: 0,
+            role: [0; 16],
+        };
+        put_text(&mut h.role, role);
+        h
+    }
+
+    /// The source role.
+    pub fn role(&self) -> String {
+        get_text(&self.role)
+    }
+}
+
+impl Default for Header {
+    fn default() -> Self {
+        Self::new(0, 0.0, "")
+    }
+}
+
+/// A message type with a header (every topic's payload).
+pub trait Message: ZeroCopySend + Default + std::fmt::Debug + 'static {
+    /// The header.
+    fn header(&self) -> &Header;
+    /// The header, mutable.
+    fn header_mut(&mut self) -> &mut Header;
+}
+
+macro_rules! message {
+    ($t:ty) => {
+        impl Message for $t {
+            fn header(&self) -> &Header {
+                &self.header
+            }
+            fn header_mut(&mut self) -> &mut Header {
+                &mut self.header
+            }
+        }
+    };
+}
+
+/// `state`: the plant state at the start of tick k (physics -> everyone).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("stem::StateMsg")]
+pub struct StateMsg {
+    /// Header.
+    pub header: Header,
+    /// Nd.
+    pub nd: u32,
+    /// Bit 0: the run has ended (no more ticks; every stage exits). Bit 1: it was aborted.
+    pub flags: u32,
+    /// Positions `P_i`, leader first.
+    pub positions: [[f64; 2]; MAX_DRONES],
+    /// Velocities `V_i`.
+    pub velocities: [[f64; 2]; MAX_DRONES],
+}
+message!(StateMsg);
+
+/// [`StateMsg::flags`]: the run has ended.
+pub const FLAG_DONE: u32 = 1;
+/// [`StateMsg::flags`]: the run was aborted (a stage failed).
+pub const FLAG_ABORTED: u32 = 2;
+
+impl Default for StateMsg {
+    fn default() -> Self {
+        Self {
+            header: Header::default(),
+            nd: 0,
+            flags: 0,
+            positions: [[0.0; 2]; MAX_DRONES],
+            velocities: [[0.0; 2]; MAX_DRONES],
+        }
+    }
+}
+
+impl StateMsg {
+    /// Fills from drone states.
+    pub fn set(&mut self, states: &[DroneState]) -> Result<(), MsgError> {
+        check("drones", states.len(), MAX_DRONES)?;
+        self.nd = states.len() as u32;
+        for (i, s) in states.iter().enumerate() {
+            self.positions[i] = [s.p.x, s.p.y];
+            self.velocities[i] = [s.v.x, s.v.y];
+        }
+        Ok(())
+    }
+
+    /// The drone states.
+    pub fn states(&self) -> Vec<DroneState> {
+        (0..(self.nd as usize).min(MAX_DRONES))
+            .map(|i| DroneState {
+                p: v2(self.positions[i]),
+                v: v2(self.velocities[i]),
+            })
+            .collect()
+    }
+
+    /// Whether the run has ended.
+    pub fn done(&self) -> bool {
+        self.flags & FLAG_DONE != 0
+    }
+}
+
+fn v2(a: [f64; 2]) -> Vec2 {
+    Vec2::new(a[0], a[1])
+}
+
+/// `scan/<sensor>`: one LiDAR scan of tick k (lidar -> freespace, supervisor).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("stem::ScanMsg")]
+pub struct ScanMsg {
+    /// Header.
+    pub header: Header,
+    /// Sensor: 0 the GS, i drone i.
+    pub sensor: u32,
+    /// Beams in this scan (beam i at angle 2 pi i / rays).
+    pub rays: u32,
+    /// Sensor position when the scan was taken.
+    pub origin: [f64; 2],
+    /// Maximum range R_L (a beam that hit nothing reads exactly this).
+    pub range_max: f64,
+    /// Ranges, m.
+    pub ranges: [f64; MAX_RAYS],
+}
+message!(ScanMsg);
+
+impl Default for ScanMsg {
+    fn default() -> Self {
+        Self {
+            header: Header::default(),
+            sensor: 0,
+            rays: 0,
+            origin: [0.0; 2],
+            range_max: 0.0,
+            ranges: [0.0; MAX_RAYS],
+        }
+    }
+}
+
+impl ScanMsg {
+    /// Fills from a scan.
+    pub fn set(&mut self, sensor: usize, scan: &Scan) -> Result<(), MsgError> {
+        check("rays", scan.ranges.len(), MAX_RAYS)?;
+        self.sensor = sensor as u32;
+        self.rays = scan.ranges.len() as u32;
+        self.origin = [scan.origin.x, scan.origin.y];
+        self.range_max = scan.range_max;
+        self.ranges[..scan.ranges.len()].copy_from_slice(&scan.ranges);
+        Ok(())
+    }
+
+    /// The scan.
+    pub fn scan(&self) -> Scan {
+        Scan {
+            origin: v2(self.origin),
+            ranges: self.ranges[..(self.rays as usize).min(MAX_RAYS)].to_vec(),
+            range_max: self.range_max,
+        }
+    }
+}
+
+/// `polytopes`: the safe set S(k), one convex polygon per tether (freespace -> mpc).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("stem::PolytopesMsg")]
+pub struct PolytopesMsg {
+    /// Header.
+    pub header: Header,
+    /// Polygons (= Nd).
+    pub count: u32,
+    /// Padding (zero).
+    pub reserved: u32,
+    /// Vertices of polygon j.
+    pub vertex_counts: [u32; MAX_DRONES],
+    /// Half-planes of polygon j.
+    pub halfspace_counts: [u32; MAX_DRONES],
+    /// Counter-clockwise vertices `[x, y]`.
+    pub vertices: [[[f64; 2]; MAX_VERTICES]; MAX_DRONES],
+    /// Half-planes `[nx, ny, b]`: `nx x + ny y <= b` inside.
+    pub halfspaces: [[[f64; 3]; MAX_VERTICES]; MAX_DRONES],
+}
+message!(PolytopesMsg);
+
+impl Default for PolytopesMsg {
+    fn default() -> Self {
+        Self {
+            header: Header::default(),
+            count: 0,
+            reserved: 0,
+            vertex_counts: [0; MAX_DRONES],
+            halfspace_counts: [0; MAX_DRONES],
+            vertices: [[[0.0; 2]; MAX_VERTICES]; MAX_DRONES],
+            halfspaces: [[[0.0; 3]; MAX_VERTICES]; MAX_DRONES],
+        }
+    }
+}
+
+impl PolytopesMsg {
+    /// Fills from polygons (both representations are carried, so the receiver gets exactly the
+    /// sender's numbers).
+    pub fn set(&mut self, polygons: &[ConvexPolygon]) -> Result<(), MsgError> {
+        check("polygons", polygons.len(), MAX_DRONES)?;
+        self.count = polygons.len() as u32;
+        for (j, p) in polygons.iter().enumerate() {
+            check("polygon vertices", p.vertices.len(), MAX_VERTICES)?;
+            check("polygon half-planes", p.halfspaces.len(), MAX_VERTICES)?;
+            self.vertex_counts[j] = p.vertices.len() as u32;
+            self.halfspace_counts[j] = p.halfspaces.len() as u32;
+            for (i, v) in p.vertices.iter().enumerate() {
+                self.vertices[j][i] = [v.x, v.y];
+            }
+            for (i, h) in p.halfspaces.iter().enumerate() {
+                self.halfspaces[j][i] = [h.n.x, h.n.y, h.b];
+            }
+        }
+        Ok(())
+    }
+
+    /// The polygons.
+    pub fn polygons(&self) -> Vec<ConvexPolygon> {
+        (0..(self.count as usize).min(MAX_DRONES))
+            .map(|j| {
+                let nv = (self.vertex_counts[j] as usize).min(MAX_VERTICES);
+                let nh = (self.halfspace_counts[j] as usize).min(MAX_VERTICES);
+                ConvexPolygon {
+                    vertices: self.vertices[j][..nv].iter().map(|a| v2(*a)).collect(),
+                    halfspaces: self.halfspaces[j][..nh]
+                        .iter()
+                        .map(|h| Halfspace {
+                            n: Vec2::new(h[0], h[1]),
+                            b: h[2],
+                        })
+                        .collect(),
+                }
+            })
+            .collect()
+    }
+}
+
+/// `directive`: the supervisor's goals and mission state at tick k (supervisor -> mpc,
+/// freespace, physics).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("stem::DirectiveMsg")]
+pub struct DirectiveMsg {
+    /// Header.
+    pub header: Header,
+    /// Nd.
+    pub nd: u32,
+    /// 1 when `targets` holds the current C*, 0 before the first plan.
+    pub has_targets: u32,
+    /// -1 while the mission runs; else the outcome: 0 completed, 1 blocked, 2 infeasible,
+    /// 3 timeout, 4 aborted.
+    pub outcome: i32,
+    /// Padding (zero).
+    pub reserved: u32,
+    /// Planner time spent in this tick's step, ns (0 when the planner was not asked).
+    pub planner_ns: u64,
+    /// 1 when the planner was asked or a plan was awaited this tick.
+    pub planner_called: u32,
+    /// Padding (zero).
+    pub reserved2: u32,
+    /// Goals x_g of every drone.
+    pub goals: [[f64; 2]; MAX_DRONES],
+    /// C* (when `has_targets`).
+    pub targets: [[f64; 2]; MAX_DRONES],
+    /// Phase name.
+    pub phase: [u8; 32],
+    /// Strategy name.
+    pub strategy: [u8; TEXT],
+}
+message!(DirectiveMsg);
+
+impl Default for DirectiveMsg {
+    fn default() -> Self {
+        Self {
+            header: Header::default(),
+            nd: 0,
+            has_targets: 0,
+            outcome: -1,
+            reserved: 0,
+            planner_ns: 0,
+            planner_called: 0,
+            reserved2: 0,
+            goals: [[0.0; 2]; MAX_DRONES],
+            targets: [[0.0; 2]; MAX_DRONES],
+            phase: [0; 32],
+            strategy: [0; TEXT],
+        }
+    }
+}
+
+const OUTCOMES: [Outcome; 5] = [
+    Outcome::Completed,
+    Outcome::Blocked,
+    Outcome::Infeasible,
+    Outcome::Timeout,
+    Outcome::Aborted,
+];
+
+/// The wire code of an outcome (see [`DirectiveMsg::outcome`]).
+pub fn outcome_code(o: Option<Outcome>) -> i32 {
+    match o {
+        None => -1,
+        Some(o) => OUTCOMES
+            .iter()
+            .position(|x| *x == o)
+            .map_or(-1, |i| i as i32),
+    }
+}
+
+/// The outcome of a wire code.
+pub fn outcome_of(code: i32) -> Option<Outcome> {
+    usize::try_from(code)
+        .ok()
+        .and_then(|i| OUTCOMES.get(i).copied())
+}
+
+impl DirectiveMsg {
+    /// Fills from a directive.
+    pub fn set(&mut self, d: &Directive) -> Result<(), MsgError> {
+        check("goals", d.goals.len(), MAX_DRONES)?;
+        self.nd = d.goals.len() as u32;
+        for (i, g) in d.goals.iter().enumerate() {
+            self.goals[i] = [g.x, g.y];
+        }
+        self.has_targets = 0;
+        if let Some(t) = &d.targets {
+            check("targets", t.len(), MAX_DRONES)?;
+            self.has_targets = 1;
+            for (i, g) in t.iter().enumerate() {
+                self.targets[i] = [g.x, g.y];
+            }
+        }
+        self.outcome = outcome_code(d.outcome);
+        put_text(&mut self.phase, &d.phase);
+        put_text(&mut self.strategy, &d.strategy);
+        Ok(())
+    }
+
+    /// The directive.
+    pub fn directive(&self) -> Directive {
+        let nd = (self.nd as usize).min(MAX_DRONES);
+        Directive {
+            goals: self.goals[..nd].iter().map(|a| v2(*a)).collect(),
+            targets: (self.has_targets != 0)
+                .then(|| self.targets[..nd].iter().map(|a| v2(*a)).collect()),
+            phase: get_text(&self.phase),
+            strategy: get_text(&self.strategy),
+            outcome: outcome_of(self.outcome),
+        }
+    }
+}
+
+/// `reference`: the MPC's answer at tick k (mpc -> physics).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("stem::ReferenceMsg")]
+pub struct ReferenceMsg {
+    /// Header.
+    pub header: Header,
+    /// Nd.
+    pub nd: u32,
+    /// Branch: 0 solved, 1 last feasible set, 2 tail of the last plan, 3 hold.
+    pub outcome: u32,
+    /// Horizon steps N of the plan carried.
+    pub steps: u32,
+    /// Padding (zero).
+    pub reserved: u32,
+    /// Cumulative counters of the MPC over the run: fallback ticks, infeasible ticks, tail
+    /// ticks.
+    pub stats: [u64; 3],
+    /// `u(0|k)` of every drone: the position references to apply over tick k.
+    pub references: [[f64; 2]; MAX_DRONES],
+    /// Planned inputs `u(s|k)`, `[step][drone]`, `steps` of them (the tail a plant may apply
+    /// when later references fail to arrive).
+    pub inputs: [[[f64; 2]; MAX_DRONES]; MAX_HORIZON],
+    /// Predicted states `[px, py, vx, vy]`, `[step][drone]`, `steps + 1` of them.
+    pub states: [[[f64; 4]; MAX_DRONES]; MAX_HORIZON + 1],
+}
+message!(ReferenceMsg);
+
+impl Default for ReferenceMsg {
+    fn default() -> Self {
+        Self {
+            header: Header::default(),
+            nd: 0,
+            outcome: 3,
+            steps: 0,
+            reserved: 0,
+            stats: [0; 3],
+            references: [[0.0; 2]; MAX_DRONES],
+            inputs: [[[0.0; 2]; MAX_DRONES]; MAX_HORIZON],
+            states: [[[0.0; 4]; MAX_DRONES]; MAX_HORIZON + 1],
+        }
+    }
+}
+
+const MPC_OUTCOMES: [MpcOutcome; 4] = [
+    MpcOutcome::Solved,
+    MpcOutcome::LastFeasibleSet,
+    MpcOutcome::Tail,
+    MpcOutcome::Hold,
+];
+
+impl ReferenceMsg {
+    /// Fills from the MPC's output.
+    pub fn set(
+        &mut self,
+        references: &[Vec2],
+        plan: &Plan,
+        outcome: MpcOutcome,
+        stats: MpcStats,
+    ) -> Result<(), MsgError> {
+        check("references", references.len(), MAX_DRONES)?;
+        check("horizon", plan.inputs.len(), MAX_HORIZON)?;
+        check("plan states", plan.states.len(), MAX_HORIZON + 1)?;
+        self.nd = references.len() as u32;
+        self.outcome = MPC_OUTCOMES.iter().position(|o| *o == outcome).unwrap_or(3) as u32;
+        self.steps = plan.inputs.len() as u32;
+        self.stats = [
+            stats.fallback_ticks,
+            stats.infeasible_ticks,
+            stats.tail_ticks,
+        ];
+        for (i, r) in references.iter().enumerate() {
+            self.references[i] = [r.x, r.y];
+        }
+        for (s, step) in plan.inputs.iter().enumerate() {
+            check("plan drones", step.len(), MAX_DRONES)?;
+            self.inputs[s][..step.len()].copy_from_slice(step);
+        }
+        for (s, step) in plan.states.iter().enumerate() {
+            check("plan drones", step.len(), MAX_DRONES)?;
+            self.states[s][..step.len()].copy_from_slice(step);
+        }
+        Ok(())
+    }
+
+    /// The references u(0|k).
+    pub fn references(&self) -> Vec<Vec2> {
+        self.references[..(self.nd as usize).min(MAX_DRONES)]
+            .iter()
+            .map(|a| v2(*a))
+            .collect()
+    }
+
+    /// The plan carried.
+    pub fn plan(&self) -> Plan {
+        let nd = (self.nd as usize).min(MAX_DRONES);
+        let n = (self.steps as usize).min(MAX_HORIZON);
+        Plan {
+            inputs: self.inputs[..n].iter().map(|s| s[..nd].to_vec()).collect(),
+            states: self.states[..n + 1]
+                .iter()
+                .map(|s| s[..nd].to_vec())
+                .collect(),
+        }
+    }
+
+    /// The branch.
+    pub fn mpc_outcome(&self) -> MpcOutcome {
+        MPC_OUTCOMES
+            .get(self.outcome as usize)
+            .copied()
+            .unwrap_or(MpcOutcome::Hold)
+    }
+
+    /// The cumulative counters.
+    pub fn mpc_stats(&self) -> MpcStats {
+        MpcStats {
+            fallback_ticks: self.stats[0],
+            infeasible_ticks: self.stats[1],
+            tail_ticks: self.stats[2],
+        }
+    }
+}
+
+/// `physics`: the substeps the plant integrated over tick k (physics -> recorder).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("stem::PhysicsMsg")]
+pub struct PhysicsMsg {
+    /// Header.
+    pub header: Header,
+    /// Nd.
+    pub nd: u32,
+    /// Substeps carried in this message.
+    pub substeps: u32,
+    /// Index of this message among the tick's messages (a tick with more than
+    /// [`MAX_SUBSTEPS`] substeps is sent in several).
+    pub chunk: u32,
+    /// 1 on the tick's last message.
+    pub last: u32,
+    /// Collisions counted so far (exact geometry, every substep).
+    pub collisions: u64,
+    /// 1 when the references of tick k did not arrive in time and the plant applied the tail
+    /// of the last plan it had (real-time modes only).
+    pub missed: u32,
+    /// Padding (zero).
+    pub reserved: u32,
+    /// The position references applied over the tick.
+    pub applied: [[f64; 2]; MAX_DRONES],
+    /// Simulated time at the end of each substep, s.
+    pub times: [f64; MAX_SUBSTEPS],
+    /// `[px, py, vx, vy]` of every drone after each substep, `[substep][drone]`.
+    pub states: [[[f64; 4]; MAX_DRONES]; MAX_SUBSTEPS],
+}
+message!(PhysicsMsg);
+
+impl Default for PhysicsMsg {
+    fn default() -> Self {
+        Self {
+            header: Header::default(),
+            nd: 0,
+            substeps: 0,
+            chunk: 0,
+            last: 1,
+            collisions: 0,
+            missed: 0,
+            reserved: 0,
+            applied: [[0.0; 2]; MAX_DRONES],
+            times: [0.0; MAX_SUBSTEPS],
+            states: [[[0.0; 4]; MAX_DRONES]; MAX_SUBSTEPS],
+        }
+    }
+}
+
+/// `report`: a stage's end-of-run report, JSON (physics: the safety summary; supervisor: the
+/// phases; mpc: its counters).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("stem::ReportMsg")]
+pub struct ReportMsg {
+    /// Header.
+    pub header: Header,
+    /// Bytes of JSON.
+    pub len: u32,
+    /// Padding (zero).
+    pub reserved: u32,
+    /// UTF-8 JSON.
+    pub json: [u8; REPORT_BYTES],
+}
+message!(ReportMsg);
+
+impl Default for ReportMsg {
+    fn default() -> Self {
+        Self {
+            header: Header::default(),
+            len: 0,
+            reserved: 0,
+            json: [0; REPORT_BYTES],
+        }
+    }
+}
+
+impl ReportMsg {
+    /// Fills with a JSON text.
+    pub fn set(&mut self, json: &str) -> Result<(), MsgError> {
+        check("report bytes", json.len(), REPORT_BYTES)?;
+        self.len = json.len() as u32;
+        self.json[..json.len()].copy_from_slice(json.as_bytes());
+        Ok(())
+    }
+
+    /// The JSON text.
+    pub fn text(&self) -> String {
+        String::from_utf8_lossy(&self.json[..(self.len as usize).min(REPORT_BYTES)]).into_owned()
+    }
+}
+
+/// `plan` request: a query to the planner (supervisor -> planner).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("stem::PlanRequestMsg")]
+pub struct PlanRequestMsg {
+    /// Header.
+    pub header: Header,
+    /// Request number (the response carries it back).
+    pub id: u64,
+    /// Nd.
+    pub nd: u32,
+    /// 0: the first offline problem; 1: replanning with the fewest free drones.
+    pub replan: u32,
+    /// Leader target.
+    pub target: [f64; 2],
+    /// Current positions, leader first.
+    pub current: [[f64; 2]; MAX_DRONES],
+}
+message!(PlanRequestMsg);
+
+impl Default for PlanRequestMsg {
+    fn default() -> Self {
+        Self {
+            header: Header::default(),
+            id: 0,
+            nd: 0,
+            replan: 0,
+            target: [0.0; 2],
+            current: [[0.0; 2]; MAX_DRONES],
+        }
+    }
+}
+
+impl PlanRequestMsg {
+    /// Fills from a query.
+    pub fn set(&mut self, q: &PlanQuery) -> Result<(), MsgError> {
+        check("drones", q.current.len(), MAX_DRONES)?;
+        self.nd = q.current.len() as u32;
+        self.replan = u32::from(q.replan);
+        self.target = [q.target.x, q.target.y];
+        for (i, p) in q.current.iter().enumerate() {
+            self.current[i] = [p.x, p.y];
+        }
+        Ok(())
+    }
+
+    /// The query.
+    pub fn query(&self) -> PlanQuery {
+        PlanQuery {
+            current: self.current[..(self.nd as usize).min(MAX_DRONES)]
+                .iter()
+                .map(|a| v2(*a))
+                .collect(),
+            target: v2(self.target),
+            replan: self.replan != 0,
+        }
+    }
+}
+
+/// `plan` response: the planner's answer (planner -> supervisor).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("stem::PlanResponseMsg")]
+pub struct PlanResponseMsg {
+    /// Header.
+    pub header: Header,
+    /// The request number answered.
+    pub id: u64,
+    /// Nd.
+    pub nd: u32,
+    /// 1 when an admissible configuration with the leader on the target was found.
+    pub solved: u32,
+    /// Free drones NF of the solution.
+    pub free: u32,
+    /// Padding (zero).
+    pub reserved: u32,
+    /// C*, leader first.
+    pub configuration: [[f64; 2]; MAX_DRONES],
+    /// Why it failed.
+    pub message: [u8; TEXT],
+}
+message!(PlanResponseMsg);
+
+impl Default for PlanResponseMsg {
+    fn default() -> Self {
+        Self {
+            header: Header::default(),
+            id: 0,
+            nd: 0,
+            solved: 0,
+            free: 0,
+            reserved: 0,
+            configuration: [[0.0; 2]; MAX_DRONES],
+            message: [0; TEXT],
+        }
+    }
+}
+
+impl PlanResponseMsg {
+    /// Fills from an answer.
+    pub fn set(&mut self, a: &PlanAnswer) -> Result<(), MsgError> {
+        check("drones", a.configuration.len(), MAX_DRONES)?;
+        self.nd = a.configuration.len() as u32;
+        self.solved = u32::from(a.solved);
+        self.free = a.free as u32;
+        for (i, p) in a.configuration.iter().enumerate() {
+            self.configuration[i] = [p.x, p.y];
+        }
+        put_text(&mut self.message, &a.message);
+        Ok(())
+    }
+
+    /// The answer.
+    pub fn answer(&self) -> PlanAnswer {
+        PlanAnswer {
+            solved: self.solved != 0,
+            configuration: self.configuration[..(self.nd as usize).min(MAX_DRONES)]
+                .iter()
+                .map(|a| v2(*a))
+                .collect(),
+            free: self.free as usize,
+            message: get_text(&self.message),
+        }
+    }
+}
+
+/// Topic (service) names under a run prefix, and their buffer sizes.
+pub mod topic {
+    /// Plant state.
+    pub const STATE: &str = "state";
+    /// Free-space polygons.
+    pub const POLYTOPES: &str = "polytopes";
+    /// Supervisor directive.
+    pub const DIRECTIVE: &str = "directive";
+    /// MPC references.
+    pub const REFERENCE: &str = "reference";
+    /// Physics substeps.
+    pub const PHYSICS: &str = "physics";
+    /// End-of-run reports.
+    pub const REPORT: &str = "report";
+    /// Planner request-response.
+    pub const PLAN: &str = "plan";
+
+    /// The scan topic of a sensor (0 the GS).
+    pub fn scan(sensor: usize) -> String {
+        format!("scan/{sensor}")
+    }
+
+    /// The role name of a LiDAR sensor.
+    pub fn lidar_role(sensor: usize) -> String {
+        if sensor == 0 {
+            "lidar-gs".into()
+        } else {
+            format!("lidar-{sensor}")
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn text_roundtrip_and_cut_at_char_boundary() {
+        let mut f = [0u8; 8];
+        put_text(&mut f, "d1t1-d2t2");
+        assert_eq!(get_text(&f), "d1t1-d2t");
+        put_text(&mut f, "aé€");
+        assert_eq!(get_text(&f), "aé€");
+        put_text(&mut f, "ééééé");
+        assert_eq!(get_text(&f), "éééé");
+    }
+
+    #[test]
+    fn state_roundtrip_is_exact() {
+        let states = vec![
+            DroneState {
+                p: Vec2::new(0.1, -3.0 / 7.0),
+                v: Vec2::new(1e-300, 2.5),
+            };
+            3
+        ];
+        let mut m = StateMsg::default();
+        m.set(&states).expect("fits");
+        assert_eq!(m.states(), states);
+        assert!(
+            m.set(&vec![DroneState::at_rest(Vec2::zeros()); 17])
+                .is_err()
+        );
+    }
+
+    #[test]
+    fn outcome_codes_roundtrip() {
+        for o in OUTCOMES {
+            assert_eq!(outcome_of(outcome_code(Some(o))), Some(o));
+        }
+        assert_eq!(outcome_of(outcome_code(None)), None);
+        assert_eq!(outcome_of(99), None);
+    }
+
+    #[test]
+    fn polygons_roundtrip_is_exact() {
+        let p = ConvexPolygon::from_ccw(vec![
+            Vec2::new(0.0, 0.0),
+            Vec2::new(1.0 / 3.0, 0.0),
+            Vec2::new(0.2, 0.7),
+        ]);
+        let mut m = PolytopesMsg::default();
+        m.set(&[p.clone(), p.clone()]).expect("fits");
+        assert_eq!(m.polygons(), vec![p.clone(), p]);
+    }
+}

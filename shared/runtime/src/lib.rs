@@ -1,0 +1,725 @@
+//! iceoryx2 glue of the STEM process graph: the node of a stage, typed publish/subscribe ports
+//! that pair every topic with an event service for wake-ups, the planner's request-response,
+//! the pacing modes of the scheduler, monotonic stamps, and the flags every service shares.
+//!
+//! Nothing here knows an algorithm: the services in `services/<role>` build a core stage and
+//! move its inputs and outputs through these ports.
+
+use clap::Args;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use std::path::PathBuf;
+use std::time::Duration;
+use stem_msgs::{Header, Message, PlanRequestMsg, PlanResponseMsg, topic};
+
+/// The iceoryx2 service flavour: inter-process, single-threaded ports.
+pub type Ipc = ipc::Service;
+
+/// A failure of the runtime, with the exit code a service should end with.
+#[derive(Debug)]
+pub enum RuntimeError {
+    /// Invalid input (a flag, a scenario): exit 2.
+    Input(String),
+    /// Shared memory or transport failure: exit 1.
+    Ipc(String),
+}
+
+impl RuntimeError {
+    /// Exit code (design 3.2): 2 invalid input, 1 internal failure.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            RuntimeError::Input(_) => 2,
+            RuntimeError::Ipc(_) => 1,
+        }
+    }
+}
+
+impl std::fmt::Display for RuntimeError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            RuntimeError::Input(m) | RuntimeError::Ipc(m) => f.write_str(m),
+        }
+    }
+}
+
+impl std::error::Error for RuntimeError {}
+
+fn ipc_err(what: impl std::fmt::Display, e: impl std::fmt::Debug) -> RuntimeError {
+    RuntimeError::Ipc(format!("{what}: {e:?}"))
+}
+
+/// Result of the runtime.
+pub type Result<T> = std::result::Result<T, RuntimeError>;
+
+/// CLOCK_MONOTONIC in nanoseconds: one clock for every process of the machine, so a publish
+/// stamp of one process and a receive time of another can be subtracted.
+pub fn now_ns() -> u64 {
+    let t = rustix::time::clock_gettime(rustix::time::ClockId::Monotonic);
+    (t.tv_sec as u64)
+        .saturating_mul(1_000_000_000)
+        .saturating_add(t.tv_nsec as u64)
+}
+
+/// How the scheduler paces ticks.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Rate {
+    /// The next tick starts as soon as every stage has published the current one:
+    /// deterministic, as fast as the stages allow.
+    Lockstep,
+    /// One tick every `Ts / factor` of wall time (`realtime` is factor 1, `x10` factor 10).
+    Scaled(f64),
+}
+
+impl Rate {
+    /// Wall-clock period of a tick for a simulated period `ts`, or `None` in lockstep.
+    pub fn period(&self, ts: f64) -> Option<Duration> {
+        match self {
+            Rate::Lockstep => None,
+            Rate::Scaled(f) => Some(Duration::from_secs_f64(ts / f)),
+        }
+    }
+}
+
+impl std::str::FromStr for Rate {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "lockstep" => Ok(Rate::Lockstep),
+            "realtime" => Ok(Rate::Scaled(1.0)),
+            _ => {
+                let f: Option<f64> = s.strip_prefix('x').and_then(|n| n.parse().ok());
+                match f {
+                    Some(f) if f.is_finite() && f > 0.0 && f <= 1e4 => Ok(Rate::Scaled(f)),
+                    _ => Err(format!(
+                        "`{s}`: expected lockstep, realtime or xN with 0 < N <= 10000 (e.g. x10)"
+                    )),
+                }
+            }
+        }
+    }
+}
+
+impl std::fmt::Display for Rate {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Rate::Lockstep => f.write_str("lockstep"),
+            Rate::Scaled(x) if *x == 1.0 => f.write_str("realtime"),
+            Rate::Scaled(x) => write!(f, "x{x}"),
+        }
+    }
+}
+
+/// Flags every service takes.
+#[derive(Args, Debug, Clone)]
+pub struct StageArgs {
+    /// Scenario file (TOML); every stage of a graph reads the same one.
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// Run name: the service-name prefix that keeps graphs running at once apart.
+    #[arg(long, default_value = "default")]
+    pub run: String,
+    /// Pacing: lockstep, realtime or xN (N times faster than real time).
+    #[arg(long, default_value = "lockstep")]
+    pub rate: Rate,
+    /// Fault injection: sleep MS milliseconds before publishing tick TICK (`TICK:MS`).
+    #[arg(long, value_name = "TICK:MS")]
+    pub stall: Option<Stall>,
+}
+
+/// A stall to inject (`--stall TICK:MS`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Stall {
+    /// Tick at which the stage stalls.
+    pub tick: u64,
+    /// How long, ms.
+    pub ms: u64,
+}
+
+impl std::str::FromStr for Stall {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        let (t, m) = s
+            .split_once(':')
+            .ok_or_else(|| format!("`{s}`: expected TICK:MS"))?;
+        Ok(Stall {
+            tick: t.parse().map_err(|_| format!("`{t}`: not a tick number"))?,
+            ms: m
+                .parse()
+                .map_err(|_| format!("`{m}`: not a number of ms"))?,
+        })
+    }
+}
+
+impl StageArgs {
+    /// Loads the scenario (exit 2 on a bad file).
+    pub fn scenario(&self) -> Result<stem_core::scenario::Scenario> {
+        let s = stem_core::scenario::Scenario::load(&self.scenario)
+            .map_err(|e| RuntimeError::Input(e.to_string()))?;
+        if s.nd() > stem_msgs::MAX_DRONES || s.lidar.rays > stem_msgs::MAX_RAYS {
+            return Err(RuntimeError::Input(format!(
+                "{}: the process graph carries at most {} drones and {} rays",
+                self.scenario.display(),
+                stem_msgs::MAX_DRONES,
+                stem_msgs::MAX_RAYS
+            )));
+        }
+        Ok(s)
+    }
+
+    /// Sleeps if a stall is configured for `tick`.
+    pub fn maybe_stall(&self, tick: u64) {
+        if let Some(s) = self.stall
+            && s.tick == tick
+        {
+            std::thread::sleep(Duration::from_millis(s.ms));
+        }
+    }
+}
+
+/// The iceoryx2 configuration of every STEM process: the default one, with the file prefix
+/// `STEM_IPC_PREFIX` (default `stem_`), so STEM's shared-memory files are recognisable and a
+/// test can use a universe of its own.
+pub fn config() -> Result<Config> {
+    // iceoryx2 warns that no config file was loaded: the defaults are what STEM wants, so only
+    // errors are logged unless IOX2_LOG_LEVEL says otherwise.
+    set_log_level_from_env_or(LogLevel::Error);
+    let prefix = std::env::var("STEM_IPC_PREFIX").unwrap_or_else(|_| "stem_".into());
+    let mut cfg = Config::global_config().clone();
+    cfg.global.prefix = FileName::new(prefix.as_bytes())
+        .map_err(|e| RuntimeError::Input(format!("STEM_IPC_PREFIX `{prefix}`: {e:?}")))?;
+    Ok(cfg)
+}
+
+/// A stage's connection to the graph: one iceoryx2 node, named after the role, and the run
+/// prefix of every service name (`stem/<run>/<topic>`).
+pub struct Bus {
+    node: Node<Ipc>,
+    run: String,
+    role: String,
+}
+
+/// Buffer depth and fan-out of a topic. Every process opens a service with the same numbers.
+fn qos(topic: &str) -> (usize, usize) {
+    match topic {
+        topic::PHYSICS | topic::REPORT => (16, 4),
+        topic::STATE => (16, 40),
+        _ => (16, 8),
+    }
+}
+
+impl Bus {
+    /// Joins run `run` as `role`; stale resources of dead processes are removed first.
+    pub fn new(run: &str, role: &str) -> Result<Self> {
+        if run.is_empty() || run.contains(['/', ' ']) {
+            return Err(RuntimeError::Input(format!(
+                "run name `{run}`: expected a non-empty name without `/` or spaces"
+            )));
+        }
+        let cfg = config()?;
+        let name = NodeName::new(role)
+            .map_err(|e| RuntimeError::Input(format!("role `{role}`: {e:?}")))?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&cfg)
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<Ipc>()
+            .map_err(|e| ipc_err(format!("{role}: creating the iceoryx2 node"), e))?;
+        let _ = node.try_cleanup_dead_nodes();
+        Ok(Self {
+            node,
+            run: run.into(),
+            role: role.into(),
+        })
+    }
+
+    /// The role of this stage.
+    pub fn role(&self) -> &str {
+        &self.role
+    }
+
+    /// The run name.
+    pub fn run(&self) -> &str {
+        &self.run
+    }
+
+    /// The iceoryx2 node.
+    pub fn node(&self) -> &Node<Ipc> {
+        &self.node
+    }
+
+    /// The full service name of a topic.
+    pub fn service_name(&self, topic: &str) -> Result<ServiceName> {
+        let s = format!("stem/{}/{}", self.run, topic);
+        ServiceName::new(&s).map_err(|e| RuntimeError::Input(format!("service name `{s}`: {e:?}")))
+    }
+
+    fn pubsub<T: Message>(
+        &self,
+        topic: &str,
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>> {
+        let (buffer, subscribers) = qos(topic);
+        self.node
+            .service_builder(&self.service_name(topic)?)
+            .publish_subscribe::<T>()
+            .max_publishers(4)
+            .max_subscribers(subscribers)
+            .max_nodes(64)
+            .subscriber_max_buffer_size(buffer)
+            .subscriber_max_borrowed_samples(2)
+            .history_size(0)
+            .enable_safe_overflow(false)
+            .open_or_create()
+            .map_err(|e| ipc_err(format!("{}: opening topic `{topic}`", self.role), e))
+    }
+
+    fn event(
+        &self,
+        topic: &str,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>> {
+        self.node
+            .service_builder(&self.service_name(topic)?)
+            .event()
+            .max_listeners(64)
+            .max_notifiers(16)
+            .max_nodes(64)
+            .open_or_create()
+            .map_err(|e| ipc_err(format!("{}: opening event `{topic}`", self.role), e))
+    }
+
+    /// A publisher of `topic` with its notifier.
+    pub fn publisher<T: Message>(&self, topic: &str) -> Result<Out<T>> {
+        let publisher = self
+            .pubsub::<T>(topic)?
+            .publisher_builder()
+            .max_loaned_samples(2)
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .create()
+            .map_err(|e| ipc_err(format!("{}: publisher of `{topic}`", self.role), e))?;
+        let notifier = self
+            .event(topic)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc_err(format!("{}: notifier of `{topic}`", self.role), e))?;
+        Ok(Out {
+            publisher,
+            notifier,
+            role: self.role.clone(),
+            topic: topic.into(),
+        })
+    }
+
+    /// A subscriber of `topic` with its listener.
+    pub fn subscriber<T: Message>(&self, topic: &str) -> Result<In<T>> {
+        let subscriber = self
+            .pubsub::<T>(topic)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ipc_err(format!("{}: subscriber of `{topic}`", self.role), e))?;
+        let listener = self
+            .event(topic)?
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc_err(format!("{}: listener of `{topic}`", self.role), e))?;
+        Ok(In {
+            subscriber,
+            listener,
+            topic: topic.into(),
+        })
+    }
+
+    /// Publishers and subscribers now connected to `topic`, opened with payload type `T`: an
+    /// error names the topic when the service exists with another payload type.
+    pub fn topic_counts<T: Message>(&self, topic: &str) -> Result<(usize, usize)> {
+        let f = self.pubsub::<T>(topic)?;
+        let d = f.dynamic_config();
+        Ok((d.number_of_publishers(), d.number_of_subscribers()))
+    }
+
+    /// Servers of the planner's request-response service.
+    pub fn plan_servers(&self) -> Result<usize> {
+        Ok(self.plan_service()?.dynamic_config().number_of_servers())
+    }
+
+    fn plan_service(
+        &self,
+    ) -> Result<
+        iceoryx2::service::port_factory::request_response::PortFactory<
+            Ipc,
+            PlanRequestMsg,
+            (),
+            PlanResponseMsg,
+            (),
+        >,
+    > {
+        self.node
+            .service_builder(&self.service_name(topic::PLAN)?)
+            .request_response::<PlanRequestMsg, PlanResponseMsg>()
+            .max_clients(4)
+            .max_servers(2)
+            .max_nodes(64)
+            .open_or_create()
+            .map_err(|e| ipc_err(format!("{}: opening the planner service", self.role), e))
+    }
+
+    /// The supervisor's side of the planner service.
+    pub fn plan_client(&self) -> Result<PlanClient> {
+        let client = self
+            .plan_service()?
+            .client_builder()
+            .create()
+            .map_err(|e| ipc_err("plan client", e))?;
+        let notify_request = self
+            .event("plan/request")?
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc_err("plan request notifier", e))?;
+        let response = self
+            .event("plan/response")?
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc_err("plan response listener", e))?;
+        Ok(PlanClient {
+            client,
+            notify_request,
+            response,
+            next_id: 1,
+        })
+    }
+
+    /// The planner's side of the planner service.
+    pub fn plan_server(&self) -> Result<PlanServer> {
+        let server = self
+            .plan_service()?
+            .server_builder()
+            .create()
+            .map_err(|e| ipc_err("plan server", e))?;
+        let request = self
+            .event("plan/request")?
+            .listener_builder()
+            .create()
+            .map_err(|e| ipc_err("plan request listener", e))?;
+        let notify_response = self
+            .event("plan/response")?
+            .notifier_builder()
+            .create()
+            .map_err(|e| ipc_err("plan response notifier", e))?;
+        Ok(PlanServer {
+            server,
+            request,
+            notify_response,
+        })
+    }
+
+    /// Whether SIGTERM or SIGINT asked this process to stop.
+    pub fn termination_requested(&self) -> bool {
+        self.node.wait(Duration::ZERO).is_err()
+    }
+}
+
+/// The sending side of a topic.
+pub struct Out<T: Message> {
+    publisher: Publisher<Ipc, T, ()>,
+    notifier: Notifier<Ipc>,
+    role: String,
+    topic: String,
+}
+
+impl<T: Message> Out<T> {
+    /// Loans a sample in shared memory, lets `fill` write the payload in place, stamps the
+    /// header (tick, time, role, compute time, publish stamp), sends it and wakes the
+    /// subscribers.
+    pub fn publish(
+        &self,
+        tick: u64,
+        t: f64,
+        compute_ns: u64,
+        fill: impl FnOnce(&mut T) -> std::result::Result<(), stem_msgs::MsgError>,
+    ) -> Result<()> {
+        let mut sample = self
+            .publisher
+            .loan()
+            .map_err(|e| ipc_err(format!("{}: loan on `{}`", self.role, self.topic), e))?;
+        fill(sample.payload_mut())
+            .map_err(|e| RuntimeError::Input(format!("{}: {e}", self.role)))?;
+        let h: &mut Header = sample.payload_mut().header_mut();
+        *h = Header::new(tick, t, &self.role);
+        h.compute_ns = compute_ns;
+        h.stamp_ns = now_ns();
+        sample
+            .send()
+            .map_err(|e| ipc_err(format!("{}: send on `{}`", self.role, self.topic), e))?;
+        self.notifier
+            .notify()
+            .map_err(|e| ipc_err(format!("{}: notify on `{}`", self.role, self.topic), e))?;
+        Ok(())
+    }
+}
+
+/// The receiving side of a topic.
+pub struct In<T: Message> {
+    subscriber: Subscriber<Ipc, T, ()>,
+    listener: Listener<Ipc>,
+    topic: String,
+}
+
+impl<T: Message> In<T> {
+    /// The listener to attach to a [`WaitSet`].
+    pub fn listener(&self) -> &Listener<Ipc> {
+        &self.listener
+    }
+
+    /// The topic name.
+    pub fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    /// Hands every waiting sample to `f` (read in place in shared memory) with its receive
+    /// time, oldest first, and clears the wake-ups. Returns how many there were.
+    pub fn drain(&self, mut f: impl FnMut(&T, u64)) -> Result<usize> {
+        let _ = self.listener.try_wait(|_| {});
+        let mut n = 0;
+        loop {
+            match self.subscriber.receive() {
+                Ok(Some(sample)) => {
+                    let t = now_ns();
+                    f(sample.payload(), t);
+                    n += 1;
+                }
+                Ok(None) => return Ok(n),
+                Err(e) => return Err(ipc_err(format!("receive on `{}`", self.topic), e)),
+            }
+        }
+    }
+}
+
+/// What ended a wait.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Wake {
+    /// An attached listener fired or the timeout passed: look at the inputs.
+    Ready,
+    /// SIGTERM or SIGINT: stop.
+    Stop,
+}
+
+/// A wait set that reports SIGTERM and SIGINT.
+pub fn waitset() -> Result<WaitSet<Ipc>> {
+    WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<Ipc>()
+        .map_err(|e| ipc_err("creating a wait set", e))
+}
+
+/// Waits until an attached listener fires or `timeout` passes (no busy loop).
+pub fn wait(ws: &WaitSet<Ipc>, timeout: Duration) -> Result<Wake> {
+    match ws.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout) {
+        Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => Ok(Wake::Stop),
+        Ok(_) => Ok(Wake::Ready),
+        Err(e) => Err(ipc_err("waiting", e)),
+    }
+}
+
+/// The supervisor's planner client.
+pub struct PlanClient {
+    client: iceoryx2::port::client::Client<Ipc, PlanRequestMsg, (), PlanResponseMsg, ()>,
+    notify_request: Notifier<Ipc>,
+    response: Listener<Ipc>,
+    next_id: u64,
+}
+
+impl PlanClient {
+    /// Sends a query and waits for its answer. `alive()` is asked every `poll` while waiting;
+    /// when it says no, the wait ends with `None`.
+    pub fn ask(
+        &mut self,
+        tick: u64,
+        query: &stem_core::supervisor::PlanQuery,
+        poll: Duration,
+        alive: &mut dyn FnMut() -> bool,
+    ) -> Result<Option<stem_core::supervisor::PlanAnswer>> {
+        let id = self.next_id;
+        self.next_id += 1;
+        let mut req = self.client.loan().map_err(|e| ipc_err("plan request", e))?;
+        req.payload_mut()
+            .set(query)
+            .map_err(|e| RuntimeError::Input(e.to_string()))?;
+        req.payload_mut().id = id;
+        let mut h = Header::new(tick, 0.0, "supervisor");
+        h.stamp_ns = now_ns();
+        req.payload_mut().header = h;
+        let pending = req.send().map_err(|e| ipc_err("plan request send", e))?;
+        self.notify_request
+            .notify()
+            .map_err(|e| ipc_err("plan request notify", e))?;
+        loop {
+            while let Some(r) = pending.receive().map_err(|e| ipc_err("plan response", e))? {
+                if r.payload().id == id {
+                    return Ok(Some(r.payload().answer()));
+                }
+            }
+            let _ = self.response.timed_wait(|_| {}, poll);
+            if !alive() {
+                return Ok(None);
+            }
+        }
+    }
+}
+
+/// The planner's server.
+pub struct PlanServer {
+    server: iceoryx2::port::server::Server<Ipc, PlanRequestMsg, (), PlanResponseMsg, ()>,
+    request: Listener<Ipc>,
+    notify_response: Notifier<Ipc>,
+}
+
+impl PlanServer {
+    /// The listener that fires on a request.
+    pub fn listener(&self) -> &Listener<Ipc> {
+        &self.request
+    }
+
+    /// Answers every waiting request with `solve`. Returns how many were answered.
+    pub fn serve(
+        &self,
+        solve: &mut dyn FnMut(
+            &stem_core::supervisor::PlanQuery,
+        ) -> stem_core::supervisor::PlanAnswer,
+    ) -> Result<usize> {
+        let _ = self.request.try_wait(|_| {});
+        let mut n = 0;
+        while let Some(active) = self
+            .server
+            .receive()
+            .map_err(|e| ipc_err("plan server receive", e))?
+        {
+            let t0 = now_ns();
+            let q = active.payload().query();
+            let tick = active.payload().header.tick;
+            let id = active.payload().id;
+            let answer = solve(&q);
+            let mut resp = active
+                .loan()
+                .map_err(|e| ipc_err("plan response loan", e))?;
+            resp.payload_mut()
+                .set(&answer)
+                .map_err(|e| RuntimeError::Input(e.to_string()))?;
+            resp.payload_mut().id = id;
+            let mut h = Header::new(tick, 0.0, "planner");
+            h.compute_ns = now_ns().saturating_sub(t0);
+            h.stamp_ns = now_ns();
+            resp.payload_mut().header = h;
+            resp.send().map_err(|e| ipc_err("plan response send", e))?;
+            self.notify_response
+                .notify()
+                .map_err(|e| ipc_err("plan response notify", e))?;
+            n += 1;
+        }
+        Ok(n)
+    }
+}
+
+/// Asks the kernel to send SIGTERM to this process when its parent dies, so the stages of a
+/// launcher that was killed do not linger.
+pub fn exit_with_parent() {
+    let _ = rustix::process::set_parent_process_death_signal(Some(rustix::process::Signal::TERM));
+}
+
+/// Runs a service's main: prints an error and returns its exit code.
+pub fn main_of(role: &str, f: impl FnOnce() -> Result<()>) -> std::process::ExitCode {
+    match f() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{role}: error: {e}");
+            std::process::ExitCode::from(e.exit_code())
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rates_parse() {
+        assert_eq!("lockstep".parse::<Rate>(), Ok(Rate::Lockstep));
+        assert_eq!("realtime".parse::<Rate>(), Ok(Rate::Scaled(1.0)));
+        assert_eq!("x20".parse::<Rate>(), Ok(Rate::Scaled(20.0)));
+        assert!("x0".parse::<Rate>().is_err());
+        assert!("fast".parse::<Rate>().is_err());
+        assert!("x-3".parse::<Rate>().is_err());
+        assert_eq!(
+            Rate::Scaled(10.0).period(0.5),
+            Some(Duration::from_millis(50))
+        );
+        assert_eq!(Rate::Lockstep.period(0.5), None);
+    }
+
+    #[test]
+    fn stalls_parse() {
+        assert_eq!("40:900".parse::<Stall>(), Ok(Stall { tick: 40, ms: 900 }));
+        assert!("40".parse::<Stall>().is_err());
+        assert!("a:1".parse::<Stall>().is_err());
+    }
+
+    #[test]
+    fn monotonic_stamps_increase() {
+        let a = now_ns();
+        let b = now_ns();
+        assert!(b >= a && a > 0);
+    }
+}
+
+/// Inputs of several topics gathered per tick until a stage has all it needs for one tick.
+#[derive(Debug)]
+pub struct Gather<S> {
+    slots: std::collections::BTreeMap<u64, S>,
+}
+
+impl<S: Default> Default for Gather<S> {
+    fn default() -> Self {
+        Self {
+            slots: std::collections::BTreeMap::new(),
+        }
+    }
+}
+
+impl<S: Default> Gather<S> {
+    /// The slot of tick `tick`, created empty.
+    pub fn slot(&mut self, tick: u64) -> &mut S {
+        self.slots.entry(tick).or_default()
+    }
+
+    /// Removes and returns the earliest slot for which `ready` holds, with its tick.
+    pub fn take_ready(&mut self, mut ready: impl FnMut(u64, &S) -> bool) -> Option<(u64, S)> {
+        let tick = self
+            .slots
+            .iter()
+            .find(|(t, s)| ready(**t, s))
+            .map(|(t, _)| *t)?;
+        self.slots.remove(&tick).map(|s| (tick, s))
+    }
+
+    /// Drops every slot before `tick` (inputs that came too late to be used).
+    pub fn drop_before(&mut self, tick: u64) -> usize {
+        let keep = self.slots.split_off(&tick);
+        let dropped = self.slots.len();
+        self.slots = keep;
+        dropped
+    }
+
+    /// Slots held.
+    pub fn len(&self) -> usize {
+        self.slots.len()
+    }
+
+    /// Whether no slot is held.
+    pub fn is_empty(&self) -> bool {
+        self.slots.is_empty()
+    }
+}
+
+/// How long a stage waits on its wait set before looking at its inputs again.
+pub const POLL: Duration = Duration::from_millis(100);
