@@ -3,8 +3,8 @@
 //!
 //! `env!("CARGO_BIN_EXE_stem")` exists only in the tests of the package that owns the binary
 //! (`stem-cli`), and cargo does not build other packages' binaries for this package's tests.
-//! So [`stem_bin`] builds the binary itself, once per test process, with
-//! `cargo build -p stem-cli --bin stem` in the same target directory and profile as the test
+//! So [`stem_bin`] builds the binaries itself, once per test process, with
+//! `cargo build -p stem-cli -p stem-physics ... --bins` in the same target directory and profile as the test
 //! executable (cargo releases its build lock before it runs the tests, so this does not
 //! deadlock; when the binary is up to date it costs a fraction of a second). Set `STEM_BIN` to
 //! use a given binary instead and skip the build.
@@ -35,7 +35,19 @@ fn profile_dir() -> Result<PathBuf, String> {
         .ok_or_else(|| format!("unexpected test executable path {}", exe.display()))
 }
 
-/// Builds the `stem` binary next to the test executable and returns its path.
+/// The packages whose binaries the end-to-end tests run: `stem` and one service per role.
+pub const PACKAGES: [&str; 7] = [
+    "stem-cli",
+    "stem-physics",
+    "stem-lidar",
+    "stem-freespace",
+    "stem-mpc",
+    "stem-planner",
+    "stem-supervisor",
+];
+
+/// Builds the `stem` binary and the services next to the test executable and returns the
+/// path of `stem` (the launcher finds the services beside it).
 fn build_stem() -> Result<PathBuf, String> {
     if let Some(bin) = std::env::var_os("STEM_BIN") {
         return Ok(PathBuf::from(bin));
@@ -52,16 +64,9 @@ fn build_stem() -> Result<PathBuf, String> {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".to_string());
     let output = Command::new(&cargo)
         .current_dir(workspace_root())
-        .args([
-            "build",
-            "--quiet",
-            "-p",
-            "stem-cli",
-            "--bin",
-            "stem",
-            "--profile",
-            &profile,
-        ])
+        .args(["build", "--quiet"])
+        .args(PACKAGES.iter().flat_map(|p| ["-p", p]))
+        .args(["--bins", "--profile", &profile])
         .arg("--target-dir")
         .arg(target_dir)
         .output()
@@ -151,6 +156,27 @@ where
     let output = Command::new(stem_bin())
         .current_dir(workspace_root())
         .args(args)
+        .output();
+    match output {
+        Ok(o) => Run::from_output(o),
+        Err(e) => panic!("cannot run {}: {e}", stem_bin().display()),
+    }
+}
+
+/// Runs `stem` with `args` and extra environment variables from the workspace root.
+///
+/// # Panics
+///
+/// If the binary cannot be built or started. Test-only helper.
+pub fn stem_env<I, S>(args: I, envs: &[(&str, &str)]) -> Run
+where
+    I: IntoIterator<Item = S>,
+    S: AsRef<std::ffi::OsStr>,
+{
+    let output = Command::new(stem_bin())
+        .current_dir(workspace_root())
+        .args(args)
+        .envs(envs.iter().copied())
         .output();
     match output {
         Ok(o) => Run::from_output(o),

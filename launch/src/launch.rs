@@ -43,6 +43,9 @@ pub struct LaunchArgs {
     /// Skip the plots.
     #[arg(long)]
     pub no_plots: bool,
+    /// Also write every LiDAR scan to `scans.jsonl` (for `stem-lidar-replay`).
+    #[arg(long)]
+    pub record_scans: bool,
     /// Fault injection: SIGKILL ROLE when tick TICK is recorded (`ROLE@TICK`).
     #[arg(long = "kill", value_name = "ROLE@TICK")]
     pub kill: Vec<String>,
@@ -227,7 +230,7 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
         .map_err(|e| CliError::Input(format!("{}: {e}", logs.display())))?;
 
     // The recorder subscribes first: every topic then exists with its contract payload type.
-    let mut recorder = Recorder::new(&scenario, &run_name, &out)?;
+    let mut recorder = Recorder::new(&scenario, &run_name, &out, args.record_scans)?;
     let mut children: Vec<Running> = Vec::new();
     for p in procs {
         match spawn(&p, &logs) {
@@ -356,6 +359,8 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
             return Err(e);
         }
     };
+    recorder.faults = faults;
+    let summary = recorder.finish(!args.no_plots)?;
     // At the end every stage exits by itself; stragglers get SIGTERM, then SIGKILL.
     let grace = if ended {
         Duration::from_secs(5)
@@ -373,8 +378,6 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
         }
     }
     terminate(&mut children, Duration::from_secs(2));
-    recorder.faults = faults;
-    let summary = recorder.finish(!args.no_plots)?;
     if let Some(f) = &failure {
         eprintln!("stem launch: {f}");
         if input_failure && summary.ticks == 0 {

@@ -13,6 +13,7 @@ mod graph;
 mod launch;
 mod plot;
 mod record;
+mod scanlog;
 mod show;
 mod sim;
 mod sweep;
@@ -31,6 +32,9 @@ enum Command {
     Check {
         /// Scenario file (TOML).
         scenario: PathBuf,
+        /// Print one value only (for scripts such as `launch/graph.sh`).
+        #[arg(long, value_enum)]
+        print: Option<Field>,
     },
     /// Draw the world, the chain and the LiDAR readings of every sensor to a PNG.
     Show(show::ShowArgs),
@@ -63,7 +67,7 @@ struct RecordArgs {
 fn record(args: &RecordArgs) -> Result<u8, CliError> {
     let scenario = stem_core::scenario::Scenario::load(&args.scenario)
         .map_err(|e| CliError::Input(e.to_string()))?;
-    let mut rec = record::Recorder::new(&scenario, &args.run, &args.out)?;
+    let mut rec = record::Recorder::new(&scenario, &args.run, &args.out, false)?;
     eprintln!("stem record: waiting for run `{}`", args.run);
     rec.run(
         std::time::Duration::from_secs(10),
@@ -91,6 +95,28 @@ fn record(args: &RecordArgs) -> Result<u8, CliError> {
             3
         },
     )
+}
+
+/// A value `stem check --print` prints.
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+enum Field {
+    /// The scenario's name.
+    Name,
+    /// Nd.
+    Drones,
+    /// `true` when the ground station carries a LiDAR.
+    GsLidar,
+}
+
+fn print_field(path: &std::path::Path, field: Field) -> Result<u8, CliError> {
+    let s =
+        stem_core::scenario::Scenario::load(path).map_err(|e| CliError::Input(e.to_string()))?;
+    match field {
+        Field::Name => println!("{}", s.name),
+        Field::Drones => println!("{}", s.nd()),
+        Field::GsLidar => println!("{}", s.lidar.ground_station),
+    }
+    Ok(0)
 }
 
 /// An error that ends the command, with its exit code.
@@ -129,7 +155,14 @@ fn main() -> ExitCode {
         }
     };
     let result = match cli.command {
-        Command::Check { scenario } => check::run(&scenario),
+        Command::Check {
+            scenario,
+            print: Some(f),
+        } => print_field(&scenario, f),
+        Command::Check {
+            scenario,
+            print: None,
+        } => check::run(&scenario),
         Command::Show(args) => show::run(&args),
         Command::Sim(args) => sim::run(&args),
         Command::Sweep(args) => sweep::run(&args),

@@ -85,6 +85,7 @@ pub struct Recorder {
     done_at: Option<u64>,
     wrote_initial: bool,
     last_collisions: u64,
+    scan_log: Option<crate::scanlog::ScanLog>,
     /// Faults seen by the host (the launcher fills them in).
     pub faults: Vec<FaultRecord>,
 }
@@ -102,7 +103,12 @@ fn rt(e: RuntimeError) -> CliError {
 
 impl Recorder {
     /// Subscribes to every topic of run `run` and creates the run directory.
-    pub fn new(scenario: &Scenario, run: &str, out: &Path) -> Result<Self, CliError> {
+    pub fn new(
+        scenario: &Scenario,
+        run: &str,
+        out: &Path,
+        record_scans: bool,
+    ) -> Result<Self, CliError> {
         std::fs::create_dir_all(out).map_err(|e| io_err(out, e))?;
         let ticks_path = out.join("ticks.jsonl");
         let traj_path = out.join("trajectory.csv");
@@ -142,6 +148,11 @@ impl Recorder {
             done_at: None,
             wrote_initial: false,
             last_collisions: 0,
+            scan_log: if record_scans {
+                Some(crate::scanlog::ScanLog::create(out)?)
+            } else {
+                None
+            },
             faults: Vec::new(),
         })
     }
@@ -228,11 +239,23 @@ impl Recorder {
             })
             .map_err(rt)?;
         self.done_at = done_at;
+        let mut log_err: Option<CliError> = None;
         for s in &self.scans {
             s.drain(|m, _| {
                 slots.entry(m.header.tick).or_default().lidar_ns += m.header.compute_ns;
+                if let Some(log) = self.scan_log.as_mut()
+                    && let Err(e) = log.write(m.header.tick, m.sensor as usize, &m.scan())
+                {
+                    log_err = Some(e);
+                }
             })
             .map_err(rt)?;
+        }
+        if let Some(e) = log_err {
+            return Err(e);
+        }
+        if let Some(log) = self.scan_log.as_mut() {
+            log.flush()?;
         }
         self.polytopes
             .drain(|m, _| {
@@ -449,20 +472,22 @@ impl Recorder {
         }
     }
 
-    /// Writes `summary.json` (and `plots/` when asked); returns the summary.
-    pub fn finish(&mut self, plots: bool) -> Result<Summary, CliError> {
+    /// Writes `summary.json`, leaves the graph (stages waiting for the recorder to take their
+    /// last messages may then exit), then writes `plots/` when asked; returns the summary.
+    pub fn finish(self, plots: bool) -> Result<Summary, CliError> {
         let summary = self.summary();
         let path = self.out.join("summary.json");
         let text = serde_json::to_string_pretty(&summary)
             .map_err(|e| CliError::Internal(e.to_string()))?;
         std::fs::write(&path, text + "\n").map_err(|e| io_err(&path, e))?;
+        let Recorder {
+            scenario,
+            records,
+            out,
+            ..
+        } = self;
         if plots {
-            figures::write_all(
-                &self.scenario,
-                &self.records,
-                &summary,
-                &self.out.join("plots"),
-            )?;
+            figures::write_all(&scenario, &records, &summary, &out.join("plots"))?;
         }
         Ok(summary)
     }

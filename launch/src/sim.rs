@@ -26,6 +26,9 @@ pub struct SimArgs {
     /// Skip the plots (faster, for sweeps and tests).
     #[arg(long)]
     pub no_plots: bool,
+    /// Also write every LiDAR scan to `scans.jsonl` (for `stem-lidar-replay`).
+    #[arg(long)]
+    pub record_scans: bool,
 }
 
 /// Monotonic wall clock for stage times.
@@ -66,7 +69,7 @@ pub fn run(args: &SimArgs) -> Result<u8, CliError> {
         .out
         .clone()
         .unwrap_or_else(|| default_run_dir(&scenario.name));
-    let summary = run_to_dir(&scenario, &out, !args.no_plots, true)?;
+    let summary = run_to_dir(&scenario, &out, !args.no_plots, true, args.record_scans)?;
     println!(
         "{}: {} after {} ticks ({}); collisions {}; run directory {}",
         summary.scenario,
@@ -93,6 +96,7 @@ pub fn run_to_dir(
     out: &Path,
     plots: bool,
     progress: bool,
+    record_scans: bool,
 ) -> Result<Summary, CliError> {
     std::fs::create_dir_all(out).map_err(|e| io_err(out, e))?;
     let ticks_path = out.join("ticks.jsonl");
@@ -102,6 +106,11 @@ pub fn run_to_dir(
     writeln!(traj, "t,drone,x,y,vx,vy").map_err(|e| io_err(&traj_path, e))?;
 
     let mut stack = Stack::new(scenario);
+    let mut scan_log = if record_scans {
+        Some(crate::scanlog::ScanLog::create(out)?)
+    } else {
+        None
+    };
     for (i, s) in stack.states().iter().enumerate() {
         writeln!(traj, "0,{},{},{},{},{}", i + 1, s.p.x, s.p.y, s.v.x, s.v.y)
             .map_err(|e| io_err(&traj_path, e))?;
@@ -121,6 +130,16 @@ pub fn run_to_dir(
     let mut records: Vec<TickRecord> = Vec::new();
     let mut io_error: Option<CliError> = None;
     while stack.finished().is_none() {
+        if let Some(log) = scan_log.as_mut() {
+            let (drones, gs) = stack.scans();
+            for (i, s) in drones.iter().enumerate() {
+                log.write(stack.ticks(), i + 1, s)?;
+            }
+            if let Some(s) = gs {
+                log.write(stack.ticks(), stem_core::lidar::GROUND_STATION_SENSOR, &s)?;
+            }
+            log.flush()?;
+        }
         let mut on_substep = |t: f64, states: &[stem_core::model::DroneState]| {
             if io_error.is_some() {
                 return;

@@ -477,7 +477,7 @@ fn stuck(ticks: &Path, params: &Params, ground_station: Vec2) -> Result<Stuck, S
 fn run_one(scenario: &Scenario, runs: &Path) -> RunResult {
     let out = runs.join(&scenario.name);
     let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        run_to_dir(scenario, &out, false, false)
+        run_to_dir(scenario, &out, false, false, false)
     }));
     match run {
         Ok(Ok(summary)) => {

@@ -897,3 +897,87 @@ mod tests {
         assert_eq!(m.polygons(), vec![p.clone(), p]);
     }
 }
+
+macro_rules! layout_of {
+    ($out:ident, $t:ty, $name:literal, [$($f:ident : $desc:literal),* $(,)?]) => {{
+        let v = <$t>::default();
+        $out.push_str(&format!(
+            "\n### `{}` ({} bytes, align {})\n\n| offset | bytes | field | type |\n| ---: | ---: | --- | --- |\n",
+            $name,
+            std::mem::size_of::<$t>(),
+            std::mem::align_of::<$t>()
+        ));
+        $(
+            $out.push_str(&format!(
+                "| {} | {} | `{}` | {} |\n",
+                std::mem::offset_of!($t, $f),
+                std::mem::size_of_val(&v.$f),
+                stringify!($f),
+                $desc
+            ));
+        )*
+    }};
+}
+
+/// The byte layout of every message, as a Markdown section (the table in `docs/graph.md` is
+/// this text; a test keeps the two equal).
+pub fn layout() -> String {
+    let mut s = String::new();
+    layout_of!(s, Header, "stem::Header", [
+        tick: "u64", t: "f64", stamp_ns: "u64", compute_ns: "u64", role: "u8[16], UTF-8, zero padded",
+    ]);
+    layout_of!(s, StateMsg, "stem::StateMsg", [
+        header: "Header", nd: "u32", flags: "u32 (bit 0 done, bit 1 aborted)",
+        positions: "f64[16][2]", velocities: "f64[16][2]",
+    ]);
+    layout_of!(s, ScanMsg, "stem::ScanMsg", [
+        header: "Header", sensor: "u32 (0 GS, i drone i)", rays: "u32", origin: "f64[2]",
+        range_max: "f64", ranges: "f64[1440]",
+    ]);
+    layout_of!(s, PolytopesMsg, "stem::PolytopesMsg", [
+        header: "Header", count: "u32", reserved: "u32", vertex_counts: "u32[16]",
+        halfspace_counts: "u32[16]", vertices: "f64[16][64][2]", halfspaces: "f64[16][64][3] (nx, ny, b)",
+    ]);
+    layout_of!(s, DirectiveMsg, "stem::DirectiveMsg", [
+        header: "Header", nd: "u32", has_targets: "u32", outcome: "i32 (-1 running, 0..4)",
+        reserved: "u32", planner_ns: "u64", planner_called: "u32", reserved2: "u32",
+        goals: "f64[16][2]", targets: "f64[16][2]", phase: "u8[32]", strategy: "u8[128]",
+    ]);
+    layout_of!(s, ReferenceMsg, "stem::ReferenceMsg", [
+        header: "Header", nd: "u32", outcome: "u32 (0 solved, 1 last feasible set, 2 tail, 3 hold)",
+        steps: "u32", reserved: "u32", stats: "u64[3] (fallback, infeasible, tail ticks)",
+        references: "f64[16][2]", inputs: "f64[32][16][2]", states: "f64[33][16][4]",
+    ]);
+    layout_of!(s, PhysicsMsg, "stem::PhysicsMsg", [
+        header: "Header", nd: "u32", substeps: "u32", chunk: "u32", last: "u32",
+        collisions: "u64", missed: "u32", reserved: "u32", applied: "f64[16][2]",
+        times: "f64[128]", states: "f64[128][16][4]",
+    ]);
+    layout_of!(s, ReportMsg, "stem::ReportMsg", [
+        header: "Header", len: "u32", reserved: "u32", json: "u8[65536], UTF-8 JSON",
+    ]);
+    layout_of!(s, PlanRequestMsg, "stem::PlanRequestMsg", [
+        header: "Header", id: "u64", nd: "u32", replan: "u32", target: "f64[2]",
+        current: "f64[16][2]",
+    ]);
+    layout_of!(s, PlanResponseMsg, "stem::PlanResponseMsg", [
+        header: "Header", id: "u64", nd: "u32", solved: "u32", free: "u32", reserved: "u32",
+        configuration: "f64[16][2]", message: "u8[128]",
+    ]);
+    s
+}
+
+#[cfg(test)]
+mod layout_tests {
+    #[test]
+    fn docs_graph_md_holds_the_current_layout() {
+        let doc =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/../../docs/graph.md"))
+                .expect("docs/graph.md");
+        let table = super::layout();
+        assert!(
+            doc.contains(&table),
+            "docs/graph.md is out of date; its layout section must be:\n{table}"
+        );
+    }
+}

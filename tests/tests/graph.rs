@@ -1,0 +1,359 @@
+//! The process graph (`stem launch`, `launch/graph.sh`): the same run as `stem sim` in lockstep,
+//! swaps, several graphs at once, shared-memory hygiene, bad input.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+use stem_tests::{scratch_dir, stem, stem_bin, stem_env, workspace_path, workspace_root};
+
+fn read(path: &Path) -> String {
+    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// `ticks.jsonl` without the stage times (the one field wall clocks decide).
+fn ticks_without_times(dir: &Path) -> Vec<Value> {
+    read(&dir.join("ticks.jsonl"))
+        .lines()
+        .map(|l| {
+            let mut v: Value = serde_json::from_str(l).expect("a JSON line");
+            v.as_object_mut().expect("an object").remove("times_ms");
+            v
+        })
+        .collect()
+}
+
+/// `summary.json` without `timing_ms`.
+fn summary_without_timing(dir: &Path) -> Value {
+    let mut v: Value = serde_json::from_str(&read(&dir.join("summary.json"))).expect("summary");
+    v.as_object_mut().expect("object").remove("timing_ms");
+    v
+}
+
+/// Asserts that two run directories hold the same run, number for number.
+fn assert_same_run(a: &Path, b: &Path) {
+    let (ta, tb) = (ticks_without_times(a), ticks_without_times(b));
+    assert_eq!(ta.len(), tb.len(), "tick counts differ");
+    for (x, y) in ta.iter().zip(&tb) {
+        assert_eq!(x, y, "tick {} differs", x["tick"]);
+    }
+    assert!(
+        read(&a.join("trajectory.csv")) == read(&b.join("trajectory.csv")),
+        "trajectory.csv differs"
+    );
+    assert_eq!(summary_without_timing(a), summary_without_timing(b));
+}
+
+fn sim(scenario: &str, out: &Path, extra: &[&str]) {
+    let sc = workspace_path(scenario);
+    let mut args = vec!["sim".into(), sc.display().to_string()];
+    args.extend([
+        "--out".into(),
+        out.display().to_string(),
+        "--no-plots".into(),
+    ]);
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let r = stem(&args);
+    assert!(!r.panicked(), "{}", r.stderr);
+}
+
+fn launch(scenario: &str, out: &Path, extra: &[&str]) -> stem_tests::Run {
+    launch_env(scenario, out, extra, &[])
+}
+
+fn launch_env(
+    scenario: &str,
+    out: &Path,
+    extra: &[&str],
+    envs: &[(&str, &str)],
+) -> stem_tests::Run {
+    let sc = workspace_path(scenario);
+    let mut args: Vec<String> = vec!["launch".into(), sc.display().to_string()];
+    args.extend([
+        "--out".into(),
+        out.display().to_string(),
+        "--no-plots".into(),
+    ]);
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let r = stem_env(&args, envs);
+    assert!(!r.panicked(), "{}", r.stderr);
+    r
+}
+
+#[test]
+fn lockstep_launch_writes_the_same_run_as_sim() {
+    let dir = scratch_dir("graph-lockstep");
+    let (a, b) = (dir.join("sim"), dir.join("launch"));
+    sim("launch/scenarios/thesis-known.toml", &a, &[]);
+    let r = launch(
+        "launch/scenarios/thesis-known.toml",
+        &b,
+        &["--rate", "lockstep"],
+    );
+    assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
+    assert_same_run(&a, &b);
+    let s = summary_without_timing(&b);
+    assert_eq!(s["outcome"], "completed");
+    assert_eq!(s["safety"]["collisions"], 0);
+    // Every role left its log.
+    for role in [
+        "physics",
+        "lidar-1",
+        "lidar-2",
+        "lidar-3",
+        "lidar-gs",
+        "freespace",
+        "mpc",
+        "planner",
+        "supervisor",
+    ] {
+        assert!(
+            b.join("logs").join(format!("{role}.log")).is_file(),
+            "{role}"
+        );
+    }
+}
+
+#[test]
+fn two_graphs_run_at_once_without_crosstalk() {
+    let dir = scratch_dir("graph-two");
+    let cases = [
+        ("launch/scenarios/thesis-known.toml", "known"),
+        ("launch/scenarios/thesis-unknown-blocked.toml", "blocked"),
+    ];
+    for (sc, name) in cases {
+        sim(sc, &dir.join(format!("sim-{name}")), &[]);
+    }
+    let handles: Vec<_> = cases
+        .iter()
+        .map(|(sc, name)| {
+            let out = dir.join(format!("launch-{name}"));
+            let sc = sc.to_string();
+            std::thread::spawn(move || launch(&sc, &out, &[]))
+        })
+        .collect();
+    for h in handles {
+        let r = h.join().expect("launch thread");
+        assert!(r.code == Some(0) || r.code == Some(3), "{}", r.stderr);
+    }
+    for (_, name) in cases {
+        assert_same_run(
+            &dir.join(format!("sim-{name}")),
+            &dir.join(format!("launch-{name}")),
+        );
+    }
+}
+
+#[test]
+fn a_swapped_lidar_replays_a_recorded_run() {
+    let dir = scratch_dir("graph-swap");
+    let (a, b) = (dir.join("sim"), dir.join("launch"));
+    sim(
+        "launch/scenarios/thesis-unknown-occluding.toml",
+        &a,
+        &["--record-scans"],
+    );
+    assert!(a.join("scans.jsonl").is_file());
+    let swap = format!("lidar-2=stem-lidar-replay --from {}", a.display());
+    let r = launch(
+        "launch/scenarios/thesis-unknown-occluding.toml",
+        &b,
+        &["--swap", &swap],
+    );
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    // The replayed sensor sees exactly what the live one saw, so the whole run is the same.
+    assert_same_run(&a, &b);
+    // And the replaying process really ran in the role.
+    let cmdline = read(&b.join("logs/lidar-2.log"));
+    assert!(!cmdline.contains("error"), "{cmdline}");
+}
+
+#[test]
+fn the_graph_started_by_hand_writes_the_same_run() {
+    let dir = scratch_dir("graph-sh");
+    let (a, b) = (dir.join("sim"), dir.join("byhand"));
+    sim("launch/scenarios/thesis-known.toml", &a, &[]);
+    let bin_dir = stem_bin().parent().expect("bin dir").to_path_buf();
+    let out = Command::new(workspace_path("launch/graph.sh"))
+        .current_dir(workspace_root())
+        .arg(workspace_path("launch/scenarios/thesis-known.toml"))
+        .arg(&b)
+        .env("STEM_BIN", &bin_dir)
+        .output()
+        .expect("graph.sh runs");
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_same_run(&a, &b);
+}
+
+/// STEM's iceoryx2 files of universe `prefix` (the global id counter of iceoryx2 excepted).
+fn ipc_files(prefix: &str) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    for dir in ["/dev/shm", "/tmp/iceoryx2/services", "/tmp/iceoryx2/nodes"] {
+        let Ok(rd) = std::fs::read_dir(dir) else {
+            continue;
+        };
+        for e in rd.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.starts_with(prefix) && !name.ends_with("global_mgmt") {
+                out.push(e.path());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn no_shared_memory_is_left_after_a_clean_stop_or_a_killed_run() {
+    let prefix = format!("stemhyg{}_", std::process::id());
+    let envs = [("STEM_IPC_PREFIX", prefix.as_str())];
+    let dir = scratch_dir("graph-hygiene");
+    let r = launch_env(
+        "launch/scenarios/thesis-known.toml",
+        &dir.join("clean"),
+        &[],
+        &envs,
+    );
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    assert_eq!(
+        ipc_files(&prefix),
+        Vec::<PathBuf>::new(),
+        "after a clean stop"
+    );
+
+    // A run killed with SIGKILL, launcher and stages at once, leaves its files behind ...
+    let killed = dir.join("killed");
+    let mut child = Command::new(stem_bin())
+        .current_dir(workspace_root())
+        .arg("launch")
+        .arg(workspace_path("launch/scenarios/chain-5.toml"))
+        .arg("--out")
+        .arg(&killed)
+        .arg("--no-plots")
+        .env("STEM_IPC_PREFIX", &prefix)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("launch starts");
+    let started = Instant::now();
+    while read_lines(&killed.join("ticks.jsonl")) < 5 {
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "the graph did not tick"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Every process of this run: the stages first (the launcher's death would send them a
+    // SIGTERM, which they handle cleanly), then the launcher.
+    let pids: Vec<String> = children_of(child.id()).iter().map(u32::to_string).collect();
+    assert!(!pids.is_empty(), "the launcher has no children");
+    let _ = Command::new("kill").arg("-9").args(&pids).status();
+    let _ = child.kill();
+    let _ = child.wait();
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(
+        !ipc_files(&prefix).is_empty(),
+        "a killed run leaves shared memory behind (else this test shows nothing)"
+    );
+    // ... and the next run cleans them up at its start.
+    let r = launch_env(
+        "launch/scenarios/thesis-known.toml",
+        &dir.join("after"),
+        &[],
+        &envs,
+    );
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    assert_eq!(
+        ipc_files(&prefix),
+        Vec::<PathBuf>::new(),
+        "stale files of the killed run"
+    );
+}
+
+fn read_lines(path: &Path) -> usize {
+    std::fs::read_to_string(path).map_or(0, |t| t.lines().count())
+}
+
+/// The pids whose parent is `pid` (from /proc).
+fn children_of(pid: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    if let Ok(rd) = std::fs::read_dir("/proc") {
+        for e in rd.flatten() {
+            let Ok(p) = e.file_name().to_string_lossy().parse::<u32>() else {
+                continue;
+            };
+            let stat = std::fs::read_to_string(format!("/proc/{p}/stat")).unwrap_or_default();
+            // pid (comm) state ppid ...
+            let after = stat.rsplit_once(')').map_or("", |(_, r)| r);
+            let ppid = after.split_whitespace().nth(1).and_then(|x| x.parse().ok());
+            if ppid == Some(pid) {
+                out.push(p);
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn bad_graphs_and_flags_exit_2_with_one_message() {
+    let dir = scratch_dir("graph-bad");
+    let g = dir.join("bad.toml");
+    std::fs::write(
+        &g,
+        "[[process]]\nrole = \"physics\"\ncomand = \"stem-physics\"\n",
+    )
+    .expect("write");
+    let sc = workspace_path("launch/scenarios/thesis-known.toml");
+    let sc = sc.display().to_string();
+    let r = stem(["launch", &sc, "--graph", &g.display().to_string()]);
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert!(!r.panicked());
+    assert!(r.stderr.contains("bad.toml:"), "{}", r.stderr);
+    assert!(r.stderr.contains("comand"), "{}", r.stderr);
+
+    let r = stem(["launch", &sc, "--swap", "nosuch=foo"]);
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert!(
+        r.stderr.contains("nosuch") && r.stderr.contains("lidar-gs"),
+        "{}",
+        r.stderr
+    );
+
+    let r = stem(["launch", &sc, "--swap", "mpc"]);
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert!(r.stderr.contains("ROLE=CMD"), "{}", r.stderr);
+
+    let r = stem(["launch", &sc, "--rate", "fast"]);
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert!(r.stderr.contains("lockstep"), "{}", r.stderr);
+
+    let out = dir.join("nocmd");
+    let r = stem([
+        "launch",
+        &sc,
+        "--out",
+        &out.display().to_string(),
+        "--no-plots",
+        "--swap",
+        "mpc=/nonexistent/stem-mpc",
+    ]);
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert!(r.stderr.contains("cannot start"), "{}", r.stderr);
+
+    // A swapped process that rejects its arguments stops the graph before tick 0: exit 2.
+    let r = stem([
+        "launch",
+        &sc,
+        "--out",
+        &dir.join("badarg").display().to_string(),
+        "--no-plots",
+        "--swap",
+        "mpc=stem-mpc --no-such-flag",
+    ]);
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert!(r.stderr.contains("mpc exited"), "{}", r.stderr);
+}
