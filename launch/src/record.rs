@@ -52,6 +52,7 @@ struct Reports {
     outcome: Option<Outcome>,
     mpc: Option<MpcStats>,
     mpc_deadline_misses: u64,
+    freespace_deadline_misses: u64,
 }
 
 /// Per-tick progress a host can show.
@@ -469,6 +470,15 @@ impl Recorder {
             timing_ms: timing_summary(&self.times, &self.planner_times),
             mpc: r.mpc.or(last_stats).unwrap_or_default(),
             faults: self.faults.clone(),
+            deadline_misses: [
+                ("physics", r.missed_ticks),
+                ("mpc", r.mpc_deadline_misses),
+                ("freespace", r.freespace_deadline_misses),
+            ]
+            .into_iter()
+            .filter(|(_, n)| *n > 0)
+            .map(|(k, n)| (k.to_string(), n))
+            .collect(),
         }
     }
 
@@ -515,6 +525,12 @@ fn absorb(r: &mut Reports, v: &serde_json::Value) {
                 .get("mpc")
                 .and_then(|s| serde_json::from_value(s.clone()).ok());
             r.mpc_deadline_misses = v
+                .get("deadline_misses")
+                .and_then(|x| x.as_u64())
+                .unwrap_or(0);
+        }
+        Some("freespace") => {
+            r.freespace_deadline_misses = v
                 .get("deadline_misses")
                 .and_then(|x| x.as_u64())
                 .unwrap_or(0);

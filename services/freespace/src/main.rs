@@ -10,7 +10,7 @@ use clap::Parser;
 use stem_core::Vec2;
 use stem_core::lidar::{GROUND_STATION_SENSOR, Scan};
 use stem_core::sim::shrink_flags;
-use stem_msgs::{DirectiveMsg, PolytopesMsg, ScanMsg, StateMsg, topic};
+use stem_msgs::{DirectiveMsg, PolytopesMsg, ReportMsg, ScanMsg, StateMsg, topic};
 use stem_runtime::{
     Bus, Gather, POLL, Rate, Result, RuntimeError, StageArgs, Wake, now_ns, wait, waitset,
 };
@@ -45,6 +45,7 @@ fn run(cli: &Cli) -> Result<()> {
         .map(|&s| bus.subscriber::<ScanMsg>(&topic::scan(s)))
         .collect::<Result<Vec<_>>>()?;
     let out = bus.publisher::<PolytopesMsg>(topic::POLYTOPES)?;
+    let report = bus.publisher::<ReportMsg>(topic::REPORT)?;
     let ws = waitset()?;
     let attach_err = |e| RuntimeError::Ipc(format!("{role}: attach: {e:?}"));
     let mut guards = vec![
@@ -97,9 +98,9 @@ fn run(cli: &Cli) -> Result<()> {
             }
         })?;
         if done {
-            if missed > 0 {
-                eprintln!("{role}: {missed} ticks skipped (scans late)");
-            }
+            let text = serde_json::json!({ "role": role, "deadline_misses": missed }).to_string();
+            report.publish(next_tick, 0.0, 0, |m| m.set(&text))?;
+            stem_runtime::linger(&bus, topic::REPORT);
             return Ok(());
         }
         let directive_tick = directives.keys().next_back().copied();

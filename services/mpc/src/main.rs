@@ -89,6 +89,7 @@ fn run(cli: &Cli) -> Result<()> {
             })
             .to_string();
             report.publish(last_tick, 0.0, 0, |m| m.set(&text))?;
+            stem_runtime::linger(&bus, topic::REPORT);
             return Ok(());
         }
         let now = now_ns();

@@ -280,19 +280,7 @@ fn run(cli: &Cli) -> Result<()> {
     })
     .to_string();
     report.publish(tick, 0.0, 0, |m| m.set(&text))?;
-    // Stay until the recorder has taken the report (it unsubscribes when it is done), at most
-    // a few seconds, so the last samples are not torn down before they are read.
-    let until = Instant::now() + Duration::from_secs(5);
-    while Instant::now() < until
-        && bus
-            .topic_counts::<ReportMsg>(topic::REPORT)
-            .is_ok_and(|(_, s)| s > 0)
-    {
-        if bus.termination_requested() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
+    stem_runtime::linger(&bus, topic::REPORT);
     Ok(())
 }
 

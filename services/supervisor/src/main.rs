@@ -98,6 +98,7 @@ fn run(cli: &Cli) -> Result<()> {
             })
             .to_string();
             report.publish(tick, 0.0, 0, |m| m.set(&text))?;
+            stem_runtime::linger(&bus, topic::REPORT);
             return Ok(());
         }
         while let Some((tick, slot)) = gather.take_ready(|_, s| {

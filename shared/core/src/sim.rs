@@ -171,6 +171,12 @@ pub struct Summary {
     pub mpc: MpcStats,
     /// Faults (process graph).
     pub faults: Vec<FaultRecord>,
+    /// Ticks at which a stage of the process graph missed its deadline in a real-time mode,
+    /// by role (`physics`: the reference came late and the plan's tail was applied; `mpc`: its
+    /// inputs came late and it fell back; `freespace`: its scans came late). Empty in process
+    /// and in lockstep.
+    #[serde(default)]
+    pub deadline_misses: std::collections::BTreeMap<String, u64>,
 }
 
 /// The whole in-process stack.
@@ -400,6 +406,7 @@ impl Stack {
             timing_ms: timing_summary(&self.times, &self.planner_times),
             mpc: self.mpc.stats(),
             faults: Vec::new(),
+            deadline_misses: Default::default(),
         }
     }
 }

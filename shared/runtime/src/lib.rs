@@ -621,6 +621,23 @@ impl PlanServer {
     }
 }
 
+/// After a stage's last message: waits (at most 5 s) until `topic` has no subscriber left,
+/// i.e. the recorder has taken what it needs and left, so the last samples are not torn down
+/// with this process before they are read.
+pub fn linger(bus: &Bus, topic: &str) {
+    let until = std::time::Instant::now() + Duration::from_secs(5);
+    while std::time::Instant::now() < until
+        && bus
+            .topic_counts::<stem_msgs::ReportMsg>(topic)
+            .is_ok_and(|(_, s)| s > 0)
+    {
+        if bus.termination_requested() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
 /// Asks the kernel to send SIGTERM to this process when its parent dies, so the stages of a
 /// launcher that was killed do not linger.
 pub fn exit_with_parent() {
