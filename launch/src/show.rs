@@ -215,6 +215,7 @@ mod tests {
             ],
             params: Params::default(),
             lidar: LidarParams::default(),
+            plant: stem_core::scenario::PlantParams::default(),
             param_rows: vec![],
         }
     }

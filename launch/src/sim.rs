@@ -3,6 +3,11 @@
 //! Writes the run directory of design 3.3 as the run goes: `ticks.jsonl` and `trajectory.csv`
 //! are flushed every tick, so a crash loses at most the tick in progress; `summary.json` and
 //! `plots/` at the end.
+//!
+//! With the tethered plant (`[plant] model = "tethered"`) every row of `trajectory.csv` also
+//! carries tether `i` of drone `i` (the tether from drone `i` towards the ground station) and
+//! the drone's mass: `tether_unwound,tether_span,tension,slack,winch_rate,winch_torque,mass`.
+//! The control-oriented plant writes the contract columns only, as before.
 
 use crate::CliError;
 use crate::figures;
@@ -11,7 +16,8 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-use stem_core::scenario::Scenario;
+use stem_core::plant::Substep;
+use stem_core::scenario::{PlantModel, Scenario};
 use stem_core::sim::{Clock, Stack, Summary, TickRecord};
 use stem_core::supervisor::Outcome;
 
@@ -99,12 +105,25 @@ pub fn run_to_dir(
     let traj_path = out.join("trajectory.csv");
     let mut ticks = BufWriter::new(File::create(&ticks_path).map_err(|e| io_err(&ticks_path, e))?);
     let mut traj = BufWriter::new(File::create(&traj_path).map_err(|e| io_err(&traj_path, e))?);
-    writeln!(traj, "t,drone,x,y,vx,vy").map_err(|e| io_err(&traj_path, e))?;
+    let tethered = scenario.plant.model == PlantModel::Tethered;
+    let header = if tethered {
+        format!("{CONTRACT_COLUMNS},{TETHER_COLUMNS}")
+    } else {
+        CONTRACT_COLUMNS.to_string()
+    };
+    writeln!(traj, "{header}").map_err(|e| io_err(&traj_path, e))?;
 
     let mut stack = Stack::new(scenario);
-    for (i, s) in stack.states().iter().enumerate() {
-        writeln!(traj, "0,{},{},{},{},{}", i + 1, s.p.x, s.p.y, s.v.x, s.v.y)
-            .map_err(|e| io_err(&traj_path, e))?;
+    {
+        let tethers = stack.plant().tethers();
+        let masses = stack.plant().masses();
+        let first = Substep {
+            t: 0.0,
+            states: stack.states(),
+            tethers: &tethers,
+            masses: &masses,
+        };
+        write_rows(&mut traj, &first, true).map_err(|e| io_err(&traj_path, e))?;
     }
     let clock = Monotonic::new();
     let bar = if progress {
@@ -121,25 +140,15 @@ pub fn run_to_dir(
     let mut records: Vec<TickRecord> = Vec::new();
     let mut io_error: Option<CliError> = None;
     while stack.finished().is_none() {
-        let mut on_substep = |t: f64, states: &[stem_core::model::DroneState]| {
+        let mut on_substep = |sub: &Substep<'_>| {
             if io_error.is_some() {
                 return;
             }
-            for (i, s) in states.iter().enumerate() {
-                if let Err(e) = writeln!(
-                    traj,
-                    "{t},{},{},{},{},{}",
-                    i + 1,
-                    s.p.x,
-                    s.p.y,
-                    s.v.x,
-                    s.v.y
-                ) {
-                    io_error = Some(io_err(&traj_path, e));
-                }
+            if let Err(e) = write_rows(&mut traj, sub, false) {
+                io_error = Some(io_err(&traj_path, e));
             }
         };
-        let rec = stack.tick(&clock, &mut on_substep);
+        let rec = stack.tick_observed(&clock, &mut on_substep);
         if let Some(e) = io_error.take() {
             return Err(e);
         }
@@ -161,4 +170,42 @@ pub fn run_to_dir(
         figures::write_all(scenario, &records, &summary, &out.join("plots"))?;
     }
     Ok(summary)
+}
+
+/// The contract columns of `trajectory.csv` (design 3.3), always first.
+pub const CONTRACT_COLUMNS: &str = "t,drone,x,y,vx,vy";
+
+/// The columns the tethered plant adds: tether `i` (drone `i` towards the ground station),
+/// unwound length (m), span (m), tension (N), slack (0/1), paying-out rate (m/s), the torque of
+/// its winch (N m; the winch of tether `i` is on drone `i + 1`, or on the GS for tether `Nd`),
+/// and drone `i`'s mass (kg).
+pub const TETHER_COLUMNS: &str =
+    "tether_unwound,tether_span,tension,slack,winch_rate,winch_torque,mass";
+
+/// One row per drone of one substep. `initial` writes the time as `0` (the contract's first
+/// rows, unchanged from before the tethered plant).
+fn write_rows(out: &mut impl Write, sub: &Substep<'_>, initial: bool) -> std::io::Result<()> {
+    for (i, s) in sub.states.iter().enumerate() {
+        if initial {
+            write!(out, "0,")?;
+        } else {
+            write!(out, "{},", sub.t)?;
+        }
+        write!(out, "{},{},{},{},{}", i + 1, s.p.x, s.p.y, s.v.x, s.v.y)?;
+        if let (Some(tt), Some(m)) = (sub.tethers.get(i), sub.masses.get(i)) {
+            write!(
+                out,
+                ",{},{},{},{},{},{},{}",
+                tt.unwound,
+                tt.span,
+                tt.tension,
+                u8::from(tt.slack),
+                tt.winch_rate,
+                tt.winch_torque,
+                m
+            )?;
+        }
+        writeln!(out)?;
+    }
+    Ok(())
 }

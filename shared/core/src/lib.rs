@@ -19,3 +19,4 @@ pub mod sim;
 pub mod strategy;
 pub mod supervisor;
 pub mod sweep;
+pub mod tethered;

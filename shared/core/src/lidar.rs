@@ -2,12 +2,15 @@
 //! nothing is hit. Ray `i` points at angle `2 pi i / rays` from the x axis.
 //!
 //! Noise is deterministic: the generator of one scan is seeded from `(seed, tick, sensor)`, so
-//! the in-process loop and a LiDAR process of the graph produce the same readings.
+//! the in-process loop and a LiDAR process of the graph produce the same readings. Dropouts
+//! (a beam that returns nothing, so it reads `R_L` like a beam that hit nothing) come from a
+//! second generator seeded from the same triple, so turning them on leaves the range noise of
+//! every other beam as it was.
 
 use crate::Vec2;
 use crate::geometry::Ellipse;
 use crate::scenario::LidarParams;
-use rand::SeedableRng;
+use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
 
 /// Sensor index of the ground station's LiDAR; drone `i` (1-based) uses index `i`.
@@ -66,6 +69,7 @@ pub struct Lidar {
     dirs: Vec<Vec2>,
     range: f64,
     noise_std: f64,
+    dropout: f64,
     seed: u64,
 }
 
@@ -82,6 +86,7 @@ impl Lidar {
             dirs,
             range: p.range,
             noise_std: p.noise_std,
+            dropout: p.dropout,
             seed: p.seed,
         }
     }
@@ -149,6 +154,9 @@ impl Lidar {
         if self.noise_std > 0.0 {
             self.add_noise(&mut ranges, tick, sensor);
         }
+        if self.dropout > 0.0 {
+            self.drop_beams(&mut ranges, tick, sensor);
+        }
         Scan {
             origin,
             ranges,
@@ -156,12 +164,29 @@ impl Lidar {
         }
     }
 
-    fn add_noise(&self, ranges: &mut [f64], tick: u64, sensor: usize) {
-        let key = self
-            .seed
+    /// The generator key of one scan: `(seed, tick, sensor)` mixed.
+    fn key(&self, tick: u64, sensor: usize) -> u64 {
+        self.seed
             .wrapping_mul(0x9E37_79B9_7F4A_7C15)
             .wrapping_add(tick.wrapping_mul(0xBF58_476D_1CE4_E5B9))
-            .wrapping_add((sensor as u64).wrapping_mul(0x94D0_49BB_1331_11EB));
+            .wrapping_add((sensor as u64).wrapping_mul(0x94D0_49BB_1331_11EB))
+    }
+
+    /// Each beam independently returns nothing with probability `dropout`: it reads `R_L`.
+    fn drop_beams(&self, ranges: &mut [f64], tick: u64, sensor: usize) {
+        // A separate stream (the key xor a constant), so the noise draws are unchanged.
+        let mut rng =
+            rand_chacha::ChaCha8Rng::seed_from_u64(self.key(tick, sensor) ^ 0xD1B5_4A32_D192_ED03);
+        let p = self.dropout.clamp(0.0, 1.0);
+        for r in ranges.iter_mut() {
+            if rng.random_bool(p) {
+                *r = self.range;
+            }
+        }
+    }
+
+    fn add_noise(&self, ranges: &mut [f64], tick: u64, sensor: usize) {
+        let key = self.key(tick, sensor);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(key);
         let Ok(normal) = Normal::new(0.0, self.noise_std) else {
             return;
@@ -385,6 +410,62 @@ mod tests {
         for (n, c) in a.ranges.iter().zip(&clean.ranges) {
             assert_eq!(*n == 8.0, *c == 8.0);
         }
+    }
+
+    #[test]
+    fn dropouts_read_the_maximum_range_and_leave_the_noise_alone() {
+        let world = thesis_world();
+        let o = Vec2::new(3.0, 0.0);
+        let with = |noise: f64, dropout: f64, seed: u64| {
+            Lidar::new(&LidarParams {
+                rays: 360,
+                range: 8.0,
+                noise_std: noise,
+                seed,
+                dropout,
+                ..LidarParams::default()
+            })
+        };
+        let noisy = with(0.05, 0.0, 42).scan(o, &world, 7, 2);
+        let hits = noisy.ranges.iter().filter(|r| **r < 8.0).count();
+        assert!(hits > 50, "{hits}");
+        // Dropout 0.3 over 200 scans: about 30 % of the hits read R_L; every other beam reads
+        // exactly its noisy value.
+        let l = with(0.05, 0.3, 42);
+        let (mut dropped, mut total) = (0usize, 0usize);
+        for tick in 0..200 {
+            let a = l.scan(o, &world, tick, 2);
+            assert_eq!(a, l.scan(o, &world, tick, 2), "reproducible");
+            let n = with(0.05, 0.0, 42).scan(o, &world, tick, 2);
+            for (d, c) in a.ranges.iter().zip(&n.ranges) {
+                if *c < 8.0 {
+                    total += 1;
+                    if *d == 8.0 {
+                        dropped += 1;
+                    } else {
+                        assert_eq!(d, c);
+                    }
+                } else {
+                    assert_eq!(*d, 8.0);
+                }
+            }
+        }
+        let f = dropped as f64 / total as f64;
+        // Binomial standard error sqrt(0.21 / n) < 0.003 here: 5 sigma.
+        assert!((f - 0.3).abs() < 0.015, "dropped fraction {f} of {total}");
+        // Dropout 1: nothing seen; another sensor drops other beams.
+        assert!(
+            with(0.0, 1.0, 1)
+                .scan(o, &world, 3, 1)
+                .ranges
+                .iter()
+                .all(|r| *r == 8.0)
+        );
+        let l = with(0.0, 0.5, 1);
+        assert_ne!(
+            l.scan(o, &world, 3, 1).ranges,
+            l.scan(o, &world, 3, 2).ranges
+        );
     }
 
     #[test]

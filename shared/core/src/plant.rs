@@ -6,6 +6,10 @@
 //! [`crate::model`]. The plant has no contact physics: drones and tethers pass through obstacles,
 //! and the [`Audit`] counts it.
 //!
+//! With `[plant] model = "tethered"` the same interface integrates the model of chapter 2
+//! instead ([`crate::tethered`]: variable mass, elastic tethers, winches; RK4 at 1 ms or finer),
+//! and reports each tether at every substep ([`Plant::step_observed`]).
+//!
 //! [`Audit`] checks every substep instant against the true world (known and unknown ellipses)
 //! with exact distances ([`Ellipse::signed_distance`], [`Ellipse::segment_distance`]). A bounding
 //! circle test skips the exact distance only when it cannot change any result, so the summary is
@@ -14,7 +18,8 @@
 use crate::Vec2;
 use crate::geometry::{Ellipse, point_segment_distance};
 use crate::model::{Discrete, DroneModel, DroneState};
-use crate::scenario::{Params, Scenario};
+use crate::scenario::{MAX_TETHERED_SUBSTEP, Params, PlantModel, PlantParams, Scenario};
+use crate::tethered::{PlantSummary, TetherSample, TetheredChain};
 use serde::{Deserialize, Serialize};
 
 /// Largest physics substep, s (design: "10 ms or finer").
@@ -72,12 +77,51 @@ pub fn substep_count(ts: f64, substep: f64) -> usize {
     }
 }
 
+/// Number of RK4 steps of one tick of the tethered plant: `ceil(ts / min(substep, 1 ms))`, at
+/// least 1, rounded as [`substep_count`].
+pub fn tethered_substep_count(ts: f64, substep: f64) -> usize {
+    let h = if substep > 0.0 {
+        substep.min(MAX_TETHERED_SUBSTEP)
+    } else {
+        MAX_TETHERED_SUBSTEP
+    };
+    let ratio = ts / h;
+    if ratio.is_finite() && ratio > 1.0 {
+        (ratio - 1e-9).ceil() as usize
+    } else {
+        1
+    }
+}
+
+/// One physics substep as the plant reports it to [`Plant::step_observed`].
+#[derive(Clone, Copy, Debug)]
+pub struct Substep<'a> {
+    /// Simulated time at the end of the substep, s.
+    pub t: f64,
+    /// True drone states, leader first.
+    pub states: &'a [DroneState],
+    /// Tethers, tether 1 first (the ground-station tether last); empty for the
+    /// control-oriented plant, which has no tether state.
+    pub tethers: &'a [TetherSample],
+    /// Drone masses, kg, leader first; empty for the control-oriented plant.
+    pub masses: &'a [f64],
+}
+
+/// How the plant integrates.
+#[derive(Clone, Debug)]
+enum Dynamics {
+    /// Exact zero-order-hold substeps of the control-oriented model.
+    ControlOriented(Discrete),
+    /// RK4 of the tethered model.
+    Tethered(Box<TetheredChain>),
+}
+
 /// The simulated chain: true states of every drone, leader first.
 #[derive(Clone, Debug)]
 pub struct Plant {
     states: Vec<DroneState>,
     model: DroneModel,
-    sub: Discrete,
+    dynamics: Dynamics,
     substeps: usize,
     ts: f64,
     ticks: u64,
@@ -86,9 +130,80 @@ pub struct Plant {
 }
 
 impl Plant {
-    /// The plant of a scenario: drones at rest at their initial positions, `t = 0`.
+    /// The plant of a scenario (`[plant] model`): drones at rest at their initial positions,
+    /// `t = 0`.
     pub fn new(scenario: &Scenario) -> Self {
-        Self::with_params(&scenario.initial, scenario.ground_station, &scenario.params)
+        match scenario.plant.model {
+            PlantModel::ControlOriented => {
+                Self::with_params(&scenario.initial, scenario.ground_station, &scenario.params)
+            }
+            PlantModel::Tethered => Self::tethered(
+                &scenario.initial,
+                scenario.ground_station,
+                &scenario.params,
+                &scenario.plant,
+            ),
+        }
+    }
+
+    /// The tethered plant ([`crate::tethered`]) with drones at rest at `initial`, the winches
+    /// at the lengths their controllers hold, `ceil(ts / plant.substep)` RK4 steps per tick.
+    pub fn tethered(
+        initial: &[Vec2],
+        ground_station: Vec2,
+        params: &Params,
+        plant: &PlantParams,
+    ) -> Self {
+        let model = DroneModel::from_params(params);
+        let substeps = tethered_substep_count(params.ts, plant.substep);
+        let h = params.ts / substeps as f64;
+        let chain = TetheredChain::new(initial, ground_station, params, plant, h);
+        Self {
+            states: chain.states(),
+            model,
+            dynamics: Dynamics::Tethered(Box::new(chain)),
+            substeps,
+            ts: params.ts,
+            ticks: 0,
+            ground_station,
+            params: params.clone(),
+        }
+    }
+
+    /// Which model integrates the chain.
+    pub fn kind(&self) -> PlantModel {
+        match self.dynamics {
+            Dynamics::ControlOriented(_) => PlantModel::ControlOriented,
+            Dynamics::Tethered(_) => PlantModel::Tethered,
+        }
+    }
+
+    /// The tethered chain, when that is the model.
+    pub fn tethered_chain(&self) -> Option<&TetheredChain> {
+        match &self.dynamics {
+            Dynamics::Tethered(c) => Some(c),
+            Dynamics::ControlOriented(_) => None,
+        }
+    }
+
+    /// Every tether now (tether 1 first); empty for the control-oriented plant.
+    pub fn tethers(&self) -> Vec<TetherSample> {
+        self.tethered_chain()
+            .map(TetheredChain::tethers)
+            .unwrap_or_default()
+    }
+
+    /// Drone masses now, kg; empty for the control-oriented plant.
+    pub fn masses(&self) -> Vec<f64> {
+        self.tethered_chain()
+            .map(|c| c.masses().to_vec())
+            .unwrap_or_default()
+    }
+
+    /// The tethered plant's figures (`summary.json` `plant`); `None` for the control-oriented
+    /// plant.
+    pub fn summary(&self) -> Option<PlantSummary> {
+        self.tethered_chain().map(TetheredChain::summary)
     }
 
     /// A plant with drones at rest at `initial` (leader first), the GS at `ground_station`,
@@ -100,7 +215,7 @@ impl Plant {
         Self {
             states: initial.iter().map(|p| DroneState::at_rest(*p)).collect(),
             model,
-            sub,
+            dynamics: Dynamics::ControlOriented(sub),
             substeps,
             ts: params.ts,
             ticks: 0,
@@ -114,9 +229,13 @@ impl Plant {
         &self.states
     }
 
-    /// Replaces the states (tests, scripted starts). The time is unchanged.
+    /// Replaces the states (tests, scripted starts). The time is unchanged; the tethered
+    /// plant's winches are unchanged.
     pub fn set_states(&mut self, states: &[DroneState]) {
         self.states = states.to_vec();
+        if let Dynamics::Tethered(c) = &mut self.dynamics {
+            c.set_states(states);
+        }
     }
 
     /// Simulated time, s: `ticks * ts`.
@@ -174,6 +293,21 @@ impl Plant {
         audit: &mut Audit,
         on_substep: &mut dyn FnMut(f64, &[DroneState]),
     ) -> Result<(), PlantError> {
+        self.step_observed(references, world, audit, &mut |s: &Substep<'_>| {
+            on_substep(s.t, s.states)
+        })
+    }
+
+    /// [`Plant::step`] reporting every substep with the tethers and masses of the tethered
+    /// plant. For the tethered plant the audit gets the true accelerations (tether pulls and
+    /// mass included) instead of those of (3.46).
+    pub fn step_observed(
+        &mut self,
+        references: &[Vec2],
+        world: &[Ellipse],
+        audit: &mut Audit,
+        on_substep: &mut dyn FnMut(&Substep<'_>),
+    ) -> Result<(), PlantError> {
         if references.len() != self.states.len() {
             return Err(PlantError::ReferenceCount {
                 expected: self.states.len(),
@@ -186,20 +320,46 @@ impl Plant {
         {
             return Err(PlantError::NonFiniteReference { drone: i + 1 });
         }
-        audit.record_acceleration(&self.states, references);
         let t0 = self.time();
         let h = self.substep();
-        for j in 1..=self.substeps {
-            for (s, r) in self.states.iter_mut().zip(references) {
-                *s = self.sub.step(s, *r);
+        let n = self.substeps;
+        let end = (self.ticks + 1) as f64 * self.ts;
+        let time_of = |j: usize| if j == n { end } else { t0 + j as f64 * h };
+        match &mut self.dynamics {
+            Dynamics::ControlOriented(sub) => {
+                audit.record_acceleration(&self.states, references);
+                for j in 1..=n {
+                    for (s, r) in self.states.iter_mut().zip(references) {
+                        *s = sub.step(s, *r);
+                    }
+                    let t = time_of(j);
+                    audit.record(t, &self.states, references, world);
+                    on_substep(&Substep {
+                        t,
+                        states: &self.states,
+                        tethers: &[],
+                        masses: &[],
+                    });
+                }
             }
-            let t = if j == self.substeps {
-                (self.ticks + 1) as f64 * self.ts
-            } else {
-                t0 + j as f64 * h
-            };
-            audit.record(t, &self.states, references, world);
-            on_substep(t, &self.states);
+            Dynamics::Tethered(chain) => {
+                chain.evaluate_current(references);
+                audit.record_accelerations(chain.accelerations());
+                for j in 1..=n {
+                    chain.step(references);
+                    self.states = chain.states();
+                    let t = time_of(j);
+                    audit.record_state(t, &self.states, world);
+                    audit.record_accelerations(chain.accelerations());
+                    let tethers = chain.tethers();
+                    on_substep(&Substep {
+                        t,
+                        states: &self.states,
+                        tethers: &tethers,
+                        masses: chain.masses(),
+                    });
+                }
+            }
         }
         self.ticks += 1;
         audit.record_tick(&self.states);
@@ -359,6 +519,15 @@ impl Audit {
         }
     }
 
+    /// Records accelerations given directly (the tethered plant's true accelerations).
+    pub fn record_accelerations(&mut self, accelerations: &[Vec2]) {
+        for a in accelerations {
+            for k in 0..2 {
+                self.max_a[k] = self.max_a[k].max(a[k].abs());
+            }
+        }
+    }
+
     /// Records a tick instant (the start of the run and the end of every tick): the
     /// consecutive inter-drone distances, where the MPC imposes `d_min`.
     pub fn record_tick(&mut self, states: &[DroneState]) {
@@ -395,6 +564,64 @@ impl Audit {
             tether_overlength: self.tether_overlength,
             substeps: self.instants,
         }
+    }
+}
+
+/// The state estimate the stack sees (`[plant] state_noise_std`, `velocity_noise_std`,
+/// `seed`): the true states plus independent Gaussian noise, drawn from a generator seeded
+/// from `(seed, tick, drone)`, so runs are reproducible and the noise of one drone does not
+/// depend on the others. With both deviations 0 the estimate is the truth, bit for bit. The
+/// audit always uses the truth.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StateNoise {
+    position_std: f64,
+    velocity_std: f64,
+    seed: u64,
+}
+
+impl StateNoise {
+    /// The estimator of `[plant]`.
+    pub fn new(plant: &PlantParams) -> Self {
+        Self {
+            position_std: plant.state_noise_std,
+            velocity_std: plant.velocity_noise_std,
+            seed: plant.seed,
+        }
+    }
+
+    /// True when the estimate is the truth.
+    pub fn is_exact(&self) -> bool {
+        !(self.position_std > 0.0 || self.velocity_std > 0.0)
+    }
+
+    /// The estimate of `truth` at tick `tick`: drone `i` (leader first) gets the noise of
+    /// generator `(seed, tick, i + 1)`.
+    pub fn observe(&self, truth: &[DroneState], tick: u64) -> Vec<DroneState> {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, StandardNormal};
+        if self.is_exact() {
+            return truth.to_vec();
+        }
+        truth
+            .iter()
+            .enumerate()
+            .map(|(i, s)| {
+                let key = self
+                    .seed
+                    .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                    .wrapping_add(tick.wrapping_mul(0xBF58_476D_1CE4_E5B9))
+                    .wrapping_add(((i + 1) as u64).wrapping_mul(0x94D0_49BB_1331_11EB))
+                    ^ 0x5851_F42D_4C95_7F2D;
+                let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(key);
+                let mut n = || -> f64 { StandardNormal.sample(&mut rng) };
+                let dp = Vec2::new(n(), n()) * self.position_std;
+                let dv = Vec2::new(n(), n()) * self.velocity_std;
+                DroneState {
+                    p: s.p + dp,
+                    v: s.v + dv,
+                }
+            })
+            .collect()
     }
 }
 
@@ -811,6 +1038,92 @@ mod tests {
         assert_eq!(s.min_drone_clearance, Some(dmin));
         assert_eq!(s.min_tether_clearance, Some(tmin));
         assert_eq!(s.substeps, 1 + 30 * 50);
+    }
+
+    #[test]
+    fn state_noise_is_seeded_per_tick_and_drone_and_has_its_std() {
+        let truth: Vec<DroneState> = (0..3)
+            .map(|i| DroneState {
+                p: Vec2::new(i as f64, 1.0),
+                v: Vec2::new(0.5, -0.5),
+            })
+            .collect();
+        let exact = StateNoise::new(&PlantParams::default());
+        assert!(exact.is_exact());
+        assert_eq!(exact.observe(&truth, 5), truth);
+        let pl = PlantParams {
+            state_noise_std: 0.02,
+            velocity_noise_std: 0.01,
+            seed: 7,
+            ..PlantParams::default()
+        };
+        let noise = StateNoise::new(&pl);
+        let a = noise.observe(&truth, 5);
+        assert_eq!(a, StateNoise::new(&pl).observe(&truth, 5));
+        assert_ne!(a, noise.observe(&truth, 6));
+        assert_ne!(a[0].p - truth[0].p, a[1].p - truth[1].p);
+        // A drone's noise does not depend on the others.
+        assert_eq!(noise.observe(&truth[..1], 5)[0], a[0]);
+        let other = StateNoise::new(&PlantParams {
+            seed: 8,
+            ..pl.clone()
+        });
+        assert_ne!(other.observe(&truth, 5), a);
+        let (mut dp, mut dv) = (Vec::new(), Vec::new());
+        for tick in 0..2000 {
+            for (e, t) in noise.observe(&truth, tick).iter().zip(&truth) {
+                dp.extend([e.p.x - t.p.x, e.p.y - t.p.y]);
+                dv.extend([e.v.x - t.v.x, e.v.y - t.v.y]);
+            }
+        }
+        for (d, std) in [(&dp, 0.02), (&dv, 0.01)] {
+            let n = d.len() as f64;
+            let mean = d.iter().sum::<f64>() / n;
+            let sd = (d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+            assert!(mean.abs() < 5.0 * std / n.sqrt(), "mean {mean}");
+            assert!((sd - std).abs() < 5.0 * std / (2.0 * n).sqrt(), "std {sd}");
+        }
+    }
+
+    #[test]
+    fn tethered_plant_reports_every_millisecond_and_audits_true_accelerations() {
+        use crate::scenario::PlantModel;
+        let pl = PlantParams {
+            model: PlantModel::Tethered,
+            ..PlantParams::default()
+        };
+        let start = [Vec2::new(4.0, 0.0), Vec2::new(1.0, 0.0)];
+        let mut plant = Plant::tethered(&start, Vec2::zeros(), &params(), &pl);
+        assert_eq!(plant.kind(), PlantModel::Tethered);
+        assert_eq!(plant.substeps_per_tick(), 500);
+        let mut audit = plant.new_audit(&[]);
+        let mut times = Vec::new();
+        let refs = [Vec2::new(5.0, 0.0), Vec2::new(1.0, 0.0)];
+        plant
+            .step_observed(&refs, &[], &mut audit, &mut |s| {
+                assert_eq!(s.tethers.len(), 2);
+                assert_eq!(s.masses.len(), 2);
+                times.push(s.t);
+            })
+            .expect("valid");
+        assert_eq!(times.len(), 500);
+        assert_eq!(times[499], 0.5);
+        assert!((times[0] - 0.001).abs() < 1e-15);
+        assert_eq!(audit.summary().substeps, 501);
+        // Drone 1 starts 3 m from drone 2, tether 1 taut at 0.5 N (the winch's length), so
+        // its first acceleration is (4 m/s^2 from (3.46) on the controller's mass, minus the
+        // pull) divided by its mass: less than the model's 4 m/s^2.
+        let a = audit.summary().max_abs_acceleration;
+        assert!(a < 4.0 && a > 3.5, "{a}");
+        // The control-oriented plant audits the model's 4 m/s^2.
+        let mut co = Plant::with_params(&start, Vec2::zeros(), &params());
+        let mut audit = co.new_audit(&[]);
+        co.step(&refs, &[], &mut audit, &mut |_, _| {})
+            .expect("valid");
+        assert!((audit.summary().max_abs_acceleration - 4.0).abs() < 1e-12);
+        assert!(co.summary().is_none() && co.tethers().is_empty());
+        let s = plant.summary().expect("tethered");
+        assert_eq!(s.max_tension_per_tether.len(), 2);
     }
 
     #[test]

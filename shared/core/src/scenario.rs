@@ -124,6 +124,43 @@ impl FiniteValue for bool {
     }
 }
 
+impl FiniteValue for PlantModel {
+    fn is_finite_value(&self) -> bool {
+        true
+    }
+}
+
+/// Which plant integrates the chain (`[plant] model`).
+#[derive(Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum PlantModel {
+    /// The control-oriented model (2.10-2.11): each drone the LTI closed loop, exact
+    /// zero-order-hold substeps. The model the MPC plans with.
+    #[default]
+    #[serde(rename = "control-oriented")]
+    ControlOriented,
+    /// The model of chapter 2 (2.1, 2.5-2.9): planar translational dynamics of each drone
+    /// under the same low-level controller, with variable mass, elastic tethers and winches;
+    /// integrated by RK4 (`crate::tethered`).
+    #[serde(rename = "tethered")]
+    Tethered,
+}
+
+impl PlantModel {
+    /// The name written in scenario files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::ControlOriented => "control-oriented",
+            Self::Tethered => "tethered",
+        }
+    }
+}
+
+impl std::fmt::Debug for PlantModel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:?}", self.name())
+    }
+}
+
 param_struct! {
     /// Algorithm parameters (`[params]`). Defaults: thesis table 4.2 where it gives a value,
     /// otherwise the choices of `docs/parameters.md`.
@@ -171,10 +208,38 @@ param_struct! {
         rays: usize = 360, "beams over 360 degrees (1 degree resolution)";
         range: f64 = 8.0, "m, maximum range R_L";
         noise_std: f64 = 0.0, "m, standard deviation of Gaussian range noise";
-        seed: u64 = 0, "seed of the range noise";
+        seed: u64 = 0, "seed of the range noise and dropouts";
         ground_station: bool = true, "the ground station carries a LiDAR like the drones";
+        dropout: f64 = 0.0, "probability that a beam returns nothing (reads the maximum range), per beam and scan";
     }
 }
+
+param_struct! {
+    /// The plant and the state estimate (`[plant]`). The tethered model's defaults describe a
+    /// small quadcopter; `docs/plant.md` gives the sources.
+    PlantParams, RawPlant, "plant" {
+        model: PlantModel = PlantModel::ControlOriented, "\"control-oriented\" (2.10-2.11, exact ZOH) or \"tethered\" (2.1, 2.5-2.9, RK4)";
+        substep: f64 = 0.001, "s, RK4 step of the tethered model (<= 1 ms)";
+        drone_mass: f64 = 1.5, "kg, vehicle mass without winch and cable (2.1)";
+        winch_mass: f64 = 0.2, "kg, winch with an empty drum (2.5)";
+        winch_radius: f64 = 0.02, "m, external drum radius r_e (2.5-2.9)";
+        winch_inner_radius: f64 = 0.015, "m, internal drum radius r_i (2.6)";
+        winch_friction: f64 = 1e-4, "N m s/rad, viscous winch friction (2.9)";
+        winch_torque_min: f64 = -0.2, "N m, lower winch torque bound (2.9; negative reels in)";
+        winch_torque_max: f64 = 0.2, "N m, upper winch torque bound (2.9; positive pays out)";
+        cable_density: f64 = 0.01, "kg/m, tether mass per length (2.5)";
+        tether_stiffness: f64 = 2000.0, "N/m, tether stiffness K_t (2.8)";
+        tension_ref: f64 = 0.5, "N, tension the winch controller holds on a taut tether";
+        winch_stiffness: f64 = 200.0, "N/m, winch controller gain on the unwound-length error";
+        winch_damping: f64 = 30.0, "N s/m, winch controller gain on the unwinding-rate error";
+        state_noise_std: f64 = 0.0, "m, standard deviation of the Gaussian noise on the positions the stack sees (either model)";
+        velocity_noise_std: f64 = 0.0, "m/s, standard deviation of the Gaussian noise on the velocities the stack sees (either model)";
+        seed: u64 = 0, "seed of the state-estimate noise";
+    }
+}
+
+/// Largest RK4 step of the tethered plant, s (issue 9: 1 ms or finer).
+pub const MAX_TETHERED_SUBSTEP: f64 = 0.001;
 
 /// `[chain]` as written.
 #[derive(Clone, Debug, Deserialize, Serialize)]
@@ -232,6 +297,9 @@ pub struct RawScenario {
     /// `[lidar]`.
     #[serde(default)]
     pub lidar: RawLidar,
+    /// `[plant]`.
+    #[serde(default)]
+    pub plant: RawPlant,
 }
 
 /// An obstacle of the world.
@@ -286,6 +354,8 @@ pub struct Scenario {
     pub params: Params,
     /// LiDAR parameters in force.
     pub lidar: LidarParams,
+    /// Plant and state-estimate parameters in force.
+    pub plant: PlantParams,
     /// Every parameter with its source.
     pub param_rows: Vec<ParamRow>,
 }
@@ -310,7 +380,7 @@ impl Scenario {
         self.obstacles.iter().map(|o| o.ellipse).collect()
     }
 
-    /// Every parameter in force with its source, `[params]` then `[lidar]`.
+    /// Every parameter in force with its source, `[params]`, `[lidar]` then `[plant]`.
     pub fn param_table(&self) -> &[ParamRow] {
         &self.param_rows
     }
@@ -652,12 +722,14 @@ impl Checker<'_, '_> {
 enum Rule {
     Positive,
     NonNegative,
+    Negative,
 }
 
 fn check_f64(c: &mut Checker<'_, '_>, section: &str, name: &str, value: f64, rule: Rule) {
     let (ok, want) = match rule {
         Rule::Positive => (value > 0.0, "must be positive"),
         Rule::NonNegative => (value >= 0.0, "must be zero or positive"),
+        Rule::Negative => (value < 0.0, "must be negative"),
     };
     if !ok {
         c.at(
@@ -688,7 +760,7 @@ fn check_count(
     }
 }
 
-fn check_params(c: &mut Checker<'_, '_>, p: &Params, l: &LidarParams) {
+fn check_params(c: &mut Checker<'_, '_>, p: &Params, l: &LidarParams, pl: &PlantParams) {
     use Rule::{NonNegative as NN, Positive as Pos};
     let f = [
         ("ts", p.ts, Pos),
@@ -771,6 +843,72 @@ fn check_params(c: &mut Checker<'_, '_>, p: &Params, l: &LidarParams) {
     check_count(c, "lidar", "rays", l.rays, 1, MAX_RAYS);
     check_f64(c, "lidar", "range", l.range, Rule::Positive);
     check_f64(c, "lidar", "noise_std", l.noise_std, Rule::NonNegative);
+    if !(0.0..=1.0).contains(&l.dropout) {
+        c.at(
+            &[K("lidar"), K("dropout")],
+            format!("lidar.dropout = {} must be in [0, 1]", l.dropout),
+        );
+    }
+    check_plant(c, p, pl);
+}
+
+fn check_plant(c: &mut Checker<'_, '_>, p: &Params, pl: &PlantParams) {
+    use Rule::{Negative as Neg, NonNegative as NN, Positive as Pos};
+    let f = [
+        ("substep", pl.substep, Pos),
+        ("drone_mass", pl.drone_mass, Pos),
+        ("winch_mass", pl.winch_mass, Pos),
+        ("winch_radius", pl.winch_radius, Pos),
+        ("winch_inner_radius", pl.winch_inner_radius, NN),
+        ("winch_friction", pl.winch_friction, NN),
+        ("winch_torque_min", pl.winch_torque_min, Neg),
+        ("winch_torque_max", pl.winch_torque_max, Pos),
+        ("cable_density", pl.cable_density, NN),
+        ("tether_stiffness", pl.tether_stiffness, Pos),
+        ("tension_ref", pl.tension_ref, NN),
+        ("winch_stiffness", pl.winch_stiffness, NN),
+        ("winch_damping", pl.winch_damping, NN),
+        ("state_noise_std", pl.state_noise_std, NN),
+        ("velocity_noise_std", pl.velocity_noise_std, NN),
+    ];
+    for (name, value, rule) in f {
+        check_f64(c, "plant", name, value, rule);
+    }
+    if pl.substep > 0.0 && p.ts > 0.0 {
+        if pl.substep > MAX_TETHERED_SUBSTEP {
+            c.at(
+                &[K("plant"), K("substep")],
+                format!(
+                    "plant.substep = {} s must be at most {MAX_TETHERED_SUBSTEP} s (1 ms or finer)",
+                    pl.substep
+                ),
+            );
+        } else if pl.substep > p.ts {
+            let location = c
+                .loc
+                .find_any(&[&[K("plant"), K("substep")], &[K("params"), K("ts")]]);
+            c.push(
+                location,
+                format!(
+                    "plant.substep = {} s must not exceed params.ts = {} s",
+                    pl.substep, p.ts
+                ),
+            );
+        }
+    }
+    if pl.winch_radius > 0.0 && pl.winch_inner_radius >= pl.winch_radius {
+        let location = c.loc.find_any(&[
+            &[K("plant"), K("winch_inner_radius")],
+            &[K("plant"), K("winch_radius")],
+        ]);
+        c.push(
+            location,
+            format!(
+                "plant.winch_inner_radius = {} must be less than plant.winch_radius = {}",
+                pl.winch_inner_radius, pl.winch_radius
+            ),
+        );
+    }
 }
 
 /// The scenario name becomes part of the run directory `runs/<name>-<time>` (design 3.3).
@@ -877,6 +1015,7 @@ fn validate(raw: &RawScenario, file: &str, loc: &Locator<'_>) -> Result<Scenario
     for (section, names) in [
         ("params", raw.params.non_finite_fields()),
         ("lidar", raw.lidar.non_finite_fields()),
+        ("plant", raw.plant.non_finite_fields()),
     ] {
         for name in names {
             c.at(
@@ -888,8 +1027,10 @@ fn validate(raw: &RawScenario, file: &str, loc: &Locator<'_>) -> Result<Scenario
     let (params, mut param_rows) = raw.params.resolve();
     let (lidar, lidar_rows) = raw.lidar.resolve();
     param_rows.extend(lidar_rows);
+    let (plant, plant_rows) = raw.plant.resolve();
+    param_rows.extend(plant_rows);
     if c.issues.is_empty() {
-        check_params(&mut c, &params, &lidar);
+        check_params(&mut c, &params, &lidar, &plant);
     }
     if !c.issues.is_empty() {
         return Err(ScenarioError {
@@ -917,6 +1058,7 @@ fn validate(raw: &RawScenario, file: &str, loc: &Locator<'_>) -> Result<Scenario
             .collect(),
         params,
         lidar,
+        plant,
         param_rows,
     };
     check_geometry(&mut c, &scenario);
@@ -1127,8 +1269,9 @@ semi_axes = [1.5, 1.0]
         assert_eq!(s.obstacles[0].ellipse.angle(), 0.0);
         assert_eq!(s.params, Params::default());
         assert_eq!(s.lidar, LidarParams::default());
-        // 34 [params] fields and 5 [lidar] fields, all defaults, params first.
-        assert_eq!(s.param_table().len(), 39);
+        // 34 [params] fields, 6 [lidar] fields and 17 [plant] fields, all defaults, in that
+        // order.
+        assert_eq!(s.param_table().len(), 57);
         assert!(s.param_table().iter().all(|r| r.source == Source::Default));
         assert!(
             s.param_table()[..34]
@@ -1136,10 +1279,17 @@ semi_axes = [1.5, 1.0]
                 .all(|r| r.key.starts_with("params."))
         );
         assert!(
-            s.param_table()[34..]
+            s.param_table()[34..40]
                 .iter()
                 .all(|r| r.key.starts_with("lidar."))
         );
+        assert!(
+            s.param_table()[40..]
+                .iter()
+                .all(|r| r.key.starts_with("plant."))
+        );
+        assert_eq!(s.plant, PlantParams::default());
+        assert_eq!(s.plant.model, PlantModel::ControlOriented);
         let ts = &s.param_table()[0];
         assert_eq!((ts.key.as_str(), ts.value.as_str()), ("params.ts", "0.5"));
     }
@@ -1188,6 +1338,102 @@ semi_axes = [1.5, 1.0]
         assert!(shown.contains("unknown field `spee`"), "{shown}");
         assert!(shown.contains("`tether_max`"), "{shown}");
         assert!(shown.contains("(in [params])"), "{shown}");
+    }
+
+    #[test]
+    fn plant_section_selects_the_model_and_rejects_what_it_does_not_know() {
+        let plant = |body: &str| format!("{BASE}[plant]\n{body}\n");
+        let s = parse(&plant("model = \"tethered\"\nstate_noise_std = 0.02")).expect("valid");
+        assert_eq!(s.plant.model, PlantModel::Tethered);
+        assert_eq!(s.plant.state_noise_std, 0.02);
+        assert_eq!(s.plant.drone_mass, 1.5);
+        let row = s
+            .param_table()
+            .iter()
+            .find(|r| r.key == "plant.model")
+            .expect("listed");
+        assert_eq!(
+            (row.value.as_str(), row.source),
+            ("\"tethered\"", Source::File)
+        );
+        let s = parse(&plant("model = \"control-oriented\"")).expect("valid");
+        assert_eq!(s.plant.model, PlantModel::ControlOriented);
+
+        // An unknown model: the value's place, and the two names expected.
+        let e = error(&plant("model = \"rigid\""), ErrorKind::Syntax);
+        assert_at(&e, 10, 9);
+        let shown = e.to_string();
+        assert!(
+            shown.contains("plant.model: unknown variant `rigid`"),
+            "{shown}"
+        );
+        assert!(
+            shown.contains("`control-oriented`") && shown.contains("`tethered`"),
+            "{shown}"
+        );
+        // An unknown key of [plant].
+        let e = error(&plant("mass = 1.0"), ErrorKind::Syntax);
+        assert_at(&e, 10, 1);
+        assert!(e.to_string().contains("unknown field `mass`"), "{e}");
+        assert!(e.to_string().contains("(in [plant])"), "{e}");
+
+        let cases = [
+            (
+                "substep = 0.002",
+                "plant.substep = 0.002 s must be at most 0.001 s",
+            ),
+            ("substep = 0.0", "plant.substep = 0 must be positive"),
+            ("drone_mass = 0.0", "plant.drone_mass = 0 must be positive"),
+            (
+                "winch_torque_min = 0.1",
+                "plant.winch_torque_min = 0.1 must be negative",
+            ),
+            (
+                "winch_torque_max = -0.1",
+                "plant.winch_torque_max = -0.1 must be positive",
+            ),
+            (
+                "cable_density = -0.01",
+                "plant.cable_density = -0.01 must be zero or positive",
+            ),
+            (
+                "tether_stiffness = 0.0",
+                "plant.tether_stiffness = 0 must be positive",
+            ),
+            (
+                "winch_inner_radius = 0.03",
+                "plant.winch_inner_radius = 0.03 must be less than plant.winch_radius = 0.02",
+            ),
+            (
+                "state_noise_std = -1.0",
+                "plant.state_noise_std = -1 must be zero or positive",
+            ),
+        ];
+        for (line, want) in cases {
+            let e = error(&plant(line), ErrorKind::Invalid);
+            assert!(e.to_string().contains(want), "{line}: {e}");
+            assert_at(&e, 10, 1);
+        }
+        let e = error(&plant("drone_mass = nan"), ErrorKind::Invalid);
+        assert!(
+            e.to_string().contains("plant.drone_mass must be finite"),
+            "{e}"
+        );
+        for bad in ["-0.1", "1.5"] {
+            let e = error(
+                &format!("{BASE}[lidar]\ndropout = {bad}\n"),
+                ErrorKind::Invalid,
+            );
+            assert!(e.to_string().contains("lidar.dropout"), "{e}");
+            assert!(e.to_string().contains("must be in [0, 1]"), "{e}");
+        }
+        assert_eq!(
+            parse(&format!("{BASE}[lidar]\ndropout = 1.0\n"))
+                .expect("valid")
+                .lidar
+                .dropout,
+            1.0
+        );
     }
 
     #[test]

@@ -12,12 +12,13 @@ use crate::lidar::{GROUND_STATION_SENSOR, Lidar, Scan};
 use crate::model::DroneState;
 use crate::mpc::{Mpc, MpcConfig, MpcOutcome, MpcStats};
 use crate::planner::{self, PlanRequest, PlannerConfig};
-use crate::plant::{Audit, Plant, SafetySummary};
+use crate::plant::{Audit, Plant, SafetySummary, StateNoise, Substep};
 use crate::scenario::Scenario;
 use crate::supervisor::{
     Directive, Observation, Outcome, PhaseRecord, PlanAnswer, PlanQuery, Supervisor,
     SupervisorConfig,
 };
+use crate::tethered::PlantSummary;
 use serde::{Deserialize, Serialize};
 
 /// A monotonic clock in nanoseconds, supplied by the host.
@@ -171,6 +172,10 @@ pub struct Summary {
     pub mpc: MpcStats,
     /// Faults (process graph).
     pub faults: Vec<FaultRecord>,
+    /// The tethered plant's figures (tensions, slack, winches, masses); absent for the
+    /// control-oriented plant.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub plant: Option<PlantSummary>,
 }
 
 /// The whole in-process stack.
@@ -179,6 +184,7 @@ pub struct Stack {
     world: Vec<Ellipse>,
     plant: Plant,
     audit: Audit,
+    estimator: StateNoise,
     lidar: Lidar,
     freespace: FreeSpace,
     mpc: Mpc,
@@ -201,6 +207,7 @@ impl Stack {
             world,
             audit,
             plant,
+            estimator: StateNoise::new(&scenario.plant),
             lidar: Lidar::new(&scenario.lidar),
             freespace: FreeSpace::new(&scenario.params, &scenario.lidar),
             mpc: Mpc::new(MpcConfig::from_scenario(scenario)),
@@ -235,9 +242,14 @@ impl Stack {
         &self.world
     }
 
-    /// Current drone states.
+    /// Current drone states (the truth).
     pub fn states(&self) -> &[DroneState] {
         self.plant.states()
+    }
+
+    /// The plant.
+    pub fn plant(&self) -> &Plant {
+        &self.plant
     }
 
     /// Every scan of the current state: drones (leader first) and, if configured, the GS.
@@ -257,13 +269,30 @@ impl Stack {
         clock: &dyn Clock,
         on_substep: &mut dyn FnMut(f64, &[DroneState]),
     ) -> TickRecord {
+        self.tick_observed(clock, &mut |s: &Substep<'_>| on_substep(s.t, s.states))
+    }
+
+    /// [`Stack::tick`] reporting every physics substep with the tethers and masses of the
+    /// tethered plant ([`Plant::step_observed`]).
+    ///
+    /// The stack (free space, supervisor, MPC) sees the state estimate of `[plant]`
+    /// (`state_noise_std`, `velocity_noise_std`); the LiDARs cast from the true positions and
+    /// their readings are placed at the estimated ones; the plant and the audit use the truth.
+    /// The record's `positions` and `velocities` are the truth.
+    pub fn tick_observed(
+        &mut self,
+        clock: &dyn Clock,
+        on_substep: &mut dyn FnMut(&Substep<'_>),
+    ) -> TickRecord {
         let t_start = clock.now_ns();
         let k = self.tick;
-        let states: Vec<DroneState> = self.plant.states().to_vec();
+        let truth: Vec<DroneState> = self.plant.states().to_vec();
+        let states: Vec<DroneState> = self.estimator.observe(&truth, k);
         let positions: Vec<Vec2> = states.iter().map(|s| s.p).collect();
 
         let t0 = clock.now_ns();
-        let (drone_scans, gs_scan) = scan_all(&self.lidar, &self.scenario, &states, &self.world, k);
+        let (drone_scans, gs_scan) =
+            scan_all_estimated(&self.lidar, &self.scenario, &truth, &states, &self.world, k);
         let t1 = clock.now_ns();
 
         let shrink = shrink_flags(
@@ -319,7 +348,7 @@ impl Stack {
             // bug, and then the plant holds (nothing integrated) and the run is aborted.
             if self
                 .plant
-                .step(&references, &self.world, &mut self.audit, on_substep)
+                .step_observed(&references, &self.world, &mut self.audit, on_substep)
                 .is_err()
             {
                 self.supervisor.stop(Outcome::Aborted, k);
@@ -346,8 +375,8 @@ impl Stack {
             t: k as f64 * self.scenario.params.ts,
             phase: directive.phase.clone(),
             strategy: directive.strategy.clone(),
-            positions: positions.iter().map(v2).collect(),
-            velocities: states.iter().map(|s| v2(&s.v)).collect(),
+            positions: truth.iter().map(|s| v2(&s.p)).collect(),
+            velocities: truth.iter().map(|s| v2(&s.v)).collect(),
             references: references.iter().map(v2).collect(),
             goals: directive.goals.iter().map(v2).collect(),
             targets: directive
@@ -417,6 +446,7 @@ impl Stack {
             },
             mpc: self.mpc.stats(),
             faults: Vec::new(),
+            plant: self.plant.summary(),
         }
     }
 }
@@ -429,10 +459,29 @@ pub fn scan_all(
     world: &[Ellipse],
     tick: u64,
 ) -> (Vec<Scan>, Option<Scan>) {
-    let drones = states
+    scan_all_estimated(lidar, scenario, states, states, world, tick)
+}
+
+/// [`scan_all`] with a state estimate: drone `i`'s beams are cast from its true position
+/// `truth[i]`, and the scan is placed at its estimated position `estimate[i]` (the stack turns
+/// the ranges into points from where it believes the drone is). The GS position is exact.
+pub fn scan_all_estimated(
+    lidar: &Lidar,
+    scenario: &Scenario,
+    truth: &[DroneState],
+    estimate: &[DroneState],
+    world: &[Ellipse],
+    tick: u64,
+) -> (Vec<Scan>, Option<Scan>) {
+    let drones = truth
         .iter()
+        .zip(estimate)
         .enumerate()
-        .map(|(i, s)| lidar.scan(s.p, world, tick, i + 1))
+        .map(|(i, (s, e))| {
+            let mut scan = lidar.scan(s.p, world, tick, i + 1);
+            scan.origin = e.p;
+            scan
+        })
         .collect();
     let gs = scenario
         .lidar

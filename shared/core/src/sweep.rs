@@ -198,6 +198,7 @@ pub fn generate(seed: u64, index: usize, nd: usize) -> Generated {
             .collect(),
         params: RawParams::default(),
         lidar: RawLidar::default(),
+        plant: crate::scenario::RawPlant::default(),
     };
     Generated { raw, kinds }
 }
