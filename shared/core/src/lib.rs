@@ -11,6 +11,7 @@ pub mod geometry;
 pub mod lidar;
 pub mod model;
 pub mod mpc;
+pub mod offset;
 pub mod path;
 pub mod planner;
 pub mod plant;

@@ -199,6 +199,8 @@ param_struct! {
         goal_spacing: usize = 4, "path-index spacing between consecutive drones' goals (3.36, 3.66)";
         backtrack_exit_distance: f64 = 0.5, "m, a backtrack ends once the leader is this close to the end of its backtrack path, the chain reeled in (figure 3.25 epsilon)";
         backtrack_resume_distance: f64 = 3.0, "m, an exit triangle ends a backtrack only once the leader is this close to the point where the second path following resumes (3.69)";
+        offset_gain: f64 = 0.2, "weight of the newest residual in the reference-offset estimate of the disturbance observer (0 turns it off; docs/plant.md)";
+        offset_max: f64 = 0.3, "m, largest reference offset the disturbance observer corrects";
     }
 }
 
@@ -796,9 +798,16 @@ fn check_params(c: &mut Checker<'_, '_>, p: &Params, l: &LidarParams, pl: &Plant
             p.backtrack_resume_distance,
             Pos,
         ),
+        ("offset_max", p.offset_max, NN),
     ];
     for (name, value, rule) in f {
         check_f64(c, "params", name, value, rule);
+    }
+    if !(0.0..=1.0).contains(&p.offset_gain) {
+        c.at(
+            &[K("params"), K("offset_gain")],
+            format!("params.offset_gain = {} must be in [0, 1]", p.offset_gain),
+        );
     }
     check_count(c, "params", "horizon", p.horizon, 1, MAX_HORIZON);
     check_count(c, "params", "v_follow", p.v_follow, 1, usize::MAX);
@@ -1269,22 +1278,22 @@ semi_axes = [1.5, 1.0]
         assert_eq!(s.obstacles[0].ellipse.angle(), 0.0);
         assert_eq!(s.params, Params::default());
         assert_eq!(s.lidar, LidarParams::default());
-        // 34 [params] fields, 6 [lidar] fields and 17 [plant] fields, all defaults, in that
+        // 36 [params] fields, 6 [lidar] fields and 17 [plant] fields, all defaults, in that
         // order.
-        assert_eq!(s.param_table().len(), 57);
+        assert_eq!(s.param_table().len(), 59);
         assert!(s.param_table().iter().all(|r| r.source == Source::Default));
         assert!(
-            s.param_table()[..34]
+            s.param_table()[..36]
                 .iter()
                 .all(|r| r.key.starts_with("params."))
         );
         assert!(
-            s.param_table()[34..40]
+            s.param_table()[36..42]
                 .iter()
                 .all(|r| r.key.starts_with("lidar."))
         );
         assert!(
-            s.param_table()[40..]
+            s.param_table()[42..]
                 .iter()
                 .all(|r| r.key.starts_with("plant."))
         );

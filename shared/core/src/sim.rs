@@ -11,6 +11,7 @@ use crate::geometry::Ellipse;
 use crate::lidar::{GROUND_STATION_SENSOR, Lidar, Scan};
 use crate::model::DroneState;
 use crate::mpc::{Mpc, MpcConfig, MpcOutcome, MpcStats};
+use crate::offset::OffsetObserver;
 use crate::planner::{self, PlanRequest, PlannerConfig};
 use crate::plant::{Audit, Plant, SafetySummary, StateNoise, Substep};
 use crate::scenario::Scenario;
@@ -185,6 +186,7 @@ pub struct Stack {
     plant: Plant,
     audit: Audit,
     estimator: StateNoise,
+    observer: OffsetObserver,
     lidar: Lidar,
     freespace: FreeSpace,
     mpc: Mpc,
@@ -208,6 +210,7 @@ impl Stack {
             audit,
             plant,
             estimator: StateNoise::new(&scenario.plant),
+            observer: OffsetObserver::new(&scenario.params, scenario.nd()),
             lidar: Lidar::new(&scenario.lidar),
             freespace: FreeSpace::new(&scenario.params, &scenario.lidar),
             mpc: Mpc::new(MpcConfig::from_scenario(scenario)),
@@ -289,6 +292,7 @@ impl Stack {
         let truth: Vec<DroneState> = self.plant.states().to_vec();
         let states: Vec<DroneState> = self.estimator.observe(&truth, k);
         let positions: Vec<Vec2> = states.iter().map(|s| s.p).collect();
+        self.observer.observe(&states);
 
         let t0 = clock.now_ns();
         let (drone_scans, gs_scan) =
@@ -344,11 +348,13 @@ impl Stack {
 
         let references = out.references.clone();
         if directive.outcome.is_none() {
+            // The disturbance observer's correction (exactly none without model mismatch).
+            let applied = self.observer.apply(&states, &references);
             // The references are finite and one per drone by construction; a refusal would be a
             // bug, and then the plant holds (nothing integrated) and the run is aborted.
             if self
                 .plant
-                .step_observed(&references, &self.world, &mut self.audit, on_substep)
+                .step_observed(&applied, &self.world, &mut self.audit, on_substep)
                 .is_err()
             {
                 self.supervisor.stop(Outcome::Aborted, k);
