@@ -35,6 +35,10 @@ use crate::model::DroneState;
 use crate::scenario::{Params, PlantParams};
 use serde::{Deserialize, Serialize};
 
+/// s, look-ahead of the winch controller: a slack tether whose span will reach `tether_min`
+/// within this time at its current rate gets the rate feed-forward already.
+pub const WINCH_LEAD: f64 = 0.1;
+
 /// One tether at one instant.
 #[derive(Clone, Copy, Debug, PartialEq, Default, Serialize, Deserialize)]
 pub struct TetherSample {
@@ -549,7 +553,11 @@ impl TetheredChain {
             let raw = span - c.t_ref / c.k_t;
             let target = raw.clamp(c.l_min, c.l_max);
             let inside = raw > c.l_min && raw < c.l_max;
-            let target_rate = if inside { span_rate } else { 0.0 };
+            // A slack tether about to reach tether_min (within WINCH_LEAD at the current rate):
+            // the winch starts paying out at the span's rate, so the tether does not snap taut.
+            let engaging =
+                raw <= c.l_min && span_rate > 0.0 && raw + span_rate * WINCH_LEAD > c.l_min;
+            let target_rate = if inside || engaging { span_rate } else { 0.0 };
             let ff = if raw > c.l_min { c.t_ref } else { 0.0 };
             let line = -ff + c.k_w * (target - l) + c.c_w * (target_rate - w * c.r_e);
             let demand = c.r_e * line;
@@ -807,7 +815,8 @@ mod tests {
             if *x > p.tether_min + 0.05 {
                 assert!(!s.slack, "slack at t = {t}, x = {x}: {s:?}");
             }
-            assert!(s.tension < 5.0, "{t}: {s:?}");
+            // No snap: the winch pays out ahead of a tether reaching tether_min.
+            assert!(s.tension < 2.0, "{t}: {s:?}");
         }
         let summary = plant.summary().expect("tethered");
         assert!(summary.slack_time_per_tether[0] > 1.0);
