@@ -693,6 +693,7 @@ mod tests {
             .collect();
         let (worst, max_tension) = compare(&initial, &p, &pl, &refs);
         assert_eq!(max_tension, 0.0, "the tethers must stay slack");
+        eprintln!("deviation from the control-oriented model: {worst:e}");
         assert!(
             worst < 1e-6,
             "deviation {worst} from the control-oriented model"
