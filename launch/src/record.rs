@@ -6,19 +6,25 @@
 
 use crate::CliError;
 use crate::figures;
+use crate::sim::{CONTRACT_COLUMNS, TETHER_COLUMNS, write_rows};
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
+use stem_core::Vec2;
 use stem_core::lidar::GROUND_STATION_SENSOR;
+use stem_core::model::DroneState;
 use stem_core::mpc::{MpcOutcome, MpcStats};
-use stem_core::plant::SafetySummary;
+use stem_core::plant::{SafetySummary, Substep};
+use stem_core::scenario::PlantModel;
 use stem_core::scenario::Scenario;
 use stem_core::sim::{
     FaultRecord, StageTimes, Summary, TickRecord, summary_message, timing_summary,
 };
 use stem_core::supervisor::{Outcome, PhaseRecord};
+use stem_core::tethered::PlantSummary;
+use stem_core::tethered::TetherSample;
 use stem_msgs::{
     DirectiveMsg, PhysicsMsg, PolytopesMsg, ReferenceMsg, ReportMsg, ScanMsg, StateMsg, topic,
 };
@@ -30,6 +36,48 @@ type RefPart = (MpcOutcome, Vec<Vec<[f64; 2]>>, Vec<[f64; 2]>, u64, MpcStats);
 /// The state of a tick: time, positions, velocities, publish stamp.
 type StatePart = (f64, Vec<[f64; 2]>, Vec<[f64; 2]>, u64);
 
+/// One physics substep as received: time, true states, tethers, masses.
+#[derive(Clone, Default)]
+struct Sub {
+    t: f64,
+    states: Vec<DroneState>,
+    tethers: Vec<TetherSample>,
+    masses: Vec<f64>,
+}
+
+fn subs_of(m: &PhysicsMsg) -> Vec<Sub> {
+    let nd = (m.nd as usize).min(stem_msgs::MAX_DRONES);
+    let nt = (m.tether_count as usize).min(stem_msgs::MAX_DRONES);
+    (0..(m.substeps as usize).min(stem_msgs::MAX_SUBSTEPS))
+        .map(|k| Sub {
+            t: m.times[k],
+            states: m.states[k][..nd]
+                .iter()
+                .map(|s| DroneState {
+                    p: Vec2::new(s[0], s[1]),
+                    v: Vec2::new(s[2], s[3]),
+                })
+                .collect(),
+            tethers: m.tethers[k][..nt]
+                .iter()
+                .map(|x| TetherSample {
+                    unwound: x[0],
+                    span: x[1],
+                    tension: x[2],
+                    slack: x[3] != 0.0,
+                    winch_rate: x[4],
+                    winch_torque: x[5],
+                })
+                .collect(),
+            masses: if nt > 0 {
+                m.masses[k][..nd].to_vec()
+            } else {
+                Vec::new()
+            },
+        })
+        .collect()
+}
+
 /// Everything of one tick that has arrived so far.
 #[derive(Default)]
 struct Slot {
@@ -38,7 +86,7 @@ struct Slot {
     polygons: Option<(Vec<Vec<[f64; 2]>>, u64)>,
     reference: Option<RefPart>,
     lidar_ns: u64,
-    physics: Vec<(f64, Vec<[f64; 4]>)>,
+    physics: Vec<Sub>,
     physics_done: Option<(Vec<[f64; 2]>, u64, u64, bool)>,
 }
 
@@ -49,6 +97,7 @@ struct Reports {
     aborted: bool,
     missed_ticks: u64,
     phases: Option<Vec<PhaseRecord>>,
+    plant: Option<PlantSummary>,
     outcome: Option<Outcome>,
     mpc: Option<MpcStats>,
     mpc_deadline_misses: u64,
@@ -84,6 +133,7 @@ pub struct Recorder {
     planner_times: Vec<f64>,
     reports: Reports,
     done_at: Option<u64>,
+    initial: Option<Sub>,
     wrote_initial: bool,
     last_collisions: u64,
     scan_log: Option<crate::scanlog::ScanLog>,
@@ -117,7 +167,12 @@ impl Recorder {
             BufWriter::new(File::create(&ticks_path).map_err(|e| io_err(&ticks_path, e))?);
         let mut traj_file =
             BufWriter::new(File::create(&traj_path).map_err(|e| io_err(&traj_path, e))?);
-        writeln!(traj_file, "t,drone,x,y,vx,vy").map_err(|e| io_err(&traj_path, e))?;
+        let header = if scenario.plant.model == PlantModel::Tethered {
+            format!("{CONTRACT_COLUMNS},{TETHER_COLUMNS}")
+        } else {
+            CONTRACT_COLUMNS.to_string()
+        };
+        writeln!(traj_file, "{header}").map_err(|e| io_err(&traj_path, e))?;
         let bus = Bus::new(run, "recorder").map_err(rt)?;
         let mut sensors: Vec<usize> = (1..=scenario.nd()).collect();
         if scenario.lidar.ground_station {
@@ -147,6 +202,7 @@ impl Recorder {
             planner_times: Vec::new(),
             reports: Reports::default(),
             done_at: None,
+            initial: None,
             wrote_initial: false,
             last_collisions: 0,
             scan_log: if record_scans {
@@ -205,13 +261,16 @@ impl Recorder {
     fn take(&mut self) -> Result<(), CliError> {
         let slots = &mut self.slots;
         let last_collisions = &mut self.last_collisions;
+        let initial = &mut self.initial;
         self.physics
             .drain(|m, _| {
+                if m.initial != 0 {
+                    *initial = subs_of(m).into_iter().next();
+                    return;
+                }
                 let slot = slots.entry(m.header.tick).or_default();
                 let nd = m.nd as usize;
-                for s in 0..(m.substeps as usize).min(stem_msgs::MAX_SUBSTEPS) {
-                    slot.physics.push((m.times[s], m.states[s][..nd].to_vec()));
-                }
+                slot.physics.extend(subs_of(m));
                 *last_collisions = m.collisions;
                 if m.last != 0 {
                     slot.physics_done = Some((
@@ -232,8 +291,8 @@ impl Recorder {
                 } else {
                     slots.entry(m.header.tick).or_default().state = Some((
                         m.header.t,
-                        m.positions[..nd].to_vec(),
-                        m.velocities[..nd].to_vec(),
+                        m.true_positions[..nd].to_vec(),
+                        m.true_velocities[..nd].to_vec(),
                         m.header.stamp_ns,
                     ));
                 }
@@ -322,32 +381,23 @@ impl Recorder {
             };
             if !self.wrote_initial {
                 self.wrote_initial = true;
-                for (i, (p, v)) in rec.positions.iter().zip(&rec.velocities).enumerate() {
-                    writeln!(
-                        self.traj_file,
-                        "0,{},{},{},{},{}",
-                        i + 1,
-                        p[0],
-                        p[1],
-                        v[0],
-                        v[1]
-                    )
-                    .map_err(|e| io_err(&traj_path, e))?;
-                }
+                let first = self.initial.clone().unwrap_or_else(|| Sub {
+                    t: 0.0,
+                    states: rec
+                        .positions
+                        .iter()
+                        .zip(&rec.velocities)
+                        .map(|(p, v)| DroneState {
+                            p: Vec2::new(p[0], p[1]),
+                            v: Vec2::new(v[0], v[1]),
+                        })
+                        .collect(),
+                    ..Sub::default()
+                });
+                write_sub(&mut self.traj_file, &first, true).map_err(|e| io_err(&traj_path, e))?;
             }
-            for (t, st) in &slot.physics {
-                for (i, s) in st.iter().enumerate() {
-                    writeln!(
-                        self.traj_file,
-                        "{t},{},{},{},{},{}",
-                        i + 1,
-                        s[0],
-                        s[1],
-                        s[2],
-                        s[3]
-                    )
-                    .map_err(|e| io_err(&traj_path, e))?;
-                }
+            for sub in &slot.physics {
+                write_sub(&mut self.traj_file, sub, false).map_err(|e| io_err(&traj_path, e))?;
             }
             let line =
                 serde_json::to_string(&rec).map_err(|e| CliError::Internal(e.to_string()))?;
@@ -378,9 +428,11 @@ impl Recorder {
         if planner_called {
             self.planner_times.push(ms(planner_ns));
         }
-        let (mpc, predicted, mpc_ns) = match &slot.reference {
-            Some((o, p, _, ns, _)) if !missed => (*o, p.clone(), *ns),
-            _ => (MpcOutcome::Tail, Vec::new(), 0),
+        // The MPC's references (before the observer's correction, as `stem sim` records
+        // them), or, when they came late, what the plant applied instead.
+        let (mpc, predicted, mpc_ns, references) = match &slot.reference {
+            Some((o, p, r, ns, _)) if !missed => (*o, p.clone(), *ns, r.clone()),
+            _ => (MpcOutcome::Tail, Vec::new(), 0, applied),
         };
         let times = StageTimes {
             lidar: ms(slot.lidar_ns),
@@ -398,7 +450,7 @@ impl Recorder {
             strategy: d.as_ref().map_or(String::new(), |d| d.strategy.clone()),
             positions,
             velocities,
-            references: applied,
+            references,
             goals: d
                 .as_ref()
                 .map_or(Vec::new(), |d| d.goals.iter().map(|g| [g.x, g.y]).collect()),
@@ -470,6 +522,7 @@ impl Recorder {
             timing_ms: timing_summary(&self.times, &self.planner_times),
             mpc: r.mpc.or(last_stats).unwrap_or_default(),
             faults: self.faults.clone(),
+            plant: r.plant.clone(),
             deadline_misses: [
                 ("physics", r.missed_ticks),
                 ("mpc", r.mpc_deadline_misses),
@@ -503,11 +556,27 @@ impl Recorder {
     }
 }
 
+fn write_sub(out: &mut impl Write, sub: &Sub, initial: bool) -> std::io::Result<()> {
+    write_rows(
+        out,
+        &Substep {
+            t: sub.t,
+            states: &sub.states,
+            tethers: &sub.tethers,
+            masses: &sub.masses,
+        },
+        initial,
+    )
+}
+
 fn absorb(r: &mut Reports, v: &serde_json::Value) {
     match v.get("role").and_then(|x| x.as_str()) {
         Some("physics") => {
             r.safety = v
                 .get("safety")
+                .and_then(|s| serde_json::from_value(s.clone()).ok());
+            r.plant = v
+                .get("plant")
                 .and_then(|s| serde_json::from_value(s.clone()).ok());
             r.aborted = v.get("aborted").and_then(|x| x.as_bool()).unwrap_or(false);
             r.missed_ticks = v.get("missed_ticks").and_then(|x| x.as_u64()).unwrap_or(0);

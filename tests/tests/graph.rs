@@ -357,3 +357,24 @@ fn bad_graphs_and_flags_exit_2_with_one_message() {
     assert_eq!(r.code, Some(2), "{}", r.stderr);
     assert!(r.stderr.contains("mpc exited"), "{}", r.stderr);
 }
+
+#[test]
+fn lockstep_launch_matches_sim_with_the_tethered_plant_and_noise() {
+    // State-estimate noise, LiDAR noise and dropouts, the disturbance observer, the tethered
+    // plant's 1 ms substeps (several physics messages per tick) and its extra columns.
+    let dir = scratch_dir("graph-lockstep-tethered");
+    let (a, b) = (dir.join("sim"), dir.join("launch"));
+    sim("launch/scenarios/thesis-known-tethered.toml", &a, &[]);
+    let r = launch("launch/scenarios/thesis-known-tethered.toml", &b, &[]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    assert_same_run(&a, &b);
+    let header = read(&b.join("trajectory.csv"));
+    assert!(
+        header
+            .lines()
+            .next()
+            .is_some_and(|h| h.starts_with("t,drone,x,y,vx,vy,tether_unwound")),
+        "tether columns"
+    );
+    assert!(summary_without_timing(&b)["plant"]["max_tension"].as_f64() > Some(0.0));
+}

@@ -56,22 +56,27 @@ fn run(cli: &Cli) -> Result<()> {
         if wait(&ws, POLL)? == Wake::Stop {
             return Ok(());
         }
-        let mut ticks: Vec<(u64, f64, bool, Vec2)> = Vec::new();
+        // (tick, time, done, true position, estimated position)
+        let mut ticks: Vec<(u64, f64, bool, Vec2, Vec2)> = Vec::new();
         state.drain(|m, _| {
-            let p = if sensor == GROUND_STATION_SENSOR {
-                sc.ground_station
+            let (p, e) = if sensor == GROUND_STATION_SENSOR {
+                (sc.ground_station, sc.ground_station)
             } else {
-                let a = m.positions[sensor - 1];
-                Vec2::new(a[0], a[1])
+                let a = m.true_positions[sensor - 1];
+                let b = m.positions[sensor - 1];
+                (Vec2::new(a[0], a[1]), Vec2::new(b[0], b[1]))
             };
-            ticks.push((m.header.tick, m.header.t, m.done(), p));
+            ticks.push((m.header.tick, m.header.t, m.done(), p, e));
         })?;
-        for (tick, t, done, p) in ticks {
+        for (tick, t, done, p, e) in ticks {
             if done {
                 return Ok(());
             }
             let t0 = now_ns();
-            let scan = lidar.scan(p, &world, tick, sensor);
+            // Cast from where the drone is; place the readings where the stack thinks it is
+            // (as `stem_core::sim::scan_all_estimated`).
+            let mut scan = lidar.scan(p, &world, tick, sensor);
+            scan.origin = e;
             let compute = now_ns().saturating_sub(t0);
             cli.stage.maybe_stall(tick);
             out.publish(tick, t, compute, |m| m.set(sensor, &scan))?;

@@ -18,15 +18,67 @@ use std::time::{Duration, Instant};
 use stem_core::Vec2;
 use stem_core::lidar::GROUND_STATION_SENSOR;
 use stem_core::mpc::Plan;
-use stem_core::plant::Plant;
+use stem_core::offset::OffsetObserver;
+use stem_core::plant::{Plant, StateNoise, Substep};
 use stem_msgs::{
     DirectiveMsg, FLAG_ABORTED, FLAG_DONE, MAX_SUBSTEPS, PhysicsMsg, PolytopesMsg, ReferenceMsg,
     ReportMsg, ScanMsg, StateMsg, topic,
 };
 use stem_runtime::{Bus, POLL, Result, RuntimeError, StageArgs, Wake, now_ns, wait, waitset};
 
-/// One substep: its end time and `[px, py, vx, vy]` of every drone.
-type Substep = (f64, Vec<[f64; 4]>);
+/// One substep, owned: end time, `[px, py, vx, vy]` of every drone, tethers
+/// `[unwound, span, tension, slack, winch_rate, winch_torque]`, masses.
+struct OwnedSubstep {
+    t: f64,
+    states: Vec<[f64; 4]>,
+    tethers: Vec<[f64; 6]>,
+    masses: Vec<f64>,
+}
+
+fn owned(sub: &Substep<'_>) -> OwnedSubstep {
+    OwnedSubstep {
+        t: sub.t,
+        states: sub
+            .states
+            .iter()
+            .map(|s| [s.p.x, s.p.y, s.v.x, s.v.y])
+            .collect(),
+        tethers: sub
+            .tethers
+            .iter()
+            .map(|x| {
+                [
+                    x.unwound,
+                    x.span,
+                    x.tension,
+                    f64::from(u8::from(x.slack)),
+                    x.winch_rate,
+                    x.winch_torque,
+                ]
+            })
+            .collect(),
+        masses: sub.masses.to_vec(),
+    }
+}
+
+/// Writes substeps into a physics message.
+fn put_substeps(m: &mut PhysicsMsg, nd: usize, subs: &[OwnedSubstep]) {
+    m.nd = nd as u32;
+    m.substeps = subs.len() as u32;
+    m.tether_count = subs.first().map_or(0, |s| s.tethers.len()) as u32;
+    for (k, sub) in subs.iter().enumerate().take(MAX_SUBSTEPS) {
+        m.times[k] = sub.t;
+        for (i, x) in sub.states.iter().enumerate().take(stem_msgs::MAX_DRONES) {
+            m.states[k][i] = *x;
+        }
+        for (i, x) in sub.tethers.iter().enumerate().take(stem_msgs::MAX_DRONES) {
+            m.tethers[k][i] = *x;
+        }
+        for (i, x) in sub.masses.iter().enumerate().take(stem_msgs::MAX_DRONES) {
+            m.masses[k][i] = *x;
+        }
+    }
+}
 
 /// Physics stage (plant and scheduler) of the STEM process graph.
 #[derive(Parser, Debug)]
@@ -135,6 +187,25 @@ fn run(cli: &Cli) -> Result<()> {
     let world = sc.all_obstacles();
     let mut plant = Plant::new(&sc);
     let mut audit = plant.new_audit(&world);
+    // The vehicle side of the stack: the state estimate the stages see, and the disturbance
+    // observer between the MPC's references and the low-level controllers (as in `stem sim`).
+    let estimator = StateNoise::new(&sc.plant);
+    let mut observer = OffsetObserver::new(&sc.params, nd);
+    {
+        let tethers = plant.tethers();
+        let masses = plant.masses();
+        let sub = Substep {
+            t: 0.0,
+            states: plant.states(),
+            tethers: &tethers,
+            masses: &masses,
+        };
+        physics_out.publish(0, 0.0, 0, |m| {
+            m.initial = 1;
+            put_substeps(m, nd, &[owned(&sub)]);
+            Ok(())
+        })?;
+    }
     let ts = sc.params.ts;
     let period = cli.stage.rate.period(ts);
     let mut last_plan: Option<(u64, Plan)> = None;
@@ -144,8 +215,10 @@ fn run(cli: &Cli) -> Result<()> {
     let mut next_start = Instant::now();
     loop {
         let t = tick as f64 * ts;
-        let states = plant.states().to_vec();
-        state_out.publish(tick, t, 0, |m| m.set(&states))?;
+        let truth = plant.states().to_vec();
+        let states = estimator.observe(&truth, tick);
+        observer.observe(&states);
+        state_out.publish(tick, t, 0, |m| m.set_estimated(&states, &truth))?;
         let deadline = period.map(|p| next_start + p);
         let mut refs: Option<(Vec<Vec2>, Plan)> = None;
         let mut outcome = None;
@@ -213,19 +286,18 @@ fn run(cli: &Cli) -> Result<()> {
         };
         cli.stage.maybe_stall(tick);
         let t0 = now_ns();
-        let mut subs: Vec<Substep> = Vec::new();
-        let stepped = plant.step(&applied, &world, &mut audit, &mut |ts, st| {
-            subs.push((
-                ts,
-                st.iter().map(|s| [s.p.x, s.p.y, s.v.x, s.v.y]).collect(),
-            ));
+        // The disturbance observer's correction (exactly none without model mismatch).
+        let corrected = observer.apply(&states, &applied);
+        let mut subs: Vec<OwnedSubstep> = Vec::new();
+        let stepped = plant.step_observed(&corrected, &world, &mut audit, &mut |sub| {
+            subs.push(owned(sub));
         });
         let compute = now_ns().saturating_sub(t0);
         if stepped.is_err() {
             aborted = true;
         }
         let collisions = audit.summary().collisions;
-        let chunks: Vec<&[Substep]> = if subs.is_empty() {
+        let chunks: Vec<&[OwnedSubstep]> = if subs.is_empty() {
             vec![&subs[..]]
         } else {
             subs.chunks(MAX_SUBSTEPS).collect()
@@ -233,8 +305,6 @@ fn run(cli: &Cli) -> Result<()> {
         let last = chunks.len() - 1;
         for (c, chunk) in chunks.iter().enumerate() {
             physics_out.publish(tick, t, if c == last { compute } else { 0 }, |m| {
-                m.nd = nd as u32;
-                m.substeps = chunk.len() as u32;
                 m.chunk = c as u32;
                 m.last = u32::from(c == last);
                 m.collisions = collisions;
@@ -242,12 +312,7 @@ fn run(cli: &Cli) -> Result<()> {
                 for (i, r) in applied.iter().enumerate().take(stem_msgs::MAX_DRONES) {
                     m.applied[i] = [r.x, r.y];
                 }
-                for (s, (ts, st)) in chunk.iter().enumerate() {
-                    m.times[s] = *ts;
-                    for (i, x) in st.iter().enumerate().take(stem_msgs::MAX_DRONES) {
-                        m.states[s][i] = *x;
-                    }
-                }
+                put_substeps(m, nd, chunk);
                 Ok(())
             })?;
         }
@@ -275,6 +340,7 @@ fn run(cli: &Cli) -> Result<()> {
     let text = serde_json::json!({
         "role": role,
         "safety": audit.summary(),
+        "plant": plant.summary(),
         "aborted": aborted,
         "missed_ticks": missed_ticks,
     })

@@ -168,6 +168,11 @@ pub struct StateMsg {
     pub positions: [[f64; 2]; MAX_DRONES],
     /// Velocities `V_i`.
     pub velocities: [[f64; 2]; MAX_DRONES],
+    /// Simulation only: the true positions, from which simulated sensors cast (the stack
+    /// uses `positions`, the state estimate; without estimate noise the two are equal).
+    pub true_positions: [[f64; 2]; MAX_DRONES],
+    /// Simulation only: the true velocities.
+    pub true_velocities: [[f64; 2]; MAX_DRONES],
 }
 message!(StateMsg);
 
@@ -184,18 +189,34 @@ impl Default for StateMsg {
             flags: 0,
             positions: [[0.0; 2]; MAX_DRONES],
             velocities: [[0.0; 2]; MAX_DRONES],
+            true_positions: [[0.0; 2]; MAX_DRONES],
+            true_velocities: [[0.0; 2]; MAX_DRONES],
         }
     }
 }
 
 impl StateMsg {
-    /// Fills from drone states.
+    /// Fills from drone states (estimate and truth equal).
     pub fn set(&mut self, states: &[DroneState]) -> Result<(), MsgError> {
-        check("drones", states.len(), MAX_DRONES)?;
-        self.nd = states.len() as u32;
-        for (i, s) in states.iter().enumerate() {
+        self.set_estimated(states, states)
+    }
+
+    /// Fills from the state estimate the stack uses and the truth the simulated sensors use.
+    pub fn set_estimated(
+        &mut self,
+        estimate: &[DroneState],
+        truth: &[DroneState],
+    ) -> Result<(), MsgError> {
+        check("drones", estimate.len(), MAX_DRONES)?;
+        check("drones", truth.len(), MAX_DRONES)?;
+        self.nd = estimate.len() as u32;
+        for (i, s) in estimate.iter().enumerate() {
             self.positions[i] = [s.p.x, s.p.y];
             self.velocities[i] = [s.v.x, s.v.y];
+        }
+        for (i, s) in truth.iter().enumerate() {
+            self.true_positions[i] = [s.p.x, s.p.y];
+            self.true_velocities[i] = [s.v.x, s.v.y];
         }
         Ok(())
     }
@@ -615,12 +636,21 @@ pub struct PhysicsMsg {
     pub missed: u32,
     /// Padding (zero).
     pub reserved: u32,
+    /// 1 for the message sent once before tick 0 with the initial state (substep time 0).
+    pub initial: u32,
+    /// Tethers carried per substep (Nd for the tethered plant, 0 for the control-oriented one).
+    pub tether_count: u32,
     /// The position references applied over the tick.
     pub applied: [[f64; 2]; MAX_DRONES],
     /// Simulated time at the end of each substep, s.
     pub times: [f64; MAX_SUBSTEPS],
-    /// `[px, py, vx, vy]` of every drone after each substep, `[substep][drone]`.
+    /// True `[px, py, vx, vy]` of every drone after each substep, `[substep][drone]`.
     pub states: [[[f64; 4]; MAX_DRONES]; MAX_SUBSTEPS],
+    /// Tethered plant: `[unwound, span, tension, slack (0/1), winch_rate, winch_torque]` of
+    /// every tether after each substep, `[substep][tether]`.
+    pub tethers: [[[f64; 6]; MAX_DRONES]; MAX_SUBSTEPS],
+    /// Tethered plant: drone masses after each substep, kg, `[substep][drone]`.
+    pub masses: [[f64; MAX_DRONES]; MAX_SUBSTEPS],
 }
 message!(PhysicsMsg);
 
@@ -635,9 +665,13 @@ impl Default for PhysicsMsg {
             collisions: 0,
             missed: 0,
             reserved: 0,
+            initial: 0,
+            tether_count: 0,
             applied: [[0.0; 2]; MAX_DRONES],
             times: [0.0; MAX_SUBSTEPS],
             states: [[[0.0; 4]; MAX_DRONES]; MAX_SUBSTEPS],
+            tethers: [[[0.0; 6]; MAX_DRONES]; MAX_SUBSTEPS],
+            masses: [[0.0; MAX_DRONES]; MAX_SUBSTEPS],
         }
     }
 }
@@ -928,7 +962,9 @@ pub fn layout() -> String {
     ]);
     layout_of!(s, StateMsg, "stem::StateMsg", [
         header: "Header", nd: "u32", flags: "u32 (bit 0 done, bit 1 aborted)",
-        positions: "f64[16][2]", velocities: "f64[16][2]",
+        positions: "f64[16][2] (estimate)", velocities: "f64[16][2] (estimate)",
+        true_positions: "f64[16][2] (simulation truth)",
+        true_velocities: "f64[16][2] (simulation truth)",
     ]);
     layout_of!(s, ScanMsg, "stem::ScanMsg", [
         header: "Header", sensor: "u32 (0 GS, i drone i)", rays: "u32", origin: "f64[2]",
@@ -950,8 +986,9 @@ pub fn layout() -> String {
     ]);
     layout_of!(s, PhysicsMsg, "stem::PhysicsMsg", [
         header: "Header", nd: "u32", substeps: "u32", chunk: "u32", last: "u32",
-        collisions: "u64", missed: "u32", reserved: "u32", applied: "f64[16][2]",
-        times: "f64[128]", states: "f64[128][16][4]",
+        collisions: "u64", missed: "u32", reserved: "u32", initial: "u32",
+        tether_count: "u32", applied: "f64[16][2]", times: "f64[128]",
+        states: "f64[128][16][4]", tethers: "f64[128][16][6]", masses: "f64[128][16]",
     ]);
     layout_of!(s, ReportMsg, "stem::ReportMsg", [
         header: "Header", len: "u32", reserved: "u32", json: "u8[65536], UTF-8 JSON",
