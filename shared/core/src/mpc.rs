@@ -200,7 +200,193 @@ pub struct Mpc {
     last_plan: Option<Plan>,
     last_u: Option<Vec<Vec2>>,
     stats: MpcStats,
+    ws: Workspace,
 }
+
+/// Work counters of the conic solver over a run (not part of the summary: they describe the
+/// implementation, not the mission).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SolverCounters {
+    /// Conic programs solved.
+    pub solves: u64,
+    /// Of those, the ones that needed a full Clarabel setup (a new sparsity pattern); the others
+    /// only copied new values into the previous solver.
+    pub setups: u64,
+    /// Interior-point iterations, summed over the solves.
+    pub iterations: u64,
+}
+
+/// Buffers reused from tick to tick, and the last Clarabel solver with the sparsity pattern it
+/// was set up for. When the next program has the same pattern (the usual case: polygon rows are
+/// padded to a reserved count per drone, see [`reserve_rows`]), only the new values are copied
+/// into it (`update_P/q/A/b`) and Clarabel's setup (KKT assembly, AMD ordering, symbolic
+/// factorisation, allocations) is skipped. The solution is the same as a fresh solver's: every
+/// solve starts from Clarabel's default initial point.
+#[derive(Default)]
+struct Workspace {
+    eq: Rows,
+    ineq: Rows,
+    soc: Rows,
+    /// Dimension of each second-order cone, in the order of the rows of `soc`.
+    soc_dims: Vec<usize>,
+    /// Polygon rows reserved per drone: `[applied interval, each predicted sample]`.
+    caps: Vec<[Reservation; 2]>,
+    a: Csc,
+    b: Vec<f64>,
+    cones: Vec<SupportedConeT<f64>>,
+    cached: Option<Cached>,
+    counters: SolverCounters,
+}
+
+/// A solver and the pattern it was set up for.
+struct Cached {
+    solver: DefaultSolver<f64>,
+    p: CscMatrix<f64>,
+    a_colptr: Vec<usize>,
+    a_rowval: Vec<usize>,
+    cones: Vec<SupportedConeT<f64>>,
+}
+
+impl Clone for Workspace {
+    /// A clone keeps the reservations (so that it builds the same programs) and the counters,
+    /// and starts with empty buffers and no solver (those are caches only).
+    fn clone(&self) -> Self {
+        Self {
+            caps: self.caps.clone(),
+            counters: self.counters,
+            ..Self::default()
+        }
+    }
+}
+
+impl std::fmt::Debug for Workspace {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Workspace")
+            .field("cached", &self.cached.is_some())
+            .field("counters", &self.counters)
+            .finish_non_exhaustive()
+    }
+}
+
+/// A compressed-column matrix under construction (the fields of Clarabel's `CscMatrix`).
+#[derive(Default)]
+struct Csc {
+    m: usize,
+    n: usize,
+    colptr: Vec<usize>,
+    rowval: Vec<usize>,
+    nzval: Vec<f64>,
+    /// Next free slot per column while scattering.
+    next: Vec<usize>,
+}
+
+impl Csc {
+    /// Fills the matrix from row-ordered blocks stacked on top of each other (block `k`'s row
+    /// `r` is row `r + rows of blocks 0..k`), by a counting sort on the columns: within each
+    /// column the rows come out sorted, and repeated entries are summed. `b` receives the
+    /// right-hand sides in the same order.
+    fn fill(&mut self, blocks: &[&Rows], n: usize, b: &mut Vec<f64>) {
+        self.n = n;
+        self.m = blocks.iter().map(|r| r.len()).sum();
+        self.colptr.clear();
+        self.colptr.resize(n + 1, 0);
+        for rows in blocks {
+            for &c in &rows.j {
+                self.colptr[c + 1] += 1;
+            }
+        }
+        for c in 0..n {
+            self.colptr[c + 1] += self.colptr[c];
+        }
+        let nnz = self.colptr[n];
+        self.rowval.clear();
+        self.rowval.resize(nnz, 0);
+        self.nzval.clear();
+        self.nzval.resize(nnz, 0.0);
+        self.next.clear();
+        self.next.extend_from_slice(&self.colptr[..n]);
+        b.clear();
+        let mut offset = 0;
+        for rows in blocks {
+            for ((&r, &c), &v) in rows.i.iter().zip(&rows.j).zip(&rows.v) {
+                let d = self.next[c];
+                self.rowval[d] = r + offset;
+                self.nzval[d] = v;
+                self.next[c] += 1;
+            }
+            offset += rows.len();
+            b.extend_from_slice(&rows.b);
+        }
+        // Sum repeated (row, column) entries, compacting in place.
+        let mut w = 0;
+        let mut start = 0;
+        for c in 0..n {
+            let end = self.colptr[c + 1];
+            let first = w;
+            for k in start..end {
+                if w > first && self.rowval[w - 1] == self.rowval[k] {
+                    self.nzval[w - 1] += self.nzval[k];
+                } else {
+                    self.rowval[w] = self.rowval[k];
+                    self.nzval[w] = self.nzval[k];
+                    w += 1;
+                }
+            }
+            self.colptr[c + 1] = w;
+            start = end;
+        }
+        self.rowval.truncate(w);
+        self.nzval.truncate(w);
+    }
+
+    /// A Clarabel copy.
+    fn to_clarabel(&self) -> CscMatrix<f64> {
+        CscMatrix::new(
+            self.m,
+            self.n,
+            self.colptr.clone(),
+            self.rowval.clone(),
+            self.nzval.clone(),
+        )
+    }
+}
+
+/// The polygon rows reserved for one group (a drone's applied interval, or its predicted
+/// samples).
+#[derive(Clone, Copy, Debug, Default)]
+struct Reservation {
+    rows: usize,
+    /// Consecutive solves with more than [`PAD_SLACK`] rows unused.
+    idle: usize,
+}
+
+/// Polygon rows to reserve for a group that needs `count`: the previous reservation while it
+/// holds them, else `count +` [`PAD_HEADROOM`]; a reservation with more than [`PAD_SLACK`] rows
+/// unused for [`PAD_PATIENCE`] solves in a row shrinks to `count +` [`PAD_HEADROOM`]. The
+/// unused rows are `0 . u <= 1` on the same variables, so the sparsity pattern of the program
+/// stays the same from tick to tick while the number of polygon edges changes by a few.
+fn reserve_rows(res: &mut Reservation, count: usize) -> usize {
+    if count > res.rows {
+        res.rows = count + PAD_HEADROOM;
+        res.idle = 0;
+    } else if count + PAD_SLACK < res.rows {
+        res.idle += 1;
+        if res.idle >= PAD_PATIENCE {
+            res.rows = count + PAD_HEADROOM;
+            res.idle = 0;
+        }
+    } else {
+        res.idle = 0;
+    }
+    res.rows
+}
+
+/// Spare polygon rows reserved when a group's reservation is (re)set.
+const PAD_HEADROOM: usize = 3;
+/// Unused reserved rows tolerated without shrinking.
+const PAD_SLACK: usize = 6;
+/// Solves with more than [`PAD_SLACK`] unused rows before a reservation shrinks.
+const PAD_PATIENCE: usize = 10;
 
 /// Variable layout of the conic program.
 struct Layout {
@@ -302,19 +488,32 @@ struct Rows {
 }
 
 impl Rows {
+    /// Appends a row. Every coefficient given is kept, zeros too: the sparsity pattern depends
+    /// only on which variables a row involves, never on its values.
     fn push(&mut self, coeffs: &[(usize, f64)], rhs: f64) {
-        let r = self.b.len();
         for &(c, v) in coeffs {
-            if v != 0.0 {
-                self.i.push(r);
-                self.j.push(c);
-                self.v.push(v);
-            }
+            self.add(c, v);
         }
+        self.end(rhs);
+    }
+    /// Adds coefficient `v` of variable `c` to the row being built.
+    fn add(&mut self, c: usize, v: f64) {
+        self.i.push(self.b.len());
+        self.j.push(c);
+        self.v.push(v);
+    }
+    /// Closes the row being built with right-hand side `rhs`.
+    fn end(&mut self, rhs: f64) {
         self.b.push(rhs);
     }
     fn len(&self) -> usize {
         self.b.len()
+    }
+    fn clear(&mut self) {
+        self.i.clear();
+        self.j.clear();
+        self.v.clear();
+        self.b.clear();
     }
 }
 
@@ -343,6 +542,7 @@ impl Mpc {
             last_plan: None,
             last_u: None,
             stats: MpcStats::default(),
+            ws: Workspace::default(),
         }
     }
 
@@ -354,6 +554,11 @@ impl Mpc {
     /// Counters so far.
     pub fn stats(&self) -> MpcStats {
         self.stats
+    }
+
+    /// Solver work so far.
+    pub fn solver_counters(&self) -> SolverCounters {
+        self.ws.counters
     }
 
     /// The last plan applied, if any.
@@ -501,7 +706,21 @@ impl Mpc {
 
     /// Builds and solves the conic program with safe set `polys`. `None` when not solved.
     fn solve(
+        &mut self,
+        input: &MpcInput<'_>,
+        polys: &[ConvexPolygon],
+        lin: &[Vec<Vec2>],
+    ) -> (Option<Plan>, String) {
+        let mut ws = std::mem::take(&mut self.ws);
+        let out = self.solve_in(&mut ws, input, polys, lin);
+        self.ws = ws;
+        out
+    }
+
+    /// [`Mpc::solve`] with the reusable buffers and solver of `ws`.
+    fn solve_in(
         &self,
+        ws: &mut Workspace,
         input: &MpcInput<'_>,
         polys: &[ConvexPolygon],
         lin: &[Vec<Vec2>],
@@ -562,9 +781,23 @@ impl Mpc {
         }
         let p_tri = (pi, pj, pv);
 
-        let mut eq = Rows::default();
-        let mut ineq = Rows::default();
-        let mut soc: Vec<Rows> = Vec::new();
+        let Workspace {
+            eq,
+            ineq,
+            soc,
+            soc_dims,
+            caps,
+            a,
+            b,
+            cones,
+            cached,
+            counters,
+        } = ws;
+        eq.clear();
+        ineq.clear();
+        soc.clear();
+        soc_dims.clear();
+        caps.resize(nd, [Reservation::default(); 2]);
 
         // Dynamics (3.32b): x(j+1) = F x(j) + G u(j).
         let f = &self.tick_f;
@@ -572,20 +805,26 @@ impl Mpc {
         for j in 0..if cfg.condensed { 0 } else { n } {
             for i in 0..nd {
                 let xi = x0[i].to_vector();
+                // The structural zeros of F and G (the axes are decoupled) are left out; they
+                // are the same at every tick.
                 for r in 0..4 {
-                    let mut coeffs = vec![(lay.x(j + 1, i, r), 1.0)];
+                    eq.add(lay.x(j + 1, i, r), 1.0);
                     for c in 0..2 {
-                        coeffs.push((lay.u(j, i, c), -g[(r, c)]));
+                        if g[(r, c)] != 0.0 {
+                            eq.add(lay.u(j, i, c), -g[(r, c)]);
+                        }
                     }
                     let mut rhs = 0.0;
                     if j == 0 {
                         rhs = (f.row(r) * xi)[0];
                     } else {
                         for c in 0..4 {
-                            coeffs.push((lay.x(j, i, c), -f[(r, c)]));
+                            if f[(r, c)] != 0.0 {
+                                eq.add(lay.x(j, i, c), -f[(r, c)]);
+                            }
                         }
                     }
-                    eq.push(&coeffs, rhs);
+                    eq.end(rhs);
                 }
             }
         }
@@ -610,6 +849,7 @@ impl Mpc {
             }
             // Polygons of both tethers of drone i over the applied interval.
             {
+                let first = ineq.len();
                 for h in &drone_hs[i] {
                     let mut best = f64::INFINITY;
                     for (fs, gs) in self.sub.iter().skip(1) {
@@ -628,6 +868,10 @@ impl Mpc {
                             best - m,
                         );
                     }
+                }
+                let rows = reserve_rows(&mut caps[i][0], ineq.len() - first);
+                while ineq.len() < first + rows {
+                    ineq.push(&[(lay.u(0, i, 0), 0.0), (lay.u(0, i, 1), 0.0)], 1.0);
                 }
             }
         }
@@ -658,19 +902,18 @@ impl Mpc {
                     None => cfg.ground_station,
                 };
                 // |fa - fb + gain (ua - ub)| <= L   <=>   [L/gain; (ua - ub) + (fa - fb)/gain] in SOC.
-                let mut rows = Rows::default();
-                rows.push(&[], (cfg.tether_max - TETHER_CURVATURE_MARGIN - m) / gain);
+                soc.push(&[], (cfg.tether_max - TETHER_CURVATURE_MARGIN - m) / gain);
                 let d = (fa - fb) / gain;
                 for c in 0..2 {
-                    let mut coeffs = vec![(lay.u(0, i, c), -1.0)];
+                    soc.add(lay.u(0, i, c), -1.0);
                     if let Some(o) = other {
-                        coeffs.push((lay.u(0, o, c), 1.0));
+                        soc.add(lay.u(0, o, c), 1.0);
                     } else {
                         // ub = 0 for the GS term: its position is in fb.
                     }
-                    rows.push(&coeffs, d[c]);
+                    soc.end(d[c]);
                 }
-                soc.push(rows);
+                soc_dims.push(3);
             }
         }
 
@@ -679,6 +922,31 @@ impl Mpc {
         let inner: Vec<usize> = (1..=k_in)
             .map(|r| r * cfg.substeps / (k_in + 1))
             .filter(|&s| s > 0)
+            .collect();
+        // The polygon rows of the predicted samples: the edges the largest reach box (j = N)
+        // can touch, each with its margin, at every sample (at an earlier sample, with a smaller
+        // box, an edge the box cannot touch is redundant: the same rows at every sample keep the
+        // sparsity pattern fixed at no cost in exactness), padded to the reserved count.
+        let last_box = reach_box(cfg, n as f64 * cfg.ts);
+        let pred_hs: Vec<Vec<(Halfspace, f64)>> = (0..nd)
+            .map(|i| {
+                let p0 = x0[i].p;
+                drone_hs[i]
+                    .iter()
+                    .filter_map(|h| {
+                        // The predicted margin never asks for more than half the room the drone
+                        // has now: a drone near an edge may still close in on it (halving its
+                        // distance each tick at most), one farther away keeps the whole margin.
+                        let room = (h.b - h.n.dot(&p0)).max(0.0);
+                        let pm = m + cfg.predicted_margin.min(0.5 * room);
+                        let l1 = h.n.x.abs() + h.n.y.abs();
+                        (h.n.dot(&p0) + last_box * l1 > h.b - pm).then_some((*h, pm))
+                    })
+                    .collect()
+            })
+            .collect();
+        let pred_rows: Vec<usize> = (0..nd)
+            .map(|i| reserve_rows(&mut caps[i][1], pred_hs[i].len()))
             .collect();
         for j in 1..=n {
             let t = j as f64 * cfg.ts;
@@ -710,21 +978,22 @@ impl Mpc {
                 }
                 // Polygons (visibility rule), pruned to the edges the box can reach, at the
                 // sample and at instants inside the interval that starts there.
+                let first = ineq.len();
+                for (h, pm) in &pred_hs[i] {
+                    ineq.push(
+                        &[(lay.x(j, i, 0), h.n.x), (lay.x(j, i, 1), h.n.y)],
+                        h.b - pm,
+                    );
+                }
+                while ineq.len() < first + pred_rows[i] {
+                    ineq.push(&[(lay.x(j, i, 0), 0.0), (lay.x(j, i, 1), 0.0)], 1.0);
+                }
                 let next_r = reach_box(cfg, t + cfg.ts);
-                {
+                if !inner.is_empty() {
                     for h in &drone_hs[i] {
-                        // The predicted margin never asks for more than half the room the drone
-                        // has now: a drone near an edge may still close in on it (halving its
-                        // distance each tick at most), one farther away keeps the whole margin.
                         let room = (h.b - h.n.dot(&p0)).max(0.0);
                         let pm = m + cfg.predicted_margin.min(0.5 * room);
                         let l1 = h.n.x.abs() + h.n.y.abs();
-                        if h.n.dot(&p0) + box_r * l1 > h.b - pm {
-                            ineq.push(
-                                &[(lay.x(j, i, 0), h.n.x), (lay.x(j, i, 1), h.n.y)],
-                                h.b - pm,
-                            );
-                        }
                         // Inner instants of every predicted interval: a plan constrained only at
                         // the samples could commit to a speed towards an edge that no input can
                         // stop within the edge once the interval becomes the applied one.
@@ -786,157 +1055,190 @@ impl Mpc {
                 };
                 let room = (cfg.tether_max - (x0[i].p - other).norm()).max(0.0);
                 let keep = (2.0 * cfg.predicted_margin).min(0.5 * room);
-                let mut rows = Rows::default();
-                rows.push(&[], cfg.tether_max - m - keep);
+                soc.push(&[], cfg.tether_max - m - keep);
                 for c in 0..2 {
                     if i + 1 < nd {
-                        rows.push(&[(lay.x(j, i, c), -1.0), (lay.x(j, i + 1, c), 1.0)], 0.0);
+                        soc.push(&[(lay.x(j, i, c), -1.0), (lay.x(j, i + 1, c), 1.0)], 0.0);
                     } else {
-                        rows.push(&[(lay.x(j, i, c), -1.0)], -cfg.ground_station[c]);
+                        soc.push(&[(lay.x(j, i, c), -1.0)], -cfg.ground_station[c]);
                     }
                 }
-                soc.push(rows);
+                soc_dims.push(3);
             }
         }
 
         // The condensed program: inputs only; the dynamics are built into every row.
-        let (nz, p_mat, q, eq, ineq, soc) = if cfg.condensed {
-            let mut free = Vec::with_capacity(n + 1);
-            let mut fpow = nalgebra::Matrix4::<f64>::identity();
-            for _ in 0..=n {
-                free.push(x0.iter().map(|s| fpow * s.to_vector()).collect());
-                fpow = f * fpow;
-            }
-            let mut fg = Vec::with_capacity(n);
-            let mut m = *g;
-            for _ in 0..n {
-                fg.push(m);
-                m = f * m;
-            }
-            let cond = Condenser {
-                lay: &lay,
-                free,
-                fg,
-            };
-            let nu = lay.inputs();
-            // Cost: every state entry of P is diagonal (the tracking terms).
-            let mut dense = nalgebra::DMatrix::<f64>::zeros(nu, nu);
-            let mut qu = vec![0.0; nu];
-            let mut buf = Vec::new();
-            for ((&r, &c), &v) in p_tri.0.iter().zip(&p_tri.1).zip(&p_tri.2) {
-                if r < nu && c < nu {
-                    dense[(r, c)] += v;
-                    if r != c {
-                        dense[(c, r)] += v;
-                    }
-                } else {
-                    // 0.5 v x^2 with x = k + a.u: 0.5 v (a.u)^2 + v k a.u.
-                    let k = -cond.lower(&[(r, 1.0)], 0.0, &mut buf);
-                    for &(a_idx, a) in &buf {
-                        qu[a_idx] += v * k * a;
-                        for &(b_idx, bb) in &buf {
-                            dense[(a_idx, b_idx)] += v * a * bb;
+        let condensed_rows: (Rows, Rows, Rows);
+        let (nz, p_mat, q, eq, ineq, soc): (usize, CscMatrix<f64>, Vec<f64>, &Rows, &Rows, &Rows) =
+            if cfg.condensed {
+                let mut free = Vec::with_capacity(n + 1);
+                let mut fpow = nalgebra::Matrix4::<f64>::identity();
+                for _ in 0..=n {
+                    free.push(x0.iter().map(|s| fpow * s.to_vector()).collect());
+                    fpow = f * fpow;
+                }
+                let mut fg = Vec::with_capacity(n);
+                let mut m = *g;
+                for _ in 0..n {
+                    fg.push(m);
+                    m = f * m;
+                }
+                let cond = Condenser {
+                    lay: &lay,
+                    free,
+                    fg,
+                };
+                let nu = lay.inputs();
+                // Cost: every state entry of P is diagonal (the tracking terms).
+                let mut dense = nalgebra::DMatrix::<f64>::zeros(nu, nu);
+                let mut qu = vec![0.0; nu];
+                let mut buf = Vec::new();
+                for ((&r, &c), &v) in p_tri.0.iter().zip(&p_tri.1).zip(&p_tri.2) {
+                    if r < nu && c < nu {
+                        dense[(r, c)] += v;
+                        if r != c {
+                            dense[(c, r)] += v;
+                        }
+                    } else {
+                        // 0.5 v x^2 with x = k + a.u: 0.5 v (a.u)^2 + v k a.u.
+                        let k = -cond.lower(&[(r, 1.0)], 0.0, &mut buf);
+                        for &(a_idx, a) in &buf {
+                            qu[a_idx] += v * k * a;
+                            for &(b_idx, bb) in &buf {
+                                dense[(a_idx, b_idx)] += v * a * bb;
+                            }
                         }
                     }
                 }
-            }
-            for (k, &qk) in q.iter().enumerate() {
-                if qk == 0.0 {
-                    continue;
-                }
-                if k < nu {
-                    qu[k] += qk;
-                } else {
-                    cond.lower(&[(k, 1.0)], 0.0, &mut buf);
-                    for &(a_idx, a) in &buf {
-                        qu[a_idx] += qk * a;
+                for (k, &qk) in q.iter().enumerate() {
+                    if qk == 0.0 {
+                        continue;
+                    }
+                    if k < nu {
+                        qu[k] += qk;
+                    } else {
+                        cond.lower(&[(k, 1.0)], 0.0, &mut buf);
+                        for &(a_idx, a) in &buf {
+                            qu[a_idx] += qk * a;
+                        }
                     }
                 }
-            }
-            let (mut ti, mut tj, mut tv) = (Vec::new(), Vec::new(), Vec::new());
-            for c in 0..nu {
-                for r in 0..=c {
-                    if dense[(r, c)] != 0.0 {
-                        ti.push(r);
-                        tj.push(c);
-                        tv.push(dense[(r, c)]);
+                let (mut ti, mut tj, mut tv) = (Vec::new(), Vec::new(), Vec::new());
+                for c in 0..nu {
+                    for r in 0..=c {
+                        if dense[(r, c)] != 0.0 {
+                            ti.push(r);
+                            tj.push(c);
+                            tv.push(dense[(r, c)]);
+                        }
                     }
                 }
-            }
-            // Only the terminal rest remains as equalities.
-            let mut eq_c = Rows::default();
-            for i in 0..nd {
-                for c in 2..4 {
-                    let rhs = cond.lower(&[(lay.x(n, i, c), 1.0)], 0.0, &mut buf);
-                    eq_c.push(&buf, rhs);
+                // Only the terminal rest remains as equalities.
+                let mut eq_c = Rows::default();
+                for i in 0..nd {
+                    for c in 2..4 {
+                        let rhs = cond.lower(&[(lay.x(n, i, c), 1.0)], 0.0, &mut buf);
+                        eq_c.push(&buf, rhs);
+                    }
                 }
-            }
-            let ineq_c = cond.lower_rows(&ineq);
-            let soc_c: Vec<Rows> = soc.iter().map(|r| cond.lower_rows(r)).collect();
-            (
-                nu,
-                CscMatrix::new_from_triplets(nu, nu, ti, tj, tv),
-                qu,
-                eq_c,
-                ineq_c,
-                soc_c,
-            )
-        } else {
-            let (pi, pj, pv) = p_tri;
-            (
-                nz,
-                CscMatrix::new_from_triplets(nz, nz, pi, pj, pv),
-                q,
-                eq,
-                ineq,
-                soc,
-            )
-        };
+                let ineq_c = cond.lower_rows(ineq);
+                let soc_c = cond.lower_rows(soc);
+                condensed_rows = (eq_c, ineq_c, soc_c);
+                (
+                    nu,
+                    CscMatrix::new_from_triplets(nu, nu, ti, tj, tv),
+                    qu,
+                    &condensed_rows.0,
+                    &condensed_rows.1,
+                    &condensed_rows.2,
+                )
+            } else {
+                let (pi, pj, pv) = p_tri;
+                (
+                    nz,
+                    CscMatrix::new_from_triplets(nz, nz, pi, pj, pv),
+                    q,
+                    &*eq,
+                    &*ineq,
+                    &*soc,
+                )
+            };
 
         // Assemble A and b.
-        let mut ai = Vec::new();
-        let mut aj = Vec::new();
-        let mut av = Vec::new();
-        let mut b = Vec::new();
-        let mut cones = Vec::new();
-        let mut offset = 0;
-        let mut append = |rows: &Rows, offset: &mut usize| {
-            ai.extend(rows.i.iter().map(|r| r + *offset));
-            aj.extend_from_slice(&rows.j);
-            av.extend_from_slice(&rows.v);
-            b.extend_from_slice(&rows.b);
-            *offset += rows.len();
-        };
-        append(&eq, &mut offset);
+        a.fill(&[eq, ineq, soc], nz, b);
+        cones.clear();
         cones.push(SupportedConeT::ZeroConeT(eq.len()));
-        append(&ineq, &mut offset);
         cones.push(SupportedConeT::NonnegativeConeT(ineq.len()));
-        for r in &soc {
-            append(r, &mut offset);
-            cones.push(SupportedConeT::SecondOrderConeT(r.len()));
-        }
-        let a_mat = CscMatrix::new_from_triplets(offset, nz, ai, aj, av);
+        cones.extend(
+            soc_dims
+                .iter()
+                .map(|&d| SupportedConeT::SecondOrderConeT(d)),
+        );
+        counters.solves += 1;
 
-        let Ok(settings) = DefaultSettingsBuilder::default()
-            .verbose(false)
-            .max_iter(100)
-            .tol_gap_abs(1e-6)
-            .tol_gap_rel(1e-6)
-            .tol_feas(1e-6)
-            .equilibrate_enable(false)
-            .iterative_refinement_enable(false)
-            .build()
-        else {
-            return (None, "invalid settings".into());
+        // Same pattern as the cached solver: copy the values in, skip the setup.
+        let same_pattern = cached.as_ref().is_some_and(|c| {
+            c.a_colptr == a.colptr
+                && c.a_rowval == a.rowval
+                && c.cones == *cones
+                && c.p.colptr == p_mat.colptr
+                && c.p.rowval == p_mat.rowval
+        });
+        let mut updated = false;
+        if same_pattern && let Some(c) = cached.as_mut() {
+            let mut ok = true;
+            if c.p.nzval != p_mat.nzval {
+                ok = c.solver.update_P(&p_mat.nzval).is_ok();
+                c.p.nzval.clone_from(&p_mat.nzval);
+            }
+            updated = ok
+                && c.solver.update_q(&q).is_ok()
+                && c.solver.update_A(&a.nzval).is_ok()
+                && c.solver.update_b(&*b).is_ok();
+        }
+        if !updated {
+            *cached = None;
+            // Presolve off: it only drops rows with infinite bounds (there are none), and a
+            // presolved solver refuses data updates.
+            let Ok(settings) = DefaultSettingsBuilder::default()
+                .verbose(false)
+                .max_iter(100)
+                .tol_gap_abs(1e-6)
+                .tol_gap_rel(1e-6)
+                .tol_feas(1e-6)
+                .equilibrate_enable(false)
+                .iterative_refinement_enable(false)
+                .presolve_enable(false)
+                .build()
+            else {
+                return (None, "invalid settings".into());
+            };
+            let a_mat = a.to_clarabel();
+            match DefaultSolver::new(&p_mat, &q, &a_mat, b, cones, settings) {
+                Ok(solver) => {
+                    *cached = Some(Cached {
+                        solver,
+                        p: p_mat,
+                        a_colptr: a.colptr.clone(),
+                        a_rowval: a.rowval.clone(),
+                        cones: cones.clone(),
+                    });
+                }
+                Err(e) => return (None, format!("setup failed: {e}")),
+            }
+            counters.setups += 1;
+        }
+        let Some(c) = cached.as_mut() else {
+            return (None, "no solver".into());
         };
-        let mut solver = match DefaultSolver::new(&p_mat, &q, &a_mat, &b, &cones, settings) {
-            Ok(s) => s,
-            Err(e) => return (None, format!("setup failed: {e}")),
-        };
+        let solver = &mut c.solver;
         solver.solve();
+        counters.iterations += u64::from(solver.solution.iterations);
         let status = solver.solution.status;
         let name = format!("{status:?}");
         if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
+            // A solver that failed is not reused: the next program gets a fresh setup.
+            *cached = None;
             return (None, name);
         }
         let z = &solver.solution.x;
@@ -1163,6 +1465,102 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn reused_solver_matches_a_fresh_one() {
+        // Two drones flying past polygon edges: the solver of the previous tick is reused
+        // whenever the pattern is unchanged, and every plan equals a fresh solver's.
+        let mut c = cfg(2);
+        c.condensed = false;
+        c.ground_station = Vec2::new(-3.0, 0.0);
+        c.tether_max = 8.0;
+        let mut mpc = Mpc::new(c);
+        let mut s = vec![
+            DroneState::at_rest(Vec2::new(1.0, 0.5)),
+            DroneState::at_rest(Vec2::new(-1.0, 0.0)),
+        ];
+        let goal = [Vec2::new(6.0, 3.0), Vec2::new(3.0, 1.0)];
+        let d = mpc.config().model.discretize(0.5);
+        for k in 0..25 {
+            // The polygons move with the chain, so their edges' values change every tick.
+            let shift = Vec2::new(0.15 * k as f64, 0.05 * k as f64);
+            let polys = [
+                square(Vec2::new(1.5, 1.0) + shift, 2.6),
+                square(Vec2::new(-0.5, 0.5) + shift, 2.8),
+            ];
+            let input = MpcInput {
+                states: &s,
+                goals: &goal,
+                polygons: &polys,
+            };
+            // A clone has no solver: it sets one up from scratch.
+            let mut fresh = mpc.clone();
+            let before = mpc.solver_counters().setups;
+            let a = mpc.step(&input);
+            let b = fresh.step(&input);
+            assert_eq!(a.outcome, MpcOutcome::Solved, "{}", a.status);
+            assert_eq!(b.outcome, MpcOutcome::Solved);
+            assert_eq!(fresh.solver_counters().setups, before + 1);
+            for (ua, ub) in a.plan.inputs.iter().zip(&b.plan.inputs) {
+                for (x, y) in ua.iter().zip(ub) {
+                    assert!(
+                        (x[0] - y[0]).abs() < 1e-9 && (x[1] - y[1]).abs() < 1e-9,
+                        "tick {k}: {x:?} {y:?}"
+                    );
+                }
+            }
+            for i in 0..2 {
+                s[i] = d.step(&s[i], a.references[i]);
+            }
+        }
+        let w = mpc.solver_counters();
+        assert_eq!(w.solves, 25);
+        assert!(w.setups < 10, "{w:?}");
+    }
+
+    #[test]
+    fn csc_fill_matches_clarabel_triplets() {
+        // Two blocks, unsorted columns within rows, a repeated entry and an empty row.
+        let mut top = Rows::default();
+        top.push(&[(3, 1.0), (0, -2.0)], 1.0);
+        top.push(&[], 2.0);
+        top.push(&[(1, 0.0), (3, 4.0), (1, 0.5)], 3.0);
+        let mut bottom = Rows::default();
+        bottom.push(&[(2, 7.0), (0, 1.5)], -1.0);
+        let mut csc = Csc::default();
+        let mut b = Vec::new();
+        csc.fill(&[&top, &bottom], 4, &mut b);
+        let (mut ti, mut tj, mut tv) = (Vec::new(), Vec::new(), Vec::new());
+        for (off, rows) in [(0, &top), (3, &bottom)] {
+            for k in 0..rows.i.len() {
+                ti.push(rows.i[k] + off);
+                tj.push(rows.j[k]);
+                tv.push(rows.v[k]);
+            }
+        }
+        let want = CscMatrix::new_from_triplets(4, 4, ti, tj, tv);
+        assert_eq!((csc.m, csc.n), (4, 4));
+        assert_eq!(csc.colptr, want.colptr);
+        assert_eq!(csc.rowval, want.rowval);
+        assert_eq!(csc.nzval, want.nzval);
+        assert_eq!(b, vec![1.0, 2.0, 3.0, -1.0]);
+    }
+
+    #[test]
+    fn reservations_grow_at_once_and_shrink_slowly() {
+        let mut r = Reservation::default();
+        assert_eq!(reserve_rows(&mut r, 10), 10 + PAD_HEADROOM);
+        // Within the reservation: unchanged.
+        assert_eq!(reserve_rows(&mut r, 11), 10 + PAD_HEADROOM);
+        assert_eq!(reserve_rows(&mut r, 10 + PAD_HEADROOM), 10 + PAD_HEADROOM);
+        // Beyond it: grows at once.
+        assert_eq!(reserve_rows(&mut r, 14), 14 + PAD_HEADROOM);
+        // Far below it: shrinks only after PAD_PATIENCE solves in a row.
+        for _ in 1..PAD_PATIENCE {
+            assert_eq!(reserve_rows(&mut r, 2), 14 + PAD_HEADROOM);
+        }
+        assert_eq!(reserve_rows(&mut r, 2), 2 + PAD_HEADROOM);
     }
 
     #[test]

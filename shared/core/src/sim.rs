@@ -225,6 +225,11 @@ impl Stack {
         self.finished
     }
 
+    /// The MPC stage (its counters and solver work).
+    pub fn mpc(&self) -> &Mpc {
+        &self.mpc
+    }
+
     /// Ticks run so far.
     pub fn ticks(&self) -> u64 {
         self.tick
