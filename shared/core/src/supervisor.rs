@@ -148,6 +148,8 @@ struct Following {
     gather: Option<Vec<Vec2>>,
     /// The goals of the previous tick.
     last_goals: Option<Vec<Vec2>>,
+    /// Consecutive ticks the chain has stood still short of unchanged goals.
+    stall: usize,
 }
 
 #[derive(Clone, Debug)]
@@ -448,11 +450,29 @@ impl Supervisor {
                         }
                     };
                 }
-                if f.gather.is_some()
-                    && !holding.iter().any(|&h| h)
-                    && (0..nd).all(|i| (pos[i] - goals[i]).norm() < p.goal_tolerance)
-                {
+                let on_goals = (0..nd).all(|i| (pos[i] - goals[i]).norm() < p.goal_tolerance);
+                // A stall: every drone at rest, some drone short of its goal, the goals as they
+                // were. A drone that waits at a polygon edge, short of a goal outside the
+                // polygon, waits for good: the goals only advance once every drone is on its
+                // goal. After `stall_ticks` the goals advance as if reached (or the gathering
+                // ends), so the chain moves on along the path, whose later samples may lie in
+                // the polygons the new positions give.
+                let unchanged = f.last_goals.as_ref().is_some_and(|g| *g == goals);
+                if unchanged && !on_goals && at_rest(obs.states, p.rest_speed) {
+                    f.stall += 1;
+                } else {
+                    f.stall = 0;
+                }
+                let stalled = p.stall_ticks > 0 && f.stall >= p.stall_ticks;
+                if stalled {
+                    f.stall = 0;
+                }
+                if f.gather.is_some() && ((!holding.iter().any(|&h| h) && on_goals) || stalled) {
                     f.gather = None;
+                } else if f.gather.is_none() && stalled {
+                    for i in 0..nd {
+                        f.t[i] = (f.t[i] + p.v_follow).min(f.caps[i]);
+                    }
                 }
                 f.last_goals = Some(goals.clone());
                 if obstacle_check(pos, &goals, self.cfg.ground_station, obs.hits, &p) {
@@ -665,6 +685,7 @@ fn following(
         moving: (0..nd).map(|i| i < free).collect(),
         gather: Some(pos.to_vec()),
         last_goals: None,
+        stall: 0,
     }
 }
 
@@ -822,6 +843,66 @@ mod tests {
         assert_eq!(ph[0].strategy, "path_follow");
         assert!(ph[0].reached);
         assert_eq!(ph[0].configuration, vec![[6.0, 0.0]]);
+    }
+
+    /// A drone held back by a wall at x = 3 (it stops 0.3 m short of a goal just beyond it,
+    /// at rest): without the stall rule the goals never move again; with it they advance
+    /// after `stall_ticks` ticks, and the drone, past the wall, completes.
+    #[test]
+    fn a_stalled_path_following_advances_its_goals() {
+        for stall_ticks in [0, 5] {
+            let mut p = params();
+            p.near_target = 0.5;
+            p.stall_ticks = stall_ticks;
+            let mut sup = Supervisor::new(SupervisorConfig {
+                params: p,
+                ground_station: Vec2::zeros(),
+                targets: vec![Vec2::new(6.0, 0.0)],
+                max_ticks: 300,
+            });
+            let mut planner = |q: &PlanQuery| PlanAnswer {
+                solved: true,
+                configuration: vec![q.target],
+                free: 1,
+                message: String::new(),
+            };
+            let mut state = [DroneState::at_rest(Vec2::new(2.0, 0.0))];
+            let mut outcome = None;
+            let mut goal_changes = 0;
+            let mut last_goal = None;
+            for tick in 0..=300 {
+                let d = sup.step(
+                    &Observation {
+                        tick,
+                        states: &state,
+                        hits: &[],
+                    },
+                    &mut planner,
+                );
+                if d.outcome.is_some() {
+                    outcome = d.outcome;
+                    break;
+                }
+                if last_goal != Some(d.goals[0]) {
+                    goal_changes += 1;
+                    last_goal = Some(d.goals[0]);
+                }
+                // The wall: a goal in (2.9, 3.6) is out of reach, the drone stops 0.3 m short.
+                let g = d.goals[0];
+                let stop = if g.x > 2.9 && g.x < 3.6 {
+                    Vec2::new(g.x - 0.3, g.y)
+                } else {
+                    g
+                };
+                state[0] = DroneState::at_rest(stop);
+            }
+            if stall_ticks == 0 {
+                assert_eq!(outcome, Some(Outcome::Timeout), "{goal_changes}");
+            } else {
+                assert_eq!(outcome, Some(Outcome::Completed), "{goal_changes}");
+                assert!(sup.phases()[0].reached);
+            }
+        }
     }
 
     #[test]
