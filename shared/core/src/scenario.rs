@@ -1128,16 +1128,16 @@ semi_axes = [1.5, 1.0]
         assert_eq!(s.obstacles[0].ellipse.angle(), 0.0);
         assert_eq!(s.params, Params::default());
         assert_eq!(s.lidar, LidarParams::default());
-        // 34 [params] fields and 5 [lidar] fields, all defaults, params first.
-        assert_eq!(s.param_table().len(), 39);
+        // 35 [params] fields and 5 [lidar] fields, all defaults, params first.
+        assert_eq!(s.param_table().len(), 40);
         assert!(s.param_table().iter().all(|r| r.source == Source::Default));
         assert!(
-            s.param_table()[..34]
+            s.param_table()[..35]
                 .iter()
                 .all(|r| r.key.starts_with("params."))
         );
         assert!(
-            s.param_table()[34..]
+            s.param_table()[35..]
                 .iter()
                 .all(|r| r.key.starts_with("lidar."))
         );
