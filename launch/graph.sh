@@ -38,7 +38,8 @@ if [ "$GS" = true ]; then
 fi
 "$BIN/stem-freespace" "${COMMON[@]}" 2>"$OUT/logs/freespace.log" & pids+=($!)
 "$BIN/stem-planner" "${COMMON[@]}" 2>"$OUT/logs/planner.log" & pids+=($!)
-"$BIN/stem-supervisor" "${COMMON[@]}" 2>"$OUT/logs/supervisor.log" & pids+=($!)
+rm -f "$OUT/supervisor.checkpoint.json"
+"$BIN/stem-supervisor" "${COMMON[@]}" --checkpoint "$OUT/supervisor.checkpoint.json" 2>"$OUT/logs/supervisor.log" & pids+=($!)
 "$BIN/stem-mpc" "${COMMON[@]}" 2>"$OUT/logs/mpc.log" & pids+=($!)
 
 # The recorder's exit code is the mission's (0 completed, 3 otherwise); the stages end with it.

@@ -178,9 +178,9 @@ impl Graph {
                 while let Some(i) = rest.find('{') {
                     let Some(j) = rest[i..].find('}') else { break };
                     let name = &rest[i + 1..i + j];
-                    if !["scenario", "run", "rate", "drone"].contains(&name) {
+                    if !["scenario", "run", "rate", "drone", "out"].contains(&name) {
                         return Err(format!(
-                            "{source}:{l}:{c}: role `{}`: unknown placeholder {{{name}}} (expected {{scenario}}, {{run}}, {{rate}} or {{drone}})",
+                            "{source}:{l}:{c}: role `{}`: unknown placeholder {{{name}}} (expected {{scenario}}, {{run}}, {{rate}}, {{out}} or {{drone}})",
                             e.role
                         ));
                     }
@@ -212,12 +212,14 @@ impl Graph {
         scenario_path: &Path,
         run: &str,
         rate: &str,
+        out_dir: &Path,
     ) -> Vec<Process> {
         let sub = |s: &str, drone: Option<usize>| {
             let mut s = s
                 .replace("{scenario}", &scenario_path.display().to_string())
                 .replace("{run}", run)
-                .replace("{rate}", rate);
+                .replace("{rate}", rate)
+                .replace("{out}", &out_dir.display().to_string());
             if let Some(d) = drone {
                 s = s.replace("{drone}", &d.to_string());
             }
@@ -272,7 +274,13 @@ mod tests {
             "t.toml",
         )
         .expect("scenario");
-        let p = g.expand(&sc, Path::new("s.toml"), "r1", "lockstep");
+        let p = g.expand(
+            &sc,
+            Path::new("s.toml"),
+            "r1",
+            "lockstep",
+            Path::new("runs/x"),
+        );
         let roles: Vec<&str> = p.iter().map(|p| p.role.as_str()).collect();
         assert_eq!(
             roles,

@@ -182,7 +182,17 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
             .collect();
         format!("{clean}-{}", std::process::id())
     });
-    let mut procs = graph.expand(&scenario, &scenario_path, &run_name, &args.rate.to_string());
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| crate::sim::default_run_dir(&scenario.name));
+    let mut procs = graph.expand(
+        &scenario,
+        &scenario_path,
+        &run_name,
+        &args.rate.to_string(),
+        &out,
+    );
     let roles: Vec<String> = procs.iter().map(|p| p.role.clone()).collect();
     let unknown_role = |r: &str| {
         CliError::Input(format!(
@@ -221,11 +231,9 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
         p.args.push("--stall".into());
         p.args.push(format!("{tick}:{ms}"));
     }
-    let out = args
-        .out
-        .clone()
-        .unwrap_or_else(|| crate::sim::default_run_dir(&scenario.name));
     let logs = out.join("logs");
+    // A checkpoint left by an earlier run in the same directory is not this run's.
+    let _ = std::fs::remove_file(out.join("supervisor.checkpoint.json"));
     std::fs::create_dir_all(&logs)
         .map_err(|e| CliError::Input(format!("{}: {e}", logs.display())))?;
 

@@ -98,6 +98,7 @@ struct Reports {
     missed_ticks: u64,
     phases: Option<Vec<PhaseRecord>>,
     plant: Option<PlantSummary>,
+    faults: Vec<FaultRecord>,
     outcome: Option<Outcome>,
     mpc: Option<MpcStats>,
     mpc_deadline_misses: u64,
@@ -369,6 +370,18 @@ impl Recorder {
     fn flush_complete(&mut self, progress: &mut dyn FnMut(Progress)) -> Result<(), CliError> {
         let ticks_path = self.out.join("ticks.jsonl");
         let traj_path = self.out.join("trajectory.csv");
+        // Physics publishes its ticks in order: a slot without physics before one with it is
+        // a late message of a tick already written (real-time modes), or of a tick that will
+        // not come.
+        if let Some(first_done) = self
+            .slots
+            .iter()
+            .find(|(_, s)| s.physics_done.is_some())
+            .map(|(t, _)| *t)
+        {
+            self.slots
+                .retain(|t, s| *t >= first_done || s.physics_done.is_some());
+        }
         while let Some((&tick, slot)) = self.slots.iter().next() {
             if slot.physics_done.is_none() {
                 break;
@@ -521,7 +534,13 @@ impl Recorder {
             safety: r.safety.clone().unwrap_or_default(),
             timing_ms: timing_summary(&self.times, &self.planner_times),
             mpc: r.mpc.or(last_stats).unwrap_or_default(),
-            faults: self.faults.clone(),
+            // The physics saw each fault tick by tick (it holds the chain); the launcher only
+            // knows which process exited.
+            faults: if r.faults.is_empty() {
+                self.faults.clone()
+            } else {
+                r.faults.clone()
+            },
             plant: r.plant.clone(),
             deadline_misses: [
                 ("physics", r.missed_ticks),
@@ -575,6 +594,10 @@ fn absorb(r: &mut Reports, v: &serde_json::Value) {
             r.safety = v
                 .get("safety")
                 .and_then(|s| serde_json::from_value(s.clone()).ok());
+            r.faults = v
+                .get("faults")
+                .and_then(|s| serde_json::from_value(s.clone()).ok())
+                .unwrap_or_default();
             r.plant = v
                 .get("plant")
                 .and_then(|s| serde_json::from_value(s.clone()).ok());

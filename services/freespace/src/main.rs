@@ -10,7 +10,7 @@ use clap::Parser;
 use stem_core::Vec2;
 use stem_core::lidar::{GROUND_STATION_SENSOR, Scan};
 use stem_core::sim::shrink_flags;
-use stem_msgs::{DirectiveMsg, PolytopesMsg, ReportMsg, ScanMsg, StateMsg, topic};
+use stem_msgs::{DirectiveMsg, FLAG_HELD, PolytopesMsg, ReportMsg, ScanMsg, StateMsg, topic};
 use stem_runtime::{
     Bus, Gather, POLL, Rate, Result, RuntimeError, StageArgs, Wake, now_ns, wait, waitset,
 };
@@ -26,6 +26,8 @@ struct Cli {
 #[derive(Default)]
 struct Slot {
     state: Option<(f64, Vec<Vec2>, u64)>,
+    /// The previous tick was held: its directive may never come.
+    held: bool,
     scans: Vec<Option<Scan>>,
 }
 
@@ -94,7 +96,9 @@ fn run(cli: &Cli) -> Result<()> {
                 done = true;
             } else if m.header.tick >= next_tick {
                 let positions = m.states().iter().map(|s| s.p).collect();
-                gather.slot(m.header.tick).state = Some((m.header.t, positions, recv));
+                let slot = gather.slot(m.header.tick);
+                slot.state = Some((m.header.t, positions, recv));
+                slot.held = m.flags & FLAG_HELD != 0;
             }
         })?;
         if done {
@@ -108,7 +112,10 @@ fn run(cli: &Cli) -> Result<()> {
             s.state.is_some()
                 && s.scans.len() == slots
                 && s.scans.iter().all(Option::is_some)
-                && (!lockstep || tick == 0 || directive_tick.is_some_and(|d| d + 1 >= tick))
+                && (!lockstep
+                    || tick == 0
+                    || s.held
+                    || directive_tick.is_some_and(|d| d + 1 >= tick))
         }) {
             missed += gather.drop_before(tick) as u64;
             next_tick = tick + 1;

@@ -94,6 +94,12 @@ fn run(cli: &Cli) -> Result<()> {
         }
         let now = now_ns();
         let late = period.map(|p| (p.as_nanos() as u64) * 6 / 10);
+        if late.is_some() {
+            // Real time: only the newest tick with a state matters; older ones are past.
+            if let Some(newest) = gather.newest(|_, s| s.state.is_some()) {
+                deadline_misses += gather.drop_before(newest) as u64;
+            }
+        }
         while let Some((tick, slot)) = gather.take_ready(|_, s| {
             s.state.is_some()
                 && ((s.polygons.is_some() && s.goals.is_some())

@@ -20,9 +20,10 @@ use stem_core::lidar::GROUND_STATION_SENSOR;
 use stem_core::mpc::Plan;
 use stem_core::offset::OffsetObserver;
 use stem_core::plant::{Plant, StateNoise, Substep};
+use stem_core::sim::FaultRecord;
 use stem_msgs::{
-    DirectiveMsg, FLAG_ABORTED, FLAG_DONE, MAX_SUBSTEPS, PhysicsMsg, PolytopesMsg, ReferenceMsg,
-    ReportMsg, ScanMsg, StateMsg, topic,
+    DirectiveMsg, FLAG_ABORTED, FLAG_DONE, FLAG_HELD, MAX_SUBSTEPS, PhysicsMsg, PolytopesMsg,
+    ReferenceMsg, ReportMsg, ScanMsg, StateMsg, topic,
 };
 use stem_runtime::{Bus, POLL, Result, RuntimeError, StageArgs, Wake, now_ns, wait, waitset};
 
@@ -89,6 +90,55 @@ struct Cli {
     /// Seconds to wait for every stage to connect before tick 0.
     #[arg(long, default_value_t = 60.0)]
     ready_timeout: f64,
+    /// Lockstep watchdog, s: a tick whose reference has not come after this long, with no
+    /// stage known dead, is held (the tail of the last plan is applied) and counted as a fault.
+    #[arg(long, default_value_t = 5.0)]
+    watchdog: f64,
+    /// Lockstep, while a stage is known dead: how long each tick waits for it before it is
+    /// held, ms.
+    #[arg(long, default_value_t = 200)]
+    hold_wait_ms: u64,
+}
+
+/// The faults seen so far (design 3.3 `faults`).
+#[derive(Default)]
+struct Faults {
+    list: Vec<FaultRecord>,
+}
+
+impl Faults {
+    fn active(&self) -> bool {
+        self.list.iter().any(|f| f.recovered_tick.is_none())
+    }
+
+    fn open(&mut self, role: &str, tick: u64) {
+        if !self
+            .list
+            .iter()
+            .any(|f| f.role == role && f.recovered_tick.is_none())
+        {
+            eprintln!("physics: {role} is missing at tick {tick}; the chain holds");
+            self.list.push(FaultRecord {
+                role: role.to_string(),
+                detected_tick: tick,
+                recovered_tick: None,
+                held_ticks: 0,
+            });
+        }
+    }
+
+    fn held(&mut self) {
+        for f in self.list.iter_mut().filter(|f| f.recovered_tick.is_none()) {
+            f.held_ticks += 1;
+        }
+    }
+
+    fn recovered(&mut self, tick: u64) {
+        for f in self.list.iter_mut().filter(|f| f.recovered_tick.is_none()) {
+            eprintln!("physics: {} is back at tick {tick}", f.role);
+            f.recovered_tick = Some(tick);
+        }
+    }
 }
 
 /// What is still missing before tick 0, in words (empty when the graph is complete).
@@ -213,13 +263,29 @@ fn run(cli: &Cli) -> Result<()> {
     let mut aborted = false;
     let mut tick = 0u64;
     let mut next_start = Instant::now();
+    let mut faults = Faults::default();
+    let mut held_previous = false;
     loop {
         let t = tick as f64 * ts;
         let truth = plant.states().to_vec();
         let states = estimator.observe(&truth, tick);
         observer.observe(&states);
-        state_out.publish(tick, t, 0, |m| m.set_estimated(&states, &truth))?;
+        state_out.publish(tick, t, 0, |m| {
+            m.set_estimated(&states, &truth)?;
+            if held_previous {
+                m.flags |= FLAG_HELD;
+            }
+            Ok(())
+        })?;
         let deadline = period.map(|p| next_start + p);
+        let waiting = Instant::now();
+        let mut reaped_at = Instant::now();
+        if period.is_some() {
+            // Real time: look for dead stages once a tick (the deadlines do the holding).
+            for role in bus.reap_dead() {
+                faults.open(&role, tick);
+            }
+        }
         let mut refs: Option<(Vec<Vec2>, Plan)> = None;
         let mut outcome = None;
         let mut have_directive = false;
@@ -237,6 +303,28 @@ fn run(cli: &Cli) -> Result<()> {
             })?;
             if refs.is_some() && have_directive {
                 break;
+            }
+            if deadline.is_none() {
+                // Lockstep: a stage that died is found by polling iceoryx2's dead nodes; the
+                // tick is then held after a short wait, or after the watchdog if nothing
+                // is known dead (a stage that stalls).
+                if reaped_at.elapsed() >= POLL {
+                    reaped_at = Instant::now();
+                    for role in bus.reap_dead() {
+                        faults.open(&role, tick);
+                    }
+                }
+                let hold_after = if faults.active() {
+                    Duration::from_millis(cli.hold_wait_ms)
+                } else {
+                    Duration::from_secs_f64(cli.watchdog)
+                };
+                if waiting.elapsed() >= hold_after {
+                    if !faults.active() {
+                        faults.open(if have_directive { "mpc" } else { "supervisor" }, tick);
+                    }
+                    break;
+                }
             }
             let timeout = match deadline {
                 None => POLL,
@@ -267,12 +355,16 @@ fn run(cli: &Cli) -> Result<()> {
             break;
         }
         let (applied, missed) = match refs {
-            Some((r, plan)) => {
+            Some((r, plan)) if have_directive => {
                 last_plan = Some((tick, plan));
+                faults.recovered(tick);
                 (r, false)
             }
-            None => {
-                missed_ticks += 1;
+            _ => {
+                faults.held();
+                if period.is_some() {
+                    missed_ticks += 1;
+                }
                 // The tail of the last plan: step (tick - planned tick), held at its end.
                 let r = match &last_plan {
                     Some((k0, p)) if !p.inputs.is_empty() => {
@@ -316,6 +408,7 @@ fn run(cli: &Cli) -> Result<()> {
                 Ok(())
             })?;
         }
+        held_previous = missed;
         tick += 1;
         if aborted {
             break;
@@ -343,6 +436,7 @@ fn run(cli: &Cli) -> Result<()> {
         "plant": plant.summary(),
         "aborted": aborted,
         "missed_ticks": missed_ticks,
+        "faults": faults.list,
     })
     .to_string();
     report.publish(tick, 0.0, 0, |m| m.set(&text))?;

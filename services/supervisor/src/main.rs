@@ -23,6 +23,18 @@ use stem_runtime::{
 struct Cli {
     #[command(flatten)]
     stage: StageArgs,
+    /// Mission-state checkpoint, rewritten after every tick; a supervisor started with an
+    /// existing one resumes the mission from it (a restart after a crash).
+    #[arg(long)]
+    checkpoint: Option<std::path::PathBuf>,
+}
+
+/// Writes a checkpoint atomically (a crash mid-write leaves the previous one).
+fn save(path: &std::path::Path, text: &str) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, text)
+        .and_then(|()| std::fs::rename(&tmp, path))
+        .map_err(|e| RuntimeError::Input(format!("{}: {e}", path.display())))
 }
 
 #[derive(Default)]
@@ -57,12 +69,23 @@ fn run(cli: &Cli) -> Result<()> {
     for s in &scans {
         guards.push(ws.attach_notification(s.listener()).map_err(attach_err)?);
     }
-    let mut sup = Supervisor::new(SupervisorConfig {
+    let cfg = SupervisorConfig {
         params: sc.params.clone(),
         ground_station: sc.ground_station,
         targets: sc.targets.clone(),
         max_ticks: sc.max_ticks,
-    });
+    };
+    let mut sup = match cli.checkpoint.as_deref().filter(|p| p.is_file()) {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .map_err(|e| RuntimeError::Input(format!("{}: {e}", p.display())))?;
+            let s = Supervisor::restore(cfg, &text)
+                .map_err(|e| RuntimeError::Input(format!("{}: {e}", p.display())))?;
+            eprintln!("{role}: resuming the mission from {}", p.display());
+            s
+        }
+        None => Supervisor::new(cfg),
+    };
     let mut gather: Gather<Slot> = Gather::default();
     let mut next_tick = 0u64;
     let slots = sensors.len();
@@ -122,9 +145,13 @@ fn run(cli: &Cli) -> Result<()> {
             let mut failure: Option<RuntimeError> = None;
             let mut ask = |q: &stem_core::supervisor::PlanQuery| {
                 let a = now_ns();
-                let answer = match planner.ask(tick, q, Duration::from_millis(50), &mut || {
-                    !bus.termination_requested()
-                }) {
+                let answer = match planner.ask(
+                    tick,
+                    q,
+                    Duration::from_millis(50),
+                    Duration::from_secs(5),
+                    &mut || !bus.termination_requested(),
+                ) {
                     Ok(Some(ans)) => ans,
                     Ok(None) => PlanAnswer {
                         solved: false,
@@ -152,6 +179,9 @@ fn run(cli: &Cli) -> Result<()> {
             }
             let compute = now_ns().saturating_sub(t0).saturating_sub(planner_ns);
             let called = planner_ns > 0 || d.phase == "planning";
+            if let Some(p) = &cli.checkpoint {
+                save(p, &sup.checkpoint())?;
+            }
             cli.stage.maybe_stall(tick);
             out.publish(tick, t, compute, |m| {
                 m.set(&d)?;

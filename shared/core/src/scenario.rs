@@ -1294,7 +1294,7 @@ semi_axes = [1.5, 1.0]
                 .all(|r| r.key.starts_with("lidar."))
         );
         assert!(
-            s.param_table()[42..]
+            s.param_table()[43..]
                 .iter()
                 .all(|r| r.key.starts_with("plant."))
         );

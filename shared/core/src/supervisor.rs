@@ -120,7 +120,7 @@ pub struct Directive {
 }
 
 /// Static configuration.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 pub struct SupervisorConfig {
     /// Parameters in force.
     pub params: Params,
@@ -134,7 +134,7 @@ pub struct SupervisorConfig {
 
 /// Path following towards C* (the first phase, a second path following after a backtrack,
 /// and the moves of the follow strategies).
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 struct Following {
     path: Path,
     /// Goal index t_i of every drone.
@@ -152,7 +152,7 @@ struct Following {
     stall: usize,
 }
 
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 enum Stage {
     /// Waiting to plan for the target `mission_index`.
     Plan,
@@ -177,8 +177,13 @@ enum Stage {
 }
 
 /// The supervisor stage.
-#[derive(Clone, Debug)]
+///
+/// Its mission state (everything but the configuration) serialises, so a supervisor process
+/// that is restarted resumes where the last one stopped ([`Supervisor::checkpoint`],
+/// [`Supervisor::restore`]).
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Supervisor {
+    #[serde(skip)]
     cfg: SupervisorConfig,
     mission_index: usize,
     stage: Stage,
@@ -205,6 +210,19 @@ impl Supervisor {
             outcome: None,
             last_goals: Vec::new(),
         }
+    }
+
+    /// The mission state as JSON (numbers round-trip exactly).
+    pub fn checkpoint(&self) -> String {
+        serde_json::to_string(self).unwrap_or_default()
+    }
+
+    /// A supervisor for `cfg` in the mission state of a [`Supervisor::checkpoint`].
+    pub fn restore(cfg: SupervisorConfig, checkpoint: &str) -> Result<Self, String> {
+        let mut s: Supervisor =
+            serde_json::from_str(checkpoint).map_err(|e| format!("supervisor checkpoint: {e}"))?;
+        s.cfg = cfg;
+        Ok(s)
     }
 
     /// The phases so far.
@@ -843,6 +861,57 @@ mod tests {
         assert_eq!(ph[0].strategy, "path_follow");
         assert!(ph[0].reached);
         assert_eq!(ph[0].configuration, vec![[6.0, 0.0]]);
+    }
+
+    /// A supervisor restored from a checkpoint taken mid-mission gives the same directives
+    /// as the one that went on (the graph restarts a dead supervisor this way).
+    #[test]
+    fn a_restored_checkpoint_continues_the_mission_exactly() {
+        let mut p = params();
+        p.near_target = 0.5;
+        let cfg = SupervisorConfig {
+            params: p,
+            ground_station: Vec2::zeros(),
+            targets: vec![Vec2::new(6.0, 0.0), Vec2::new(6.0, 3.0)],
+            max_ticks: 500,
+        };
+        let mut planner = |q: &PlanQuery| PlanAnswer {
+            solved: true,
+            configuration: vec![q.target],
+            free: 1,
+            message: String::new(),
+        };
+        let mut a = Supervisor::new(cfg.clone());
+        let mut state = [DroneState::at_rest(Vec2::new(2.0, 0.0))];
+        let mut run =
+            |sup: &mut Supervisor, state: &mut [DroneState; 1], ticks: std::ops::Range<u64>| {
+                let mut out = Vec::new();
+                for tick in ticks {
+                    let d = sup.step(
+                        &Observation {
+                            tick,
+                            states: &state[..],
+                            hits: &[],
+                        },
+                        &mut planner,
+                    );
+                    state[0] = DroneState::at_rest(Vec2::new(
+                        0.5 * (state[0].p.x + d.goals[0].x),
+                        0.5 * (state[0].p.y + d.goals[0].y),
+                    ));
+                    out.push(d);
+                }
+                out
+            };
+        run(&mut a, &mut state, 0..7);
+        let mut b = Supervisor::restore(cfg, &a.checkpoint()).expect("restores");
+        let mut state_b = state;
+        let da = run(&mut a, &mut state, 7..80);
+        let db = run(&mut b, &mut state_b, 7..80);
+        assert_eq!(da, db);
+        assert_eq!(a.phases(), b.phases());
+        assert!(da.iter().any(|d| d.outcome == Some(Outcome::Completed)));
+        assert!(Supervisor::restore(SupervisorConfig::default(), "{").is_err());
     }
 
     /// A drone held back by a wall at x = 3 (it stops 0.3 m short of a goal just beyond it,

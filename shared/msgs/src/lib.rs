@@ -163,6 +163,7 @@ pub struct StateMsg {
     /// Nd.
     pub nd: u32,
     /// Bit 0: the run has ended (no more ticks; every stage exits). Bit 1: it was aborted.
+    /// Bit 2: the previous tick was held (a stage was missing).
     pub flags: u32,
     /// Positions `P_i`, leader first.
     pub positions: [[f64; 2]; MAX_DRONES],
@@ -180,6 +181,9 @@ message!(StateMsg);
 pub const FLAG_DONE: u32 = 1;
 /// [`StateMsg::flags`]: the run was aborted (a stage failed).
 pub const FLAG_ABORTED: u32 = 2;
+/// [`StateMsg::flags`]: the previous tick was held (a stage of the control path was missing
+/// and the plant applied the tail of the last plan), so its directive may not exist.
+pub const FLAG_HELD: u32 = 4;
 
 impl Default for StateMsg {
     fn default() -> Self {
@@ -961,7 +965,7 @@ pub fn layout() -> String {
         tick: "u64", t: "f64", stamp_ns: "u64", compute_ns: "u64", role: "u8[16], UTF-8, zero padded",
     ]);
     layout_of!(s, StateMsg, "stem::StateMsg", [
-        header: "Header", nd: "u32", flags: "u32 (bit 0 done, bit 1 aborted)",
+        header: "Header", nd: "u32", flags: "u32 (bit 0 done, bit 1 aborted, bit 2 previous tick held)",
         positions: "f64[16][2] (estimate)", velocities: "f64[16][2] (estimate)",
         true_positions: "f64[16][2] (simulation truth)",
         true_velocities: "f64[16][2] (simulation truth)",

@@ -202,12 +202,14 @@ pub struct Bus {
     role: String,
 }
 
-/// Buffer depth and fan-out of a topic. Every process opens a service with the same numbers.
-fn qos(topic: &str) -> (usize, usize) {
+/// Buffer depth, fan-out and history of a topic. Every process opens a service with the same
+/// numbers. `state` keeps its last sample for a subscriber that joins late: a stage restarted
+/// after a crash starts from the tick in progress.
+fn qos(topic: &str) -> (usize, usize, usize) {
     match topic {
-        topic::PHYSICS | topic::REPORT => (16, 4),
-        topic::STATE => (16, 40),
-        _ => (16, 8),
+        topic::PHYSICS | topic::REPORT => (16, 4, 0),
+        topic::STATE => (16, 40, 1),
+        _ => (16, 8, 0),
     }
 }
 
@@ -220,7 +222,9 @@ impl Bus {
             )));
         }
         let cfg = config()?;
-        let name = NodeName::new(role)
+        // The node is named `<run>:<role>`, so a stage can tell which role of its run died.
+        let full = format!("{run}:{role}");
+        let name = NodeName::new(&full)
             .map_err(|e| RuntimeError::Input(format!("role `{role}`: {e:?}")))?;
         let node = NodeBuilder::new()
             .name(&name)
@@ -228,7 +232,9 @@ impl Bus {
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<Ipc>()
             .map_err(|e| ipc_err(format!("{role}: creating the iceoryx2 node"), e))?;
-        let _ = node.try_cleanup_dead_nodes();
+        // What dead processes of other runs left (a run killed with SIGKILL). The dead
+        // processes of this run are left to the physics, which records each as a fault.
+        reap(&node, |r| !r.starts_with(&format!("{run}:")));
         Ok(Self {
             node,
             run: run.into(),
@@ -261,7 +267,7 @@ impl Bus {
         &self,
         topic: &str,
     ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>> {
-        let (buffer, subscribers) = qos(topic);
+        let (buffer, subscribers, history) = qos(topic);
         self.node
             .service_builder(&self.service_name(topic)?)
             .publish_subscribe::<T>()
@@ -270,7 +276,7 @@ impl Bus {
             .max_nodes(64)
             .subscriber_max_buffer_size(buffer)
             .subscriber_max_borrowed_samples(2)
-            .history_size(0)
+            .history_size(history)
             .enable_safe_overflow(false)
             .open_or_create()
             .map_err(|e| ipc_err(format!("{}: opening topic `{topic}`", self.role), e))
@@ -414,9 +420,48 @@ impl Bus {
         })
     }
 
+    /// The roles of this run whose process died without cleaning up (iceoryx2 finds dead
+    /// nodes only when asked: this asks). Their stale ports and services are removed.
+    pub fn reap_dead(&self) -> Vec<String> {
+        let prefix = format!("{}:", self.run);
+        reap(&self.node, |n| n.starts_with(&prefix))
+            .into_iter()
+            .filter_map(|n| n.strip_prefix(&prefix).map(String::from))
+            .collect()
+    }
+
     /// Whether SIGTERM or SIGINT asked this process to stop.
     pub fn termination_requested(&self) -> bool {
         self.node.wait(Duration::ZERO).is_err()
+    }
+}
+
+/// Removes the resources of every dead node whose name `select` accepts; returns their names.
+fn reap(node: &Node<Ipc>, select: impl Fn(&str) -> bool) -> Vec<String> {
+    use iceoryx2::node::NodeView;
+    let mut dead = Vec::new();
+    let _ = Node::<Ipc>::list(node.config(), |state| {
+        if let NodeState::Dead(view) = state {
+            let name = view
+                .details()
+                .as_ref()
+                .map(|d| d.name().as_str().to_string())
+                .unwrap_or_default();
+            if select(&name) {
+                dead.push(name);
+                let _ = view.try_remove_stale_resources();
+            }
+        }
+        CallbackProgression::Continue
+    });
+    dead
+}
+
+impl Drop for Bus {
+    /// On the way out, removes what dead processes left (a launcher killed with SIGKILL, whose
+    /// stages are stopping because of it, leaves its node behind).
+    fn drop(&mut self) {
+        let _ = self.node.try_cleanup_dead_nodes();
     }
 }
 
@@ -532,38 +577,44 @@ pub struct PlanClient {
 
 impl PlanClient {
     /// Sends a query and waits for its answer. `alive()` is asked every `poll` while waiting;
-    /// when it says no, the wait ends with `None`.
+    /// when it says no, the wait ends with `None`. A query unanswered for `resend` is sent
+    /// again (a planner that died with it is restarted by the launcher without it).
     pub fn ask(
         &mut self,
         tick: u64,
         query: &stem_core::supervisor::PlanQuery,
         poll: Duration,
+        resend: Duration,
         alive: &mut dyn FnMut() -> bool,
     ) -> Result<Option<stem_core::supervisor::PlanAnswer>> {
-        let id = self.next_id;
-        self.next_id += 1;
-        let mut req = self.client.loan().map_err(|e| ipc_err("plan request", e))?;
-        req.payload_mut()
-            .set(query)
-            .map_err(|e| RuntimeError::Input(e.to_string()))?;
-        req.payload_mut().id = id;
-        let mut h = Header::new(tick, 0.0, "supervisor");
-        h.stamp_ns = now_ns();
-        req.payload_mut().header = h;
-        let pending = req.send().map_err(|e| ipc_err("plan request send", e))?;
-        self.notify_request
-            .notify()
-            .map_err(|e| ipc_err("plan request notify", e))?;
         loop {
-            while let Some(r) = pending.receive().map_err(|e| ipc_err("plan response", e))? {
-                if r.payload().id == id {
-                    return Ok(Some(r.payload().answer()));
+            let id = self.next_id;
+            self.next_id += 1;
+            let mut req = self.client.loan().map_err(|e| ipc_err("plan request", e))?;
+            req.payload_mut()
+                .set(query)
+                .map_err(|e| RuntimeError::Input(e.to_string()))?;
+            req.payload_mut().id = id;
+            let mut h = Header::new(tick, 0.0, "supervisor");
+            h.stamp_ns = now_ns();
+            req.payload_mut().header = h;
+            let pending = req.send().map_err(|e| ipc_err("plan request send", e))?;
+            self.notify_request
+                .notify()
+                .map_err(|e| ipc_err("plan request notify", e))?;
+            let sent = std::time::Instant::now();
+            while sent.elapsed() < resend {
+                while let Some(r) = pending.receive().map_err(|e| ipc_err("plan response", e))? {
+                    if r.payload().id == id {
+                        return Ok(Some(r.payload().answer()));
+                    }
+                }
+                let _ = self.response.timed_wait(|_| {}, poll);
+                if !alive() {
+                    return Ok(None);
                 }
             }
-            let _ = self.response.timed_wait(|_| {}, poll);
-            if !alive() {
-                return Ok(None);
-            }
+            eprintln!("supervisor: no answer from the planner in {resend:?}; asking again");
         }
     }
 }
@@ -717,6 +768,15 @@ impl<S: Default> Gather<S> {
             .find(|(t, s)| ready(**t, s))
             .map(|(t, _)| *t)?;
         self.slots.remove(&tick).map(|s| (tick, s))
+    }
+
+    /// The latest tick whose slot satisfies `pred`.
+    pub fn newest(&self, mut pred: impl FnMut(u64, &S) -> bool) -> Option<u64> {
+        self.slots
+            .iter()
+            .rev()
+            .find(|(t, s)| pred(**t, s))
+            .map(|(t, _)| *t)
     }
 
     /// Drops every slot before `tick` (inputs that came too late to be used).

@@ -1,0 +1,178 @@
+//! Faults in the process graph: a killed stage is detected, the chain holds, the launcher
+//! restarts it and the mission completes; a stalled MPC in real time is survived; Ctrl-C stops
+//! everything cleanly; a killed launcher loses at most the tick in progress.
+
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+use stem_tests::{scratch_dir, stem_bin, stem_env, workspace_path, workspace_root};
+
+fn summary(dir: &Path) -> Value {
+    let p = dir.join("summary.json");
+    let text = std::fs::read_to_string(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+    serde_json::from_str(&text).expect("summary.json parses")
+}
+
+fn launch(out: &Path, extra: &[&str]) -> stem_tests::Run {
+    let sc = workspace_path("launch/scenarios/thesis-known.toml");
+    let mut args: Vec<String> = vec!["launch".into(), sc.display().to_string()];
+    args.extend([
+        "--out".into(),
+        out.display().to_string(),
+        "--no-plots".into(),
+    ]);
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let r = stem_env(&args, &[]);
+    assert!(!r.panicked(), "{}", r.stderr);
+    r
+}
+
+#[test]
+fn each_killed_stage_is_restarted_and_the_mission_completes() {
+    let dir = scratch_dir("faults-kill");
+    for role in ["lidar-2", "freespace", "mpc", "supervisor"] {
+        let out = dir.join(role);
+        let kill = format!("{role}@40");
+        let r = launch(&out, &["--kill", &kill]);
+        assert_eq!(r.code, Some(0), "{role}: {}\n{}", r.stdout, r.stderr);
+        let s = summary(&out);
+        assert_eq!(s["outcome"], "completed", "{role}");
+        assert_eq!(s["safety"]["collisions"], 0, "{role}");
+        let faults = s["faults"]
+            .as_array()
+            .unwrap_or_else(|| panic!("{role}: no faults list in {s}"));
+        let f = faults
+            .iter()
+            .find(|f| f["role"] == role)
+            .unwrap_or_else(|| panic!("{role}: no fault recorded: {faults:?}"));
+        let detected = f["detected_tick"].as_u64().expect("detected");
+        assert!(
+            (40..=45).contains(&detected),
+            "{role}: detected at {detected}"
+        );
+        let recovered = f["recovered_tick"].as_u64().expect("recovered");
+        assert!(recovered > detected, "{role}");
+        assert!(f["held_ticks"].as_u64() >= Some(1), "{role}: {f}");
+        // The restarted process left its second start in the same log.
+        let log = std::fs::read_to_string(out.join("logs").join(format!("{role}.log")))
+            .unwrap_or_default();
+        if role == "supervisor" {
+            assert!(log.contains("resuming the mission"), "{log}");
+        }
+    }
+}
+
+#[test]
+fn a_stalled_mpc_in_real_time_is_survived() {
+    let dir = scratch_dir("faults-stall");
+    let out = dir.join("x20");
+    // 600 ms at x20 is 24 periods of 25 ms.
+    let r = launch(&out, &["--rate", "x20", "--stall", "mpc@40:600"]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let s = summary(&out);
+    assert_eq!(s["outcome"], "completed");
+    assert_eq!(s["safety"]["collisions"], 0);
+    assert!(
+        s["mpc"]["fallback_ticks"].as_u64() > Some(0),
+        "{}",
+        s["mpc"]
+    );
+    assert!(
+        s["deadline_misses"]["physics"].as_u64() >= Some(10),
+        "{}",
+        s["deadline_misses"]
+    );
+}
+
+fn ipc_files(prefix: &str) -> usize {
+    ["/dev/shm", "/tmp/iceoryx2/services", "/tmp/iceoryx2/nodes"]
+        .iter()
+        .filter_map(|d| std::fs::read_dir(d).ok())
+        .flat_map(|rd| rd.flatten())
+        .filter(|e| {
+            let n = e.file_name().to_string_lossy().into_owned();
+            n.starts_with(prefix) && !n.ends_with("global_mgmt")
+        })
+        .count()
+}
+
+fn lines(path: &Path) -> usize {
+    std::fs::read_to_string(path).map_or(0, |t| t.lines().count())
+}
+
+fn start_launch(out: &Path, prefix: &str) -> std::process::Child {
+    Command::new(stem_bin())
+        .current_dir(workspace_root())
+        .arg("launch")
+        .arg(workspace_path("launch/scenarios/thesis-known.toml"))
+        .arg("--out")
+        .arg(out)
+        .arg("--no-plots")
+        .args(["--rate", "x10"])
+        .env("STEM_IPC_PREFIX", prefix)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("launch starts")
+}
+
+fn wait_for_ticks(out: &Path, n: usize) {
+    let started = Instant::now();
+    while lines(&out.join("ticks.jsonl")) < n {
+        assert!(started.elapsed() < Duration::from_secs(60), "no ticks");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn ctrl_c_stops_every_process_and_writes_the_summary() {
+    let prefix = format!("stemint{}_", std::process::id());
+    let dir = scratch_dir("faults-sigint");
+    let out = dir.join("run");
+    let child = start_launch(&out, &prefix);
+    wait_for_ticks(&out, 10);
+    let _ = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status();
+    let o = child.wait_with_output().expect("launcher exits");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(3), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    let s = summary(&out);
+    assert_eq!(s["outcome"], "aborted");
+    assert!(s["ticks"].as_u64() >= Some(10));
+    assert_eq!(ipc_files(&prefix), 0, "shared memory left after Ctrl-C");
+}
+
+#[test]
+fn a_killed_launcher_loses_at_most_the_tick_in_progress() {
+    let prefix = format!("stemkill{}_", std::process::id());
+    let dir = scratch_dir("faults-launcher-killed");
+    let out = dir.join("run");
+    let mut child = start_launch(&out, &prefix);
+    wait_for_ticks(&out, 20);
+    let _ = child.kill();
+    let _ = child.wait();
+    // Every line written parses; the ticks are consecutive from 0.
+    let text = std::fs::read_to_string(out.join("ticks.jsonl")).expect("ticks.jsonl");
+    let ticks: Vec<u64> = text
+        .lines()
+        .map(|l| {
+            let v: Value = serde_json::from_str(l).expect("a complete JSON line");
+            v["tick"].as_u64().expect("tick")
+        })
+        .collect();
+    assert!(ticks.len() >= 20);
+    assert!(ticks.iter().enumerate().all(|(i, t)| *t == i as u64));
+    // The stages got SIGTERM from the kernel when their parent died, and stopped cleanly.
+    let started = Instant::now();
+    while ipc_files(&prefix) > 0 && started.elapsed() < Duration::from_secs(10) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert_eq!(
+        ipc_files(&prefix),
+        0,
+        "stages lingered after the launcher died"
+    );
+}
