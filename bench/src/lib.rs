@@ -3,6 +3,7 @@
 //! peer comparison ([`peers`], `bin/export-peers.rs`, `peers/run.sh`).
 
 pub mod floor;
+pub mod peers;
 
 use serde::Serialize;
 

@@ -216,6 +216,99 @@ pub struct SolverCounters {
     pub iterations: u64,
 }
 
+/// A conic program exactly as it was handed to Clarabel, for export (peer comparisons,
+/// debugging): minimise `0.5 z' P z + q' z` subject to `A z + s = b`, `s` in the product of
+/// the cones in row order: `zero` equalities, then `nonneg` inequalities (`A z <= b`), then one
+/// second-order cone per entry of `soc` (`s_0 >= |(s_1, .., s_{d-1})|`). Variables as in the
+/// module documentation ([`ProgramLayout`]). Only the sparse program is captured.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct ConicProgram {
+    /// Variables.
+    pub n: usize,
+    /// Rows of `A`.
+    pub m: usize,
+    /// Upper triangle of `P` as `(row, column, value)`.
+    pub p: Vec<(usize, usize, f64)>,
+    /// Linear cost.
+    pub q: Vec<f64>,
+    /// `A` as `(row, column, value)`.
+    pub a: Vec<(usize, usize, f64)>,
+    /// Right-hand side.
+    pub b: Vec<f64>,
+    /// Equality rows (first).
+    pub zero: usize,
+    /// Inequality rows (next).
+    pub nonneg: usize,
+    /// Dimension of each second-order cone (last rows, in order).
+    pub soc: Vec<usize>,
+    /// The rows that linearise the minimum distance between consecutive drones (3.32h) and
+    /// between drone `Nd` and the GS: the exact constraint each stands for.
+    pub min_distance: Vec<MinDistanceRow>,
+    /// Where the positions are in `z`.
+    pub layout: ProgramLayout,
+    /// Clarabel's status on this program.
+    pub status: String,
+    /// Clarabel's objective `0.5 z' P z + q' z` at its solution (NaN when not solved).
+    pub objective: f64,
+    /// Clarabel's solution.
+    pub solution: Vec<f64>,
+}
+
+/// The exact constraint behind a linearised minimum-distance row: `|z[a] - z[b]| >= distance`
+/// (positions, two variables each), with `b` the fixed point `point` when `None` (the GS).
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct MinDistanceRow {
+    /// Row of `A` (an inequality row).
+    pub row: usize,
+    /// Variables of the first position (x, y).
+    pub a: [usize; 2],
+    /// Variables of the second position, or `None` for the fixed `point`.
+    pub b: Option<[usize; 2]>,
+    /// The fixed second point (the GS) when `b` is `None`.
+    pub point: [f64; 2],
+    /// Distance, m (`d_min` plus the solver margin).
+    pub distance: f64,
+}
+
+/// Variable layout of a captured program: `u(j)` for `j = 0..N`, then `x(j)` for `j = 1..=N`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct ProgramLayout {
+    /// Drones.
+    pub nd: usize,
+    /// Horizon N.
+    pub horizon: usize,
+}
+
+impl ProgramLayout {
+    /// Index of component `c` (0 x, 1 y) of input `u_i(j)`, `j < N`.
+    pub fn u(&self, j: usize, i: usize, c: usize) -> usize {
+        Layout {
+            nd: self.nd,
+            n: self.horizon,
+        }
+        .u(j, i, c)
+    }
+
+    /// Index of component `c` (0, 1 position; 2, 3 velocity) of state `x_i(j)`, `1 <= j <= N`.
+    pub fn x(&self, j: usize, i: usize, c: usize) -> usize {
+        Layout {
+            nd: self.nd,
+            n: self.horizon,
+        }
+        .x(j, i, c)
+    }
+}
+
+fn triplets(m: &CscMatrix<f64>) -> Vec<(usize, usize, f64)> {
+    let mut out = Vec::with_capacity(m.nzval.len());
+    for c in 0..m.n {
+        for k in m.colptr[c]..m.colptr[c + 1] {
+            out.push((m.rowval[k], c, m.nzval[k]));
+        }
+    }
+    out
+}
+
 /// Buffers reused from tick to tick, and the last Clarabel solver with the sparsity pattern it
 /// was set up for. When the next program has the same pattern (the usual case: polygon rows are
 /// padded to a reserved count per drone, see [`reserve_rows`]), only the new values are copied
@@ -236,6 +329,12 @@ struct Workspace {
     cones: Vec<SupportedConeT<f64>>,
     cached: Option<Cached>,
     counters: SolverCounters,
+    /// Whether to capture every program solved (see [`Mpc::capture_programs`]).
+    capture: bool,
+    /// The captured programs.
+    captured: Vec<ConicProgram>,
+    /// Minimum-distance rows of the program being built (only while capturing).
+    min_rows: Vec<MinDistanceRow>,
 }
 
 /// A solver and the pattern it was set up for.
@@ -254,6 +353,7 @@ impl Clone for Workspace {
         Self {
             caps: self.caps.clone(),
             counters: self.counters,
+            capture: self.capture,
             ..Self::default()
         }
     }
@@ -561,6 +661,17 @@ impl Mpc {
         self.ws.counters
     }
 
+    /// From now on, keeps a copy of every conic program solved (`on`), or stops (`off`);
+    /// [`Mpc::take_captured`] hands them out. Costs a copy of the program per solve.
+    pub fn capture_programs(&mut self, on: bool) {
+        self.ws.capture = on;
+    }
+
+    /// The programs captured since the last call, oldest first.
+    pub fn take_captured(&mut self) -> Vec<ConicProgram> {
+        std::mem::take(&mut self.ws.captured)
+    }
+
     /// The last plan applied, if any.
     pub fn last_plan(&self) -> Option<&Plan> {
         self.last_plan.as_ref()
@@ -792,7 +903,12 @@ impl Mpc {
             cones,
             cached,
             counters,
+            capture,
+            captured,
+            min_rows,
         } = ws;
+        let capture = *capture && !cfg.condensed;
+        min_rows.clear();
         eq.clear();
         ineq.clear();
         soc.clear();
@@ -1023,6 +1139,15 @@ impl Mpc {
                 let i = nd - 1;
                 let dir =
                     lin_direction(lin[j][i] - cfg.ground_station, x0[i].p - cfg.ground_station);
+                if capture {
+                    min_rows.push(MinDistanceRow {
+                        row: eq.len() + ineq.len(),
+                        a: [lay.x(j, i, 0), lay.x(j, i, 1)],
+                        b: None,
+                        point: [cfg.ground_station.x, cfg.ground_station.y],
+                        distance: cfg.d_min + m,
+                    });
+                }
                 ineq.push(
                     &[(lay.x(j, i, 0), -dir.x), (lay.x(j, i, 1), -dir.y)],
                     -(cfg.d_min + m) - dir.dot(&cfg.ground_station),
@@ -1031,6 +1156,15 @@ impl Mpc {
             // Minimum distance between consecutive drones (3.32h), linearised.
             for i in 0..nd.saturating_sub(1) {
                 let dir = lin_direction(lin[j][i] - lin[j][i + 1], x0[i].p - x0[i + 1].p);
+                if capture {
+                    min_rows.push(MinDistanceRow {
+                        row: eq.len() + ineq.len(),
+                        a: [lay.x(j, i, 0), lay.x(j, i, 1)],
+                        b: Some([lay.x(j, i + 1, 0), lay.x(j, i + 1, 1)]),
+                        point: [0.0; 2],
+                        distance: cfg.d_min + m,
+                    });
+                }
                 // dir . (p_i - p_{i+1}) >= d_min.
                 ineq.push(
                     &[
@@ -1175,6 +1309,22 @@ impl Mpc {
                 .map(|&d| SupportedConeT::SecondOrderConeT(d)),
         );
         counters.solves += 1;
+        let mut program = capture.then(|| ConicProgram {
+            n: nz,
+            m: a.m,
+            p: triplets(&p_mat),
+            q: q.clone(),
+            a: triplets(&a.to_clarabel()),
+            b: b.clone(),
+            zero: eq.len(),
+            nonneg: ineq.len(),
+            soc: soc_dims.clone(),
+            min_distance: std::mem::take(min_rows),
+            layout: ProgramLayout { nd, horizon: n },
+            status: String::new(),
+            objective: f64::NAN,
+            solution: Vec::new(),
+        });
 
         // Same pattern as the cached solver: copy the values in, skip the setup.
         let same_pattern = cached.as_ref().is_some_and(|c| {
@@ -1236,6 +1386,12 @@ impl Mpc {
         counters.iterations += u64::from(solver.solution.iterations);
         let status = solver.solution.status;
         let name = format!("{status:?}");
+        if let Some(mut p) = program.take() {
+            p.status.clone_from(&name);
+            p.objective = solver.solution.obj_val;
+            p.solution.clone_from(&solver.solution.x);
+            captured.push(p);
+        }
         if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
             // A solver that failed is not reused: the next program gets a fresh setup.
             *cached = None;
