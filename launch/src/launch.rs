@@ -46,6 +46,9 @@ pub struct LaunchArgs {
     /// Also write every LiDAR scan to `scans.jsonl` (for `stem-lidar-replay`).
     #[arg(long)]
     pub record_scans: bool,
+    /// Add per-edge and per-stage latency percentiles to `summary.json`.
+    #[arg(long)]
+    pub latency: bool,
     /// Fault injection: SIGKILL ROLE when tick TICK is recorded (`ROLE@TICK`).
     #[arg(long = "kill", value_name = "ROLE@TICK")]
     pub kill: Vec<String>,
@@ -239,6 +242,7 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
 
     // The recorder subscribes first: every topic then exists with its contract payload type.
     let mut recorder = Recorder::new(&scenario, &run_name, &out, args.record_scans)?;
+    recorder.with_latency = args.latency;
     let mut children: Vec<Running> = Vec::new();
     for p in procs {
         match spawn(&p, &logs) {

@@ -103,6 +103,10 @@ struct Reports {
     mpc: Option<MpcStats>,
     mpc_deadline_misses: u64,
     freespace_deadline_misses: u64,
+    /// Each stage's `latency` report, by role.
+    latency: BTreeMap<String, serde_json::Value>,
+    /// The physics's end-to-end tick percentiles.
+    tick: Option<serde_json::Value>,
 }
 
 /// Per-tick progress a host can show.
@@ -138,6 +142,8 @@ pub struct Recorder {
     wrote_initial: bool,
     last_collisions: u64,
     scan_log: Option<crate::scanlog::ScanLog>,
+    /// Whether the summary gets the `latency` section.
+    pub with_latency: bool,
     /// Faults seen by the host (the launcher fills them in).
     pub faults: Vec<FaultRecord>,
 }
@@ -211,6 +217,7 @@ impl Recorder {
             } else {
                 None
             },
+            with_latency: false,
             faults: Vec::new(),
         })
     }
@@ -225,9 +232,21 @@ impl Recorder {
         self.done_at.is_some()
     }
 
-    /// Whether the end-of-run reports of physics, supervisor and mpc are all in.
+    /// Whether the end-of-run reports of every stage are in (physics, supervisor, mpc,
+    /// freespace and each LiDAR).
     pub fn reports_complete(&self) -> bool {
-        self.reports.safety.is_some() && self.reports.phases.is_some() && self.reports.mpc.is_some()
+        let lidars = self.scans.len();
+        self.reports.safety.is_some()
+            && self.reports.phases.is_some()
+            && self.reports.mpc.is_some()
+            && self.reports.latency.contains_key("freespace")
+            && self
+                .reports
+                .latency
+                .keys()
+                .filter(|k| k.starts_with("lidar-"))
+                .count()
+                >= lidars
     }
 
     /// Waits for messages (at most `timeout`), takes every waiting one and writes every
@@ -542,6 +561,7 @@ impl Recorder {
                 r.faults.clone()
             },
             plant: r.plant.clone(),
+            latency: self.with_latency.then(|| latency_section(r)),
             deadline_misses: [
                 ("physics", r.missed_ticks),
                 ("mpc", r.mpc_deadline_misses),
@@ -575,6 +595,35 @@ impl Recorder {
     }
 }
 
+/// The summary's `latency` section from the stages' reports.
+fn latency_section(r: &Reports) -> serde_json::Value {
+    let mut edges = Vec::new();
+    let mut stages = Vec::new();
+    for (role, l) in &r.latency {
+        if let Some(e) = l.get("edges").and_then(|e| e.as_object()) {
+            for (name, p) in e {
+                let mut p = p.clone();
+                if let Some(o) = p.as_object_mut() {
+                    o.insert("name".into(), name.clone().into());
+                }
+                edges.push(p);
+            }
+        }
+        if let Some(c) = l.get("compute") {
+            let mut c = c.clone();
+            if let Some(o) = c.as_object_mut() {
+                o.insert("name".into(), role.clone().into());
+            }
+            stages.push(c);
+        }
+    }
+    serde_json::json!({
+        "edges": edges,
+        "stages": stages,
+        "tick": r.tick.clone().unwrap_or(serde_json::Value::Null),
+    })
+}
+
 fn write_sub(out: &mut impl Write, sub: &Sub, initial: bool) -> std::io::Result<()> {
     write_rows(
         out,
@@ -589,6 +638,12 @@ fn write_sub(out: &mut impl Write, sub: &Sub, initial: bool) -> std::io::Result<
 }
 
 fn absorb(r: &mut Reports, v: &serde_json::Value) {
+    if let (Some(role), Some(l)) = (v.get("role").and_then(|x| x.as_str()), v.get("latency")) {
+        r.latency.insert(role.to_string(), l.clone());
+    }
+    if let Some(t) = v.get("tick") {
+        r.tick = Some(t.clone());
+    }
     match v.get("role").and_then(|x| x.as_str()) {
         Some("physics") => {
             r.safety = v

@@ -49,6 +49,7 @@ fn run(cli: &Cli) -> Result<()> {
     let out = bus.publisher::<PolytopesMsg>(topic::POLYTOPES)?;
     let report = bus.publisher::<ReportMsg>(topic::REPORT)?;
     let ws = waitset()?;
+    let mut lat = stem_runtime::Latency::default();
     let attach_err = |e| RuntimeError::Ipc(format!("{role}: attach: {e:?}"));
     let mut guards = vec![
         ws.attach_notification(state.listener())
@@ -78,11 +79,13 @@ fn run(cli: &Cli) -> Result<()> {
         if wait(&ws, timeout)? == Wake::Stop {
             return Ok(());
         }
-        directive.drain(|m, _| {
+        directive.drain(|m, recv| {
+            lat.hop(m, role, recv);
             directives.insert(m.header.tick, m.directive().targets);
         })?;
         for (idx, s) in scans.iter().enumerate() {
-            s.drain(|m, _| {
+            s.drain(|m, recv| {
+                lat.hop(m, role, recv);
                 if m.header.tick >= next_tick {
                     let slot = gather.slot(m.header.tick);
                     slot.scans.resize(slots, None);
@@ -92,6 +95,7 @@ fn run(cli: &Cli) -> Result<()> {
         }
         let mut done = false;
         state.drain(|m, recv| {
+            lat.hop(m, role, recv);
             if m.done() {
                 done = true;
             } else if m.header.tick >= next_tick {
@@ -102,7 +106,7 @@ fn run(cli: &Cli) -> Result<()> {
             }
         })?;
         if done {
-            let text = serde_json::json!({ "role": role, "deadline_misses": missed }).to_string();
+            let text = serde_json::json!({ "role": role, "deadline_misses": missed, "latency": lat.to_json() }).to_string();
             report.publish(next_tick, 0.0, 0, |m| m.set(&text))?;
             stem_runtime::linger(&bus, topic::REPORT);
             return Ok(());
@@ -148,6 +152,7 @@ fn run(cli: &Cli) -> Result<()> {
             );
             let polygons: Vec<_> = pairs.into_iter().map(|p| p.polygon).collect();
             let compute = now_ns().saturating_sub(t0);
+            lat.compute(compute);
             cli.stage.maybe_stall(tick);
             out.publish(tick, t, compute, |m| m.set(&polygons))?;
         }

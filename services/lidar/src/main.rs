@@ -7,7 +7,7 @@
 use clap::Parser;
 use stem_core::Vec2;
 use stem_core::lidar::{GROUND_STATION_SENSOR, Lidar};
-use stem_msgs::{ScanMsg, StateMsg, topic};
+use stem_msgs::{ReportMsg, ScanMsg, StateMsg, topic};
 use stem_runtime::{Bus, POLL, Result, RuntimeError, StageArgs, Wake, now_ns, wait, waitset};
 
 /// LiDAR stage of the STEM process graph.
@@ -46,9 +46,11 @@ fn run(cli: &Cli) -> Result<()> {
     let bus = Bus::new(&cli.stage.run, &role)?;
     let state = bus.subscriber::<StateMsg>(topic::STATE)?;
     let out = bus.publisher::<ScanMsg>(&topic::scan(sensor))?;
+    let report = bus.publisher::<ReportMsg>(topic::REPORT)?;
     let world = sc.all_obstacles();
     let lidar = Lidar::new(&sc.lidar);
     let ws = waitset()?;
+    let mut lat = stem_runtime::Latency::default();
     let _guard = ws
         .attach_notification(state.listener())
         .map_err(|e| RuntimeError::Ipc(format!("{role}: attach: {e:?}")))?;
@@ -58,7 +60,8 @@ fn run(cli: &Cli) -> Result<()> {
         }
         // (tick, time, done, true position, estimated position)
         let mut ticks: Vec<(u64, f64, bool, Vec2, Vec2)> = Vec::new();
-        state.drain(|m, _| {
+        state.drain(|m, recv| {
+            lat.hop(m, &role, recv);
             let (p, e) = if sensor == GROUND_STATION_SENSOR {
                 (sc.ground_station, sc.ground_station)
             } else {
@@ -70,6 +73,10 @@ fn run(cli: &Cli) -> Result<()> {
         })?;
         for (tick, t, done, p, e) in ticks {
             if done {
+                let text =
+                    serde_json::json!({ "role": role, "latency": lat.to_json() }).to_string();
+                report.publish(tick, 0.0, 0, |m| m.set(&text))?;
+                stem_runtime::linger(&bus, topic::REPORT);
                 return Ok(());
             }
             let t0 = now_ns();
@@ -78,6 +85,7 @@ fn run(cli: &Cli) -> Result<()> {
             let mut scan = lidar.scan(p, &world, tick, sensor);
             scan.origin = e;
             let compute = now_ns().saturating_sub(t0);
+            lat.compute(compute);
             cli.stage.maybe_stall(tick);
             out.publish(tick, t, compute, |m| m.set(sensor, &scan))?;
         }

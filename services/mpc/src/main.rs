@@ -42,6 +42,7 @@ fn run(cli: &Cli) -> Result<()> {
     let out = bus.publisher::<ReferenceMsg>(topic::REFERENCE)?;
     let report = bus.publisher::<ReportMsg>(topic::REPORT)?;
     let ws = waitset()?;
+    let mut lat = stem_runtime::Latency::default();
     let attach_err = |e| RuntimeError::Ipc(format!("{role}: attach: {e:?}"));
     let _g1 = ws
         .attach_notification(state.listener())
@@ -63,18 +64,21 @@ fn run(cli: &Cli) -> Result<()> {
         if wait(&ws, timeout)? == Wake::Stop {
             return Ok(());
         }
-        polytopes.drain(|m, _| {
+        polytopes.drain(|m, recv| {
+            lat.hop(m, role, recv);
             if m.header.tick >= next_tick {
                 gather.slot(m.header.tick).polygons = Some(m.polygons());
             }
         })?;
-        directive.drain(|m, _| {
+        directive.drain(|m, recv| {
+            lat.hop(m, role, recv);
             if m.header.tick >= next_tick {
                 gather.slot(m.header.tick).goals = Some(m.directive().goals);
             }
         })?;
         let mut done = false;
         state.drain(|m, recv| {
+            lat.hop(m, role, recv);
             if m.done() {
                 done = true;
             } else if m.header.tick >= next_tick {
@@ -84,6 +88,7 @@ fn run(cli: &Cli) -> Result<()> {
         if done {
             let text = serde_json::json!({
                 "role": role,
+                "latency": lat.to_json(),
                 "mpc": mpc.stats(),
                 "deadline_misses": deadline_misses,
             })
@@ -128,6 +133,7 @@ fn run(cli: &Cli) -> Result<()> {
                 }
             };
             let compute = now_ns().saturating_sub(t0);
+            lat.compute(compute);
             cli.stage.maybe_stall(tick);
             let stats = mpc.stats();
             out.publish(tick, t, compute, |m| {

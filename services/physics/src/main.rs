@@ -203,6 +203,7 @@ fn run(cli: &Cli) -> Result<()> {
     let reference = bus.subscriber::<ReferenceMsg>(topic::REFERENCE)?;
     let directive = bus.subscriber::<DirectiveMsg>(topic::DIRECTIVE)?;
     let ws = waitset()?;
+    let mut lat = stem_runtime::Latency::default();
     let attach_err = |e| RuntimeError::Ipc(format!("{role}: attach: {e:?}"));
     let _g1 = ws
         .attach_notification(reference.listener())
@@ -264,12 +265,15 @@ fn run(cli: &Cli) -> Result<()> {
     let mut tick = 0u64;
     let mut next_start = Instant::now();
     let mut faults = Faults::default();
+    // End-to-end tick: state k published to the reference of tick k received, ns.
+    let mut tick_ns: Vec<u64> = Vec::new();
     let mut held_previous = false;
     loop {
         let t = tick as f64 * ts;
         let truth = plant.states().to_vec();
         let states = estimator.observe(&truth, tick);
         observer.observe(&states);
+        let state_stamp = now_ns();
         state_out.publish(tick, t, 0, |m| {
             m.set_estimated(&states, &truth)?;
             if held_previous {
@@ -290,12 +294,17 @@ fn run(cli: &Cli) -> Result<()> {
         let mut outcome = None;
         let mut have_directive = false;
         loop {
-            reference.drain(|m, _| {
+            reference.drain(|m, recv| {
+                lat.hop(m, role, recv);
+                if m.header.tick == tick {
+                    tick_ns.push(recv.saturating_sub(state_stamp));
+                }
                 if m.header.tick == tick {
                     refs = Some((m.references(), m.plan()));
                 }
             })?;
-            directive.drain(|m, _| {
+            directive.drain(|m, recv| {
+                lat.hop(m, role, recv);
                 if m.header.tick == tick {
                     have_directive = true;
                     outcome = stem_msgs::outcome_of(m.outcome);
@@ -385,6 +394,7 @@ fn run(cli: &Cli) -> Result<()> {
             subs.push(owned(sub));
         });
         let compute = now_ns().saturating_sub(t0);
+        lat.compute(compute);
         if stepped.is_err() {
             aborted = true;
         }
@@ -432,6 +442,8 @@ fn run(cli: &Cli) -> Result<()> {
     })?;
     let text = serde_json::json!({
         "role": role,
+                "latency": lat.to_json(),
+        "tick": stem_runtime::percentiles_us(&tick_ns),
         "safety": audit.summary(),
         "plant": plant.summary(),
         "aborted": aborted,

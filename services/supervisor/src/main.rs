@@ -61,6 +61,7 @@ fn run(cli: &Cli) -> Result<()> {
     let report = bus.publisher::<ReportMsg>(topic::REPORT)?;
     let mut planner = bus.plan_client()?;
     let ws = waitset()?;
+    let mut lat = stem_runtime::Latency::default();
     let attach_err = |e| RuntimeError::Ipc(format!("{role}: attach: {e:?}"));
     let mut guards = vec![
         ws.attach_notification(state.listener())
@@ -94,7 +95,8 @@ fn run(cli: &Cli) -> Result<()> {
             return Ok(());
         }
         for (idx, s) in scans.iter().enumerate() {
-            s.drain(|m, _| {
+            s.drain(|m, recv| {
+                lat.hop(m, role, recv);
                 if m.header.tick >= next_tick {
                     let slot = gather.slot(m.header.tick);
                     slot.scans.resize(slots, None);
@@ -103,7 +105,8 @@ fn run(cli: &Cli) -> Result<()> {
             })?;
         }
         let mut end: Option<(u64, u32)> = None;
-        state.drain(|m, _| {
+        state.drain(|m, recv| {
+            lat.hop(m, role, recv);
             if m.done() {
                 end = Some((m.header.tick, m.flags));
             } else if m.header.tick >= next_tick {
@@ -116,6 +119,7 @@ fn run(cli: &Cli) -> Result<()> {
             }
             let text = serde_json::json!({
                 "role": role,
+                "latency": lat.to_json(),
                 "outcome": sup.outcome(),
                 "phases": sup.phases(),
             })
@@ -178,6 +182,7 @@ fn run(cli: &Cli) -> Result<()> {
                 return Err(e);
             }
             let compute = now_ns().saturating_sub(t0).saturating_sub(planner_ns);
+            lat.compute(compute);
             let called = planner_ns > 0 || d.phase == "planning";
             if let Some(p) = &cli.checkpoint {
                 save(p, &sup.checkpoint())?;

@@ -179,6 +179,10 @@ pub struct Summary {
     /// and in lockstep.
     #[serde(default)]
     pub deadline_misses: std::collections::BTreeMap<String, u64>,
+    /// Process graph with `--latency`: per-edge hop latencies (receive minus publish stamp),
+    /// per-stage compute times and the end-to-end tick, percentiles in µs.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub latency: Option<serde_json::Value>,
     /// The tethered plant's figures (tensions, slack, winches, masses); absent for the
     /// control-oriented plant.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -447,6 +451,7 @@ impl Stack {
             mpc: self.mpc.stats(),
             faults: Vec::new(),
             deadline_misses: Default::default(),
+            latency: None,
             plant: self.plant.summary(),
         }
     }

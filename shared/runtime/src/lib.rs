@@ -268,10 +268,12 @@ impl Bus {
         topic: &str,
     ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>> {
         let (buffer, subscribers, history) = qos(topic);
+        // Every stage reports at the end (17 LiDARs at most, and five more roles).
+        let publishers = if topic == topic::REPORT { 32 } else { 4 };
         self.node
             .service_builder(&self.service_name(topic)?)
             .publish_subscribe::<T>()
-            .max_publishers(4)
+            .max_publishers(publishers)
             .max_subscribers(subscribers)
             .max_nodes(64)
             .subscriber_max_buffer_size(buffer)
@@ -800,3 +802,69 @@ impl<S: Default> Gather<S> {
 
 /// How long a stage waits on its wait set before looking at its inputs again.
 pub const POLL: Duration = Duration::from_millis(100);
+
+/// Per-edge hop latencies (receive time minus publish stamp) and per-stage compute times
+/// that a stage collects over a run, reported at the end as percentiles.
+#[derive(Debug, Default)]
+pub struct Latency {
+    edges: std::collections::BTreeMap<String, Vec<u64>>,
+    bytes: std::collections::BTreeMap<String, usize>,
+    compute: Vec<u64>,
+}
+
+impl Latency {
+    /// Records one message of `T` from `from` received at `recv_ns` by `to`.
+    pub fn hop<T: Message>(&mut self, m: &T, to: &str, recv_ns: u64) {
+        let h = m.header();
+        let name = format!("{}->{to}", h.role());
+        self.bytes.insert(name.clone(), std::mem::size_of::<T>());
+        self.edges
+            .entry(name)
+            .or_default()
+            .push(recv_ns.saturating_sub(h.stamp_ns));
+    }
+
+    /// Records one compute time of the stage, ns.
+    pub fn compute(&mut self, ns: u64) {
+        self.compute.push(ns);
+    }
+
+    /// `{"edges": {name: {bytes, n, p50_us, p90_us, p99_us, max_us}}, "compute": {...}}`.
+    pub fn to_json(&self) -> serde_json::Value {
+        let edges: serde_json::Map<String, serde_json::Value> = self
+            .edges
+            .iter()
+            .map(|(k, v)| {
+                let mut p = percentiles_us(v);
+                if let Some(o) = p.as_object_mut() {
+                    o.insert(
+                        "bytes".into(),
+                        self.bytes.get(k).copied().unwrap_or(0).into(),
+                    );
+                }
+                (k.clone(), p)
+            })
+            .collect();
+        serde_json::json!({ "edges": edges, "compute": percentiles_us(&self.compute) })
+    }
+}
+
+/// n, p50, p90, p99 and max of nanosecond samples, in µs (nearest rank).
+pub fn percentiles_us(ns: &[u64]) -> serde_json::Value {
+    let mut v = ns.to_vec();
+    v.sort_unstable();
+    let rank = |q: f64| -> f64 {
+        if v.is_empty() {
+            return 0.0;
+        }
+        let i = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
+        v[i] as f64 * 1e-3
+    };
+    serde_json::json!({
+        "n": v.len(),
+        "p50_us": rank(0.5),
+        "p90_us": rank(0.9),
+        "p99_us": rank(0.99),
+        "max_us": rank(1.0),
+    })
+}

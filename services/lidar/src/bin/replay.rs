@@ -13,7 +13,7 @@ use std::io::BufRead;
 use std::path::PathBuf;
 use stem_core::Vec2;
 use stem_core::lidar::{GROUND_STATION_SENSOR, Scan};
-use stem_msgs::{ScanMsg, StateMsg, topic};
+use stem_msgs::{ReportMsg, ScanMsg, StateMsg, topic};
 use stem_runtime::{Bus, POLL, Result, RuntimeError, StageArgs, Wake, now_ns, wait, waitset};
 
 /// Replays recorded LiDAR scans in place of a LiDAR stage.
@@ -92,6 +92,8 @@ fn run(cli: &Cli) -> Result<()> {
     let bus = Bus::new(&cli.stage.run, &role)?;
     let state = bus.subscriber::<StateMsg>(topic::STATE)?;
     let out = bus.publisher::<ScanMsg>(&topic::scan(sensor))?;
+    let report = bus.publisher::<ReportMsg>(topic::REPORT)?;
+    let mut lat = stem_runtime::Latency::default();
     let ws = waitset()?;
     let _guard = ws
         .attach_notification(state.listener())
@@ -102,9 +104,16 @@ fn run(cli: &Cli) -> Result<()> {
             return Ok(());
         }
         let mut ticks: Vec<(u64, f64, bool)> = Vec::new();
-        state.drain(|m, _| ticks.push((m.header.tick, m.header.t, m.done())))?;
+        state.drain(|m, recv| {
+            lat.hop(m, &role, recv);
+            ticks.push((m.header.tick, m.header.t, m.done()));
+        })?;
         for (tick, t, done) in ticks {
             if done {
+                let text =
+                    serde_json::json!({ "role": role, "latency": lat.to_json() }).to_string();
+                report.publish(tick, 0.0, 0, |m| m.set(&text))?;
+                stem_runtime::linger(&bus, topic::REPORT);
                 return Ok(());
             }
             let t0 = now_ns();
