@@ -3,7 +3,7 @@
 
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
-use stem_core::scenario::Scenario;
+use stem_core::scenario::{MAX_DRONES, Scenario};
 
 /// The default graph, built in (the same text as `launch/graphs/default.toml`).
 pub const DEFAULT_GRAPH: &str = include_str!("../graphs/default.toml");
@@ -145,7 +145,11 @@ impl Graph {
     pub fn parse(text: &str, source: &str) -> Result<Self, String> {
         let file: GraphFile = toml::from_str(text).map_err(|e| {
             let (l, c) = e.span().map_or((1, 1), |s| line_col(text, s.start));
-            format!("{source}:{l}:{c}: {}", e.message())
+            // One line: the message may quote a multi-line value.
+            format!(
+                "{source}:{l}:{c}: {}",
+                e.message().trim().replace('\n', " ")
+            )
         })?;
         let default_restart = file.defaults.and_then(|d| d.restart).unwrap_or_default();
         let locate = |needle: &str| text.find(needle).map_or((1, 1), |o| line_col(text, o));
@@ -155,6 +159,24 @@ impl Graph {
             if e.role.is_empty() || e.command.trim().is_empty() {
                 return Err(format!(
                     "{source}:{l}:{c}: a process needs a role and a command"
+                ));
+            }
+            let plain = e.role.replace("{drone}", "");
+            if !plain
+                .chars()
+                .all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_')
+            {
+                return Err(format!(
+                    "{source}:{l}:{c}: role `{}`: a role name is ASCII letters, digits, `-` and `_` (and {{drone}}): it names the log file and the ROLE of --swap, --kill and --stall",
+                    e.role.escape_debug()
+                ));
+            }
+            if e.when.is_some()
+                && (CORE_ROLES.contains(&e.role.as_str()) || e.role == "lidar-{drone}")
+            {
+                return Err(format!(
+                    "{source}:{l}:{c}: role `{}` is part of every run, so it cannot have a `when` condition",
+                    e.role
                 ));
             }
             if e.per == Some(Per::Drone) && !e.role.contains("{drone}") {
@@ -180,12 +202,39 @@ impl Graph {
                     let name = &rest[i + 1..i + j];
                     if !["scenario", "run", "rate", "drone"].contains(&name) {
                         return Err(format!(
-                            "{source}:{l}:{c}: role `{}`: unknown placeholder {{{name}}} (expected {{scenario}}, {{run}}, {{rate}} or {{drone}})",
+                            "{source}:{l}:{c}: role `{}`: unknown placeholder {{{}}} (expected {{scenario}}, {{run}}, {{rate}} or {{drone}})",
+                            e.role,
+                            name.escape_debug()
+                        ));
+                    }
+                    if name == "drone" && e.per.is_none() {
+                        return Err(format!(
+                            "{source}:{l}:{c}: role `{}` passes {{drone}} in its args but has no `per = \"drone\"`",
                             e.role
                         ));
                     }
                     rest = &rest[i + j + 1..];
                 }
+            }
+        }
+        // Distinct entries may still expand to one name (`lidar-1` next to `lidar-{drone}`).
+        let mut names: Vec<(String, &str)> = Vec::new();
+        for e in &file.process {
+            let expanded: Vec<String> = match e.per {
+                Some(Per::Drone) => (1..=MAX_DRONES)
+                    .map(|d| e.role.replace("{drone}", &d.to_string()))
+                    .collect(),
+                None => vec![e.role.clone()],
+            };
+            for name in expanded {
+                if let Some((_, other)) = names.iter().find(|(n, _)| *n == name) {
+                    let (l, c) = locate(&format!("\"{}\"", e.role));
+                    return Err(format!(
+                        "{source}:{l}:{c}: role `{}` and role `{other}` both name process `{name}` (with up to {MAX_DRONES} drones)",
+                        e.role
+                    ));
+                }
+                names.push((name, &e.role));
             }
         }
         for r in CORE_ROLES {
@@ -320,5 +369,24 @@ mod tests {
         let text = DEFAULT_GRAPH.replace("\"{run}\", \"--rate\"", "\"{rnu}\", \"--rate\"");
         let e = Graph::parse(&text, "g.toml").expect_err("placeholder");
         assert!(e.contains("{rnu}"), "{e}");
+        // Found by the fuzz tests (tests/tests/fuzz.rs, tests/fuzz-corpus/graph).
+        let text = DEFAULT_GRAPH.replace(
+            "role = \"physics\"",
+            "role = \"physics\"\nwhen = \"gs-lidar\"",
+        );
+        let e = Graph::parse(&text, "g.toml").expect_err("a condition on a core role");
+        assert!(e.contains("physics` is part of every run"), "{e}");
+        let text = format!("{DEFAULT_GRAPH}\n[[process]]\nrole = \"lidar-1\"\ncommand = \"x\"\n");
+        let e = Graph::parse(&text, "g.toml").expect_err("lidar-1 twice");
+        assert!(e.contains("both name process `lidar-1`"), "{e}");
+        let text = format!("{DEFAULT_GRAPH}\n[[process]]\nrole = \"../x\"\ncommand = \"x\"\n");
+        let e = Graph::parse(&text, "g.toml").expect_err("not a file name");
+        assert!(e.contains("a role name is"), "{e}");
+        let text = DEFAULT_GRAPH.replace("\"--gs\"]", "\"--gs\", \"{drone}\"]");
+        let e = Graph::parse(&text, "g.toml").expect_err("{drone} once");
+        assert!(e.contains("role `lidar-gs` passes {drone}"), "{e}");
+        let text = DEFAULT_GRAPH.replace("when = \"gs-lidar\"", "when = \"\"\"\ngs\"\"\"");
+        let e = Graph::parse(&text, "g.toml").expect_err("a bad variant");
+        assert!(!e.contains('\n'), "one line: {e}");
     }
 }

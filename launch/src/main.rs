@@ -6,10 +6,10 @@
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
+use stem_cli::graph;
 
 mod check;
 mod figures;
-mod graph;
 mod launch;
 mod plot;
 mod record;

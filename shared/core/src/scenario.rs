@@ -336,6 +336,10 @@ pub const DEFAULT_MAX_TICKS: u64 = 3000;
 /// Largest number of drones.
 pub const MAX_DRONES: usize = 16;
 
+/// Largest absolute value, m, of a coordinate (positions, targets, obstacle centres) and of a
+/// semi-axis: a typo guard that also keeps the squares of the geometry far from overflow.
+pub const MAX_COORDINATE: f64 = 1e6;
+
 /// A validated scenario.
 #[derive(Clone, Debug)]
 pub struct Scenario {
@@ -633,8 +637,18 @@ enum Context {
     Value { path: Vec<String> },
 }
 
+/// A number as written in messages: plain decimals in the everyday range, exponent notation
+/// outside it (`1e308`, not 309 digits).
+fn fmt_num(x: f64) -> String {
+    if x == 0.0 || !x.is_finite() || (1e-5..1e16).contains(&x.abs()) {
+        format!("{x}")
+    } else {
+        format!("{x:e}")
+    }
+}
+
 fn fmt_point(p: [f64; 2]) -> String {
-    format!("({}, {})", p[0], p[1])
+    format!("({}, {})", fmt_num(p[0]), fmt_num(p[1]))
 }
 
 impl RawScenario {
@@ -717,6 +731,20 @@ impl Checker<'_, '_> {
                 path,
                 format!("{what} = {} must be finite (no nan or inf)", fmt_point(p)),
             );
+        } else {
+            self.bounded_point(path, what, p);
+        }
+    }
+
+    fn bounded_point(&mut self, path: &[Seg<'_>], what: &str, p: [f64; 2]) {
+        if p[0].abs() > MAX_COORDINATE || p[1].abs() > MAX_COORDINATE {
+            self.at(
+                path,
+                format!(
+                    "{what} = {} must be within +-{MAX_COORDINATE:e} m",
+                    fmt_point(p)
+                ),
+            );
         }
     }
 }
@@ -737,7 +765,7 @@ fn check_f64(c: &mut Checker<'_, '_>, section: &str, name: &str, value: f64, rul
     if !ok {
         c.at(
             &[K(section), K(name)],
-            format!("{section}.{name} = {value} {want}"),
+            format!("{section}.{name} = {} {want}", fmt_num(value)),
         );
     }
 }
@@ -845,7 +873,8 @@ fn check_params(c: &mut Checker<'_, '_>, p: &Params, l: &LidarParams, pl: &Plant
                 location,
                 format!(
                     "params.substep = {} s must not exceed params.ts = {} s",
-                    p.substep, p.ts
+                    fmt_num(p.substep),
+                    fmt_num(p.ts)
                 ),
             );
         }
@@ -901,7 +930,8 @@ fn check_plant(c: &mut Checker<'_, '_>, p: &Params, pl: &PlantParams) {
                 location,
                 format!(
                     "plant.substep = {} s must not exceed params.ts = {} s",
-                    pl.substep, p.ts
+                    fmt_num(pl.substep),
+                    fmt_num(p.ts)
                 ),
             );
         }
@@ -1010,6 +1040,12 @@ fn validate(raw: &RawScenario, file: &str, loc: &Locator<'_>) -> Result<Scenario
                     "obstacle {n} semi_axes = {} must both be positive",
                     fmt_point(o.semi_axes)
                 ),
+            );
+        } else {
+            c.bounded_point(
+                &[K("obstacle"), I(j), K("semi_axes")],
+                &format!("obstacle {n} semi_axes"),
+                o.semi_axes,
             );
         }
         if !o.angle.is_finite() {
@@ -1122,9 +1158,16 @@ fn check_geometry(c: &mut Checker<'_, '_>, s: &Scenario) {
     for &(who, p) in &vehicles {
         for (j, o) in s.obstacles.iter().enumerate() {
             let d = o.ellipse.signed_distance(p);
-            if d < r {
+            // A distance the geometry cannot compute (NaN) is a problem too.
+            if d.is_nan() || d < r {
                 inside.push((who, j));
-                let what = if d < 0.0 {
+                let what = if d.is_nan() {
+                    format!(
+                        "has no computable distance to {} obstacle {} (its semi-axes differ too much in scale)",
+                        kind(o),
+                        j + 1
+                    )
+                } else if d < 0.0 {
                     format!("is inside {} obstacle {}", kind(o), j + 1)
                 } else {
                     format!(
@@ -1184,7 +1227,9 @@ fn check_geometry(c: &mut Checker<'_, '_>, s: &Scenario) {
         }
         for (j, o) in s.obstacles.iter().enumerate() {
             let already = inside.contains(&(v0, j)) || inside.contains(&(v1, j));
-            if !already && o.ellipse.segment_distance(p0, p1) == 0.0 {
+            // Touching, crossing, or not computable (NaN).
+            let gap = o.ellipse.segment_distance(p0, p1);
+            if !already && (gap.is_nan() || gap <= 0.0) {
                 c.at(
                     &path_of(v0),
                     format!(
@@ -1204,8 +1249,10 @@ fn check_geometry(c: &mut Checker<'_, '_>, s: &Scenario) {
     for (t, p) in s.targets.iter().enumerate() {
         for (j, o) in s.obstacles.iter().enumerate().filter(|(_, o)| o.known) {
             let d = o.ellipse.signed_distance(*p);
-            if d < r {
-                let what = if d < 0.0 {
+            if d.is_nan() || d < r {
+                let what = if d.is_nan() {
+                    "has no computable distance to".to_string()
+                } else if d < 0.0 {
                     "is inside".to_string()
                 } else {
                     format!("is {d:.3} m, closer than params.drone_radius = {r} m, from")
@@ -1294,7 +1341,7 @@ semi_axes = [1.5, 1.0]
                 .all(|r| r.key.starts_with("lidar."))
         );
         assert!(
-            s.param_table()[42..]
+            s.param_table()[43..]
                 .iter()
                 .all(|r| r.key.starts_with("plant."))
         );
