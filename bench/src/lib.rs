@@ -1,1 +1,3 @@
 //! Benchmarks of the STEM stack; see `benches/`.
+
+pub mod soak;
