@@ -333,6 +333,15 @@ fn graph_seeds() -> Vec<String> {
 
 /// Values that replace a number.
 const NUMBERS: &[&str] = &[
+    "0.001",
+    "1e-9",
+    "0.5",
+    "8.0",
+    "100.0",
+    "1e6",
+    "1e7",
+    "-1e6",
+    "-2.5",
     "nan",
     "+nan",
     "-nan",
@@ -510,18 +519,20 @@ enum Mutation {
 }
 
 fn mutation() -> impl Strategy<Value = Mutation> {
+    // Weighted towards the value-level mutations, which get past the TOML parser and reach
+    // validation (see `mutated_scenarios_reach_syntax_validation_and_success`).
     prop_oneof![
-        any::<Pos>().prop_map(Mutation::DeleteLine),
-        any::<Pos>().prop_map(Mutation::DuplicateLine),
-        (any::<Pos>(), any::<Pos>()).prop_map(|(a, b)| Mutation::SwapLines(a, b)),
-        (any::<Pos>(), select(LINES)).prop_map(|(i, l)| Mutation::InsertLine(i, l)),
-        (any::<Pos>(), select(CHARS)).prop_map(|(i, c)| Mutation::ReplaceChar(i, c)),
-        (any::<Pos>(), select(CHARS)).prop_map(|(i, c)| Mutation::InsertChar(i, c)),
-        (any::<Pos>(), 1usize..40).prop_map(|(i, n)| Mutation::DeleteChars(i, n)),
-        any::<Pos>().prop_map(Mutation::Truncate),
-        (any::<Pos>(), select(NUMBERS)).prop_map(|(i, n)| Mutation::ReplaceNumber(i, n)),
-        (any::<Pos>(), select(VALUES)).prop_map(|(i, v)| Mutation::ReplaceValue(i, v)),
-        (
+        1 => any::<Pos>().prop_map(Mutation::DeleteLine),
+        1 => any::<Pos>().prop_map(Mutation::DuplicateLine),
+        1 => (any::<Pos>(), any::<Pos>()).prop_map(|(a, b)| Mutation::SwapLines(a, b)),
+        2 => (any::<Pos>(), select(LINES)).prop_map(|(i, l)| Mutation::InsertLine(i, l)),
+        1 => (any::<Pos>(), select(CHARS)).prop_map(|(i, c)| Mutation::ReplaceChar(i, c)),
+        1 => (any::<Pos>(), select(CHARS)).prop_map(|(i, c)| Mutation::InsertChar(i, c)),
+        1 => (any::<Pos>(), 1usize..40).prop_map(|(i, n)| Mutation::DeleteChars(i, n)),
+        1 => any::<Pos>().prop_map(Mutation::Truncate),
+        8 => (any::<Pos>(), select(NUMBERS)).prop_map(|(i, n)| Mutation::ReplaceNumber(i, n)),
+        3 => (any::<Pos>(), select(VALUES)).prop_map(|(i, v)| Mutation::ReplaceValue(i, v)),
+        1 => (
             any::<Pos>(),
             select(&["spee", "Name", "horizon", "initial", "role", "", "a b"][..])
         )
@@ -673,7 +684,7 @@ fn apply(text: &str, m: &Mutation) -> String {
 }
 
 fn mutated(seeds: Vec<String>) -> impl Strategy<Value = String> {
-    (select(seeds), prop::collection::vec(mutation(), 1..6))
+    (select(seeds), prop::collection::vec(mutation(), 1..5))
         .prop_map(|(seed, ms)| ms.iter().fold(seed, |text, m| apply(&text, m)))
 }
 
@@ -902,4 +913,29 @@ fn mutations_reach_every_stage() {
     let e = Scenario::from_toml_str(&v, SCENARIO_FILE).expect_err("horizon = 0");
     assert_eq!(e.kind, ErrorKind::Invalid, "{e}");
     check_scenario(&v).expect("a good error");
+}
+
+/// The structure-aware inputs reach every stage of the scenario parser: TOML and shape errors,
+/// validation errors and valid scenarios all occur among 2000 of them (deterministic seed). Run
+/// with `--nocapture` to see the shares.
+#[test]
+fn mutated_scenarios_reach_syntax_validation_and_success() {
+    use proptest::strategy::ValueTree;
+    use proptest::test_runner::TestRunner;
+    let mut runner = TestRunner::deterministic();
+    let strategy = mutated(scenario_seeds());
+    let (mut syntax, mut invalid, mut valid) = (0, 0, 0);
+    for _ in 0..2000 {
+        let text = strategy.new_tree(&mut runner).expect("a value").current();
+        match Scenario::from_toml_str(&text, SCENARIO_FILE) {
+            Ok(_) => valid += 1,
+            Err(e) if e.kind == ErrorKind::Syntax => syntax += 1,
+            Err(_) => invalid += 1,
+        }
+    }
+    println!("of 2000 mutated scenarios: {syntax} syntax, {invalid} invalid, {valid} valid");
+    assert!(
+        syntax >= 100 && invalid >= 100 && valid >= 100,
+        "{syntax} {invalid} {valid}"
+    );
 }
