@@ -4,6 +4,7 @@
 
 pub mod floor;
 pub mod peers;
+pub mod soak;
 
 use serde::Serialize;
 

@@ -243,6 +243,7 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
     // The recorder subscribes first: every topic then exists with its contract payload type.
     let mut recorder = Recorder::new(&scenario, &run_name, &out, args.record_scans)?;
     recorder.with_latency = args.latency;
+    recorder.keep_records = !args.no_plots;
     let mut children: Vec<Running> = Vec::new();
     for p in procs {
         match spawn(&p, &logs) {

@@ -6,10 +6,10 @@
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
+use stem_cli::graph;
 
 mod check;
 mod figures;
-mod graph;
 mod launch;
 mod plot;
 mod record;
@@ -68,6 +68,7 @@ fn record(args: &RecordArgs) -> Result<u8, CliError> {
     let scenario = stem_core::scenario::Scenario::load(&args.scenario)
         .map_err(|e| CliError::Input(e.to_string()))?;
     let mut rec = record::Recorder::new(&scenario, &args.run, &args.out, false)?;
+    rec.keep_records = !args.no_plots;
     eprintln!("stem record: waiting for run `{}`", args.run);
     rec.run(
         std::time::Duration::from_secs(10),

@@ -133,7 +133,11 @@ pub struct Recorder {
     ticks_file: BufWriter<File>,
     traj_file: BufWriter<File>,
     slots: BTreeMap<u64, Slot>,
+    /// The tick records, kept for the plots only (a long run without plots keeps none).
     records: Vec<TickRecord>,
+    written: u64,
+    /// Whether to keep the tick records for the plots.
+    pub keep_records: bool,
     times: Vec<StageTimes>,
     planner_times: Vec<f64>,
     reports: Reports,
@@ -205,6 +209,8 @@ impl Recorder {
             traj_file,
             slots: BTreeMap::new(),
             records: Vec::new(),
+            written: 0,
+            keep_records: true,
             times: Vec::new(),
             planner_times: Vec::new(),
             reports: Reports::default(),
@@ -224,7 +230,7 @@ impl Recorder {
 
     /// Ticks written so far.
     pub fn ticks(&self) -> u64 {
-        self.records.len() as u64
+        self.written
     }
 
     /// Whether the physics has announced the end of the run.
@@ -443,7 +449,10 @@ impl Recorder {
                 phase: format!("{} {}", rec.phase, rec.strategy),
             });
             self.times.push(rec.times_ms);
-            self.records.push(rec);
+            self.written += 1;
+            if self.keep_records {
+                self.records.push(rec);
+            }
         }
         Ok(())
     }
@@ -548,7 +557,7 @@ impl Recorder {
             drones: self.scenario.nd(),
             outcome,
             message,
-            ticks: self.records.len() as u64,
+            ticks: self.written,
             phases,
             safety: r.safety.clone().unwrap_or_default(),
             timing_ms: timing_summary(&self.times, &self.planner_times),
