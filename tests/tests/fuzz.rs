@@ -264,7 +264,13 @@ fn check_graph(text: &str) -> Result<(), String> {
     };
     for (nd, gs) in [(1, true), (3, false), (MAX_DRONES, true)] {
         let sc = line_scenario(nd, gs)?;
-        let procs = g.expand(&sc, Path::new("s.toml"), "run-1", "lockstep");
+        let procs = g.expand(
+            &sc,
+            Path::new("s.toml"),
+            "run-1",
+            "lockstep",
+            Path::new("runs/x"),
+        );
         let roles: Vec<&str> = procs.iter().map(|p| p.role.as_str()).collect();
         for (i, r) in roles.iter().enumerate() {
             if roles[..i].contains(r) {
@@ -290,7 +296,7 @@ fn check_graph(text: &str) -> Result<(), String> {
                 return Err(format!("{} has no command", p.role));
             }
             for s in std::iter::once(&p.role).chain(&p.args) {
-                for ph in ["{scenario}", "{run}", "{rate}", "{drone}"] {
+                for ph in ["{scenario}", "{run}", "{rate}", "{drone}", "{out}"] {
                     if s.contains(ph) {
                         return Err(format!("{} keeps {ph} in {s:?}", p.role));
                     }
