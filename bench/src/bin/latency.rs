@@ -1,0 +1,288 @@
+//! The stage-latency benchmark (design 3.4):
+//! `cargo run --release -p stem-bench --bin latency -- --ticks N --drones K [--rays R] [--json FILE]`.
+//!
+//! Runs the real process graph (`stem launch --rate lockstep --latency`) on a generated mission
+//! of K drones that lasts N ticks, and prints, for each edge, the hop latency (receive time
+//! minus publish stamp, CLOCK_MONOTONIC) next to the iceoryx2 floor measured in the same run on
+//! the same machine with the same payload size and wake-up mode (a raw event-driven ping-pong
+//! between two processes; busy polling and a Unix-socket ping-pong for contrast); each stage's
+//! compute time; the end-to-end tick (state published to the reference received by the
+//! plant); and the ticks per second of `stem sim` and of the graph on the same scenario.
+//! Build the binaries first: `cargo build --release --workspace --bins`.
+
+use clap::Parser;
+use serde_json::{Value, json};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::{Command, ExitCode};
+use std::time::Instant;
+use stem_bench::Machine;
+use stem_bench::floor::{self, Mode, Options};
+use stem_bench::soak;
+
+/// Stage latencies of the process graph against the iceoryx2 floor.
+#[derive(Parser, Debug)]
+#[command(name = "latency", about)]
+struct Cli {
+    /// Ticks of the run.
+    #[arg(long, default_value_t = 1000)]
+    ticks: u64,
+    /// Drones Nd (1..=16).
+    #[arg(long, default_value_t = 3)]
+    drones: usize,
+    /// LiDAR rays per scan (at most 1440).
+    #[arg(long, default_value_t = 360)]
+    rays: usize,
+    /// Ping-pong samples per floor measurement.
+    #[arg(long, default_value_t = 2000)]
+    samples: usize,
+    /// Also write the results as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Working directory for the scenario and the run directories.
+    #[arg(long, default_value = "target/latency")]
+    work: PathBuf,
+}
+
+fn f(v: &Value, k: &str) -> f64 {
+    v.get(k).and_then(Value::as_f64).unwrap_or(0.0)
+}
+
+fn run(cli: &Cli) -> Result<(), String> {
+    if !(1..=16).contains(&cli.drones) || cli.rays == 0 || cli.rays > 1440 || cli.ticks == 0 {
+        return Err("--drones 1..=16, --rays 1..=1440 and --ticks > 0".into());
+    }
+    let stem = soak::default_stem();
+    if !stem.is_file() {
+        return Err(format!(
+            "{} is missing: run `cargo build --release --workspace --bins` first",
+            stem.display()
+        ));
+    }
+    std::fs::create_dir_all(&cli.work).map_err(|e| format!("{}: {e}", cli.work.display()))?;
+    let cfg = soak::Config {
+        ticks: cli.ticks,
+        drones: cli.drones,
+        seed: 1,
+        every: cli.ticks,
+        warmup: 0,
+        out: cli.work.join("graph"),
+        stem: stem.clone(),
+        rss_tolerance_kb: 0,
+        rss_tolerance_pct: 0.0,
+    };
+    let text = soak::scenario_text(&cfg)? + &format!("\n[lidar]\nrays = {}\n", cli.rays);
+    let sc = cli.work.join("latency.toml");
+    std::fs::write(&sc, text).map_err(|e| format!("{}: {e}", sc.display()))?;
+
+    // The graph, lockstep, with latency records.
+    let graph_out = cli.work.join("graph");
+    eprintln!(
+        "latency: the process graph, {} ticks, Nd = {} ...",
+        cli.ticks, cli.drones
+    );
+    let t0 = Instant::now();
+    let o = Command::new(&stem)
+        .arg("launch")
+        .arg(&sc)
+        .args(["--rate", "lockstep", "--latency", "--no-plots", "--out"])
+        .arg(&graph_out)
+        .output()
+        .map_err(|e| format!("{}: {e}", stem.display()))?;
+    let graph_s = t0.elapsed().as_secs_f64();
+    if !matches!(o.status.code(), Some(0 | 3)) {
+        return Err(format!(
+            "stem launch failed: {}",
+            String::from_utf8_lossy(&o.stderr)
+        ));
+    }
+    let summary: Value = serde_json::from_str(
+        &std::fs::read_to_string(graph_out.join("summary.json")).map_err(|e| e.to_string())?,
+    )
+    .map_err(|e| e.to_string())?;
+    let ticks = summary["ticks"].as_u64().unwrap_or(0);
+    let lat = summary["latency"].clone();
+
+    // The same scenario in process.
+    eprintln!("latency: the same scenario in process ...");
+    let t0 = Instant::now();
+    let o = Command::new(&stem)
+        .arg("sim")
+        .arg(&sc)
+        .args(["--no-plots", "--out"])
+        .arg(cli.work.join("sim"))
+        .output()
+        .map_err(|e| format!("{}: {e}", stem.display()))?;
+    let sim_s = t0.elapsed().as_secs_f64();
+    if !matches!(o.status.code(), Some(0 | 3)) {
+        return Err(format!(
+            "stem sim failed: {}",
+            String::from_utf8_lossy(&o.stderr)
+        ));
+    }
+
+    // The floor at every payload size that an edge carries.
+    let opts = Options {
+        samples: cli.samples,
+        warmup: 200,
+    };
+    let mut edges: Vec<Value> = lat["edges"].as_array().cloned().unwrap_or_default();
+    edges.retain(|e| {
+        let n = e["name"].as_str().unwrap_or("");
+        !n.ends_with("->recorder")
+    });
+    edges.sort_by(|a, b| a["name"].as_str().cmp(&b["name"].as_str()));
+    let mut floors: BTreeMap<usize, Vec<(Mode, floor::HopStats)>> = BTreeMap::new();
+    for e in &edges {
+        let bytes = e["bytes"].as_u64().unwrap_or(0) as usize;
+        if let std::collections::btree_map::Entry::Vacant(v) = floors.entry(bytes) {
+            eprintln!("latency: the floor at {bytes} bytes ...");
+            v.insert(floor::measure_all(bytes, opts).map_err(|e| e.0)?);
+        }
+    }
+    let floor_of = |bytes: usize, mode: Mode| -> floor::HopStats {
+        floors
+            .get(&bytes)
+            .and_then(|v| v.iter().find(|(m, _)| *m == mode).map(|(_, s)| *s))
+            .unwrap_or_default()
+    };
+
+    let machine = Machine::detect();
+    println!(
+        "stage latency, Nd = {}, {} rays, {} ticks (lockstep) on {} ({} CPUs)\n",
+        cli.drones, cli.rays, ticks, machine.cpu, machine.nproc
+    );
+    println!(
+        "{:<26} {:>7} {:>9} {:>9} {:>9} {:>9} {:>11} {:>7}",
+        "edge", "bytes", "p50 µs", "p90 µs", "p99 µs", "max µs", "floor p50", "ratio"
+    );
+    let mut edges_json = Vec::new();
+    for e in &edges {
+        let bytes = e["bytes"].as_u64().unwrap_or(0) as usize;
+        let fl = floor_of(bytes, Mode::Event);
+        let ratio = if fl.p50_us > 0.0 {
+            f(e, "p50_us") / fl.p50_us
+        } else {
+            0.0
+        };
+        println!(
+            "{:<26} {:>7} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>11.1} {:>7.1}",
+            e["name"].as_str().unwrap_or(""),
+            bytes,
+            f(e, "p50_us"),
+            f(e, "p90_us"),
+            f(e, "p99_us"),
+            f(e, "max_us"),
+            fl.p50_us,
+            ratio
+        );
+        edges_json.push(json!({
+            "name": e["name"], "bytes": bytes,
+            "p50_us": f(e, "p50_us"), "p90_us": f(e, "p90_us"), "p99_us": f(e, "p99_us"),
+            "max_us": f(e, "max_us"), "floor_p50_us": fl.p50_us, "ratio_p50": ratio,
+        }));
+    }
+    println!(
+        "\n{:<26} {:>9} {:>9} {:>9}",
+        "stage (compute)", "p50 µs", "p99 µs", "max µs"
+    );
+    let mut stages_json = Vec::new();
+    for s in lat["stages"].as_array().cloned().unwrap_or_default() {
+        println!(
+            "{:<26} {:>9.1} {:>9.1} {:>9.1}",
+            s["name"].as_str().unwrap_or(""),
+            f(&s, "p50_us"),
+            f(&s, "p99_us"),
+            f(&s, "max_us")
+        );
+        stages_json.push(json!({
+            "name": s["name"], "p50_us": f(&s, "p50_us"), "p99_us": f(&s, "p99_us"),
+            "max_us": f(&s, "max_us"),
+        }));
+    }
+    let tick = &lat["tick"];
+    println!(
+        "\nend-to-end tick (state published -> reference at the plant): p50 {:.1} µs, p90 {:.1}, p99 {:.1}, max {:.1}",
+        f(tick, "p50_us"),
+        f(tick, "p90_us"),
+        f(tick, "p99_us"),
+        f(tick, "max_us")
+    );
+    println!("\nfloor (two processes, one hop = round trip / 2):");
+    println!(
+        "{:>7} {:>22} {:>22} {:>22}",
+        "bytes", "event p50/p99 µs", "busy p50/p99 µs", "uds p50/p99 µs"
+    );
+    for (bytes, v) in &floors {
+        let cell = |m: Mode| {
+            v.iter()
+                .find(|(x, _)| *x == m)
+                .map_or("-".to_string(), |(_, s)| {
+                    format!("{:.1} / {:.1}", s.p50_us, s.p99_us)
+                })
+        };
+        println!(
+            "{:>7} {:>22} {:>22} {:>22}",
+            bytes,
+            cell(Mode::Event),
+            cell(Mode::Busy),
+            cell(Mode::Uds)
+        );
+    }
+    let in_process = ticks as f64 / sim_s;
+    let graph = ticks as f64 / graph_s;
+    println!(
+        "\nticks per second (whole command, start-up included): stem sim {in_process:.0}, stem launch {graph:.0} (ratio {:.2}); the graph runs {:.0}x faster than real time",
+        in_process / graph.max(1e-9),
+        graph * 0.5
+    );
+    if let Some(path) = &cli.json {
+        // The floor entry of the contract: at the scan message's size (the largest per-tick
+        // fan-in of the graph).
+        let scan = floor::scan_bytes(1440);
+        let pick = |m: Mode| {
+            let s = floors
+                .get(&scan)
+                .and_then(|v| v.iter().find(|(x, _)| *x == m).map(|(_, s)| *s))
+                .unwrap_or_default();
+            json!({ "p50_us": s.p50_us, "p99_us": s.p99_us })
+        };
+        let all_floors: Vec<Value> = floors
+            .iter()
+            .flat_map(|(b, v)| {
+                v.iter()
+                    .map(move |(m, s)| json!({ "bytes": b, "mode": m.name(), "stats": s }))
+            })
+            .collect();
+        let out = json!({
+            "machine": format!("{} ({} CPUs, Linux {})", machine.cpu, machine.nproc, machine.kernel),
+            "ticks": ticks, "drones": cli.drones, "rays": cli.rays,
+            "edges": edges_json, "stages": stages_json,
+            "tick": { "p50_us": f(tick, "p50_us"), "p90_us": f(tick, "p90_us"),
+                      "p99_us": f(tick, "p99_us"), "max_us": f(tick, "max_us") },
+            "floor": { "event": pick(Mode::Event), "busy": pick(Mode::Busy), "uds": pick(Mode::Uds) },
+            "floors": all_floors,
+            "in_process_ticks_per_s": in_process, "graph_ticks_per_s": graph,
+        });
+        let text = serde_json::to_string_pretty(&out).map_err(|e| e.to_string())?;
+        if let Some(dir) = path.parent() {
+            let _ = std::fs::create_dir_all(dir);
+        }
+        std::fs::write(path, text + "\n").map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    if let Some(code) = floor::serve_pong_if_asked() {
+        return code;
+    }
+    let cli = Cli::parse();
+    match run(&cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("latency: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
