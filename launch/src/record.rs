@@ -13,7 +13,6 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 use stem_core::Vec2;
-use stem_core::lidar::GROUND_STATION_SENSOR;
 use stem_core::model::DroneState;
 use stem_core::mpc::{MpcOutcome, MpcStats};
 use stem_core::plant::{SafetySummary, Substep};
@@ -185,15 +184,8 @@ impl Recorder {
         };
         writeln!(traj_file, "{header}").map_err(|e| io_err(&traj_path, e))?;
         let bus = Bus::new(run, "recorder").map_err(rt)?;
-        let mut sensors: Vec<usize> = (1..=scenario.nd()).collect();
-        if scenario.lidar.ground_station {
-            sensors.push(GROUND_STATION_SENSOR);
-        }
-        let scans = sensors
-            .iter()
-            .map(|&s| bus.subscriber::<ScanMsg>(&topic::scan(s)))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(rt)?;
+        let sensors = stem_runtime::sensors(scenario);
+        let scans = stem_runtime::scan_inputs(&bus, &sensors).map_err(rt)?;
         Ok(Self {
             scenario: scenario.clone(),
             out: out.to_path_buf(),

@@ -8,9 +8,9 @@
 
 use clap::Parser;
 use stem_core::Vec2;
-use stem_core::lidar::{GROUND_STATION_SENSOR, Scan};
+use stem_core::lidar::Scan;
 use stem_core::sim::shrink_flags;
-use stem_msgs::{DirectiveMsg, FLAG_HELD, PolytopesMsg, ReportMsg, ScanMsg, StateMsg, topic};
+use stem_msgs::{DirectiveMsg, FLAG_HELD, PolytopesMsg, ReportMsg, StateMsg, topic};
 use stem_runtime::{
     Bus, Gather, POLL, Rate, Result, RuntimeError, StageArgs, Wake, now_ns, wait, waitset,
 };
@@ -38,14 +38,8 @@ fn run(cli: &Cli) -> Result<()> {
     let bus = Bus::new(&cli.stage.run, role)?;
     let state = bus.subscriber::<StateMsg>(topic::STATE)?;
     let directive = bus.subscriber::<DirectiveMsg>(topic::DIRECTIVE)?;
-    let mut sensors: Vec<usize> = (1..=nd).collect();
-    if sc.lidar.ground_station {
-        sensors.push(GROUND_STATION_SENSOR);
-    }
-    let scans = sensors
-        .iter()
-        .map(|&s| bus.subscriber::<ScanMsg>(&topic::scan(s)))
-        .collect::<Result<Vec<_>>>()?;
+    let sensors = stem_runtime::sensors(&sc);
+    let scans = stem_runtime::scan_inputs(&bus, &sensors)?;
     let out = bus.publisher::<PolytopesMsg>(topic::POLYTOPES)?;
     let report = bus.publisher::<ReportMsg>(topic::REPORT)?;
     let ws = waitset()?;

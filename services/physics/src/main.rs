@@ -16,7 +16,6 @@
 use clap::Parser;
 use std::time::{Duration, Instant};
 use stem_core::Vec2;
-use stem_core::lidar::GROUND_STATION_SENSOR;
 use stem_core::mpc::Plan;
 use stem_core::offset::OffsetObserver;
 use stem_core::plant::{Plant, StateNoise, Substep};
@@ -212,10 +211,7 @@ fn run(cli: &Cli) -> Result<()> {
         .attach_notification(directive.listener())
         .map_err(attach_err)?;
 
-    let mut sensors: Vec<usize> = (1..=nd).collect();
-    if sc.lidar.ground_station {
-        sensors.push(GROUND_STATION_SENSOR);
-    }
+    let sensors = stem_runtime::sensors(&sc);
     let started = Instant::now();
     loop {
         let m = missing(&bus, &sensors)?;

@@ -8,11 +8,11 @@
 
 use clap::Parser;
 use std::time::Duration;
-use stem_core::lidar::{GROUND_STATION_SENSOR, Scan};
+use stem_core::lidar::Scan;
 use stem_core::model::DroneState;
 use stem_core::sim::collect_hits;
 use stem_core::supervisor::{Observation, Outcome, PlanAnswer, Supervisor, SupervisorConfig};
-use stem_msgs::{DirectiveMsg, FLAG_ABORTED, ReportMsg, ScanMsg, StateMsg, topic};
+use stem_msgs::{DirectiveMsg, FLAG_ABORTED, ReportMsg, StateMsg, topic};
 use stem_runtime::{
     Bus, Gather, POLL, Result, RuntimeError, StageArgs, Wake, now_ns, wait, waitset,
 };
@@ -49,14 +49,8 @@ fn run(cli: &Cli) -> Result<()> {
     let role = "supervisor";
     let bus = Bus::new(&cli.stage.run, role)?;
     let state = bus.subscriber::<StateMsg>(topic::STATE)?;
-    let mut sensors: Vec<usize> = (1..=nd).collect();
-    if sc.lidar.ground_station {
-        sensors.push(GROUND_STATION_SENSOR);
-    }
-    let scans = sensors
-        .iter()
-        .map(|&s| bus.subscriber::<ScanMsg>(&topic::scan(s)))
-        .collect::<Result<Vec<_>>>()?;
+    let sensors = stem_runtime::sensors(&sc);
+    let scans = stem_runtime::scan_inputs(&bus, &sensors)?;
     let out = bus.publisher::<DirectiveMsg>(topic::DIRECTIVE)?;
     let report = bus.publisher::<ReportMsg>(topic::REPORT)?;
     let mut planner = bus.plan_client()?;

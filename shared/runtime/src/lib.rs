@@ -868,3 +868,21 @@ pub fn percentiles_us(ns: &[u64]) -> serde_json::Value {
         "max_us": rank(1.0),
     })
 }
+
+/// The LiDAR sensors of a scenario, in the order the stages take their scans: drones 1..=Nd,
+/// then the ground station (sensor 0) when it carries one.
+pub fn sensors(sc: &stem_core::scenario::Scenario) -> Vec<usize> {
+    let mut s: Vec<usize> = (1..=sc.nd()).collect();
+    if sc.lidar.ground_station {
+        s.push(stem_core::lidar::GROUND_STATION_SENSOR);
+    }
+    s
+}
+
+/// One subscriber to the scan topic of each sensor.
+pub fn scan_inputs(bus: &Bus, sensors: &[usize]) -> Result<Vec<In<stem_msgs::ScanMsg>>> {
+    sensors
+        .iter()
+        .map(|&s| bus.subscriber::<stem_msgs::ScanMsg>(&topic::scan(s)))
+        .collect()
+}
