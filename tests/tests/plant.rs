@@ -45,6 +45,11 @@ fn thesis_known_on_the_tethered_plant_completes_without_collision() {
     assert!(num(s, &["min_tether_clearance"]) > 0.0);
     assert_eq!(num(s, &["tether_overlength"]), 0.0);
     assert!(num(s, &["max_tether_length"]) <= 8.0);
+    // The bounds of the MPC hold on the true plant too (issue 9): the MPC tightens them by
+    // the margins derived from [plant] (stem_core::mpc::robust_margins).
+    assert!(num(s, &["max_abs_velocity"]) <= 1.0, "{s}");
+    assert!(num(s, &["max_abs_acceleration"]) <= 2.0, "{s}");
+    assert!(num(s, &["min_inter_drone_distance"]) >= 1.5 - 1e-9, "{s}");
     // 500 substeps per tick (1 ms), plus the initial instant; the last tick ends the mission
     // without integrating.
     let flown = num(&summary, &["ticks"]) - 1.0;
@@ -110,4 +115,32 @@ fn thesis_known_on_the_tethered_plant_completes_without_collision() {
     }
     assert_eq!(rows as f64, 3.0 * (500.0 * flown + 1.0));
     assert!((max_csv_tension - max_t).abs() < 1e-9 * max_t.max(1.0));
+}
+
+/// thesis-unknown-occluding on the tethered plant with noise: before the robust margins, the
+/// inter-drone distance fell to 1.466 m (d_min 1.5) and the true acceleration reached
+/// 2.38 m/s^2 (a_max 2).
+#[test]
+fn occluding_on_the_tethered_plant_keeps_every_bound() {
+    let out = scratch_dir("plant-occluding-tethered");
+    let out_s = out.display().to_string();
+    let run = stem([
+        "sim",
+        "launch/scenarios/thesis-unknown-occluding-tethered.toml",
+        "--out",
+        out_s.as_str(),
+        "--no-plots",
+    ]);
+    assert!(!run.panicked(), "stem sim panicked:\n{}", run.stderr);
+    let summary: Value = match std::fs::read_to_string(out.join("summary.json")) {
+        Ok(t) => serde_json::from_str(&t).unwrap_or(Value::Null),
+        Err(e) => panic!("no summary.json: {e}\n{}", run.stderr),
+    };
+    assert_eq!(summary["outcome"], "completed", "{summary}");
+    let s = &summary["safety"];
+    assert_eq!(num(s, &["collisions"]), 0.0);
+    assert_eq!(num(s, &["tether_overlength"]), 0.0);
+    assert!(num(s, &["max_abs_velocity"]) <= 1.0, "{s}");
+    assert!(num(s, &["max_abs_acceleration"]) <= 2.0, "{s}");
+    assert!(num(s, &["min_inter_drone_distance"]) >= 1.5 - 1e-9, "{s}");
 }

@@ -70,6 +70,8 @@ pub struct MpcConfig {
     /// Extra margin, m, of the predicted positions (j >= 1) inside their polygons: room to
     /// stop that keeps the next tick's exact interval feasible.
     pub predicted_margin: f64,
+    /// m, the robust margin added to `d_min` at the predicted samples (`[params] d_margin`).
+    pub d_margin: f64,
     /// Instants inside each predicted interval at which the polygons are also imposed.
     pub inner_samples: usize,
     /// Solve the condensed program (states eliminated through the model, only the inputs are
@@ -83,15 +85,17 @@ impl MpcConfig {
     /// The configuration of a scenario.
     pub fn from_scenario(s: &Scenario) -> Self {
         let p = &s.params;
+        let rm = robust_margins(s);
         Self {
             nd: s.nd(),
             horizon: p.horizon,
             ts: p.ts,
             model: DroneModel::new(p.k_pos, p.k_vel),
             substeps: (p.ts / p.substep).ceil().max(1.0) as usize,
-            v_max: p.v_max,
-            a_max: p.a_max,
+            v_max: p.v_max - rm.v,
+            a_max: p.a_max - rm.a,
             d_min: p.d_min,
+            d_margin: rm.d,
             tether_max: p.tether_max,
             q_weight: p.q_weight,
             tu_weight: p.tu_weight,
@@ -108,6 +112,72 @@ impl MpcConfig {
         }
     }
 }
+
+/// How much the MPC tightens its bounds against model and estimate error (`[params]`
+/// `v_margin`, `a_margin`, `d_margin`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct RobustMargins {
+    /// m/s, off `v_max`.
+    pub v: f64,
+    /// m/s^2, off `a_max`.
+    pub a: f64,
+    /// m, added to `d_min`.
+    pub d: f64,
+}
+
+/// The margins in force for a scenario: each `[params]` margin as given, or, when negative,
+/// derived from `[plant]` (docs/plant.md, "Margins"):
+///
+/// - the state estimate: the MPC bounds the velocity and acceleration it predicts from the
+///   estimate, so the true ones differ by the estimate error, taken at 3 sigma (`3 s_v` for the
+///   velocity, `k_v (k_p 3 s_p + 3 s_v)` for the acceleration of (2.11)), and two neighbours'
+///   distance by `3 sqrt(2) s_p`;
+/// - the tethered plant: the pull of one taut tether that the disturbance observer has not
+///   yet learnt (a tether coming taut or going slack; the steady pulls it has learnt),
+///   `tension_ref / drone_mass` (the leader carries no winch), adds to the acceleration and closes two
+///   neighbours by its effect over one tick, `(tension_ref / drone_mass) ts^2 / 2`.
+///
+/// - and, on the tethered plant, [`TETHERED_V_ALLOWANCE`] off `v_max`.
+///
+/// The noise-free control-oriented plant is the model itself: every margin is 0 and the
+/// results are those of the thesis's setting.
+pub fn robust_margins(s: &Scenario) -> RobustMargins {
+    let p = &s.params;
+    let pl = &s.plant;
+    let sp = pl.state_noise_std.max(0.0);
+    let sv = pl.velocity_noise_std.max(0.0);
+    let mut auto = RobustMargins {
+        v: 3.0 * sv,
+        a: p.k_vel * (p.k_pos * 3.0 * sp + 3.0 * sv),
+        d: 3.0 * std::f64::consts::SQRT_2 * sp,
+    };
+    if pl.model == crate::scenario::PlantModel::Tethered {
+        // The lightest a drone can be: the vehicle alone (the leader carries no winch).
+        let pull = pl.tension_ref.max(0.0) / pl.drone_mass.max(1e-3);
+        auto.a += pull;
+        auto.v += TETHERED_V_ALLOWANCE;
+        auto.d += 0.5 * pull * p.ts * p.ts;
+    }
+    // A margin given in the file is checked against half its bound when the scenario is
+    // read; a derived one (huge noise) is capped there.
+    let pick = |given: f64, derived: f64, bound: f64| {
+        if given >= 0.0 {
+            given
+        } else {
+            derived.min(0.5 * bound)
+        }
+    };
+    RobustMargins {
+        v: pick(p.v_margin, auto.v, p.v_max),
+        a: pick(p.a_margin, auto.a, p.a_max),
+        d: pick(p.d_margin, auto.d, f64::INFINITY),
+    }
+}
+
+/// m/s off `v_max` on the tethered plant: the low-level controller overshoots the velocity
+/// the model predicts by a little when a tether's pull changes (3.4e-5 m/s above `v_max` on
+/// thesis-unknown-blocked-tethered without noise and without this allowance).
+pub const TETHERED_V_ALLOWANCE: f64 = 0.01;
 
 /// Everything the MPC needs at tick k.
 #[derive(Clone, Copy, Debug)]
@@ -186,6 +256,10 @@ pub struct MpcStats {
     pub infeasible_ticks: u64,
     /// Ticks at which the tail of the last plan was applied.
     pub tail_ticks: u64,
+    /// Tail ticks at which the tail's first reference would have stretched a tether beyond
+    /// `tether_max` and the safety filter replaced it.
+    #[serde(default)]
+    pub filtered_ticks: u64,
 }
 
 /// The MPC stage: configuration plus the internal state of 3.49 (last feasible set, last plan,
@@ -700,6 +774,8 @@ impl Mpc {
         match &self.last_plan {
             Some(p) => {
                 let tail = self.clamped(p.shifted(), input.states);
+                let polys = self.last_feasible.clone();
+                let tail = self.filtered(tail, input.states, polys.as_deref());
                 self.apply(tail, MpcOutcome::Tail, solves, status)
             }
             None => {
@@ -715,7 +791,11 @@ impl Mpc {
         self.stats.fallback_ticks += 1;
         self.stats.tail_ticks += 1;
         let plan = match &self.last_plan {
-            Some(p) => self.clamped(p.shifted(), states),
+            Some(p) => {
+                let tail = self.clamped(p.shifted(), states);
+                let polys = self.last_feasible.clone();
+                self.filtered(tail, states, polys.as_deref())
+            }
             None => hold_plan(states, self.cfg.horizon),
         };
         let outcome = if self.last_plan.is_some() {
@@ -813,6 +893,189 @@ impl Mpc {
             }
         }
         plan
+    }
+
+    /// The safety filter of a tail plan. Its first reference, clamped into the exact velocity
+    /// and acceleration intervals, may no longer keep the tethers within `tether_max` over the
+    /// tick (the tail was planned from another reference). When it does not, the reference
+    /// nearest to it is solved for, with the exact intervals, the tether cones of the applied
+    /// interval and the polygons of `polys` over the applied interval; failing that, without
+    /// the polygons. The rest of the plan is propagated from the new first reference.
+    fn filtered(
+        &mut self,
+        mut plan: Plan,
+        states: &[DroneState],
+        polys: Option<&[ConvexPolygon]>,
+    ) -> Plan {
+        let Some(u0) = plan.inputs.first() else {
+            return plan;
+        };
+        let u0: Vec<Vec2> = u0.iter().map(|r| Vec2::new(r[0], r[1])).collect();
+        if self.tethers_hold(&u0, states) {
+            return plan;
+        }
+        self.stats.filtered_ticks += 1;
+        let safe = polys
+            .and_then(|p| self.nearest_safe(&u0, states, Some(p)))
+            .or_else(|| self.nearest_safe(&u0, states, None));
+        let Some(safe) = safe else {
+            return plan;
+        };
+        if !self.tethers_hold(&safe, states) {
+            return plan;
+        }
+        plan.inputs[0] = safe.iter().map(|u| [u.x, u.y]).collect();
+        // Propagate the states of the plan from the new first reference.
+        let mut x: Vec<nalgebra::Vector4<f64>> = states.iter().map(|s| s.to_vector()).collect();
+        plan.states = vec![x.iter().map(|v| [v[0], v[1], v[2], v[3]]).collect()];
+        for inputs in &plan.inputs {
+            for (xi, u) in x.iter_mut().zip(inputs) {
+                *xi = self.tick_f * *xi + self.tick_g * nalgebra::Vector2::new(u[0], u[1]);
+            }
+            plan.states
+                .push(x.iter().map(|v| [v[0], v[1], v[2], v[3]]).collect());
+        }
+        plan
+    }
+
+    /// Whether references `u`, applied from `states` for one tick, keep every tether within
+    /// `tether_max` at every physics substep (the exact model).
+    fn tethers_hold(&self, u: &[Vec2], states: &[DroneState]) -> bool {
+        let nd = states.len();
+        let limit = self.cfg.tether_max - self.cfg.margin;
+        self.sub.iter().all(|(fs, gs)| {
+            let at = |i: usize| {
+                let x = fs * states[i].to_vector() + gs * nalgebra::Vector2::new(u[i].x, u[i].y);
+                Vec2::new(x[0], x[1])
+            };
+            (0..nd).all(|i| {
+                let other = if i + 1 < nd {
+                    at(i + 1)
+                } else {
+                    self.cfg.ground_station
+                };
+                (at(i) - other).norm() <= limit
+            })
+        })
+    }
+
+    /// The references nearest to `u` whose applied interval keeps the exact velocity and
+    /// acceleration bounds, every tether within `tether_max` (cones at every tenth substep with
+    /// the curvature margin, as in the FHOCP) and, with `polys`, each drone in the polygons of
+    /// its tethers. `None` when that program is not solved.
+    fn nearest_safe(
+        &self,
+        u: &[Vec2],
+        states: &[DroneState],
+        polys: Option<&[ConvexPolygon]>,
+    ) -> Option<Vec<Vec2>> {
+        let cfg = &self.cfg;
+        let nd = states.len();
+        let nz = 2 * nd;
+        let var = |i: usize, c: usize| 2 * i + c;
+        let m = cfg.margin;
+        let mut ineq = Rows::default();
+        let mut soc = Rows::default();
+        let mut soc_dims = Vec::new();
+        for (i, s) in states.iter().enumerate() {
+            let xi = s.to_vector();
+            for c in 0..2 {
+                let (lo, hi) = self.applied_interval(s, c);
+                ineq.push(&[(var(i, c), 1.0)], hi);
+                ineq.push(&[(var(i, c), -1.0)], -lo);
+            }
+            if let Some(polys) = polys {
+                for h in drone_halfspaces(polys, i, nd) {
+                    let mut best = f64::INFINITY;
+                    for (fs, gs) in self.sub.iter().skip(1) {
+                        let free = Vec2::new((fs.row(0) * xi)[0], (fs.row(1) * xi)[0]);
+                        let gain = gs[(0, 0)];
+                        if gain > 1e-12 {
+                            best = best.min((h.b - h.n.dot(&free)) / gain);
+                        }
+                    }
+                    if best.is_finite() {
+                        ineq.push(&[(var(i, 0), h.n.x), (var(i, 1), h.n.y)], best - m);
+                    }
+                }
+            }
+        }
+        let reach = 2.0 * std::f64::consts::SQRT_2 * cfg.v_max * cfg.ts + 0.05;
+        for i in 0..nd {
+            let other = (i + 1 < nd).then_some(i + 1);
+            let pb = other.map_or(cfg.ground_station, |o| states[o].p);
+            if (states[i].p - pb).norm() + reach < cfg.tether_max {
+                continue;
+            }
+            let xa = states[i].to_vector();
+            let xb = other.map(|o| states[o].to_vector());
+            for (s_idx, (fs, gs)) in self.sub.iter().enumerate().skip(1) {
+                let gain = gs[(0, 0)];
+                if gain <= 1e-12 || (s_idx % 10 != 0 && s_idx != cfg.substeps) {
+                    continue;
+                }
+                let fa = Vec2::new((fs.row(0) * xa)[0], (fs.row(1) * xa)[0]);
+                let fb = match xb {
+                    Some(xb) => Vec2::new((fs.row(0) * xb)[0], (fs.row(1) * xb)[0]),
+                    None => cfg.ground_station,
+                };
+                soc.push(&[], (cfg.tether_max - TETHER_CURVATURE_MARGIN - m) / gain);
+                let d = (fa - fb) / gain;
+                for c in 0..2 {
+                    soc.add(var(i, c), -1.0);
+                    if let Some(o) = other {
+                        soc.add(var(o, c), 1.0);
+                    }
+                    soc.end(d[c]);
+                }
+                soc_dims.push(3);
+            }
+        }
+        // Cost |u' - u|^2.
+        let p_mat = CscMatrix::new_from_triplets(
+            nz,
+            nz,
+            (0..nz).collect(),
+            (0..nz).collect(),
+            vec![2.0; nz],
+        );
+        let q: Vec<f64> = (0..nz).map(|k| -2.0 * u[k / 2][k % 2]).collect();
+        let mut a = Csc::default();
+        let mut b = Vec::new();
+        a.fill(&[&ineq, &soc], nz, &mut b);
+        let mut cones = vec![SupportedConeT::NonnegativeConeT(ineq.len())];
+        cones.extend(
+            soc_dims
+                .iter()
+                .map(|&d| SupportedConeT::SecondOrderConeT(d)),
+        );
+        let settings = DefaultSettingsBuilder::default()
+            .verbose(false)
+            .max_iter(100)
+            .presolve_enable(false)
+            .build()
+            .ok()?;
+        let mut solver =
+            DefaultSolver::new(&p_mat, &q, &a.to_clarabel(), &b, &cones, settings).ok()?;
+        solver.solve();
+        if !matches!(
+            solver.solution.status,
+            SolverStatus::Solved | SolverStatus::AlmostSolved
+        ) {
+            return None;
+        }
+        let z = &solver.solution.x;
+        Some(
+            (0..nd)
+                .map(|i| Vec2::new(z[var(i, 0)], z[var(i, 1)]))
+                .collect(),
+        )
+    }
+
+    /// The distance two neighbours (or drone Nd and the GS) must keep at the predicted
+    /// samples: `d_min` plus the robust margin.
+    fn d_min_robust(&self) -> f64 {
+        self.cfg.d_min + self.cfg.d_margin.max(0.0)
     }
 
     /// Builds and solves the conic program with safe set `polys`. `None` when not solved.
@@ -1148,9 +1411,10 @@ impl Mpc {
                         distance: cfg.d_min + m,
                     });
                 }
+                let dmin = self.d_min_robust();
                 ineq.push(
                     &[(lay.x(j, i, 0), -dir.x), (lay.x(j, i, 1), -dir.y)],
-                    -(cfg.d_min + m) - dir.dot(&cfg.ground_station),
+                    -(dmin + m) - dir.dot(&cfg.ground_station),
                 );
             }
             // Minimum distance between consecutive drones (3.32h), linearised.
@@ -1165,7 +1429,8 @@ impl Mpc {
                         distance: cfg.d_min + m,
                     });
                 }
-                // dir . (p_i - p_{i+1}) >= d_min.
+                // dir . (p_i - p_{i+1}) >= d_min (+ the robust margin).
+                let dmin = self.d_min_robust();
                 ineq.push(
                     &[
                         (lay.x(j, i, 0), -dir.x),
@@ -1173,7 +1438,7 @@ impl Mpc {
                         (lay.x(j, i + 1, 0), dir.x),
                         (lay.x(j, i + 1, 1), dir.y),
                     ],
-                    -(cfg.d_min + m),
+                    -(dmin + m),
                 );
             }
             // Tether length (beyond the thesis), with braking room at the predicted samples:
@@ -1551,6 +1816,7 @@ mod tests {
             // room inside their polygons keep the next tick's exactly constrained interval
             // inside too, without constraining instants between the samples.
             predicted_margin: 2.0 * 0.5 * 0.5 / 8.0,
+            d_margin: 0.0,
             inner_samples: 0,
             condensed: true,
         }
@@ -1802,6 +2068,108 @@ mod tests {
             assert!((s[1].p - Vec2::new(-3.0, 0.0)).norm() <= 8.0 + 1e-6);
         }
         assert!(min_dist >= 1.5 - 1e-6, "{min_dist}");
+    }
+
+    #[test]
+    fn robust_margins_follow_the_plant() {
+        use crate::scenario::{PlantModel, Scenario};
+        let text = std::fs::read_to_string(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../launch/scenarios/thesis-known.toml"
+        ))
+        .unwrap_or_default();
+        let Ok(mut s) = Scenario::from_toml_str(&text, "thesis-known.toml") else {
+            panic!("thesis-known.toml does not parse");
+        };
+        // The exact, noise-free plant: no margin, the thesis's bounds as they are.
+        assert_eq!(robust_margins(&s), RobustMargins::default());
+        let c = MpcConfig::from_scenario(&s);
+        assert_eq!((c.v_max, c.a_max, c.d_margin), (1.0, 2.0, 0.0));
+        // Noise: 3 sigma of the estimate error.
+        s.plant.state_noise_std = 0.02;
+        s.plant.velocity_noise_std = 0.01;
+        let m = robust_margins(&s);
+        assert!((m.v - 0.03).abs() < 1e-12);
+        assert!((m.a - 4.0 * (0.06 + 0.03)).abs() < 1e-12);
+        assert!((m.d - 0.06 * std::f64::consts::SQRT_2).abs() < 1e-12);
+        // The tethered plant adds one tether's pull.
+        s.plant.model = PlantModel::Tethered;
+        let t = robust_margins(&s);
+        let pull = 0.5 / 1.5;
+        assert!((t.a - m.a - pull).abs() < 1e-12);
+        assert!((t.d - m.d - 0.5 * pull * 0.25).abs() < 1e-12);
+        assert!((t.v - m.v - TETHERED_V_ALLOWANCE).abs() < 1e-12);
+        // A margin given in the file wins.
+        s.params.a_margin = 0.1;
+        assert_eq!(robust_margins(&s).a, 0.1);
+        let c = MpcConfig::from_scenario(&s);
+        assert!((c.a_max - 1.9).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_tail_that_would_stretch_a_tether_is_filtered() {
+        // Two drones 7.7 m apart moving apart at 0.5 m/s each, and a last plan whose next
+        // reference pulls them further apart: applied as is, tether 1 would pass 8 m.
+        let mut c = cfg(2);
+        c.tether_max = 8.0;
+        c.ground_station = Vec2::new(-6.0, 0.0);
+        let mut mpc = Mpc::new(c);
+        let s = vec![
+            DroneState {
+                p: Vec2::new(3.85, 0.0),
+                v: Vec2::new(0.5, 0.0),
+            },
+            DroneState {
+                p: Vec2::new(-3.85, 0.0),
+                v: Vec2::new(-0.5, 0.0),
+            },
+        ];
+        let mut plan = hold_plan(&s, 5);
+        plan.inputs[1] = vec![[4.3, 0.0], [-4.3, 0.0]];
+        mpc.last_plan = Some(plan.clone());
+        let raw = mpc.clamped(plan.shifted(), &s);
+        let u: Vec<Vec2> = raw.inputs[0]
+            .iter()
+            .map(|r| Vec2::new(r[0], r[1]))
+            .collect();
+        assert!(
+            !mpc.tethers_hold(&u, &s),
+            "the raw tail must stretch the tether"
+        );
+        let out = mpc.fallback(&s);
+        assert_eq!(out.outcome, MpcOutcome::Tail);
+        assert_eq!(mpc.stats().filtered_ticks, 1);
+        assert!(mpc.tethers_hold(&out.references, &s));
+        // Every substep: the tether within 8 m, and the velocity and acceleration bounds.
+        for (fs, gs) in &mpc.sub {
+            let at = |i: usize| {
+                let r = out.references[i];
+                DroneState::from_vector(
+                    &(fs * s[i].to_vector() + gs * nalgebra::Vector2::new(r.x, r.y)),
+                )
+            };
+            let (a, b) = (at(0), at(1));
+            assert!((a.p - b.p).norm() <= 8.0, "{a:?} {b:?}");
+            for (st, r) in [(a, out.references[0]), (b, out.references[1])] {
+                assert!(st.v.amax() <= 1.0 + 1e-6);
+                assert!(mpc.config().model.acceleration(&st, r).amax() <= 2.0 + 1e-6);
+            }
+        }
+        // The plan's states follow from the filtered reference.
+        let next = &out.plan.states[1];
+        let (fs, gs) = mpc.sub.last().expect("substeps");
+        let r = out.references[0];
+        let x = fs * s[0].to_vector() + gs * nalgebra::Vector2::new(r.x, r.y);
+        assert!((next[0][0] - x[0]).abs() < 1e-9);
+        // A tail that keeps the tethers is left alone.
+        let calm = vec![
+            DroneState::at_rest(Vec2::new(1.0, 0.0)),
+            DroneState::at_rest(Vec2::new(-1.0, 0.0)),
+        ];
+        mpc.last_plan = Some(hold_plan(&calm, 5));
+        let out = mpc.fallback(&calm);
+        assert_eq!(mpc.stats().filtered_ticks, 1);
+        assert_eq!(out.references, vec![calm[0].p, calm[1].p]);
     }
 
     #[test]

@@ -200,6 +200,9 @@ param_struct! {
         goal_spacing: usize = 4, "path-index spacing between consecutive drones' goals (3.36, 3.66)";
         backtrack_exit_distance: f64 = 0.5, "m, a backtrack ends once the leader is this close to the end of its backtrack path, the chain reeled in (figure 3.25 epsilon)";
         backtrack_resume_distance: f64 = 3.0, "m, an exit triangle ends a backtrack only once the leader is this close to the point where the second path following resumes (3.69)";
+        v_margin: f64 = -1.0, "m/s, by how much the MPC tightens v_max against model and estimate error; negative: derived from [plant] (docs/plant.md; 0 for the exact, noise-free plant)";
+        a_margin: f64 = -1.0, "m/s^2, by how much the MPC tightens a_max against model and estimate error; negative: derived from [plant] (docs/plant.md)";
+        d_margin: f64 = -1.0, "m, by how much the MPC widens d_min against model and estimate error; negative: derived from [plant] (docs/plant.md)";
         offset_gain: f64 = 0.2, "weight of the newest residual in the reference-offset estimate of the disturbance observer (0 turns it off; docs/plant.md)";
         offset_max: f64 = 0.3, "m, largest reference offset the disturbance observer corrects";
     }
@@ -838,6 +841,19 @@ fn check_params(c: &mut Checker<'_, '_>, p: &Params, l: &LidarParams, pl: &Plant
             format!("params.offset_gain = {} must be in [0, 1]", p.offset_gain),
         );
     }
+    for (name, margin, bound, bound_name) in [
+        ("v_margin", p.v_margin, p.v_max, "v_max"),
+        ("a_margin", p.a_margin, p.a_max, "a_max"),
+    ] {
+        if margin >= 0.0 && bound > 0.0 && margin > 0.5 * bound {
+            c.at(
+                &[K("params"), K(name)],
+                format!(
+                    "params.{name} = {margin} must be at most half of params.{bound_name} = {bound} (negative derives it from [plant])"
+                ),
+            );
+        }
+    }
     check_count(c, "params", "horizon", p.horizon, 1, MAX_HORIZON);
     check_count(c, "params", "v_follow", p.v_follow, 1, usize::MAX);
     check_count(c, "params", "v_backtrack", p.v_backtrack, 1, usize::MAX);
@@ -1326,22 +1342,22 @@ semi_axes = [1.5, 1.0]
         assert_eq!(s.obstacles[0].ellipse.angle(), 0.0);
         assert_eq!(s.params, Params::default());
         assert_eq!(s.lidar, LidarParams::default());
-        // 37 [params] fields, 6 [lidar] fields and 17 [plant] fields, all defaults, in that
+        // 40 [params] fields, 6 [lidar] fields and 17 [plant] fields, all defaults, in that
         // order.
-        assert_eq!(s.param_table().len(), 60);
+        assert_eq!(s.param_table().len(), 63);
         assert!(s.param_table().iter().all(|r| r.source == Source::Default));
         assert!(
-            s.param_table()[..37]
+            s.param_table()[..40]
                 .iter()
                 .all(|r| r.key.starts_with("params."))
         );
         assert!(
-            s.param_table()[37..43]
+            s.param_table()[40..46]
                 .iter()
                 .all(|r| r.key.starts_with("lidar."))
         );
         assert!(
-            s.param_table()[43..]
+            s.param_table()[46..]
                 .iter()
                 .all(|r| r.key.starts_with("plant."))
         );

@@ -509,8 +509,8 @@ pub struct ReferenceMsg {
     /// Padding (zero).
     pub reserved: u32,
     /// Cumulative counters of the MPC over the run: fallback ticks, infeasible ticks, tail
-    /// ticks.
-    pub stats: [u64; 3],
+    /// ticks, filtered tail ticks.
+    pub stats: [u64; 4],
     /// `u(0|k)` of every drone: the position references to apply over tick k.
     pub references: [[f64; 2]; MAX_DRONES],
     /// Planned inputs `u(s|k)`, `[step][drone]`, `steps` of them (the tail a plant may apply
@@ -529,7 +529,7 @@ impl Default for ReferenceMsg {
             outcome: 3,
             steps: 0,
             reserved: 0,
-            stats: [0; 3],
+            stats: [0; 4],
             references: [[0.0; 2]; MAX_DRONES],
             inputs: [[[0.0; 2]; MAX_DRONES]; MAX_HORIZON],
             states: [[[0.0; 4]; MAX_DRONES]; MAX_HORIZON + 1],
@@ -563,6 +563,7 @@ impl ReferenceMsg {
             stats.fallback_ticks,
             stats.infeasible_ticks,
             stats.tail_ticks,
+            stats.filtered_ticks,
         ];
         for (i, r) in references.iter().enumerate() {
             self.references[i] = [r.x, r.y];
@@ -613,6 +614,7 @@ impl ReferenceMsg {
             fallback_ticks: self.stats[0],
             infeasible_ticks: self.stats[1],
             tail_ticks: self.stats[2],
+            filtered_ticks: self.stats[3],
         }
     }
 }
@@ -985,7 +987,7 @@ pub fn layout() -> String {
     ]);
     layout_of!(s, ReferenceMsg, "stem::ReferenceMsg", [
         header: "Header", nd: "u32", outcome: "u32 (0 solved, 1 last feasible set, 2 tail, 3 hold)",
-        steps: "u32", reserved: "u32", stats: "u64[3] (fallback, infeasible, tail ticks)",
+        steps: "u32", reserved: "u32", stats: "u64[4] (fallback, infeasible, tail, filtered tail ticks)",
         references: "f64[16][2]", inputs: "f64[32][16][2]", states: "f64[33][16][4]",
     ]);
     layout_of!(s, PhysicsMsg, "stem::PhysicsMsg", [
