@@ -213,6 +213,10 @@ pub struct Options {
     pub samples: usize,
     /// Exchanges before the measured ones (connection set-up, caches, page faults).
     pub warmup: usize,
+    /// Pause before each measured exchange (0: back to back). With a pause of a tick's order
+    /// both processes sleep between hops, as the graph's stages do, and each hop pays for
+    /// waking an idle core.
+    pub gap: Duration,
 }
 
 impl Default for Options {
@@ -220,6 +224,7 @@ impl Default for Options {
         Self {
             samples: 5000,
             warmup: 200,
+            gap: Duration::ZERO,
         }
     }
 }
@@ -465,6 +470,9 @@ fn ping_iceoryx2(mode: Mode, bytes: usize, run: &str, opts: Options) -> Result<H
     let mut lost = 0;
     for _ in 0..opts.samples {
         seq += 1;
+        if !opts.gap.is_zero() {
+            std::thread::sleep(opts.gap);
+        }
         match exchange(seq)? {
             Some(h) => hops.push(h),
             None => lost += 1,

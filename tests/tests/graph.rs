@@ -114,6 +114,77 @@ fn lockstep_launch_writes_the_same_run_as_sim() {
     }
 }
 
+/// `stem launch --latency` (issue 7): the percentiles of every edge the issue names, of every
+/// stage's compute time and of the end-to-end tick are in `summary.json`, and the run is
+/// still the one of `stem sim`.
+#[test]
+fn launch_with_latency_records_every_edge_stage_and_tick() {
+    let dir = scratch_dir("graph-latency");
+    let (a, b) = (dir.join("sim"), dir.join("launch"));
+    sim("launch/scenarios/thesis-known.toml", &a, &[]);
+    let r = launch(
+        "launch/scenarios/thesis-known.toml",
+        &b,
+        &["--rate", "lockstep", "--latency"],
+    );
+    assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
+    // The same run as `stem sim`, the latency section aside.
+    assert_eq!(ticks_without_times(&a), ticks_without_times(&b));
+    assert!(read(&a.join("trajectory.csv")) == read(&b.join("trajectory.csv")));
+    let mut with = summary_without_timing(&b);
+    if let Some(o) = with.as_object_mut() {
+        o.remove("latency");
+    }
+    assert_eq!(summary_without_timing(&a), with);
+    let text = std::fs::read_to_string(b.join("summary.json")).unwrap_or_default();
+    let s: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
+    let ticks = s["ticks"].as_u64().unwrap_or(0);
+    let lat = &s["latency"];
+    let ordered = |v: &serde_json::Value| {
+        let q = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+        q("p50_us") > 0.0
+            && q("p50_us") <= q("p90_us")
+            && q("p90_us") <= q("p99_us")
+            && q("p99_us") <= q("max_us")
+    };
+    let find = |list: &str, name: &str| {
+        lat[list]
+            .as_array()
+            .and_then(|v| v.iter().find(|e| e["name"] == name).cloned())
+            .unwrap_or_else(|| panic!("no {list} entry {name} in {lat}"))
+    };
+    for edge in [
+        "physics->lidar-1",
+        "physics->lidar-gs",
+        "lidar-1->freespace",
+        "lidar-gs->freespace",
+        "freespace->mpc",
+        "supervisor->mpc",
+        "mpc->physics",
+    ] {
+        let e = find("edges", edge);
+        assert!(ordered(&e), "{e}");
+        assert!(e["bytes"].as_u64().unwrap_or(0) > 0, "{e}");
+        // One sample per tick, give or take the last (it ends the mission: a final state
+        // goes out, no inputs come back).
+        let n = e["n"].as_u64().unwrap_or(0);
+        assert!(
+            n + 1 >= ticks && n <= ticks + 1,
+            "{edge}: {n} samples for {ticks} ticks"
+        );
+    }
+    for stage in ["physics", "lidar-1", "freespace", "supervisor", "mpc"] {
+        assert!(ordered(&find("stages", stage)), "{stage}");
+    }
+    let tick = &lat["tick"];
+    assert!(ordered(tick), "{tick}");
+    assert!(tick["ticks_per_s"].as_f64().unwrap_or(0.0) > 0.0, "{tick}");
+    // thesis-known plans twice: those ticks are left out of `without_planning`.
+    let all = tick["n"].as_u64().unwrap_or(0);
+    let control = tick["without_planning"]["n"].as_u64().unwrap_or(0);
+    assert_eq!(all - control, 2, "{tick}");
+}
+
 #[test]
 fn two_graphs_run_at_once_without_crosstalk() {
     let dir = scratch_dir("graph-two");

@@ -22,6 +22,10 @@ struct Cli {
     /// Exchanges before the measured ones.
     #[arg(long, default_value_t = 200)]
     warmup: usize,
+    /// Pause before each measured exchange, µs (0: back to back; a tick's order puts both
+    /// processes to sleep between hops, as the graph's stages are).
+    #[arg(long, default_value_t = 0)]
+    gap_us: u64,
     /// Modes to run (default: event, busy, uds).
     #[arg(long, value_delimiter = ',')]
     modes: Option<Vec<String>>,
@@ -69,6 +73,7 @@ fn main() -> ExitCode {
     let opts = Options {
         samples: cli.samples.max(1),
         warmup: cli.warmup,
+        gap: std::time::Duration::from_micros(cli.gap_us),
     };
     let machine = Machine::detect();
     println!("machine: {}", machine.line());

@@ -39,6 +39,10 @@ struct Cli {
     /// Also write the results as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Run this scenario file instead of a generated mission (`--ticks`, `--drones` and
+    /// `--rays` then come from the file), e.g. `launch/scenarios/thesis-known.toml`.
+    #[arg(long)]
+    scenario: Option<PathBuf>,
     /// Working directory for the scenario and the run directories.
     #[arg(long, default_value = "target/latency")]
     work: PathBuf,
@@ -71,15 +75,34 @@ fn run(cli: &Cli) -> Result<(), String> {
         rss_tolerance_kb: 0,
         rss_tolerance_pct: 0.0,
     };
-    let text = soak::scenario_text(&cfg)? + &format!("\n[lidar]\nrays = {}\n", cli.rays);
-    let sc = cli.work.join("latency.toml");
-    std::fs::write(&sc, text).map_err(|e| format!("{}: {e}", sc.display()))?;
+    let sc = match &cli.scenario {
+        Some(file) => {
+            let parsed = stem_core::scenario::Scenario::load(file).map_err(|e| e.to_string())?;
+            if parsed.nd() != cli.drones || parsed.lidar.rays != cli.rays {
+                eprintln!(
+                    "latency: {} has Nd = {} and {} rays; --drones and --rays do not apply",
+                    file.display(),
+                    parsed.nd(),
+                    parsed.lidar.rays
+                );
+            }
+            file.clone()
+        }
+        None => {
+            let text = soak::scenario_text(&cfg)? + &format!("\n[lidar]\nrays = {}\n", cli.rays);
+            let sc = cli.work.join("latency.toml");
+            std::fs::write(&sc, text).map_err(|e| format!("{}: {e}", sc.display()))?;
+            sc
+        }
+    };
+    let parsed = stem_core::scenario::Scenario::load(&sc).map_err(|e| e.to_string())?;
+    let (nd, rays) = (parsed.nd(), parsed.lidar.rays);
 
     // The graph, lockstep, with latency records.
     let graph_out = cli.work.join("graph");
     eprintln!(
-        "latency: the process graph, {} ticks, Nd = {} ...",
-        cli.ticks, cli.drones
+        "latency: the process graph on {}, Nd = {nd} ...",
+        sc.display()
     );
     let t0 = Instant::now();
     let o = Command::new(&stem)
@@ -120,11 +143,17 @@ fn run(cli: &Cli) -> Result<(), String> {
             String::from_utf8_lossy(&o.stderr)
         ));
     }
+    let sim_summary: Value = serde_json::from_str(
+        &std::fs::read_to_string(cli.work.join("sim").join("summary.json"))
+            .map_err(|e| e.to_string())?,
+    )
+    .map_err(|e| e.to_string())?;
 
     // The floor at every payload size that an edge carries.
     let opts = Options {
         samples: cli.samples,
         warmup: 200,
+        gap: std::time::Duration::ZERO,
     };
     let mut edges: Vec<Value> = lat["edges"].as_array().cloned().unwrap_or_default();
     edges.retain(|e| {
@@ -140,6 +169,34 @@ fn run(cli: &Cli) -> Result<(), String> {
             v.insert(floor::measure_all(bytes, opts).map_err(|e| e.0)?);
         }
     }
+    // The event floor with both processes asleep between hops for the graph's mean tick, as
+    // the stages are: what waking an idle core costs here.
+    let mean_tick = if f(&lat["tick"], "ticks_per_s") > 0.0 {
+        1.0 / f(&lat["tick"], "ticks_per_s")
+    } else {
+        0.002
+    };
+    let idle_opts = Options {
+        samples: (cli.samples / 4).max(50),
+        warmup: 20,
+        gap: std::time::Duration::from_secs_f64(mean_tick),
+    };
+    eprintln!(
+        "latency: the event floor with {:.2} ms between hops ...",
+        mean_tick * 1e3
+    );
+    // At the state's size: physics -> each LiDAR is the hop that wakes stages asleep since
+    // the last tick.
+    let state_bytes = edges
+        .iter()
+        .find(|e| {
+            e["name"]
+                .as_str()
+                .is_some_and(|n| n.starts_with("physics->lidar"))
+        })
+        .and_then(|e| e["bytes"].as_u64())
+        .unwrap_or(1080) as usize;
+    let idle_floor = floor::measure(Mode::Event, state_bytes, idle_opts).map_err(|e| e.0)?;
     let floor_of = |bytes: usize, mode: Mode| -> floor::HopStats {
         floors
             .get(&bytes)
@@ -148,9 +205,14 @@ fn run(cli: &Cli) -> Result<(), String> {
     };
 
     let machine = Machine::detect();
+    let mpc = &summary["mpc"];
     println!(
-        "stage latency, Nd = {}, {} rays, {} ticks (lockstep) on {} ({} CPUs)\n",
-        cli.drones, cli.rays, ticks, machine.cpu, machine.nproc
+        "stage latency, {}: Nd = {nd}, {rays} rays, {ticks} ticks (lockstep; outcome {}, MPC fallback on {} ticks) on {} ({} CPUs)\n",
+        sc.display(),
+        summary["outcome"].as_str().unwrap_or("?"),
+        mpc["fallback_ticks"].as_u64().unwrap_or(0),
+        machine.cpu,
+        machine.nproc
     );
     println!(
         "{:<26} {:>7} {:>9} {:>9} {:>9} {:>9} {:>11} {:>7}",
@@ -208,6 +270,22 @@ fn run(cli: &Cli) -> Result<(), String> {
         f(tick, "p99_us"),
         f(tick, "max_us")
     );
+    let control = &tick["without_planning"];
+    println!(
+        "  the {} ticks without a planner call: p50 {:.1} µs, p90 {:.1}, p99 {:.1}, max {:.1}",
+        control["n"].as_u64().unwrap_or(0),
+        f(control, "p50_us"),
+        f(control, "p90_us"),
+        f(control, "p99_us"),
+        f(control, "max_us")
+    );
+    println!(
+        "\nidle floor: the event ping-pong at {} bytes with {:.2} ms between hops (both processes asleep, as the stages are between ticks): p50 {:.1} µs, p99 {:.1}",
+        state_bytes,
+        mean_tick * 1e3,
+        idle_floor.p50_us,
+        idle_floor.p99_us
+    );
     println!("\nfloor (two processes, one hop = round trip / 2):");
     println!(
         "{:>7} {:>22} {:>22} {:>22}",
@@ -231,10 +309,27 @@ fn run(cli: &Cli) -> Result<(), String> {
     }
     let in_process = ticks as f64 / sim_s;
     let graph = ticks as f64 / graph_s;
+    let ts = parsed.params.ts;
+    // Steady pace, start-up and shut-down left out: the graph's from the physics (first state
+    // to last reference), the loop's from its mean tick.
+    let graph_steady = f(tick, "ticks_per_s");
+    let sim_tick_ms = sim_summary["timing_ms"]["tick"]["mean"]
+        .as_f64()
+        .unwrap_or(0.0);
+    let sim_steady = if sim_tick_ms > 0.0 {
+        1e3 / sim_tick_ms
+    } else {
+        0.0
+    };
     println!(
-        "\nticks per second (whole command, start-up included): stem sim {in_process:.0}, stem launch {graph:.0} (ratio {:.2}); the graph runs {:.0}x faster than real time",
+        "\nticks per second, steady (first tick to last): stem sim {sim_steady:.0}, stem launch {graph_steady:.0} (ratio {:.2}); the graph runs {:.0}x faster than real time",
+        sim_steady / graph_steady.max(1e-9),
+        graph_steady * ts
+    );
+    println!(
+        "ticks per second, whole command (start-up included): stem sim {in_process:.0}, stem launch {graph:.0} (ratio {:.2}, {:.0}x real time)",
         in_process / graph.max(1e-9),
-        graph * 0.5
+        graph * ts
     );
     if let Some(path) = &cli.json {
         // The floor entry of the contract: at the scan message's size (the largest per-tick
@@ -256,13 +351,19 @@ fn run(cli: &Cli) -> Result<(), String> {
             .collect();
         let out = json!({
             "machine": format!("{} ({} CPUs, Linux {})", machine.cpu, machine.nproc, machine.kernel),
-            "ticks": ticks, "drones": cli.drones, "rays": cli.rays,
+            "scenario": sc.display().to_string(), "outcome": summary["outcome"].clone(),
+            "mpc": summary["mpc"].clone(),
+            "ticks": ticks, "drones": nd, "rays": rays,
             "edges": edges_json, "stages": stages_json,
             "tick": { "p50_us": f(tick, "p50_us"), "p90_us": f(tick, "p90_us"),
-                      "p99_us": f(tick, "p99_us"), "max_us": f(tick, "max_us") },
+                      "p99_us": f(tick, "p99_us"), "max_us": f(tick, "max_us"),
+                      "without_planning": tick["without_planning"].clone() },
             "floor": { "event": pick(Mode::Event), "busy": pick(Mode::Busy), "uds": pick(Mode::Uds) },
             "floors": all_floors,
+            "idle_floor": { "bytes": state_bytes, "gap_ms": mean_tick * 1e3, "stats": idle_floor },
             "in_process_ticks_per_s": in_process, "graph_ticks_per_s": graph,
+            "in_process_steady_ticks_per_s": sim_steady, "graph_steady_ticks_per_s": graph_steady,
+            "graph_real_time_factor": graph_steady * ts,
         });
         let text = serde_json::to_string_pretty(&out).map_err(|e| e.to_string())?;
         if let Some(dir) = path.parent() {

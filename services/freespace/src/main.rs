@@ -45,10 +45,17 @@ fn run(cli: &Cli) -> Result<()> {
     let ws = waitset()?;
     let mut lat = stem_runtime::Latency::default();
     let attach_err = |e| RuntimeError::Ipc(format!("{role}: attach: {e:?}"));
-    let mut guards = vec![
-        ws.attach_notification(state.listener())
-            .map_err(attach_err)?,
-    ];
+    let period = cli.stage.rate.period(sc.params.ts);
+    // In lockstep the scans, which follow the state, wake this stage (the state is in by
+    // then): one wake-up fewer per tick while the LiDARs need the cores. In real time the
+    // state's arrival starts the deadline.
+    let mut guards = Vec::new();
+    if period.is_some() {
+        guards.push(
+            ws.attach_notification(state.listener())
+                .map_err(attach_err)?,
+        );
+    }
     guards.push(
         ws.attach_notification(directive.listener())
             .map_err(attach_err)?,
@@ -56,7 +63,6 @@ fn run(cli: &Cli) -> Result<()> {
     for s in &scans {
         guards.push(ws.attach_notification(s.listener()).map_err(attach_err)?);
     }
-    let period = cli.stage.rate.period(sc.params.ts);
     let lockstep = cli.stage.rate == Rate::Lockstep;
     let mut fs = stem_core::freespace::FreeSpace::new(&sc.params, &sc.lidar);
     // The C* of the latest directives by tick (the supervisor runs beside this stage, so the
@@ -89,7 +95,9 @@ fn run(cli: &Cli) -> Result<()> {
         }
         let mut done = false;
         state.drain(|m, recv| {
-            lat.hop(m, role, recv);
+            if period.is_some() {
+                lat.hop(m, role, recv);
+            }
             if m.done() {
                 done = true;
             } else if m.header.tick >= next_tick {

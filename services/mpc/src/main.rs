@@ -44,16 +44,24 @@ fn run(cli: &Cli) -> Result<()> {
     let ws = waitset()?;
     let mut lat = stem_runtime::Latency::default();
     let attach_err = |e| RuntimeError::Ipc(format!("{role}: attach: {e:?}"));
-    let _g1 = ws
-        .attach_notification(state.listener())
-        .map_err(attach_err)?;
+    let period = cli.stage.rate.period(sc.params.ts);
+    // In lockstep the state is always in before the polygons and the directive that follow
+    // from it, so only those wake this stage: one wake-up fewer per tick while the LiDARs,
+    // woken by the same state, need the cores. In real time the state's arrival starts the
+    // deadline.
+    let _g1 = match period {
+        Some(_) => Some(
+            ws.attach_notification(state.listener())
+                .map_err(attach_err)?,
+        ),
+        None => None,
+    };
     let _g2 = ws
         .attach_notification(polytopes.listener())
         .map_err(attach_err)?;
     let _g3 = ws
         .attach_notification(directive.listener())
         .map_err(attach_err)?;
-    let period = cli.stage.rate.period(sc.params.ts);
     let mut mpc = Mpc::new(MpcConfig::from_scenario(&sc));
     let mut gather: Gather<Slot> = Gather::default();
     let mut next_tick = 0u64;
@@ -78,7 +86,9 @@ fn run(cli: &Cli) -> Result<()> {
         })?;
         let mut done = false;
         state.drain(|m, recv| {
-            lat.hop(m, role, recv);
+            if period.is_some() {
+                lat.hop(m, role, recv);
+            }
             if m.done() {
                 done = true;
             } else if m.header.tick >= next_tick {

@@ -263,7 +263,14 @@ fn run(cli: &Cli) -> Result<()> {
     let mut faults = Faults::default();
     // End-to-end tick: state k published to the reference of tick k received, ns.
     let mut tick_ns: Vec<u64> = Vec::new();
+    // The same, of the ticks in which the supervisor did not call the planner.
+    let mut control_ns: Vec<u64> = Vec::new();
+    let mut planned = std::collections::BTreeSet::new();
     let mut held_previous = false;
+    // The ticks flown and the wall time from the first state to the last reference (the
+    // graph's steady pace, start-up and shut-down left out).
+    let loop_start = now_ns();
+    let mut loop_end = loop_start;
     loop {
         let t = tick as f64 * ts;
         let truth = plant.states().to_vec();
@@ -290,20 +297,28 @@ fn run(cli: &Cli) -> Result<()> {
         let mut outcome = None;
         let mut have_directive = false;
         loop {
-            reference.drain(|m, recv| {
-                lat.hop(m, role, recv);
-                if m.header.tick == tick {
-                    tick_ns.push(recv.saturating_sub(state_stamp));
-                }
-                if m.header.tick == tick {
-                    refs = Some((m.references(), m.plan()));
-                }
-            })?;
+            // The directive first: it says whether this tick planned.
             directive.drain(|m, recv| {
                 lat.hop(m, role, recv);
                 if m.header.tick == tick {
                     have_directive = true;
                     outcome = stem_msgs::outcome_of(m.outcome);
+                    if m.planner_called != 0 {
+                        planned.insert(tick);
+                    }
+                }
+            })?;
+            reference.drain(|m, recv| {
+                lat.hop(m, role, recv);
+                if m.header.tick == tick {
+                    tick_ns.push(recv.saturating_sub(state_stamp));
+                    if !planned.contains(&tick) {
+                        control_ns.push(recv.saturating_sub(state_stamp));
+                    }
+                    loop_end = recv;
+                }
+                if m.header.tick == tick {
+                    refs = Some((m.references(), m.plan()));
                 }
             })?;
             if refs.is_some() && have_directive {
@@ -436,10 +451,25 @@ fn run(cli: &Cli) -> Result<()> {
         m.flags = flags;
         Ok(())
     })?;
+    let mut tick_json = stem_runtime::percentiles_us(&tick_ns);
+    let span = loop_end.saturating_sub(loop_start) as f64 * 1e-9;
+    if let Some(o) = tick_json.as_object_mut() {
+        o.insert("span_s".into(), serde_json::json!(span));
+        let rate = if span > 0.0 {
+            tick_ns.len() as f64 / span
+        } else {
+            0.0
+        };
+        o.insert("ticks_per_s".into(), serde_json::json!(rate));
+        o.insert(
+            "without_planning".into(),
+            stem_runtime::percentiles_us(&control_ns),
+        );
+    }
     let text = serde_json::json!({
         "role": role,
-                "latency": lat.to_json(),
-        "tick": stem_runtime::percentiles_us(&tick_ns),
+        "latency": lat.to_json(),
+        "tick": tick_json,
         "safety": audit.summary(),
         "plant": plant.summary(),
         "aborted": aborted,

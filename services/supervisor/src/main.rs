@@ -57,10 +57,16 @@ fn run(cli: &Cli) -> Result<()> {
     let ws = waitset()?;
     let mut lat = stem_runtime::Latency::default();
     let attach_err = |e| RuntimeError::Ipc(format!("{role}: attach: {e:?}"));
-    let mut guards = vec![
-        ws.attach_notification(state.listener())
-            .map_err(attach_err)?,
-    ];
+    // In lockstep the scans, which follow the state, wake this stage (the state is in by
+    // then): one wake-up fewer per tick while the LiDARs need the cores.
+    let realtime = cli.stage.rate.period(sc.params.ts).is_some();
+    let mut guards = Vec::new();
+    if realtime {
+        guards.push(
+            ws.attach_notification(state.listener())
+                .map_err(attach_err)?,
+        );
+    }
     for s in &scans {
         guards.push(ws.attach_notification(s.listener()).map_err(attach_err)?);
     }
@@ -100,7 +106,9 @@ fn run(cli: &Cli) -> Result<()> {
         }
         let mut end: Option<(u64, u32)> = None;
         state.drain(|m, recv| {
-            lat.hop(m, role, recv);
+            if realtime {
+                lat.hop(m, role, recv);
+            }
             if m.done() {
                 end = Some((m.header.tick, m.flags));
             } else if m.header.tick >= next_tick {
