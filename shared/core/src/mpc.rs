@@ -959,6 +959,59 @@ impl Mpc {
         })
     }
 
+    /// The tether cones of the applied interval from `x0`: for each tether that could reach
+    /// `tether_max` within the tick (its length changes at most by the relative speed, below
+    /// `2 sqrt(2) v_max`, times `ts`), a cone every tenth substep and at the last, with 8 mm of
+    /// margin for the curvature of the length between those instants (at most
+    /// `|l''| dt^2 / 8 < 8 mm` for `dt = 0.1 s` with the acceleration bound; the planner keeps
+    /// 15 cm below `tether_max`, so a chain parked at its targets never sits in that margin).
+    /// Each is `(i, other, t, d)`: `|u_i - u_other - d| <= t` with `u_other = 0` for the GS,
+    /// that is `|fa - fb + gain (ua - ub)| <= L` divided by the substep's gain.
+    fn applied_tether_cones(&self, x0: &[DroneState]) -> Vec<(usize, Option<usize>, f64, Vec2)> {
+        let cfg = &self.cfg;
+        let nd = x0.len();
+        let reach = 2.0 * std::f64::consts::SQRT_2 * cfg.v_max * cfg.ts + 0.05;
+        let cone_every = 10;
+        let mut out = Vec::new();
+        for i in 0..nd {
+            let other = (i + 1 < nd).then_some(i + 1);
+            let pb = other.map_or(cfg.ground_station, |o| x0[o].p);
+            if (x0[i].p - pb).norm() + reach < cfg.tether_max {
+                continue;
+            }
+            let xa = x0[i].to_vector();
+            let xb = other.map(|o| x0[o].to_vector());
+            for (s_idx, (fs, gs)) in self.sub.iter().enumerate().skip(1) {
+                let gain = gs[(0, 0)];
+                if gain <= 1e-12 || (s_idx % cone_every != 0 && s_idx != cfg.substeps) {
+                    continue;
+                }
+                let fa = Vec2::new((fs.row(0) * xa)[0], (fs.row(1) * xa)[0]);
+                let fb = match xb {
+                    Some(xb) => Vec2::new((fs.row(0) * xb)[0], (fs.row(1) * xb)[0]),
+                    None => cfg.ground_station,
+                };
+                let t = (cfg.tether_max - TETHER_CURVATURE_MARGIN - cfg.margin) / gain;
+                out.push((i, other, t, (fa - fb) / gain));
+            }
+        }
+        out
+    }
+
+    /// The bound on `n . u` that keeps a drone starting from state `xi` inside half-plane `h`
+    /// at every substep of the applied interval (`None` when no substep depends on `u`).
+    fn applied_edge_bound(&self, xi: &nalgebra::Vector4<f64>, h: &Halfspace) -> Option<f64> {
+        let mut best = f64::INFINITY;
+        for (fs, gs) in self.sub.iter().skip(1) {
+            let free = Vec2::new((fs.row(0) * xi)[0], (fs.row(1) * xi)[0]);
+            let gain = gs[(0, 0)];
+            if gain > 1e-12 {
+                best = best.min((h.b - h.n.dot(&free)) / gain);
+            }
+        }
+        best.is_finite().then_some(best)
+    }
+
     /// The references nearest to `u` whose applied interval keeps the exact velocity and
     /// acceleration bounds, every tether within `tether_max` (cones at every tenth substep with
     /// the curvature margin, as in the FHOCP) and, with `polys`, each drone in the polygons of
@@ -986,50 +1039,22 @@ impl Mpc {
             }
             if let Some(polys) = polys {
                 for h in drone_halfspaces(polys, i, nd) {
-                    let mut best = f64::INFINITY;
-                    for (fs, gs) in self.sub.iter().skip(1) {
-                        let free = Vec2::new((fs.row(0) * xi)[0], (fs.row(1) * xi)[0]);
-                        let gain = gs[(0, 0)];
-                        if gain > 1e-12 {
-                            best = best.min((h.b - h.n.dot(&free)) / gain);
-                        }
-                    }
-                    if best.is_finite() {
+                    if let Some(best) = self.applied_edge_bound(&xi, &h) {
                         ineq.push(&[(var(i, 0), h.n.x), (var(i, 1), h.n.y)], best - m);
                     }
                 }
             }
         }
-        let reach = 2.0 * std::f64::consts::SQRT_2 * cfg.v_max * cfg.ts + 0.05;
-        for i in 0..nd {
-            let other = (i + 1 < nd).then_some(i + 1);
-            let pb = other.map_or(cfg.ground_station, |o| states[o].p);
-            if (states[i].p - pb).norm() + reach < cfg.tether_max {
-                continue;
-            }
-            let xa = states[i].to_vector();
-            let xb = other.map(|o| states[o].to_vector());
-            for (s_idx, (fs, gs)) in self.sub.iter().enumerate().skip(1) {
-                let gain = gs[(0, 0)];
-                if gain <= 1e-12 || (s_idx % 10 != 0 && s_idx != cfg.substeps) {
-                    continue;
+        for (i, other, t, d) in self.applied_tether_cones(states) {
+            soc.push(&[], t);
+            for c in 0..2 {
+                soc.add(var(i, c), -1.0);
+                if let Some(o) = other {
+                    soc.add(var(o, c), 1.0);
                 }
-                let fa = Vec2::new((fs.row(0) * xa)[0], (fs.row(1) * xa)[0]);
-                let fb = match xb {
-                    Some(xb) => Vec2::new((fs.row(0) * xb)[0], (fs.row(1) * xb)[0]),
-                    None => cfg.ground_station,
-                };
-                soc.push(&[], (cfg.tether_max - TETHER_CURVATURE_MARGIN - m) / gain);
-                let d = (fa - fb) / gain;
-                for c in 0..2 {
-                    soc.add(var(i, c), -1.0);
-                    if let Some(o) = other {
-                        soc.add(var(o, c), 1.0);
-                    }
-                    soc.end(d[c]);
-                }
-                soc_dims.push(3);
+                soc.end(d[c]);
             }
+            soc_dims.push(3);
         }
         // Cost |u' - u|^2.
         let p_mat = CscMatrix::new_from_triplets(
@@ -1230,18 +1255,10 @@ impl Mpc {
             {
                 let first = ineq.len();
                 for h in &drone_hs[i] {
-                    let mut best = f64::INFINITY;
-                    for (fs, gs) in self.sub.iter().skip(1) {
-                        let free = Vec2::new((fs.row(0) * xi)[0], (fs.row(1) * xi)[0]);
-                        let gain = gs[(0, 0)];
-                        if gain > 1e-12 {
-                            best = best.min((h.b - h.n.dot(&free)) / gain);
-                        }
-                    }
                     // The margin applies to u itself: dividing it by the small gains of the
                     // first substeps would demand centimetres of room from a drone at rest on
                     // an edge.
-                    if best.is_finite() {
+                    if let Some(best) = self.applied_edge_bound(&xi, h) {
                         ineq.push(
                             &[(lay.u(0, i, 0), h.n.x), (lay.u(0, i, 1), h.n.y)],
                             best - m,
@@ -1254,46 +1271,18 @@ impl Mpc {
                 }
             }
         }
-        // Tethers that could reach tether_max within the tick (the length changes at most by the
-        // relative speed, below 2 sqrt(2) v_max, times ts): a cone every tenth substep, with
-        // 8 mm of margin for the curvature of the length between those instants (at most
-        // |l''| dt^2 / 8 < 8 mm for dt = 0.1 s with the acceleration bound). The planner keeps
-        // 15 cm below tether_max, so a chain parked at its targets never sits in that margin.
-        let reach = 2.0 * std::f64::consts::SQRT_2 * cfg.v_max * cfg.ts + 0.05;
-        let cone_every = 10;
-        for i in 0..nd {
-            let other = if i + 1 < nd { Some(i + 1) } else { None };
-            let pa = x0[i].p;
-            let pb = other.map_or(cfg.ground_station, |o| x0[o].p);
-            if (pa - pb).norm() + reach < cfg.tether_max {
-                continue;
-            }
-            let xa = x0[i].to_vector();
-            let xb = other.map(|o| x0[o].to_vector());
-            for (s_idx, (fs, gs)) in self.sub.iter().enumerate().skip(1) {
-                let gain = gs[(0, 0)];
-                if gain <= 1e-12 || (s_idx % cone_every != 0 && s_idx != cfg.substeps) {
-                    continue;
+        // The tether cones of the applied interval (see `applied_tether_cones`).
+        for (i, other, t, d) in self.applied_tether_cones(x0) {
+            // |fa - fb + gain (ua - ub)| <= L   <=>   [L/gain; (ua - ub) + (fa - fb)/gain] in SOC.
+            soc.push(&[], t);
+            for c in 0..2 {
+                soc.add(lay.u(0, i, c), -1.0);
+                if let Some(o) = other {
+                    soc.add(lay.u(0, o, c), 1.0);
                 }
-                let fa = Vec2::new((fs.row(0) * xa)[0], (fs.row(1) * xa)[0]);
-                let fb = match xb {
-                    Some(xb) => Vec2::new((fs.row(0) * xb)[0], (fs.row(1) * xb)[0]),
-                    None => cfg.ground_station,
-                };
-                // |fa - fb + gain (ua - ub)| <= L   <=>   [L/gain; (ua - ub) + (fa - fb)/gain] in SOC.
-                soc.push(&[], (cfg.tether_max - TETHER_CURVATURE_MARGIN - m) / gain);
-                let d = (fa - fb) / gain;
-                for c in 0..2 {
-                    soc.add(lay.u(0, i, c), -1.0);
-                    if let Some(o) = other {
-                        soc.add(lay.u(0, o, c), 1.0);
-                    } else {
-                        // ub = 0 for the GS term: its position is in fb.
-                    }
-                    soc.end(d[c]);
-                }
-                soc_dims.push(3);
+                soc.end(d[c]);
             }
+            soc_dims.push(3);
         }
 
         // Predicted samples j = 1..N.
