@@ -16,23 +16,27 @@ fn num(v: &Value, path: &[&str]) -> f64 {
     }
 }
 
-#[test]
-fn thesis_known_on_the_tethered_plant_completes_without_collision() {
-    let out = scratch_dir("plant-known-tethered");
+/// Runs `stem sim SCENARIO --no-plots` into a scratch directory named `name`; returns the
+/// directory, the exit code and the summary.
+fn sim(scenario: &str, name: &str) -> (std::path::PathBuf, Option<i32>, Value) {
+    let out = scratch_dir(name);
     let out_s = out.display().to_string();
-    let run = stem([
-        "sim",
-        "launch/scenarios/thesis-known-tethered.toml",
-        "--out",
-        out_s.as_str(),
-        "--no-plots",
-    ]);
+    let run = stem(["sim", scenario, "--out", out_s.as_str(), "--no-plots"]);
     assert!(!run.panicked(), "stem sim panicked:\n{}", run.stderr);
     let summary: Value = match std::fs::read_to_string(out.join("summary.json")) {
         Ok(t) => serde_json::from_str(&t).unwrap_or(Value::Null),
         Err(e) => panic!("no summary.json: {e}\n{}", run.stderr),
     };
-    assert_eq!(run.code, Some(0), "{summary}");
+    (out, run.code, summary)
+}
+
+#[test]
+fn thesis_known_on_the_tethered_plant_completes_without_collision() {
+    let (out, code, summary) = sim(
+        "launch/scenarios/thesis-known-tethered.toml",
+        "plant-known-tethered",
+    );
+    assert_eq!(code, Some(0), "{summary}");
     assert_eq!(summary["outcome"], "completed");
     let phases = summary["phases"].as_array().cloned().unwrap_or_default();
     assert_eq!(phases.len(), 2);
@@ -122,20 +126,11 @@ fn thesis_known_on_the_tethered_plant_completes_without_collision() {
 /// 2.38 m/s^2 (a_max 2).
 #[test]
 fn occluding_on_the_tethered_plant_keeps_every_bound() {
-    let out = scratch_dir("plant-occluding-tethered");
-    let out_s = out.display().to_string();
-    let run = stem([
-        "sim",
+    let (_, code, summary) = sim(
         "launch/scenarios/thesis-unknown-occluding-tethered.toml",
-        "--out",
-        out_s.as_str(),
-        "--no-plots",
-    ]);
-    assert!(!run.panicked(), "stem sim panicked:\n{}", run.stderr);
-    let summary: Value = match std::fs::read_to_string(out.join("summary.json")) {
-        Ok(t) => serde_json::from_str(&t).unwrap_or(Value::Null),
-        Err(e) => panic!("no summary.json: {e}\n{}", run.stderr),
-    };
+        "plant-occluding-tethered",
+    );
+    assert_eq!(code, Some(0), "{summary}");
     assert_eq!(summary["outcome"], "completed", "{summary}");
     let s = &summary["safety"];
     assert_eq!(num(s, &["collisions"]), 0.0);
