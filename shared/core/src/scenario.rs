@@ -1819,6 +1819,14 @@ semi_axes = [1.5, 1.0]
             ),
             ("v_max = 0.0", "params.v_max = 0 must be positive"),
             ("a_max = -2.0", "params.a_max = -2 must be positive"),
+            (
+                "a_margin = 1.5",
+                "params.a_margin = 1.5 must be at most half of params.a_max = 2",
+            ),
+            (
+                "v_margin = 0.6",
+                "params.v_margin = 0.6 must be at most half of params.v_max = 1",
+            ),
             ("tether_max = 0.0", "params.tether_max = 0 must be positive"),
             (
                 "tether_min = 9.0",
