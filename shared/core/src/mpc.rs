@@ -134,10 +134,9 @@ pub struct RobustMargins {
 ///   distance by `3 sqrt(2) s_p`;
 /// - the tethered plant: the pull of one taut tether that the disturbance observer has not
 ///   yet learnt (a tether coming taut or going slack; the steady pulls it has learnt),
-///   `tension_ref / drone_mass` (the leader carries no winch), adds to the acceleration and closes two
-///   neighbours by its effect over one tick, `(tension_ref / drone_mass) ts^2 / 2`.
-///
-/// - and, on the tethered plant, [`TETHERED_V_ALLOWANCE`] off `v_max`.
+///   `tension_ref / drone_mass` (the leader carries no winch), adds to the acceleration and
+///   closes two neighbours by its effect over one tick, `(tension_ref / drone_mass) ts^2 / 2`;
+///   and [`TETHERED_V_ALLOWANCE`] comes off `v_max`.
 ///
 /// The noise-free control-oriented plant is the model itself: every margin is 0 and the
 /// results are those of the thesis's setting.
@@ -774,8 +773,9 @@ impl Mpc {
         match &self.last_plan {
             Some(p) => {
                 let tail = self.clamped(p.shifted(), input.states);
-                let polys = self.last_feasible.clone();
+                let polys = self.last_feasible.take();
                 let tail = self.filtered(tail, input.states, polys.as_deref());
+                self.last_feasible = polys;
                 self.apply(tail, MpcOutcome::Tail, solves, status)
             }
             None => {
@@ -793,8 +793,10 @@ impl Mpc {
         let plan = match &self.last_plan {
             Some(p) => {
                 let tail = self.clamped(p.shifted(), states);
-                let polys = self.last_feasible.clone();
-                self.filtered(tail, states, polys.as_deref())
+                let polys = self.last_feasible.take();
+                let tail = self.filtered(tail, states, polys.as_deref());
+                self.last_feasible = polys;
+                tail
             }
             None => hold_plan(states, self.cfg.horizon),
         };
