@@ -261,9 +261,10 @@ impl Recorder {
         };
         let g = [
             attach(self.physics.listener())?,
-            attach(self.state.listener())?,
             attach(self.report.listener())?,
         ];
+        // Not the state: its physics message follows every state the recorder needs, and the
+        // LiDARs, which the state wakes, should have the cores to themselves.
         let wake = wait(&ws, timeout).map_err(rt)?;
         drop(g);
         if wake == Wake::Stop {

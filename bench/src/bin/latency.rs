@@ -1,5 +1,5 @@
 //! The stage-latency benchmark (design 3.4):
-//! `cargo run --release -p stem-bench --bin latency -- --ticks N --drones K [--rays R] [--json FILE]`.
+//! `cargo run --release -p stem-bench --bin latency -- --ticks N --drones K [--rays R] [--runs R] [--json FILE]`.
 //!
 //! Runs the real process graph (`stem launch --rate lockstep --latency`) on a generated mission
 //! of K drones that lasts N ticks, and prints, for each edge, the hop latency (receive time
@@ -46,6 +46,38 @@ struct Cli {
     /// Working directory for the scenario and the run directories.
     #[arg(long, default_value = "target/latency")]
     work: PathBuf,
+    /// Runs of the graph: the tables are those of the run with the median tick p50, and one
+    /// line per run shows the spread (a shared machine's numbers move from run to run).
+    #[arg(long, default_value_t = 1)]
+    runs: usize,
+}
+
+/// One lockstep run of the graph with latency records: its summary and its wall time.
+fn graph_run(
+    stem: &std::path::Path,
+    sc: &std::path::Path,
+    out: &std::path::Path,
+) -> Result<(Value, f64), String> {
+    let t0 = Instant::now();
+    let o = Command::new(stem)
+        .arg("launch")
+        .arg(sc)
+        .args(["--rate", "lockstep", "--latency", "--no-plots", "--out"])
+        .arg(out)
+        .output()
+        .map_err(|e| format!("{}: {e}", stem.display()))?;
+    let secs = t0.elapsed().as_secs_f64();
+    if !matches!(o.status.code(), Some(0 | 3)) {
+        return Err(format!(
+            "stem launch failed: {}",
+            String::from_utf8_lossy(&o.stderr)
+        ));
+    }
+    let summary: Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("summary.json")).map_err(|e| e.to_string())?,
+    )
+    .map_err(|e| e.to_string())?;
+    Ok((summary, secs))
 }
 
 fn f(v: &Value, k: &str) -> f64 {
@@ -98,31 +130,37 @@ fn run(cli: &Cli) -> Result<(), String> {
     let parsed = stem_core::scenario::Scenario::load(&sc).map_err(|e| e.to_string())?;
     let (nd, rays) = (parsed.nd(), parsed.lidar.rays);
 
-    // The graph, lockstep, with latency records.
-    let graph_out = cli.work.join("graph");
-    eprintln!(
-        "latency: the process graph on {}, Nd = {nd} ...",
-        sc.display()
-    );
-    let t0 = Instant::now();
-    let o = Command::new(&stem)
-        .arg("launch")
-        .arg(&sc)
-        .args(["--rate", "lockstep", "--latency", "--no-plots", "--out"])
-        .arg(&graph_out)
-        .output()
-        .map_err(|e| format!("{}: {e}", stem.display()))?;
-    let graph_s = t0.elapsed().as_secs_f64();
-    if !matches!(o.status.code(), Some(0 | 3)) {
-        return Err(format!(
-            "stem launch failed: {}",
-            String::from_utf8_lossy(&o.stderr)
-        ));
+    // The graph, lockstep, with latency records, `--runs` times.
+    let mut runs: Vec<(Value, f64)> = Vec::new();
+    for r in 0..cli.runs.max(1) {
+        eprintln!(
+            "latency: the process graph on {}, Nd = {nd} (run {} of {}) ...",
+            sc.display(),
+            r + 1,
+            cli.runs.max(1)
+        );
+        runs.push(graph_run(
+            &stem,
+            &sc,
+            &cli.work.join(format!("graph-{}", r + 1)),
+        )?);
     }
-    let summary: Value = serde_json::from_str(
-        &std::fs::read_to_string(graph_out.join("summary.json")).map_err(|e| e.to_string())?,
-    )
-    .map_err(|e| e.to_string())?;
+    let p50_of = |v: &Value| f(&v["latency"]["tick"], "p50_us");
+    let mut order: Vec<usize> = (0..runs.len()).collect();
+    order.sort_by(|&a, &b| p50_of(&runs[a].0).total_cmp(&p50_of(&runs[b].0)));
+    let median_run = order[order.len() / 2];
+    let run_lines: Vec<Value> = runs
+        .iter()
+        .map(|(v, _)| {
+            let t = &v["latency"]["tick"];
+            json!({
+                "tick_p50_us": f(t, "p50_us"), "tick_p99_us": f(t, "p99_us"),
+                "without_planning_p99_us": f(&t["without_planning"], "p99_us"),
+                "real_time_factor": f(t, "ticks_per_s") * parsed.params.ts,
+            })
+        })
+        .collect();
+    let (summary, graph_s) = runs.swap_remove(median_run);
     let ticks = summary["ticks"].as_u64().unwrap_or(0);
     let lat = summary["latency"].clone();
 
@@ -279,6 +317,23 @@ fn run(cli: &Cli) -> Result<(), String> {
         f(control, "p99_us"),
         f(control, "max_us")
     );
+    if run_lines.len() > 1 {
+        println!(
+            "\n{} runs of the graph (the tables above are run {}, the median tick p50):",
+            run_lines.len(),
+            median_run + 1
+        );
+        for (i, r) in run_lines.iter().enumerate() {
+            println!(
+                "  run {}: tick p50 {:.0} µs, p99 {:.0} µs ({:.0} µs without planning), {:.0}x real time",
+                i + 1,
+                f(r, "tick_p50_us"),
+                f(r, "tick_p99_us"),
+                f(r, "without_planning_p99_us"),
+                f(r, "real_time_factor")
+            );
+        }
+    }
     println!(
         "\nidle floor: the event ping-pong at {} bytes with {:.2} ms between hops (both processes asleep, as the stages are between ticks): p50 {:.1} µs, p99 {:.1}",
         state_bytes,
@@ -364,6 +419,7 @@ fn run(cli: &Cli) -> Result<(), String> {
             "in_process_ticks_per_s": in_process, "graph_ticks_per_s": graph,
             "in_process_steady_ticks_per_s": sim_steady, "graph_steady_ticks_per_s": graph_steady,
             "graph_real_time_factor": graph_steady * ts,
+            "runs": run_lines, "median_run": median_run + 1,
         });
         let text = serde_json::to_string_pretty(&out).map_err(|e| e.to_string())?;
         if let Some(dir) = path.parent() {

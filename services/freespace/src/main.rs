@@ -56,10 +56,15 @@ fn run(cli: &Cli) -> Result<()> {
                 .map_err(attach_err)?,
         );
     }
-    guards.push(
-        ws.attach_notification(directive.listener())
-            .map_err(attach_err)?,
-    );
+    // In lockstep the scans of tick k wake this stage: the directive it needs (that of tick
+    // k - 1) is in before the state of tick k is published. In real time the directive and
+    // the state wake it too.
+    if period.is_some() {
+        guards.push(
+            ws.attach_notification(directive.listener())
+                .map_err(attach_err)?,
+        );
+    }
     for s in &scans {
         guards.push(ws.attach_notification(s.listener()).map_err(attach_err)?);
     }
@@ -80,7 +85,9 @@ fn run(cli: &Cli) -> Result<()> {
             return Ok(());
         }
         directive.drain(|m, recv| {
-            lat.hop(m, role, recv);
+            if period.is_some() {
+                lat.hop(m, role, recv);
+            }
             directives.insert(m.header.tick, m.directive().targets);
         })?;
         for (idx, s) in scans.iter().enumerate() {

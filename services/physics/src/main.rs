@@ -207,9 +207,18 @@ fn run(cli: &Cli) -> Result<()> {
     let _g1 = ws
         .attach_notification(reference.listener())
         .map_err(attach_err)?;
-    let _g2 = ws
-        .attach_notification(directive.listener())
-        .map_err(attach_err)?;
+    // In lockstep the directive of a tick is always in before its reference (the MPC needs
+    // it), so only the reference wakes the physics; in real time the directive does too (it
+    // says whether the tick planned, and the MPC may miss its deadline).
+    let realtime = cli.stage.rate.period(sc.params.ts).is_some();
+    let _g2 = if realtime {
+        Some(
+            ws.attach_notification(directive.listener())
+                .map_err(attach_err)?,
+        )
+    } else {
+        None
+    };
 
     let sensors = stem_runtime::sensors(&sc);
     let started = Instant::now();
@@ -299,7 +308,9 @@ fn run(cli: &Cli) -> Result<()> {
         loop {
             // The directive first: it says whether this tick planned.
             directive.drain(|m, recv| {
-                lat.hop(m, role, recv);
+                if realtime {
+                    lat.hop(m, role, recv);
+                }
                 if m.header.tick == tick {
                     have_directive = true;
                     outcome = stem_msgs::outcome_of(m.outcome);

@@ -1,10 +1,11 @@
 //! `stem-planner`: the offline problems (3.3-3.13) and replanning with the fewest free drones
 //! (3.53-3.58), served over iceoryx2 request-response (`plan`). It does not tick: it answers
 //! each request of the supervisor with [`stem_core::sim::answer`], the function `stem sim`
-//! calls, and exits when the run ends.
+//! calls, and exits when the run ends (the first end-of-run report of a stage). It does not
+//! subscribe to `state`: a state wake-up every tick would take a core from the LiDARs.
 
 use clap::Parser;
-use stem_msgs::{StateMsg, topic};
+use stem_msgs::{ReportMsg, topic};
 use stem_runtime::{Bus, POLL, Result, RuntimeError, StageArgs, Wake, wait, waitset};
 
 /// Planner stage of the STEM process graph.
@@ -20,7 +21,7 @@ fn run(cli: &Cli) -> Result<()> {
     let role = "planner";
     let bus = Bus::new(&cli.stage.run, role)?;
     let server = bus.plan_server()?;
-    let state = bus.subscriber::<StateMsg>(topic::STATE)?;
+    let report = bus.subscriber::<ReportMsg>(topic::REPORT)?;
     let cfg = stem_core::sim::planner_config(&sc);
     let ws = waitset()?;
     let attach_err = |e| RuntimeError::Ipc(format!("{role}: attach: {e:?}"));
@@ -28,21 +29,19 @@ fn run(cli: &Cli) -> Result<()> {
         .attach_notification(server.listener())
         .map_err(attach_err)?;
     let _g2 = ws
-        .attach_notification(state.listener())
+        .attach_notification(report.listener())
         .map_err(attach_err)?;
-    let mut tick = 0u64;
     loop {
         if wait(&ws, POLL)? == Wake::Stop {
             return Ok(());
         }
-        let mut done = false;
-        state.drain(|m, _| {
-            done |= m.done();
-            tick = m.header.tick;
+        // Every stage reports once, when the run has ended.
+        let ended = report.drain(|_, _| {})? > 0;
+        server.serve(&mut |tick, q| {
+            cli.stage.maybe_stall(tick);
+            stem_core::sim::answer(&cfg, q)
         })?;
-        cli.stage.maybe_stall(tick);
-        server.serve(&mut |q| stem_core::sim::answer(&cfg, q))?;
-        if done {
+        if ended {
             return Ok(());
         }
     }

@@ -35,6 +35,7 @@ use crate::geometry::{
 use crate::scenario::{MAX_DRONES, Params, Scenario};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
@@ -461,17 +462,18 @@ pub fn plan_with_report(cfg: &PlannerConfig, req: &PlanRequest) -> (PlanResult, 
         .iter()
         .take_while(|(k, _)| PRIMARY_STARTS.contains(k))
         .count();
-    let mut reports = Vec::with_capacity(guesses.len());
-    for (kind, start) in &guesses[..primary] {
-        let local = problem.solve(start);
-        reports.push(problem.report(*kind, req, &local));
-    }
+    // The starts are independent: they are solved in parallel, and the reports keep the
+    // order of the starts, so the result does not depend on the number of threads.
+    let solve_all = |problem: &Problem, starts: &[(StartKind, Vec<Vec2>)]| -> Vec<StartReport> {
+        starts
+            .par_iter()
+            .map(|(kind, start)| problem.report(*kind, req, &problem.solve(start)))
+            .collect()
+    };
+    let mut reports = solve_all(&problem, &guesses[..primary]);
     let reached = |r: &StartReport| r.feasible && r.leader_error <= cfg.target_tolerance;
     if !reports.iter().any(reached) {
-        for (kind, start) in &guesses[primary..] {
-            let local = problem.solve(start);
-            reports.push(problem.report(*kind, req, &local));
-        }
+        reports.extend(solve_all(&problem, &guesses[primary..]));
     }
     if !reports.iter().any(reached) {
         // Pinned phase: (3.6) is a penalty form of C*_1 = P_target (3.1); its optimum may
@@ -486,19 +488,18 @@ pub fn plan_with_report(cfg: &PlannerConfig, req: &PlanRequest) -> (PlanResult, 
         for r in &reports {
             seeds.push((r.kind, pinned.vars_of(&r.configuration[..req.free])));
         }
-        let mut tried: Vec<Vec<Vec2>> = Vec::new();
+        let mut tried: Vec<(StartKind, Vec<Vec2>)> = Vec::new();
         for (kind, seed) in seeds {
-            if tried
+            if !tried
                 .iter()
-                .any(|t| t.iter().zip(&seed).all(|(a, b)| (a - b).norm() <= 1e-9))
+                .any(|(_, t)| t.iter().zip(&seed).all(|(a, b)| (a - b).norm() <= 1e-9))
             {
-                continue;
+                tried.push((kind, seed));
             }
-            let local = pinned.solve(&seed);
-            let mut rep = pinned.report(kind, req, &local);
+        }
+        for mut rep in solve_all(&pinned, &tried) {
             rep.pinned = true;
             reports.push(rep);
-            tried.push(seed);
         }
     }
     (select(cfg, req, &reports), reports)
@@ -808,8 +809,6 @@ struct Problem<'a> {
     held_cost: f64,
     /// Constant Hessian of the cost, `K (x) I2`, K is `n x n` row-major.
     k: Vec<f64>,
-    /// QPs solved by the current local solve.
-    qp_solves: std::cell::Cell<usize>,
 }
 
 /// One QP step: the step, the constraints used and their multipliers.
@@ -896,7 +895,6 @@ impl<'a> Problem<'a> {
             anchor,
             held_cost,
             k,
-            qp_solves: std::cell::Cell::new(0),
         }
     }
 
@@ -1072,7 +1070,6 @@ impl<'a> Problem<'a> {
     /// The elastic QP of one SQP step within the box `|d_i| <= radius`. Returns the step
     /// and the constraints it used, or `None` if Clarabel did not solve it.
     fn qp(&self, e: &Eval, hess: &[f64], radius: f64, mu: f64) -> Option<Qp> {
-        self.qp_solves.set(self.qp_solves.get() + 1);
         let n = self.n;
         let nv = 2 * n;
         // Constraints that can become active within the box.
@@ -1211,7 +1208,7 @@ impl<'a> Problem<'a> {
 
     /// Trust-region SQP from `start` (the free drones).
     fn solve(&self, start: &[Vec2]) -> Local {
-        self.qp_solves.set(0);
+        let mut qps = 0usize;
         if self.n == 0 {
             // Nothing to move (the pinned leader alone): the exact check decides.
             return Local {
@@ -1245,6 +1242,7 @@ impl<'a> Problem<'a> {
             if e.violation <= NEAR_FEASIBLE {
                 mu = self.cfg.penalty.max(2.0 * lambda_est).min(mu_max);
             }
+            qps += 1;
             let mut sol = self.qp(&e, &hess, radius, mu);
             if let Some(q) = &sol
                 && q.slack > 1e-9
@@ -1259,11 +1257,12 @@ impl<'a> Problem<'a> {
                 if v0 > FEAS_TOL && v0 - best <= 1e-9 + 1e-6 * v0 && radius >= 1e-3 {
                     // No step in the trust region reduces the linearised violation: a
                     // stationary point of the violation, locally infeasible.
-                    return self.end(x, &e, FEAS_TOL, it);
+                    return self.end(x, &e, FEAS_TOL, it, qps);
                 }
                 let mut vd = self.model_violation(&e, &q.used, &q.d);
                 while vd - best > 0.1 * (v0 - best).max(0.0) + 1e-12 && mu < mu_max {
                     mu = (mu * 10.0).min(mu_max);
+                    qps += 1;
                     sol = self.qp(&e, &hess, radius, mu);
                     match &sol {
                         Some(q) => vd = self.model_violation(&e, &q.used, &q.d),
@@ -1285,14 +1284,14 @@ impl<'a> Problem<'a> {
             else {
                 radius *= 0.25;
                 if radius < 1e-9 {
-                    return self.end(x, &e, FEAS_TOL, it);
+                    return self.end(x, &e, FEAS_TOL, it, qps);
                 }
                 continue;
             };
             let step = d.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
             let pred = phi - self.model(&e, &hess, &used, &d, mu);
             if step <= STEP_TOL || pred <= 1e-12 * (1.0 + phi.abs()) {
-                return self.end(x, &e, FEAS_TOL, it);
+                return self.end(x, &e, FEAS_TOL, it, qps);
             }
             let trial: Vec<Vec2> = x
                 .iter()
@@ -1334,14 +1333,14 @@ impl<'a> Problem<'a> {
                 radius = (2.0 * radius).min(radius_max);
             }
             if radius < 1e-9 {
-                return self.end(x, &e, FEAS_TOL, it);
+                return self.end(x, &e, FEAS_TOL, it, qps);
             }
         }
         Local {
             status: LocalStatus::IterationLimit,
             x,
             iterations: it,
-            qp_solves: self.qp_solves.get(),
+            qp_solves: qps,
         }
     }
 
@@ -1461,7 +1460,7 @@ impl<'a> Problem<'a> {
         }
     }
 
-    fn end(&self, x: Vec<Vec2>, e: &Eval, feas_tol: f64, it: usize) -> Local {
+    fn end(&self, x: Vec<Vec2>, e: &Eval, feas_tol: f64, it: usize, qps: usize) -> Local {
         let status = if e.violation <= feas_tol {
             LocalStatus::Converged
         } else {
@@ -1471,7 +1470,7 @@ impl<'a> Problem<'a> {
             x,
             status,
             iterations: it,
-            qp_solves: self.qp_solves.get(),
+            qp_solves: qps,
         }
     }
 

@@ -634,10 +634,12 @@ impl PlanServer {
         &self.request
     }
 
-    /// Answers every waiting request with `solve`. Returns how many were answered.
+    /// Answers every waiting request with `solve` (given the tick of the request). Returns
+    /// how many were answered.
     pub fn serve(
         &self,
         solve: &mut dyn FnMut(
+            u64,
             &stem_core::supervisor::PlanQuery,
         ) -> stem_core::supervisor::PlanAnswer,
     ) -> Result<usize> {
@@ -652,7 +654,7 @@ impl PlanServer {
             let q = active.payload().query();
             let tick = active.payload().header.tick;
             let id = active.payload().id;
-            let answer = solve(&q);
+            let answer = solve(tick, &q);
             let mut resp = active
                 .loan()
                 .map_err(|e| ipc_err("plan response loan", e))?;
