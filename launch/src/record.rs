@@ -106,6 +106,8 @@ struct Reports {
     latency: BTreeMap<String, serde_json::Value>,
     /// The physics's end-to-end tick percentiles.
     tick: Option<serde_json::Value>,
+    /// The supervisor's offline plan before tick 0, ms.
+    offline_planner_ms: Option<f64>,
 }
 
 /// Per-tick progress a host can show.
@@ -553,7 +555,12 @@ impl Recorder {
             ticks: self.written,
             phases,
             safety: r.safety.clone().unwrap_or_default(),
-            timing_ms: timing_summary(&self.times, &self.planner_times),
+            timing_ms: timing_summary(&self.times, &{
+                // Every planner call, the offline one before tick 0 included (as `stem sim`).
+                let mut calls: Vec<f64> = r.offline_planner_ms.into_iter().collect();
+                calls.extend(&self.planner_times);
+                calls
+            }),
             mpc: r.mpc.or(last_stats).unwrap_or_default(),
             // The physics saw each fault tick by tick (it holds the chain); the launcher only
             // knows which process exited.
@@ -668,6 +675,7 @@ fn absorb(r: &mut Reports, v: &serde_json::Value) {
             r.outcome = v
                 .get("outcome")
                 .and_then(|s| serde_json::from_value(s.clone()).ok());
+            r.offline_planner_ms = v.get("offline_planner_ms").and_then(|x| x.as_f64());
         }
         Some("mpc") => {
             r.mpc = v

@@ -179,10 +179,11 @@ fn launch_with_latency_records_every_edge_stage_and_tick() {
     let tick = &lat["tick"];
     assert!(ordered(tick), "{tick}");
     assert!(tick["ticks_per_s"].as_f64().unwrap_or(0.0) > 0.0, "{tick}");
-    // thesis-known plans twice: those ticks are left out of `without_planning`.
+    // thesis-known plans twice: the first plan is offline, before tick 0; the tick of the
+    // second is left out of `without_planning`.
     let all = tick["n"].as_u64().unwrap_or(0);
     let control = tick["without_planning"]["n"].as_u64().unwrap_or(0);
-    assert_eq!(all - control, 2, "{tick}");
+    assert_eq!(all - control, 1, "{tick}");
 }
 
 #[test]

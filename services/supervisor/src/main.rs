@@ -51,8 +51,6 @@ fn run(cli: &Cli) -> Result<()> {
     let state = bus.subscriber::<StateMsg>(topic::STATE)?;
     let sensors = stem_runtime::sensors(&sc);
     let scans = stem_runtime::scan_inputs(&bus, &sensors)?;
-    let out = bus.publisher::<DirectiveMsg>(topic::DIRECTIVE)?;
-    let report = bus.publisher::<ReportMsg>(topic::REPORT)?;
     let mut planner = bus.plan_client()?;
     let ws = waitset()?;
     let mut lat = stem_runtime::Latency::default();
@@ -87,6 +85,38 @@ fn run(cli: &Cli) -> Result<()> {
         }
         None => Supervisor::new(cfg),
     };
+    // The first problem is offline (3.3): solved from the initial configuration before the
+    // directive's publisher opens, so the physics, which waits for it, starts tick 0 with the
+    // answer in.
+    let mut offline_ms: Option<f64> = None;
+    if let Some(q) = sup.offline_query(&sc.initial) {
+        let waiting = std::time::Instant::now();
+        while bus.plan_servers()? < 1 {
+            if bus.termination_requested() {
+                return Ok(());
+            }
+            if waiting.elapsed() > Duration::from_secs(30) {
+                return Err(RuntimeError::Ipc(format!(
+                    "{role}: no planner server after 30 s"
+                )));
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let a = now_ns();
+        match planner.ask(
+            0,
+            &q,
+            Duration::from_millis(50),
+            Duration::from_secs(5),
+            &mut || !bus.termination_requested(),
+        )? {
+            Some(ans) => sup.set_offline(ans),
+            None => return Ok(()),
+        }
+        offline_ms = Some(now_ns().saturating_sub(a) as f64 * 1e-6);
+    }
+    let out = bus.publisher::<DirectiveMsg>(topic::DIRECTIVE)?;
+    let report = bus.publisher::<ReportMsg>(topic::REPORT)?;
     let mut gather: Gather<Slot> = Gather::default();
     let mut next_tick = 0u64;
     let slots = sensors.len();
@@ -124,6 +154,7 @@ fn run(cli: &Cli) -> Result<()> {
                 "latency": lat.to_json(),
                 "outcome": sup.outcome(),
                 "phases": sup.phases(),
+                "offline_planner_ms": offline_ms,
             })
             .to_string();
             report.publish(tick, 0.0, 0, |m| m.set(&text))?;

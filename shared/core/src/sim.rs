@@ -302,9 +302,19 @@ impl Stack {
         clock: &dyn Clock,
         on_substep: &mut dyn FnMut(&Substep<'_>),
     ) -> TickRecord {
-        let t_start = clock.now_ns();
         let k = self.tick;
         let truth: Vec<DroneState> = self.plant.states().to_vec();
+        // The first problem is offline (3.3): solved from the initial configuration before
+        // tick 0, outside the tick's time.
+        let initial: Vec<Vec2> = truth.iter().map(|s| s.p).collect();
+        if let Some(q) = self.supervisor.offline_query(&initial) {
+            let a = clock.now_ns();
+            let ans = answer(&self.planner, &q);
+            self.planner_times
+                .push(clock.now_ns().saturating_sub(a) as f64 * 1e-6);
+            self.supervisor.set_offline(ans);
+        }
+        let t_start = clock.now_ns();
         let states: Vec<DroneState> = self.estimator.observe(&truth, k);
         let positions: Vec<Vec2> = states.iter().map(|s| s.p).collect();
         self.observer.observe(&states);

@@ -194,6 +194,9 @@ pub struct Supervisor {
     phases: Vec<PhaseRecord>,
     outcome: Option<Outcome>,
     last_goals: Vec<Vec2>,
+    /// The answer to the first problem, solved before tick 0 ([`Supervisor::offline_query`]).
+    #[serde(default)]
+    offline: Option<PlanAnswer>,
 }
 
 impl Supervisor {
@@ -209,7 +212,30 @@ impl Supervisor {
             phases: Vec::new(),
             outcome: None,
             last_goals: Vec::new(),
+            offline: None,
         }
+    }
+
+    /// The first problem (3.3, every drone free), to solve offline, before tick 0, from the
+    /// chain's initial configuration `initial`: `Some` until the mission has started or the
+    /// answer is in. The answer goes to [`Supervisor::set_offline`]; tick 0 then uses it and
+    /// does not call the planner, so the control loop never waits for the offline planner.
+    pub fn offline_query(&self, initial: &[Vec2]) -> Option<PlanQuery> {
+        let target = *self.cfg.targets.first()?;
+        let fresh = matches!(self.stage, Stage::Plan)
+            && self.mission_index == 0
+            && self.phases.is_empty()
+            && self.offline.is_none();
+        fresh.then(|| PlanQuery {
+            current: initial.to_vec(),
+            target,
+            replan: false,
+        })
+    }
+
+    /// The planner's answer to [`Supervisor::offline_query`].
+    pub fn set_offline(&mut self, answer: PlanAnswer) {
+        self.offline = Some(answer);
     }
 
     /// The mission state as JSON (numbers round-trip exactly).
@@ -318,11 +344,15 @@ impl Supervisor {
                     return Some(pos.to_vec());
                 };
                 let replan = self.mission_index > 0;
-                let answer = planner(&PlanQuery {
-                    current: pos.to_vec(),
-                    target,
-                    replan,
-                });
+                let offline = if replan { None } else { self.offline.take() };
+                let answer = match offline {
+                    Some(a) => a,
+                    None => planner(&PlanQuery {
+                        current: pos.to_vec(),
+                        target,
+                        replan,
+                    }),
+                };
                 if !answer.solved || answer.configuration.len() != nd {
                     self.phases.push(PhaseRecord {
                         target: [target.x, target.y],
@@ -816,6 +846,60 @@ mod tests {
         assert_eq!(path.points[path.vertex_index[1]], pos[1]);
         assert_eq!(path.points[path.last_index()], Vec2::zeros());
         assert_eq!(path.len(), 9);
+    }
+
+    /// The first problem solved offline gives tick 0 the directive and the phase of asking at
+    /// tick 0, without a call to the planner; it is asked once, before the mission starts.
+    #[test]
+    fn the_offline_plan_stands_in_for_the_tick_0_call() {
+        let cfg = SupervisorConfig {
+            params: params(),
+            ground_station: Vec2::zeros(),
+            targets: vec![Vec2::new(6.0, 0.0), Vec2::new(5.0, 3.0)],
+            max_ticks: 500,
+        };
+        let answer = |q: &PlanQuery| PlanAnswer {
+            solved: true,
+            configuration: vec![q.target, Vec2::new(3.0, 0.0)],
+            free: 2,
+            message: String::new(),
+        };
+        let initial = [Vec2::new(1.0, 0.0), Vec2::new(0.5, 0.0)];
+        let state = initial.map(DroneState::at_rest);
+        let obs = Observation {
+            tick: 0,
+            states: &state,
+            hits: &[],
+        };
+        let mut asked = Supervisor::new(cfg.clone());
+        let mut calls = 0;
+        let d_asked = asked.step(&obs, &mut |q| {
+            calls += 1;
+            answer(q)
+        });
+        assert_eq!(calls, 1);
+
+        let mut offline = Supervisor::new(cfg);
+        let q = offline
+            .offline_query(&initial)
+            .expect("a query before tick 0");
+        assert_eq!(q.current, initial.to_vec());
+        assert_eq!(q.target, Vec2::new(6.0, 0.0));
+        assert!(!q.replan);
+        offline.set_offline(answer(&q));
+        assert_eq!(offline.offline_query(&initial), None, "asked once");
+        let d_offline = offline.step(&obs, &mut |_| panic!("tick 0 called the planner"));
+        assert_eq!(d_offline, d_asked);
+        assert_eq!(offline.phases(), asked.phases());
+        assert_eq!(
+            offline.offline_query(&initial),
+            None,
+            "the mission has started"
+        );
+        // A supervisor that has started (restored from a checkpoint) asks nothing offline.
+        let restored =
+            Supervisor::restore(offline.cfg.clone(), &offline.checkpoint()).expect("restore");
+        assert_eq!(restored.offline_query(&initial), None);
     }
 
     /// A one-drone mission in open space, driven by hand (goal reached = drone moved there):
