@@ -114,6 +114,31 @@ fn lockstep_launch_writes_the_same_run_as_sim() {
     }
 }
 
+/// The largest chain (Nd = 16: 22 processes, 17 of them LiDARs) comes up and flies the same
+/// ticks as `stem sim`. Every stage notifies `report` at the end, 21 of them here.
+#[test]
+fn a_sixteen_drone_graph_writes_the_same_run_as_sim() {
+    let dir = scratch_dir("graph-nd16");
+    let initial: Vec<String> = (0..16)
+        .map(|i| format!("[{:.1}, 0.0]", 1.5 * (16 - i) as f64))
+        .collect();
+    let text = format!(
+        "name = \"chain-16\"\n\n[chain]\ninitial = [{}]\n\n[mission]\ntargets = [[26.0, 4.0]]\nmax_ticks = 12\n\n[[obstacle]]\ncenter = [12.0, 5.0]\nsemi_axes = [2.0, 1.0]\nangle = 0.0\n",
+        initial.join(", ")
+    );
+    let sc = dir.join("chain-16.toml");
+    std::fs::write(&sc, text).expect("scenario");
+    let sc = sc.display().to_string();
+    let (a, b) = (dir.join("sim"), dir.join("launch"));
+    sim(&sc, &a, &[]);
+    let r = launch(&sc, &b, &["--rate", "lockstep"]);
+    assert!(matches!(r.code, Some(0 | 3)), "{}\n{}", r.stdout, r.stderr);
+    assert_same_run(&a, &b);
+    let s = summary_without_timing(&b);
+    assert_eq!(s["drones"], 16);
+    assert_eq!(s["ticks"], 13, "{s}");
+}
+
 /// `stem launch --latency` (issue 7): the percentiles of every edge the issue names, of every
 /// stage's compute time and of the end-to-end tick are in `summary.json`, and the run is
 /// still the one of `stem sim`.

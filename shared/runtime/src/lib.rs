@@ -292,7 +292,9 @@ impl Bus {
             .service_builder(&self.service_name(topic)?)
             .event()
             .max_listeners(64)
-            .max_notifiers(16)
+            // Every stage notifies `report` once at the end: 17 LiDARs and five more roles at
+            // Nd = 16 (as the publishers of `pubsub`).
+            .max_notifiers(if topic == topic::REPORT { 32 } else { 16 })
             .max_nodes(64)
             .open_or_create()
             .map_err(|e| ipc_err(format!("{}: opening event `{topic}`", self.role), e))
