@@ -52,24 +52,28 @@ struct Cli {
     runs: usize,
 }
 
-/// One lockstep run of the graph with latency records: its summary and its wall time.
-fn graph_run(
+/// Runs `stem <command> SCENARIO <args> --out OUT` (`launch` or `sim`): its summary and its
+/// wall time. Exit 3 (a mission that did not complete) is a result, not a failure.
+fn stem_run(
     stem: &std::path::Path,
+    command: &str,
     sc: &std::path::Path,
+    args: &[&str],
     out: &std::path::Path,
 ) -> Result<(Value, f64), String> {
     let t0 = Instant::now();
     let o = Command::new(stem)
-        .arg("launch")
+        .arg(command)
         .arg(sc)
-        .args(["--rate", "lockstep", "--latency", "--no-plots", "--out"])
+        .args(args)
+        .arg("--out")
         .arg(out)
         .output()
         .map_err(|e| format!("{}: {e}", stem.display()))?;
     let secs = t0.elapsed().as_secs_f64();
     if !matches!(o.status.code(), Some(0 | 3)) {
         return Err(format!(
-            "stem launch failed: {}",
+            "stem {command} failed: {}",
             String::from_utf8_lossy(&o.stderr)
         ));
     }
@@ -139,9 +143,11 @@ fn run(cli: &Cli) -> Result<(), String> {
             r + 1,
             cli.runs.max(1)
         );
-        runs.push(graph_run(
+        runs.push(stem_run(
             &stem,
+            "launch",
             &sc,
+            &["--rate", "lockstep", "--latency", "--no-plots"],
             &cli.work.join(format!("graph-{}", r + 1)),
         )?);
     }
@@ -166,26 +172,7 @@ fn run(cli: &Cli) -> Result<(), String> {
 
     // The same scenario in process.
     eprintln!("latency: the same scenario in process ...");
-    let t0 = Instant::now();
-    let o = Command::new(&stem)
-        .arg("sim")
-        .arg(&sc)
-        .args(["--no-plots", "--out"])
-        .arg(cli.work.join("sim"))
-        .output()
-        .map_err(|e| format!("{}: {e}", stem.display()))?;
-    let sim_s = t0.elapsed().as_secs_f64();
-    if !matches!(o.status.code(), Some(0 | 3)) {
-        return Err(format!(
-            "stem sim failed: {}",
-            String::from_utf8_lossy(&o.stderr)
-        ));
-    }
-    let sim_summary: Value = serde_json::from_str(
-        &std::fs::read_to_string(cli.work.join("sim").join("summary.json"))
-            .map_err(|e| e.to_string())?,
-    )
-    .map_err(|e| e.to_string())?;
+    let (sim_summary, sim_s) = stem_run(&stem, "sim", &sc, &["--no-plots"], &cli.work.join("sim"))?;
 
     // The floor at every payload size that an edge carries.
     let opts = Options {
