@@ -324,45 +324,56 @@ mod tests {
         let map = free_space_map(&s, style, LidarDrawing::All);
         let (buf, proj) = map.render_rgb().expect("renders");
         let (pairs, _) = initial_free_space(&s);
-        // Inside D_j only (0.2 m from every edge, 0.2 m outside the others): white under the
-        // polygon's fill, alpha POLYGON_ALPHA, except where a reading, an ellipse, a grid line,
-        // the chain or a label is drawn over it. Most such pixels must have exactly that tint.
-        for (j, p) in pairs.iter().enumerate() {
-            let c = drone_color(j + 1);
-            let tint = |v: u8| f64::from(v) * POLYGON_ALPHA + 255.0 * (1.0 - POLYGON_ALPHA);
-            let expected = (tint(c.0), tint(c.1), tint(c.2));
-            let mut b = crate::plot::Bounds::EMPTY;
-            p.polygon.vertices.iter().for_each(|v| b.include_point(*v));
-            let (mut total, mut tinted) = (0usize, 0usize);
-            let step = 0.1;
-            let mut y = b.y_min;
-            while y <= b.y_max {
-                let mut x = b.x_min;
-                while x <= b.x_max {
-                    let q = Vec2::new(x, y);
-                    let only_here = p.polygon.max_violation(q) < -0.2
-                        && pairs
-                            .iter()
-                            .enumerate()
-                            .all(|(k, o)| k == j || o.polygon.max_violation(q) > 0.2);
-                    if only_here {
-                        total += 1;
-                        let (r, g, bl) = rgb_at(&buf, w, proj.pixel(q));
-                        let close = |v: u8, e: f64| (f64::from(v) - e).abs() <= 3.0;
-                        if close(r, expected.0) && close(g, expected.1) && close(bl, expected.2) {
-                            tinted += 1;
-                        }
+        // Sample points at least 0.2 m inside or outside every polygon: white under the fills of
+        // the polygons that contain the point, drawn in pair order with alpha POLYGON_ALPHA,
+        // except where a reading, an ellipse, a grid line, the chain or a label is drawn over
+        // it. Most of the points of each polygon must have exactly that colour.
+        let mut b = crate::plot::Bounds::EMPTY;
+        pairs
+            .iter()
+            .flat_map(|p| p.polygon.vertices.iter())
+            .for_each(|v| b.include_point(*v));
+        let (mut total, mut tinted) = (vec![0usize; pairs.len()], vec![0usize; pairs.len()]);
+        let step = 0.1;
+        let mut y = b.y_min;
+        while y <= b.y_max {
+            let mut x = b.x_min;
+            while x <= b.x_max {
+                let q = Vec2::new(x, y);
+                let v: Vec<f64> = pairs.iter().map(|p| p.polygon.max_violation(q)).collect();
+                if v.iter().all(|&m| m.abs() > 0.2) && v.iter().any(|&m| m < 0.0) {
+                    let mut expected = (255.0, 255.0, 255.0);
+                    for (j, _) in v.iter().enumerate().filter(|(_, m)| **m < 0.0) {
+                        let c = drone_color(j + 1);
+                        let mix = |under: f64, over: u8| {
+                            f64::from(over) * POLYGON_ALPHA + under * (1.0 - POLYGON_ALPHA)
+                        };
+                        expected = (
+                            mix(expected.0, c.0),
+                            mix(expected.1, c.1),
+                            mix(expected.2, c.2),
+                        );
                     }
-                    x += step;
+                    let (r, g, bl) = rgb_at(&buf, w, proj.pixel(q));
+                    let close = |v: u8, e: f64| (f64::from(v) - e).abs() <= 3.0;
+                    let ok = close(r, expected.0) && close(g, expected.1) && close(bl, expected.2);
+                    for (j, _) in v.iter().enumerate().filter(|(_, m)| **m < 0.0) {
+                        total[j] += 1;
+                        tinted[j] += ok as usize;
+                    }
                 }
-                y += step;
+                x += step;
             }
-            assert!(total >= 50, "D_{}: {total} sample points", j + 1);
+            y += step;
+        }
+        for j in 0..pairs.len() {
+            assert!(total[j] >= 50, "D_{}: {} sample points", j + 1, total[j]);
             assert!(
-                tinted * 2 > total,
-                "D_{}: {tinted} of {total} pixels in the colour of drone {} ({expected:?})",
+                tinted[j] * 2 > total[j],
+                "D_{}: {} of {} pixels in the colours of the polygons over them",
                 j + 1,
-                j + 1
+                tinted[j],
+                total[j]
             );
         }
     }

@@ -125,7 +125,8 @@ fn run(cli: &Cli) -> Result<(), String> {
             file.clone()
         }
         None => {
-            let text = soak::scenario_text(&cfg)? + &format!("\n[lidar]\nrays = {}\n", cli.rays);
+            let text =
+                soak::scenario_text_with(&cfg, &format!("\n[lidar]\nrays = {}\n", cli.rays))?;
             let sc = cli.work.join("latency.toml");
             std::fs::write(&sc, text).map_err(|e| format!("{}: {e}", sc.display()))?;
             sc

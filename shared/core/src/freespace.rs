@@ -18,7 +18,9 @@
 //!    from every reading (a homothety about the centre, or the convex hull with the drones);
 //! 5. **expands** the vertices one at a time along their centre rays by steps of `epsilon`, as
 //!    far as the polygon stays convex, free of readings and within `expansion_limit` of the
-//!    centre, and repeats passes until no vertex moves;
+//!    centre, and repeats passes until no vertex moves; then **unlocks** straight runs of
+//!    vertices, which lock each other, by tent moves ([`unlock`]) and expands again, until
+//!    neither moves a vertex (the thesis's aim, the largest convex set);
 //! 6. **shrinks** the polygon by `d_emergency` (3.28-3.31) when the caller asks for it, never so
 //!    far that a drone of the pair leaves it.
 //!
@@ -521,8 +523,15 @@ struct Work {
     lines: Vec<(f64, f64)>,
     ellipse_radii: Vec<f64>,
     seed: Vec<f64>,
+    /// Radius the `eps` steps of each vertex count from: the seed, or where [`unlock`] put it.
+    base: Vec<f64>,
     rad: Vec<f64>,
+    /// Steps of `eps` taken from `base`.
     steps: Vec<u32>,
+    /// Candidate radii of [`unlock`].
+    cand: Vec<f64>,
+    /// Vertices whose tent move ([`unlock`]) hit a reading: it always will.
+    tent_frozen: Vec<bool>,
     frozen: Vec<bool>,
     hull: Vec<usize>,
     clip: Vec<Vec2>,
@@ -794,9 +803,16 @@ fn build_pair(
     w.frozen.resize(np, false);
     w.rad.clear();
     w.rad.extend_from_slice(&w.seed);
+    w.base.clear();
+    w.base.extend_from_slice(&w.seed);
+    w.tent_frozen.clear();
+    w.tent_frozen.resize(np, false);
     let eps = params.epsilon;
     if seed_valid && eps.is_finite() && eps > 0.0 {
         expander(rays, w, eps, cap, r);
+        while unlock(rays, w, eps, cap, r) {
+            expander(rays, w, eps, cap, r);
+        }
     }
 
     // 7. World polygon, shrink.
@@ -1138,7 +1154,7 @@ fn expand(rays: &[Vec2], w: &mut Work, eps: f64, cap: f64, r: f64) {
             if w.frozen[i] {
                 continue;
             }
-            let rho = w.seed[i] + w.steps[i] as f64 * eps;
+            let rho = w.base[i] + w.steps[i] as f64 * eps;
             let ip = (i + np - 1) % np;
             let ipp = (i + np - 2) % np;
             let inx = (i + 1) % np;
@@ -1176,7 +1192,7 @@ fn expand(rays: &[Vec2], w: &mut Work, eps: f64, cap: f64, r: f64) {
             let k = ((lim - rho) / eps).floor();
             if k >= 1.0 {
                 w.steps[i] += k as u32;
-                w.rad[i] = w.seed[i] + w.steps[i] as f64 * eps;
+                w.rad[i] = w.base[i] + w.steps[i] as f64 * eps;
                 moved = true;
             }
             let now = w.rad[i];
@@ -1188,6 +1204,101 @@ fn expand(rays: &[Vec2], w: &mut Work, eps: f64, cap: f64, r: f64) {
             break;
         }
     }
+}
+
+/// Unlocks straight runs, which the vertex-by-vertex expansion cannot leave.
+///
+/// Three or more vertices on one straight edge (every hull seed has them: [`convexify_star`]
+/// puts the vertices between two extreme ones on the hull's edge) lock each other: moving one
+/// out makes its neighbours reflex, so [`expand`] stops them all, however much free space lies
+/// beyond. Measured: a pair beside an obstacle kept the thin hull around its two drones, both
+/// drones on the boundary, `d_min` apart, and the chain stood still for 1500 ticks.
+///
+/// For every vertex not frozen by a reading or the cap, a *tent move*: the vertex goes out by
+/// the largest whole number of `eps` steps such that the convex hull of the star (its
+/// neighbours pushed out onto the new edges, [`convexify_star`]) still clears every reading
+/// by `r` (checked exactly on the sectors that changed) and stays within `cap`. The hull only
+/// grows with the vertex's radius, so the largest count is found by doubling and bisection.
+/// Returns whether any vertex moved; the caller then runs the expansion again.
+fn unlock(rays: &[Vec2], w: &mut Work, eps: f64, cap: f64, r: f64) -> bool {
+    let np = rays.len();
+    let mut cand = std::mem::take(&mut w.cand);
+    let mut hull = std::mem::take(&mut w.hull);
+    let mut moved = false;
+    // The hull of the star with vertex `i` at `rad[i] + k eps`, if it is valid.
+    let mut tent = |w: &Work, cand: &mut Vec<f64>, i: usize, k: u32| -> bool {
+        let rho = w.base[i] + (w.steps[i] + k) as f64 * eps;
+        if rho > cap {
+            return false;
+        }
+        cand.clear();
+        cand.extend_from_slice(&w.rad);
+        cand[i] = rho;
+        convexify_star(rays, cand, &mut hull);
+        let r2 = r * r;
+        (0..np).all(|j| {
+            let jn = (j + 1) % np;
+            if cand[j] == w.rad[j] && cand[jn] == w.rad[jn] {
+                return true;
+            }
+            let (v1, v2) = (rays[j] * cand[j], rays[jn] * cand[jn]);
+            // The fan triangle lies in the disc of its longer side and behind its outer edge:
+            // readings farther than r from either are clear without the exact distance.
+            let far = cand[j].max(cand[jn]) + r;
+            let e = v2 - v1;
+            let n = Vec2::new(e.y, -e.x);
+            let nl = n.norm();
+            let (n, off) = if nl > 0.0 {
+                (n / nl, (n / nl).dot(&v1))
+            } else {
+                (Vec2::zeros(), f64::NEG_INFINITY)
+            };
+            sector(w, j).iter().all(|&idx| {
+                let i = idx as usize;
+                let p = w.pts[i];
+                w.n2[i] >= far * far || n.dot(&p) - off >= r || fan_triangle_dist2(p, v1, v2) >= r2
+            })
+        })
+    };
+    for i in 0..np {
+        if w.frozen[i] || w.tent_frozen[i] {
+            continue;
+        }
+        if !tent(w, &mut cand, i, 1) {
+            // The hull only grows: a tent that meets a reading now always will.
+            w.tent_frozen[i] = true;
+            continue;
+        }
+        // Largest valid count: double, then bisect between the last valid and the first not.
+        let (mut lo, mut hi) = (1u32, 2u32);
+        while hi < 1 << 20 && tent(w, &mut cand, i, hi) {
+            lo = hi;
+            hi *= 2;
+        }
+        while hi - lo > 1 {
+            let mid = lo + (hi - lo) / 2;
+            if tent(w, &mut cand, i, mid) {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        tent(w, &mut cand, i, lo);
+        for k in 0..np {
+            if k == i {
+                w.steps[k] += lo;
+                w.rad[k] = cand[k];
+            } else if cand[k] != w.rad[k] {
+                w.base[k] = cand[k];
+                w.steps[k] = 0;
+                w.rad[k] = cand[k];
+            }
+        }
+        moved = true;
+    }
+    w.cand = cand;
+    w.hull = hull;
+    moved
 }
 
 /// Moves every edge of `poly` inward by `d` (3.28-3.31 with unit normals: `b_i := b_i - d`),
@@ -1832,6 +1943,39 @@ mod tests {
         }
     }
 
+    /// The pair that locked a generated mission (`latency --ticks 2000 --drones 3`, tick 500):
+    /// drone a 0.41 m from the left side of thesis ellipse 1, open space behind drone b. The
+    /// hull seed's straight runs used to stop the expansion at once: 0.89 m², both drones on
+    /// the boundary, exactly `d_min` apart, and the MPC infeasible for 1500 ticks.
+    #[test]
+    fn a_hull_seed_beside_an_obstacle_still_expands() {
+        let mut fs = FreeSpace::with_params(params(0.25));
+        let world = thesis_known();
+        let a = Vec2::new(1.8836632629399066, 3.7455853961047114);
+        let b = Vec2::new(0.6806551927109766, 2.849593452896727);
+        let lidar = Lidar::new(&LidarParams::default());
+        let sa = lidar.scan(a, &world, 0, 1);
+        let sb = lidar.scan(b, &world, 0, 2);
+        for shrink in [false, true] {
+            let out = fs.compute_pair(a, b, Some(&sa), Some(&sb), shrink);
+            assert!(out.flags.hull_seed && !out.flags.blocked, "{:?}", out.flags);
+            assert!(out.polygon.is_convex(1e-9));
+            assert!(out.area > 20.0, "shrink {shrink}: area {}", out.area);
+            // Room around drone b, on the open side, in every direction.
+            assert!(
+                out.polygon.max_violation(b) < -0.3,
+                "shrink {shrink}: b {} inside",
+                -out.polygon.max_violation(b)
+            );
+            // Still clear of every reading by drone_radius.
+            let mut merged = Vec::new();
+            merge_scans(Some(&sa), Some(&sb), &mut merged);
+            for m in &merged {
+                assert!(poly_dist(&out.polygon, m.point) >= 0.25 - 1e-9);
+            }
+        }
+    }
+
     #[test]
     fn shrink_is_limited_next_to_an_obstacle() {
         let mut fs = FreeSpace::with_params(params(0.25));
@@ -1922,7 +2066,7 @@ mod tests {
             let mut moved = false;
             for i in 0..np {
                 while !w.frozen[i] {
-                    let cand = w.seed[i] + (w.steps[i] + 1) as f64 * eps;
+                    let cand = w.base[i] + (w.steps[i] + 1) as f64 * eps;
                     if cand > cap {
                         w.frozen[i] = true;
                         break;
