@@ -719,10 +719,13 @@ fn build_pair(
     w.pts.clear();
     w.n2.clear();
     let r2 = r * r;
+    let mut seg_clear2 = f64::INFINITY;
     for &p in &w.all {
-        if seg_dist2(p, la, lb) < r2 {
+        let d2 = seg_dist2(p, la, lb);
+        if d2 < r2 {
             flags.blocked = true;
         } else {
+            seg_clear2 = seg_clear2.min(d2);
             w.pts.push(p);
             w.n2.push(p.norm_squared());
         }
@@ -775,10 +778,31 @@ fn build_pair(
         let mut sigma = if sigma_h > 0.0 { sigma_h } else { 1.0 };
         seed_valid = false;
         let widest = w.ellipse_radii.iter().fold(0.0_f64, |m, &x| m.max(x));
+        // Room around the tether: every point within `rho` of the segment is at least `r` from
+        // every reading. The seed keeps the hexagon of those points on the rays, so the drones
+        // are inside it, not on its boundary with no room to stop or turn.
+        let rho = if flags.degenerate_pair || !seg_clear2.is_finite() {
+            0.0
+        } else {
+            ((seg_clear2.sqrt() - r) * (1.0 - 1e-9)).clamp(0.0, (cap - half).max(0.0))
+        };
+        let hexagon = [
+            Vec2::new(half + rho, 0.0),
+            Vec2::new(half, rho),
+            Vec2::new(-half, rho),
+            Vec2::new(-half - rho, 0.0),
+            Vec2::new(-half, -rho),
+            Vec2::new(half, -rho),
+        ];
+        let room: Vec<f64> = rays
+            .iter()
+            .map(|&u| if rho > 0.0 { radial(&hexagon, u) } else { 0.0 })
+            .collect();
         for _ in 0..SEED_HALVINGS {
             w.seed.clear();
             for i in 0..np {
-                w.seed.push((sigma * w.ellipse_radii[i]).max(floor(i)));
+                w.seed
+                    .push((sigma * w.ellipse_radii[i]).max(floor(i)).max(room[i]));
             }
             convexify_star(rays, &mut w.seed, &mut w.hull);
             if star_valid(rays, w, &w.seed, r) {
@@ -1004,6 +1028,22 @@ fn homothety_limit(rays: &[Vec2], w: &Work, r: f64) -> f64 {
         }
     }
     best
+}
+
+/// Distance from the origin to the boundary of the convex polygon `v` (counter-clockwise, the
+/// origin inside) along the unit ray `u`.
+fn radial(v: &[Vec2], u: Vec2) -> f64 {
+    let n = v.len();
+    (0..n)
+        .filter_map(|k| {
+            let (p, q) = (v[k], v[(k + 1) % n]);
+            let e = q - p;
+            // Outward normal of a counter-clockwise edge.
+            let nrm = Vec2::new(e.y, -e.x);
+            let nu = nrm.dot(&u);
+            (nu > 0.0).then(|| nrm.dot(&p) / nu)
+        })
+        .fold(f64::INFINITY, f64::min)
 }
 
 /// Replaces a star polygon on the rays by its convex hull, still one vertex per ray (vertices
@@ -1946,7 +1986,8 @@ mod tests {
     /// The pair that locked a generated mission (`latency --ticks 2000 --drones 3`, tick 500):
     /// drone a 0.41 m from the left side of thesis ellipse 1, open space behind drone b. The
     /// hull seed's straight runs used to stop the expansion at once: 0.89 m², both drones on
-    /// the boundary, exactly `d_min` apart, and the MPC infeasible for 1500 ticks.
+    /// the boundary, exactly `d_min` apart, and the MPC infeasible for 1500 ticks. The seed
+    /// now also keeps room around the tether, so neither drone is on the boundary.
     #[test]
     fn a_hull_seed_beside_an_obstacle_still_expands() {
         let mut fs = FreeSpace::with_params(params(0.25));
@@ -1960,8 +2001,14 @@ mod tests {
             let out = fs.compute_pair(a, b, Some(&sa), Some(&sb), shrink);
             assert!(out.flags.hull_seed && !out.flags.blocked, "{:?}", out.flags);
             assert!(out.polygon.is_convex(1e-9));
-            assert!(out.area > 20.0, "shrink {shrink}: area {}", out.area);
-            // Room around drone b, on the open side, in every direction.
+            assert!(out.area > 15.0, "shrink {shrink}: area {}", out.area);
+            // Room around drone a, beside the obstacle (the hexagon of the seed), and more
+            // around drone b, on the open side.
+            assert!(
+                out.polygon.max_violation(a) < -0.02,
+                "shrink {shrink}: a {} inside",
+                -out.polygon.max_violation(a)
+            );
             assert!(
                 out.polygon.max_violation(b) < -0.3,
                 "shrink {shrink}: b {} inside",

@@ -898,8 +898,9 @@ impl Mpc {
     }
 
     /// The safety filter of a tail plan. Its first reference, clamped into the exact velocity
-    /// and acceleration intervals, may no longer keep the tethers within `tether_max` over the
-    /// tick (the tail was planned from another reference). When it does not, the reference
+    /// and acceleration intervals, may no longer keep the tethers within `tether_max`, or the
+    /// drones in the last feasible polygons, over the tick (the tail was planned from another
+    /// reference, and checked only at the samples). When it does not, the reference
     /// nearest to it is solved for, with the exact intervals, the tether cones of the applied
     /// interval and the polygons of `polys` over the applied interval; failing that, without
     /// the polygons. The rest of the plan is propagated from the new first reference.
@@ -913,7 +914,7 @@ impl Mpc {
             return plan;
         };
         let u0: Vec<Vec2> = u0.iter().map(|r| Vec2::new(r[0], r[1])).collect();
-        if self.tethers_hold(&u0, states) {
+        if self.tethers_hold(&u0, states) && self.polygons_hold(&u0, states, polys) {
             return plan;
         }
         self.stats.filtered_ticks += 1;
@@ -938,6 +939,29 @@ impl Mpc {
                 .push(x.iter().map(|v| [v[0], v[1], v[2], v[3]]).collect());
         }
         plan
+    }
+
+    /// Whether references `u`, applied from `states` for one tick, keep every drone in the
+    /// polygons `polys` of its tethers at every physics substep (the exact model). Found in the
+    /// sweeps: a tail planned with a drone on a vertex of its polygon left it by 2 mm, and the
+    /// drone touched an obstacle the polygon was 0.25 m clear of only at the readings.
+    fn polygons_hold(
+        &self,
+        u: &[Vec2],
+        states: &[DroneState],
+        polys: Option<&[ConvexPolygon]>,
+    ) -> bool {
+        let Some(polys) = polys else {
+            return true;
+        };
+        let nd = states.len();
+        states.iter().enumerate().all(|(i, s)| {
+            let xi = s.to_vector();
+            drone_halfspaces(polys, i, nd).iter().all(|h| {
+                self.applied_edge_bound(&xi, h)
+                    .is_none_or(|best| h.n.dot(&u[i]) <= best + 1e-9)
+            })
+        })
     }
 
     /// Whether references `u`, applied from `states` for one tick, keep every tether within
@@ -2161,6 +2185,41 @@ mod tests {
         let out = mpc.fallback(&calm);
         assert_eq!(mpc.stats().filtered_ticks, 1);
         assert_eq!(out.references, vec![calm[0].p, calm[1].p]);
+    }
+
+    #[test]
+    fn a_tail_that_would_leave_its_polygon_is_filtered() {
+        // A drone 0.3 m from the edge x = 1 of its last feasible polygon, moving towards it at
+        // 0.4 m/s, and a last plan whose next reference lies beyond the edge: applied as is
+        // (clamped into the velocity and acceleration intervals), the drone would cross it.
+        let mut mpc = Mpc::new(cfg(1));
+        let s = vec![DroneState {
+            p: Vec2::new(0.7, 0.0),
+            v: Vec2::new(0.4, 0.0),
+        }];
+        let poly = vec![square(Vec2::zeros(), 1.0)];
+        let mut plan = hold_plan(&s, 5);
+        plan.inputs[1] = vec![[1.6, 0.0]];
+        mpc.last_plan = Some(plan.clone());
+        mpc.last_feasible = Some(poly.clone());
+        let raw = mpc.clamped(plan.shifted(), &s);
+        let u = vec![Vec2::new(raw.inputs[0][0][0], raw.inputs[0][0][1])];
+        assert!(mpc.tethers_hold(&u, &s));
+        assert!(
+            !mpc.polygons_hold(&u, &s, Some(&poly)),
+            "the raw tail must leave the polygon"
+        );
+        let out = mpc.fallback(&s);
+        assert_eq!(out.outcome, MpcOutcome::Tail);
+        assert_eq!(mpc.stats().filtered_ticks, 1);
+        assert!(mpc.polygons_hold(&out.references, &s, Some(&poly)));
+        for (fs, gs) in &mpc.sub {
+            let r = out.references[0];
+            let st = DroneState::from_vector(
+                &(fs * s[0].to_vector() + gs * nalgebra::Vector2::new(r.x, r.y)),
+            );
+            assert!(st.p.x <= 1.0 + 1e-9, "{st:?}");
+        }
     }
 
     #[test]
