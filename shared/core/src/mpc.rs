@@ -914,13 +914,17 @@ impl Mpc {
             return plan;
         };
         let u0: Vec<Vec2> = u0.iter().map(|r| Vec2::new(r[0], r[1])).collect();
-        if self.tethers_hold(&u0, states) && self.polygons_hold(&u0, states, polys) {
+        let tethers_ok = self.tethers_hold(&u0, states);
+        if tethers_ok && self.polygons_hold(&u0, states, polys) {
             return plan;
         }
         self.stats.filtered_ticks += 1;
-        let safe = polys
-            .and_then(|p| self.nearest_safe(&u0, states, Some(p)))
-            .or_else(|| self.nearest_safe(&u0, states, None));
+        let safe = match polys.and_then(|p| self.nearest_safe(&u0, states, Some(p))) {
+            Some(s) => Some(s),
+            // Without the polygons the filter only serves the tethers.
+            None if !tethers_ok => self.nearest_safe(&u0, states, None),
+            None => None,
+        };
         let Some(safe) = safe else {
             return plan;
         };
@@ -957,10 +961,13 @@ impl Mpc {
         let nd = states.len();
         states.iter().enumerate().all(|(i, s)| {
             let xi = s.to_vector();
-            drone_halfspaces(polys, i, nd).iter().all(|h| {
-                self.applied_edge_bound(&xi, h)
-                    .is_none_or(|best| h.n.dot(&u[i]) <= best + 1e-9)
-            })
+            let hs = drone_halfspaces(polys, i, nd);
+            // A drone already outside cannot be held in: only the tethers are filtered for it.
+            hs.iter().any(|h| h.eval(s.p) > 1e-9)
+                || hs.iter().all(|h| {
+                    self.applied_edge_bound(&xi, h)
+                        .is_none_or(|best| h.n.dot(&u[i]) <= best + 1e-9)
+                })
         })
     }
 
