@@ -71,13 +71,18 @@ pub fn scenario_text(cfg: &Config) -> Result<String, String> {
     scenario_text_with(cfg, "")
 }
 
+/// A generated target that takes more ticks than this (200 s of flight) counts as one the
+/// chain cannot reach: [`scenario_text_with`] draws it anew.
+pub const STUCK_TICKS: u64 = 400;
+
 /// [`scenario_text`] with `extra` appended to the file (e.g. a `[lidar]` table).
 ///
 /// A random target can end the mission early: the obstacle check stops the chain when a known
 /// obstacle lies in the triangle ahead of the leader, or the planner finds no configuration.
-/// The in-process loop (the same code as the process graph, tick for tick) therefore flies the
-/// mission first; while it ends before `max_ticks`, the target it ended on is dropped and the
-/// flight repeated with the targets from there on drawn anew (at most 64 times).
+/// Or the chain can stand still short of it. The in-process loop (the same code as the process
+/// graph, tick for tick) therefore flies the mission first; while it ends before `max_ticks`,
+/// or spends more than [`STUCK_TICKS`] on one target, that target is dropped and the flight
+/// repeated with the targets from there on drawn anew (at most 64 times).
 ///
 /// # Errors
 ///
@@ -142,14 +147,26 @@ pub fn scenario_text_with(cfg: &Config, extra: &str) -> Result<String, String> {
         let text = text_of(&targets);
         let scenario = Scenario::from_toml_str(&text, "soak.toml").map_err(|e| e.to_string())?;
         let mut stack = Stack::new(&scenario);
+        // Ticks since the last target was reached: a chain that stands still this long on one
+        // target counts as ended there too.
+        let (mut done, mut since) = (0, 0u64);
+        let mut stuck = false;
         while stack.finished().is_none() {
             stack.tick(&NoClock, &mut |_, _| {});
+            let n = stack.phases().len();
+            if n != done {
+                (done, since) = (n, stack.ticks());
+            } else if stack.ticks() - since > STUCK_TICKS && stack.ticks() < cfg.ticks {
+                stuck = true;
+                break;
+            }
         }
-        if stack.finished() == Some(Outcome::Timeout) {
+        if !stuck && stack.finished() == Some(Outcome::Timeout) {
             return Ok(text);
         }
-        // The phase that ended the mission is the last one; one phase per target.
-        let ended = stack.summary().phases.len().saturating_sub(1);
+        // One phase per target, recorded when it starts: the one the mission ended (or stood
+        // still) on is the last one recorded.
+        let ended = stack.phases().len().saturating_sub(1);
         if ended >= targets.len() {
             break;
         }
@@ -642,13 +659,19 @@ mod tests {
             }
         }
         // The in-process loop flies it to max_ticks.
-        let s = Scenario::from_toml_str(&first, "s").unwrap();
+        let s = Scenario::from_toml_str(&first, "s").expect("valid");
         let mut stack = Stack::new(&s);
         while stack.finished().is_none() {
             stack.tick(&NoClock, &mut |_, _| {});
         }
         assert_eq!(stack.finished(), Some(Outcome::Timeout));
         assert!(stack.ticks() > 1000);
+        // ... with the chain on the move: no target took longer than STUCK_TICKS.
+        let phases = &stack.summary().phases;
+        assert!(phases.len() >= 3, "{} phases", phases.len());
+        for p in phases {
+            assert!(p.end_tick - p.start_tick <= STUCK_TICKS + 1, "{p:?}");
+        }
         // Deterministic in the seed.
         assert_eq!(
             scenario_text(&cfg(300, 3, 5)),

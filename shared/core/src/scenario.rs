@@ -196,7 +196,7 @@ param_struct! {
         target_tolerance: f64 = 0.1, "m, a drone has reached its target C* within this distance (3.4.2)";
         near_target: f64 = 1.0, "m, within this distance of C*_i the target replaces the path goal (3.4.2)";
         rest_speed: f64 = 0.02, "m/s, every drone slower than this per axis counts as at rest";
-        stall_ticks: usize = 10, "ticks a path following may stand still (every drone at rest, goals unchanged, some drone not on its goal) before its goals advance as if reached, or its gathering ends (ours; 0 disables)";
+        stall_ticks: usize = 10, "ticks a path following may stand still (every drone at rest, goals unchanged, some drone not on its goal) before its goals advance as if reached, or its gathering ends; a backtrack that stands still this long ends (ours; 0 disables)";
         goal_spacing: usize = 4, "path-index spacing between consecutive drones' goals (3.36, 3.66)";
         backtrack_exit_distance: f64 = 0.5, "m, a backtrack ends once the leader is this close to the end of its backtrack path, the chain reeled in (figure 3.25 epsilon)";
         backtrack_resume_distance: f64 = 3.0, "m, an exit triangle ends a backtrack only once the leader is this close to the point where the second path following resumes (3.69)";

@@ -250,6 +250,11 @@ impl Stack {
         &self.mpc
     }
 
+    /// The phases completed so far (one per leader target), oldest first.
+    pub fn phases(&self) -> &[PhaseRecord] {
+        self.supervisor.phases()
+    }
+
     /// Ticks run so far.
     pub fn ticks(&self) -> u64 {
         self.tick

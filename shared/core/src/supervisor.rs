@@ -86,7 +86,7 @@ pub struct PhaseRecord {
     pub start_tick: u64,
     /// Tick at which a backtrack ended and its second path following started, if any.
     pub backtrack_exit_tick: Option<u64>,
-    /// How the backtrack ended: `distance` or `triangle`.
+    /// How the backtrack ended: `distance`, `triangle` or `stall`.
     pub backtrack_exit: Option<String>,
     /// Free-text note (why a phase failed).
     pub note: String,
@@ -169,6 +169,9 @@ enum Stage {
         caps: Vec<usize>,
         free: usize,
         advanced: bool,
+        /// Consecutive ticks the chain has stood still short of unchanged goals.
+        #[serde(default)]
+        stall: usize,
     },
     /// The obstacle check fired: hold `goals` until at rest.
     Blocked { goals: Vec<Vec2> },
@@ -437,6 +440,7 @@ impl Supervisor {
                             caps,
                             free: nf,
                             advanced: false,
+                            stall: 0,
                         }
                     }
                 };
@@ -591,6 +595,7 @@ impl Supervisor {
                 caps,
                 free,
                 advanced,
+                stall,
             } => {
                 let cstar = self.config_star.clone().unwrap_or_else(|| pos.to_vec());
                 let free = (*free).min(nd);
@@ -627,11 +632,26 @@ impl Supervisor {
                 } else {
                     None
                 };
-                if by_triangle.is_some() || by_distance {
+                // Exit by stall (ours): every drone at rest, some free drone short of its goal,
+                // for `stall_ticks`. On a folded backtrack path (the chain bent back on itself)
+                // goals one arc spacing apart can lie closer than d_min: the MPC holds the two
+                // drones d_min apart and neither reaches its goal, so the goals never advance.
+                // The chain has then reeled in as far as it can and the second path following
+                // starts from where it stands.
+                let on_goals = (0..free).all(|i| (pos[i] - goals[i]).norm() < p.goal_tolerance);
+                if !on_goals && at_rest(obs.states, p.rest_speed) {
+                    *stall += 1;
+                } else {
+                    *stall = 0;
+                }
+                let by_stall = p.stall_ticks > 0 && *stall >= p.stall_ticks;
+                if by_triangle.is_some() || by_distance || by_stall {
                     let how = if by_triangle.is_some() {
                         "triangle"
-                    } else {
+                    } else if by_distance {
                         "distance"
+                    } else {
+                        "stall"
                     };
                     if let Some(rec) = self.phases.last_mut() {
                         rec.backtrack_exit_tick = Some(obs.tick);
@@ -647,7 +667,7 @@ impl Supervisor {
                     });
                     return None;
                 }
-                if (0..free).all(|i| (pos[i] - goals[i]).norm() < p.goal_tolerance) {
+                if on_goals {
                     for i in 0..free {
                         t[i] = (t[i] + p.v_backtrack).min(caps[i]);
                     }
@@ -1054,6 +1074,78 @@ mod tests {
             } else {
                 assert_eq!(outcome, Some(Outcome::Completed), "{goal_changes}");
                 assert!(sup.phases()[0].reached);
+            }
+        }
+    }
+
+    /// A backtrack whose drones cannot move (held at rest short of their goals, as two drones
+    /// the MPC keeps `d_min` apart on a folded backtrack path): without the stall rule it never
+    /// ends; with it the second path following starts after `stall_ticks` ticks.
+    #[test]
+    fn a_stalled_backtrack_ends_by_stall() {
+        // The geometry of `choice_follows_the_free_triangles`: both move orders blocked.
+        let pos = [
+            Vec2::new(4.0, 0.0),
+            Vec2::new(2.0, 0.0),
+            Vec2::new(0.0, 2.0),
+        ];
+        let tgt = vec![
+            Vec2::new(4.0, 3.0),
+            Vec2::new(3.5, 1.0),
+            Vec2::new(0.0, 2.0),
+        ];
+        // ... and the exit triangle (P1, P2, C*_2) too.
+        let hits = [
+            Vec2::new(3.2, 1.5),
+            Vec2::new(3.85, 1.5),
+            Vec2::new(3.0, 0.3),
+        ];
+        for stall_ticks in [0, 5] {
+            let mut p = params();
+            p.stall_ticks = stall_ticks;
+            let mut sup = Supervisor::new(SupervisorConfig {
+                params: p,
+                ground_station: Vec2::zeros(),
+                targets: vec![pos[0], tgt[0]],
+                max_ticks: 1000,
+            });
+            // The first target (the leader's position) is passed at once; the second: `tgt`,
+            // NF = 2.
+            let mut planner = |q: &PlanQuery| PlanAnswer {
+                solved: true,
+                configuration: if q.replan { tgt.clone() } else { pos.to_vec() },
+                free: 2,
+                message: String::new(),
+            };
+            let state = pos.map(DroneState::at_rest);
+            let mut exit_tick = None;
+            for tick in 0..100 {
+                let d = sup.step(
+                    &Observation {
+                        tick,
+                        states: &state,
+                        hits: &hits,
+                    },
+                    &mut planner,
+                );
+                if sup.phases().len() == 2 && sup.phases()[1].backtrack_exit.is_some() {
+                    exit_tick = Some(tick);
+                    break;
+                }
+                assert!(d.outcome.is_none(), "{tick} {:?}", d.outcome);
+            }
+            let ph = sup.phases();
+            assert_eq!(ph.len(), 2);
+            assert_eq!(ph[1].strategy, "backtrack_2");
+            if stall_ticks == 0 {
+                assert_eq!(exit_tick, None);
+                assert_eq!(ph[1].backtrack_exit, None);
+            } else {
+                assert_eq!(ph[1].backtrack_exit.as_deref(), Some("stall"));
+                let start = ph[1].start_tick;
+                let exit = exit_tick.expect("the backtrack ended");
+                assert!(exit >= start + 5 && exit <= start + 7, "{start} {exit}");
+                assert_eq!(ph[1].backtrack_exit_tick, Some(exit));
             }
         }
     }
