@@ -98,17 +98,32 @@ pub fn scenario_text_with(cfg: &Config, extra: &str) -> Result<String, String> {
     // Draws targets after the last one until there are `count`.
     let mut fill = |targets: &mut Vec<Vec2>| -> Result<(), String> {
         let mut last = targets.last().copied().unwrap_or(start);
-        let mut tries = 0u64;
+        let (mut tries, mut since) = (0u64, 0u64);
         while targets.len() < count {
             tries += 1;
+            since += 1;
             if tries > 1_000_000 {
                 return Err("cannot place the soak targets".into());
             }
+            // A dead end (no clear leg out of the last target): drop it and draw again.
+            if since > 20_000 && !targets.is_empty() {
+                targets.pop();
+                last = targets.last().copied().unwrap_or(start);
+                since = 0;
+            }
             let p = Vec2::new(rng.uniform(0.5, reach), rng.uniform(0.5, reach));
             let clear = obstacles.iter().all(|o| o.signed_distance(p) >= 1.5);
-            if clear && (p - last).norm() >= 3.0 && p.norm() <= reach {
+            // The straight leg from the last target clear of every obstacle too: a leg past an
+            // obstacle makes the obstacle check stop the chain (a reading in the triangle ahead
+            // of the leader), and the mission would end there.
+            let leg = || obstacles.iter().all(|o| o.segment_distance(last, p) >= 1.0);
+            // A single drone: beyond the planner's minimum tether length from the GS (2 m,
+            // table 4.2), with room; it cannot stop closer. (A chain's leader can.)
+            let far = nd > 1 || p.norm() >= 2.5;
+            if clear && far && (p - last).norm() >= 3.0 && p.norm() <= reach && leg() {
                 targets.push(p);
                 last = p;
+                since = 0;
             }
         }
         Ok(())

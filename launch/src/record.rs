@@ -25,7 +25,8 @@ use stem_core::supervisor::{Outcome, PhaseRecord};
 use stem_core::tethered::PlantSummary;
 use stem_core::tethered::TetherSample;
 use stem_msgs::{
-    DirectiveMsg, PhysicsMsg, PolytopesMsg, ReferenceMsg, ReportMsg, ScanMsg, StateMsg, topic,
+    DirectiveMsg, PhysicsMsg, PolytopesMsg, ReferenceMsg, ReportAssembler, ReportMsg, ScanMsg,
+    StateMsg, topic,
 };
 use stem_runtime::{Bus, In, RuntimeError, Wake, wait, waitset};
 
@@ -142,6 +143,8 @@ pub struct Recorder {
     times: Vec<StageTimes>,
     planner_times: Vec<f64>,
     reports: Reports,
+    /// Parts of long reports not yet complete.
+    report_parts: ReportAssembler,
     done_at: Option<u64>,
     initial: Option<Sub>,
     wrote_initial: bool,
@@ -208,6 +211,7 @@ impl Recorder {
             times: Vec::new(),
             planner_times: Vec::new(),
             reports: Reports::default(),
+            report_parts: ReportAssembler::default(),
             done_at: None,
             initial: None,
             wrote_initial: false,
@@ -371,10 +375,13 @@ impl Recorder {
             })
             .map_err(rt)?;
         let reports = &mut self.reports;
+        let parts = &mut self.report_parts;
         let mut bad: Option<String> = None;
         self.report
             .drain(|m, _| {
-                let text = m.text();
+                let Some(text) = parts.push(&m.header.role(), m.text()) else {
+                    return;
+                };
                 match serde_json::from_str::<serde_json::Value>(&text) {
                     Ok(v) => absorb(reports, &v),
                     Err(e) => bad = Some(format!("report of {}: {e}", m.header.role())),

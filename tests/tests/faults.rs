@@ -73,10 +73,14 @@ fn a_stalled_mpc_in_real_time_is_survived() {
     let s = summary(&out);
     assert_eq!(s["outcome"], "completed");
     assert_eq!(s["safety"]["collisions"], 0);
+    // The stalled MPC missed its deadlines, and the physics held the chain on the tail of the
+    // last plan for as many ticks. Whether the MPC's own recursive-feasibility fallback runs
+    // afterwards depends on where the hold left the chain, and on the timing (0 to 3 ticks
+    // seen): not asserted.
     assert!(
-        s["mpc"]["fallback_ticks"].as_u64() > Some(0),
+        s["deadline_misses"]["mpc"].as_u64() >= Some(10),
         "{}",
-        s["mpc"]
+        s["deadline_misses"]
     );
     assert!(
         s["deadline_misses"]["physics"].as_u64() >= Some(10),

@@ -116,7 +116,7 @@ fn run(cli: &Cli) -> Result<()> {
         })?;
         if done {
             let text = serde_json::json!({ "role": role, "deadline_misses": missed, "latency": lat.to_json() }).to_string();
-            report.publish(next_tick, 0.0, 0, |m| m.set(&text))?;
+            report.publish_report(next_tick, &text)?;
             stem_runtime::linger(&bus, topic::REPORT);
             return Ok(());
         }

@@ -103,7 +103,7 @@ fn run(cli: &Cli) -> Result<()> {
                 "deadline_misses": deadline_misses,
             })
             .to_string();
-            report.publish(last_tick, 0.0, 0, |m| m.set(&text))?;
+            report.publish_report(last_tick, &text)?;
             stem_runtime::linger(&bus, topic::REPORT);
             return Ok(());
         }

@@ -488,7 +488,7 @@ fn run(cli: &Cli) -> Result<()> {
         "faults": faults.list,
     })
     .to_string();
-    report.publish(tick, 0.0, 0, |m| m.set(&text))?;
+    report.publish_report(tick, &text)?;
     stem_runtime::linger(&bus, topic::REPORT);
     Ok(())
 }

@@ -157,7 +157,7 @@ fn run(cli: &Cli) -> Result<()> {
                 "offline_planner_ms": offline_ms,
             })
             .to_string();
-            report.publish(tick, 0.0, 0, |m| m.set(&text))?;
+            report.publish_report(tick, &text)?;
             stem_runtime::linger(&bus, topic::REPORT);
             return Ok(());
         }

@@ -190,10 +190,41 @@ pub struct ChoiceInput<'a> {
     pub free: usize,
     /// Current readings not at max range (L_n).
     pub hits: &'a [Vec2],
+    /// Maximum tether length, m: a move order is taken only if no tether would need more
+    /// between moves ([`order_stretches_no_tether`]).
+    pub tether_max: f64,
+}
+
+/// True if, after every move of `order` (1-based drones, each flying from `P_d` to `C*_d` while
+/// the others hold), every tether spans at most `tether_max`: between consecutive drones, and
+/// from the last drone to the GS. The distance from a held neighbour is convex along the
+/// straight move, so the configurations between moves bound it. Ours: the triangle method
+/// sweeps the tethers' areas but not their lengths. A leader sent first to a C*_1 more than
+/// `tether_max` from P_2 stops short of it, at full tether, for good.
+pub fn order_stretches_no_tether(order: &[usize], input: &ChoiceInput<'_>) -> bool {
+    let mut at: Vec<Vec2> = input.positions.to_vec();
+    let fits = |at: &[Vec2]| {
+        at.windows(2)
+            .all(|w| (w[0] - w[1]).norm() <= input.tether_max)
+            && at
+                .last()
+                .is_none_or(|&p| (p - input.ground_station).norm() <= input.tether_max)
+    };
+    for &d in order {
+        let (Some(slot), Some(&c)) = (at.get_mut(d - 1), input.targets.get(d - 1)) else {
+            return false;
+        };
+        *slot = c;
+        if !fits(&at) {
+            return false;
+        }
+    }
+    true
 }
 
 /// The strategy choice of 3.5.1: direct follow if every triangle is free, else the first move
-/// order whose triangles are free, else backtrack.
+/// order whose triangles are free (and, ours, that stretches no tether beyond `tether_max`
+/// between its moves), else backtrack.
 pub fn choose(input: &ChoiceInput<'_>) -> Strategy {
     let nd = input.positions.len();
     let nf = input.free.clamp(1, nd.max(1));
@@ -210,7 +241,8 @@ pub fn choose(input: &ChoiceInput<'_>) -> Strategy {
         return Strategy::DirectFollow(nf);
     }
     for order in move_orders(nf) {
-        if order_triangles(&order, nd).iter().all(free) {
+        if order_triangles(&order, nd).iter().all(free) && order_stretches_no_tether(&order, input)
+        {
             return Strategy::Sequence(order.iter().map(|&d| Move(d - 1)).collect());
         }
     }
@@ -374,6 +406,31 @@ mod tests {
         true
     }
 
+    /// Leader first would need 6.7 m of tether to P_2 (tether_max 5); drone 2 first never
+    /// more than 4.3 m.
+    #[test]
+    fn a_move_order_that_stretches_a_tether_is_ruled_out() {
+        let pos = [Vec2::new(6.0, 0.0), Vec2::new(3.0, 0.0)];
+        let tgt = [Vec2::new(6.0, 6.0), Vec2::new(3.0, 3.0)];
+        let input = ChoiceInput {
+            positions: &pos,
+            targets: &tgt,
+            ground_station: Vec2::zeros(),
+            free: 2,
+            hits: &[],
+            tether_max: 5.0,
+        };
+        assert!(!order_stretches_no_tether(&[1, 2], &input));
+        assert!(order_stretches_no_tether(&[2, 1], &input));
+        // The GS tether counts too: C*_2 at 6 m from the GS.
+        let far = [Vec2::new(6.0, 6.0), Vec2::new(0.0, 6.0)];
+        let input = ChoiceInput {
+            targets: &far,
+            ..input
+        };
+        assert!(!order_stretches_no_tether(&[2, 1], &input));
+    }
+
     #[test]
     fn choice_follows_the_free_triangles() {
         // C*_2 tucked between P1 and P2: the quadrilateral P1 C1 C2 P2 is not convex, so the two
@@ -395,6 +452,7 @@ mod tests {
                 ground_station: Vec2::zeros(),
                 free: 2,
                 hits,
+                tether_max: 8.0,
             })
         };
         assert_eq!(choose_with(&[]), Strategy::DirectFollow(2));
@@ -405,6 +463,16 @@ mod tests {
             choose_with(&[Vec2::new(3.2, 1.5), Vec2::new(3.85, 1.5)]),
             Strategy::Backtrack(2)
         );
+        // A tether_max below |C*_2 - P_3| = 3.64 m rules d2t2-d1t1 out: backtrack.
+        let short = choose(&ChoiceInput {
+            positions: &pos,
+            targets: &tgt,
+            ground_station: Vec2::zeros(),
+            free: 2,
+            hits: &[Vec2::new(3.2, 1.5)],
+            tether_max: 3.5,
+        });
+        assert_eq!(short, Strategy::Backtrack(2));
         // Exit triangle (P1, P2, C2) of a backtrack.
         assert_eq!(exit_triangle(&pos, &tgt, 2, &[]), Some(1));
         assert_eq!(exit_triangle(&pos, &tgt, 2, &[Vec2::new(3.0, 0.3)]), None);

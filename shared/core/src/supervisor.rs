@@ -384,6 +384,7 @@ impl Supervisor {
                         ground_station: self.cfg.ground_station,
                         free,
                         hits: obs.hits,
+                        tether_max: p.tether_max,
                     })
                 } else {
                     Strategy::PathFollow

@@ -719,9 +719,81 @@ impl ReportMsg {
         Ok(())
     }
 
-    /// The JSON text.
+    /// The JSON text (or one part of a long one, see [`report_parts`]).
     pub fn text(&self) -> String {
         String::from_utf8_lossy(&self.json[..(self.len as usize).min(REPORT_BYTES)]).into_owned()
+    }
+}
+
+/// Prefix of one part of a report longer than [`REPORT_BYTES`]: `#part I/N` and a newline,
+/// then the part's bytes. JSON never starts with `#`.
+const PART_PREFIX: &str = "#part ";
+
+/// Bytes of report text carried in one part (room left for the prefix).
+pub const REPORT_PART_BYTES: usize = REPORT_BYTES - 64;
+
+/// The texts to publish, one [`ReportMsg`] each, for a report `json`: the text itself when it
+/// fits one message, else parts of at most [`REPORT_PART_BYTES`] bytes (cut at character
+/// boundaries), each prefixed with `#part I/N` (1-based). [`ReportAssembler`] joins them. A
+/// supervisor's report lists every phase, and a long run has hundreds (10 000 ticks of a
+/// generated soak mission: 167 kB).
+pub fn report_parts(json: &str) -> Vec<String> {
+    if json.len() <= REPORT_BYTES {
+        return vec![json.to_string()];
+    }
+    let mut chunks: Vec<&str> = Vec::new();
+    let mut rest = json;
+    while !rest.is_empty() {
+        let mut cut = rest.len().min(REPORT_PART_BYTES);
+        while !rest.is_char_boundary(cut) {
+            cut -= 1;
+        }
+        let (head, tail) = rest.split_at(cut);
+        chunks.push(head);
+        rest = tail;
+    }
+    let n = chunks.len();
+    chunks
+        .iter()
+        .enumerate()
+        .map(|(i, c)| format!("{PART_PREFIX}{}/{n}\n{c}", i + 1))
+        .collect()
+}
+
+/// Joins the parts of long reports (see [`report_parts`]), per sender.
+#[derive(Debug, Default)]
+pub struct ReportAssembler {
+    partial: std::collections::BTreeMap<String, Vec<Option<String>>>,
+}
+
+impl ReportAssembler {
+    /// Takes one received report text from `sender` (its role). Returns the whole report once
+    /// it is complete: at once for a text that is not a part, after the last part for one that
+    /// is. A malformed part header is returned as is (so the JSON parse of the caller names it).
+    pub fn push(&mut self, sender: &str, text: String) -> Option<String> {
+        let Some(rest) = text.strip_prefix(PART_PREFIX) else {
+            return Some(text);
+        };
+        let parsed = rest.split_once('\n').and_then(|(head, body)| {
+            let (i, n) = head.split_once('/')?;
+            let (i, n) = (i.parse::<usize>().ok()?, n.parse::<usize>().ok()?);
+            (i >= 1 && i <= n).then_some((i, n, body))
+        });
+        let Some((i, n, body)) = parsed else {
+            return Some(text);
+        };
+        let slots = self.partial.entry(sender.to_string()).or_default();
+        if slots.len() != n {
+            *slots = vec![None; n];
+        }
+        slots[i - 1] = Some(body.to_string());
+        if slots.iter().all(Option::is_some) {
+            let whole = slots.iter().flatten().map(String::as_str).collect();
+            self.partial.remove(sender);
+            Some(whole)
+        } else {
+            None
+        }
     }
 }
 
@@ -886,6 +958,42 @@ pub mod topic {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A report of 167 kB (a soak run's phases) crosses in parts and is joined per sender,
+    /// whatever the parts of another sender in between; a short one crosses whole.
+    #[test]
+    fn a_long_report_crosses_in_parts() {
+        let long: String = format!(
+            "{{\"role\":\"supervisor\",\"phases\":[{}]}}",
+            vec!["{\"note\":\"\u{e9}t\u{e9}\"}"; 12_000].join(",")
+        );
+        assert!(long.len() > 2 * REPORT_BYTES);
+        let parts = report_parts(&long);
+        assert!(parts.len() >= 3, "{}", parts.len());
+        for p in &parts {
+            let mut m = ReportMsg::default();
+            m.set(p).expect("a part fits one message");
+        }
+        let mut asm = ReportAssembler::default();
+        let short = "{\"role\":\"mpc\"}".to_string();
+        assert_eq!(report_parts(&short), vec![short.clone()]);
+        let mut whole = None;
+        for (k, p) in parts.iter().enumerate() {
+            assert_eq!(asm.push("mpc", short.clone()), Some(short.clone()));
+            let got = asm.push("supervisor", p.clone());
+            if k + 1 < parts.len() {
+                assert_eq!(got, None);
+            } else {
+                whole = got;
+            }
+        }
+        assert_eq!(whole.as_deref(), Some(long.as_str()));
+        // A broken part header passes through as is.
+        assert_eq!(
+            asm.push("x", "#part 3/2\n{}".into()).as_deref(),
+            Some("#part 3/2\n{}")
+        );
+    }
 
     #[test]
     fn text_roundtrip_and_cut_at_char_boundary() {

@@ -508,6 +508,17 @@ impl<T: Message> Out<T> {
     }
 }
 
+impl Out<stem_msgs::ReportMsg> {
+    /// Publishes an end-of-run report: one message, or its parts in order when the text is
+    /// longer than one message holds ([`stem_msgs::report_parts`]; the recorder joins them).
+    pub fn publish_report(&self, tick: u64, json: &str) -> Result<()> {
+        for part in stem_msgs::report_parts(json) {
+            self.publish(tick, 0.0, 0, |m| m.set(&part))?;
+        }
+        Ok(())
+    }
+}
+
 /// The receiving side of a topic.
 pub struct In<T: Message> {
     subscriber: Subscriber<Ipc, T, ()>,

@@ -112,7 +112,7 @@ fn run(cli: &Cli) -> Result<()> {
             if done {
                 let text =
                     serde_json::json!({ "role": role, "latency": lat.to_json() }).to_string();
-                report.publish(tick, 0.0, 0, |m| m.set(&text))?;
+                report.publish_report(tick, &text)?;
                 stem_runtime::linger(&bus, topic::REPORT);
                 return Ok(());
             }
