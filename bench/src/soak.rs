@@ -16,6 +16,9 @@ use stem_core::scenario::{Scenario, thesis_table_4_1};
 use stem_core::sim::{NoClock, Stack};
 use stem_core::supervisor::Outcome;
 
+/// The descriptors at the end are the fewest held at any of this many last samples.
+pub const END_SAMPLES: usize = 3;
+
 /// What to soak.
 #[derive(Clone, Debug)]
 pub struct Config {
@@ -225,7 +228,10 @@ pub struct Row {
     /// Resident memory, kB, at the first sample, the first sample after the warm-up, and the
     /// last sample.
     pub rss_kb: [u64; 3],
-    /// Open descriptors at the same samples.
+    /// Open descriptors: at the first sample, the most held at any sample up to the warm-up,
+    /// and the fewest held at any of the last [`END_SAMPLES`] samples. A process opens some
+    /// descriptors for a moment (the recorder's wait set, a plot being written), so a single
+    /// sample can read one more or one less; a leak raises the fewest held at the end.
     pub fds: [u64; 3],
     /// Least-squares slope of the resident memory over the samples after the warm-up, kB per
     /// 1000 ticks.
@@ -465,6 +471,21 @@ impl Report {
                         find(s, &p0.name).map(|p| (s.tick as f64 / 1000.0, p.rss_kb as f64))
                     })
                     .collect();
+                let held = |range: &[Sample]| -> Vec<u64> {
+                    range
+                        .iter()
+                        .filter_map(|s| find(s, &p0.name).map(|p| p.fds))
+                        .collect()
+                };
+                let warm_max = held(&self.samples[..=self.warm_index()])
+                    .into_iter()
+                    .max()
+                    .unwrap_or(w.fds);
+                let tail = self.samples.len().saturating_sub(END_SAMPLES);
+                let end_min = held(&self.samples[tail.max(self.warm_index())..])
+                    .into_iter()
+                    .min()
+                    .unwrap_or(e.fds);
                 let restarted = self
                     .samples
                     .iter()
@@ -473,7 +494,7 @@ impl Report {
                 Row {
                     name: p0.name.clone(),
                     rss_kb: [p0.rss_kb, w.rss_kb, e.rss_kb],
-                    fds: [p0.fds, w.fds, e.fds],
+                    fds: [p0.fds, warm_max, end_min],
                     rss_slope_kb_per_1k: slope(&after),
                     restarted,
                 }
@@ -489,7 +510,8 @@ impl Report {
     }
 
     /// Every way the soak failed: the run ended early, too few samples, memory grew beyond
-    /// the allowance or a descriptor more was open at the end than after the warm-up.
+    /// the allowance, or a process held more descriptors at each of the last [`END_SAMPLES`]
+    /// samples than at any sample up to the warm-up.
     pub fn check(&self) -> Vec<String> {
         let mut problems = Vec::new();
         let want = self.config.ticks;
@@ -518,7 +540,7 @@ impl Report {
             }
             if r.fds[2] > r.fds[1] {
                 problems.push(format!(
-                    "{}: {} open descriptors after the warm-up, {} at the end",
+                    "{}: at most {} open descriptors up to the warm-up, at least {} at each of the last samples",
                     r.name, r.fds[1], r.fds[2]
                 ));
             }
@@ -534,7 +556,7 @@ impl Report {
         let ticks = |i: usize| self.samples.get(i).map_or(0, |s| s.tick);
         let (w, l) = (self.warm_index(), self.samples.len().saturating_sub(1));
         let mut out = format!(
-            "{} ticks (outcome {}), {} samples; RSS kB and open fds at tick {} (start), {} (after warm-up), {} (end)\n",
+            "{} ticks (outcome {}), {} samples; RSS kB at tick {} (start), {} (after warm-up), {} (end); fds at the start, most up to the warm-up, fewest in the last {END_SAMPLES} samples\n",
             self.ticks,
             self.outcome,
             self.samples.len(),
@@ -731,17 +753,31 @@ mod tests {
         let rows = flat.rows();
         assert_eq!(rows[0].rss_kb, [1000, 40_000, 40_050]);
         assert!(rows[0].rss_slope_kb_per_1k.abs() < 200.0);
+        // A descriptor open for a moment at one sample (CI saw 123, 124 in the launcher: its
+        // recorder's wait set) is no leak; one held at each of the last samples is.
+        let blip = report(&[
+            (1, 1000, 124),
+            (100, 40_000, 123),
+            (300, 40_000, 123),
+            (500, 40_000, 124),
+            (700, 40_000, 123),
+            (900, 40_000, 124),
+        ]);
+        assert_eq!(blip.check(), Vec::<String>::new(), "{}", blip.table());
+        assert_eq!(blip.rows()[0].fds, [124, 124, 123]);
         let leak = report(&[
             (1, 1000, 9),
             (100, 40_000, 12),
-            (500, 45_000, 12),
-            (900, 50_000, 13),
+            (300, 42_000, 12),
+            (500, 45_000, 13),
+            (700, 47_000, 13),
+            (900, 50_000, 14),
         ]);
         let p = leak.check();
         assert_eq!(p.len(), 2, "{p:?}");
         assert!(p[0].contains("grew 10000 kB"), "{p:?}");
         assert!(
-            p[1].contains("12 open descriptors after the warm-up, 13"),
+            p[1].contains("at most 12 open descriptors up to the warm-up, at least 13"),
             "{p:?}"
         );
         assert!((leak.rows()[0].rss_slope_kb_per_1k - 12_500.0).abs() < 1.0);

@@ -28,7 +28,7 @@ use stem_msgs::{
     DirectiveMsg, PhysicsMsg, PolytopesMsg, ReferenceMsg, ReportAssembler, ReportMsg, ScanMsg,
     StateMsg, topic,
 };
-use stem_runtime::{Bus, In, RuntimeError, Wake, wait, waitset};
+use stem_runtime::{Bus, In, RuntimeError, Waiter, Wake, wait, waitset};
 
 /// The MPC's part of a tick: branch, predicted positions, references, compute ns, counters.
 type RefPart = (MpcOutcome, Vec<Vec<[f64; 2]>>, Vec<[f64; 2]>, u64, MpcStats);
@@ -132,6 +132,8 @@ pub struct Recorder {
     reference: In<ReferenceMsg>,
     physics: In<PhysicsMsg>,
     report: In<ReportMsg>,
+    /// The wait set of [`Recorder::step`], made once (not one epoll descriptor per tick).
+    ws: Waiter,
     ticks_file: BufWriter<File>,
     traj_file: BufWriter<File>,
     slots: BTreeMap<u64, Slot>,
@@ -201,6 +203,7 @@ impl Recorder {
             reference: bus.subscriber(topic::REFERENCE).map_err(rt)?,
             physics: bus.subscriber(topic::PHYSICS).map_err(rt)?,
             report: bus.subscriber(topic::REPORT).map_err(rt)?,
+            ws: waitset().map_err(rt)?,
             _bus: bus,
             ticks_file,
             traj_file,
@@ -260,7 +263,7 @@ impl Recorder {
         timeout: Duration,
         progress: &mut dyn FnMut(Progress),
     ) -> Result<bool, CliError> {
-        let ws = waitset().map_err(rt)?;
+        let ws = &self.ws;
         let attach = |l| {
             ws.attach_notification(l)
                 .map_err(|e| CliError::Internal(format!("recorder: attach: {e:?}")))
@@ -271,7 +274,7 @@ impl Recorder {
         ];
         // Not the state: its physics message follows every state the recorder needs, and the
         // LiDARs, which the state wakes, should have the cores to themselves.
-        let wake = wait(&ws, timeout).map_err(rt)?;
+        let wake = wait(ws, timeout).map_err(rt)?;
         drop(g);
         if wake == Wake::Stop {
             return Ok(false);

@@ -565,6 +565,9 @@ pub enum Wake {
     Stop,
 }
 
+/// The wait set of a stage ([`waitset`], [`wait`]).
+pub type Waiter = WaitSet<Ipc>;
+
 /// A wait set that reports SIGTERM and SIGINT.
 pub fn waitset() -> Result<WaitSet<Ipc>> {
     WaitSetBuilder::new()
