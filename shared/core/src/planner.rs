@@ -551,26 +551,54 @@ pub fn starts_for(cfg: &PlannerConfig, req: &PlanRequest) -> Vec<(StartKind, Vec
 /// `leader_error <= target_tolerance`). If none does, returns the feasible plan
 /// (`Solved` or `IterationLimit`, `reached == false`) of lowest cost, with its `NF`; if no
 /// `NF` gives a feasible plan, the `Infeasible` result of `NF = Nd`.
+///
+/// A count whose leader cannot be on the target ([`leader_cannot_reach`]) is solved only if
+/// no count puts the leader on the target, for the fallback: the result is the same as
+/// solving every count in order, without the cost of a solve that cannot succeed.
 pub fn plan_replan(cfg: &PlannerConfig, current: &[Vec2], target: Vec2) -> PlanResult {
     let nd = current.len();
     let mut best: Option<PlanResult> = None;
     let mut last: Option<PlanResult> = None;
+    // Only NF = 1 < Nd is ever deferred, so `last` is always the solve of NF = Nd.
+    let mut deferred = Vec::new();
+    let consider = |r: PlanResult, best: &mut Option<PlanResult>| {
+        if !matches!(r.status, PlanStatus::Infeasible { .. })
+            && best.as_ref().is_none_or(|b| r.cost < b.cost)
+        {
+            *best = Some(r.clone());
+        }
+        r
+    };
     for free in 1..=nd.max(1) {
         let req = PlanRequest {
             current: current.to_vec(),
             target,
             free,
         };
+        if leader_cannot_reach(cfg, &req) {
+            deferred.push(req);
+            continue;
+        }
         let r = plan(cfg, &req);
         if r.solved_on_target() {
             return r;
         }
-        if !matches!(r.status, PlanStatus::Infeasible { .. })
-            && best.as_ref().is_none_or(|b| r.cost < b.cost)
-        {
-            best = Some(r.clone());
+        last = Some(consider(r, &mut best));
+    }
+    // Nothing on the target: the deferred counts take part in the fallback, in the order
+    // of the counts (ties in cost go to the lower count, as in the loop above).
+    if !deferred.is_empty() {
+        let mut results: Vec<(usize, PlanResult)> = deferred
+            .iter()
+            .map(|req| (req.free, plan(cfg, req)))
+            .collect();
+        if let Some(b) = best.take() {
+            results.push((b.free, b));
         }
-        last = Some(r);
+        results.sort_by_key(|(free, _)| *free);
+        for (_, r) in results {
+            consider(r, &mut best);
+        }
     }
     match (best, last) {
         (Some(b), _) => b,
@@ -589,6 +617,23 @@ pub fn plan_replan(cfg: &PlannerConfig, current: &[Vec2], target: Vec2) -> PlanR
 
 // ---------------------------------------------------------------------------------------------
 // Request checks
+
+/// True when no configuration of `req` with the leader within `target_tolerance` of the
+/// target can pass the exact check, by a test on the target alone. With one free drone the
+/// leader's tether runs from the leader to the held drone 2; the distance of that segment to
+/// an obstacle moves by at most as much as its free end (1-Lipschitz), so if the segment from
+/// the target is nearer an obstacle than `sigma - target_tolerance - check_tolerance`, every
+/// segment from the disc around the target is nearer than `sigma - check_tolerance`.
+pub fn leader_cannot_reach(cfg: &PlannerConfig, req: &PlanRequest) -> bool {
+    if req.free != 1 || req.current.len() < 2 {
+        return false;
+    }
+    let anchor = req.current[1];
+    let need = cfg.sigma - cfg.target_tolerance - cfg.check_tolerance;
+    cfg.obstacles
+        .iter()
+        .any(|e| e.segment_distance(req.target, anchor) < need)
+}
 
 /// Reasons that make the request unsolvable before any solve: malformed input, a target no
 /// admissible leader position within `target_tolerance` can reach, held constraints violated.
@@ -2119,6 +2164,82 @@ mod tests {
         assert_on_target(&cfg, &r, target);
         assert!(r.free >= 2);
         assert_eq!(r.configuration[r.free..], first.configuration[r.free..]);
+    }
+
+    /// `plan_replan` as it was before counts were deferred: every count solved in order.
+    fn replan_every_count(cfg: &PlannerConfig, current: &[Vec2], target: Vec2) -> PlanResult {
+        let mut best: Option<PlanResult> = None;
+        let mut last = None;
+        for free in 1..=current.len() {
+            let r = plan(
+                cfg,
+                &PlanRequest {
+                    current: current.to_vec(),
+                    target,
+                    free,
+                },
+            );
+            if r.solved_on_target() {
+                return r;
+            }
+            if !matches!(r.status, PlanStatus::Infeasible { .. })
+                && best.as_ref().is_none_or(|b| r.cost < b.cost)
+            {
+                best = Some(r.clone());
+            }
+            last = Some(r);
+        }
+        best.or(last).expect("at least one drone")
+    }
+
+    #[test]
+    fn a_leader_that_cannot_reach_is_not_solved_and_the_replan_is_unchanged() {
+        // Targets all around the first solution of thesis-known: the leader's tether to the
+        // held drone 2 passes near an obstacle for some, not for others.
+        let cfg = thesis_cfg();
+        let first = first_solution();
+        let (mut deferred, mut unsolved, mut solved_after) = (0, 0, 0);
+        for i in 0..7 {
+            for j in 0..6 {
+                let target = v(4.0 + 2.0 * i as f64, 2.0 + 2.0 * j as f64);
+                let req = PlanRequest {
+                    current: first.configuration.clone(),
+                    target,
+                    free: 1,
+                };
+                let cannot = leader_cannot_reach(&cfg, &req);
+                if cannot {
+                    deferred += 1;
+                    // Sound: the solve it spares would not have put the leader on the target.
+                    assert!(!plan(&cfg, &req).solved_on_target(), "{target:?}");
+                }
+                let r = plan_replan(&cfg, &first.configuration, target);
+                assert_eq!(
+                    r,
+                    replan_every_count(&cfg, &first.configuration, target),
+                    "{target:?}"
+                );
+                if cannot && r.solved_on_target() {
+                    solved_after += 1;
+                }
+                if !r.solved_on_target() {
+                    unsolved += 1;
+                }
+            }
+        }
+        assert!(deferred >= 3, "{deferred} deferred");
+        assert!(solved_after >= 1, "no deferred count followed by a solve");
+        assert!(
+            unsolved >= 1,
+            "every target solved: the fallback is not covered"
+        );
+        // Only NF = 1 with a held drone 2 is ever judged.
+        let lone = PlanRequest {
+            current: vec![v(2.0, 0.0)],
+            target: v(8.0, 0.0),
+            free: 1,
+        };
+        assert!(!leader_cannot_reach(&cfg, &lone));
     }
 
     #[test]
