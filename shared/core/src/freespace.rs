@@ -530,6 +530,8 @@ struct Work {
     steps: Vec<u32>,
     /// Candidate radii of [`unlock`].
     cand: Vec<f64>,
+    /// The candidate of the largest valid count so far ([`unlock`]).
+    cand_ok: Vec<f64>,
     /// Vertices whose tent move ([`unlock`]) hit a reading: it always will.
     tent_frozen: Vec<bool>,
     frozen: Vec<bool>,
@@ -1263,6 +1265,7 @@ fn expand(rays: &[Vec2], w: &mut Work, eps: f64, cap: f64, r: f64) {
 fn unlock(rays: &[Vec2], w: &mut Work, eps: f64, cap: f64, r: f64) -> bool {
     let np = rays.len();
     let mut cand = std::mem::take(&mut w.cand);
+    let mut ok = std::mem::take(&mut w.cand_ok);
     let mut hull = std::mem::take(&mut w.hull);
     let mut moved = false;
     // The hull of the star with vertex `i` at `rad[i] + k eps`, if it is valid.
@@ -1310,33 +1313,41 @@ fn unlock(rays: &[Vec2], w: &mut Work, eps: f64, cap: f64, r: f64) -> bool {
             continue;
         }
         // Largest valid count: double, then bisect between the last valid and the first not.
+        // The hull of the last valid count is kept (the tent is deterministic, so it is the
+        // one a new solve of that count would give).
+        ok.clear();
+        ok.extend_from_slice(&cand);
         let (mut lo, mut hi) = (1u32, 2u32);
         while hi < 1 << 20 && tent(w, &mut cand, i, hi) {
             lo = hi;
             hi *= 2;
+            ok.clear();
+            ok.extend_from_slice(&cand);
         }
         while hi - lo > 1 {
             let mid = lo + (hi - lo) / 2;
             if tent(w, &mut cand, i, mid) {
                 lo = mid;
+                ok.clear();
+                ok.extend_from_slice(&cand);
             } else {
                 hi = mid;
             }
         }
-        tent(w, &mut cand, i, lo);
         for k in 0..np {
             if k == i {
                 w.steps[k] += lo;
-                w.rad[k] = cand[k];
-            } else if cand[k] != w.rad[k] {
-                w.base[k] = cand[k];
+                w.rad[k] = ok[k];
+            } else if ok[k] != w.rad[k] {
+                w.base[k] = ok[k];
                 w.steps[k] = 0;
-                w.rad[k] = cand[k];
+                w.rad[k] = ok[k];
             }
         }
         moved = true;
     }
     w.cand = cand;
+    w.cand_ok = ok;
     w.hull = hull;
     moved
 }
