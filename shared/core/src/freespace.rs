@@ -918,6 +918,19 @@ fn approx_angle(p: Vec2) -> f64 {
     t
 }
 
+/// `i mod n`, without an integer division for `i < 2 n` (every ring index of the polygon
+/// once `n >= 3`; a division costs more than the rest of a sector test).
+#[inline(always)]
+fn wrap(i: usize, n: usize) -> usize {
+    if i < n {
+        i
+    } else if i < 2 * n {
+        i - n
+    } else {
+        i % n
+    }
+}
+
 /// True if the closed disc `D(p, r)` meets the ray `{t u : t >= 0}`.
 #[inline]
 fn disc_meets_ray(p: Vec2, u: Vec2, r: f64) -> bool {
@@ -941,27 +954,27 @@ fn build_sectors(rays: &[Vec2], w: &mut Work, r: f64) {
         let mut j = ((approx_angle(p) / step) as usize).min(np - 1);
         for _ in 0..np {
             if cross(rays[j], p) < 0.0 {
-                j = (j + np - 1) % np;
-            } else if cross(rays[(j + 1) % np], p) > 0.0 {
-                j = (j + 1) % np;
+                j = wrap(j + np - 1, np);
+            } else if cross(rays[wrap(j + 1, np)], p) > 0.0 {
+                j = wrap(j + 1, np);
             } else {
                 break;
             }
         }
         // Walk down while the disc crosses the lower boundary ray, up likewise.
         let mut lo = 0usize;
-        while lo + 1 < np && disc_meets_ray(p, rays[(j + np - lo) % np], r) {
+        while lo + 1 < np && disc_meets_ray(p, rays[wrap(j + np - lo, np)], r) {
             lo += 1;
         }
         let mut hi = 0usize;
-        while lo + hi + 1 < np && disc_meets_ray(p, rays[(j + 1 + hi) % np], r) {
+        while lo + hi + 1 < np && disc_meets_ray(p, rays[wrap(j + 1 + hi, np)], r) {
             hi += 1;
         }
-        let first = (j + np - lo) % np;
+        let first = wrap(j + np - lo, np);
         let count = lo + hi + 1;
         w.span.push((first as u32, count as u32));
         for k in 0..count {
-            w.sec_start[(first + k) % np + 1] += 1;
+            w.sec_start[wrap(first + k, np) + 1] += 1;
         }
     }
     for j in 0..np {
@@ -973,7 +986,7 @@ fn build_sectors(rays: &[Vec2], w: &mut Work, r: f64) {
     w.fill.extend_from_slice(&w.sec_start[..np]);
     for (idx, &(first, count)) in w.span.iter().enumerate() {
         for k in 0..count as usize {
-            let s = (first as usize + k) % np;
+            let s = wrap(first as usize + k, np);
             w.sec_items[w.fill[s] as usize] = idx as u32;
             w.fill[s] += 1;
         }
@@ -992,7 +1005,7 @@ fn homothety_limit(rays: &[Vec2], w: &Work, r: f64) -> f64 {
     let np = rays.len();
     let mut best = f64::INFINITY;
     for j in 0..np {
-        let jn = (j + 1) % np;
+        let jn = wrap(j + 1, np);
         let (u1, u2) = (rays[j], rays[jn]);
         let (rho1, rho2) = (w.ellipse_radii[j], w.ellipse_radii[jn]);
         let (v1, v2) = (u1 * rho1, u2 * rho2);
@@ -1052,7 +1065,7 @@ fn radial(v: &[Vec2], u: Vec2) -> f64 {
 /// that are not extreme move out onto the hull's edges).
 fn convexify_star(rays: &[Vec2], radii: &mut [f64], hull: &mut Vec<usize>) {
     let np = rays.len();
-    let pt = |radii: &[f64], i: usize| rays[i % np] * radii[i % np];
+    let pt = |radii: &[f64], i: usize| rays[wrap(i, np)] * radii[wrap(i, np)];
     let mut s = 0;
     for i in 1..np {
         if radii[i] > radii[s] {
@@ -1081,12 +1094,12 @@ fn convexify_star(rays: &[Vec2], radii: &mut [f64], hull: &mut Vec<usize>) {
         let p1 = pt(radii, i1);
         let e = p1 - p0;
         for i in i0 + 1..i1 {
-            let u = rays[i % np];
+            let u = rays[wrap(i, np)];
             let den = cross(u, e);
             if den > 0.0 {
                 let rho = cross(p0, e) / den;
-                if rho > radii[i % np] {
-                    radii[i % np] = rho;
+                if rho > radii[wrap(i, np)] {
+                    radii[wrap(i, np)] = rho;
                 }
             }
         }
@@ -1098,7 +1111,7 @@ fn star_valid(rays: &[Vec2], w: &Work, radii: &[f64], r: f64) -> bool {
     let np = rays.len();
     let r2 = r * r;
     (0..np).all(|j| {
-        let jn = (j + 1) % np;
+        let jn = wrap(j + 1, np);
         let v1 = rays[j] * radii[j];
         let v2 = rays[jn] * radii[jn];
         sector(w, j)
@@ -1197,10 +1210,10 @@ fn expand(rays: &[Vec2], w: &mut Work, eps: f64, cap: f64, r: f64) {
                 continue;
             }
             let rho = w.base[i] + w.steps[i] as f64 * eps;
-            let ip = (i + np - 1) % np;
-            let ipp = (i + np - 2) % np;
-            let inx = (i + 1) % np;
-            let inn = (i + 2) % np;
+            let ip = wrap(i + np - 1, np);
+            let ipp = wrap(i + np - 2, np);
+            let inx = wrap(i + 1, np);
+            let inn = wrap(i + 2, np);
             let v = |k: usize| rays[k] * w.rad[k];
             let u = rays[i];
             // Convexity at the neighbours (the angle at this vertex only grows).
@@ -1280,7 +1293,7 @@ fn unlock(rays: &[Vec2], w: &mut Work, eps: f64, cap: f64, r: f64) -> bool {
         convexify_star(rays, cand, &mut hull);
         let r2 = r * r;
         (0..np).all(|j| {
-            let jn = (j + 1) % np;
+            let jn = wrap(j + 1, np);
             if cand[j] == w.rad[j] && cand[jn] == w.rad[jn] {
                 return true;
             }
