@@ -96,7 +96,7 @@ fn lidar_tick(bencher: Bencher, name: &str) {
 #[divan::bench(args = SCENARIOS)]
 fn freespace_pair(bencher: Bencher, name: &str) {
     let c = case(name);
-    let mut fs = FreeSpace::new(&c.scenario.params, &c.scenario.lidar);
+    let mut fs = FreeSpace::for_scenario(&c.scenario);
     let s = &c.mpc.at.states;
     let (drones, _) = &c.scans;
     bencher.bench_local(|| {
@@ -113,7 +113,7 @@ fn freespace_pair(bencher: Bencher, name: &str) {
 #[divan::bench(args = SCENARIOS)]
 fn freespace_tick(bencher: Bencher, name: &str) {
     let c = case(name);
-    let mut fs = FreeSpace::new(&c.scenario.params, &c.scenario.lidar);
+    let mut fs = FreeSpace::for_scenario(&c.scenario);
     let positions: Vec<_> = c.mpc.at.states.iter().map(|s| s.p).collect();
     let (drones, gs) = &c.scans;
     let shrink = vec![true; positions.len()];

@@ -16,7 +16,6 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 use stem_core::scenario::Scenario;
 use stem_core::sim::FaultRecord;
-use stem_core::supervisor::Outcome;
 use stem_runtime::Rate;
 
 /// Arguments of `stem launch`.
@@ -397,18 +396,5 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
             return Err(CliError::Input(format!("the graph could not start: {f}")));
         }
     }
-    println!(
-        "{}: {} after {} ticks ({}); collisions {}; run directory {}",
-        summary.scenario,
-        summary.outcome.name(),
-        summary.ticks,
-        summary.message,
-        summary.safety.collisions,
-        out.display()
-    );
-    Ok(if summary.outcome == Outcome::Completed {
-        0
-    } else {
-        3
-    })
+    Ok(crate::sim::print_result(&summary, &scenario, &out))
 }

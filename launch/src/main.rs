@@ -80,22 +80,7 @@ fn record(args: &RecordArgs) -> Result<u8, CliError> {
         &mut |_| false,
     )?;
     let summary = rec.finish(!args.no_plots)?;
-    println!(
-        "{}: {} after {} ticks ({}); collisions {}; run directory {}",
-        summary.scenario,
-        summary.outcome.name(),
-        summary.ticks,
-        summary.message,
-        summary.safety.collisions,
-        args.out.display()
-    );
-    Ok(
-        if summary.outcome == stem_core::supervisor::Outcome::Completed {
-            0
-        } else {
-            3
-        },
-    )
+    Ok(sim::print_result(&summary, &scenario, &args.out))
 }
 
 /// A value `stem check --print` prints.

@@ -83,7 +83,8 @@ fn subs_of(m: &PhysicsMsg) -> Vec<Sub> {
 struct Slot {
     state: Option<StatePart>,
     directive: Option<DirectiveMsg>,
-    polygons: Option<(Vec<Vec<[f64; 2]>>, u64)>,
+    /// Vertices of every polygon, the free space's compute time and its flags per polygon.
+    polygons: Option<(Vec<Vec<[f64; 2]>>, u64, Vec<u32>)>,
     reference: Option<RefPart>,
     lidar_ns: u64,
     physics: Vec<Sub>,
@@ -144,6 +145,9 @@ pub struct Recorder {
     pub keep_records: bool,
     times: Vec<StageTimes>,
     planner_times: Vec<f64>,
+    /// The free-space invariant against the true world, tick by tick (as `stem sim`).
+    polygon_audit: stem_core::plant::PolygonAudit,
+    world: Vec<stem_core::geometry::Ellipse>,
     reports: Reports,
     /// Parts of long reports not yet complete.
     report_parts: ReportAssembler,
@@ -213,6 +217,8 @@ impl Recorder {
             keep_records: true,
             times: Vec::new(),
             planner_times: Vec::new(),
+            polygon_audit: Default::default(),
+            world: scenario.all_obstacles(),
             reports: Reports::default(),
             report_parts: ReportAssembler::default(),
             done_at: None,
@@ -351,7 +357,7 @@ impl Recorder {
                     .map(|j| m.vertices[j][..m.vertex_counts[j] as usize].to_vec())
                     .collect();
                 slots.entry(m.header.tick).or_default().polygons =
-                    Some((polys, m.header.compute_ns));
+                    Some((polys, m.header.compute_ns, m.flags().to_vec()));
             })
             .map_err(rt)?;
         self.directive
@@ -465,6 +471,24 @@ impl Recorder {
     fn assemble(&mut self, tick: u64, slot: &Slot) -> Option<TickRecord> {
         let (t, positions, velocities, state_stamp) = slot.state.clone()?;
         let (applied, physics_ns, physics_stamp, missed) = slot.physics_done.clone()?;
+        if let Some((polys, _, flags)) = &slot.polygons {
+            use stem_msgs::{PAIR_BLOCKED, PAIR_READING_VIOLATION, PAIR_REDUCED};
+            let vertices: Vec<Vec<Vec2>> = polys
+                .iter()
+                .map(|p| p.iter().map(|v| Vec2::new(v[0], v[1])).collect())
+                .collect();
+            let checks: Vec<stem_core::plant::PolygonCheck<'_>> = vertices
+                .iter()
+                .zip(flags)
+                .map(|(v, f)| stem_core::plant::PolygonCheck {
+                    vertices: v,
+                    safe: f & (PAIR_BLOCKED | PAIR_READING_VIOLATION) == 0,
+                    reduced: f & PAIR_REDUCED != 0,
+                    reading_violation: f & PAIR_READING_VIOLATION != 0,
+                })
+                .collect();
+            self.polygon_audit.record(tick, &checks, &self.world);
+        }
         let ms = |ns: u64| ns as f64 * 1e-6;
         let d = slot.directive.as_ref().map(|m| m.directive());
         let (planner_ns, planner_called, supervisor_ns) =
@@ -564,7 +588,10 @@ impl Recorder {
             message,
             ticks: self.written,
             phases,
-            safety: r.safety.clone().unwrap_or_default(),
+            safety: SafetySummary {
+                polygon_violations: self.polygon_audit.summary(),
+                ..r.safety.clone().unwrap_or_default()
+            },
             timing_ms: timing_summary(&self.times, &{
                 // Every planner call, the offline one before tick 0 included (as `stem sim`).
                 let mut calls: Vec<f64> = r.offline_planner_ms.into_iter().collect();

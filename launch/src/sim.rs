@@ -76,20 +76,31 @@ pub fn run(args: &SimArgs) -> Result<u8, CliError> {
         .clone()
         .unwrap_or_else(|| default_run_dir(&scenario.name));
     let summary = run_to_dir(&scenario, &out, !args.no_plots, true, args.record_scans)?;
+    Ok(print_result(&summary, &scenario, &out))
+}
+
+/// Prints the one-line result of a run (stdout) and every safety invariant it broke
+/// (stderr, `SAFETY VIOLATION: ...`); returns the exit code: 0 completed, 3 otherwise.
+/// `stem sim`, `stem launch` and `stem record` all end with it.
+pub fn print_result(summary: &Summary, scenario: &Scenario, out: &Path) -> u8 {
     println!(
-        "{}: {} after {} ticks ({}); collisions {}; run directory {}",
+        "{}: {} after {} ticks ({}); collisions {}; polygon violations {}; run directory {}",
         summary.scenario,
         summary.outcome.name(),
         summary.ticks,
         summary.message,
         summary.safety.collisions,
+        summary.safety.polygon_violations.count,
         out.display()
     );
-    Ok(if summary.outcome == Outcome::Completed {
+    for v in summary.safety.violations(&scenario.params) {
+        eprintln!("SAFETY VIOLATION: {}: {v}", summary.scenario);
+    }
+    if summary.outcome == Outcome::Completed {
         0
     } else {
         3
-    })
+    }
 }
 
 fn io_err(path: &Path, e: std::io::Error) -> CliError {

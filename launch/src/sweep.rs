@@ -234,6 +234,14 @@ impl Row {
         }
     }
 
+    /// The safety invariants the run broke ([`stem_core::plant::SafetySummary::violations`]).
+    fn violations(&self) -> Vec<String> {
+        match (self.summary(), &self.scenario) {
+            (Some(s), Some(sc)) => s.safety.violations(&sc.params),
+            _ => Vec::new(),
+        }
+    }
+
     fn collisions(&self) -> u64 {
         self.summary().map_or(0, |s| s.safety.collisions)
     }
@@ -509,7 +517,7 @@ fn run_one(scenario: &Scenario, runs: &Path) -> RunResult {
 }
 
 /// The table's header, in column order.
-const HEADER: [&str; 28] = [
+const HEADER: [&str; 32] = [
     "name",
     "scenario",
     "target_kinds",
@@ -538,6 +546,10 @@ const HEADER: [&str; 28] = [
     "mpc_p50_ms",
     "mpc_p99_ms",
     "planner_max_ms",
+    "polygon_violations",
+    "unsafe_polygons",
+    "mpc_unsafe_set_ticks",
+    "safety_violations",
 ];
 
 /// One CSV field, quoted when it holds a comma, a quote or a line break (RFC 4180).
@@ -612,6 +624,10 @@ fn csv_row(row: &Row) -> String {
                 format!("{:.3}", s.timing_ms.mpc.p50),
                 format!("{:.3}", s.timing_ms.mpc.p99),
                 format!("{:.3}", s.timing_ms.planner.max),
+                sf.polygon_violations.count.to_string(),
+                sf.polygon_violations.unsafe_polygons.to_string(),
+                s.mpc.unsafe_set_ticks.to_string(),
+                row.violations().join("; "),
             ]);
         }
     }
@@ -640,6 +656,17 @@ struct SweepSummary {
     collisions_total: u64,
     scenarios_with_collisions: Vec<String>,
     tether_overlength_total: u64,
+    /// Polygon violations over every run (safe polygons overlapping a true obstacle or nearer
+    /// a reading than their clearance).
+    polygon_violations_total: u64,
+    /// Scenarios that broke any safety invariant, with what they broke.
+    scenarios_with_violations: Vec<String>,
+    /// Per-scenario minimum drone clearance: 1st and 5th percentiles over the scenarios, m.
+    drone_clearance_p1: Option<f64>,
+    drone_clearance_p5: Option<f64>,
+    /// Per-scenario minimum tether clearance: 1st and 5th percentiles over the scenarios, m.
+    tether_clearance_p1: Option<f64>,
+    tether_clearance_p5: Option<f64>,
     targets: BTreeMap<String, KindCount>,
     reachable_reached_share: f64,
     /// Reachable targets not reached, grouped by coarse cause, most frequent first.
@@ -700,6 +727,7 @@ fn summarise(args: &SweepArgs, rows: &[Row], wall: f64) -> SweepSummary {
         targets.insert(k.name().into(), KindCount::default());
     }
     let mut reasons: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    let (mut drone_mins, mut tether_mins) = (Vec::new(), Vec::new());
     let mut causes: BTreeMap<String, Vec<String>> = BTreeMap::new();
     let mut s = SweepSummary {
         seed: args.seed,
@@ -711,6 +739,12 @@ fn summarise(args: &SweepArgs, rows: &[Row], wall: f64) -> SweepSummary {
         collisions_total: 0,
         scenarios_with_collisions: Vec::new(),
         tether_overlength_total: 0,
+        polygon_violations_total: 0,
+        scenarios_with_violations: Vec::new(),
+        drone_clearance_p1: None,
+        drone_clearance_p5: None,
+        tether_clearance_p1: None,
+        tether_clearance_p5: None,
         targets: BTreeMap::new(),
         reachable_reached_share: 0.0,
         unreached_reachable_by_cause: Vec::new(),
@@ -737,6 +771,14 @@ fn summarise(args: &SweepArgs, rows: &[Row], wall: f64) -> SweepSummary {
                     s.scenarios_with_collisions.push(row.name.clone());
                 }
                 s.tether_overlength_total += sf.tether_overlength;
+                s.polygon_violations_total += sf.polygon_violations.count;
+                let broke = row.violations();
+                if !broke.is_empty() {
+                    s.scenarios_with_violations
+                        .push(format!("{}: {}", row.name, broke.join("; ")));
+                }
+                drone_mins.extend(sf.min_drone_clearance);
+                tether_mins.extend(sf.min_tether_clearance);
                 s.min_drone_clearance = min_opt(s.min_drone_clearance, sf.min_drone_clearance);
                 s.min_tether_clearance = min_opt(s.min_tether_clearance, sf.min_tether_clearance);
                 s.min_inter_drone_distance =
@@ -771,6 +813,11 @@ fn summarise(args: &SweepArgs, rows: &[Row], wall: f64) -> SweepSummary {
             k.reached as f64 / k.count as f64
         };
     }
+    let pct = |v: &[f64], q: f64| (!v.is_empty()).then(|| stem_core::sim::Percentiles::rank(v, q));
+    s.drone_clearance_p1 = pct(&drone_mins, 0.01);
+    s.drone_clearance_p5 = pct(&drone_mins, 0.05);
+    s.tether_clearance_p1 = pct(&tether_mins, 0.01);
+    s.tether_clearance_p5 = pct(&tether_mins, 0.05);
     s.reachable_reached_share = targets.get("reachable").map_or(0.0, |k| k.share);
     s.unreached_reachable_by_cause = grouped(causes);
     s.unreached_reachable = grouped(reasons);
@@ -833,6 +880,20 @@ fn report(s: &SweepSummary, dir: &Path) -> String {
             let _ = writeln!(o, "  {:>6}  {}", r.count, r.reason);
         }
     }
+    let _ = writeln!(
+        o,
+        "  polygon violations {}; scenarios breaking a safety invariant {}",
+        s.polygon_violations_total,
+        s.scenarios_with_violations.len()
+    );
+    let _ = writeln!(
+        o,
+        "  clearance over the scenarios' minima: drone p1 {} p5 {}, tether p1 {} p5 {}",
+        fmt_m(s.drone_clearance_p1),
+        fmt_m(s.drone_clearance_p5),
+        fmt_m(s.tether_clearance_p1),
+        fmt_m(s.tether_clearance_p5)
+    );
     let _ = writeln!(
         o,
         "  min clearance: drone {}, tether {}; min inter-drone distance {} ({} at ticks); \
@@ -974,6 +1035,19 @@ pub fn run(args: &SweepArgs) -> Result<u8, CliError> {
         );
         eprintln!(
             "COLLISION: rerun one alone with `stem sim {}/<name>.toml`",
+            scenarios_dir.display()
+        );
+        return Ok(3);
+    }
+    if !summary.scenarios_with_violations.is_empty() {
+        for v in &summary.scenarios_with_violations {
+            eprintln!("SAFETY VIOLATION: {v}");
+        }
+        eprintln!(
+            "SAFETY VIOLATION: {} of {} scenarios broke a safety invariant; rerun one alone \
+             with `stem sim {}/<name>.toml`",
+            summary.scenarios_with_violations.len(),
+            summary.count,
             scenarios_dir.display()
         );
         return Ok(3);

@@ -69,7 +69,7 @@ fn run(cli: &Cli) -> Result<()> {
         guards.push(ws.attach_notification(s.listener()).map_err(attach_err)?);
     }
     let lockstep = cli.stage.rate == Rate::Lockstep;
-    let mut fs = stem_core::freespace::FreeSpace::new(&sc.params, &sc.lidar);
+    let mut fs = stem_core::freespace::FreeSpace::for_scenario(&sc);
     // The C* of the latest directives by tick (the supervisor runs beside this stage, so the
     // directive of tick k may be in before the polygons of tick k are computed: those use
     // the one of tick k-1, as in `stem sim`).
@@ -159,11 +159,18 @@ fn run(cli: &Cli) -> Result<()> {
                 gs_scan.first(),
                 &shrink,
             );
+            let flags: Vec<_> = pairs.iter().map(|p| p.flags).collect();
             let polygons: Vec<_> = pairs.into_iter().map(|p| p.polygon).collect();
             let compute = now_ns().saturating_sub(t0);
             lat.compute(compute);
             cli.stage.maybe_stall(tick);
-            out.publish(tick, t, compute, |m| m.set(&polygons))?;
+            out.publish(tick, t, compute, |m| {
+                m.set(&polygons).map(|()| {
+                    for (j, f) in flags.iter().enumerate() {
+                        m.set_flags(j, f.blocked, f.reduced, f.reading_violation);
+                    }
+                })
+            })?;
         }
         // Real time: a tick whose inputs are not all in by half a period is given up.
         if let Some(p) = period {

@@ -28,7 +28,8 @@ struct Cli {
 #[derive(Default)]
 struct Slot {
     state: Option<(f64, Vec<DroneState>, u64)>,
-    polygons: Option<Vec<ConvexPolygon>>,
+    /// The polygons and whether every one is safe.
+    polygons: Option<(Vec<ConvexPolygon>, bool)>,
     goals: Option<Vec<Vec2>>,
 }
 
@@ -75,7 +76,7 @@ fn run(cli: &Cli) -> Result<()> {
         polytopes.drain(|m, recv| {
             lat.hop(m, role, recv);
             if m.header.tick >= next_tick {
-                gather.slot(m.header.tick).polygons = Some(m.polygons());
+                gather.slot(m.header.tick).polygons = Some((m.polygons(), m.all_safe()));
             }
         })?;
         directive.drain(|m, recv| {
@@ -132,11 +133,14 @@ fn run(cli: &Cli) -> Result<()> {
             };
             let t0 = now_ns();
             let output = match (&slot.polygons, &slot.goals) {
-                (Some(polygons), Some(goals)) => mpc.step(&MpcInput {
-                    states: &states,
-                    goals,
-                    polygons,
-                }),
+                (Some((polygons, safe)), Some(goals)) => mpc.step_checked(
+                    &MpcInput {
+                        states: &states,
+                        goals,
+                        polygons,
+                    },
+                    *safe,
+                ),
                 _ => {
                     deadline_misses += 1;
                     mpc.fallback(&states)

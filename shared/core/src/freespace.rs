@@ -52,6 +52,11 @@ pub const DEGENERATE_LENGTH: f64 = 1e-6;
 /// `drone_radius` is 0, so that a reading never lies in the closed polygon).
 pub const MIN_CLEARANCE: f64 = 1e-9;
 
+/// m, the room a reduced pair's tether keeps towards its nearest reading
+/// ([`PolygonFlags::reduced`]): its clearance is what the tether has less this, never less than
+/// `drone_radius`.
+pub const REDUCED_ROOM: f64 = 0.01;
+
 /// Halvings of the seed scale tried before a pair is declared blocked.
 const SEED_HALVINGS: usize = 48;
 
@@ -70,6 +75,11 @@ pub enum LpMethod {
 pub struct FreeSpaceParams {
     /// m, vehicle encumbrance: every reading is a disc of this radius (3.3).
     pub drone_radius: f64,
+    /// m, kept from every reading beyond `drone_radius` (`[params] clearance_margin` plus, for
+    /// noisy sensors, the reading allowance of [`crate::mpc::robust_margins`]). A pair whose
+    /// tether is nearer a reading than the full clearance keeps what it has (never less than
+    /// `drone_radius`): see [`PolygonFlags::reduced`].
+    pub clearance_margin: f64,
     /// m, offset of the reduction (3.28-3.31).
     pub d_emergency: f64,
     /// Axis-ratio bound `q` of the ellipse, `a/b >= q`, i.e. `k1 q^2 <= k2` (3.24).
@@ -89,6 +99,7 @@ impl FreeSpaceParams {
     pub fn new(p: &Params, l: &LidarParams) -> Self {
         Self {
             drone_radius: p.drone_radius,
+            clearance_margin: p.clearance_margin,
             d_emergency: p.d_emergency,
             q: p.ellipse_q,
             np: p.np,
@@ -105,8 +116,28 @@ impl FreeSpaceParams {
         n + n % 2
     }
 
-    /// Clearance kept from every reading: `drone_radius`, at least [`MIN_CLEARANCE`].
+    /// The stage's parameters for a scenario: [`FreeSpaceParams::new`] with the reading
+    /// allowance for sensor and estimate noise added to the clearance margin.
+    pub fn for_scenario(s: &crate::scenario::Scenario) -> Self {
+        let mut p = Self::new(&s.params, &s.lidar);
+        p.clearance_margin += crate::mpc::robust_margins(s).clearance;
+        p
+    }
+
+    /// Clearance the polygon keeps from every reading when it can: `drone_radius` plus
+    /// `clearance_margin`, at least [`MIN_CLEARANCE`].
     pub fn clearance(&self) -> f64 {
+        let m = if self.clearance_margin.is_finite() {
+            self.clearance_margin.max(0.0)
+        } else {
+            0.0
+        };
+        self.physical_clearance() + m
+    }
+
+    /// The least clearance a safe polygon keeps: `drone_radius` (the physical bound of a drone
+    /// centred in it), at least [`MIN_CLEARANCE`].
+    pub fn physical_clearance(&self) -> f64 {
         if self.drone_radius.is_finite() {
             self.drone_radius.max(MIN_CLEARANCE)
         } else {
@@ -132,17 +163,27 @@ pub struct PolygonFlags {
     pub all_max_range: bool,
     /// No safe polygon exists: a reading is closer than `drone_radius` to the tether segment
     /// (or no polygon of positive area clears the readings). The polygon ignores those readings
-    /// and still contains the pair; the MPC must fall back to its last feasible set (3.4.4).
+    /// and still contains the pair, for the plots; it is not safe ([`PolygonFlags::is_safe`]),
+    /// and the MPC does not use the tick's set S(k) but its last feasible set (3.4.4).
     pub blocked: bool,
+    /// A reading is nearer the tether than the full clearance (`drone_radius` +
+    /// `clearance_margin`) but not nearer than `drone_radius`: the polygon keeps the clearance
+    /// the tether has now ([`PairPolygon::clearance`]), so the margin is phased back in as
+    /// the pair moves away instead of leaving no polygon at all.
+    pub reduced: bool,
+    /// The exact check after the build found a reading nearer the polygon than its clearance
+    /// (a fault of the construction): the polygon is not safe.
+    pub reading_violation: bool,
     /// The ellipse seed could not be scaled about the centre without losing a drone; the seed is
     /// the convex hull of a smaller copy and the drones.
     pub hull_seed: bool,
 }
 
 impl PolygonFlags {
-    /// True when the polygon may be used as a safe set: not blocked.
+    /// True when the polygon may be used as a safe set: not blocked, and the exact check
+    /// against the readings passed.
     pub fn is_safe(&self) -> bool {
-        !self.blocked
+        !self.blocked && !self.reading_violation
     }
 }
 
@@ -157,6 +198,12 @@ pub struct PairPolygon {
     pub flags: PolygonFlags,
     /// Area of `polygon`, m^2.
     pub area: f64,
+    /// m, the clearance the polygon was built to keep from every reading: the full clearance,
+    /// or less for a [`PolygonFlags::reduced`] pair.
+    pub clearance: f64,
+    /// m, the exact distance from the polygon to the nearest merged reading (negative: a
+    /// reading inside), checked after the build; infinite without readings.
+    pub reading_clearance: f64,
 }
 
 /// One reading of a merged pair scan `L_{i,i+1}` (3.15).
@@ -557,6 +604,12 @@ impl FreeSpace {
         Self::with_params(FreeSpaceParams::new(p, l))
     }
 
+    /// The stage for a scenario ([`FreeSpaceParams::for_scenario`]: the clearance includes
+    /// the allowance for sensor and estimate noise). Every host uses this one.
+    pub fn for_scenario(s: &crate::scenario::Scenario) -> Self {
+        Self::with_params(FreeSpaceParams::for_scenario(s))
+    }
+
     /// The stage for explicit parameters.
     pub fn with_params(params: FreeSpaceParams) -> Self {
         let np = params.vertex_count();
@@ -644,7 +697,8 @@ fn build_pair(
 ) -> PairPolygon {
     let mut flags = PolygonFlags::default();
     let np = rays.len();
-    let r = params.clearance();
+    let full = params.clearance();
+    let physical = params.physical_clearance();
 
     // Tether frame.
     let d = b - a;
@@ -716,17 +770,35 @@ fn build_pair(
         Ellipse::new(frame.c, ea, eb, angle)
     });
 
-    // 3. Encumbrance: readings closer than r to the segment make the pair blocked; the polygon
-    // ignores them (best effort).
+    // 3. Encumbrance and clearance. The polygon keeps the full clearance from every reading
+    // when the tether has it; else the clearance the tether has now (a reduced pair), never
+    // less than `drone_radius`. A reading nearer than that makes the pair blocked: no safe
+    // polygon exists, and the polygon (for the plots) ignores those readings.
+    let seg_all2 = w
+        .all
+        .iter()
+        .fold(f64::INFINITY, |m, &p| m.min(seg_dist2(p, la, lb)));
+    let r = if seg_all2 >= full * full {
+        full
+    } else {
+        let have = seg_all2.sqrt();
+        if have > physical {
+            flags.reduced = true;
+            // The tether gets a little room towards the reading, so the drones are inside
+            // their polygon, not on its boundary.
+            (have - REDUCED_ROOM).max(physical)
+        } else {
+            flags.blocked = true;
+            physical
+        }
+    };
     w.pts.clear();
     w.n2.clear();
     let r2 = r * r;
     let mut seg_clear2 = f64::INFINITY;
     for &p in &w.all {
         let d2 = seg_dist2(p, la, lb);
-        if d2 < r2 {
-            flags.blocked = true;
-        } else {
+        if d2 >= r2 {
             seg_clear2 = seg_clear2.min(d2);
             w.pts.push(p);
             w.n2.push(p.norm_squared());
@@ -862,13 +934,42 @@ fn build_pair(
     if !(polygon.contains(a, 1e-9) && polygon.contains(b, 1e-9)) {
         flags.blocked = true;
     }
+    // 8. The exact check of the result against every merged reading (issue 16): a polygon
+    // that comes nearer a reading than the clearance it was built for is never used as safe.
+    let reading_clearance = w.all.iter().fold(f64::INFINITY, |m, &q| {
+        m.min(polygon_distance(&polygon, frame.to_world(q), r))
+    });
+    if reading_clearance < r * (1.0 - 1e-6) - 1e-9 && !flags.blocked {
+        flags.reading_violation = true;
+    }
     let area = polygon.area();
     PairPolygon {
         polygon,
         ellipse,
         flags,
         area,
+        clearance: r,
+        reading_clearance,
     }
+}
+
+/// Exact signed distance from `p` to the convex `poly` (negative inside: minus the depth),
+/// or any value of at least `enough` when it is that far out (the half-plane test alone
+/// shows it: the distance to a convex polygon is at least the largest edge violation).
+pub fn polygon_distance(poly: &ConvexPolygon, p: Vec2, enough: f64) -> f64 {
+    let viol = poly.max_violation(p);
+    if viol >= enough {
+        return viol;
+    }
+    if viol <= 0.0 {
+        // Inside: the depth is the smallest slack over the edges (unit normals).
+        return viol;
+    }
+    let v = &poly.vertices;
+    let n = v.len();
+    (0..n).fold(f64::INFINITY, |m, i| {
+        m.min(seg_dist2(p, v[i], v[wrap(i + 1, n)]).sqrt())
+    })
 }
 
 #[inline]
@@ -1626,6 +1727,7 @@ mod tests {
     fn params(drone_radius: f64) -> FreeSpaceParams {
         FreeSpaceParams {
             drone_radius,
+            clearance_margin: 0.0,
             d_emergency: 0.5,
             q: 1.0,
             np: 16,
@@ -2357,6 +2459,7 @@ mod tests {
             });
             let mut fs = FreeSpace::with_params(FreeSpaceParams {
                 drone_radius: c.drone_radius,
+                clearance_margin: 0.0,
                 d_emergency: c.d_emergency,
                 q: c.q,
                 np: c.np,

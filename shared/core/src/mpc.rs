@@ -123,6 +123,11 @@ pub struct RobustMargins {
     pub a: f64,
     /// m, added to `d_min`.
     pub d: f64,
+    /// m, added to the clearance the free space keeps from every reading: the readings are
+    /// placed from the estimated position with noisy ranges, so the true surface may be
+    /// nearer by the range error plus the position error, taken at 3 sigma
+    /// (`3 sqrt(s_r^2 + 2 s_p^2)`). 0 without noise.
+    pub clearance: f64,
 }
 
 /// The margins in force for a scenario: each `[params]` margin as given, or, when negative,
@@ -149,7 +154,10 @@ pub fn robust_margins(s: &Scenario) -> RobustMargins {
         v: 3.0 * sv,
         a: p.k_vel * (p.k_pos * 3.0 * sp + 3.0 * sv),
         d: 3.0 * std::f64::consts::SQRT_2 * sp,
+        clearance: 0.0,
     };
+    let sr = s.lidar.noise_std.max(0.0);
+    let reading = 3.0 * (sr * sr + 2.0 * sp * sp).sqrt();
     if pl.model == crate::scenario::PlantModel::Tethered {
         // The lightest a drone can be: the vehicle alone (the leader carries no winch).
         let pull = pl.tension_ref.max(0.0) / pl.drone_mass.max(1e-3);
@@ -170,6 +178,7 @@ pub fn robust_margins(s: &Scenario) -> RobustMargins {
         v: pick(p.v_margin, auto.v, p.v_max),
         a: pick(p.a_margin, auto.a, p.a_max),
         d: pick(p.d_margin, auto.d, f64::INFINITY),
+        clearance: if reading.is_finite() { reading } else { 0.0 },
     }
 }
 
@@ -259,6 +268,11 @@ pub struct MpcStats {
     /// `tether_max` and the safety filter replaced it.
     #[serde(default)]
     pub filtered_ticks: u64,
+    /// Ticks at which S(k) was not solved with because a polygon failed the free space's
+    /// checks (a blocked pair, or a reading nearer than the clearance): counted in
+    /// `fallback_ticks`, not in `infeasible_ticks`.
+    #[serde(default)]
+    pub unsafe_set_ticks: u64,
 }
 
 /// The MPC stage: configuration plus the internal state of 3.49 (last feasible set, last plan,
@@ -750,16 +764,32 @@ impl Mpc {
         self.last_plan.as_ref()
     }
 
-    /// One tick of the algorithm of 3.4.4.
+    /// One tick of the algorithm of 3.4.4, with a safe set S(k) that passed the free space's
+    /// checks ([`Mpc::step_checked`] with `safe = true`).
     pub fn step(&mut self, input: &MpcInput<'_>) -> MpcOutput {
+        self.step_checked(input, true)
+    }
+
+    /// One tick of the algorithm of 3.4.4. `safe` says whether every polygon of S(k) passed
+    /// the free space's checks ([`crate::freespace::PolygonFlags::is_safe`]); when one did not,
+    /// S(k) is never solved with (counted in `unsafe_set_ticks`) and the tick goes on as if it
+    /// were infeasible: the last feasible set, then the tail.
+    pub fn step_checked(&mut self, input: &MpcInput<'_>, safe: bool) -> MpcOutput {
         let lin = self.linearisation_points(input.states);
-        let (first, status) = self.solve(input, input.polygons, &lin);
-        let mut solves = 1;
-        if let Some(plan) = first {
-            self.last_feasible = Some(input.polygons.to_vec());
-            return self.apply(plan, MpcOutcome::Solved, solves, status);
+        let mut solves = 0;
+        let mut status = String::from("not solved: a polygon of S(k) is not safe");
+        if safe {
+            let (first, st) = self.solve(input, input.polygons, &lin);
+            solves = 1;
+            status = st;
+            if let Some(plan) = first {
+                self.last_feasible = Some(input.polygons.to_vec());
+                return self.apply(plan, MpcOutcome::Solved, solves, status);
+            }
+            self.stats.infeasible_ticks += 1;
+        } else {
+            self.stats.unsafe_set_ticks += 1;
         }
-        self.stats.infeasible_ticks += 1;
         self.stats.fallback_ticks += 1;
         if let Some(last) = self.last_feasible.take() {
             let (second, _) = self.solve(input, &last, &lin);
@@ -919,18 +949,22 @@ impl Mpc {
             return plan;
         }
         self.stats.filtered_ticks += 1;
-        let safe = match polys.and_then(|p| self.nearest_safe(&u0, states, Some(p))) {
-            Some(s) => Some(s),
-            // Without the polygons the filter only serves the tethers.
-            None if !tethers_ok => self.nearest_safe(&u0, states, None),
-            None => None,
+        // The safety hierarchy (docs/mpc.md): the polygons (obstacle clearance) are never
+        // traded; then the tethers; d_min is not filtered. With polygons: polygons and
+        // tethers, else polygons alone, else the clamped tail, which brakes to rest. Without a
+        // last feasible set (before any solve) only the tethers can be served.
+        let safe = match polys {
+            Some(p) => self
+                .nearest_safe(&u0, states, Some(p), true)
+                .filter(|u| self.tethers_hold(u, states))
+                .or_else(|| self.nearest_safe(&u0, states, Some(p), false)),
+            None => self
+                .nearest_safe(&u0, states, None, true)
+                .filter(|u| self.tethers_hold(u, states)),
         };
         let Some(safe) = safe else {
             return plan;
         };
-        if !self.tethers_hold(&safe, states) {
-            return plan;
-        }
         plan.inputs[0] = safe.iter().map(|u| [u.x, u.y]).collect();
         // Propagate the states of the plan from the new first reference.
         let mut x: Vec<nalgebra::Vector4<f64>> = states.iter().map(|s| s.to_vector()).collect();
@@ -1054,6 +1088,7 @@ impl Mpc {
         u: &[Vec2],
         states: &[DroneState],
         polys: Option<&[ConvexPolygon]>,
+        tethers: bool,
     ) -> Option<Vec<Vec2>> {
         let cfg = &self.cfg;
         let nd = states.len();
@@ -1078,7 +1113,12 @@ impl Mpc {
                 }
             }
         }
-        for (i, other, t, d) in self.applied_tether_cones(states) {
+        let cones = if tethers {
+            self.applied_tether_cones(states)
+        } else {
+            Vec::new()
+        };
+        for (i, other, t, d) in cones {
             soc.push(&[], t);
             for c in 0..2 {
                 soc.add(var(i, c), -1.0);
@@ -2226,6 +2266,84 @@ mod tests {
                 &(fs * s[0].to_vector() + gs * nalgebra::Vector2::new(r.x, r.y)),
             );
             assert!(st.p.x <= 1.0 + 1e-9, "{st:?}");
+        }
+    }
+
+    #[test]
+    fn an_unsafe_set_is_never_solved_with() {
+        let mut mpc = Mpc::new(cfg(1));
+        let s = vec![DroneState::at_rest(Vec2::new(0.0, 0.0))];
+        let goal = [Vec2::new(2.5, 0.0)];
+        let small = [square(Vec2::zeros(), 1.0)];
+        let out = mpc.step(&MpcInput {
+            states: &s,
+            goals: &goal,
+            polygons: &small,
+        });
+        assert_eq!(out.outcome, MpcOutcome::Solved);
+        // A larger set that would be feasible, flagged not safe by the free space: it is not
+        // solved with; the last feasible (small) set is.
+        let large = [square(Vec2::zeros(), 3.0)];
+        let input = MpcInput {
+            states: &s,
+            goals: &goal,
+            polygons: &large,
+        };
+        let out = mpc.step_checked(&input, false);
+        assert_eq!(out.outcome, MpcOutcome::LastFeasibleSet);
+        let st = mpc.stats();
+        assert_eq!(
+            (st.unsafe_set_ticks, st.infeasible_ticks, st.fallback_ticks),
+            (1, 0, 1)
+        );
+        for x in &out.plan.states {
+            assert!(x[0][0] <= 1.0 + 1e-6, "left the last feasible set: {x:?}");
+        }
+        // The same set, safe: solved, and it becomes the last feasible set.
+        let out = mpc.step_checked(&input, true);
+        assert_eq!(out.outcome, MpcOutcome::Solved);
+        assert!(out.plan.states.iter().any(|x| x[0][0] > 1.0 + 1e-3));
+    }
+
+    #[test]
+    fn a_tail_that_cannot_keep_its_tethers_keeps_its_polygons() {
+        // Two drones 7.99 m apart flying apart at 1 m/s each: no reference keeps tether 1
+        // within 8 m (braking takes 0.25 m each). The last feasible polygon ends 0.3 m beyond
+        // them and the last plan's next reference pulls them past it: the filter keeps them
+        // in the polygon (obstacle clearance comes before tether_max) and lets the tether
+        // stretch, instead of dropping the polygon.
+        let mut c = cfg(2);
+        c.tether_max = 8.0;
+        c.ground_station = Vec2::new(-6.0, 0.0);
+        let mut mpc = Mpc::new(c);
+        let s = vec![
+            DroneState {
+                p: Vec2::new(3.995, 0.0),
+                v: Vec2::new(1.0, 0.0),
+            },
+            DroneState {
+                p: Vec2::new(-3.995, 0.0),
+                v: Vec2::new(-1.0, 0.0),
+            },
+        ];
+        let poly = square(Vec2::zeros(), 4.3);
+        mpc.last_feasible = Some(vec![poly.clone(), poly.clone()]);
+        let mut plan = hold_plan(&s, 5);
+        plan.inputs[1] = vec![[5.5, 0.0], [-5.5, 0.0]];
+        mpc.last_plan = Some(plan);
+        let out = mpc.fallback(&s);
+        assert_eq!(out.outcome, MpcOutcome::Tail);
+        assert_eq!(mpc.stats().filtered_ticks, 1);
+        assert!(!mpc.tethers_hold(&out.references, &s));
+        for (fs, gs) in &mpc.sub {
+            for (i, st) in s.iter().enumerate() {
+                let r = out.references[i];
+                let x = fs * st.to_vector() + gs * nalgebra::Vector2::new(r.x, r.y);
+                assert!(
+                    poly.max_violation(Vec2::new(x[0], x[1])) <= 1e-6,
+                    "drone {i} left its polygon: {x:?}"
+                );
+            }
         }
     }
 

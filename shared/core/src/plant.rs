@@ -401,6 +401,174 @@ pub struct SafetySummary {
     pub tether_overlength: u64,
     /// Instants audited (the initial state included when recorded).
     pub substeps: u64,
+    /// The free-space invariant, checked every tick ([`PolygonAudit`]).
+    #[serde(default)]
+    pub polygon_violations: PolygonViolations,
+}
+
+impl SafetySummary {
+    /// Every safety invariant the run broke, in words (empty when none): collisions, polygon
+    /// violations, tether over-length, `d_min` at the ticks (where the MPC imposes it), the
+    /// velocity and acceleration bounds (1e-6 of tolerance for rounding).
+    pub fn violations(&self, p: &Params) -> Vec<String> {
+        let mut out = Vec::new();
+        if self.collisions > 0 {
+            out.push(format!("{} colliding substep instants", self.collisions));
+        }
+        let pv = &self.polygon_violations;
+        if pv.count > 0 {
+            out.push(format!(
+                "{} polygon violations ({} against the true world, {} against the readings; \
+                 first at tick {} on tether {}, largest overlap {:.2e} m^2)",
+                pv.count,
+                pv.truth,
+                pv.readings,
+                pv.first_tick.map_or_else(|| "-".into(), |t| t.to_string()),
+                pv.first_pair.map_or_else(|| "-".into(), |t| t.to_string()),
+                pv.max_overlap_area
+            ));
+        }
+        if self.tether_overlength > 0 {
+            out.push(format!(
+                "{} tether over-length instants (longest {:.4} m > tether_max {} m)",
+                self.tether_overlength, self.max_tether_length, p.tether_max
+            ));
+        }
+        if let Some(d) = self.min_inter_drone_distance_ticks
+            && d < p.d_min - 1e-6
+        {
+            out.push(format!(
+                "inter-drone distance {d:.4} m at a tick, below d_min = {} m",
+                p.d_min
+            ));
+        }
+        if self.max_abs_velocity > p.v_max + 1e-6 {
+            out.push(format!(
+                "|v| {:.4} m/s above v_max = {} m/s",
+                self.max_abs_velocity, p.v_max
+            ));
+        }
+        if self.max_abs_acceleration > p.a_max + 1e-6 {
+            out.push(format!(
+                "|a| {:.4} m/s^2 above a_max = {} m/s^2",
+                self.max_abs_acceleration, p.a_max
+            ));
+        }
+        out
+    }
+}
+
+/// The free-space invariant over a run (`safety.polygon_violations`): every polygon the free
+/// space publishes as safe contains no true obstacle and keeps its clearance from every
+/// reading. Counted per tick and polygon.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct PolygonViolations {
+    /// Violations: safe polygons that overlap a true obstacle by more than
+    /// [`OVERLAP_TOLERANCE`] plus those the free space's own check found nearer a reading than
+    /// their clearance.
+    pub count: u64,
+    /// Of `count`, the overlaps with the true world (simulation only: the estimator never sees
+    /// the truth; the audit does).
+    pub truth: u64,
+    /// Of `count`, the polygons nearer a reading than their clearance.
+    pub readings: u64,
+    /// Tick of the first violation.
+    pub first_tick: Option<u64>,
+    /// Tether (1-based) of the first violation.
+    pub first_pair: Option<usize>,
+    /// m^2, the largest overlap of a safe polygon with a true obstacle.
+    pub max_overlap_area: f64,
+    /// Polygons the free space flagged not safe (blocked: a reading nearer the tether than
+    /// `drone_radius`), which the MPC did not use; not violations.
+    #[serde(default)]
+    pub unsafe_polygons: u64,
+    /// Polygons built with less than the full clearance (a tether nearer a reading than
+    /// `drone_radius` + `clearance_margin`), still safe.
+    #[serde(default)]
+    pub reduced_polygons: u64,
+}
+
+/// m^2, overlap area of a polygon with an obstacle that counts as a violation (rounding of
+/// the exact area computation stays far below).
+pub const OVERLAP_TOLERANCE: f64 = 1e-9;
+
+/// What the audit needs of one published polygon.
+#[derive(Clone, Copy, Debug)]
+pub struct PolygonCheck<'a> {
+    /// Counter-clockwise vertices.
+    pub vertices: &'a [Vec2],
+    /// The free space published it as safe.
+    pub safe: bool,
+    /// Built with less than the full clearance.
+    pub reduced: bool,
+    /// The free space's own check found a reading nearer than its clearance.
+    pub reading_violation: bool,
+}
+
+/// Running check of the free-space invariant against the true world, every tick
+/// ([`PolygonViolations`]). The in-process loop and the process graph's recorder call it
+/// with the same polygons.
+#[derive(Clone, Debug, Default)]
+pub struct PolygonAudit {
+    v: PolygonViolations,
+}
+
+impl PolygonAudit {
+    /// Records the polygons of tick `k`, tether 1 first.
+    pub fn record(&mut self, k: u64, polygons: &[PolygonCheck<'_>], world: &[Ellipse]) {
+        for (j, p) in polygons.iter().enumerate() {
+            // A polygon nearer a reading than its clearance is a fault of the construction,
+            // whether or not it was used; a blocked one is flagged and not used.
+            if !p.safe && !p.reading_violation {
+                self.v.unsafe_polygons += 1;
+                continue;
+            }
+            if p.reduced {
+                self.v.reduced_polygons += 1;
+            }
+            let overlap = if p.safe {
+                world
+                    .iter()
+                    .filter(|e| bbox_may_meet(p.vertices, e))
+                    .map(|e| crate::freespace::polygon_ellipse_overlap_area(p.vertices, e))
+                    .fold(0.0_f64, f64::max)
+            } else {
+                0.0
+            };
+            let truth = overlap > OVERLAP_TOLERANCE;
+            self.v.max_overlap_area = self.v.max_overlap_area.max(overlap);
+            if truth || p.reading_violation {
+                self.v.count += 1;
+                self.v.truth += u64::from(truth);
+                self.v.readings += u64::from(p.reading_violation);
+                if self.v.first_tick.is_none() {
+                    self.v.first_tick = Some(k);
+                    self.v.first_pair = Some(j + 1);
+                }
+            }
+        }
+    }
+
+    /// The figures so far.
+    pub fn summary(&self) -> PolygonViolations {
+        self.v.clone()
+    }
+}
+
+/// False when the polygon's bounding box is farther from the ellipse's centre than its
+/// bounding radius (they cannot meet).
+fn bbox_may_meet(vertices: &[Vec2], e: &Ellipse) -> bool {
+    let (mut lo, mut hi) = (
+        Vec2::new(f64::INFINITY, f64::INFINITY),
+        Vec2::new(f64::NEG_INFINITY, f64::NEG_INFINITY),
+    );
+    for v in vertices {
+        lo = lo.inf(v);
+        hi = hi.sup(v);
+    }
+    let c = e.center();
+    let nearest = Vec2::new(c.x.clamp(lo.x, hi.x), c.y.clamp(lo.y, hi.y));
+    (nearest - c).norm() <= e.bounding_radius()
 }
 
 /// Running safety audit; see [`SafetySummary`] for the figures.
@@ -563,6 +731,7 @@ impl Audit {
             max_abs_acceleration_xy: self.max_a,
             tether_overlength: self.tether_overlength,
             substeps: self.instants,
+            polygon_violations: PolygonViolations::default(),
         }
     }
 }

@@ -179,6 +179,7 @@ param_struct! {
         v_backtrack: usize = 1, "goal index increment while backtracking (table 4.2)";
         tau: f64 = 0.5, "m, path sampling step (3.35)";
         drone_radius: f64 = 0.25, "m, vehicle encumbrance removed from the readings (3.3)";
+        clearance_margin: f64 = 0.05, "m, clearance the free space keeps from every reading beyond drone_radius, for drones and tethers (ours; a tether nearer than that keeps what it has, never less than drone_radius; docs/freespace.md)";
         k_pos: f64 = 1.0, "1/s, low-level position gain (2.11; thesis leaves it open)";
         k_vel: f64 = 4.0, "1/s, low-level velocity gain (2.11; critically damped with k_pos = 1)";
         substep: f64 = 0.01, "s, physics integration substep (<= 10 ms)";
@@ -808,6 +809,7 @@ fn check_params(c: &mut Checker<'_, '_>, p: &Params, l: &LidarParams, pl: &Plant
         ("sigma", p.sigma, NN),
         ("tau", p.tau, Pos),
         ("drone_radius", p.drone_radius, NN),
+        ("clearance_margin", p.clearance_margin, NN),
         ("k_pos", p.k_pos, Pos),
         ("k_vel", p.k_vel, Pos),
         ("substep", p.substep, Pos),

@@ -13,7 +13,7 @@ use crate::model::DroneState;
 use crate::mpc::{Mpc, MpcConfig, MpcOutcome, MpcStats};
 use crate::offset::OffsetObserver;
 use crate::planner::{self, PlanRequest, PlannerConfig};
-use crate::plant::{Audit, Plant, SafetySummary, StateNoise, Substep};
+use crate::plant::{Audit, Plant, PolygonAudit, PolygonCheck, SafetySummary, StateNoise, Substep};
 use crate::scenario::Scenario;
 use crate::supervisor::{
     Directive, Observation, Outcome, PhaseRecord, PlanAnswer, PlanQuery, Supervisor,
@@ -101,6 +101,17 @@ pub struct Percentiles {
 }
 
 impl Percentiles {
+    /// The nearest-rank `q` quantile (0..=1) of a non-empty sample.
+    pub fn rank(values: &[f64], q: f64) -> f64 {
+        let mut v = values.to_vec();
+        v.sort_by(f64::total_cmp);
+        Self::rank_sorted(&v, q)
+    }
+
+    fn rank_sorted(v: &[f64], q: f64) -> f64 {
+        v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1]
+    }
+
     /// Of a sample (nearest-rank percentiles); zeros for an empty one.
     pub fn of(values: &[f64]) -> Self {
         if values.is_empty() {
@@ -108,7 +119,7 @@ impl Percentiles {
         }
         let mut v = values.to_vec();
         v.sort_by(f64::total_cmp);
-        let rank = |q: f64| v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
+        let rank = |q: f64| Self::rank_sorted(&v, q);
         Self {
             mean: v.iter().sum::<f64>() / v.len() as f64,
             p50: rank(0.5),
@@ -195,6 +206,7 @@ pub struct Stack {
     world: Vec<Ellipse>,
     plant: Plant,
     audit: Audit,
+    polygon_audit: PolygonAudit,
     estimator: StateNoise,
     observer: OffsetObserver,
     lidar: Lidar,
@@ -218,11 +230,12 @@ impl Stack {
         Self {
             world,
             audit,
+            polygon_audit: PolygonAudit::default(),
             plant,
             estimator: StateNoise::new(&scenario.plant),
             observer: OffsetObserver::new(&scenario.params, scenario.nd()),
             lidar: Lidar::new(&scenario.lidar),
-            freespace: FreeSpace::new(&scenario.params, &scenario.lidar),
+            freespace: FreeSpace::for_scenario(&scenario),
             mpc: Mpc::new(MpcConfig::from_scenario(scenario)),
             supervisor: Supervisor::new(SupervisorConfig {
                 params: scenario.params.clone(),
@@ -347,7 +360,12 @@ impl Stack {
             .iter()
             .map(|p: &PairPolygon| p.polygon.clone())
             .collect();
+        let all_safe = pairs.iter().all(|p| p.flags.is_safe());
         let t2 = clock.now_ns();
+        // The audit's check of the polygons against the true world (not part of the tick's
+        // time: the estimator never sees the truth).
+        self.polygon_audit
+            .record(k, &polygon_checks(&pairs), &self.world);
 
         let hits = collect_hits(&drone_scans, gs_scan.as_ref());
         let obs = Observation {
@@ -369,11 +387,14 @@ impl Stack {
             self.planner_times.push(planner_ns as f64 * 1e-6);
         }
 
-        let out = self.mpc.step(&crate::mpc::MpcInput {
-            states: &states,
-            goals: &directive.goals,
-            polygons: &polygons,
-        });
+        let out = self.mpc.step_checked(
+            &crate::mpc::MpcInput {
+                states: &states,
+                goals: &directive.goals,
+                polygons: &polygons,
+            },
+            all_safe,
+        );
         let t4 = clock.now_ns();
 
         let references = out.references.clone();
@@ -461,7 +482,10 @@ impl Stack {
             message: summary_message(outcome, self.scenario.targets.len(), &phases),
             ticks: self.tick,
             phases,
-            safety: self.audit.summary(),
+            safety: SafetySummary {
+                polygon_violations: self.polygon_audit.summary(),
+                ..self.audit.summary()
+            },
             timing_ms: timing_summary(&self.times, &self.planner_times),
             mpc: self.mpc.stats(),
             faults: Vec::new(),
@@ -470,6 +494,19 @@ impl Stack {
             plant: self.plant.summary(),
         }
     }
+}
+
+/// What the audit checks of each pair's polygon ([`PolygonAudit::record`]).
+pub fn polygon_checks(pairs: &[PairPolygon]) -> Vec<PolygonCheck<'_>> {
+    pairs
+        .iter()
+        .map(|p| PolygonCheck {
+            vertices: &p.polygon.vertices,
+            safe: p.flags.is_safe(),
+            reduced: p.flags.reduced,
+            reading_violation: p.flags.reading_violation,
+        })
+        .collect()
 }
 
 /// The summary's message: why the run ended, in words.

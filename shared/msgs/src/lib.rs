@@ -300,6 +300,14 @@ impl ScanMsg {
     }
 }
 
+/// [`PolytopesMsg::pair_flags`]: no safe polygon exists (a reading nearer the tether than
+/// `drone_radius`).
+pub const PAIR_BLOCKED: u32 = 1;
+/// [`PolytopesMsg::pair_flags`]: built with less than the full clearance, still safe.
+pub const PAIR_REDUCED: u32 = 2;
+/// [`PolytopesMsg::pair_flags`]: the exact check found a reading nearer than the clearance.
+pub const PAIR_READING_VIOLATION: u32 = 4;
+
 /// `polytopes`: the safe set S(k), one convex polygon per tether (freespace -> mpc).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
@@ -315,6 +323,10 @@ pub struct PolytopesMsg {
     pub vertex_counts: [u32; MAX_DRONES],
     /// Half-planes of polygon j.
     pub halfspace_counts: [u32; MAX_DRONES],
+    /// What the free space found building polygon j: [`PAIR_BLOCKED`], [`PAIR_REDUCED`],
+    /// [`PAIR_READING_VIOLATION`]. A polygon blocked or in violation is not safe, and the MPC
+    /// does not use that tick's set S(k).
+    pub pair_flags: [u32; MAX_DRONES],
     /// Counter-clockwise vertices `[x, y]`.
     pub vertices: [[[f64; 2]; MAX_VERTICES]; MAX_DRONES],
     /// Half-planes `[nx, ny, b]`: `nx x + ny y <= b` inside.
@@ -328,6 +340,7 @@ impl Default for PolytopesMsg {
             header: Header::default(),
             count: 0,
             reserved: 0,
+            pair_flags: [0; MAX_DRONES],
             vertex_counts: [0; MAX_DRONES],
             halfspace_counts: [0; MAX_DRONES],
             vertices: [[[0.0; 2]; MAX_VERTICES]; MAX_DRONES],
@@ -342,6 +355,7 @@ impl PolytopesMsg {
     pub fn set(&mut self, polygons: &[ConvexPolygon]) -> Result<(), MsgError> {
         check("polygons", polygons.len(), MAX_DRONES)?;
         self.count = polygons.len() as u32;
+        self.pair_flags = [0; MAX_DRONES];
         for (j, p) in polygons.iter().enumerate() {
             check("polygon vertices", p.vertices.len(), MAX_VERTICES)?;
             check("polygon half-planes", p.halfspaces.len(), MAX_VERTICES)?;
@@ -355,6 +369,27 @@ impl PolytopesMsg {
             }
         }
         Ok(())
+    }
+
+    /// Sets the free space's flags of polygon `j` (after [`PolytopesMsg::set`]).
+    pub fn set_flags(&mut self, j: usize, blocked: bool, reduced: bool, reading_violation: bool) {
+        if let Some(f) = self.pair_flags.get_mut(j) {
+            *f = u32::from(blocked) * PAIR_BLOCKED
+                | u32::from(reduced) * PAIR_REDUCED
+                | u32::from(reading_violation) * PAIR_READING_VIOLATION;
+        }
+    }
+
+    /// The flags of every polygon.
+    pub fn flags(&self) -> &[u32] {
+        &self.pair_flags[..(self.count as usize).min(MAX_DRONES)]
+    }
+
+    /// True when every polygon passed the free space's checks (S(k) may be used).
+    pub fn all_safe(&self) -> bool {
+        self.flags()
+            .iter()
+            .all(|f| f & (PAIR_BLOCKED | PAIR_READING_VIOLATION) == 0)
     }
 
     /// The polygons.
@@ -615,6 +650,7 @@ impl ReferenceMsg {
             infeasible_ticks: self.stats[1],
             tail_ticks: self.stats[2],
             filtered_ticks: self.stats[3],
+            ..MpcStats::default()
         }
     }
 }
@@ -1086,7 +1122,7 @@ pub fn layout() -> String {
     ]);
     layout_of!(s, PolytopesMsg, "stem::PolytopesMsg", [
         header: "Header", count: "u32", reserved: "u32", vertex_counts: "u32[16]",
-        halfspace_counts: "u32[16]", vertices: "f64[16][64][2]", halfspaces: "f64[16][64][3] (nx, ny, b)",
+        halfspace_counts: "u32[16]", pair_flags: "u32[16] (1 blocked, 2 reduced, 4 reading violation)", vertices: "f64[16][64][2]", halfspaces: "f64[16][64][3] (nx, ny, b)",
     ]);
     layout_of!(s, DirectiveMsg, "stem::DirectiveMsg", [
         header: "Header", nd: "u32", has_targets: "u32", outcome: "i32 (-1 running, 0..4)",
