@@ -2308,7 +2308,7 @@ mod tests {
     #[test]
     fn a_tail_that_cannot_keep_its_tethers_keeps_its_polygons() {
         // Two drones 7.99 m apart flying apart at 1 m/s each: no reference keeps tether 1
-        // within 8 m (braking takes 0.25 m each). The last feasible polygon ends 0.3 m beyond
+        // within 8 m (braking takes 0.25 m each). The last feasible polygon ends 0.6 m beyond
         // them and the last plan's next reference pulls them past it: the filter keeps them
         // in the polygon (obstacle clearance comes before tether_max) and lets the tether
         // stretch, instead of dropping the polygon.
@@ -2326,10 +2326,10 @@ mod tests {
                 v: Vec2::new(-1.0, 0.0),
             },
         ];
-        let poly = square(Vec2::zeros(), 4.3);
+        let poly = square(Vec2::zeros(), 4.6);
         mpc.last_feasible = Some(vec![poly.clone(), poly.clone()]);
         let mut plan = hold_plan(&s, 5);
-        plan.inputs[1] = vec![[5.5, 0.0], [-5.5, 0.0]];
+        plan.inputs[1] = vec![[7.0, 0.0], [-7.0, 0.0]];
         mpc.last_plan = Some(plan);
         let out = mpc.fallback(&s);
         assert_eq!(out.outcome, MpcOutcome::Tail);

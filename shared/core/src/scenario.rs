@@ -1344,22 +1344,22 @@ semi_axes = [1.5, 1.0]
         assert_eq!(s.obstacles[0].ellipse.angle(), 0.0);
         assert_eq!(s.params, Params::default());
         assert_eq!(s.lidar, LidarParams::default());
-        // 40 [params] fields, 6 [lidar] fields and 17 [plant] fields, all defaults, in that
+        // 41 [params] fields, 6 [lidar] fields and 17 [plant] fields, all defaults, in that
         // order.
-        assert_eq!(s.param_table().len(), 63);
+        assert_eq!(s.param_table().len(), 64);
         assert!(s.param_table().iter().all(|r| r.source == Source::Default));
         assert!(
-            s.param_table()[..40]
+            s.param_table()[..41]
                 .iter()
                 .all(|r| r.key.starts_with("params."))
         );
         assert!(
-            s.param_table()[40..46]
+            s.param_table()[41..47]
                 .iter()
                 .all(|r| r.key.starts_with("lidar."))
         );
         assert!(
-            s.param_table()[46..]
+            s.param_table()[47..]
                 .iter()
                 .all(|r| r.key.starts_with("plant."))
         );
