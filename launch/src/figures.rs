@@ -79,7 +79,7 @@ fn free_space_at(
         previous.as_deref(),
         scenario.params.shrink_distance,
     );
-    let pairs = FreeSpace::for_scenario(&scenario).compute(
+    let pairs = FreeSpace::for_scenario(scenario).compute(
         &positions,
         scenario.ground_station,
         &scans,

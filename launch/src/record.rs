@@ -78,13 +78,15 @@ fn subs_of(m: &PhysicsMsg) -> Vec<Sub> {
         .collect()
 }
 
+/// Vertices of every polygon, the free space's compute time and its flags per polygon.
+type PolygonsPart = (Vec<Vec<[f64; 2]>>, u64, Vec<u32>);
+
 /// Everything of one tick that has arrived so far.
 #[derive(Default)]
 struct Slot {
     state: Option<StatePart>,
     directive: Option<DirectiveMsg>,
-    /// Vertices of every polygon, the free space's compute time and its flags per polygon.
-    polygons: Option<(Vec<Vec<[f64; 2]>>, u64, Vec<u32>)>,
+    polygons: Option<PolygonsPart>,
     reference: Option<RefPart>,
     lidar_ns: u64,
     physics: Vec<Sub>,

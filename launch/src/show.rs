@@ -133,7 +133,7 @@ pub fn initial_free_space(scenario: &Scenario) -> (Vec<PairPolygon>, Vec<Vec<Mer
     let world = scenario.all_obstacles();
     let (scans, gs_scan) = scan_all(&lidar, scenario, &states, &world, 0);
     let shrink = shrink_flags(&scenario.initial, None, scenario.params.shrink_distance);
-    let pairs = FreeSpace::for_scenario(&scenario).compute(
+    let pairs = FreeSpace::for_scenario(scenario).compute(
         &scenario.initial,
         scenario.ground_station,
         &scans,

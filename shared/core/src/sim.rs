@@ -235,7 +235,7 @@ impl Stack {
             estimator: StateNoise::new(&scenario.plant),
             observer: OffsetObserver::new(&scenario.params, scenario.nd()),
             lidar: Lidar::new(&scenario.lidar),
-            freespace: FreeSpace::for_scenario(&scenario),
+            freespace: FreeSpace::for_scenario(scenario),
             mpc: Mpc::new(MpcConfig::from_scenario(scenario)),
             supervisor: Supervisor::new(SupervisorConfig {
                 params: scenario.params.clone(),

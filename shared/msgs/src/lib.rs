@@ -374,9 +374,14 @@ impl PolytopesMsg {
     /// Sets the free space's flags of polygon `j` (after [`PolytopesMsg::set`]).
     pub fn set_flags(&mut self, j: usize, blocked: bool, reduced: bool, reading_violation: bool) {
         if let Some(f) = self.pair_flags.get_mut(j) {
-            *f = u32::from(blocked) * PAIR_BLOCKED
-                | u32::from(reduced) * PAIR_REDUCED
-                | u32::from(reading_violation) * PAIR_READING_VIOLATION;
+            *f = [
+                (blocked, PAIR_BLOCKED),
+                (reduced, PAIR_REDUCED),
+                (reading_violation, PAIR_READING_VIOLATION),
+            ]
+            .iter()
+            .filter(|(on, _)| *on)
+            .fold(0, |m, (_, bit)| m | bit);
         }
     }
 
