@@ -1,6 +1,6 @@
 //! Issue 16: safety in worlds nobody tuned on. Each test flies a generated scenario that broke
 //! an invariant before its fix (`stem sweep --seed 4242 --count 50 --drones 10` regenerates
-//! them; the files are in `tests/fixtures/`) and asserts the figure that broke, plus every
+//! them; the files are in `tests/fixtures/safety/`) and asserts the figure that broke, plus every
 //! other invariant of the audit. A sample sweep over several seeds and chain lengths asserts
 //! the same everywhere.
 
@@ -24,7 +24,7 @@ fn num(v: &Value, path: &[&str]) -> f64 {
 /// Flies `tests/fixtures/<name>.toml` with `stem sim` and returns its summary.
 fn fly(name: &str) -> Value {
     let out = scratch_dir(&format!("safety-{name}"));
-    let path = format!("tests/fixtures/{name}.toml");
+    let path = format!("tests/fixtures/safety/{name}.toml");
     let out_s = out.display().to_string();
     let run = stem(["sim", path.as_str(), "--out", out_s.as_str(), "--no-plots"]);
     assert!(!run.panicked(), "stem sim {name} panicked:\n{}", run.stderr);
