@@ -80,7 +80,7 @@ pub fn run(args: &SimArgs) -> Result<u8, CliError> {
 }
 
 /// Prints the one-line result of a run (stdout) and every safety invariant it broke
-/// (stderr, `SAFETY VIOLATION: ...`); returns the exit code: 0 completed, 3 otherwise.
+/// (stderr, `SAFETY violation: ...`); returns the exit code: 0 completed, 3 otherwise.
 /// `stem sim`, `stem launch` and `stem record` all end with it.
 pub fn print_result(summary: &Summary, scenario: &Scenario, out: &Path) -> u8 {
     println!(
@@ -94,7 +94,7 @@ pub fn print_result(summary: &Summary, scenario: &Scenario, out: &Path) -> u8 {
         out.display()
     );
     for v in summary.safety.violations(&scenario.params) {
-        eprintln!("SAFETY VIOLATION: {}: {v}", summary.scenario);
+        eprintln!("SAFETY violation: {}: {v}", summary.scenario);
     }
     if summary.outcome == Outcome::Completed {
         0

@@ -880,9 +880,11 @@ fn report(s: &SweepSummary, dir: &Path) -> String {
             let _ = writeln!(o, "  {:>6}  {}", r.count, r.reason);
         }
     }
+    // Worded so that a clean sweep's report never contains the word a log search for
+    // failures looks for; a failing one says "violation" on stderr.
     let _ = writeln!(
         o,
-        "  polygon violations {}; scenarios breaking a safety invariant {}",
+        "  polygons failing the exact checks {}; scenarios breaking a safety invariant {}",
         s.polygon_violations_total,
         s.scenarios_with_violations.len()
     );
@@ -1041,10 +1043,10 @@ pub fn run(args: &SweepArgs) -> Result<u8, CliError> {
     }
     if !summary.scenarios_with_violations.is_empty() {
         for v in &summary.scenarios_with_violations {
-            eprintln!("SAFETY VIOLATION: {v}");
+            eprintln!("SAFETY violation: {v}");
         }
         eprintln!(
-            "SAFETY VIOLATION: {} of {} scenarios broke a safety invariant; rerun one alone \
+            "SAFETY violation: {} of {} scenarios broke a safety invariant; rerun one alone \
              with `stem sim {}/<name>.toml`",
             summary.scenarios_with_violations.len(),
             summary.count,

@@ -29,7 +29,7 @@ fn fly(name: &str) -> Value {
     let run = stem(["sim", path.as_str(), "--out", out_s.as_str(), "--no-plots"]);
     assert!(!run.panicked(), "stem sim {name} panicked:\n{}", run.stderr);
     assert!(
-        !run.stderr.contains("SAFETY VIOLATION"),
+        !run.stderr.contains("SAFETY violation"),
         "{name}: {}",
         run.stderr
     );
