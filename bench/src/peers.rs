@@ -47,6 +47,9 @@ impl TickInput {
             states: &self.states,
             goals: &self.goals,
             polygons: &self.polygons,
+            // The benchmark's cases are path-following ticks rebuilt from the record, which
+            // carries no insets: the program solved is the one of a pair at full clearance.
+            insets: &[],
         }
     }
 }

@@ -332,6 +332,7 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
                     detected_tick: ticks,
                     recovered_tick: None,
                     held_ticks: 0,
+                    cause: String::new(),
                 });
                 r.down_since = Some(ticks);
                 let can_restart = r.spec.restart.policy == Policy::OnFailure

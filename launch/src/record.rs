@@ -162,6 +162,8 @@ pub struct Recorder {
     pub with_latency: bool,
     /// Faults seen by the host (the launcher fills them in).
     pub faults: Vec<FaultRecord>,
+    /// The MPC's fallback streaks, from each tick's branch (as `stem sim` watches them).
+    fallback_watch: stem_core::sim::FallbackWatch,
 }
 
 fn io_err(path: &Path, e: std::io::Error) -> CliError {
@@ -234,6 +236,7 @@ impl Recorder {
             },
             with_latency: false,
             faults: Vec::new(),
+            fallback_watch: stem_core::sim::FallbackWatch::default(),
         })
     }
 
@@ -506,6 +509,7 @@ impl Recorder {
             Some((o, p, r, ns, _)) if !missed => (*o, p.clone(), *ns, r.clone()),
             _ => (MpcOutcome::Tail, Vec::new(), 0, applied),
         };
+        self.fallback_watch.observe(tick, mpc);
         let times = StageTimes {
             lidar: ms(slot.lidar_ns),
             freespace: slot.polygons.as_ref().map_or(0.0, |p| ms(p.1)),
@@ -603,10 +607,14 @@ impl Recorder {
             mpc: r.mpc.or(last_stats).unwrap_or_default(),
             // The physics saw each fault tick by tick (it holds the chain); the launcher only
             // knows which process exited.
-            faults: if r.faults.is_empty() {
-                self.faults.clone()
-            } else {
-                r.faults.clone()
+            faults: {
+                let mut f = if r.faults.is_empty() {
+                    self.faults.clone()
+                } else {
+                    r.faults.clone()
+                };
+                f.extend(self.fallback_watch.faults());
+                f
             },
             plant: r.plant.clone(),
             latency: self.with_latency.then(|| latency_section(r)),

@@ -75,7 +75,16 @@ pub fn run(args: &SimArgs) -> Result<u8, CliError> {
         .out
         .clone()
         .unwrap_or_else(|| default_run_dir(&scenario.name));
-    let summary = run_to_dir(&scenario, &out, !args.no_plots, true, args.record_scans)?;
+    let summary = run_to_dir(
+        &scenario,
+        &out,
+        RunFiles {
+            plots: !args.no_plots,
+            progress: true,
+            record_scans: args.record_scans,
+            trajectory: true,
+        },
+    )?;
     Ok(print_result(&summary, &scenario, &out))
 }
 
@@ -96,6 +105,25 @@ pub fn print_result(summary: &Summary, scenario: &Scenario, out: &Path) -> u8 {
     for v in summary.safety.violations(&scenario.params) {
         eprintln!("SAFETY violation: {}: {v}", summary.scenario);
     }
+    let m = &summary.mpc;
+    if m.margin_phased_ticks > 0 {
+        println!(
+            "  d_margin phased in on {} ticks from tick {}: a pair was closer than d_min + \
+             d_margin and asking for the whole margin at once was infeasible",
+            m.margin_phased_ticks,
+            m.first_margin_phased_tick.unwrap_or(0)
+        );
+    }
+    for f in summary.faults.iter().filter(|f| !f.cause.is_empty()) {
+        let end = f.recovered_tick.map_or_else(
+            || "never recovered".to_string(),
+            |t| format!("recovered at tick {t}"),
+        );
+        eprintln!(
+            "fault: {} at tick {}: {}; {end} after {} ticks",
+            f.role, f.detected_tick, f.cause, f.held_ticks
+        );
+    }
     if summary.outcome == Outcome::Completed {
         0
     } else {
@@ -107,19 +135,38 @@ fn io_err(path: &Path, e: std::io::Error) -> CliError {
     CliError::Input(format!("{}: {e}", path.display()))
 }
 
+/// What [`run_to_dir`] writes besides `summary.json` and `ticks.jsonl`.
+#[derive(Clone, Copy, Debug)]
+pub struct RunFiles {
+    /// `plots/`.
+    pub plots: bool,
+    /// A progress spinner on stderr.
+    pub progress: bool,
+    /// `scans.bin` (`--record-scans`).
+    pub record_scans: bool,
+    /// `trajectory.csv` (every physics substep; sweeps leave it out unless asked).
+    pub trajectory: bool,
+}
+
 /// Runs a scenario in process and writes the run directory. Used by `stem sim` and `stem sweep`.
-pub fn run_to_dir(
-    scenario: &Scenario,
-    out: &Path,
-    plots: bool,
-    progress: bool,
-    record_scans: bool,
-) -> Result<Summary, CliError> {
+pub fn run_to_dir(scenario: &Scenario, out: &Path, files: RunFiles) -> Result<Summary, CliError> {
+    let RunFiles {
+        plots,
+        progress,
+        record_scans,
+        trajectory,
+    } = files;
     std::fs::create_dir_all(out).map_err(|e| io_err(out, e))?;
     let ticks_path = out.join("ticks.jsonl");
     let traj_path = out.join("trajectory.csv");
     let mut ticks = BufWriter::new(File::create(&ticks_path).map_err(|e| io_err(&ticks_path, e))?);
-    let mut traj = BufWriter::new(File::create(&traj_path).map_err(|e| io_err(&traj_path, e))?);
+    let mut traj: Box<dyn Write> = if trajectory {
+        Box::new(BufWriter::new(
+            File::create(&traj_path).map_err(|e| io_err(&traj_path, e))?,
+        ))
+    } else {
+        Box::new(std::io::sink())
+    };
     let tethered = scenario.plant.model == PlantModel::Tethered;
     let header = if tethered {
         format!("{CONTRACT_COLUMNS},{TETHER_COLUMNS}")

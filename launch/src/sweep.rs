@@ -1,20 +1,26 @@
-//! `stem sweep --seed S --count N [--drones K] [--out DIR]`: random scenarios, run in parallel,
-//! one safety table (design 3.2, issue 5 item 8).
+//! `stem sweep (--seed S | --seeds A..B) --count N[,..] [--drones K[,..]] [--plant P[,..]]
+//! [--trajectories] [--out DIR]`: random scenarios, run in parallel, one safety table (design
+//! 3.2 and 6, issue 5 item 8, issue 16 item 6).
 //!
-//! Scenario `i` of the sweep is [`stem_core::sweep::generate`]`(S, i, K)`. Each is written to
-//! `DIR/scenarios/<name>.toml`, validated from that file's text (a file that fails validation is
-//! a generator bug: its row says `invalid`), and run in process with
-//! [`crate::sim::run_to_dir`] into `DIR/runs/<name>/` (no plots), on every core with rayon.
-//! `DIR/table.csv` has one row per scenario, `DIR/summary.json` the totals; a short table goes to
-//! stdout. The same seed gives the same table except the timing columns (`tick_*_ms`,
-//! `mpc_*_ms`), which are wall-clock measurements.
+//! Scenario `i` of seed `S` with `K` drones is [`stem_core::sweep::generate`]`(S, i, K)`; on
+//! `--plant tethered` the same world is flown on the tethered plant with the chapter-4 twins'
+//! sensor noise ([`stem_core::sweep::Generated::on_tethered_plant`], name `...-tethered`).
+//! Each is written to `DIR/scenarios/<name>.toml`, validated from that file's text (a file that
+//! fails validation is a generator bug: its row says `invalid`), and run in process with
+//! [`crate::sim::run_to_dir`] into `DIR/runs/<name>/` (no plots; `trajectory.csv` only with
+//! `--trajectories`: `stem sim` on the file writes it again), on every core with rayon, one
+//! progress bar (or a line every tenth of the sweep when stderr is not a terminal).
+//! `DIR/table.csv` has one row per scenario, `DIR/summary.json` the totals and one group per
+//! plant and chain length; a short table goes to stdout. The same seeds give the same table
+//! except the timing columns (`tick_*_ms`, `mpc_*_ms`, `planner_max_ms`, `run_s`), which are
+//! wall-clock measurements.
 //!
-//! Exit codes: 0 the sweep ran, whatever the mission outcomes; 3 some scenario collided (said on
-//! stderr, with the scenario names); 1 an internal failure (a run failed or panicked, or a
-//! generated file was invalid); 2 bad arguments, nothing run.
+//! Exit codes: 0 the sweep ran, whatever the mission outcomes; 3 some scenario collided or broke
+//! a safety invariant (said on stderr, with the scenario names); 1 an internal failure (a run
+//! failed or panicked, or a generated file was invalid); 2 bad arguments, nothing run.
 
 use crate::CliError;
-use crate::sim::run_to_dir;
+use crate::sim::{RunFiles, run_to_dir};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -34,17 +40,142 @@ use stem_core::sweep::{TargetKind, generate};
 #[derive(clap::Args, Debug)]
 pub struct SweepArgs {
     /// Seed of the sweep: scenario `i` is `generate(seed, i, drones)`.
+    #[arg(long, conflicts_with = "seeds", required_unless_present = "seeds")]
+    pub seed: Option<u64>,
+    /// Several seeds: a range `A..B` (both included) or a list `1,5,9`.
+    #[arg(long, value_parser = parse_seeds)]
+    pub seeds: Option<SeedList>,
+    /// Number of scenarios per seed, chain length and plant: one number, or one per chain
+    /// length of `--drones` (`--drones 1,16 --count 50,2`).
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub count: Vec<usize>,
+    /// Drones per scenario (Nd, 1..=16), one or a list (`1,2,3,5,10,16`).
+    #[arg(long, value_delimiter = ',', default_value = "3")]
+    pub drones: Vec<usize>,
+    /// The plant the worlds are flown on, one or a list: `control-oriented` (the thesis's
+    /// model, noise-free) or `tethered` (thesis chapter 2, with the chapter-4 twins' sensor
+    /// noise).
+    #[arg(long, value_delimiter = ',', default_value = "control-oriented")]
+    pub plant: Vec<SweepPlant>,
+    /// Write each run's `trajectory.csv` too (large: every physics substep; `stem sim` on the
+    /// scenario file writes the same one again).
     #[arg(long)]
-    pub seed: u64,
-    /// Number of scenarios.
-    #[arg(long)]
-    pub count: usize,
-    /// Drones per scenario (Nd, 1..=16).
-    #[arg(long, default_value_t = 3)]
-    pub drones: usize,
+    pub trajectories: bool,
     /// Sweep directory (default `runs/sweep-s<SEED>-d<DRONES>`).
     #[arg(long)]
     pub out: Option<PathBuf>,
+}
+
+/// The plant a sweep flies its worlds on.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum SweepPlant {
+    /// The control-oriented model (2.10-2.11), noise-free: the thesis's setting.
+    ControlOriented,
+    /// The tethered plant with noisy LiDAR and state estimate.
+    Tethered,
+}
+
+impl SweepPlant {
+    fn name(self) -> &'static str {
+        match self {
+            Self::ControlOriented => "control-oriented",
+            Self::Tethered => "tethered",
+        }
+    }
+}
+
+/// The seeds of `--seeds`.
+#[derive(Clone, Debug)]
+pub struct SeedList(pub Vec<u64>);
+
+/// Parses `A..B` (inclusive, A <= B, at most 10 000 seeds) or `a,b,c`.
+fn parse_seeds(text: &str) -> Result<SeedList, String> {
+    let num = |t: &str| {
+        t.trim()
+            .parse::<u64>()
+            .map_err(|e| format!("`{t}` is not a seed: {e}"))
+    };
+    let seeds: Vec<u64> = if let Some((a, b)) = text.split_once("..") {
+        let (a, b) = (num(a)?, num(b.trim_start_matches('='))?);
+        if a > b {
+            return Err(format!("the range {a}..{b} is empty"));
+        }
+        if b - a >= 10_000 {
+            return Err(format!("{a}..{b} has more than 10000 seeds"));
+        }
+        (a..=b).collect()
+    } else {
+        text.split(',').map(num).collect::<Result<_, _>>()?
+    };
+    if seeds.is_empty() {
+        return Err("no seed given".into());
+    }
+    Ok(SeedList(seeds))
+}
+
+/// The items in their first order, without repeats.
+fn unique<'a, T: PartialEq + Copy + 'a>(items: impl IntoIterator<Item = &'a T>) -> Vec<T> {
+    let mut out: Vec<T> = Vec::new();
+    for x in items {
+        if !out.contains(x) {
+            out.push(*x);
+        }
+    }
+    out
+}
+
+impl SweepArgs {
+    /// The seeds, in order, without repeats.
+    fn seed_list(&self) -> Vec<u64> {
+        unique(self.seed.iter().chain(self.seeds.iter().flat_map(|l| &l.0)))
+    }
+
+    /// The number of scenarios for each chain length of [`SweepArgs::drone_list`].
+    fn counts(&self) -> Result<Vec<(usize, usize)>, CliError> {
+        let drones = self.drone_list();
+        match self.count.as_slice() {
+            [n] => Ok(drones.iter().map(|&d| (d, *n)).collect()),
+            many if many.len() == self.drones.len() && drones.len() == self.drones.len() => {
+                Ok(drones.iter().copied().zip(many.iter().copied()).collect())
+            }
+            many => Err(CliError::Input(format!(
+                "--count has {} numbers: give one, or one per chain length of --drones \
+                 ({} distinct)",
+                many.len(),
+                drones.len()
+            ))),
+        }
+    }
+
+    fn drone_list(&self) -> Vec<usize> {
+        unique(&self.drones)
+    }
+
+    fn plant_list(&self) -> Vec<SweepPlant> {
+        unique(&self.plant)
+    }
+
+    /// `runs/sweep-s<SEED>-d<DRONES>` for one seed, one chain length, the control-oriented
+    /// plant; otherwise `runs/sweep-s<A>-<B>-d<K1>-<K2>..[-tethered]`.
+    fn default_dir(&self) -> PathBuf {
+        let seeds = self.seed_list();
+        let drones = self.drone_list();
+        let plants = self.plant_list();
+        let mut name = match seeds.as_slice() {
+            [s] => format!("sweep-s{s}"),
+            [first, .., last] => format!("sweep-s{first}-{last}"),
+            [] => "sweep".into(),
+        };
+        let ds: Vec<String> = drones.iter().map(|d| d.to_string()).collect();
+        name.push_str(&format!("-d{}", ds.join("-")));
+        if plants != [SweepPlant::ControlOriented] {
+            for p in plants {
+                name.push('-');
+                name.push_str(p.name());
+            }
+        }
+        PathBuf::from("runs").join(name)
+    }
 }
 
 /// Ticks at the end of a timed-out run looked at to say where it was stuck.
@@ -216,6 +347,11 @@ struct Row {
     targets: Vec<Vec2>,
     scenario: Option<Scenario>,
     result: RunResult,
+    seed: u64,
+    drones: usize,
+    plant: SweepPlant,
+    /// Wall time of the run, s.
+    run_s: f64,
 }
 
 impl Row {
@@ -482,10 +618,16 @@ fn stuck(ticks: &Path, params: &Params, ground_station: Vec2) -> Result<Stuck, S
 }
 
 /// Runs one generated scenario (already written and validated) into `runs/<name>/`.
-fn run_one(scenario: &Scenario, runs: &Path) -> RunResult {
+fn run_one(scenario: &Scenario, runs: &Path, trajectory: bool) -> RunResult {
     let out = runs.join(&scenario.name);
+    let files = RunFiles {
+        plots: false,
+        progress: false,
+        record_scans: false,
+        trajectory,
+    };
     let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        run_to_dir(scenario, &out, false, false, false)
+        run_to_dir(scenario, &out, files)
     }));
     match run {
         Ok(Ok(summary)) => {
@@ -517,7 +659,7 @@ fn run_one(scenario: &Scenario, runs: &Path) -> RunResult {
 }
 
 /// The table's header, in column order.
-const HEADER: [&str; 32] = [
+const HEADER: [&str; 38] = [
     "name",
     "scenario",
     "target_kinds",
@@ -550,6 +692,12 @@ const HEADER: [&str; 32] = [
     "unsafe_polygons",
     "mpc_unsafe_set_ticks",
     "safety_violations",
+    "seed",
+    "drones",
+    "plant",
+    "mpc_margin_phased_ticks",
+    "mpc_longest_fallback_streak",
+    "run_s",
 ];
 
 /// One CSV field, quoted when it holds a comma, a quote or a line break (RFC 4180).
@@ -584,6 +732,11 @@ fn csv_row(row: &Row) -> String {
         kinds.join(";"),
         row.outcome().into(),
     ];
+    let tail = [
+        row.seed.to_string(),
+        row.drones.to_string(),
+        row.plant.name().to_string(),
+    ];
     match &row.result {
         RunResult::Invalid(m) | RunResult::Error(m) => {
             f.push(m.replace('\n', " | "));
@@ -591,7 +744,12 @@ fn csv_row(row: &Row) -> String {
             f.push(reached.join(";"));
             f.push(reason);
             f.push(detail);
-            f.extend(std::iter::repeat_n(String::new(), HEADER.len() - f.len()));
+            f.extend(std::iter::repeat_n(
+                String::new(),
+                HEADER.len() - 6 - f.len(),
+            ));
+            f.extend(tail);
+            f.extend([String::new(), String::new(), format!("{:.3}", row.run_s)]);
         }
         RunResult::Ran { summary: s, stuck } => {
             let strategies: Vec<&str> = s.phases.iter().map(|p| p.strategy.as_str()).collect();
@@ -629,6 +787,12 @@ fn csv_row(row: &Row) -> String {
                 s.mpc.unsafe_set_ticks.to_string(),
                 row.violations().join("; "),
             ]);
+            f.extend(tail);
+            f.extend([
+                s.mpc.margin_phased_ticks.to_string(),
+                s.mpc.longest_fallback_streak.to_string(),
+                format!("{:.3}", row.run_s),
+            ]);
         }
     }
     let fields: Vec<String> = f.iter().map(|x| csv_field(x)).collect();
@@ -646,8 +810,16 @@ struct KindCount {
 /// `DIR/summary.json`.
 #[derive(Debug, Serialize)]
 struct SweepSummary {
-    seed: u64,
-    drones: usize,
+    /// The seeds swept.
+    seeds: Vec<u64>,
+    /// The chain lengths swept.
+    drones: Vec<usize>,
+    /// The plants swept.
+    plants: Vec<String>,
+    /// Scenarios per seed and plant of each chain length (`--count`), in the order of
+    /// `drones`.
+    count_per_combination: Vec<usize>,
+    /// Scenarios in all.
     count: usize,
     threads: usize,
     /// Wall time of the whole sweep, s (generation, runs, table).
@@ -676,13 +848,123 @@ struct SweepSummary {
     min_drone_clearance: Option<f64>,
     min_tether_clearance: Option<f64>,
     min_inter_drone_distance: Option<f64>,
-    /// The same minimum over the tick instants only, where the MPC imposes `d_min` (3.32h).
+    #[serde(flatten)]
+    extremes: Extremes,
+    invalid: Vec<String>,
+    errors: Vec<String>,
+    /// The same figures per plant and chain length (the campaign table).
+    groups: Vec<GroupSummary>,
+}
+
+/// The extreme safety figures over some runs (flattened into the summaries).
+#[derive(Debug, Default, Serialize)]
+struct Extremes {
+    /// The minimum inter-drone distance over the tick instants, where the MPC imposes `d_min`
+    /// (3.32h).
     min_inter_drone_distance_ticks: Option<f64>,
     max_tether_length: f64,
     max_abs_velocity: f64,
     max_abs_acceleration: f64,
-    invalid: Vec<String>,
-    errors: Vec<String>,
+}
+
+impl Extremes {
+    fn add(&mut self, sf: &stem_core::plant::SafetySummary) {
+        self.min_inter_drone_distance_ticks = min_opt(
+            self.min_inter_drone_distance_ticks,
+            sf.min_inter_drone_distance_ticks,
+        );
+        self.max_tether_length = self.max_tether_length.max(sf.max_tether_length);
+        self.max_abs_velocity = self.max_abs_velocity.max(sf.max_abs_velocity);
+        self.max_abs_acceleration = self.max_abs_acceleration.max(sf.max_abs_acceleration);
+    }
+}
+
+/// One plant and chain length of a sweep.
+#[derive(Debug, Serialize)]
+struct GroupSummary {
+    plant: String,
+    drones: usize,
+    scenarios: usize,
+    outcomes: BTreeMap<String, usize>,
+    collisions: u64,
+    polygon_violations: u64,
+    tether_overlength: u64,
+    scenarios_with_violations: usize,
+    /// Per-scenario minimum drone clearance beyond `drone_radius`: 1st percentile and minimum
+    /// over the scenarios, m.
+    drone_clearance_p1: Option<f64>,
+    drone_clearance_min: Option<f64>,
+    tether_clearance_p1: Option<f64>,
+    tether_clearance_min: Option<f64>,
+    #[serde(flatten)]
+    extremes: Extremes,
+    /// Scenarios in which the MPC phased its `d_min` margin in.
+    margin_phased_scenarios: usize,
+    /// Scenarios with an MPC fault (a fallback streak of `MPC_FALLBACK_FAULT_TICKS`).
+    mpc_fault_scenarios: usize,
+    reachable_reached_share: f64,
+    /// Sum of the runs' wall times, s (they ran in parallel: the sweep's wall time is less).
+    run_time_s: f64,
+}
+
+fn group_summary(plant: SweepPlant, drones: usize, rows: &[&Row]) -> GroupSummary {
+    let mut outcomes: BTreeMap<String, usize> =
+        OUTCOMES.iter().map(|o| (o.to_string(), 0)).collect();
+    let (mut dm, mut tm) = (Vec::new(), Vec::new());
+    let mut g = GroupSummary {
+        plant: plant.name().into(),
+        drones,
+        scenarios: rows.len(),
+        outcomes: BTreeMap::new(),
+        collisions: 0,
+        polygon_violations: 0,
+        tether_overlength: 0,
+        scenarios_with_violations: 0,
+        drone_clearance_p1: None,
+        drone_clearance_min: None,
+        tether_clearance_p1: None,
+        tether_clearance_min: None,
+        extremes: Extremes::default(),
+        margin_phased_scenarios: 0,
+        mpc_fault_scenarios: 0,
+        reachable_reached_share: 0.0,
+        run_time_s: 0.0,
+    };
+    let (mut reachable, mut reached) = (0usize, 0usize);
+    for row in rows {
+        *outcomes.entry(row.outcome().into()).or_insert(0) += 1;
+        g.run_time_s += row.run_s;
+        g.scenarios_with_violations += usize::from(!row.violations().is_empty());
+        for (i, k) in row.kinds.iter().enumerate() {
+            if *k == TargetKind::Reachable {
+                reachable += 1;
+                reached += usize::from(row.reached(i));
+            }
+        }
+        let Some(s) = row.summary() else { continue };
+        let sf = &s.safety;
+        g.collisions += sf.collisions;
+        g.polygon_violations += sf.polygon_violations.count;
+        g.tether_overlength += sf.tether_overlength;
+        dm.extend(sf.min_drone_clearance);
+        tm.extend(sf.min_tether_clearance);
+        g.extremes.add(sf);
+        g.margin_phased_scenarios += usize::from(s.mpc.margin_phased_ticks > 0);
+        g.mpc_fault_scenarios += usize::from(s.faults.iter().any(|f| f.role == "mpc"));
+    }
+    let pct = |v: &[f64], q: f64| (!v.is_empty()).then(|| stem_core::sim::Percentiles::rank(v, q));
+    let min = |v: &[f64]| v.iter().copied().reduce(f64::min);
+    g.drone_clearance_p1 = pct(&dm, 0.01);
+    g.drone_clearance_min = min(&dm);
+    g.tether_clearance_p1 = pct(&tm, 0.01);
+    g.tether_clearance_min = min(&tm);
+    g.reachable_reached_share = if reachable == 0 {
+        0.0
+    } else {
+        reached as f64 / reachable as f64
+    };
+    g.outcomes = outcomes;
+    g
 }
 
 /// A reason with its count and the scenarios (with the target number) it applies to.
@@ -729,9 +1011,27 @@ fn summarise(args: &SweepArgs, rows: &[Row], wall: f64) -> SweepSummary {
     let mut reasons: BTreeMap<String, Vec<String>> = BTreeMap::new();
     let (mut drone_mins, mut tether_mins) = (Vec::new(), Vec::new());
     let mut causes: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    let mut groups = Vec::new();
+    for plant in args.plant_list() {
+        for nd in args.drone_list() {
+            let members: Vec<&Row> = rows
+                .iter()
+                .filter(|r| r.plant == plant && r.drones == nd)
+                .collect();
+            groups.push(group_summary(plant, nd, &members));
+        }
+    }
     let mut s = SweepSummary {
-        seed: args.seed,
-        drones: args.drones,
+        seeds: args.seed_list(),
+        drones: args.drone_list(),
+        plants: args.plant_list().iter().map(|p| p.name().into()).collect(),
+        count_per_combination: args
+            .counts()
+            .unwrap_or_default()
+            .iter()
+            .map(|c| c.1)
+            .collect(),
+        groups,
         count: rows.len(),
         threads: rayon::current_num_threads(),
         wall_time_s: wall,
@@ -752,10 +1052,7 @@ fn summarise(args: &SweepArgs, rows: &[Row], wall: f64) -> SweepSummary {
         min_drone_clearance: None,
         min_tether_clearance: None,
         min_inter_drone_distance: None,
-        min_inter_drone_distance_ticks: None,
-        max_tether_length: 0.0,
-        max_abs_velocity: 0.0,
-        max_abs_acceleration: 0.0,
+        extremes: Extremes::default(),
         invalid: Vec::new(),
         errors: Vec::new(),
     };
@@ -783,13 +1080,7 @@ fn summarise(args: &SweepArgs, rows: &[Row], wall: f64) -> SweepSummary {
                 s.min_tether_clearance = min_opt(s.min_tether_clearance, sf.min_tether_clearance);
                 s.min_inter_drone_distance =
                     min_opt(s.min_inter_drone_distance, sf.min_inter_drone_distance);
-                s.min_inter_drone_distance_ticks = min_opt(
-                    s.min_inter_drone_distance_ticks,
-                    sf.min_inter_drone_distance_ticks,
-                );
-                s.max_tether_length = s.max_tether_length.max(sf.max_tether_length);
-                s.max_abs_velocity = s.max_abs_velocity.max(sf.max_abs_velocity);
-                s.max_abs_acceleration = s.max_abs_acceleration.max(sf.max_abs_acceleration);
+                s.extremes.add(sf);
             }
         }
         for (i, kind) in row.kinds.iter().enumerate() {
@@ -833,11 +1124,25 @@ fn fmt_m(v: Option<f64>) -> String {
 /// The short table printed to stdout.
 fn report(s: &SweepSummary, dir: &Path) -> String {
     let mut o = String::new();
+    let seeds = match s.seeds.as_slice() {
+        [one] => format!("seed {one}"),
+        many if many.windows(2).all(|w| w[1] == w[0] + 1) => {
+            format!("seeds {}..{}", many[0], many[many.len() - 1])
+        }
+        many => format!(
+            "seeds {}",
+            many.iter()
+                .map(u64::to_string)
+                .collect::<Vec<_>>()
+                .join(",")
+        ),
+    };
+    let drones: Vec<String> = s.drones.iter().map(usize::to_string).collect();
     let _ = writeln!(
         o,
-        "sweep seed {} drones {}: {} scenarios in {:.1} s on {} threads -> {}",
-        s.seed,
-        s.drones,
+        "sweep {seeds} drones {} plant {}: {} scenarios in {:.1} s on {} threads -> {}",
+        drones.join(","),
+        s.plants.join(","),
         s.count,
         s.wall_time_s,
         s.threads,
@@ -903,17 +1208,109 @@ fn report(s: &SweepSummary, dir: &Path) -> String {
         fmt_m(s.min_drone_clearance),
         fmt_m(s.min_tether_clearance),
         fmt_m(s.min_inter_drone_distance),
-        fmt_m(s.min_inter_drone_distance_ticks),
-        s.max_tether_length
+        fmt_m(s.extremes.min_inter_drone_distance_ticks),
+        s.extremes.max_tether_length
     );
+    if s.groups.len() > 1 {
+        let _ = writeln!(
+            o,
+            "  {:<16} {:>3} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>5} {:>5} {:>15} {:>15} {:>8}",
+            "plant",
+            "Nd",
+            "runs",
+            "compl",
+            "block",
+            "infeas",
+            "tmout",
+            "abort",
+            "coll",
+            "broke",
+            "drone p1/min",
+            "tether p1/min",
+            "run s"
+        );
+        for g in &s.groups {
+            let n = |k: &str| g.outcomes.get(k).copied().unwrap_or(0);
+            let pair = |a: Option<f64>, b: Option<f64>| match (a, b) {
+                (Some(a), Some(b)) => format!("{a:.3}/{b:.3}"),
+                _ => "-".into(),
+            };
+            let _ = writeln!(
+                o,
+                "  {:<16} {:>3} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>5} {:>5} {:>15} {:>15} {:>8.0}",
+                g.plant,
+                g.drones,
+                g.scenarios,
+                n("completed"),
+                n("blocked"),
+                n("infeasible"),
+                n("timeout"),
+                n("aborted") + n("error") + n("invalid"),
+                g.collisions,
+                g.scenarios_with_violations,
+                pair(g.drone_clearance_p1, g.drone_clearance_min),
+                pair(g.tether_clearance_p1, g.tether_clearance_min),
+                g.run_time_s
+            );
+        }
+    }
     let _ = writeln!(
         o,
         "  max |v| {:.3} m/s, max |a| {:.3} m/s^2; table {}",
-        s.max_abs_velocity,
-        s.max_abs_acceleration,
+        s.extremes.max_abs_velocity,
+        s.extremes.max_abs_acceleration,
         dir.join("table.csv").display()
     );
     o
+}
+
+/// Generates scenario `index` of `seed` with `nd` drones on `plant`, writes its file under
+/// `dir/scenarios/` and validates it from the file's text.
+fn generated_row(
+    dir: &Path,
+    seed: u64,
+    nd: usize,
+    index: usize,
+    plant: SweepPlant,
+) -> Result<(Row, Option<RunResult>), CliError> {
+    let mut g = generate(seed, index, nd);
+    if plant == SweepPlant::Tethered {
+        // Noise seeds differ between scenarios and do not depend on the order of the sweep.
+        let noise = seed.wrapping_mul(1_000_003) ^ ((nd as u64) << 32) ^ index as u64;
+        g = g.on_tethered_plant(noise);
+    }
+    let name = g.raw.name.clone();
+    let rel = Path::new("scenarios").join(format!("{name}.toml"));
+    let file = dir.join(&rel);
+    let text = g
+        .to_toml()
+        .map_err(|e| CliError::Internal(format!("{name}: cannot write TOML: {e}")))?;
+    std::fs::write(&file, &text).map_err(|e| io_err(&file, e))?;
+    let (scenario, result) = match Scenario::from_toml_str(&text, &file.display().to_string()) {
+        Ok(s) => (Some(s), None),
+        Err(e) => (None, Some(RunResult::Invalid(e.to_string()))),
+    };
+    Ok((
+        Row {
+            name,
+            file: rel,
+            targets: g
+                .raw
+                .mission
+                .targets
+                .iter()
+                .map(|t| Vec2::new(t[0], t[1]))
+                .collect(),
+            kinds: g.kinds,
+            scenario,
+            result: RunResult::Error(String::new()),
+            seed,
+            drones: nd,
+            plant,
+            run_s: 0.0,
+        },
+        result,
+    ))
 }
 
 /// A file of the sweep directory could not be written: a usage problem (`--out`), exit 2, as
@@ -925,19 +1322,26 @@ fn io_err(path: &Path, e: std::io::Error) -> CliError {
 /// Runs `stem sweep`; returns the exit code (0 ran, 3 a collision happened, 1 a run failed or
 /// a generated scenario was invalid).
 pub fn run(args: &SweepArgs) -> Result<u8, CliError> {
-    if args.count == 0 {
+    let counts = args.counts()?;
+    if counts.iter().any(|&(_, n)| n == 0) {
         return Err(CliError::Input("--count must be at least 1".into()));
     }
-    if !(1..=MAX_DRONES).contains(&args.drones) {
+    let drones = args.drone_list();
+    if let Some(d) = drones.iter().find(|d| !(1..=MAX_DRONES).contains(*d)) {
         return Err(CliError::Input(format!(
-            "--drones {} must be in 1..={MAX_DRONES}",
-            args.drones
+            "--drones {d} must be in 1..={MAX_DRONES}"
+        )));
+    }
+    let seeds = args.seed_list();
+    let plants = args.plant_list();
+    let total = seeds.len() * plants.len() * counts.iter().map(|c| c.1).sum::<usize>();
+    if total > 1_000_000 {
+        return Err(CliError::Input(format!(
+            "{total} scenarios: at most 1000000 in one sweep"
         )));
     }
     let start = Instant::now();
-    let dir = args.out.clone().unwrap_or_else(|| {
-        PathBuf::from("runs").join(format!("sweep-s{}-d{}", args.seed, args.drones))
-    });
+    let dir = args.out.clone().unwrap_or_else(|| args.default_dir());
     let scenarios_dir = dir.join("scenarios");
     let runs_dir = dir.join("runs");
     for d in [&scenarios_dir, &runs_dir] {
@@ -945,41 +1349,20 @@ pub fn run(args: &SweepArgs) -> Result<u8, CliError> {
     }
 
     // Generate and write every file first (cheap, serial); validate from the file's own text.
-    let mut rows = Vec::with_capacity(args.count);
-    for i in 0..args.count {
-        let g = generate(args.seed, i, args.drones);
-        let name = g.raw.name.clone();
-        let rel = Path::new("scenarios").join(format!("{name}.toml"));
-        let file = dir.join(&rel);
-        let text = g
-            .to_toml()
-            .map_err(|e| CliError::Internal(format!("{name}: cannot write TOML: {e}")))?;
-        std::fs::write(&file, &text).map_err(|e| io_err(&file, e))?;
-        let (scenario, result) = match Scenario::from_toml_str(&text, &file.display().to_string()) {
-            Ok(s) => (Some(s), None),
-            Err(e) => (None, Some(RunResult::Invalid(e.to_string()))),
-        };
-        rows.push((
-            Row {
-                name,
-                file: rel,
-                targets: g
-                    .raw
-                    .mission
-                    .targets
-                    .iter()
-                    .map(|t| Vec2::new(t[0], t[1]))
-                    .collect(),
-                kinds: g.kinds,
-                scenario,
-                result: RunResult::Error(String::new()),
-            },
-            result,
-        ));
+    let mut rows = Vec::with_capacity(total);
+    for &plant in &plants {
+        for &seed in &seeds {
+            for &(nd, count) in &counts {
+                for i in 0..count {
+                    rows.push(generated_row(&dir, seed, nd, i, plant)?);
+                }
+            }
+        }
     }
 
-    let bar = if std::io::stderr().is_terminal() {
-        let b = ProgressBar::new(args.count as u64);
+    let terminal = std::io::stderr().is_terminal();
+    let bar = if terminal {
+        let b = ProgressBar::new(total as u64);
         if let Ok(style) = ProgressStyle::with_template(
             "{bar:40} {pos}/{len} scenarios [{elapsed_precise} < {eta_precise}] {msg}",
         ) {
@@ -990,19 +1373,32 @@ pub fn run(args: &SweepArgs) -> Result<u8, CliError> {
         ProgressBar::hidden()
     };
     let collided = std::sync::atomic::AtomicU64::new(0);
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    // Without a terminal, a line on stderr every tenth of the sweep (long campaigns in logs).
+    let step = total.div_ceil(10).max(1);
     let rows: Vec<Row> = rows
         .into_par_iter()
+        .with_max_len(1)
         .map(|(mut row, invalid)| {
+            let t0 = Instant::now();
             row.result = match (invalid, &row.scenario) {
                 (Some(r), _) => r,
-                (None, Some(s)) => run_one(s, &runs_dir),
+                (None, Some(s)) => run_one(s, &runs_dir, args.trajectories),
                 (None, None) => RunResult::Error("no scenario".into()),
             };
-            if row.collisions() > 0 {
+            row.run_s = t0.elapsed().as_secs_f64();
+            if row.collisions() > 0 || !row.violations().is_empty() {
                 let n = collided.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
-                bar.set_message(format!("COLLISIONS in {n} scenarios"));
+                bar.set_message(format!("{n} scenarios unsafe"));
             }
             bar.inc(1);
+            let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            if !terminal && (n.is_multiple_of(step) || n == total) && total >= 20 {
+                eprintln!(
+                    "sweep: {n}/{total} scenarios, {:.0} s",
+                    start.elapsed().as_secs_f64()
+                );
+            }
             row
         })
         .collect();

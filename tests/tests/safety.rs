@@ -77,18 +77,63 @@ fn assert_invariants(s: &Value, name: &str) {
     );
 }
 
+/// Item 5: five drones in a line exactly `d_min` apart on the tethered plant with noise. Before:
+/// the robust margin on `d_min` made the MPC infeasible at tick 0 and on all 601 ticks; the
+/// chain never moved (and drifted to 1.4485 m at a tick on the tail). Now the margin is phased
+/// in: the mission completes, every tick is solved with S(k), `d_min` holds at every tick, and
+/// the summary says when the margin was phased in.
+#[test]
+fn a_chain_started_at_d_min_phases_its_margin_in_and_flies() {
+    let s = fly("line-5-at-d-min-tethered");
+    assert_eq!(s["outcome"], "completed", "{}", s["message"]);
+    assert!(
+        num(&s, &["mpc", "margin_phased_ticks"]) >= 1.0,
+        "{}",
+        s["mpc"]
+    );
+    assert_eq!(num(&s, &["mpc", "first_margin_phased_tick"]), 0.0);
+    assert_eq!(num(&s, &["mpc", "fallback_ticks"]), 0.0, "{}", s["mpc"]);
+    assert_eq!(
+        s["faults"].as_array().map(Vec::len),
+        Some(0),
+        "{}",
+        s["faults"]
+    );
+    let d = num(&s, &["safety", "min_inter_drone_distance_ticks"]);
+    assert!(d >= 1.5 - 1e-6, "inter-drone distance {d} at a tick");
+    assert_eq!(num(&s, &["safety", "collisions"]), 0.0);
+}
+
+/// Before: on the tethered plant with noise, a drone hovered for hundreds of ticks beside an
+/// unknown obstacle on a *reduced* pair (its tether nearer a reading than the full clearance).
+/// Each new polygon kept only the clearance the tether had, the noise let the drone drift to its
+/// edge, and the next polygon kept less: the clearance ratcheted down to `drone_radius` and the
+/// drone hit the obstacle (141 106 colliding instants from tick 528, min clearance -0.026 m).
+/// Now the MPC asks the drones of a reduced pair to win the lost clearance back (the insets).
+#[test]
+fn a_reduced_pair_does_not_ratchet_its_clearance_away() {
+    let s = fly("sweep-s21-d2-0000-tethered");
+    assert_invariants(&s, "sweep-s21-d2-0000-tethered");
+    let c = num(&s, &["safety", "min_drone_clearance"]);
+    assert!(c >= 0.1, "drone clearance {c}");
+}
+
 /// Before: a pair with a reading nearer its tether than `drone_radius` was flagged blocked,
 /// its polygon ignored those readings, and the MPC used it all the same; the polygon came to
 /// overlap the obstacle (0.0005 m^2 at tick 338, growing) and the tethers entered it (110 303
 /// colliding instants). Now a blocked pair is never a safe set: the MPC keeps the last
-/// feasible one.
+/// feasible one (unit test `an_unsafe_set_is_never_solved_with`). Since the reduced pairs' insets
+/// the tether here comes near the obstacle (reduced polygons) and wins its clearance back
+/// before the pair is ever blocked.
 #[test]
 fn a_blocked_pair_is_never_used_as_a_safe_set() {
     let s = fly("sweep-s4242-d10-0013");
     assert_invariants(&s, "0013");
-    // The pair does get blocked on this mission: the rule is exercised, not avoided.
-    assert!(num(&s, &["safety", "polygon_violations", "unsafe_polygons"]) > 0.0);
-    assert!(num(&s, &["mpc", "unsafe_set_ticks"]) > 0.0);
+    assert!(num(&s, &["safety", "polygon_violations", "reduced_polygons"]) > 0.0);
+    // Whenever a polygon was not safe, the MPC did not solve with its set.
+    let unsafe_polygons = num(&s, &["safety", "polygon_violations", "unsafe_polygons"]);
+    let refused = num(&s, &["mpc", "unsafe_set_ticks"]);
+    assert!(unsafe_polygons == 0.0 || refused > 0.0, "{}", s["mpc"]);
 }
 
 /// Before: a tether beside an obstacle came within `drone_radius` of its readings, the pair's
@@ -112,27 +157,21 @@ fn ten_drones_on_the_fallback_never_stretch_a_tether() {
     assert!(l <= 8.0, "max tether {l}");
 }
 
-/// A sample of the generator's worlds: five seeds, chain lengths 1, 2, 3, 5 and 10. `stem
-/// sweep` exits 3 when any scenario breaks an invariant; each row is checked too.
+/// A sample of the generator's worlds in one `stem sweep` call: five seeds, chain lengths 1,
+/// 2, 3 and 5, and one seed at 10 drones. `stem sweep` exits 3 when any scenario breaks an
+/// invariant; each row is checked too, and the summary has one group per chain length.
 #[test]
 fn a_sample_sweep_over_seeds_and_chain_lengths_breaks_no_invariant() {
-    for (seed, nd, count) in [
-        (101, 1, 3),
-        (202, 2, 3),
-        (303, 3, 3),
-        (404, 5, 2),
-        (505, 10, 1),
-    ] {
-        let out = scratch_dir(&format!("safety-sweep-{seed}-{nd}"));
+    for (seeds, drones, groups) in [("101..105", "1,2,3,5", 4usize), ("505", "10", 1)] {
+        let out = scratch_dir(&format!("safety-sweep-{drones}"));
         let out_s = out.display().to_string();
-        let (seed_s, nd_s, count_s) = (seed.to_string(), nd.to_string(), count.to_string());
         let run = stem([
-            "sweep", "--seed", &seed_s, "--count", &count_s, "--drones", &nd_s, "--out", &out_s,
+            "sweep", "--seeds", seeds, "--count", "1", "--drones", drones, "--out", &out_s,
         ]);
         assert_eq!(
             run.code,
             Some(0),
-            "sweep seed {seed} Nd {nd}:\n{}\n{}",
+            "sweep seeds {seeds} Nd {drones}:\n{}\n{}",
             run.stdout,
             run.stderr
         );
@@ -148,6 +187,64 @@ fn a_sample_sweep_over_seeds_and_chain_lengths_breaks_no_invariant() {
             assert_invariants(&s, &e.file_name().to_string_lossy());
             n += 1;
         }
-        assert_eq!(n, count, "seed {seed} Nd {nd}");
+        let seeds_n = if seeds.contains("..") { 5 } else { 1 };
+        assert_eq!(n, seeds_n * groups, "seeds {seeds} Nd {drones}");
+        let text = std::fs::read_to_string(out.join("summary.json")).unwrap_or_default();
+        let summary: Value = serde_json::from_str(&text).unwrap_or(Value::Null);
+        let g = summary["groups"].as_array().map_or(0, Vec::len);
+        assert_eq!(g, groups, "{text}");
+        assert_eq!(summary["count"], n, "{text}");
+    }
+}
+
+/// `--plant tethered` flies the same generated worlds on the tethered plant with the twins'
+/// sensor noise: the files say so, the runs have the tethered plant's figures, and the table
+/// names the plant.
+#[test]
+fn a_sweep_on_the_tethered_plant_flies_the_same_worlds_with_noise() {
+    let out = scratch_dir("safety-sweep-tethered");
+    let out_s = out.display().to_string();
+    let run = stem([
+        "sweep",
+        "--seeds",
+        "7,8",
+        "--count",
+        "1",
+        "--drones",
+        "1,2",
+        "--plant",
+        "control-oriented,tethered",
+        "--out",
+        &out_s,
+    ]);
+    assert!(
+        matches!(run.code, Some(0 | 3)),
+        "{}\n{}",
+        run.stdout,
+        run.stderr
+    );
+    let table = std::fs::read_to_string(out.join("table.csv")).unwrap_or_default();
+    let rows: Vec<&str> = table.lines().skip(1).collect();
+    assert_eq!(rows.len(), 8, "{table}");
+    let tethered: Vec<&&str> = rows.iter().filter(|r| r.contains(",tethered,")).collect();
+    assert_eq!(tethered.len(), 4, "{table}");
+    for name in ["sweep-s7-d1-0000", "sweep-s8-d2-0000"] {
+        let plain =
+            std::fs::read_to_string(out.join(format!("scenarios/{name}.toml"))).unwrap_or_default();
+        let noisy = std::fs::read_to_string(out.join(format!("scenarios/{name}-tethered.toml")))
+            .unwrap_or_default();
+        assert!(!plain.contains("tethered"), "{plain}");
+        assert!(noisy.contains("model = \"tethered\""), "{noisy}");
+        assert!(noisy.contains("state_noise_std = 0.02"), "{noisy}");
+        // The same world: the obstacles and targets are those of the plain file.
+        let obstacles = |t: &str| t.lines().filter(|l| l.starts_with("center")).count();
+        assert_eq!(obstacles(&plain), obstacles(&noisy));
+        let text = std::fs::read_to_string(out.join(format!("runs/{name}-tethered/summary.json")))
+            .unwrap_or_default();
+        let s: Value = serde_json::from_str(&text).unwrap_or(Value::Null);
+        assert!(
+            s["plant"].is_object(),
+            "{name}: no tethered plant figures: {text}"
+        );
     }
 }

@@ -13,12 +13,13 @@ const DRONES: &str = "2";
 
 /// Columns whose values are wall-clock measurements (the only ones allowed to differ between
 /// two sweeps with the same seed).
-const TIMING: [&str; 5] = [
+const TIMING: [&str; 6] = [
     "tick_p50_ms",
     "tick_p99_ms",
     "mpc_p50_ms",
     "mpc_p99_ms",
     "planner_max_ms",
+    "run_s",
 ];
 
 /// The mission outcomes a row may have (the sweep's own `invalid` and `error` excluded).

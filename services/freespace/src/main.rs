@@ -160,6 +160,7 @@ fn run(cli: &Cli) -> Result<()> {
                 &shrink,
             );
             let flags: Vec<_> = pairs.iter().map(|p| p.flags).collect();
+            let insets: Vec<f64> = pairs.iter().map(|p| p.inset(fs.params())).collect();
             let polygons: Vec<_> = pairs.into_iter().map(|p| p.polygon).collect();
             let compute = now_ns().saturating_sub(t0);
             lat.compute(compute);
@@ -168,6 +169,9 @@ fn run(cli: &Cli) -> Result<()> {
                 m.set(&polygons).map(|()| {
                     for (j, f) in flags.iter().enumerate() {
                         m.set_flags(j, f.blocked, f.reduced, f.reading_violation);
+                    }
+                    for (j, d) in insets.iter().enumerate() {
+                        m.set_inset(j, *d);
                     }
                 })
             })?;

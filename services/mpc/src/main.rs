@@ -28,8 +28,8 @@ struct Cli {
 #[derive(Default)]
 struct Slot {
     state: Option<(f64, Vec<DroneState>, u64)>,
-    /// The polygons and whether every one is safe.
-    polygons: Option<(Vec<ConvexPolygon>, bool)>,
+    /// The polygons, whether every one is safe, and their insets.
+    polygons: Option<(Vec<ConvexPolygon>, bool, Vec<f64>)>,
     goals: Option<Vec<Vec2>>,
 }
 
@@ -76,7 +76,8 @@ fn run(cli: &Cli) -> Result<()> {
         polytopes.drain(|m, recv| {
             lat.hop(m, role, recv);
             if m.header.tick >= next_tick {
-                gather.slot(m.header.tick).polygons = Some((m.polygons(), m.all_safe()));
+                gather.slot(m.header.tick).polygons =
+                    Some((m.polygons(), m.all_safe(), m.insets().to_vec()));
             }
         })?;
         directive.drain(|m, recv| {
@@ -133,11 +134,12 @@ fn run(cli: &Cli) -> Result<()> {
             };
             let t0 = now_ns();
             let output = match (&slot.polygons, &slot.goals) {
-                (Some((polygons, safe)), Some(goals)) => mpc.step_checked(
+                (Some((polygons, safe, insets)), Some(goals)) => mpc.step_checked(
                     &MpcInput {
                         states: &states,
                         goals,
                         polygons,
+                        insets,
                     },
                     *safe,
                 ),

@@ -122,6 +122,7 @@ impl Faults {
                 detected_tick: tick,
                 recovered_tick: None,
                 held_ticks: 0,
+                cause: String::new(),
             });
         }
     }

@@ -206,6 +206,20 @@ pub struct PairPolygon {
     pub reading_clearance: f64,
 }
 
+impl PairPolygon {
+    /// m, how much deeper than the polygon's edges its drones should keep: the full clearance
+    /// of `params` minus the clearance the polygon was built with. 0 for a pair built with the
+    /// full clearance; for a reduced pair, the margin the tether gave up, which the MPC asks
+    /// the drones to win back ([`crate::mpc::MpcInput::insets`]): a drone at depth `d` inside
+    /// a polygon whose edges keep `c` from every reading keeps `c + d` itself, and so does
+    /// the tether between two such drones. Without it, the clearance of a reduced pair
+    /// ratchets down tick after tick to `drone_radius` (issue 16).
+    pub fn inset(&self, params: &FreeSpaceParams) -> f64 {
+        let d = params.clearance() - self.clearance;
+        if d.is_finite() { d.max(0.0) } else { 0.0 }
+    }
+}
+
 /// One reading of a merged pair scan `L_{i,i+1}` (3.15).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MergedReading {

@@ -72,6 +72,9 @@ pub struct MpcConfig {
     pub predicted_margin: f64,
     /// m, the robust margin added to `d_min` at the predicted samples (`[params] d_margin`).
     pub d_margin: f64,
+    /// m, the robust margin taken off `tether_max` (the same uncertainty of two neighbours'
+    /// distance as `d_margin`, [`RobustMargins::tether`]); 0 on the noise-free model.
+    pub tether_margin: f64,
     /// Instants inside each predicted interval at which the polygons are also imposed.
     pub inner_samples: usize,
     /// Solve the condensed program (states eliminated through the model, only the inputs are
@@ -96,6 +99,7 @@ impl MpcConfig {
             a_max: p.a_max - rm.a,
             d_min: p.d_min,
             d_margin: rm.d,
+            tether_margin: rm.tether,
             tether_max: p.tether_max,
             q_weight: p.q_weight,
             tu_weight: p.tu_weight,
@@ -123,6 +127,10 @@ pub struct RobustMargins {
     pub a: f64,
     /// m, added to `d_min`.
     pub d: f64,
+    /// m, taken off `tether_max` at the predicted samples and over the applied interval: two
+    /// neighbours' distance is uncertain by as much as `d` either way. 0 without noise or
+    /// mismatch.
+    pub tether: f64,
     /// m, added to the clearance the free space keeps from every reading: the readings are
     /// placed from the estimated position with noisy ranges, so the true surface may be
     /// nearer by the range error plus the position error, taken at 3 sigma
@@ -154,6 +162,7 @@ pub fn robust_margins(s: &Scenario) -> RobustMargins {
         v: 3.0 * sv,
         a: p.k_vel * (p.k_pos * 3.0 * sp + 3.0 * sv),
         d: 3.0 * std::f64::consts::SQRT_2 * sp,
+        tether: 0.0,
         clearance: 0.0,
     };
     let sr = s.lidar.noise_std.max(0.0);
@@ -178,14 +187,35 @@ pub fn robust_margins(s: &Scenario) -> RobustMargins {
         v: pick(p.v_margin, auto.v, p.v_max),
         a: pick(p.a_margin, auto.a, p.a_max),
         d: pick(p.d_margin, auto.d, f64::INFINITY),
+        // Never within 5 cm of what the planner keeps below tether_max at its configurations
+        // ([`crate::sim::PLANNER_TETHER_MARGIN`]), so that goals stay reachable.
+        tether: auto.d.min(crate::sim::PLANNER_TETHER_MARGIN - 0.05),
         clearance: if reading.is_finite() { reading } else { 0.0 },
     }
 }
 
+/// How [`Mpc::filtered`]'s nearest safe reference treats the tethers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Tethers {
+    /// Every tether within `tether_max` over the applied interval (cones).
+    Hard,
+    /// The same cones, each tether allowed to stretch by a penalised slack: the least stretch
+    /// the polygons allow.
+    Soft,
+    /// No tether constraint.
+    Ignored,
+}
+
+/// Cost per metre of a tether's stretch beyond `tether_max` in the filter's soft branch,
+/// against the squared move of the references (m^2): a centimetre of stretch costs as much as
+/// moving the references by a metre, so the filter stretches a tether only as far as keeping
+/// the drones in their polygons needs.
+const SOFT_TETHER_WEIGHT: f64 = 100.0;
+
 /// m/s off `v_max` on the tethered plant: the low-level controller overshoots the velocity
 /// the model predicts by a little when a tether's pull changes (3.4e-5 m/s above `v_max` on
 /// thesis-unknown-blocked-tethered without noise and without this allowance).
-pub const TETHERED_V_ALLOWANCE: f64 = 0.01;
+pub const TETHERED_V_ALLOWANCE: f64 = 0.06;
 
 /// Everything the MPC needs at tick k.
 #[derive(Clone, Copy, Debug)]
@@ -196,6 +226,10 @@ pub struct MpcInput<'a> {
     pub goals: &'a [Vec2],
     /// The safe set S(k): one polygon per tether (tether Nd joins drone Nd and the GS).
     pub polygons: &'a [ConvexPolygon],
+    /// m per polygon, how much deeper than its edges the drones of that pair keep at the
+    /// predicted samples: the full clearance minus the clearance the polygon was built with
+    /// ([`crate::freespace::PairPolygon::inset`]; non-zero for a reduced pair). Empty: all 0.
+    pub insets: &'a [f64],
 }
 
 /// A predicted plan: `inputs[j][i]` is `u_i(j|k)`, `states[j][i]` is `x_i(j|k)`, j = 0..N.
@@ -273,6 +307,18 @@ pub struct MpcStats {
     /// `fallback_ticks`, not in `infeasible_ticks`.
     #[serde(default)]
     pub unsafe_set_ticks: u64,
+    /// Ticks solved with S(k) only once the robust margin on `d_min` was phased in: some pair
+    /// (or drone Nd and the GS) was closer than `d_min + d_margin` and the program with the
+    /// whole margin at every sample was infeasible (see [`Mpc::step_checked`]).
+    #[serde(default)]
+    pub margin_phased_ticks: u64,
+    /// The first of those ticks (counted from the MPC's first step).
+    #[serde(default)]
+    pub first_margin_phased_tick: Option<u64>,
+    /// The longest run of consecutive ticks whose reference did not come from a program solved
+    /// with S(k) (fallback ticks in a row).
+    #[serde(default)]
+    pub longest_fallback_streak: u64,
 }
 
 /// The MPC stage: configuration plus the internal state of 3.49 (last feasible set, last plan,
@@ -284,10 +330,21 @@ pub struct Mpc {
     tick_g: Matrix4x2<f64>,
     sub: Vec<(Matrix4<f64>, Matrix4x2<f64>)>,
     last_feasible: Option<Vec<ConvexPolygon>>,
+    /// The insets of the last feasible set.
+    last_insets: Vec<f64>,
+    /// The insets of the polygons the next solve uses.
+    solve_insets: Vec<f64>,
     last_plan: Option<Plan>,
     last_u: Option<Vec<Vec2>>,
     stats: MpcStats,
     ws: Workspace,
+    /// Steps taken (ticks), for [`MpcStats::first_margin_phased_tick`].
+    steps: u64,
+    /// Fallback ticks in a row so far.
+    streak: u64,
+    /// The `d_min` rows of the next solve phase their robust margin in
+    /// ([`Mpc::d_min_at`]).
+    phased: bool,
 }
 
 /// Work counters of the conic solver over a run (not part of the summary: they describe the
@@ -726,10 +783,15 @@ impl Mpc {
             tick_g: d.g,
             sub,
             last_feasible: None,
+            last_insets: Vec::new(),
+            solve_insets: Vec::new(),
             last_plan: None,
             last_u: None,
             stats: MpcStats::default(),
             ws: Workspace::default(),
+            steps: 0,
+            streak: 0,
+            phased: false,
         }
     }
 
@@ -775,16 +837,54 @@ impl Mpc {
     /// S(k) is never solved with (counted in `unsafe_set_ticks`) and the tick goes on as if it
     /// were infeasible: the last feasible set, then the tail.
     pub fn step_checked(&mut self, input: &MpcInput<'_>, safe: bool) -> MpcOutput {
+        let tick = self.steps;
+        self.steps += 1;
+        let out = self.step_inner(input, safe, tick);
+        if out.outcome == MpcOutcome::Solved {
+            self.streak = 0;
+        } else {
+            self.streak += 1;
+            self.stats.longest_fallback_streak =
+                self.stats.longest_fallback_streak.max(self.streak);
+        }
+        out
+    }
+
+    /// [`Mpc::step_checked`] without the streak bookkeeping. A program that is infeasible while
+    /// some pair is closer than `d_min + d_margin` (a state that violates the tightened bound,
+    /// whatever the physical one) is solved once more with the margin phased in
+    /// ([`Mpc::d_min_at`]): the pair is asked to open by a little each sample instead of by the
+    /// whole margin at once.
+    fn step_inner(&mut self, input: &MpcInput<'_>, safe: bool, tick: u64) -> MpcOutput {
         let lin = self.linearisation_points(input.states);
+        let tight = self.margin_violated(input.states);
         let mut solves = 0;
         let mut status = String::from("not solved: a polygon of S(k) is not safe");
         if safe {
+            self.solve_insets = input.insets.to_vec();
             let (first, st) = self.solve(input, input.polygons, &lin);
             solves = 1;
             status = st;
             if let Some(plan) = first {
                 self.last_feasible = Some(input.polygons.to_vec());
+                self.last_insets = input.insets.to_vec();
+                let plan = self.clamped(plan, input.states);
                 return self.apply(plan, MpcOutcome::Solved, solves, status);
+            }
+            if tight {
+                self.phased = true;
+                let (phased, _) = self.solve(input, input.polygons, &lin);
+                self.phased = false;
+                solves += 1;
+                if let Some(plan) = phased {
+                    self.stats.margin_phased_ticks += 1;
+                    self.stats.first_margin_phased_tick.get_or_insert(tick);
+                    self.last_feasible = Some(input.polygons.to_vec());
+                    self.last_insets = input.insets.to_vec();
+                    status = "solved with the d_min margin phased in".into();
+                    let plan = self.clamped(plan, input.states);
+                    return self.apply(plan, MpcOutcome::Solved, solves, status);
+                }
             }
             self.stats.infeasible_ticks += 1;
         } else {
@@ -792,10 +892,14 @@ impl Mpc {
         }
         self.stats.fallback_ticks += 1;
         if let Some(last) = self.last_feasible.take() {
+            self.phased = tight;
+            self.solve_insets = self.last_insets.clone();
             let (second, _) = self.solve(input, &last, &lin);
+            self.phased = false;
             solves += 1;
             self.last_feasible = Some(last);
             if let Some(plan) = second {
+                let plan = self.clamped(plan, input.states);
                 return self.apply(plan, MpcOutcome::LastFeasibleSet, solves, status);
             }
         }
@@ -818,6 +922,9 @@ impl Mpc {
     /// Like [`Mpc::step`] but without solving: the tail of the last plan (or hold). Used when
     /// the stage has no fresh data in time (a late or missing upstream stage).
     pub fn fallback(&mut self, states: &[DroneState]) -> MpcOutput {
+        self.steps += 1;
+        self.streak += 1;
+        self.stats.longest_fallback_streak = self.stats.longest_fallback_streak.max(self.streak);
         self.stats.fallback_ticks += 1;
         self.stats.tail_ticks += 1;
         let plan = match &self.last_plan {
@@ -911,8 +1018,10 @@ impl Mpc {
         (lo, hi)
     }
 
-    /// A tail plan whose first reference is clamped into the exact velocity and acceleration
-    /// intervals of the current state: the tail's intervals were only checked at the samples.
+    /// A plan whose first reference is clamped into the exact velocity and acceleration
+    /// intervals of the current state: the tail's intervals were only checked at the samples,
+    /// and a solved plan meets them only to the solver's tolerance (an `AlmostSolved` program
+    /// of 16 drones overshot `a_max - margin` by 1.7e-5 m/s^2; sweep seed 11, Nd 16).
     fn clamped(&self, mut plan: Plan, states: &[DroneState]) -> Plan {
         if let Some(u0) = plan.inputs.first_mut() {
             for (u, s) in u0.iter_mut().zip(states) {
@@ -951,16 +1060,20 @@ impl Mpc {
         self.stats.filtered_ticks += 1;
         // The safety hierarchy (docs/mpc.md): the polygons (obstacle clearance) are never
         // traded; then the tethers; d_min is not filtered. With polygons: polygons and
-        // tethers, else polygons alone, else the clamped tail, which brakes to rest. Without a
-        // last feasible set (before any solve) only the tethers can be served.
+        // tethers, else polygons with the least stretch, else polygons alone, else the clamped
+        // tail, which brakes to rest. Without a last feasible set (before any solve) only the
+        // tethers can be served.
         let safe = match polys {
             Some(p) => self
-                .nearest_safe(&u0, states, Some(p), true)
+                .nearest_safe(&u0, states, Some(p), Tethers::Hard)
                 .filter(|u| self.tethers_hold(u, states))
-                .or_else(|| self.nearest_safe(&u0, states, Some(p), false)),
+                .or_else(|| self.nearest_safe(&u0, states, Some(p), Tethers::Soft))
+                .or_else(|| self.nearest_safe(&u0, states, Some(p), Tethers::Ignored)),
+            // Without polygons the hard cones' answer serves even when a tether still
+            // lengthens at the end of the tick: it is within tether_max over it.
             None => self
-                .nearest_safe(&u0, states, None, true)
-                .filter(|u| self.tethers_hold(u, states)),
+                .nearest_safe(&u0, states, None, Tethers::Hard)
+                .filter(|u| self.tethers_within(u, states)),
         };
         let Some(safe) = safe else {
             return plan;
@@ -1006,23 +1119,73 @@ impl Mpc {
     }
 
     /// Whether references `u`, applied from `states` for one tick, keep every tether within
-    /// `tether_max` at every physics substep (the exact model).
+    /// `tether_max` at every physics substep and end it with every tether able to stop within
+    /// it ([`Mpc::tethers_within`], [`Mpc::tethers_can_stop`]).
     fn tethers_hold(&self, u: &[Vec2], states: &[DroneState]) -> bool {
+        self.tethers_within(u, states) && self.tethers_can_stop(u, states)
+    }
+
+    /// Whether references `u`, applied from `states` for one tick, keep every tether within
+    /// `tether_max` at every physics substep (the exact model).
+    fn tethers_within(&self, u: &[Vec2], states: &[DroneState]) -> bool {
         let nd = states.len();
         let limit = self.cfg.tether_max - self.cfg.margin;
         self.sub.iter().all(|(fs, gs)| {
-            let at = |i: usize| {
-                let x = fs * states[i].to_vector() + gs * nalgebra::Vector2::new(u[i].x, u[i].y);
-                Vec2::new(x[0], x[1])
-            };
             (0..nd).all(|i| {
+                let a = self.after(fs, gs, states, u, i);
                 let other = if i + 1 < nd {
-                    at(i + 1)
+                    let b = self.after(fs, gs, states, u, i + 1);
+                    Vec2::new(b[0], b[1])
                 } else {
                     self.cfg.ground_station
                 };
-                (at(i) - other).norm() <= limit
+                (Vec2::new(a[0], a[1]) - other).norm() <= limit
             })
+        })
+    }
+
+    /// The state of drone `i` after the substep `(fs, gs)` under reference `u[i]`.
+    fn after(
+        &self,
+        fs: &Matrix4<f64>,
+        gs: &Matrix4x2<f64>,
+        states: &[DroneState],
+        u: &[Vec2],
+        i: usize,
+    ) -> nalgebra::Vector4<f64> {
+        fs * states[i].to_vector() + gs * nalgebra::Vector2::new(u[i].x, u[i].y)
+    }
+
+    /// Whether every tether that ends the tick under `u` lengthening can still stop within
+    /// `tether_max`.
+    fn tethers_can_stop(&self, u: &[Vec2], states: &[DroneState]) -> bool {
+        let nd = states.len();
+        let limit = self.cfg.tether_max - self.cfg.margin;
+        // The length brakes at a_max / 4 (two drones braking apart can do 2 a_max; the rest is
+        // for the controller's lag and for the neighbouring tethers that pull the same drones):
+        // a tail that ended 4 mm short of tether_max, still lengthening, left no reference the
+        // next tick that held the tether (sweep-s4242-d10-0001 after issue 16's insets: 6
+        // substeps at up to 8.0009 m; braking at a_max, the same).
+        let Some((fs, gs)) = self.sub.last() else {
+            return true;
+        };
+        let brake = 0.5 * self.cfg.a_max.max(1e-6);
+        (0..nd).all(|i| {
+            let a = self.after(fs, gs, states, u, i);
+            let (pb, vb) = if i + 1 < nd {
+                let b = self.after(fs, gs, states, u, i + 1);
+                (Vec2::new(b[0], b[1]), Vec2::new(b[2], b[3]))
+            } else {
+                (self.cfg.ground_station, Vec2::zeros())
+            };
+            let d = Vec2::new(a[0], a[1]) - pb;
+            let len = d.norm();
+            let rate = if len > 1e-12 {
+                (Vec2::new(a[2], a[3]) - vb).dot(&d) / len
+            } else {
+                0.0
+            };
+            len + rate.max(0.0).powi(2) / brake <= limit
         })
     }
 
@@ -1032,9 +1195,12 @@ impl Mpc {
     /// margin for the curvature of the length between those instants (at most
     /// `|l''| dt^2 / 8 < 8 mm` for `dt = 0.1 s` with the acceleration bound; the planner keeps
     /// 15 cm below `tether_max`, so a chain parked at its targets never sits in that margin).
-    /// Each is `(i, other, t, d)`: `|u_i - u_other - d| <= t` with `u_other = 0` for the GS,
+    /// Each is `(i, other, t, d, gain)`: `|u_i - u_other - d| <= t` with `u_other = 0` for the GS,
     /// that is `|fa - fb + gain (ua - ub)| <= L` divided by the substep's gain.
-    fn applied_tether_cones(&self, x0: &[DroneState]) -> Vec<(usize, Option<usize>, f64, Vec2)> {
+    fn applied_tether_cones(
+        &self,
+        x0: &[DroneState],
+    ) -> Vec<(usize, Option<usize>, f64, Vec2, f64)> {
         let cfg = &self.cfg;
         let nd = x0.len();
         let reach = 2.0 * std::f64::consts::SQRT_2 * cfg.v_max * cfg.ts + 0.05;
@@ -1043,7 +1209,8 @@ impl Mpc {
         for i in 0..nd {
             let other = (i + 1 < nd).then_some(i + 1);
             let pb = other.map_or(cfg.ground_station, |o| x0[o].p);
-            if (x0[i].p - pb).norm() + reach < cfg.tether_max {
+            let limit = self.applied_tether_limit((x0[i].p - pb).norm());
+            if (x0[i].p - pb).norm() + reach < limit {
                 continue;
             }
             let xa = x0[i].to_vector();
@@ -1058,8 +1225,8 @@ impl Mpc {
                     Some(xb) => Vec2::new((fs.row(0) * xb)[0], (fs.row(1) * xb)[0]),
                     None => cfg.ground_station,
                 };
-                let t = (cfg.tether_max - TETHER_CURVATURE_MARGIN - cfg.margin) / gain;
-                out.push((i, other, t, (fa - fb) / gain));
+                let t = (limit - TETHER_CURVATURE_MARGIN - cfg.margin) / gain;
+                out.push((i, other, t, (fa - fb) / gain, gain));
             }
         }
         out
@@ -1088,11 +1255,10 @@ impl Mpc {
         u: &[Vec2],
         states: &[DroneState],
         polys: Option<&[ConvexPolygon]>,
-        tethers: bool,
+        tethers: Tethers,
     ) -> Option<Vec<Vec2>> {
         let cfg = &self.cfg;
         let nd = states.len();
-        let nz = 2 * nd;
         let var = |i: usize, c: usize| 2 * i + c;
         let m = cfg.margin;
         let mut ineq = Rows::default();
@@ -1113,13 +1279,32 @@ impl Mpc {
                 }
             }
         }
-        let cones = if tethers {
-            self.applied_tether_cones(states)
-        } else {
+        // The tether cones: hard, or (`Tethers::Soft`) each tether may stretch by a slack
+        // `s_t >= 0` (m) that costs `SOFT_TETHER_WEIGHT` per metre, far above any move of the
+        // references: an exact penalty, so that the stretch is the least the polygons allow.
+        let cones = if tethers == Tethers::Ignored {
             Vec::new()
+        } else {
+            self.applied_tether_cones(states)
         };
-        for (i, other, t, d) in cones {
-            soc.push(&[], t);
+        let soft = tethers == Tethers::Soft;
+        let mut slack_of: Vec<usize> = Vec::new();
+        for &(i, ..) in &cones {
+            if soft && !slack_of.contains(&i) {
+                slack_of.push(i);
+            }
+        }
+        let nz = 2 * nd + slack_of.len();
+        let slack = |i: usize| slack_of.iter().position(|&t| t == i).map(|k| 2 * nd + k);
+        for k in 0..slack_of.len() {
+            ineq.push(&[(2 * nd + k, -1.0)], 0.0);
+        }
+        for (i, other, t, d, gain) in cones {
+            match slack(i) {
+                // |...| <= t + s / gain: the length at the substep is gain |...|.
+                Some(sv) if gain > 0.0 => soc.push(&[(sv, -1.0 / gain)], t),
+                _ => soc.push(&[], t),
+            }
             for c in 0..2 {
                 soc.add(var(i, c), -1.0);
                 if let Some(o) = other {
@@ -1129,15 +1314,23 @@ impl Mpc {
             }
             soc_dims.push(3);
         }
-        // Cost |u' - u|^2.
+        // Cost |u' - u|^2 (+ the slacks' weight).
         let p_mat = CscMatrix::new_from_triplets(
             nz,
             nz,
-            (0..nz).collect(),
-            (0..nz).collect(),
-            vec![2.0; nz],
+            (0..2 * nd).collect(),
+            (0..2 * nd).collect(),
+            vec![2.0; 2 * nd],
         );
-        let q: Vec<f64> = (0..nz).map(|k| -2.0 * u[k / 2][k % 2]).collect();
+        let q: Vec<f64> = (0..nz)
+            .map(|k| {
+                if k < 2 * nd {
+                    -2.0 * u[k / 2][k % 2]
+                } else {
+                    SOFT_TETHER_WEIGHT
+                }
+            })
+            .collect();
         let mut a = Csc::default();
         let mut b = Vec::new();
         a.fill(&[&ineq, &soc], nz, &mut b);
@@ -1174,6 +1367,91 @@ impl Mpc {
     /// samples: `d_min` plus the robust margin.
     fn d_min_robust(&self) -> f64 {
         self.cfg.d_min + self.cfg.d_margin.max(0.0)
+    }
+
+    /// m per tick by which a pair closer than `d_min + d_margin` is asked to open while the
+    /// margin is phased in: small enough that a whole chain in a line, every pair tight, can
+    /// open together from rest (the leader then moves `(Nd + 1)` times the rate per tick, a
+    /// quarter of the `a_max ts^2` a drone covers from rest in one tick).
+    pub fn phase_rate(&self) -> f64 {
+        let cfg = &self.cfg;
+        cfg.a_max.max(0.0) * cfg.ts * cfg.ts / (4.0 * (cfg.nd + 1) as f64)
+    }
+
+    /// Whether some pair (or drone Nd and the GS) is closer now than `d_min + d_margin`, or
+    /// farther apart than `tether_max - tether_margin`.
+    fn margin_violated(&self, states: &[DroneState]) -> bool {
+        let dmin = self.d_min_robust();
+        let tmax = self.cfg.tether_max - self.cfg.tether_margin.max(0.0);
+        (0..states.len()).any(|i| {
+            let other = states.get(i + 1).map_or(self.cfg.ground_station, |s| s.p);
+            let d = (states[i].p - other).norm();
+            (self.cfg.d_margin > 0.0 && d < dmin) || (self.cfg.tether_margin > 0.0 && d > tmax)
+        })
+    }
+
+    /// The longest a tether `now` long may be at predicted sample `j`: `tether_max -
+    /// tether_margin`; when it is longer now, never longer than now (nor than `tether_max`),
+    /// shortening by [`Mpc::phase_rate`] per sample until the margin is back.
+    fn tether_limit_at(&self, j: usize, now: f64) -> f64 {
+        let cfg = &self.cfg;
+        let robust = cfg.tether_max - cfg.tether_margin.max(0.0);
+        if now <= robust {
+            robust
+        } else {
+            robust.max(now.min(cfg.tether_max) - j as f64 * self.phase_rate())
+        }
+    }
+
+    /// The longest a tether `now` long may be over the applied interval: `tether_max -
+    /// tether_margin`, or no longer than now (nor than `tether_max`) when it is longer.
+    fn applied_tether_limit(&self, now: f64) -> f64 {
+        let cfg = &self.cfg;
+        let robust = cfg.tether_max - cfg.tether_margin.max(0.0);
+        robust.max(now.min(cfg.tether_max))
+    }
+
+    /// The inset of half-plane `h` of drone `i`'s polygons: the largest inset among its
+    /// incident polygons that carry `h` ([`MpcInput::insets`] of the solve).
+    fn inset_of(&self, polys: &[ConvexPolygon], i: usize, h: &Halfspace) -> f64 {
+        incident_tethers(i)
+            .filter(|&t| t < polys.len())
+            .filter(|&t| polys[t].halfspaces.iter().any(|g| g == h))
+            .filter_map(|t| self.solve_insets.get(t).copied())
+            .filter(|d| d.is_finite())
+            .fold(0.0, f64::max)
+    }
+
+    /// The bound on `n . x(j)` of half-plane `h` at predicted sample `j` for a drone now at
+    /// `p0`: `b - pm` (the predicted margin `pm`), and, for an inset `d > 0` (a reduced pair),
+    /// the same rule on the edge moved `d` inwards; a drone beyond that edge now is asked to
+    /// move towards it by [`Mpc::phase_rate`] per sample, never to come nearer the real edge.
+    fn inset_bound(&self, h: &Halfspace, pm: f64, inset: f64, p0: Vec2, j: usize) -> f64 {
+        let m = self.cfg.margin;
+        let plain = h.b - pm;
+        if inset <= 0.0 {
+            return plain;
+        }
+        let b_in = h.b - inset;
+        let now = h.n.dot(&p0);
+        let room = b_in - now;
+        if room >= 0.0 {
+            plain.min(b_in - m - self.cfg.predicted_margin.min(0.5 * room))
+        } else {
+            plain.min((b_in - m).max(now - j as f64 * self.phase_rate()))
+        }
+    }
+
+    /// The distance a pair `d_now` apart must keep at predicted sample `j`: `d_min + d_margin`;
+    /// when the margin is phased in, `min(d_min + d_margin, d_now + j rate)` (never closer
+    /// than now, opening by [`Mpc::phase_rate`] per sample until the whole margin is back).
+    fn d_min_at(&self, j: usize, d_now: f64) -> f64 {
+        let full = self.d_min_robust();
+        if self.phased {
+            full.min(d_now + j as f64 * self.phase_rate())
+        } else {
+            full
+        }
     }
 
     /// Builds and solves the conic program with safe set `polys`. `None` when not solved.
@@ -1345,7 +1623,7 @@ impl Mpc {
             }
         }
         // The tether cones of the applied interval (see `applied_tether_cones`).
-        for (i, other, t, d) in self.applied_tether_cones(x0) {
+        for (i, other, t, d, _) in self.applied_tether_cones(x0) {
             // |fa - fb + gain (ua - ub)| <= L   <=>   [L/gain; (ua - ub) + (fa - fb)/gain] in SOC.
             soc.push(&[], t);
             for c in 0..2 {
@@ -1369,7 +1647,7 @@ impl Mpc {
         // box, an edge the box cannot touch is redundant: the same rows at every sample keep the
         // sparsity pattern fixed at no cost in exactness), padded to the reserved count.
         let last_box = reach_box(cfg, n as f64 * cfg.ts);
-        let pred_hs: Vec<Vec<(Halfspace, f64)>> = (0..nd)
+        let pred_hs: Vec<Vec<(Halfspace, f64, f64)>> = (0..nd)
             .map(|i| {
                 let p0 = x0[i].p;
                 drone_hs[i]
@@ -1380,8 +1658,9 @@ impl Mpc {
                         // distance each tick at most), one farther away keeps the whole margin.
                         let room = (h.b - h.n.dot(&p0)).max(0.0);
                         let pm = m + cfg.predicted_margin.min(0.5 * room);
+                        let inset = self.inset_of(polys, i, h);
                         let l1 = h.n.x.abs() + h.n.y.abs();
-                        (h.n.dot(&p0) + last_box * l1 > h.b - pm).then_some((*h, pm))
+                        (h.n.dot(&p0) + last_box * l1 > h.b - pm - inset).then_some((*h, pm, inset))
                     })
                     .collect()
             })
@@ -1420,10 +1699,10 @@ impl Mpc {
                 // Polygons (visibility rule), pruned to the edges the box can reach, at the
                 // sample and at instants inside the interval that starts there.
                 let first = ineq.len();
-                for (h, pm) in &pred_hs[i] {
+                for (h, pm, inset) in &pred_hs[i] {
                     ineq.push(
                         &[(lay.x(j, i, 0), h.n.x), (lay.x(j, i, 1), h.n.y)],
-                        h.b - pm,
+                        self.inset_bound(h, *pm, *inset, p0, j),
                     );
                 }
                 while ineq.len() < first + pred_rows[i] {
@@ -1473,7 +1752,7 @@ impl Mpc {
                         distance: cfg.d_min + m,
                     });
                 }
-                let dmin = self.d_min_robust();
+                let dmin = self.d_min_at(j, (x0[i].p - cfg.ground_station).norm());
                 ineq.push(
                     &[(lay.x(j, i, 0), -dir.x), (lay.x(j, i, 1), -dir.y)],
                     -(dmin + m) - dir.dot(&cfg.ground_station),
@@ -1492,7 +1771,7 @@ impl Mpc {
                     });
                 }
                 // dir . (p_i - p_{i+1}) >= d_min (+ the robust margin).
-                let dmin = self.d_min_robust();
+                let dmin = self.d_min_at(j, (x0[i].p - x0[i + 1].p).norm());
                 ineq.push(
                     &[
                         (lay.x(j, i, 0), -dir.x),
@@ -1514,9 +1793,11 @@ impl Mpc {
                 } else {
                     cfg.ground_station
                 };
-                let room = (cfg.tether_max - (x0[i].p - other).norm()).max(0.0);
+                let now = (x0[i].p - other).norm();
+                let limit = self.tether_limit_at(j, now);
+                let room = (limit - now).max(0.0);
                 let keep = (2.0 * cfg.predicted_margin).min(0.5 * room);
-                soc.push(&[], cfg.tether_max - m - keep);
+                soc.push(&[], limit - m - keep);
                 for c in 0..2 {
                     if i + 1 < nd {
                         soc.push(&[(lay.x(j, i, c), -1.0), (lay.x(j, i + 1, c), 1.0)], 0.0);
@@ -1879,6 +2160,7 @@ mod tests {
             // inside too, without constraining instants between the samples.
             predicted_margin: 2.0 * 0.5 * 0.5 / 8.0,
             d_margin: 0.0,
+            tether_margin: 0.0,
             inner_samples: 0,
             condensed: true,
         }
@@ -1933,11 +2215,13 @@ mod tests {
             states: &s,
             goals: &goal,
             polygons: &polys,
+            insets: &[],
         });
         let b = Mpc::new(sparse_cfg).step(&MpcInput {
             states: &s,
             goals: &goal,
             polygons: &polys,
+            insets: &[],
         });
         assert_eq!(a.outcome, MpcOutcome::Solved);
         assert_eq!(b.outcome, MpcOutcome::Solved);
@@ -1977,6 +2261,7 @@ mod tests {
                 states: &s,
                 goals: &goal,
                 polygons: &polys,
+                insets: &[],
             };
             // A clone has no solver: it sets one up from scratch.
             let mut fresh = mpc.clone();
@@ -2065,6 +2350,7 @@ mod tests {
                 states: &s,
                 goals: &goal,
                 polygons: &polys,
+                insets: &[],
             });
             assert_eq!(out.outcome, MpcOutcome::Solved, "{}", out.status);
             check_tick(&mpc, &s, &out.references, &polys);
@@ -2087,6 +2373,7 @@ mod tests {
                 states: &s,
                 goals: &goal,
                 polygons: &polys,
+                insets: &[],
             });
             assert_eq!(
                 out.outcome,
@@ -2121,6 +2408,7 @@ mod tests {
                 states: &s,
                 goals: &goal,
                 polygons: &polys,
+                insets: &[],
             });
             check_tick(&mpc, &s, &out.references, &polys);
             for i in 0..2 {
@@ -2201,7 +2489,7 @@ mod tests {
         let out = mpc.fallback(&s);
         assert_eq!(out.outcome, MpcOutcome::Tail);
         assert_eq!(mpc.stats().filtered_ticks, 1);
-        assert!(mpc.tethers_hold(&out.references, &s));
+        assert!(mpc.tethers_within(&out.references, &s));
         // Every substep: the tether within 8 m, and the velocity and acceleration bounds.
         for (fs, gs) in &mpc.sub {
             let at = |i: usize| {
@@ -2269,6 +2557,160 @@ mod tests {
         }
     }
 
+    /// One MPC tick that must be solved with S(k), checked at every substep, and the states it
+    /// leads to on the exact model.
+    fn solved_tick(
+        mpc: &mut Mpc,
+        states: &[DroneState],
+        goals: &[Vec2],
+        polys: &[ConvexPolygon],
+        insets: &[f64],
+        tick: usize,
+    ) -> Vec<DroneState> {
+        let out = mpc.step(&MpcInput {
+            states,
+            goals,
+            polygons: polys,
+            insets,
+        });
+        assert_eq!(
+            out.outcome,
+            MpcOutcome::Solved,
+            "tick {tick}: {}",
+            out.status
+        );
+        check_tick(mpc, states, &out.references, polys);
+        let (f, g) = (mpc.tick_f, mpc.tick_g);
+        states
+            .iter()
+            .zip(&out.references)
+            .map(|(s, r)| {
+                DroneState::from_vector(&(f * s.to_vector() + g * nalgebra::Vector2::new(r.x, r.y)))
+            })
+            .collect()
+    }
+
+    /// Item 5 of issue 16: five drones in a line exactly `d_min` apart, the last one `d_min`
+    /// from the GS, with a robust margin. Asking for `d_min + d_margin` at the first sample is
+    /// infeasible (the leader would have to move 5 margins in one tick); the margin phased in
+    /// is not, every pair keeps at least its distance and opens, and the whole margin comes
+    /// back within a few ticks.
+    #[test]
+    fn a_chain_at_d_min_phases_its_margin_in_instead_of_freezing() {
+        let mut c = cfg(5);
+        c.ground_station = Vec2::zeros();
+        c.d_margin = 0.127;
+        let mut mpc = Mpc::new(c.clone());
+        let mut states: Vec<DroneState> = (0..5)
+            .map(|i| DroneState::at_rest(Vec2::new(1.5 * (5 - i) as f64, 0.0)))
+            .collect();
+        let goals: Vec<Vec2> = states.iter().map(|s| s.p + Vec2::new(3.0, 0.0)).collect();
+        let polys: Vec<ConvexPolygon> = (0..5).map(|_| square(Vec2::new(5.0, 0.0), 20.0)).collect();
+        // The whole margin at once: infeasible (checked on a copy that is never phased).
+        let mut strict = Mpc::new(c.clone());
+        strict.phased = false;
+        let lin = strict.linearisation_points(&states);
+        let input = MpcInput {
+            states: &states,
+            goals: &goals,
+            polygons: &polys,
+            insets: &[],
+        };
+        assert!(strict.solve(&input, &polys, &lin).0.is_none());
+        let gap = |s: &[DroneState]| {
+            (0..5)
+                .map(|i| (s[i].p - s.get(i + 1).map_or(Vec2::zeros(), |n| n.p)).norm())
+                .fold(f64::INFINITY, f64::min)
+        };
+        let mut last_gap = gap(&states);
+        for tick in 0..30 {
+            states = solved_tick(&mut mpc, &states, &goals, &polys, &[], tick);
+            let now = gap(&states);
+            assert!(
+                now >= c.d_min - 1e-6,
+                "tick {tick}: a pair at {now} < d_min"
+            );
+            assert!(
+                now >= last_gap.min(c.d_min + c.d_margin) - 1e-4,
+                "tick {tick}: closed in"
+            );
+            last_gap = now;
+        }
+        let st = mpc.stats();
+        assert!(st.margin_phased_ticks >= 1, "{st:?}");
+        assert_eq!(st.first_margin_phased_tick, Some(0));
+        assert_eq!(st.fallback_ticks, 0);
+        assert!(
+            last_gap >= c.d_min + c.d_margin - 1e-3,
+            "margin not back: {last_gap}"
+        );
+    }
+
+    /// A reduced pair: its polygon keeps only 0.05 m of the clearance from a reading beside
+    /// the drone, 0.2 m less than the full clearance (the inset). The drone, 0.05 m from that
+    /// edge, is asked to win the inset back: it moves away from the edge tick after tick, never
+    /// nearer it, until it is the inset deep, and stays; without the inset it would sit at the
+    /// edge's predicted margin.
+    #[test]
+    fn a_reduced_pair_wins_its_clearance_back() {
+        let mut c = cfg(1);
+        c.ground_station = Vec2::new(-3.0, 0.0);
+        let mut mpc = Mpc::new(c.clone());
+        // The edge x <= 1 is the one near the reading; the goal lies beyond it.
+        let poly = ConvexPolygon::from_ccw(vec![
+            Vec2::new(-4.0, -3.0),
+            Vec2::new(1.0, -3.0),
+            Vec2::new(1.0, 3.0),
+            Vec2::new(-4.0, 3.0),
+        ]);
+        let polys = [poly];
+        let goals = [Vec2::new(3.0, 0.0)];
+        let inset = 0.2;
+        let mut states = vec![DroneState::at_rest(Vec2::new(0.95, 0.0))];
+        let mut room = 1.0 - states[0].p.x;
+        for tick in 0..40 {
+            states = solved_tick(&mut mpc, &states, &goals, &polys, &[inset], tick);
+            let now = 1.0 - states[0].p.x;
+            assert!(
+                now >= room.min(inset) - 1e-3,
+                "tick {tick}: {now} m from the edge, was {room}"
+            );
+            room = now;
+        }
+        assert!(room >= inset - 1e-3, "only {room} m deep after 40 ticks");
+        assert!(
+            room <= inset + c.predicted_margin + 0.02,
+            "{room} m deep: drifted off the goal"
+        );
+    }
+
+    #[test]
+    fn a_fallback_streak_becomes_a_fault_and_recovers() {
+        let mut w = crate::sim::FallbackWatch::default();
+        assert!(w.observe(0, MpcOutcome::Solved).is_none());
+        let limit = crate::sim::MPC_FALLBACK_FAULT_TICKS;
+        for t in 1..limit {
+            assert!(w.observe(t, MpcOutcome::Tail).is_none(), "tick {t}");
+        }
+        let f = w.observe(limit, MpcOutcome::LastFeasibleSet).cloned();
+        let f = f.expect("the streak reached the limit");
+        assert_eq!((f.role.as_str(), f.detected_tick), ("mpc", limit));
+        assert!(f.cause.contains("from tick 1"), "{}", f.cause);
+        assert!(w.observe(limit + 1, MpcOutcome::Tail).is_none());
+        assert_eq!(w.faults()[0].recovered_tick, None);
+        w.observe(limit + 2, MpcOutcome::Solved);
+        let all = w.faults();
+        assert_eq!(all.len(), 1);
+        assert_eq!(all[0].recovered_tick, Some(limit + 2));
+        assert_eq!(all[0].held_ticks, limit + 1);
+        // A shorter streak is no fault.
+        for t in 0..limit - 1 {
+            w.observe(100 + t, MpcOutcome::Hold);
+        }
+        w.observe(200, MpcOutcome::Solved);
+        assert_eq!(w.faults().len(), 1);
+    }
+
     #[test]
     fn an_unsafe_set_is_never_solved_with() {
         let mut mpc = Mpc::new(cfg(1));
@@ -2279,6 +2721,7 @@ mod tests {
             states: &s,
             goals: &goal,
             polygons: &small,
+            insets: &[],
         });
         assert_eq!(out.outcome, MpcOutcome::Solved);
         // A larger set that would be feasible, flagged not safe by the free space: it is not
@@ -2288,6 +2731,7 @@ mod tests {
             states: &s,
             goals: &goal,
             polygons: &large,
+            insets: &[],
         };
         let out = mpc.step_checked(&input, false);
         assert_eq!(out.outcome, MpcOutcome::LastFeasibleSet);
@@ -2357,6 +2801,7 @@ mod tests {
             states: &s,
             goals: &goal,
             polygons: &good,
+            insets: &[],
         });
         assert_eq!(out.outcome, MpcOutcome::Solved);
         // A polygon that excludes the drone: infeasible, so the last feasible set is used.
@@ -2365,6 +2810,7 @@ mod tests {
             states: &s,
             goals: &goal,
             polygons: &bad,
+            insets: &[],
         });
         assert_eq!(out.outcome, MpcOutcome::LastFeasibleSet);
         assert_eq!(mpc.stats().infeasible_ticks, 1);
@@ -2377,6 +2823,7 @@ mod tests {
             states: &far,
             goals: &goal,
             polygons: &bad,
+            insets: &[],
         });
         assert_eq!(out.outcome, MpcOutcome::Tail);
         assert_eq!(mpc.stats().tail_ticks, 1);

@@ -148,8 +148,10 @@ pub struct TimingSummary {
     pub physics: Percentiles,
 }
 
-/// A recorded fault (process graph; empty in process).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+/// A recorded fault: a stage of the process graph that failed (its role, held ticks), or, in
+/// either host, an MPC that found no reference with S(k) for [`MPC_FALLBACK_FAULT_TICKS`] ticks
+/// in a row ([`FallbackWatch`]).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct FaultRecord {
     /// Role.
     pub role: String,
@@ -159,6 +161,72 @@ pub struct FaultRecord {
     pub recovered_tick: Option<u64>,
     /// Ticks held.
     pub held_ticks: u64,
+    /// What went wrong, in words (empty for a process fault: the role says it).
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub cause: String,
+}
+
+/// Ticks in a row without a reference from a program solved with S(k) (the MPC on its
+/// fallback: the last feasible set, the tail, or hold) after which the MPC is in fault: 10 s
+/// with table 4.2. A tail ends at rest within N ticks, so by then the chain has stopped and
+/// waits for a feasible program, which is a state the user must hear of.
+pub const MPC_FALLBACK_FAULT_TICKS: u64 = 20;
+
+/// Watches the MPC's branch tick by tick and turns a fallback streak of
+/// [`MPC_FALLBACK_FAULT_TICKS`] into a [`FaultRecord`] of role `mpc` (recovered at the next
+/// solved tick). The same function runs in `stem sim` and in the process graph's recorder, on
+/// the same branches, so both report the same faults.
+#[derive(Clone, Debug, Default)]
+pub struct FallbackWatch {
+    start: Option<u64>,
+    streak: u64,
+    open: Option<FaultRecord>,
+    faults: Vec<FaultRecord>,
+}
+
+impl FallbackWatch {
+    /// The branch of tick `tick` (ticks in order). Returns the fault when it opens on this
+    /// tick, for a host to announce.
+    pub fn observe(&mut self, tick: u64, outcome: MpcOutcome) -> Option<&FaultRecord> {
+        if outcome == MpcOutcome::Solved {
+            if let Some(mut f) = self.open.take() {
+                f.recovered_tick = Some(tick);
+                f.held_ticks = self.streak;
+                self.faults.push(f);
+            }
+            self.start = None;
+            self.streak = 0;
+            return None;
+        }
+        let start = *self.start.get_or_insert(tick);
+        self.streak += 1;
+        if let Some(f) = &mut self.open {
+            f.held_ticks = self.streak;
+            return None;
+        }
+        if self.streak < MPC_FALLBACK_FAULT_TICKS {
+            return None;
+        }
+        self.open = Some(FaultRecord {
+            role: "mpc".into(),
+            detected_tick: tick,
+            recovered_tick: None,
+            held_ticks: self.streak,
+            cause: format!(
+                "no reference solved with S(k) for {MPC_FALLBACK_FAULT_TICKS} ticks in a row \
+                 (from tick {start}): the FHOCP is infeasible or its polygons unsafe, and the \
+                 chain brakes on the last plan's tail inside its last feasible polygons"
+            ),
+        });
+        self.open.as_ref()
+    }
+
+    /// The faults so far, the open one included (with `recovered_tick` empty).
+    pub fn faults(&self) -> Vec<FaultRecord> {
+        let mut out = self.faults.clone();
+        out.extend(self.open.clone());
+        out
+    }
 }
 
 /// `summary.json` (design 3.3).
@@ -214,6 +282,7 @@ pub struct Stack {
     mpc: Mpc,
     supervisor: Supervisor,
     planner: PlannerConfig,
+    fallback_watch: FallbackWatch,
     last_directive: Option<Directive>,
     times: Vec<StageTimes>,
     planner_times: Vec<f64>,
@@ -244,6 +313,7 @@ impl Stack {
                 max_ticks: scenario.max_ticks,
             }),
             planner: planner_config(scenario),
+            fallback_watch: FallbackWatch::default(),
             scenario: scenario.clone(),
             last_directive: None,
             times: Vec::new(),
@@ -361,6 +431,10 @@ impl Stack {
             .map(|p: &PairPolygon| p.polygon.clone())
             .collect();
         let all_safe = pairs.iter().all(|p| p.flags.is_safe());
+        let insets: Vec<f64> = pairs
+            .iter()
+            .map(|p| p.inset(self.freespace.params()))
+            .collect();
         let t2 = clock.now_ns();
         // The audit's check of the polygons against the true world (not part of the tick's
         // time: the estimator never sees the truth).
@@ -392,10 +466,12 @@ impl Stack {
                 states: &states,
                 goals: &directive.goals,
                 polygons: &polygons,
+                insets: &insets,
             },
             all_safe,
         );
         let t4 = clock.now_ns();
+        self.fallback_watch.observe(k, out.outcome);
 
         let references = out.references.clone();
         if directive.outcome.is_none() {
@@ -488,7 +564,7 @@ impl Stack {
             },
             timing_ms: timing_summary(&self.times, &self.planner_times),
             mpc: self.mpc.stats(),
-            faults: Vec::new(),
+            faults: self.fallback_watch.faults(),
             deadline_misses: Default::default(),
             latency: None,
             plant: self.plant.summary(),

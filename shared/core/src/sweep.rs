@@ -42,6 +42,27 @@ impl Generated {
             kinds.join(", ")
         ))
     }
+
+    /// The same world flown on the tethered plant (thesis chapter 2, `docs/plant.md`) with the
+    /// sensor noise of the chapter-4 twins (`launch/scenarios/*-tethered.toml`): 2 cm range
+    /// noise and 5 % dropouts on every LiDAR, 2 cm and 1 cm/s of noise on the state estimate,
+    /// from `noise_seed`. The name gets `-tethered`.
+    pub fn on_tethered_plant(mut self, noise_seed: u64) -> Self {
+        let r = &mut self.raw;
+        r.name = format!("{}-tethered", r.name);
+        r.description = r
+            .description
+            .take()
+            .map(|d| format!("{d}; tethered plant, noisy LiDAR and state estimate"));
+        r.lidar.noise_std = Some(0.02);
+        r.lidar.dropout = Some(0.05);
+        r.lidar.seed = Some(noise_seed);
+        r.plant.model = Some(crate::scenario::PlantModel::Tethered);
+        r.plant.state_noise_std = Some(0.02);
+        r.plant.velocity_noise_std = Some(0.01);
+        r.plant.seed = Some(noise_seed);
+        self
+    }
 }
 
 impl TargetKind {

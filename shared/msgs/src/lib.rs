@@ -327,6 +327,9 @@ pub struct PolytopesMsg {
     /// [`PAIR_READING_VIOLATION`]. A polygon blocked or in violation is not safe, and the MPC
     /// does not use that tick's set S(k).
     pub pair_flags: [u32; MAX_DRONES],
+    /// m, how much deeper than its edges the drones of polygon j keep (the clearance a reduced
+    /// pair gave up; `stem_core::freespace::PairPolygon::inset`).
+    pub insets: [f64; MAX_DRONES],
     /// Counter-clockwise vertices `[x, y]`.
     pub vertices: [[[f64; 2]; MAX_VERTICES]; MAX_DRONES],
     /// Half-planes `[nx, ny, b]`: `nx x + ny y <= b` inside.
@@ -341,6 +344,7 @@ impl Default for PolytopesMsg {
             count: 0,
             reserved: 0,
             pair_flags: [0; MAX_DRONES],
+            insets: [0.0; MAX_DRONES],
             vertex_counts: [0; MAX_DRONES],
             halfspace_counts: [0; MAX_DRONES],
             vertices: [[[0.0; 2]; MAX_VERTICES]; MAX_DRONES],
@@ -356,6 +360,7 @@ impl PolytopesMsg {
         check("polygons", polygons.len(), MAX_DRONES)?;
         self.count = polygons.len() as u32;
         self.pair_flags = [0; MAX_DRONES];
+        self.insets = [0.0; MAX_DRONES];
         for (j, p) in polygons.iter().enumerate() {
             check("polygon vertices", p.vertices.len(), MAX_VERTICES)?;
             check("polygon half-planes", p.halfspaces.len(), MAX_VERTICES)?;
@@ -383,6 +388,18 @@ impl PolytopesMsg {
             .filter(|(on, _)| *on)
             .fold(0, |m, (_, bit)| m | bit);
         }
+    }
+
+    /// Sets the inset of polygon `j` (after [`PolytopesMsg::set`]).
+    pub fn set_inset(&mut self, j: usize, inset: f64) {
+        if let Some(d) = self.insets.get_mut(j) {
+            *d = inset;
+        }
+    }
+
+    /// The insets of every polygon.
+    pub fn insets(&self) -> &[f64] {
+        &self.insets[..(self.count as usize).min(MAX_DRONES)]
     }
 
     /// The flags of every polygon.
@@ -1127,7 +1144,8 @@ pub fn layout() -> String {
     ]);
     layout_of!(s, PolytopesMsg, "stem::PolytopesMsg", [
         header: "Header", count: "u32", reserved: "u32", vertex_counts: "u32[16]",
-        halfspace_counts: "u32[16]", pair_flags: "u32[16] (1 blocked, 2 reduced, 4 reading violation)", vertices: "f64[16][64][2]", halfspaces: "f64[16][64][3] (nx, ny, b)",
+        halfspace_counts: "u32[16]", pair_flags: "u32[16] (1 blocked, 2 reduced, 4 reading violation)",
+        insets: "f64[16] (m, depth the drones keep inside a reduced pair's polygon)", vertices: "f64[16][64][2]", halfspaces: "f64[16][64][3] (nx, ny, b)",
     ]);
     layout_of!(s, DirectiveMsg, "stem::DirectiveMsg", [
         header: "Header", nd: "u32", has_targets: "u32", outcome: "i32 (-1 running, 0..4)",
