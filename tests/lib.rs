@@ -198,3 +198,20 @@ pub fn scratch_dir(name: &str) -> PathBuf {
     }
     dir
 }
+
+/// The number at `path` in a JSON document (e.g. `["safety", "collisions"]` of a
+/// `summary.json`).
+///
+/// # Panics
+///
+/// If there is no number there; the message shows the document. Test-only helper.
+pub fn num(v: &serde_json::Value, path: &[&str]) -> f64 {
+    let mut cur = v;
+    for p in path {
+        cur = &cur[*p];
+    }
+    match cur.as_f64() {
+        Some(x) => x,
+        None => panic!("{path:?} is not a number in {v}"),
+    }
+}

@@ -3,7 +3,7 @@
 //! substep, and the run directory of design 3.3 is complete and deterministic.
 
 use serde_json::Value;
-use stem_tests::{scratch_dir, stem};
+use stem_tests::{num, scratch_dir, stem};
 
 struct Mission {
     dir: std::path::PathBuf,
@@ -43,17 +43,6 @@ fn fly(scenario: &str, dir_name: &str, plots: bool) -> Mission {
         code: run.code,
         summary,
         ticks,
-    }
-}
-
-fn num(v: &Value, path: &[&str]) -> f64 {
-    let mut cur = v;
-    for p in path {
-        cur = &cur[*p];
-    }
-    match cur.as_f64() {
-        Some(x) => x,
-        None => panic!("{path:?} is not a number in {v}"),
     }
 }
 

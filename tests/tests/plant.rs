@@ -3,18 +3,7 @@
 //! reports the tethers.
 
 use serde_json::Value;
-use stem_tests::{scratch_dir, stem};
-
-fn num(v: &Value, path: &[&str]) -> f64 {
-    let mut cur = v;
-    for p in path {
-        cur = &cur[*p];
-    }
-    match cur.as_f64() {
-        Some(x) => x,
-        None => panic!("{path:?} is not a number in {v}"),
-    }
-}
+use stem_tests::{num, scratch_dir, stem};
 
 /// Runs `stem sim SCENARIO --no-plots` into a scratch directory named `name`; returns the
 /// directory, the exit code and the summary.

@@ -5,21 +5,10 @@
 //! the same everywhere.
 
 use serde_json::Value;
-use stem_tests::{scratch_dir, stem};
+use stem_tests::{num, scratch_dir, stem};
 
 /// `[params] clearance_margin` default, m.
 const MARGIN: f64 = 0.05;
-
-fn num(v: &Value, path: &[&str]) -> f64 {
-    let mut cur = v;
-    for p in path {
-        cur = &cur[*p];
-    }
-    match cur.as_f64() {
-        Some(x) => x,
-        None => panic!("{path:?} is not a number in {v}"),
-    }
-}
 
 /// Flies `tests/fixtures/<name>.toml` with `stem sim` and returns its summary.
 fn fly(name: &str) -> Value {

@@ -2456,24 +2456,27 @@ mod tests {
         assert!((c.a_max - 1.9).abs() < 1e-12);
     }
 
+    /// Two drones on the x axis at `+-x`, flying apart at `v` each, and an MPC with
+    /// `tether_max` = 8 m and the GS far behind them.
+    fn receding_pair(x: f64, v: f64) -> (Mpc, Vec<DroneState>) {
+        let mut c = cfg(2);
+        c.tether_max = 8.0;
+        c.ground_station = Vec2::new(-6.0, 0.0);
+        let s = [1.0, -1.0]
+            .iter()
+            .map(|sign| DroneState {
+                p: Vec2::new(sign * x, 0.0),
+                v: Vec2::new(sign * v, 0.0),
+            })
+            .collect();
+        (Mpc::new(c), s)
+    }
+
     #[test]
     fn a_tail_that_would_stretch_a_tether_is_filtered() {
         // Two drones 7.7 m apart moving apart at 0.5 m/s each, and a last plan whose next
         // reference pulls them further apart: applied as is, tether 1 would pass 8 m.
-        let mut c = cfg(2);
-        c.tether_max = 8.0;
-        c.ground_station = Vec2::new(-6.0, 0.0);
-        let mut mpc = Mpc::new(c);
-        let s = vec![
-            DroneState {
-                p: Vec2::new(3.85, 0.0),
-                v: Vec2::new(0.5, 0.0),
-            },
-            DroneState {
-                p: Vec2::new(-3.85, 0.0),
-                v: Vec2::new(-0.5, 0.0),
-            },
-        ];
+        let (mut mpc, s) = receding_pair(3.85, 0.5);
         let mut plan = hold_plan(&s, 5);
         plan.inputs[1] = vec![[4.3, 0.0], [-4.3, 0.0]];
         mpc.last_plan = Some(plan.clone());
@@ -2756,20 +2759,7 @@ mod tests {
         // them and the last plan's next reference pulls them past it: the filter keeps them
         // in the polygon (obstacle clearance comes before tether_max) and lets the tether
         // stretch, instead of dropping the polygon.
-        let mut c = cfg(2);
-        c.tether_max = 8.0;
-        c.ground_station = Vec2::new(-6.0, 0.0);
-        let mut mpc = Mpc::new(c);
-        let s = vec![
-            DroneState {
-                p: Vec2::new(3.995, 0.0),
-                v: Vec2::new(1.0, 0.0),
-            },
-            DroneState {
-                p: Vec2::new(-3.995, 0.0),
-                v: Vec2::new(-1.0, 0.0),
-            },
-        ];
+        let (mut mpc, s) = receding_pair(3.995, 1.0);
         let poly = square(Vec2::zeros(), 4.6);
         mpc.last_feasible = Some(vec![poly.clone(), poly.clone()]);
         let mut plan = hold_plan(&s, 5);
