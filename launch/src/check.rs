@@ -18,7 +18,7 @@ use stem_core::scenario::{RawScenario, Scenario, Source};
 /// (`stem check x | head`), which ends the command quietly with 0.
 pub fn run(path: &Path) -> Result<u8, CliError> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path)
+    let text = stem_core::scenario::read_scenario_text(path)
         .map_err(|e| CliError::Input(format!("{file}: cannot read the scenario file: {e}")))?;
     let scenario =
         Scenario::from_toml_str(&text, &file).map_err(|e| CliError::Input(e.to_string()))?;

@@ -137,7 +137,9 @@ impl Graph {
 
     /// Reads a graph file.
     pub fn load(path: &Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        // The same guard as a scenario file: a regular file of at most 1 MiB.
+        let text = stem_core::scenario::read_scenario_text(path)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
         Self::parse(&text, &path.display().to_string())
     }
 

@@ -659,7 +659,7 @@ fn run_one(scenario: &Scenario, runs: &Path, trajectory: bool) -> RunResult {
 }
 
 /// The table's header, in column order.
-const HEADER: [&str; 38] = [
+const HEADER: [&str; 39] = [
     "name",
     "scenario",
     "target_kinds",
@@ -672,6 +672,7 @@ const HEADER: [&str; 38] = [
     "strategies",
     "free_drones",
     "collisions",
+    "drone_contacts",
     "min_drone_clearance",
     "min_tether_clearance",
     "min_inter_drone_distance",
@@ -764,6 +765,7 @@ fn csv_row(row: &Row) -> String {
                 strategies.join(";"),
                 nf.join(";"),
                 sf.collisions.to_string(),
+                sf.drone_contacts.to_string(),
                 opt(sf.min_drone_clearance),
                 opt(sf.min_tether_clearance),
                 opt(sf.min_inter_drone_distance),

@@ -107,6 +107,73 @@ fn bad_scenarios_are_rejected_by_every_command() {
     }
 }
 
+/// Issue 17, item 4: files that looked valid and crashed or hung a command (`ts = 1e9`: a
+/// 1.9e13-byte allocation; `range = 1e300`: a free space that never stopped growing;
+/// `max_ticks = 1e15`: a recording without end; 4 million targets: 3.2 GB in `stem check`; a
+/// FIFO: `stem check` blocked for ever) are refused by every command with exit 2, the bound in
+/// the message, and nothing run.
+#[test]
+fn files_that_would_crash_or_hang_are_refused_with_their_bound() {
+    let dir = scratch_dir("badinput-bounds");
+    let base = "name = \"b\"\n[chain]\ninitial = [[3.0, 0.0], [1.5, 0.0]]\n[mission]\n";
+    let targets = "targets = [[11.5, 8.5]]\n";
+    let many: Vec<&str> = vec!["[11.5, 8.5]"; 10_001];
+    let cases: Vec<(&str, String, &str)> = vec![
+        (
+            "ts",
+            format!("{base}{targets}[params]\nts = 1e9\n"),
+            "at most 10000 per tick",
+        ),
+        (
+            "range",
+            format!("{base}{targets}[lidar]\nrange = 1e300\n"),
+            "at most 1000 m",
+        ),
+        (
+            "ticks",
+            format!("{base}{targets}max_ticks = 1000000000000000\n"),
+            "must be in 1..=50000",
+        ),
+        (
+            "targets",
+            format!("{base}targets = [{}]\n", many.join(", ")),
+            "10001 targets; at most 10000",
+        ),
+        (
+            "big",
+            format!("{base}{targets}{}", "# padding\n".repeat(120_000)),
+            "at most 1048576 bytes",
+        ),
+    ];
+    let mut files = Vec::new();
+    for (name, text, want) in &cases {
+        let f = dir.join(format!("{name}.toml"));
+        if let Err(e) = std::fs::write(&f, text) {
+            panic!("cannot write {}: {e}", f.display());
+        }
+        files.push((f, *want));
+    }
+    let fifo = dir.join("fifo.toml");
+    let made = std::process::Command::new("mkfifo").arg(&fifo).status();
+    assert!(made.is_ok_and(|s| s.success()), "mkfifo {}", fifo.display());
+    files.push((fifo, "not a regular file"));
+    for (file, want) in &files {
+        let f = path_str(file);
+        for cmd in ["check", "sim", "launch", "show"] {
+            let out = dir.join(format!("out-{cmd}"));
+            let args: Vec<&str> = match cmd {
+                "sim" | "launch" => vec![cmd, f, "--out", path_str(&out), "--no-plots"],
+                "show" => vec![cmd, f, "--out", path_str(&out)],
+                _ => vec![cmd, f],
+            };
+            let m = rejected(&args);
+            assert!(m.starts_with(&format!("error: {f}:")), "{cmd}: {m}");
+            assert!(m.contains(want), "stem {cmd} {f}: {m}");
+            assert!(!out.exists(), "stem {cmd} {f}: nothing runs");
+        }
+    }
+}
+
 /// Every invalid file of the fuzz corpus gives, through `stem check`, one `error:` line naming
 /// the file, then only lines naming the file (one per problem).
 #[test]

@@ -12,6 +12,11 @@ const MARGIN: f64 = 0.05;
 
 /// Flies `tests/fixtures/<name>.toml` with `stem sim` and returns its summary.
 fn fly(name: &str) -> Value {
+    fly_in(name).0
+}
+
+/// [`fly`], with the run directory.
+fn fly_in(name: &str) -> (Value, std::path::PathBuf) {
     let out = scratch_dir(&format!("safety-{name}"));
     let path = format!("tests/fixtures/safety/{name}.toml");
     let out_s = out.display().to_string();
@@ -23,7 +28,7 @@ fn fly(name: &str) -> Value {
         run.stderr
     );
     match std::fs::read_to_string(out.join("summary.json")) {
-        Ok(t) => serde_json::from_str(&t).unwrap_or(Value::Null),
+        Ok(t) => (serde_json::from_str(&t).unwrap_or(Value::Null), out),
         Err(e) => panic!("no summary.json for {name}: {e}\n{}", run.stderr),
     }
 }
@@ -63,6 +68,51 @@ fn assert_invariants(s: &Value, name: &str) {
     assert!(
         num(s, &["safety", "max_abs_acceleration"]) <= 2.0 + 1e-6,
         "{name}"
+    );
+}
+
+/// A folded chain (`stem sweep --seed 9 --count 4 --drones 5`, scenario 3). Its first target
+/// lies inside an unknown obstacle: the leader stalls beside it while drone 3 follows its goals
+/// onto the leader. Before: the MPC kept `d_min` between consecutive drones only (3.32h), drones
+/// 1 and 3 sat 0.0016 m apart for over 1000 ticks, uncounted by the audit, and drones 2 and 3
+/// were squeezed to 1.4502 m at a tick. Now every pair keeps `d_min` (and every drone the GS),
+/// and two drone discs touching counts as a collision.
+#[test]
+fn drones_of_a_folded_chain_never_meet() {
+    let (s, dir) = fly_in("sweep-s9-d5-0003");
+    assert_invariants(&s, "sweep-s9-d5-0003");
+    assert_eq!(num(&s, &["safety", "drone_contacts"]), 0.0);
+    // Independently of the audit: every pair at every recorded tick.
+    let ticks = dir.join("ticks.jsonl");
+    let text = std::fs::read_to_string(&ticks).unwrap_or_default();
+    let mut nearest = f64::INFINITY;
+    let mut rows = 0;
+    for line in text.lines() {
+        let v: Value = serde_json::from_str(line).unwrap_or(Value::Null);
+        let p: Vec<(f64, f64)> = v["positions"]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .map(|q| {
+                        (
+                            q[0].as_f64().unwrap_or(f64::NAN),
+                            q[1].as_f64().unwrap_or(f64::NAN),
+                        )
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        for i in 0..p.len() {
+            for k in i + 1..p.len() {
+                nearest = nearest.min((p[i].0 - p[k].0).hypot(p[i].1 - p[k].1));
+            }
+        }
+        rows += 1;
+    }
+    assert!(rows > 100, "{rows} ticks in {}", ticks.display());
+    assert!(
+        nearest >= 1.5 - 1e-6,
+        "two drones {nearest} m apart at a tick"
     );
 }
 

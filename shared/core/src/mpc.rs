@@ -77,6 +77,11 @@ pub struct MpcConfig {
     pub tether_margin: f64,
     /// Instants inside each predicted interval at which the polygons are also imposed.
     pub inner_samples: usize,
+    /// m, the distance every drone but drone Nd keeps from the GS at the predicted samples
+    /// (ours: the GS is a vehicle of `drone_radius` as the drones are, and the two discs keep
+    /// `clearance_margin` between the samples too; drone Nd keeps `d_min`, its tether's
+    /// other end).
+    pub gs_keep_out: f64,
     /// Solve the condensed program (states eliminated through the model, only the inputs are
     /// variables) rather than the sparse one (states and inputs, dynamics as equalities). Both
     /// describe the same problem; the sparse one has far fewer nonzeros and solves faster for
@@ -111,6 +116,13 @@ impl MpcConfig {
             // inside too, without constraining instants between the samples.
             predicted_margin: p.a_max * p.ts * p.ts / 8.0,
             inner_samples: 0,
+            // The two discs apart by clearance_margin at every instant: the predicted samples
+            // keep R with R^2 = (2 r + margin + a_max ts^2 / 8)^2 + (v ts / sqrt 2)^2 (a chord
+            // of at most |v| ts = sqrt 2 v_max ts between two samples at R passes no nearer
+            // than its half-length allows, and the trajectory leaves the chord by at most
+            // a_max ts^2 / 8): 0.71 m with table 4.2.
+            gs_keep_out: (2.0 * p.drone_radius + p.clearance_margin + p.a_max * p.ts * p.ts / 8.0)
+                .hypot(p.v_max * p.ts / std::f64::consts::SQRT_2),
             // Measured on thesis-known: the sparse program solves faster (fewer nonzeros).
             condensed: false,
         }
@@ -205,6 +217,23 @@ enum Tethers {
     /// No tether constraint.
     Ignored,
 }
+
+/// How the filter's program treats `d_min` at the end of the tick ([`Mpc::nearest_safe_with`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Apart {
+    /// Not constrained.
+    Ignored,
+    /// Every pair at least `min(d_min, distance now)` apart.
+    Hard,
+    /// The same rows, each with a penalised slack: the least shortfall the tethers and the
+    /// polygons allow.
+    Soft,
+}
+
+/// Cost per metre of a pair's shortfall below `d_min` at the end of the tick in the filter's
+/// soft rows: an exact penalty too, below [`SOFT_TETHER_WEIGHT`] (a tether's stretch costs
+/// more than a shortfall of `d_min`, as the hierarchy orders them).
+const SOFT_APART_WEIGHT: f64 = 10.0;
 
 /// Cost per metre of a tether's stretch beyond `tether_max` in the filter's soft branch,
 /// against the squared move of the references (m^2): a centimetre of stretch costs as much as
@@ -1054,25 +1083,37 @@ impl Mpc {
         };
         let u0: Vec<Vec2> = u0.iter().map(|r| Vec2::new(r[0], r[1])).collect();
         let tethers_ok = self.tethers_hold(&u0, states);
-        if tethers_ok && self.polygons_hold(&u0, states, polys) {
+        if tethers_ok && self.polygons_hold(&u0, states, polys) && self.d_min_holds(&u0, states) {
             return plan;
         }
         self.stats.filtered_ticks += 1;
         // The safety hierarchy (docs/mpc.md): the polygons (obstacle clearance) are never
-        // traded; then the tethers; d_min is not filtered. With polygons: polygons and
-        // tethers, else polygons with the least stretch, else polygons alone, else the clamped
-        // tail, which brakes to rest. Without a last feasible set (before any solve) only the
-        // tethers can be served.
+        // traded; then the tethers; then d_min at the end of the tick. With polygons:
+        // polygons, tethers and d_min, else polygons and tethers, else polygons with the least
+        // stretch, else polygons alone, else the clamped tail, which brakes to rest. Without a
+        // last feasible set (before any solve) only the tethers can be served.
         let safe = match polys {
             Some(p) => self
-                .nearest_safe(&u0, states, Some(p), Tethers::Hard)
+                .nearest_safe_apart(&u0, states, Some(p), Apart::Hard)
+                .filter(|u| self.tethers_hold(u, states) && self.d_min_holds(u, states))
+                .or_else(|| self.nearest_safe_apart(&u0, states, Some(p), Apart::Soft))
                 .filter(|u| self.tethers_hold(u, states))
-                .or_else(|| self.nearest_safe(&u0, states, Some(p), Tethers::Soft))
-                .or_else(|| self.nearest_safe(&u0, states, Some(p), Tethers::Ignored)),
+                .or_else(|| self.nearest_safe(&u0, states, Some(p), Tethers::Hard))
+                .filter(|u| self.tethers_hold(u, states))
+                .or_else(|| {
+                    self.nearest_safe_with(&u0, states, Some(p), Tethers::Soft, Apart::Soft)
+                })
+                .or_else(|| {
+                    self.nearest_safe_with(&u0, states, Some(p), Tethers::Ignored, Apart::Soft)
+                }),
             // Without polygons the hard cones' answer serves even when a tether still
             // lengthens at the end of the tick: it is within tether_max over it.
             None => self
-                .nearest_safe(&u0, states, None, Tethers::Hard)
+                .nearest_safe_apart(&u0, states, None, Apart::Hard)
+                .filter(|u| self.tethers_within(u, states) && self.d_min_holds(u, states))
+                .or_else(|| self.nearest_safe_apart(&u0, states, None, Apart::Soft))
+                .filter(|u| self.tethers_within(u, states))
+                .or_else(|| self.nearest_safe(&u0, states, None, Tethers::Hard))
                 .filter(|u| self.tethers_within(u, states)),
         };
         let Some(safe) = safe else {
@@ -1257,6 +1298,80 @@ impl Mpc {
         polys: Option<&[ConvexPolygon]>,
         tethers: Tethers,
     ) -> Option<Vec<Vec2>> {
+        self.nearest_safe_with(u, states, polys, tethers, Apart::Ignored)
+    }
+
+    /// [`Mpc::nearest_safe`] with hard tethers and, besides, every pair of drones (and drone
+    /// Nd and the GS) at least `min(d_min, distance now)` apart at the end of the tick,
+    /// linearised along their direction at the end of the tick under `u` (conservative, as in
+    /// the FHOCP).
+    fn nearest_safe_apart(
+        &self,
+        u: &[Vec2],
+        states: &[DroneState],
+        polys: Option<&[ConvexPolygon]>,
+        apart: Apart,
+    ) -> Option<Vec<Vec2>> {
+        self.nearest_safe_with(u, states, polys, Tethers::Hard, apart)
+    }
+
+    /// The pairs whose distance at the end of the tick under `u` must be checked: every pair
+    /// of drones that one tick can bring within `d_min`, and every drone with the GS (drone Nd
+    /// within `d_min`, the others within `gs_keep_out`), as `(i, Some(k) | None, end_i, end_k,
+    /// required)`, with the end-of-tick positions under `u` and the distance required, the
+    /// bound or the distance now, whichever is less.
+    fn end_of_tick_pairs(
+        &self,
+        u: &[Vec2],
+        states: &[DroneState],
+    ) -> Vec<(usize, Option<usize>, Vec2, Vec2, f64)> {
+        let cfg = &self.cfg;
+        let Some((fs, gs)) = self.sub.last() else {
+            return Vec::new();
+        };
+        let nd = states.len();
+        let end = |i: usize| {
+            let a = self.after(fs, gs, states, u, i);
+            Vec2::new(a[0], a[1])
+        };
+        let reach = 2.0 * std::f64::consts::SQRT_2 * reach_box(cfg, cfg.ts);
+        let mut out = Vec::new();
+        for i in 0..nd {
+            for k in (i + 1..nd).map(Some).chain(std::iter::once(None)) {
+                let other_now = k.map_or(cfg.ground_station, |k| states[k].p);
+                let now = (states[i].p - other_now).norm();
+                // Drone Nd keeps d_min from the GS, the others `gs_keep_out`.
+                let keep = if k.is_none() && i + 1 < nd {
+                    cfg.gs_keep_out
+                } else {
+                    cfg.d_min
+                };
+                if now >= keep + reach {
+                    continue;
+                }
+                let other_end = k.map_or(cfg.ground_station, end);
+                out.push((i, k, end(i), other_end, keep.min(now)));
+            }
+        }
+        out
+    }
+
+    /// Whether references `u`, applied from `states` for one tick, end it with every pair of
+    /// drones (and drone Nd and the GS) at least `min(d_min, distance now)` apart.
+    fn d_min_holds(&self, u: &[Vec2], states: &[DroneState]) -> bool {
+        self.end_of_tick_pairs(u, states)
+            .iter()
+            .all(|&(_, _, a, b, need)| (a - b).norm() >= need - 1e-9)
+    }
+
+    fn nearest_safe_with(
+        &self,
+        u: &[Vec2],
+        states: &[DroneState],
+        polys: Option<&[ConvexPolygon]>,
+        tethers: Tethers,
+        apart: Apart,
+    ) -> Option<Vec<Vec2>> {
         let cfg = &self.cfg;
         let nd = states.len();
         let var = |i: usize, c: usize| 2 * i + c;
@@ -1279,6 +1394,37 @@ impl Mpc {
                 }
             }
         }
+        // d_min at the end of the tick: dir . (p_i(T) - p_k(T)) >= need, p(T) = fs x + gs u;
+        // soft: dir . (..) + s_p >= need, s_p >= 0 (their variables after the tethers').
+        let pairs = match (apart, self.sub.last()) {
+            (Apart::Ignored, _) | (_, None) => Vec::new(),
+            _ => self.end_of_tick_pairs(u, states),
+        };
+        let mut apart_rows: Vec<(Vec<(usize, f64)>, f64)> = Vec::new();
+        if let Some((fs, gs)) = self.sub.last() {
+            for &(i, k, a, b, need) in &pairs {
+                let dir = lin_direction(
+                    a - b,
+                    states[i].p - k.map_or(cfg.ground_station, |k| states[k].p),
+                );
+                let free = |j: usize| {
+                    let f = fs * states[j].to_vector();
+                    Vec2::new(f[0], f[1])
+                };
+                let (gx, gy) = (gs[(0, 0)], gs[(1, 1)]);
+                let mut coeffs = vec![(var(i, 0), -dir.x * gx), (var(i, 1), -dir.y * gy)];
+                let mut rhs = -need - m + dir.dot(&free(i));
+                match k {
+                    Some(k) => {
+                        coeffs.push((var(k, 0), dir.x * gx));
+                        coeffs.push((var(k, 1), dir.y * gy));
+                        rhs -= dir.dot(&free(k));
+                    }
+                    None => rhs -= dir.dot(&cfg.ground_station),
+                }
+                apart_rows.push((coeffs, rhs));
+            }
+        }
         // The tether cones: hard, or (`Tethers::Soft`) each tether may stretch by a slack
         // `s_t >= 0` (m) that costs `SOFT_TETHER_WEIGHT` per metre, far above any move of the
         // references: an exact penalty, so that the stretch is the least the polygons allow.
@@ -1294,10 +1440,22 @@ impl Mpc {
                 slack_of.push(i);
             }
         }
-        let nz = 2 * nd + slack_of.len();
+        let soft_apart = if apart == Apart::Soft {
+            apart_rows.len()
+        } else {
+            0
+        };
+        let n_tether_slacks = slack_of.len();
+        let nz = 2 * nd + slack_of.len() + soft_apart;
         let slack = |i: usize| slack_of.iter().position(|&t| t == i).map(|k| 2 * nd + k);
-        for k in 0..slack_of.len() {
+        for k in 0..slack_of.len() + soft_apart {
             ineq.push(&[(2 * nd + k, -1.0)], 0.0);
+        }
+        for (r, (mut coeffs, rhs)) in apart_rows.into_iter().enumerate() {
+            if soft_apart > 0 {
+                coeffs.push((2 * nd + slack_of.len() + r, -1.0));
+            }
+            ineq.push(&coeffs, rhs);
         }
         for (i, other, t, d, gain) in cones {
             match slack(i) {
@@ -1326,8 +1484,10 @@ impl Mpc {
             .map(|k| {
                 if k < 2 * nd {
                     -2.0 * u[k / 2][k % 2]
-                } else {
+                } else if k < 2 * nd + n_tether_slacks {
                     SOFT_TETHER_WEIGHT
+                } else {
+                    SOFT_APART_WEIGHT
                 }
             })
             .collect();
@@ -1378,16 +1538,39 @@ impl Mpc {
         cfg.a_max.max(0.0) * cfg.ts * cfg.ts / (4.0 * (cfg.nd + 1) as f64)
     }
 
-    /// Whether some pair (or drone Nd and the GS) is closer now than `d_min + d_margin`, or
-    /// farther apart than `tether_max - tether_margin`.
+    /// Whether some pair of drones (or drone Nd and the GS) is closer now than `d_min +
+    /// d_margin` (than `d_min` itself without a margin), or a tether longer than `tether_max -
+    /// tether_margin`.
     fn margin_violated(&self, states: &[DroneState]) -> bool {
         let dmin = self.d_min_robust();
         let tmax = self.cfg.tether_max - self.cfg.tether_margin.max(0.0);
-        (0..states.len()).any(|i| {
+        let tethers = (0..states.len()).any(|i| {
             let other = states.get(i + 1).map_or(self.cfg.ground_station, |s| s.p);
             let d = (states[i].p - other).norm();
-            (self.cfg.d_margin > 0.0 && d < dmin) || (self.cfg.tether_margin > 0.0 && d > tmax)
-        })
+            d < dmin || (self.cfg.tether_margin > 0.0 && d > tmax)
+        });
+        tethers
+            || self
+                .other_pairs(states, 0.0)
+                .iter()
+                .any(|&(.., d)| d < dmin)
+    }
+
+    /// The pairs of drones that are not tethered to each other, `(i, k)` with `k >= i + 2`,
+    /// closer now than `d_min + d_margin + reach` (m), with their distance now.
+    fn other_pairs(&self, states: &[DroneState], reach: f64) -> Vec<(usize, usize, f64)> {
+        let nd = states.len();
+        let within = self.d_min_robust() + self.cfg.margin + reach;
+        let mut out = Vec::new();
+        for i in 0..nd {
+            for k in i + 2..nd {
+                let d = (states[i].p - states[k].p).norm();
+                if d < within {
+                    out.push((i, k, d));
+                }
+            }
+        }
+        out
     }
 
     /// The longest a tether `now` long may be at predicted sample `j`: `tether_max -
@@ -1668,6 +1851,11 @@ impl Mpc {
         let pred_rows: Vec<usize> = (0..nd)
             .map(|i| reserve_rows(&mut caps[i][1], pred_hs[i].len()))
             .collect();
+        let near_pairs = self.other_pairs(x0, 2.0 * std::f64::consts::SQRT_2 * last_box);
+        let gs_pairs: Vec<(usize, f64)> = (0..nd.saturating_sub(1))
+            .map(|i| (i, (x0[i].p - cfg.ground_station).norm()))
+            .filter(|&(_, d)| d < cfg.gs_keep_out + m + std::f64::consts::SQRT_2 * last_box)
+            .collect();
         for j in 1..=n {
             let t = j as f64 * cfg.ts;
             let box_r = reach_box(cfg, t);
@@ -1778,6 +1966,59 @@ impl Mpc {
                         (lay.x(j, i, 1), -dir.y),
                         (lay.x(j, i + 1, 0), dir.x),
                         (lay.x(j, i + 1, 1), dir.y),
+                    ],
+                    -(dmin + m),
+                );
+            }
+            // Every other pair of drones (beyond the thesis, which constrains consecutive
+            // drones only: two drones of a folded chain must not meet either), linearised the
+            // same way. A pair that the reach boxes cannot bring within d_min by sample j keeps
+            // a zero row there (the pattern stays the same); pairs they cannot bring together
+            // within the horizon have no rows.
+            // Every drone but Nd keeps `gs_keep_out` from the GS (never asked to be farther
+            // than it is now plus the phase-in rate per sample), where the reach box can bring
+            // it that near by sample j.
+            for &(i, d_now) in &gs_pairs {
+                let keep = cfg.gs_keep_out.min(d_now + j as f64 * self.phase_rate());
+                if d_now >= keep + m + std::f64::consts::SQRT_2 * box_r {
+                    ineq.push(&[(lay.x(j, i, 0), 0.0), (lay.x(j, i, 1), 0.0)], 1.0);
+                    continue;
+                }
+                let gs = cfg.ground_station;
+                let dir = lin_direction(lin[j][i] - gs, x0[i].p - gs);
+                ineq.push(
+                    &[(lay.x(j, i, 0), -dir.x), (lay.x(j, i, 1), -dir.y)],
+                    -(keep + m) - dir.dot(&gs),
+                );
+            }
+            for &(i, k, d_now) in &near_pairs {
+                let dmin = self.d_min_at(j, d_now);
+                if d_now >= dmin + m + 2.0 * std::f64::consts::SQRT_2 * box_r {
+                    let zero = [
+                        (lay.x(j, i, 0), 0.0),
+                        (lay.x(j, i, 1), 0.0),
+                        (lay.x(j, k, 0), 0.0),
+                        (lay.x(j, k, 1), 0.0),
+                    ];
+                    ineq.push(&zero, 1.0);
+                    continue;
+                }
+                let dir = lin_direction(lin[j][i] - lin[j][k], x0[i].p - x0[k].p);
+                if capture {
+                    min_rows.push(MinDistanceRow {
+                        row: eq.len() + ineq.len(),
+                        a: [lay.x(j, i, 0), lay.x(j, i, 1)],
+                        b: Some([lay.x(j, k, 0), lay.x(j, k, 1)]),
+                        point: [0.0; 2],
+                        distance: cfg.d_min + m,
+                    });
+                }
+                ineq.push(
+                    &[
+                        (lay.x(j, i, 0), -dir.x),
+                        (lay.x(j, i, 1), -dir.y),
+                        (lay.x(j, k, 0), dir.x),
+                        (lay.x(j, k, 1), dir.y),
                     ],
                     -(dmin + m),
                 );
@@ -2162,6 +2403,7 @@ mod tests {
             d_margin: 0.0,
             tether_margin: 0.0,
             inner_samples: 0,
+            gs_keep_out: 0.71,
             condensed: true,
         }
     }
@@ -2421,6 +2663,88 @@ mod tests {
     }
 
     #[test]
+    fn drones_that_are_not_tethered_to_each_other_keep_d_min_too() {
+        // A folded chain (the case of sweep seed 9, Nd 5, scenario 3): drone 3's goal is on
+        // drone 1, drone 2 off to the side, and drone 1 held on its goal. Without rows between
+        // drones 1 and 3 they meet (0.002 m in that run); with them they stay d_min apart.
+        let gs = Vec2::new(-2.5, 2.3);
+        let mut c = cfg(3);
+        c.ground_station = gs;
+        c.tether_max = 8.0;
+        let mut mpc = Mpc::new(c);
+        let mut s = vec![
+            DroneState::at_rest(Vec2::new(0.0, 0.0)),
+            DroneState::at_rest(Vec2::new(-1.5, 1.0)),
+            DroneState::at_rest(Vec2::new(0.0, 3.0)),
+        ];
+        let goal = [
+            Vec2::new(0.0, 0.0),
+            Vec2::new(-1.5, 1.0),
+            Vec2::new(0.0, 0.0),
+        ];
+        let polys = [
+            square(Vec2::zeros(), 6.0),
+            square(Vec2::zeros(), 6.0),
+            square(Vec2::zeros(), 6.0),
+        ];
+        let d = mpc.config().model.discretize(0.5);
+        let mut d13 = f64::INFINITY;
+        for _ in 0..40 {
+            let out = mpc.step(&MpcInput {
+                states: &s,
+                goals: &goal,
+                polygons: &polys,
+                insets: &[],
+            });
+            check_tick(&mpc, &s, &out.references, &polys);
+            for i in 0..3 {
+                s[i] = d.step(&s[i], out.references[i]);
+            }
+            d13 = d13.min((s[0].p - s[2].p).norm());
+        }
+        assert!(d13 >= 1.5 - 1e-6, "drones 1 and 3: {d13}");
+        assert!(
+            d13 <= 1.5 + 0.05,
+            "drone 3 not driven to d_min from drone 1: {d13}"
+        );
+    }
+
+    #[test]
+    fn every_drone_keeps_out_of_the_ground_station() {
+        // Drone 1 of two, sent onto the GS: it stops `gs_keep_out` from it (drone 2, the
+        // GS tether's end, keeps d_min as before). In sweep-s9-d5-0003 drone 4 of 5 flew
+        // 0.17 m from the GS.
+        let gs = Vec2::new(0.0, 0.0);
+        let mut c = cfg(2);
+        c.ground_station = gs;
+        let keep = c.gs_keep_out;
+        let mut mpc = Mpc::new(c);
+        let mut s = vec![
+            DroneState::at_rest(Vec2::new(2.0, 2.0)),
+            DroneState::at_rest(Vec2::new(3.0, -1.0)),
+        ];
+        let goal = [gs, Vec2::new(3.0, -1.0)];
+        let polys = [square(Vec2::zeros(), 6.0), square(Vec2::zeros(), 6.0)];
+        let d = mpc.config().model.discretize(0.5);
+        let mut nearest = f64::INFINITY;
+        for _ in 0..40 {
+            let out = mpc.step(&MpcInput {
+                states: &s,
+                goals: &goal,
+                polygons: &polys,
+                insets: &[],
+            });
+            check_tick(&mpc, &s, &out.references, &polys);
+            for i in 0..2 {
+                s[i] = d.step(&s[i], out.references[i]);
+            }
+            nearest = nearest.min((s[0].p - gs).norm());
+        }
+        assert!(nearest >= keep - 1e-6, "{nearest} < {keep}");
+        assert!((s[0].p - gs).norm() <= keep + 0.05, "{:?}", s[0].p);
+    }
+
+    #[test]
     fn robust_margins_follow_the_plant() {
         use crate::scenario::{PlantModel, Scenario};
         let text = std::fs::read_to_string(concat!(
@@ -2523,6 +2847,58 @@ mod tests {
         let out = mpc.fallback(&calm);
         assert_eq!(mpc.stats().filtered_ticks, 1);
         assert_eq!(out.references, vec![calm[0].p, calm[1].p]);
+    }
+
+    #[test]
+    fn a_tail_that_would_bring_two_drones_within_d_min_is_filtered() {
+        // Two drones 1.8 m apart closing at 0.4 m/s each, and a last plan whose next reference
+        // pulls them together: applied as is, they would end the tick closer than d_min.
+        let end_distance = |mpc: &Mpc, s: &[DroneState], u: &[Vec2]| {
+            let (fs, gs) = mpc.sub.last().expect("substeps");
+            let at = |i: usize| fs * s[i].to_vector() + gs * nalgebra::Vector2::new(u[i].x, u[i].y);
+            let (a, b) = (at(0), at(1));
+            (a[0] - b[0]).hypot(a[1] - b[1])
+        };
+        let first_reference = |plan: &Plan| -> Vec<Vec2> {
+            plan.inputs[0]
+                .iter()
+                .map(|r| Vec2::new(r[0], r[1]))
+                .collect()
+        };
+        let (mut mpc, s) = receding_pair(0.9, -0.4);
+        let mut plan = hold_plan(&s, 5);
+        plan.inputs[1] = vec![[0.3, 0.0], [-0.3, 0.0]];
+        mpc.last_plan = Some(plan.clone());
+        let raw = first_reference(&mpc.clamped(plan.shifted(), &s));
+        assert!(
+            end_distance(&mpc, &s, &raw) < 1.5,
+            "the raw tail must close in"
+        );
+        let out = mpc.fallback(&s);
+        assert_eq!(mpc.stats().filtered_ticks, 1);
+        let d = end_distance(&mpc, &s, &out.references);
+        assert!(d >= 1.5 - 1e-6, "filtered: {d}");
+        assert!(d <= 1.5 + 0.01, "the least move that keeps d_min: {d}");
+        // Too fast to hold d_min within the tick: the least shortfall, with v and a held.
+        let (mut mpc, s) = receding_pair(0.8, -0.95);
+        let mut plan = hold_plan(&s, 5);
+        plan.inputs[1] = vec![[0.0, 0.0], [0.0, 0.0]];
+        mpc.last_plan = Some(plan.clone());
+        let raw = first_reference(&mpc.clamped(plan.shifted(), &s));
+        let raw_d = end_distance(&mpc, &s, &raw);
+        let out = mpc.fallback(&s);
+        let d = end_distance(&mpc, &s, &out.references);
+        assert!(d < 1.5 && d > raw_d + 0.1, "raw {raw_d}, filtered {d}");
+        for (fs, gs) in &mpc.sub {
+            for i in 0..2 {
+                let r = out.references[i];
+                let st = DroneState::from_vector(
+                    &(fs * s[i].to_vector() + gs * nalgebra::Vector2::new(r.x, r.y)),
+                );
+                assert!(st.v.amax() <= 1.0 + 1e-6);
+                assert!(mpc.config().model.acceleration(&st, r).amax() <= 2.0 + 1e-6);
+            }
+        }
     }
 
     #[test]

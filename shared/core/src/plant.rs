@@ -374,16 +374,22 @@ impl Plant {
 /// the lengths and maxima are 0.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct SafetySummary {
-    /// Substep instants at which a drone disc overlapped an obstacle or a tether met one.
+    /// Substep instants at which a drone disc overlapped an obstacle, a tether met one, or
+    /// the discs of two vehicles (drones, the GS) overlapped.
     pub collisions: u64,
+    /// Of those, the instants at which the discs of two drones, or of a drone and the GS,
+    /// overlapped (`drone_radius` each: closer than twice it).
+    #[serde(default)]
+    pub drone_contacts: u64,
     /// m, min over instants, drones and obstacles of `signed_distance(p) - drone_radius`.
     pub min_drone_clearance: Option<f64>,
     /// m, min over instants, tethers (GS tether included) and obstacles of the exact
     /// segment-to-ellipse distance (0 when they meet).
     pub min_tether_clearance: Option<f64>,
-    /// m, min over instants of the distance between consecutive drones `i`, `i + 1`.
+    /// m, min over instants of the distance between any two drones (consecutive or not).
     pub min_inter_drone_distance: Option<f64>,
-    /// m, the same minimum over the tick instants only (where the MPC imposes `d_min`, 3.32h).
+    /// m, the same minimum over the tick instants only (where the MPC imposes `d_min`: 3.32h
+    /// for consecutive drones, ours for the others).
     pub min_inter_drone_distance_ticks: Option<f64>,
     /// m, longest tether (GS tether included) over all instants.
     pub max_tether_length: f64,
@@ -413,7 +419,15 @@ impl SafetySummary {
     pub fn violations(&self, p: &Params) -> Vec<String> {
         let mut out = Vec::new();
         if self.collisions > 0 {
-            out.push(format!("{} colliding substep instants", self.collisions));
+            let contacts = if self.drone_contacts > 0 {
+                format!(" ({} of two drones touching)", self.drone_contacts)
+            } else {
+                String::new()
+            };
+            out.push(format!(
+                "{} colliding substep instants{contacts}",
+                self.collisions
+            ));
         }
         let pv = &self.polygon_violations;
         if pv.count > 0 {
@@ -571,6 +585,18 @@ fn bbox_may_meet(vertices: &[Vec2], e: &Ellipse) -> bool {
     (nearest - c).norm() <= e.bounding_radius()
 }
 
+/// m, the smallest distance between two drones of `states` (every pair; infinite for fewer
+/// than two).
+fn nearest_pair(states: &[DroneState]) -> f64 {
+    let mut best = f64::INFINITY;
+    for (i, a) in states.iter().enumerate() {
+        for b in &states[i + 1..] {
+            best = best.min((a.p - b.p).norm());
+        }
+    }
+    best
+}
+
 /// Running safety audit; see [`SafetySummary`] for the figures.
 #[derive(Clone, Debug)]
 pub struct Audit {
@@ -579,6 +605,7 @@ pub struct Audit {
     tether_max: f64,
     model: DroneModel,
     collisions: u64,
+    drone_contacts: u64,
     first_collision: Option<f64>,
     min_drone_clearance: f64,
     min_tether_clearance: f64,
@@ -602,6 +629,7 @@ impl Audit {
             tether_max: params.tether_max,
             model: DroneModel::from_params(params),
             collisions: 0,
+            drone_contacts: 0,
             first_collision: None,
             min_drone_clearance: f64::INFINITY,
             min_tether_clearance: f64::INFINITY,
@@ -649,14 +677,11 @@ impl Audit {
             }
         }
         let mut over = false;
-        for (i, (p0, p1)) in tethers(states, self.ground_station).enumerate() {
+        for (p0, p1) in tethers(states, self.ground_station) {
             let len = (p1 - p0).norm();
             self.max_tether = self.max_tether.max(len);
             self.min_tether = self.min_tether.min(len);
             over |= len > self.tether_max + TETHER_OVERLENGTH_TOL;
-            if i + 1 < states.len() {
-                self.min_inter_drone = self.min_inter_drone.min(len);
-            }
             for e in world {
                 // segment_distance >= dist(c, segment) - R.
                 let lower = point_segment_distance(e.center(), p0, p1) - e.bounding_radius();
@@ -666,6 +691,17 @@ impl Audit {
                     self.min_tether_clearance = self.min_tether_clearance.min(c);
                 }
             }
+        }
+        let nearest = nearest_pair(states);
+        self.min_inter_drone = self.min_inter_drone.min(nearest);
+        // The GS is a vehicle of drone_radius too (the scenario's validation treats it so).
+        let gs = states
+            .iter()
+            .map(|s| (s.p - self.ground_station).norm())
+            .fold(f64::INFINITY, f64::min);
+        if nearest.min(gs) < 2.0 * self.drone_radius {
+            self.drone_contacts += 1;
+            collided = true;
         }
         if collided {
             self.collisions += 1;
@@ -697,11 +733,9 @@ impl Audit {
     }
 
     /// Records a tick instant (the start of the run and the end of every tick): the
-    /// consecutive inter-drone distances, where the MPC imposes `d_min`.
+    /// inter-drone distances of every pair, where the MPC imposes `d_min`.
     pub fn record_tick(&mut self, states: &[DroneState]) {
-        for w in states.windows(2) {
-            self.min_inter_drone_ticks = self.min_inter_drone_ticks.min((w[0].p - w[1].p).norm());
-        }
+        self.min_inter_drone_ticks = self.min_inter_drone_ticks.min(nearest_pair(states));
     }
 
     /// Time of the first instant with a collision, if any.
@@ -719,6 +753,7 @@ impl Audit {
         };
         SafetySummary {
             collisions: self.collisions,
+            drone_contacts: self.drone_contacts,
             min_drone_clearance: finite(self.min_drone_clearance),
             min_tether_clearance: finite(self.min_tether_clearance),
             min_inter_drone_distance: finite(self.min_inter_drone),
@@ -1053,6 +1088,38 @@ mod tests {
         a.record_state(0.0, &[at(3.0, 0.0)], &world);
         a.record_state(0.01, &[at(30.0, 0.0)], &world);
         assert!((a.summary().min_drone_clearance.unwrap_or(f64::NAN) - 0.75).abs() < 1e-12);
+    }
+
+    /// A folded chain: drones 1 and 3 (not tethered to each other) meet. Their discs
+    /// overlapping is a collision, and the inter-drone minima cover every pair, not only
+    /// consecutive ones.
+    #[test]
+    fn two_drones_of_a_folded_chain_touching_is_a_collision() {
+        let p = params();
+        let at = |x: f64, y: f64| DroneState::at_rest(Vec2::new(x, y));
+        let gs = Vec2::new(0.0, -3.0);
+        let mut a = Audit::new(gs, &p);
+        // d1 (0, 0.49), d2 (3, 0), d3 (0, 0): 0.49 m < 2 drone_radius = 0.5 m.
+        a.record_state(0.0, &[at(0.0, 0.49), at(3.0, 0.0), at(0.0, 0.0)], &[]);
+        a.record_tick(&[at(0.0, 0.49), at(3.0, 0.0), at(0.0, 0.0)]);
+        let s = a.summary();
+        assert_eq!((s.collisions, s.drone_contacts), (1, 1));
+        assert!((s.min_inter_drone_distance.unwrap_or(f64::NAN) - 0.49).abs() < 1e-12);
+        assert!((s.min_inter_drone_distance_ticks.unwrap_or(f64::NAN) - 0.49).abs() < 1e-12);
+        let v = s.violations(&p);
+        assert!(
+            v.iter().any(|l| l.contains("1 of two drones touching")),
+            "{v:?}"
+        );
+        assert!(v.iter().any(|l| l.contains("below d_min")), "{v:?}");
+        // 0.51 m apart: closer than d_min (a violation at a tick), but no contact.
+        let mut a = Audit::new(gs, &p);
+        a.record_state(0.0, &[at(0.0, 0.51), at(3.0, 0.0), at(0.0, 0.0)], &[]);
+        assert_eq!((a.summary().collisions, a.summary().drone_contacts), (0, 0));
+        // A drone on the GS (a vehicle of drone_radius too) is a contact as well.
+        let mut a = Audit::new(gs, &p);
+        a.record_state(0.0, &[at(0.0, 2.0), at(3.0, 0.0), at(0.0, -2.6)], &[]);
+        assert_eq!((a.summary().collisions, a.summary().drone_contacts), (1, 1));
     }
 
     #[test]

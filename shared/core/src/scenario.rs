@@ -407,6 +407,34 @@ pub const MAX_HORIZON: usize = 100;
 /// Largest vertex count accepted in `[params] np` (a typo guard for the free-space polygon).
 pub const MAX_NP: usize = 256;
 
+/// Largest scenario file read, bytes (1 MiB): [`MAX_OBSTACLES`] obstacles and [`MAX_TARGETS`]
+/// targets written out take about 400 KB.
+pub const MAX_FILE_BYTES: u64 = 1 << 20;
+
+/// Most leader targets in `[mission] targets`: each is one planner call and one phase in the
+/// summary. A soak of [`MAX_TICKS`] ticks visits at most one target per 6 ticks (8 334).
+pub const MAX_TARGETS: usize = 10_000;
+
+/// Most obstacles: every LiDAR beam of every sensor is cast against each, every tick, and the
+/// audit checks each at every substep.
+pub const MAX_OBSTACLES: usize = 1000;
+
+/// Largest `[mission] max_ticks`. `ticks.jsonl` takes 2-30 KB per tick (3 to 16 drones), and the
+/// in-process loop keeps the tick times: 50 000 ticks (7 simulated hours at `ts` = 0.5 s) are at
+/// most about 1.5 GB of recording.
+pub const MAX_TICKS: u64 = 50_000;
+
+/// Most physics substeps per tick (`ts / substep`, for `[params]` and for the tethered plant's
+/// `[plant] substep`): a tick's substeps are integrated, audited and kept for the trajectory.
+pub const MAX_SUBSTEPS_PER_TICK: f64 = 10_000.0;
+
+/// Largest `[lidar] range`, m: a beam that hits nothing reads the range, and the free-space
+/// polygon grows towards it in steps of `[params] epsilon`.
+pub const MAX_RANGE: f64 = 1000.0;
+
+/// Most free-space growth steps per vertex, `range / epsilon`.
+pub const MAX_GROWTH_STEPS: f64 = 20_000.0;
+
 /// Most problems listed in one [`ScenarioError`]; the rest are counted in a last line.
 pub const MAX_LISTED_ISSUES: usize = 20;
 
@@ -695,7 +723,7 @@ impl Scenario {
     /// [`ErrorKind::Io`] error naming the path.
     pub fn load(path: &std::path::Path) -> Result<Scenario, ScenarioError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| {
+        let text = read_scenario_text(path).map_err(|e| {
             ScenarioError::single(
                 &file,
                 ErrorKind::Io,
@@ -711,6 +739,39 @@ impl Scenario {
     pub fn from_raw(raw: &RawScenario, file: &str) -> Result<Scenario, ScenarioError> {
         validate(raw, file, &Locator::none())
     }
+}
+
+/// The text of a scenario file: a regular file (a FIFO, a device or a directory would block
+/// or mislead the reader) of at most [`MAX_FILE_BYTES`], read once.
+pub fn read_scenario_text(path: &std::path::Path) -> std::io::Result<String> {
+    use std::io::Read;
+    let meta = std::fs::metadata(path)?;
+    if !meta.is_file() {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "not a regular file",
+        ));
+    }
+    if meta.len() > MAX_FILE_BYTES {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!(
+                "{} bytes; a scenario file is at most {MAX_FILE_BYTES} bytes",
+                meta.len()
+            ),
+        ));
+    }
+    let mut text = String::new();
+    std::fs::File::open(path)?
+        .take(MAX_FILE_BYTES + 1)
+        .read_to_string(&mut text)?;
+    if text.len() as u64 > MAX_FILE_BYTES {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("longer than {MAX_FILE_BYTES} bytes"),
+        ));
+    }
+    Ok(text)
 }
 
 /// Collects the problems of one validation pass.
@@ -895,10 +956,45 @@ fn check_params(c: &mut Checker<'_, '_>, p: &Params, l: &LidarParams, pl: &Plant
                     fmt_num(p.ts)
                 ),
             );
+        } else if p.ts / p.substep > MAX_SUBSTEPS_PER_TICK {
+            let location = c
+                .loc
+                .find_any(&[&[K("params"), K("ts")], &[K("params"), K("substep")]]);
+            c.push(
+                location,
+                format!(
+                    "params.ts = {} s is {} physics substeps of params.substep = {} s; at most {MAX_SUBSTEPS_PER_TICK} per tick",
+                    fmt_num(p.ts),
+                    fmt_num(p.ts / p.substep),
+                    fmt_num(p.substep)
+                ),
+            );
         }
     }
     check_count(c, "lidar", "rays", l.rays, 1, MAX_RAYS);
     check_f64(c, "lidar", "range", l.range, Rule::Positive);
+    if l.range > MAX_RANGE {
+        c.at(
+            &[K("lidar"), K("range")],
+            format!(
+                "lidar.range = {} m must be at most {MAX_RANGE} m (a beam that hits nothing reads the range, and the free space grows towards it)",
+                fmt_num(l.range)
+            ),
+        );
+    } else if p.epsilon > 0.0 && l.range / p.epsilon > MAX_GROWTH_STEPS {
+        let location = c
+            .loc
+            .find_any(&[&[K("lidar"), K("range")], &[K("params"), K("epsilon")]]);
+        c.push(
+            location,
+            format!(
+                "lidar.range / params.epsilon = {} / {} = {} growth steps per free-space vertex; at most {MAX_GROWTH_STEPS}",
+                fmt_num(l.range),
+                fmt_num(p.epsilon),
+                fmt_num(l.range / p.epsilon)
+            ),
+        );
+    }
     check_f64(c, "lidar", "noise_std", l.noise_std, Rule::NonNegative);
     if !(0.0..=1.0).contains(&l.dropout) {
         c.at(
@@ -950,6 +1046,19 @@ fn check_plant(c: &mut Checker<'_, '_>, p: &Params, pl: &PlantParams) {
                     "plant.substep = {} s must not exceed params.ts = {} s",
                     fmt_num(pl.substep),
                     fmt_num(p.ts)
+                ),
+            );
+        } else if pl.model == PlantModel::Tethered && p.ts / pl.substep > MAX_SUBSTEPS_PER_TICK {
+            let location = c
+                .loc
+                .find_any(&[&[K("params"), K("ts")], &[K("plant"), K("substep")]]);
+            c.push(
+                location,
+                format!(
+                    "params.ts = {} s is {} substeps of plant.substep = {} s; at most {MAX_SUBSTEPS_PER_TICK} per tick",
+                    fmt_num(p.ts),
+                    fmt_num(p.ts / pl.substep),
+                    fmt_num(pl.substep)
                 ),
             );
         }
@@ -1029,10 +1138,30 @@ fn validate(raw: &RawScenario, file: &str, loc: &Locator<'_>) -> Result<Scenario
             *p,
         );
     }
-    if raw.mission.max_ticks == Some(0) {
+    if let Some(t) = raw.mission.max_ticks
+        && !(1..=MAX_TICKS).contains(&t)
+    {
         c.at(
             &[K("mission"), K("max_ticks")],
-            "mission.max_ticks = 0 must be at least 1".to_string(),
+            format!("mission.max_ticks = {t} must be in 1..={MAX_TICKS} (the recording grows with every tick)"),
+        );
+    }
+    if raw.mission.targets.len() > MAX_TARGETS {
+        c.at(
+            &[K("mission"), K("targets")],
+            format!(
+                "mission.targets lists {} targets; at most {MAX_TARGETS}",
+                raw.mission.targets.len()
+            ),
+        );
+    }
+    if raw.obstacles.len() > MAX_OBSTACLES {
+        c.at(
+            &[K("obstacle")],
+            format!(
+                "{} obstacles; at most {MAX_OBSTACLES} (every LiDAR beam is cast against each, every tick)",
+                raw.obstacles.len()
+            ),
         );
     }
     for (j, o) in raw.obstacles.iter().enumerate() {
@@ -1800,6 +1929,69 @@ semi_axes = [1.5, 1.0]
         assert_at(&e, 6, 1);
         let text = BASE.replace("[[11.5, 8.5]]", "[[11.5, 8.5]]\nmax_ticks = 12");
         assert_eq!(parse(&text).expect("valid").max_ticks, 12);
+    }
+
+    /// Issue 17, item 4: values whose size drives memory or time have bounds, each in the
+    /// message (before: `ts = 1e9` aborted `stem sim` on a 1.9e13-byte allocation, `range =
+    /// 1e300` spun the free space forever, `max_ticks = 1e15` grew the recording unbounded).
+    #[test]
+    fn values_that_drive_memory_or_time_are_bounded() {
+        let with = |section: &str, line: &str| format!("{BASE}[{section}]\n{line}\n");
+        for (text, want) in [
+            (with("params", "ts = 1e9"), "at most 10000 per tick"),
+            (with("params", "ts = 100.01"), "at most 10000 per tick"),
+            (with("lidar", "range = 1e300"), "at most 1000 m"),
+            (
+                with("lidar", "range = 1000.0\n[params]\nepsilon = 0.01"),
+                "growth steps",
+            ),
+            (
+                BASE.replace(
+                    "[[11.5, 8.5]]",
+                    "[[11.5, 8.5]]\nmax_ticks = 1000000000000000",
+                ),
+                "must be in 1..=50000",
+            ),
+            (
+                BASE.replace(
+                    "[[11.5, 8.5]]",
+                    &format!("[{}]", vec!["[11.5, 8.5]"; 10_001].join(", ")),
+                ),
+                "10001 targets; at most 10000",
+            ),
+            (
+                format!(
+                    "{BASE}{}",
+                    "[[obstacle]]\ncenter = [60.0, 40.0]\nsemi_axes = [0.5, 0.5]\n".repeat(1000)
+                ),
+                "1001 obstacles; at most 1000",
+            ),
+        ] {
+            let e = error(&text, ErrorKind::Invalid);
+            assert!(e.to_string().contains(want), "{want}: {e}");
+        }
+        // At the bounds: valid.
+        assert!(parse(&with("params", "ts = 100.0")).is_ok());
+        assert!(parse(&with("lidar", "range = 1000.0")).is_ok());
+        let text = BASE.replace("[[11.5, 8.5]]", "[[11.5, 8.5]]\nmax_ticks = 50000");
+        assert_eq!(parse(&text).expect("valid").max_ticks, 50_000);
+    }
+
+    #[test]
+    fn only_regular_files_of_bounded_size_are_read() {
+        let dir = std::env::temp_dir().join(format!("stem-scenario-read-{}", std::process::id()));
+        let _ = std::fs::create_dir_all(&dir);
+        // A directory, and a file one byte over the bound.
+        let e = Scenario::load(&dir).expect_err("a directory");
+        assert!(e.to_string().contains("not a regular file"), "{e}");
+        let big = dir.join("big.toml");
+        let _ = std::fs::write(&big, vec![b'#'; (MAX_FILE_BYTES + 1) as usize]);
+        let e = Scenario::load(&big).expect_err("too big");
+        assert!(e.to_string().contains("at most 1048576 bytes"), "{e}");
+        let ok = dir.join("ok.toml");
+        let _ = std::fs::write(&ok, BASE);
+        assert!(Scenario::load(&ok).is_ok());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

@@ -484,16 +484,18 @@ impl Supervisor {
                     } else if f.t[i] >= f.caps[i] || (pos[i] - cstar[i]).norm() < p.near_target {
                         cstar[i]
                     } else {
-                        let behind = if i + 1 < nd {
-                            goals[i + 1]
+                        // Clear of the goal of every drone behind (the MPC keeps every pair
+                        // d_min apart, not only neighbours), or of the GS for drone Nd.
+                        let behind: Vec<Vec2> = if i + 1 < nd {
+                            goals[i + 1..].to_vec()
                         } else {
-                            self.cfg.ground_station
+                            vec![self.cfg.ground_station]
                         };
-                        separate(
+                        separate_all(
                             &f.path,
                             &mut f.t[i],
                             f.caps[i],
-                            behind,
+                            &behind,
                             p.d_min + GOAL_SEPARATION,
                         );
                         if f.t[i] >= f.caps[i] {
@@ -604,11 +606,11 @@ impl Supervisor {
                 let mut goals = self.held.clone();
                 for i in 0..free {
                     if i > 0 {
-                        separate(
+                        separate_all(
                             path,
                             &mut t[i],
                             caps[i],
-                            goals[i - 1],
+                            &goals[..i],
                             p.d_min + GOAL_SEPARATION,
                         );
                     }
@@ -774,6 +776,20 @@ fn separate(path: &Path, t: &mut usize, cap: usize, other: Vec2, min_dist: f64) 
     }
 }
 
+/// [`separate`] from every point of `others`: advances `t` (up to `cap`) until its sample is
+/// at least `min_dist` from each of them.
+fn separate_all(path: &Path, t: &mut usize, cap: usize, others: &[Vec2], min_dist: f64) {
+    loop {
+        let before = *t;
+        for &o in others {
+            separate(path, t, cap, o, min_dist);
+        }
+        if *t == before {
+            return;
+        }
+    }
+}
+
 /// Every drone within `target_tolerance` of its C* and slower than `rest_speed` per axis.
 fn reached(pos: &[Vec2], cstar: &[Vec2], states: &[DroneState], p: &Params) -> bool {
     pos.iter()
@@ -844,6 +860,21 @@ mod tests {
             &[Vec2::new(1.0, 0.05)],
             &p
         ));
+    }
+
+    #[test]
+    fn separation_clears_the_goals_of_every_drone_behind() {
+        // Along y = 0: the goal at x = 1 is clear of the drone right behind (x = -1) but crowds
+        // one farther back whose goal is x = 2 (a folded chain): it advances until it is
+        // 1.7 m from both: x = 4.0, the first sample at least 1.7 m past x = 2.
+        let path = Path::sample(&[Vec2::new(-2.0, 0.0), Vec2::new(10.0, 0.0)], 0.5);
+        let mut t = 6; // x = 1
+        let others = [Vec2::new(-1.0, 0.0), Vec2::new(2.0, 0.0)];
+        separate_all(&path, &mut t, path.last_index(), &others, 1.7);
+        for o in others {
+            assert!((path.at(t) - o).norm() >= 1.7, "{:?}", path.at(t));
+        }
+        assert!((path.at(t).x - 4.0).abs() < 1e-9, "{:?}", path.at(t));
     }
 
     #[test]
