@@ -77,7 +77,7 @@ struct Running {
     restart_at: Option<Instant>,
 }
 
-fn spawn(p: &Process, logs: &Path) -> Result<Child, CliError> {
+fn spawn(p: &Process, logs: &Path, run: &str) -> Result<Child, CliError> {
     let mut words = p.command.split_whitespace();
     let program = words.next().unwrap_or_default();
     let log_path = logs.join(format!("{}.log", p.role));
@@ -92,6 +92,7 @@ fn spawn(p: &Process, logs: &Path) -> Result<Child, CliError> {
     Command::new(resolve(program))
         .args(words)
         .args(&p.args)
+        .env(stem_runtime::RUN_LOCK_ENV, run)
         .stdin(Stdio::null())
         .stdout(log)
         .stderr(err)
@@ -184,6 +185,9 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
             .collect();
         format!("{clean}-{}", std::process::id())
     });
+    // One run, one name (issue 17): a second launch with the name of a live run would share
+    // its topics and mix the two runs' data. Held until this function returns.
+    let _claim = stem_runtime::lock_run(&run_name).map_err(CliError::Input)?;
     let out = args
         .out
         .clone()
@@ -245,7 +249,7 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
     recorder.keep_records = !args.no_plots;
     let mut children: Vec<Running> = Vec::new();
     for p in procs {
-        match spawn(&p, &logs) {
+        match spawn(&p, &logs, &run_name) {
             Ok(c) => children.push(Running {
                 spec: p,
                 child: Some(c),
@@ -314,7 +318,7 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
                     && Instant::now() >= at
                 {
                     r.restart_at = None;
-                    match spawn(&r.spec, &logs) {
+                    match spawn(&r.spec, &logs, &run_name) {
                         Ok(c) => r.child = Some(c),
                         Err(e) => {
                             failure = Some(e.to_string());
@@ -397,5 +401,12 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
             return Err(CliError::Input(format!("the graph could not start: {f}")));
         }
     }
-    Ok(crate::sim::print_result(&summary, &scenario, &out))
+    let code = crate::sim::print_result(&summary, &scenario, &out);
+    // An aborted run is not a mission outcome (design 3.2, issue 17): 1 when a stage failed
+    // for good, 130 when a signal stopped the launcher (the recorder saw the termination
+    // request before the end).
+    if summary.outcome == stem_core::supervisor::Outcome::Aborted {
+        return Ok(if failure.is_none() && !ended { 130 } else { 1 });
+    }
+    Ok(code)
 }

@@ -170,6 +170,15 @@ fn io_err(path: &Path, e: std::io::Error) -> CliError {
     CliError::Input(format!("{}: {e}", path.display()))
 }
 
+/// A write that failed once the run had started (a full disk, a removed directory): the run
+/// stops there with exit 1 (issue 17), naming the file; what was written so far stays.
+fn write_err(path: &Path, e: std::io::Error) -> CliError {
+    CliError::Internal(format!(
+        "{}: write failed: {e}; the run was stopped",
+        path.display()
+    ))
+}
+
 fn rt(e: RuntimeError) -> CliError {
     match e {
         RuntimeError::Input(m) => CliError::Input(m),
@@ -448,18 +457,21 @@ impl Recorder {
                         .collect(),
                     ..Sub::default()
                 });
-                write_sub(&mut self.traj_file, &first, true).map_err(|e| io_err(&traj_path, e))?;
+                write_sub(&mut self.traj_file, &first, true)
+                    .map_err(|e| write_err(&traj_path, e))?;
             }
             for sub in &slot.physics {
-                write_sub(&mut self.traj_file, sub, false).map_err(|e| io_err(&traj_path, e))?;
+                write_sub(&mut self.traj_file, sub, false).map_err(|e| write_err(&traj_path, e))?;
             }
             let line =
                 serde_json::to_string(&rec).map_err(|e| CliError::Internal(e.to_string()))?;
-            writeln!(self.ticks_file, "{line}").map_err(|e| io_err(&ticks_path, e))?;
+            writeln!(self.ticks_file, "{line}").map_err(|e| write_err(&ticks_path, e))?;
             self.ticks_file
                 .flush()
-                .map_err(|e| io_err(&ticks_path, e))?;
-            self.traj_file.flush().map_err(|e| io_err(&traj_path, e))?;
+                .map_err(|e| write_err(&ticks_path, e))?;
+            self.traj_file
+                .flush()
+                .map_err(|e| write_err(&traj_path, e))?;
             progress(Progress {
                 tick,
                 phase: format!("{} {}", rec.phase, rec.strategy),
@@ -637,7 +649,7 @@ impl Recorder {
         let path = self.out.join("summary.json");
         let text = serde_json::to_string_pretty(&summary)
             .map_err(|e| CliError::Internal(e.to_string()))?;
-        std::fs::write(&path, text + "\n").map_err(|e| io_err(&path, e))?;
+        std::fs::write(&path, text + "\n").map_err(|e| write_err(&path, e))?;
         let Recorder {
             scenario,
             records,

@@ -135,6 +135,15 @@ fn io_err(path: &Path, e: std::io::Error) -> CliError {
     CliError::Input(format!("{}: {e}", path.display()))
 }
 
+/// A write that failed once the run had started (a full disk, a removed directory): the run
+/// stops there with exit 1 (issue 17), naming the file; what was written so far stays.
+fn write_err(path: &Path, e: std::io::Error) -> CliError {
+    CliError::Internal(format!(
+        "{}: write failed: {e}; the run was stopped",
+        path.display()
+    ))
+}
+
 /// What [`run_to_dir`] writes besides `summary.json` and `ticks.jsonl`.
 #[derive(Clone, Copy, Debug)]
 pub struct RunFiles {
@@ -190,7 +199,7 @@ pub fn run_to_dir(scenario: &Scenario, out: &Path, files: RunFiles) -> Result<Su
             tethers: &tethers,
             masses: &masses,
         };
-        write_rows(&mut traj, &first, true).map_err(|e| io_err(&traj_path, e))?;
+        write_rows(&mut traj, &first, true).map_err(|e| write_err(&traj_path, e))?;
     }
     let clock = Monotonic::new();
     let bar = if progress {
@@ -222,7 +231,7 @@ pub fn run_to_dir(scenario: &Scenario, out: &Path, files: RunFiles) -> Result<Su
                 return;
             }
             if let Err(e) = write_rows(&mut traj, sub, false) {
-                io_error = Some(io_err(&traj_path, e));
+                io_error = Some(write_err(&traj_path, e));
             }
         };
         let rec = stack.tick_observed(&clock, &mut on_substep);
@@ -230,9 +239,9 @@ pub fn run_to_dir(scenario: &Scenario, out: &Path, files: RunFiles) -> Result<Su
             return Err(e);
         }
         let line = serde_json::to_string(&rec).map_err(|e| CliError::Internal(e.to_string()))?;
-        writeln!(ticks, "{line}").map_err(|e| io_err(&ticks_path, e))?;
-        ticks.flush().map_err(|e| io_err(&ticks_path, e))?;
-        traj.flush().map_err(|e| io_err(&traj_path, e))?;
+        writeln!(ticks, "{line}").map_err(|e| write_err(&ticks_path, e))?;
+        ticks.flush().map_err(|e| write_err(&ticks_path, e))?;
+        traj.flush().map_err(|e| write_err(&traj_path, e))?;
         bar.set_position(rec.tick);
         bar.set_message(format!("{} {}", rec.phase, rec.strategy));
         records.push(rec);
@@ -242,7 +251,7 @@ pub fn run_to_dir(scenario: &Scenario, out: &Path, files: RunFiles) -> Result<Su
     let summary_path = out.join("summary.json");
     let text =
         serde_json::to_string_pretty(&summary).map_err(|e| CliError::Internal(e.to_string()))?;
-    std::fs::write(&summary_path, text + "\n").map_err(|e| io_err(&summary_path, e))?;
+    std::fs::write(&summary_path, text + "\n").map_err(|e| write_err(&summary_path, e))?;
     if plots {
         figures::write_all(scenario, &records, &summary, &out.join("plots"))?;
     }

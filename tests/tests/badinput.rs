@@ -174,6 +174,36 @@ fn files_that_would_crash_or_hang_are_refused_with_their_bound() {
     }
 }
 
+/// Issue 17, item 6: a full disk used to be noticed at the end (`ticks.jsonl` stopped at tick
+/// 18 while the mission flew on, then exit 2, "invalid input"). The first failed write now
+/// stops the run, exit 1, with the file named. `/dev/full` plays the full disk: `ticks.jsonl`
+/// is a link to it.
+#[test]
+fn a_failed_write_stops_the_run_with_exit_1() {
+    let dir = scratch_dir("badinput-full-disk");
+    for cmd in ["sim", "launch"] {
+        let out = dir.join(cmd);
+        let _ = std::fs::create_dir_all(&out);
+        let link = out.join("ticks.jsonl");
+        if let Err(e) = std::os::unix::fs::symlink("/dev/full", &link) {
+            panic!("cannot link {}: {e}", link.display());
+        }
+        let run = stem_bt(&[cmd, KNOWN, "--out", path_str(&out), "--no-plots"]);
+        assert!(!run.panicked(), "{cmd}: {}", run.stderr);
+        assert_eq!(run.code, Some(1), "{cmd}: {run:?}");
+        assert!(
+            run.stderr.contains("ticks.jsonl: write failed") && run.stderr.contains("stopped"),
+            "{cmd}: {}",
+            run.stderr
+        );
+        assert!(
+            !run.stdout.contains("after"),
+            "{cmd} flew on: {}",
+            run.stdout
+        );
+    }
+}
+
 /// Every invalid file of the fuzz corpus gives, through `stem check`, one `error:` line naming
 /// the file, then only lines naming the file (one per problem).
 #[test]

@@ -141,7 +141,8 @@ fn ctrl_c_stops_every_process_and_writes_the_summary() {
         .status();
     let o = child.wait_with_output().expect("launcher exits");
     let stderr = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(3), "{stderr}");
+    // 130: interrupted (design 3.2); 3 is kept for mission outcomes (issue 17, item 7).
+    assert_eq!(o.status.code(), Some(130), "{stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
     let s = summary(&out);
     assert_eq!(s["outcome"], "aborted");

@@ -265,6 +265,64 @@ fn a_swapped_lidar_replays_a_recorded_run() {
     assert!(!cmdline.contains("error"), "{cmdline}");
 }
 
+/// Issue 17, item 2: two `stem launch --run dup` at once used to share every topic and both
+/// print "completed after 216 ticks" (one run alone takes 170). The second is now refused
+/// (exit 2, nothing run) while the first flies on and writes the same run as `stem sim`.
+#[test]
+fn a_run_name_in_use_is_refused() {
+    let dir = scratch_dir("graph-dup");
+    let sc = "launch/scenarios/thesis-known.toml";
+    sim(sc, &dir.join("sim"), &[]);
+    let name = format!("dup-{}", std::process::id());
+    let first_out = dir.join("first");
+    let mut first = Command::new(stem_bin())
+        .current_dir(workspace_root())
+        .args([
+            "launch",
+            sc,
+            "--no-plots",
+            // Lockstep (the same run as `stem sim`), held 3 s at tick 5 by a stalled stage so
+            // that the second launch surely meets it alive.
+            "--stall",
+            "freespace@5:3000",
+            "--run",
+            name.as_str(),
+            "--out",
+        ])
+        .arg(&first_out)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("stem launch starts");
+    // Wait until the first run has claimed its name (its log directory comes after the claim).
+    let t0 = Instant::now();
+    while !first_out.join("logs").is_dir() && t0.elapsed() < Duration::from_secs(60) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(
+        first_out.join("logs").is_dir(),
+        "the first run did not start"
+    );
+    let second_out = dir.join("second");
+    let second = launch(sc, &second_out, &["--run", name.as_str()]);
+    assert_eq!(second.code, Some(2), "{}", second.stderr);
+    assert!(
+        second.stderr.contains("is in use by a live process"),
+        "{}",
+        second.stderr
+    );
+    assert!(
+        !second_out.join("summary.json").exists(),
+        "the second run ran"
+    );
+    let status = first.wait().expect("the first run ends");
+    assert_eq!(status.code(), Some(0));
+    assert_same_run(&dir.join("sim"), &first_out);
+    // Once the first run has ended, its name is free again.
+    let third = launch(sc, &dir.join("third"), &["--run", name.as_str()]);
+    assert_eq!(third.code, Some(0), "{}", third.stderr);
+}
+
 #[test]
 fn the_graph_started_by_hand_writes_the_same_run() {
     let dir = scratch_dir("graph-sh");

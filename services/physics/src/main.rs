@@ -196,6 +196,14 @@ fn run(cli: &Cli) -> Result<()> {
     let sc = cli.stage.scenario()?;
     let nd = sc.nd();
     let role = "physics";
+    // One run, one name: `stem launch` holds the claim for its children; a graph started by
+    // hand (launch/graph.sh) claims it here.
+    let _claim =
+        if std::env::var(stem_runtime::RUN_LOCK_ENV).ok().as_deref() == Some(&cli.stage.run) {
+            None
+        } else {
+            Some(stem_runtime::lock_run(&cli.stage.run).map_err(RuntimeError::Input)?)
+        };
     let bus = Bus::new(&cli.stage.run, role)?;
     let state_out = bus.publisher::<StateMsg>(topic::STATE)?;
     let physics_out = bus.publisher::<PhysicsMsg>(topic::PHYSICS)?;

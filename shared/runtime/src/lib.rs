@@ -709,6 +709,96 @@ pub fn linger(bus: &Bus, topic: &str) {
     }
 }
 
+/// An exclusive claim on a run name, held for the life of the value. Two `stem launch --run
+/// dup` at once used to share every topic and mix their data (issue 17); the second one is now
+/// refused. The claim is an advisory lock (`flock`) on `stem-<uid>/runs/<run>.lock` under the
+/// temporary directory, in a directory only this user can enter: the kernel releases it when the
+/// process ends, however it ends, so a crashed run never blocks its name.
+#[derive(Debug)]
+pub struct RunLock {
+    _file: std::fs::File,
+    /// The lock file.
+    pub path: PathBuf,
+}
+
+/// The directory of this user's run locks, created `0700`; an error when it exists and
+/// belongs to another user (then it is not ours to trust).
+fn run_lock_dir() -> std::result::Result<PathBuf, String> {
+    use std::os::unix::fs::{DirBuilderExt, MetadataExt};
+    let uid = rustix::process::getuid().as_raw();
+    let user_dir = std::env::temp_dir().join(format!("stem-{uid}"));
+    let dir = user_dir.join("runs");
+    std::fs::DirBuilder::new()
+        .recursive(true)
+        .mode(0o700)
+        .create(&dir)
+        .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    for d in [&user_dir, &dir] {
+        let meta = std::fs::metadata(d).map_err(|e| format!("{}: {e}", d.display()))?;
+        if meta.uid() != uid {
+            return Err(format!(
+                "{} belongs to user {}, not to this user ({uid}): remove it or set TMPDIR",
+                d.display(),
+                meta.uid()
+            ));
+        }
+    }
+    Ok(dir)
+}
+
+/// Environment variable `stem launch` sets for its children to the run name whose claim it
+/// holds ([`lock_run`]); physics claims the name itself when it is not set to its run.
+pub const RUN_LOCK_ENV: &str = "STEM_RUN_CLAIMED";
+
+/// Claims run name `run` ([`RunLock`]).
+///
+/// # Errors
+///
+/// When a live process holds the name (the message says which file and what to do), or the
+/// lock directory cannot be made or is another user's.
+pub fn lock_run(run: &str) -> std::result::Result<RunLock, String> {
+    use std::io::Write;
+    // Any character that is not safe in a file name becomes `_` (two names that differ only
+    // there then share a claim: refused rather than mixed).
+    let file_name: String = run
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.') {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    let path = run_lock_dir()?.join(format!("{file_name}.lock"));
+    let mut file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .map_err(|e| format!("cannot open {}: {e}", path.display()))?;
+    match file.try_lock() {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => {
+            let holder = std::fs::read_to_string(&path).unwrap_or_default();
+            return Err(format!(
+                "run `{run}` is in use by a live process{} ({}); give another --run",
+                holder
+                    .trim()
+                    .parse::<u32>()
+                    .map_or_else(|_| String::new(), |pid| format!(" (pid {pid})")),
+                path.display()
+            ));
+        }
+        Err(std::fs::TryLockError::Error(e)) => {
+            return Err(format!("cannot lock {}: {e}", path.display()));
+        }
+    }
+    let _ = file.set_len(0);
+    let _ = write!(file, "{}", std::process::id());
+    Ok(RunLock { _file: file, path })
+}
+
 /// Asks the kernel to send SIGTERM to this process when its parent dies, so the stages of a
 /// launcher that was killed do not linger.
 pub fn exit_with_parent() {
@@ -729,6 +819,22 @@ pub fn main_of(role: &str, f: impl FnOnce() -> Result<()>) -> std::process::Exit
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_run_name_is_claimed_once_at_a_time() {
+        let name = format!("claim-test-{}", std::process::id());
+        let first = lock_run(&name).expect("free");
+        // flock locks belong to open files: a second claim fails in this process too.
+        let second = lock_run(&name).expect_err("held");
+        assert!(second.contains("is in use by a live process"), "{second}");
+        assert!(
+            second.contains(&format!("pid {}", std::process::id())),
+            "{second}"
+        );
+        drop(first);
+        let third = lock_run(&name).expect("released");
+        let _ = std::fs::remove_file(&third.path);
+    }
 
     #[test]
     fn rates_parse() {
