@@ -1364,6 +1364,10 @@ impl Mpc {
             .all(|&(_, _, a, b, need)| (a - b).norm() >= need - 1e-9)
     }
 
+    /// The program behind [`Mpc::nearest_safe`] and [`Mpc::nearest_safe_apart`]: the
+    /// references nearest `u` within the exact velocity and acceleration intervals, the
+    /// polygons `polys` over the applied interval, the tethers as `tethers` says and the
+    /// end-of-tick distances as `apart` says.
     fn nearest_safe_with(
         &self,
         u: &[Vec2],
