@@ -6,7 +6,7 @@
 
 use crate::CliError;
 use crate::figures;
-use crate::sim::{CONTRACT_COLUMNS, TETHER_COLUMNS, write_rows};
+use crate::sim::{CONTRACT_COLUMNS, TETHER_COLUMNS, io_err, write_err, write_rows};
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -164,19 +164,6 @@ pub struct Recorder {
     pub faults: Vec<FaultRecord>,
     /// The MPC's fallback streaks, from each tick's branch (as `stem sim` watches them).
     fallback_watch: stem_core::sim::FallbackWatch,
-}
-
-fn io_err(path: &Path, e: std::io::Error) -> CliError {
-    CliError::Input(format!("{}: {e}", path.display()))
-}
-
-/// A write that failed once the run had started (a full disk, a removed directory): the run
-/// stops there with exit 1 (issue 17), naming the file; what was written so far stays.
-fn write_err(path: &Path, e: std::io::Error) -> CliError {
-    CliError::Internal(format!(
-        "{}: write failed: {e}; the run was stopped",
-        path.display()
-    ))
 }
 
 fn rt(e: RuntimeError) -> CliError {

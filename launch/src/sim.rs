@@ -131,13 +131,14 @@ pub fn print_result(summary: &Summary, scenario: &Scenario, out: &Path) -> u8 {
     }
 }
 
-fn io_err(path: &Path, e: std::io::Error) -> CliError {
+/// A file that cannot be created before the run starts (a bad `--out`): invalid input.
+pub(crate) fn io_err(path: &Path, e: std::io::Error) -> CliError {
     CliError::Input(format!("{}: {e}", path.display()))
 }
 
 /// A write that failed once the run had started (a full disk, a removed directory): the run
 /// stops there with exit 1 (issue 17), naming the file; what was written so far stays.
-fn write_err(path: &Path, e: std::io::Error) -> CliError {
+pub(crate) fn write_err(path: &Path, e: std::io::Error) -> CliError {
     CliError::Internal(format!(
         "{}: write failed: {e}; the run was stopped",
         path.display()

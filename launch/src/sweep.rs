@@ -20,7 +20,9 @@
 //! failed or panicked, or a generated file was invalid); 2 bad arguments, nothing run.
 
 use crate::CliError;
-use crate::sim::{RunFiles, run_to_dir};
+// A file of the sweep directory that cannot be written is a usage problem (`--out`), exit 2,
+// as for `stem sim` (`io_err`).
+use crate::sim::{RunFiles, io_err, run_to_dir};
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use serde::Serialize;
@@ -1313,12 +1315,6 @@ fn generated_row(
         },
         result,
     ))
-}
-
-/// A file of the sweep directory could not be written: a usage problem (`--out`), exit 2, as
-/// for `stem sim`.
-fn io_err(path: &Path, e: std::io::Error) -> CliError {
-    CliError::Input(format!("{}: {e}", path.display()))
 }
 
 /// Runs `stem sweep`; returns the exit code (0 ran, 3 a collision happened, 1 a run failed or

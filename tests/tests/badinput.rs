@@ -89,8 +89,18 @@ fn bad_scenarios_are_rejected_by_every_command() {
     let nan = workspace_path("tests/fixtures/nan-value.toml");
     let far = workspace_path("tests/fuzz-corpus/scenario/obstacle-center-1e308.toml");
     for file in [&missing, &nan, &far] {
-        let f = path_str(file);
-        for cmd in ["check", "sim", "launch", "show"] {
+        rejected_by_every_command(&dir, file);
+    }
+}
+
+/// Runs `check`, `sim`, `launch` and `show` on `file` (run directories under `dir`) and
+/// asserts each is [`rejected`] with a message naming the file, and that nothing ran (no run
+/// directory). Returns each command's message.
+fn rejected_by_every_command(dir: &Path, file: &Path) -> Vec<(&'static str, String)> {
+    let f = path_str(file);
+    ["check", "sim", "launch", "show"]
+        .into_iter()
+        .map(|cmd| {
             let out = dir.join(format!("out-{cmd}"));
             let args: Vec<&str> = match cmd {
                 "sim" | "launch" => vec![cmd, f, "--out", path_str(&out), "--no-plots"],
@@ -103,8 +113,9 @@ fn bad_scenarios_are_rejected_by_every_command() {
                 !out.exists(),
                 "stem {cmd} {f}: nothing runs, no run directory"
             );
-        }
-    }
+            (cmd, m)
+        })
+        .collect()
 }
 
 /// Issue 17, item 4: files that looked valid and crashed or hung a command (`ts = 1e9`: a
@@ -158,18 +169,8 @@ fn files_that_would_crash_or_hang_are_refused_with_their_bound() {
     assert!(made.is_ok_and(|s| s.success()), "mkfifo {}", fifo.display());
     files.push((fifo, "not a regular file"));
     for (file, want) in &files {
-        let f = path_str(file);
-        for cmd in ["check", "sim", "launch", "show"] {
-            let out = dir.join(format!("out-{cmd}"));
-            let args: Vec<&str> = match cmd {
-                "sim" | "launch" => vec![cmd, f, "--out", path_str(&out), "--no-plots"],
-                "show" => vec![cmd, f, "--out", path_str(&out)],
-                _ => vec![cmd, f],
-            };
-            let m = rejected(&args);
-            assert!(m.starts_with(&format!("error: {f}:")), "{cmd}: {m}");
-            assert!(m.contains(want), "stem {cmd} {f}: {m}");
-            assert!(!out.exists(), "stem {cmd} {f}: nothing runs");
+        for (cmd, m) in rejected_by_every_command(&dir, file) {
+            assert!(m.contains(want), "stem {cmd} {}: {m}", file.display());
         }
     }
 }

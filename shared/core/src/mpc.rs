@@ -36,6 +36,7 @@ use clarabel::solver::{
 };
 use nalgebra::{Matrix4, Matrix4x2};
 use serde::{Deserialize, Serialize};
+use std::f64::consts::SQRT_2;
 
 /// Static configuration of the MPC.
 #[derive(Clone, Debug)]
@@ -122,7 +123,7 @@ impl MpcConfig {
             // than its half-length allows, and the trajectory leaves the chord by at most
             // a_max ts^2 / 8): 0.71 m with table 4.2.
             gs_keep_out: (2.0 * p.drone_radius + p.clearance_margin + p.a_max * p.ts * p.ts / 8.0)
-                .hypot(p.v_max * p.ts / std::f64::consts::SQRT_2),
+                .hypot(p.v_max * p.ts / SQRT_2),
             // Measured on thesis-known: the sparse program solves faster (fewer nonzeros).
             condensed: false,
         }
@@ -173,7 +174,7 @@ pub fn robust_margins(s: &Scenario) -> RobustMargins {
     let mut auto = RobustMargins {
         v: 3.0 * sv,
         a: p.k_vel * (p.k_pos * 3.0 * sp + 3.0 * sv),
-        d: 3.0 * std::f64::consts::SQRT_2 * sp,
+        d: 3.0 * SQRT_2 * sp,
         tether: 0.0,
         clearance: 0.0,
     };
@@ -1244,7 +1245,7 @@ impl Mpc {
     ) -> Vec<(usize, Option<usize>, f64, Vec2, f64)> {
         let cfg = &self.cfg;
         let nd = x0.len();
-        let reach = 2.0 * std::f64::consts::SQRT_2 * cfg.v_max * cfg.ts + 0.05;
+        let reach = 2.0 * SQRT_2 * cfg.v_max * cfg.ts + 0.05;
         let cone_every = 10;
         let mut out = Vec::new();
         for i in 0..nd {
@@ -1334,7 +1335,7 @@ impl Mpc {
             let a = self.after(fs, gs, states, u, i);
             Vec2::new(a[0], a[1])
         };
-        let reach = 2.0 * std::f64::consts::SQRT_2 * reach_box(cfg, cfg.ts);
+        let reach = 2.0 * SQRT_2 * reach_box(cfg, cfg.ts);
         let mut out = Vec::new();
         for i in 0..nd {
             for k in (i + 1..nd).map(Some).chain(std::iter::once(None)) {
@@ -1400,9 +1401,10 @@ impl Mpc {
         }
         // d_min at the end of the tick: dir . (p_i(T) - p_k(T)) >= need, p(T) = fs x + gs u;
         // soft: dir . (..) + s_p >= need, s_p >= 0 (their variables after the tethers').
-        let pairs = match (apart, self.sub.last()) {
-            (Apart::Ignored, _) | (_, None) => Vec::new(),
-            _ => self.end_of_tick_pairs(u, states),
+        let pairs = if apart == Apart::Ignored {
+            Vec::new()
+        } else {
+            self.end_of_tick_pairs(u, states)
         };
         let mut apart_rows: Vec<(Vec<(usize, f64)>, f64)> = Vec::new();
         if let Some((fs, gs)) = self.sub.last() {
@@ -1855,10 +1857,10 @@ impl Mpc {
         let pred_rows: Vec<usize> = (0..nd)
             .map(|i| reserve_rows(&mut caps[i][1], pred_hs[i].len()))
             .collect();
-        let near_pairs = self.other_pairs(x0, 2.0 * std::f64::consts::SQRT_2 * last_box);
+        let near_pairs = self.other_pairs(x0, 2.0 * SQRT_2 * last_box);
         let gs_pairs: Vec<(usize, f64)> = (0..nd.saturating_sub(1))
             .map(|i| (i, (x0[i].p - cfg.ground_station).norm()))
-            .filter(|&(_, d)| d < cfg.gs_keep_out + m + std::f64::consts::SQRT_2 * last_box)
+            .filter(|&(_, d)| d < cfg.gs_keep_out + m + SQRT_2 * last_box)
             .collect();
         for j in 1..=n {
             let t = j as f64 * cfg.ts;
@@ -1984,7 +1986,7 @@ impl Mpc {
             // it that near by sample j.
             for &(i, d_now) in &gs_pairs {
                 let keep = cfg.gs_keep_out.min(d_now + j as f64 * self.phase_rate());
-                if d_now >= keep + m + std::f64::consts::SQRT_2 * box_r {
+                if d_now >= keep + m + SQRT_2 * box_r {
                     ineq.push(&[(lay.x(j, i, 0), 0.0), (lay.x(j, i, 1), 0.0)], 1.0);
                     continue;
                 }
@@ -1997,7 +1999,7 @@ impl Mpc {
             }
             for &(i, k, d_now) in &near_pairs {
                 let dmin = self.d_min_at(j, d_now);
-                if d_now >= dmin + m + 2.0 * std::f64::consts::SQRT_2 * box_r {
+                if d_now >= dmin + m + 2.0 * SQRT_2 * box_r {
                     let zero = [
                         (lay.x(j, i, 0), 0.0),
                         (lay.x(j, i, 1), 0.0),
@@ -2435,6 +2437,33 @@ mod tests {
         }
     }
 
+    /// Flies `s` for `ticks` closed-loop ticks towards `goals` in `polys` on the exact model,
+    /// checking every tick ([`check_tick`]); returns the states after each tick.
+    fn fly(
+        mpc: &mut Mpc,
+        s: &mut [DroneState],
+        goals: &[Vec2],
+        polys: &[ConvexPolygon],
+        ticks: usize,
+    ) -> Vec<Vec<DroneState>> {
+        let d = mpc.config().model.discretize(mpc.config().ts);
+        (0..ticks)
+            .map(|_| {
+                let out = mpc.step(&MpcInput {
+                    states: s,
+                    goals,
+                    polygons: polys,
+                    insets: &[],
+                });
+                check_tick(mpc, s, &out.references, polys);
+                for (x, r) in s.iter_mut().zip(&out.references) {
+                    *x = d.step(x, *r);
+                }
+                s.to_vec()
+            })
+            .collect()
+    }
+
     #[test]
     fn condensed_and_sparse_programs_agree() {
         let mut c = cfg(2);
@@ -2647,21 +2676,10 @@ mod tests {
         ];
         let goal = [Vec2::new(-1.0, 0.0), Vec2::new(1.0, 0.0)];
         let polys = [square(Vec2::zeros(), 5.0), square(Vec2::zeros(), 5.0)];
-        let d = mpc.config().model.discretize(0.5);
         let mut min_dist = f64::INFINITY;
-        for _ in 0..40 {
-            let out = mpc.step(&MpcInput {
-                states: &s,
-                goals: &goal,
-                polygons: &polys,
-                insets: &[],
-            });
-            check_tick(&mpc, &s, &out.references, &polys);
-            for i in 0..2 {
-                s[i] = d.step(&s[i], out.references[i]);
-            }
-            min_dist = min_dist.min((s[0].p - s[1].p).norm());
-            assert!((s[1].p - Vec2::new(-3.0, 0.0)).norm() <= 8.0 + 1e-6);
+        for t in fly(&mut mpc, &mut s, &goal, &polys, 40) {
+            min_dist = min_dist.min((t[0].p - t[1].p).norm());
+            assert!((t[1].p - Vec2::new(-3.0, 0.0)).norm() <= 8.0 + 1e-6);
         }
         assert!(min_dist >= 1.5 - 1e-6, "{min_dist}");
     }
@@ -2691,21 +2709,10 @@ mod tests {
             square(Vec2::zeros(), 6.0),
             square(Vec2::zeros(), 6.0),
         ];
-        let d = mpc.config().model.discretize(0.5);
-        let mut d13 = f64::INFINITY;
-        for _ in 0..40 {
-            let out = mpc.step(&MpcInput {
-                states: &s,
-                goals: &goal,
-                polygons: &polys,
-                insets: &[],
-            });
-            check_tick(&mpc, &s, &out.references, &polys);
-            for i in 0..3 {
-                s[i] = d.step(&s[i], out.references[i]);
-            }
-            d13 = d13.min((s[0].p - s[2].p).norm());
-        }
+        let d13 = fly(&mut mpc, &mut s, &goal, &polys, 40)
+            .iter()
+            .map(|t| (t[0].p - t[2].p).norm())
+            .fold(f64::INFINITY, f64::min);
         assert!(d13 >= 1.5 - 1e-6, "drones 1 and 3: {d13}");
         assert!(
             d13 <= 1.5 + 0.05,
@@ -2729,21 +2736,10 @@ mod tests {
         ];
         let goal = [gs, Vec2::new(3.0, -1.0)];
         let polys = [square(Vec2::zeros(), 6.0), square(Vec2::zeros(), 6.0)];
-        let d = mpc.config().model.discretize(0.5);
-        let mut nearest = f64::INFINITY;
-        for _ in 0..40 {
-            let out = mpc.step(&MpcInput {
-                states: &s,
-                goals: &goal,
-                polygons: &polys,
-                insets: &[],
-            });
-            check_tick(&mpc, &s, &out.references, &polys);
-            for i in 0..2 {
-                s[i] = d.step(&s[i], out.references[i]);
-            }
-            nearest = nearest.min((s[0].p - gs).norm());
-        }
+        let nearest = fly(&mut mpc, &mut s, &goal, &polys, 40)
+            .iter()
+            .map(|t| (t[0].p - gs).norm())
+            .fold(f64::INFINITY, f64::min);
         assert!(nearest >= keep - 1e-6, "{nearest} < {keep}");
         assert!((s[0].p - gs).norm() <= keep + 0.05, "{:?}", s[0].p);
     }
@@ -2769,7 +2765,7 @@ mod tests {
         let m = robust_margins(&s);
         assert!((m.v - 0.03).abs() < 1e-12);
         assert!((m.a - 4.0 * (0.06 + 0.03)).abs() < 1e-12);
-        assert!((m.d - 0.06 * std::f64::consts::SQRT_2).abs() < 1e-12);
+        assert!((m.d - 0.06 * SQRT_2).abs() < 1e-12);
         // The tethered plant adds one tether's pull.
         s.plant.model = PlantModel::Tethered;
         let t = robust_margins(&s);

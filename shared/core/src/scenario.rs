@@ -756,7 +756,7 @@ pub fn read_scenario_text(path: &std::path::Path) -> std::io::Result<String> {
         return Err(std::io::Error::new(
             std::io::ErrorKind::InvalidInput,
             format!(
-                "{} bytes; a scenario file is at most {MAX_FILE_BYTES} bytes",
+                "{} bytes; at most {MAX_FILE_BYTES} bytes are read",
                 meta.len()
             ),
         ));
@@ -935,42 +935,15 @@ fn check_params(c: &mut Checker<'_, '_>, p: &Params, l: &LidarParams, pl: &Plant
             ),
         );
     }
-    if p.substep > 0.0 && p.ts > 0.0 {
-        if p.substep > 0.01 {
-            c.at(
-                &[K("params"), K("substep")],
-                format!(
-                    "params.substep = {} s must be at most 0.01 s (design: 10 ms or finer)",
-                    p.substep
-                ),
-            );
-        } else if p.substep > p.ts {
-            let location = c
-                .loc
-                .find_any(&[&[K("params"), K("substep")], &[K("params"), K("ts")]]);
-            c.push(
-                location,
-                format!(
-                    "params.substep = {} s must not exceed params.ts = {} s",
-                    fmt_num(p.substep),
-                    fmt_num(p.ts)
-                ),
-            );
-        } else if p.ts / p.substep > MAX_SUBSTEPS_PER_TICK {
-            let location = c
-                .loc
-                .find_any(&[&[K("params"), K("ts")], &[K("params"), K("substep")]]);
-            c.push(
-                location,
-                format!(
-                    "params.ts = {} s is {} physics substeps of params.substep = {} s; at most {MAX_SUBSTEPS_PER_TICK} per tick",
-                    fmt_num(p.ts),
-                    fmt_num(p.ts / p.substep),
-                    fmt_num(p.substep)
-                ),
-            );
-        }
-    }
+    check_substep(
+        c,
+        "params",
+        p.substep,
+        0.01,
+        "design: 10 ms or finer",
+        p.ts,
+        true,
+    );
     check_count(c, "lidar", "rays", l.rays, 1, MAX_RAYS);
     check_f64(c, "lidar", "range", l.range, Rule::Positive);
     if l.range > MAX_RANGE {
@@ -1005,6 +978,58 @@ fn check_params(c: &mut Checker<'_, '_>, p: &Params, l: &LidarParams, pl: &Plant
     check_plant(c, p, pl);
 }
 
+/// `[section] substep` (s, positive, checked elsewhere): at most `max` (`note` says why), at
+/// most `ts`, and, when `counted` (the plant integrates with it), at most
+/// [`MAX_SUBSTEPS_PER_TICK`] substeps per tick.
+fn check_substep(
+    c: &mut Checker<'_, '_>,
+    section: &str,
+    substep: f64,
+    max: f64,
+    note: &str,
+    ts: f64,
+    counted: bool,
+) {
+    if substep <= 0.0 || ts <= 0.0 {
+        return;
+    }
+    let both = |first: &str| {
+        let (a, b) = if first == "ts" {
+            ([K("params"), K("ts")], [K(section), K("substep")])
+        } else {
+            ([K(section), K("substep")], [K("params"), K("ts")])
+        };
+        c.loc.find_any(&[&a, &b])
+    };
+    if substep > max {
+        c.at(
+            &[K(section), K("substep")],
+            format!("{section}.substep = {substep} s must be at most {max} s ({note})"),
+        );
+    } else if substep > ts {
+        let location = both("substep");
+        c.push(
+            location,
+            format!(
+                "{section}.substep = {} s must not exceed params.ts = {} s",
+                fmt_num(substep),
+                fmt_num(ts)
+            ),
+        );
+    } else if counted && ts / substep > MAX_SUBSTEPS_PER_TICK {
+        let location = both("ts");
+        c.push(
+            location,
+            format!(
+                "params.ts = {} s is {} substeps of {section}.substep = {} s; at most {MAX_SUBSTEPS_PER_TICK} per tick",
+                fmt_num(ts),
+                fmt_num(ts / substep),
+                fmt_num(substep)
+            ),
+        );
+    }
+}
+
 fn check_plant(c: &mut Checker<'_, '_>, p: &Params, pl: &PlantParams) {
     use Rule::{Negative as Neg, NonNegative as NN, Positive as Pos};
     let f = [
@@ -1027,42 +1052,15 @@ fn check_plant(c: &mut Checker<'_, '_>, p: &Params, pl: &PlantParams) {
     for (name, value, rule) in f {
         check_f64(c, "plant", name, value, rule);
     }
-    if pl.substep > 0.0 && p.ts > 0.0 {
-        if pl.substep > MAX_TETHERED_SUBSTEP {
-            c.at(
-                &[K("plant"), K("substep")],
-                format!(
-                    "plant.substep = {} s must be at most {MAX_TETHERED_SUBSTEP} s (1 ms or finer)",
-                    pl.substep
-                ),
-            );
-        } else if pl.substep > p.ts {
-            let location = c
-                .loc
-                .find_any(&[&[K("plant"), K("substep")], &[K("params"), K("ts")]]);
-            c.push(
-                location,
-                format!(
-                    "plant.substep = {} s must not exceed params.ts = {} s",
-                    fmt_num(pl.substep),
-                    fmt_num(p.ts)
-                ),
-            );
-        } else if pl.model == PlantModel::Tethered && p.ts / pl.substep > MAX_SUBSTEPS_PER_TICK {
-            let location = c
-                .loc
-                .find_any(&[&[K("params"), K("ts")], &[K("plant"), K("substep")]]);
-            c.push(
-                location,
-                format!(
-                    "params.ts = {} s is {} substeps of plant.substep = {} s; at most {MAX_SUBSTEPS_PER_TICK} per tick",
-                    fmt_num(p.ts),
-                    fmt_num(p.ts / pl.substep),
-                    fmt_num(pl.substep)
-                ),
-            );
-        }
-    }
+    check_substep(
+        c,
+        "plant",
+        pl.substep,
+        MAX_TETHERED_SUBSTEP,
+        "1 ms or finer",
+        p.ts,
+        pl.model == PlantModel::Tethered,
+    );
     if pl.winch_radius > 0.0 && pl.winch_inner_radius >= pl.winch_radius {
         let location = c.loc.find_any(&[
             &[K("plant"), K("winch_inner_radius")],
