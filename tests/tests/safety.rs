@@ -196,6 +196,22 @@ fn ten_drones_on_the_fallback_never_stretch_a_tether() {
     assert!(l <= 8.0, "max tether {l}");
 }
 
+/// Sixteen drones jammed against their polygons, tethers at 7.992 m (`stem sweep --seed 13
+/// --count 1 --drones 16`, cut to 1500 ticks). Before: a tick ended with drone 6 1.5 mm inside
+/// an edge heading out at 0.13 m/s, faster than any reference could brake within it; the last
+/// feasible set was infeasible, so was every branch of the tail's filter, and the raw tail
+/// stretched tether 1 to 8.0010 m in 6 substeps. Now each solved tick ends where every drone
+/// can still brake within its polygons (no tail at all here), and a drone that cannot brakes
+/// as hard as it can and keeps its tethers.
+#[test]
+fn a_jammed_chain_of_sixteen_ends_each_tick_able_to_brake() {
+    let s = fly("sweep-s13-d16-0000");
+    assert_invariants(&s, "s13-d16-0000");
+    let l = num(&s, &["safety", "max_tether_length"]);
+    assert!(l <= 8.0, "max tether {l}");
+    assert_eq!(num(&s, &["mpc", "tail_ticks"]), 0.0, "{}", s["mpc"]);
+}
+
 /// A sample of the generator's worlds in one `stem sweep` call: five seeds, chain lengths 1,
 /// 2, 3 and 5, and one seed at 10 drones. `stem sweep` exits 3 when any scenario breaks an
 /// invariant; each row is checked too, and the summary has one group per chain length.

@@ -370,6 +370,9 @@ pub struct Mpc {
     ws: Workspace,
     /// Steps taken (ticks), for [`MpcStats::first_margin_phased_tick`].
     steps: u64,
+    /// s, the braking coefficient: a drone heading out of an edge at `v` per axis (up to
+    /// `v_max`) overshoots by at most `brake |v|` under the hardest reference each tick.
+    brake: f64,
     /// Fallback ticks in a row so far.
     streak: u64,
     /// The `d_min` rows of the next solve phase their robust margin in
@@ -497,7 +500,7 @@ struct Workspace {
     /// Dimension of each second-order cone, in the order of the rows of `soc`.
     soc_dims: Vec<usize>,
     /// Polygon rows reserved per drone: `[applied interval, each predicted sample]`.
-    caps: Vec<[Reservation; 2]>,
+    caps: Vec<[Reservation; 3]>,
     a: Csc,
     b: Vec<f64>,
     cones: Vec<SupportedConeT<f64>>,
@@ -807,7 +810,7 @@ impl Mpc {
                 (ds.f, ds.g)
             })
             .collect();
-        Self {
+        let mut mpc = Self {
             cfg,
             tick_f: d.f,
             tick_g: d.g,
@@ -820,9 +823,47 @@ impl Mpc {
             stats: MpcStats::default(),
             ws: Workspace::default(),
             steps: 0,
+            brake: 0.0,
             streak: 0,
             phased: false,
+        };
+        mpc.brake = mpc.brake_coefficient();
+        mpc
+    }
+
+    /// The overshoot per m/s of a drone along one axis that starts at `v_max` and brakes with
+    /// the hardest reference its exact intervals allow each tick, checked at every substep
+    /// (the overshoot is convex in the speed and 0 at rest, so `brake v` bounds it for every
+    /// speed up to `v_max`). 0.36 s with the thesis's gains and bounds, against `v / (2 a_max)`
+    /// = 0.25 s for a pure double integrator: the closed loop lags its reference.
+    fn brake_coefficient(&self) -> f64 {
+        let v = self.cfg.v_max - self.cfg.margin;
+        if v.is_nan() || v <= 0.0 {
+            return 0.0;
         }
+        let mut s = DroneState {
+            p: Vec2::zeros(),
+            v: Vec2::new(v, 0.0),
+        };
+        let mut top: f64 = 0.0;
+        for _ in 0..1000 {
+            let (lo, _) = self.applied_interval(&s, 0);
+            if !lo.is_finite() {
+                break;
+            }
+            let u = nalgebra::Vector2::new(lo, 0.0);
+            let x0 = s.to_vector();
+            for (fs, gs) in &self.sub {
+                top = top.max((fs * x0 + gs * u)[0]);
+            }
+            if let Some((fs, gs)) = self.sub.last() {
+                s = DroneState::from_vector(&(fs * x0 + gs * u));
+            }
+            if s.v.x <= 1e-9 {
+                break;
+            }
+        }
+        top / v
     }
 
     /// The configuration.
@@ -1386,15 +1427,25 @@ impl Mpc {
         let mut soc_dims = Vec::new();
         for (i, s) in states.iter().enumerate() {
             let xi = s.to_vector();
-            for c in 0..2 {
+            let mut boxed = [(0.0, 0.0); 2];
+            for (c, b) in boxed.iter_mut().enumerate() {
                 let (lo, hi) = self.applied_interval(s, c);
                 ineq.push(&[(var(i, c), 1.0)], hi);
                 ineq.push(&[(var(i, c), -1.0)], -lo);
+                *b = (lo, hi);
             }
             if let Some(polys) = polys {
                 for h in drone_halfspaces(polys, i, nd) {
                     if let Some(best) = self.applied_edge_bound(&xi, &h) {
-                        ineq.push(&[(var(i, 0), h.n.x), (var(i, 1), h.n.y)], best - m);
+                        // A drone that no reference keeps inside this edge over the tick (it
+                        // reached the tick heading out faster than it can brake: the samples
+                        // of the plan it followed were inside) brakes against the edge as hard
+                        // as the intervals allow: the least exit, then the rest of the program.
+                        let hardest = hardest_brake(h.n, boxed);
+                        ineq.push(
+                            &[(var(i, 0), h.n.x), (var(i, 1), h.n.y)],
+                            (best - m).max(hardest),
+                        );
                     }
                 }
             }
@@ -1741,7 +1792,7 @@ impl Mpc {
         ineq.clear();
         soc.clear();
         soc_dims.clear();
-        caps.resize(nd, [Reservation::default(); 2]);
+        caps.resize(nd, [Reservation::default(); 3]);
 
         // Dynamics (3.32b): x(j+1) = F x(j) + G u(j).
         let f = &self.tick_f;
@@ -1862,6 +1913,7 @@ impl Mpc {
             .map(|i| (i, (x0[i].p - cfg.ground_station).norm()))
             .filter(|&(_, d)| d < cfg.gs_keep_out + m + SQRT_2 * last_box)
             .collect();
+        let first_r = reach_box(cfg, cfg.ts);
         for j in 1..=n {
             let t = j as f64 * cfg.ts;
             let box_r = reach_box(cfg, t);
@@ -1928,6 +1980,51 @@ impl Mpc {
                                 h.b - pm,
                             );
                         }
+                    }
+                }
+                // The end of the applied interval, where the tail would start: the drone can
+                // still brake within each edge near it, `n . p + c sum_c (n_c v_c)+ <= b - m`
+                // with `c` = [`Mpc::brake`] (each axis brakes on its own and overshoots by at
+                // most `c |v_c|`; the positive parts are one row per sign pattern). A plan
+                // constrained only at the samples could end the tick heading out of an edge
+                // faster than any reference can stop (sweep-s13-d16-0000: 1.5 mm inside at
+                // 0.13 m/s; the last feasible set was infeasible the next tick, and so was
+                // every branch of the filter). Never asked beyond what the drone needs now.
+                if j == 1 && n > 1 {
+                    let first = ineq.len();
+                    let c = self.brake;
+                    let v0 = x0[i].v;
+                    for h in &drone_hs[i] {
+                        let l1 = h.n.x.abs() + h.n.y.abs();
+                        if h.n.dot(&p0) + (first_r + c * cfg.v_max) * l1 <= h.b - m {
+                            continue;
+                        }
+                        let need_now =
+                            h.n.dot(&p0) + c * ((h.n.x * v0.x).max(0.0) + (h.n.y * v0.y).max(0.0));
+                        let bound = (h.b - m).max(need_now);
+                        for (wx, wy) in [(1.0, 0.0), (0.0, 1.0), (1.0, 1.0)] {
+                            ineq.push(
+                                &[
+                                    (lay.x(j, i, 0), h.n.x),
+                                    (lay.x(j, i, 1), h.n.y),
+                                    (lay.x(j, i, 2), wx * c * h.n.x),
+                                    (lay.x(j, i, 3), wy * c * h.n.y),
+                                ],
+                                bound,
+                            );
+                        }
+                    }
+                    let rows = reserve_rows(&mut caps[i][2], ineq.len() - first);
+                    while ineq.len() < first + rows {
+                        ineq.push(
+                            &[
+                                (lay.x(j, i, 0), 0.0),
+                                (lay.x(j, i, 1), 0.0),
+                                (lay.x(j, i, 2), 0.0),
+                                (lay.x(j, i, 3), 0.0),
+                            ],
+                            1.0,
+                        );
                     }
                 }
             }
@@ -2334,6 +2431,20 @@ fn drone_halfspaces(polys: &[ConvexPolygon], i: usize, nd: usize) -> Vec<Halfspa
 
 /// Margin, m, of the tether-length cones of the applied interval (see the cone sampling).
 const TETHER_CURVATURE_MARGIN: f64 = 0.008;
+
+/// The least `n . u` over the box of intervals `[(lo_x, hi_x), (lo_y, hi_y)]` (a hair above,
+/// so that the row stays feasible to the solver's tolerance), `-inf` for an unbounded box.
+fn hardest_brake(n: Vec2, boxed: [(f64, f64); 2]) -> f64 {
+    let least = |w: f64, (lo, hi): (f64, f64)| {
+        if w == 0.0 { 0.0 } else { (w * lo).min(w * hi) }
+    };
+    let v = least(n.x, boxed[0]) + least(n.y, boxed[1]);
+    if v.is_finite() {
+        v + 1e-7
+    } else {
+        f64::NEG_INFINITY
+    }
+}
 
 /// Narrows `[lo, hi]` to the `u` with `|free + gain u| <= bound`.
 fn bound_interval(free: f64, gain: f64, bound: f64, lo: &mut f64, hi: &mut f64) {
@@ -2936,6 +3047,53 @@ mod tests {
         }
     }
 
+    #[test]
+    fn a_drone_that_cannot_be_held_in_its_polygon_brakes_hardest_and_keeps_its_tether() {
+        // A drone 1 mm inside the edge y = 1 of its last feasible polygon, heading out at
+        // 0.4 m/s (braking takes about 4 cm), tethered to a GS 7.96 m away, and a last plan
+        // whose next reference pulls it 3 m along +x: no reference keeps it inside the edge.
+        // Filtered, it brakes against the edge as hard as its intervals allow and the tether
+        // stays within tether_max; without that, every branch with polygons is infeasible and
+        // the raw tail stretches the tether.
+        let mut c = cfg(1);
+        c.tether_max = 8.0;
+        c.ground_station = Vec2::new(-7.4, 0.0);
+        let mut mpc = Mpc::new(c);
+        let s = vec![DroneState {
+            p: Vec2::new(0.5, 0.999),
+            v: Vec2::new(0.0, 0.4),
+        }];
+        let poly = vec![square(Vec2::zeros(), 1.0)];
+        let mut plan = hold_plan(&s, 5);
+        plan.inputs[1] = vec![[3.5, 1.5]];
+        mpc.last_plan = Some(plan.clone());
+        mpc.last_feasible = Some(poly.clone());
+        let raw = mpc.clamped(plan.shifted(), &s);
+        let raw = vec![Vec2::new(raw.inputs[0][0][0], raw.inputs[0][0][1])];
+        assert!(
+            !mpc.tethers_hold(&raw, &s),
+            "the raw tail must stretch the tether"
+        );
+        let out = mpc.fallback(&s);
+        assert_eq!(out.outcome, MpcOutcome::Tail);
+        assert_eq!(mpc.stats().filtered_ticks, 1);
+        assert!(mpc.tethers_hold(&out.references, &s));
+        let (lo_y, _) = mpc.applied_interval(&s[0], 1);
+        assert!(
+            (out.references[0].y - lo_y).abs() <= 1e-5,
+            "brakes hardest in y: {} vs {lo_y}",
+            out.references[0].y
+        );
+        let mut top = f64::NEG_INFINITY;
+        for (fs, gs) in &mpc.sub {
+            let r = out.references[0];
+            let x = fs * s[0].to_vector() + gs * nalgebra::Vector2::new(r.x, r.y);
+            top = top.max(x[1]);
+        }
+        // 5.3 cm: the acceleration the reference sets decays with the closed loop's response.
+        assert!(top > 1.0 && top < 1.06, "the least exit: y up to {top}");
+    }
+
     /// One MPC tick that must be solved with S(k), checked at every substep, and the states it
     /// leads to on the exact model.
     fn solved_tick(
@@ -2967,6 +3125,14 @@ mod tests {
                 DroneState::from_vector(&(f * s.to_vector() + g * nalgebra::Vector2::new(r.x, r.y)))
             })
             .collect()
+    }
+
+    #[test]
+    fn the_braking_coefficient_bounds_the_overshoot_of_the_closed_loop() {
+        let mpc = Mpc::new(cfg(1));
+        // 0.36 s with the thesis's gains (1/s, 4/s) and bounds; a double integrator braking at
+        // a_max would need v / (2 a_max) = 0.25 s.
+        assert!((mpc.brake - 0.361).abs() < 0.005, "{}", mpc.brake);
     }
 
     /// Item 5 of issue 16: five drones in a line exactly `d_min` apart, the last one `d_min`
