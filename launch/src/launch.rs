@@ -54,6 +54,29 @@ pub struct LaunchArgs {
     /// Fault injection: ROLE sleeps MS ms before publishing tick TICK (`ROLE@TICK:MS`).
     #[arg(long = "stall", value_name = "ROLE@TICK:MS")]
     pub stall: Vec<String>,
+    /// Seconds without references after which the physics records a stalled stage as a
+    /// fault (default 5; in lockstep the tick is then held).
+    #[arg(long, value_name = "SECONDS")]
+    pub watchdog: Option<f64>,
+}
+
+/// A notice about a process of the graph: on the launcher's stderr (above the progress bar
+/// when there is one; a hidden bar would swallow it) and appended to the process's log.
+fn notice(bar: &ProgressBar, logs: &Path, role: &str, msg: &str) {
+    let line = format!("{role}: {msg}");
+    if bar.is_hidden() {
+        eprintln!("stem launch: {line}");
+    } else {
+        bar.println(format!("stem launch: {line}"));
+    }
+    if let Ok(mut f) = std::fs::OpenOptions::new()
+        .append(true)
+        .create(true)
+        .open(logs.join(format!("{role}.log")))
+    {
+        use std::io::Write;
+        let _ = writeln!(f, "stem launch: {line}");
+    }
 }
 
 /// The default scenario of `stem launch`.
@@ -103,6 +126,21 @@ fn spawn(p: &Process, logs: &Path, run: &str) -> Result<Child, CliError> {
                 p.role, p.command
             ))
         })
+}
+
+/// Whether `program` names an executable file the way [`spawn`] looks for it: a path as
+/// given, else next to `stem`, else on PATH.
+fn runnable(program: &str) -> bool {
+    use std::os::unix::fs::PermissionsExt;
+    let exec = |p: &Path| {
+        std::fs::metadata(p).is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o111 != 0)
+    };
+    let here = resolve(program);
+    if program.contains('/') || here.is_absolute() {
+        return exec(&here);
+    }
+    std::env::var_os("PATH")
+        .is_some_and(|path| std::env::split_paths(&path).any(|dir| exec(&dir.join(program))))
 }
 
 fn terminate(children: &mut [Running], grace: Duration) {
@@ -237,6 +275,27 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
         p.args.push("--stall".into());
         p.args.push(format!("{tick}:{ms}"));
     }
+    if let Some(w) = args.watchdog {
+        if !(w.is_finite() && w > 0.0 && w <= 3600.0) {
+            return Err(CliError::Input(format!(
+                "--watchdog {w}: expected seconds in (0, 3600]"
+            )));
+        }
+        if let Some(p) = procs.iter_mut().find(|p| p.role == "physics") {
+            p.args.push("--watchdog".into());
+            p.args.push(w.to_string());
+        }
+    }
+    // Every command must be found before anything starts: a graph problem stops nothing.
+    for p in &procs {
+        let program = p.command.split_whitespace().next().unwrap_or_default();
+        if !runnable(program) {
+            return Err(CliError::Input(format!(
+                "role {}: cannot start `{}`: no such executable (next to `stem`, or on PATH); nothing was started",
+                p.role, p.command
+            )));
+        }
+    }
     let logs = out.join("logs");
     // A checkpoint left by an earlier run in the same directory is not this run's.
     let _ = std::fs::remove_file(out.join("supervisor.checkpoint.json"));
@@ -284,8 +343,11 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
             bar.set_position(p.tick);
             bar.set_message(p.phase);
         };
-        let mut stop = |rec: &Recorder| -> bool {
+        let mut stop = |rec: &mut Recorder| -> bool {
             let ticks = rec.ticks();
+            // After the end: no restart; a process that dies now (not by exiting 0 at the
+            // end) is still a fault, and its report is not waited for.
+            let ended = rec.done();
             // Injected kills.
             kills.retain(|(role, tick)| {
                 if ticks < *tick {
@@ -299,6 +361,30 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
                 false
             });
             for r in children.iter_mut() {
+                if ended {
+                    r.restart_at = None;
+                    let Some(c) = r.child.as_mut() else { continue };
+                    let Ok(Some(status)) = c.try_wait() else {
+                        continue;
+                    };
+                    r.child = None;
+                    if !status.success() {
+                        notice(
+                            &bar,
+                            &logs,
+                            &r.spec.role,
+                            &format!("exited ({status}) at tick {ticks}, after the end"),
+                        );
+                        faults.push(FaultRecord {
+                            role: r.spec.role.clone(),
+                            detected_tick: ticks,
+                            recovered_tick: None,
+                            held_ticks: 0,
+                            cause: format!("exited ({status}) after the mission's end"),
+                        });
+                    }
+                    continue;
+                }
                 // Recovered: a restarted process is up and ticks move again.
                 if let (Some(since), None) = (r.down_since, r.restart_at)
                     && r.child.is_some()
@@ -350,10 +436,15 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
                         .saturating_mul(1 << r.restarts.min(10));
                     r.restarts += 1;
                     r.restart_at = Some(Instant::now() + Duration::from_millis(wait));
-                    bar.println(format!(
-                        "{}: exited ({status}) at tick {ticks}; restart {} of {} in {wait} ms",
-                        r.spec.role, r.restarts, r.spec.restart.max
-                    ));
+                    notice(
+                        &bar,
+                        &logs,
+                        &r.spec.role,
+                        &format!(
+                            "exited ({status}) at tick {ticks}; restart {} of {} in {wait} ms",
+                            r.restarts, r.spec.restart.max
+                        ),
+                    );
                 } else {
                     input_failure |= status.code() == Some(2);
                     failure = Some(format!(
@@ -364,6 +455,11 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
                     return true;
                 }
             }
+            rec.absent = children
+                .iter()
+                .filter(|r| r.child.is_none())
+                .map(|r| r.spec.role.clone())
+                .collect();
             false
         };
         recorder.run(Duration::from_secs(10), &mut progress, &mut stop)

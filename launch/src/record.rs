@@ -162,6 +162,9 @@ pub struct Recorder {
     pub with_latency: bool,
     /// Faults seen by the host (the launcher fills them in).
     pub faults: Vec<FaultRecord>,
+    /// Roles whose process is down (the launcher keeps it up to date): their end-of-run
+    /// reports are not waited for.
+    pub absent: std::collections::BTreeSet<String>,
     /// The MPC's fallback streaks, from each tick's branch (as `stem sim` watches them).
     fallback_watch: stem_core::sim::FallbackWatch,
 }
@@ -221,6 +224,7 @@ impl Recorder {
             world: scenario.all_obstacles(),
             reports: Reports::default(),
             report_parts: ReportAssembler::default(),
+            absent: Default::default(),
             done_at: None,
             initial: None,
             wrote_initial: false,
@@ -250,16 +254,19 @@ impl Recorder {
     /// freespace and each LiDAR).
     pub fn reports_complete(&self) -> bool {
         let lidars = self.scans.len();
-        self.reports.safety.is_some()
-            && self.reports.phases.is_some()
-            && self.reports.mpc.is_some()
-            && self.reports.latency.contains_key("freespace")
+        let gone = |role: &str| self.absent.contains(role);
+        (self.reports.safety.is_some() || gone("physics"))
+            && (self.reports.phases.is_some() || gone("supervisor"))
+            && (self.reports.mpc.is_some() || gone("mpc"))
+            && (self.reports.latency.contains_key("freespace") || gone("freespace"))
             && self
                 .reports
                 .latency
                 .keys()
+                .chain(self.absent.iter())
                 .filter(|k| k.starts_with("lidar-"))
-                .count()
+                .collect::<std::collections::BTreeSet<_>>()
+                .len()
                 >= lidars
     }
 
@@ -541,13 +548,14 @@ impl Recorder {
     }
 
     /// Runs until the physics announces the end and every report is in (or `grace` has passed
-    /// since the end), or until a signal or `stop()` says to stop. Returns whether the run
-    /// reached its end.
+    /// since the end), or until a signal or `stop()` says to stop. `stop` is also called after
+    /// the end (its answer then ignored), so that the host still sees processes that die while
+    /// the reports come in. Returns whether the run reached its end.
     pub fn run(
         &mut self,
         grace: Duration,
         progress: &mut dyn FnMut(Progress),
-        stop: &mut dyn FnMut(&Recorder) -> bool,
+        stop: &mut dyn FnMut(&mut Recorder) -> bool,
     ) -> Result<bool, CliError> {
         let mut end_seen: Option<Instant> = None;
         loop {
@@ -555,6 +563,7 @@ impl Recorder {
                 return Ok(false);
             }
             if self.done() {
+                let _ = stop(self);
                 let since = *end_seen.get_or_insert_with(Instant::now);
                 if self.reports_complete() || since.elapsed() > grace {
                     // One more pass: anything published just before the end.

@@ -54,9 +54,17 @@ fn each_killed_stage_is_restarted_and_the_mission_completes() {
         let recovered = f["recovered_tick"].as_u64().expect("recovered");
         assert!(recovered > detected, "{role}");
         assert!(f["held_ticks"].as_u64() >= Some(1), "{role}: {f}");
+        // The restart notice reaches stderr, which is not a terminal here (a hidden progress
+        // bar used to swallow it), and the process's log.
+        assert!(
+            r.stderr.contains(&format!("{role}: exited")) && r.stderr.contains("restart 1 of"),
+            "{role}: {}",
+            r.stderr
+        );
         // The restarted process left its second start in the same log.
         let log = std::fs::read_to_string(out.join("logs").join(format!("{role}.log")))
             .unwrap_or_default();
+        assert!(log.contains("restart 1 of"), "{role}: {log}");
         if role == "supervisor" {
             assert!(log.contains("resuming the mission"), "{log}");
         }
@@ -87,6 +95,81 @@ fn a_stalled_mpc_in_real_time_is_survived() {
         "{}",
         s["deadline_misses"]
     );
+}
+
+/// Issue 17, item 7: a stage killed as the mission ends. Before: the recorder waited out its
+/// 10 s grace for the dead LiDAR's report, and the fault was missing from the summary.
+#[test]
+fn a_stage_killed_at_the_end_is_recorded_and_not_waited_for() {
+    let out = scratch_dir("faults-late").join("run");
+    let r = launch(&out, &["--kill", "lidar-1@169"]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let s = summary(&out);
+    assert_eq!(s["outcome"], "completed");
+    let f = fault_of(&s, "lidar-1");
+    assert!(f["detected_tick"].as_u64() >= Some(160), "{f}");
+}
+
+/// The open or closed fault of `role` in a summary.
+fn fault_of<'a>(s: &'a Value, role: &str) -> &'a Value {
+    s["faults"]
+        .as_array()
+        .and_then(|a| a.iter().find(|f| f["role"] == role))
+        .unwrap_or_else(|| panic!("no fault of {role}: {}", s["faults"]))
+}
+
+/// Issue 17, item 1: a stage alive but stuck past the watchdog. Before: every topic waited for
+/// a full subscriber buffer, so in real time the physics blocked in `publish(state)` once the
+/// stalled free space had 16 samples queued (tick 22) and flew nothing until it woke, with no
+/// fault recorded; in lockstep the held ticks were blamed on the MPC, and the hold applied the
+/// last plan's raw steps (1.0063 m/s against v_max = 1 m/s).
+#[test]
+fn a_stalled_stage_is_a_fault_of_its_own_and_never_freezes_the_graph() {
+    let dir = scratch_dir("faults-stall-freespace");
+    // Real time x10 (50 ms a tick): the free space sleeps 4 s before tick 5, 80 periods.
+    let out = dir.join("x10");
+    let r = launch(
+        &out,
+        &[
+            "--rate",
+            "x10",
+            "--stall",
+            "freespace@5:4000",
+            "--watchdog",
+            "1",
+        ],
+    );
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let s = summary(&out);
+    assert_eq!(s["outcome"], "completed");
+    assert_eq!(s["safety"]["collisions"], 0);
+    let f = fault_of(&s, "freespace");
+    let detected = f["detected_tick"].as_u64().expect("detected");
+    let recovered = f["recovered_tick"].as_u64().expect("recovered");
+    assert!((5..=40).contains(&detected), "{f}");
+    // The physics flew on (the chain braking on the MPC's fallback) while the stage slept:
+    // 60 ticks between detection and recovery on an idle machine.
+    assert!(recovered >= detected + 30, "{f}");
+    assert!(
+        f["cause"]
+            .as_str()
+            .unwrap_or("")
+            .contains("published nothing"),
+        "{f}"
+    );
+    // Lockstep: the tick is held after the watchdog and blamed on the stage it waits on, and
+    // the hold keeps every bound.
+    let out = dir.join("lockstep");
+    let r = launch(&out, &["--stall", "freespace@5:3000", "--watchdog", "1"]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let s = summary(&out);
+    assert_eq!(s["outcome"], "completed");
+    assert_eq!(s["safety"]["collisions"], 0);
+    let f = fault_of(&s, "freespace");
+    assert_eq!(f["detected_tick"], 5, "{f}");
+    assert!(f["held_ticks"].as_u64() >= Some(1), "{f}");
+    let v = s["safety"]["max_abs_velocity"].as_f64().unwrap_or(f64::NAN);
+    assert!(v <= 1.0 + 1e-6, "|v| {v}");
 }
 
 fn ipc_files(prefix: &str) -> usize {

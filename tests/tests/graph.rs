@@ -453,6 +453,26 @@ fn children_of(pid: u32) -> Vec<u32> {
     out
 }
 
+/// Issue 17, item 5: the planner killed at tick 50, with a request in flight. Before: the
+/// supervisor resent it only after its 5 s timeout, and once in three runs the chain held 17
+/// ticks and the mission ended `blocked` at tick 111 instead of completing. Now the request is
+/// resent as soon as no planner holds it, and the chain flies exactly as in `stem sim`.
+#[test]
+fn a_planner_restart_changes_nothing_of_the_flight() {
+    let dir = scratch_dir("graph-planner-kill");
+    let sc = "launch/scenarios/thesis-known.toml";
+    sim(sc, &dir.join("sim"), &[]);
+    let out = dir.join("kill");
+    let r = launch(sc, &out, &["--kill", "planner@50"]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let log = read(&out.join("logs").join("supervisor.log"));
+    assert!(!log.contains("no answer from the planner in"), "{log}");
+    assert!(
+        read(&dir.join("sim").join("trajectory.csv")) == read(&out.join("trajectory.csv")),
+        "the flight differs from stem sim's"
+    );
+}
+
 #[test]
 fn bad_graphs_and_flags_exit_2_with_one_message() {
     let dir = scratch_dir("graph-bad");
@@ -498,6 +518,9 @@ fn bad_graphs_and_flags_exit_2_with_one_message() {
     ]);
     assert_eq!(r.code, Some(2), "{}", r.stderr);
     assert!(r.stderr.contains("cannot start"), "{}", r.stderr);
+    // Found before any process starts (issue 17): no log of the roles before it.
+    assert!(r.stderr.contains("nothing was started"), "{}", r.stderr);
+    assert!(!out.join("logs").join("physics.log").exists());
 
     // A swapped process that rejects its arguments stops the graph before tick 0: exit 2.
     let r = stem([

@@ -89,8 +89,10 @@ struct Cli {
     /// Seconds to wait for every stage to connect before tick 0.
     #[arg(long, default_value_t = 60.0)]
     ready_timeout: f64,
-    /// Lockstep watchdog, s: a tick whose reference has not come after this long, with no
-    /// stage known dead, is held (the tail of the last plan is applied) and counted as a fault.
+    /// Watchdog, s. Lockstep: a tick whose reference has not come after this long, with no
+    /// stage known dead, is held (the tail of the last plan is applied) and counted as a fault
+    /// of the stage it waits on. Real time: ticks are held at their deadlines; no reference
+    /// for this long is a fault of the stage the held tick waits on.
     #[arg(long, default_value_t = 5.0)]
     watchdog: f64,
     /// Lockstep, while a stage is known dead: how long each tick waits for it before it is
@@ -111,32 +113,153 @@ impl Faults {
     }
 
     fn open(&mut self, role: &str, tick: u64) {
+        self.open_with(role, tick, String::new());
+    }
+
+    fn open_with(&mut self, role: &str, tick: u64, cause: String) {
         if !self
             .list
             .iter()
             .any(|f| f.role == role && f.recovered_tick.is_none())
         {
-            eprintln!("physics: {role} is missing at tick {tick}; the chain holds");
+            if cause.is_empty() {
+                eprintln!("physics: {role} is missing at tick {tick}; the chain holds");
+            } else {
+                eprintln!("physics: {role} at tick {tick}: {cause}");
+            }
             self.list.push(FaultRecord {
                 role: role.to_string(),
                 detected_tick: tick,
                 recovered_tick: None,
                 held_ticks: 0,
-                cause: String::new(),
+                cause,
             });
         }
     }
 
-    fn held(&mut self) {
-        for f in self.list.iter_mut().filter(|f| f.recovered_tick.is_none()) {
+    /// One more held tick for the open faults `which` selects.
+    fn held_where(&mut self, which: impl Fn(&str) -> bool) {
+        for f in self
+            .list
+            .iter_mut()
+            .filter(|f| f.recovered_tick.is_none() && which(&f.role))
+        {
             f.held_ticks += 1;
         }
     }
 
-    fn recovered(&mut self, tick: u64) {
-        for f in self.list.iter_mut().filter(|f| f.recovered_tick.is_none()) {
+    fn held(&mut self) {
+        self.held_where(|_| true);
+    }
+
+    /// Closes the open faults `which` selects.
+    fn recovered_where(&mut self, tick: u64, which: impl Fn(&str) -> bool) {
+        for f in self
+            .list
+            .iter_mut()
+            .filter(|f| f.recovered_tick.is_none() && which(&f.role))
+        {
             eprintln!("physics: {} is back at tick {tick}", f.role);
             f.recovered_tick = Some(tick);
+        }
+    }
+}
+
+/// The newest tick each stage upstream of the MPC has published (the physics reads only the
+/// headers, in place in shared memory), to name the stage a held tick waits on: the first in
+/// the order the tick flows (the LiDARs, the free space, the supervisor, the MPC) that has not
+/// published it.
+struct Upstream {
+    scans: Vec<(String, stem_runtime::In<ScanMsg>)>,
+    polytopes: stem_runtime::In<PolytopesMsg>,
+    /// Per role: the newest tick, and when it came.
+    seen: std::collections::BTreeMap<String, (u64, Instant)>,
+    /// When the loop started (for a stage that never published).
+    start: Instant,
+}
+
+impl Upstream {
+    fn new(bus: &Bus, sensors: &[usize]) -> Result<Self> {
+        let scans = sensors
+            .iter()
+            .map(|&s| {
+                Ok((
+                    topic::lidar_role(s),
+                    bus.subscriber::<ScanMsg>(&topic::scan(s))?,
+                ))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self {
+            scans,
+            polytopes: bus.subscriber::<PolytopesMsg>(topic::POLYTOPES)?,
+            seen: Default::default(),
+            start: Instant::now(),
+        })
+    }
+
+    /// The roles it watches, in the order a tick flows through them.
+    fn roles(&self) -> impl Iterator<Item = &str> {
+        self.scans
+            .iter()
+            .map(|(r, _)| r.as_str())
+            .chain(std::iter::once("freespace"))
+    }
+
+    /// Whether `role` (watched here) has not published tick `tick` yet.
+    fn behind(&self, role: &str, tick: u64) -> bool {
+        self.seen.get(role).is_none_or(|&(k, _)| k < tick)
+    }
+
+    /// Whether `role` is watched here.
+    fn watches(&self, role: &str) -> bool {
+        self.roles().any(|r| r == role)
+    }
+
+    /// The watched roles that have published nothing new for `watchdog` s and are behind
+    /// `tick`, with their newest tick.
+    fn stale(&self, tick: u64, watchdog: f64) -> Vec<(String, Option<u64>)> {
+        self.roles()
+            .filter(|r| self.behind(r, tick))
+            .filter_map(|r| {
+                let (k, at) = self
+                    .seen
+                    .get(r)
+                    .map_or((None, self.start), |&(k, at)| (Some(k), at));
+                (at.elapsed().as_secs_f64() >= watchdog).then(|| (r.to_string(), k))
+            })
+            .collect()
+    }
+
+    fn poll(&mut self) -> Result<()> {
+        let Self {
+            scans,
+            polytopes,
+            seen,
+            ..
+        } = self;
+        let mut bump = |role: &str, tick: u64| {
+            let e = seen
+                .entry(role.to_string())
+                .or_insert((tick, Instant::now()));
+            if tick > e.0 {
+                *e = (tick, Instant::now());
+            }
+        };
+        for (role, s) in scans.iter() {
+            s.drain(|m, _| bump(role, m.header.tick))?;
+        }
+        polytopes.drain(|m, _| bump("freespace", m.header.tick))?;
+        Ok(())
+    }
+
+    /// The stage tick `tick` waits on, given whether its directive is in.
+    fn culprit(&self, tick: u64, have_directive: bool) -> String {
+        if let Some(r) = self.roles().find(|r| self.behind(r, tick)) {
+            r.to_string()
+        } else if !have_directive {
+            "supervisor".into()
+        } else {
+            "mpc".into()
         }
     }
 }
@@ -153,7 +276,7 @@ fn missing(bus: &Bus, sensors: &[usize]) -> Result<Vec<String>> {
     };
     for &s in sensors {
         let t = topic::scan(s);
-        need(&t, bus.topic_counts::<ScanMsg>(&t)?, 1, 2);
+        need(&t, bus.topic_counts::<ScanMsg>(&t)?, 1, 3);
     }
     need(
         topic::STATE,
@@ -165,7 +288,7 @@ fn missing(bus: &Bus, sensors: &[usize]) -> Result<Vec<String>> {
         topic::POLYTOPES,
         bus.topic_counts::<PolytopesMsg>(topic::POLYTOPES)?,
         1,
-        1,
+        2,
     );
     need(
         topic::DIRECTIVE,
@@ -230,6 +353,7 @@ fn run(cli: &Cli) -> Result<()> {
     };
 
     let sensors = stem_runtime::sensors(&sc);
+    let mut upstream = Upstream::new(&bus, &sensors)?;
     let started = Instant::now();
     loop {
         let m = missing(&bus, &sensors)?;
@@ -273,12 +397,17 @@ fn run(cli: &Cli) -> Result<()> {
     }
     let ts = sc.params.ts;
     let period = cli.stage.rate.period(ts);
-    let mut last_plan: Option<(u64, Plan)> = None;
+    // The hold: the MPC's own fallback on the last plan received (its tail, clamped into the
+    // exact velocity and acceleration intervals of the state and filtered for the tethers),
+    // not the raw plan, whose steps after the first were checked only at the samples.
+    let mut holder = stem_core::mpc::Mpc::new(stem_core::mpc::MpcConfig::from_scenario(&sc));
     let mut missed_ticks = 0u64;
     let mut aborted = false;
     let mut tick = 0u64;
     let mut next_start = Instant::now();
     let mut faults = Faults::default();
+    // The last tick applied from the MPC's references (the real-time watchdog's clock).
+    let mut last_applied = Instant::now();
     // End-to-end tick: state k published to the reference of tick k received, ns.
     let mut tick_ns: Vec<u64> = Vec::new();
     // The same, of the ticks in which the supervisor did not call the planner.
@@ -315,6 +444,7 @@ fn run(cli: &Cli) -> Result<()> {
         let mut outcome = None;
         let mut have_directive = false;
         loop {
+            upstream.poll()?;
             // The directive first: it says whether this tick planned.
             directive.drain(|m, recv| {
                 if realtime {
@@ -361,7 +491,7 @@ fn run(cli: &Cli) -> Result<()> {
                 };
                 if waiting.elapsed() >= hold_after {
                     if !faults.active() {
-                        faults.open(if have_directive { "mpc" } else { "supervisor" }, tick);
+                        faults.open(&upstream.culprit(tick, have_directive), tick);
                     }
                     break;
                 }
@@ -396,26 +526,50 @@ fn run(cli: &Cli) -> Result<()> {
         }
         let (applied, missed) = match refs {
             Some((r, plan)) if have_directive => {
-                last_plan = Some((tick, plan));
-                faults.recovered(tick);
+                holder.hold_on(plan);
+                // A watched upstream stage is back once it has published the tick before
+                // this one (the MPC may have run on its fallback without it).
+                faults.recovered_where(tick, |r| {
+                    !upstream.watches(r) || !upstream.behind(r, tick.saturating_sub(1))
+                });
+                // Still behind: the chain is on the MPC's fallback because of it.
+                faults.held_where(|r| upstream.watches(r));
+                last_applied = Instant::now();
                 (r, false)
             }
             _ => {
+                // Real time: a stage that has let every deadline pass for the watchdog's
+                // time is a fault, as in lockstep (it may be alive but stuck).
+                if period.is_some()
+                    && !faults.active()
+                    && last_applied.elapsed().as_secs_f64() >= cli.watchdog
+                {
+                    faults.open(&upstream.culprit(tick, have_directive), tick);
+                }
                 faults.held();
                 if period.is_some() {
                     missed_ticks += 1;
                 }
-                // The tail of the last plan: step (tick - planned tick), held at its end.
-                let r = match &last_plan {
-                    Some((k0, p)) if !p.inputs.is_empty() => {
-                        let s = ((tick - k0) as usize).min(p.inputs.len() - 1);
-                        p.inputs[s].iter().map(|u| Vec2::new(u[0], u[1])).collect()
-                    }
-                    _ => states.iter().map(|s| s.p).collect(),
-                };
-                (r, true)
+                // The tail of the last plan, one step per held tick, held at its end (or the
+                // positions before any plan).
+                (holder.fallback(&states).references, true)
             }
         };
+        // Real time: a LiDAR or the free space silent for the watchdog's time is a fault of
+        // its own, even while the MPC's fallback keeps the references coming.
+        if realtime {
+            for (r, k) in upstream.stale(tick, cli.watchdog) {
+                let last = k.map_or("none".to_string(), |k| k.to_string());
+                faults.open_with(
+                    &r,
+                    tick,
+                    format!(
+                        "published nothing for {} s (its newest tick {last}); the MPC runs on its fallback",
+                        cli.watchdog
+                    ),
+                );
+            }
+        }
         cli.stage.maybe_stall(tick);
         let t0 = now_ns();
         // The disturbance observer's correction (exactly none without model mismatch).

@@ -990,6 +990,12 @@ impl Mpc {
         }
     }
 
+    /// Makes `plan` (applied this tick) the last plan: the next [`Mpc::fallback`] applies its
+    /// tail. For a scheduler that holds the chain when the MPC's reference is missing.
+    pub fn hold_on(&mut self, plan: Plan) {
+        self.last_plan = Some(plan);
+    }
+
     /// Like [`Mpc::step`] but without solving: the tail of the last plan (or hold). Used when
     /// the stage has no fresh data in time (a late or missing upstream stage).
     pub fn fallback(&mut self, states: &[DroneState]) -> MpcOutput {

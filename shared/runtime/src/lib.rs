@@ -202,6 +202,13 @@ pub struct Bus {
     role: String,
 }
 
+/// Whether a topic's publisher waits for a full subscriber buffer rather than overwrite the
+/// oldest sample: the per-tick physics record and the end-of-run reports, which the launcher
+/// writes to the run directory (losing one would lose a tick of `ticks.jsonl`).
+fn lossless(topic: &str) -> bool {
+    topic == topic::PHYSICS || topic == topic::REPORT
+}
+
 /// Buffer depth, fan-out and history of a topic. Every process opens a service with the same
 /// numbers. `state` keeps its last sample for a subscriber that joins late: a stage restarted
 /// after a crash starts from the tick in progress.
@@ -279,7 +286,11 @@ impl Bus {
             .subscriber_max_buffer_size(buffer)
             .subscriber_max_borrowed_samples(2)
             .history_size(history)
-            .enable_safe_overflow(false)
+            // Keep-last for the control loop's topics: a publisher never waits on a slow or
+            // stopped subscriber (the oldest sample in its buffer is overwritten, the stage gets
+            // the newest and counts the ticks it skipped), so the scheduler's watchdog and
+            // deadlines keep running. The recorder's topics stay lossless.
+            .enable_safe_overflow(!lossless(topic))
             .open_or_create()
             .map_err(|e| ipc_err(format!("{}: opening topic `{topic}`", self.role), e))
     }
@@ -397,6 +408,7 @@ impl Bus {
             notify_request,
             response,
             next_id: 1,
+            lost_announced: false,
         })
     }
 
@@ -591,6 +603,8 @@ pub struct PlanClient {
     notify_request: Notifier<Ipc>,
     response: Listener<Ipc>,
     next_id: u64,
+    /// Whether the loss of a request to a vanished planner was told (once per loss).
+    lost_announced: bool,
 }
 
 impl PlanClient {
@@ -621,18 +635,46 @@ impl PlanClient {
                 .notify()
                 .map_err(|e| ipc_err("plan request notify", e))?;
             let sent = std::time::Instant::now();
+            let mut lost = false;
             while sent.elapsed() < resend {
                 while let Some(r) = pending.receive().map_err(|e| ipc_err("plan response", e))? {
                     if r.payload().id == id {
+                        self.lost_announced = false;
                         return Ok(Some(r.payload().answer()));
                     }
+                }
+                // No server holds the request any more (the planner died with it, or none
+                // was up): ask again at once, so that a restarted planner gets it (issue 17:
+                // the 5 s resend after a restart once cost a mission).
+                if !pending.is_connected() {
+                    while let Some(r) =
+                        pending.receive().map_err(|e| ipc_err("plan response", e))?
+                    {
+                        if r.payload().id == id {
+                            self.lost_announced = false;
+                            return Ok(Some(r.payload().answer()));
+                        }
+                    }
+                    lost = true;
                 }
                 let _ = self.response.timed_wait(|_| {}, poll);
                 if !alive() {
                     return Ok(None);
                 }
+                if lost {
+                    break;
+                }
             }
-            eprintln!("supervisor: no answer from the planner in {resend:?}; asking again");
+            if lost {
+                if !self.lost_announced {
+                    eprintln!(
+                        "supervisor: no planner holds the request; asking again as soon as one is up"
+                    );
+                }
+                self.lost_announced = true;
+            } else {
+                eprintln!("supervisor: no answer from the planner in {resend:?}; asking again");
+            }
         }
     }
 }
