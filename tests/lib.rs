@@ -36,7 +36,7 @@ fn profile_dir() -> Result<PathBuf, String> {
 }
 
 /// The packages whose binaries the end-to-end tests run: `stem` and one service per role.
-pub const PACKAGES: [&str; 7] = [
+pub const PACKAGES: [&str; 8] = [
     "stem-cli",
     "stem-physics",
     "stem-lidar",
@@ -44,6 +44,7 @@ pub const PACKAGES: [&str; 7] = [
     "stem-mpc",
     "stem-planner",
     "stem-supervisor",
+    "stem-rogue",
 ];
 
 /// Builds the `stem` binary and the services next to the test executable and returns the
@@ -182,6 +183,25 @@ where
         Ok(o) => Run::from_output(o),
         Err(e) => panic!("cannot run {}: {e}", stem_bin().display()),
     }
+}
+
+/// The user id of this process.
+pub fn uid() -> u32 {
+    use std::os::unix::fs::MetadataExt;
+    std::fs::metadata("/proc/self").map_or(u32::MAX, |m| m.uid())
+}
+
+/// Where STEM's iceoryx2 files of this user live: `/dev/shm` (shared memory, named by the
+/// prefix) and the per-user root's service and node directories.
+pub fn ipc_dirs() -> Vec<PathBuf> {
+    let root = std::env::temp_dir()
+        .join(format!("stem-{}", uid()))
+        .join("iceoryx2");
+    vec![
+        PathBuf::from("/dev/shm"),
+        root.join("services"),
+        root.join("nodes"),
+    ]
 }
 
 /// A scratch directory for one test, emptied first: `<target>/<profile>/e2e/<name>`.

@@ -381,6 +381,7 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
                             recovered_tick: None,
                             held_ticks: 0,
                             cause: format!("exited ({status}) after the mission's end"),
+                            ..Default::default()
                         });
                     }
                     continue;
@@ -423,6 +424,7 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
                     recovered_tick: None,
                     held_ticks: 0,
                     cause: String::new(),
+                    ..Default::default()
                 });
                 r.down_since = Some(ticks);
                 let can_restart = r.spec.restart.policy == Policy::OnFailure

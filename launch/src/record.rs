@@ -102,6 +102,8 @@ struct Reports {
     phases: Option<Vec<PhaseRecord>>,
     plant: Option<PlantSummary>,
     faults: Vec<FaultRecord>,
+    /// The messages the stages other than the physics refused (receive-side checks).
+    rejected: Vec<FaultRecord>,
     outcome: Option<Outcome>,
     mpc: Option<MpcStats>,
     mpc_deadline_misses: u64,
@@ -127,7 +129,7 @@ pub struct Recorder {
     scenario: Scenario,
     out: PathBuf,
     /// Keeps the recorder's node (and so its ports) alive.
-    _bus: Bus,
+    bus: Bus,
     state: In<StateMsg>,
     scans: Vec<In<ScanMsg>>,
     polytopes: In<PolytopesMsg>,
@@ -198,6 +200,7 @@ impl Recorder {
         };
         writeln!(traj_file, "{header}").map_err(|e| io_err(&traj_path, e))?;
         let bus = Bus::new(run, "recorder").map_err(rt)?;
+        bus.expect(scenario.nd()).map_err(rt)?;
         let sensors = stem_runtime::sensors(scenario);
         let scans = stem_runtime::scan_inputs(&bus, &sensors).map_err(rt)?;
         Ok(Self {
@@ -211,7 +214,7 @@ impl Recorder {
             physics: bus.subscriber(topic::PHYSICS).map_err(rt)?,
             report: bus.subscriber(topic::REPORT).map_err(rt)?,
             ws: waitset().map_err(rt)?,
-            _bus: bus,
+            bus,
             ticks_file,
             traj_file,
             slots: BTreeMap::new(),
@@ -622,7 +625,9 @@ impl Recorder {
                     r.faults.clone()
                 };
                 f.extend(self.fallback_watch.faults());
-                f
+                f.extend(r.rejected.iter().cloned());
+                f.extend(self.bus.rejected_faults());
+                stem_core::sim::merge_dropped(f)
             },
             plant: r.plant.clone(),
             latency: self.with_latency.then(|| latency_section(r)),
@@ -702,6 +707,12 @@ fn write_sub(out: &mut impl Write, sub: &Sub, initial: bool) -> std::io::Result<
 }
 
 fn absorb(r: &mut Reports, v: &serde_json::Value) {
+    if let Some(list) = v
+        .get("rejected")
+        .and_then(|s| serde_json::from_value::<Vec<FaultRecord>>(s.clone()).ok())
+    {
+        r.rejected.extend(list);
+    }
     if let (Some(role), Some(l)) = (v.get("role").and_then(|x| x.as_str()), v.get("latency")) {
         r.latency.insert(role.to_string(), l.clone());
     }

@@ -115,6 +115,19 @@ pub fn print_result(summary: &Summary, scenario: &Scenario, out: &Path) -> u8 {
         );
     }
     for f in summary.faults.iter().filter(|f| !f.cause.is_empty()) {
+        if f.dropped > 0 {
+            eprintln!(
+                "fault: {}: {} message{} {} dropped by {} (ticks {} to {}); none acted on",
+                f.role,
+                f.dropped,
+                if f.dropped == 1 { "" } else { "s" },
+                f.cause,
+                f.dropped_by.join(", "),
+                f.detected_tick,
+                f.recovered_tick.unwrap_or(f.detected_tick)
+            );
+            continue;
+        }
         let end = f.recovered_tick.map_or_else(
             || "never recovered".to_string(),
             |t| format!("recovered at tick {t}"),

@@ -173,7 +173,7 @@ fn a_stalled_stage_is_a_fault_of_its_own_and_never_freezes_the_graph() {
 }
 
 fn ipc_files(prefix: &str) -> usize {
-    ["/dev/shm", "/tmp/iceoryx2/services", "/tmp/iceoryx2/nodes"]
+    stem_tests::ipc_dirs()
         .iter()
         .filter_map(|d| std::fs::read_dir(d).ok())
         .flat_map(|rd| rd.flatten())
@@ -262,5 +262,123 @@ fn a_killed_launcher_loses_at_most_the_tick_in_progress() {
         ipc_files(&prefix),
         0,
         "stages lingered after the launcher died"
+    );
+}
+
+/// Runs `args` as user `nobody` (65534) with `setpriv`.
+fn as_nobody(program: &Path, args: &[&str]) -> std::process::Output {
+    Command::new("setpriv")
+        .args(["--reuid=65534", "--regid=65534", "--clear-groups", "--"])
+        .arg(program)
+        .args(args)
+        .current_dir(workspace_root())
+        .env_remove("STEM_IPC_PREFIX")
+        .env("TMPDIR", std::env::temp_dir())
+        .output()
+        .expect("setpriv runs")
+}
+
+/// Per-user isolation (issue 17): iceoryx2's files live under a per-user prefix and root,
+/// user-only. A second user can write into none of the first user's files, runs its own graph
+/// beside the first user's, and a node-id counter another user plants under a user's prefix is
+/// refused with its path (before, 16 bytes written into the one 0666 counter blocked every
+/// later run of every user, and a second user got `InternalError` from the first user's root).
+/// Acting as a second user needs root; as any other user the test says it was skipped.
+#[test]
+fn a_second_user_runs_beside_the_first_and_cannot_block_it() {
+    if stem_tests::uid() != 0 {
+        eprintln!("skipped: acting as a second user needs root (setpriv)");
+        return;
+    }
+    let dir = scratch_dir("faults-second-user");
+    let sc = workspace_path("launch/scenarios/thesis-known.toml");
+    let sc = sc.display().to_string();
+    // The first user (root): a real-time run in flight, on the default per-user prefix.
+    let first_out = dir.join("first");
+    let first = Command::new(stem_bin())
+        .current_dir(workspace_root())
+        .arg("launch")
+        .arg(&sc)
+        .arg("--out")
+        .arg(&first_out)
+        .args(["--no-plots", "--rate", "x10"])
+        .env_remove("STEM_IPC_PREFIX")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("launch starts");
+    wait_for_ticks(&first_out, 5);
+    let counter = std::fs::read_dir("/dev/shm")
+        .expect("/dev/shm")
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| {
+            let n = p.file_name().map(|n| n.to_string_lossy().into_owned());
+            n.is_some_and(|n| n.starts_with("stem0_") && n.ends_with("global_mgmt"))
+        })
+        .expect("the first user's node-id counter");
+    let mode = |p: &Path| {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::metadata(p).expect("metadata").permissions().mode() & 0o777
+    };
+    assert_eq!(mode(&counter), 0o600, "{}", counter.display());
+    let root = std::env::temp_dir().join("stem-0").join("iceoryx2");
+    assert_eq!(mode(&root) & 0o077, 0, "{}", root.display());
+    // The second user can write into neither.
+    let sh = Path::new("/bin/sh");
+    let w = as_nobody(
+        sh,
+        &[
+            "-c",
+            &format!("printf '\\377\\377' > {}", counter.display()),
+        ],
+    );
+    assert!(!w.status.success(), "the second user wrote the counter");
+    let w = as_nobody(sh, &["-c", &format!("ls {}", root.display())]);
+    assert!(!w.status.success(), "the second user read the first's root");
+    // The second user's own run, beside the first.
+    let second_out = dir.join("second");
+    std::fs::create_dir_all(&second_out).expect("mkdir");
+    std::os::unix::fs::chown(&second_out, Some(65534), Some(65534)).expect("chown");
+    let out = second_out.join("run");
+    let out = out.display().to_string();
+    let second = as_nobody(stem_bin(), &["launch", &sc, "--out", &out, "--no-plots"]);
+    assert_eq!(
+        second.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&second.stderr)
+    );
+    assert_eq!(summary(Path::new(&out))["outcome"], "completed");
+    let first = first.wait_with_output().expect("first run ends");
+    assert_eq!(
+        first.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&first.stderr)
+    );
+    assert_eq!(summary(&first_out)["outcome"], "completed");
+    // A counter planted by the second user under a prefix of the first is refused, named.
+    let prefix = format!("stemplant{}_", std::process::id());
+    let name = counter
+        .file_name()
+        .map(|n| n.to_string_lossy().replacen("stem0_", &prefix, 1))
+        .expect("name");
+    let planted = Path::new("/dev/shm").join(&name);
+    let w = as_nobody(sh, &["-c", &format!("printf '' > {}", planted.display())]);
+    assert!(w.status.success(), "{}", String::from_utf8_lossy(&w.stderr));
+    let r = stem_tests::stem_env(
+        ["launch", &sc, "--no-plots", "--out"]
+            .into_iter()
+            .map(String::from)
+            .chain([dir.join("planted").display().to_string()]),
+        &[("STEM_IPC_PREFIX", prefix.as_str())],
+    );
+    let _ = std::fs::remove_file(&planted);
+    assert_eq!(r.code, Some(1), "{}", r.stderr);
+    assert!(
+        r.stderr.contains(&name) && r.stderr.contains("belongs to user 65534"),
+        "{}",
+        r.stderr
     );
 }

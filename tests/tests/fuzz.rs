@@ -766,6 +766,39 @@ fn arbitrary_text() -> impl Strategy<Value = String> {
         .prop_map(|b| String::from_utf8_lossy(&b).into_owned())
 }
 
+/// The hang detector's limit for one case: no parser call comes near it (the slowest seen take
+/// milliseconds); a case past it is a hang, and the input is printed before the process aborts.
+const CASE_LIMIT: std::time::Duration = std::time::Duration::from_secs(60);
+
+type Running = std::collections::HashMap<std::thread::ThreadId, (std::time::Instant, String)>;
+
+/// Runs one case under the hang detector: a thread that looks once a second at the case each
+/// test thread is in, and aborts the run (with the input) when one is past [`CASE_LIMIT`].
+fn guarded(text: &str, check: impl FnOnce(&str) -> Result<(), String>) -> Result<(), String> {
+    use std::sync::{Mutex, OnceLock};
+    static RUNNING: OnceLock<Mutex<Running>> = OnceLock::new();
+    let running = RUNNING.get_or_init(|| {
+        std::thread::spawn(|| {
+            loop {
+                std::thread::sleep(std::time::Duration::from_secs(1));
+                let Some(m) = RUNNING.get() else { continue };
+                let map = m.lock().unwrap_or_else(|e| e.into_inner());
+                if let Some((_, input)) = map.values().find(|(t, _)| t.elapsed() > CASE_LIMIT) {
+                    eprintln!("a case ran past {CASE_LIMIT:?} (a hang); input: {input:?}");
+                    std::process::abort();
+                }
+            }
+        });
+        Mutex::new(Running::new())
+    });
+    let me = std::thread::current().id();
+    let lock = || running.lock().unwrap_or_else(|e| e.into_inner());
+    lock().insert(me, (std::time::Instant::now(), text.to_string()));
+    let r = check(text);
+    lock().remove(&me);
+    r
+}
+
 /// Cases per property: `STEM_FUZZ_CASES`, else proptest's default.
 fn config() -> Config {
     let default = Config::default();
@@ -790,32 +823,32 @@ proptest! {
 
     #[test]
     fn scenario_parser_survives_arbitrary_bytes(text in arbitrary_text()) {
-        check_scenario(&text).map_err(|e| TestCaseError::fail(format!("{e}\ninput: {text:?}")))?;
+        guarded(&text, check_scenario).map_err(|e| TestCaseError::fail(format!("{e}\ninput: {text:?}")))?;
     }
 
     #[test]
     fn scenario_parser_survives_token_soup(text in token_soup()) {
-        check_scenario(&text).map_err(|e| TestCaseError::fail(format!("{e}\ninput: {text:?}")))?;
+        guarded(&text, check_scenario).map_err(|e| TestCaseError::fail(format!("{e}\ninput: {text:?}")))?;
     }
 
     #[test]
     fn scenario_parser_survives_mutated_scenarios(text in mutated(scenario_seeds())) {
-        check_scenario(&text).map_err(|e| TestCaseError::fail(format!("{e}\ninput: {text:?}")))?;
+        guarded(&text, check_scenario).map_err(|e| TestCaseError::fail(format!("{e}\ninput: {text:?}")))?;
     }
 
     #[test]
     fn graph_parser_survives_arbitrary_bytes(text in arbitrary_text()) {
-        check_graph(&text).map_err(|e| TestCaseError::fail(format!("{e}\ninput: {text:?}")))?;
+        guarded(&text, check_graph).map_err(|e| TestCaseError::fail(format!("{e}\ninput: {text:?}")))?;
     }
 
     #[test]
     fn graph_parser_survives_token_soup(text in token_soup()) {
-        check_graph(&text).map_err(|e| TestCaseError::fail(format!("{e}\ninput: {text:?}")))?;
+        guarded(&text, check_graph).map_err(|e| TestCaseError::fail(format!("{e}\ninput: {text:?}")))?;
     }
 
     #[test]
     fn graph_parser_survives_mutated_graphs(text in mutated(graph_seeds())) {
-        check_graph(&text).map_err(|e| TestCaseError::fail(format!("{e}\ninput: {text:?}")))?;
+        guarded(&text, check_graph).map_err(|e| TestCaseError::fail(format!("{e}\ninput: {text:?}")))?;
     }
 }
 

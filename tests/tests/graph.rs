@@ -348,7 +348,7 @@ fn the_graph_started_by_hand_writes_the_same_run() {
 /// STEM's iceoryx2 files of universe `prefix` (the global id counter of iceoryx2 excepted).
 fn ipc_files(prefix: &str) -> Vec<PathBuf> {
     let mut out = Vec::new();
-    for dir in ["/dev/shm", "/tmp/iceoryx2/services", "/tmp/iceoryx2/nodes"] {
+    for dir in stem_tests::ipc_dirs() {
         let Ok(rd) = std::fs::read_dir(dir) else {
             continue;
         };
@@ -470,6 +470,88 @@ fn a_planner_restart_changes_nothing_of_the_flight() {
     assert!(
         read(&dir.join("sim").join("trajectory.csv")) == read(&out.join("trajectory.csv")),
         "the flight differs from stem sim's"
+    );
+}
+
+/// Receive-side checks (issue 17): a hostile process of the same user publishes, on every
+/// topic the control loop reads, a forged role, ticks far ahead of the physics' clock, NaN, a
+/// wrong Nd, counts beyond capacity, and well-formed messages from a second publisher of a live
+/// role (`stem-rogue`). Every one is dropped and recorded as a fault of the role it claims, and
+/// the flight is `stem sim`'s to the byte: none was acted on.
+#[test]
+fn a_rogue_publisher_is_dropped_recorded_and_never_acted_on() {
+    let dir = scratch_dir("graph-rogue");
+    let sc = "launch/scenarios/thesis-known.toml";
+    sim(sc, &dir.join("sim"), &[]);
+    let out = dir.join("rogue");
+    let run = format!("rogue-{}", std::process::id());
+    let rogue = Command::new(stem_bin().with_file_name("stem-rogue"))
+        .args([
+            "--run",
+            &run,
+            "--nd",
+            "3",
+            "--after",
+            "20",
+            "--timeout",
+            "120",
+        ])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("stem-rogue starts");
+    // The free space sleeps 2.5 s before tick 20 (within the watchdog): the rogue's window.
+    let r = launch(sc, &out, &["--run", &run, "--stall", "freespace@20:2500"]);
+    let rogue = rogue.wait_with_output().expect("stem-rogue ends");
+    let rogue_err = String::from_utf8_lossy(&rogue.stderr);
+    assert!(rogue.status.success(), "{rogue_err}");
+    assert!(rogue_err.contains("round 3 sent"), "{rogue_err}");
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let (a, b) = (
+        ticks_without_times(&dir.join("sim")),
+        ticks_without_times(&out),
+    );
+    assert_eq!(a.len(), b.len(), "tick counts differ");
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(x, y, "tick {} differs", x["tick"]);
+    }
+    assert!(
+        read(&dir.join("sim").join("trajectory.csv")) == read(&out.join("trajectory.csv")),
+        "the flight differs from stem sim's"
+    );
+    let s: Value = serde_json::from_str(&read(&out.join("summary.json"))).expect("summary");
+    assert_eq!(s["outcome"], "completed");
+    assert_eq!(s["safety"]["collisions"], 0);
+    let faults = s["faults"].as_array().expect("faults");
+    let expected = [
+        ("rogue", "`reference` (its role is `rogue`", "physics"),
+        ("mpc", "ahead of the physics' clock", "physics"),
+        ("mpc", "not finite", "physics"),
+        ("mpc", "a second publisher", "physics"),
+        ("supervisor", "nd 4, expected 3", "mpc"),
+        ("supervisor", "a second publisher", "freespace"),
+        ("freespace", "polygons 8, expected 3", "mpc"),
+        ("freespace", "ahead of the physics' clock", "mpc"),
+        ("physics", "`state` (a second publisher", "lidar-1"),
+        ("lidar-1", "rays 1441", "freespace"),
+    ];
+    for (role, cause, by) in expected {
+        let hit = faults.iter().any(|f| {
+            f["role"] == role
+                && f["cause"].as_str().is_some_and(|c| c.contains(cause))
+                && f["dropped"].as_u64().is_some_and(|n| (1..=3).contains(&n))
+                && f["dropped_by"]
+                    .as_array()
+                    .is_some_and(|l| l.iter().any(|x| x == by))
+        });
+        assert!(
+            hit,
+            "no fault of {role} with `{cause}` dropped by {by}: {faults:#?}"
+        );
+    }
+    assert!(
+        r.stderr.contains("none acted on"),
+        "the launcher names the dropped messages: {}",
+        r.stderr
     );
 }
 

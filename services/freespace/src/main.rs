@@ -36,6 +36,7 @@ fn run(cli: &Cli) -> Result<()> {
     let nd = sc.nd();
     let role = "freespace";
     let bus = Bus::new(&cli.stage.run, role)?;
+    bus.expect(sc.nd())?;
     let state = bus.subscriber::<StateMsg>(topic::STATE)?;
     let directive = bus.subscriber::<DirectiveMsg>(topic::DIRECTIVE)?;
     let sensors = stem_runtime::sensors(&sc);
@@ -115,7 +116,7 @@ fn run(cli: &Cli) -> Result<()> {
             }
         })?;
         if done {
-            let text = serde_json::json!({ "role": role, "deadline_misses": missed, "latency": lat.to_json() }).to_string();
+            let text = serde_json::json!({ "role": role, "deadline_misses": missed, "latency": lat.to_json(), "rejected": bus.rejected_faults() }).to_string();
             report.publish_report(next_tick, &text)?;
             stem_runtime::linger(&bus, topic::REPORT);
             return Ok(());

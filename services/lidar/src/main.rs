@@ -44,6 +44,7 @@ fn run(cli: &Cli) -> Result<()> {
     };
     let role = topic::lidar_role(sensor);
     let bus = Bus::new(&cli.stage.run, &role)?;
+    bus.expect(sc.nd())?;
     let state = bus.subscriber::<StateMsg>(topic::STATE)?;
     let out = bus.publisher::<ScanMsg>(&topic::scan(sensor))?;
     let report = bus.publisher::<ReportMsg>(topic::REPORT)?;
@@ -74,7 +75,7 @@ fn run(cli: &Cli) -> Result<()> {
         for (tick, t, done, p, e) in ticks {
             if done {
                 let text =
-                    serde_json::json!({ "role": role, "latency": lat.to_json() }).to_string();
+                    serde_json::json!({ "role": role, "latency": lat.to_json(), "rejected": bus.rejected_faults() }).to_string();
                 report.publish_report(tick, &text)?;
                 stem_runtime::linger(&bus, topic::REPORT);
                 return Ok(());

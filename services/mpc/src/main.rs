@@ -37,6 +37,7 @@ fn run(cli: &Cli) -> Result<()> {
     let sc = cli.stage.scenario()?;
     let role = "mpc";
     let bus = Bus::new(&cli.stage.run, role)?;
+    bus.expect(sc.nd())?;
     let state = bus.subscriber::<StateMsg>(topic::STATE)?;
     let polytopes = bus.subscriber::<PolytopesMsg>(topic::POLYTOPES)?;
     let directive = bus.subscriber::<DirectiveMsg>(topic::DIRECTIVE)?;
@@ -100,6 +101,7 @@ fn run(cli: &Cli) -> Result<()> {
         if done {
             let text = serde_json::json!({
                 "role": role,
+                "rejected": bus.rejected_faults(),
                 "latency": lat.to_json(),
                 "mpc": mpc.stats(),
                 "deadline_misses": deadline_misses,

@@ -22,7 +22,7 @@ use stem_core::plant::{Plant, StateNoise, Substep};
 use stem_core::sim::FaultRecord;
 use stem_msgs::{
     DirectiveMsg, FLAG_ABORTED, FLAG_DONE, FLAG_HELD, MAX_SUBSTEPS, PhysicsMsg, PolytopesMsg,
-    ReferenceMsg, ReportMsg, ScanMsg, StateMsg, topic,
+    ReferenceMsg, ReportMsg, ScanMsg, StateMsg, TickMsg, topic,
 };
 use stem_runtime::{Bus, POLL, Result, RuntimeError, StageArgs, Wake, now_ns, wait, waitset};
 
@@ -133,6 +133,7 @@ impl Faults {
                 recovered_tick: None,
                 held_ticks: 0,
                 cause,
+                ..Default::default()
             });
         }
     }
@@ -328,6 +329,9 @@ fn run(cli: &Cli) -> Result<()> {
             Some(stem_runtime::lock_run(&cli.stage.run).map_err(RuntimeError::Input)?)
         };
     let bus = Bus::new(&cli.stage.run, role)?;
+    bus.expect(nd)?;
+    // The clock every stage judges a message's tick by, sent just before each state.
+    let clock = bus.publisher::<TickMsg>(topic::TICK)?;
     let state_out = bus.publisher::<StateMsg>(topic::STATE)?;
     let physics_out = bus.publisher::<PhysicsMsg>(topic::PHYSICS)?;
     let report = bus.publisher::<ReportMsg>(topic::REPORT)?;
@@ -424,6 +428,7 @@ fn run(cli: &Cli) -> Result<()> {
         let states = estimator.observe(&truth, tick);
         observer.observe(&states);
         let state_stamp = now_ns();
+        clock.publish(tick, t, 0, |_| Ok(()))?;
         state_out.publish(tick, t, 0, |m| {
             m.set_estimated(&states, &truth)?;
             if held_previous {
@@ -620,6 +625,7 @@ fn run(cli: &Cli) -> Result<()> {
     }
     let flags = FLAG_DONE | if aborted { FLAG_ABORTED } else { 0 };
     let states = plant.states().to_vec();
+    clock.publish(tick, tick as f64 * ts, 0, |_| Ok(()))?;
     state_out.publish(tick, tick as f64 * ts, 0, |m| {
         m.set(&states)?;
         m.flags = flags;
@@ -648,7 +654,8 @@ fn run(cli: &Cli) -> Result<()> {
         "plant": plant.summary(),
         "aborted": aborted,
         "missed_ticks": missed_ticks,
-        "faults": faults.list,
+        // Its own findings, then the messages it refused (receive-side checks).
+        "faults": faults.list.iter().cloned().chain(bus.rejected_faults()).collect::<Vec<_>>(),
     })
     .to_string();
     report.publish_report(tick, &text)?;

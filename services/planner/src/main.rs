@@ -20,6 +20,7 @@ fn run(cli: &Cli) -> Result<()> {
     let sc = cli.stage.scenario()?;
     let role = "planner";
     let bus = Bus::new(&cli.stage.run, role)?;
+    bus.expect(sc.nd())?;
     let server = bus.plan_server()?;
     let report = bus.subscriber::<ReportMsg>(topic::REPORT)?;
     let cfg = stem_core::sim::planner_config(&sc);

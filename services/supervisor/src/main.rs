@@ -48,6 +48,7 @@ fn run(cli: &Cli) -> Result<()> {
     let nd = sc.nd();
     let role = "supervisor";
     let bus = Bus::new(&cli.stage.run, role)?;
+    bus.expect(sc.nd())?;
     let state = bus.subscriber::<StateMsg>(topic::STATE)?;
     let sensors = stem_runtime::sensors(&sc);
     let scans = stem_runtime::scan_inputs(&bus, &sensors)?;
@@ -151,6 +152,7 @@ fn run(cli: &Cli) -> Result<()> {
             }
             let text = serde_json::json!({
                 "role": role,
+                "rejected": bus.rejected_faults(),
                 "latency": lat.to_json(),
                 "outcome": sup.outcome(),
                 "phases": sup.phases(),

@@ -164,6 +164,49 @@ pub struct FaultRecord {
     /// What went wrong, in words (empty for a process fault: the role says it).
     #[serde(default, skip_serializing_if = "String::is_empty")]
     pub cause: String,
+    /// Messages claiming this role that the receive-side checks of the graph dropped (0 for
+    /// every other fault); `detected_tick` and `recovered_tick` are then the physics' ticks
+    /// of the first and the last.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub dropped: u64,
+    /// The stages that dropped them.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub dropped_by: Vec<String>,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
+}
+
+/// Merges the dropped-message faults that name the same role and cause (one forged message is
+/// dropped by every stage that reads its topic): one record each, with the most any stage
+/// dropped, every stage that dropped them, and the first and last tick. Other faults are kept
+/// as they are, in order.
+pub fn merge_dropped(faults: Vec<FaultRecord>) -> Vec<FaultRecord> {
+    let mut out: Vec<FaultRecord> = Vec::with_capacity(faults.len());
+    for f in faults {
+        if f.dropped == 0 {
+            out.push(f);
+            continue;
+        }
+        match out
+            .iter_mut()
+            .find(|g| g.dropped > 0 && g.role == f.role && g.cause == f.cause)
+        {
+            Some(g) => {
+                g.dropped = g.dropped.max(f.dropped);
+                g.detected_tick = g.detected_tick.min(f.detected_tick);
+                g.recovered_tick = g.recovered_tick.max(f.recovered_tick);
+                for by in f.dropped_by {
+                    if !g.dropped_by.contains(&by) {
+                        g.dropped_by.push(by);
+                    }
+                }
+            }
+            None => out.push(f),
+        }
+    }
+    out
 }
 
 /// Ticks in a row without a reference from a program solved with S(k) (the MPC on its
@@ -217,6 +260,7 @@ impl FallbackWatch {
                  (from tick {start}): the FHOCP is infeasible or its polygons unsafe, and the \
                  chain brakes on the last plan's tail inside its last feasible polygons"
             ),
+            ..Default::default()
         });
         self.open.as_ref()
     }
@@ -714,5 +758,50 @@ pub fn answer(cfg: &PlannerConfig, q: &PlanQuery) -> PlanAnswer {
         } else {
             format!("planner: {:?}", result.status)
         },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One forged message dropped by two stages is one fault naming both; other faults stay as
+    /// they are, in order.
+    #[test]
+    fn dropped_messages_merge_per_role_and_cause() {
+        let dropped = |by: &str, n, first, last| FaultRecord {
+            role: "mpc".into(),
+            detected_tick: first,
+            recovered_tick: Some(last),
+            cause: "on `reference` (nd 4, expected 3)".into(),
+            dropped: n,
+            dropped_by: vec![by.into()],
+            ..Default::default()
+        };
+        let process = FaultRecord {
+            role: "mpc".into(),
+            detected_tick: 7,
+            ..Default::default()
+        };
+        let other = FaultRecord {
+            cause: "on `reference` (a second publisher)".into(),
+            ..dropped("physics", 1, 3, 3)
+        };
+        let merged = merge_dropped(vec![
+            dropped("physics", 3, 20, 22),
+            process.clone(),
+            dropped("recorder", 2, 19, 24),
+            other.clone(),
+            dropped("physics", 1, 30, 30),
+        ]);
+        assert_eq!(merged.len(), 3);
+        assert_eq!(merged[0].dropped, 3);
+        assert_eq!(merged[0].dropped_by, vec!["physics", "recorder"]);
+        assert_eq!(
+            (merged[0].detected_tick, merged[0].recovered_tick),
+            (19, Some(30))
+        );
+        assert_eq!(merged[1], process);
+        assert_eq!(merged[2], other);
     }
 }

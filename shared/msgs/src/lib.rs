@@ -138,6 +138,13 @@ pub trait Message: ZeroCopySend + Default + std::fmt::Debug + 'static {
     fn header(&self) -> &Header;
     /// The header, mutable.
     fn header_mut(&mut self) -> &mut Header;
+    /// Whether a received message can be acted on in a run of `nd` drones: its counts equal
+    /// the run's and within capacity, every number it carries finite (receive-side checks,
+    /// issue 17). The reason when not.
+    fn validate(&self, nd: usize) -> Result<(), String> {
+        let _ = nd;
+        Ok(())
+    }
 }
 
 macro_rules! message {
@@ -151,6 +158,115 @@ macro_rules! message {
             }
         }
     };
+    ($t:ty, $v:ident) => {
+        impl Message for $t {
+            fn header(&self) -> &Header {
+                &self.header
+            }
+            fn header_mut(&mut self) -> &mut Header {
+                &mut self.header
+            }
+            fn validate(&self, nd: usize) -> Result<(), String> {
+                $v(self, nd)
+            }
+        }
+    };
+}
+
+/// `Err` naming `what` unless `count == want`.
+fn count_is(what: &str, count: u32, want: usize) -> Result<(), String> {
+    if count as usize == want {
+        Ok(())
+    } else {
+        Err(format!("{what} {count}, expected {want}"))
+    }
+}
+
+/// `Err` naming `what` unless every number is finite.
+fn finite<'a>(what: &str, values: impl IntoIterator<Item = &'a f64>) -> Result<(), String> {
+    if values.into_iter().all(|x| x.is_finite()) {
+        Ok(())
+    } else {
+        Err(format!("{what}: a number that is not finite"))
+    }
+}
+
+fn validate_state(m: &StateMsg, nd: usize) -> Result<(), String> {
+    count_is("nd", m.nd, nd)?;
+    let n = nd.min(MAX_DRONES);
+    finite(
+        "state",
+        m.positions[..n]
+            .iter()
+            .chain(&m.velocities[..n])
+            .chain(&m.true_positions[..n])
+            .chain(&m.true_velocities[..n])
+            .flatten(),
+    )
+}
+
+fn validate_scan(m: &ScanMsg, _nd: usize) -> Result<(), String> {
+    let rays = m.rays as usize;
+    if rays == 0 || rays > MAX_RAYS {
+        return Err(format!("rays {rays}, expected 1 to {MAX_RAYS}"));
+    }
+    finite("scan origin", m.origin.iter().chain([&m.range_max]))?;
+    if m.ranges[..rays].iter().any(|r| r.is_nan() || *r < 0.0) {
+        return Err("scan: a range that is NaN or negative".into());
+    }
+    Ok(())
+}
+
+fn validate_polytopes(m: &PolytopesMsg, nd: usize) -> Result<(), String> {
+    count_is("polygons", m.count, nd)?;
+    for j in 0..nd.min(MAX_DRONES) {
+        let (nv, nh) = (m.vertex_counts[j] as usize, m.halfspace_counts[j] as usize);
+        if nv > MAX_VERTICES || nh > MAX_VERTICES {
+            return Err(format!(
+                "polygon {j}: {nv} vertices, {nh} half-planes (at most {MAX_VERTICES})"
+            ));
+        }
+        finite(
+            "polygon",
+            m.vertices[j][..nv]
+                .iter()
+                .flatten()
+                .chain(m.halfspaces[j][..nh].iter().flatten())
+                .chain([&m.insets[j]]),
+        )?;
+    }
+    Ok(())
+}
+
+fn validate_directive(m: &DirectiveMsg, nd: usize) -> Result<(), String> {
+    count_is("nd", m.nd, nd)?;
+    let n = nd.min(MAX_DRONES);
+    finite("goals", m.goals[..n].iter().flatten())?;
+    if m.has_targets != 0 {
+        finite("targets", m.targets[..n].iter().flatten())?;
+    }
+    Ok(())
+}
+
+fn validate_reference(m: &ReferenceMsg, nd: usize) -> Result<(), String> {
+    count_is("nd", m.nd, nd)?;
+    let steps = m.steps as usize;
+    if steps > MAX_HORIZON {
+        return Err(format!("plan steps {steps}, at most {MAX_HORIZON}"));
+    }
+    let n = nd.min(MAX_DRONES);
+    finite("references", m.references[..n].iter().flatten())?;
+    finite(
+        "plan",
+        m.inputs[..steps]
+            .iter()
+            .flat_map(|s| s[..n].iter().flatten())
+            .chain(
+                m.states[..steps + 1]
+                    .iter()
+                    .flat_map(|s| s[..n].iter().flatten()),
+            ),
+    )
 }
 
 /// `state`: the plant state at the start of tick k (physics -> everyone).
@@ -175,7 +291,7 @@ pub struct StateMsg {
     /// Simulation only: the true velocities.
     pub true_velocities: [[f64; 2]; MAX_DRONES],
 }
-message!(StateMsg);
+message!(StateMsg, validate_state);
 
 /// [`StateMsg::flags`]: the run has ended.
 pub const FLAG_DONE: u32 = 1;
@@ -263,7 +379,7 @@ pub struct ScanMsg {
     /// Ranges, m.
     pub ranges: [f64; MAX_RAYS],
 }
-message!(ScanMsg);
+message!(ScanMsg, validate_scan);
 
 impl Default for ScanMsg {
     fn default() -> Self {
@@ -335,7 +451,7 @@ pub struct PolytopesMsg {
     /// Half-planes `[nx, ny, b]`: `nx x + ny y <= b` inside.
     pub halfspaces: [[[f64; 3]; MAX_VERTICES]; MAX_DRONES],
 }
-message!(PolytopesMsg);
+message!(PolytopesMsg, validate_polytopes);
 
 impl Default for PolytopesMsg {
     fn default() -> Self {
@@ -467,7 +583,7 @@ pub struct DirectiveMsg {
     /// Strategy name.
     pub strategy: [u8; TEXT],
 }
-message!(DirectiveMsg);
+message!(DirectiveMsg, validate_directive);
 
 impl Default for DirectiveMsg {
     fn default() -> Self {
@@ -576,7 +692,7 @@ pub struct ReferenceMsg {
     /// Predicted states `[px, py, vx, vy]`, `[step][drone]`, `steps + 1` of them.
     pub states: [[[f64; 4]; MAX_DRONES]; MAX_HORIZON + 1],
 }
-message!(ReferenceMsg);
+message!(ReferenceMsg, validate_reference);
 
 impl Default for ReferenceMsg {
     fn default() -> Self {
@@ -676,6 +792,18 @@ impl ReferenceMsg {
         }
     }
 }
+
+/// `tick`: the tick physics is about to publish the state of (physics -> every guard), sent
+/// just before `state`. Every stage reads it only to judge a message's tick: a message of tick
+/// k is one the graph can have made once the clock reads k (receive-side checks, issue 17).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Default)]
+#[repr(C)]
+#[type_name("stem::TickMsg")]
+pub struct TickMsg {
+    /// Header (its tick is the clock).
+    pub header: Header,
+}
+message!(TickMsg);
 
 /// `physics`: the substeps the plant integrated over tick k (physics -> recorder).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -997,6 +1125,8 @@ pub mod topic {
     pub const REPORT: &str = "report";
     /// Planner request-response.
     pub const PLAN: &str = "plan";
+    /// The physics' clock (receive-side checks).
+    pub const TICK: &str = "tick";
 
     /// The scan topic of a sensor (0 the GS).
     pub fn scan(sensor: usize) -> String {
@@ -1016,6 +1146,73 @@ pub mod topic {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Each receive-side content check refuses what it must and passes a good message.
+    #[test]
+    fn validate_refuses_a_wrong_nd_an_overfull_count_and_any_non_finite_number() {
+        let mut s = StateMsg {
+            nd: 3,
+            ..StateMsg::default()
+        };
+        assert_eq!(s.validate(3), Ok(()));
+        assert_eq!(s.validate(2), Err("nd 3, expected 2".into()));
+        s.true_velocities[2][1] = f64::INFINITY;
+        assert!(s.validate(3).is_err_and(|e| e.contains("not finite")));
+        // Beyond Nd nothing is read.
+        s.true_velocities[2][1] = 0.0;
+        s.positions[5][0] = f64::NAN;
+        assert_eq!(s.validate(3), Ok(()));
+
+        let mut scan = ScanMsg {
+            rays: 360,
+            ..ScanMsg::default()
+        };
+        assert_eq!(scan.validate(3), Ok(()));
+        scan.ranges[10] = f64::INFINITY; // no hit
+        assert_eq!(scan.validate(3), Ok(()));
+        scan.ranges[11] = -1.0;
+        assert!(scan.validate(3).is_err());
+        scan.rays = (MAX_RAYS + 1) as u32;
+        assert_eq!(
+            scan.validate(3),
+            Err("rays 1441, expected 1 to 1440".into())
+        );
+
+        let mut p = PolytopesMsg {
+            count: 3,
+            ..PolytopesMsg::default()
+        };
+        assert_eq!(p.validate(3), Ok(()));
+        p.vertex_counts[1] = (MAX_VERTICES + 1) as u32;
+        assert!(p.validate(3).is_err_and(|e| e.contains("polygon 1")));
+        p.vertex_counts[1] = 4;
+        p.vertices[1][3][0] = f64::NAN;
+        assert!(p.validate(3).is_err());
+        p.count = 8;
+        assert_eq!(p.validate(3), Err("polygons 8, expected 3".into()));
+
+        let mut d = DirectiveMsg {
+            nd: 3,
+            ..DirectiveMsg::default()
+        };
+        assert_eq!(d.validate(3), Ok(()));
+        d.targets[0][0] = f64::NAN; // unread without targets
+        assert_eq!(d.validate(3), Ok(()));
+        d.has_targets = 1;
+        assert!(d.validate(3).is_err());
+
+        let mut r = ReferenceMsg {
+            nd: 3,
+            steps: 2,
+            ..ReferenceMsg::default()
+        };
+        assert_eq!(r.validate(3), Ok(()));
+        r.states[2][1][3] = f64::NAN;
+        assert!(r.validate(3).is_err());
+        r.states[2][1][3] = 0.0;
+        r.steps = (MAX_HORIZON + 1) as u32;
+        assert!(r.validate(3).is_err_and(|e| e.contains("plan steps")));
+    }
 
     /// A report of 167 kB (a soak run's phases) crosses in parts and is joined per sender,
     /// whatever the parts of another sender in between; a short one crosses whole.
@@ -1157,6 +1354,7 @@ pub fn layout() -> String {
         steps: "u32", reserved: "u32", stats: "u64[4] (fallback, infeasible, tail, filtered tail ticks)",
         references: "f64[16][2]", inputs: "f64[32][16][2]", states: "f64[33][16][4]",
     ]);
+    layout_of!(s, TickMsg, "stem::TickMsg", [header: "Header"]);
     layout_of!(s, PhysicsMsg, "stem::PhysicsMsg", [
         header: "Header", nd: "u32", substeps: "u32", chunk: "u32", last: "u32",
         collisions: "u64", missed: "u32", reserved: "u32", initial: "u32",

@@ -12,9 +12,13 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
+use std::cell::{Cell, RefCell};
+use std::collections::BTreeMap;
 use std::path::PathBuf;
+use std::rc::Rc;
 use std::time::Duration;
-use stem_msgs::{Header, Message, PlanRequestMsg, PlanResponseMsg, topic};
+use stem_core::sim::FaultRecord;
+use stem_msgs::{Header, Message, PlanRequestMsg, PlanResponseMsg, TickMsg, topic};
 
 /// The iceoryx2 service flavour: inter-process, single-threaded ports.
 pub type Ipc = ipc::Service;
@@ -187,11 +191,57 @@ pub fn config() -> Result<Config> {
     // iceoryx2 warns that no config file was loaded: the defaults are what STEM wants, so only
     // errors are logged unless IOX2_LOG_LEVEL says otherwise.
     set_log_level_from_env_or(LogLevel::Error);
-    let prefix = std::env::var("STEM_IPC_PREFIX").unwrap_or_else(|_| "stem_".into());
+    let uid = rustix::process::getuid().as_raw();
+    // Per user: the file prefix (shared memory in /dev/shm) and the root directory (node and
+    // service files), so another user's run neither shares nor blocks this one's.
+    let prefix = std::env::var("STEM_IPC_PREFIX").unwrap_or_else(|_| format!("stem{uid}_"));
     let mut cfg = Config::global_config().clone();
     cfg.global.prefix = FileName::new(prefix.as_bytes())
         .map_err(|e| RuntimeError::Input(format!("STEM_IPC_PREFIX `{prefix}`: {e:?}")))?;
+    let root = user_dir("iceoryx2").map_err(RuntimeError::Ipc)?;
+    let text = format!("{}/", root.display());
+    let path = Path::new(text.as_bytes())
+        .map_err(|e| RuntimeError::Ipc(format!("iceoryx2 root `{text}`: {e:?}")))?;
+    cfg.global.set_root_path(&path);
     Ok(cfg)
+}
+
+/// iceoryx2's one world-writable file: the node-id counter in `/dev/shm`, which iceoryx2
+/// creates `0666` so that every user may share it. Another user who wrote into it could block
+/// every later run (`UnableToGenerateUniqueNodeId`). STEM's prefix is per user, so the counter
+/// is this user's alone: it is refused when another user owns it, and made `0600` once it
+/// exists.
+fn secure_node_counter(cfg: &Config) -> Result<()> {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let prefix = cfg.global.prefix.to_string();
+    let uid = rustix::process::getuid().as_raw();
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else {
+        return Ok(());
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if !(name.starts_with(&prefix) && name.ends_with("global_mgmt")) {
+            continue;
+        }
+        let path = e.path();
+        let Ok(meta) = std::fs::symlink_metadata(&path) else {
+            continue;
+        };
+        if meta.uid() != uid {
+            return Err(RuntimeError::Ipc(format!(
+                "{} belongs to user {}, not to this user ({uid}): remove it, or set \
+                 STEM_IPC_PREFIX to a prefix of your own",
+                path.display(),
+                meta.uid()
+            )));
+        }
+        if meta.mode() & 0o077 != 0 {
+            std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).map_err(
+                |e| RuntimeError::Ipc(format!("cannot make {} private: {e}", path.display())),
+            )?;
+        }
+    }
+    Ok(())
 }
 
 /// A stage's connection to the graph: one iceoryx2 node, named after the role, and the run
@@ -200,6 +250,160 @@ pub struct Bus {
     node: Node<Ipc>,
     run: String,
     role: String,
+    guard: Rc<Guard>,
+}
+
+/// The receive-side checks a process applies to every message before a stage sees it (issue
+/// 17): the header's role is the topic's publisher role, the message is valid for the run's Nd
+/// ([`Message::validate`]: counts, capacities, finite numbers), its tick is one the graph can
+/// have made (at most one past the physics' clock), and it comes from the topic's one live
+/// publisher (a second publisher of a topic whose first is alive is refused). A message that
+/// fails is dropped, never acted on, logged once per topic and counted as a fault of the role it
+/// claims ([`Bus::rejected_faults`]).
+///
+/// What this is not: authentication. Any process of the same user can open the run's shared
+/// memory; these checks keep a malformed or forged message from steering the chain, not a
+/// process that kills the stages.
+struct Guard {
+    /// The role of this process (named in the faults).
+    receiver: String,
+    /// The run's Nd, once [`Bus::expect`] named it.
+    nd: Cell<Option<usize>>,
+    /// The newest tick of the physics' clock seen.
+    clock: Cell<Option<u64>>,
+    /// The clock's subscriber, opened by [`Bus::expect`].
+    clock_in: RefCell<Option<ClockIn>>,
+    /// The iceoryx2 config (to tell a live publisher's node from a dead one).
+    config: Config,
+    /// Rejections per topic, claimed role and kind of check.
+    rejected: RefCell<BTreeMap<(String, String, &'static str), Rejection>>,
+}
+
+/// The subscriber of the physics' clock, read only when a message's tick is beyond it.
+struct ClockIn {
+    subscriber: Subscriber<Ipc, TickMsg, ()>,
+    pinned: Cell<Option<PublisherId>>,
+    factory: PubSub<TickMsg>,
+}
+
+type PublisherId = iceoryx2::identifiers::UniquePublisherId;
+type PubSub<T> = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>;
+
+/// The node of a publisher of a service, while the service lists it.
+fn node_of<T: Message>(
+    factory: &PubSub<T>,
+    publisher: PublisherId,
+) -> Option<iceoryx2::identifiers::UniqueNodeId> {
+    let mut node = None;
+    factory.dynamic_config().list_publishers(|d| {
+        if d.publisher_id == publisher {
+            node = Some(d.node_id);
+            return CallbackProgression::Stop;
+        }
+        CallbackProgression::Continue
+    });
+    node
+}
+
+/// Pins a topic to its first publisher: whether a sample of publisher `id` is taken. Another
+/// publisher's sample is refused while the pinned one's node is alive; once it is dead (a
+/// stage restarted after a crash), the new publisher is pinned.
+fn admit(
+    pinned: &Cell<Option<PublisherId>>,
+    id: PublisherId,
+    config: &Config,
+    node_of: impl FnOnce(PublisherId) -> Option<iceoryx2::identifiers::UniqueNodeId>,
+) -> bool {
+    let Some(first) = pinned.get() else {
+        pinned.set(Some(id));
+        return true;
+    };
+    if first == id {
+        return true;
+    }
+    let alive = node_of(first).is_some_and(|node| {
+        use iceoryx2::node::NodeView;
+        let mut alive = false;
+        let _ = Node::<Ipc>::list(config, |state| {
+            if let NodeState::Alive(v) = &state
+                && *v.id() == node
+            {
+                alive = true;
+                return CallbackProgression::Stop;
+            }
+            CallbackProgression::Continue
+        });
+        alive
+    });
+    if !alive {
+        pinned.set(Some(id));
+    }
+    !alive
+}
+
+/// The messages one topic rejected for one claimed role and one kind of check.
+struct Rejection {
+    count: u64,
+    reason: String,
+    first: u64,
+    last: u64,
+}
+
+/// Why a message was dropped: the kind of check (`role`, `content`, `tick`, `publisher`) and
+/// the first such message's reason in words.
+type Refusal = (&'static str, String);
+
+impl Guard {
+    /// The physics' clock, read again from its topic when `tick` is beyond what was seen.
+    /// A clock sample is taken only from the physics (its role, its one live publisher).
+    fn clock_for(&self, tick: u64) -> Option<u64> {
+        if self.clock.get().is_some_and(|c| tick <= c + 1) {
+            return self.clock.get();
+        }
+        if let Ok(clock_in) = self.clock_in.try_borrow()
+            && let Some(c) = clock_in.as_ref()
+        {
+            while let Ok(Some(sample)) = c.subscriber.receive() {
+                let h = sample.payload().header;
+                let id = sample.header().publisher_id();
+                let role = h.role();
+                if role != "physics" {
+                    let why = format!("its role is `{role}`, the clock's is `physics`");
+                    self.reject(topic::TICK, &h, ("role", why));
+                } else if admit(&c.pinned, id, &self.config, |p| node_of(&c.factory, p)) {
+                    let t = h.tick;
+                    self.clock
+                        .set(Some(self.clock.get().map_or(t, |c| c.max(t))));
+                } else {
+                    let why = "a second publisher of the physics' clock".into();
+                    self.reject(topic::TICK, &h, ("publisher", why));
+                }
+            }
+        }
+        self.clock.get()
+    }
+
+    fn reject(&self, topic: &str, h: &Header, (kind, reason): Refusal) {
+        let at = self.clock.get().unwrap_or(0);
+        let mut map = self.rejected.borrow_mut();
+        let claimed = h.role();
+        let key = (topic.to_string(), claimed.clone(), kind);
+        let r = map.entry(key).or_insert_with(|| {
+            eprintln!(
+                "{}: dropped a message on `{topic}` (claimed by `{claimed}`, tick {}): {reason}; \
+                 not acted on, counted as a fault",
+                self.receiver, h.tick
+            );
+            Rejection {
+                count: 0,
+                reason,
+                first: at,
+                last: at,
+            }
+        });
+        r.count += 1;
+        r.last = at;
+    }
 }
 
 /// Whether a topic's publisher waits for a full subscriber buffer rather than overwrite the
@@ -216,6 +420,8 @@ fn qos(topic: &str) -> (usize, usize, usize) {
     match topic {
         topic::PHYSICS | topic::REPORT => (16, 4, 0),
         topic::STATE => (16, 40, 1),
+        // Every process reads the clock (17 LiDARs, five more roles, replacements).
+        topic::TICK => (16, 40, 1),
         _ => (16, 8, 0),
     }
 }
@@ -229,6 +435,7 @@ impl Bus {
             )));
         }
         let cfg = config()?;
+        secure_node_counter(&cfg)?;
         // The node is named `<run>:<role>`, so a stage can tell which role of its run died.
         let full = format!("{run}:{role}");
         let name = NodeName::new(&full)
@@ -239,6 +446,7 @@ impl Bus {
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<Ipc>()
             .map_err(|e| ipc_err(format!("{role}: creating the iceoryx2 node"), e))?;
+        secure_node_counter(&cfg)?;
         // What dead processes of other runs left (a run killed with SIGKILL). The dead
         // processes of this run are left to the physics, which records each as a fault.
         reap(&node, |r| !r.starts_with(&format!("{run}:")));
@@ -246,7 +454,56 @@ impl Bus {
             node,
             run: run.into(),
             role: role.into(),
+            guard: Rc::new(Guard {
+                receiver: role.into(),
+                nd: Cell::new(None),
+                clock: Cell::new(None),
+                clock_in: RefCell::new(None),
+                config: cfg.clone(),
+                rejected: RefCell::new(BTreeMap::new()),
+            }),
         })
+    }
+
+    /// Names the run's Nd and opens the physics' clock: from now on every message received is
+    /// checked against both as well as its role and publisher ([`Guard`]). Call it once the
+    /// scenario is read, before the first receive.
+    pub fn expect(&self, nd: usize) -> Result<()> {
+        self.guard.nd.set(Some(nd));
+        let factory = self.pubsub::<TickMsg>(topic::TICK)?;
+        let subscriber = factory
+            .subscriber_builder()
+            .create()
+            .map_err(|e| ipc_err(format!("{}: subscriber of `{}`", self.role, topic::TICK), e))?;
+        *self.guard.clock_in.borrow_mut() = Some(ClockIn {
+            subscriber,
+            pinned: Cell::new(None),
+            factory,
+        });
+        Ok(())
+    }
+
+    /// The messages this process dropped, one fault per topic, named after the role each
+    /// claimed; the cause says how many, why, and which stage refused them.
+    pub fn rejected_faults(&self) -> Vec<FaultRecord> {
+        self.guard
+            .rejected
+            .borrow()
+            .iter()
+            .map(|((topic, claimed, _), r)| FaultRecord {
+                role: if claimed.is_empty() {
+                    "?".into()
+                } else {
+                    claimed.clone()
+                },
+                detected_tick: r.first,
+                recovered_tick: Some(r.last),
+                held_ticks: 0,
+                cause: format!("on `{topic}` ({})", r.reason),
+                dropped: r.count,
+                dropped_by: vec![self.guard.receiver.clone()],
+            })
+            .collect()
     }
 
     /// The role of this stage.
@@ -349,6 +606,10 @@ impl Bus {
             subscriber,
             listener,
             topic: topic.into(),
+            publisher_role: publisher_role(topic),
+            pinned: Cell::new(None),
+            factory: self.pubsub::<T>(topic)?,
+            guard: Rc::clone(&self.guard),
         })
     }
 
@@ -531,11 +792,31 @@ impl Out<stem_msgs::ReportMsg> {
     }
 }
 
+/// The role that publishes `topic` (`None` for the reports, which every stage sends).
+fn publisher_role(t: &str) -> Option<String> {
+    match t {
+        topic::STATE | topic::TICK | topic::PHYSICS => Some("physics".into()),
+        topic::POLYTOPES => Some("freespace".into()),
+        topic::DIRECTIVE => Some("supervisor".into()),
+        topic::REFERENCE => Some("mpc".into()),
+        _ => t
+            .strip_prefix("scan/")
+            .and_then(|s| s.parse().ok())
+            .map(topic::lidar_role),
+    }
+}
+
 /// The receiving side of a topic.
 pub struct In<T: Message> {
     subscriber: Subscriber<Ipc, T, ()>,
     listener: Listener<Ipc>,
     topic: String,
+    /// The role every message must claim.
+    publisher_role: Option<String>,
+    /// The publisher this topic's messages come from while it lives.
+    pinned: Cell<Option<PublisherId>>,
+    factory: PubSub<T>,
+    guard: Rc<Guard>,
 }
 
 impl<T: Message> In<T> {
@@ -549,8 +830,9 @@ impl<T: Message> In<T> {
         &self.topic
     }
 
-    /// Hands every waiting sample to `f` (read in place in shared memory) with its receive
-    /// time, oldest first, and clears the wake-ups. Returns how many there were.
+    /// Hands every waiting sample that passes the receive-side checks ([`Guard`]) to `f` (read
+    /// in place in shared memory) with its receive time, oldest first, and clears the
+    /// wake-ups. Returns how many were handed on.
     pub fn drain(&self, mut f: impl FnMut(&T, u64)) -> Result<usize> {
         let _ = self.listener.try_wait(|_| {});
         let mut n = 0;
@@ -558,12 +840,66 @@ impl<T: Message> In<T> {
             match self.subscriber.receive() {
                 Ok(Some(sample)) => {
                     let t = now_ns();
-                    f(sample.payload(), t);
-                    n += 1;
+                    let m = sample.payload();
+                    match self.check(m, sample.header().publisher_id()) {
+                        Ok(()) => {
+                            f(m, t);
+                            n += 1;
+                        }
+                        Err(reason) => self.guard.reject(&self.topic, m.header(), reason),
+                    }
                 }
                 Ok(None) => return Ok(n),
                 Err(e) => return Err(ipc_err(format!("receive on `{}`", self.topic), e)),
             }
+        }
+    }
+}
+
+impl<T: Message> In<T> {
+    /// The receive-side checks of one message ([`Guard`]); the reason it is refused.
+    fn check(&self, m: &T, id: PublisherId) -> std::result::Result<(), Refusal> {
+        let h = m.header();
+        if let Some(want) = &self.publisher_role {
+            let got = h.role();
+            if got != *want {
+                let why = format!("its role is `{got}`, the topic's publisher is `{want}`");
+                return Err(("role", why));
+            }
+        }
+        if let Some(nd) = self.guard.nd.get() {
+            m.validate(nd).map_err(|why| ("content", why))?;
+        }
+        let clocked = !matches!(
+            self.topic.as_str(),
+            topic::TICK | topic::STATE | topic::PHYSICS | topic::REPORT
+        );
+        if clocked
+            && let Some(c) = self.guard.clock_for(h.tick)
+            && h.tick > c + 1
+        {
+            let why = format!("tick {} is ahead of the physics' clock ({c})", h.tick);
+            return Err(("tick", why));
+        }
+        if self.publisher_role.is_some() {
+            self.admit(id).map_err(|why| ("publisher", why))?;
+        }
+        if self.topic == topic::STATE {
+            let t = h.tick;
+            let c = &self.guard.clock;
+            c.set(Some(c.get().map_or(t, |c| c.max(t))));
+        }
+        Ok(())
+    }
+
+    /// [`admit`] on this topic.
+    fn admit(&self, id: PublisherId) -> std::result::Result<(), String> {
+        if admit(&self.pinned, id, &self.guard.config, |p| {
+            node_of(&self.factory, p)
+        }) {
+            Ok(())
+        } else {
+            Err("a second publisher on the topic while its first is alive".into())
         }
     }
 }
@@ -766,20 +1102,27 @@ pub struct RunLock {
 /// The directory of this user's run locks, created `0700`; an error when it exists and
 /// belongs to another user (then it is not ours to trust).
 fn run_lock_dir() -> std::result::Result<PathBuf, String> {
+    user_dir("runs")
+}
+
+/// `$TMPDIR/stem-<uid>/<sub>`, created `0700` and refused when it or its parent belongs to
+/// another user: the run claims and iceoryx2's files live there.
+fn user_dir(sub: &str) -> std::result::Result<PathBuf, String> {
     use std::os::unix::fs::{DirBuilderExt, MetadataExt};
     let uid = rustix::process::getuid().as_raw();
     let user_dir = std::env::temp_dir().join(format!("stem-{uid}"));
-    let dir = user_dir.join("runs");
+    let dir = user_dir.join(sub);
     std::fs::DirBuilder::new()
         .recursive(true)
         .mode(0o700)
         .create(&dir)
         .map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
     for d in [&user_dir, &dir] {
-        let meta = std::fs::metadata(d).map_err(|e| format!("{}: {e}", d.display()))?;
-        if meta.uid() != uid {
+        let meta = std::fs::symlink_metadata(d).map_err(|e| format!("{}: {e}", d.display()))?;
+        if meta.uid() != uid || !meta.is_dir() {
             return Err(format!(
-                "{} belongs to user {}, not to this user ({uid}): remove it or set TMPDIR",
+                "{} belongs to user {}, not to this user ({uid}), or is not a directory: \
+                 remove it or set TMPDIR",
                 d.display(),
                 meta.uid()
             ));
