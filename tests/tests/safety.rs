@@ -212,6 +212,23 @@ fn a_jammed_chain_of_sixteen_ends_each_tick_able_to_brake() {
     assert_eq!(num(&s, &["mpc", "tail_ticks"]), 0.0, "{}", s["mpc"]);
 }
 
+/// The tethered campaign of seeds 1-10 (issue 16): 4 of 540 scenarios broke an invariant
+/// after each tick was made to end able to brake. Here, 10 drones on the tethered plant with
+/// noise: drones on an edge of their last feasible polygons with an outward velocity within the
+/// estimate's error were taken for heading out, and the tail's filter sent them back as hard as
+/// their intervals allow, lunges of up to 0.4 m that the next tick could not hold (236 substeps
+/// with a tether at up to 8.0093 m, |a| 9.16 m/s^2 at the reference jumps). Now such a drone is
+/// only kept from going further out.
+#[test]
+fn a_noisy_tethered_chain_on_its_edges_is_never_sent_back_in_a_lunge() {
+    let s = fly("sweep-s1-d10-0001-tethered");
+    assert_invariants(&s, "s1-d10-0001-tethered");
+    let l = num(&s, &["safety", "max_tether_length"]);
+    assert!(l <= 8.0, "max tether {l}");
+    let a = num(&s, &["safety", "max_abs_acceleration"]);
+    assert!(a <= 2.0, "max |a| {a}");
+}
+
 /// A sample of the generator's worlds in one `stem sweep` call: five seeds, chain lengths 1,
 /// 2, 3 and 5, and one seed at 10 drones. `stem sweep` exits 3 when any scenario breaks an
 /// invariant; each row is checked too, and the summary has one group per chain length.

@@ -76,6 +76,10 @@ pub struct MpcConfig {
     /// m, the robust margin taken off `tether_max` (the same uncertainty of two neighbours'
     /// distance as `d_margin`, [`RobustMargins::tether`]); 0 on the noise-free model.
     pub tether_margin: f64,
+    /// m/s, the velocity estimate's error at 3 sigma (`3 velocity_noise_std`; 0 on the
+    /// noise-free plant): the tail's filter takes a drone for heading out of an edge only when
+    /// it moves out faster than this.
+    pub velocity_noise: f64,
     /// Instants inside each predicted interval at which the polygons are also imposed.
     pub inner_samples: usize,
     /// m, the distance every drone but drone Nd keeps from the GS at the predicted samples
@@ -106,6 +110,7 @@ impl MpcConfig {
             d_min: p.d_min,
             d_margin: rm.d,
             tether_margin: rm.tether,
+            velocity_noise: 3.0 * s.plant.velocity_noise_std.max(0.0),
             tether_max: p.tether_max,
             q_weight: p.q_weight,
             tu_weight: p.tu_weight,
@@ -1447,11 +1452,20 @@ impl Mpc {
                         // reached the tick heading out faster than it can brake: the samples
                         // of the plan it followed were inside) brakes against the edge as hard
                         // as the intervals allow: the least exit, then the rest of the program.
+                        // One that is not heading out (at rest on the edge, or outside a last
+                        // feasible polygon it has drifted from, or coming back; an outward
+                        // velocity within the estimate's error is no heading out) is only kept
+                        // from going further out: its reference no further along the normal
+                        // than where it is. Sent back as hard as the intervals allow on noise,
+                        // whole chains lunged 0.3 m in one tick and broke d_min or a tether
+                        // the next (the tethered campaign of seeds 1-10: 4 of 540 scenarios,
+                        // sweep-s7-d3-0005-tethered at 1.2808 m).
                         let hardest = hardest_brake(h.n, boxed);
-                        ineq.push(
-                            &[(var(i, 0), h.n.x), (var(i, 1), h.n.y)],
-                            (best - m).max(hardest),
-                        );
+                        let mut bound = (best - m).max(hardest);
+                        if best - m < hardest && h.n.dot(&s.v) <= cfg.velocity_noise {
+                            bound = bound.max(h.n.dot(&s.p));
+                        }
+                        ineq.push(&[(var(i, 0), h.n.x), (var(i, 1), h.n.y)], bound);
                     }
                 }
             }
@@ -2525,6 +2539,7 @@ mod tests {
             predicted_margin: 2.0 * 0.5 * 0.5 / 8.0,
             d_margin: 0.0,
             tether_margin: 0.0,
+            velocity_noise: 0.0,
             inner_samples: 0,
             gs_keep_out: 0.71,
             condensed: true,
@@ -3098,6 +3113,53 @@ mod tests {
         }
         // 5.3 cm: the acceleration the reference sets decays with the closed loop's response.
         assert!(top > 1.0 && top < 1.06, "the least exit: y up to {top}");
+    }
+
+    #[test]
+    fn a_drone_drifting_out_within_the_estimate_noise_is_not_sent_back_in_a_lunge() {
+        // A drone at rest 2 cm outside the edge y = 1 of its last feasible polygon (it drifted
+        // there on the tethered plant), with 1 cm/s of estimated velocity out of it, and the
+        // GS 1.5 m beyond: the tail (hold) would end the tick nearer the GS than now, so the
+        // filter's program runs. The velocity is within the estimate's error (3 cm/s at 3
+        // sigma): the drone is only kept from going further out, and its reference moves by
+        // millimetres. Taken for heading out, it was sent back as hard as its intervals allow
+        // (the lunges of the tethered campaign).
+        let s = vec![DroneState {
+            p: Vec2::new(0.5, 1.02),
+            v: Vec2::new(0.0, 0.01),
+        }];
+        let poly = vec![square(Vec2::zeros(), 1.0)];
+        let filtered = |velocity_noise: f64| {
+            let mut c = cfg(1);
+            c.ground_station = Vec2::new(0.5, 2.52);
+            c.velocity_noise = velocity_noise;
+            let mut mpc = Mpc::new(c);
+            let plan = hold_plan(&s, 5);
+            mpc.last_plan = Some(plan.clone());
+            mpc.last_feasible = Some(poly.clone());
+            let hold = mpc.clamped(plan.shifted(), &s);
+            let hold = vec![Vec2::new(hold.inputs[0][0][0], hold.inputs[0][0][1])];
+            assert!(
+                !mpc.d_min_holds(&hold, &s),
+                "the hold must come nearer the GS"
+            );
+            let out = mpc.fallback(&s);
+            assert_eq!(mpc.stats().filtered_ticks, 1);
+            assert!(mpc.d_min_holds(&out.references, &s));
+            out.references[0]
+        };
+        let u = filtered(0.03);
+        assert!(
+            (u - s[0].p).norm() < 0.01,
+            "a small move: {u} from {}",
+            s[0].p
+        );
+        assert!(u.y <= s[0].p.y + 1e-9, "no further out: {u}");
+        let lunge = filtered(0.0);
+        assert!(
+            s[0].p.y - lunge.y > 0.1,
+            "heading out, it brakes hardest: {lunge}"
+        );
     }
 
     /// One MPC tick that must be solved with S(k), checked at every substep, and the states it
