@@ -606,7 +606,10 @@ impl Bus {
             subscriber,
             listener,
             topic: topic.into(),
-            publisher_role: publisher_role(topic),
+            publisher_role: publisher_role(topic).map(|r| {
+                let bytes = Header::new(0, 0.0, &r).role;
+                (r, bytes)
+            }),
             pinned: Cell::new(None),
             factory: self.pubsub::<T>(topic)?,
             guard: Rc::clone(&self.guard),
@@ -811,8 +814,8 @@ pub struct In<T: Message> {
     subscriber: Subscriber<Ipc, T, ()>,
     listener: Listener<Ipc>,
     topic: String,
-    /// The role every message must claim.
-    publisher_role: Option<String>,
+    /// The role every message must claim, and its header bytes (compared without a copy).
+    publisher_role: Option<(String, [u8; 16])>,
     /// The publisher this topic's messages come from while it lives.
     pinned: Cell<Option<PublisherId>>,
     factory: PubSub<T>,
@@ -860,12 +863,12 @@ impl<T: Message> In<T> {
     /// The receive-side checks of one message ([`Guard`]); the reason it is refused.
     fn check(&self, m: &T, id: PublisherId) -> std::result::Result<(), Refusal> {
         let h = m.header();
-        if let Some(want) = &self.publisher_role {
+        if let Some((want, bytes)) = &self.publisher_role
+            && h.role != *bytes
+        {
             let got = h.role();
-            if got != *want {
-                let why = format!("its role is `{got}`, the topic's publisher is `{want}`");
-                return Err(("role", why));
-            }
+            let why = format!("its role is `{got}`, the topic's publisher is `{want}`");
+            return Err(("role", why));
         }
         if let Some(nd) = self.guard.nd.get() {
             m.validate(nd).map_err(|why| ("content", why))?;
