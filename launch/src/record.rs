@@ -102,7 +102,7 @@ struct Reports {
     phases: Option<Vec<PhaseRecord>>,
     plant: Option<PlantSummary>,
     faults: Vec<FaultRecord>,
-    /// The messages the stages other than the physics refused (receive-side checks).
+    /// The messages the stages refused (receive-side checks, `rejected` in every report).
     rejected: Vec<FaultRecord>,
     outcome: Option<Outcome>,
     mpc: Option<MpcStats>,

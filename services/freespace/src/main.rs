@@ -36,7 +36,7 @@ fn run(cli: &Cli) -> Result<()> {
     let nd = sc.nd();
     let role = "freespace";
     let bus = Bus::new(&cli.stage.run, role)?;
-    bus.expect(sc.nd())?;
+    bus.expect(nd)?;
     let state = bus.subscriber::<StateMsg>(topic::STATE)?;
     let directive = bus.subscriber::<DirectiveMsg>(topic::DIRECTIVE)?;
     let sensors = stem_runtime::sensors(&sc);
@@ -116,8 +116,8 @@ fn run(cli: &Cli) -> Result<()> {
             }
         })?;
         if done {
-            let text = serde_json::json!({ "role": role, "deadline_misses": missed, "latency": lat.to_json(), "rejected": bus.rejected_faults() }).to_string();
-            report.publish_report(next_tick, &text)?;
+            let text = serde_json::json!({ "role": role, "deadline_misses": missed, "latency": lat.to_json() });
+            bus.report(&report, next_tick, text)?;
             stem_runtime::linger(&bus, topic::REPORT);
             return Ok(());
         }

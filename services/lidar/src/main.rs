@@ -74,9 +74,8 @@ fn run(cli: &Cli) -> Result<()> {
         })?;
         for (tick, t, done, p, e) in ticks {
             if done {
-                let text =
-                    serde_json::json!({ "role": role, "latency": lat.to_json(), "rejected": bus.rejected_faults() }).to_string();
-                report.publish_report(tick, &text)?;
+                let text = serde_json::json!({ "role": role, "latency": lat.to_json() });
+                bus.report(&report, tick, text)?;
                 stem_runtime::linger(&bus, topic::REPORT);
                 return Ok(());
             }

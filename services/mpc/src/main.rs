@@ -101,13 +101,11 @@ fn run(cli: &Cli) -> Result<()> {
         if done {
             let text = serde_json::json!({
                 "role": role,
-                "rejected": bus.rejected_faults(),
                 "latency": lat.to_json(),
                 "mpc": mpc.stats(),
                 "deadline_misses": deadline_misses,
-            })
-            .to_string();
-            report.publish_report(last_tick, &text)?;
+            });
+            bus.report(&report, last_tick, text)?;
             stem_runtime::linger(&bus, topic::REPORT);
             return Ok(());
         }

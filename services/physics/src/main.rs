@@ -654,11 +654,9 @@ fn run(cli: &Cli) -> Result<()> {
         "plant": plant.summary(),
         "aborted": aborted,
         "missed_ticks": missed_ticks,
-        // Its own findings, then the messages it refused (receive-side checks).
-        "faults": faults.list.iter().cloned().chain(bus.rejected_faults()).collect::<Vec<_>>(),
-    })
-    .to_string();
-    report.publish_report(tick, &text)?;
+        "faults": faults.list,
+    });
+    bus.report(&report, tick, text)?;
     stem_runtime::linger(&bus, topic::REPORT);
     Ok(())
 }

@@ -152,14 +152,12 @@ fn run(cli: &Cli) -> Result<()> {
             }
             let text = serde_json::json!({
                 "role": role,
-                "rejected": bus.rejected_faults(),
                 "latency": lat.to_json(),
                 "outcome": sup.outcome(),
                 "phases": sup.phases(),
                 "offline_planner_ms": offline_ms,
-            })
-            .to_string();
-            report.publish_report(tick, &text)?;
+            });
+            bus.report(&report, tick, text)?;
             stem_runtime::linger(&bus, topic::REPORT);
             return Ok(());
         }

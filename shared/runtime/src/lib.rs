@@ -371,9 +371,7 @@ impl Guard {
                     let why = format!("its role is `{role}`, the clock's is `physics`");
                     self.reject(topic::TICK, &h, ("role", why));
                 } else if admit(&c.pinned, id, &self.config, |p| node_of(&c.factory, p)) {
-                    let t = h.tick;
-                    self.clock
-                        .set(Some(self.clock.get().map_or(t, |c| c.max(t))));
+                    self.advance(h.tick);
                 } else {
                     let why = "a second publisher of the physics' clock".into();
                     self.reject(topic::TICK, &h, ("publisher", why));
@@ -381,6 +379,12 @@ impl Guard {
             }
         }
         self.clock.get()
+    }
+
+    /// The physics' clock has reached tick `t` (a state or a clock sample of it).
+    fn advance(&self, t: u64) {
+        self.clock
+            .set(Some(self.clock.get().map_or(t, |c| c.max(t))));
     }
 
     fn reject(&self, topic: &str, h: &Header, (kind, reason): Refusal) {
@@ -481,6 +485,23 @@ impl Bus {
             factory,
         });
         Ok(())
+    }
+
+    /// Publishes this stage's end-of-run report `v` (a JSON object) on `out`, with the messages
+    /// it refused under `rejected` ([`Bus::rejected_faults`]; the recorder merges them into the
+    /// run's faults).
+    pub fn report(
+        &self,
+        out: &Out<stem_msgs::ReportMsg>,
+        tick: u64,
+        mut v: serde_json::Value,
+    ) -> Result<()> {
+        if let Some(o) = v.as_object_mut() {
+            let rejected = serde_json::to_value(self.rejected_faults())
+                .map_err(|e| RuntimeError::Ipc(format!("{}: report: {e}", self.role)))?;
+            o.insert("rejected".into(), rejected);
+        }
+        out.publish_report(tick, &v.to_string())
     }
 
     /// The messages this process dropped, one fault per topic, named after the role each
@@ -888,9 +909,7 @@ impl<T: Message> In<T> {
             self.admit(id).map_err(|why| ("publisher", why))?;
         }
         if self.topic == topic::STATE {
-            let t = h.tick;
-            let c = &self.guard.clock;
-            c.set(Some(c.get().map_or(t, |c| c.max(t))));
+            self.guard.advance(h.tick);
         }
         Ok(())
     }
