@@ -229,6 +229,34 @@ fn a_noisy_tethered_chain_on_its_edges_is_never_sent_back_in_a_lunge() {
     assert!(a <= 2.0, "max |a| {a}");
 }
 
+/// Three drones on the tethered plant with 2 cm / 1 cm/s of estimate noise
+/// (`stem sweep --seed 7 --drones 3 --count 10 --plant tethered`, scenario 5). The tail's
+/// filter asked the *estimated* end-of-tick distance for `d_min` alone; the truth of drones 1
+/// and 2 ended tick 78 at 1.4994 m, the one invariant the 3150-scenario campaign broke. Now the
+/// filter asks for `d_min + d_margin`, as the FHOCP's samples do.
+#[test]
+fn a_noisy_pair_near_d_min_is_kept_apart_by_the_robust_margin_on_the_tail() {
+    let s = fly("sweep-s7-d3-0005-tethered");
+    assert_invariants(&s, "s7-d3-0005-tethered");
+    let d = num(&s, &["safety", "min_inter_drone_distance_ticks"]);
+    assert!(d >= 1.5, "inter-drone distance {d} at a tick");
+}
+
+/// Sixteen drones on the tethered plant with noise (`stem sweep --seeds 1..10 --drones
+/// 1,2,3,5,10,16 --count 20,15,10,6,2,1 --plant tethered`, seed 10, Nd 16, scenario 0). Two
+/// drones on edges of their polygons, heading out at 5-7 cm/s (above the velocity estimate's
+/// error), were braked hardest: the references pinned to corners of their intervals 0.3 m away
+/// drove them 0.14 m together in one tick (1.4840 m at tick 126). Braked gently they leave the
+/// edges by about a centimetre, within the position estimate's error that the free space
+/// already keeps from every reading.
+#[test]
+fn a_noisy_drone_on_its_edge_is_braked_gently_not_into_its_neighbour() {
+    let s = fly("sweep-s10-d16-0000-tethered");
+    assert_invariants(&s, "s10-d16-0000-tethered");
+    let d = num(&s, &["safety", "min_inter_drone_distance_ticks"]);
+    assert!(d >= 1.5, "inter-drone distance {d} at a tick");
+}
+
 /// A sample of the generator's worlds in one `stem sweep` call: five seeds, chain lengths 1,
 /// 2, 3 and 5, and one seed at 10 drones. `stem sweep` exits 3 when any scenario breaks an
 /// invariant; each row is checked too, and the summary has one group per chain length.

@@ -80,6 +80,10 @@ pub struct MpcConfig {
     /// noise-free plant): the tail's filter takes a drone for heading out of an edge only when
     /// it moves out faster than this.
     pub velocity_noise: f64,
+    /// m, the position estimate's error at 3 sigma (`3 state_noise_std`; 0 on the noise-free
+    /// plant): the tail's filter does not brake hardest a drone whose exit, braked gently, the
+    /// estimate could not tell from noise.
+    pub position_noise: f64,
     /// Instants inside each predicted interval at which the polygons are also imposed.
     pub inner_samples: usize,
     /// m, the distance every drone but drone Nd keeps from the GS at the predicted samples
@@ -111,6 +115,7 @@ impl MpcConfig {
             d_margin: rm.d,
             tether_margin: rm.tether,
             velocity_noise: 3.0 * s.plant.velocity_noise_std.max(0.0),
+            position_noise: 3.0 * s.plant.state_noise_std.max(0.0),
             tether_max: p.tether_max,
             q_weight: p.q_weight,
             tu_weight: p.tu_weight,
@@ -229,7 +234,7 @@ enum Tethers {
 enum Apart {
     /// Not constrained.
     Ignored,
-    /// Every pair at least `min(d_min, distance now)` apart.
+    /// Every pair at least `min(d_min + d_margin, distance now)` apart.
     Hard,
     /// The same rows, each with a penalised slack: the least shortfall the tethers and the
     /// polygons allow.
@@ -1340,6 +1345,19 @@ impl Mpc {
         best.is_finite().then_some(best)
     }
 
+    /// How far (m) a drone in state `xi` leaves half-plane `h` at the worst substep of the
+    /// applied interval when its reference's component along the normal is `c`.
+    fn applied_exit(&self, xi: &nalgebra::Vector4<f64>, h: &Halfspace, c: f64) -> f64 {
+        self.sub
+            .iter()
+            .skip(1)
+            .map(|(fs, gs)| {
+                let free = Vec2::new((fs.row(0) * xi)[0], (fs.row(1) * xi)[0]);
+                h.n.dot(&free) + gs[(0, 0)] * c - h.b
+            })
+            .fold(f64::NEG_INFINITY, f64::max)
+    }
+
     /// The references nearest to `u` whose applied interval keeps the exact velocity and
     /// acceleration bounds, every tether within `tether_max` (cones at every tenth substep with
     /// the curvature margin, as in the FHOCP) and, with `polys`, each drone in the polygons of
@@ -1355,7 +1373,7 @@ impl Mpc {
     }
 
     /// [`Mpc::nearest_safe`] with hard tethers and, besides, every pair of drones (and drone
-    /// Nd and the GS) at least `min(d_min, distance now)` apart at the end of the tick,
+    /// Nd and the GS) at least `min(d_min + d_margin, distance now)` apart at the end of the tick,
     /// linearised along their direction at the end of the tick under `u` (conservative, as in
     /// the FHOCP).
     fn nearest_safe_apart(
@@ -1393,11 +1411,14 @@ impl Mpc {
             for k in (i + 1..nd).map(Some).chain(std::iter::once(None)) {
                 let other_now = k.map_or(cfg.ground_station, |k| states[k].p);
                 let now = (states[i].p - other_now).norm();
-                // Drone Nd keeps d_min from the GS, the others `gs_keep_out`.
+                // Drone Nd keeps d_min from the GS, the others `gs_keep_out`. With noise, `d_min`
+                // plus its robust margin, as at the FHOCP's samples: the distance is estimated,
+                // and a filter asking the estimate for `d_min` alone let a noisy pair's truth end
+                // the tick 0.6 mm inside it (sweep-s7-d3-0005-tethered, tick 79).
                 let keep = if k.is_none() && i + 1 < nd {
                     cfg.gs_keep_out
                 } else {
-                    cfg.d_min
+                    self.d_min_robust()
                 };
                 if now >= keep + reach {
                     continue;
@@ -1410,7 +1431,7 @@ impl Mpc {
     }
 
     /// Whether references `u`, applied from `states` for one tick, end it with every pair of
-    /// drones (and drone Nd and the GS) at least `min(d_min, distance now)` apart.
+    /// drones (and drone Nd and the GS) at least `min(d_min + d_margin, distance now)` apart.
     fn d_min_holds(&self, u: &[Vec2], states: &[DroneState]) -> bool {
         self.end_of_tick_pairs(u, states)
             .iter()
@@ -1460,10 +1481,21 @@ impl Mpc {
                         // whole chains lunged 0.3 m in one tick and broke d_min or a tether
                         // the next (the tethered campaign of seeds 1-10: 4 of 540 scenarios,
                         // sweep-s7-d3-0005-tethered at 1.2808 m).
+                        // With noise, a drone heading out is not braked hardest either when
+                        // braked gently (its reference where it is along the normal) it would
+                        // leave the edge by no more than the position estimate's error: the
+                        // free space keeps more than that from every reading for the
+                        // estimate's error, and the hardest brake pins the reference to a
+                        // corner of the intervals, 0.3 m away, that drove two drones 0.14 m
+                        // together in one tick (sweep-s10-d16-0000-tethered, 1.4840 m).
                         let hardest = hardest_brake(h.n, boxed);
                         let mut bound = (best - m).max(hardest);
-                        if best - m < hardest && h.n.dot(&s.v) <= cfg.velocity_noise {
-                            bound = bound.max(h.n.dot(&s.p));
+                        let gentle = h.n.dot(&s.p);
+                        let heading_out = h.n.dot(&s.v) > cfg.velocity_noise
+                            && !(cfg.position_noise > 0.0
+                                && self.applied_exit(&xi, &h, gentle) <= cfg.position_noise);
+                        if best - m < hardest && !heading_out {
+                            bound = bound.max(gentle);
                         }
                         ineq.push(&[(var(i, 0), h.n.x), (var(i, 1), h.n.y)], bound);
                     }
@@ -2540,6 +2572,7 @@ mod tests {
             d_margin: 0.0,
             tether_margin: 0.0,
             velocity_noise: 0.0,
+            position_noise: 0.0,
             inner_samples: 0,
             gs_keep_out: 0.71,
             condensed: true,
@@ -3034,6 +3067,32 @@ mod tests {
     }
 
     #[test]
+    fn with_a_robust_margin_the_tail_keeps_d_min_plus_the_margin_in_the_estimate() {
+        // The same closing pair with an estimate error: the distance the filter reads is the
+        // estimate's, so the filter must keep `d_min + d_margin` of it, as the FHOCP's samples
+        // do; `d_min` alone let a noisy pair's truth end a tick at 1.4994 m
+        // (sweep-s7-d3-0005-tethered).
+        let (mpc, s) = receding_pair(0.9, -0.4);
+        let mut c = mpc.config().clone();
+        c.d_margin = 0.1;
+        let mut mpc = Mpc::new(c);
+        let mut plan = hold_plan(&s, 5);
+        plan.inputs[1] = vec![[0.3, 0.0], [-0.3, 0.0]];
+        mpc.last_plan = Some(plan);
+        let out = mpc.fallback(&s);
+        assert_eq!(mpc.stats().filtered_ticks, 1);
+        let (fs, gs) = mpc.sub.last().expect("substeps");
+        let at = |i: usize| {
+            let r = out.references[i];
+            fs * s[i].to_vector() + gs * nalgebra::Vector2::new(r.x, r.y)
+        };
+        let (a, b) = (at(0), at(1));
+        let d = (a[0] - b[0]).hypot(a[1] - b[1]);
+        assert!(d >= 1.6 - 1e-6, "filtered: {d}");
+        assert!(d <= 1.6 + 0.01, "the least move that keeps the margin: {d}");
+    }
+
+    #[test]
     fn a_tail_that_would_leave_its_polygon_is_filtered() {
         // A drone 0.3 m from the edge x = 1 of its last feasible polygon, moving towards it at
         // 0.4 m/s, and a last plan whose next reference lies beyond the edge: applied as is
@@ -3159,6 +3218,48 @@ mod tests {
         assert!(
             s[0].p.y - lunge.y > 0.1,
             "heading out, it brakes hardest: {lunge}"
+        );
+    }
+
+    #[test]
+    fn a_drone_whose_gentle_exit_is_within_the_position_noise_is_not_braked_hardest() {
+        // A drone on the edge y = 1 of its last feasible polygon heading out at 6 cm/s, above
+        // the velocity estimate's error (3 cm/s): no reference keeps it inside over the tick.
+        // Braked gently (its reference where it is) it leaves the edge by about a centimetre,
+        // less than the position estimate's error (6 cm at 3 sigma), which the free space
+        // keeps from every reading: no corner lunge. Without noise it brakes hardest.
+        let s = vec![DroneState {
+            p: Vec2::new(0.5, 1.0),
+            v: Vec2::new(0.0, 0.06),
+        }];
+        let poly = vec![square(Vec2::zeros(), 1.0)];
+        let filtered = |position_noise: f64| {
+            let mut c = cfg(1);
+            c.ground_station = Vec2::new(0.5, -6.0);
+            c.tether_max = 8.0;
+            c.velocity_noise = 0.03;
+            c.position_noise = position_noise;
+            let mut mpc = Mpc::new(c);
+            let plan = hold_plan(&s, 5);
+            mpc.last_plan = Some(plan.clone());
+            mpc.last_feasible = Some(poly.clone());
+            let h = Halfspace {
+                n: Vec2::new(0.0, 1.0),
+                b: 1.0,
+            };
+            let exit = mpc.applied_exit(&s[0].to_vector(), &h, s[0].p.y);
+            assert!(exit > 0.005 && exit < 0.02, "gentle exit {exit}");
+            let out = mpc.fallback(&s);
+            assert_eq!(mpc.stats().filtered_ticks, 1);
+            out.references[0]
+        };
+        let u = filtered(0.06);
+        assert!(u.y <= s[0].p.y + 1e-9, "no further out: {u}");
+        assert!((u - s[0].p).norm() < 0.01, "a small move: {u}");
+        let lunge = filtered(0.0);
+        assert!(
+            s[0].p.y - lunge.y > 0.1,
+            "without noise it brakes hardest: {lunge}"
         );
     }
 
