@@ -170,6 +170,9 @@ fn snapshot(
     let nd = scenario.nd();
     let mut map = WorldMap::new(title);
     map.obstacles(&scenario.obstacles);
+    if let Some((_, ph)) = phase_of(summary, rec.tick) {
+        map.mapped_obstacles(&ph.mapped);
+    }
     let pos = vs(&rec.positions);
     map.ground_station(scenario.ground_station);
     map.drones(&pos);
@@ -412,6 +415,9 @@ pub fn write_all(
         summary.message
     ));
     map.obstacles(&scenario.obstacles);
+    for ph in &summary.phases {
+        map.mapped_obstacles(&ph.mapped);
+    }
     for i in 0..nd {
         let traj: Vec<Vec2> = records.iter().map(|r| v(&r.positions[i])).collect();
         map.trajectory(i + 1, &traj);

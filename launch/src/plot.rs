@@ -1615,6 +1615,21 @@ impl WorldMap {
         self
     }
 
+    /// The obstacles the LiDARs mapped and the planner avoided (`on_unknown = "replan"`),
+    /// dashed dark red, as `[cx, cy, a, b, angle]` rows.
+    pub fn mapped_obstacles(&mut self, rows: &[[f64; 5]]) -> &mut Self {
+        let color = RGBColor(150, 20, 20);
+        let mut any = false;
+        for e in rows.iter().filter_map(stem_core::map::row_ellipse) {
+            self.dashed_ellipse(&e, color);
+            any = true;
+        }
+        if any {
+            self.add_legend(0, "mapped obstacle (replan)", Swatch::Dashed { color });
+        }
+        self
+    }
+
     /// The free-space optimal LP ellipses, one per tether (`None` where the LP had no
     /// solution), dashed in the colour of drone `j`.
     pub fn optimal_ellipses(&mut self, ellipses: &[Option<Ellipse>]) -> &mut Self {

@@ -114,6 +114,8 @@ struct Reports {
     tick: Option<serde_json::Value>,
     /// The supervisor's offline plan before tick 0, ms.
     offline_planner_ms: Option<f64>,
+    /// The supervisor's map (`on_unknown = "replan"`).
+    map: Option<stem_core::map::MapSummary>,
 }
 
 /// Per-tick progress a host can show.
@@ -630,6 +632,7 @@ impl Recorder {
                 stem_core::sim::merge_dropped(f)
             },
             plant: r.plant.clone(),
+            map: r.map.clone(),
             latency: self.with_latency.then(|| latency_section(r)),
             deadline_misses: [
                 ("physics", r.missed_ticks),
@@ -742,6 +745,9 @@ fn absorb(r: &mut Reports, v: &serde_json::Value) {
                 .get("outcome")
                 .and_then(|s| serde_json::from_value(s.clone()).ok());
             r.offline_planner_ms = v.get("offline_planner_ms").and_then(|x| x.as_f64());
+            r.map = v
+                .get("map")
+                .and_then(|s| serde_json::from_value(s.clone()).ok());
         }
         Some("mpc") => {
             r.mpc = v

@@ -59,6 +59,11 @@ pub struct SweepArgs {
     /// noise).
     #[arg(long, value_delimiter = ',', default_value = "control-oriented")]
     pub plant: Vec<SweepPlant>,
+    /// What the chain does when the obstacle check finds an unknown obstacle on its path:
+    /// `replan` (default: map what was seen and plan around it) or `stop` (the thesis: the run
+    /// ends blocked). Written into each generated scenario's `[mission] on_unknown`.
+    #[arg(long, value_enum)]
+    pub on_unknown: Option<SweepOnUnknown>,
     /// Write each run's `trajectory.csv` too (large: every physics substep; `stem sim` on the
     /// scenario file writes the same one again).
     #[arg(long)]
@@ -66,6 +71,15 @@ pub struct SweepArgs {
     /// Sweep directory (default `runs/sweep-s<SEED>-d<DRONES>`).
     #[arg(long)]
     pub out: Option<PathBuf>,
+}
+
+/// `stem sweep --on-unknown`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SweepOnUnknown {
+    /// The thesis: an unknown obstacle on the path ends the run blocked.
+    Stop,
+    /// Map what the LiDARs have seen and replan around it.
+    Replan,
 }
 
 /// The plant a sweep flies its worlds on.
@@ -384,16 +398,30 @@ impl Row {
         self.summary().map_or(0, |s| s.safety.collisions)
     }
 
-    /// Whether target `i` was reached: its phase (phases are one per target, in order) ended
-    /// with every drone on C*.
+    /// The last phase of target `i`: the phases are in order, one per target and one more per
+    /// replan after the obstacle check fired (`on_unknown = "replan"`); a target's phases end
+    /// with the one that reached it, or with the one the mission ended in.
+    fn phase_of(s: &Summary, i: usize) -> Option<&PhaseRecord> {
+        let mut target = 0;
+        let mut last = None;
+        for p in &s.phases {
+            if target == i {
+                last = Some(p);
+            }
+            if p.reached {
+                target += 1;
+            }
+        }
+        last
+    }
+
+    /// Whether target `i` was reached: its last phase ended with every drone on C*.
     fn reached(&self, i: usize) -> bool {
         let Some(s) = self.summary() else {
             return false;
         };
         let t = self.targets[i];
-        s.phases
-            .get(i)
-            .is_some_and(|p| p.reached && p.target == [t.x, t.y])
+        Self::phase_of(s, i).is_some_and(|p| p.reached && p.target == [t.x, t.y])
     }
 
     /// Why target `i` (not reached) was not reached.
@@ -406,7 +434,7 @@ impl Row {
             RunResult::Ran { summary, .. } => summary,
         };
         let t = self.targets[i];
-        let Some(phase) = s.phases.get(i).filter(|p| p.target == [t.x, t.y]) else {
+        let Some(phase) = Self::phase_of(s, i).filter(|p| p.target == [t.x, t.y]) else {
             // The mission stops at the first target it does not reach.
             let failed = (0..i).find(|&j| !self.reached(j));
             let kind = failed.map_or("earlier", |j| self.kinds[j].name());
@@ -425,6 +453,17 @@ impl Row {
                 format!("planner infeasible ({})", generalise(&phase.note)),
                 phase.note.clone(),
             ),
+            Outcome::Blocked
+                if phase
+                    .note
+                    .starts_with("blocked: no admissible configuration in the map") =>
+            {
+                Reason::new(
+                    "blocked: no admissible configuration in the map",
+                    format!("blocked in the map ({})", generalise(&phase.note)),
+                    phase.note.clone(),
+                )
+            }
             Outcome::Blocked => {
                 let (relation, detail) = self.unknown_relation(phase);
                 Reason::new(
@@ -1276,8 +1315,13 @@ fn generated_row(
     nd: usize,
     index: usize,
     plant: SweepPlant,
+    on_unknown: Option<SweepOnUnknown>,
 ) -> Result<(Row, Option<RunResult>), CliError> {
     let mut g = generate(seed, index, nd);
+    g.raw.mission.on_unknown = on_unknown.map(|o| match o {
+        SweepOnUnknown::Stop => stem_core::scenario::OnUnknown::Stop,
+        SweepOnUnknown::Replan => stem_core::scenario::OnUnknown::Replan,
+    });
     if plant == SweepPlant::Tethered {
         // Noise seeds differ between scenarios and do not depend on the order of the sweep.
         let noise = seed.wrapping_mul(1_000_003) ^ ((nd as u64) << 32) ^ index as u64;
@@ -1352,7 +1396,7 @@ pub fn run(args: &SweepArgs) -> Result<u8, CliError> {
         for &seed in &seeds {
             for &(nd, count) in &counts {
                 for i in 0..count {
-                    rows.push(generated_row(&dir, seed, nd, i, plant)?);
+                    rows.push(generated_row(&dir, seed, nd, i, plant, args.on_unknown)?);
                 }
             }
         }

@@ -114,6 +114,30 @@ fn lockstep_launch_writes_the_same_run_as_sim() {
     }
 }
 
+/// Replanning around a mapped wall (issue 18) in the process graph: the supervisor maps the
+/// scans it receives and sends the mapped obstacles with its plan request; the lockstep graph
+/// flies the same ticks, phases and replans as `stem sim`.
+#[test]
+fn a_replan_around_a_mapped_wall_is_the_same_in_the_graph() {
+    let dir = scratch_dir("graph-wall");
+    let (a, b) = (dir.join("sim"), dir.join("launch"));
+    let sc = "launch/scenarios/unknown-wall.toml";
+    sim(sc, &a, &[]);
+    let r = launch(sc, &b, &["--rate", "lockstep"]);
+    assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
+    assert_same_run(&a, &b);
+    let s = summary_without_timing(&b);
+    assert_eq!(s["outcome"], "completed");
+    let phases = s["phases"].as_array().cloned().unwrap_or_default();
+    assert!(
+        phases.len() >= 2
+            && phases[1]["mapped"]
+                .as_array()
+                .is_some_and(|m| !m.is_empty()),
+        "{s}"
+    );
+}
+
 /// The largest chain (Nd = 16: 22 processes, 17 of them LiDARs) comes up and flies the same
 /// ticks as `stem sim`. Every stage notifies `report` at the end, 21 of them here.
 #[test]

@@ -13,10 +13,18 @@ struct Mission {
 }
 
 fn fly(scenario: &str, dir_name: &str, plots: bool) -> Mission {
+    fly_path(
+        &format!("launch/scenarios/{scenario}.toml"),
+        dir_name,
+        plots,
+    )
+}
+
+fn fly_path(path: &str, dir_name: &str, plots: bool) -> Mission {
+    let scenario = path;
     let out = scratch_dir(dir_name);
-    let path = format!("launch/scenarios/{scenario}.toml");
     let out_s = out.display().to_string();
-    let mut args = vec!["sim", path.as_str(), "--out", out_s.as_str()];
+    let mut args = vec!["sim", path, "--out", out_s.as_str()];
     if !plots {
         args.push("--no-plots");
     }
@@ -138,6 +146,83 @@ fn thesis_unknown_blocked_stops_at_rest_before_the_wall() {
         let (vx, vy) = (v[0].as_f64().unwrap_or(1.0), v[1].as_f64().unwrap_or(1.0));
         assert!(vx.abs() < 0.05 && vy.abs() < 0.05, "moving at the end: {v}");
     }
+}
+
+/// Beyond the thesis (issue 18): an unknown wall across the direct route with a way around.
+/// With `on_unknown = "replan"` the obstacle check still fires, the chain holds, the planner
+/// replans around the mapped readings and the mission completes; the same world with the
+/// thesis's `"stop"` ends blocked.
+#[test]
+fn an_unknown_wall_is_mapped_and_gone_around_with_replan_and_stops_the_chain_without() {
+    let m = fly("unknown-wall", "mission-wall-replan", true);
+    assert_eq!(m.code, Some(0), "{}", m.summary);
+    assert_eq!(m.summary["outcome"], "completed");
+    assert_safe(&m, "unknown-wall");
+    let ph = phases(&m);
+    assert!(ph.len() >= 2, "a replan: {ph:?}");
+    assert_eq!(ph[0]["reached"], false);
+    assert!(
+        ph[0]["note"]
+            .as_str()
+            .unwrap_or("")
+            .contains("replan 1 of 5"),
+        "{}",
+        ph[0]["note"]
+    );
+    // The replanned phase avoided the mapped readings, and every mapped obstacle lies on the
+    // wall (within its readings' pad of the true ellipse, centre (1.5, 9), semi-axes 3 x 0.4).
+    let mapped = ph[1]["mapped"].as_array().cloned().unwrap_or_default();
+    assert!(!mapped.is_empty(), "no mapped obstacle in {}", ph[1]);
+    for o in &mapped {
+        let (cx, cy) = (
+            o[0].as_f64().unwrap_or(f64::NAN),
+            o[1].as_f64().unwrap_or(f64::NAN),
+        );
+        let inside = ((cx - 1.5) / 3.6).powi(2) + ((cy - 9.0) / 1.0).powi(2);
+        assert!(inside <= 1.0, "a mapped obstacle off the wall: {o}");
+    }
+    assert_eq!(
+        ph.last().map(|p| p["reached"].clone()),
+        Some(Value::Bool(true))
+    );
+    assert!(m.dir.join("plots/map_end.png").is_file());
+
+    let s = fly("unknown-wall-stop", "mission-wall-stop", false);
+    assert_eq!(s.code, Some(3), "{}", s.summary);
+    assert_eq!(s.summary["outcome"], "blocked");
+    assert_safe(&s, "unknown-wall-stop");
+    assert_eq!(phases(&s).len(), 1);
+}
+
+/// `thesis-unknown-blocked` with `on_unknown = "replan"`: the wall to the second target is
+/// seen while the first is reached; no admissible configuration exists around what has been
+/// mapped, and the run ends blocked with the planner's statement (not infeasible: without the
+/// map the planner would place the leader on the target).
+#[test]
+fn thesis_unknown_blocked_with_replan_ends_blocked_with_the_planners_statement() {
+    let text = std::fs::read_to_string(
+        stem_tests::workspace_root().join("launch/scenarios/thesis-unknown-blocked.toml"),
+    )
+    .unwrap_or_default()
+    .replace("on_unknown = \"stop\"", "on_unknown = \"replan\"");
+    assert!(text.contains("on_unknown = \"replan\""));
+    let dir = scratch_dir("mission-blocked-replan-file");
+    let path = dir.join("thesis-unknown-blocked-replan.toml");
+    if let Err(e) = std::fs::write(&path, text) {
+        panic!("{}: {e}", path.display());
+    }
+    let m = fly_path(&path.display().to_string(), "mission-blocked-replan", false);
+    assert_eq!(m.code, Some(3), "{}", m.summary);
+    assert_eq!(m.summary["outcome"], "blocked");
+    assert_safe(&m, "thesis-unknown-blocked (replan)");
+    let ph = phases(&m);
+    let last = ph.last().cloned().unwrap_or(Value::Null);
+    let note = last["note"].as_str().unwrap_or("");
+    assert!(
+        note.starts_with("blocked: no admissible configuration in the map"),
+        "{note}"
+    );
+    assert!(last["mapped"].as_array().is_some_and(|m| !m.is_empty()));
 }
 
 #[test]

@@ -69,12 +69,7 @@ fn run(cli: &Cli) -> Result<()> {
     for s in &scans {
         guards.push(ws.attach_notification(s.listener()).map_err(attach_err)?);
     }
-    let cfg = SupervisorConfig {
-        params: sc.params.clone(),
-        ground_station: sc.ground_station,
-        targets: sc.targets.clone(),
-        max_ticks: sc.max_ticks,
-    };
+    let cfg = SupervisorConfig::from_scenario(&sc);
     let mut sup = match cli.checkpoint.as_deref().filter(|p| p.is_file()) {
         Some(p) => {
             let text = std::fs::read_to_string(p)
@@ -155,6 +150,7 @@ fn run(cli: &Cli) -> Result<()> {
                 "latency": lat.to_json(),
                 "outcome": sup.outcome(),
                 "phases": sup.phases(),
+                "map": sup.map_summary(),
                 "offline_planner_ms": offline_ms,
             });
             bus.report(&report, tick, text)?;

@@ -9,6 +9,7 @@ pub type Vec2 = nalgebra::Vector2<f64>;
 pub mod freespace;
 pub mod geometry;
 pub mod lidar;
+pub mod map;
 pub mod model;
 pub mod mpc;
 pub mod offset;

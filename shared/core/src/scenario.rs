@@ -266,7 +266,32 @@ pub struct RawMission {
     pub targets: Vec<[f64; 2]>,
     /// Tick limit of the whole run.
     pub max_ticks: Option<u64>,
+    /// What the chain does when the obstacle check finds an unknown obstacle on its path.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub on_unknown: Option<OnUnknown>,
+    /// Replans for one target before the run ends `blocked` (`on_unknown = "replan"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_replans: Option<u32>,
 }
+
+/// `[mission] on_unknown`: what the chain does when the obstacle check (3.37-3.42) finds an
+/// unknown obstacle on its path.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OnUnknown {
+    /// The thesis: the chain stops and the run ends `blocked`.
+    Stop,
+    /// Beyond the thesis: the chain holds, maps what its LiDARs have seen and replans around
+    /// it, up to `max_replans` times per target.
+    #[default]
+    Replan,
+}
+
+/// Default `[mission] max_replans`.
+pub const DEFAULT_MAX_REPLANS: u32 = 5;
+
+/// Largest `[mission] max_replans` (each replan is a planner call with the mapped obstacles).
+pub const MAX_REPLANS: u32 = 100;
 
 /// One `[[obstacle]]` as written.
 #[derive(Clone, Debug, Deserialize, Serialize)]
@@ -359,6 +384,10 @@ pub struct Scenario {
     pub targets: Vec<Vec2>,
     /// Tick limit.
     pub max_ticks: u64,
+    /// `[mission] on_unknown`.
+    pub on_unknown: OnUnknown,
+    /// `[mission] max_replans`.
+    pub max_replans: u32,
     /// All obstacles, known and unknown, in file order.
     pub obstacles: Vec<Obstacle>,
     /// Parameters in force.
@@ -1144,6 +1173,14 @@ fn validate(raw: &RawScenario, file: &str, loc: &Locator<'_>) -> Result<Scenario
             format!("mission.max_ticks = {t} must be in 1..={MAX_TICKS} (the recording grows with every tick)"),
         );
     }
+    if let Some(r) = raw.mission.max_replans
+        && r > MAX_REPLANS
+    {
+        c.at(
+            &[K("mission"), K("max_replans")],
+            format!("mission.max_replans = {r} must be in 0..={MAX_REPLANS} (each replan is a planner call)"),
+        );
+    }
     if raw.mission.targets.len() > MAX_TARGETS {
         c.at(
             &[K("mission"), K("targets")],
@@ -1239,6 +1276,8 @@ fn validate(raw: &RawScenario, file: &str, loc: &Locator<'_>) -> Result<Scenario
         initial: raw.chain.initial.iter().copied().map(v).collect(),
         targets: raw.mission.targets.iter().copied().map(v).collect(),
         max_ticks: raw.mission.max_ticks.unwrap_or(DEFAULT_MAX_TICKS),
+        on_unknown: raw.mission.on_unknown.unwrap_or_default(),
+        max_replans: raw.mission.max_replans.unwrap_or(DEFAULT_MAX_REPLANS),
         obstacles: raw
             .obstacles
             .iter()

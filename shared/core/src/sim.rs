@@ -310,6 +310,9 @@ pub struct Summary {
     /// control-oriented plant.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub plant: Option<PlantSummary>,
+    /// The map of what the LiDARs have seen (`on_unknown = "replan"`); absent with `"stop"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub map: Option<crate::map::MapSummary>,
 }
 
 /// The whole in-process stack.
@@ -350,12 +353,7 @@ impl Stack {
             lidar: Lidar::new(&scenario.lidar),
             freespace: FreeSpace::for_scenario(scenario),
             mpc: Mpc::new(MpcConfig::from_scenario(scenario)),
-            supervisor: Supervisor::new(SupervisorConfig {
-                params: scenario.params.clone(),
-                ground_station: scenario.ground_station,
-                targets: scenario.targets.clone(),
-                max_ticks: scenario.max_ticks,
-            }),
+            supervisor: Supervisor::new(SupervisorConfig::from_scenario(scenario)),
             planner: planner_config(scenario),
             fallback_watch: FallbackWatch::default(),
             scenario: scenario.clone(),
@@ -612,6 +610,7 @@ impl Stack {
             deadline_misses: Default::default(),
             latency: None,
             plant: self.plant.summary(),
+            map: self.supervisor.map_summary(),
         }
     }
 }
@@ -734,8 +733,31 @@ pub fn planner_config(scenario: &Scenario) -> PlannerConfig {
     cfg
 }
 
+/// Mapped obstacles are numbered from this plus one in the planner's messages (the known ones
+/// by their place in the scenario file).
+pub const MAPPED_ID_BASE: usize = 1000;
+
 /// Answers a supervisor's query with the planner (the first problem, or replanning).
 pub fn answer(cfg: &PlannerConfig, q: &PlanQuery) -> PlanAnswer {
+    // The mapped obstacles join the known ones, numbered from [`MAPPED_ID_BASE`] + 1 in the
+    // planner's messages.
+    let with_map;
+    let cfg = if q.mapped.is_empty() {
+        cfg
+    } else {
+        let mut c = cfg.clone();
+        for (j, e) in q
+            .mapped
+            .iter()
+            .filter_map(crate::map::row_ellipse)
+            .enumerate()
+        {
+            c.obstacles.push(e);
+            c.obstacle_ids.push(MAPPED_ID_BASE + j + 1);
+        }
+        with_map = c;
+        &with_map
+    };
     let result = if q.replan {
         planner::plan_replan(cfg, &q.current, q.target)
     } else {
@@ -755,6 +777,12 @@ pub fn answer(cfg: &PlannerConfig, q: &PlanQuery) -> PlanAnswer {
         free: result.free,
         message: if solved {
             String::new()
+        } else if let Some(leader) = result.configuration.first() {
+            format!(
+                "planner: {:?}, the leader {:.2} m from the target at best",
+                result.status,
+                (leader - q.target).norm()
+            )
         } else {
             format!("planner: {:?}", result.status)
         },

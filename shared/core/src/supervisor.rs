@@ -6,10 +6,12 @@
 //! the planner directly and the process graph by a request to the planner process.
 
 use crate::Vec2;
+use crate::geometry::Ellipse;
 use crate::geometry::point_in_triangle;
+use crate::map::{Chain, MAX_MAPPED, MapConfig, SeenMap, ellipse_row};
 use crate::model::DroneState;
 use crate::path::{Path, initial_indices};
-use crate::scenario::Params;
+use crate::scenario::{OnUnknown, Params};
 use crate::strategy::{self, Move, Strategy};
 use serde::{Deserialize, Serialize};
 
@@ -23,6 +25,10 @@ pub struct PlanQuery {
     /// `false`: the first offline problem (every drone free, 3.3); `true`: replanning with the
     /// fewest free drones (3.53).
     pub replan: bool,
+    /// Obstacles the LiDARs have mapped ([`crate::map`]), as `[cx, cy, a, b, angle]`, for the
+    /// planner to avoid besides the known ones (`on_unknown = "replan"`; empty otherwise).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub mapped: Vec<[f64; 5]>,
 }
 
 /// The planner's answer.
@@ -90,6 +96,10 @@ pub struct PhaseRecord {
     pub backtrack_exit: Option<String>,
     /// Free-text note (why a phase failed).
     pub note: String,
+    /// The mapped obstacles the planner avoided when it planned this phase, as `[cx, cy, a, b,
+    /// angle]` (`on_unknown = "replan"`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub mapped: Vec<[f64; 5]>,
 }
 
 /// What the supervisor observes at tick k.
@@ -130,6 +140,30 @@ pub struct SupervisorConfig {
     pub targets: Vec<Vec2>,
     /// Tick limit.
     pub max_ticks: u64,
+    /// What the chain does when the obstacle check fires (`[mission] on_unknown`).
+    pub on_unknown: OnUnknown,
+    /// Replans for one target before the run ends blocked (`[mission] max_replans`).
+    pub max_replans: u32,
+    /// How the map of what the LiDARs have seen is built (used with `OnUnknown::Replan`).
+    pub map: MapConfig,
+    /// The known obstacles, whose readings the map leaves out.
+    pub known: Vec<Ellipse>,
+}
+
+impl SupervisorConfig {
+    /// The supervisor configuration of a scenario.
+    pub fn from_scenario(s: &crate::scenario::Scenario) -> Self {
+        Self {
+            params: s.params.clone(),
+            ground_station: s.ground_station,
+            targets: s.targets.clone(),
+            max_ticks: s.max_ticks,
+            on_unknown: s.on_unknown,
+            max_replans: s.max_replans,
+            map: MapConfig::from_scenario(s),
+            known: s.known_obstacles(),
+        }
+    }
 }
 
 /// Path following towards C* (the first phase, a second path following after a backtrack,
@@ -200,6 +234,18 @@ pub struct Supervisor {
     /// The answer to the first problem, solved before tick 0 ([`Supervisor::offline_query`]).
     #[serde(default)]
     offline: Option<PlanAnswer>,
+    /// What the LiDARs have seen (`OnUnknown::Replan`); in the checkpoint as its readings.
+    #[serde(skip)]
+    map: Option<SeenMap>,
+    /// Replans for the current target after the obstacle check fired.
+    #[serde(default)]
+    replans: u32,
+    /// The next plan is a replan of the current target after the obstacle check fired.
+    #[serde(default)]
+    replanning: bool,
+    /// Replans over the run.
+    #[serde(default)]
+    replans_total: u32,
 }
 
 impl Supervisor {
@@ -216,7 +262,39 @@ impl Supervisor {
             outcome: None,
             last_goals: Vec::new(),
             offline: None,
+            map: None,
+            replans: 0,
+            replanning: false,
+            replans_total: 0,
         }
+        .with_map()
+    }
+
+    /// Gives a supervisor that replans around what it has seen its (empty) map.
+    fn with_map(mut self) -> Self {
+        if self.cfg.on_unknown == OnUnknown::Replan && self.map.is_none() {
+            self.map = Some(SeenMap::new(self.cfg.map.clone(), self.cfg.known.clone()));
+        }
+        self
+    }
+
+    /// The map of what the LiDARs have seen (`on_unknown = "replan"`).
+    pub fn map(&self) -> Option<&SeenMap> {
+        self.map.as_ref()
+    }
+
+    /// Replans for the current target so far.
+    pub fn replans(&self) -> u32 {
+        self.replans
+    }
+
+    /// The map for `summary.json` (`None` with `on_unknown = "stop"`).
+    pub fn map_summary(&self) -> Option<crate::map::MapSummary> {
+        self.map.as_ref().map(|m| crate::map::MapSummary {
+            readings: m.len(),
+            cells: m.cells(),
+            replans: self.replans_total,
+        })
     }
 
     /// The first problem (3.3, every drone free), to solve offline, before tick 0, from the
@@ -233,6 +311,7 @@ impl Supervisor {
             current: initial.to_vec(),
             target,
             replan: false,
+            mapped: Vec::new(),
         })
     }
 
@@ -241,16 +320,33 @@ impl Supervisor {
         self.offline = Some(answer);
     }
 
-    /// The mission state as JSON (numbers round-trip exactly).
+    /// The mission state as JSON (numbers round-trip exactly), the map as its readings.
     pub fn checkpoint(&self) -> String {
-        serde_json::to_string(self).unwrap_or_default()
+        let Ok(mut v) = serde_json::to_value(self) else {
+            return String::new();
+        };
+        if let (Some(map), Some(obj)) = (&self.map, v.as_object_mut()) {
+            let seen: Vec<[f64; 2]> = map.points().map(|p| [p.x, p.y]).collect();
+            obj.insert("seen".into(), serde_json::json!(seen));
+        }
+        v.to_string()
     }
 
     /// A supervisor for `cfg` in the mission state of a [`Supervisor::checkpoint`].
     pub fn restore(cfg: SupervisorConfig, checkpoint: &str) -> Result<Self, String> {
-        let mut s: Supervisor =
-            serde_json::from_str(checkpoint).map_err(|e| format!("supervisor checkpoint: {e}"))?;
+        let err = |e: serde_json::Error| format!("supervisor checkpoint: {e}");
+        let mut v: serde_json::Value = serde_json::from_str(checkpoint).map_err(err)?;
+        let seen: Vec<[f64; 2]> = match v.as_object_mut().and_then(|o| o.remove("seen")) {
+            Some(s) => serde_json::from_value(s).map_err(err)?,
+            None => Vec::new(),
+        };
+        let mut s: Supervisor = serde_json::from_value(v).map_err(err)?;
         s.cfg = cfg;
+        let mut s = s.with_map();
+        if let Some(map) = &mut s.map {
+            let pts: Vec<Vec2> = seen.iter().map(|p| Vec2::new(p[0], p[1])).collect();
+            map.add(&pts);
+        }
         Ok(s)
     }
 
@@ -280,6 +376,9 @@ impl Supervisor {
         planner: &mut dyn FnMut(&PlanQuery) -> PlanAnswer,
     ) -> Directive {
         let positions: Vec<Vec2> = obs.states.iter().map(|s| s.p).collect();
+        if let Some(map) = &mut self.map {
+            map.add(obs.hits);
+        }
         if self.last_goals.len() != positions.len() {
             self.last_goals = positions.clone();
         }
@@ -334,7 +433,31 @@ impl Supervisor {
             Stage::Blocked { goals } => {
                 let goals = goals.clone();
                 if at_rest(obs.states, p.rest_speed) {
-                    self.close_phase(obs.tick, false, "blocked by an obstacle on the path");
+                    let replan = self.map.is_some() && self.replans < self.cfg.max_replans;
+                    if replan {
+                        // Beyond the thesis: plan again for the same target, around what the
+                        // LiDARs have seen, from the chain at rest.
+                        self.replans += 1;
+                        self.replans_total += 1;
+                        let note = format!(
+                            "blocked by an obstacle on the path: replan {} of {} around the map",
+                            self.replans, self.cfg.max_replans
+                        );
+                        self.close_phase(obs.tick, false, &note);
+                        self.held = pos.to_vec();
+                        self.replanning = true;
+                        self.stage = Stage::Plan;
+                        return None;
+                    }
+                    let note = if self.map.is_some() {
+                        format!(
+                            "blocked by an obstacle on the path after {} replans ([mission] max_replans)",
+                            self.replans
+                        )
+                    } else {
+                        "blocked by an obstacle on the path".to_string()
+                    };
+                    self.close_phase(obs.tick, false, &note);
                     self.outcome = Some(Outcome::Blocked);
                     self.stage = Stage::Done;
                 }
@@ -346,16 +469,71 @@ impl Supervisor {
                     self.stage = Stage::Done;
                     return Some(pos.to_vec());
                 };
-                let replan = self.mission_index > 0;
+                let around = std::mem::take(&mut self.replanning);
+                let replan = self.mission_index > 0 || around;
                 let offline = if replan { None } else { self.offline.take() };
+                let mapped: Vec<[f64; 5]> = match (&self.map, replan) {
+                    (Some(map), true) => map
+                        .obstacles_near(
+                            &Chain {
+                                drones: pos,
+                                ground_station: self.cfg.ground_station,
+                            },
+                            &[pos[0], target],
+                            MAX_MAPPED,
+                        )
+                        .iter()
+                        .map(ellipse_row)
+                        .collect(),
+                    _ => Vec::new(),
+                };
                 let answer = match offline {
                     Some(a) => a,
                     None => planner(&PlanQuery {
                         current: pos.to_vec(),
                         target,
                         replan,
+                        mapped: mapped.clone(),
                     }),
                 };
+                let failed = |a: &PlanAnswer| !a.solved || a.configuration.len() != nd;
+                if failed(&answer) && !mapped.is_empty() {
+                    // Not admissible around what has been seen. Admissible without it (the
+                    // known map only): the seen obstacles block the target, the run ends
+                    // `blocked` with the planner's statement. Not even then: beyond reach.
+                    let bare = planner(&PlanQuery {
+                        current: pos.to_vec(),
+                        target,
+                        replan,
+                        mapped: Vec::new(),
+                    });
+                    if !failed(&bare) {
+                        self.phases.push(PhaseRecord {
+                            target: [target.x, target.y],
+                            free_drones: answer.free,
+                            strategy: "none".into(),
+                            reached: false,
+                            end_tick: obs.tick,
+                            configuration: answer
+                                .configuration
+                                .iter()
+                                .map(|c| [c.x, c.y])
+                                .collect(),
+                            start_tick: obs.tick,
+                            backtrack_exit_tick: None,
+                            backtrack_exit: None,
+                            note: format!(
+                                "blocked: no admissible configuration in the map ({} mapped obstacles; {})",
+                                mapped.len(),
+                                answer.message
+                            ),
+                            mapped,
+                        });
+                        self.outcome = Some(Outcome::Blocked);
+                        self.stage = Stage::Done;
+                        return Some(pos.to_vec());
+                    }
+                }
                 if !answer.solved || answer.configuration.len() != nd {
                     self.phases.push(PhaseRecord {
                         target: [target.x, target.y],
@@ -368,6 +546,7 @@ impl Supervisor {
                         backtrack_exit_tick: None,
                         backtrack_exit: None,
                         note: answer.message,
+                        mapped,
                     });
                     self.outcome = Some(Outcome::Infeasible);
                     self.stage = Stage::Done;
@@ -377,13 +556,19 @@ impl Supervisor {
                 let free = answer.free.clamp(1, nd);
                 self.held = pos.to_vec();
                 self.config_star = Some(cstar.clone());
+                // The triangle method against the map too: a triangle with a reading seen on
+                // an earlier tick is not free either.
+                let seen: Vec<Vec2> = match &self.map {
+                    Some(map) => obs.hits.iter().chain(map.points()).copied().collect(),
+                    None => obs.hits.to_vec(),
+                };
                 self.strategy = if replan {
                     strategy::choose(&strategy::ChoiceInput {
                         positions: pos,
                         targets: &cstar,
                         ground_station: self.cfg.ground_station,
                         free,
-                        hits: obs.hits,
+                        hits: &seen,
                         tether_max: p.tether_max,
                     })
                 } else {
@@ -400,6 +585,7 @@ impl Supervisor {
                     backtrack_exit_tick: None,
                     backtrack_exit: None,
                     note: String::new(),
+                    mapped,
                 });
                 self.stage = match self.strategy.clone() {
                     Strategy::PathFollow => {
@@ -683,6 +869,7 @@ impl Supervisor {
 
     fn finish_phase(&mut self, tick: u64) {
         self.close_phase(tick, true, "");
+        self.replans = 0;
         self.held = self.config_star.clone().unwrap_or_default();
         self.mission_index += 1;
         self.stage = Stage::Plan;
@@ -909,6 +1096,10 @@ mod tests {
             ground_station: Vec2::zeros(),
             targets: vec![Vec2::new(6.0, 0.0), Vec2::new(5.0, 3.0)],
             max_ticks: 500,
+            on_unknown: OnUnknown::Stop,
+            max_replans: 5,
+            map: MapConfig::default(),
+            known: Vec::new(),
         };
         let answer = |q: &PlanQuery| PlanAnswer {
             solved: true,
@@ -966,6 +1157,10 @@ mod tests {
             ground_station: Vec2::zeros(),
             targets: vec![target],
             max_ticks: 500,
+            on_unknown: OnUnknown::Stop,
+            max_replans: 5,
+            map: MapConfig::default(),
+            known: Vec::new(),
         });
         let mut planner = |q: &PlanQuery| PlanAnswer {
             solved: true,
@@ -1010,6 +1205,10 @@ mod tests {
             ground_station: Vec2::zeros(),
             targets: vec![Vec2::new(6.0, 0.0), Vec2::new(6.0, 3.0)],
             max_ticks: 500,
+            on_unknown: OnUnknown::Stop,
+            max_replans: 5,
+            map: MapConfig::default(),
+            known: Vec::new(),
         };
         let mut planner = |q: &PlanQuery| PlanAnswer {
             solved: true,
@@ -1053,6 +1252,125 @@ mod tests {
     /// A drone held back by a wall at x = 3 (it stops 0.3 m short of a goal just beyond it,
     /// at rest): without the stall rule the goals never move again; with it they advance
     /// after `stall_ticks` ticks, and the drone, past the wall, completes.
+    /// Beyond the thesis: with `on_unknown = "replan"` a fired obstacle check is followed by a
+    /// replan of the same target with the mapped readings, up to `max_replans` times; a plan
+    /// admissible only without the map ends the run blocked with the planner's statement. One
+    /// drone that reaches each goal at once, a wall of readings at x = 4 on the way to (6, 0).
+    #[test]
+    fn a_fired_obstacle_check_replans_with_the_map_then_ends_blocked() {
+        let wall: Vec<Vec2> = (0..21)
+            .map(|k| Vec2::new(4.0, -0.5 + 0.05 * k as f64))
+            .collect();
+        let fly = |max_replans: u32, admissible_in_map: bool| {
+            let mut sup = Supervisor::new(SupervisorConfig {
+                params: params(),
+                ground_station: Vec2::zeros(),
+                targets: vec![Vec2::new(6.0, 0.0)],
+                max_ticks: 2000,
+                on_unknown: OnUnknown::Replan,
+                max_replans,
+                map: MapConfig::default(),
+                known: Vec::new(),
+            });
+            let mut with_map = 0;
+            let mut planner = |q: &PlanQuery| {
+                with_map += usize::from(!q.mapped.is_empty());
+                let solved = admissible_in_map || q.mapped.is_empty();
+                PlanAnswer {
+                    solved,
+                    configuration: vec![q.target],
+                    free: 1,
+                    message: if solved {
+                        String::new()
+                    } else {
+                        "no way round".into()
+                    },
+                }
+            };
+            let mut state = [DroneState::at_rest(Vec2::new(1.0, 0.0))];
+            for tick in 0..2000 {
+                let d = sup.step(
+                    &Observation {
+                        tick,
+                        states: &state,
+                        hits: &wall,
+                    },
+                    &mut planner,
+                );
+                if let Some(o) = d.outcome {
+                    return (o, sup.phases().to_vec(), with_map, sup.map_summary());
+                }
+                state[0] = DroneState::at_rest(d.goals[0]);
+            }
+            panic!("no outcome in 2000 ticks");
+        };
+        let (o, phases, with_map, map) = fly(2, true);
+        assert_eq!(o, Outcome::Blocked);
+        assert_eq!(phases.len(), 3, "{phases:?}");
+        assert!(
+            phases[0].note.contains("replan 1 of 2"),
+            "{}",
+            phases[0].note
+        );
+        assert!(
+            phases[2].note.contains("after 2 replans"),
+            "{}",
+            phases[2].note
+        );
+        assert_eq!(with_map, 2);
+        assert!(phases[1..].iter().all(|p| !p.mapped.is_empty()));
+        let map = map.expect("a map");
+        assert_eq!((map.readings, map.replans), (21, 2));
+        let (o, phases, ..) = fly(5, false);
+        assert_eq!(o, Outcome::Blocked);
+        let last = phases.last().expect("a phase");
+        assert!(
+            last.note
+                .starts_with("blocked: no admissible configuration in the map"),
+            "{}",
+            last.note
+        );
+    }
+
+    /// The map survives a checkpoint: a restored supervisor has the same readings.
+    #[test]
+    fn the_map_is_in_the_checkpoint() {
+        let cfg = || SupervisorConfig {
+            params: params(),
+            ground_station: Vec2::zeros(),
+            targets: vec![Vec2::new(6.0, 0.0)],
+            max_ticks: 100,
+            on_unknown: OnUnknown::Replan,
+            max_replans: 5,
+            map: MapConfig::default(),
+            known: Vec::new(),
+        };
+        let mut sup = Supervisor::new(cfg());
+        let hits = [
+            Vec2::new(4.0, 1.0),
+            Vec2::new(4.0, 1.5),
+            Vec2::new(-3.0, 2.0),
+        ];
+        let mut planner = |q: &PlanQuery| PlanAnswer {
+            solved: true,
+            configuration: vec![q.target],
+            free: 1,
+            message: String::new(),
+        };
+        let state = [DroneState::at_rest(Vec2::new(1.0, 0.0))];
+        sup.step(
+            &Observation {
+                tick: 0,
+                states: &state,
+                hits: &hits,
+            },
+            &mut planner,
+        );
+        let back = Supervisor::restore(cfg(), &sup.checkpoint()).expect("restore");
+        assert_eq!(back.map_summary(), sup.map_summary());
+        assert_eq!(back.map().map(SeenMap::len), Some(3));
+    }
+
     #[test]
     fn a_stalled_path_following_advances_its_goals() {
         for stall_ticks in [0, 5] {
@@ -1064,6 +1382,10 @@ mod tests {
                 ground_station: Vec2::zeros(),
                 targets: vec![Vec2::new(6.0, 0.0)],
                 max_ticks: 300,
+                on_unknown: OnUnknown::Stop,
+                max_replans: 5,
+                map: MapConfig::default(),
+                known: Vec::new(),
             });
             let mut planner = |q: &PlanQuery| PlanAnswer {
                 solved: true,
@@ -1140,6 +1462,10 @@ mod tests {
                 ground_station: Vec2::zeros(),
                 targets: vec![pos[0], tgt[0]],
                 max_ticks: 1000,
+                on_unknown: OnUnknown::Stop,
+                max_replans: 5,
+                map: MapConfig::default(),
+                known: Vec::new(),
             });
             // The first target (the leader's position) is passed at once; the second: `tgt`,
             // NF = 2.
@@ -1189,6 +1515,10 @@ mod tests {
             ground_station: Vec2::zeros(),
             targets: vec![Vec2::new(100.0, 0.0)],
             max_ticks: 10,
+            on_unknown: OnUnknown::Stop,
+            max_replans: 5,
+            map: MapConfig::default(),
+            known: Vec::new(),
         });
         let mut planner = |_: &PlanQuery| PlanAnswer {
             solved: false,

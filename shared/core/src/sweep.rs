@@ -204,6 +204,8 @@ pub fn generate(seed: u64, index: usize, nd: usize) -> Generated {
         mission: RawMission {
             targets: targets.iter().map(|p| [p.x, p.y]).collect(),
             max_ticks: Some(600 + 200 * nd as u64),
+            on_unknown: None,
+            max_replans: None,
         },
         obstacles: obstacles
             .iter()

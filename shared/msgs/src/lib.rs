@@ -36,6 +36,8 @@ pub const MAX_HORIZON: usize = 32;
 pub const MAX_SUBSTEPS: usize = 128;
 /// Bytes of a short text field (phase, strategy, message).
 pub const TEXT: usize = 128;
+/// Most mapped obstacles carried by a plan request (`stem_core::map::MAX_MAPPED`).
+pub const MAX_MAPPED: usize = stem_core::map::MAX_MAPPED;
 /// Bytes of the JSON body of an end-of-run report.
 pub const REPORT_BYTES: usize = 65536;
 
@@ -1000,8 +1002,32 @@ pub struct PlanRequestMsg {
     pub target: [f64; 2],
     /// Current positions, leader first.
     pub current: [[f64; 2]; MAX_DRONES],
+    /// Mapped obstacles carried (`on_unknown = "replan"`), at most [`MAX_MAPPED`].
+    pub n_mapped: u32,
+    /// Zero.
+    pub reserved: u32,
+    /// The mapped obstacles, `[cx, cy, a, b, angle]` each.
+    pub mapped: [[f64; 5]; MAX_MAPPED],
 }
-message!(PlanRequestMsg);
+message!(PlanRequestMsg, validate_plan_request);
+
+fn validate_plan_request(m: &PlanRequestMsg, nd: usize) -> Result<(), String> {
+    count_is("nd", m.nd, nd)?;
+    if m.n_mapped as usize > MAX_MAPPED {
+        return Err(format!(
+            "n_mapped {} over capacity {MAX_MAPPED}",
+            m.n_mapped
+        ));
+    }
+    finite("target", &m.target)?;
+    finite("current", m.current[..nd.min(MAX_DRONES)].iter().flatten())?;
+    let mapped = &m.mapped[..m.n_mapped as usize];
+    finite("mapped", mapped.iter().flatten())?;
+    if mapped.iter().any(|r| r[2] <= 0.0 || r[3] <= 0.0) {
+        return Err("mapped: a semi-axis that is not positive".into());
+    }
+    Ok(())
+}
 
 impl Default for PlanRequestMsg {
     fn default() -> Self {
@@ -1012,6 +1038,9 @@ impl Default for PlanRequestMsg {
             replan: 0,
             target: [0.0; 2],
             current: [[0.0; 2]; MAX_DRONES],
+            n_mapped: 0,
+            reserved: 0,
+            mapped: [[0.0; 5]; MAX_MAPPED],
         }
     }
 }
@@ -1026,6 +1055,11 @@ impl PlanRequestMsg {
         for (i, p) in q.current.iter().enumerate() {
             self.current[i] = [p.x, p.y];
         }
+        check("mapped obstacles", q.mapped.len(), MAX_MAPPED)?;
+        self.n_mapped = q.mapped.len() as u32;
+        for (i, r) in q.mapped.iter().enumerate() {
+            self.mapped[i] = *r;
+        }
         Ok(())
     }
 
@@ -1038,6 +1072,7 @@ impl PlanRequestMsg {
                 .collect(),
             target: v2(self.target),
             replan: self.replan != 0,
+            mapped: self.mapped[..(self.n_mapped as usize).min(MAX_MAPPED)].to_vec(),
         }
     }
 }
@@ -1366,7 +1401,7 @@ pub fn layout() -> String {
     ]);
     layout_of!(s, PlanRequestMsg, "stem::PlanRequestMsg", [
         header: "Header", id: "u64", nd: "u32", replan: "u32", target: "f64[2]",
-        current: "f64[16][2]",
+        current: "f64[16][2]", n_mapped: "u32", reserved: "u32", mapped: "f64[48][5]",
     ]);
     layout_of!(s, PlanResponseMsg, "stem::PlanResponseMsg", [
         header: "Header", id: "u64", nd: "u32", solved: "u32", free: "u32", reserved: "u32",
