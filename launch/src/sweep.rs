@@ -349,6 +349,8 @@ enum RunResult {
     Ran {
         summary: Box<Summary>,
         stuck: Option<Stuck>,
+        /// The oracle's class of each target ([`oracle`]): `true` when admissible.
+        oracle: Vec<bool>,
     },
 }
 
@@ -413,6 +415,14 @@ impl Row {
             }
         }
         last
+    }
+
+    /// The oracle's class of target `i` (`None` when the run did not finish).
+    fn admissible(&self, i: usize) -> Option<bool> {
+        match &self.result {
+            RunResult::Ran { oracle, .. } => oracle.get(i).copied(),
+            _ => None,
+        }
     }
 
     /// Whether target `i` was reached: its last phase ended with every drone on C*.
@@ -659,6 +669,76 @@ fn stuck(ticks: &Path, params: &Params, ground_station: Vec2) -> Result<Stuck, S
 }
 
 /// Runs one generated scenario (already written and validated) into `runs/<name>/`.
+/// The positions of one `ticks.jsonl` line (the other fields are skipped).
+#[derive(serde::Deserialize)]
+struct TickPositions {
+    tick: u64,
+    positions: Vec<[f64; 2]>,
+}
+
+/// The oracle of issue 18: for each target, whether the offline planner with **every** obstacle
+/// known (the truth, which the flight never sees) finds an admissible configuration with the
+/// leader on it, from the chain as it stood when the target's first phase started (the initial
+/// chain, every drone free, for the first target; the fewest free drones from there for the
+/// others; where the run ended for a target never attempted).
+fn oracle(scenario: &Scenario, summary: &Summary, ticks: &Path) -> Vec<bool> {
+    let mut truth = scenario.clone();
+    for o in &mut truth.obstacles {
+        o.known = true;
+    }
+    let cfg = stem_core::sim::planner_config(&truth);
+    // The tick each target's first phase started at.
+    let mut starts: Vec<Option<u64>> = vec![None; scenario.targets.len()];
+    let mut target = 0;
+    for p in &summary.phases {
+        if let Some(s) = starts.get_mut(target) {
+            s.get_or_insert(p.start_tick);
+        }
+        if p.reached {
+            target += 1;
+        }
+    }
+    let mut at: BTreeMap<u64, Vec<Vec2>> = BTreeMap::new();
+    let mut last: Option<Vec<Vec2>> = None;
+    if let Ok(f) = std::fs::File::open(ticks) {
+        for line in BufReader::new(f).lines().map_while(Result::ok) {
+            let Ok(t) = serde_json::from_str::<TickPositions>(&line) else {
+                continue;
+            };
+            let pos: Vec<Vec2> = t.positions.iter().map(|p| Vec2::new(p[0], p[1])).collect();
+            if starts.contains(&Some(t.tick)) {
+                at.insert(t.tick, pos.clone());
+            }
+            last = Some(pos);
+        }
+    }
+    scenario
+        .targets
+        .iter()
+        .enumerate()
+        .map(|(i, &target)| {
+            let current = if i == 0 {
+                scenario.initial.clone()
+            } else {
+                match starts[i].and_then(|t| at.get(&t)) {
+                    Some(p) => p.clone(),
+                    None => last.clone().unwrap_or_else(|| scenario.initial.clone()),
+                }
+            };
+            stem_core::sim::answer(
+                &cfg,
+                &stem_core::supervisor::PlanQuery {
+                    current,
+                    target,
+                    replan: i > 0,
+                    mapped: Vec::new(),
+                },
+            )
+            .solved
+        })
+        .collect()
+}
+
 fn run_one(scenario: &Scenario, runs: &Path, trajectory: bool) -> RunResult {
     let out = runs.join(&scenario.name);
     let files = RunFiles {
@@ -682,9 +762,11 @@ fn run_one(scenario: &Scenario, runs: &Path, trajectory: bool) -> RunResult {
             } else {
                 None
             };
+            let oracle = oracle(scenario, &summary, &out.join("ticks.jsonl"));
             RunResult::Ran {
                 summary: Box::new(summary),
                 stuck,
+                oracle,
             }
         }
         Ok(Err(e)) => RunResult::Error(e.to_string()),
@@ -700,7 +782,7 @@ fn run_one(scenario: &Scenario, runs: &Path, trajectory: bool) -> RunResult {
 }
 
 /// The table's header, in column order.
-const HEADER: [&str; 39] = [
+const HEADER: [&str; 40] = [
     "name",
     "scenario",
     "target_kinds",
@@ -740,6 +822,7 @@ const HEADER: [&str; 39] = [
     "mpc_margin_phased_ticks",
     "mpc_longest_fallback_streak",
     "run_s",
+    "oracle",
 ];
 
 /// One CSV field, quoted when it holds a comma, a quote or a line break (RFC 4180).
@@ -791,9 +874,18 @@ fn csv_row(row: &Row) -> String {
                 HEADER.len() - 6 - f.len(),
             ));
             f.extend(tail);
-            f.extend([String::new(), String::new(), format!("{:.3}", row.run_s)]);
+            f.extend([
+                String::new(),
+                String::new(),
+                format!("{:.3}", row.run_s),
+                String::new(),
+            ]);
         }
-        RunResult::Ran { summary: s, stuck } => {
+        RunResult::Ran {
+            summary: s,
+            stuck,
+            oracle,
+        } => {
             let strategies: Vec<&str> = s.phases.iter().map(|p| p.strategy.as_str()).collect();
             let nf: Vec<String> = s.phases.iter().map(|p| p.free_drones.to_string()).collect();
             let sf = &s.safety;
@@ -835,6 +927,11 @@ fn csv_row(row: &Row) -> String {
                 s.mpc.margin_phased_ticks.to_string(),
                 s.mpc.longest_fallback_streak.to_string(),
                 format!("{:.3}", row.run_s),
+                oracle
+                    .iter()
+                    .map(|&a| if a { "admissible" } else { "not_admissible" })
+                    .collect::<Vec<_>>()
+                    .join(";"),
             ]);
         }
     }
@@ -884,6 +981,12 @@ struct SweepSummary {
     tether_clearance_p5: Option<f64>,
     targets: BTreeMap<String, KindCount>,
     reachable_reached_share: f64,
+    /// Targets the oracle finds admissible, and how many of them were reached.
+    admissible_targets: usize,
+    admissible_reached: usize,
+    admissible_reached_share: f64,
+    /// Admissible targets not reached, grouped by coarse cause, most frequent first.
+    unreached_admissible_by_cause: Vec<ReasonCount>,
     /// Reachable targets not reached, grouped by coarse cause, most frequent first.
     unreached_reachable_by_cause: Vec<ReasonCount>,
     /// The same, grouped by the finer key (where, MPC branch, unknown obstacles).
@@ -946,6 +1049,9 @@ struct GroupSummary {
     /// Scenarios with an MPC fault (a fallback streak of `MPC_FALLBACK_FAULT_TICKS`).
     mpc_fault_scenarios: usize,
     reachable_reached_share: f64,
+    /// Targets the oracle finds admissible, and how many of them were reached.
+    admissible_targets: usize,
+    admissible_reached: usize,
     /// Sum of the runs' wall times, s (they ran in parallel: the sweep's wall time is less).
     run_time_s: f64,
 }
@@ -971,6 +1077,8 @@ fn group_summary(plant: SweepPlant, drones: usize, rows: &[&Row]) -> GroupSummar
         margin_phased_scenarios: 0,
         mpc_fault_scenarios: 0,
         reachable_reached_share: 0.0,
+        admissible_targets: 0,
+        admissible_reached: 0,
         run_time_s: 0.0,
     };
     let (mut reachable, mut reached) = (0usize, 0usize);
@@ -982,6 +1090,10 @@ fn group_summary(plant: SweepPlant, drones: usize, rows: &[&Row]) -> GroupSummar
             if *k == TargetKind::Reachable {
                 reachable += 1;
                 reached += usize::from(row.reached(i));
+            }
+            if row.admissible(i) == Some(true) {
+                g.admissible_targets += 1;
+                g.admissible_reached += usize::from(row.reached(i));
             }
         }
         let Some(s) = row.summary() else { continue };
@@ -1054,6 +1166,7 @@ fn summarise(args: &SweepArgs, rows: &[Row], wall: f64) -> SweepSummary {
     let mut reasons: BTreeMap<String, Vec<String>> = BTreeMap::new();
     let (mut drone_mins, mut tether_mins) = (Vec::new(), Vec::new());
     let mut causes: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    let mut admissible_causes: BTreeMap<String, Vec<String>> = BTreeMap::new();
     let mut groups = Vec::new();
     for plant in args.plant_list() {
         for nd in args.drone_list() {
@@ -1090,6 +1203,10 @@ fn summarise(args: &SweepArgs, rows: &[Row], wall: f64) -> SweepSummary {
         tether_clearance_p5: None,
         targets: BTreeMap::new(),
         reachable_reached_share: 0.0,
+        admissible_targets: 0,
+        admissible_reached: 0,
+        admissible_reached_share: 0.0,
+        unreached_admissible_by_cause: Vec::new(),
         unreached_reachable_by_cause: Vec::new(),
         unreached_reachable: Vec::new(),
         min_drone_clearance: None,
@@ -1132,6 +1249,17 @@ fn summarise(args: &SweepArgs, rows: &[Row], wall: f64) -> SweepSummary {
                 k.count += 1;
                 k.reached += usize::from(reached);
             }
+            if row.admissible(i) == Some(true) {
+                s.admissible_targets += 1;
+                s.admissible_reached += usize::from(reached);
+                if !reached {
+                    let which = format!("{} target {}", row.name, i + 1);
+                    admissible_causes
+                        .entry(row.reason(i).cause)
+                        .or_default()
+                        .push(which);
+                }
+            }
             if *kind == TargetKind::Reachable && !reached {
                 let reason = row.reason(i);
                 let which = format!("{} target {}", row.name, i + 1);
@@ -1154,6 +1282,12 @@ fn summarise(args: &SweepArgs, rows: &[Row], wall: f64) -> SweepSummary {
     s.tether_clearance_p5 = pct(&tether_mins, 0.05);
     s.reachable_reached_share = targets.get("reachable").map_or(0.0, |k| k.share);
     s.unreached_reachable_by_cause = grouped(causes);
+    s.unreached_admissible_by_cause = grouped(admissible_causes);
+    s.admissible_reached_share = if s.admissible_targets == 0 {
+        0.0
+    } else {
+        s.admissible_reached as f64 / s.admissible_targets as f64
+    };
     s.unreached_reachable = grouped(reasons);
     s.outcomes = outcomes;
     s.targets = targets;
@@ -1219,6 +1353,19 @@ fn report(s: &SweepSummary, dir: &Path) -> String {
             100.0 * k.share
         );
     }
+    let _ = writeln!(
+        o,
+        "  admissible targets (the planner with every obstacle known) {}, reached {} ({:.1}%)",
+        s.admissible_targets,
+        s.admissible_reached,
+        100.0 * s.admissible_reached_share
+    );
+    if !s.unreached_admissible_by_cause.is_empty() {
+        let _ = writeln!(o, "  admissible targets not reached, by cause:");
+        for r in &s.unreached_admissible_by_cause {
+            let _ = writeln!(o, "  {:>6}  {}", r.count, r.reason);
+        }
+    }
     if !s.unreached_reachable_by_cause.is_empty() {
         let _ = writeln!(
             o,
@@ -1257,7 +1404,7 @@ fn report(s: &SweepSummary, dir: &Path) -> String {
     if s.groups.len() > 1 {
         let _ = writeln!(
             o,
-            "  {:<16} {:>3} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>5} {:>5} {:>15} {:>15} {:>8}",
+            "  {:<16} {:>3} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>5} {:>5} {:>15} {:>15} {:>9} {:>8}",
             "plant",
             "Nd",
             "runs",
@@ -1270,6 +1417,7 @@ fn report(s: &SweepSummary, dir: &Path) -> String {
             "broke",
             "drone p1/min",
             "tether p1/min",
+            "admissible",
             "run s"
         );
         for g in &s.groups {
@@ -1280,7 +1428,7 @@ fn report(s: &SweepSummary, dir: &Path) -> String {
             };
             let _ = writeln!(
                 o,
-                "  {:<16} {:>3} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>5} {:>5} {:>15} {:>15} {:>8.0}",
+                "  {:<16} {:>3} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>5} {:>5} {:>15} {:>15} {:>9} {:>8.0}",
                 g.plant,
                 g.drones,
                 g.scenarios,
@@ -1293,6 +1441,7 @@ fn report(s: &SweepSummary, dir: &Path) -> String {
                 g.scenarios_with_violations,
                 pair(g.drone_clearance_p1, g.drone_clearance_min),
                 pair(g.tether_clearance_p1, g.tether_clearance_min),
+                format!("{}/{}", g.admissible_reached, g.admissible_targets),
                 g.run_time_s
             );
         }

@@ -165,6 +165,33 @@ fn small_sweep_writes_table_and_summary() {
     let share = summary["reachable_reached_share"].as_f64();
     assert!(share.is_some_and(|s| (0.0..=1.0).contains(&s)), "{text}");
     assert!(summary["wall_time_s"].as_f64().is_some_and(|t| t > 0.0));
+
+    // The oracle (issue 18): every target classed; a beyond-reach target is never admissible,
+    // and the summary counts the admissible ones and how many were reached.
+    let (kinds, oracle, reached) = (
+        column(&header, "target_kinds"),
+        column(&header, "oracle"),
+        column(&header, "reached"),
+    );
+    let (mut admissible, mut admissible_reached) = (0u64, 0u64);
+    for r in &rows {
+        let k: Vec<&str> = r[kinds].split(';').collect();
+        let o: Vec<&str> = r[oracle].split(';').collect();
+        let got: Vec<&str> = r[reached].split(';').collect();
+        assert_eq!(k.len(), o.len(), "{r:?}");
+        for ((kind, class), hit) in k.iter().zip(&o).zip(&got) {
+            assert!(matches!(*class, "admissible" | "not_admissible"), "{r:?}");
+            if *kind == "beyond_reach" {
+                assert_eq!(*class, "not_admissible", "{r:?}");
+            }
+            if *class == "admissible" {
+                admissible += 1;
+                admissible_reached += u64::from(*hit == "yes");
+            }
+        }
+    }
+    assert_eq!(summary["admissible_targets"], admissible, "{text}");
+    assert_eq!(summary["admissible_reached"], admissible_reached, "{text}");
 }
 
 #[test]

@@ -12,14 +12,16 @@
 //! it is built for is split in four, down to [`MapConfig::depth`] times, and below that each
 //! reading gets its own disc, no wider than its distance to the chain; a reading never lies on
 //! the chain (the chain would be in collision), so every reading stays covered. Readings within
-//! [`MapConfig::known_tolerance`] of a known obstacle are not mapped: the planner knows it.
+//! [`MapConfig::known_tolerance`] of a known obstacle are not mapped: the planner knows it (nor
+//! is a reading in a grain whose first reading was such: it lies within the tolerance and a
+//! grain's diagonal of the known obstacle).
 //! Space never seen stays free (the usual optimistic assumption); the LiDARs check it again as
 //! the chain gets there.
 
 use crate::Vec2;
 use crate::geometry::{Ellipse, point_segment_distance};
 use crate::scenario::Scenario;
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::{BTreeMap, BTreeSet, HashSet};
 
 /// Most mapped obstacles handed to the planner with one request (the nearest to the leader and
 /// its target first); the process graph's request carries as many.
@@ -132,6 +134,8 @@ pub struct SeenMap {
     known: Vec<Ellipse>,
     cells: BTreeMap<(i64, i64), Vec<Vec2>>,
     grains: BTreeSet<(i64, i64)>,
+    /// Every grain a reading fell in, kept or not (membership only).
+    judged: HashSet<(i64, i64)>,
 }
 
 impl SeenMap {
@@ -142,6 +146,7 @@ impl SeenMap {
             known,
             cells: BTreeMap::new(),
             grains: BTreeSet::new(),
+            judged: HashSet::new(),
         }
     }
 
@@ -169,6 +174,13 @@ impl SeenMap {
             if !(h.x.is_finite() && h.y.is_finite()) {
                 continue;
             }
+            // Each grain is judged once: a reading in a grain seen before (kept, or on a known
+            // obstacle) adds nothing, and most readings of a tick are such repeats.
+            let g = self.cfg.grain;
+            let grain = ((h.x / g).floor() as i64, (h.y / g).floor() as i64);
+            if !self.judged.insert(grain) {
+                continue;
+            }
             let tol = self.cfg.known_tolerance;
             let on_known = |e: &Ellipse| {
                 (h - e.center()).norm() <= e.bounding_radius() + tol && e.signed_distance(h) <= tol
@@ -176,13 +188,7 @@ impl SeenMap {
             if self.known.iter().any(on_known) {
                 continue;
             }
-            let g = self.cfg.grain;
-            if !self
-                .grains
-                .insert(((h.x / g).floor() as i64, (h.y / g).floor() as i64))
-            {
-                continue;
-            }
+            self.grains.insert(grain);
             let c = self.cfg.cell;
             let key = ((h.x / c).floor() as i64, (h.y / c).floor() as i64);
             self.cells.entry(key).or_default().push(h);
