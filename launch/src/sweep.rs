@@ -474,6 +474,13 @@ impl Row {
                     phase.note.clone(),
                 )
             }
+            Outcome::Blocked if phase.note.starts_with("stalled short of its goals") => {
+                Reason::new(
+                    "blocked: stalled short of its goals after max_replans",
+                    format!("blocked when stalled ({})", generalise(&phase.note)),
+                    phase.note.clone(),
+                )
+            }
             Outcome::Blocked => {
                 let (relation, detail) = self.unknown_relation(phase);
                 Reason::new(

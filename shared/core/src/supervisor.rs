@@ -184,7 +184,14 @@ struct Following {
     last_goals: Option<Vec<Vec2>>,
     /// Consecutive ticks the chain has stood still short of unchanged goals.
     stall: usize,
+    /// Stalls of this phase (`stall_ticks` at rest each) after which the goals advanced.
+    #[serde(default)]
+    stalls: usize,
 }
+
+/// Stalls of one path following after which a supervisor with a map (`on_unknown =
+/// "replan"`) replans from where the chain stands, as after a fired obstacle check (ours).
+pub const STALLS_BEFORE_REPLAN: usize = 3;
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 enum Stage {
@@ -194,7 +201,13 @@ enum Stage {
     Follow(Following),
     /// A sequence strategy: each move in order, the next starting when the previous drone
     /// has reached its target.
-    Sequence { order: Vec<usize>, current: usize },
+    Sequence {
+        order: Vec<usize>,
+        current: usize,
+        /// Consecutive ticks the chain has stood at rest short of the moving drones' targets.
+        #[serde(default)]
+        stall: usize,
+    },
     /// Backtrack towards drone NF+1 (or the GS) along `path` (3.65-3.66): goal indices `t`,
     /// each capped at `caps` so a drone stops one goal spacing short of the one ahead of it.
     Backtrack {
@@ -207,8 +220,13 @@ enum Stage {
         #[serde(default)]
         stall: usize,
     },
-    /// The obstacle check fired: hold `goals` until at rest.
-    Blocked { goals: Vec<Vec2> },
+    /// The obstacle check fired (or, with a map, the path following stalled for good: `stalled`):
+    /// hold `goals` until at rest.
+    Blocked {
+        goals: Vec<Vec2>,
+        #[serde(default)]
+        stalled: bool,
+    },
     /// Every drone holds; the mission is over.
     Done,
 }
@@ -430,8 +448,13 @@ impl Supervisor {
         let nd = pos.len();
         match &mut self.stage {
             Stage::Done => Some(self.last_goals.clone()),
-            Stage::Blocked { goals } => {
+            Stage::Blocked { goals, stalled } => {
                 let goals = goals.clone();
+                let why = if *stalled {
+                    "stalled short of its goals"
+                } else {
+                    "blocked by an obstacle on the path"
+                };
                 if at_rest(obs.states, p.rest_speed) {
                     let replan = self.map.is_some() && self.replans < self.cfg.max_replans;
                     if replan {
@@ -440,7 +463,7 @@ impl Supervisor {
                         self.replans += 1;
                         self.replans_total += 1;
                         let note = format!(
-                            "blocked by an obstacle on the path: replan {} of {} around the map",
+                            "{why}: replan {} of {} around the map",
                             self.replans, self.cfg.max_replans
                         );
                         self.close_phase(obs.tick, false, &note);
@@ -451,7 +474,7 @@ impl Supervisor {
                     }
                     let note = if self.map.is_some() {
                         format!(
-                            "blocked by an obstacle on the path after {} replans ([mission] max_replans)",
+                            "{why} after {} replans ([mission] max_replans)",
                             self.replans
                         )
                     } else {
@@ -594,10 +617,12 @@ impl Supervisor {
                     Strategy::DirectFollow(_) => Stage::Sequence {
                         order: (0..free).collect(),
                         current: usize::MAX,
+                        stall: 0,
                     },
                     Strategy::Sequence(moves) => Stage::Sequence {
                         order: moves.iter().map(|Move(d)| *d).collect(),
                         current: 0,
+                        stall: 0,
                     },
                     Strategy::Backtrack(nf) => {
                         let nf = nf.clamp(1, nd);
@@ -708,6 +733,21 @@ impl Supervisor {
                 if stalled {
                     f.stall = 0;
                 }
+                // With a map, a path following that stalls for good (its goals at their caps, or
+                // stalled `STALLS_BEFORE_REPLAN` times) is replanned from where the chain stands,
+                // as after a fired obstacle check: the goal it waits for lies where its polygons
+                // never reach (behind an obstacle, seen or not).
+                let at_caps = (0..nd).all(|i| !f.moving[i] || f.t[i] >= f.caps[i]);
+                if stalled && self.map.is_some() && f.gather.is_none() {
+                    f.stalls += 1;
+                    if at_caps || f.stalls >= STALLS_BEFORE_REPLAN {
+                        self.stage = Stage::Blocked {
+                            goals: pos.to_vec(),
+                            stalled: true,
+                        };
+                        return None;
+                    }
+                }
                 if f.gather.is_some() && ((!holding.iter().any(|&h| h) && on_goals) || stalled) {
                     f.gather = None;
                 } else if f.gather.is_none() && stalled {
@@ -719,6 +759,7 @@ impl Supervisor {
                 if obstacle_check(pos, &goals, self.cfg.ground_station, obs.hits, &p) {
                     self.stage = Stage::Blocked {
                         goals: pos.to_vec(),
+                        stalled: false,
                     };
                     return None;
                 }
@@ -735,9 +776,30 @@ impl Supervisor {
                 }
                 Some(goals)
             }
-            Stage::Sequence { order, current } => {
+            Stage::Sequence {
+                order,
+                current,
+                stall,
+            } => {
                 let cstar = self.config_star.clone().unwrap_or_else(|| pos.to_vec());
                 let mut goals = self.held.clone();
+                // With a map, a move that stands at rest short of its targets for
+                // `STALLS_BEFORE_REPLAN` stalls is replanned from where the chain stands.
+                if at_rest(obs.states, p.rest_speed) && !reached(pos, &cstar, obs.states, &p) {
+                    *stall += 1;
+                } else {
+                    *stall = 0;
+                }
+                if self.map.is_some()
+                    && p.stall_ticks > 0
+                    && *stall >= p.stall_ticks * STALLS_BEFORE_REPLAN
+                {
+                    self.stage = Stage::Blocked {
+                        goals: pos.to_vec(),
+                        stalled: true,
+                    };
+                    return None;
+                }
                 if *current == usize::MAX {
                     // Direct follow: every free drone at once.
                     for &d in order.iter() {
@@ -746,6 +808,7 @@ impl Supervisor {
                     if obstacle_check(pos, &goals, self.cfg.ground_station, obs.hits, &p) {
                         self.stage = Stage::Blocked {
                             goals: pos.to_vec(),
+                            stalled: false,
                         };
                         return None;
                     }
@@ -762,6 +825,7 @@ impl Supervisor {
                 if obstacle_check(pos, &goals, self.cfg.ground_station, obs.hits, &p) {
                     self.stage = Stage::Blocked {
                         goals: pos.to_vec(),
+                        stalled: false,
                     };
                     return None;
                 }
@@ -944,6 +1008,7 @@ fn following(
         gather: Some(pos.to_vec()),
         last_goals: None,
         stall: 0,
+        stalls: 0,
     }
 }
 
@@ -1369,6 +1434,68 @@ mod tests {
         let back = Supervisor::restore(cfg(), &sup.checkpoint()).expect("restore");
         assert_eq!(back.map_summary(), sup.map_summary());
         assert_eq!(back.map().map(SeenMap::len), Some(3));
+    }
+
+    /// With a map, a path following that stalls for good is replanned from where the chain
+    /// stands (ours): a drone that can never reach its goal (it stops 0.3 m short of every goal
+    /// beyond x = 2.9) stalls, is replanned `max_replans` times, and the run ends blocked,
+    /// never by timeout.
+    #[test]
+    fn a_path_following_stalled_for_good_is_replanned_then_ends_blocked() {
+        let mut p = params();
+        p.stall_ticks = 5;
+        let mut sup = Supervisor::new(SupervisorConfig {
+            params: p,
+            ground_station: Vec2::zeros(),
+            targets: vec![Vec2::new(6.0, 0.0)],
+            max_ticks: 3000,
+            on_unknown: OnUnknown::Replan,
+            max_replans: 2,
+            map: MapConfig::default(),
+            known: Vec::new(),
+        });
+        let mut planner = |q: &PlanQuery| PlanAnswer {
+            solved: true,
+            configuration: vec![q.target],
+            free: 1,
+            message: String::new(),
+        };
+        let mut state = [DroneState::at_rest(Vec2::new(2.0, 0.0))];
+        let mut outcome = None;
+        for tick in 0..3000 {
+            let d = sup.step(
+                &Observation {
+                    tick,
+                    states: &state,
+                    hits: &[],
+                },
+                &mut planner,
+            );
+            if d.outcome.is_some() {
+                outcome = d.outcome;
+                break;
+            }
+            let g = d.goals[0];
+            state[0] = DroneState::at_rest(if g.x > 2.9 {
+                Vec2::new(2.9_f64.min(g.x - 0.3), g.y)
+            } else {
+                g
+            });
+        }
+        assert_eq!(outcome, Some(Outcome::Blocked));
+        let ph = sup.phases();
+        assert!(
+            ph[0]
+                .note
+                .starts_with("stalled short of its goals: replan 1 of 2"),
+            "{ph:?}"
+        );
+        assert!(
+            ph.last().is_some_and(|p| p
+                .note
+                .contains("stalled short of its goals after 2 replans")),
+            "{ph:?}"
+        );
     }
 
     #[test]
