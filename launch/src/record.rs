@@ -549,6 +549,7 @@ impl Recorder {
             mpc,
             predicted,
             times_ms: times,
+            mapped: d.as_ref().map_or(Vec::new(), |d| d.mapped.clone()),
         })
     }
 

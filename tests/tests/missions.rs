@@ -185,6 +185,10 @@ fn an_unknown_wall_is_mapped_and_gone_around_with_replan_and_stops_the_chain_wit
         ph.last().map(|p| p["reached"].clone()),
         Some(Value::Bool(true))
     );
+    // The tick of the replan carries the same mapped obstacles in ticks.jsonl.
+    let at = ph[1]["start_tick"].as_u64();
+    let tick = m.ticks.iter().find(|t| t["tick"].as_u64() == at);
+    assert_eq!(tick.map(|t| &t["mapped"]), Some(&ph[1]["mapped"]));
     assert!(m.dir.join("plots/map_end.png").is_file());
 
     let s = fly("unknown-wall-stop", "mission-wall-stop", false);

@@ -85,6 +85,10 @@ pub struct TickRecord {
     pub predicted: Vec<Vec<[f64; 2]>>,
     /// Stage times, ms.
     pub times_ms: StageTimes,
+    /// The mapped obstacles the planner was given on this tick (`on_unknown = "replan"`),
+    /// `[cx, cy, a, b, angle]`; absent on other ticks.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub mapped: Vec<[f64; 5]>,
 }
 
 /// Percentiles of a series.
@@ -573,6 +577,7 @@ impl Stack {
                 .map(|st| st.iter().map(|s| [s[0], s[1]]).collect())
                 .collect(),
             times_ms: times,
+            mapped: directive.mapped.clone(),
         };
         self.last_directive = Some(directive);
         if self.finished.is_none() {

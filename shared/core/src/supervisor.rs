@@ -127,6 +127,10 @@ pub struct Directive {
     pub strategy: String,
     /// Set once the mission has ended.
     pub outcome: Option<Outcome>,
+    /// The mapped obstacles the planner was given on this tick (`[cx, cy, a, b, angle]`;
+    /// empty unless a plan with the map was made on this tick).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub mapped: Vec<[f64; 5]>,
 }
 
 /// Static configuration.
@@ -264,6 +268,9 @@ pub struct Supervisor {
     /// Replans over the run.
     #[serde(default)]
     replans_total: u32,
+    /// The mapped obstacles given to the planner on the current tick.
+    #[serde(skip)]
+    tick_mapped: Vec<[f64; 5]>,
 }
 
 impl Supervisor {
@@ -284,6 +291,7 @@ impl Supervisor {
             replans: 0,
             replanning: false,
             replans_total: 0,
+            tick_mapped: Vec::new(),
         }
         .with_map()
     }
@@ -423,6 +431,7 @@ impl Supervisor {
             phase: self.phase_name().into(),
             strategy: self.strategy.name(),
             outcome: self.outcome,
+            mapped: std::mem::take(&mut self.tick_mapped),
         }
     }
 
@@ -510,6 +519,9 @@ impl Supervisor {
                         .collect(),
                     _ => Vec::new(),
                 };
+                if !mapped.is_empty() {
+                    self.tick_mapped = mapped.clone();
+                }
                 let answer = match offline {
                     Some(a) => a,
                     None => planner(&PlanQuery {

@@ -247,6 +247,13 @@ fn validate_directive(m: &DirectiveMsg, nd: usize) -> Result<(), String> {
     if m.has_targets != 0 {
         finite("targets", m.targets[..n].iter().flatten())?;
     }
+    if m.n_mapped as usize > MAX_MAPPED {
+        return Err(format!(
+            "n_mapped {} over capacity {MAX_MAPPED}",
+            m.n_mapped
+        ));
+    }
+    finite("mapped", m.mapped[..m.n_mapped as usize].iter().flatten())?;
     Ok(())
 }
 
@@ -584,6 +591,12 @@ pub struct DirectiveMsg {
     pub phase: [u8; 32],
     /// Strategy name.
     pub strategy: [u8; TEXT],
+    /// Mapped obstacles the planner was given on this tick, at most [`MAX_MAPPED`].
+    pub n_mapped: u32,
+    /// Padding (zero).
+    pub reserved3: u32,
+    /// The mapped obstacles, `[cx, cy, a, b, angle]` each.
+    pub mapped: [[f64; 5]; MAX_MAPPED],
 }
 message!(DirectiveMsg, validate_directive);
 
@@ -602,6 +615,9 @@ impl Default for DirectiveMsg {
             targets: [[0.0; 2]; MAX_DRONES],
             phase: [0; 32],
             strategy: [0; TEXT],
+            n_mapped: 0,
+            reserved3: 0,
+            mapped: [[0.0; 5]; MAX_MAPPED],
         }
     }
 }
@@ -651,6 +667,11 @@ impl DirectiveMsg {
         self.outcome = outcome_code(d.outcome);
         put_text(&mut self.phase, &d.phase);
         put_text(&mut self.strategy, &d.strategy);
+        check("mapped obstacles", d.mapped.len(), MAX_MAPPED)?;
+        self.n_mapped = d.mapped.len() as u32;
+        for (i, r) in d.mapped.iter().enumerate() {
+            self.mapped[i] = *r;
+        }
         Ok(())
     }
 
@@ -664,6 +685,7 @@ impl DirectiveMsg {
             phase: get_text(&self.phase),
             strategy: get_text(&self.strategy),
             outcome: outcome_of(self.outcome),
+            mapped: self.mapped[..(self.n_mapped as usize).min(MAX_MAPPED)].to_vec(),
         }
     }
 }
@@ -1383,6 +1405,7 @@ pub fn layout() -> String {
         header: "Header", nd: "u32", has_targets: "u32", outcome: "i32 (-1 running, 0..4)",
         reserved: "u32", planner_ns: "u64", planner_called: "u32", reserved2: "u32",
         goals: "f64[16][2]", targets: "f64[16][2]", phase: "u8[32]", strategy: "u8[128]",
+        n_mapped: "u32", reserved3: "u32", mapped: "f64[48][5]",
     ]);
     layout_of!(s, ReferenceMsg, "stem::ReferenceMsg", [
         header: "Header", nd: "u32", outcome: "u32 (0 solved, 1 last feasible set, 2 tail, 3 hold)",
