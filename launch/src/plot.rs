@@ -1047,6 +1047,27 @@ fn draw_legend(
 
 /// Width of the legend strip: the widest label plus swatch and padding, within
 /// `[8 * px, max_w]` (`max_w` wins when the two conflict).
+/// `title`, cut at a word and ended with an ellipsis where it is wider than `max_w` pixels in
+/// the title font (a long run message would run off both sides of the figure).
+fn fit_title(root: &Root<'_>, title: &str, px: f64, max_w: u32) -> String {
+    let style = font(px);
+    let fits = |t: &str| {
+        root.estimate_text_size(t, &style)
+            .map_or(true, |(w, _)| w <= max_w)
+    };
+    if fits(title) {
+        return title.to_string();
+    }
+    let words: Vec<&str> = title.split(' ').collect();
+    for n in (1..words.len()).rev() {
+        let t = format!("{} …", words[..n].join(" "));
+        if fits(&t) {
+            return t;
+        }
+    }
+    title.to_string()
+}
+
 fn legend_width(root: &Root<'_>, entries: &[LegendEntry], px: f64, max_w: u32) -> u32 {
     if entries.is_empty() {
         return 0;
@@ -1901,7 +1922,9 @@ impl WorldMap {
         let px = st.font_px;
         root.fill(&WHITE).map_err(msg)?;
         let area = root.margin(st.margin, st.margin, st.margin, st.margin);
-        let body = area.titled(&self.title, font(st.title_px)).map_err(msg)?;
+        let (aw, _) = area.dim_in_pixel();
+        let title = fit_title(root, &self.title, st.title_px, aw);
+        let body = area.titled(&title, font(st.title_px)).map_err(msg)?;
         let (bw, _) = body.dim_in_pixel();
         let mut ranked: Vec<&(u8, LegendEntry)> = self.legend.iter().collect();
         ranked.sort_by_key(|(rank, _)| *rank);
@@ -2448,7 +2471,9 @@ fn paint_time_series(
     let px = style.font_px;
     root.fill(&WHITE).map_err(msg)?;
     let area = root.margin(style.margin, style.margin, style.margin, style.margin);
-    let body = area.titled(title, font(style.title_px)).map_err(msg)?;
+    let (aw, _) = area.dim_in_pixel();
+    let title = fit_title(root, title, style.title_px, aw);
+    let body = area.titled(&title, font(style.title_px)).map_err(msg)?;
     if panels.is_empty() {
         return Ok(Vec::new());
     }
@@ -2636,6 +2661,23 @@ fn paint_time_series(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A run message longer than the figure is cut at a word with an ellipsis; a short title
+    /// stays whole (thesis-unknown-blocked with replan ran off both sides before).
+    #[test]
+    fn a_long_title_is_cut_at_a_word_to_fit() {
+        let long = "thesis-unknown-blocked: blocked after 76 ticks (blocked: no admissible configuration in the map (15 mapped obstacles; planner: Solved, the leader 4.17 m from the target at best))";
+        let (_, (cut, short)) = render_buffer((1200, 200), |root| {
+            Ok((
+                fit_title(root, long, 24.0, 1100),
+                fit_title(root, "a map", 24.0, 1100),
+            ))
+        })
+        .expect("render");
+        assert_eq!(short, "a map");
+        assert!(cut.ends_with(" …") && cut.len() < long.len(), "{cut}");
+        assert!(long.starts_with(cut.trim_end_matches(" …")), "{cut}");
+    }
 
     fn unique_dir(tag: &str) -> PathBuf {
         let nanos = std::time::SystemTime::now()
