@@ -400,21 +400,12 @@ impl Row {
         self.summary().map_or(0, |s| s.safety.collisions)
     }
 
-    /// The last phase of target `i`: the phases are in order, one per target and one more per
-    /// replan after the obstacle check fired (`on_unknown = "replan"`); a target's phases end
-    /// with the one that reached it, or with the one the mission ended in.
+    /// The last phase of target `i` ([`by_target`]).
     fn phase_of(s: &Summary, i: usize) -> Option<&PhaseRecord> {
-        let mut target = 0;
-        let mut last = None;
-        for p in &s.phases {
-            if target == i {
-                last = Some(p);
-            }
-            if p.reached {
-                target += 1;
-            }
-        }
-        last
+        by_target(&s.phases)
+            .filter(|&(t, _)| t == i)
+            .map(|(_, p)| p)
+            .last()
     }
 
     /// The oracle's class of target `i` (`None` when the run did not finish).
@@ -676,6 +667,17 @@ fn stuck(ticks: &Path, params: &Params, ground_station: Vec2) -> Result<Stuck, S
 }
 
 /// Runs one generated scenario (already written and validated) into `runs/<name>/`.
+/// Each phase with the index of its target: the phases are in order, one per target and one
+/// more per replan (`on_unknown = "replan"`); a target's phases end with the one that reached
+/// it, or with the one the mission ended in.
+fn by_target(phases: &[PhaseRecord]) -> impl Iterator<Item = (usize, &PhaseRecord)> {
+    phases.iter().scan(0, |target, p| {
+        let t = *target;
+        *target += usize::from(p.reached);
+        Some((t, p))
+    })
+}
+
 /// The positions of one `ticks.jsonl` line (the other fields are skipped).
 #[derive(serde::Deserialize)]
 struct TickPositions {
@@ -696,13 +698,9 @@ fn oracle(scenario: &Scenario, summary: &Summary, ticks: &Path) -> Vec<bool> {
     let cfg = stem_core::sim::planner_config(&truth);
     // The tick each target's first phase started at.
     let mut starts: Vec<Option<u64>> = vec![None; scenario.targets.len()];
-    let mut target = 0;
-    for p in &summary.phases {
-        if let Some(s) = starts.get_mut(target) {
+    for (t, p) in by_target(&summary.phases) {
+        if let Some(s) = starts.get_mut(t) {
             s.get_or_insert(p.start_tick);
-        }
-        if p.reached {
-            target += 1;
         }
     }
     let mut at: BTreeMap<u64, Vec<Vec2>> = BTreeMap::new();

@@ -248,6 +248,7 @@ fn bad_arguments_exit_2_before_anything_runs() {
         ["--seed", "1", "--count", "2", "--drones", "0"],
         ["--seed", "1", "--count", "2", "--drones", "17"],
         ["--seed", "x", "--count", "2", "--drones", "2"],
+        ["--seed", "1", "--count", "2", "--on-unknown", "ignore"],
     ] {
         let mut argv: Vec<OsString> = vec!["sweep".into()];
         argv.extend(args.iter().map(OsString::from));
@@ -256,4 +257,38 @@ fn bad_arguments_exit_2_before_anything_runs() {
         assert_eq!(run.code, Some(2), "{args:?}: {}", run.stderr);
         assert!(!dir.join("table.csv").exists(), "{args:?} wrote a table");
     }
+}
+
+/// `--on-unknown` (issue 18) is written into every generated scenario's `[mission]`; without it
+/// the files leave the key out (the default, `replan`).
+#[test]
+fn on_unknown_is_written_into_the_generated_scenarios() {
+    let dir = scratch_dir("sweep-on-unknown");
+    let run = stem([
+        OsString::from("sweep"),
+        "--seed".into(),
+        SEED.into(),
+        "--count".into(),
+        "1".into(),
+        "--drones".into(),
+        DRONES.into(),
+        "--on-unknown".into(),
+        "stop".into(),
+        "--out".into(),
+        dir.clone().into_os_string(),
+    ]);
+    assert_ran(&run);
+    let file = dir.join(format!("scenarios/sweep-s{SEED}-d{DRONES}-0000.toml"));
+    let text = std::fs::read_to_string(&file).unwrap_or_default();
+    assert!(
+        text.contains("on_unknown = \"stop\""),
+        "{}:\n{text}",
+        file.display()
+    );
+    let (run, dir) = first();
+    assert_ran(run);
+    let text =
+        std::fs::read_to_string(dir.join(format!("scenarios/sweep-s{SEED}-d{DRONES}-0000.toml")))
+            .unwrap_or_default();
+    assert!(!text.is_empty() && !text.contains("on_unknown"), "{text}");
 }

@@ -21,7 +21,7 @@
 use crate::Vec2;
 use crate::geometry::{Ellipse, point_segment_distance};
 use crate::scenario::Scenario;
-use std::collections::{BTreeMap, BTreeSet, HashSet};
+use std::collections::{BTreeMap, HashSet};
 
 /// Most mapped obstacles handed to the planner with one request (the nearest to the leader and
 /// its target first); the process graph's request carries as many.
@@ -133,7 +133,6 @@ pub struct SeenMap {
     cfg: MapConfig,
     known: Vec<Ellipse>,
     cells: BTreeMap<(i64, i64), Vec<Vec2>>,
-    grains: BTreeSet<(i64, i64)>,
     /// Every grain a reading fell in, kept or not (membership only).
     judged: HashSet<(i64, i64)>,
 }
@@ -145,7 +144,6 @@ impl SeenMap {
             cfg,
             known,
             cells: BTreeMap::new(),
-            grains: BTreeSet::new(),
             judged: HashSet::new(),
         }
     }
@@ -159,11 +157,6 @@ impl SeenMap {
             .map(|o| o.ellipse)
             .collect();
         Self::new(MapConfig::from_scenario(s), known)
-    }
-
-    /// The configuration.
-    pub fn config(&self) -> &MapConfig {
-        &self.cfg
     }
 
     /// Adds the readings of one tick; returns how many were new (not on a known obstacle, not
@@ -188,7 +181,6 @@ impl SeenMap {
             if self.known.iter().any(on_known) {
                 continue;
             }
-            self.grains.insert(grain);
             let c = self.cfg.cell;
             let key = ((h.x / c).floor() as i64, (h.y / c).floor() as i64);
             self.cells.entry(key).or_default().push(h);
@@ -210,12 +202,12 @@ impl SeenMap {
 
     /// Readings kept.
     pub fn len(&self) -> usize {
-        self.grains.len()
+        self.cells.values().map(Vec::len).sum()
     }
 
     /// No reading kept.
     pub fn is_empty(&self) -> bool {
-        self.grains.is_empty()
+        self.cells.is_empty()
     }
 
     /// Every reading kept, cell by cell.

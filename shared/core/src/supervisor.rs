@@ -309,11 +309,6 @@ impl Supervisor {
         self.map.as_ref()
     }
 
-    /// Replans for the current target so far.
-    pub fn replans(&self) -> u32 {
-        self.replans
-    }
-
     /// The map for `summary.json` (`None` with `on_unknown = "stop"`).
     pub fn map_summary(&self) -> Option<crate::map::MapSummary> {
         self.map.as_ref().map(|m| crate::map::MapSummary {
@@ -476,7 +471,6 @@ impl Supervisor {
                             self.replans, self.cfg.max_replans
                         );
                         self.close_phase(obs.tick, false, &note);
-                        self.held = pos.to_vec();
                         self.replanning = true;
                         self.stage = Stage::Plan;
                         return None;
@@ -532,44 +526,27 @@ impl Supervisor {
                     }),
                 };
                 let failed = |a: &PlanAnswer| !a.solved || a.configuration.len() != nd;
-                if failed(&answer) && !mapped.is_empty() {
-                    // Not admissible around what has been seen. Admissible without it (the
+                if failed(&answer) {
+                    // Not admissible around what has been seen but admissible without it (the
                     // known map only): the seen obstacles block the target, the run ends
                     // `blocked` with the planner's statement. Not even then: beyond reach.
-                    let bare = planner(&PlanQuery {
-                        current: pos.to_vec(),
-                        target,
-                        replan,
-                        mapped: Vec::new(),
-                    });
-                    if !failed(&bare) {
-                        self.phases.push(PhaseRecord {
-                            target: [target.x, target.y],
-                            free_drones: answer.free,
-                            strategy: "none".into(),
-                            reached: false,
-                            end_tick: obs.tick,
-                            configuration: answer
-                                .configuration
-                                .iter()
-                                .map(|c| [c.x, c.y])
-                                .collect(),
-                            start_tick: obs.tick,
-                            backtrack_exit_tick: None,
-                            backtrack_exit: None,
-                            note: format!(
-                                "blocked: no admissible configuration in the map ({} mapped obstacles; {})",
-                                mapped.len(),
-                                answer.message
-                            ),
-                            mapped,
-                        });
-                        self.outcome = Some(Outcome::Blocked);
-                        self.stage = Stage::Done;
-                        return Some(pos.to_vec());
-                    }
-                }
-                if !answer.solved || answer.configuration.len() != nd {
+                    let in_map = !mapped.is_empty()
+                        && !failed(&planner(&PlanQuery {
+                            current: pos.to_vec(),
+                            target,
+                            replan,
+                            mapped: Vec::new(),
+                        }));
+                    let (outcome, note) = if in_map {
+                        let note = format!(
+                            "blocked: no admissible configuration in the map ({} mapped obstacles; {})",
+                            mapped.len(),
+                            answer.message
+                        );
+                        (Outcome::Blocked, note)
+                    } else {
+                        (Outcome::Infeasible, answer.message)
+                    };
                     self.phases.push(PhaseRecord {
                         target: [target.x, target.y],
                         free_drones: answer.free,
@@ -580,10 +557,10 @@ impl Supervisor {
                         start_tick: obs.tick,
                         backtrack_exit_tick: None,
                         backtrack_exit: None,
-                        note: answer.message,
+                        note,
                         mapped,
                     });
-                    self.outcome = Some(Outcome::Infeasible);
+                    self.outcome = Some(outcome);
                     self.stage = Stage::Done;
                     return Some(pos.to_vec());
                 }
@@ -1097,6 +1074,27 @@ mod tests {
         Params::default()
     }
 
+    /// A supervisor configuration without known obstacles, with the default map.
+    fn mission(
+        params: Params,
+        ground_station: Vec2,
+        targets: Vec<Vec2>,
+        max_ticks: u64,
+        on_unknown: OnUnknown,
+        max_replans: u32,
+    ) -> SupervisorConfig {
+        SupervisorConfig {
+            params,
+            ground_station,
+            targets,
+            max_ticks,
+            on_unknown,
+            max_replans,
+            map: MapConfig::default(),
+            known: Vec::new(),
+        }
+    }
+
     #[test]
     fn obstacle_check_fires_only_for_a_reading_in_the_triangle_near_the_goal() {
         let p = params();
@@ -1168,16 +1166,14 @@ mod tests {
     /// tick 0, without a call to the planner; it is asked once, before the mission starts.
     #[test]
     fn the_offline_plan_stands_in_for_the_tick_0_call() {
-        let cfg = SupervisorConfig {
-            params: params(),
-            ground_station: Vec2::zeros(),
-            targets: vec![Vec2::new(6.0, 0.0), Vec2::new(5.0, 3.0)],
-            max_ticks: 500,
-            on_unknown: OnUnknown::Stop,
-            max_replans: 5,
-            map: MapConfig::default(),
-            known: Vec::new(),
-        };
+        let cfg = mission(
+            params(),
+            Vec2::zeros(),
+            vec![Vec2::new(6.0, 0.0), Vec2::new(5.0, 3.0)],
+            500,
+            OnUnknown::Stop,
+            5,
+        );
         let answer = |q: &PlanQuery| PlanAnswer {
             solved: true,
             configuration: vec![q.target, Vec2::new(3.0, 0.0)],
@@ -1229,16 +1225,14 @@ mod tests {
         let mut p = params();
         p.near_target = 0.5;
         let target = Vec2::new(6.0, 0.0);
-        let mut sup = Supervisor::new(SupervisorConfig {
-            params: p,
-            ground_station: Vec2::zeros(),
-            targets: vec![target],
-            max_ticks: 500,
-            on_unknown: OnUnknown::Stop,
-            max_replans: 5,
-            map: MapConfig::default(),
-            known: Vec::new(),
-        });
+        let mut sup = Supervisor::new(mission(
+            p,
+            Vec2::zeros(),
+            vec![target],
+            500,
+            OnUnknown::Stop,
+            5,
+        ));
         let mut planner = |q: &PlanQuery| PlanAnswer {
             solved: true,
             configuration: vec![q.target],
@@ -1277,16 +1271,14 @@ mod tests {
     fn a_restored_checkpoint_continues_the_mission_exactly() {
         let mut p = params();
         p.near_target = 0.5;
-        let cfg = SupervisorConfig {
-            params: p,
-            ground_station: Vec2::zeros(),
-            targets: vec![Vec2::new(6.0, 0.0), Vec2::new(6.0, 3.0)],
-            max_ticks: 500,
-            on_unknown: OnUnknown::Stop,
-            max_replans: 5,
-            map: MapConfig::default(),
-            known: Vec::new(),
-        };
+        let cfg = mission(
+            p,
+            Vec2::zeros(),
+            vec![Vec2::new(6.0, 0.0), Vec2::new(6.0, 3.0)],
+            500,
+            OnUnknown::Stop,
+            5,
+        );
         let mut planner = |q: &PlanQuery| PlanAnswer {
             solved: true,
             configuration: vec![q.target],
@@ -1339,16 +1331,14 @@ mod tests {
             .map(|k| Vec2::new(4.0, -0.5 + 0.05 * k as f64))
             .collect();
         let fly = |max_replans: u32, admissible_in_map: bool| {
-            let mut sup = Supervisor::new(SupervisorConfig {
-                params: params(),
-                ground_station: Vec2::zeros(),
-                targets: vec![Vec2::new(6.0, 0.0)],
-                max_ticks: 2000,
-                on_unknown: OnUnknown::Replan,
+            let mut sup = Supervisor::new(mission(
+                params(),
+                Vec2::zeros(),
+                vec![Vec2::new(6.0, 0.0)],
+                2000,
+                OnUnknown::Replan,
                 max_replans,
-                map: MapConfig::default(),
-                known: Vec::new(),
-            });
+            ));
             let mut with_map = 0;
             let mut planner = |q: &PlanQuery| {
                 with_map += usize::from(!q.mapped.is_empty());
@@ -1412,15 +1402,15 @@ mod tests {
     /// The map survives a checkpoint: a restored supervisor has the same readings.
     #[test]
     fn the_map_is_in_the_checkpoint() {
-        let cfg = || SupervisorConfig {
-            params: params(),
-            ground_station: Vec2::zeros(),
-            targets: vec![Vec2::new(6.0, 0.0)],
-            max_ticks: 100,
-            on_unknown: OnUnknown::Replan,
-            max_replans: 5,
-            map: MapConfig::default(),
-            known: Vec::new(),
+        let cfg = || {
+            mission(
+                params(),
+                Vec2::zeros(),
+                vec![Vec2::new(6.0, 0.0)],
+                100,
+                OnUnknown::Replan,
+                5,
+            )
         };
         let mut sup = Supervisor::new(cfg());
         let hits = [
@@ -1456,16 +1446,14 @@ mod tests {
     fn a_path_following_stalled_for_good_is_replanned_then_ends_blocked() {
         let mut p = params();
         p.stall_ticks = 5;
-        let mut sup = Supervisor::new(SupervisorConfig {
-            params: p,
-            ground_station: Vec2::zeros(),
-            targets: vec![Vec2::new(6.0, 0.0)],
-            max_ticks: 3000,
-            on_unknown: OnUnknown::Replan,
-            max_replans: 2,
-            map: MapConfig::default(),
-            known: Vec::new(),
-        });
+        let mut sup = Supervisor::new(mission(
+            p,
+            Vec2::zeros(),
+            vec![Vec2::new(6.0, 0.0)],
+            3000,
+            OnUnknown::Replan,
+            2,
+        ));
         let mut planner = |q: &PlanQuery| PlanAnswer {
             solved: true,
             configuration: vec![q.target],
@@ -1516,16 +1504,14 @@ mod tests {
             let mut p = params();
             p.near_target = 0.5;
             p.stall_ticks = stall_ticks;
-            let mut sup = Supervisor::new(SupervisorConfig {
-                params: p,
-                ground_station: Vec2::zeros(),
-                targets: vec![Vec2::new(6.0, 0.0)],
-                max_ticks: 300,
-                on_unknown: OnUnknown::Stop,
-                max_replans: 5,
-                map: MapConfig::default(),
-                known: Vec::new(),
-            });
+            let mut sup = Supervisor::new(mission(
+                p,
+                Vec2::zeros(),
+                vec![Vec2::new(6.0, 0.0)],
+                300,
+                OnUnknown::Stop,
+                5,
+            ));
             let mut planner = |q: &PlanQuery| PlanAnswer {
                 solved: true,
                 configuration: vec![q.target],
@@ -1596,16 +1582,14 @@ mod tests {
         for stall_ticks in [0, 5] {
             let mut p = params();
             p.stall_ticks = stall_ticks;
-            let mut sup = Supervisor::new(SupervisorConfig {
-                params: p,
-                ground_station: Vec2::zeros(),
-                targets: vec![pos[0], tgt[0]],
-                max_ticks: 1000,
-                on_unknown: OnUnknown::Stop,
-                max_replans: 5,
-                map: MapConfig::default(),
-                known: Vec::new(),
-            });
+            let mut sup = Supervisor::new(mission(
+                p,
+                Vec2::zeros(),
+                vec![pos[0], tgt[0]],
+                1000,
+                OnUnknown::Stop,
+                5,
+            ));
             // The first target (the leader's position) is passed at once; the second: `tgt`,
             // NF = 2.
             let mut planner = |q: &PlanQuery| PlanAnswer {
@@ -1649,16 +1633,14 @@ mod tests {
 
     #[test]
     fn an_unsolvable_target_ends_the_mission_infeasible() {
-        let mut sup = Supervisor::new(SupervisorConfig {
-            params: params(),
-            ground_station: Vec2::zeros(),
-            targets: vec![Vec2::new(100.0, 0.0)],
-            max_ticks: 10,
-            on_unknown: OnUnknown::Stop,
-            max_replans: 5,
-            map: MapConfig::default(),
-            known: Vec::new(),
-        });
+        let mut sup = Supervisor::new(mission(
+            params(),
+            Vec2::zeros(),
+            vec![Vec2::new(100.0, 0.0)],
+            10,
+            OnUnknown::Stop,
+            5,
+        ));
         let mut planner = |_: &PlanQuery| PlanAnswer {
             solved: false,
             configuration: vec![],
