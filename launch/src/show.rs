@@ -209,6 +209,7 @@ mod tests {
             targets: vec![Vec2::new(11.5, 8.5), Vec2::new(14.0, 6.0)],
             max_ticks: 100,
             on_unknown: stem_core::scenario::OnUnknown::Stop,
+            on_unreachable: stem_core::scenario::OnUnreachable::End,
             max_replans: 5,
             obstacles: vec![
                 ob(3.5, 4.0, 1.5, 1.0, 0.0, true),

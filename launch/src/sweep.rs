@@ -448,7 +448,9 @@ impl Row {
                 format!("mission ended {} before target {}", s.outcome.name(), i + 1),
             );
         };
-        match s.outcome {
+        // The target's own outcome (the mission may have gone on past it, `on_unreachable =
+        // "next"`), else the run's.
+        match phase.outcome.unwrap_or(s.outcome) {
             Outcome::Infeasible => Reason::new(
                 "planner infeasible",
                 format!("planner infeasible ({})", generalise(&phase.note)),
@@ -666,16 +668,11 @@ fn stuck(ticks: &Path, params: &Params, ground_station: Vec2) -> Result<Stuck, S
     })
 }
 
-/// Runs one generated scenario (already written and validated) into `runs/<name>/`.
 /// Each phase with the index of its target: the phases are in order, one per target and one
 /// more per replan (`on_unknown = "replan"`); a target's phases end with the one that reached
-/// it, or with the one the mission ended in.
+/// it, gave it up (`on_unreachable = "next"`) or the one the mission ended in.
 fn by_target(phases: &[PhaseRecord]) -> impl Iterator<Item = (usize, &PhaseRecord)> {
-    phases.iter().scan(0, |target, p| {
-        let t = *target;
-        *target += usize::from(p.reached);
-        Some((t, p))
-    })
+    phases.iter().map(|p| (p.target_index, p))
 }
 
 /// The positions of one `ticks.jsonl` line (the other fields are skipped).
@@ -744,6 +741,7 @@ fn oracle(scenario: &Scenario, summary: &Summary, ticks: &Path) -> Vec<bool> {
         .collect()
 }
 
+/// Runs one generated scenario (already written and validated) into `runs/<name>/`.
 fn run_one(scenario: &Scenario, runs: &Path, trajectory: bool) -> RunResult {
     let out = runs.join(&scenario.name);
     let files = RunFiles {

@@ -18,6 +18,7 @@ pub mod planner;
 pub mod plant;
 pub mod scenario;
 pub mod sim;
+pub mod steer;
 pub mod strategy;
 pub mod supervisor;
 pub mod sweep;

@@ -272,6 +272,9 @@ pub struct RawMission {
     /// Replans for one target before the run ends `blocked` (`on_unknown = "replan"`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_replans: Option<u32>,
+    /// What the mission does after a target it cannot reach.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub on_unreachable: Option<OnUnreachable>,
 }
 
 /// `[mission] on_unknown`: what the chain does when the obstacle check (3.37-3.42) finds an
@@ -285,6 +288,30 @@ pub enum OnUnknown {
     /// it, up to `max_replans` times per target.
     #[default]
     Replan,
+}
+
+/// `[mission] on_unreachable`: what the mission does once a target has ended unreached
+/// (`blocked` or `infeasible`). Default: `next` with `on_unknown = "replan"`, `end` with
+/// `"stop"` (the thesis).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OnUnreachable {
+    /// The run ends with that target's outcome (the thesis).
+    #[default]
+    End,
+    /// Beyond the thesis: the target is given up (its outcome in its phase) and the chain goes
+    /// on to the next one; the run's outcome is the first given-up target's.
+    Next,
+}
+
+impl OnUnreachable {
+    /// The default for an `on_unknown`.
+    pub fn default_for(on_unknown: OnUnknown) -> Self {
+        match on_unknown {
+            OnUnknown::Stop => OnUnreachable::End,
+            OnUnknown::Replan => OnUnreachable::Next,
+        }
+    }
 }
 
 /// Default `[mission] max_replans`.
@@ -388,6 +415,8 @@ pub struct Scenario {
     pub on_unknown: OnUnknown,
     /// `[mission] max_replans`.
     pub max_replans: u32,
+    /// `[mission] on_unreachable` (its default resolved).
+    pub on_unreachable: OnUnreachable,
     /// All obstacles, known and unknown, in file order.
     pub obstacles: Vec<Obstacle>,
     /// Parameters in force.
@@ -1278,6 +1307,9 @@ fn validate(raw: &RawScenario, file: &str, loc: &Locator<'_>) -> Result<Scenario
         max_ticks: raw.mission.max_ticks.unwrap_or(DEFAULT_MAX_TICKS),
         on_unknown: raw.mission.on_unknown.unwrap_or_default(),
         max_replans: raw.mission.max_replans.unwrap_or(DEFAULT_MAX_REPLANS),
+        on_unreachable: raw.mission.on_unreachable.unwrap_or_else(|| {
+            OnUnreachable::default_for(raw.mission.on_unknown.unwrap_or_default())
+        }),
         obstacles: raw
             .obstacles
             .iter()

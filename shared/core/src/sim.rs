@@ -635,6 +635,31 @@ pub fn polygon_checks(pairs: &[PairPolygon]) -> Vec<PolygonCheck<'_>> {
 
 /// The summary's message: why the run ended, in words.
 pub fn summary_message(outcome: Outcome, targets: usize, phases: &[PhaseRecord]) -> String {
+    // The mission went on past a target it gave up (`on_unreachable = "next"`): every target
+    // that ended unreached, with why.
+    let unreached: Vec<&PhaseRecord> = phases
+        .iter()
+        .filter(|p| p.outcome.is_some_and(|o| o != Outcome::Completed))
+        .collect();
+    let went_on = unreached.len() > 1
+        || unreached
+            .first()
+            .is_some_and(|u| !std::ptr::eq(*u, phases.last().unwrap_or(u)));
+    if outcome != Outcome::Completed && went_on {
+        let reached = phases.iter().filter(|p| p.reached).count();
+        let why: Vec<String> = unreached
+            .iter()
+            .map(|p| {
+                let note = if p.note.is_empty() {
+                    p.outcome.map_or("", |o| o.name()).to_string()
+                } else {
+                    p.note.clone()
+                };
+                format!("target {}: {note}", p.target_index + 1)
+            })
+            .collect();
+        return format!("{reached} of {targets} targets reached; {}", why.join("; "));
+    }
     match outcome {
         Outcome::Completed => format!("all {targets} targets reached"),
         _ => phases

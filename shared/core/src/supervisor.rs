@@ -11,7 +11,8 @@ use crate::geometry::point_in_triangle;
 use crate::map::{Chain, MAX_MAPPED, MapConfig, SeenMap, ellipse_row};
 use crate::model::DroneState;
 use crate::path::{Path, initial_indices};
-use crate::scenario::{OnUnknown, Params};
+use crate::scenario::{OnUnknown, OnUnreachable, Params};
+use crate::steer::{Disc, SteerConfig, SteerGrid, clear_of_discs};
 use crate::strategy::{self, Move, Strategy};
 use serde::{Deserialize, Serialize};
 
@@ -100,6 +101,15 @@ pub struct PhaseRecord {
     /// angle]` (`on_unknown = "replan"`).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub mapped: Vec<[f64; 5]>,
+    /// Index of the phase's target in `[mission] targets` (a target may take several phases:
+    /// one per replan).
+    #[serde(default)]
+    pub target_index: usize,
+    /// How the phase's target ended, on the target's last phase: `completed` when reached,
+    /// `blocked` or `infeasible` when the mission gave it up (`on_unreachable`), `timeout` or
+    /// `aborted` when the run stopped during it. Absent on a phase a replan followed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub outcome: Option<Outcome>,
 }
 
 /// What the supervisor observes at tick k.
@@ -148,6 +158,8 @@ pub struct SupervisorConfig {
     pub on_unknown: OnUnknown,
     /// Replans for one target before the run ends blocked (`[mission] max_replans`).
     pub max_replans: u32,
+    /// What the mission does after a target it cannot reach (`[mission] on_unreachable`).
+    pub on_unreachable: OnUnreachable,
     /// How the map of what the LiDARs have seen is built (used with `OnUnknown::Replan`).
     pub map: MapConfig,
     /// The known obstacles, whose readings the map leaves out.
@@ -164,6 +176,7 @@ impl SupervisorConfig {
             max_ticks: s.max_ticks,
             on_unknown: s.on_unknown,
             max_replans: s.max_replans,
+            on_unreachable: s.on_unreachable,
             map: MapConfig::from_scenario(s),
             known: s.known_obstacles(),
         }
@@ -271,7 +284,33 @@ pub struct Supervisor {
     /// The mapped obstacles given to the planner on the current tick.
     #[serde(skip)]
     tick_mapped: Vec<[f64; 5]>,
+    /// The outcome of the first target the mission gave up (`on_unreachable = "next"`): the
+    /// run's outcome once the last target is done.
+    #[serde(default)]
+    given_up: Option<Outcome>,
+    /// The progress watch of the current phase ([`Supervisor::watch`]).
+    #[serde(default)]
+    watch: Watch,
 }
+
+/// The progress of one phase (with a map): the least sum of the drones' distances to C* and
+/// the largest sum of their goal indices so far, and the tick either last improved.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+struct Watch {
+    phase: usize,
+    nearest: f64,
+    furthest: usize,
+    since: u64,
+}
+
+/// Ticks a phase may go on without progress (the chain no nearer C*, by [`WATCH_GAIN`] m in
+/// all, and its goals no further along the path) before a supervisor with a map treats it as
+/// stalled and replans (ours: a chain that dithers at a polygon edge, never at rest, would
+/// otherwise wait for the tick limit).
+pub const WATCH_TICKS: u64 = 80;
+
+/// m, the gain in the summed distance to C* that counts as progress.
+pub const WATCH_GAIN: f64 = 0.1;
 
 impl Supervisor {
     /// A supervisor for a mission; nothing is planned until the first step.
@@ -292,6 +331,8 @@ impl Supervisor {
             replanning: false,
             replans_total: 0,
             tick_mapped: Vec::new(),
+            given_up: None,
+            watch: Watch::default(),
         }
         .with_map()
     }
@@ -385,6 +426,7 @@ impl Supervisor {
     pub fn stop(&mut self, outcome: Outcome, tick: u64) {
         if self.outcome.is_none() {
             self.close_phase(tick, false, outcome.name());
+            self.end_target(outcome);
             self.outcome = Some(outcome);
             self.stage = Stage::Done;
         }
@@ -408,6 +450,7 @@ impl Supervisor {
         }
         // A stage may hand over to another within the same tick (plan -> follow, ...); the loop
         // is bounded because every hand-over moves forward in the mission.
+        self.watch(obs.tick, &positions);
         let mut goals = None;
         for _ in 0..8 {
             match self.advance(obs, &positions, planner) {
@@ -421,12 +464,111 @@ impl Supervisor {
         let goals = goals.unwrap_or_else(|| self.last_goals.clone());
         self.last_goals = goals.clone();
         Directive {
-            goals,
+            goals: self.steer(&positions, goals),
             targets: self.config_star.clone(),
             phase: self.phase_name().into(),
             strategy: self.strategy.name(),
             outcome: self.outcome,
             mapped: std::mem::take(&mut self.tick_mapped),
+        }
+    }
+
+    /// With a map (`on_unknown = "replan"`), the goals the MPC is given: a moving drone whose
+    /// straight line to its goal runs through a known or seen obstacle, or through the disc the
+    /// GS or a drone standing still keeps clear, heads for a via-point round it instead
+    /// ([`crate::steer`]). The supervisor's own logic keeps the goals themselves.
+    fn steer(&self, pos: &[Vec2], goals: Vec<Vec2>) -> Vec<Vec2> {
+        let Some(map) = &self.map else {
+            return goals;
+        };
+        if !matches!(
+            self.stage,
+            Stage::Follow(_) | Stage::Sequence { .. } | Stage::Backtrack { .. }
+        ) || goals.len() != pos.len()
+        {
+            return goals;
+        }
+        let p = &self.cfg.params;
+        let nd = pos.len();
+        let moving: Vec<bool> = (0..nd)
+            .map(|i| (goals[i] - pos[i]).norm() >= p.goal_tolerance)
+            .collect();
+        if !moving.iter().any(|&m| m) {
+            return goals;
+        }
+        let gs = self.cfg.ground_station;
+        // Drone Nd keeps d_min from the GS (its tether's other end), the others two vehicles'
+        // radii; every drone keeps d_min from one standing still.
+        let discs: Vec<Vec<Disc>> = (0..nd)
+            .map(|i| {
+                let gs_keep = if i + 1 == nd {
+                    p.d_min + GOAL_SEPARATION
+                } else {
+                    2.0 * p.drone_radius + p.clearance_margin + GOAL_SEPARATION
+                };
+                let mut d: Vec<Disc> = vec![(gs, gs_keep)];
+                d.extend(
+                    (0..nd)
+                        .filter(|&j| j != i && !moving[j])
+                        .map(|j| (pos[j], p.d_min + GOAL_SEPARATION)),
+                );
+                d
+            })
+            .collect();
+        if (0..nd).all(|i| !moving[i] || clear_of_discs(pos[i], goals[i], &discs[i])) {
+            return goals;
+        }
+        let mut focus = pos.to_vec();
+        focus.extend_from_slice(&goals);
+        focus.push(gs);
+        let cfg = SteerConfig::from_params(p);
+        let grid = SteerGrid::build(&cfg, &focus, &self.cfg.known, map.points());
+        (0..nd)
+            .map(|i| {
+                if moving[i] {
+                    grid.via(pos[i], goals[i], &discs[i])
+                } else {
+                    goals[i]
+                }
+            })
+            .collect()
+    }
+
+    /// With a map, a path following or a sequence that has made no progress for
+    /// [`WATCH_TICKS`] ticks is stalled: the chain holds where it is and replans (or the target
+    /// is given up after `max_replans`), as when it stands at rest short of its goals.
+    fn watch(&mut self, tick: u64, pos: &[Vec2]) {
+        if self.map.is_none() {
+            return;
+        }
+        let furthest = match &self.stage {
+            Stage::Follow(f) => f.t.iter().sum(),
+            Stage::Sequence { .. } => 0,
+            _ => return,
+        };
+        let Some(cstar) = self.config_star.as_ref().filter(|c| c.len() == pos.len()) else {
+            return;
+        };
+        let nearest: f64 = pos.iter().zip(cstar).map(|(a, b)| (a - b).norm()).sum();
+        let w = &mut self.watch;
+        if w.phase != self.phases.len() {
+            *w = Watch {
+                phase: self.phases.len(),
+                nearest,
+                furthest,
+                since: tick,
+            };
+            return;
+        }
+        if nearest < w.nearest - WATCH_GAIN || furthest > w.furthest {
+            w.nearest = w.nearest.min(nearest);
+            w.furthest = w.furthest.max(furthest);
+            w.since = tick;
+        } else if tick.saturating_sub(w.since) >= WATCH_TICKS {
+            self.stage = Stage::Blocked {
+                goals: pos.to_vec(),
+                stalled: true,
+            };
         }
     }
 
@@ -484,14 +626,16 @@ impl Supervisor {
                         "blocked by an obstacle on the path".to_string()
                     };
                     self.close_phase(obs.tick, false, &note);
-                    self.outcome = Some(Outcome::Blocked);
-                    self.stage = Stage::Done;
+                    self.give_up(Outcome::Blocked, pos);
+                    if self.outcome.is_none() {
+                        return None;
+                    }
                 }
                 Some(goals)
             }
             Stage::Plan => {
                 let Some(&target) = self.cfg.targets.get(self.mission_index) else {
-                    self.outcome = Some(Outcome::Completed);
+                    self.outcome = Some(self.given_up.unwrap_or(Outcome::Completed));
                     self.stage = Stage::Done;
                     return Some(pos.to_vec());
                 };
@@ -559,10 +703,11 @@ impl Supervisor {
                         backtrack_exit: None,
                         note,
                         mapped,
+                        target_index: self.mission_index,
+                        outcome: None,
                     });
-                    self.outcome = Some(outcome);
-                    self.stage = Stage::Done;
-                    return Some(pos.to_vec());
+                    self.give_up(outcome, pos);
+                    return self.outcome.is_some().then(|| pos.to_vec());
                 }
                 let cstar = answer.configuration.clone();
                 let free = answer.free.clamp(1, nd);
@@ -598,6 +743,8 @@ impl Supervisor {
                     backtrack_exit: None,
                     note: String::new(),
                     mapped,
+                    target_index: self.mission_index,
+                    outcome: None,
                 });
                 self.stage = match self.strategy.clone() {
                     Strategy::PathFollow => {
@@ -713,7 +860,15 @@ impl Supervisor {
                 // ends), so the chain moves on along the path, whose later samples may lie in
                 // the polygons the new positions give.
                 let unchanged = f.last_goals.as_ref().is_some_and(|g| *g == goals);
-                if unchanged && !on_goals && at_rest(obs.states, p.rest_speed) {
+                let at_caps = (0..nd).all(|i| !f.moving[i] || f.t[i] >= f.caps[i]);
+                // With a map, a chain at rest on its final goals but not on C* (within
+                // `goal_tolerance`, not `target_tolerance`: a tether held off an obstacle seen
+                // near C*) stalls too, so it is replanned around what was seen.
+                let short = self.map.is_some()
+                    && on_goals
+                    && at_caps
+                    && !reached(pos, &cstar, obs.states, &p);
+                if unchanged && (!on_goals || short) && at_rest(obs.states, p.rest_speed) {
                     f.stall += 1;
                 } else {
                     f.stall = 0;
@@ -726,7 +881,6 @@ impl Supervisor {
                 // stalled `STALLS_BEFORE_REPLAN` times) is replanned from where the chain stands,
                 // as after a fired obstacle check: the goal it waits for lies where its polygons
                 // never reach (behind an obstacle, seen or not).
-                let at_caps = (0..nd).all(|i| !f.moving[i] || f.t[i] >= f.caps[i]);
                 if stalled && self.map.is_some() && f.gather.is_none() {
                     f.stalls += 1;
                     if at_caps || f.stalls >= STALLS_BEFORE_REPLAN {
@@ -922,10 +1076,42 @@ impl Supervisor {
 
     fn finish_phase(&mut self, tick: u64) {
         self.close_phase(tick, true, "");
+        self.end_target(Outcome::Completed);
         self.replans = 0;
         self.held = self.config_star.clone().unwrap_or_default();
         self.mission_index += 1;
         self.stage = Stage::Plan;
+    }
+
+    /// Gives up the current target with `outcome` (its last phase is closed): the mission goes
+    /// on to the next target from where the chain stands (`on_unreachable = "next"`) or ends
+    /// (`"end"`, the thesis).
+    fn give_up(&mut self, outcome: Outcome, pos: &[Vec2]) {
+        self.end_target(outcome);
+        match self.cfg.on_unreachable {
+            OnUnreachable::End => {
+                self.outcome = Some(outcome);
+                self.stage = Stage::Done;
+            }
+            OnUnreachable::Next => {
+                self.given_up.get_or_insert(outcome);
+                self.replans = 0;
+                self.replanning = false;
+                self.held = pos.to_vec();
+                self.mission_index += 1;
+                self.stage = Stage::Plan;
+            }
+        }
+    }
+
+    /// Marks the last phase, if it is the current target's, with how the target ended.
+    fn end_target(&mut self, outcome: Outcome) {
+        if let Some(rec) = self.phases.last_mut()
+            && rec.target_index == self.mission_index
+            && rec.outcome.is_none()
+        {
+            rec.outcome = Some(outcome);
+        }
     }
 
     fn close_phase(&mut self, tick: u64, reached: bool, note: &str) {
@@ -1090,6 +1276,7 @@ mod tests {
             max_ticks,
             on_unknown,
             max_replans,
+            on_unreachable: OnUnreachable::default_for(on_unknown),
             map: MapConfig::default(),
             known: Vec::new(),
         }

@@ -205,6 +205,7 @@ pub fn generate(seed: u64, index: usize, nd: usize) -> Generated {
             targets: targets.iter().map(|p| [p.x, p.y]).collect(),
             max_ticks: Some(600 + 200 * nd as u64),
             on_unknown: None,
+            on_unreachable: None,
             max_replans: None,
         },
         obstacles: obstacles
