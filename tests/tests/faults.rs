@@ -97,6 +97,44 @@ fn a_stalled_mpc_in_real_time_is_survived() {
     );
 }
 
+/// Issue 18: in real time the replan is asked asynchronously. The planner answers the replan
+/// of the unknown wall 2 s late (`--stall planner@1:2000`, its first request after the offline
+/// one): the ticks go on meanwhile, the chain holding in phase `planning`, and the mission
+/// completes. A planner asked synchronously would hold the supervisor, and the directive with
+/// it, for the 2 s (40 periods at x10): the recorder would see no `planning` ticks.
+#[test]
+fn a_slow_replan_in_real_time_holds_the_chain_without_stalling_the_tick() {
+    let out = scratch_dir("faults-async-plan").join("x10");
+    let sc = workspace_path("launch/scenarios/unknown-wall.toml");
+    let r = stem_env(
+        &[
+            "launch",
+            &sc.display().to_string(),
+            "--out",
+            &out.display().to_string(),
+            "--no-plots",
+            "--rate",
+            "x10",
+            "--stall",
+            "planner@1:2000",
+        ],
+        &[],
+    );
+    assert!(!r.panicked(), "{}", r.stderr);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let s = summary(&out);
+    assert_eq!(s["outcome"], "completed");
+    assert_eq!(s["safety"]["collisions"], 0);
+    let ticks = std::fs::read_to_string(out.join("ticks.jsonl")).expect("ticks.jsonl");
+    let planning = ticks
+        .lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .filter(|t| t["phase"] == "planning")
+        .count();
+    // 2 s at 50 ms a tick, less the tenth of a period each tick waits for the answer.
+    assert!(planning >= 25, "{planning} planning ticks");
+}
+
 /// Issue 17, item 7: a stage killed as the mission ends. Before: the recorder waited out its
 /// 10 s grace for the dead LiDAR's report, and the fault was missing from the summary.
 #[test]

@@ -32,6 +32,7 @@ fn run(cli: &Cli) -> Result<()> {
     let _g2 = ws
         .attach_notification(report.listener())
         .map_err(attach_err)?;
+    let mut stalled = false;
     loop {
         if wait(&ws, POLL)? == Wake::Stop {
             return Ok(());
@@ -39,7 +40,12 @@ fn run(cli: &Cli) -> Result<()> {
         // Every stage reports once, when the run has ended.
         let ended = report.drain(|_, _| {})? > 0;
         server.serve(&mut |tick, q| {
-            cli.stage.maybe_stall(tick);
+            // `--stall planner@TICK:MS`: the planner does not tick, so the first request of
+            // tick TICK or later is answered MS late (once).
+            if let Some(s) = cli.stage.stall.filter(|s| !stalled && tick >= s.tick) {
+                stalled = true;
+                cli.stage.maybe_stall(s.tick);
+            }
             stem_core::sim::answer(&cfg, q)
         })?;
         if ended {

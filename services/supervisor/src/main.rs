@@ -176,37 +176,49 @@ fn run(cli: &Cli) -> Result<()> {
             let t0 = now_ns();
             let mut planner_ns = 0u64;
             let mut failure: Option<RuntimeError> = None;
+            // In real time the planner answers asynchronously: a query whose answer is not in
+            // within a tenth of the period leaves the chain holding (phase `planning`) and is
+            // asked again on the next tick, so a slow plan never stalls the tick. In lockstep
+            // the tick waits for the answer, as `stem sim` does.
+            let budget = cli.stage.rate.period(sc.params.ts).map(|p| p / 10);
             let mut ask = |q: &stem_core::supervisor::PlanQuery| {
                 let a = now_ns();
-                let answer = match planner.ask(
-                    tick,
-                    q,
-                    Duration::from_millis(50),
-                    Duration::from_secs(5),
-                    &mut || !bus.termination_requested(),
-                ) {
-                    Ok(Some(ans)) => ans,
-                    Ok(None) => PlanAnswer {
-                        solved: false,
-                        configuration: q.current.clone(),
-                        free: 0,
-                        message: "planner: no answer (stopped)".into(),
-                    },
+                let asked = match budget {
+                    Some(wait) => planner.poll(tick, q, wait, Duration::from_secs(5)),
+                    None => planner
+                        .ask(
+                            tick,
+                            q,
+                            Duration::from_millis(50),
+                            Duration::from_secs(5),
+                            &mut || !bus.termination_requested(),
+                        )
+                        .map(|a| {
+                            Some(a.unwrap_or_else(|| PlanAnswer {
+                                solved: false,
+                                configuration: q.current.clone(),
+                                free: 0,
+                                message: "planner: no answer (stopped)".into(),
+                            }))
+                        }),
+                };
+                let answer = match asked {
+                    Ok(a) => a,
                     Err(e) => {
                         let msg = format!("planner: {e}");
                         failure = Some(e);
-                        PlanAnswer {
+                        Some(PlanAnswer {
                             solved: false,
                             configuration: q.current.clone(),
                             free: 0,
                             message: msg,
-                        }
+                        })
                     }
                 };
                 planner_ns += now_ns().saturating_sub(a);
                 answer
             };
-            let d = sup.step(&obs, &mut ask);
+            let d = sup.step_async(&obs, &mut ask);
             if let Some(e) = failure {
                 return Err(e);
             }

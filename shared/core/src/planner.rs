@@ -76,6 +76,11 @@ pub struct PlannerConfig {
     /// multiplied by 10, up to `penalty * 1e6`, whenever the elastic QP leaves a slack
     /// saturated, and raised to twice the largest multiplier.
     pub penalty: f64,
+    /// Compute a clearance row only when a QP, a correction or an update needs it (its lower
+    /// bound, the distance to the ellipse's centre less its bounding radius, keeps it out of
+    /// every QP until then). The result is the same either way (test
+    /// `lazy_rows_give_the_same_plans`); `false` computes every row at every iterate.
+    pub lazy_rows: bool,
 }
 
 impl PlannerConfig {
@@ -98,6 +103,7 @@ impl PlannerConfig {
             held_tolerance: 2.0 * params.target_tolerance,
             max_iterations: 100,
             penalty: 10.0,
+            lazy_rows: true,
         }
     }
 
@@ -824,13 +830,111 @@ impl Lin {
     }
 }
 
+/// A clearance constraint whose linearisation is computed only when asked for: its value has
+/// a lower bound (the distance to the ellipse's centre less its bounding radius) that keeps it
+/// out of every QP until the iterate comes near. Exact whenever used, so the SQP is the same
+/// as with every constraint computed at once, with fewer closest-point computations.
+enum Source {
+    Point {
+        i: usize,
+        p: Vec2,
+        e: Ellipse,
+        clear: f64,
+    },
+    Segment {
+        a: Option<usize>,
+        b: Option<usize>,
+        p: Vec2,
+        q: Vec2,
+        e: Ellipse,
+        clear: f64,
+    },
+}
+
+impl Source {
+    fn lin(&self) -> Lin {
+        match *self {
+            Source::Point { i, p, e, clear } => {
+                let pc = point_ellipse_closest(&e, p);
+                Lin {
+                    value: pc.distance - clear,
+                    a: Some(i),
+                    ga: pc.normal,
+                    b: None,
+                    gb: Vec2::zeros(),
+                    lipschitz: std::f64::consts::SQRT_2,
+                }
+            }
+            Source::Segment {
+                a,
+                b,
+                p,
+                q,
+                e,
+                clear,
+            } => {
+                let sc = segment_ellipse_closest(&e, p, q);
+                Lin {
+                    value: sc.distance - clear,
+                    a,
+                    ga: (1.0 - sc.t) * sc.normal,
+                    b,
+                    gb: sc.t * sc.normal,
+                    lipschitz: std::f64::consts::SQRT_2,
+                }
+            }
+        }
+    }
+}
+
+/// One constraint of an [`Eval`]: computed, or deferred with a positive lower bound on its value.
+struct Slot {
+    lower: f64,
+    lipschitz: f64,
+    lin: std::cell::OnceCell<Lin>,
+    source: Option<Source>,
+}
+
+impl Slot {
+    fn now(l: Lin) -> Self {
+        Self {
+            lower: l.value,
+            lipschitz: l.lipschitz,
+            lin: std::cell::OnceCell::from(l),
+            source: None,
+        }
+    }
+
+    /// `source`, deferred when `lower` (a lower bound on its value) is positive.
+    fn of(source: Source, lower: f64) -> Self {
+        if lower > 0.0 {
+            Self {
+                lower,
+                lipschitz: std::f64::consts::SQRT_2,
+                lin: std::cell::OnceCell::new(),
+                source: Some(source),
+            }
+        } else {
+            Self::now(source.lin())
+        }
+    }
+
+    /// The exact linearisation.
+    fn get(&self) -> &Lin {
+        self.lin.get_or_init(|| match &self.source {
+            Some(s) => s.lin(),
+            None => unreachable!("a slot without a source is computed at once"),
+        })
+    }
+}
+
 /// Constraint values and gradients at one iterate.
 struct Eval {
     f: f64,
     grad: Vec<f64>,
     /// Nonconvex and convex-lower-bound constraints: tether minimum length, drone and tether
     /// clearances.
-    lins: Vec<Lin>,
+    lins: Vec<Slot>,
     /// Tether vectors `x_i - next_i`, one per free tether.
     tethers: Vec<Vec2>,
     /// Largest violation over every constraint (0 when feasible).
@@ -978,6 +1082,15 @@ impl<'a> Problem<'a> {
         self.cfg.alpha * lead.norm_squared() + self.cfg.beta * t + self.held_cost
     }
 
+    /// The row of `source`, deferred when lazy ([`PlannerConfig::lazy_rows`]).
+    fn slot(&self, source: Source, lower: f64) -> Slot {
+        if self.cfg.lazy_rows {
+            Slot::of(source, lower)
+        } else {
+            Slot::now(source.lin())
+        }
+    }
+
     fn eval(&self, x: &[Vec2]) -> Eval {
         let cfg = self.cfg;
         let n = self.n;
@@ -1010,44 +1123,44 @@ impl<'a> Problem<'a> {
             };
             violation = violation.max(len - cfg.tether_max);
             let ends = usize::from(a.is_some()) + usize::from(b.is_some());
-            lins.push(Lin {
+            lins.push(Slot::now(Lin {
                 value: len - cfg.tether_min,
                 a,
                 ga: u,
                 b,
                 gb: -u,
                 lipschitz: ends as f64 * std::f64::consts::SQRT_2,
-            });
+            }));
         }
         for (i, &p) in x.iter().enumerate() {
             for e in &cfg.obstacles {
-                let pc = point_ellipse_closest(e, p);
-                lins.push(Lin {
-                    value: pc.distance - cfg.delta,
-                    a: Some(i),
-                    ga: pc.normal,
-                    b: None,
-                    gb: Vec2::zeros(),
-                    lipschitz: std::f64::consts::SQRT_2,
-                });
+                let lower = (p - e.center()).norm() - e.bounding_radius() - cfg.delta;
+                let clear = cfg.delta;
+                lins.push(self.slot(Source::Point { i, p, e: *e, clear }, lower));
             }
         }
         for &(t, a, b) in &self.ends {
             let (p, q) = (self.slot_pos(x, t), self.slot_pos(x, t + 1));
             for e in &cfg.obstacles {
-                let sc = segment_ellipse_closest(e, p, q);
-                lins.push(Lin {
-                    value: sc.distance - cfg.sigma,
-                    a,
-                    ga: (1.0 - sc.t) * sc.normal,
-                    b,
-                    gb: sc.t * sc.normal,
-                    lipschitz: std::f64::consts::SQRT_2,
-                });
+                let lower =
+                    point_segment_distance(e.center(), p, q) - e.bounding_radius() - cfg.sigma;
+                let clear = cfg.sigma;
+                lins.push(self.slot(
+                    Source::Segment {
+                        a,
+                        b,
+                        p,
+                        q,
+                        e: *e,
+                        clear,
+                    },
+                    lower,
+                ));
             }
         }
+        // A deferred constraint's lower bound is positive: it never adds to the violation.
         for l in &lins {
-            violation = violation.max(-l.value);
+            violation = violation.max(-l.lower);
         }
         Eval {
             f: self.cost(x),
@@ -1104,7 +1217,7 @@ impl<'a> Problem<'a> {
     fn model_violation(&self, e: &Eval, used: &[usize], d: &[f64]) -> f64 {
         let mut viol = 0.0_f64;
         for &j in used {
-            viol = viol.max(-e.lins[j].at(d));
+            viol = viol.max(-e.lins[j].get().at(d));
         }
         for idx in 0..self.ends.len() {
             viol = viol.max(self.tether_after(e, idx, d).norm() - self.cfg.tether_max);
@@ -1117,12 +1230,16 @@ impl<'a> Problem<'a> {
     fn qp(&self, e: &Eval, hess: &[f64], radius: f64, mu: f64) -> Option<Qp> {
         let n = self.n;
         let nv = 2 * n;
-        // Constraints that can become active within the box.
+        // Constraints that can become active within the box (a deferred one only once its
+        // lower bound says it might: its exact value is never below it).
         let used: Vec<usize> = e
             .lins
             .iter()
             .enumerate()
-            .filter(|(_, l)| l.value <= l.lipschitz * radius + 1e-6)
+            .filter(|(_, l)| {
+                l.lower <= l.lipschitz * radius + 1e-6
+                    && l.get().value <= l.lipschitz * radius + 1e-6
+            })
             .map(|(j, _)| j)
             .collect();
         let ml = used.len();
@@ -1149,7 +1266,7 @@ impl<'a> Problem<'a> {
         let mut row = 0;
         for &j in &used {
             // -J d - s <= c
-            let l = &e.lins[j];
+            let l = e.lins[j].get();
             for (drone, g) in [(l.a, l.ga), (l.b, l.gb)] {
                 if let Some(dr) = drone {
                     for c in 0..2 {
@@ -1397,9 +1514,9 @@ impl<'a> Problem<'a> {
         let m = d.len();
         let mut rows: Vec<(Vec<f64>, f64)> = Vec::new();
         for &j in used {
-            let l = &e.lins[j];
+            let l = e.lins[j].get();
             if l.at(d).abs() <= 1e-7 {
-                rows.push((l.dense(m), -et.lins[j].value));
+                rows.push((l.dense(m), -et.lins[j].get().value));
             }
         }
         for (idx, &(_, a, b)) in self.ends.iter().enumerate() {
@@ -1463,7 +1580,7 @@ impl<'a> Problem<'a> {
             if lam == 0.0 {
                 continue;
             }
-            let (g0, g1) = (e0.lins[j].dense(m), e1.lins[j].dense(m));
+            let (g0, g1) = (e0.lins[j].get().dense(m), e1.lins[j].get().dense(m));
             for i in 0..m {
                 y[i] -= lam * (g1[i] - g0[i]);
             }
@@ -1991,6 +2108,42 @@ mod tests {
                 free: 3,
             },
         )
+    }
+
+    /// The lazy clearance rows change nothing: the same plans, bit for bit, on the thesis
+    /// world and on generated worlds with every obstacle known, first problems and replans.
+    #[test]
+    fn lazy_rows_give_the_same_plans() {
+        let mut cases: Vec<(PlannerConfig, Vec<Vec2>, Vec2)> = Vec::new();
+        cases.push((thesis_cfg(), initial(), v(11.5, 8.5)));
+        for seed in 1..=6 {
+            let g = crate::sweep::generate(seed, 0, 3 + (seed as usize % 3));
+            let sc = Scenario::from_toml_str(&g.to_toml().expect("toml"), "g").expect("valid");
+            let mut cfg = PlannerConfig::from_scenario(&sc);
+            for o in sc.obstacles.iter().filter(|o| !o.known) {
+                cfg.obstacles.push(o.ellipse);
+                cfg.obstacle_ids.push(cfg.obstacle_ids.len() + 1);
+            }
+            cases.push((cfg, sc.initial.clone(), sc.targets[0]));
+        }
+        for (cfg, current, target) in cases {
+            let mut eager = cfg.clone();
+            eager.lazy_rows = false;
+            let req = PlanRequest {
+                current: current.clone(),
+                target,
+                free: current.len(),
+            };
+            let (a, b) = (plan(&cfg, &req), plan(&eager, &req));
+            assert_eq!(a.configuration, b.configuration);
+            assert_eq!(a.cost.to_bits(), b.cost.to_bits());
+            let (a, b) = (
+                plan_replan(&cfg, &current, target),
+                plan_replan(&eager, &current, target),
+            );
+            assert_eq!(a.configuration, b.configuration);
+            assert_eq!(a.free, b.free);
+        }
     }
 
     #[test]

@@ -1567,6 +1567,30 @@ semi_axes = [1.5, 1.0]
         assert_eq!((ts.key.as_str(), ts.value.as_str()), ("params.ts", "0.5"));
     }
 
+    /// `on_unreachable` defaults to `next` with `on_unknown = "replan"` and to `end` with
+    /// `"stop"`; a written value wins; an unknown one is an error at its place.
+    #[test]
+    fn on_unreachable_follows_on_unknown_unless_written() {
+        let with = |extra: &str| {
+            BASE.replace(
+                "targets = [[11.5, 8.5]]",
+                &format!("targets = [[11.5, 8.5]]\n{extra}"),
+            )
+        };
+        let s = parse(BASE).expect("valid");
+        assert_eq!(
+            (s.on_unknown, s.on_unreachable),
+            (OnUnknown::Replan, OnUnreachable::Next)
+        );
+        let s = parse(&with("on_unknown = \"stop\"")).expect("valid");
+        assert_eq!(s.on_unreachable, OnUnreachable::End);
+        let s = parse(&with("on_unknown = \"stop\"\non_unreachable = \"next\"")).expect("valid");
+        assert_eq!(s.on_unreachable, OnUnreachable::Next);
+        let e = error(&with("on_unreachable = \"maybe\""), ErrorKind::Syntax);
+        assert!(e.to_string().contains("expected `end` or `next`"), "{e}");
+        assert_at(&e, 6, 18);
+    }
+
     #[test]
     fn written_values_are_reported_as_file() {
         let text = format!(

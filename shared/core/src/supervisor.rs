@@ -291,6 +291,18 @@ pub struct Supervisor {
     /// The progress watch of the current phase ([`Supervisor::watch`]).
     #[serde(default)]
     watch: Watch,
+    /// A plan asked for and not answered yet ([`Supervisor::step_async`]).
+    #[serde(default)]
+    pending: Option<Pending>,
+}
+
+/// A query to the planner whose answer is not in yet, the positions the chain holds meanwhile,
+/// and the first answer when the second query (without the map) is the one waited for.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct Pending {
+    query: PlanQuery,
+    hold: Vec<Vec2>,
+    answer: Option<PlanAnswer>,
 }
 
 /// The progress of one phase (with a map): the least sum of the drones' distances to C* and
@@ -333,6 +345,7 @@ impl Supervisor {
             tick_mapped: Vec::new(),
             given_up: None,
             watch: Watch::default(),
+            pending: None,
         }
         .with_map()
     }
@@ -372,7 +385,7 @@ impl Supervisor {
         fresh.then(|| PlanQuery {
             current: initial.to_vec(),
             target,
-            replan: false,
+            replan: self.map.is_some(),
             mapped: Vec::new(),
         })
     }
@@ -432,11 +445,25 @@ impl Supervisor {
         }
     }
 
-    /// One tick.
+    /// One tick, the planner answering at once (in process, and the process graph in
+    /// lockstep).
     pub fn step(
         &mut self,
         obs: &Observation<'_>,
         planner: &mut dyn FnMut(&PlanQuery) -> PlanAnswer,
+    ) -> Directive {
+        self.step_async(obs, &mut |q: &PlanQuery| Some(planner(q)))
+    }
+
+    /// One tick with a planner that may not have answered yet (the process graph in real
+    /// time): `planner` returns `None` while the answer to the query is not in; the chain then
+    /// holds where it stood when the query was made, the phase stays `planning`, and the same
+    /// query is asked again on the next tick (a query never changes while it waits: the map
+    /// it carries is the map of the tick it was made on).
+    pub fn step_async(
+        &mut self,
+        obs: &Observation<'_>,
+        planner: &mut dyn FnMut(&PlanQuery) -> Option<PlanAnswer>,
     ) -> Directive {
         let positions: Vec<Vec2> = obs.states.iter().map(|s| s.p).collect();
         if let Some(map) = &mut self.map {
@@ -473,9 +500,9 @@ impl Supervisor {
         }
     }
 
-    /// With a map (`on_unknown = "replan"`), the goals the MPC is given: a moving drone whose
-    /// straight line to its goal runs through a known or seen obstacle, or through the disc the
-    /// GS or a drone standing still keeps clear, heads for a via-point round it instead
+    /// With a map (`on_unknown = "replan"`), the goals the MPC is given: drone Nd, when its
+    /// straight line to its goal runs through the `d_min` disc it keeps round the GS, heads for
+    /// a via-point round the disc (and round the known and seen obstacles) instead
     /// ([`crate::steer`]). The supervisor's own logic keeps the goals themselves.
     fn steer(&self, pos: &[Vec2], goals: Vec<Vec2>) -> Vec<Vec2> {
         let Some(map) = &self.map else {
@@ -497,22 +524,17 @@ impl Supervisor {
             return goals;
         }
         let gs = self.cfg.ground_station;
-        // Drone Nd keeps d_min from the GS (its tether's other end), the others two vehicles'
-        // radii; every drone keeps d_min from one standing still.
+        // Drone Nd keeps d_min from the GS, its tether's other end: the one disc that pins a
+        // drone (the others keep two vehicle radii from the GS, and the MPC slides a drone
+        // round another; discs round the drones held while the chain gathers sent drones the
+        // long way round them, measured on thesis-unknown-occluding: 186 -> 206 ticks).
         let discs: Vec<Vec<Disc>> = (0..nd)
             .map(|i| {
-                let gs_keep = if i + 1 == nd {
-                    p.d_min + GOAL_SEPARATION
+                if i + 1 == nd {
+                    vec![(gs, p.d_min + GOAL_SEPARATION)]
                 } else {
-                    2.0 * p.drone_radius + p.clearance_margin + GOAL_SEPARATION
-                };
-                let mut d: Vec<Disc> = vec![(gs, gs_keep)];
-                d.extend(
-                    (0..nd)
-                        .filter(|&j| j != i && !moving[j])
-                        .map(|j| (pos[j], p.d_min + GOAL_SEPARATION)),
-                );
-                d
+                    Vec::new()
+                }
             })
             .collect();
         if (0..nd).all(|i| !moving[i] || clear_of_discs(pos[i], goals[i], &discs[i])) {
@@ -588,7 +610,7 @@ impl Supervisor {
         &mut self,
         obs: &Observation<'_>,
         pos: &[Vec2],
-        planner: &mut dyn FnMut(&PlanQuery) -> PlanAnswer,
+        planner: &mut dyn FnMut(&PlanQuery) -> Option<PlanAnswer>,
     ) -> Option<Vec<Vec2>> {
         let p = self.cfg.params.clone();
         let nd = pos.len();
@@ -639,48 +661,91 @@ impl Supervisor {
                     self.stage = Stage::Done;
                     return Some(pos.to_vec());
                 };
-                let around = std::mem::take(&mut self.replanning);
-                let replan = self.mission_index > 0 || around;
-                let offline = if replan { None } else { self.offline.take() };
-                let mapped: Vec<[f64; 5]> = match (&self.map, replan) {
-                    (Some(map), true) => map
-                        .obstacles_near(
-                            &Chain {
-                                drones: pos,
-                                ground_station: self.cfg.ground_station,
+                let around = self.replanning;
+                // Beyond the thesis, with a map, the first target is planned as every later
+                // one (3.53: the fewest free drones from where the chain stands, the strategy
+                // by the triangle method) rather than by the first problem (every drone free,
+                // path following along Γ from the GS): a chain that starts anywhere moves only
+                // the drones it must (issue 18's first approach).
+                let first = self.mission_index == 0 && !around;
+                let replan = !first || self.map.is_some();
+                // The answer solved before tick 0 stands in for the first plan (made from the
+                // initial chain, with no map yet).
+                let offline = if first { self.offline.take() } else { None };
+                // The query is made once; while its answer is not in, it is asked again as it
+                // was, and the chain holds where it stood.
+                let pending = match self.pending.take() {
+                    Some(w) => w,
+                    None => {
+                        let mapped: Vec<[f64; 5]> = match (&self.map, replan) {
+                            (Some(map), true) if offline.is_none() => map
+                                .obstacles_near(
+                                    &Chain {
+                                        drones: pos,
+                                        ground_station: self.cfg.ground_station,
+                                    },
+                                    &[pos[0], target],
+                                    MAX_MAPPED,
+                                )
+                                .iter()
+                                .map(ellipse_row)
+                                .collect(),
+                            _ => Vec::new(),
+                        };
+                        Pending {
+                            query: PlanQuery {
+                                current: pos.to_vec(),
+                                target,
+                                replan,
+                                mapped,
                             },
-                            &[pos[0], target],
-                            MAX_MAPPED,
-                        )
-                        .iter()
-                        .map(ellipse_row)
-                        .collect(),
-                    _ => Vec::new(),
+                            hold: pos.to_vec(),
+                            answer: offline,
+                        }
+                    }
                 };
+                let mut pending = pending;
+                if pending.answer.is_none() {
+                    pending.answer = planner(&pending.query);
+                    if pending.answer.is_none() {
+                        let hold = pending.hold.clone();
+                        self.pending = Some(pending);
+                        return Some(hold);
+                    }
+                }
+                let Some(answer) = pending.answer.clone() else {
+                    return Some(pending.hold);
+                };
+                let failed = |a: &PlanAnswer| !a.solved || a.configuration.len() != nd;
+                // Not admissible around what has been seen: is it without the map (the known
+                // obstacles only)? Asked as a second query, answered asynchronously too.
+                let without_map = if failed(&answer) && !pending.query.mapped.is_empty() {
+                    let q = PlanQuery {
+                        mapped: Vec::new(),
+                        ..pending.query.clone()
+                    };
+                    match planner(&q) {
+                        Some(a) => Some(a),
+                        None => {
+                            let hold = pending.hold.clone();
+                            self.pending = Some(pending);
+                            return Some(hold);
+                        }
+                    }
+                } else {
+                    None
+                };
+                self.replanning = false;
+                let mapped = pending.query.mapped;
+                let pos = pending.hold.as_slice();
                 if !mapped.is_empty() {
                     self.tick_mapped = mapped.clone();
                 }
-                let answer = match offline {
-                    Some(a) => a,
-                    None => planner(&PlanQuery {
-                        current: pos.to_vec(),
-                        target,
-                        replan,
-                        mapped: mapped.clone(),
-                    }),
-                };
-                let failed = |a: &PlanAnswer| !a.solved || a.configuration.len() != nd;
                 if failed(&answer) {
                     // Not admissible around what has been seen but admissible without it (the
                     // known map only): the seen obstacles block the target, the run ends
                     // `blocked` with the planner's statement. Not even then: beyond reach.
-                    let in_map = !mapped.is_empty()
-                        && !failed(&planner(&PlanQuery {
-                            current: pos.to_vec(),
-                            target,
-                            replan,
-                            mapped: Vec::new(),
-                        }));
+                    let in_map = without_map.as_ref().is_some_and(|a| !failed(a));
                     let (outcome, note) = if in_map {
                         let note = format!(
                             "blocked: no admissible configuration in the map ({} mapped obstacles; {})",
@@ -1405,6 +1470,159 @@ mod tests {
         assert_eq!(restored.offline_query(&initial), None);
     }
 
+    /// An asynchronous planner: while the answer is not in, the chain holds where it stood
+    /// when the query was made (phase `planning`), the same query is asked again each tick, and
+    /// the answer, once in, starts the phase as the synchronous one does.
+    #[test]
+    fn a_plan_not_answered_yet_holds_the_chain_and_asks_the_same_query_again() {
+        let cfg = mission(
+            params(),
+            Vec2::zeros(),
+            vec![Vec2::new(6.0, 0.0)],
+            500,
+            OnUnknown::Replan,
+            5,
+        );
+        let answer = |q: &PlanQuery| PlanAnswer {
+            solved: true,
+            configuration: vec![q.target, Vec2::new(3.0, 0.0)],
+            free: 2,
+            message: String::new(),
+        };
+        let initial = [Vec2::new(1.0, 0.0), Vec2::new(0.5, 1.2)];
+        let state = initial.map(DroneState::at_rest);
+        let obs = |tick| Observation {
+            tick,
+            states: &state,
+            hits: &[],
+        };
+        let mut sync = Supervisor::new(cfg.clone());
+        let d_sync = sync.step(&obs(0), &mut |q| answer(q));
+        let mut lazy = Supervisor::new(cfg);
+        let mut queries: Vec<PlanQuery> = Vec::new();
+        for tick in 0..3 {
+            let d = lazy.step_async(&obs(tick), &mut |q| {
+                queries.push(q.clone());
+                None
+            });
+            assert_eq!(d.phase, "planning");
+            assert_eq!(d.goals, initial.to_vec(), "holds where it stood");
+            assert!(lazy.phases().is_empty());
+        }
+        assert_eq!(queries.len(), 3);
+        assert!(queries.iter().all(|q| *q == queries[0]), "the same query");
+        let d = lazy.step_async(&obs(3), &mut |q| Some(answer(q)));
+        assert_eq!(d.goals, d_sync.goals);
+        assert_eq!(d.phase, d_sync.phase);
+        assert_eq!(lazy.phases()[0].start_tick, 3);
+        assert_eq!(
+            lazy.phases()[0].configuration,
+            sync.phases()[0].configuration
+        );
+    }
+
+    /// With a map, a path following that makes no progress (the chain never nearer C*, its
+    /// goals no further) holds and replans after [`WATCH_TICKS`] ticks even if the chain never
+    /// comes to rest (a drone dithering at a polygon edge); without a map it waits.
+    #[test]
+    fn a_phase_without_progress_is_stalled_by_the_watch() {
+        for on_unknown in [OnUnknown::Replan, OnUnknown::Stop] {
+            let cfg = mission(
+                params(),
+                Vec2::zeros(),
+                vec![Vec2::new(6.0, 0.0)],
+                500,
+                on_unknown,
+                5,
+            );
+            let mut sup = Supervisor::new(cfg);
+            let planner = |q: &PlanQuery| PlanAnswer {
+                solved: true,
+                configuration: vec![q.target, Vec2::new(3.0, 0.0)],
+                free: 2,
+                message: String::new(),
+            };
+            // Never at rest, never anywhere else.
+            let state = [Vec2::new(1.0, 0.0), Vec2::new(0.5, 1.2)].map(|p| DroneState {
+                p,
+                v: Vec2::new(0.1, 0.0),
+            });
+            let mut blocked_at = None;
+            for tick in 0..200 {
+                let obs = Observation {
+                    tick,
+                    states: &state,
+                    hits: &[],
+                };
+                let d = sup.step(&obs, &mut |q| planner(q));
+                if d.phase == "blocked" && blocked_at.is_none() {
+                    blocked_at = Some(tick);
+                }
+            }
+            match on_unknown {
+                OnUnknown::Replan => {
+                    let at = blocked_at.expect("the watch stalled the phase");
+                    assert!((WATCH_TICKS..WATCH_TICKS + 5).contains(&at), "{at}");
+                }
+                OnUnknown::Stop => assert_eq!(blocked_at, None),
+            }
+        }
+    }
+
+    /// With `on_unreachable = "next"` a target the planner cannot reach is given up (its
+    /// phase says `infeasible`) and the mission goes on to the next; the run's outcome is the
+    /// given-up target's. With `"end"` the run ends there.
+    #[test]
+    fn an_unreachable_target_is_given_up_and_the_next_one_planned() {
+        for next in [true, false] {
+            let mut cfg = mission(
+                params(),
+                Vec2::zeros(),
+                vec![Vec2::new(60.0, 0.0), Vec2::new(5.0, 0.0)],
+                500,
+                OnUnknown::Replan,
+                5,
+            );
+            cfg.on_unreachable = if next {
+                OnUnreachable::Next
+            } else {
+                OnUnreachable::End
+            };
+            let planner = |q: &PlanQuery| PlanAnswer {
+                solved: q.target.x < 10.0,
+                configuration: vec![q.target, Vec2::new(2.5, 0.0)],
+                free: 2,
+                message: if q.target.x < 10.0 {
+                    String::new()
+                } else {
+                    "beyond reach".into()
+                },
+            };
+            let initial = [Vec2::new(1.0, 0.0), Vec2::new(0.5, 1.2)];
+            let state = initial.map(DroneState::at_rest);
+            let mut sup = Supervisor::new(cfg);
+            let obs = Observation {
+                tick: 0,
+                states: &state,
+                hits: &[],
+            };
+            let _ = sup.step(&obs, &mut |q| planner(q));
+            let ph = sup.phases();
+            assert_eq!(ph[0].target_index, 0);
+            assert_eq!(ph[0].outcome, Some(Outcome::Infeasible));
+            assert!(!ph[0].reached);
+            if next {
+                assert_eq!(ph.len(), 2, "{ph:?}");
+                assert_eq!(ph[1].target_index, 1);
+                assert_eq!(ph[1].outcome, None, "under way");
+                assert_eq!(sup.outcome(), None);
+            } else {
+                assert_eq!(ph.len(), 1);
+                assert_eq!(sup.outcome(), Some(Outcome::Infeasible));
+            }
+        }
+    }
+
     /// A one-drone mission in open space, driven by hand (goal reached = drone moved there):
     /// plan, path following to C*, completion, and the phase record.
     #[test]
@@ -1571,8 +1789,10 @@ mod tests {
             "{}",
             phases[2].note
         );
-        assert_eq!(with_map, 2);
-        assert!(phases[1..].iter().all(|p| !p.mapped.is_empty()));
+        // The first plan (tick 0, no answer solved before it) carries the wall seen at tick 0
+        // too: with a map the first target is planned as every later one.
+        assert_eq!(with_map, 3);
+        assert!(phases.iter().all(|p| !p.mapped.is_empty()));
         let map = map.expect("a map");
         assert_eq!((map.readings, map.replans), (21, 2));
         let (o, phases, ..) = fly(5, false);

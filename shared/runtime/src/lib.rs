@@ -694,6 +694,7 @@ impl Bus {
             response,
             next_id: 1,
             lost_announced: false,
+            outstanding: None,
         })
     }
 
@@ -963,9 +964,81 @@ pub struct PlanClient {
     next_id: u64,
     /// Whether the loss of a request to a vanished planner was told (once per loss).
     lost_announced: bool,
+    /// The request [`PlanClient::poll`] waits for.
+    outstanding: Option<Outstanding>,
+}
+
+/// A request sent by [`PlanClient::poll`] and not answered yet.
+struct Outstanding {
+    query: stem_core::supervisor::PlanQuery,
+    id: u64,
+    pending:
+        iceoryx2::pending_response::PendingResponse<Ipc, PlanRequestMsg, (), PlanResponseMsg, ()>,
+    sent: std::time::Instant,
 }
 
 impl PlanClient {
+    /// Asks without waiting for good (the process graph in real time): the answer to `query`
+    /// if it is in within `wait`, else `None`, the request staying out; asked again with the
+    /// same query, it goes on waiting for that request (sent again after `resend`, or at once
+    /// when no planner holds it any more). A different query replaces the one outstanding.
+    pub fn poll(
+        &mut self,
+        tick: u64,
+        query: &stem_core::supervisor::PlanQuery,
+        wait: Duration,
+        resend: Duration,
+    ) -> Result<Option<stem_core::supervisor::PlanAnswer>> {
+        let start = std::time::Instant::now();
+        let keep = self.outstanding.as_ref().is_some_and(|o| {
+            o.query == *query && o.sent.elapsed() < resend && o.pending.is_connected()
+        });
+        if !keep {
+            let id = self.next_id;
+            self.next_id += 1;
+            let mut req = self.client.loan().map_err(|e| ipc_err("plan request", e))?;
+            req.payload_mut()
+                .set(query)
+                .map_err(|e| RuntimeError::Input(e.to_string()))?;
+            req.payload_mut().id = id;
+            let mut h = Header::new(tick, 0.0, "supervisor");
+            h.stamp_ns = now_ns();
+            req.payload_mut().header = h;
+            let pending = req.send().map_err(|e| ipc_err("plan request send", e))?;
+            self.notify_request
+                .notify()
+                .map_err(|e| ipc_err("plan request notify", e))?;
+            self.outstanding = Some(Outstanding {
+                query: query.clone(),
+                id,
+                pending,
+                sent: std::time::Instant::now(),
+            });
+        }
+        loop {
+            if let Some(o) = &self.outstanding {
+                while let Some(r) = o
+                    .pending
+                    .receive()
+                    .map_err(|e| ipc_err("plan response", e))?
+                {
+                    if r.payload().id == o.id {
+                        let answer = r.payload().answer();
+                        self.outstanding = None;
+                        return Ok(Some(answer));
+                    }
+                }
+            }
+            let left = wait.saturating_sub(start.elapsed());
+            if left.is_zero() {
+                return Ok(None);
+            }
+            let _ = self
+                .response
+                .timed_wait(|_| {}, left.min(Duration::from_millis(5)));
+        }
+    }
+
     /// Sends a query and waits for its answer. `alive()` is asked every `poll` while waiting;
     /// when it says no, the wait ends with `None`. A query unanswered for `resend` is sent
     /// again (a planner that died with it is restarted by the launcher without it).
