@@ -107,7 +107,7 @@ fn a_slow_replan_in_real_time_holds_the_chain_without_stalling_the_tick() {
     let out = scratch_dir("faults-async-plan").join("x10");
     let sc = workspace_path("launch/scenarios/unknown-wall.toml");
     let r = stem_env(
-        &[
+        [
             "launch",
             &sc.display().to_string(),
             "--out",

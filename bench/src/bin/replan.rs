@@ -37,6 +37,10 @@ struct Cli {
     /// Fewest mapped obstacles a replan must carry to be timed.
     #[arg(long, default_value_t = 30)]
     min_mapped: usize,
+    /// Compute every clearance row of the planner at every iterate
+    /// (`PlannerConfig::lazy_rows = false`), to time what the lazy rows save.
+    #[arg(long)]
+    eager_rows: bool,
 }
 
 fn main() -> std::process::ExitCode {
@@ -101,7 +105,8 @@ fn main() -> std::process::ExitCode {
             if mapped.len() < cli.min_mapped {
                 continue;
             }
-            let cfg = planner_config(&sc);
+            let mut cfg = planner_config(&sc);
+            cfg.lazy_rows = !cli.eager_rows;
             let q = PlanQuery {
                 current: chain,
                 target,

@@ -1,18 +1,20 @@
-//! Steering round what is known and seen (beyond the thesis, issue 18): when the straight line
-//! from a drone to its goal runs through an obstacle (known, or mapped from the readings), or
-//! through the disc a held drone or the GS keeps clear, the MPC is given a via-point instead:
-//! the farthest point it can see of a shortest grid path to the goal.
+//! Steering round a disc (beyond the thesis, issue 18): when the straight line from a drone to
+//! its goal runs through a disc it must keep out of (the supervisor uses the `d_min` disc drone
+//! Nd keeps round the GS, its tether's other end), the MPC is given a via-point instead: the
+//! farthest point the drone can see of a shortest grid path to the goal, round the disc and
+//! round the known obstacles and the readings seen.
 //!
-//! The MPC tracks its reference with a short horizon: sent at a goal behind an obstacle's
-//! corner, or across the GS's `d_min` disc, it stops at the constraint nearest the goal and
-//! stays there (a local minimum the thesis's chains, which start near the GS on the side of
-//! their path, never meet). Steering changes only the references; every safety constraint
-//! stays the MPC's and the free space's, so a wrong via-point can cost time, never clearance.
+//! The MPC tracks its reference with a short horizon: sent across such a disc, a drone stops at
+//! the constraint nearest the goal and stays there (a local minimum the thesis's chains, which
+//! start near the GS on the side of their path, never meet). Steering changes only the
+//! references; every safety constraint stays the MPC's and the free space's, so a poor
+//! via-point can cost time, never clearance. A line through an obstacle alone keeps its goal
+//! ([`SteerGrid::via`]).
 //!
 //! Pure: a grid of [`SteerConfig::cell`] metres over the drones, their goals and the GS,
 //! cells within [`SteerConfig::clearance`] of a known obstacle or of a reading costly
-//! ([`OCCUPIED_COST`] times a free step, so a chain already too near an obstacle can still
-//! leave it), an 8-connected A* per drone whose line is blocked.
+//! ([`OCCUPIED_COST`] times a free step, so a drone already too near an obstacle can still
+//! leave it), an 8-connected A* for a drone whose line is blocked.
 
 use crate::Vec2;
 use crate::geometry::{Ellipse, point_segment_distance};

@@ -556,22 +556,24 @@ impl Supervisor {
             .collect()
     }
 
-    /// With a map, a path following or a sequence that has made no progress for
+    /// With a map, a path following, a sequence or a backtrack that has made no progress for
     /// [`WATCH_TICKS`] ticks is stalled: the chain holds where it is and replans (or the target
     /// is given up after `max_replans`), as when it stands at rest short of its goals.
     fn watch(&mut self, tick: u64, pos: &[Vec2]) {
         if self.map.is_none() {
             return;
         }
-        let furthest = match &self.stage {
-            Stage::Follow(f) => f.t.iter().sum(),
-            Stage::Sequence { .. } => 0,
-            _ => return,
-        };
         let Some(cstar) = self.config_star.as_ref().filter(|c| c.len() == pos.len()) else {
             return;
         };
-        let nearest: f64 = pos.iter().zip(cstar).map(|(a, b)| (a - b).norm()).sum();
+        let to_cstar: f64 = pos.iter().zip(cstar).map(|(a, b)| (a - b).norm()).sum();
+        // A backtrack moves away from C* on purpose: its progress is its goal indices alone.
+        let (nearest, furthest) = match &self.stage {
+            Stage::Follow(f) => (to_cstar, f.t.iter().sum()),
+            Stage::Sequence { .. } => (to_cstar, 0),
+            Stage::Backtrack { t, .. } => (f64::MAX, t.iter().sum()),
+            _ => return,
+        };
         let w = &mut self.watch;
         if w.phase != self.phases.len() {
             *w = Watch {
@@ -649,9 +651,8 @@ impl Supervisor {
                     };
                     self.close_phase(obs.tick, false, &note);
                     self.give_up(Outcome::Blocked, pos);
-                    if self.outcome.is_none() {
-                        return None;
-                    }
+                    // The mission goes on to the next target (run again) unless it has ended.
+                    self.outcome?;
                 }
                 Some(goals)
             }
