@@ -400,12 +400,9 @@ impl Row {
         self.summary().map_or(0, |s| s.safety.collisions)
     }
 
-    /// The last phase of target `i` ([`by_target`]).
+    /// The last phase of target `i` (a target takes one phase, and one more per replan).
     fn phase_of(s: &Summary, i: usize) -> Option<&PhaseRecord> {
-        by_target(&s.phases)
-            .filter(|&(t, _)| t == i)
-            .map(|(_, p)| p)
-            .last()
+        s.phases.iter().rfind(|p| p.target_index == i)
     }
 
     /// The oracle's class of target `i` (`None` when the run did not finish).
@@ -668,13 +665,6 @@ fn stuck(ticks: &Path, params: &Params, ground_station: Vec2) -> Result<Stuck, S
     })
 }
 
-/// Each phase with the index of its target: the phases are in order, one per target and one
-/// more per replan (`on_unknown = "replan"`); a target's phases end with the one that reached
-/// it, gave it up (`on_unreachable = "next"`) or the one the mission ended in.
-fn by_target(phases: &[PhaseRecord]) -> impl Iterator<Item = (usize, &PhaseRecord)> {
-    phases.iter().map(|p| (p.target_index, p))
-}
-
 /// The positions of one `ticks.jsonl` line (the other fields are skipped).
 #[derive(serde::Deserialize)]
 struct TickPositions {
@@ -695,8 +685,8 @@ fn oracle(scenario: &Scenario, summary: &Summary, ticks: &Path) -> Vec<bool> {
     let cfg = stem_core::sim::planner_config(&truth);
     // The tick each target's first phase started at.
     let mut starts: Vec<Option<u64>> = vec![None; scenario.targets.len()];
-    for (t, p) in by_target(&summary.phases) {
-        if let Some(s) = starts.get_mut(t) {
+    for p in &summary.phases {
+        if let Some(s) = starts.get_mut(p.target_index) {
             s.get_or_insert(p.start_tick);
         }
     }

@@ -20,11 +20,10 @@ fn fly(scenario: &str, dir_name: &str, plots: bool) -> Mission {
     )
 }
 
-fn fly_path(path: &str, dir_name: &str, plots: bool) -> Mission {
-    let scenario = path;
+fn fly_path(scenario: &str, dir_name: &str, plots: bool) -> Mission {
     let out = scratch_dir(dir_name);
     let out_s = out.display().to_string();
-    let mut args = vec!["sim", path, "--out", out_s.as_str()];
+    let mut args = vec!["sim", scenario, "--out", out_s.as_str()];
     if !plots {
         args.push("--no-plots");
     }

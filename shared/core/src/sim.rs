@@ -641,10 +641,8 @@ pub fn summary_message(outcome: Outcome, targets: usize, phases: &[PhaseRecord])
         .iter()
         .filter(|p| p.outcome.is_some_and(|o| o != Outcome::Completed))
         .collect();
-    let went_on = unreached.len() > 1
-        || unreached
-            .first()
-            .is_some_and(|u| !std::ptr::eq(*u, phases.last().unwrap_or(u)));
+    let last = phases.last().map_or(0, |p| p.target_index);
+    let went_on = unreached.iter().any(|u| u.target_index < last);
     if outcome != Outcome::Completed && went_on {
         let reached = phases.iter().filter(|p| p.reached).count();
         let why: Vec<String> = unreached

@@ -512,48 +512,34 @@ impl Supervisor {
             self.stage,
             Stage::Follow(_) | Stage::Sequence { .. } | Stage::Backtrack { .. }
         ) || goals.len() != pos.len()
+            || pos.is_empty()
         {
             return goals;
         }
         let p = &self.cfg.params;
-        let nd = pos.len();
-        let moving: Vec<bool> = (0..nd)
-            .map(|i| (goals[i] - pos[i]).norm() >= p.goal_tolerance)
-            .collect();
-        if !moving.iter().any(|&m| m) {
-            return goals;
-        }
-        let gs = self.cfg.ground_station;
+        let last = pos.len() - 1;
         // Drone Nd keeps d_min from the GS, its tether's other end: the one disc that pins a
         // drone (the others keep two vehicle radii from the GS, and the MPC slides a drone
         // round another; discs round the drones held while the chain gathers sent drones the
         // long way round them, measured on thesis-unknown-occluding: 186 -> 206 ticks).
-        let discs: Vec<Vec<Disc>> = (0..nd)
-            .map(|i| {
-                if i + 1 == nd {
-                    vec![(gs, p.d_min + GOAL_SEPARATION)]
-                } else {
-                    Vec::new()
-                }
-            })
-            .collect();
-        if (0..nd).all(|i| !moving[i] || clear_of_discs(pos[i], goals[i], &discs[i])) {
+        let gs = self.cfg.ground_station;
+        let disc: [Disc; 1] = [(gs, p.d_min + GOAL_SEPARATION)];
+        let (from, goal) = (pos[last], goals[last]);
+        if (goal - from).norm() < p.goal_tolerance || clear_of_discs(from, goal, &disc) {
             return goals;
         }
         let mut focus = pos.to_vec();
         focus.extend_from_slice(&goals);
         focus.push(gs);
-        let cfg = SteerConfig::from_params(p);
-        let grid = SteerGrid::build(&cfg, &focus, &self.cfg.known, map.points());
-        (0..nd)
-            .map(|i| {
-                if moving[i] {
-                    grid.via(pos[i], goals[i], &discs[i])
-                } else {
-                    goals[i]
-                }
-            })
-            .collect()
+        let grid = SteerGrid::build(
+            &SteerConfig::from_params(p),
+            &focus,
+            &self.cfg.known,
+            map.points(),
+        );
+        let mut steered = goals;
+        steered[last] = grid.via(from, goal, &disc);
+        steered
     }
 
     /// With a map, a path following, a sequence or a backtrack that has made no progress for
@@ -675,7 +661,7 @@ impl Supervisor {
                 let offline = if first { self.offline.take() } else { None };
                 // The query is made once; while its answer is not in, it is asked again as it
                 // was, and the chain holds where it stood.
-                let pending = match self.pending.take() {
+                let mut pending = match self.pending.take() {
                     Some(w) => w,
                     None => {
                         let mapped: Vec<[f64; 5]> = match (&self.map, replan) {
@@ -705,18 +691,11 @@ impl Supervisor {
                         }
                     }
                 };
-                let mut pending = pending;
-                if pending.answer.is_none() {
-                    pending.answer = planner(&pending.query);
-                    if pending.answer.is_none() {
-                        let hold = pending.hold.clone();
-                        self.pending = Some(pending);
-                        return Some(hold);
-                    }
-                }
-                let Some(answer) = pending.answer.clone() else {
-                    return Some(pending.hold);
+                let Some(answer) = pending.answer.clone().or_else(|| planner(&pending.query))
+                else {
+                    return Some(self.wait_for(pending));
                 };
+                pending.answer = Some(answer.clone());
                 let failed = |a: &PlanAnswer| !a.solved || a.configuration.len() != nd;
                 // Not admissible around what has been seen: is it without the map (the known
                 // obstacles only)? Asked as a second query, answered asynchronously too.
@@ -727,11 +706,7 @@ impl Supervisor {
                     };
                     match planner(&q) {
                         Some(a) => Some(a),
-                        None => {
-                            let hold = pending.hold.clone();
-                            self.pending = Some(pending);
-                            return Some(hold);
-                        }
+                        None => return Some(self.wait_for(pending)),
                     }
                 } else {
                     None
@@ -1149,6 +1124,14 @@ impl Supervisor {
         self.stage = Stage::Plan;
     }
 
+    /// Keeps `pending` for the next tick (its answer is not in) and returns the positions the
+    /// chain holds meanwhile.
+    fn wait_for(&mut self, pending: Pending) -> Vec<Vec2> {
+        let hold = pending.hold.clone();
+        self.pending = Some(pending);
+        hold
+    }
+
     /// Gives up the current target with `outcome` (its last phase is closed): the mission goes
     /// on to the next target from where the chain stands (`on_unreachable = "next"`) or ends
     /// (`"end"`, the thesis).
@@ -1326,6 +1309,18 @@ mod tests {
         Params::default()
     }
 
+    /// The answer of a planner that always solves: the leader on the target, then `rest`.
+    fn solved(q: &PlanQuery, rest: &[Vec2]) -> PlanAnswer {
+        let mut configuration = vec![q.target];
+        configuration.extend_from_slice(rest);
+        PlanAnswer {
+            solved: true,
+            free: configuration.len(),
+            configuration,
+            message: String::new(),
+        }
+    }
+
     /// A supervisor configuration without known obstacles, with the default map.
     fn mission(
         params: Params,
@@ -1427,12 +1422,7 @@ mod tests {
             OnUnknown::Stop,
             5,
         );
-        let answer = |q: &PlanQuery| PlanAnswer {
-            solved: true,
-            configuration: vec![q.target, Vec2::new(3.0, 0.0)],
-            free: 2,
-            message: String::new(),
-        };
+        let answer = |q: &PlanQuery| solved(q, &[Vec2::new(3.0, 0.0)]);
         let initial = [Vec2::new(1.0, 0.0), Vec2::new(0.5, 0.0)];
         let state = initial.map(DroneState::at_rest);
         let obs = Observation {
@@ -1484,12 +1474,7 @@ mod tests {
             OnUnknown::Replan,
             5,
         );
-        let answer = |q: &PlanQuery| PlanAnswer {
-            solved: true,
-            configuration: vec![q.target, Vec2::new(3.0, 0.0)],
-            free: 2,
-            message: String::new(),
-        };
+        let answer = |q: &PlanQuery| solved(q, &[Vec2::new(3.0, 0.0)]);
         let initial = [Vec2::new(1.0, 0.0), Vec2::new(0.5, 1.2)];
         let state = initial.map(DroneState::at_rest);
         let obs = |tick| Observation {
@@ -1537,12 +1522,7 @@ mod tests {
                 5,
             );
             let mut sup = Supervisor::new(cfg);
-            let planner = |q: &PlanQuery| PlanAnswer {
-                solved: true,
-                configuration: vec![q.target, Vec2::new(3.0, 0.0)],
-                free: 2,
-                message: String::new(),
-            };
+            let planner = |q: &PlanQuery| solved(q, &[Vec2::new(3.0, 0.0)]);
             // Never at rest, never anywhere else.
             let state = [Vec2::new(1.0, 0.0), Vec2::new(0.5, 1.2)].map(|p| DroneState {
                 p,
@@ -1639,12 +1619,7 @@ mod tests {
             OnUnknown::Stop,
             5,
         ));
-        let mut planner = |q: &PlanQuery| PlanAnswer {
-            solved: true,
-            configuration: vec![q.target],
-            free: 1,
-            message: String::new(),
-        };
+        let mut planner = |q: &PlanQuery| solved(q, &[]);
         let mut state = [DroneState::at_rest(Vec2::new(2.0, 0.0))];
         let mut last = None;
         for tick in 0..200 {
@@ -1685,12 +1660,7 @@ mod tests {
             OnUnknown::Stop,
             5,
         );
-        let mut planner = |q: &PlanQuery| PlanAnswer {
-            solved: true,
-            configuration: vec![q.target],
-            free: 1,
-            message: String::new(),
-        };
+        let mut planner = |q: &PlanQuery| solved(q, &[]);
         let mut a = Supervisor::new(cfg.clone());
         let mut state = [DroneState::at_rest(Vec2::new(2.0, 0.0))];
         let mut run =
@@ -1826,12 +1796,7 @@ mod tests {
             Vec2::new(4.0, 1.5),
             Vec2::new(-3.0, 2.0),
         ];
-        let mut planner = |q: &PlanQuery| PlanAnswer {
-            solved: true,
-            configuration: vec![q.target],
-            free: 1,
-            message: String::new(),
-        };
+        let mut planner = |q: &PlanQuery| solved(q, &[]);
         let state = [DroneState::at_rest(Vec2::new(1.0, 0.0))];
         sup.step(
             &Observation {
@@ -1862,12 +1827,7 @@ mod tests {
             OnUnknown::Replan,
             2,
         ));
-        let mut planner = |q: &PlanQuery| PlanAnswer {
-            solved: true,
-            configuration: vec![q.target],
-            free: 1,
-            message: String::new(),
-        };
+        let mut planner = |q: &PlanQuery| solved(q, &[]);
         let mut state = [DroneState::at_rest(Vec2::new(2.0, 0.0))];
         let mut outcome = None;
         for tick in 0..3000 {
@@ -1920,12 +1880,7 @@ mod tests {
                 OnUnknown::Stop,
                 5,
             ));
-            let mut planner = |q: &PlanQuery| PlanAnswer {
-                solved: true,
-                configuration: vec![q.target],
-                free: 1,
-                message: String::new(),
-            };
+            let mut planner = |q: &PlanQuery| solved(q, &[]);
             let mut state = [DroneState::at_rest(Vec2::new(2.0, 0.0))];
             let mut outcome = None;
             let mut goal_changes = 0;

@@ -972,12 +972,38 @@ pub struct PlanClient {
 struct Outstanding {
     query: stem_core::supervisor::PlanQuery,
     id: u64,
-    pending:
-        iceoryx2::pending_response::PendingResponse<Ipc, PlanRequestMsg, (), PlanResponseMsg, ()>,
+    pending: PendingPlan,
     sent: std::time::Instant,
 }
 
+/// A plan request awaiting its response.
+type PendingPlan =
+    iceoryx2::pending_response::PendingResponse<Ipc, PlanRequestMsg, (), PlanResponseMsg, ()>;
+
 impl PlanClient {
+    /// Sends `query` as a new request (numbered, stamped, the planner notified).
+    fn send(
+        &mut self,
+        tick: u64,
+        query: &stem_core::supervisor::PlanQuery,
+    ) -> Result<(u64, PendingPlan)> {
+        let id = self.next_id;
+        self.next_id += 1;
+        let mut req = self.client.loan().map_err(|e| ipc_err("plan request", e))?;
+        req.payload_mut()
+            .set(query)
+            .map_err(|e| RuntimeError::Input(e.to_string()))?;
+        req.payload_mut().id = id;
+        let mut h = Header::new(tick, 0.0, "supervisor");
+        h.stamp_ns = now_ns();
+        req.payload_mut().header = h;
+        let pending = req.send().map_err(|e| ipc_err("plan request send", e))?;
+        self.notify_request
+            .notify()
+            .map_err(|e| ipc_err("plan request notify", e))?;
+        Ok((id, pending))
+    }
+
     /// Asks without waiting for good (the process graph in real time): the answer to `query`
     /// if it is in within `wait`, else `None`, the request staying out; asked again with the
     /// same query, it goes on waiting for that request (sent again after `resend`, or at once
@@ -994,20 +1020,7 @@ impl PlanClient {
             o.query == *query && o.sent.elapsed() < resend && o.pending.is_connected()
         });
         if !keep {
-            let id = self.next_id;
-            self.next_id += 1;
-            let mut req = self.client.loan().map_err(|e| ipc_err("plan request", e))?;
-            req.payload_mut()
-                .set(query)
-                .map_err(|e| RuntimeError::Input(e.to_string()))?;
-            req.payload_mut().id = id;
-            let mut h = Header::new(tick, 0.0, "supervisor");
-            h.stamp_ns = now_ns();
-            req.payload_mut().header = h;
-            let pending = req.send().map_err(|e| ipc_err("plan request send", e))?;
-            self.notify_request
-                .notify()
-                .map_err(|e| ipc_err("plan request notify", e))?;
+            let (id, pending) = self.send(tick, query)?;
             self.outstanding = Some(Outstanding {
                 query: query.clone(),
                 id,
@@ -1051,20 +1064,7 @@ impl PlanClient {
         alive: &mut dyn FnMut() -> bool,
     ) -> Result<Option<stem_core::supervisor::PlanAnswer>> {
         loop {
-            let id = self.next_id;
-            self.next_id += 1;
-            let mut req = self.client.loan().map_err(|e| ipc_err("plan request", e))?;
-            req.payload_mut()
-                .set(query)
-                .map_err(|e| RuntimeError::Input(e.to_string()))?;
-            req.payload_mut().id = id;
-            let mut h = Header::new(tick, 0.0, "supervisor");
-            h.stamp_ns = now_ns();
-            req.payload_mut().header = h;
-            let pending = req.send().map_err(|e| ipc_err("plan request send", e))?;
-            self.notify_request
-                .notify()
-                .map_err(|e| ipc_err("plan request notify", e))?;
+            let (id, pending) = self.send(tick, query)?;
             let sent = std::time::Instant::now();
             let mut lost = false;
             while sent.elapsed() < resend {
