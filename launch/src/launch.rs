@@ -9,6 +9,7 @@
 
 use crate::CliError;
 use crate::graph::{Graph, Policy, Process, resolve};
+use crate::mcaplog::RunLog;
 use crate::record::Recorder;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
@@ -48,6 +49,13 @@ pub struct LaunchArgs {
     /// Add per-edge and per-stage latency percentiles to `summary.json`.
     #[arg(long)]
     pub latency: bool,
+    /// Do not write `run.mcap` (the run for Foxglove, written by default).
+    #[arg(long)]
+    pub no_mcap: bool,
+    /// Serve the run live over the Foxglove WebSocket protocol on ADDR while it flies
+    /// (default 127.0.0.1:8765; port 0 picks a free one).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    pub live: Option<String>,
     /// Fault injection: SIGKILL ROLE when tick TICK is recorded (`ROLE@TICK`).
     #[arg(long = "kill", value_name = "ROLE@TICK")]
     pub kill: Vec<String>,
@@ -306,6 +314,17 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
     let mut recorder = Recorder::new(&scenario, &run_name, &out, args.record_scans)?;
     recorder.with_latency = args.latency;
     recorder.keep_records = !args.no_plots;
+    if !args.no_mcap || args.live.is_some() {
+        let mcap = out.join("run.mcap");
+        let mut log = RunLog::create(&scenario, (!args.no_mcap).then_some(mcap.as_path()))?;
+        if let Some(addr) = &args.live {
+            let bound = log.serve(addr)?;
+            eprintln!(
+                "stem launch: live on ws://{bound} (Foxglove: open connection, Foxglove WebSocket)"
+            );
+        }
+        recorder.log_to(log);
+    }
     let mut children: Vec<Running> = Vec::new();
     for p in procs {
         match spawn(&p, &logs, &run_name) {

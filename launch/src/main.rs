@@ -11,6 +11,7 @@ use stem_cli::graph;
 mod check;
 mod figures;
 mod launch;
+mod mcaplog;
 mod plot;
 mod record;
 mod scanlog;
@@ -62,6 +63,9 @@ struct RecordArgs {
     /// Skip the plots.
     #[arg(long)]
     no_plots: bool,
+    /// Do not write `run.mcap`.
+    #[arg(long)]
+    no_mcap: bool,
 }
 
 fn record(args: &RecordArgs) -> Result<u8, CliError> {
@@ -69,6 +73,10 @@ fn record(args: &RecordArgs) -> Result<u8, CliError> {
         .map_err(|e| CliError::Input(e.to_string()))?;
     let mut rec = record::Recorder::new(&scenario, &args.run, &args.out, false)?;
     rec.keep_records = !args.no_plots;
+    if !args.no_mcap {
+        let mcap = args.out.join("run.mcap");
+        rec.log_to(mcaplog::RunLog::create(&scenario, Some(&mcap))?);
+    }
     eprintln!("stem record: waiting for run `{}`", args.run);
     rec.run(
         std::time::Duration::from_secs(10),

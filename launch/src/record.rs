@@ -6,6 +6,7 @@
 
 use crate::CliError;
 use crate::figures;
+use crate::mcaplog::RunLog;
 use crate::sim::{CONTRACT_COLUMNS, TETHER_COLUMNS, io_err, write_err, write_rows};
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -89,6 +90,8 @@ struct Slot {
     polygons: Option<PolygonsPart>,
     reference: Option<RefPart>,
     lidar_ns: u64,
+    /// The scans, `(sensor, scan)`, kept only for `run.mcap`.
+    scans: Vec<(usize, stem_core::lidar::Scan)>,
     physics: Vec<Sub>,
     physics_done: Option<(Vec<[f64; 2]>, u64, u64, bool)>,
 }
@@ -171,6 +174,10 @@ pub struct Recorder {
     pub absent: std::collections::BTreeSet<String>,
     /// The MPC's fallback streaks, from each tick's branch (as `stem sim` watches them).
     fallback_watch: stem_core::sim::FallbackWatch,
+    /// `run.mcap` and the live view, when on ([`Recorder::log_to`]).
+    log: Option<RunLog>,
+    /// Simulated time of the last tick written.
+    last_t: f64,
 }
 
 fn rt(e: RuntimeError) -> CliError {
@@ -242,7 +249,14 @@ impl Recorder {
             with_latency: false,
             faults: Vec::new(),
             fallback_watch: stem_core::sim::FallbackWatch::default(),
+            log: None,
+            last_t: 0.0,
         })
+    }
+
+    /// Writes every tick to `log` too (`run.mcap`, the live view) from now on.
+    pub fn log_to(&mut self, log: RunLog) {
+        self.log = Some(log);
     }
 
     /// Ticks written so far.
@@ -347,9 +361,14 @@ impl Recorder {
             .map_err(rt)?;
         self.done_at = done_at;
         let mut log_err: Option<CliError> = None;
+        let keep_scans = self.log.is_some();
         for s in &self.scans {
             s.drain(|m, _| {
-                slots.entry(m.header.tick).or_default().lidar_ns += m.header.compute_ns;
+                let slot = slots.entry(m.header.tick).or_default();
+                slot.lidar_ns += m.header.compute_ns;
+                if keep_scans {
+                    slot.scans.push((m.sensor as usize, m.scan()));
+                }
                 if let Some(log) = self.scan_log.as_mut()
                     && let Err(e) = log.write(m.header.tick, m.sensor as usize, &m.scan())
                 {
@@ -471,6 +490,20 @@ impl Recorder {
             self.traj_file
                 .flush()
                 .map_err(|e| write_err(&traj_path, e))?;
+            if let Some(log) = self.log.as_mut() {
+                let mut scans: Vec<(usize, &stem_core::lidar::Scan)> =
+                    slot.scans.iter().map(|(k, s)| (*k, s)).collect();
+                // Drones in order, then the GS (as `stem sim` logs them).
+                scans.sort_by_key(|(k, _)| {
+                    if *k == stem_core::lidar::GROUND_STATION_SENSOR {
+                        usize::MAX
+                    } else {
+                        *k
+                    }
+                });
+                log.tick(&rec, &scans)?;
+            }
+            self.last_t = rec.t;
             progress(Progress {
                 tick,
                 phase: format!("{} {}", rec.phase, rec.strategy),
@@ -659,8 +692,13 @@ impl Recorder {
             scenario,
             records,
             out,
+            log,
+            last_t,
             ..
         } = self;
+        if let Some(log) = log {
+            log.finish(&summary, last_t)?;
+        }
         if plots {
             figures::write_all(&scenario, &records, &summary, &out.join("plots"))?;
         }

@@ -11,6 +11,7 @@
 
 use crate::CliError;
 use crate::figures;
+use crate::mcaplog::RunLog;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -35,6 +36,14 @@ pub struct SimArgs {
     /// Also write every LiDAR scan to `scans.jsonl` (for `stem-lidar-replay`).
     #[arg(long)]
     pub record_scans: bool,
+    /// Do not write `run.mcap` (the run for Foxglove, written by default).
+    #[arg(long)]
+    pub no_mcap: bool,
+    /// Serve the run live over the Foxglove WebSocket protocol on ADDR (default
+    /// 127.0.0.1:8765; port 0 picks a free one) and pace the ticks in real time
+    /// (`[params] ts` each), so that it can be watched as it flies.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    pub live: Option<String>,
 }
 
 /// Monotonic wall clock for stage times.
@@ -75,16 +84,17 @@ pub fn run(args: &SimArgs) -> Result<u8, CliError> {
         .out
         .clone()
         .unwrap_or_else(|| default_run_dir(&scenario.name));
-    let summary = run_to_dir(
-        &scenario,
-        &out,
-        RunFiles {
-            plots: !args.no_plots,
-            progress: true,
-            record_scans: args.record_scans,
-            trajectory: true,
-        },
-    )?;
+    let files = RunFiles {
+        plots: !args.no_plots,
+        progress: true,
+        record_scans: args.record_scans,
+        trajectory: true,
+        mcap: !args.no_mcap,
+    };
+    let summary = match &args.live {
+        None => run_to_dir(&scenario, &out, files)?,
+        Some(addr) => run_to_dir_live(&scenario, &out, files, addr)?,
+    };
     Ok(print_result(&summary, &scenario, &out))
 }
 
@@ -167,19 +177,56 @@ pub struct RunFiles {
     pub progress: bool,
     /// `scans.bin` (`--record-scans`).
     pub record_scans: bool,
+    /// `run.mcap` (on unless `--no-mcap`).
+    pub mcap: bool,
     /// `trajectory.csv` (every physics substep; sweeps leave it out unless asked).
     pub trajectory: bool,
 }
 
 /// Runs a scenario in process and writes the run directory. Used by `stem sim` and `stem sweep`.
 pub fn run_to_dir(scenario: &Scenario, out: &Path, files: RunFiles) -> Result<Summary, CliError> {
+    run_with(scenario, out, files, None)
+}
+
+/// [`run_to_dir`] serving the run live on `addr` ([`RunLog::serve`]), one tick every
+/// `[params] ts` of wall time.
+pub fn run_to_dir_live(
+    scenario: &Scenario,
+    out: &Path,
+    files: RunFiles,
+    addr: &str,
+) -> Result<Summary, CliError> {
+    run_with(scenario, out, files, Some(addr))
+}
+
+fn run_with(
+    scenario: &Scenario,
+    out: &Path,
+    files: RunFiles,
+    live: Option<&str>,
+) -> Result<Summary, CliError> {
     let RunFiles {
         plots,
         progress,
         record_scans,
         trajectory,
+        mcap,
     } = files;
     std::fs::create_dir_all(out).map_err(|e| io_err(out, e))?;
+    let mcap_path = out.join("run.mcap");
+    let mut log = if mcap || live.is_some() {
+        Some(RunLog::create(
+            scenario,
+            mcap.then_some(mcap_path.as_path()),
+        )?)
+    } else {
+        None
+    };
+    if let (Some(addr), Some(log)) = (live, log.as_mut()) {
+        let bound = log.serve(addr)?;
+        eprintln!("stem sim: live on ws://{bound} (Foxglove: open connection, Foxglove WebSocket)");
+    }
+    let pace = live.map(|_| (Instant::now(), scenario.params.ts));
     let ticks_path = out.join("ticks.jsonl");
     let traj_path = out.join("trajectory.csv");
     let mut ticks = BufWriter::new(File::create(&ticks_path).map_err(|e| io_err(&ticks_path, e))?);
@@ -256,6 +303,19 @@ pub fn run_to_dir(scenario: &Scenario, out: &Path, files: RunFiles) -> Result<Su
         writeln!(ticks, "{line}").map_err(|e| write_err(&ticks_path, e))?;
         ticks.flush().map_err(|e| write_err(&ticks_path, e))?;
         traj.flush().map_err(|e| write_err(&traj_path, e))?;
+        if let Some(log) = log.as_mut() {
+            let (drones, gs) = stack.last_scans();
+            let mut scans: Vec<(usize, &stem_core::lidar::Scan)> =
+                drones.iter().enumerate().map(|(i, s)| (i + 1, s)).collect();
+            if let Some(g) = gs {
+                scans.push((stem_core::lidar::GROUND_STATION_SENSOR, g));
+            }
+            log.tick(&rec, &scans)?;
+        }
+        if let Some((start, ts)) = pace {
+            let due = start + std::time::Duration::from_secs_f64(ts * (rec.tick + 1) as f64);
+            std::thread::sleep(due.saturating_duration_since(Instant::now()));
+        }
         bar.set_position(rec.tick);
         bar.set_message(format!("{} {}", rec.phase, rec.strategy));
         records.push(rec);
@@ -266,6 +326,9 @@ pub fn run_to_dir(scenario: &Scenario, out: &Path, files: RunFiles) -> Result<Su
     let text =
         serde_json::to_string_pretty(&summary).map_err(|e| CliError::Internal(e.to_string()))?;
     std::fs::write(&summary_path, text + "\n").map_err(|e| write_err(&summary_path, e))?;
+    if let Some(log) = log {
+        log.finish(&summary, records.last().map_or(0.0, |r| r.t))?;
+    }
     if plots {
         figures::write_all(scenario, &records, &summary, &out.join("plots"))?;
     }

@@ -738,6 +738,7 @@ fn run_one(scenario: &Scenario, runs: &Path, trajectory: bool) -> RunResult {
         plots: false,
         progress: false,
         record_scans: false,
+        mcap: false,
         trajectory,
     };
     let run = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {

@@ -50,6 +50,9 @@ struct Cli {
     /// line per run shows the spread (a shared machine's numbers move from run to run).
     #[arg(long, default_value_t = 1)]
     runs: usize,
+    /// Run without `run.mcap` (`stem launch --no-mcap`), to measure what the recording costs.
+    #[arg(long)]
+    no_mcap: bool,
 }
 
 /// Runs `stem <command> SCENARIO <args> --out OUT` (`launch` or `sim`): its summary and its
@@ -148,7 +151,11 @@ fn run(cli: &Cli) -> Result<(), String> {
             &stem,
             "launch",
             &sc,
-            &["--rate", "lockstep", "--latency", "--no-plots"],
+            &[
+                &["--rate", "lockstep", "--latency", "--no-plots"][..],
+                if cli.no_mcap { &["--no-mcap"][..] } else { &[][..] },
+            ]
+            .concat(),
             &cli.work.join(format!("graph-{}", r + 1)),
         )?);
     }

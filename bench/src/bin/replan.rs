@@ -41,6 +41,50 @@ struct Cli {
     /// (`PlannerConfig::lazy_rows = false`), to time what the lazy rows save.
     #[arg(long)]
     eager_rows: bool,
+    /// Print one line per replan to stderr: seed, time, the count that answered, and per
+    /// count solved the time, the starts and the SQP iterations.
+    #[arg(long)]
+    detail: bool,
+}
+
+/// Every count `NF = 1..=Nd` of `q` solved alone: its time, starts and SQP iterations.
+fn per_count(cfg: &stem_core::planner::PlannerConfig, q: &PlanQuery) -> String {
+    let mut c = cfg.clone();
+    for (j, e) in q
+        .mapped
+        .iter()
+        .filter_map(stem_core::map::row_ellipse)
+        .enumerate()
+    {
+        c.obstacles.push(e);
+        c.obstacle_ids.push(stem_core::sim::MAPPED_ID_BASE + j + 1);
+    }
+    let mut out = Vec::new();
+    for free in 1..=q.current.len() {
+        let req = stem_core::planner::PlanRequest {
+            current: q.current.clone(),
+            target: q.target,
+            free,
+        };
+        let t0 = Instant::now();
+        let (r, reports) = stem_core::planner::plan_with_report(&c, &req);
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        let iters: usize = reports.iter().map(|r| r.iterations).sum();
+        let pinned = reports.iter().filter(|r| r.pinned).count();
+        out.push(format!(
+            "[{free}: {ms:.1} ms, {} starts ({pinned} pinned), {iters} SQP iterations{}]",
+            reports.len(),
+            if r.solved_on_target() {
+                ", on target"
+            } else {
+                ""
+            },
+        ));
+        if r.solved_on_target() {
+            break;
+        }
+    }
+    out.join(" ")
 }
 
 fn main() -> std::process::ExitCode {
@@ -115,7 +159,17 @@ fn main() -> std::process::ExitCode {
             };
             let t0 = Instant::now();
             let ans = answer(&cfg, &q);
-            times.push(t0.elapsed().as_secs_f64() * 1e3);
+            let ms = t0.elapsed().as_secs_f64() * 1e3;
+            times.push(ms);
+            if cli.detail {
+                eprintln!(
+                    "Nd {nd} seed {seed}: {ms:.1} ms, {} mapped, NF {} solved {}, per count: {}",
+                    mapped.len(),
+                    ans.free,
+                    ans.solved,
+                    per_count(&cfg, &q)
+                );
+            }
             mapped_total += mapped.len();
             solved += usize::from(ans.solved);
         }

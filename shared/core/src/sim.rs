@@ -339,6 +339,7 @@ pub struct Stack {
     planner_times: Vec<f64>,
     tick: u64,
     finished: Option<Outcome>,
+    last_scans: (Vec<Scan>, Option<Scan>),
 }
 
 impl Stack {
@@ -366,6 +367,7 @@ impl Stack {
             planner_times: Vec::new(),
             tick: 0,
             finished: None,
+            last_scans: (Vec::new(), None),
         }
     }
 
@@ -413,6 +415,13 @@ impl Stack {
             &self.world,
             self.tick,
         )
+    }
+
+    /// The scans of the last tick run, as the stack used them (cast from the true positions,
+    /// readings placed at the estimated ones): drones (leader first) and, if configured, the
+    /// GS. Empty before the first tick.
+    pub fn last_scans(&self) -> (&[Scan], Option<&Scan>) {
+        (&self.last_scans.0, self.last_scans.1.as_ref())
     }
 
     /// Runs one tick. `on_substep(t, states)` sees every physics substep.
@@ -488,6 +497,7 @@ impl Stack {
             .record(k, &polygon_checks(&pairs), &self.world);
 
         let hits = collect_hits(&drone_scans, gs_scan.as_ref());
+        self.last_scans = (drone_scans, gs_scan);
         let obs = Observation {
             tick: k,
             states: &states,

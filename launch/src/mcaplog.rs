@@ -1,0 +1,480 @@
+//! `run.mcap` (issue 21): the run as Foxglove reads it, written tick by tick by `stem sim` and
+//! by the graph's recorder from the same [`TickRecord`]s (so both files hold the same
+//! messages), stamped with simulated time.
+//!
+//! Written with the `foxglove` crate (the Foxglove SDK): its channels and its MCAP writer are
+//! the ones Foxglove itself reads, and the same channels can be served live over its WebSocket
+//! protocol ([`RunLog::serve`]) without a second encoder. Channels:
+//!
+//! | topic | schema | per tick |
+//! |---|---|---|
+//! | `/scene` | `foxglove.SceneUpdate` (protobuf) | obstacles (known, unknown, mapped), GS, drones, tethers, polygons, path Γ, goals, C*, MPC prediction |
+//! | `/lidar/drone-N`, `/lidar/gs` | `foxglove.LaserScan` (protobuf) | one per sensor |
+//! | `/state` | `stem.State` (JSON) | tick, t, positions, velocities |
+//! | `/reference` | `stem.Reference` (JSON) | MPC branch, references, predicted positions |
+//! | `/directive` | `stem.Directive` (JSON) | phase, strategy, goals, C*, mapped obstacles |
+//! | `/times` | `stem.StageTimes` (JSON) | stage times, ms |
+//! | `/summary` | `stem.Summary` (JSON) | once, at the end: outcome, phases, safety, faults |
+//!
+//! Every tick ends with a flush: the chunk is closed and written, so a run that is killed
+//! leaves a file whose chunks up to the last tick written can be read by a streaming reader
+//! (the summary section and the footer are missing; indexed readers refuse such a file,
+//! `mcap recover` rebuilds them).
+
+use crate::CliError;
+use foxglove::messages::{
+    Color, CubePrimitive, CylinderPrimitive, LaserScan, LinePrimitive, Point3, Pose, Quaternion,
+    SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3, line_primitive,
+};
+use foxglove::{
+    Channel, Context, McapCompression, McapWriteOptions, McapWriterHandle, PartialMetadata,
+    RawChannel, Schema,
+};
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use stem_core::Vec2;
+use stem_core::geometry::Ellipse;
+use stem_core::lidar::{GROUND_STATION_SENSOR, Scan};
+use stem_core::scenario::Scenario;
+use stem_core::sim::{Summary, TickRecord};
+
+/// The topic of a sensor's scans: `/lidar/drone-N`, or `/lidar/gs` for the ground station.
+pub fn lidar_topic(sensor: usize) -> String {
+    if sensor == GROUND_STATION_SENSOR {
+        "/lidar/gs".to_string()
+    } else {
+        format!("/lidar/drone-{sensor}")
+    }
+}
+
+/// The simulated time `t` (s) as the log time of a message, ns.
+pub fn log_time(t: f64) -> u64 {
+    (t.max(0.0) * 1e9).round() as u64
+}
+
+/// The channels of one run, its MCAP file and its live server, if any.
+pub struct RunLog {
+    ctx: Arc<Context>,
+    file: Option<(McapWriterHandle<BufWriter<File>>, PathBuf)>,
+    server: Option<foxglove::WebSocketServerHandle>,
+    scene: Channel<SceneUpdate>,
+    scans: BTreeMap<usize, Channel<LaserScan>>,
+    state: Arc<RawChannel>,
+    reference: Arc<RawChannel>,
+    directive: Arc<RawChannel>,
+    times: Arc<RawChannel>,
+    summary: Arc<RawChannel>,
+    world: Vec<SceneEntity>,
+    scenario: Scenario,
+}
+
+fn fox(path: &Path, e: foxglove::FoxgloveError) -> CliError {
+    CliError::Internal(format!("{}: {e}", path.display()))
+}
+
+/// A JSON channel with a JSON schema of the given properties (`name: type`).
+fn json_channel(
+    ctx: &Arc<Context>,
+    topic: &str,
+    schema: &str,
+    properties: &[(&str, serde_json::Value)],
+) -> Result<Arc<RawChannel>, CliError> {
+    let props: serde_json::Map<String, serde_json::Value> = properties
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.clone()))
+        .collect();
+    let doc = serde_json::json!({ "type": "object", "properties": props });
+    let bytes = serde_json::to_vec(&doc).map_err(|e| CliError::Internal(e.to_string()))?;
+    ctx.channel_builder(topic)
+        .message_encoding("json")
+        .schema(Schema::new(schema, "jsonschema", bytes))
+        .build_raw()
+        .map_err(|e| CliError::Internal(format!("channel {topic}: {e}")))
+}
+
+impl RunLog {
+    /// The channels of a run of `scenario`; `mcap` is the file to write (`DIR/run.mcap`), or
+    /// `None` for a live view alone.
+    pub fn create(scenario: &Scenario, mcap: Option<&Path>) -> Result<Self, CliError> {
+        let ctx = Context::new();
+        let file = match mcap {
+            Some(path) => {
+                let options = McapWriteOptions::new()
+                    .compression(Some(McapCompression::Zstd))
+                    .profile("stem")
+                    .library(format!("stem {}", env!("CARGO_PKG_VERSION")));
+                let handle = ctx
+                    .mcap_writer_with_options(options)
+                    .create_new_buffered_file(path)
+                    .map_err(|e| fox(path, e))?;
+                Some((handle, path.to_path_buf()))
+            }
+            None => None,
+        };
+        let num = serde_json::json!({ "type": "number" });
+        let text = serde_json::json!({ "type": "string" });
+        let points = serde_json::json!({ "type": "array", "items": { "type": "array", "items": { "type": "number" } } });
+        let state = json_channel(
+            &ctx,
+            "/state",
+            "stem.State",
+            &[
+                ("tick", num.clone()),
+                ("t", num.clone()),
+                ("positions", points.clone()),
+                ("velocities", points.clone()),
+            ],
+        )?;
+        let reference = json_channel(
+            &ctx,
+            "/reference",
+            "stem.Reference",
+            &[
+                ("tick", num.clone()),
+                ("mpc", text.clone()),
+                ("references", points.clone()),
+                (
+                    "predicted",
+                    serde_json::json!({ "type": "array", "items": points }),
+                ),
+            ],
+        )?;
+        let directive = json_channel(
+            &ctx,
+            "/directive",
+            "stem.Directive",
+            &[
+                ("tick", num.clone()),
+                ("phase", text.clone()),
+                ("strategy", text.clone()),
+                ("goals", points.clone()),
+                ("targets", points.clone()),
+                ("mapped", points.clone()),
+            ],
+        )?;
+        let times = json_channel(
+            &ctx,
+            "/times",
+            "stem.StageTimes",
+            &[
+                ("tick", num.clone()),
+                ("lidar", num.clone()),
+                ("freespace", num.clone()),
+                ("supervisor", num.clone()),
+                ("planner", num.clone()),
+                ("mpc", num.clone()),
+                ("physics", num.clone()),
+                ("tick_ms", num.clone()),
+            ],
+        )?;
+        let summary = json_channel(
+            &ctx,
+            "/summary",
+            "stem.Summary",
+            &[
+                ("scenario", text.clone()),
+                ("outcome", text),
+                ("ticks", num),
+            ],
+        )?;
+        let scene = ctx.channel_builder("/scene").build::<SceneUpdate>();
+        Ok(Self {
+            world: world_entities(scenario),
+            scenario: scenario.clone(),
+            ctx,
+            file,
+            server: None,
+            scene,
+            scans: BTreeMap::new(),
+            state,
+            reference,
+            directive,
+            times,
+            summary,
+        })
+    }
+
+    /// Serves the channels live over the Foxglove WebSocket protocol on `addr` (`HOST:PORT`;
+    /// port 0 picks a free one). Returns the address bound.
+    pub fn serve(&mut self, addr: &str) -> Result<String, CliError> {
+        let (host, port) = addr
+            .rsplit_once(':')
+            .and_then(|(h, p)| Some((h.to_string(), p.parse::<u16>().ok()?)))
+            .ok_or_else(|| CliError::Input(format!("--live {addr}: expected HOST:PORT")))?;
+        let server = self
+            .ctx
+            .websocket_server()
+            .name("stem")
+            .bind(host.as_str(), port)
+            .start_blocking()
+            .map_err(|e| CliError::Input(format!("--live {addr}: {e}")))?;
+        let bound = format!("{host}:{}", server.port());
+        self.server = Some(server);
+        Ok(bound)
+    }
+
+    /// Logs tick `rec` and its scans (`(sensor, scan)`, sensor 0 the GS), then flushes the
+    /// file's chunk.
+    pub fn tick(&mut self, rec: &TickRecord, scans: &[(usize, &Scan)]) -> Result<(), CliError> {
+        let ns = log_time(rec.t);
+        let stamp = timestamp(ns);
+        let mut entities = self.world.clone();
+        entities.extend(tick_entities(&self.scenario, rec));
+        for e in &mut entities {
+            e.timestamp = Some(stamp);
+        }
+        self.scene.log_with_time(
+            &SceneUpdate {
+                deletions: Vec::new(),
+                entities,
+            },
+            ns,
+        );
+        for &(sensor, scan) in scans {
+            let ctx = &self.ctx;
+            let ch = self
+                .scans
+                .entry(sensor)
+                .or_insert_with(|| ctx.channel_builder(lidar_topic(sensor)).build());
+            let n = scan.len().max(1);
+            ch.log_with_time(
+                &LaserScan {
+                    timestamp: Some(stamp),
+                    frame_id: "world".into(),
+                    pose: Some(pose(scan.origin, 0.0, 0.0)),
+                    start_angle: 0.0,
+                    end_angle: Scan::angle(n - 1, n),
+                    ranges: scan.ranges.clone(),
+                    intensities: Vec::new(),
+                },
+                ns,
+            );
+        }
+        let meta = || PartialMetadata::with_log_time(ns);
+        let json = |v: serde_json::Value| serde_json::to_vec(&v).unwrap_or_default();
+        self.state.log_with_meta(
+            &json(serde_json::json!({
+                "tick": rec.tick, "t": rec.t,
+                "positions": rec.positions, "velocities": rec.velocities,
+            })),
+            meta(),
+        );
+        self.reference.log_with_meta(
+            &json(serde_json::json!({
+                "tick": rec.tick, "mpc": rec.mpc,
+                "references": rec.references, "predicted": rec.predicted,
+            })),
+            meta(),
+        );
+        self.directive.log_with_meta(
+            &json(serde_json::json!({
+                "tick": rec.tick, "phase": rec.phase, "strategy": rec.strategy,
+                "goals": rec.goals, "targets": rec.targets, "mapped": rec.mapped,
+            })),
+            meta(),
+        );
+        let t = &rec.times_ms;
+        self.times.log_with_meta(
+            &json(serde_json::json!({
+                "tick": rec.tick, "lidar": t.lidar, "freespace": t.freespace,
+                "supervisor": t.supervisor, "planner": t.planner, "mpc": t.mpc,
+                "physics": t.physics, "tick_ms": t.tick,
+            })),
+            meta(),
+        );
+        if let Some((handle, path)) = &self.file {
+            handle.flush().map_err(|e| fox(path, e))?;
+        }
+        Ok(())
+    }
+
+    /// Logs the summary (stamped with the last tick's time `t`) and closes the file.
+    pub fn finish(self, summary: &Summary, t: f64) -> Result<(), CliError> {
+        let bytes = serde_json::to_vec(summary).map_err(|e| CliError::Internal(e.to_string()))?;
+        self.summary
+            .log_with_meta(&bytes, PartialMetadata::with_log_time(log_time(t)));
+        if let Some((handle, path)) = self.file {
+            handle.close().map_err(|e| fox(&path, e))?;
+        }
+        if let Some(server) = self.server {
+            drop(server.stop());
+        }
+        Ok(())
+    }
+}
+
+fn timestamp(ns: u64) -> Timestamp {
+    Timestamp::new((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32)
+}
+
+fn rgba(r: f64, g: f64, b: f64, a: f64) -> Option<Color> {
+    Some(Color { r, g, b, a })
+}
+
+fn pose(p: Vec2, z: f64, yaw: f64) -> Pose {
+    let h = 0.5 * yaw;
+    Pose {
+        position: Some(Vector3 { x: p.x, y: p.y, z }),
+        orientation: Some(Quaternion {
+            x: 0.0,
+            y: 0.0,
+            z: h.sin(),
+            w: h.cos(),
+        }),
+    }
+}
+
+fn point(p: [f64; 2]) -> Point3 {
+    Point3 {
+        x: p[0],
+        y: p[1],
+        z: 0.0,
+    }
+}
+
+fn entity(id: impl Into<String>) -> SceneEntity {
+    SceneEntity {
+        frame_id: "world".into(),
+        id: id.into(),
+        ..SceneEntity::default()
+    }
+}
+
+fn cylinder(e: &Ellipse, color: Option<Color>) -> CylinderPrimitive {
+    let (a, b) = e.semi_axes();
+    CylinderPrimitive {
+        pose: Some(pose(e.center(), 0.0, e.angle())),
+        size: Some(Vector3 {
+            x: 2.0 * a,
+            y: 2.0 * b,
+            z: 0.2,
+        }),
+        bottom_scale: 1.0,
+        top_scale: 1.0,
+        color,
+    }
+}
+
+fn line(kind: line_primitive::Type, points: Vec<Point3>, color: Option<Color>) -> LinePrimitive {
+    LinePrimitive {
+        r#type: kind as i32,
+        pose: Some(pose(Vec2::zeros(), 0.0, 0.0)),
+        thickness: 2.0,
+        scale_invariant: true,
+        points,
+        color,
+        ..LinePrimitive::default()
+    }
+}
+
+fn sphere(p: [f64; 2], d: f64, color: Option<Color>) -> SpherePrimitive {
+    SpherePrimitive {
+        pose: Some(pose(Vec2::new(p[0], p[1]), 0.0, 0.0)),
+        size: Some(Vector3 { x: d, y: d, z: d }),
+        color,
+    }
+}
+
+/// What does not change during a run: the obstacles (`obstacle/known/K`,
+/// `obstacle/unknown/K`, numbered from 1 in scenario order) and the GS.
+fn world_entities(scenario: &Scenario) -> Vec<SceneEntity> {
+    let mut out = Vec::new();
+    for (k, o) in scenario.obstacles.iter().enumerate() {
+        let (kind, color) = if o.known {
+            ("known", rgba(0.45, 0.45, 0.45, 0.8))
+        } else {
+            ("unknown", rgba(0.95, 0.55, 0.1, 0.6))
+        };
+        let mut e = entity(format!("obstacle/{kind}/{}", k + 1));
+        e.cylinders.push(cylinder(&o.ellipse, color));
+        out.push(e);
+    }
+    let gs = scenario.ground_station;
+    let mut e = entity("ground_station");
+    e.cubes.push(CubePrimitive {
+        pose: Some(pose(gs, 0.0, 0.0)),
+        size: Some(Vector3 {
+            x: 0.6,
+            y: 0.6,
+            z: 0.6,
+        }),
+        color: rgba(0.1, 0.1, 0.1, 1.0),
+    });
+    out.push(e);
+    out
+}
+
+/// What a tick shows: drones, tethers, polygons, the path, goals, C*, the MPC prediction
+/// and the mapped obstacles.
+fn tick_entities(scenario: &Scenario, rec: &TickRecord) -> Vec<SceneEntity> {
+    use line_primitive::Type::{LineLoop, LineStrip};
+    let gs = [scenario.ground_station.x, scenario.ground_station.y];
+    let d = 2.0 * scenario.params.drone_radius;
+    let mut drones = entity("drones");
+    for p in &rec.positions {
+        drones
+            .spheres
+            .push(sphere(*p, d, rgba(0.12, 0.35, 0.85, 1.0)));
+    }
+    let mut tethers = entity("tethers");
+    let mut chain: Vec<Point3> = rec.positions.iter().map(|p| point(*p)).collect();
+    chain.push(point(gs));
+    tethers
+        .lines
+        .push(line(LineStrip, chain, rgba(0.0, 0.0, 0.0, 1.0)));
+    let mut polygons = entity("polygons");
+    for poly in &rec.polytopes {
+        polygons.lines.push(line(
+            LineLoop,
+            poly.iter().map(|v| point(*v)).collect(),
+            rgba(0.1, 0.65, 0.25, 1.0),
+        ));
+    }
+    let mut path = entity("path");
+    if !rec.targets.is_empty() {
+        let mut pts = vec![point(gs)];
+        pts.extend(rec.targets.iter().rev().map(|p| point(*p)));
+        path.lines
+            .push(line(LineStrip, pts, rgba(0.0, 0.7, 0.8, 0.8)));
+    }
+    let mut goals = entity("goals");
+    for g in &rec.goals {
+        goals
+            .spheres
+            .push(sphere(*g, 0.25, rgba(0.9, 0.1, 0.6, 1.0)));
+    }
+    let mut targets = entity("targets");
+    for c in &rec.targets {
+        targets
+            .spheres
+            .push(sphere(*c, 0.4, rgba(1.0, 0.85, 0.0, 1.0)));
+    }
+    let mut predicted = entity("mpc_prediction");
+    let nd = rec.positions.len();
+    for i in 0..nd {
+        let pts: Vec<Point3> = rec
+            .predicted
+            .iter()
+            .filter_map(|step| step.get(i))
+            .map(|p| point(*p))
+            .collect();
+        if !pts.is_empty() {
+            predicted
+                .lines
+                .push(line(LineStrip, pts, rgba(0.5, 0.2, 0.8, 0.9)));
+        }
+    }
+    let mut mapped = entity("mapped");
+    for m in &rec.mapped {
+        let e = Ellipse::new(Vec2::new(m[0], m[1]), m[2], m[3], m[4]);
+        mapped
+            .cylinders
+            .push(cylinder(&e, rgba(0.85, 0.15, 0.15, 0.35)));
+    }
+    vec![
+        drones, tethers, polygons, path, goals, targets, predicted, mapped,
+    ]
+}
