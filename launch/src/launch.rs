@@ -316,9 +316,12 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
     recorder.keep_records = !args.no_plots;
     if !args.no_mcap || args.live.is_some() {
         let mcap = out.join("run.mcap");
-        let mut log = RunLog::create(&scenario, (!args.no_mcap).then_some(mcap.as_path()))?;
-        if let Some(addr) = &args.live {
-            let bound = log.serve(addr)?;
+        let (log, bound) = RunLog::create(
+            &scenario,
+            (!args.no_mcap).then_some(mcap.as_path()),
+            args.live.as_deref(),
+        )?;
+        if let Some(bound) = bound {
             eprintln!(
                 "stem launch: live on ws://{bound} (Foxglove: open connection, Foxglove WebSocket)"
             );

@@ -75,7 +75,7 @@ fn record(args: &RecordArgs) -> Result<u8, CliError> {
     rec.keep_records = !args.no_plots;
     if !args.no_mcap {
         let mcap = args.out.join("run.mcap");
-        rec.log_to(mcaplog::RunLog::create(&scenario, Some(&mcap))?);
+        rec.log_to(mcaplog::RunLog::create(&scenario, Some(&mcap), None)?.0);
     }
     eprintln!("stem record: waiting for run `{}`", args.run);
     rec.run(

@@ -4,7 +4,8 @@
 //!
 //! Written with the `foxglove` crate (the Foxglove SDK): its channels and its MCAP writer are
 //! the ones Foxglove itself reads, and the same channels can be served live over its WebSocket
-//! protocol ([`RunLog::serve`]) without a second encoder. Channels:
+//! protocol (`--live`) without a second encoder. The work is done off the recorder's
+//! thread ([`RunLog`]). Channels:
 //!
 //! | topic | schema | per tick |
 //! |---|---|---|
@@ -41,6 +42,27 @@ use stem_core::lidar::{GROUND_STATION_SENSOR, Scan};
 use stem_core::scenario::Scenario;
 use stem_core::sim::{Summary, TickRecord};
 
+/// Name of the MCAP metadata record that describes the run ([`metadata`]).
+pub const METADATA: &str = "stem";
+
+/// What a reader needs besides the channels: the scenario's name, `Nd`, the LiDAR's range
+/// (a `foxglove.LaserScan` has none: a beam at `range_max` hit nothing) and rays, the drone
+/// radius and the tick period `ts`.
+pub fn metadata(scenario: &Scenario) -> BTreeMap<String, String> {
+    [
+        ("scenario", scenario.name.clone()),
+        ("drones", scenario.nd().to_string()),
+        ("lidar.range_max", scenario.lidar.range.to_string()),
+        ("lidar.rays", scenario.lidar.rays.to_string()),
+        ("drone_radius", scenario.params.drone_radius.to_string()),
+        ("ts", scenario.params.ts.to_string()),
+        ("stem", env!("CARGO_PKG_VERSION").to_string()),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect()
+}
+
 /// The topic of a sensor's scans: `/lidar/drone-N`, or `/lidar/gs` for the ground station.
 pub fn lidar_topic(sensor: usize) -> String {
     if sensor == GROUND_STATION_SENSOR {
@@ -55,8 +77,89 @@ pub fn log_time(t: f64) -> u64 {
     (t.max(0.0) * 1e9).round() as u64
 }
 
-/// The channels of one run, its MCAP file and its live server, if any.
+/// What the recorder hands to the writing thread.
+enum Job {
+    Tick(Box<TickRecord>, Vec<(usize, Scan)>),
+    Finish(Box<Summary>, f64),
+}
+
+/// The log of one run: the channels, the MCAP file and the live server live in a thread of
+/// their own at the lowest priority (nice 19), so that encoding, compressing and writing
+/// take only the CPU the graph's stages leave; the ticks go to it through a bounded queue
+/// (a recorder more than [`QUEUE`] ticks ahead waits: nothing is dropped).
 pub struct RunLog {
+    jobs: std::sync::mpsc::SyncSender<Job>,
+    thread: std::thread::JoinHandle<Result<(), CliError>>,
+}
+
+/// Ticks the writing thread may fall behind before [`RunLog::tick`] waits.
+pub const QUEUE: usize = 256;
+
+impl RunLog {
+    /// The log of a run of `scenario`: `mcap` is the file to write (`DIR/run.mcap`) or
+    /// `None`, `live` the address to serve the channels on over the Foxglove WebSocket
+    /// protocol (`HOST:PORT`, port 0 picks a free one) or `None`. Returns the log and the
+    /// address bound.
+    pub fn create(
+        scenario: &Scenario,
+        mcap: Option<&Path>,
+        live: Option<&str>,
+    ) -> Result<(Self, Option<String>), CliError> {
+        let mut w = Writer::create(scenario, mcap)?;
+        let bound = match live {
+            Some(addr) => Some(w.serve(addr)?),
+            None => None,
+        };
+        let (jobs, rx) = std::sync::mpsc::sync_channel::<Job>(QUEUE);
+        let thread = std::thread::Builder::new()
+            .name("run.mcap".into())
+            .spawn(move || {
+                // Per thread on Linux: the stages keep their priority.
+                let _ = rustix::process::nice(19);
+                let mut first_error = None;
+                for job in rx {
+                    match job {
+                        Job::Tick(rec, scans) => {
+                            if first_error.is_none() {
+                                let refs: Vec<(usize, &Scan)> =
+                                    scans.iter().map(|(k, s)| (*k, s)).collect();
+                                first_error = w.tick(&rec, &refs).err();
+                            }
+                        }
+                        Job::Finish(summary, t) => {
+                            return match first_error {
+                                Some(e) => Err(e),
+                                None => w.finish(&summary, t),
+                            };
+                        }
+                    }
+                }
+                first_error.map_or(Ok(()), Err)
+            })
+            .map_err(|e| CliError::Internal(format!("run.mcap thread: {e}")))?;
+        Ok((Self { jobs, thread }, bound))
+    }
+
+    /// Queues tick `rec` and its scans (`(sensor, scan)`, sensor 0 the GS).
+    pub fn tick(&mut self, rec: &TickRecord, scans: Vec<(usize, Scan)>) -> Result<(), CliError> {
+        self.jobs
+            .send(Job::Tick(Box::new(rec.clone()), scans))
+            .map_err(|_| CliError::Internal("run.mcap: the writing thread ended".into()))
+    }
+
+    /// Queues the summary (stamped with the last tick's time `t`), then waits for the thread
+    /// to write everything and close the file; the first write error, if any.
+    pub fn finish(self, summary: &Summary, t: f64) -> Result<(), CliError> {
+        let _ = self.jobs.send(Job::Finish(Box::new(summary.clone()), t));
+        drop(self.jobs);
+        self.thread
+            .join()
+            .map_err(|_| CliError::Internal("run.mcap: the writing thread panicked".into()))?
+    }
+}
+
+/// The channels of one run, its MCAP file and its live server, if any.
+struct Writer {
     ctx: Arc<Context>,
     file: Option<(McapWriterHandle<BufWriter<File>>, PathBuf)>,
     server: Option<foxglove::WebSocketServerHandle>,
@@ -69,6 +172,8 @@ pub struct RunLog {
     summary: Arc<RawChannel>,
     world: Vec<SceneEntity>,
     scenario: Scenario,
+    /// The mapped obstacles last sent to the planner, drawn until the next replan.
+    mapped: Vec<[f64; 5]>,
 }
 
 fn fox(path: &Path, e: foxglove::FoxgloveError) -> CliError {
@@ -95,20 +200,31 @@ fn json_channel(
         .map_err(|e| CliError::Internal(format!("channel {topic}: {e}")))
 }
 
-impl RunLog {
+impl Writer {
     /// The channels of a run of `scenario`; `mcap` is the file to write (`DIR/run.mcap`), or
     /// `None` for a live view alone.
-    pub fn create(scenario: &Scenario, mcap: Option<&Path>) -> Result<Self, CliError> {
+    fn create(scenario: &Scenario, mcap: Option<&Path>) -> Result<Self, CliError> {
         let ctx = Context::new();
         let file = match mcap {
             Some(path) => {
+                // zstd at its fastest level, in the writing thread: a compressor thread pool
+                // would take the core the graph's next stage needs.
                 let options = McapWriteOptions::new()
                     .compression(Some(McapCompression::Zstd))
+                    .compression_level(1)
+                    .compression_threads(0)
                     .profile("stem")
                     .library(format!("stem {}", env!("CARGO_PKG_VERSION")));
+                // Created (or truncated, as `ticks.jsonl` is) by us: the SDK's own
+                // `create_new_buffered_file` refuses a file that exists.
+                let file = File::create(path)
+                    .map_err(|e| CliError::Input(format!("{}: {e}", path.display())))?;
                 let handle = ctx
                     .mcap_writer_with_options(options)
-                    .create_new_buffered_file(path)
+                    .create(BufWriter::new(file))
+                    .map_err(|e| fox(path, e))?;
+                handle
+                    .write_metadata(METADATA, metadata(scenario))
                     .map_err(|e| fox(path, e))?;
                 Some((handle, path.to_path_buf()))
             }
@@ -184,6 +300,7 @@ impl RunLog {
         Ok(Self {
             world: world_entities(scenario),
             scenario: scenario.clone(),
+            mapped: Vec::new(),
             ctx,
             file,
             server: None,
@@ -199,7 +316,7 @@ impl RunLog {
 
     /// Serves the channels live over the Foxglove WebSocket protocol on `addr` (`HOST:PORT`;
     /// port 0 picks a free one). Returns the address bound.
-    pub fn serve(&mut self, addr: &str) -> Result<String, CliError> {
+    fn serve(&mut self, addr: &str) -> Result<String, CliError> {
         let (host, port) = addr
             .rsplit_once(':')
             .and_then(|(h, p)| Some((h.to_string(), p.parse::<u16>().ok()?)))
@@ -218,11 +335,14 @@ impl RunLog {
 
     /// Logs tick `rec` and its scans (`(sensor, scan)`, sensor 0 the GS), then flushes the
     /// file's chunk.
-    pub fn tick(&mut self, rec: &TickRecord, scans: &[(usize, &Scan)]) -> Result<(), CliError> {
+    fn tick(&mut self, rec: &TickRecord, scans: &[(usize, &Scan)]) -> Result<(), CliError> {
         let ns = log_time(rec.t);
         let stamp = timestamp(ns);
+        if !rec.mapped.is_empty() {
+            self.mapped.clone_from(&rec.mapped);
+        }
         let mut entities = self.world.clone();
-        entities.extend(tick_entities(&self.scenario, rec));
+        entities.extend(tick_entities(&self.scenario, rec, &self.mapped));
         for e in &mut entities {
             e.timestamp = Some(stamp);
         }
@@ -292,7 +412,7 @@ impl RunLog {
     }
 
     /// Logs the summary (stamped with the last tick's time `t`) and closes the file.
-    pub fn finish(self, summary: &Summary, t: f64) -> Result<(), CliError> {
+    fn finish(self, summary: &Summary, t: f64) -> Result<(), CliError> {
         let bytes = serde_json::to_vec(summary).map_err(|e| CliError::Internal(e.to_string()))?;
         self.summary
             .log_with_meta(&bytes, PartialMetadata::with_log_time(log_time(t)));
@@ -409,7 +529,11 @@ fn world_entities(scenario: &Scenario) -> Vec<SceneEntity> {
 
 /// What a tick shows: drones, tethers, polygons, the path, goals, C*, the MPC prediction
 /// and the mapped obstacles.
-fn tick_entities(scenario: &Scenario, rec: &TickRecord) -> Vec<SceneEntity> {
+fn tick_entities(
+    scenario: &Scenario,
+    rec: &TickRecord,
+    mapped_rows: &[[f64; 5]],
+) -> Vec<SceneEntity> {
     use line_primitive::Type::{LineLoop, LineStrip};
     let gs = [scenario.ground_station.x, scenario.ground_station.y];
     let d = 2.0 * scenario.params.drone_radius;
@@ -468,7 +592,7 @@ fn tick_entities(scenario: &Scenario, rec: &TickRecord) -> Vec<SceneEntity> {
         }
     }
     let mut mapped = entity("mapped");
-    for m in &rec.mapped {
+    for m in mapped_rows {
         let e = Ellipse::new(Vec2::new(m[0], m[1]), m[2], m[3], m[4]);
         mapped
             .cylinders

@@ -491,8 +491,7 @@ impl Recorder {
                 .flush()
                 .map_err(|e| write_err(&traj_path, e))?;
             if let Some(log) = self.log.as_mut() {
-                let mut scans: Vec<(usize, &stem_core::lidar::Scan)> =
-                    slot.scans.iter().map(|(k, s)| (*k, s)).collect();
+                let mut scans = slot.scans;
                 // Drones in order, then the GS (as `stem sim` logs them).
                 scans.sort_by_key(|(k, _)| {
                     if *k == stem_core::lidar::GROUND_STATION_SENSOR {
@@ -501,7 +500,7 @@ impl Recorder {
                         *k
                     }
                 });
-                log.tick(&rec, &scans)?;
+                log.tick(&rec, scans)?;
             }
             self.last_t = rec.t;
             progress(Progress {

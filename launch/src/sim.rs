@@ -215,17 +215,16 @@ fn run_with(
     std::fs::create_dir_all(out).map_err(|e| io_err(out, e))?;
     let mcap_path = out.join("run.mcap");
     let mut log = if mcap || live.is_some() {
-        Some(RunLog::create(
-            scenario,
-            mcap.then_some(mcap_path.as_path()),
-        )?)
+        let (log, bound) = RunLog::create(scenario, mcap.then_some(mcap_path.as_path()), live)?;
+        if let Some(bound) = bound {
+            eprintln!(
+                "stem sim: live on ws://{bound} (Foxglove: open connection, Foxglove WebSocket)"
+            );
+        }
+        Some(log)
     } else {
         None
     };
-    if let (Some(addr), Some(log)) = (live, log.as_mut()) {
-        let bound = log.serve(addr)?;
-        eprintln!("stem sim: live on ws://{bound} (Foxglove: open connection, Foxglove WebSocket)");
-    }
     let pace = live.map(|_| (Instant::now(), scenario.params.ts));
     let ticks_path = out.join("ticks.jsonl");
     let traj_path = out.join("trajectory.csv");
@@ -305,12 +304,15 @@ fn run_with(
         traj.flush().map_err(|e| write_err(&traj_path, e))?;
         if let Some(log) = log.as_mut() {
             let (drones, gs) = stack.last_scans();
-            let mut scans: Vec<(usize, &stem_core::lidar::Scan)> =
-                drones.iter().enumerate().map(|(i, s)| (i + 1, s)).collect();
+            let mut scans: Vec<(usize, stem_core::lidar::Scan)> = drones
+                .iter()
+                .enumerate()
+                .map(|(i, s)| (i + 1, s.clone()))
+                .collect();
             if let Some(g) = gs {
-                scans.push((stem_core::lidar::GROUND_STATION_SENSOR, g));
+                scans.push((stem_core::lidar::GROUND_STATION_SENSOR, g.clone()));
             }
-            log.tick(&rec, &scans)?;
+            log.tick(&rec, scans)?;
         }
         if let Some((start, ts)) = pace {
             let due = start + std::time::Duration::from_secs_f64(ts * (rec.tick + 1) as f64);

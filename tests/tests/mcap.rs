@@ -153,6 +153,41 @@ fn sim_writes_a_run_mcap_with_every_channel_one_message_per_tick_and_the_scene()
     let gs = chain.last().expect("points");
     assert!((gs.x - scenario.ground_station.x).abs() < 1e-12);
     assert_eq!(chain.len(), scenario.nd() + 1);
+    // `stem show RUN.mcap` draws a tick from the file alone; a tick not recorded, and a file
+    // that is no MCAP, exit 2 with one message.
+    let png = dir.join("tick-3.png");
+    let mcap_arg = dir.join("run.mcap").display().to_string();
+    let r = stem([
+        "show",
+        &mcap_arg,
+        "--tick",
+        "3",
+        "--out",
+        &png.display().to_string(),
+    ]);
+    assert_eq!(r.code, Some(0), "{}", r.stderr);
+    let bytes = std::fs::read(&png).expect("a PNG");
+    assert!(bytes.len() > 10_000 && bytes.starts_with(b"\x89PNG"));
+    let r = stem([
+        "show",
+        &mcap_arg,
+        "--tick",
+        "999999",
+        "--out",
+        &png.display().to_string(),
+    ]);
+    assert_eq!(r.code, Some(2));
+    assert!(r.stderr.contains("not recorded"), "{}", r.stderr);
+    let junk = dir.join("junk.mcap");
+    std::fs::write(&junk, b"this is not an mcap file").expect("write");
+    let r = stem([
+        "show",
+        &junk.display().to_string(),
+        "--out",
+        &png.display().to_string(),
+    ]);
+    assert_eq!(r.code, Some(2));
+    assert!(r.stderr.contains("not an MCAP file"), "{}", r.stderr);
     // A scan of tick 0: one range per ray, from the leader.
     let scan = LaserScan::decode(&msgs["/lidar/drone-1"][0].1[..]).expect("a LaserScan");
     assert_eq!(scan.ranges.len(), scenario.lidar.rays);

@@ -153,7 +153,11 @@ fn run(cli: &Cli) -> Result<(), String> {
             &sc,
             &[
                 &["--rate", "lockstep", "--latency", "--no-plots"][..],
-                if cli.no_mcap { &["--no-mcap"][..] } else { &[][..] },
+                if cli.no_mcap {
+                    &["--no-mcap"][..]
+                } else {
+                    &[][..]
+                },
             ]
             .concat(),
             &cli.work.join(format!("graph-{}", r + 1)),
