@@ -200,6 +200,192 @@ pub fn free_space_map(scenario: &Scenario, style: FigureStyle, lidar: LidarDrawi
     map
 }
 
+/// `stem show RUN.mcap [--tick K]`: the map of tick `K` (default the last) drawn from the
+/// recording alone, read back with the `mcap` crate's streaming reader (so a killed run's file
+/// draws up to its last complete tick): the `/scene` message of that tick (obstacles, GS,
+/// drones, tethers, polygons, path, goals, C*, MPC prediction, mapped obstacles), the
+/// trajectories from the `/state` messages up to it and the LiDAR hits of its
+/// `/lidar/*` scans. The same picture as the run's own map figures, from another source.
+pub fn mcap_map(
+    path: &std::path::Path,
+    tick: Option<u64>,
+    style: FigureStyle,
+    lidar: LidarDrawing,
+) -> Result<WorldMap, CliError> {
+    use foxglove::Decode;
+    use foxglove::messages::{LaserScan, SceneUpdate};
+    let bad = |m: String| CliError::Input(format!("{}: {m}", path.display()));
+    let bytes = std::fs::read(path).map_err(|e| bad(e.to_string()))?;
+    if !bytes.starts_with(mcap::MAGIC) {
+        return Err(bad("not an MCAP file (no MCAP magic at its start)".into()));
+    }
+    let stream =
+        mcap::MessageStream::new(&bytes).map_err(|e| bad(format!("not an MCAP file: {e}")))?;
+    let mut scenes: Vec<Vec<u8>> = Vec::new();
+    let mut states: Vec<serde_json::Value> = Vec::new();
+    let mut scans: Vec<(usize, u64, LaserScan)> = Vec::new();
+    let mut range_max = f64::INFINITY;
+    let mut name = String::new();
+    if let Ok(records) = mcap::read::LinearReader::new(&bytes) {
+        for r in records {
+            let Ok(r) = r else { break };
+            if let mcap::records::Record::Metadata(m) = r
+                && m.name == crate::mcaplog::METADATA
+            {
+                range_max = m
+                    .metadata
+                    .get("lidar.range_max")
+                    .and_then(|v| v.parse().ok())
+                    .unwrap_or(range_max);
+                name = m.metadata.get("scenario").cloned().unwrap_or_default();
+                break;
+            }
+        }
+    }
+    for m in stream {
+        // A truncated file (a killed run) ends at its last complete chunk.
+        let Ok(m) = m else { break };
+        match m.channel.topic.as_str() {
+            "/scene" => scenes.push(m.data.into_owned()),
+            "/state" => states.push(serde_json::from_slice(&m.data).unwrap_or_default()),
+            t if t.starts_with("/lidar/") => {
+                let sensor = t
+                    .strip_prefix("/lidar/drone-")
+                    .and_then(|n| n.parse().ok())
+                    .unwrap_or(GROUND_STATION_SENSOR);
+                if let Ok(s) = LaserScan::decode(&m.data[..]) {
+                    scans.push((sensor, m.log_time, s));
+                }
+            }
+            _ => {}
+        }
+    }
+    let Some(last) = scenes.len().checked_sub(1) else {
+        return Err(bad("no /scene message".into()));
+    };
+    let k = tick.map_or(last, |t| t as usize);
+    let Some(scene) = scenes.get(k) else {
+        return Err(bad(format!("tick {k} not recorded (ticks 0 to {last})")));
+    };
+    let scene =
+        SceneUpdate::decode(&scene[..]).map_err(|e| bad(format!("/scene of tick {k}: {e}")))?;
+    let at = |p: &Option<foxglove::messages::Pose>| {
+        let q = p.as_ref().and_then(|p| p.position.as_ref());
+        Vec2::new(q.map_or(0.0, |q| q.x), q.map_or(0.0, |q| q.y))
+    };
+    let yaw = |p: &Option<foxglove::messages::Pose>| {
+        p.as_ref()
+            .and_then(|p| p.orientation.as_ref())
+            .map_or(0.0, |q| 2.0 * q.z.atan2(q.w))
+    };
+    let ellipse = |c: &foxglove::messages::CylinderPrimitive| {
+        let s = c.size.as_ref();
+        stem_core::geometry::Ellipse::new(
+            at(&c.pose),
+            s.map_or(1.0, |s| 0.5 * s.x).max(1e-6),
+            s.map_or(1.0, |s| 0.5 * s.y).max(1e-6),
+            yaw(&c.pose),
+        )
+    };
+    let line = |e: &foxglove::messages::SceneEntity, i: usize| -> Vec<Vec2> {
+        e.lines.get(i).map_or(Vec::new(), |l| {
+            l.points.iter().map(|p| Vec2::new(p.x, p.y)).collect()
+        })
+    };
+    let ent = |id: &str| scene.entities.iter().find(|e| e.id == id);
+    let mut map = WorldMap::with_style(format!("{name} tick {k}, read back from run.mcap"), style);
+    for e in &scene.entities {
+        if let Some(kind) = e.id.strip_prefix("obstacle/")
+            && let Some(c) = e.cylinders.first()
+        {
+            map.obstacle(&ellipse(c), kind.starts_with("known"));
+        }
+    }
+    if let Some(m) = ent("mapped") {
+        let rows: Vec<[f64; 5]> = m
+            .cylinders
+            .iter()
+            .map(|c| {
+                let e = ellipse(c);
+                let (a, b) = e.semi_axes();
+                [e.center().x, e.center().y, a, b, e.angle()]
+            })
+            .collect();
+        map.mapped_obstacles(&rows);
+    }
+    let gs = ent("ground_station")
+        .and_then(|e| e.cubes.first())
+        .map_or(Vec2::zeros(), |c| at(&c.pose));
+    let drones: Vec<Vec2> = ent("drones").map_or(Vec::new(), |e| {
+        e.spheres.iter().map(|s| at(&s.pose)).collect()
+    });
+    map.ground_station(gs);
+    map.drones(&drones);
+    map.tethers(gs, &drones);
+    if let Some(t) = ent("targets") {
+        let c: Vec<Vec2> = t.spheres.iter().map(|s| at(&s.pose)).collect();
+        if !c.is_empty() {
+            map.configuration(&c, crate::plot::Marker::Star, "targets C*");
+        }
+    }
+    if let Some(g) = ent("goals") {
+        map.goals(&g.spheres.iter().map(|s| at(&s.pose)).collect::<Vec<_>>());
+    }
+    if let Some(p) = ent("polygons") {
+        let polys: Vec<stem_core::geometry::ConvexPolygon> = (0..p.lines.len())
+            .map(|i| stem_core::geometry::ConvexPolygon::from_ccw(line(p, i)))
+            .collect();
+        map.polytopes(&polys);
+    }
+    if let Some(p) = ent("path") {
+        let pts = line(p, 0);
+        if pts.len() >= 2 {
+            map.path(&pts);
+        }
+    }
+    for i in 0..drones.len() {
+        let traj: Vec<Vec2> = states
+            .iter()
+            .take(k + 1)
+            .filter_map(|s| s["positions"].get(i))
+            .filter_map(|p| Some(Vec2::new(p.get(0)?.as_f64()?, p.get(1)?.as_f64()?)))
+            .collect();
+        if traj.len() >= 2 {
+            map.trajectory(i + 1, &traj);
+        }
+    }
+    if let Some(p) = ent("mpc_prediction") {
+        for i in 0..p.lines.len() {
+            let pts = line(p, i);
+            if pts.len() >= 2 {
+                map.predicted(i + 1, &pts);
+            }
+        }
+    }
+    if lidar != LidarDrawing::None {
+        let t = scene
+            .entities
+            .first()
+            .and_then(|e| e.timestamp)
+            .map_or(0, |s| {
+                u64::from(s.sec()) * 1_000_000_000 + u64::from(s.nsec())
+            });
+        for (sensor, _, s) in scans.iter().filter(|(_, lt, _)| *lt == t) {
+            let scan = stem_core::lidar::Scan {
+                origin: at(&s.pose),
+                ranges: s.ranges.clone(),
+                range_max,
+            };
+            if lidar == LidarDrawing::All {
+                map.lidar(*sensor, &scan);
+            } else {
+                map.lidar_hits(*sensor, &scan);
+            }
+        }
+    }
+    Ok(map)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -410,6 +596,7 @@ mod tests {
             height: 500,
             lidar: LidarDrawing::All,
             freespace: false,
+            tick: None,
         };
         assert!(matches!(run(&args), Ok(0)));
         args.out = dir.join("freespace.png");
@@ -439,6 +626,7 @@ mod tests {
             height: 1000,
             lidar: LidarDrawing::All,
             freespace: false,
+            tick: None,
         };
         match run(&args) {
             Err(CliError::Input(m)) => {
@@ -468,6 +656,7 @@ mod tests {
             height: 300,
             lidar: LidarDrawing::Hits,
             freespace: false,
+            tick: None,
         };
         match run(&args) {
             Err(CliError::Input(m)) => assert!(m.contains("world.png"), "{m}"),
@@ -478,190 +667,4 @@ mod tests {
         assert!(args.out.is_file());
         let _ = std::fs::remove_dir_all(&dir);
     }
-}
-
-/// `stem show RUN.mcap [--tick K]`: the map of tick `K` (default the last) drawn from the
-/// recording alone, read back with the `mcap` crate's streaming reader (so a killed run's file
-/// draws up to its last complete tick): the `/scene` message of that tick (obstacles, GS,
-/// drones, tethers, polygons, path, goals, C*, MPC prediction, mapped obstacles), the
-/// trajectories from the `/state` messages up to it and the LiDAR hits of its
-/// `/lidar/*` scans. The same picture as the run's own map figures, from another source.
-pub fn mcap_map(
-    path: &std::path::Path,
-    tick: Option<u64>,
-    style: FigureStyle,
-    lidar: LidarDrawing,
-) -> Result<WorldMap, CliError> {
-    use foxglove::Decode;
-    use foxglove::messages::{LaserScan, SceneUpdate};
-    let bad = |m: String| CliError::Input(format!("{}: {m}", path.display()));
-    let bytes = std::fs::read(path).map_err(|e| bad(e.to_string()))?;
-    if !bytes.starts_with(mcap::MAGIC) {
-        return Err(bad("not an MCAP file (no MCAP magic at its start)".into()));
-    }
-    let stream =
-        mcap::MessageStream::new(&bytes).map_err(|e| bad(format!("not an MCAP file: {e}")))?;
-    let mut scenes: Vec<Vec<u8>> = Vec::new();
-    let mut states: Vec<serde_json::Value> = Vec::new();
-    let mut scans: Vec<(usize, u64, LaserScan)> = Vec::new();
-    let mut range_max = f64::INFINITY;
-    let mut name = String::new();
-    if let Ok(records) = mcap::read::LinearReader::new(&bytes) {
-        for r in records {
-            let Ok(r) = r else { break };
-            if let mcap::records::Record::Metadata(m) = r
-                && m.name == crate::mcaplog::METADATA
-            {
-                range_max = m
-                    .metadata
-                    .get("lidar.range_max")
-                    .and_then(|v| v.parse().ok())
-                    .unwrap_or(range_max);
-                name = m.metadata.get("scenario").cloned().unwrap_or_default();
-                break;
-            }
-        }
-    }
-    for m in stream {
-        // A truncated file (a killed run) ends at its last complete chunk.
-        let Ok(m) = m else { break };
-        match m.channel.topic.as_str() {
-            "/scene" => scenes.push(m.data.into_owned()),
-            "/state" => states.push(serde_json::from_slice(&m.data).unwrap_or_default()),
-            t if t.starts_with("/lidar/") => {
-                let sensor = t
-                    .strip_prefix("/lidar/drone-")
-                    .and_then(|n| n.parse().ok())
-                    .unwrap_or(GROUND_STATION_SENSOR);
-                if let Ok(s) = LaserScan::decode(&m.data[..]) {
-                    scans.push((sensor, m.log_time, s));
-                }
-            }
-            _ => {}
-        }
-    }
-    let Some(last) = scenes.len().checked_sub(1) else {
-        return Err(bad("no /scene message".into()));
-    };
-    let k = tick.map_or(last, |t| t as usize);
-    let Some(scene) = scenes.get(k) else {
-        return Err(bad(format!("tick {k} not recorded (ticks 0 to {last})")));
-    };
-    let scene =
-        SceneUpdate::decode(&scene[..]).map_err(|e| bad(format!("/scene of tick {k}: {e}")))?;
-    let at = |p: &Option<foxglove::messages::Pose>| {
-        let q = p.as_ref().and_then(|p| p.position.as_ref());
-        Vec2::new(q.map_or(0.0, |q| q.x), q.map_or(0.0, |q| q.y))
-    };
-    let yaw = |p: &Option<foxglove::messages::Pose>| {
-        p.as_ref()
-            .and_then(|p| p.orientation.as_ref())
-            .map_or(0.0, |q| 2.0 * q.z.atan2(q.w))
-    };
-    let ellipse = |c: &foxglove::messages::CylinderPrimitive| {
-        let s = c.size.as_ref();
-        stem_core::geometry::Ellipse::new(
-            at(&c.pose),
-            s.map_or(1.0, |s| 0.5 * s.x).max(1e-6),
-            s.map_or(1.0, |s| 0.5 * s.y).max(1e-6),
-            yaw(&c.pose),
-        )
-    };
-    let line = |e: &foxglove::messages::SceneEntity, i: usize| -> Vec<Vec2> {
-        e.lines.get(i).map_or(Vec::new(), |l| {
-            l.points.iter().map(|p| Vec2::new(p.x, p.y)).collect()
-        })
-    };
-    let ent = |id: &str| scene.entities.iter().find(|e| e.id == id);
-    let mut map = WorldMap::with_style(format!("{name} tick {k}, read back from run.mcap"), style);
-    for e in &scene.entities {
-        if let Some(kind) = e.id.strip_prefix("obstacle/")
-            && let Some(c) = e.cylinders.first()
-        {
-            map.obstacle(&ellipse(c), kind.starts_with("known"));
-        }
-    }
-    if let Some(m) = ent("mapped") {
-        let rows: Vec<[f64; 5]> = m
-            .cylinders
-            .iter()
-            .map(|c| {
-                let e = ellipse(c);
-                let (a, b) = e.semi_axes();
-                [e.center().x, e.center().y, a, b, e.angle()]
-            })
-            .collect();
-        map.mapped_obstacles(&rows);
-    }
-    let gs = ent("ground_station")
-        .and_then(|e| e.cubes.first())
-        .map_or(Vec2::zeros(), |c| at(&c.pose));
-    let drones: Vec<Vec2> = ent("drones").map_or(Vec::new(), |e| {
-        e.spheres.iter().map(|s| at(&s.pose)).collect()
-    });
-    map.ground_station(gs);
-    map.drones(&drones);
-    map.tethers(gs, &drones);
-    if let Some(t) = ent("targets") {
-        let c: Vec<Vec2> = t.spheres.iter().map(|s| at(&s.pose)).collect();
-        if !c.is_empty() {
-            map.configuration(&c, crate::plot::Marker::Star, "targets C*");
-        }
-    }
-    if let Some(g) = ent("goals") {
-        map.goals(&g.spheres.iter().map(|s| at(&s.pose)).collect::<Vec<_>>());
-    }
-    if let Some(p) = ent("polygons") {
-        let polys: Vec<stem_core::geometry::ConvexPolygon> = (0..p.lines.len())
-            .map(|i| stem_core::geometry::ConvexPolygon::from_ccw(line(p, i)))
-            .collect();
-        map.polytopes(&polys);
-    }
-    if let Some(p) = ent("path") {
-        let pts = line(p, 0);
-        if pts.len() >= 2 {
-            map.path(&pts);
-        }
-    }
-    for i in 0..drones.len() {
-        let traj: Vec<Vec2> = states
-            .iter()
-            .take(k + 1)
-            .filter_map(|s| s["positions"].get(i))
-            .filter_map(|p| Some(Vec2::new(p.get(0)?.as_f64()?, p.get(1)?.as_f64()?)))
-            .collect();
-        if traj.len() >= 2 {
-            map.trajectory(i + 1, &traj);
-        }
-    }
-    if let Some(p) = ent("mpc_prediction") {
-        for i in 0..p.lines.len() {
-            let pts = line(p, i);
-            if pts.len() >= 2 {
-                map.predicted(i + 1, &pts);
-            }
-        }
-    }
-    if lidar != LidarDrawing::None {
-        let t = scene
-            .entities
-            .first()
-            .and_then(|e| e.timestamp)
-            .map_or(0, |s| {
-                u64::from(s.sec()) * 1_000_000_000 + u64::from(s.nsec())
-            });
-        for (sensor, _, s) in scans.iter().filter(|(_, lt, _)| *lt == t) {
-            let scan = stem_core::lidar::Scan {
-                origin: at(&s.pose),
-                ranges: s.ranges.clone(),
-                range_max,
-            };
-            if lidar == LidarDrawing::All {
-                map.lidar(*sensor, &scan);
-            } else {
-                map.lidar_hits(*sensor, &scan);
-            }
-        }
-    }
-    Ok(map)
 }
