@@ -36,8 +36,9 @@ fn profile_dir() -> Result<PathBuf, String> {
 }
 
 /// The packages whose binaries the end-to-end tests run: `stem` and one service per role.
-pub const PACKAGES: [&str; 8] = [
+pub const PACKAGES: [&str; 9] = [
     "stem-cli",
+    "stem-replay",
     "stem-physics",
     "stem-lidar",
     "stem-freespace",

@@ -14,6 +14,7 @@ mod launch;
 mod mcaplog;
 mod plot;
 mod record;
+mod replay;
 mod scanlog;
 mod show;
 mod sim;
@@ -47,6 +48,8 @@ enum Command {
     Launch(launch::LaunchArgs),
     /// Record a process graph started by hand (`launch/graph.sh`) into a run directory.
     Record(RecordArgs),
+    /// Re-run the process graph of a recording with ROLE played back from it, and compare.
+    Replay(replay::ReplayArgs),
 }
 
 /// Arguments of `stem record`.
@@ -162,6 +165,7 @@ fn main() -> ExitCode {
         Command::Sweep(args) => sweep::run(&args),
         Command::Launch(args) => launch::run(&args),
         Command::Record(args) => record(&args),
+        Command::Replay(args) => replay::run(&args),
     };
     match result {
         Ok(code) => ExitCode::from(code),

@@ -15,6 +15,7 @@
 //! | `/reference` | `stem.Reference` (JSON) | MPC branch, references, predicted positions |
 //! | `/directive` | `stem.Directive` (JSON) | phase, strategy, goals, C*, mapped obstacles |
 //! | `/times` | `stem.StageTimes` (JSON) | stage times, ms |
+//! | `/freespace` | `stem.FreeSpace` (JSON) | per tether: the polygon's vertices and half-planes, its flags and inset (what `stem-replay` republishes) |
 //! | `/summary` | `stem.Summary` (JSON) | once, at the end: outcome, phases, safety, faults |
 //!
 //! Every tick ends with a flush: the chunk is closed and written, so a run that is killed
@@ -40,7 +41,10 @@ use stem_core::Vec2;
 use stem_core::geometry::Ellipse;
 use stem_core::lidar::{GROUND_STATION_SENSOR, Scan};
 use stem_core::scenario::Scenario;
-use stem_core::sim::{Summary, TickRecord};
+use stem_core::sim::{PairOutput, Summary, TickRecord};
+
+/// Name of the attachment holding the scenario's TOML text.
+pub const SCENARIO_ATTACHMENT: &str = "scenario.toml";
 
 /// Name of the MCAP metadata record that describes the run ([`metadata`]).
 pub const METADATA: &str = "stem";
@@ -79,7 +83,7 @@ pub fn log_time(t: f64) -> u64 {
 
 /// What the recorder hands to the writing thread.
 enum Job {
-    Tick(Box<TickRecord>, Vec<(usize, Scan)>),
+    Tick(Box<TickRecord>, Vec<(usize, Scan)>, Vec<PairOutput>),
     Finish(Box<Summary>, f64),
 }
 
@@ -119,11 +123,11 @@ impl RunLog {
                 let mut first_error = None;
                 for job in rx {
                     match job {
-                        Job::Tick(rec, scans) => {
+                        Job::Tick(rec, scans, pairs) => {
                             if first_error.is_none() {
                                 let refs: Vec<(usize, &Scan)> =
                                     scans.iter().map(|(k, s)| (*k, s)).collect();
-                                first_error = w.tick(&rec, &refs).err();
+                                first_error = w.tick(&rec, &refs, &pairs).err();
                             }
                         }
                         Job::Finish(summary, t) => {
@@ -140,10 +144,16 @@ impl RunLog {
         Ok((Self { jobs, thread }, bound))
     }
 
-    /// Queues tick `rec` and its scans (`(sensor, scan)`, sensor 0 the GS).
-    pub fn tick(&mut self, rec: &TickRecord, scans: Vec<(usize, Scan)>) -> Result<(), CliError> {
+    /// Queues tick `rec`, its scans (`(sensor, scan)`, sensor 0 the GS) and what the free
+    /// space handed on (one entry per tether).
+    pub fn tick(
+        &mut self,
+        rec: &TickRecord,
+        scans: Vec<(usize, Scan)>,
+        pairs: Vec<PairOutput>,
+    ) -> Result<(), CliError> {
         self.jobs
-            .send(Job::Tick(Box::new(rec.clone()), scans))
+            .send(Job::Tick(Box::new(rec.clone()), scans, pairs))
             .map_err(|_| CliError::Internal("run.mcap: the writing thread ended".into()))
     }
 
@@ -169,6 +179,7 @@ struct Writer {
     reference: Arc<RawChannel>,
     directive: Arc<RawChannel>,
     times: Arc<RawChannel>,
+    free_space: Arc<RawChannel>,
     summary: Arc<RawChannel>,
     world: Vec<SceneEntity>,
     scenario: Scenario,
@@ -226,6 +237,17 @@ impl Writer {
                 handle
                     .write_metadata(METADATA, metadata(scenario))
                     .map_err(|e| fox(path, e))?;
+                if !scenario.source.is_empty() {
+                    handle
+                        .attach(&foxglove::McapAttachment {
+                            log_time: 0,
+                            create_time: 0,
+                            name: SCENARIO_ATTACHMENT.into(),
+                            media_type: "application/toml".into(),
+                            data: std::borrow::Cow::Borrowed(scenario.source.as_bytes()),
+                        })
+                        .map_err(|e| fox(path, e))?;
+                }
                 Some((handle, path.to_path_buf()))
             }
             None => None,
@@ -286,6 +308,18 @@ impl Writer {
                 ("tick_ms", num.clone()),
             ],
         )?;
+        let free_space = json_channel(
+            &ctx,
+            "/freespace",
+            "stem.FreeSpace",
+            &[
+                ("tick", num.clone()),
+                (
+                    "pairs",
+                    serde_json::json!({ "type": "array", "items": { "type": "object" } }),
+                ),
+            ],
+        )?;
         let summary = json_channel(
             &ctx,
             "/summary",
@@ -310,6 +344,7 @@ impl Writer {
             reference,
             directive,
             times,
+            free_space,
             summary,
         })
     }
@@ -335,7 +370,12 @@ impl Writer {
 
     /// Logs tick `rec` and its scans (`(sensor, scan)`, sensor 0 the GS), then flushes the
     /// file's chunk.
-    fn tick(&mut self, rec: &TickRecord, scans: &[(usize, &Scan)]) -> Result<(), CliError> {
+    fn tick(
+        &mut self,
+        rec: &TickRecord,
+        scans: &[(usize, &Scan)],
+        pairs: &[PairOutput],
+    ) -> Result<(), CliError> {
         let ns = log_time(rec.t);
         let stamp = timestamp(ns);
         if !rec.mapped.is_empty() {
@@ -403,6 +443,10 @@ impl Writer {
                 "supervisor": t.supervisor, "planner": t.planner, "mpc": t.mpc,
                 "physics": t.physics, "tick_ms": t.tick,
             })),
+            meta(),
+        );
+        self.free_space.log_with_meta(
+            &json(serde_json::json!({ "tick": rec.tick, "pairs": pairs })),
             meta(),
         );
         if let Some((handle, path)) = &self.file {

@@ -46,6 +46,25 @@ struct Sub {
     masses: Vec<f64>,
 }
 
+/// The polygons, flags and insets of a `polytopes` message, as `stem sim` records them.
+fn pair_outputs(m: &PolytopesMsg) -> Vec<stem_core::sim::PairOutput> {
+    use stem_msgs::{PAIR_BLOCKED, PAIR_READING_VIOLATION, PAIR_REDUCED};
+    m.polygons()
+        .iter()
+        .zip(m.flags())
+        .zip(m.insets())
+        .map(|((p, f), inset)| {
+            let flags = stem_core::freespace::PolygonFlags {
+                blocked: f & PAIR_BLOCKED != 0,
+                reduced: f & PAIR_REDUCED != 0,
+                reading_violation: f & PAIR_READING_VIOLATION != 0,
+                ..Default::default()
+            };
+            stem_core::sim::PairOutput::of(p, flags, *inset)
+        })
+        .collect()
+}
+
 fn subs_of(m: &PhysicsMsg) -> Vec<Sub> {
     let nd = (m.nd as usize).min(stem_msgs::MAX_DRONES);
     let nt = (m.tether_count as usize).min(stem_msgs::MAX_DRONES);
@@ -92,6 +111,8 @@ struct Slot {
     lidar_ns: u64,
     /// The scans, `(sensor, scan)`, kept only for `run.mcap`.
     scans: Vec<(usize, stem_core::lidar::Scan)>,
+    /// What the free space handed on, kept only for `run.mcap`.
+    free_space: Vec<stem_core::sim::PairOutput>,
     physics: Vec<Sub>,
     physics_done: Option<(Vec<[f64; 2]>, u64, u64, bool)>,
 }
@@ -388,8 +409,11 @@ impl Recorder {
                 let polys = (0..(m.count as usize).min(stem_msgs::MAX_DRONES))
                     .map(|j| m.vertices[j][..m.vertex_counts[j] as usize].to_vec())
                     .collect();
-                slots.entry(m.header.tick).or_default().polygons =
-                    Some((polys, m.header.compute_ns, m.flags().to_vec()));
+                let slot = slots.entry(m.header.tick).or_default();
+                if keep_scans {
+                    slot.free_space = pair_outputs(m);
+                }
+                slot.polygons = Some((polys, m.header.compute_ns, m.flags().to_vec()));
             })
             .map_err(rt)?;
         self.directive
@@ -500,7 +524,7 @@ impl Recorder {
                         *k
                     }
                 });
-                log.tick(&rec, scans)?;
+                log.tick(&rec, scans, slot.free_space)?;
             }
             self.last_t = rec.t;
             progress(Progress {

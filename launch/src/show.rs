@@ -423,6 +423,7 @@ mod tests {
             params: Params::default(),
             lidar: LidarParams::default(),
             plant: stem_core::scenario::PlantParams::default(),
+            source: String::new(),
             param_rows: vec![],
         }
     }

@@ -312,7 +312,7 @@ fn run_with(
             if let Some(g) = gs {
                 scans.push((stem_core::lidar::GROUND_STATION_SENSOR, g.clone()));
             }
-            log.tick(&rec, scans)?;
+            log.tick(&rec, scans, stack.last_free_space().to_vec())?;
         }
         if let Some((start, ts)) = pace {
             let due = start + std::time::Duration::from_secs_f64(ts * (rec.tick + 1) as f64);

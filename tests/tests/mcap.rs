@@ -357,3 +357,83 @@ fn a_client_of_the_live_view_receives_scene_and_state_messages() {
     let state: Value = serde_json::from_slice(&got[&2][0]).expect("a JSON state");
     assert_eq!(state["positions"].as_array().map(Vec::len), Some(3));
 }
+
+/// Replaying the free space and every LiDAR of a recording of `thesis-unknown-occluding`
+/// (the scans that find the unknown obstacle, the polygons that keep the chain off it) in the
+/// process graph flies the recorded run again, tick for tick.
+#[test]
+fn replaying_the_free_space_and_the_lidars_reproduces_the_run_tick_for_tick() {
+    let dir = scratch_dir("mcap-replay");
+    let (a, b) = (dir.join("rec"), dir.join("replay"));
+    sim("launch/scenarios/thesis-unknown-occluding.toml", &a, &[]);
+    let rec = a.join("run.mcap").display().to_string();
+    let r = stem([
+        "replay",
+        &rec,
+        "--role",
+        "lidar",
+        "--role",
+        "freespace",
+        "--out",
+        &b.display().to_string(),
+    ]);
+    assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
+    assert!(
+        r.stdout.contains("the same as the recording"),
+        "{}",
+        r.stdout
+    );
+    let strip = |dir: &Path| -> Vec<Value> {
+        ticks(dir)
+            .into_iter()
+            .map(|mut v| {
+                v.as_object_mut().map(|o| o.remove("times_ms"));
+                v
+            })
+            .collect()
+    };
+    assert_eq!(strip(&a), strip(&b));
+    let traj = |d: &Path| std::fs::read_to_string(d.join("trajectory.csv")).expect("csv");
+    assert!(traj(&a) == traj(&b), "trajectory.csv differs");
+    // The replay's processes ran in place of the roles.
+    let log = std::fs::read_to_string(b.join("logs").join("freespace.log")).unwrap_or_default();
+    assert!(!log.contains("error"), "{log}");
+}
+
+/// A recording that is no MCAP, or ends early (a killed run), and a role that cannot be
+/// replayed, exit 2 with one message and run nothing.
+#[test]
+fn a_corrupt_or_truncated_recording_given_to_stem_replay_exits_2() {
+    let dir = scratch_dir("mcap-replay-bad");
+    let a = dir.join("rec");
+    sim("launch/scenarios/thesis-known.toml", &a, &[]);
+    let whole = std::fs::read(a.join("run.mcap")).expect("run.mcap");
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &whole[..whole.len() / 2]).expect("write");
+    let junk = dir.join("junk.mcap");
+    std::fs::write(&junk, b"not an mcap at all").expect("write");
+    let out = dir.join("out").display().to_string();
+    for (file, says) in [(&cut, "corrupt or truncated"), (&junk, "not an MCAP file")] {
+        let r = stem([
+            "replay",
+            &file.display().to_string(),
+            "--role",
+            "freespace",
+            "--out",
+            &out,
+        ]);
+        assert_eq!(r.code, Some(2), "{}", r.stderr);
+        assert!(r.stderr.contains(says), "{}", r.stderr);
+        assert!(!Path::new(&out).join("ticks.jsonl").exists(), "nothing ran");
+    }
+    let r = stem([
+        "replay",
+        &a.join("run.mcap").display().to_string(),
+        "--role",
+        "mpc",
+        "--out",
+        &out,
+    ]);
+    assert_eq!(r.code, Some(2));
+    assert!(r.stderr.contains("--role mpc"), "{}", r.stderr);
+}

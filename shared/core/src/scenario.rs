@@ -427,6 +427,9 @@ pub struct Scenario {
     pub plant: PlantParams,
     /// Every parameter with its source.
     pub param_rows: Vec<ParamRow>,
+    /// The TOML text the scenario was read from (recordings carry it, so that a replay
+    /// flies the same scenario); empty for a scenario built in code.
+    pub source: String,
 }
 
 impl Scenario {
@@ -774,7 +777,9 @@ impl Scenario {
     /// the checks of `docs/scenarios.md` ("Validation"), each with its line and column.
     pub fn from_toml_str(text: &str, file: &str) -> Result<Scenario, ScenarioError> {
         let raw = RawScenario::from_toml_str(text, file)?;
-        validate(&raw, file, &Locator::new(text))
+        let mut s = validate(&raw, file, &Locator::new(text))?;
+        s.source = text.to_string();
+        Ok(s)
     }
 
     /// Reads, parses and validates a scenario file. A missing or unreadable file is an
@@ -1322,6 +1327,7 @@ fn validate(raw: &RawScenario, file: &str, loc: &Locator<'_>) -> Result<Scenario
         lidar,
         plant,
         param_rows,
+        source: String::new(),
     };
     check_geometry(&mut c, &scenario);
     if c.issues.is_empty() {

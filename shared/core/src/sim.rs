@@ -7,7 +7,7 @@
 
 use crate::Vec2;
 use crate::freespace::{FreeSpace, PairPolygon};
-use crate::geometry::Ellipse;
+use crate::geometry::{ConvexPolygon, Ellipse};
 use crate::lidar::{GROUND_STATION_SENSOR, Lidar, Scan};
 use crate::model::DroneState;
 use crate::mpc::{Mpc, MpcConfig, MpcOutcome, MpcStats};
@@ -340,6 +340,63 @@ pub struct Stack {
     tick: u64,
     finished: Option<Outcome>,
     last_scans: (Vec<Scan>, Option<Scan>),
+    last_free_space: Vec<PairOutput>,
+}
+
+/// What the free space hands on for one tether on a tick (the graph's `polytopes` message
+/// carries the same): the polygon `D_j` (vertices and half-planes), the flags the MPC reads
+/// and the inset. Serialised in `run.mcap` (`/freespace`), from which a replay republishes it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PairOutput {
+    /// Counter-clockwise vertices `[x, y]`.
+    pub vertices: Vec<[f64; 2]>,
+    /// Half-planes `[nx, ny, b]` (`nx x + ny y <= b` inside), one per edge.
+    pub halfspaces: Vec<[f64; 3]>,
+    /// No safe polygon exists ([`crate::freespace::PolygonFlags::blocked`]).
+    pub blocked: bool,
+    /// The clearance was reduced ([`crate::freespace::PolygonFlags::reduced`]).
+    pub reduced: bool,
+    /// The exact check failed ([`crate::freespace::PolygonFlags::reading_violation`]).
+    pub reading_violation: bool,
+    /// m, how much deeper than its edges the drones keep ([`PairPolygon::inset`]).
+    pub inset: f64,
+}
+
+impl PairOutput {
+    /// Of a polygon, its flags and its inset.
+    pub fn of(polygon: &ConvexPolygon, flags: crate::freespace::PolygonFlags, inset: f64) -> Self {
+        Self {
+            vertices: polygon.vertices.iter().map(|v| [v.x, v.y]).collect(),
+            halfspaces: polygon
+                .halfspaces
+                .iter()
+                .map(|h| [h.n.x, h.n.y, h.b])
+                .collect(),
+            blocked: flags.blocked,
+            reduced: flags.reduced,
+            reading_violation: flags.reading_violation,
+            inset,
+        }
+    }
+
+    /// The polygon, exactly as recorded.
+    pub fn polygon(&self) -> ConvexPolygon {
+        ConvexPolygon {
+            vertices: self
+                .vertices
+                .iter()
+                .map(|v| Vec2::new(v[0], v[1]))
+                .collect(),
+            halfspaces: self
+                .halfspaces
+                .iter()
+                .map(|h| crate::geometry::Halfspace {
+                    n: Vec2::new(h[0], h[1]),
+                    b: h[2],
+                })
+                .collect(),
+        }
+    }
 }
 
 impl Stack {
@@ -368,6 +425,7 @@ impl Stack {
             tick: 0,
             finished: None,
             last_scans: (Vec::new(), None),
+            last_free_space: Vec::new(),
         }
     }
 
@@ -422,6 +480,11 @@ impl Stack {
     /// GS. Empty before the first tick.
     pub fn last_scans(&self) -> (&[Scan], Option<&Scan>) {
         (&self.last_scans.0, self.last_scans.1.as_ref())
+    }
+
+    /// What the free space handed on in the last tick run, one entry per tether.
+    pub fn last_free_space(&self) -> &[PairOutput] {
+        &self.last_free_space
     }
 
     /// Runs one tick. `on_substep(t, states)` sees every physics substep.
@@ -498,6 +561,11 @@ impl Stack {
 
         let hits = collect_hits(&drone_scans, gs_scan.as_ref());
         self.last_scans = (drone_scans, gs_scan);
+        self.last_free_space = pairs
+            .iter()
+            .zip(&insets)
+            .map(|(p, inset)| PairOutput::of(&p.polygon, p.flags, *inset))
+            .collect();
         let obs = Observation {
             tick: k,
             states: &states,
