@@ -15,13 +15,14 @@
 //! | `/reference` | `stem.Reference` (JSON) | MPC branch, references, predicted positions |
 //! | `/directive` | `stem.Directive` (JSON) | phase, strategy, goals, C*, mapped obstacles |
 //! | `/times` | `stem.StageTimes` (JSON) | stage times, ms |
-//! | `/freespace` | `stem.FreeSpace` (JSON) | per tether: the polygon's vertices and half-planes, its flags and inset (what `stem-replay` republishes) |
+//! | `/freespace` | `stem.FreeSpace` (JSON) | per tether: the polygon's vertices, its flags and inset (what `stem-replay` republishes) |
 //! | `/summary` | `stem.Summary` (JSON) | once, at the end: outcome, phases, safety, faults |
 //!
-//! Every tick ends with a flush: the chunk is closed and written, so a run that is killed
-//! leaves a file whose chunks up to the last tick written can be read by a streaming reader
-//! (the summary section and the footer are missing; indexed readers refuse such a file,
-//! `mcap recover` rebuilds them).
+//! The file is flushed as the run goes (the chunk closed and written at the end of a tick once
+//! [`FLUSH_EVERY`] of wall time has passed since the last flush: every tick in real time),
+//! so a run that is killed leaves a file whose chunks up to its last flush can be read by a
+//! streaming reader (the summary section and the footer are missing; indexed readers refuse
+//! such a file, `mcap recover` rebuilds them).
 
 use crate::CliError;
 use foxglove::messages::{
@@ -185,7 +186,13 @@ struct Writer {
     scenario: Scenario,
     /// The mapped obstacles last sent to the planner, drawn until the next replan.
     mapped: Vec<[f64; 5]>,
+    /// When the file's chunk was last closed and written.
+    flushed: std::time::Instant,
 }
+
+/// Wall time between two flushes of `run.mcap` (each closes the chunk and writes it): what a
+/// killed run may lose of its recording at most (`ticks.jsonl` is flushed every tick).
+pub const FLUSH_EVERY: std::time::Duration = std::time::Duration::from_millis(200);
 
 fn fox(path: &Path, e: foxglove::FoxgloveError) -> CliError {
     CliError::Internal(format!("{}: {e}", path.display()))
@@ -335,6 +342,7 @@ impl Writer {
             world: world_entities(scenario),
             scenario: scenario.clone(),
             mapped: Vec::new(),
+            flushed: std::time::Instant::now(),
             ctx,
             file,
             server: None,
@@ -449,8 +457,13 @@ impl Writer {
             &json(serde_json::json!({ "tick": rec.tick, "pairs": pairs })),
             meta(),
         );
-        if let Some((handle, path)) = &self.file {
+        // Closing a chunk costs a compressor reset and an index per channel: once every
+        // FLUSH_EVERY of wall time is enough for a killed run to lose at most that much.
+        if let Some((handle, path)) = &self.file
+            && self.flushed.elapsed() >= FLUSH_EVERY
+        {
             handle.flush().map_err(|e| fox(path, e))?;
+            self.flushed = std::time::Instant::now();
         }
         Ok(())
     }

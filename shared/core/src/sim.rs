@@ -344,14 +344,14 @@ pub struct Stack {
 }
 
 /// What the free space hands on for one tether on a tick (the graph's `polytopes` message
-/// carries the same): the polygon `D_j` (vertices and half-planes), the flags the MPC reads
-/// and the inset. Serialised in `run.mcap` (`/freespace`), from which a replay republishes it.
+/// carries the same): the polygon `D_j`, the flags the MPC reads and the inset. Serialised in
+/// `run.mcap` (`/freespace`), from which a replay republishes it. The half-planes are not
+/// kept: every polygon of the free space is [`ConvexPolygon::from_ccw`] of its vertices, so
+/// [`PairOutput::polygon`] rebuilds them bit for bit (the replay test checks it).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PairOutput {
     /// Counter-clockwise vertices `[x, y]`.
     pub vertices: Vec<[f64; 2]>,
-    /// Half-planes `[nx, ny, b]` (`nx x + ny y <= b` inside), one per edge.
-    pub halfspaces: Vec<[f64; 3]>,
     /// No safe polygon exists ([`crate::freespace::PolygonFlags::blocked`]).
     pub blocked: bool,
     /// The clearance was reduced ([`crate::freespace::PolygonFlags::reduced`]).
@@ -367,11 +367,6 @@ impl PairOutput {
     pub fn of(polygon: &ConvexPolygon, flags: crate::freespace::PolygonFlags, inset: f64) -> Self {
         Self {
             vertices: polygon.vertices.iter().map(|v| [v.x, v.y]).collect(),
-            halfspaces: polygon
-                .halfspaces
-                .iter()
-                .map(|h| [h.n.x, h.n.y, h.b])
-                .collect(),
             blocked: flags.blocked,
             reduced: flags.reduced,
             reading_violation: flags.reading_violation,
@@ -379,23 +374,15 @@ impl PairOutput {
         }
     }
 
-    /// The polygon, exactly as recorded.
+    /// The polygon: its vertices and the half-planes [`ConvexPolygon::from_ccw`] builds of
+    /// them, as the free space built it.
     pub fn polygon(&self) -> ConvexPolygon {
-        ConvexPolygon {
-            vertices: self
-                .vertices
+        ConvexPolygon::from_ccw(
+            self.vertices
                 .iter()
                 .map(|v| Vec2::new(v[0], v[1]))
                 .collect(),
-            halfspaces: self
-                .halfspaces
-                .iter()
-                .map(|h| crate::geometry::Halfspace {
-                    n: Vec2::new(h[0], h[1]),
-                    b: h[2],
-                })
-                .collect(),
-        }
+        )
     }
 }
 
