@@ -229,7 +229,13 @@ fn check_scenario(text: &str) -> Result<(), String> {
             let again = toml::to_string(&raw).map_err(|e| format!("cannot serialise: {e}"))?;
             let t = Scenario::from_toml_str(&again, SCENARIO_FILE)
                 .map_err(|e| format!("the re-serialised scenario is rejected: {e}\n{again}"))?;
-            if format!("{s:?}") == format!("{t:?}") {
+            // The same scenario, whatever text it was read from.
+            let text_free = |s: &Scenario| {
+                let mut s = s.clone();
+                s.source.clear();
+                format!("{s:?}")
+            };
+            if text_free(&s) == text_free(&t) {
                 Ok(())
             } else {
                 Err(format!("the re-serialised scenario differs:\n{again}"))
