@@ -12,10 +12,11 @@
 //! | `/scene` | `foxglove.SceneUpdate` (protobuf) | obstacles (known, unknown, mapped), GS, drones, tethers, polygons, path Γ, goals, C*, MPC prediction |
 //! | `/lidar/drone-N`, `/lidar/gs` | `foxglove.LaserScan` (protobuf) | one per sensor |
 //! | `/state` | `stem.State` (JSON) | tick, t, positions, velocities |
-//! | `/reference` | `stem.Reference` (JSON) | MPC branch, references, predicted positions |
+//! | `/reference` | `stem.Reference` (JSON) | MPC branch and counters, references, predicted positions |
 //! | `/directive` | `stem.Directive` (JSON) | phase, strategy, goals, C*, mapped obstacles |
 //! | `/times` | `stem.StageTimes` (JSON) | stage times, ms |
 //! | `/freespace` | `stem.FreeSpace` (JSON) | per tether: the polygon's vertices, its flags and inset (what `stem-replay` republishes) |
+//! | `/faults` | `stem.Faults` (JSON) | once, at the end: the faults of the run |
 //! | `/summary` | `stem.Summary` (JSON) | once, at the end: outcome, phases, safety, faults |
 //!
 //! The file is flushed as the run goes (the chunk closed and written at the end of a tick once
@@ -82,9 +83,20 @@ pub fn log_time(t: f64) -> u64 {
     (t.max(0.0) * 1e9).round() as u64
 }
 
+/// What a tick's record of `ticks.jsonl` does not hold and `run.mcap` does.
+#[derive(Default)]
+pub struct TickExtras {
+    /// The scans, `(sensor, scan)`, sensor 0 the GS; drones in order, the GS last.
+    pub scans: Vec<(usize, Scan)>,
+    /// What the free space handed on, one entry per tether.
+    pub pairs: Vec<PairOutput>,
+    /// The MPC's counters after the tick (fallbacks, infeasible and tail ticks, ...).
+    pub mpc: Option<stem_core::mpc::MpcStats>,
+}
+
 /// What the recorder hands to the writing thread.
 enum Job {
-    Tick(Box<TickRecord>, Vec<(usize, Scan)>, Vec<PairOutput>),
+    Tick(Box<TickRecord>, Box<TickExtras>),
     Finish(Box<Summary>, f64),
 }
 
@@ -124,11 +136,9 @@ impl RunLog {
                 let mut first_error = None;
                 for job in rx {
                     match job {
-                        Job::Tick(rec, scans, pairs) => {
+                        Job::Tick(rec, extras) => {
                             if first_error.is_none() {
-                                let refs: Vec<(usize, &Scan)> =
-                                    scans.iter().map(|(k, s)| (*k, s)).collect();
-                                first_error = w.tick(&rec, &refs, &pairs).err();
+                                first_error = w.tick(&rec, &extras).err();
                             }
                         }
                         Job::Finish(summary, t) => {
@@ -147,14 +157,9 @@ impl RunLog {
 
     /// Queues tick `rec`, its scans (`(sensor, scan)`, sensor 0 the GS) and what the free
     /// space handed on (one entry per tether).
-    pub fn tick(
-        &mut self,
-        rec: &TickRecord,
-        scans: Vec<(usize, Scan)>,
-        pairs: Vec<PairOutput>,
-    ) -> Result<(), CliError> {
+    pub fn tick(&mut self, rec: &TickRecord, extras: TickExtras) -> Result<(), CliError> {
         self.jobs
-            .send(Job::Tick(Box::new(rec.clone()), scans, pairs))
+            .send(Job::Tick(Box::new(rec.clone()), Box::new(extras)))
             .map_err(|_| CliError::Internal("run.mcap: the writing thread ended".into()))
     }
 
@@ -181,6 +186,7 @@ struct Writer {
     directive: Arc<RawChannel>,
     times: Arc<RawChannel>,
     free_space: Arc<RawChannel>,
+    faults: Arc<RawChannel>,
     summary: Arc<RawChannel>,
     world: Vec<SceneEntity>,
     scenario: Scenario,
@@ -327,6 +333,15 @@ impl Writer {
                 ),
             ],
         )?;
+        let faults = json_channel(
+            &ctx,
+            "/faults",
+            "stem.Faults",
+            &[(
+                "faults",
+                serde_json::json!({ "type": "array", "items": { "type": "object" } }),
+            )],
+        )?;
         let summary = json_channel(
             &ctx,
             "/summary",
@@ -353,6 +368,7 @@ impl Writer {
             directive,
             times,
             free_space,
+            faults,
             summary,
         })
     }
@@ -378,12 +394,9 @@ impl Writer {
 
     /// Logs tick `rec` and its scans (`(sensor, scan)`, sensor 0 the GS), then flushes the
     /// file's chunk.
-    fn tick(
-        &mut self,
-        rec: &TickRecord,
-        scans: &[(usize, &Scan)],
-        pairs: &[PairOutput],
-    ) -> Result<(), CliError> {
+    fn tick(&mut self, rec: &TickRecord, extras: &TickExtras) -> Result<(), CliError> {
+        let scans = &extras.scans;
+        let pairs = &extras.pairs;
         let ns = log_time(rec.t);
         let stamp = timestamp(ns);
         if !rec.mapped.is_empty() {
@@ -401,7 +414,8 @@ impl Writer {
             },
             ns,
         );
-        for &(sensor, scan) in scans {
+        for (sensor, scan) in scans {
+            let sensor = *sensor;
             let ctx = &self.ctx;
             let ch = self
                 .scans
@@ -432,7 +446,7 @@ impl Writer {
         );
         self.reference.log_with_meta(
             &json(serde_json::json!({
-                "tick": rec.tick, "mpc": rec.mpc,
+                "tick": rec.tick, "mpc": rec.mpc, "stats": extras.mpc,
                 "references": rec.references, "predicted": rec.predicted,
             })),
             meta(),
@@ -470,6 +484,10 @@ impl Writer {
 
     /// Logs the summary (stamped with the last tick's time `t`) and closes the file.
     fn finish(self, summary: &Summary, t: f64) -> Result<(), CliError> {
+        let faults = serde_json::to_vec(&serde_json::json!({ "faults": summary.faults }))
+            .map_err(|e| CliError::Internal(e.to_string()))?;
+        self.faults
+            .log_with_meta(&faults, PartialMetadata::with_log_time(log_time(t)));
         let bytes = serde_json::to_vec(summary).map_err(|e| CliError::Internal(e.to_string()))?;
         self.summary
             .log_with_meta(&bytes, PartialMetadata::with_log_time(log_time(t)));

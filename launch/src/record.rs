@@ -524,7 +524,14 @@ impl Recorder {
                         *k
                     }
                 });
-                log.tick(&rec, scans, slot.free_space)?;
+                log.tick(
+                    &rec,
+                    crate::mcaplog::TickExtras {
+                        scans,
+                        pairs: slot.free_space,
+                        mpc: slot.reference.as_ref().map(|r| r.4),
+                    },
+                )?;
             }
             self.last_t = rec.t;
             progress(Progress {

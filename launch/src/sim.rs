@@ -11,7 +11,7 @@
 
 use crate::CliError;
 use crate::figures;
-use crate::mcaplog::RunLog;
+use crate::mcaplog::{RunLog, TickExtras};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -312,7 +312,14 @@ fn run_with(
             if let Some(g) = gs {
                 scans.push((stem_core::lidar::GROUND_STATION_SENSOR, g.clone()));
             }
-            log.tick(&rec, scans, stack.last_free_space().to_vec())?;
+            log.tick(
+                &rec,
+                TickExtras {
+                    scans,
+                    pairs: stack.last_free_space().to_vec(),
+                    mpc: Some(stack.mpc().stats()),
+                },
+            )?;
         }
         if let Some((start, ts)) = pace {
             let due = start + std::time::Duration::from_secs_f64(ts * (rec.tick + 1) as f64);

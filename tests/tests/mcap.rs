@@ -111,6 +111,10 @@ fn sim_writes_a_run_mcap_with_every_channel_one_message_per_tick_and_the_scene()
         assert!(m.windows(2).all(|w| w[0].0 < w[1].0), "{topic}: monotone");
     }
     assert_eq!(msgs["/summary"].len(), 1);
+    assert_eq!(msgs["/faults"].len(), 1);
+    // The MPC's counters ride with each reference.
+    let last: Value = serde_json::from_slice(&msgs["/reference"][n - 1].1).expect("JSON");
+    assert!(last["stats"]["fallback_ticks"].is_u64(), "{last}");
     let summary: Value = serde_json::from_slice(&msgs["/summary"][0].1).expect("JSON summary");
     assert_eq!(summary["ticks"].as_u64(), Some(n as u64));
     // The JSON state of each tick is the tick's record.
