@@ -101,12 +101,25 @@ enum Job {
 }
 
 /// The log of one run: the channels, the MCAP file and the live server live in a thread of
-/// their own at the lowest priority (nice 19), so that encoding, compressing and writing
+/// their own in the kernel's idle class (`SCHED_IDLE`, or nice 19), so that encoding, compressing and writing
 /// take only the CPU the graph's stages leave; the ticks go to it through a bounded queue
 /// (a recorder more than [`QUEUE`] ticks ahead waits: nothing is dropped).
 pub struct RunLog {
     jobs: std::sync::mpsc::SyncSender<Job>,
     thread: std::thread::JoinHandle<Result<(), CliError>>,
+}
+
+/// Puts the calling thread in the kernel's idle class (`SCHED_IDLE`: it runs only on a core no
+/// other thread wants), or, where that is refused, at nice 19. Per thread on Linux.
+fn idle_priority() {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: `sched_setscheduler` reads `param` (a valid, initialised struct that outlives
+    // the call) and changes only the scheduling class of the calling thread (pid 0).
+    #[allow(unsafe_code)]
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) };
+    if rc != 0 {
+        let _ = rustix::process::nice(19);
+    }
 }
 
 /// Ticks the writing thread may fall behind before [`RunLog::tick`] waits.
@@ -132,7 +145,7 @@ impl RunLog {
             .name("run.mcap".into())
             .spawn(move || {
                 // Per thread on Linux: the stages keep their priority.
-                let _ = rustix::process::nice(19);
+                idle_priority();
                 let mut first_error = None;
                 for job in rx {
                     match job {
@@ -436,41 +449,54 @@ impl Writer {
             );
         }
         let meta = || PartialMetadata::with_log_time(ns);
-        let json = |v: serde_json::Value| serde_json::to_vec(&v).unwrap_or_default();
+        // Serialised straight from the record (no intermediate JSON values).
+        let tick = rec.tick;
         self.state.log_with_meta(
-            &json(serde_json::json!({
-                "tick": rec.tick, "t": rec.t,
-                "positions": rec.positions, "velocities": rec.velocities,
-            })),
+            &json(&StateOut {
+                tick,
+                t: rec.t,
+                positions: &rec.positions,
+                velocities: &rec.velocities,
+            }),
             meta(),
         );
         self.reference.log_with_meta(
-            &json(serde_json::json!({
-                "tick": rec.tick, "mpc": rec.mpc, "stats": extras.mpc,
-                "references": rec.references, "predicted": rec.predicted,
-            })),
+            &json(&ReferenceOut {
+                tick,
+                mpc: rec.mpc,
+                stats: extras.mpc.as_ref(),
+                references: &rec.references,
+                predicted: &rec.predicted,
+            }),
             meta(),
         );
         self.directive.log_with_meta(
-            &json(serde_json::json!({
-                "tick": rec.tick, "phase": rec.phase, "strategy": rec.strategy,
-                "goals": rec.goals, "targets": rec.targets, "mapped": rec.mapped,
-            })),
+            &json(&DirectiveOut {
+                tick,
+                phase: &rec.phase,
+                strategy: &rec.strategy,
+                goals: &rec.goals,
+                targets: &rec.targets,
+                mapped: &rec.mapped,
+            }),
             meta(),
         );
         let t = &rec.times_ms;
         self.times.log_with_meta(
-            &json(serde_json::json!({
-                "tick": rec.tick, "lidar": t.lidar, "freespace": t.freespace,
-                "supervisor": t.supervisor, "planner": t.planner, "mpc": t.mpc,
-                "physics": t.physics, "tick_ms": t.tick,
-            })),
+            &json(&TimesOut {
+                tick,
+                lidar: t.lidar,
+                freespace: t.freespace,
+                supervisor: t.supervisor,
+                planner: t.planner,
+                mpc: t.mpc,
+                physics: t.physics,
+                tick_ms: t.tick,
+            }),
             meta(),
         );
-        self.free_space.log_with_meta(
-            &json(serde_json::json!({ "tick": rec.tick, "pairs": pairs })),
-            meta(),
-        );
+        self.free_space
+            .log_with_meta(&json(&FreeSpaceOut { tick, pairs }), meta());
         // Closing a chunk costs a compressor reset and an index per channel: once every
         // FLUSH_EVERY of wall time is enough for a killed run to lose at most that much.
         if let Some((handle, path)) = &self.file
@@ -499,6 +525,56 @@ impl Writer {
         }
         Ok(())
     }
+}
+
+/// A JSON message's bytes (serialising plain data cannot fail; empty if it did).
+fn json<T: serde::Serialize>(v: &T) -> Vec<u8> {
+    serde_json::to_vec(v).unwrap_or_default()
+}
+
+#[derive(serde::Serialize)]
+struct StateOut<'a> {
+    tick: u64,
+    t: f64,
+    positions: &'a [[f64; 2]],
+    velocities: &'a [[f64; 2]],
+}
+
+#[derive(serde::Serialize)]
+struct ReferenceOut<'a> {
+    tick: u64,
+    mpc: stem_core::mpc::MpcOutcome,
+    stats: Option<&'a stem_core::mpc::MpcStats>,
+    references: &'a [[f64; 2]],
+    predicted: &'a [Vec<[f64; 2]>],
+}
+
+#[derive(serde::Serialize)]
+struct DirectiveOut<'a> {
+    tick: u64,
+    phase: &'a str,
+    strategy: &'a str,
+    goals: &'a [[f64; 2]],
+    targets: &'a [[f64; 2]],
+    mapped: &'a [[f64; 5]],
+}
+
+#[derive(serde::Serialize)]
+struct TimesOut {
+    tick: u64,
+    lidar: f64,
+    freespace: f64,
+    supervisor: f64,
+    planner: f64,
+    mpc: f64,
+    physics: f64,
+    tick_ms: f64,
+}
+
+#[derive(serde::Serialize)]
+struct FreeSpaceOut<'a> {
+    tick: u64,
+    pairs: &'a [PairOutput],
 }
 
 fn timestamp(ns: u64) -> Timestamp {
