@@ -39,6 +39,7 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use stem_core::Vec2;
 use stem_core::geometry::Ellipse;
 use stem_core::lidar::{GROUND_STATION_SENSOR, Scan};
@@ -101,25 +102,32 @@ enum Job {
 }
 
 /// The log of one run: the channels, the MCAP file and the live server live in a thread of
-/// their own in the kernel's idle class (`SCHED_IDLE`, or nice 19), so that encoding, compressing and writing
+/// their own in the kernel's idle class (`SCHED_IDLE`; the normal class at nice 19 while it is
+/// more than a quarter of [`QUEUE`] behind), so that encoding, compressing and writing
 /// take only the CPU the graph's stages leave; the ticks go to it through a bounded queue
 /// (a recorder more than [`QUEUE`] ticks ahead waits: nothing is dropped).
 pub struct RunLog {
     jobs: std::sync::mpsc::SyncSender<Job>,
     thread: std::thread::JoinHandle<Result<(), CliError>>,
+    /// Jobs sent and not yet taken by the thread.
+    queued: Arc<AtomicUsize>,
 }
 
 /// Puts the calling thread in the kernel's idle class (`SCHED_IDLE`: it runs only on a core no
-/// other thread wants), or, where that is refused, at nice 19. Per thread on Linux.
-fn idle_priority() {
+/// other thread wants) when `idle`, else in the normal class (at the nice value it has).
+/// Per thread on Linux. Returns whether the kernel took it.
+fn set_idle(idle: bool) -> bool {
     let param = libc::sched_param { sched_priority: 0 };
+    let policy = if idle {
+        libc::SCHED_IDLE
+    } else {
+        libc::SCHED_OTHER
+    };
     // SAFETY: `sched_setscheduler` reads `param` (a valid, initialised struct that outlives
     // the call) and changes only the scheduling class of the calling thread (pid 0).
     #[allow(unsafe_code)]
-    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) };
-    if rc != 0 {
-        let _ = rustix::process::nice(19);
-    }
+    let rc = unsafe { libc::sched_setscheduler(0, policy, &param) };
+    rc == 0
 }
 
 /// Ticks the writing thread may fall behind before [`RunLog::tick`] waits.
@@ -141,13 +149,25 @@ impl RunLog {
             None => None,
         };
         let (jobs, rx) = std::sync::mpsc::sync_channel::<Job>(QUEUE);
+        let backlog = Arc::new(AtomicUsize::new(0));
+        let queued = Arc::clone(&backlog);
         let thread = std::thread::Builder::new()
             .name("run.mcap".into())
             .spawn(move || {
-                // Per thread on Linux: the stages keep their priority.
-                idle_priority();
+                // Per thread on Linux: the stages keep their priority. Nice 19 first, kept
+                // when the thread leaves the idle class: a writer that falls behind (a machine
+                // busy with other work starves the idle class) is moved to the normal class
+                // until it has caught up, so the queue never fills for want of CPU.
+                let _ = rustix::process::nice(19);
+                let mut idle = set_idle(true);
                 let mut first_error = None;
                 for job in rx {
+                    let queued = backlog.fetch_sub(1, Ordering::Relaxed);
+                    if idle && queued > QUEUE / 4 {
+                        idle = !set_idle(false);
+                    } else if !idle && queued < QUEUE / 16 {
+                        idle = set_idle(true);
+                    }
                     match job {
                         Job::Tick(rec, extras) => {
                             if first_error.is_none() {
@@ -155,6 +175,8 @@ impl RunLog {
                             }
                         }
                         Job::Finish(summary, t) => {
+                            // The launcher waits for this: no longer only on idle cores.
+                            set_idle(false);
                             return match first_error {
                                 Some(e) => Err(e),
                                 None => w.finish(&summary, t),
@@ -165,12 +187,20 @@ impl RunLog {
                 first_error.map_or(Ok(()), Err)
             })
             .map_err(|e| CliError::Internal(format!("run.mcap thread: {e}")))?;
-        Ok((Self { jobs, thread }, bound))
+        Ok((
+            Self {
+                jobs,
+                thread,
+                queued,
+            },
+            bound,
+        ))
     }
 
     /// Queues tick `rec`, its scans (`(sensor, scan)`, sensor 0 the GS) and what the free
     /// space handed on (one entry per tether).
     pub fn tick(&mut self, rec: &TickRecord, extras: TickExtras) -> Result<(), CliError> {
+        self.queued.fetch_add(1, Ordering::Relaxed);
         self.jobs
             .send(Job::Tick(Box::new(rec.clone()), Box::new(extras)))
             .map_err(|_| CliError::Internal("run.mcap: the writing thread ended".into()))
@@ -179,6 +209,7 @@ impl RunLog {
     /// Queues the summary (stamped with the last tick's time `t`), then waits for the thread
     /// to write everything and close the file; the first write error, if any.
     pub fn finish(self, summary: &Summary, t: f64) -> Result<(), CliError> {
+        self.queued.fetch_add(1, Ordering::Relaxed);
         let _ = self.jobs.send(Job::Finish(Box::new(summary.clone()), t));
         drop(self.jobs);
         self.thread

@@ -251,6 +251,8 @@ pub struct Bus {
     run: String,
     role: String,
     guard: Rc<Guard>,
+    /// The parent process when the bus was made (the launcher, for a graph's stage).
+    parent: Option<rustix::process::Pid>,
 }
 
 /// The receive-side checks a process applies to every message before a stage sees it (issue
@@ -455,6 +457,7 @@ impl Bus {
         // processes of this run are left to the physics, which records each as a fault.
         reap(&node, |r| !r.starts_with(&format!("{run}:")));
         Ok(Self {
+            parent: rustix::process::getppid(),
             node,
             run: run.into(),
             role: role.into(),
@@ -763,7 +766,19 @@ impl Drop for Bus {
     /// On the way out, removes what dead processes left (a launcher killed with SIGKILL, whose
     /// stages are stopping because of it, leaves its node behind).
     fn drop(&mut self) {
-        let _ = self.node.try_cleanup_dead_nodes();
+        let first = self.node.try_cleanup_dead_nodes();
+        // The kernel's parent-death signal comes when the thread that started this process
+        // ends, which can be before the launcher's other threads (its recording thread) have
+        // let go of its node: then the node is not dead yet at the first look. When the parent
+        // is gone, look again for up to three seconds.
+        if first.cleanups == 0 && rustix::process::getppid() != self.parent {
+            for _ in 0..60 {
+                std::thread::sleep(Duration::from_millis(50));
+                if self.node.try_cleanup_dead_nodes().cleanups > 0 {
+                    break;
+                }
+            }
+        }
     }
 }
 
