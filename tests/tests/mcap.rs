@@ -240,11 +240,17 @@ fn the_graph_writes_the_same_run_mcap_as_sim() {
 /// Starts `stem sim --live 127.0.0.1:0 SCENARIO` (real-time pacing) and returns the child and
 /// the address it serves on, read from its stderr.
 fn live_sim(out: &Path, extra: &[&str]) -> (std::process::Child, String) {
+    live("sim", out, extra)
+}
+
+/// Starts `stem COMMAND thesis-known --live 127.0.0.1:0` and returns the child and the address
+/// it serves on, read from its stderr.
+fn live(command: &str, out: &Path, extra: &[&str]) -> (std::process::Child, String) {
     let sc = workspace_path("launch/scenarios/thesis-known.toml");
     let mut child = Command::new(stem_bin())
         .current_dir(workspace_root())
         .args([
-            "sim",
+            command,
             &sc.display().to_string(),
             "--out",
             &out.display().to_string(),
@@ -307,9 +313,24 @@ fn ticks_written(dir: &Path) -> usize {
 
 #[test]
 fn a_client_of_the_live_view_receives_scene_and_state_messages() {
-    use tungstenite::client::IntoClientRequest;
     let dir = scratch_dir("mcap-live");
-    let (mut child, addr) = live_sim(&dir, &["--no-mcap"]);
+    let (child, addr) = live_sim(&dir, &["--no-mcap"]);
+    receive_scene_and_state(child, &addr, 3);
+}
+
+/// The same from the process graph (`stem launch --live`, paced in real time), which is then
+/// stopped with Ctrl-C.
+#[test]
+fn a_client_of_the_graphs_live_view_receives_scene_and_state_messages() {
+    let dir = scratch_dir("mcap-live-graph");
+    let (child, addr) = live("launch", &dir, &["--rate", "realtime"]);
+    receive_scene_and_state(child, &addr, 3);
+}
+
+/// Connects to the live view on `addr`, subscribes to `/scene` and `/state`, checks one of each
+/// (a chain of `nd` drones), then stops `child` (SIGINT, as Ctrl-C).
+fn receive_scene_and_state(mut child: std::process::Child, addr: &str, nd: usize) {
+    use tungstenite::client::IntoClientRequest;
     let mut req = format!("ws://{addr}")
         .into_client_request()
         .expect("a request");
@@ -353,13 +374,20 @@ fn a_client_of_the_live_view_receives_scene_and_state_messages() {
             subscribed = true;
         }
     }
+    let _ = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status();
+    let stopped = Instant::now();
+    while child.try_wait().ok().flatten().is_none() && stopped.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
     let _ = child.kill();
     let _ = child.wait();
     assert!(subscribed, "advertised: {channels:?}");
     let scene = SceneUpdate::decode(&got[&1][0][..]).expect("a SceneUpdate over the wire");
     assert!(scene.entities.iter().any(|e| e.id == "drones"));
     let state: Value = serde_json::from_slice(&got[&2][0]).expect("a JSON state");
-    assert_eq!(state["positions"].as_array().map(Vec::len), Some(3));
+    assert_eq!(state["positions"].as_array().map(Vec::len), Some(nd));
 }
 
 /// Replaying the free space and every LiDAR of a recording of `thesis-unknown-occluding`
