@@ -24,6 +24,8 @@ use stem_core::model::DroneState;
 use stem_core::mpc::{MpcOutcome, MpcStats, Plan};
 use stem_core::supervisor::{Directive, Outcome, PlanAnswer, PlanQuery};
 
+pub mod bindings;
+
 /// Most drones in a chain (design 1: 1 <= Nd <= 16).
 pub const MAX_DRONES: usize = 16;
 /// Most LiDAR beams per scan.
@@ -1361,28 +1363,64 @@ mod tests {
 macro_rules! layout_of {
     ($out:ident, $t:ty, $name:literal, [$($f:ident : $desc:literal),* $(,)?]) => {{
         let v = <$t>::default();
-        $out.push_str(&format!(
-            "\n### `{}` ({} bytes, align {})\n\n| offset | bytes | field | type |\n| ---: | ---: | --- | --- |\n",
-            $name,
-            std::mem::size_of::<$t>(),
-            std::mem::align_of::<$t>()
-        ));
-        $(
-            $out.push_str(&format!(
-                "| {} | {} | `{}` | {} |\n",
-                std::mem::offset_of!($t, $f),
-                std::mem::size_of_val(&v.$f),
-                stringify!($f),
-                $desc
-            ));
-        )*
+        $out.push(MsgLayout {
+            name: $name,
+            size: std::mem::size_of::<$t>(),
+            align: std::mem::align_of::<$t>(),
+            fields: vec![$(FieldLayout {
+                name: stringify!($f),
+                offset: std::mem::offset_of!($t, $f),
+                size: std::mem::size_of_val(&v.$f),
+                desc: $desc,
+            }),*],
+        });
     }};
 }
 
-/// The byte layout of every message, as a Markdown section (the table in `docs/graph.md` is
-/// this text; a test keeps the two equal).
-pub fn layout() -> String {
-    let mut s = String::new();
+/// The byte layout of one message type (`#[repr(C)]`), from the compiler.
+#[derive(Clone, Debug)]
+pub struct MsgLayout {
+    /// Rust name, `stem::StateMsg`.
+    pub name: &'static str,
+    /// Bytes.
+    pub size: usize,
+    /// Alignment, bytes.
+    pub align: usize,
+    /// Fields in order.
+    pub fields: Vec<FieldLayout>,
+}
+
+/// One field of a [`MsgLayout`].
+#[derive(Clone, Debug)]
+pub struct FieldLayout {
+    /// Field name.
+    pub name: &'static str,
+    /// Byte offset.
+    pub offset: usize,
+    /// Bytes.
+    pub size: usize,
+    /// Type and meaning: the element type (`u8`, `u32`, `i32`, `u64`, `f64` or `Header`) and
+    /// its dimensions (`f64[16][2]`), then words.
+    pub desc: &'static str,
+}
+
+impl FieldLayout {
+    /// The element type and the dimensions of the field, from the start of its description.
+    pub fn shape(&self) -> (&'static str, Vec<usize>) {
+        let token = self.desc.split([' ', ',']).next().unwrap_or_default();
+        let (base, rest) = token.split_once('[').map_or((token, ""), |(b, r)| (b, r));
+        let dims = rest
+            .split(['[', ']'])
+            .filter(|d| !d.is_empty())
+            .filter_map(|d| d.parse().ok())
+            .collect();
+        (base, dims)
+    }
+}
+
+/// Every message's layout (the contract of a replacement stage in another language).
+pub fn layouts() -> Vec<MsgLayout> {
+    let mut s = Vec::new();
     layout_of!(s, Header, "stem::Header", [
         tick: "u64", t: "f64", stamp_ns: "u64", compute_ns: "u64", role: "u8[16], UTF-8, zero padded",
     ]);
@@ -1431,6 +1469,25 @@ pub fn layout() -> String {
         configuration: "f64[16][2]", message: "u8[128]",
     ]);
     s
+}
+
+/// The byte layout of every message, as a Markdown section (the table in `docs/graph.md` is
+/// this text; a test keeps the two equal).
+pub fn layout() -> String {
+    let mut out = String::new();
+    for m in layouts() {
+        out.push_str(&format!(
+            "\n### `{}` ({} bytes, align {})\n\n| offset | bytes | field | type |\n| ---: | ---: | --- | --- |\n",
+            m.name, m.size, m.align
+        ));
+        for f in &m.fields {
+            out.push_str(&format!(
+                "| {} | {} | `{}` | {} |\n",
+                f.offset, f.size, f.name, f.desc
+            ));
+        }
+    }
+    out
 }
 
 #[cfg(test)]
