@@ -236,3 +236,22 @@ pub fn num(v: &serde_json::Value, path: &[&str]) -> f64 {
         None => panic!("{path:?} is not a number in {v}"),
     }
 }
+
+/// Runs `stem sim SCENARIO --out OUT --no-plots EXTRA...` (the scenario relative to the
+/// workspace root) and asserts that it did not panic.
+///
+/// # Panics
+///
+/// If the run panicked or died of a signal. Test-only helper.
+pub fn sim_to(scenario: &str, out: &Path, extra: &[&str]) {
+    let sc = workspace_path(scenario);
+    let mut args = vec!["sim".to_string(), sc.display().to_string()];
+    args.extend([
+        "--out".into(),
+        out.display().to_string(),
+        "--no-plots".into(),
+    ]);
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let r = stem(&args);
+    assert!(!r.panicked(), "{}", r.stderr);
+}

@@ -382,12 +382,12 @@ impl Recorder {
             .map_err(rt)?;
         self.done_at = done_at;
         let mut log_err: Option<CliError> = None;
-        let keep_scans = self.log.is_some();
+        let for_log = self.log.is_some();
         for s in &self.scans {
             s.drain(|m, _| {
                 let slot = slots.entry(m.header.tick).or_default();
                 slot.lidar_ns += m.header.compute_ns;
-                if keep_scans {
+                if for_log {
                     slot.scans.push((m.sensor as usize, m.scan()));
                 }
                 if let Some(log) = self.scan_log.as_mut()
@@ -410,7 +410,7 @@ impl Recorder {
                     .map(|j| m.vertices[j][..m.vertex_counts[j] as usize].to_vec())
                     .collect();
                 let slot = slots.entry(m.header.tick).or_default();
-                if keep_scans {
+                if for_log {
                     slot.free_space = pair_outputs(m);
                 }
                 slot.polygons = Some((polys, m.header.compute_ns, m.flags().to_vec()));

@@ -91,10 +91,7 @@ pub fn run(args: &SimArgs) -> Result<u8, CliError> {
         trajectory: true,
         mcap: !args.no_mcap,
     };
-    let summary = match &args.live {
-        None => run_to_dir(&scenario, &out, files)?,
-        Some(addr) => run_to_dir_live(&scenario, &out, files, addr)?,
-    };
+    let summary = run_with(&scenario, &out, files, args.live.as_deref())?;
     Ok(print_result(&summary, &scenario, &out))
 }
 
@@ -188,17 +185,8 @@ pub fn run_to_dir(scenario: &Scenario, out: &Path, files: RunFiles) -> Result<Su
     run_with(scenario, out, files, None)
 }
 
-/// [`run_to_dir`] serving the run live on `addr` ([`RunLog::serve`]), one tick every
-/// `[params] ts` of wall time.
-pub fn run_to_dir_live(
-    scenario: &Scenario,
-    out: &Path,
-    files: RunFiles,
-    addr: &str,
-) -> Result<Summary, CliError> {
-    run_with(scenario, out, files, Some(addr))
-}
-
+/// [`run_to_dir`], and with `live` (`HOST:PORT`) serving the run live over the Foxglove
+/// WebSocket protocol, one tick every `[params] ts` of wall time.
 fn run_with(
     scenario: &Scenario,
     out: &Path,
@@ -316,7 +304,7 @@ fn run_with(
                 &rec,
                 TickExtras {
                     scans,
-                    pairs: stack.last_free_space().to_vec(),
+                    pairs: stack.last_free_space(),
                     mpc: Some(stack.mpc().stats()),
                 },
             )?;

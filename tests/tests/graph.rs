@@ -5,7 +5,7 @@ use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
-use stem_tests::{scratch_dir, stem, stem_bin, stem_env, workspace_path, workspace_root};
+use stem_tests::{scratch_dir, sim_to, stem, stem_bin, stem_env, workspace_path, workspace_root};
 
 fn read(path: &Path) -> String {
     std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
@@ -44,19 +44,6 @@ fn assert_same_run(a: &Path, b: &Path) {
     assert_eq!(summary_without_timing(a), summary_without_timing(b));
 }
 
-fn sim(scenario: &str, out: &Path, extra: &[&str]) {
-    let sc = workspace_path(scenario);
-    let mut args = vec!["sim".into(), sc.display().to_string()];
-    args.extend([
-        "--out".into(),
-        out.display().to_string(),
-        "--no-plots".into(),
-    ]);
-    args.extend(extra.iter().map(|s| s.to_string()));
-    let r = stem(&args);
-    assert!(!r.panicked(), "{}", r.stderr);
-}
-
 fn launch(scenario: &str, out: &Path, extra: &[&str]) -> stem_tests::Run {
     launch_env(scenario, out, extra, &[])
 }
@@ -84,7 +71,7 @@ fn launch_env(
 fn lockstep_launch_writes_the_same_run_as_sim() {
     let dir = scratch_dir("graph-lockstep");
     let (a, b) = (dir.join("sim"), dir.join("launch"));
-    sim("launch/scenarios/thesis-known.toml", &a, &[]);
+    sim_to("launch/scenarios/thesis-known.toml", &a, &[]);
     let r = launch(
         "launch/scenarios/thesis-known.toml",
         &b,
@@ -122,7 +109,7 @@ fn a_replan_around_a_mapped_wall_is_the_same_in_the_graph() {
     let dir = scratch_dir("graph-wall");
     let (a, b) = (dir.join("sim"), dir.join("launch"));
     let sc = "launch/scenarios/unknown-wall.toml";
-    sim(sc, &a, &[]);
+    sim_to(sc, &a, &[]);
     let r = launch(sc, &b, &["--rate", "lockstep"]);
     assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
     assert_same_run(&a, &b);
@@ -154,7 +141,7 @@ fn a_sixteen_drone_graph_writes_the_same_run_as_sim() {
     std::fs::write(&sc, text).expect("scenario");
     let sc = sc.display().to_string();
     let (a, b) = (dir.join("sim"), dir.join("launch"));
-    sim(&sc, &a, &[]);
+    sim_to(&sc, &a, &[]);
     let r = launch(&sc, &b, &["--rate", "lockstep"]);
     assert!(matches!(r.code, Some(0 | 3)), "{}\n{}", r.stdout, r.stderr);
     assert_same_run(&a, &b);
@@ -170,7 +157,7 @@ fn a_sixteen_drone_graph_writes_the_same_run_as_sim() {
 fn launch_with_latency_records_every_edge_stage_and_tick() {
     let dir = scratch_dir("graph-latency");
     let (a, b) = (dir.join("sim"), dir.join("launch"));
-    sim("launch/scenarios/thesis-known.toml", &a, &[]);
+    sim_to("launch/scenarios/thesis-known.toml", &a, &[]);
     let r = launch(
         "launch/scenarios/thesis-known.toml",
         &b,
@@ -243,7 +230,7 @@ fn two_graphs_run_at_once_without_crosstalk() {
         ("launch/scenarios/thesis-unknown-blocked.toml", "blocked"),
     ];
     for (sc, name) in cases {
-        sim(sc, &dir.join(format!("sim-{name}")), &[]);
+        sim_to(sc, &dir.join(format!("sim-{name}")), &[]);
     }
     let handles: Vec<_> = cases
         .iter()
@@ -269,7 +256,7 @@ fn two_graphs_run_at_once_without_crosstalk() {
 fn a_swapped_lidar_replays_a_recorded_run() {
     let dir = scratch_dir("graph-swap");
     let (a, b) = (dir.join("sim"), dir.join("launch"));
-    sim(
+    sim_to(
         "launch/scenarios/thesis-unknown-occluding.toml",
         &a,
         &["--record-scans"],
@@ -296,7 +283,7 @@ fn a_swapped_lidar_replays_a_recorded_run() {
 fn a_run_name_in_use_is_refused() {
     let dir = scratch_dir("graph-dup");
     let sc = "launch/scenarios/thesis-known.toml";
-    sim(sc, &dir.join("sim"), &[]);
+    sim_to(sc, &dir.join("sim"), &[]);
     let name = format!("dup-{}", std::process::id());
     let first_out = dir.join("first");
     let mut first = Command::new(stem_bin())
@@ -351,7 +338,7 @@ fn a_run_name_in_use_is_refused() {
 fn the_graph_started_by_hand_writes_the_same_run() {
     let dir = scratch_dir("graph-sh");
     let (a, b) = (dir.join("sim"), dir.join("byhand"));
-    sim("launch/scenarios/thesis-known.toml", &a, &[]);
+    sim_to("launch/scenarios/thesis-known.toml", &a, &[]);
     let bin_dir = stem_bin().parent().expect("bin dir").to_path_buf();
     let out = Command::new(workspace_path("launch/graph.sh"))
         .current_dir(workspace_root())
@@ -485,7 +472,7 @@ fn children_of(pid: u32) -> Vec<u32> {
 fn a_planner_restart_changes_nothing_of_the_flight() {
     let dir = scratch_dir("graph-planner-kill");
     let sc = "launch/scenarios/thesis-known.toml";
-    sim(sc, &dir.join("sim"), &[]);
+    sim_to(sc, &dir.join("sim"), &[]);
     let out = dir.join("kill");
     let r = launch(sc, &out, &["--kill", "planner@50"]);
     assert_eq!(r.code, Some(0), "{}", r.stderr);
@@ -506,7 +493,7 @@ fn a_planner_restart_changes_nothing_of_the_flight() {
 fn a_rogue_publisher_is_dropped_recorded_and_never_acted_on() {
     let dir = scratch_dir("graph-rogue");
     let sc = "launch/scenarios/thesis-known.toml";
-    sim(sc, &dir.join("sim"), &[]);
+    sim_to(sc, &dir.join("sim"), &[]);
     let out = dir.join("rogue");
     let run = format!("rogue-{}", std::process::id());
     let rogue = Command::new(stem_bin().with_file_name("stem-rogue"))
@@ -648,7 +635,7 @@ fn lockstep_launch_matches_sim_with_the_tethered_plant_and_noise() {
     // plant's 1 ms substeps (several physics messages per tick) and its extra columns.
     let dir = scratch_dir("graph-lockstep-tethered");
     let (a, b) = (dir.join("sim"), dir.join("launch"));
-    sim("launch/scenarios/thesis-known-tethered.toml", &a, &[]);
+    sim_to("launch/scenarios/thesis-known-tethered.toml", &a, &[]);
     let r = launch("launch/scenarios/thesis-known-tethered.toml", &b, &[]);
     assert_eq!(r.code, Some(0), "{}", r.stderr);
     assert_same_run(&a, &b);

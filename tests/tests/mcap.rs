@@ -11,7 +11,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 use stem_core::scenario::Scenario;
-use stem_tests::{scratch_dir, stem, stem_bin, workspace_path, workspace_root};
+use stem_tests::{scratch_dir, sim_to, stem, stem_bin, workspace_path, workspace_root};
 
 /// One message as read back: log time and bytes.
 type Msgs = BTreeMap<String, Vec<(u64, Vec<u8>)>>;
@@ -55,19 +55,6 @@ fn ticks(dir: &Path) -> Vec<Value> {
         .collect()
 }
 
-fn sim(scenario: &str, out: &Path, extra: &[&str]) {
-    let sc = workspace_path(scenario);
-    let mut args = vec!["sim".to_string(), sc.display().to_string()];
-    args.extend([
-        "--out".into(),
-        out.display().to_string(),
-        "--no-plots".into(),
-    ]);
-    args.extend(extra.iter().map(|s| s.to_string()));
-    let r = stem(&args);
-    assert!(!r.panicked(), "{}", r.stderr);
-}
-
 /// The per-tick topics and their schemas for a chain of `nd` drones with a GS LiDAR.
 fn expected_topics(nd: usize) -> Vec<(String, &'static str)> {
     let mut t: Vec<(String, &str)> = vec![
@@ -88,7 +75,7 @@ fn expected_topics(nd: usize) -> Vec<(String, &'static str)> {
 fn sim_writes_a_run_mcap_with_every_channel_one_message_per_tick_and_the_scene() {
     let dir = scratch_dir("mcap-sim");
     let name = "launch/scenarios/thesis-unknown-occluding.toml";
-    sim(name, &dir, &[]);
+    sim_to(name, &dir, &[]);
     let scenario = Scenario::load(&workspace_path(name)).expect("scenario");
     let (msgs, schemas, error) = read_mcap(&dir.join("run.mcap"));
     assert_eq!(error, None, "a finished file reads to its end");
@@ -204,7 +191,7 @@ fn the_graph_writes_the_same_run_mcap_as_sim() {
     let dir = scratch_dir("mcap-graph");
     let name = "launch/scenarios/thesis-known.toml";
     let (a, b) = (dir.join("sim"), dir.join("launch"));
-    sim(name, &a, &[]);
+    sim_to(name, &a, &[]);
     let r = stem([
         "launch",
         &workspace_path(name).display().to_string(),
@@ -232,7 +219,7 @@ fn the_graph_writes_the_same_run_mcap_as_sim() {
     }
     // `--no-mcap` writes none.
     let c = dir.join("none");
-    sim(name, &c, &["--no-mcap"]);
+    sim_to(name, &c, &["--no-mcap"]);
     assert!(!c.join("run.mcap").exists());
     assert!(c.join("ticks.jsonl").is_file());
 }
@@ -397,7 +384,7 @@ fn receive_scene_and_state(mut child: std::process::Child, addr: &str, nd: usize
 fn replaying_the_free_space_and_the_lidars_reproduces_the_run_tick_for_tick() {
     let dir = scratch_dir("mcap-replay");
     let (a, b) = (dir.join("rec"), dir.join("replay"));
-    sim("launch/scenarios/thesis-unknown-occluding.toml", &a, &[]);
+    sim_to("launch/scenarios/thesis-unknown-occluding.toml", &a, &[]);
     let rec = a.join("run.mcap").display().to_string();
     let r = stem([
         "replay",
@@ -438,7 +425,7 @@ fn replaying_the_free_space_and_the_lidars_reproduces_the_run_tick_for_tick() {
 fn a_corrupt_or_truncated_recording_given_to_stem_replay_exits_2() {
     let dir = scratch_dir("mcap-replay-bad");
     let a = dir.join("rec");
-    sim("launch/scenarios/thesis-known.toml", &a, &[]);
+    sim_to("launch/scenarios/thesis-known.toml", &a, &[]);
     let whole = std::fs::read(a.join("run.mcap")).expect("run.mcap");
     let cut = dir.join("cut.mcap");
     std::fs::write(&cut, &whole[..whole.len() / 2]).expect("write");

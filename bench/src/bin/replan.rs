@@ -49,16 +49,7 @@ struct Cli {
 
 /// Every count `NF = 1..=Nd` of `q` solved alone: its time, starts and SQP iterations.
 fn per_count(cfg: &stem_core::planner::PlannerConfig, q: &PlanQuery) -> String {
-    let mut c = cfg.clone();
-    for (j, e) in q
-        .mapped
-        .iter()
-        .filter_map(stem_core::map::row_ellipse)
-        .enumerate()
-    {
-        c.obstacles.push(e);
-        c.obstacle_ids.push(stem_core::sim::MAPPED_ID_BASE + j + 1);
-    }
+    let c = stem_core::sim::with_mapped(cfg, &q.mapped);
     let mut out = Vec::new();
     for free in 1..=q.current.len() {
         let req = stem_core::planner::PlanRequest {

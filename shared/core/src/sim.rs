@@ -340,7 +340,7 @@ pub struct Stack {
     tick: u64,
     finished: Option<Outcome>,
     last_scans: (Vec<Scan>, Option<Scan>),
-    last_free_space: Vec<PairOutput>,
+    last_pairs: Vec<PairPolygon>,
 }
 
 /// What the free space hands on for one tether on a tick (the graph's `polytopes` message
@@ -412,7 +412,7 @@ impl Stack {
             tick: 0,
             finished: None,
             last_scans: (Vec::new(), None),
-            last_free_space: Vec::new(),
+            last_pairs: Vec::new(),
         }
     }
 
@@ -470,8 +470,11 @@ impl Stack {
     }
 
     /// What the free space handed on in the last tick run, one entry per tether.
-    pub fn last_free_space(&self) -> &[PairOutput] {
-        &self.last_free_space
+    pub fn last_free_space(&self) -> Vec<PairOutput> {
+        self.last_pairs
+            .iter()
+            .map(|p| PairOutput::of(&p.polygon, p.flags, p.inset(self.freespace.params())))
+            .collect()
     }
 
     /// Runs one tick. `on_substep(t, states)` sees every physics substep.
@@ -548,11 +551,7 @@ impl Stack {
 
         let hits = collect_hits(&drone_scans, gs_scan.as_ref());
         self.last_scans = (drone_scans, gs_scan);
-        self.last_free_space = pairs
-            .iter()
-            .zip(&insets)
-            .map(|(p, inset)| PairOutput::of(&p.polygon, p.flags, *inset))
-            .collect();
+        self.last_pairs = pairs;
         let obs = Observation {
             tick: k,
             states: &states,
@@ -830,27 +829,30 @@ pub fn planner_config(scenario: &Scenario) -> PlannerConfig {
 /// by their place in the scenario file).
 pub const MAPPED_ID_BASE: usize = 1000;
 
+/// `cfg` with the mapped obstacles (`[cx, cy, a, b, angle]` rows) joining the known ones,
+/// numbered from [`MAPPED_ID_BASE`] + 1 in the planner's messages; `cfg` itself without any.
+pub fn with_mapped<'a>(
+    cfg: &'a PlannerConfig,
+    mapped: &[[f64; 5]],
+) -> std::borrow::Cow<'a, PlannerConfig> {
+    if mapped.is_empty() {
+        return std::borrow::Cow::Borrowed(cfg);
+    }
+    let mut c = cfg.clone();
+    for (j, e) in mapped
+        .iter()
+        .filter_map(crate::map::row_ellipse)
+        .enumerate()
+    {
+        c.obstacles.push(e);
+        c.obstacle_ids.push(MAPPED_ID_BASE + j + 1);
+    }
+    std::borrow::Cow::Owned(c)
+}
+
 /// Answers a supervisor's query with the planner (the first problem, or replanning).
 pub fn answer(cfg: &PlannerConfig, q: &PlanQuery) -> PlanAnswer {
-    // The mapped obstacles join the known ones, numbered from [`MAPPED_ID_BASE`] + 1 in the
-    // planner's messages.
-    let with_map;
-    let cfg = if q.mapped.is_empty() {
-        cfg
-    } else {
-        let mut c = cfg.clone();
-        for (j, e) in q
-            .mapped
-            .iter()
-            .filter_map(crate::map::row_ellipse)
-            .enumerate()
-        {
-            c.obstacles.push(e);
-            c.obstacle_ids.push(MAPPED_ID_BASE + j + 1);
-        }
-        with_map = c;
-        &with_map
-    };
+    let cfg = &*with_mapped(cfg, &q.mapped);
     let result = if q.replan {
         planner::plan_replan(cfg, &q.current, q.target)
     } else {
