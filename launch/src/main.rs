@@ -13,6 +13,7 @@ mod figures;
 mod launch;
 mod mcaplog;
 mod plot;
+mod ps;
 mod record;
 mod replay;
 mod scanlog;
@@ -50,6 +51,8 @@ enum Command {
     Record(RecordArgs),
     /// Re-run the process graph of a recording with ROLE played back from it, and compare.
     Replay(replay::ReplayArgs),
+    /// List the live runs of this user: their roles, PIDs and state.
+    Ps(ps::PsArgs),
 }
 
 /// Arguments of `stem record`.
@@ -166,6 +169,7 @@ fn main() -> ExitCode {
         Command::Launch(args) => launch::run(&args),
         Command::Record(args) => record(&args),
         Command::Replay(args) => replay::run(&args),
+        Command::Ps(args) => ps::run(&args),
     };
     match result {
         Ok(code) => ExitCode::from(code),

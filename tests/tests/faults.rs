@@ -293,14 +293,48 @@ fn a_killed_launcher_loses_at_most_the_tick_in_progress() {
     assert!(ticks.iter().enumerate().all(|(i, t)| *t == i as u64));
     // The stages got SIGTERM from the kernel when their parent died, and stopped cleanly.
     let started = Instant::now();
-    while ipc_files(&prefix) > 0 && started.elapsed() < Duration::from_secs(10) {
+    while ipc_files(&prefix) > 0 && started.elapsed() < Duration::from_secs(40) {
         std::thread::sleep(Duration::from_millis(50));
     }
-    assert_eq!(
-        ipc_files(&prefix),
-        0,
-        "stages lingered after the launcher died"
+    let left = ipc_names(&prefix);
+    assert!(
+        left.is_empty(),
+        "stages lingered after the launcher died: {} files, e.g. {:?}; stem processes: {}",
+        left.len(),
+        &left[..left.len().min(12)],
+        stem_processes()
     );
+}
+
+fn ipc_names(prefix: &str) -> Vec<String> {
+    let mut v: Vec<String> = stem_tests::ipc_dirs()
+        .iter()
+        .filter_map(|d| std::fs::read_dir(d).ok())
+        .flat_map(|rd| rd.flatten())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(prefix) && !n.ends_with("global_mgmt"))
+        .collect();
+    v.sort();
+    v
+}
+
+/// The `stem-*` processes alive with their parent and state (a diagnostic for failures).
+fn stem_processes() -> String {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(stat) = std::fs::read_to_string(e.path().join("stat")) else {
+            continue;
+        };
+        if stat.contains("(stem") {
+            out.push(
+                stat.split_whitespace()
+                    .take(4)
+                    .collect::<Vec<_>>()
+                    .join(" "),
+            );
+        }
+    }
+    out.join("; ")
 }
 
 /// Runs `args` as user `nobody` (65534) with `setpriv`.

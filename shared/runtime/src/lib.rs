@@ -741,6 +741,72 @@ impl Bus {
     }
 }
 
+/// One iceoryx2 node of this user's STEM universe, as [`nodes`] lists it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NodeInfo {
+    /// The run the node belongs to (its name before `:`; empty when the name has none).
+    pub run: String,
+    /// The role (the name after `:`).
+    pub role: String,
+    /// The process id, when the node's details are readable.
+    pub pid: Option<i32>,
+    /// The executable's file name, when readable.
+    pub executable: String,
+    /// `alive`, `dead` (its process died without cleaning up), `inaccessible` or `undefined`.
+    pub state: &'static str,
+}
+
+/// Every node under this user's prefix and root ([`config`]), sorted by run, role and pid:
+/// what `stem ps` shows. Nothing is changed (dead nodes are listed, not removed).
+pub fn nodes() -> Result<Vec<NodeInfo>> {
+    use iceoryx2::node::NodeView;
+    let cfg = config()?;
+    let mut out = Vec::new();
+    let view = |v: &dyn NodeView, state| {
+        let (name, pid, exe) = v.details().as_ref().map_or_else(
+            || (String::new(), None, String::new()),
+            |d| {
+                (
+                    d.name().as_str().to_string(),
+                    Some(d.process_id().value()),
+                    d.executable().to_string(),
+                )
+            },
+        );
+        let (run, role) = name
+            .split_once(':')
+            .map_or((String::new(), name.clone()), |(a, b)| (a.into(), b.into()));
+        NodeInfo {
+            run,
+            role,
+            pid,
+            executable: exe,
+            state,
+        }
+    };
+    Node::<Ipc>::list(&cfg, |state| {
+        out.push(match &state {
+            NodeState::Alive(v) => view(v, "alive"),
+            NodeState::Dead(v) => view(v, "dead"),
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => NodeInfo {
+                run: String::new(),
+                role: String::new(),
+                pid: None,
+                executable: String::new(),
+                state: if matches!(state, NodeState::Inaccessible(_)) {
+                    "inaccessible"
+                } else {
+                    "undefined"
+                },
+            },
+        });
+        CallbackProgression::Continue
+    })
+    .map_err(|e| ipc_err("listing the nodes", e))?;
+    out.sort_by(|a, b| (&a.run, &a.role, a.pid).cmp(&(&b.run, &b.role, b.pid)));
+    Ok(out)
+}
+
 /// Removes the resources of every dead node whose name `select` accepts; returns their names.
 fn reap(node: &Node<Ipc>, select: impl Fn(&str) -> bool) -> Vec<String> {
     use iceoryx2::node::NodeView;
@@ -767,18 +833,58 @@ impl Drop for Bus {
     /// stages are stopping because of it, leaves its node behind).
     fn drop(&mut self) {
         let first = self.node.try_cleanup_dead_nodes();
-        // The kernel's parent-death signal comes when the thread that started this process
-        // ends, which can be before the launcher's other threads (its recording thread) have
-        // let go of its node: then the node is not dead yet at the first look. When the parent
-        // is gone, look again for up to three seconds.
-        if first.cleanups == 0 && rustix::process::getppid() != self.parent {
-            for _ in 0..60 {
+        // The kernel's parent-death signal comes when the launcher's main thread ends, which
+        // can be well before its other threads have let go of its node: its recording thread
+        // runs in the idle class, and on a busy machine it takes seconds to be scheduled and
+        // die. Until then the node is not dead, and this process still has the launcher as
+        // its parent (children pass to a live thread of the same process). So when the
+        // launcher's main thread has ended, look again until its last thread has ended (then
+        // once more), for at most 30 s.
+        let Some(parent) = self.parent.map(|p| p.as_raw_nonzero().get()) else {
+            return;
+        };
+        if first.cleanups == 0 && parent_state(parent) != Parent::Running {
+            let started = std::time::Instant::now();
+            while started.elapsed() < Duration::from_secs(30) {
+                let gone = parent_state(parent) == Parent::Gone;
                 std::thread::sleep(Duration::from_millis(50));
-                if self.node.try_cleanup_dead_nodes().cleanups > 0 {
+                if self.node.try_cleanup_dead_nodes().cleanups > 0 || gone {
                     break;
                 }
             }
         }
+    }
+}
+
+/// Where the launcher process is on its way out.
+#[derive(Debug, PartialEq, Eq)]
+enum Parent {
+    /// Its main thread runs.
+    Running,
+    /// Its main thread has ended, other threads have not.
+    Dying,
+    /// Every thread has ended (it is a lone zombie, or gone).
+    Gone,
+}
+
+/// The state of process `pid` from `/proc/PID/stat` and the count of `/proc/PID/task`.
+fn parent_state(pid: i32) -> Parent {
+    let dir = std::path::PathBuf::from(format!("/proc/{pid}"));
+    let Ok(stat) = std::fs::read_to_string(dir.join("stat")) else {
+        return Parent::Gone;
+    };
+    // The state follows the command name's closing parenthesis.
+    let state = stat
+        .rsplit_once(')')
+        .and_then(|(_, r)| r.trim_start().chars().next());
+    if !matches!(state, Some('Z' | 'X')) {
+        return Parent::Running;
+    }
+    let threads = std::fs::read_dir(dir.join("task")).map_or(0, |d| d.count());
+    if threads <= 1 {
+        Parent::Gone
+    } else {
+        Parent::Dying
     }
 }
 
