@@ -25,6 +25,11 @@ PAIR_READING_VIOLATION = 4
 class Header(ctypes.Structure):
     """`stem::Header`: 48 bytes, align 8."""
 
+    @staticmethod
+    def type_name():
+        """The name iceoryx2 registers the payload under (the Rust `#[type_name]`)."""
+        return "stem::Header"
+
     _fields_ = [
         ("tick", ctypes.c_uint64),  # u64
         ("t", ctypes.c_double),  # f64
@@ -36,6 +41,11 @@ class Header(ctypes.Structure):
 
 class StateMsg(ctypes.Structure):
     """`stem::StateMsg`: 1080 bytes, align 8."""
+
+    @staticmethod
+    def type_name():
+        """The name iceoryx2 registers the payload under (the Rust `#[type_name]`)."""
+        return "stem::StateMsg"
 
     _fields_ = [
         ("header", Header),  # Header
@@ -51,6 +61,11 @@ class StateMsg(ctypes.Structure):
 class ScanMsg(ctypes.Structure):
     """`stem::ScanMsg`: 11600 bytes, align 8."""
 
+    @staticmethod
+    def type_name():
+        """The name iceoryx2 registers the payload under (the Rust `#[type_name]`)."""
+        return "stem::ScanMsg"
+
     _fields_ = [
         ("header", Header),  # Header
         ("sensor", ctypes.c_uint32),  # u32 (0 GS, i drone i)
@@ -63,6 +78,11 @@ class ScanMsg(ctypes.Structure):
 
 class PolytopesMsg(ctypes.Structure):
     """`stem::PolytopesMsg`: 41336 bytes, align 8."""
+
+    @staticmethod
+    def type_name():
+        """The name iceoryx2 registers the payload under (the Rust `#[type_name]`)."""
+        return "stem::PolytopesMsg"
 
     _fields_ = [
         ("header", Header),  # Header
@@ -79,6 +99,11 @@ class PolytopesMsg(ctypes.Structure):
 
 class DirectiveMsg(ctypes.Structure):
     """`stem::DirectiveMsg`: 2680 bytes, align 8."""
+
+    @staticmethod
+    def type_name():
+        """The name iceoryx2 registers the payload under (the Rust `#[type_name]`)."""
+        return "stem::DirectiveMsg"
 
     _fields_ = [
         ("header", Header),  # Header
@@ -102,6 +127,11 @@ class DirectiveMsg(ctypes.Structure):
 class ReferenceMsg(ctypes.Structure):
     """`stem::ReferenceMsg`: 25440 bytes, align 8."""
 
+    @staticmethod
+    def type_name():
+        """The name iceoryx2 registers the payload under (the Rust `#[type_name]`)."""
+        return "stem::ReferenceMsg"
+
     _fields_ = [
         ("header", Header),  # Header
         ("nd", ctypes.c_uint32),  # u32
@@ -118,6 +148,11 @@ class ReferenceMsg(ctypes.Structure):
 class TickMsg(ctypes.Structure):
     """`stem::TickMsg`: 48 bytes, align 8."""
 
+    @staticmethod
+    def type_name():
+        """The name iceoryx2 registers the payload under (the Rust `#[type_name]`)."""
+        return "stem::TickMsg"
+
     _fields_ = [
         ("header", Header),  # Header
     ]
@@ -125,6 +160,11 @@ class TickMsg(ctypes.Structure):
 
 class PhysicsMsg(ctypes.Structure):
     """`stem::PhysicsMsg`: 181592 bytes, align 8."""
+
+    @staticmethod
+    def type_name():
+        """The name iceoryx2 registers the payload under (the Rust `#[type_name]`)."""
+        return "stem::PhysicsMsg"
 
     _fields_ = [
         ("header", Header),  # Header
@@ -148,6 +188,11 @@ class PhysicsMsg(ctypes.Structure):
 class ReportMsg(ctypes.Structure):
     """`stem::ReportMsg`: 65592 bytes, align 8."""
 
+    @staticmethod
+    def type_name():
+        """The name iceoryx2 registers the payload under (the Rust `#[type_name]`)."""
+        return "stem::ReportMsg"
+
     _fields_ = [
         ("header", Header),  # Header
         ("len", ctypes.c_uint32),  # u32
@@ -158,6 +203,11 @@ class ReportMsg(ctypes.Structure):
 
 class PlanRequestMsg(ctypes.Structure):
     """`stem::PlanRequestMsg`: 2264 bytes, align 8."""
+
+    @staticmethod
+    def type_name():
+        """The name iceoryx2 registers the payload under (the Rust `#[type_name]`)."""
+        return "stem::PlanRequestMsg"
 
     _fields_ = [
         ("header", Header),  # Header
@@ -174,6 +224,11 @@ class PlanRequestMsg(ctypes.Structure):
 
 class PlanResponseMsg(ctypes.Structure):
     """`stem::PlanResponseMsg`: 456 bytes, align 8."""
+
+    @staticmethod
+    def type_name():
+        """The name iceoryx2 registers the payload under (the Rust `#[type_name]`)."""
+        return "stem::PlanResponseMsg"
 
     _fields_ = [
         ("header", Header),  # Header
@@ -200,6 +255,31 @@ LAYOUT = {
     PlanRequestMsg: (2264, [("header", 0, 48), ("id", 48, 8), ("nd", 56, 4), ("replan", 60, 4), ("target", 64, 16), ("current", 80, 256), ("n_mapped", 336, 4), ("reserved", 340, 4), ("mapped", 344, 1920)]),
     PlanResponseMsg: (456, [("header", 0, 48), ("id", 48, 8), ("nd", 56, 4), ("solved", 60, 4), ("free", 64, 4), ("reserved", 68, 4), ("configuration", 72, 256), ("message", 328, 128)]),
 }
+
+# Service settings of every topic (stem_msgs::topic::qos): buffer, max_subscribers,
+# history, max_publishers, safe_overflow, max_notifiers. Scan topics are `scan/<sensor>`
+# (0 the GS, i drone i) with ScanMsg and the default settings.
+MAX_NODES = 64
+MAX_LISTENERS = 64
+BORROWED_SAMPLES = 2
+LOANED_SAMPLES = 2
+TOPICS = {
+    "state": (StateMsg, (16, 40, 1, 4, True, 16)),
+    "polytopes": (PolytopesMsg, (16, 8, 0, 4, True, 16)),
+    "directive": (DirectiveMsg, (16, 8, 0, 4, True, 16)),
+    "reference": (ReferenceMsg, (16, 8, 0, 4, True, 16)),
+    "physics": (PhysicsMsg, (16, 4, 0, 4, False, 16)),
+    "report": (ReportMsg, (16, 4, 0, 32, False, 32)),
+    "tick": (TickMsg, (16, 40, 1, 4, True, 16)),
+}
+QOS_DEFAULT = (16, 8, 0, 4, True, 16)
+
+
+def topic_type_and_qos(topic):
+    """The message type and the QoS row of `topic`."""
+    if topic.startswith("scan/"):
+        return ScanMsg, QOS_DEFAULT
+    return TOPICS[topic]
 
 
 def _check():

@@ -10,6 +10,63 @@ use std::path::Path;
 use stem_core::Vec2;
 use stem_core::scenario::{RawScenario, Scenario, Source};
 
+/// `stem check SCENARIO --json`: the scenario as the stack resolves it, with every default in
+/// force, the obstacles (known and unknown), and the MPC's bounds and margins: what a stage
+/// written in another language reads instead of parsing the TOML itself (docs/graph.md).
+pub fn json(path: &Path) -> Result<u8, CliError> {
+    let s = Scenario::load(path).map_err(|e| CliError::Input(e.to_string()))?;
+    let m = stem_core::mpc::MpcConfig::from_scenario(&s);
+    let v = |p: Vec2| [p.x, p.y];
+    let obstacles: Vec<serde_json::Value> = s
+        .obstacles
+        .iter()
+        .map(|o| {
+            let (a, b) = o.ellipse.semi_axes();
+            serde_json::json!({
+                "center": v(o.ellipse.center()),
+                "semi_axes": [a, b],
+                "angle": o.ellipse.angle(),
+                "known": o.known,
+            })
+        })
+        .collect();
+    let out = serde_json::json!({
+        "name": s.name,
+        "nd": s.nd(),
+        "ground_station": v(s.ground_station),
+        "initial": s.initial.iter().map(|p| v(*p)).collect::<Vec<_>>(),
+        "targets": s.targets.iter().map(|p| v(*p)).collect::<Vec<_>>(),
+        "max_ticks": s.max_ticks,
+        "obstacles": obstacles,
+        "params": s.params,
+        "lidar": s.lidar,
+        "plant": s.plant,
+        "mpc": {
+            "horizon": m.horizon,
+            "ts": m.ts,
+            "k_pos": s.params.k_pos,
+            "k_vel": s.params.k_vel,
+            "substeps": m.substeps,
+            "v_max": m.v_max,
+            "a_max": m.a_max,
+            "d_min": m.d_min,
+            "d_margin": m.d_margin,
+            "tether_max": m.tether_max,
+            "tether_margin": m.tether_margin,
+            "q_weight": m.q_weight,
+            "tu_weight": m.tu_weight,
+            "margin": m.margin,
+            "predicted_margin": m.predicted_margin,
+            "gs_keep_out": m.gs_keep_out,
+        },
+    });
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&out).map_err(|e| CliError::Internal(e.to_string()))?
+    );
+    Ok(0)
+}
+
 /// Validates the scenario at `path` and prints its description to stdout.
 ///
 /// Returns `Ok(0)` for a valid scenario. A missing, unreadable or invalid file is a

@@ -27,8 +27,11 @@ pub struct LaunchArgs {
     /// Process graph (TOML); default `launch/graphs/default.toml` (built in).
     #[arg(long)]
     pub graph: Option<PathBuf>,
-    /// Run CMD in ROLE instead of the graph's command, with the same arguments
-    /// (e.g. `--swap mpc=stem-mpc-nolin`, `--swap "lidar-2=python3 my_lidar.py"`).
+    /// Run CMD in ROLE instead of the graph's command, with the role's arguments appended.
+    /// CMD is split as a shell splits it (quotes). Examples that ship with stem:
+    /// `--swap "lidar-2=.venv/bin/python python/stages/lidar.py"`,
+    /// `--swap "mpc=.venv/bin/python python/stages/follower.py"`,
+    /// `--swap "lidar-1=stem-replay --from runs/a/run.mcap"` (docs/graph.md).
     #[arg(long = "swap", value_name = "ROLE=CMD")]
     pub swap: Vec<String>,
     /// Pacing: lockstep (deterministic, as fast as possible), realtime, or xN.
@@ -108,9 +111,20 @@ struct Running {
     restart_at: Option<Instant>,
 }
 
+/// The words of a process's command, split as a POSIX shell splits them (quotes and
+/// backslashes; no expansion): `python3 "my stage.py" --gain 2` is three words.
+fn command_words(command: &str) -> Result<Vec<String>, String> {
+    match shlex::split(command) {
+        Some(w) if !w.is_empty() => Ok(w),
+        Some(_) => Err(format!("`{command}`: empty command")),
+        None => Err(format!("`{command}`: unbalanced quotes or a trailing backslash")),
+    }
+}
+
 fn spawn(p: &Process, logs: &Path, run: &str) -> Result<Child, CliError> {
-    let mut words = p.command.split_whitespace();
-    let program = words.next().unwrap_or_default();
+    let words = command_words(&p.command).map_err(|e| CliError::Input(format!("role {}: {e}", p.role)))?;
+    let program = words[0].as_str();
+    let words = &words[1..];
     let log_path = logs.join(format!("{}.log", p.role));
     let log = std::fs::OpenOptions::new()
         .create(true)
@@ -124,6 +138,8 @@ fn spawn(p: &Process, logs: &Path, run: &str) -> Result<Child, CliError> {
         .args(words)
         .args(&p.args)
         .env(stem_runtime::RUN_LOCK_ENV, run)
+        // A stage in another language finds `stem` (for `stem check --json`) here.
+        .env("STEM_EXE", std::env::current_exe().unwrap_or_else(|_| "stem".into()))
         .stdin(Stdio::null())
         .stdout(log)
         .stderr(err)
@@ -257,9 +273,7 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
         let (role, cmd) = s
             .split_once('=')
             .ok_or_else(|| CliError::Input(format!("--swap `{s}`: expected ROLE=CMD")))?;
-        if cmd.trim().is_empty() {
-            return Err(CliError::Input(format!("--swap `{s}`: empty command")));
-        }
+        command_words(cmd).map_err(|e| CliError::Input(format!("--swap `{s}`: {e}")))?;
         let p = procs
             .iter_mut()
             .find(|p| p.role == role)
@@ -296,7 +310,9 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
     }
     // Every command must be found before anything starts: a graph problem stops nothing.
     for p in &procs {
-        let program = p.command.split_whitespace().next().unwrap_or_default();
+        let words = command_words(&p.command)
+            .map_err(|e| CliError::Input(format!("role {}: {e}", p.role)))?;
+        let program = words[0].as_str();
         if !runnable(program) {
             return Err(CliError::Input(format!(
                 "role {}: cannot start `{}`: no such executable (next to `stem`, or on PATH); nothing was started",

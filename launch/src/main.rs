@@ -36,8 +36,12 @@ enum Command {
         /// Scenario file (TOML).
         scenario: PathBuf,
         /// Print one value only (for scripts such as `launch/graph.sh`).
-        #[arg(long, value_enum)]
+        #[arg(long, value_enum, conflicts_with = "json")]
         print: Option<Field>,
+        /// Print the resolved scenario as JSON (obstacles, parameters in force, the MPC's
+        /// bounds): what a stage in another language reads.
+        #[arg(long)]
+        json: bool,
     },
     /// Draw the world, the chain and the LiDAR readings of every sensor to a PNG.
     Show(show::ShowArgs),
@@ -158,11 +162,14 @@ fn main() -> ExitCode {
         Command::Check {
             scenario,
             print: Some(f),
+            ..
         } => print_field(&scenario, f),
         Command::Check {
             scenario,
-            print: None,
-        } => check::run(&scenario),
+            json: true,
+            ..
+        } => check::json(&scenario),
+        Command::Check { scenario, .. } => check::run(&scenario),
         Command::Show(args) => show::run(&args),
         Command::Sim(args) => sim::run(&args),
         Command::Sweep(args) => sweep::run(&args),

@@ -95,7 +95,7 @@ pub fn python_module() -> String {
     }
     for m in layouts() {
         let name = short(&m);
-        out.push_str(&format!("\n\nclass {name}(ctypes.Structure):\n    \"\"\"`{}`: {} bytes, align {}.\"\"\"\n\n    _fields_ = [\n", m.name, m.size, m.align));
+        out.push_str(&format!("\n\nclass {name}(ctypes.Structure):\n    \"\"\"`{}`: {} bytes, align {}.\"\"\"\n\n    @staticmethod\n    def type_name():\n        \"\"\"The name iceoryx2 registers the payload under (the Rust `#[type_name]`).\"\"\"\n        return \"{}\"\n\n    _fields_ = [\n", m.name, m.size, m.align, m.name));
         for f in &m.fields {
             let (base, dims) = f.shape();
             let mut ty = match base {
@@ -127,9 +127,58 @@ pub fn python_module() -> String {
             fields.join(", ")
         ));
     }
+    out.push_str("}\n\n");
+    out.push_str(&python_topics());
     out.push_str(
-        "}\n\n\ndef _check():\n    for cls, (size, fields) in LAYOUT.items():\n        assert ctypes.sizeof(cls) == size, (cls.__name__, ctypes.sizeof(cls), size)\n        for name, offset, nbytes in fields:\n            f = getattr(cls, name)\n            assert (f.offset, f.size) == (offset, nbytes), (cls.__name__, name, f.offset, f.size)\n\n\n_check()\n",
+        "\n\ndef _check():\n    for cls, (size, fields) in LAYOUT.items():\n        assert ctypes.sizeof(cls) == size, (cls.__name__, ctypes.sizeof(cls), size)\n        for name, offset, nbytes in fields:\n            f = getattr(cls, name)\n            assert (f.offset, f.size) == (offset, nbytes), (cls.__name__, name, f.offset, f.size)\n\n\n_check()\n",
     );
+    out
+}
+
+/// The topics, their message types and their QoS ([`crate::topic::qos`]) as Python.
+fn python_topics() -> String {
+    use crate::topic::{self, qos};
+    let named = [
+        (topic::STATE, "StateMsg"),
+        (topic::POLYTOPES, "PolytopesMsg"),
+        (topic::DIRECTIVE, "DirectiveMsg"),
+        (topic::REFERENCE, "ReferenceMsg"),
+        (topic::PHYSICS, "PhysicsMsg"),
+        (topic::REPORT, "ReportMsg"),
+        (topic::TICK, "TickMsg"),
+    ];
+    let mut out = String::from(
+        "# Service settings of every topic (stem_msgs::topic::qos): buffer, max_subscribers,\n\
+         # history, max_publishers, safe_overflow, max_notifiers. Scan topics are `scan/<sensor>`\n\
+         # (0 the GS, i drone i) with ScanMsg and the default settings.\n",
+    );
+    out.push_str(&format!(
+        "MAX_NODES = {}\nMAX_LISTENERS = {}\nBORROWED_SAMPLES = {}\nLOANED_SAMPLES = {}\n",
+        topic::MAX_NODES,
+        topic::MAX_LISTENERS,
+        topic::BORROWED_SAMPLES,
+        topic::LOANED_SAMPLES
+    ));
+    let row = |t: &str| {
+        let q = qos(t);
+        format!(
+            "({}, {}, {}, {}, {}, {})",
+            q.buffer,
+            q.max_subscribers,
+            q.history,
+            q.max_publishers,
+            if q.safe_overflow { "True" } else { "False" },
+            q.max_notifiers
+        )
+    };
+    out.push_str("TOPICS = {\n");
+    for (t, m) in named {
+        out.push_str(&format!("    \"{t}\": ({m}, {}),\n", row(t)));
+    }
+    out.push_str(&format!(
+        "}}\nQOS_DEFAULT = {}\n\n\ndef topic_type_and_qos(topic):\n    \"\"\"The message type and the QoS row of `topic`.\"\"\"\n    if topic.startswith(\"scan/\"):\n        return ScanMsg, QOS_DEFAULT\n    return TOPICS[topic]\n",
+        row(&topic::scan(1))
+    ));
     out
 }
 

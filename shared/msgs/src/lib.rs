@@ -1187,6 +1187,60 @@ pub mod topic {
     /// The physics' clock (receive-side checks).
     pub const TICK: &str = "tick";
 
+    /// Nodes a service admits (every service of a run).
+    pub const MAX_NODES: usize = 64;
+    /// Listeners an event service admits.
+    pub const MAX_LISTENERS: usize = 64;
+    /// Samples a subscriber may hold at once.
+    pub const BORROWED_SAMPLES: usize = 2;
+    /// Samples a publisher may loan at once.
+    pub const LOANED_SAMPLES: usize = 2;
+
+    /// The settings every process opens a topic's two services with (the publish-subscribe
+    /// service `stem/<run>/<topic>` and the event service of the same name that carries its
+    /// wake-ups). iceoryx2 refuses to open a service with settings it cannot meet, so a
+    /// replacement stage in any language must use these numbers (the generated bindings carry
+    /// them).
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub struct Qos {
+        /// Samples a subscriber's buffer holds.
+        pub buffer: usize,
+        /// Subscribers the topic admits.
+        pub max_subscribers: usize,
+        /// Samples kept for a subscriber that joins late.
+        pub history: usize,
+        /// Publishers the topic admits.
+        pub max_publishers: usize,
+        /// Keep-last: a full subscriber buffer loses its oldest sample rather than make the
+        /// publisher wait. Off for the recorder's lossless topics (`physics`, `report`).
+        pub safe_overflow: bool,
+        /// Notifiers the event service admits.
+        pub max_notifiers: usize,
+    }
+
+    /// The settings of `topic` (see [`Qos`]).
+    pub fn qos(topic: &str) -> Qos {
+        let (buffer, max_subscribers, history) = match topic {
+            PHYSICS | REPORT => (16, 4, 0),
+            // `state` keeps its last sample for a subscriber that joins late: a stage
+            // restarted after a crash starts from the tick in progress.
+            STATE => (16, 40, 1),
+            // Every process reads the clock (17 LiDARs, five more roles, replacements).
+            TICK => (16, 40, 1),
+            _ => (16, 8, 0),
+        };
+        // Every stage reports at the end (17 LiDARs at most, and five more roles).
+        let (max_publishers, max_notifiers) = if topic == REPORT { (32, 32) } else { (4, 16) };
+        Qos {
+            buffer,
+            max_subscribers,
+            history,
+            max_publishers,
+            safe_overflow: !(topic == PHYSICS || topic == REPORT),
+            max_notifiers,
+        }
+    }
+
     /// The scan topic of a sensor (0 the GS).
     pub fn scan(sensor: usize) -> String {
         format!("scan/{sensor}")

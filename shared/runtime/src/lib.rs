@@ -412,26 +412,6 @@ impl Guard {
     }
 }
 
-/// Whether a topic's publisher waits for a full subscriber buffer rather than overwrite the
-/// oldest sample: the per-tick physics record and the end-of-run reports, which the launcher
-/// writes to the run directory (losing one would lose a tick of `ticks.jsonl`).
-fn lossless(topic: &str) -> bool {
-    topic == topic::PHYSICS || topic == topic::REPORT
-}
-
-/// Buffer depth, fan-out and history of a topic. Every process opens a service with the same
-/// numbers. `state` keeps its last sample for a subscriber that joins late: a stage restarted
-/// after a crash starts from the tick in progress.
-fn qos(topic: &str) -> (usize, usize, usize) {
-    match topic {
-        topic::PHYSICS | topic::REPORT => (16, 4, 0),
-        topic::STATE => (16, 40, 1),
-        // Every process reads the clock (17 LiDARs, five more roles, replacements).
-        topic::TICK => (16, 40, 1),
-        _ => (16, 8, 0),
-    }
-}
-
 impl Bus {
     /// Joins run `run` as `role`; stale resources of dead processes are removed first.
     pub fn new(run: &str, role: &str) -> Result<Self> {
@@ -555,23 +535,21 @@ impl Bus {
         &self,
         topic: &str,
     ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>> {
-        let (buffer, subscribers, history) = qos(topic);
-        // Every stage reports at the end (17 LiDARs at most, and five more roles).
-        let publishers = if topic == topic::REPORT { 32 } else { 4 };
+        let q = topic::qos(topic);
         self.node
             .service_builder(&self.service_name(topic)?)
             .publish_subscribe::<T>()
-            .max_publishers(publishers)
-            .max_subscribers(subscribers)
-            .max_nodes(64)
-            .subscriber_max_buffer_size(buffer)
-            .subscriber_max_borrowed_samples(2)
-            .history_size(history)
+            .max_publishers(q.max_publishers)
+            .max_subscribers(q.max_subscribers)
+            .max_nodes(topic::MAX_NODES)
+            .subscriber_max_buffer_size(q.buffer)
+            .subscriber_max_borrowed_samples(topic::BORROWED_SAMPLES)
+            .history_size(q.history)
             // Keep-last for the control loop's topics: a publisher never waits on a slow or
             // stopped subscriber (the oldest sample in its buffer is overwritten, the stage gets
             // the newest and counts the ticks it skipped), so the scheduler's watchdog and
-            // deadlines keep running. The recorder's topics stay lossless.
-            .enable_safe_overflow(!lossless(topic))
+            // deadlines keep running. The recorder's topics (physics, report) stay lossless.
+            .enable_safe_overflow(q.safe_overflow)
             .open_or_create()
             .map_err(|e| ipc_err(format!("{}: opening topic `{topic}`", self.role), e))
     }
@@ -583,11 +561,11 @@ impl Bus {
         self.node
             .service_builder(&self.service_name(topic)?)
             .event()
-            .max_listeners(64)
+            .max_listeners(topic::MAX_LISTENERS)
             // Every stage notifies `report` once at the end: 17 LiDARs and five more roles at
             // Nd = 16 (as the publishers of `pubsub`).
-            .max_notifiers(if topic == topic::REPORT { 32 } else { 16 })
-            .max_nodes(64)
+            .max_notifiers(topic::qos(topic).max_notifiers)
+            .max_nodes(topic::MAX_NODES)
             .open_or_create()
             .map_err(|e| ipc_err(format!("{}: opening event `{topic}`", self.role), e))
     }
@@ -597,7 +575,7 @@ impl Bus {
         let publisher = self
             .pubsub::<T>(topic)?
             .publisher_builder()
-            .max_loaned_samples(2)
+            .max_loaned_samples(topic::LOANED_SAMPLES)
             .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
             .create()
             .map_err(|e| ipc_err(format!("{}: publisher of `{topic}`", self.role), e))?;
