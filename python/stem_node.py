@@ -33,6 +33,7 @@ parse them; `stage.scenario` is the resolved scenario (`stem check --json`).
 import argparse
 import ctypes
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -99,6 +100,11 @@ def _config():
     g.prefix = iox.FileName.new(prefix)
     g.root_path = iox.Path.new(root + "/")
     return cfg
+
+
+def sn_type(t):
+    """The name iceoryx2 registers payload type `t` under."""
+    return t.type_name() if hasattr(t, "type_name") else t.__name__
 
 
 def role_bytes(role):
@@ -172,7 +178,19 @@ class Stage:
 
     def _pubsub(self, topic):
         msg_type, (buffer, subs, history, pubs, safe, _) = stem_msgs.topic_type_and_qos(topic)
-        svc = (
+        try:
+            return msg_type, self._open(topic, msg_type, buffer, subs, history, pubs, safe)
+        except Exception as e:  # noqa: BLE001 - iceoryx2's errors are their own classes
+            raise StageError(
+                f"{self.role}: cannot open topic `{topic}` with payload {msg_type.__name__} "
+                f"({ctypes.sizeof(msg_type)} bytes, type name {sn_type(msg_type)}): {e}. "
+                "IncompatibleTypes means the graph's service has another payload type, size "
+                "or alignment (regenerate bindings/stem_msgs.py); other errors name the "
+                "setting that differs from stem_msgs.TOPICS"
+            ) from e
+
+    def _open(self, topic, msg_type, buffer, subs, history, pubs, safe):
+        return (
             self.node.service_builder(self._name(topic))
             .publish_subscribe(msg_type)
             .max_publishers(pubs)
@@ -184,7 +202,6 @@ class Stage:
             .enable_safe_overflow(safe)
             .open_or_create()
         )
-        return msg_type, svc
 
     def _event(self, topic):
         _, qos = stem_msgs.topic_type_and_qos(topic)
@@ -321,7 +338,8 @@ class Stage:
                 return {"n": 0, "p50_us": 0.0, "p90_us": 0.0, "p99_us": 0.0, "max_us": 0.0}
 
             def rank(q):
-                i = min(max(int(-(-q * len(v) // 1)), 1), len(v)) - 1
+                # Nearest rank, as stem_runtime::percentiles_us.
+                i = min(max(math.ceil(q * len(v)), 1), len(v)) - 1
                 return v[i] * 1e-3
 
             return {

@@ -255,3 +255,35 @@ pub fn sim_to(scenario: &str, out: &Path, extra: &[&str]) {
     let r = stem(&args);
     assert!(!r.panicked(), "{}", r.stderr);
 }
+
+/// The Python of the project's venv (`.venv/bin/python`, or `STEM_PYTHON`), made first with
+/// `python/setup.sh` (the pinned packages of `python/requirements.txt`) when it is missing or
+/// stale. One test process at a time runs the set-up (a lock file beside the venv).
+///
+/// # Panics
+///
+/// If the set-up fails (no `python3`, no package index): the message says what to run.
+/// Test-only helper.
+pub fn python() -> &'static Path {
+    static PY: OnceLock<PathBuf> = OnceLock::new();
+    PY.get_or_init(|| {
+        if let Some(p) = std::env::var_os("STEM_PYTHON") {
+            return PathBuf::from(p);
+        }
+        let root = workspace_root();
+        let lock = std::fs::File::create(std::env::temp_dir().join("stem-python-setup.lock"))
+            .expect("lock file");
+        lock.lock().expect("the set-up lock");
+        let out = Command::new(root.join("python/setup.sh"))
+            .current_dir(&root)
+            .output()
+            .expect("python/setup.sh runs");
+        assert!(
+            out.status.success(),
+            "python/setup.sh failed (it needs python3 with venv and the package index):\n{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        root.join(".venv/bin/python")
+    })
+}

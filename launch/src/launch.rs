@@ -117,12 +117,15 @@ fn command_words(command: &str) -> Result<Vec<String>, String> {
     match shlex::split(command) {
         Some(w) if !w.is_empty() => Ok(w),
         Some(_) => Err(format!("`{command}`: empty command")),
-        None => Err(format!("`{command}`: unbalanced quotes or a trailing backslash")),
+        None => Err(format!(
+            "`{command}`: unbalanced quotes or a trailing backslash"
+        )),
     }
 }
 
 fn spawn(p: &Process, logs: &Path, run: &str) -> Result<Child, CliError> {
-    let words = command_words(&p.command).map_err(|e| CliError::Input(format!("role {}: {e}", p.role)))?;
+    let words =
+        command_words(&p.command).map_err(|e| CliError::Input(format!("role {}: {e}", p.role)))?;
     let program = words[0].as_str();
     let words = &words[1..];
     let log_path = logs.join(format!("{}.log", p.role));
@@ -139,7 +142,10 @@ fn spawn(p: &Process, logs: &Path, run: &str) -> Result<Child, CliError> {
         .args(&p.args)
         .env(stem_runtime::RUN_LOCK_ENV, run)
         // A stage in another language finds `stem` (for `stem check --json`) here.
-        .env("STEM_EXE", std::env::current_exe().unwrap_or_else(|_| "stem".into()))
+        .env(
+            "STEM_EXE",
+            std::env::current_exe().unwrap_or_else(|_| "stem".into()),
+        )
         .stdin(Stdio::null())
         .stdout(log)
         .stderr(err)
@@ -461,7 +467,7 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
                     detected_tick: ticks,
                     recovered_tick: None,
                     held_ticks: 0,
-                    cause: String::new(),
+                    cause: format!("exited ({status})"),
                     ..Default::default()
                 });
                 r.down_since = Some(ticks);

@@ -277,7 +277,8 @@ fn missing(bus: &Bus, sensors: &[usize]) -> Result<Vec<String>> {
     };
     for &s in sensors {
         let t = topic::scan(s);
-        need(&t, bus.topic_counts::<ScanMsg>(&t)?, 1, 3);
+        let name = format!("{t} (from {})", topic::lidar_role(s));
+        need(&name, bus.topic_counts::<ScanMsg>(&t)?, 1, 3);
     }
     need(
         topic::STATE,
@@ -368,8 +369,28 @@ fn run(cli: &Cli) -> Result<()> {
             return Ok(());
         }
         if started.elapsed().as_secs_f64() > cli.ready_timeout {
+            // Which roles never joined (no node of this run under their name): a replacement
+            // that never opened the bus, or opened it under another run or prefix.
+            let alive: Vec<String> = stem_runtime::nodes()
+                .unwrap_or_default()
+                .into_iter()
+                .filter(|n| n.run == cli.stage.run && n.state == "alive")
+                .map(|n| n.role)
+                .collect();
+            let mut roles: Vec<String> = sensors.iter().map(|&s| topic::lidar_role(s)).collect();
+            roles.extend(["freespace", "planner", "supervisor", "mpc"].map(String::from));
+            let absent: Vec<String> = roles.into_iter().filter(|r| !alive.contains(r)).collect();
+            let absent = if absent.is_empty() {
+                String::new()
+            } else {
+                format!(
+                    " (roles that never joined run `{}`: {})",
+                    cli.stage.run,
+                    absent.join(", ")
+                )
+            };
             return Err(RuntimeError::Ipc(format!(
-                "the graph did not come up within {} s: {}",
+                "the graph did not come up within {} s: {}{absent}",
                 cli.ready_timeout,
                 m.join("; ")
             )));
