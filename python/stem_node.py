@@ -16,7 +16,7 @@ contract"):
 - send the end-of-run report when the state says the run is done, and stay until the recorder
   has read it.
 
-A stage is about fifty lines on top of it (python/stages/lidar.py, python/stages/follower.py):
+A stage is a few dozen lines on top of it (python/stages/lidar.py, python/stages/follower.py):
 
     stage = Stage("lidar-2")
     state = stage.subscribe("state")

@@ -9,6 +9,7 @@ use std::process::ExitCode;
 use stem_cli::graph;
 
 mod check;
+mod echo;
 mod figures;
 mod launch;
 mod mcaplog;
@@ -57,6 +58,8 @@ enum Command {
     Replay(replay::ReplayArgs),
     /// List the live runs of this user: their roles, PIDs and state.
     Ps(ps::PsArgs),
+    /// Print the decoded messages of a live topic, or its rate and latency (--hz).
+    Echo(echo::EchoArgs),
 }
 
 /// Arguments of `stem record`.
@@ -177,6 +180,7 @@ fn main() -> ExitCode {
         Command::Record(args) => record(&args),
         Command::Replay(args) => replay::run(&args),
         Command::Ps(args) => ps::run(&args),
+        Command::Echo(args) => echo::run(&args),
     };
     match result {
         Ok(code) => ExitCode::from(code),

@@ -9,10 +9,30 @@ pub struct PsArgs {
     /// Print JSON (one object per node) instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Remove what dead nodes left (runs killed with SIGKILL) before listing.
+    #[arg(long)]
+    pub clean: bool,
 }
 
-/// Lists every iceoryx2 node under this user's STEM prefix, grouped by run.
+/// Lists every iceoryx2 node under this user's STEM prefix, grouped by run. A closed pipe
+/// (`stem ps | head`) ends it quietly.
 pub fn run(args: &PsArgs) -> Result<u8, CliError> {
+    use std::io::Write;
+    let mut text = Vec::new();
+    list(args, &mut text)?;
+    let _ = std::io::stdout().lock().write_all(&text);
+    Ok(0)
+}
+
+fn list(args: &PsArgs, o: &mut Vec<u8>) -> Result<u8, CliError> {
+    use std::io::Write;
+    macro_rules! println {
+        ($($t:tt)*) => { let _ = writeln!(o, $($t)*); };
+    }
+    if args.clean {
+        let n = stem_runtime::clean_dead_nodes().map_err(|e| CliError::Internal(e.to_string()))?;
+        eprintln!("stem ps: removed what {n} dead nodes left");
+    }
     let nodes = stem_runtime::nodes().map_err(|e| CliError::Internal(e.to_string()))?;
     if args.json {
         for n in &nodes {
@@ -35,9 +55,16 @@ pub fn run(args: &PsArgs) -> Result<u8, CliError> {
         runs.entry(n.run.as_str()).or_default().push(n);
     }
     for (run, ns) in runs {
+        if run.is_empty() {
+            let dead = ns.iter().filter(|n| n.state != "alive").count();
+            println!(
+                "{} nodes without a run ({dead} dead: what killed runs left; `stem ps --clean` removes it)",
+                ns.len()
+            );
+            continue;
+        }
         let alive = ns.iter().filter(|n| n.state == "alive").count();
-        let name = if run.is_empty() { "(no run)" } else { run };
-        println!("run {name}: {alive} of {} nodes alive", ns.len());
+        println!("run {run}: {alive} of {} nodes alive", ns.len());
         println!("  {:<14} {:>8}  {:<12} executable", "role", "pid", "state");
         for n in ns {
             let pid = n.pid.map_or_else(|| "-".into(), |p| p.to_string());

@@ -454,3 +454,59 @@ fn a_second_user_runs_beside_the_first_and_cannot_block_it() {
         r.stderr
     );
 }
+
+/// `stem ps` lists a running graph's roles alive with their PIDs, and `stem echo` decodes its
+/// live state and measures the reference's rate (issue 20).
+#[test]
+fn stem_ps_and_stem_echo_see_a_running_graph() {
+    let prefix = format!("stemps{}_", std::process::id());
+    let dir = scratch_dir("faults-ps-echo");
+    let out = dir.join("run");
+    let mut child = start_launch(&out, &prefix);
+    wait_for_ticks(&out, 3);
+    let env = [("STEM_IPC_PREFIX", prefix.as_str())];
+    let ps = stem_tests::stem_env(["ps", "--json"], &env);
+    assert_eq!(ps.code, Some(0), "{}", ps.stderr);
+    let nodes: Vec<Value> = ps
+        .stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect();
+    for role in [
+        "physics",
+        "lidar-1",
+        "lidar-gs",
+        "freespace",
+        "planner",
+        "supervisor",
+        "mpc",
+    ] {
+        assert!(
+            nodes
+                .iter()
+                .any(|n| n["role"] == role && n["state"] == "alive" && n["pid"].as_u64() > Some(0)),
+            "{role} missing from {}",
+            ps.stdout
+        );
+    }
+    let run = nodes[0]["run"].as_str().expect("a run name").to_string();
+    let echo = stem_tests::stem_env(["echo", &run, "state", "--count", "2"], &env);
+    assert_eq!(echo.code, Some(0), "{}", echo.stderr);
+    let states: Vec<Value> = echo
+        .stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect();
+    assert_eq!(states.len(), 2);
+    assert_eq!(states[0]["header"]["role"], "physics");
+    assert_eq!(states[0]["nd"], 3);
+    assert!(states[1]["header"]["tick"].as_u64() > states[0]["header"]["tick"].as_u64());
+    let hz = stem_tests::stem_env(["echo", &run, "reference", "--hz", "--count", "1"], &env);
+    let v: Value = serde_json::from_str(hz.stdout.trim()).expect("one JSON line");
+    // x10 of ts = 0.5 s: 20 ticks a second, give or take the machine.
+    assert!(v["hz"].as_f64().is_some_and(|h| h > 5.0 && h < 40.0), "{v}");
+    let lossless = stem_tests::stem_env(["echo", &run, "physics"], &env);
+    assert_eq!(lossless.code, Some(2));
+    let _ = child.kill();
+    let _ = child.wait();
+}

@@ -53,6 +53,10 @@ struct Cli {
     /// Run without `run.mcap` (`stem launch --no-mcap`), to measure what the recording costs.
     #[arg(long)]
     no_mcap: bool,
+    /// Swap a role of the graph (`stem launch --swap ROLE=CMD`), e.g.
+    /// `--swap "lidar-2=.venv/bin/python python/stages/lidar.py"`.
+    #[arg(long = "swap", value_name = "ROLE=CMD")]
+    swap: Vec<String>,
 }
 
 /// Runs `stem <command> SCENARIO <args> --out OUT` (`launch` or `sim`): its summary and its
@@ -147,6 +151,11 @@ fn run(cli: &Cli) -> Result<(), String> {
             r + 1,
             cli.runs.max(1)
         );
+        let swaps: Vec<&str> = cli
+            .swap
+            .iter()
+            .flat_map(|s| ["--swap", s.as_str()])
+            .collect();
         runs.push(stem_run(
             &stem,
             "launch",
@@ -158,6 +167,7 @@ fn run(cli: &Cli) -> Result<(), String> {
                 } else {
                     &[][..]
                 },
+                &swaps[..],
             ]
             .concat(),
             &cli.work.join(format!("graph-{}", r + 1)),

@@ -785,6 +785,19 @@ pub fn nodes() -> Result<Vec<NodeInfo>> {
     Ok(out)
 }
 
+/// Removes what the dead nodes of this user's universe left (`stem ps --clean`); returns how
+/// many were cleaned.
+pub fn clean_dead_nodes() -> Result<usize> {
+    let cfg = config()?;
+    let name = NodeName::new("stem:clean").map_err(|e| ipc_err("node name", e))?;
+    let node = NodeBuilder::new()
+        .name(&name)
+        .config(&cfg)
+        .create::<Ipc>()
+        .map_err(|e| ipc_err("creating the cleaning node", e))?;
+    Ok(node.try_cleanup_dead_nodes().cleanups as usize)
+}
+
 /// Removes the resources of every dead node whose name `select` accepts; returns their names.
 fn reap(node: &Node<Ipc>, select: impl Fn(&str) -> bool) -> Vec<String> {
     use iceoryx2::node::NodeView;
