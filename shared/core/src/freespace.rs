@@ -607,10 +607,17 @@ pub struct FreeSpace {
     params: FreeSpaceParams,
     /// Unit rays of the vertices in the tether frame, angle `2 pi i / Np`.
     rays: Vec<Vec2>,
-    /// Beam directions of a scan of `beams.len()` beams, as [`Scan::point`] computes them.
-    beams: Vec<Vec2>,
-    work: Work,
+    /// Per pair: the beam directions of a scan of `beams.len()` beams, as [`Scan::point`]
+    /// computes them, and the scratch buffers (one each, so that pairs run in parallel).
+    pool: Vec<(Vec<Vec2>, Work)>,
 }
+
+/// From this much work on (pairs times beams per scan), [`FreeSpace::compute`] builds the pairs
+/// in parallel (rayon): 4 pairs at 1440 beams, 16 at 360. Below it a rayon hand-off costs more
+/// than it saves (measured: Nd = 3 at 360 beams, 0.29 ms sequential, 0.33 ms in parallel on
+/// this 2-core machine). Each pair is computed by the same code from the same inputs either
+/// way, so the polygons do not depend on the thread count.
+pub const PARALLEL_WORK: usize = 5760;
 
 impl FreeSpace {
     /// The stage for a scenario's parameters.
@@ -636,8 +643,7 @@ impl FreeSpace {
         Self {
             params,
             rays,
-            beams: Vec::new(),
-            work: Work::default(),
+            pool: Vec::new(),
         }
     }
 
@@ -661,13 +667,37 @@ impl FreeSpace {
         gs_scan: Option<&Scan>,
         shrink: &[bool],
     ) -> Vec<PairPolygon> {
-        (0..positions.len())
+        use rayon::prelude::*;
+        let nd = positions.len();
+        if self.pool.len() < nd {
+            self.pool.resize_with(nd, Default::default);
+        }
+        let inputs: Vec<_> = (0..nd)
             .map(|j| {
                 let p = pair_input(j, positions, ground_station, drone_scans, gs_scan);
-                let s = shrink.get(j).copied().unwrap_or(true);
-                self.compute_pair(p.a, p.b, p.scan_a, p.scan_b, s)
+                (p, shrink.get(j).copied().unwrap_or(true))
             })
-            .collect()
+            .collect();
+        let Self { params, rays, pool } = self;
+        let one = |(beams, work): &mut (Vec<Vec2>, Work), (p, s): &(PairInput<'_>, bool)| {
+            build_pair(
+                params, rays, beams, work, p.a, p.b, p.scan_a, p.scan_b, *s, expand,
+            )
+        };
+        let beams = drone_scans.first().map_or(0, |s| s.len());
+        if nd * beams >= PARALLEL_WORK {
+            pool[..nd]
+                .par_iter_mut()
+                .zip(inputs.par_iter())
+                .map(|(w, i)| one(w, i))
+                .collect()
+        } else {
+            pool[..nd]
+                .iter_mut()
+                .zip(&inputs)
+                .map(|(w, i)| one(w, i))
+                .collect()
+        }
     }
 
     /// The polygon of one pair with drones at `a` and `b`.
@@ -679,12 +709,11 @@ impl FreeSpace {
         scan_b: Option<&Scan>,
         shrink: bool,
     ) -> PairPolygon {
-        let Self {
-            params,
-            rays,
-            beams,
-            work,
-        } = self;
+        if self.pool.is_empty() {
+            self.pool.push(Default::default());
+        }
+        let Self { params, rays, pool } = self;
+        let (beams, work) = &mut pool[0];
         build_pair(
             params, rays, beams, work, a, b, scan_a, scan_b, shrink, expand,
         )
@@ -2287,12 +2316,11 @@ mod tests {
     ) -> (PairPolygon, Vec<u32>) {
         let sa = lidar.scan(world.a, &world.obstacles, 0, 1);
         let sb = lidar.scan(world.b, &world.obstacles, 0, 2);
-        let FreeSpace {
-            params,
-            rays,
-            beams,
-            work,
-        } = fs;
+        if fs.pool.is_empty() {
+            fs.pool.push(Default::default());
+        }
+        let FreeSpace { params, rays, pool } = fs;
+        let (beams, work) = &mut pool[0];
         let out = build_pair(
             params,
             rays,
@@ -2492,6 +2520,44 @@ mod tests {
     /// Thesis table 4.1.
     fn thesis_known() -> Vec<Ellipse> {
         crate::scenario::thesis_table_4_1()
+    }
+
+    /// Pairs built in parallel (issue 23) are the pairs built one after the other: 16 drones at
+    /// 1440 beams (past [`PARALLEL_WORK`]) in a pool of one thread and in one of four.
+    #[test]
+    fn parallel_pairs_do_not_depend_on_the_thread_count() {
+        let world = thesis_known();
+        let lp = LidarParams {
+            rays: 1440,
+            ..LidarParams::default()
+        };
+        let lidar = Lidar::new(&lp);
+        let gs = Vec2::zeros();
+        let pos: Vec<Vec2> = (0..16)
+            .map(|i| Vec2::new(0.6 + 0.8 * i as f64, 0.4 + 0.35 * (i % 5) as f64))
+            .collect();
+        assert!(pos.len() * lp.rays >= PARALLEL_WORK);
+        let scans: Vec<Scan> = pos
+            .iter()
+            .enumerate()
+            .map(|(i, p)| lidar.scan(*p, &world, 3, i + 1))
+            .collect();
+        let gs_scan = lidar.scan(gs, &world, 3, 0);
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("a pool");
+            let mut fs = FreeSpace::new(&Params::default(), &lp);
+            pool.install(|| fs.compute(&pos, gs, &scans, Some(&gs_scan), &[true; 16]))
+        };
+        let one = run(1);
+        assert_eq!(one.len(), 16);
+        assert_eq!(one, run(4));
+        // And the stage for one pair gives the same polygon as the pair of the chain.
+        let mut fs = FreeSpace::new(&Params::default(), &lp);
+        let p = pair_input(5, &pos, gs, &scans, Some(&gs_scan));
+        assert_eq!(fs.compute_pair(p.a, p.b, p.scan_a, p.scan_b, true), one[5]);
     }
 
     #[test]
