@@ -12,12 +12,25 @@ pub struct PsArgs {
     /// Remove what dead nodes left (runs killed with SIGKILL) before listing.
     #[arg(long)]
     pub clean: bool,
+    /// Print the iceoryx2 config file (TOML) that lets iceoryx2's own `iox2` tool see this
+    /// user's STEM services: save it as `config/iceoryx2.toml` where you run `iox2`.
+    #[arg(long)]
+    pub iox2_config: bool,
 }
 
 /// Lists every iceoryx2 node under this user's STEM prefix, grouped by run. A closed pipe
 /// (`stem ps | head`) ends it quietly.
 pub fn run(args: &PsArgs) -> Result<u8, CliError> {
     use std::io::Write;
+    if args.iox2_config {
+        let cfg = stem_runtime::config().map_err(|e| CliError::Internal(e.to_string()))?;
+        println!(
+            "# iceoryx2 config of this user's STEM universe (stem ps --iox2-config)\n[global]\nprefix = \"{}\"\nroot-path = \"{}\"",
+            cfg.global.prefix,
+            cfg.global.root_path()
+        );
+        return Ok(0);
+    }
     let mut text = Vec::new();
     list(args, &mut text)?;
     let _ = std::io::stdout().lock().write_all(&text);

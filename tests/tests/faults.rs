@@ -507,6 +507,13 @@ fn stem_ps_and_stem_echo_see_a_running_graph() {
     assert!(v["hz"].as_f64().is_some_and(|h| h > 5.0 && h < 40.0), "{v}");
     let lossless = stem_tests::stem_env(["echo", &run, "physics"], &env);
     assert_eq!(lossless.code, Some(2));
+    // The config that shows iceoryx2's own tool this universe.
+    let cfg = stem_tests::stem_env(["ps", "--iox2-config"], &env);
+    assert!(
+        cfg.stdout.contains(&format!("prefix = \"{prefix}\"")),
+        "{}",
+        cfg.stdout
+    );
     let _ = child.kill();
     let _ = child.wait();
 }
