@@ -169,3 +169,46 @@ fn bad_replacements_are_named_with_what_was_wrong() {
     assert_eq!(r.code, Some(2), "{}", r.stderr);
     assert!(r.stderr.contains("unbalanced quotes"), "{}", r.stderr);
 }
+
+/// A replacement that never joins the run (it never opens the bus): physics names the role
+/// when its readiness wait ends (3 s here, from a graph file; 60 s by default), nothing flies.
+#[test]
+fn a_replacement_that_never_joins_is_named_by_the_readiness_wait() {
+    let dir = scratch_dir("python-never-joins");
+    let graph = std::fs::read_to_string(workspace_path("launch/graphs/default.toml"))
+        .expect("the default graph")
+        .replacen(
+            r#"args = ["--scenario", "{scenario}", "--run", "{run}", "--rate", "{rate}"]
+restart = { policy = "never" }"#,
+            r#"args = ["--scenario", "{scenario}", "--run", "{run}", "--rate", "{rate}", "--ready-timeout", "3"]
+restart = { policy = "never" }"#,
+            1,
+        );
+    assert!(graph.contains("--ready-timeout"), "the physics entry moved");
+    let graph_file = dir.join("graph.toml");
+    std::fs::write(&graph_file, graph).expect("write the graph");
+    let sc = workspace_path("launch/scenarios/thesis-known.toml");
+    let py = python().display().to_string();
+    let r = stem([
+        "launch",
+        &sc.display().to_string(),
+        "--graph",
+        &graph_file.display().to_string(),
+        "--out",
+        &dir.join("run").display().to_string(),
+        "--no-plots",
+        "--no-mcap",
+        "--swap",
+        &format!("lidar-2={py} -c 'import time; time.sleep(60)'"),
+    ]);
+    assert_eq!(r.code, Some(1), "{}", r.stderr);
+    assert!(
+        r.stderr.contains("did not come up within 3 s")
+            && r.stderr.contains("scan/2 (from lidar-2): 0 publishers")
+            && r.stderr.contains("roles that never joined run")
+            && r.stderr.contains("lidar-2"),
+        "{}",
+        r.stderr
+    );
+    assert_eq!(summary(&dir.join("run"))["ticks"], 0);
+}
