@@ -290,11 +290,11 @@ def run():
                 [[*m.positions[i], *m.velocities[i]] for i in range(nd)], dtype=float
             )
             slots.setdefault(m.header.tick, {})["state"] = (m.header.t, x0)
-        for tick in sorted(slots):
-            s = slots[tick]
-            if not all(k in s for k in ("state", "polys", "goals")):
-                continue
-            del slots[tick]
+        # The newest tick with all three inputs (in lockstep the only one; in real time older
+        # ticks are past, and answering them would only put this stage further behind).
+        ready = [k for k, s in slots.items() if all(x in s for x in ("state", "polys", "goals"))]
+        for tick in sorted(ready)[-1:]:
+            s = slots.pop(tick)
             for old in [k for k in slots if k < tick]:
                 del slots[old]
             t, x0 = s["state"]
