@@ -1,6 +1,7 @@
 use super::*;
 use crate::lidar::Lidar;
 use proptest::prelude::*;
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::f64::consts::{FRAC_PI_4, PI};
 

@@ -1,0 +1,100 @@
+//! The seeded benchmark set of the free space: random worlds with a safe pair in each
+//! (`cargo bench -p stem-bench --bench freespace` and the free-space tests use
+//! `benchmark_worlds(1, 200)`).
+
+use crate::Vec2;
+use crate::geometry::Ellipse;
+use rand::{Rng, SeedableRng};
+use std::f64::consts::TAU;
+
+/// A random world and a safe pair in it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BenchWorld {
+    /// The obstacles (all seen by the LiDAR).
+    pub obstacles: Vec<Ellipse>,
+    /// First drone of the pair.
+    pub a: Vec2,
+    /// Second drone of the pair.
+    pub b: Vec2,
+}
+
+/// How [`random_world`] draws a world.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WorldSpec {
+    /// Number of ellipses.
+    pub obstacles: usize,
+    /// m, the world is the box `[0, size]^2` (ellipse centres and drones).
+    pub size: f64,
+    /// Semi-axes are drawn in this range, m.
+    pub semi_axes: (f64, f64),
+    /// m, both drones and the segment between them keep more than this from every ellipse.
+    pub clearance: f64,
+    /// Tether length range, m.
+    pub length: (f64, f64),
+}
+
+impl Default for WorldSpec {
+    /// The benchmark set: 8 ellipses with semi-axes 0.3-2 m in a 20 x 20 m box, tethers of
+    /// 1-6 m, clearance `drone_radius + 0.05` with the default `drone_radius` 0.25 m.
+    fn default() -> Self {
+        Self {
+            obstacles: 8,
+            size: 20.0,
+            semi_axes: (0.3, 2.0),
+            clearance: 0.3,
+            length: (1.0, 6.0),
+        }
+    }
+}
+
+/// Draws a world and a safe pair from `rng` (rejection sampling; a world without a safe pair
+/// after 1000 tries is redrawn).
+pub fn random_world<R: Rng>(rng: &mut R, spec: &WorldSpec) -> BenchWorld {
+    loop {
+        let obstacles: Vec<Ellipse> = (0..spec.obstacles)
+            .map(|_| {
+                let c = Vec2::new(
+                    rng.random_range(0.0..spec.size),
+                    rng.random_range(0.0..spec.size),
+                );
+                let ea = rng.random_range(spec.semi_axes.0..spec.semi_axes.1);
+                let eb = rng.random_range(spec.semi_axes.0..spec.semi_axes.1);
+                Ellipse::new(
+                    c,
+                    ea,
+                    eb,
+                    rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
+                )
+            })
+            .collect();
+        for _ in 0..1000 {
+            let a = Vec2::new(
+                rng.random_range(0.0..spec.size),
+                rng.random_range(0.0..spec.size),
+            );
+            let th: f64 = rng.random_range(0.0..TAU);
+            let l = rng.random_range(spec.length.0..spec.length.1);
+            let b = a + Vec2::new(th.cos(), th.sin()) * l;
+            let inside = |p: Vec2| p.x >= 0.0 && p.y >= 0.0 && p.x <= spec.size && p.y <= spec.size;
+            if !inside(b) {
+                continue;
+            }
+            let safe = obstacles.iter().all(|e| {
+                e.signed_distance(a) > spec.clearance
+                    && e.signed_distance(b) > spec.clearance
+                    && e.segment_distance(a, b) > spec.clearance
+            });
+            if safe {
+                return BenchWorld { obstacles, a, b };
+            }
+        }
+    }
+}
+
+/// The seeded benchmark set: `count` worlds of [`WorldSpec::default`] drawn from ChaCha8
+/// seeded with `seed`. The bench and later methods use `benchmark_worlds(1, 200)`.
+pub fn benchmark_worlds(seed: u64, count: usize) -> Vec<BenchWorld> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let spec = WorldSpec::default();
+    (0..count).map(|_| random_world(&mut rng, &spec)).collect()
+}
