@@ -371,8 +371,7 @@ pub fn solve_ellipse_lp(
     q: f64,
     k_min: f64,
 ) -> Option<LpSolution> {
-    let mut lines = Vec::with_capacity(local.len() + 2);
-    lp_exact(local, half_length, q, k_min, &mut lines)
+    lp_exact(local, half_length, q, k_min, &mut LpScratch::default())
 }
 
 fn lp_exact(
@@ -380,8 +379,27 @@ fn lp_exact(
     half_length: f64,
     q: f64,
     k_min: f64,
-    lines: &mut Vec<(f64, f64)>,
+    scratch: &mut LpScratch,
 ) -> Option<LpSolution> {
+    let (lo, hi) = lp_lines(local, half_length, q, k_min, &mut scratch.lines)?;
+    if scratch.lines.len() >= PRUNE_LINES
+        && let Some(sol) = walk_pruned(scratch, lo, hi)
+    {
+        return Some(sol);
+    }
+    Some(walk(&scratch.lines, lo, hi))
+}
+
+/// The LP of [`lp_exact`] as lines `k2 >= c + m k1` (into `lines`, reading order, then the
+/// bounds `k_min` and `q^2 k1`) and the interval `[lo, hi]` of feasible `k1`; `None` when
+/// infeasible.
+fn lp_lines(
+    local: &[Vec2],
+    half_length: f64,
+    q: f64,
+    k_min: f64,
+    lines: &mut Vec<(f64, f64)>,
+) -> Option<(f64, f64)> {
     // Lower bounds of k2 as lines k2 >= c + m k1.
     lines.clear();
     let mut lo = k_min;
@@ -409,6 +427,163 @@ fn lp_exact(
     {
         return None;
     }
+    Some((lo, hi))
+}
+
+/// [`lp_exact`] without the pruning: the reference the tests compare it with.
+#[cfg(test)]
+fn lp_exact_unpruned(local: &[Vec2], half_length: f64, q: f64, k_min: f64) -> Option<LpSolution> {
+    let mut lines = Vec::new();
+    let (lo, hi) = lp_lines(local, half_length, q, k_min, &mut lines)?;
+    Some(walk(&lines, lo, hi))
+}
+
+/// From this many lines on, [`lp_exact`] first drops the lines that can never be active
+/// ([`walk_pruned`]); below it the walk is cheap anyway.
+const PRUNE_LINES: usize = 1024;
+
+/// How much wider the margin at a line's own breakpoints is in [`walk_pruned`].
+const OWN_MARGIN: f64 = 1e3;
+
+/// Reused buffers of [`lp_exact`].
+#[derive(Clone, Debug, Default)]
+struct LpScratch {
+    /// Every lower bound `k2 >= c + m k1`, in reading order.
+    lines: Vec<(f64, f64)>,
+    /// Line indices sorted by slope.
+    order: Vec<u32>,
+    /// The upper envelope, by increasing slope.
+    env: Vec<(f64, f64)>,
+    /// The lines [`walk_pruned`] keeps, in reading order.
+    kept: Vec<(f64, f64)>,
+    /// The envelope's breakpoints: position, value, largest terms.
+    bps: Vec<(f64, f64, f64)>,
+    /// Breakpoint indices by decreasing terms.
+    by_terms: Vec<u32>,
+}
+
+/// [`walk`] on the lines that can matter, with bit for bit the same answer (issue 23: at 1440
+/// beams a pair has about 1800 lines and the walk about 140 breakpoints, each a pass over
+/// every line). The upper envelope of all lines is built in `O(n log n)` (lines by slope, the
+/// usual hull of lines). A line is dropped only when it lies below the envelope, over the whole
+/// of `[lo, hi]`, by more than 1e-9 of the largest terms `|c| + |m k|` of the envelope lines
+/// there: a million times what rounding can move a value or an intersection with those lines,
+/// so it can never be the walk's active line, its next breakpoint (even where a steep line of
+/// huge terms, from a reading almost on the tether's axis, makes every intersection with it
+/// equal to rounding) nor the final maximum. `envelope - line` is convex, so its minimum is at
+/// the breakpoint where the envelope's slope passes the line's, found by bisection and checked
+/// with a margin a thousand times wider; breakpoints of larger terms than that are checked one
+/// by one, and the ends of the interval always. The answer is then checked against every line
+/// at both ends of the walk (the maximum at `lo` and at the final `k1`); `None` on a mismatch,
+/// and the caller runs the full walk.
+fn walk_pruned(s: &mut LpScratch, lo: f64, hi: f64) -> Option<LpSolution> {
+    let LpScratch {
+        lines,
+        order,
+        env,
+        kept,
+        bps,
+        by_terms,
+    } = s;
+    order.clear();
+    order.extend(0..lines.len() as u32);
+    order.sort_unstable_by(|&a, &b| {
+        let (la, lb) = (lines[a as usize], lines[b as usize]);
+        la.1.total_cmp(&lb.1).then(la.0.total_cmp(&lb.0))
+    });
+    // Upper envelope (max) of the lines: increasing slope; of equal slopes the highest.
+    env.clear();
+    let cross = |a: (f64, f64), b: (f64, f64)| (a.0 - b.0) / (b.1 - a.1);
+    for (n, &i) in order.iter().enumerate() {
+        let l = lines[i as usize];
+        if let Some(&nx) = order.get(n + 1)
+            && lines[nx as usize].1 == l.1
+        {
+            continue; // a higher line of the same slope follows
+        }
+        while env.len() >= 2 {
+            let (a, b) = (env[env.len() - 2], env[env.len() - 1]);
+            if cross(a, l) <= cross(a, b) {
+                env.pop();
+            } else {
+                break;
+            }
+        }
+        env.push(l);
+    }
+    if env.is_empty() || !lo.is_finite() {
+        return None;
+    }
+    let h = env.len();
+    let at = |l: (f64, f64), x: f64| l.0 + l.1 * x;
+    let terms = |l: (f64, f64), x: f64| l.0.abs() + (l.1 * x).abs();
+    // Breakpoint u, where env[u] hands over to env[u + 1], clipped to [lo, hi], with the
+    // envelope's value there and the largest terms of the two lines.
+    bps.clear();
+    for u in 0..h.saturating_sub(1) {
+        let (a, b) = (env[u], env[u + 1]);
+        let x = (a.0 - b.0) / (b.1 - a.1);
+        let x = if x.is_nan() { lo } else { x.clamp(lo, hi) };
+        if x.is_finite() {
+            bps.push((x, at(a, x).max(at(b, x)), terms(a, x).max(terms(b, x))));
+        }
+    }
+    // The breakpoints by decreasing terms: the few with large terms (near-axis readings make
+    // lines of huge coefficients) are checked against every line.
+    by_terms.clear();
+    by_terms.extend(0..bps.len() as u32);
+    by_terms.sort_unstable_by(|&a, &b| bps[b as usize].2.total_cmp(&bps[a as usize].2));
+    let ends = [lo, hi].map(|x| {
+        let (v, m) = env.iter().fold((f64::NEG_INFINITY, 0.0_f64), |(v, m), &e| {
+            (v.max(at(e, x)), m.max(terms(e, x)))
+        });
+        (x, v, m)
+    });
+    let near = |l: (f64, f64), &(x, env_v, env_m): &(f64, f64, f64)| {
+        at(l, x) >= env_v - (1e-9 * (env_m + terms(l, x)) + f64::MIN_POSITIVE)
+    };
+    kept.clear();
+    for &l in lines.iter() {
+        // `envelope - l` is convex: its minimum is at the breakpoint where the envelope's
+        // slope passes l's (the first envelope line at least as steep is env[t]).
+        let t = env.partition_point(|e| e.1 < l.1);
+        let own = t.saturating_sub(2)..(t + 1).min(bps.len());
+        // There the margin is taken a thousand times larger, so that it covers the margin of
+        // every breakpoint whose terms are up to a thousand times those near the minimum
+        // (`g` is nowhere below its minimum); breakpoints of larger terms still are checked
+        // one by one (the few of near-axis lines).
+        let own_terms = bps[own.clone()].iter().fold(0.0_f64, |m, p| m.max(p.2));
+        let wide = |p: &(f64, f64, f64)| near(l, &(p.0, p.1, OWN_MARGIN * p.2.max(own_terms)));
+        let mut keep =
+            ends.iter().any(|p| p.0.is_finite() && near(l, p)) || bps[own].iter().any(wide);
+        if !keep {
+            for &b in by_terms.iter() {
+                let p = &bps[b as usize];
+                if p.2 <= OWN_MARGIN * own_terms {
+                    break;
+                }
+                if near(l, p) {
+                    keep = true;
+                    break;
+                }
+            }
+        }
+        if keep {
+            kept.push(l);
+        }
+    }
+    let sol = walk(kept, lo, hi);
+    // Both ends of the walk against every line.
+    let max_at = |ls: &[(f64, f64)], x: f64| {
+        ls.iter()
+            .map(|&l| at(l, x))
+            .fold(f64::NEG_INFINITY, f64::max)
+    };
+    (max_at(lines, sol.k1) == sol.k2 && max_at(lines, lo) == max_at(kept, lo)).then_some(sol)
+}
+
+/// The breakpoint walk of [`lp_exact`] on `lines` over `[lo, hi]`.
+fn walk(lines: &[(f64, f64)], lo: f64, hi: f64) -> LpSolution {
     // The active line at lo (ties: the steeper one, which stays active to the right).
     let mut k = lo;
     let (mut ca, mut ma) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
@@ -452,7 +627,7 @@ fn lp_exact(
         .iter()
         .map(|&(c, m)| c + m * k)
         .fold(f64::NEG_INFINITY, f64::max);
-    Some(LpSolution { k1: k, k2 })
+    LpSolution { k1: k, k2 }
 }
 
 /// Result of [`solve_ellipse_lp_clarabel`].
@@ -580,7 +755,7 @@ struct Work {
     sec_start: Vec<u32>,
     sec_items: Vec<u32>,
     fill: Vec<u32>,
-    lines: Vec<(f64, f64)>,
+    lp: LpScratch,
     ellipse_radii: Vec<f64>,
     seed: Vec<f64>,
     /// Radius the `eps` steps of each vertex count from: the seed, or where [`unlock`] put it.
@@ -799,7 +974,7 @@ fn build_pair(
 
     // 2. The LP on every merged reading (thesis), for the plotted ellipse.
     let lp_all = match params.lp {
-        LpMethod::Exact => lp_exact(&w.all, half, params.q, K_MIN, &mut w.lines),
+        LpMethod::Exact => lp_exact(&w.all, half, params.q, K_MIN, &mut w.lp),
         LpMethod::Clarabel => match solve_ellipse_lp_clarabel(&w.all, half, params.q, K_MIN) {
             ClarabelLp::Solved(s) => Some(s),
             _ => None,
@@ -847,7 +1022,7 @@ fn build_pair(
         }
     }
     let seed_lp = if flags.blocked {
-        lp_exact(&w.pts, half, params.q, K_MIN, &mut w.lines)
+        lp_exact(&w.pts, half, params.q, K_MIN, &mut w.lp)
     } else {
         lp_all
     };

@@ -3,7 +3,7 @@ use crate::lidar::Lidar;
 use proptest::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use std::f64::consts::{FRAC_PI_4, PI};
+use std::f64::consts::{FRAC_PI_4, PI, TAU};
 
 /// Exact distance from `p` to a convex polygon (0 inside).
 fn poly_dist(poly: &ConvexPolygon, p: Vec2) -> f64 {
@@ -933,4 +933,50 @@ fn benchmark_set_mean_area() {
     assert!(full_sum / n > 10.0);
     // Both seed paths are exercised by the set.
     assert!(hull > 0 && hull < worlds.len());
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(400))]
+
+    /// The pruned LP walk gives the unpruned walk's answer bit for bit (issue 23): random
+    /// readings around a tether, as dense as 1440-beam scans of two drones, with duplicates,
+    /// readings on the axes and mirror images (ties between lines).
+    #[test]
+    fn the_pruned_lp_walk_is_the_full_walk_bit_for_bit(
+        seed in 0u64..u64::MAX,
+        n in 64usize..3000,
+        half in 0.0..4.0f64,
+        spread in 0.5..9.0f64,
+        q in 0.5..1.5f64,
+    ) {
+        use rand::Rng;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut pts: Vec<Vec2> = Vec::with_capacity(n);
+        while pts.len() < n {
+            let p = Vec2::new(rng.random_range(-spread..spread), rng.random_range(-spread..spread));
+            // Never on the open segment between the drones (the LP is infeasible there).
+            if p.y.abs() < 1e-3 && p.x.abs() <= half {
+                continue;
+            }
+            match rng.random_range(0..10) {
+                0 => pts.push(Vec2::new(p.x, 0.0).map(|v| if v.abs() <= half { half + 0.5 } else { v })),
+                1 => { pts.push(p); pts.push(p); }
+                2 => { pts.push(p); pts.push(Vec2::new(-p.x, p.y)); pts.push(Vec2::new(p.x, -p.y)); }
+                // A ring of readings at one distance (a round obstacle all around).
+                3 => { let a: f64 = rng.random_range(0.0..TAU); pts.push(Vec2::new(a.cos(), a.sin()) * spread); }
+                _ => pts.push(p),
+            }
+        }
+        let mut scratch = LpScratch::default();
+        let pruned = lp_exact(&pts, half, q, K_MIN, &mut scratch);
+        let full = lp_exact_unpruned(&pts, half, q, K_MIN);
+        prop_assert_eq!(pruned.map(|s| (s.k1.to_bits(), s.k2.to_bits())), full.map(|s| (s.k1.to_bits(), s.k2.to_bits())));
+        // And the pruned walk itself answered (no fallback), whatever the line count.
+        if let Some((lo, hi)) = lp_lines(&pts, half, q, K_MIN, &mut scratch.lines) {
+            let direct = walk_pruned(&mut scratch, lo, hi);
+            prop_assert!(direct.is_some(), "the pruned walk fell back");
+            prop_assert_eq!(direct, full);
+            prop_assert!(scratch.kept.len() <= scratch.lines.len());
+        }
+    }
 }
