@@ -42,9 +42,18 @@ fn list(args: &PsArgs, o: &mut Vec<u8>) -> Result<u8, CliError> {
     macro_rules! println {
         ($($t:tt)*) => { let _ = writeln!(o, $($t)*); };
     }
+    let dead = |v: &[stem_runtime::NodeInfo]| v.iter().filter(|n| n.state != "alive").count();
     if args.clean {
+        let before = stem_runtime::nodes().map_err(|e| CliError::Internal(e.to_string()))?;
         let n = stem_runtime::clean_dead_nodes().map_err(|e| CliError::Internal(e.to_string()))?;
-        eprintln!("stem ps: removed what {n} dead nodes left");
+        let after = stem_runtime::nodes().map_err(|e| CliError::Internal(e.to_string()))?;
+        eprintln!(
+            "stem ps: {} dead nodes before, {} after (iceoryx2 reported {n} cleaned; what it \
+             lists again is a node directory under the root with only service tags left, which \
+             blocks nothing)",
+            dead(&before),
+            dead(&after)
+        );
     }
     let nodes = stem_runtime::nodes().map_err(|e| CliError::Internal(e.to_string()))?;
     if args.json {
@@ -71,7 +80,7 @@ fn list(args: &PsArgs, o: &mut Vec<u8>) -> Result<u8, CliError> {
         if run.is_empty() {
             let dead = ns.iter().filter(|n| n.state != "alive").count();
             println!(
-                "{} nodes without a run ({dead} dead: what killed runs left; `stem ps --clean` removes it)",
+                "{} nodes without a run ({dead} dead: what killed processes left)",
                 ns.len()
             );
             continue;
