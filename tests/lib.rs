@@ -287,3 +287,29 @@ pub fn python() -> &'static Path {
         root.join(".venv/bin/python")
     })
 }
+
+/// The text of a file of a run directory.
+///
+/// # Panics
+///
+/// If it cannot be read; the message names it. Test-only helper.
+pub fn read(path: &Path) -> String {
+    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// `ticks.jsonl` of a run directory without the stage times (the one field wall clocks
+/// decide), one JSON object per tick.
+///
+/// # Panics
+///
+/// If the file is missing or a line is not a JSON object. Test-only helper.
+pub fn ticks_without_times(dir: &Path) -> Vec<serde_json::Value> {
+    read(&dir.join("ticks.jsonl"))
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).expect("a JSON line");
+            v.as_object_mut().expect("an object").remove("times_ms");
+            v
+        })
+        .collect()
+}

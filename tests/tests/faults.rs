@@ -211,15 +211,7 @@ fn a_stalled_stage_is_a_fault_of_its_own_and_never_freezes_the_graph() {
 }
 
 fn ipc_files(prefix: &str) -> usize {
-    stem_tests::ipc_dirs()
-        .iter()
-        .filter_map(|d| std::fs::read_dir(d).ok())
-        .flat_map(|rd| rd.flatten())
-        .filter(|e| {
-            let n = e.file_name().to_string_lossy().into_owned();
-            n.starts_with(prefix) && !n.ends_with("global_mgmt")
-        })
-        .count()
+    ipc_names(prefix).len()
 }
 
 fn lines(path: &Path) -> usize {

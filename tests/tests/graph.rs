@@ -5,23 +5,10 @@ use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
-use stem_tests::{scratch_dir, sim_to, stem, stem_bin, stem_env, workspace_path, workspace_root};
-
-fn read(path: &Path) -> String {
-    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-}
-
-/// `ticks.jsonl` without the stage times (the one field wall clocks decide).
-fn ticks_without_times(dir: &Path) -> Vec<Value> {
-    read(&dir.join("ticks.jsonl"))
-        .lines()
-        .map(|l| {
-            let mut v: Value = serde_json::from_str(l).expect("a JSON line");
-            v.as_object_mut().expect("an object").remove("times_ms");
-            v
-        })
-        .collect()
-}
+use stem_tests::{
+    read, scratch_dir, sim_to, stem, stem_bin, stem_env, ticks_without_times, workspace_path,
+    workspace_root,
+};
 
 /// `summary.json` without `timing_ms`.
 fn summary_without_timing(dir: &Path) -> Value {

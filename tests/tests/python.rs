@@ -4,26 +4,12 @@
 
 use serde_json::Value;
 use std::path::Path;
-use stem_tests::{num, python, scratch_dir, sim_to, stem, workspace_path};
-
-fn read(path: &Path) -> String {
-    std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-}
+use stem_tests::{
+    num, python, read, scratch_dir, sim_to, stem, ticks_without_times, workspace_path,
+};
 
 fn summary(dir: &Path) -> Value {
     serde_json::from_str(&read(&dir.join("summary.json"))).expect("summary.json")
-}
-
-/// `ticks.jsonl` without the stage times.
-fn ticks(dir: &Path) -> Vec<Value> {
-    read(&dir.join("ticks.jsonl"))
-        .lines()
-        .map(|l| {
-            let mut v: Value = serde_json::from_str(l).expect("a JSON line");
-            v.as_object_mut().expect("object").remove("times_ms");
-            v
-        })
-        .collect()
 }
 
 /// The numbers of `trajectory.csv`, row by row (the header skipped).
@@ -77,7 +63,10 @@ fn a_python_lidar_swapped_for_lidar_2_flies_the_run_of_stem_sim() {
     assert_eq!(g["outcome"], s["outcome"]);
     assert_eq!(g["phases"], s["phases"]);
     assert_eq!(g["ticks"], s["ticks"]);
-    let (tg, ts) = (ticks(&dir.join("graph")), ticks(&dir.join("sim")));
+    let (tg, ts) = (
+        ticks_without_times(&dir.join("graph")),
+        ticks_without_times(&dir.join("sim")),
+    );
     assert_eq!(tg.len(), ts.len());
     for (a, b) in tg.iter().zip(&ts) {
         assert_eq!(a, b, "tick {} differs", a["tick"]);

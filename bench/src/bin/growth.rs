@@ -17,6 +17,7 @@ use serde_json::{Value, json};
 use std::path::PathBuf;
 use std::process::{Command, ExitCode};
 use stem_bench::soak;
+use stem_core::sim::Percentiles;
 
 #[derive(Parser, Debug)]
 #[command(name = "growth", about)]
@@ -43,11 +44,6 @@ struct Cli {
 
 /// The stages whose median per tick is taken (`ticks.jsonl` `times_ms` keys).
 const STAGES: [&str; 6] = ["tick", "freespace", "mpc", "supervisor", "planner", "lidar"];
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    if v.is_empty() { 0.0 } else { v[v.len() / 2] }
-}
 
 /// Least-squares slope of log y on log x (points with y > 0).
 fn exponent(points: &[(f64, f64)]) -> f64 {
@@ -111,7 +107,7 @@ fn measure(cli: &Cli, nd: usize, rays: usize) -> Result<Value, String> {
     m.insert("ticks".into(), rows.len().into());
     for s in STAGES {
         let v: Vec<f64> = rows.iter().filter_map(|r| r[s].as_f64()).collect();
-        m.insert(format!("{s}_ms"), median(v).into());
+        m.insert(format!("{s}_ms"), Percentiles::of(&v).p50.into());
     }
     let fs = m["freespace_ms"].as_f64().unwrap_or(0.0);
     m.insert("freespace_pair_us".into(), (fs * 1e3 / nd as f64).into());

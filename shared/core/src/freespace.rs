@@ -846,31 +846,19 @@ impl FreeSpace {
         if self.pool.len() < nd {
             self.pool.resize_with(nd, Default::default);
         }
-        let inputs: Vec<_> = (0..nd)
-            .map(|j| {
-                let p = pair_input(j, positions, ground_station, drone_scans, gs_scan);
-                (p, shrink.get(j).copied().unwrap_or(true))
-            })
-            .collect();
         let Self { params, rays, pool } = self;
-        let one = |(beams, work): &mut (Vec<Vec2>, Work), (p, s): &(PairInput<'_>, bool)| {
+        let one = |(j, (beams, work)): (usize, &mut (Vec<Vec2>, Work))| {
+            let p = pair_input(j, positions, ground_station, drone_scans, gs_scan);
+            let s = shrink.get(j).copied().unwrap_or(true);
             build_pair(
-                params, rays, beams, work, p.a, p.b, p.scan_a, p.scan_b, *s, expand,
+                params, rays, beams, work, p.a, p.b, p.scan_a, p.scan_b, s, expand,
             )
         };
         let beams = drone_scans.first().map_or(0, |s| s.len());
         if nd * beams >= PARALLEL_WORK {
-            pool[..nd]
-                .par_iter_mut()
-                .zip(inputs.par_iter())
-                .map(|(w, i)| one(w, i))
-                .collect()
+            pool[..nd].par_iter_mut().enumerate().map(one).collect()
         } else {
-            pool[..nd]
-                .iter_mut()
-                .zip(&inputs)
-                .map(|(w, i)| one(w, i))
-                .collect()
+            pool[..nd].iter_mut().enumerate().map(one).collect()
         }
     }
 
