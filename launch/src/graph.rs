@@ -85,6 +85,27 @@ struct Entry {
     when: Option<When>,
     #[serde(default)]
     restart: Option<Restart>,
+    /// The host (computer) the process runs on, in a multi-host graph (may name {drone}).
+    #[serde(default)]
+    host: Option<String>,
+}
+
+/// A host of a multi-host graph: how its bridge reaches the others over Zenoh (used by
+/// `stem launch --host NAME`; on one machine the launcher joins every host on loopback).
+#[derive(Clone, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HostSpec {
+    /// Host name (may name {drone}: one host per drone).
+    pub name: String,
+    /// Zenoh endpoints its bridge listens on (`tcp/0.0.0.0:7447`).
+    #[serde(default)]
+    pub listen: Vec<String>,
+    /// Zenoh endpoints its bridge connects to (`tcp/192.168.1.10:7447`).
+    #[serde(default)]
+    pub connect: Vec<String>,
+    /// A Zenoh configuration file (JSON5) for its bridge.
+    #[serde(default)]
+    pub zenoh_config: Option<String>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -94,6 +115,8 @@ struct GraphFile {
     defaults: Option<Defaults>,
     #[serde(default)]
     process: Vec<Entry>,
+    #[serde(default)]
+    host: Vec<HostSpec>,
 }
 
 /// One process of an expanded graph.
@@ -107,13 +130,17 @@ pub struct Process {
     pub args: Vec<String>,
     /// Restart policy.
     pub restart: Restart,
+    /// Its host, in a multi-host graph.
+    pub host: Option<String>,
 }
 
 /// A graph file, parsed and checked, not yet expanded for a scenario.
 #[derive(Debug)]
 pub struct Graph {
     entries: Vec<Entry>,
-    default_restart: Restart,
+    hosts: Vec<HostSpec>,
+    /// The restart policy of processes that name none (the bridges' too).
+    pub default_restart: Restart,
     /// Where it came from (for messages).
     pub source: String,
 }
@@ -196,6 +223,15 @@ impl Graph {
             if seen.contains(&e.role.as_str()) {
                 return Err(format!("{source}:{l}:{c}: role `{}` appears twice", e.role));
             }
+            if let Some(h) = &e.host {
+                check_host(h).map_err(|m| format!("{source}:{l}:{c}: role `{}`: {m}", e.role))?;
+                if h.contains("{drone}") && e.per.is_none() {
+                    return Err(format!(
+                        "{source}:{l}:{c}: role `{}`: host `{h}` names {{drone}} but the role has no `per = \"drone\"`",
+                        e.role
+                    ));
+                }
+            }
             seen.push(&e.role);
             for a in &e.args {
                 let mut rest = a.as_str();
@@ -249,10 +285,51 @@ impl Graph {
                 "{source}: the graph has no per-drone `lidar-{{drone}}` process"
             ));
         }
+        for h in &file.host {
+            let (l, c) = locate(&format!("\"{}\"", h.name));
+            check_host(&h.name).map_err(|m| format!("{source}:{l}:{c}: [[host]]: {m}"))?;
+        }
+        let hosted = file.process.iter().filter(|e| e.host.is_some()).count();
+        if hosted > 0 && hosted < file.process.len() {
+            let e = file
+                .process
+                .iter()
+                .find(|e| e.host.is_none())
+                .map_or("", |e| &e.role);
+            return Err(format!(
+                "{source}: role `{e}` has no `host`: in a multi-host graph every process names its host"
+            ));
+        }
         Ok(Self {
             entries: file.process,
+            hosts: file.host,
             default_restart,
             source: source.into(),
+        })
+    }
+
+    /// The `[[host]]` entry of host `name` (an entry naming {drone} matches each drone's).
+    pub fn host_spec(&self, name: &str) -> Option<HostSpec> {
+        self.hosts.iter().find_map(|h| {
+            if h.name == name {
+                return Some(h.clone());
+            }
+            (1..=MAX_DRONES)
+                .find(|d| h.name.replace("{drone}", &d.to_string()) == name)
+                .map(|d| HostSpec {
+                    name: name.to_string(),
+                    listen: h
+                        .listen
+                        .iter()
+                        .map(|x| x.replace("{drone}", &d.to_string()))
+                        .collect(),
+                    connect: h
+                        .connect
+                        .iter()
+                        .map(|x| x.replace("{drone}", &d.to_string()))
+                        .collect(),
+                    zenoh_config: h.zenoh_config.clone(),
+                })
         })
     }
 
@@ -291,11 +368,30 @@ impl Graph {
                     command: e.command.clone(),
                     args: e.args.iter().map(|a| sub(a, d)).collect(),
                     restart: e.restart.unwrap_or(self.default_restart),
+                    host: e.host.as_ref().map(|h| sub(h, d)),
                 });
             }
         }
         out
     }
+}
+
+/// A host name is what an iceoryx2 domain and a role may carry: ASCII letters, digits, `-`
+/// and `_` (and {drone}), at most 24 characters.
+fn check_host(h: &str) -> Result<(), String> {
+    let plain = h.replace("{drone}", "1");
+    if plain.is_empty()
+        || plain.len() > 24
+        || !plain
+            .chars()
+            .all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_')
+    {
+        return Err(format!(
+            "host `{}`: a host name is 1 to 24 ASCII letters, digits, `-` and `_` (and {{drone}})",
+            h.escape_debug()
+        ));
+    }
+    Ok(())
 }
 
 /// Resolves a command: one without a `/` is looked up next to the running `stem` binary

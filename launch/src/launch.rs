@@ -69,6 +69,11 @@ pub struct LaunchArgs {
     /// fault (default 5; in lockstep the tick is then held).
     #[arg(long, value_name = "SECONDS")]
     pub watchdog: Option<f64>,
+    /// In a multi-host graph (`launch/graphs/hosts.toml`): start only host NAME's processes
+    /// and its bridge, with the endpoints of the graph's `[[host]]` entry. Without it every
+    /// host runs on this machine, each in its own iceoryx2 domain, bridged over loopback.
+    #[arg(long, value_name = "NAME")]
+    pub host: Option<String>,
 }
 
 /// A notice about a process of the graph: on the launcher's stderr (above the progress bar
@@ -141,6 +146,8 @@ fn spawn(p: &Process, logs: &Path, run: &str) -> Result<Child, CliError> {
         .args(words)
         .args(&p.args)
         .env(stem_runtime::RUN_LOCK_ENV, run)
+        // Each host of a multi-host graph is an iceoryx2 domain of its own.
+        .env(stem_runtime::DOMAIN_ENV, p.host.as_deref().unwrap_or(""))
         // A stage in another language finds `stem` (for `stem check --json`) here.
         .env(
             "STEM_EXE",
@@ -223,6 +230,195 @@ fn parse_fault(s: &str, with_ms: bool) -> Result<(String, u64, u64), CliError> {
 }
 
 /// Runs `stem launch`; returns the exit code (0 completed, 3 otherwise).
+/// A free TCP port on loopback (for the primary bridge when every host runs here).
+fn free_port() -> Result<u16, CliError> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0")
+        .map_err(|e| CliError::Internal(format!("no free port on loopback: {e}")))?;
+    l.local_addr()
+        .map(|a| a.port())
+        .map_err(|e| CliError::Internal(format!("no free port on loopback: {e}")))
+}
+
+/// For a multi-host graph: adds one bridge per host started here (`bridge-<host>`), keeps the
+/// processes of the hosts started here (all, or `--host`'s), and returns the primary host (the
+/// physics'). `None` for a one-host graph.
+fn hosts_of(
+    graph: &Graph,
+    procs: &mut Vec<Process>,
+    args: &LaunchArgs,
+    scenario_path: &Path,
+    run: &str,
+) -> Result<Option<String>, CliError> {
+    if procs.iter().all(|p| p.host.is_none()) {
+        if let Some(h) = &args.host {
+            return Err(CliError::Input(format!(
+                "--host {h}: the graph {} names no hosts (see launch/graphs/hosts.toml)",
+                graph.source
+            )));
+        }
+        return Ok(None);
+    }
+    let primary = procs
+        .iter()
+        .find(|p| p.role == "physics")
+        .and_then(|p| p.host.clone())
+        .ok_or_else(|| CliError::Input(format!("{}: the physics has no host", graph.source)))?;
+    let mut hosts = vec![primary.clone()];
+    for p in procs.iter() {
+        if let Some(h) = &p.host
+            && !hosts.contains(h)
+        {
+            hosts.push(h.clone());
+        }
+    }
+    if let Some(h) = &args.host
+        && !hosts.contains(h)
+    {
+        return Err(CliError::Input(format!(
+            "--host {h}: not a host of the graph {} for this scenario (hosts: {})",
+            graph.source,
+            hosts.join(", ")
+        )));
+    }
+    let here: Vec<String> = match &args.host {
+        Some(h) => vec![h.clone()],
+        None => hosts.clone(),
+    };
+    let port = if args.host.is_none() { free_port()? } else { 0 };
+    for h in &here {
+        let mut a: Vec<String> = [
+            "--scenario",
+            &scenario_path.display().to_string(),
+            "--run",
+            run,
+            "--rate",
+            &args.rate.to_string(),
+            "--host",
+            h,
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        if args.host.is_none() {
+            // Every host here: the primary's bridge listens on a free loopback port, the others
+            // connect to it (and listen on loopback only).
+            a.push("--listen".into());
+            if *h == primary {
+                a.push(format!("tcp/127.0.0.1:{port}"));
+            } else {
+                a.push("tcp/127.0.0.1:0".into());
+                a.push("--connect".into());
+                a.push(format!("tcp/127.0.0.1:{port}"));
+            }
+        } else {
+            let spec = graph.host_spec(h).ok_or_else(|| {
+                CliError::Input(format!(
+                    "--host {h}: the graph {} has no [[host]] entry for `{h}` with its bridge's endpoints",
+                    graph.source
+                ))
+            })?;
+            for e in &spec.listen {
+                a.extend(["--listen".to_string(), e.clone()]);
+            }
+            for e in &spec.connect {
+                a.extend(["--connect".to_string(), e.clone()]);
+            }
+            if let Some(c) = &spec.zenoh_config {
+                a.extend(["--zenoh-config".to_string(), c.clone()]);
+            }
+        }
+        procs.push(Process {
+            role: format!("bridge-{h}"),
+            command: "stem-bridge".into(),
+            args: a,
+            restart: graph.default_restart,
+            host: Some(h.clone()),
+        });
+    }
+    procs.retain(|p| p.host.as_ref().is_some_and(|h| here.contains(h)));
+    Ok(Some(primary))
+}
+
+/// `stem launch --host NAME` for a host without the physics: starts its processes and its
+/// bridge, restarts them per the graph's policy, and returns when every one has ended.
+fn supervise_host(procs: Vec<Process>, logs: &Path, run: &str, host: &str) -> Result<u8, CliError> {
+    let mut children: Vec<Running> = Vec::new();
+    for p in procs {
+        let c = spawn(&p, logs, run)?;
+        children.push(Running {
+            spec: p,
+            child: Some(c),
+            restarts: 0,
+            down_since: None,
+            restart_at: None,
+        });
+    }
+    eprintln!(
+        "stem launch: host `{host}` of run `{run}`: {} ({}), logs in {}",
+        children.len(),
+        children
+            .iter()
+            .map(|r| r.spec.role.as_str())
+            .collect::<Vec<_>>()
+            .join(" "),
+        logs.display()
+    );
+    let mut failed = false;
+    loop {
+        let mut running = 0;
+        for r in children.iter_mut() {
+            if let Some(at) = r.restart_at
+                && Instant::now() >= at
+            {
+                r.restart_at = None;
+                r.child = Some(spawn(&r.spec, logs, run)?);
+            }
+            if r.restart_at.is_some() {
+                running += 1;
+            }
+            let Some(c) = r.child.as_mut() else { continue };
+            match c.try_wait() {
+                Ok(None) => running += 1,
+                Ok(Some(status)) => {
+                    r.child = None;
+                    if status.success() {
+                        continue;
+                    }
+                    if r.spec.restart.policy == Policy::OnFailure
+                        && r.restarts < r.spec.restart.max
+                        && status.code() != Some(2)
+                    {
+                        let wait = r
+                            .spec
+                            .restart
+                            .backoff_ms
+                            .saturating_mul(1 << r.restarts.min(10));
+                        r.restarts += 1;
+                        r.restart_at = Some(Instant::now() + Duration::from_millis(wait));
+                        running += 1;
+                        eprintln!(
+                            "stem launch: {} exited ({status}); restart {} of {} in {wait} ms",
+                            r.spec.role, r.restarts, r.spec.restart.max
+                        );
+                    } else {
+                        eprintln!(
+                            "stem launch: {} exited ({status}); last lines of its log:\n{}",
+                            r.spec.role,
+                            log_tail(logs, &r.spec.role, 15)
+                        );
+                        failed = true;
+                    }
+                }
+                Err(_) => {}
+            }
+        }
+        if running == 0 {
+            return Ok(u8::from(failed));
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
     let scenario_path = args.scenario.clone().unwrap_or_else(default_scenario);
     let scenario = Scenario::load(&scenario_path).map_err(|e| CliError::Input(e.to_string()))?;
@@ -267,6 +463,7 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
         &args.rate.to_string(),
         &out,
     );
+    let primary = hosts_of(&graph, &mut procs, args, &scenario_path, &run_name)?;
     let roles: Vec<String> = procs.iter().map(|p| p.role.clone()).collect();
     let unknown_role = |r: &str| {
         CliError::Input(format!(
@@ -332,9 +529,26 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
     std::fs::create_dir_all(&logs)
         .map_err(|e| CliError::Input(format!("{}: {e}", logs.display())))?;
 
+    if let (Some(primary), Some(here)) = (&primary, &args.host)
+        && primary != here
+    {
+        // A host without the physics records nothing: it runs its processes and its bridge.
+        return supervise_host(procs, &logs, &run_name, here);
+    }
+    if let Some(primary) = &primary {
+        // The recorder is in the domain of the physics' host.
+        stem_runtime::set_domain(primary).map_err(|e| CliError::Input(e.to_string()))?;
+    }
     // The recorder subscribes first: every topic then exists with its contract payload type.
     let mut recorder = Recorder::new(&scenario, &run_name, &out, args.record_scans)?;
     recorder.with_latency = args.latency;
+    if let Some(primary) = &primary {
+        recorder.remote_roles = procs
+            .iter()
+            .filter(|p| p.role.starts_with("bridge-") || p.host.as_ref() != Some(primary))
+            .map(|p| p.role.clone())
+            .collect();
+    }
     recorder.keep_records = !args.no_plots;
     if !args.no_mcap || args.live.is_some() {
         let mcap = out.join("run.mcap");

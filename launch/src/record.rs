@@ -190,6 +190,9 @@ pub struct Recorder {
     pub with_latency: bool,
     /// Faults seen by the host (the launcher fills them in).
     pub faults: Vec<FaultRecord>,
+    /// The roles outside the physics' domain (other hosts' processes and every bridge, in a
+    /// multi-host graph): their exits, as the launcher saw them, join the physics' faults.
+    pub remote_roles: std::collections::BTreeSet<String>,
     /// Roles whose process is down (the launcher keeps it up to date): their end-of-run
     /// reports are not waited for.
     pub absent: std::collections::BTreeSet<String>,
@@ -269,6 +272,7 @@ impl Recorder {
             },
             with_latency: false,
             faults: Vec::new(),
+            remote_roles: Default::default(),
             fallback_watch: stem_core::sim::FallbackWatch::default(),
             log: None,
             last_t: 0.0,
@@ -688,7 +692,16 @@ impl Recorder {
                 let mut f = if r.faults.is_empty() {
                     self.faults.clone()
                 } else {
-                    r.faults.clone()
+                    let mut f = r.faults.clone();
+                    // What the physics cannot see: a process of another host (issue 22), or a
+                    // bridge, dies in a domain it does not look into; the launcher saw it exit.
+                    f.extend(
+                        self.faults
+                            .iter()
+                            .filter(|x| self.remote_roles.contains(&x.role))
+                            .cloned(),
+                    );
+                    f
                 };
                 f.extend(self.fallback_watch.faults());
                 f.extend(r.rejected.iter().cloned());

@@ -5,6 +5,8 @@
 //! Nothing here knows an algorithm: the services in `services/<role>` build a core stage and
 //! move its inputs and outputs through these ports.
 
+pub mod relay;
+
 use clap::Args;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -194,16 +196,77 @@ pub fn config() -> Result<Config> {
     let uid = rustix::process::getuid().as_raw();
     // Per user: the file prefix (shared memory in /dev/shm) and the root directory (node and
     // service files), so another user's run neither shares nor blocks this one's.
-    let prefix = std::env::var("STEM_IPC_PREFIX").unwrap_or_else(|_| format!("stem{uid}_"));
+    let mut prefix = std::env::var("STEM_IPC_PREFIX").unwrap_or_else(|_| format!("stem{uid}_"));
+    // A host of a multi-host graph (issue 22) is a domain of its own: its prefix and root,
+    // so no shared memory crosses between hosts run on one machine (the bridge relays).
+    let domain = domain()?;
+    if let Some(d) = &domain {
+        prefix.push_str(&format!("{d}_"));
+    }
     let mut cfg = Config::global_config().clone();
     cfg.global.prefix = FileName::new(prefix.as_bytes())
         .map_err(|e| RuntimeError::Input(format!("STEM_IPC_PREFIX `{prefix}`: {e:?}")))?;
-    let root = user_dir("iceoryx2").map_err(RuntimeError::Ipc)?;
+    let sub = match &domain {
+        Some(d) => format!("iceoryx2/{d}"),
+        None => "iceoryx2".to_string(),
+    };
+    let root = user_dir(&sub).map_err(RuntimeError::Ipc)?;
     let text = format!("{}/", root.display());
     let path = Path::new(text.as_bytes())
         .map_err(|e| RuntimeError::Ipc(format!("iceoryx2 root `{text}`: {e:?}")))?;
     cfg.global.set_root_path(&path);
     Ok(cfg)
+}
+
+/// The environment variable that names this process's iceoryx2 domain: the host of a
+/// multi-host graph it belongs to (set by `stem launch` for every process of such a graph).
+pub const DOMAIN_ENV: &str = "STEM_IPC_DOMAIN";
+
+static DOMAIN: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+
+/// Puts this process in domain `name` (a host of a multi-host graph) for every later
+/// [`config`]: the launcher's recorder joins the host of the physics this way. Set once;
+/// it wins over [`DOMAIN_ENV`].
+pub fn set_domain(name: &str) -> Result<()> {
+    check_domain(name)?;
+    if DOMAIN.get().is_some_and(|d| d != name) {
+        return Err(RuntimeError::Input(format!(
+            "domain `{name}`: this process is already in domain `{}`",
+            DOMAIN.get().map_or("", |d| d.as_str())
+        )));
+    }
+    let _ = DOMAIN.set(name.to_string());
+    Ok(())
+}
+
+/// This process's domain ([`set_domain`], else [`DOMAIN_ENV`]); `None` for the one-host graph.
+pub fn domain() -> Result<Option<String>> {
+    if let Some(d) = DOMAIN.get() {
+        return Ok(Some(d.clone()));
+    }
+    match std::env::var(DOMAIN_ENV) {
+        Ok(d) if d.is_empty() => Ok(None),
+        Ok(d) => {
+            check_domain(&d)?;
+            Ok(Some(d))
+        }
+        Err(_) => Ok(None),
+    }
+}
+
+fn check_domain(name: &str) -> Result<()> {
+    if name.is_empty()
+        || name.len() > 32
+        || !name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+    {
+        return Err(RuntimeError::Input(format!(
+            "domain (host) `{}`: expected 1 to 32 ASCII letters, digits, `-` or `_`",
+            name.escape_debug()
+        )));
+    }
+    Ok(())
 }
 
 /// iceoryx2's one world-writable file: the node-id counter in `/dev/shm`, which iceoryx2

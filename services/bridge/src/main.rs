@@ -1,0 +1,546 @@
+//! `stem-bridge --host NAME`: one host's end of the process graph's bridge over Zenoh (issue 22).
+//!
+//! Each host of a multi-host graph is an iceoryx2 domain of its own; its bridge relays every
+//! topic whose publisher and some subscriber sit on different hosts, both ways, as the bytes the
+//! stage published (header included), with their wake-ups. What to carry is decided from the
+//! hosts' announcements by [`stem_runtime::relay::plan`] (pure): proxy subscribers here for the
+//! remote subscribers of a topic published here, a re-publisher here for a topic published on a
+//! host that forwards it here. So the physics' readiness wait, the lossless `report` topic and
+//! the receive-side checks mean on many hosts what they mean on one.
+//!
+//! Two threads, each with its own iceoryx2 node: the main one waits on the proxies' wake-ups and
+//! sends what they receive to Zenoh (and announces the host); the other waits on Zenoh and
+//! re-publishes here. The bridge leaves when SIGTERM or SIGINT asks, or once its host has had
+//! stages of the run and none is left for 1 s.
+
+use clap::Parser;
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+use stem_msgs::{
+    DirectiveMsg, Message, PhysicsMsg, PolytopesMsg, ReferenceMsg, ReportMsg, ScanMsg, StateMsg,
+    TickMsg, topic,
+};
+use stem_runtime::relay::{
+    ANNOUNCE_EVERY_MS, Announce, HOST_TIMEOUT_MS, PublisherId, RawIn, RawOut, TopicCounts,
+    TopicWatch, announce_key, data_key, parse_key, plan,
+};
+use stem_runtime::{Bus, Ipc, Result, RuntimeError, StageArgs, Wake, wait, waitset};
+use zenoh::Wait;
+
+/// Bridge of one host of a multi-host STEM process graph, over Zenoh.
+#[derive(Parser, Debug)]
+#[command(name = "stem-bridge", version, about)]
+struct Cli {
+    #[command(flatten)]
+    stage: StageArgs,
+    /// The host this bridge serves (its iceoryx2 domain).
+    #[arg(long)]
+    host: String,
+    /// Zenoh endpoint to listen on (repeatable), e.g. `tcp/0.0.0.0:7447`.
+    #[arg(long, value_name = "ENDPOINT")]
+    listen: Vec<String>,
+    /// Zenoh endpoint to connect to (repeatable), e.g. `tcp/192.168.1.10:7447`.
+    #[arg(long, value_name = "ENDPOINT")]
+    connect: Vec<String>,
+    /// A Zenoh configuration file (JSON5) to start from; `--listen` and `--connect` are
+    /// applied on top.
+    #[arg(long, value_name = "FILE")]
+    zenoh_config: Option<std::path::PathBuf>,
+}
+
+/// Samples of a topic kept for a re-publisher that is not open yet (the first samples may come
+/// in just before the announcement that opens it is acted on).
+const PENDING: usize = 16;
+
+/// The proxy subscribers of one topic published on this host.
+trait Proxies {
+    fn topic(&self) -> &str;
+    /// Publishers and subscribers of the topic in this domain, the bridge's own included.
+    fn counts(&self) -> (usize, usize);
+    fn len(&self) -> usize;
+    fn resize(&mut self, bus: &Bus, n: usize) -> Result<()>;
+    /// Takes every waiting sample; hands on those of the first proxy (not sent by `skip`).
+    fn forward(&self, skip: Option<PublisherId>, f: &mut dyn FnMut(&[u8])) -> Result<usize>;
+    fn listeners(&self) -> Vec<&iceoryx2::port::listener::Listener<Ipc>>;
+}
+
+struct TypedProxies<T: Message> {
+    topic: String,
+    watch: TopicWatch<T>,
+    ports: Vec<RawIn<T>>,
+}
+
+impl<T: Message> Proxies for TypedProxies<T> {
+    fn topic(&self) -> &str {
+        &self.topic
+    }
+    fn counts(&self) -> (usize, usize) {
+        self.watch.counts()
+    }
+    fn len(&self) -> usize {
+        self.ports.len()
+    }
+    fn resize(&mut self, bus: &Bus, n: usize) -> Result<()> {
+        self.ports.truncate(n);
+        while self.ports.len() < n {
+            self.ports.push(bus.raw_subscriber::<T>(&self.topic)?);
+        }
+        Ok(())
+    }
+    fn forward(&self, skip: Option<PublisherId>, f: &mut dyn FnMut(&[u8])) -> Result<usize> {
+        let mut n = 0;
+        for (i, p) in self.ports.iter().enumerate() {
+            if i == 0 {
+                n = p.drain(skip, &mut *f)?;
+            } else {
+                // The others stand for more remote readers: emptied so that a lossless
+                // topic's publisher never waits on them.
+                p.drain(skip, |_| {})?;
+            }
+        }
+        Ok(n)
+    }
+    fn listeners(&self) -> Vec<&iceoryx2::port::listener::Listener<Ipc>> {
+        self.ports.iter().map(|p| p.listener()).collect()
+    }
+}
+
+/// A re-publisher of one topic published on another host.
+trait Incoming {
+    fn send(&self, bytes: &[u8]) -> Result<()>;
+    fn id(&self) -> PublisherId;
+}
+
+struct TypedOut<T: Message>(RawOut<T>);
+
+impl<T: Message> Incoming for TypedOut<T> {
+    fn send(&self, bytes: &[u8]) -> Result<()> {
+        self.0.send(bytes)
+    }
+    fn id(&self) -> PublisherId {
+        self.0.id()
+    }
+}
+
+/// Calls `$f::<Type>($args)` with the payload type of topic `$t`.
+macro_rules! typed {
+    ($t:expr, $f:ident ( $($a:expr),* )) => {
+        match $t {
+            topic::STATE => $f::<StateMsg>($($a),*),
+            topic::TICK => $f::<TickMsg>($($a),*),
+            topic::PHYSICS => $f::<PhysicsMsg>($($a),*),
+            topic::REPORT => $f::<ReportMsg>($($a),*),
+            topic::POLYTOPES => $f::<PolytopesMsg>($($a),*),
+            topic::DIRECTIVE => $f::<DirectiveMsg>($($a),*),
+            topic::REFERENCE => $f::<ReferenceMsg>($($a),*),
+            _ => $f::<ScanMsg>($($a),*),
+        }
+    };
+}
+
+fn proxies_of<T: Message>(bus: &Bus, t: &str) -> Result<Box<dyn Proxies>> {
+    Ok(Box::new(TypedProxies::<T> {
+        topic: t.into(),
+        watch: bus.topic_watch::<T>(t)?,
+        ports: Vec::new(),
+    }))
+}
+
+fn incoming_of<T: Message>(bus: &Bus, t: &str) -> Result<Box<dyn Incoming>> {
+    Ok(Box::new(TypedOut(bus.raw_publisher::<T>(t)?)))
+}
+
+/// What the two threads share.
+#[derive(Default)]
+struct Shared {
+    /// The remote hosts' latest announcements and when each came.
+    remotes: BTreeMap<String, (Announce, Instant)>,
+    /// This host's counts (the bridge's ports left out), as the main thread last read them.
+    local: BTreeMap<String, TopicCounts>,
+    /// Topics re-published here, with the re-publisher's id.
+    opened: BTreeMap<String, PublisherId>,
+    /// The bridge is leaving.
+    stop: bool,
+    /// The thread that re-publishes failed.
+    failed: Option<String>,
+    /// Samples relayed each way, per topic.
+    sent: BTreeMap<String, u64>,
+    received: BTreeMap<String, u64>,
+}
+
+fn lock(s: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
+    s.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+impl Shared {
+    fn live_remotes(&self) -> Vec<Announce> {
+        self.remotes
+            .values()
+            .filter(|(_, at)| at.elapsed() < Duration::from_millis(HOST_TIMEOUT_MS))
+            .map(|(a, _)| a.clone())
+            .collect()
+    }
+}
+
+fn zerr(what: &str, e: impl std::fmt::Display) -> RuntimeError {
+    RuntimeError::Ipc(format!("zenoh: {what}: {e}"))
+}
+
+fn session(cli: &Cli) -> Result<zenoh::Session> {
+    let mut cfg = match &cli.zenoh_config {
+        Some(p) => zenoh::Config::from_file(p)
+            .map_err(|e| RuntimeError::Input(format!("--zenoh-config {}: {e}", p.display())))?,
+        None => zenoh::Config::default(),
+    };
+    let json = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
+    let set = |cfg: &mut zenoh::Config, k: &str, v: &str| {
+        cfg.insert_json5(k, v)
+            .map_err(|e| RuntimeError::Input(format!("zenoh configuration `{k}` = {v}: {e}")))
+    };
+    if cli.zenoh_config.is_none() {
+        set(&mut cfg, "mode", "\"peer\"")?;
+        // Hosts are named by their endpoints, not found by multicast.
+        set(&mut cfg, "scouting/multicast/enabled", "false")?;
+    }
+    if !cli.listen.is_empty() {
+        set(&mut cfg, "listen/endpoints", &json(&cli.listen))?;
+    }
+    if !cli.connect.is_empty() {
+        set(&mut cfg, "connect/endpoints", &json(&cli.connect))?;
+        // Keep trying a peer that is not up yet (or whose link was cut).
+        set(&mut cfg, "connect/timeout_ms", "-1")?;
+        set(&mut cfg, "connect/exit_on_failure", "false")?;
+    }
+    zenoh::open(cfg).wait().map_err(|e| zerr("open", e))
+}
+
+/// The topics of the run.
+fn topics(sc: &stem_core::scenario::Scenario) -> Vec<String> {
+    let mut t: Vec<String> = [
+        topic::STATE,
+        topic::TICK,
+        topic::PHYSICS,
+        topic::REPORT,
+        topic::POLYTOPES,
+        topic::DIRECTIVE,
+        topic::REFERENCE,
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    t.extend(stem_runtime::sensors(sc).into_iter().map(topic::scan));
+    t
+}
+
+/// The re-publishing side: Zenoh to this domain.
+fn inbound(
+    run: &str,
+    host: &str,
+    sub: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    shared: &Mutex<Shared>,
+) -> Result<()> {
+    let bus = Bus::new(run, &format!("bridge-{host}-in"))?;
+    let mut outs: BTreeMap<String, Box<dyn Incoming>> = BTreeMap::new();
+    let mut pending: BTreeMap<String, VecDeque<Vec<u8>>> = BTreeMap::new();
+    let mut last_plan = Instant::now();
+    loop {
+        let got = sub
+            .recv_timeout(Duration::from_millis(20))
+            .map_err(|e| zerr("receive", e))?;
+        let mut announced = false;
+        if let Some(sample) = got {
+            let key = sample.key_expr().as_str().to_string();
+            match parse_key(run, &key) {
+                Some((true, h, _)) if h != host => {
+                    let bytes = sample.payload().to_bytes();
+                    match serde_json::from_slice::<Announce>(&bytes) {
+                        Ok(a) => {
+                            let mut s = lock(shared);
+                            let known = s.remotes.get(h).is_some_and(|(o, at)| {
+                                o.bye == a.bye
+                                    && at.elapsed() < Duration::from_millis(HOST_TIMEOUT_MS)
+                            });
+                            if !known {
+                                eprintln!(
+                                    "bridge-{host}: {} host `{h}`",
+                                    if a.bye { "goodbye from" } else { "hears" }
+                                );
+                            }
+                            s.remotes.insert(h.to_string(), (a, Instant::now()));
+                            announced = true;
+                        }
+                        Err(e) => eprintln!("bridge-{host}: an announcement of `{h}` refused: {e}"),
+                    }
+                }
+                Some((false, h, t)) if h != host => {
+                    let bytes = sample.payload().to_bytes();
+                    if let Some(o) = outs.get(t) {
+                        o.send(&bytes)?;
+                        *lock(shared).received.entry(t.to_string()).or_default() += 1;
+                    } else {
+                        let q = pending.entry(t.to_string()).or_default();
+                        if q.len() == PENDING {
+                            q.pop_front();
+                        }
+                        q.push_back(bytes.into_owned());
+                    }
+                }
+                _ => {}
+            }
+        }
+        let mut s = lock(shared);
+        if s.stop {
+            return Ok(());
+        }
+        // Re-planned on an announcement and every 20 ms (the main thread's counts change).
+        if announced || last_plan.elapsed() >= Duration::from_millis(20) {
+            last_plan = Instant::now();
+            let p = plan(host, &s.local, &s.live_remotes());
+            for t in p.incoming {
+                if outs.contains_key(&t) {
+                    continue;
+                }
+                // Opened under the lock: the main thread never counts it as a stage's.
+                let o: Box<dyn Incoming> = typed!(t.as_str(), incoming_of(&bus, &t))?;
+                s.opened.insert(t.clone(), o.id());
+                eprintln!("bridge-{host}: re-publishes `{t}` here");
+                if let Some(q) = pending.remove(&t) {
+                    for b in q {
+                        o.send(&b)?;
+                        *s.received.entry(t.clone()).or_default() += 1;
+                    }
+                }
+                outs.insert(t, o);
+            }
+        }
+    }
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let sc = cli.stage.scenario()?;
+    let host = cli.host.as_str();
+    stem_runtime::set_domain(host)?;
+    let run = cli.stage.run.as_str();
+    let role = format!("bridge-{host}");
+    let session = session(cli)?;
+    let bus = Bus::new(run, &role)?;
+    let topics = topics(&sc);
+    let mut ports: Vec<Box<dyn Proxies>> = topics
+        .iter()
+        .map(|t| typed!(t.as_str(), proxies_of(&bus, t)))
+        .collect::<Result<_>>()?;
+    let mut zpubs = Vec::new();
+    for t in &topics {
+        zpubs.push(
+            session
+                .declare_publisher(data_key(run, host, t))
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .express(true)
+                .wait()
+                .map_err(|e| zerr("publisher", e))?,
+        );
+    }
+    let announcer = session
+        .declare_publisher(announce_key(run, host))
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .wait()
+        .map_err(|e| zerr("publisher", e))?;
+    let sub = session
+        .declare_subscriber(format!("stem/{run}/**"))
+        .wait()
+        .map_err(|e| zerr("subscriber", e))?;
+    let shared = Arc::new(Mutex::new(Shared::default()));
+    let inbound_thread = {
+        let shared = Arc::clone(&shared);
+        let (run, host) = (run.to_string(), host.to_string());
+        std::thread::Builder::new()
+            .name("inbound".into())
+            .spawn(move || {
+                if let Err(e) = inbound(&run, &host, sub, &shared) {
+                    let mut s = lock(&shared);
+                    s.failed = Some(e.to_string());
+                    s.stop = true;
+                }
+            })
+            .map_err(|e| RuntimeError::Ipc(format!("{role}: thread: {e}")))?
+    };
+    let mut seq = 0u64;
+    let mut last: Option<(BTreeMap<String, TopicCounts>, Instant)> = None;
+    let mut had_stages = false;
+    let mut last_care = Instant::now() - Duration::from_secs(1);
+    let mut last_nodes = Instant::now() - Duration::from_secs(1);
+    let mut alone_since: Option<Instant> = None;
+    let result: Result<()> = 'outer: loop {
+        let ws = waitset()?;
+        let mut guards = Vec::new();
+        // Housekeeping (counts, announcements) every 20 ms, and a wait set never empty.
+        let _tick = ws
+            .attach_interval(Duration::from_millis(20))
+            .map_err(|e| RuntimeError::Ipc(format!("{role}: attach: {e:?}")))?;
+        for p in &ports {
+            for l in p.listeners() {
+                guards.push(
+                    ws.attach_notification(l)
+                        .map_err(|e| RuntimeError::Ipc(format!("{role}: attach: {e:?}")))?,
+                );
+            }
+        }
+        let resize: BTreeMap<String, usize> = loop {
+            if wait(&ws, Duration::from_millis(20))? == Wake::Stop {
+                break 'outer Ok(());
+            }
+            let (skip, failed) = {
+                let s = lock(&shared);
+                (s.opened.clone(), s.failed.clone())
+            };
+            if let Some(f) = failed {
+                break 'outer Err(RuntimeError::Ipc(format!("{role}: inbound: {f}")));
+            }
+            for (p, z) in ports.iter().zip(&zpubs) {
+                if p.len() == 0 {
+                    continue;
+                }
+                let mut err = None;
+                let n = p.forward(skip.get(p.topic()).copied(), &mut |b| {
+                    if err.is_none()
+                        && let Err(e) = z.put(b.to_vec()).wait()
+                    {
+                        err = Some(zerr("put", e));
+                    }
+                })?;
+                if let Some(e) = err {
+                    break 'outer Err(e);
+                }
+                if n > 0 {
+                    *lock(&shared).sent.entry(p.topic().to_string()).or_default() += n as u64;
+                }
+            }
+            // Housekeeping at most every 20 ms (a sample's wake-up only forwards).
+            if last_care.elapsed() < Duration::from_millis(20) {
+                continue;
+            }
+            last_care = Instant::now();
+            // The host's own counts, the bridge's ports left out (read under the lock, so a
+            // re-publisher being opened is never counted as a stage's).
+            let mut s = lock(&shared);
+            let mut local = BTreeMap::new();
+            for p in &ports {
+                let (np, ns) = p.counts();
+                let own = usize::from(s.opened.contains_key(p.topic()));
+                local.insert(
+                    p.topic().to_string(),
+                    TopicCounts {
+                        pubs: np.saturating_sub(own),
+                        subs: ns.saturating_sub(p.len()),
+                        cover: Default::default(),
+                    },
+                );
+            }
+            let pl = plan(host, &local, &s.live_remotes());
+            for (t, c) in local.iter_mut() {
+                if let Some(cv) = pl.cover.get(t) {
+                    c.cover = cv.clone();
+                }
+            }
+            s.local = local.clone();
+            drop(s);
+            let due = last.as_ref().is_none_or(|(l, at)| {
+                *l != local || at.elapsed() >= Duration::from_millis(ANNOUNCE_EVERY_MS)
+            });
+            if due {
+                let a = Announce {
+                    host: host.to_string(),
+                    seq,
+                    bye: false,
+                    topics: local.clone(),
+                };
+                seq += 1;
+                let text = serde_json::to_vec(&a).unwrap_or_default();
+                if let Err(e) = announcer.put(text).wait() {
+                    break 'outer Err(zerr("announce", e));
+                }
+                last = Some((local, Instant::now()));
+            }
+            let want: BTreeMap<String, usize> = ports
+                .iter()
+                .map(|p| {
+                    (
+                        p.topic().to_string(),
+                        pl.proxies.get(p.topic()).copied().unwrap_or(0),
+                    )
+                })
+                .collect();
+            if ports.iter().any(|p| want.get(p.topic()) != Some(&p.len())) {
+                break want;
+            }
+            // Leave once the host's stages have all gone (looked at every 250 ms).
+            if last_nodes.elapsed() < Duration::from_millis(250) {
+                continue;
+            }
+            last_nodes = Instant::now();
+            let stages = stem_runtime::nodes()
+                .unwrap_or_default()
+                .into_iter()
+                .filter(|n| n.run == run && n.state == "alive" && !n.role.starts_with("bridge-"))
+                .count();
+            if stages > 0 {
+                had_stages = true;
+                alone_since = None;
+            } else if had_stages {
+                let since = *alone_since.get_or_insert_with(Instant::now);
+                if since.elapsed() >= Duration::from_secs(1) {
+                    break 'outer Ok(());
+                }
+            }
+        };
+        drop(_tick);
+        drop(guards);
+        drop(ws);
+        for p in ports.iter_mut() {
+            let n = resize.get(p.topic()).copied().unwrap_or(0);
+            if n != p.len() {
+                eprintln!(
+                    "bridge-{host}: `{}` forwarded to {n} remote subscribers",
+                    p.topic()
+                );
+            }
+            p.resize(&bus, n)?;
+        }
+    };
+    let bye = Announce {
+        host: host.to_string(),
+        seq,
+        bye: true,
+        topics: BTreeMap::new(),
+    };
+    let _ = announcer
+        .put(serde_json::to_vec(&bye).unwrap_or_default())
+        .wait();
+    lock(&shared).stop = true;
+    let _ = inbound_thread.join();
+    let s = lock(&shared);
+    let relayed: BTreeSet<&String> = s.sent.keys().chain(s.received.keys()).collect();
+    eprintln!(
+        "{role}: relayed {}",
+        relayed
+            .iter()
+            .map(|t| format!(
+                "{t} {} out / {} in",
+                s.sent.get(*t).unwrap_or(&0),
+                s.received.get(*t).unwrap_or(&0)
+            ))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    drop(s);
+    let _ = session.close().wait();
+    result
+}
+
+fn main() -> std::process::ExitCode {
+    stem_runtime::exit_with_parent();
+    let cli = Cli::parse();
+    let role = format!("bridge-{}", cli.host);
+    stem_runtime::main_of(&role, || run(&cli))
+}
