@@ -36,8 +36,9 @@ fn profile_dir() -> Result<PathBuf, String> {
 }
 
 /// The packages whose binaries the end-to-end tests run: `stem` and one service per role.
-pub const PACKAGES: [&str; 9] = [
+pub const PACKAGES: [&str; 10] = [
     "stem-cli",
+    "stem-bridge",
     "stem-replay",
     "stem-physics",
     "stem-lidar",
@@ -312,4 +313,35 @@ pub fn ticks_without_times(dir: &Path) -> Vec<serde_json::Value> {
             v
         })
         .collect()
+}
+
+/// `summary.json` without `timing_ms`.
+///
+/// # Panics
+///
+/// If the file is missing or not a JSON object. Test-only helper.
+pub fn summary_without_timing(dir: &Path) -> serde_json::Value {
+    let mut v: serde_json::Value =
+        serde_json::from_str(&read(&dir.join("summary.json"))).expect("summary");
+    v.as_object_mut().expect("object").remove("timing_ms");
+    v
+}
+
+/// Asserts that two run directories hold the same run, number for number (stage times
+/// aside).
+///
+/// # Panics
+///
+/// Where they differ. Test-only helper.
+pub fn assert_same_run(a: &Path, b: &Path) {
+    let (ta, tb) = (ticks_without_times(a), ticks_without_times(b));
+    assert_eq!(ta.len(), tb.len(), "tick counts differ");
+    for (x, y) in ta.iter().zip(&tb) {
+        assert_eq!(x, y, "tick {} differs", x["tick"]);
+    }
+    assert!(
+        read(&a.join("trajectory.csv")) == read(&b.join("trajectory.csv")),
+        "trajectory.csv differs"
+    );
+    assert_eq!(summary_without_timing(a), summary_without_timing(b));
 }

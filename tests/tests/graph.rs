@@ -6,30 +6,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 use stem_tests::{
-    read, scratch_dir, sim_to, stem, stem_bin, stem_env, ticks_without_times, workspace_path,
-    workspace_root,
+    assert_same_run, read, scratch_dir, sim_to, stem, stem_bin, stem_env, summary_without_timing,
+    ticks_without_times, workspace_path, workspace_root,
 };
-
-/// `summary.json` without `timing_ms`.
-fn summary_without_timing(dir: &Path) -> Value {
-    let mut v: Value = serde_json::from_str(&read(&dir.join("summary.json"))).expect("summary");
-    v.as_object_mut().expect("object").remove("timing_ms");
-    v
-}
-
-/// Asserts that two run directories hold the same run, number for number.
-fn assert_same_run(a: &Path, b: &Path) {
-    let (ta, tb) = (ticks_without_times(a), ticks_without_times(b));
-    assert_eq!(ta.len(), tb.len(), "tick counts differ");
-    for (x, y) in ta.iter().zip(&tb) {
-        assert_eq!(x, y, "tick {} differs", x["tick"]);
-    }
-    assert!(
-        read(&a.join("trajectory.csv")) == read(&b.join("trajectory.csv")),
-        "trajectory.csv differs"
-    );
-    assert_eq!(summary_without_timing(a), summary_without_timing(b));
-}
 
 fn launch(scenario: &str, out: &Path, extra: &[&str]) -> stem_tests::Run {
     launch_env(scenario, out, extra, &[])

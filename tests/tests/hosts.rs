@@ -1,0 +1,178 @@
+//! The chain across hosts (issue 22): `launch/graphs/hosts.toml` puts the ground station and
+//! each drone on a host of its own, each an iceoryx2 domain, joined by `stem-bridge` over Zenoh
+//! on loopback. The run is `stem sim`'s tick for tick; a killed bridge is a fault the chain
+//! holds through; bad host input is refused before anything starts.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use stem_tests::{
+    assert_same_run, read, scratch_dir, sim_to, stem_env, summary_without_timing, workspace_path,
+};
+
+const HOSTS: &str = "launch/graphs/hosts.toml";
+
+fn launch_hosts(scenario: &str, out: &Path, extra: &[&str], prefix: &str) -> stem_tests::Run {
+    let mut args: Vec<String> = vec![
+        "launch".into(),
+        workspace_path(scenario).display().to_string(),
+        "--graph".into(),
+        workspace_path(HOSTS).display().to_string(),
+        "--out".into(),
+        out.display().to_string(),
+        "--no-plots".into(),
+    ];
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let r = stem_env(&args, &[("STEM_IPC_PREFIX", prefix)]);
+    assert!(!r.panicked(), "{}", r.stderr);
+    r
+}
+
+/// STEM's iceoryx2 files of universe `prefix` in every domain: shared memory and each host's
+/// root (the global id counter of iceoryx2 excepted).
+fn ipc_files(prefix: &str, hosts: &[&str]) -> Vec<PathBuf> {
+    let root = std::env::temp_dir()
+        .join(format!("stem-{}", stem_tests::uid()))
+        .join("iceoryx2");
+    let mut dirs = vec![PathBuf::from("/dev/shm")];
+    for h in hosts {
+        dirs.push(root.join(h).join("services"));
+        dirs.push(root.join(h).join("nodes"));
+    }
+    let mut out = Vec::new();
+    for d in dirs {
+        for e in std::fs::read_dir(d).into_iter().flatten().flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.starts_with(prefix) && !name.ends_with("global_mgmt") {
+                out.push(e.path());
+            }
+        }
+    }
+    out
+}
+
+/// One GS host and one host per drone, bridged over Zenoh on loopback: outcome, phases,
+/// `ticks.jsonl`, `trajectory.csv` and `summary.json` equal `stem sim`'s; every bridged topic
+/// went through the bridges (each LiDAR's scans into the GS host, the state out to each drone),
+/// and no shared memory of any host is left.
+#[test]
+fn the_hosts_graph_over_zenoh_writes_the_same_run_as_sim() {
+    let dir = scratch_dir("hosts-lockstep");
+    let (a, b) = (dir.join("sim"), dir.join("hosts"));
+    let prefix = format!("stemhost{}_", std::process::id());
+    sim_to("launch/scenarios/thesis-known.toml", &a, &[]);
+    let r = launch_hosts("launch/scenarios/thesis-known.toml", &b, &[], &prefix);
+    assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
+    assert!(
+        r.stderr.contains("bridge-gs") && r.stderr.contains("bridge-drone-3"),
+        "{}",
+        r.stderr
+    );
+    assert_same_run(&a, &b);
+    let s = summary_without_timing(&b);
+    assert_eq!(s["outcome"], "completed");
+    assert_eq!(s["safety"]["collisions"], 0);
+    let ticks = s["ticks"].as_u64().expect("ticks");
+    let gs = read(&b.join("logs/bridge-gs.log"));
+    for i in 1..=3 {
+        // Every tick's scan of each drone came into the GS host.
+        let want = format!("scan/{i} 0 out / {ticks} in");
+        assert!(gs.contains(&want), "{want} in:\n{gs}");
+        let d = read(&b.join(format!("logs/bridge-drone-{i}.log")));
+        assert!(d.contains(&format!("scan/{i} {ticks} out")), "{d}");
+        assert!(d.contains("re-publishes `state` here"), "{d}");
+    }
+    let hosts = ["gs", "drone-1", "drone-2", "drone-3"];
+    assert_eq!(ipc_files(&prefix, &hosts), Vec::<PathBuf>::new());
+}
+
+/// Killing the bridge of a drone host mid-run (its link to the GS gone with it): the chain
+/// holds, nothing collides, the fault is in the summary with its held ticks, the bridge is
+/// restarted, and the mission completes.
+#[test]
+fn a_killed_drone_bridge_is_a_fault_the_chain_holds_through() {
+    let dir = scratch_dir("hosts-kill");
+    let prefix = format!("stemhostk{}_", std::process::id());
+    let out = dir.join("run");
+    let r = launch_hosts(
+        "launch/scenarios/thesis-known.toml",
+        &out,
+        &["--kill", "bridge-drone-2@40"],
+        &prefix,
+    );
+    assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
+    let s: Value = serde_json::from_str(&read(&out.join("summary.json"))).expect("summary");
+    assert_eq!(s["outcome"], "completed", "{s}");
+    assert_eq!(s["safety"]["collisions"], 0);
+    assert_eq!(s["safety"]["polygon_violations"]["count"], 0, "{s}");
+    let faults = s["faults"].as_array().cloned().unwrap_or_default();
+    let f = faults
+        .iter()
+        .find(|f| f["role"] == "bridge-drone-2")
+        .unwrap_or_else(|| panic!("no fault of the bridge: {s}"));
+    assert_eq!(f["detected_tick"], 40, "{f}");
+    assert!(f["recovered_tick"].as_u64().is_some_and(|t| t > 40), "{f}");
+    assert!(f["held_ticks"].as_u64().is_some_and(|t| t >= 1), "{f}");
+    assert!(
+        f["cause"].as_str().is_some_and(|c| c.contains("SIGKILL")),
+        "{f}"
+    );
+    assert!(r.stderr.contains("restart 1 of 3"), "{}", r.stderr);
+}
+
+/// A host the graph does not have, a graph whose processes name hosts only in part, and
+/// `--host` on a one-host graph: exit 2, nothing started.
+#[test]
+fn bad_host_input_is_refused_before_anything_starts() {
+    let dir = scratch_dir("hosts-bad");
+    let prefix = format!("stemhostb{}_", std::process::id());
+    let r = launch_hosts(
+        "launch/scenarios/thesis-known.toml",
+        &dir.join("a"),
+        &["--host", "drone-9"],
+        &prefix,
+    );
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert!(
+        r.stderr.contains("--host drone-9: not a host of the graph"),
+        "{}",
+        r.stderr
+    );
+    assert!(r.stderr.contains("hosts: gs, drone-1"), "{}", r.stderr);
+    let text = read(&workspace_path(HOSTS)).replacen("host = \"gs\"\n", "", 1);
+    let g = dir.join("partial.toml");
+    std::fs::write(&g, text).expect("write graph");
+    let r = stem_env(
+        [
+            "launch",
+            &workspace_path("launch/scenarios/thesis-known.toml")
+                .display()
+                .to_string(),
+            "--graph",
+            &g.display().to_string(),
+            "--out",
+            &dir.join("b").display().to_string(),
+        ],
+        &[("STEM_IPC_PREFIX", prefix.as_str())],
+    );
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert!(
+        r.stderr.contains("role `physics` has no `host`"),
+        "{}",
+        r.stderr
+    );
+    let r = stem_env(
+        [
+            "launch",
+            &workspace_path("launch/scenarios/thesis-known.toml")
+                .display()
+                .to_string(),
+            "--host",
+            "gs",
+            "--out",
+            &dir.join("c").display().to_string(),
+        ],
+        &[("STEM_IPC_PREFIX", prefix.as_str())],
+    );
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert!(r.stderr.contains("names no hosts"), "{}", r.stderr);
+}
