@@ -5,6 +5,7 @@
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
+
 use stem_tests::{
     assert_same_run, read, scratch_dir, sim_to, stem_env, summary_without_timing, workspace_path,
 };
@@ -175,4 +176,58 @@ fn bad_host_input_is_refused_before_anything_starts() {
     );
     assert_eq!(r.code, Some(2), "{}", r.stderr);
     assert!(r.stderr.contains("names no hosts"), "{}", r.stderr);
+}
+
+/// The planner on a host of its own: the supervisor's requests (the first problem and the
+/// replans around the mapped wall, with their mapped obstacles) and the planner's answers
+/// cross the bridges as their messages' bytes; the run is `stem sim`'s tick for tick.
+#[test]
+fn a_planner_on_another_host_answers_across_the_bridges() {
+    let dir = scratch_dir("hosts-planner");
+    let text = read(&workspace_path(HOSTS)).replace(
+        "role = \"planner\"\nhost = \"gs\"",
+        "role = \"planner\"\nhost = \"planning\"",
+    );
+    assert!(text.contains("host = \"planning\""));
+    let g = dir.join("hosts-planner.toml");
+    std::fs::write(&g, text).expect("write graph");
+    let (a, b) = (dir.join("sim"), dir.join("hosts"));
+    let sc = "launch/scenarios/unknown-wall.toml";
+    sim_to(sc, &a, &[]);
+    let prefix = format!("stemhostp{}_", std::process::id());
+    let g = g.display().to_string();
+    let mut args: Vec<String> = vec![
+        "launch".into(),
+        workspace_path(sc).display().to_string(),
+        "--out".into(),
+        b.display().to_string(),
+        "--no-plots".into(),
+        "--graph".into(),
+        g,
+    ];
+    args.push("--rate".into());
+    args.push("lockstep".into());
+    let r = stem_env(&args, &[("STEM_IPC_PREFIX", prefix.as_str())]);
+    assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
+    assert_same_run(&a, &b);
+    let s = summary_without_timing(&b);
+    assert_eq!(s["outcome"], "completed");
+    let p = read(&b.join("logs/bridge-planning.log"));
+    assert!(
+        p.contains("answers the plan requests of other hosts"),
+        "{p}"
+    );
+    let answered: u64 = p
+        .split("relayed plan ")
+        .nth(1)
+        .and_then(|t| t.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or(0);
+    // The first target's problem and at least one replan round the wall.
+    assert!(answered >= 2, "{p}");
+    let gs = read(&b.join("logs/bridge-gs.log"));
+    assert!(
+        gs.contains("serves the planner of another host here"),
+        "{gs}"
+    );
 }

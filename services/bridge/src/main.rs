@@ -18,12 +18,12 @@ use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 use stem_msgs::{
-    DirectiveMsg, Message, PhysicsMsg, PolytopesMsg, ReferenceMsg, ReportMsg, ScanMsg, StateMsg,
-    TickMsg, topic,
+    DirectiveMsg, Message, PhysicsMsg, PlanRequestMsg, PlanResponseMsg, PolytopesMsg, ReferenceMsg,
+    ReportMsg, ScanMsg, StateMsg, TickMsg, topic,
 };
 use stem_runtime::relay::{
     ANNOUNCE_EVERY_MS, Announce, HOST_TIMEOUT_MS, PublisherId, RawIn, RawOut, TopicCounts,
-    TopicWatch, announce_key, data_key, parse_key, plan,
+    TopicWatch, announce_key, data_key, from_bytes, parse_key, plan, plan_key, to_bytes,
 };
 use stem_runtime::{Bus, Ipc, Result, RuntimeError, StageArgs, Wake, wait, waitset};
 use zenoh::Wait;
@@ -160,6 +160,8 @@ struct Shared {
     local: BTreeMap<String, TopicCounts>,
     /// Topics re-published here, with the re-publisher's id.
     opened: BTreeMap<String, PublisherId>,
+    /// A planner (a real server of `plan`) runs on this host.
+    planner_here: bool,
     /// The bridge is leaving.
     stop: bool,
     /// The thread that re-publishes failed.
@@ -317,6 +319,109 @@ fn inbound(
     }
 }
 
+/// Longest wait for the planner of another host to answer one request.
+const PLAN_WAIT: Duration = Duration::from_secs(60);
+
+/// The planner's request-response across hosts. On the planner's host: a Zenoh queryable
+/// whose queries are sent to the planner here as they came (a client of `plan`). On a host
+/// without a planner, once another host announces one: a server of `plan` here whose requests
+/// go to that host's queryable. Each request and answer crosses as its message's bytes.
+fn planner_side(
+    run: &str,
+    host: &str,
+    session: zenoh::Session,
+    shared: &Mutex<Shared>,
+) -> Result<()> {
+    let bus = Bus::new(run, &format!("bridge-{host}-plan"))?;
+    let stopped = || lock(shared).stop;
+    // Until one side or the other applies.
+    let here = loop {
+        if stopped() {
+            return Ok(());
+        }
+        let real = bus.plan_servers()?;
+        let remote = lock(shared).live_remotes().iter().any(|a| a.planner);
+        lock(shared).planner_here = real > 0;
+        if real > 0 {
+            break true;
+        }
+        if remote {
+            break false;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let key = plan_key(run);
+    if here {
+        let queryable = session
+            .declare_queryable(&key)
+            .wait()
+            .map_err(|e| zerr("queryable", e))?;
+        let mut client = bus.plan_client()?;
+        eprintln!("bridge-{host}: answers the plan requests of other hosts");
+        loop {
+            if stopped() {
+                return Ok(());
+            }
+            lock(shared).planner_here = bus.plan_servers()? > 0;
+            let Some(query) = queryable
+                .recv_timeout(Duration::from_millis(20))
+                .map_err(|e| zerr("query", e))?
+            else {
+                continue;
+            };
+            let Some(req) = query
+                .payload()
+                .and_then(|p| from_bytes::<PlanRequestMsg>(&p.to_bytes()))
+            else {
+                eprintln!("bridge-{host}: a plan request of the wrong size refused");
+                continue;
+            };
+            let mut stop = || lock(shared).stop;
+            if let Some(resp) = client.ask_raw(&req, PLAN_WAIT, &mut stop)? {
+                query
+                    .reply(&key, to_bytes(&resp))
+                    .wait()
+                    .map_err(|e| zerr("reply", e))?;
+                *lock(shared).sent.entry("plan".into()).or_default() += 1;
+            }
+        }
+    }
+    let server = bus.plan_server()?;
+    eprintln!("bridge-{host}: serves the planner of another host here");
+    let ws = waitset()?;
+    let _g = ws
+        .attach_notification(server.listener())
+        .map_err(|e| RuntimeError::Ipc(format!("bridge-{host}: attach: {e:?}")))?;
+    let _t = ws
+        .attach_interval(Duration::from_millis(50))
+        .map_err(|e| RuntimeError::Ipc(format!("bridge-{host}: attach: {e:?}")))?;
+    loop {
+        if wait(&ws, Duration::from_millis(50))? == Wake::Stop || stopped() {
+            return Ok(());
+        }
+        server.serve_raw(&mut |req| {
+            let replies = session
+                .get(&key)
+                .payload(to_bytes(req))
+                .timeout(PLAN_WAIT)
+                .wait()
+                .ok()?;
+            while let Ok(reply) = replies.recv() {
+                if let Ok(sample) = reply.result()
+                    && let Some(r) = from_bytes::<PlanResponseMsg>(&sample.payload().to_bytes())
+                {
+                    *lock(shared).received.entry("plan".into()).or_default() += 1;
+                    return Some(r);
+                }
+            }
+            eprintln!(
+                "bridge-{host}: no answer from the planner's host; the supervisor asks again"
+            );
+            None
+        })?;
+    }
+}
+
 fn run(cli: &Cli) -> Result<()> {
     let sc = cli.stage.scenario()?;
     let host = cli.host.as_str();
@@ -365,8 +470,23 @@ fn run(cli: &Cli) -> Result<()> {
             })
             .map_err(|e| RuntimeError::Ipc(format!("{role}: thread: {e}")))?
     };
+    let plan_thread = {
+        let shared = Arc::clone(&shared);
+        let (run, host) = (run.to_string(), host.to_string());
+        let session = session.clone();
+        std::thread::Builder::new()
+            .name("planner".into())
+            .spawn(move || {
+                if let Err(e) = planner_side(&run, &host, session, &shared) {
+                    let mut s = lock(&shared);
+                    s.failed = Some(format!("planner side: {e}"));
+                    s.stop = true;
+                }
+            })
+            .map_err(|e| RuntimeError::Ipc(format!("{role}: thread: {e}")))?
+    };
     let mut seq = 0u64;
-    let mut last: Option<(BTreeMap<String, TopicCounts>, Instant)> = None;
+    let mut last: Option<(BTreeMap<String, TopicCounts>, bool, Instant)> = None;
     let mut had_stages = false;
     let mut last_care = Instant::now() - Duration::from_secs(1);
     let mut last_nodes = Instant::now() - Duration::from_secs(1);
@@ -444,9 +564,12 @@ fn run(cli: &Cli) -> Result<()> {
                 }
             }
             s.local = local.clone();
+            let planner = s.planner_here;
             drop(s);
-            let due = last.as_ref().is_none_or(|(l, at)| {
-                *l != local || at.elapsed() >= Duration::from_millis(ANNOUNCE_EVERY_MS)
+            let due = last.as_ref().is_none_or(|(l, p, at)| {
+                *l != local
+                    || *p != planner
+                    || at.elapsed() >= Duration::from_millis(ANNOUNCE_EVERY_MS)
             });
             if due {
                 let a = Announce {
@@ -454,13 +577,14 @@ fn run(cli: &Cli) -> Result<()> {
                     seq,
                     bye: false,
                     topics: local.clone(),
+                    planner,
                 };
                 seq += 1;
                 let text = serde_json::to_vec(&a).unwrap_or_default();
                 if let Err(e) = announcer.put(text).wait() {
                     break 'outer Err(zerr("announce", e));
                 }
-                last = Some((local, Instant::now()));
+                last = Some((local, planner, Instant::now()));
             }
             let want: BTreeMap<String, usize> = ports
                 .iter()
@@ -513,12 +637,14 @@ fn run(cli: &Cli) -> Result<()> {
         seq,
         bye: true,
         topics: BTreeMap::new(),
+        planner: false,
     };
     let _ = announcer
         .put(serde_json::to_vec(&bye).unwrap_or_default())
         .wait();
     lock(&shared).stop = true;
     let _ = inbound_thread.join();
+    let _ = plan_thread.join();
     let s = lock(&shared);
     let relayed: BTreeSet<&String> = s.sent.keys().chain(s.received.keys()).collect();
     eprintln!(

@@ -40,6 +40,27 @@ fn bytes_of<T: Message>(m: &T) -> &[u8] {
     unsafe { std::slice::from_raw_parts((m as *const T).cast::<u8>(), std::mem::size_of::<T>()) }
 }
 
+/// A copy of a message's bytes (the planner's requests and answers cross hosts so).
+pub fn to_bytes<T: Message>(m: &T) -> Vec<u8> {
+    bytes_of(m).to_vec()
+}
+
+/// The message of type `T` whose bytes are `b` ([`to_bytes`]); `None` for a length other
+/// than `T`'s.
+#[allow(unsafe_code)]
+pub fn from_bytes<T: Message>(b: &[u8]) -> Option<T> {
+    if b.len() != std::mem::size_of::<T>() {
+        return None;
+    }
+    let mut m = std::mem::MaybeUninit::<T>::uninit();
+    // SAFETY: `b` has `T`'s size and every field of a message is a plain number, so any bytes
+    // are a valid `T` (as in [`RawOut::send`]).
+    unsafe {
+        std::ptr::copy_nonoverlapping(b.as_ptr(), m.as_mut_ptr().cast::<u8>(), b.len());
+        Some(m.assume_init())
+    }
+}
+
 /// A subscriber that hands on the bytes of every sample, unchecked (the bridge forwards them;
 /// the receiving stages check them).
 pub struct RawIn<T: Message> {
@@ -188,6 +209,77 @@ impl Bus {
     }
 }
 
+impl crate::PlanServer {
+    /// Answers every waiting request with `answer`, which gets the request as sent and
+    /// returns the response to send as it is (its id set to the request's), or `None` to
+    /// leave the request unanswered (the client asks again). The bridge's side of a planner
+    /// on another host. Returns how many were answered.
+    pub fn serve_raw(
+        &self,
+        answer: &mut dyn FnMut(&stem_msgs::PlanRequestMsg) -> Option<stem_msgs::PlanResponseMsg>,
+    ) -> Result<usize> {
+        let _ = self.request.try_wait(|_| {});
+        let mut n = 0;
+        while let Some(active) = self
+            .server
+            .receive()
+            .map_err(|e| ipc_err("plan server receive", e))?
+        {
+            let Some(mut r) = answer(active.payload()) else {
+                continue;
+            };
+            r.id = active.payload().id;
+            active
+                .send_copy(r)
+                .map_err(|e| ipc_err("plan response send", e))?;
+            self.notify_response
+                .notify()
+                .map_err(|e| ipc_err("plan response notify", e))?;
+            n += 1;
+        }
+        Ok(n)
+    }
+}
+
+impl crate::PlanClient {
+    /// Sends `req` as it is (a new id) and waits at most `wait` for its response, returned as
+    /// it is; `None` when none came or no planner holds the request any more. The bridge's side
+    /// of a supervisor on another host.
+    pub fn ask_raw(
+        &mut self,
+        req: &stem_msgs::PlanRequestMsg,
+        wait: std::time::Duration,
+        stop: &mut dyn FnMut() -> bool,
+    ) -> Result<Option<stem_msgs::PlanResponseMsg>> {
+        let id = self.next_id;
+        self.next_id += 1;
+        let mut r = *req;
+        r.id = id;
+        let pending = self
+            .client
+            .send_copy(r)
+            .map_err(|e| ipc_err("plan request send", e))?;
+        self.notify_request
+            .notify()
+            .map_err(|e| ipc_err("plan request notify", e))?;
+        let sent = std::time::Instant::now();
+        while sent.elapsed() < wait {
+            while let Some(resp) = pending.receive().map_err(|e| ipc_err("plan response", e))? {
+                if resp.payload().id == id {
+                    return Ok(Some(*resp.payload()));
+                }
+            }
+            if !pending.is_connected() || stop() {
+                return Ok(None);
+            }
+            let _ = self
+                .response
+                .timed_wait(|_| {}, std::time::Duration::from_millis(5));
+        }
+        Ok(None)
+    }
+}
+
 /// What one host's own processes have of one topic.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct TopicCounts {
@@ -213,6 +305,9 @@ pub struct Announce {
     pub bye: bool,
     /// Per topic.
     pub topics: BTreeMap<String, TopicCounts>,
+    /// A planner (a server of the `plan` request-response) runs here.
+    #[serde(default)]
+    pub planner: bool,
 }
 
 /// How often a bridge announces its host when nothing changes.
@@ -282,6 +377,12 @@ pub fn data_key(run: &str, host: &str, topic: &str) -> String {
     format!("stem/{run}/data/{host}/{topic}")
 }
 
+/// The Zenoh key of the planner's queryable in run `run` (declared by the bridge of the
+/// planner's host).
+pub fn plan_key(run: &str) -> String {
+    format!("stem/{run}/plan")
+}
+
 /// What a key of run `run` carries: `(true, host, "")` an announcement, `(false, host,
 /// topic)` a sample.
 pub fn parse_key<'a>(run: &str, key: &'a str) -> Option<(bool, &'a str, &'a str)> {
@@ -323,6 +424,7 @@ mod tests {
             seq: 1,
             bye: false,
             topics: c,
+            planner: false,
         }
     }
 
