@@ -140,6 +140,8 @@ struct Reports {
     offline_planner_ms: Option<f64>,
     /// The supervisor's map (`on_unknown = "replan"`).
     map: Option<stem_core::map::MapSummary>,
+    /// The links between hosts that the primary host's bridge saw go silent (issue 22).
+    link_faults: Vec<FaultRecord>,
 }
 
 /// Per-tick progress a host can show.
@@ -703,6 +705,7 @@ impl Recorder {
                     );
                     f
                 };
+                f.extend(r.link_faults.iter().cloned());
                 f.extend(self.fallback_watch.faults());
                 f.extend(r.rejected.iter().cloned());
                 f.extend(self.bus.rejected_faults());
@@ -805,6 +808,14 @@ fn absorb(r: &mut Reports, v: &serde_json::Value) {
         r.tick = Some(t.clone());
     }
     match v.get("role").and_then(|x| x.as_str()) {
+        Some(role) if role.starts_with("bridge-") => {
+            if let Some(list) = v
+                .get("faults")
+                .and_then(|s| serde_json::from_value::<Vec<FaultRecord>>(s.clone()).ok())
+            {
+                r.link_faults.extend(list);
+            }
+        }
         Some("physics") => {
             r.safety = v
                 .get("safety")

@@ -231,3 +231,50 @@ fn a_planner_on_another_host_answers_across_the_bridges() {
         "{gs}"
     );
 }
+
+/// A cut link: the bridge of a drone host closes its Zenoh session at tick 40 for 3 s
+/// (`--stall` on a bridge) and opens a new one. The chain holds (the physics' watchdog holds
+/// the ticks the drone's scans miss), nothing collides, the silent link is a fault in the
+/// summary with the ticks it lasted, and the mission completes once the link is back.
+#[test]
+fn a_cut_link_is_a_fault_the_chain_holds_through_and_the_run_resumes() {
+    let dir = scratch_dir("hosts-cut");
+    let prefix = format!("stemhostc{}_", std::process::id());
+    let out = dir.join("run");
+    let r = launch_hosts(
+        "launch/scenarios/thesis-known.toml",
+        &out,
+        &["--stall", "bridge-drone-2@40:3000", "--watchdog", "1"],
+        &prefix,
+    );
+    assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
+    let s: Value = serde_json::from_str(&read(&out.join("summary.json"))).expect("summary");
+    assert_eq!(s["outcome"], "completed", "{s}");
+    assert_eq!(s["safety"]["collisions"], 0);
+    assert_eq!(s["safety"]["polygon_violations"]["count"], 0, "{s}");
+    let faults = s["faults"].as_array().cloned().unwrap_or_default();
+    let link = faults
+        .iter()
+        .find(|f| {
+            f["role"] == "bridge-drone-2"
+                && f["cause"]
+                    .as_str()
+                    .is_some_and(|c| c.contains("link to host `drone-2` was silent"))
+        })
+        .unwrap_or_else(|| panic!("no link fault: {s}"));
+    let (from, to) = (
+        link["detected_tick"].as_u64().expect("detected"),
+        link["recovered_tick"].as_u64().expect("recovered"),
+    );
+    assert!(from >= 40 && to > from, "{link}");
+    // The ticks the drone's LiDAR missed were held by the physics.
+    assert!(
+        faults
+            .iter()
+            .any(|f| f["role"] == "lidar-2" && f["held_ticks"].as_u64().is_some_and(|h| h >= 1)),
+        "{s}"
+    );
+    let log = read(&out.join("logs/bridge-drone-2.log"));
+    assert!(log.contains("the link is cut at tick"), "{log}");
+    assert!(log.contains("the link is back"), "{log}");
+}

@@ -17,6 +17,7 @@ use clap::Parser;
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
+use stem_core::sim::FaultRecord;
 use stem_msgs::{
     DirectiveMsg, Message, PhysicsMsg, PlanRequestMsg, PlanResponseMsg, PolytopesMsg, ReferenceMsg,
     ReportMsg, ScanMsg, StateMsg, TickMsg, topic,
@@ -151,6 +152,16 @@ fn incoming_of<T: Message>(bus: &Bus, t: &str) -> Result<Box<dyn Incoming>> {
     Ok(Box::new(TypedOut(bus.raw_publisher::<T>(t)?)))
 }
 
+type Sub = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// The tick in a `state` or `tick` message's bytes (the header's first field).
+fn tick_of(bytes: &[u8]) -> Option<u64> {
+    bytes
+        .get(..8)
+        .and_then(|b| b.try_into().ok())
+        .map(u64::from_ne_bytes)
+}
+
 /// What the two threads share.
 #[derive(Default)]
 struct Shared {
@@ -162,6 +173,14 @@ struct Shared {
     opened: BTreeMap<String, PublisherId>,
     /// A planner (a real server of `plan`) runs on this host.
     planner_here: bool,
+    /// The newest tick of the physics' clock relayed either way (for `--stall`).
+    tick: u64,
+    /// The Zenoh session in use; `None` while the link is cut (`--stall`).
+    session: Option<zenoh::Session>,
+    /// A new session's subscriber for the re-publishing thread, after a cut.
+    new_sub: Option<Sub>,
+    /// Counts the sessions opened (the planner's side re-declares on a new one).
+    generation: u64,
     /// The bridge is leaving.
     stop: bool,
     /// The thread that re-publishes failed.
@@ -217,6 +236,67 @@ fn session(cli: &Cli) -> Result<zenoh::Session> {
     zenoh::open(cfg).wait().map_err(|e| zerr("open", e))
 }
 
+/// A Zenoh session with the bridge's publishers on it.
+struct Link {
+    session: zenoh::Session,
+    zpubs: Vec<zenoh::pubsub::Publisher<'static>>,
+    announcer: zenoh::pubsub::Publisher<'static>,
+}
+
+impl Link {
+    /// A new session, its publishers (one per topic, and the announcements) and the
+    /// subscriber of everything of the run.
+    fn open(cli: &Cli, run: &str, host: &str, topics: &[String]) -> Result<(Self, Sub)> {
+        let session = session(cli)?;
+        let mut zpubs = Vec::new();
+        for t in topics {
+            zpubs.push(
+                session
+                    .declare_publisher(data_key(run, host, t))
+                    .congestion_control(zenoh::qos::CongestionControl::Block)
+                    .express(true)
+                    .wait()
+                    .map_err(|e| zerr("publisher", e))?,
+            );
+        }
+        let announcer = session
+            .declare_publisher(announce_key(run, host))
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .wait()
+            .map_err(|e| zerr("publisher", e))?;
+        let sub = session
+            .declare_subscriber(format!("stem/{run}/**"))
+            .wait()
+            .map_err(|e| zerr("subscriber", e))?;
+        Ok((
+            Self {
+                session,
+                zpubs,
+                announcer,
+            },
+            sub,
+        ))
+    }
+
+    fn close(&self) {
+        let _ = self.session.close().wait();
+    }
+}
+
+/// A link fault: host `h` silent from tick `from` (to `to`, if it came back).
+fn link_fault(h: &str, from: u64, to: Option<u64>) -> FaultRecord {
+    FaultRecord {
+        role: format!("bridge-{h}"),
+        detected_tick: from,
+        recovered_tick: to,
+        held_ticks: to.map_or(0, |t| t.saturating_sub(from)),
+        cause: format!(
+            "the link to host `{h}` was silent (no word from its bridge for {HOST_TIMEOUT_MS} ms)"
+        ),
+        ..Default::default()
+    }
+}
+
 /// The topics of the run.
 fn topics(sc: &stem_core::scenario::Scenario) -> Vec<String> {
     let mut t: Vec<String> = [
@@ -236,20 +316,31 @@ fn topics(sc: &stem_core::scenario::Scenario) -> Vec<String> {
 }
 
 /// The re-publishing side: Zenoh to this domain.
-fn inbound(
-    run: &str,
-    host: &str,
-    sub: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-    shared: &Mutex<Shared>,
-) -> Result<()> {
+fn inbound(run: &str, host: &str, sub: Sub, shared: &Mutex<Shared>) -> Result<()> {
     let bus = Bus::new(run, &format!("bridge-{host}-in"))?;
+    let mut sub = Some(sub);
     let mut outs: BTreeMap<String, Box<dyn Incoming>> = BTreeMap::new();
     let mut pending: BTreeMap<String, VecDeque<Vec<u8>>> = BTreeMap::new();
     let mut last_plan = Instant::now();
     loop {
-        let got = sub
-            .recv_timeout(Duration::from_millis(20))
-            .map_err(|e| zerr("receive", e))?;
+        if let Some(n) = lock(shared).new_sub.take() {
+            sub = Some(n);
+        }
+        // A cut link (`--stall`): the session is closed; wait for the next one.
+        let got = match &sub {
+            Some(z) => match z.recv_timeout(Duration::from_millis(20)) {
+                Ok(g) => g,
+                Err(_) if lock(shared).session.is_none() => {
+                    sub = None;
+                    None
+                }
+                Err(e) => return Err(zerr("receive", e)),
+            },
+            None => {
+                std::thread::sleep(Duration::from_millis(20));
+                None
+            }
+        };
         let mut announced = false;
         if let Some(sample) = got {
             let key = sample.key_expr().as_str().to_string();
@@ -277,6 +368,12 @@ fn inbound(
                 }
                 Some((false, h, t)) if h != host => {
                     let bytes = sample.payload().to_bytes();
+                    if (t == topic::STATE || t == topic::TICK)
+                        && let Some(k) = tick_of(&bytes)
+                    {
+                        let mut s = lock(shared);
+                        s.tick = s.tick.max(k);
+                    }
                     if let Some(o) = outs.get(t) {
                         o.send(&bytes)?;
                         *lock(shared).received.entry(t.to_string()).or_default() += 1;
@@ -326,12 +423,7 @@ const PLAN_WAIT: Duration = Duration::from_secs(60);
 /// whose queries are sent to the planner here as they came (a client of `plan`). On a host
 /// without a planner, once another host announces one: a server of `plan` here whose requests
 /// go to that host's queryable. Each request and answer crosses as its message's bytes.
-fn planner_side(
-    run: &str,
-    host: &str,
-    session: zenoh::Session,
-    shared: &Mutex<Shared>,
-) -> Result<()> {
+fn planner_side(run: &str, host: &str, shared: &Mutex<Shared>) -> Result<()> {
     let bus = Bus::new(run, &format!("bridge-{host}-plan"))?;
     let stopped = || lock(shared).stop;
     // Until one side or the other applies.
@@ -352,22 +444,44 @@ fn planner_side(
     };
     let key = plan_key(run);
     if here {
-        let queryable = session
-            .declare_queryable(&key)
-            .wait()
-            .map_err(|e| zerr("queryable", e))?;
         let mut client = bus.plan_client()?;
         eprintln!("bridge-{host}: answers the plan requests of other hosts");
+        // The queryable of the session in use, declared again on a new one (after a cut).
+        let mut queryable = None;
+        let mut generation = 0;
         loop {
             if stopped() {
                 return Ok(());
             }
+            let (current, g) = {
+                let s = lock(shared);
+                (s.session.clone(), s.generation)
+            };
+            if g != generation {
+                queryable = None;
+                if let Some(z) = current {
+                    queryable = Some(
+                        z.declare_queryable(&key)
+                            .wait()
+                            .map_err(|e| zerr("queryable", e))?,
+                    );
+                    generation = g;
+                }
+            }
             lock(shared).planner_here = bus.plan_servers()? > 0;
-            let Some(query) = queryable
-                .recv_timeout(Duration::from_millis(20))
-                .map_err(|e| zerr("query", e))?
-            else {
+            let Some(q) = &queryable else {
+                std::thread::sleep(Duration::from_millis(20));
                 continue;
+            };
+            let query = match q.recv_timeout(Duration::from_millis(20)) {
+                Ok(Some(query)) => query,
+                Ok(None) => continue,
+                // The session was closed under it (a cut): wait for the next one.
+                Err(_) => {
+                    queryable = None;
+                    generation = 0;
+                    continue;
+                }
             };
             let Some(req) = query
                 .payload()
@@ -378,11 +492,10 @@ fn planner_side(
             };
             let mut stop = || lock(shared).stop;
             if let Some(resp) = client.ask_raw(&req, PLAN_WAIT, &mut stop)? {
-                query
-                    .reply(&key, to_bytes(&resp))
-                    .wait()
-                    .map_err(|e| zerr("reply", e))?;
-                *lock(shared).sent.entry("plan".into()).or_default() += 1;
+                // A reply that cannot go (the link cut meanwhile) is asked for again.
+                if query.reply(&key, to_bytes(&resp)).wait().is_ok() {
+                    *lock(shared).sent.entry("plan".into()).or_default() += 1;
+                }
             }
         }
     }
@@ -400,6 +513,7 @@ fn planner_side(
             return Ok(());
         }
         server.serve_raw(&mut |req| {
+            let session = lock(shared).session.clone()?;
             let replies = session
                 .get(&key)
                 .payload(to_bytes(req))
@@ -428,34 +542,19 @@ fn run(cli: &Cli) -> Result<()> {
     stem_runtime::set_domain(host)?;
     let run = cli.stage.run.as_str();
     let role = format!("bridge-{host}");
-    let session = session(cli)?;
     let bus = Bus::new(run, &role)?;
     let topics = topics(&sc);
     let mut ports: Vec<Box<dyn Proxies>> = topics
         .iter()
         .map(|t| typed!(t.as_str(), proxies_of(&bus, t)))
         .collect::<Result<_>>()?;
-    let mut zpubs = Vec::new();
-    for t in &topics {
-        zpubs.push(
-            session
-                .declare_publisher(data_key(run, host, t))
-                .congestion_control(zenoh::qos::CongestionControl::Block)
-                .express(true)
-                .wait()
-                .map_err(|e| zerr("publisher", e))?,
-        );
-    }
-    let announcer = session
-        .declare_publisher(announce_key(run, host))
-        .congestion_control(zenoh::qos::CongestionControl::Block)
-        .wait()
-        .map_err(|e| zerr("publisher", e))?;
-    let sub = session
-        .declare_subscriber(format!("stem/{run}/**"))
-        .wait()
-        .map_err(|e| zerr("subscriber", e))?;
-    let shared = Arc::new(Mutex::new(Shared::default()));
+    let (mut link, sub) = Link::open(cli, run, host, &topics)?;
+    let shared = Arc::new(Mutex::new(Shared {
+        session: Some(link.session.clone()),
+        generation: 1,
+        ..Shared::default()
+    }));
+    let mut cut = cli.stage.stall;
     let inbound_thread = {
         let shared = Arc::clone(&shared);
         let (run, host) = (run.to_string(), host.to_string());
@@ -473,11 +572,10 @@ fn run(cli: &Cli) -> Result<()> {
     let plan_thread = {
         let shared = Arc::clone(&shared);
         let (run, host) = (run.to_string(), host.to_string());
-        let session = session.clone();
         std::thread::Builder::new()
             .name("planner".into())
             .spawn(move || {
-                if let Err(e) = planner_side(&run, &host, session, &shared) {
+                if let Err(e) = planner_side(&run, &host, &shared) {
                     let mut s = lock(&shared);
                     s.failed = Some(format!("planner side: {e}"));
                     s.stop = true;
@@ -485,6 +583,12 @@ fn run(cli: &Cli) -> Result<()> {
             })
             .map_err(|e| RuntimeError::Ipc(format!("{role}: thread: {e}")))?
     };
+    // The links that went silent (heard of no more for HOST_TIMEOUT_MS): host -> the tick
+    // it went silent at; and the closed events, reported at the end by the physics' host.
+    let mut silent: BTreeMap<String, u64> = BTreeMap::new();
+    let mut link_faults: Vec<FaultRecord> = Vec::new();
+    let mut final_seen = false;
+    let mut reported = false;
     let mut seq = 0u64;
     let mut last: Option<(BTreeMap<String, TopicCounts>, bool, Instant)> = None;
     let mut had_stages = false;
@@ -517,12 +621,21 @@ fn run(cli: &Cli) -> Result<()> {
             if let Some(f) = failed {
                 break 'outer Err(RuntimeError::Ipc(format!("{role}: inbound: {f}")));
             }
-            for (p, z) in ports.iter().zip(&zpubs) {
+            for (p, z) in ports.iter().zip(&link.zpubs) {
                 if p.len() == 0 {
                     continue;
                 }
                 let mut err = None;
+                let clocked = p.topic() == topic::STATE || p.topic() == topic::TICK;
+                let is_state = p.topic() == topic::STATE;
+                let mut newest = None;
                 let n = p.forward(skip.get(p.topic()).copied(), &mut |b| {
+                    if clocked {
+                        newest = tick_of(b).max(newest);
+                    }
+                    if is_state && from_bytes::<StateMsg>(b).is_some_and(|m| m.done()) {
+                        final_seen = true;
+                    }
                     if err.is_none()
                         && let Err(e) = z.put(b.to_vec()).wait()
                     {
@@ -533,7 +646,57 @@ fn run(cli: &Cli) -> Result<()> {
                     break 'outer Err(e);
                 }
                 if n > 0 {
-                    *lock(&shared).sent.entry(p.topic().to_string()).or_default() += n as u64;
+                    let mut s = lock(&shared);
+                    *s.sent.entry(p.topic().to_string()).or_default() += n as u64;
+                    if let Some(k) = newest {
+                        s.tick = s.tick.max(k);
+                    }
+                }
+            }
+            // `--stall TICK:MS`: the link is cut at TICK for MS ms (the session closed, what
+            // comes meanwhile lost), then a new session is opened.
+            if let Some(c) = cut
+                && lock(&shared).tick >= c.tick
+            {
+                cut = None;
+                eprintln!(
+                    "{role}: the link is cut at tick {} for {} ms (--stall): Zenoh session closed",
+                    lock(&shared).tick,
+                    c.ms
+                );
+                {
+                    let mut s = lock(&shared);
+                    s.session = None;
+                }
+                link.close();
+                let until = Instant::now() + Duration::from_millis(c.ms);
+                while Instant::now() < until {
+                    if bus.termination_requested() {
+                        break 'outer Ok(());
+                    }
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+                let (l, sub) = Link::open(cli, run, host, &topics)?;
+                link = l;
+                let mut s = lock(&shared);
+                s.session = Some(link.session.clone());
+                s.new_sub = Some(sub);
+                s.generation += 1;
+                drop(s);
+                eprintln!("{role}: the link is back (a new Zenoh session)");
+                last = None;
+            }
+            // The physics' host reports the links that went silent, with the run's end.
+            if final_seen && !reported {
+                reported = true;
+                let tick = lock(&shared).tick;
+                for (h, at) in std::mem::take(&mut silent) {
+                    link_faults.push(link_fault(&h, at, None));
+                }
+                if !link_faults.is_empty() {
+                    let out = bus.publisher::<ReportMsg>(topic::REPORT)?;
+                    let v = serde_json::json!({ "role": role, "faults": link_faults });
+                    out.publish_report(tick, &v.to_string())?;
                 }
             }
             // Housekeeping at most every 20 ms (a sample's wake-up only forwards).
@@ -556,6 +719,21 @@ fn run(cli: &Cli) -> Result<()> {
                         cover: Default::default(),
                     },
                 );
+            }
+            // Links gone silent, and back.
+            let tick = s.tick;
+            for (h, (a, at)) in &s.remotes {
+                let quiet = !a.bye && at.elapsed() >= Duration::from_millis(HOST_TIMEOUT_MS);
+                if quiet && !silent.contains_key(h) && !reported {
+                    eprintln!(
+                        "{role}: no word from host `{h}` for {} ms at tick {tick} (link cut or bridge down)",
+                        HOST_TIMEOUT_MS
+                    );
+                    silent.insert(h.clone(), tick);
+                } else if !quiet && let Some(from) = silent.remove(h) {
+                    eprintln!("{role}: host `{h}` heard again at tick {tick}");
+                    link_faults.push(link_fault(h, from, Some(tick)));
+                }
             }
             let pl = plan(host, &local, &s.live_remotes());
             for (t, c) in local.iter_mut() {
@@ -581,7 +759,7 @@ fn run(cli: &Cli) -> Result<()> {
                 };
                 seq += 1;
                 let text = serde_json::to_vec(&a).unwrap_or_default();
-                if let Err(e) = announcer.put(text).wait() {
+                if let Err(e) = link.announcer.put(text).wait() {
                     break 'outer Err(zerr("announce", e));
                 }
                 last = Some((local, planner, Instant::now()));
@@ -639,7 +817,8 @@ fn run(cli: &Cli) -> Result<()> {
         topics: BTreeMap::new(),
         planner: false,
     };
-    let _ = announcer
+    let _ = link
+        .announcer
         .put(serde_json::to_vec(&bye).unwrap_or_default())
         .wait();
     lock(&shared).stop = true;
@@ -660,7 +839,7 @@ fn run(cli: &Cli) -> Result<()> {
             .join(", ")
     );
     drop(s);
-    let _ = session.close().wait();
+    link.close();
     result
 }
 
