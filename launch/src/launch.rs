@@ -40,7 +40,8 @@ pub struct LaunchArgs {
     /// Run directory (default `runs/<name>-<time>`).
     #[arg(long)]
     pub out: Option<PathBuf>,
-    /// Run name: the service-name prefix (default `<scenario name>-<pid>`).
+    /// Run name: the service-name prefix (default `<scenario name>-<pid>`; with `--host`, the
+    /// scenario's name, so that the hosts of one run agree on it).
     #[arg(long)]
     pub run: Option<String>,
     /// Skip the plots.
@@ -447,11 +448,23 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
                 }
             })
             .collect();
-        format!("{clean}-{}", std::process::id())
+        // Every host of a run started one by one (`--host`) must name the same run: its
+        // default is then the scenario's name alone.
+        if args.host.is_some() {
+            clean
+        } else {
+            format!("{clean}-{}", std::process::id())
+        }
     });
     // One run, one name (issue 17): a second launch with the name of a live run would share
     // its topics and mix the two runs' data. Held until this function returns.
-    let _claim = stem_runtime::lock_run(&run_name).map_err(CliError::Input)?;
+    // With `--host`, one computer's share of the run: claimed per host (several hosts of one
+    // run may be started on one machine to try a deployment out).
+    let claim_name = match &args.host {
+        Some(h) => format!("{run_name}.{h}"),
+        None => run_name.clone(),
+    };
+    let _claim = stem_runtime::lock_run(&claim_name).map_err(CliError::Input)?;
     let out = args
         .out
         .clone()

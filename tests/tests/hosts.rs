@@ -278,3 +278,70 @@ fn a_cut_link_is_a_fault_the_chain_holds_through_and_the_run_resumes() {
     assert!(log.contains("the link is cut at tick"), "{log}");
     assert!(log.contains("the link is back"), "{log}");
 }
+
+/// One launcher per computer (`stem launch --host NAME`, four of them on this machine, the
+/// endpoints from the graph's `[[host]]` entries on loopback): the GS host records the run,
+/// the drone hosts run their LiDAR and bridge and end when the run ends; the run is
+/// `stem sim`'s tick for tick.
+#[test]
+fn one_launcher_per_host_flies_the_run_of_sim() {
+    let dir = scratch_dir("hosts-split");
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free port")
+        .port();
+    let text = read(&workspace_path(HOSTS))
+        .replace(
+            "listen = [\"tcp/0.0.0.0:7447\"]",
+            &format!("listen = [\"tcp/127.0.0.1:{port}\"]"),
+        )
+        .replace(
+            "connect = [\"tcp/ground-station.local:7447\"]",
+            &format!("connect = [\"tcp/127.0.0.1:{port}\"]"),
+        );
+    assert!(text.contains(&format!("127.0.0.1:{port}")));
+    let g = dir.join("hosts-loopback.toml");
+    std::fs::write(&g, text).expect("write graph");
+    let sc = workspace_path("launch/scenarios/thesis-known.toml");
+    let prefix = format!("stemhosts{}_", std::process::id());
+    let run = format!("split{}", std::process::id());
+    let start = |host: &str| {
+        std::process::Command::new(stem_tests::stem_bin())
+            .current_dir(stem_tests::workspace_root())
+            .arg("launch")
+            .arg(&sc)
+            .arg("--graph")
+            .arg(&g)
+            .args(["--host", host, "--run", &run, "--no-plots", "--out"])
+            .arg(dir.join(host))
+            .env("STEM_IPC_PREFIX", &prefix)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("stem launch starts")
+    };
+    let children: Vec<(String, std::process::Child)> = ["gs", "drone-1", "drone-2", "drone-3"]
+        .iter()
+        .map(|h| (h.to_string(), start(h)))
+        .collect();
+    let mut codes = Vec::new();
+    for (h, c) in children {
+        let o = c.wait_with_output().expect("stem launch ends");
+        codes.push((
+            h,
+            o.status.code(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        ));
+    }
+    for (h, code, err) in &codes {
+        assert_eq!(*code, Some(0), "host {h}:\n{err}");
+    }
+    let a = dir.join("sim");
+    sim_to("launch/scenarios/thesis-known.toml", &a, &[]);
+    assert_same_run(&a, &dir.join("gs"));
+    assert!(
+        codes[1].2.contains("host `drone-1` of run"),
+        "{}",
+        codes[1].2
+    );
+}

@@ -224,7 +224,9 @@ fn session(cli: &Cli) -> Result<zenoh::Session> {
         // Hosts are named by their endpoints, not found by multicast.
         set(&mut cfg, "scouting/multicast/enabled", "false")?;
     }
-    if !cli.listen.is_empty() {
+    if !cli.listen.is_empty() || cli.zenoh_config.is_none() {
+        // Without `--listen` (and no configuration file) the bridge opens no port: it only
+        // connects out (Zenoh's default would listen on every interface).
         set(&mut cfg, "listen/endpoints", &json(&cli.listen))?;
     }
     if !cli.connect.is_empty() {
