@@ -268,7 +268,7 @@ TOPICS = {
     "polytopes": (PolytopesMsg, (16, 8, 0, 4, True, 16)),
     "directive": (DirectiveMsg, (16, 8, 0, 4, True, 16)),
     "reference": (ReferenceMsg, (16, 8, 0, 4, True, 16)),
-    "physics": (PhysicsMsg, (16, 4, 0, 4, False, 16)),
+    "physics": (PhysicsMsg, (8, 4, 0, 4, False, 16)),
     "report": (ReportMsg, (16, 4, 0, 32, False, 32)),
     "tick": (TickMsg, (16, 40, 1, 4, True, 16)),
 }

@@ -110,8 +110,10 @@ fn a_killed_drone_bridge_is_a_fault_the_chain_holds_through() {
         .iter()
         .find(|f| f["role"] == "bridge-drone-2")
         .unwrap_or_else(|| panic!("no fault of the bridge: {s}"));
-    assert_eq!(f["detected_tick"], 40, "{f}");
-    assert!(f["recovered_tick"].as_u64().is_some_and(|t| t > 40), "{f}");
+    // Killed when tick 40 is recorded; its exit is seen then or a tick or two later.
+    let at = f["detected_tick"].as_u64().expect("detected");
+    assert!((40..=43).contains(&at), "{f}");
+    assert!(f["recovered_tick"].as_u64().is_some_and(|t| t > at), "{f}");
     assert!(f["held_ticks"].as_u64().is_some_and(|t| t >= 1), "{f}");
     assert!(
         f["cause"].as_str().is_some_and(|c| c.contains("SIGKILL")),

@@ -1221,7 +1221,13 @@ pub mod topic {
     /// The settings of `topic` (see [`Qos`]).
     pub fn qos(topic: &str) -> Qos {
         let (buffer, max_subscribers, history) = match topic {
-            PHYSICS | REPORT => (16, 4, 0),
+            // The recorder reads every topic, the keep-last ones too (16 samples each). The
+            // physics waits on its lossless `physics` topic once the recorder has 8 of them
+            // unread, so in lockstep the recorder never falls so far behind that a keep-last
+            // topic overwrites a sample it has not read (a loaded machine once lost a
+            // directive that way, and with it a tick's phase in `ticks.jsonl`).
+            PHYSICS => (8, 4, 0),
+            REPORT => (16, 4, 0),
             // `state` keeps its last sample for a subscriber that joins late: a stage
             // restarted after a crash starts from the tick in progress.
             STATE => (16, 40, 1),
