@@ -4,7 +4,8 @@
 # with scipy SLSQP, CasADi + IPOPT and CasADi + qpOASES. See solve.py.
 #
 # bench/peers/run.sh [OUT_JSON]   (default bench/results/peers.json); PEERS_VENV overrides the
-# venv directory (default bench/peers/.venv).
+# venv directory (default bench/peers/.venv); PEERS_SCENARIO the scenario of launch/scenarios/
+# (default thesis-known; chain-10 for Nd = 10) and PEERS_TICK the first MPC tick (default 20).
 set -euo pipefail
 here=$(cd "$(dirname "$0")" && pwd)
 root=$(cd "$here/../.." && pwd)
@@ -17,6 +18,9 @@ fi
 cd "$root"
 cargo build --release --quiet -p stem-bench --bin export-peers
 target=${CARGO_TARGET_DIR:-$root/target}
-"$target/release/export-peers" --out "$here/data"
+scenario=${PEERS_SCENARIO:-thesis-known}
+if [ "$scenario" = thesis-known ]; then data="$here/data"; else data="$here/data-$scenario"; fi
+mkdir -p "$data"
+"$target/release/export-peers" --scenario "$scenario" --tick "${PEERS_TICK:-20}" --out "$data"
 mkdir -p "$(dirname "$out")"
-"$venv/bin/python" "$here/solve.py" "$here/data" "$out" -- "$target/release/export-peers"
+"$venv/bin/python" "$here/solve.py" "$data" "$out" -- "$target/release/export-peers" --scenario "$scenario"
