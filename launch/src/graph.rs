@@ -380,6 +380,11 @@ impl Graph {
 /// and `_` (and {drone}), at most 24 characters.
 fn check_host(h: &str) -> Result<(), String> {
     let plain = h.replace("{drone}", "1");
+    if matches!(plain.as_str(), "nodes" | "services" | "events" | "tmp") {
+        return Err(format!(
+            "host `{h}`: the name of one of iceoryx2's own directories (the host's domain lives beside them)"
+        ));
+    }
     if plain.is_empty()
         || plain.len() > 24
         || !plain

@@ -44,9 +44,13 @@ fn list(args: &PsArgs, o: &mut Vec<u8>) -> Result<u8, CliError> {
     }
     let dead = |v: &[stem_runtime::NodeInfo]| v.iter().filter(|n| n.state != "alive").count();
     if args.clean {
-        let before = stem_runtime::nodes().map_err(|e| CliError::Internal(e.to_string()))?;
-        let n = stem_runtime::clean_dead_nodes().map_err(|e| CliError::Internal(e.to_string()))?;
-        let after = stem_runtime::nodes().map_err(|e| CliError::Internal(e.to_string()))?;
+        let before = all_nodes()?;
+        let mut n = 0;
+        for d in domains() {
+            n += stem_runtime::clean_dead_nodes_in(d.as_deref())
+                .map_err(|e| CliError::Internal(e.to_string()))?;
+        }
+        let after = all_nodes()?;
         eprintln!(
             "stem ps: {} dead nodes before, {} after (iceoryx2 reported {n} cleaned; what it \
              lists again is a node directory under the root with only service tags left, which \
@@ -55,14 +59,14 @@ fn list(args: &PsArgs, o: &mut Vec<u8>) -> Result<u8, CliError> {
             dead(&after)
         );
     }
-    let nodes = stem_runtime::nodes().map_err(|e| CliError::Internal(e.to_string()))?;
+    let nodes = all_nodes()?;
     if args.json {
         for n in &nodes {
             println!(
                 "{}",
                 serde_json::json!({
                     "run": n.run, "role": n.role, "pid": n.pid,
-                    "executable": n.executable, "state": n.state,
+                    "executable": n.executable, "state": n.state, "host": n.host,
                 })
             );
         }
@@ -87,16 +91,50 @@ fn list(args: &PsArgs, o: &mut Vec<u8>) -> Result<u8, CliError> {
         }
         let alive = ns.iter().filter(|n| n.state == "alive").count();
         println!("run {run}: {alive} of {} nodes alive", ns.len());
-        println!("  {:<14} {:>8}  {:<12} executable", "role", "pid", "state");
+        let hosts = ns.iter().any(|n| !n.host.is_empty());
+        if hosts {
+            println!(
+                "  {:<10} {:<20} {:>8}  {:<12} executable",
+                "host", "role", "pid", "state"
+            );
+        } else {
+            println!("  {:<14} {:>8}  {:<12} executable", "role", "pid", "state");
+        }
         for n in ns {
             let pid = n.pid.map_or_else(|| "-".into(), |p| p.to_string());
-            println!(
-                "  {:<14} {pid:>8}  {:<12} {}",
-                n.role, n.state, n.executable
-            );
+            if hosts {
+                println!(
+                    "  {:<10} {:<20} {pid:>8}  {:<12} {}",
+                    n.host, n.role, n.state, n.executable
+                );
+            } else {
+                println!(
+                    "  {:<14} {pid:>8}  {:<12} {}",
+                    n.role, n.state, n.executable
+                );
+            }
         }
     }
     Ok(0)
+}
+
+/// The one-host domain and every host domain of this user on this machine.
+fn domains() -> Vec<Option<String>> {
+    let mut d = vec![None];
+    d.extend(stem_runtime::domains().into_iter().map(Some));
+    d
+}
+
+/// The nodes of every domain (the hosts of multi-host graphs run here too).
+fn all_nodes() -> Result<Vec<stem_runtime::NodeInfo>, CliError> {
+    let mut out = Vec::new();
+    for d in domains() {
+        out.extend(
+            stem_runtime::nodes_in(d.as_deref()).map_err(|e| CliError::Internal(e.to_string()))?,
+        );
+    }
+    out.sort_by(|a, b| (&a.run, &a.host, &a.role, a.pid).cmp(&(&b.run, &b.host, &b.role, b.pid)));
+    Ok(out)
 }
 
 fn prefix() -> String {

@@ -243,6 +243,28 @@ fn a_cut_link_is_a_fault_the_chain_holds_through_and_the_run_resumes() {
     let dir = scratch_dir("hosts-cut");
     let prefix = format!("stemhostc{}_", std::process::id());
     let out = dir.join("run");
+    // `stem ps` sees every host's nodes while the link is down.
+    let watcher = {
+        let prefix = prefix.clone();
+        std::thread::spawn(move || {
+            let t0 = std::time::Instant::now();
+            while t0.elapsed() < std::time::Duration::from_secs(60) {
+                let ps = stem_env(["ps", "--json"], &[("STEM_IPC_PREFIX", prefix.as_str())]);
+                let hosts: Vec<String> = ps
+                    .stdout
+                    .lines()
+                    .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+                    .filter(|v| v["state"] == "alive")
+                    .filter_map(|v| v["host"].as_str().map(String::from))
+                    .collect();
+                if hosts.iter().any(|h| h == "drone-2") && hosts.iter().any(|h| h == "gs") {
+                    return true;
+                }
+                std::thread::sleep(std::time::Duration::from_millis(200));
+            }
+            false
+        })
+    };
     let r = launch_hosts(
         "launch/scenarios/thesis-known.toml",
         &out,
@@ -250,6 +272,10 @@ fn a_cut_link_is_a_fault_the_chain_holds_through_and_the_run_resumes() {
         &prefix,
     );
     assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
+    assert!(
+        watcher.join().unwrap_or(false),
+        "stem ps never listed the nodes of hosts gs and drone-2"
+    );
     let s: Value = serde_json::from_str(&read(&out.join("summary.json"))).expect("summary");
     assert_eq!(s["outcome"], "completed", "{s}");
     assert_eq!(s["safety"]["collisions"], 0);

@@ -590,6 +590,9 @@ fn run(cli: &Cli) -> Result<()> {
     let mut silent: BTreeMap<String, u64> = BTreeMap::new();
     let mut link_faults: Vec<FaultRecord> = Vec::new();
     let mut final_seen = false;
+    // The physics runs on this host (it publishes `state` here): this bridge reports the links.
+    let mut physics_here = false;
+    let mut report_out: Option<stem_runtime::Out<ReportMsg>> = None;
     let mut reported = false;
     let mut seq = 0u64;
     let mut last: Option<(BTreeMap<String, TopicCounts>, bool, Instant)> = None;
@@ -696,9 +699,13 @@ fn run(cli: &Cli) -> Result<()> {
                     link_faults.push(link_fault(&h, at, None));
                 }
                 if !link_faults.is_empty() {
-                    let out = bus.publisher::<ReportMsg>(topic::REPORT)?;
-                    let v = serde_json::json!({ "role": role, "faults": link_faults });
-                    out.publish_report(tick, &v.to_string())?;
+                    let v = serde_json::json!({ "role": role, "faults": std::mem::take(&mut link_faults) });
+                    if report_out.is_none() {
+                        report_out = Some(bus.publisher::<ReportMsg>(topic::REPORT)?);
+                    }
+                    if let Some(out) = &report_out {
+                        out.publish_report(tick, &v.to_string())?;
+                    }
                 }
             }
             // Housekeeping at most every 20 ms (a sample's wake-up only forwards).
@@ -737,15 +744,29 @@ fn run(cli: &Cli) -> Result<()> {
                     link_faults.push(link_fault(h, from, Some(tick)));
                 }
             }
+            // The physics' host reports each link fault to the recorder once it is over
+            // (the ones still open, with the run's end).
+            let link_report = (physics_here && !link_faults.is_empty() && !reported).then(
+                || serde_json::json!({ "role": role, "faults": std::mem::take(&mut link_faults) }),
+            );
             let pl = plan(host, &local, &s.live_remotes());
             for (t, c) in local.iter_mut() {
                 if let Some(cv) = pl.cover.get(t) {
                     c.cover = cv.clone();
                 }
             }
+            physics_here = local.get(topic::STATE).is_some_and(|c| c.pubs > 0);
             s.local = local.clone();
             let planner = s.planner_here;
             drop(s);
+            if let Some(v) = link_report {
+                if report_out.is_none() {
+                    report_out = Some(bus.publisher::<ReportMsg>(topic::REPORT)?);
+                }
+                if let Some(out) = &report_out {
+                    out.publish_report(tick, &v.to_string())?;
+                }
+            }
             let due = last.as_ref().is_none_or(|(l, p, at)| {
                 *l != local
                     || *p != planner

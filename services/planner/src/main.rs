@@ -1,7 +1,7 @@
 //! `stem-planner`: the offline problems (3.3-3.13) and replanning with the fewest free drones
 //! (3.53-3.58), served over iceoryx2 request-response (`plan`). It does not tick: it answers
 //! each request of the supervisor with [`stem_core::sim::answer`], the function `stem sim`
-//! calls, and exits when the run ends (the first end-of-run report of a stage). It does not
+//! calls, and exits when the run ends (the physics' end-of-run report). It does not
 //! subscribe to `state`: a state wake-up every tick would take a core from the LiDARs.
 
 use clap::Parser;
@@ -37,8 +37,10 @@ fn run(cli: &Cli) -> Result<()> {
         if wait(&ws, POLL)? == Wake::Stop {
             return Ok(());
         }
-        // Every stage reports once, when the run has ended.
-        let ended = report.drain(|_, _| {})? > 0;
+        // The run has ended when the physics reports (a bridge of a multi-host graph may
+        // report a link fault while the run goes on).
+        let mut ended = false;
+        report.drain(|m, _| ended |= m.header.role() == "physics")?;
         server.serve(&mut |tick, q| {
             // `--stall planner@TICK:MS`: the planner does not tick, so the first request of
             // tick TICK or later is answered MS late (once).

@@ -190,6 +190,11 @@ impl StageArgs {
 /// `STEM_IPC_PREFIX` (default `stem_`), so STEM's shared-memory files are recognisable and a
 /// test can use a universe of its own.
 pub fn config() -> Result<Config> {
+    config_in(domain()?.as_deref())
+}
+
+/// [`config`] of domain `domain` (a host of a multi-host graph; `None` the one-host graph's).
+pub fn config_in(domain: Option<&str>) -> Result<Config> {
     // iceoryx2 warns that no config file was loaded: the defaults are what STEM wants, so only
     // errors are logged unless IOX2_LOG_LEVEL says otherwise.
     set_log_level_from_env_or(LogLevel::Error);
@@ -199,14 +204,14 @@ pub fn config() -> Result<Config> {
     let mut prefix = std::env::var("STEM_IPC_PREFIX").unwrap_or_else(|_| format!("stem{uid}_"));
     // A host of a multi-host graph (issue 22) is a domain of its own: its prefix and root,
     // so no shared memory crosses between hosts run on one machine (the bridge relays).
-    let domain = domain()?;
-    if let Some(d) = &domain {
+    if let Some(d) = domain {
+        check_domain(d)?;
         prefix.push_str(&format!("{d}_"));
     }
     let mut cfg = Config::global_config().clone();
     cfg.global.prefix = FileName::new(prefix.as_bytes())
         .map_err(|e| RuntimeError::Input(format!("STEM_IPC_PREFIX `{prefix}`: {e:?}")))?;
-    let sub = match &domain {
+    let sub = match domain {
         Some(d) => format!("iceoryx2/{d}"),
         None => "iceoryx2".to_string(),
     };
@@ -254,7 +259,30 @@ pub fn domain() -> Result<Option<String>> {
     }
 }
 
+/// The domains (hosts) this user's STEM processes have made on this machine: the directories
+/// beside the default domain's under the iceoryx2 root, sorted.
+pub fn domains() -> Vec<String> {
+    let Ok(root) = user_dir("iceoryx2") else {
+        return Vec::new();
+    };
+    let mut out: Vec<String> = std::fs::read_dir(root)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(|e| e.path().is_dir())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| check_domain(n).is_ok())
+        .collect();
+    out.sort();
+    out
+}
+
 fn check_domain(name: &str) -> Result<()> {
+    if matches!(name, "nodes" | "services" | "events" | "tmp") {
+        return Err(RuntimeError::Input(format!(
+            "domain (host) `{name}`: the name of one of iceoryx2's own directories"
+        )));
+    }
     if name.is_empty()
         || name.len() > 32
         || !name
@@ -795,13 +823,21 @@ pub struct NodeInfo {
     pub executable: String,
     /// `alive`, `dead` (its process died without cleaning up), `inaccessible` or `undefined`.
     pub state: &'static str,
+    /// Its domain: the host of a multi-host graph (empty for the one-host graph's).
+    pub host: String,
 }
 
 /// Every node under this user's prefix and root ([`config`]), sorted by run, role and pid:
 /// what `stem ps` shows. Nothing is changed (dead nodes are listed, not removed).
 pub fn nodes() -> Result<Vec<NodeInfo>> {
+    nodes_in(domain()?.as_deref())
+}
+
+/// [`nodes`] of domain `domain`.
+pub fn nodes_in(domain: Option<&str>) -> Result<Vec<NodeInfo>> {
     use iceoryx2::node::NodeView;
-    let cfg = config()?;
+    let cfg = config_in(domain)?;
+    let host = domain.unwrap_or("").to_string();
     let mut out = Vec::new();
     let view = |v: &dyn NodeView, state| {
         let (name, pid, exe) = v.details().as_ref().map_or_else(
@@ -823,6 +859,7 @@ pub fn nodes() -> Result<Vec<NodeInfo>> {
             pid,
             executable: exe,
             state,
+            host: host.clone(),
         }
     };
     Node::<Ipc>::list(&cfg, |state| {
@@ -839,6 +876,7 @@ pub fn nodes() -> Result<Vec<NodeInfo>> {
                 } else {
                     "undefined"
                 },
+                host: host.clone(),
             },
         });
         CallbackProgression::Continue
@@ -851,7 +889,12 @@ pub fn nodes() -> Result<Vec<NodeInfo>> {
 /// Removes what the dead nodes of this user's universe left (`stem ps --clean`); returns how
 /// many were cleaned.
 pub fn clean_dead_nodes() -> Result<usize> {
-    let cfg = config()?;
+    clean_dead_nodes_in(domain()?.as_deref())
+}
+
+/// [`clean_dead_nodes`] of domain `domain`.
+pub fn clean_dead_nodes_in(domain: Option<&str>) -> Result<usize> {
+    let cfg = config_in(domain)?;
     let name = NodeName::new("stem:clean").map_err(|e| ipc_err("node name", e))?;
     let node = NodeBuilder::new()
         .name(&name)
