@@ -371,9 +371,13 @@ fn run(cli: &Cli) -> Result<()> {
         if started.elapsed().as_secs_f64() > cli.ready_timeout {
             // Which roles never joined (no node of this run under their name): a replacement
             // that never opened the bus, or opened it under another run or prefix.
-            let alive: Vec<String> = stem_runtime::nodes()
-                .unwrap_or_default()
-                .into_iter()
+            // Every domain of this machine: the hosts of a multi-host graph run here too (a
+            // role on another computer is not seen, and the message says so).
+            let mut domains: Vec<Option<String>> = vec![None];
+            domains.extend(stem_runtime::domains().into_iter().map(Some));
+            let alive: Vec<String> = domains
+                .iter()
+                .flat_map(|d| stem_runtime::nodes_in(d.as_deref()).unwrap_or_default())
                 .filter(|n| n.run == cli.stage.run && n.state == "alive")
                 .map(|n| n.role)
                 .collect();
@@ -384,8 +388,13 @@ fn run(cli: &Cli) -> Result<()> {
                 String::new()
             } else {
                 format!(
-                    " (roles that never joined run `{}`: {})",
+                    " (roles that never joined run `{}`{}: {})",
                     cli.stage.run,
+                    if stem_runtime::domain().ok().flatten().is_some() {
+                        " on this machine"
+                    } else {
+                        ""
+                    },
                     absent.join(", ")
                 )
             };
