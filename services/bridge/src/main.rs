@@ -586,7 +586,8 @@ fn run(cli: &Cli) -> Result<()> {
             .map_err(|e| RuntimeError::Ipc(format!("{role}: thread: {e}")))?
     };
     // The links that went silent (heard of no more for HOST_TIMEOUT_MS): host -> the tick
-    // it went silent at; and the closed events, reported at the end by the physics' host.
+    // it went silent at; and the closed events. The physics' host reports each once it is
+    // over, and those still open with the run's end.
     let mut silent: BTreeMap<String, u64> = BTreeMap::new();
     let mut link_faults: Vec<FaultRecord> = Vec::new();
     let mut final_seen = false;
