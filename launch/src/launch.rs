@@ -117,6 +117,28 @@ struct Running {
     restart_at: Option<Instant>,
 }
 
+impl Running {
+    /// After an exit with `status`: schedules the restart the graph's policy allows (the
+    /// backoff doubled each time; never for exit 2, bad input) and returns its wait in ms, or
+    /// `None` when the process stays down.
+    fn schedule_restart(&mut self, status: std::process::ExitStatus) -> Option<u64> {
+        let can = self.spec.restart.policy == Policy::OnFailure
+            && self.restarts < self.spec.restart.max
+            && status.code() != Some(2);
+        if !can {
+            return None;
+        }
+        let wait = self
+            .spec
+            .restart
+            .backoff_ms
+            .saturating_mul(1 << self.restarts.min(10));
+        self.restarts += 1;
+        self.restart_at = Some(Instant::now() + Duration::from_millis(wait));
+        Some(wait)
+    }
+}
+
 /// The words of a process's command, split as a POSIX shell splits them (quotes and
 /// backslashes; no expansion): `python3 "my stage.py" --gain 2` is three words.
 fn command_words(command: &str) -> Result<Vec<String>, String> {
@@ -385,17 +407,7 @@ fn supervise_host(procs: Vec<Process>, logs: &Path, run: &str, host: &str) -> Re
                     if status.success() {
                         continue;
                     }
-                    if r.spec.restart.policy == Policy::OnFailure
-                        && r.restarts < r.spec.restart.max
-                        && status.code() != Some(2)
-                    {
-                        let wait = r
-                            .spec
-                            .restart
-                            .backoff_ms
-                            .saturating_mul(1 << r.restarts.min(10));
-                        r.restarts += 1;
-                        r.restart_at = Some(Instant::now() + Duration::from_millis(wait));
+                    if let Some(wait) = r.schedule_restart(status) {
                         running += 1;
                         eprintln!(
                             "stem launch: {} exited ({status}); restart {} of {} in {wait} ms",
@@ -698,17 +710,7 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
                     ..Default::default()
                 });
                 r.down_since = Some(ticks);
-                let can_restart = r.spec.restart.policy == Policy::OnFailure
-                    && r.restarts < r.spec.restart.max
-                    && status.code() != Some(2);
-                if can_restart {
-                    let wait = r
-                        .spec
-                        .restart
-                        .backoff_ms
-                        .saturating_mul(1 << r.restarts.min(10));
-                    r.restarts += 1;
-                    r.restart_at = Some(Instant::now() + Duration::from_millis(wait));
+                if let Some(wait) = r.schedule_restart(status) {
                     notice(
                         &bar,
                         &logs,

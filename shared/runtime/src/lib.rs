@@ -661,8 +661,11 @@ impl Bus {
             .map_err(|e| ipc_err(format!("{}: opening event `{topic}`", self.role), e))
     }
 
-    /// A publisher of `topic` with its notifier.
-    pub fn publisher<T: Message>(&self, topic: &str) -> Result<Out<T>> {
+    /// The iceoryx2 publisher of `topic` (the graph's settings) and its notifier.
+    fn publisher_ports<T: Message>(
+        &self,
+        topic: &str,
+    ) -> Result<(Publisher<Ipc, T, ()>, Notifier<Ipc>)> {
         let publisher = self
             .pubsub::<T>(topic)?
             .publisher_builder()
@@ -675,16 +678,14 @@ impl Bus {
             .notifier_builder()
             .create()
             .map_err(|e| ipc_err(format!("{}: notifier of `{topic}`", self.role), e))?;
-        Ok(Out {
-            publisher,
-            notifier,
-            role: self.role.clone(),
-            topic: topic.into(),
-        })
+        Ok((publisher, notifier))
     }
 
-    /// A subscriber of `topic` with its listener.
-    pub fn subscriber<T: Message>(&self, topic: &str) -> Result<In<T>> {
+    /// The iceoryx2 subscriber of `topic` and its listener.
+    fn subscriber_ports<T: Message>(
+        &self,
+        topic: &str,
+    ) -> Result<(Subscriber<Ipc, T, ()>, Listener<Ipc>)> {
         let subscriber = self
             .pubsub::<T>(topic)?
             .subscriber_builder()
@@ -695,6 +696,23 @@ impl Bus {
             .listener_builder()
             .create()
             .map_err(|e| ipc_err(format!("{}: listener of `{topic}`", self.role), e))?;
+        Ok((subscriber, listener))
+    }
+
+    /// A publisher of `topic` with its notifier.
+    pub fn publisher<T: Message>(&self, topic: &str) -> Result<Out<T>> {
+        let (publisher, notifier) = self.publisher_ports::<T>(topic)?;
+        Ok(Out {
+            publisher,
+            notifier,
+            role: self.role.clone(),
+            topic: topic.into(),
+        })
+    }
+
+    /// A subscriber of `topic` with its listener.
+    pub fn subscriber<T: Message>(&self, topic: &str) -> Result<In<T>> {
+        let (subscriber, listener) = self.subscriber_ports::<T>(topic)?;
         Ok(In {
             subscriber,
             listener,

@@ -22,7 +22,7 @@
 //! edge latency of a bridged hop is measured from the original publish. Both hosts must share
 //! the architecture (the `#[repr(C)]` layouts are compared by size and type name).
 
-use crate::{Bus, Ipc, Result, RuntimeError, ipc_err, topic};
+use crate::{Bus, Ipc, Result, RuntimeError, ipc_err};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -170,16 +170,7 @@ impl Bus {
 
     /// A [`RawIn`] of `topic` (the graph's settings for it).
     pub fn raw_subscriber<T: Message>(&self, topic: &str) -> Result<RawIn<T>> {
-        let subscriber = self
-            .pubsub::<T>(topic)?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| ipc_err(format!("{}: subscriber of `{topic}`", self.role), e))?;
-        let listener = self
-            .event(topic)?
-            .listener_builder()
-            .create()
-            .map_err(|e| ipc_err(format!("{}: listener of `{topic}`", self.role), e))?;
+        let (subscriber, listener) = self.subscriber_ports::<T>(topic)?;
         Ok(RawIn {
             subscriber,
             listener,
@@ -189,18 +180,7 @@ impl Bus {
 
     /// A [`RawOut`] of `topic` (the graph's settings for it).
     pub fn raw_publisher<T: Message>(&self, topic: &str) -> Result<RawOut<T>> {
-        let publisher = self
-            .pubsub::<T>(topic)?
-            .publisher_builder()
-            .max_loaned_samples(topic::LOANED_SAMPLES)
-            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-            .create()
-            .map_err(|e| ipc_err(format!("{}: publisher of `{topic}`", self.role), e))?;
-        let notifier = self
-            .event(topic)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| ipc_err(format!("{}: notifier of `{topic}`", self.role), e))?;
+        let (publisher, notifier) = self.publisher_ports::<T>(topic)?;
         Ok(RawOut {
             publisher,
             notifier,
