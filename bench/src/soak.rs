@@ -78,6 +78,23 @@ pub fn scenario_text(cfg: &Config) -> Result<String, String> {
 /// chain cannot reach: [`scenario_text_with`] draws it anew.
 pub const STUCK_TICKS: u64 = 400;
 
+/// The generated mission (seed 1) of `ticks` ticks and `drones` drones that the latency,
+/// growth and hosts benches fly, with `extra` TOML appended ([`scenario_text_with`]).
+pub fn mission_text(ticks: u64, drones: usize, extra: &str) -> Result<String, String> {
+    let cfg = Config {
+        ticks,
+        drones,
+        seed: 1,
+        every: ticks,
+        warmup: 0,
+        out: PathBuf::new(),
+        stem: PathBuf::new(),
+        rss_tolerance_kb: 0,
+        rss_tolerance_pct: 0.0,
+    };
+    scenario_text_with(&cfg, extra)
+}
+
 /// [`scenario_text`] with `extra` appended to the file (e.g. a `[lidar]` table).
 ///
 /// A random target can end the mission early: the obstacle check stops the chain when a known

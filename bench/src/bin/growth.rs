@@ -70,18 +70,7 @@ fn measure(cli: &Cli, nd: usize, rays: usize) -> Result<Value, String> {
     let stem = soak::default_stem();
     let dir = cli.work.join(format!("nd{nd}-r{rays}"));
     std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    let cfg = soak::Config {
-        ticks: cli.ticks,
-        drones: nd,
-        seed: 1,
-        every: cli.ticks,
-        warmup: 0,
-        out: dir.join("run"),
-        stem: stem.clone(),
-        rss_tolerance_kb: 0,
-        rss_tolerance_pct: 0.0,
-    };
-    let text = soak::scenario_text_with(&cfg, &format!("\n[lidar]\nrays = {rays}\n"))?;
+    let text = soak::mission_text(cli.ticks, nd, &format!("\n[lidar]\nrays = {rays}\n"))?;
     let sc = dir.join("scenario.toml");
     std::fs::write(&sc, text).map_err(|e| format!("{}: {e}", sc.display()))?;
     let out = dir.join("run");

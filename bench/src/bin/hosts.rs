@@ -157,8 +157,7 @@ fn ping_pong(sizes: &[usize], samples: usize) -> Result<BTreeMap<usize, (f64, f6
                     hops.push(t.elapsed().as_secs_f64() * 1e6 / 2.0);
                 }
             }
-            hops.sort_by(f64::total_cmp);
-            let q = |p: f64| hops[((hops.len() - 1) as f64 * p).round() as usize];
+            let q = |p: f64| stem_core::sim::Percentiles::rank(&hops, p);
             out.insert(n, (q(0.5), q(0.99)));
         }
         Ok(())
@@ -172,12 +171,11 @@ fn f(v: &Value, k: &str) -> f64 {
     v.get(k).and_then(Value::as_f64).unwrap_or(0.0)
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
+fn median(v: Vec<f64>) -> f64 {
     if v.is_empty() {
         return f64::NAN;
     }
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+    stem_core::sim::Percentiles::rank(&v, 0.5)
 }
 
 /// The host of a stage of `hosts.toml`.
@@ -197,19 +195,8 @@ fn run(cli: &Cli) -> Result<(), String> {
         ));
     }
     std::fs::create_dir_all(&cli.work).map_err(|e| format!("{}: {e}", cli.work.display()))?;
-    let cfg = soak::Config {
-        ticks: cli.ticks,
-        drones: cli.drones,
-        seed: 1,
-        every: cli.ticks,
-        warmup: 0,
-        out: cli.work.join("graph"),
-        stem: stem.clone(),
-        rss_tolerance_kb: 0,
-        rss_tolerance_pct: 0.0,
-    };
     let sc = cli.work.join("hosts.toml");
-    std::fs::write(&sc, soak::scenario_text_with(&cfg, "")?)
+    std::fs::write(&sc, soak::mission_text(cli.ticks, cli.drones, "")?)
         .map_err(|e| format!("{}: {e}", sc.display()))?;
     let parsed = stem_core::scenario::Scenario::load(&sc).map_err(|e| e.to_string())?;
     // The workspace's graph file (the bench runs from the workspace root, or finds it from

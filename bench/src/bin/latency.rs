@@ -107,17 +107,6 @@ fn run(cli: &Cli) -> Result<(), String> {
         ));
     }
     std::fs::create_dir_all(&cli.work).map_err(|e| format!("{}: {e}", cli.work.display()))?;
-    let cfg = soak::Config {
-        ticks: cli.ticks,
-        drones: cli.drones,
-        seed: 1,
-        every: cli.ticks,
-        warmup: 0,
-        out: cli.work.join("graph"),
-        stem: stem.clone(),
-        rss_tolerance_kb: 0,
-        rss_tolerance_pct: 0.0,
-    };
     let sc = match &cli.scenario {
         Some(file) => {
             let parsed = stem_core::scenario::Scenario::load(file).map_err(|e| e.to_string())?;
@@ -132,8 +121,11 @@ fn run(cli: &Cli) -> Result<(), String> {
             file.clone()
         }
         None => {
-            let text =
-                soak::scenario_text_with(&cfg, &format!("\n[lidar]\nrays = {}\n", cli.rays))?;
+            let text = soak::mission_text(
+                cli.ticks,
+                cli.drones,
+                &format!("\n[lidar]\nrays = {}\n", cli.rays),
+            )?;
             let sc = cli.work.join("latency.toml");
             std::fs::write(&sc, text).map_err(|e| format!("{}: {e}", sc.display()))?;
             sc

@@ -1368,6 +1368,33 @@ impl PlanServer {
             &stem_core::supervisor::PlanQuery,
         ) -> stem_core::supervisor::PlanAnswer,
     ) -> Result<usize> {
+        let mut failed = None;
+        let n = self.serve_raw(&mut |req| {
+            let t0 = now_ns();
+            let tick = req.header.tick;
+            let answer = solve(tick, &req.query());
+            let mut resp = PlanResponseMsg::default();
+            if let Err(e) = resp.set(&answer) {
+                failed = Some(e.to_string());
+                return None;
+            }
+            let mut h = Header::new(tick, 0.0, "planner");
+            h.compute_ns = now_ns().saturating_sub(t0);
+            h.stamp_ns = now_ns();
+            resp.header = h;
+            Some(resp)
+        })?;
+        failed.map_or(Ok(n), |e| Err(RuntimeError::Input(e)))
+    }
+
+    /// Answers every waiting request with `answer`, which gets the request as sent and
+    /// returns the response to send as it is (its id set to the request's), or `None` to
+    /// leave the request unanswered (the client asks again). The bridge's side of a planner
+    /// on another host. Returns how many were answered.
+    pub fn serve_raw(
+        &self,
+        answer: &mut dyn FnMut(&PlanRequestMsg) -> Option<PlanResponseMsg>,
+    ) -> Result<usize> {
         let _ = self.request.try_wait(|_| {});
         let mut n = 0;
         while let Some(active) = self
@@ -1375,23 +1402,13 @@ impl PlanServer {
             .receive()
             .map_err(|e| ipc_err("plan server receive", e))?
         {
-            let t0 = now_ns();
-            let q = active.payload().query();
-            let tick = active.payload().header.tick;
-            let id = active.payload().id;
-            let answer = solve(tick, &q);
-            let mut resp = active
-                .loan()
-                .map_err(|e| ipc_err("plan response loan", e))?;
-            resp.payload_mut()
-                .set(&answer)
-                .map_err(|e| RuntimeError::Input(e.to_string()))?;
-            resp.payload_mut().id = id;
-            let mut h = Header::new(tick, 0.0, "planner");
-            h.compute_ns = now_ns().saturating_sub(t0);
-            h.stamp_ns = now_ns();
-            resp.payload_mut().header = h;
-            resp.send().map_err(|e| ipc_err("plan response send", e))?;
+            let Some(mut r) = answer(active.payload()) else {
+                continue;
+            };
+            r.id = active.payload().id;
+            active
+                .send_copy(r)
+                .map_err(|e| ipc_err("plan response send", e))?;
             self.notify_response
                 .notify()
                 .map_err(|e| ipc_err("plan response notify", e))?;

@@ -189,38 +189,6 @@ impl Bus {
     }
 }
 
-impl crate::PlanServer {
-    /// Answers every waiting request with `answer`, which gets the request as sent and
-    /// returns the response to send as it is (its id set to the request's), or `None` to
-    /// leave the request unanswered (the client asks again). The bridge's side of a planner
-    /// on another host. Returns how many were answered.
-    pub fn serve_raw(
-        &self,
-        answer: &mut dyn FnMut(&stem_msgs::PlanRequestMsg) -> Option<stem_msgs::PlanResponseMsg>,
-    ) -> Result<usize> {
-        let _ = self.request.try_wait(|_| {});
-        let mut n = 0;
-        while let Some(active) = self
-            .server
-            .receive()
-            .map_err(|e| ipc_err("plan server receive", e))?
-        {
-            let Some(mut r) = answer(active.payload()) else {
-                continue;
-            };
-            r.id = active.payload().id;
-            active
-                .send_copy(r)
-                .map_err(|e| ipc_err("plan response send", e))?;
-            self.notify_response
-                .notify()
-                .map_err(|e| ipc_err("plan response notify", e))?;
-            n += 1;
-        }
-        Ok(n)
-    }
-}
-
 impl crate::PlanClient {
     /// Sends `req` as it is (a new id) and waits at most `wait` for its response, returned as
     /// it is; `None` when none came or no planner holds the request any more. The bridge's side
