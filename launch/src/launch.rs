@@ -252,9 +252,41 @@ fn parse_fault(s: &str, with_ms: bool) -> Result<(String, u64, u64), CliError> {
     Ok((role.to_string(), tick.parse().map_err(|_| bad())?, ms))
 }
 
-/// Runs `stem launch`; returns the exit code (0 completed, 3 otherwise).
-/// A free TCP port on loopback (for the primary bridge when every host runs here).
+/// A free TCP port on loopback for the primary bridge when every host runs here, outside the
+/// kernel's ephemeral range (`ip_local_port_range`): a port from that range can be handed to
+/// any outgoing connection (another run's bridges connecting to theirs) between this check
+/// and the bridge's bind, which then fails with "address in use". Ports below the range are
+/// only ever taken by an explicit bind. Falls back to a kernel-chosen port.
 fn free_port() -> Result<u16, CliError> {
+    let (lo, hi) = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
+        .ok()
+        .and_then(|t| {
+            let mut it = t.split_whitespace().map(|v| v.parse::<u32>().ok());
+            Some((it.next()??, it.next()??))
+        })
+        .unwrap_or((32768, 60999));
+    let (from, to) = if lo > 11_000 {
+        (10_000, lo - 1)
+    } else {
+        (hi.min(65_000) + 1, 65_535)
+    };
+    if from < to {
+        use std::hash::{BuildHasher, Hasher};
+        let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+        h.write_u32(std::process::id());
+        let mut x = h.finish();
+        for _ in 0..64 {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let port = from + ((x >> 33) % u64::from(to - from + 1)) as u32;
+            if let Ok(port) = u16::try_from(port)
+                && std::net::TcpListener::bind(("127.0.0.1", port)).is_ok()
+            {
+                return Ok(port);
+            }
+        }
+    }
     let l = std::net::TcpListener::bind("127.0.0.1:0")
         .map_err(|e| CliError::Internal(format!("no free port on loopback: {e}")))?;
     l.local_addr()
@@ -432,6 +464,7 @@ fn supervise_host(procs: Vec<Process>, logs: &Path, run: &str, host: &str) -> Re
     }
 }
 
+/// Runs `stem launch`; returns the exit code (0 completed, 3 otherwise).
 pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
     let scenario_path = args.scenario.clone().unwrap_or_else(default_scenario);
     let scenario = Scenario::load(&scenario_path).map_err(|e| CliError::Input(e.to_string()))?;
