@@ -983,6 +983,52 @@ fn quad_form(h: &[f64], d: &[f64]) -> f64 {
     s
 }
 
+/// `prog` solved by Clarabel (the fallback of [`cone_qp::Program::solve`]): primal and dual,
+/// or `None` when Clarabel does not solve it either.
+pub(crate) fn clarabel_solve(prog: &cone_qp::Program) -> Option<(Vec<f64>, Vec<f64>)> {
+    let n = prog.n;
+    let rows = prog.h.len();
+    let (mut pi, mut pj, mut pv) = (Vec::new(), Vec::new(), Vec::new());
+    for i in 0..n {
+        for j in i..n {
+            let v = prog.p[i * n + j];
+            if v != 0.0 {
+                pi.push(i);
+                pj.push(j);
+                pv.push(v);
+            }
+        }
+    }
+    let p = CscMatrix::new_from_triplets(n, n, pi, pj, pv);
+    let (mut ai, mut aj, mut av) = (Vec::new(), Vec::new(), Vec::new());
+    for r in 0..rows {
+        for k in prog.start[r]..prog.start[r + 1] {
+            ai.push(r);
+            aj.push(prog.cols[k]);
+            av.push(prog.vals[k]);
+        }
+    }
+    let a = CscMatrix::new_from_triplets(rows, n, ai, aj, av);
+    let mut cones = vec![SupportedConeT::NonnegativeConeT(prog.nonneg)];
+    cones.extend((0..prog.socs).map(|_| SupportedConeT::SecondOrderConeT(3)));
+    // Iterative refinement stays on: without it the static regularisation leaves residuals
+    // of ~1e-5 on the linearised rows (the penalty entry of the cost amplifies it), and the
+    // SQP stalls slightly infeasible.
+    let settings = DefaultSettings::<f64> {
+        verbose: false,
+        max_iter: 100,
+        ..DefaultSettings::default()
+    };
+    let mut solver = DefaultSolver::new(&p, &prog.q, &a, &prog.h, &cones, settings).ok()?;
+    solver.solve();
+    match solver.solution.status {
+        SolverStatus::Solved | SolverStatus::AlmostSolved => {
+            Some((solver.solution.x.clone(), solver.solution.z.clone()))
+        }
+        _ => None,
+    }
+}
+
 struct Local {
     x: Vec<Vec2>,
     status: LocalStatus,
@@ -1226,7 +1272,7 @@ impl<'a> Problem<'a> {
     }
 
     /// The elastic QP of one SQP step within the box `|d_i| <= radius`. Returns the step
-    /// and the constraints it used, or `None` if Clarabel did not solve it.
+    /// and the constraints it used, or `None` if neither the dense solver nor Clarabel solved it.
     fn qp(&self, e: &Eval, hess: &[f64], radius: f64, mu: f64) -> Option<Qp> {
         let n = self.n;
         let nv = 2 * n;
@@ -1243,128 +1289,66 @@ impl<'a> Problem<'a> {
             .map(|(j, _)| j)
             .collect();
         let ml = used.len();
-        let ns = 1; // one elastic slack shared by every constraint (l-infinity penalty)
-        let nvar = nv + ns;
-        // Objective.
-        let (mut pi, mut pj, mut pv) = (Vec::new(), Vec::new(), Vec::new());
+        // Variables: the step (2n), then one elastic slack shared by every constraint (an
+        // l-infinity penalty).
+        let mut prog = cone_qp::Program::new(nv + 1);
         for i in 0..nv {
-            for j in i..nv {
-                let hij = hess[i * nv + j];
-                if hij != 0.0 {
-                    pi.push(i);
-                    pj.push(j);
-                    pv.push(hij);
-                }
-            }
+            prog.p[i * (nv + 1)..i * (nv + 1) + nv].copy_from_slice(&hess[i * nv..(i + 1) * nv]);
         }
-        let p = CscMatrix::new_from_triplets(nvar, nvar, pi, pj, pv);
-        let mut q = e.grad.clone();
-        q.resize(nvar, mu);
-        // Constraints A x + s = b, s in cones.
-        let (mut ai, mut aj, mut av) = (Vec::new(), Vec::new(), Vec::new());
-        let mut b = Vec::new();
-        let mut row = 0;
+        prog.q[..nv].copy_from_slice(&e.grad);
+        prog.q[nv] = mu;
+        // Rows G x + s = h: -J d - slack <= c per linearised constraint, the slack
+        // nonnegative, the box; then per tether (tether_max + slack, v + d_a - d_b) in the
+        // second-order cone.
+        let mut entries: Vec<(usize, f64)> = Vec::with_capacity(5);
         for &j in &used {
-            // -J d - s <= c
             let l = e.lins[j].get();
+            entries.clear();
             for (drone, g) in [(l.a, l.ga), (l.b, l.gb)] {
                 if let Some(dr) = drone {
-                    for c in 0..2 {
-                        if g[c] != 0.0 {
-                            ai.push(row);
-                            aj.push(2 * dr + c);
-                            av.push(-g[c]);
-                        }
-                    }
+                    entries.push((2 * dr, -g[0]));
+                    entries.push((2 * dr + 1, -g[1]));
                 }
             }
-            ai.push(row);
-            aj.push(nv);
-            av.push(-1.0);
-            b.push(l.value);
-            row += 1;
+            entries.push((nv, -1.0));
+            prog.row(&entries, l.value);
         }
-        for s in 0..ns {
-            ai.push(row);
-            aj.push(nv + s);
-            av.push(-1.0);
-            b.push(0.0);
-            row += 1;
-        }
+        prog.row(&[(nv, -1.0)], 0.0);
         for v in 0..nv {
-            ai.push(row);
-            aj.push(v);
-            av.push(1.0);
-            b.push(radius);
-            row += 1;
-            ai.push(row);
-            aj.push(v);
-            av.push(-1.0);
-            b.push(radius);
-            row += 1;
+            prog.row(&[(v, 1.0)], radius);
+            prog.row(&[(v, -1.0)], radius);
         }
-        let nonneg = row;
+        prog.nonneg = prog.h.len();
         for (idx, &(_, ta, tb)) in self.ends.iter().enumerate() {
-            // (tether_max + s, v + d_a - d_b) in the second-order cone.
-            ai.push(row);
-            aj.push(nv);
-            av.push(-1.0);
-            b.push(self.cfg.tether_max);
-            row += 1;
+            prog.row(&[(nv, -1.0)], self.cfg.tether_max);
             for c in 0..2 {
+                entries.clear();
                 if let Some(i) = ta {
-                    ai.push(row);
-                    aj.push(2 * i + c);
-                    av.push(-1.0);
+                    entries.push((2 * i + c, -1.0));
                 }
                 if let Some(j) = tb {
-                    ai.push(row);
-                    aj.push(2 * j + c);
-                    av.push(1.0);
+                    entries.push((2 * j + c, 1.0));
                 }
-                b.push(e.tethers[idx][c]);
-                row += 1;
+                prog.row(&entries, e.tethers[idx][c]);
             }
         }
-        let a = CscMatrix::new_from_triplets(row, nvar, ai, aj, av);
-        let mut cones = vec![SupportedConeT::NonnegativeConeT(nonneg)];
-        cones.extend(
-            self.ends
-                .iter()
-                .map(|_| SupportedConeT::SecondOrderConeT(3)),
-        );
-        // Iterative refinement stays on: without it the static regularisation leaves
-        // residuals of ~1e-5 on the linearised rows (the penalty entry of the cost amplifies
-        // it), and the SQP stalls slightly infeasible.
-        let settings = DefaultSettings::<f64> {
-            verbose: false,
-            max_iter: 100,
-            ..DefaultSettings::default()
+        prog.socs = self.ends.len();
+        let (x, z) = match prog.solve() {
+            Some(sol) => (sol.x, sol.z),
+            None => clarabel_solve(&prog)?,
         };
-        let mut solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings).ok()?;
-        solver.solve();
-        match solver.solution.status {
-            SolverStatus::Solved | SolverStatus::AlmostSolved => {
-                let d: Vec<f64> = solver.solution.x[..nv]
-                    .iter()
-                    .map(|v| v.clamp(-radius, radius))
-                    .collect();
-                let lambda: Vec<f64> = solver.solution.z[..ml].iter().map(|z| z.max(0.0)).collect();
-                let slack = solver.solution.x[nv..]
-                    .iter()
-                    .fold(0.0_f64, |m, v| m.max(*v));
-                if d.iter().all(|v| v.is_finite()) {
-                    Some(Qp {
-                        d,
-                        used,
-                        lambda,
-                        slack,
-                    })
-                } else {
-                    None
-                }
-            }
-            _ => None,
+        let d: Vec<f64> = x[..nv].iter().map(|v| v.clamp(-radius, radius)).collect();
+        let lambda: Vec<f64> = z[..ml].iter().map(|z| z.max(0.0)).collect();
+        let slack = x[nv..].iter().fold(0.0_f64, |m, v| m.max(*v));
+        if d.iter().all(|v| v.is_finite()) {
+            Some(Qp {
+                d,
+                used,
+                lambda,
+                slack,
+            })
+        } else {
+            None
         }
     }
 
@@ -1852,7 +1836,9 @@ impl Grid {
             let p = self.center(c);
             let mut d = self.cap;
             for e in &cfg.obstacles {
-                if (p - e.center()).norm() <= e.bounding_radius() + self.cap {
+                // The centre distance less the bounding radius is a lower bound on the signed
+                // distance: an ellipse whose bound is not below `d` cannot lower it.
+                if (p - e.center()).norm() - e.bounding_radius() < d {
                     d = d.min(e.signed_distance(p));
                 }
             }
@@ -1997,6 +1983,8 @@ mod vec2_list {
         Ok(a.into_iter().map(|p| Vec2::new(p[0], p[1])).collect())
     }
 }
+
+mod cone_qp;
 
 #[cfg(test)]
 mod tests;
