@@ -1,0 +1,391 @@
+//! The ellipse LP (3.16-3.26): the exact two-variable solver and Clarabel's, for comparison.
+
+use super::*;
+
+/// An optimal point of the ellipse LP.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LpSolution {
+    /// `1/a^2`, along the tether.
+    pub k1: f64,
+    /// `1/b^2`, across the tether.
+    pub k2: f64,
+}
+
+impl LpSolution {
+    /// The objective `k1 + k2` (3.16a).
+    pub fn objective(&self) -> f64 {
+        self.k1 + self.k2
+    }
+
+    /// Semi-axes `(a, b)`.
+    pub fn semi_axes(&self) -> (f64, f64) {
+        (1.0 / self.k1.sqrt(), 1.0 / self.k2.sqrt())
+    }
+}
+
+/// Solves the LP (3.16-3.26) exactly. `local` are the readings in the tether frame (origin at
+/// the midpoint, x along the tether), the drones are at `(+-half_length, 0)`:
+///
+/// `min k1 + k2` s.t. `k1 x^2 + k2 y^2 >= 1` for every reading, `k1 half_length^2 <= 1` (both
+/// drones inside), `k1 q^2 <= k2`, `k1, k2 >= k_min`.
+///
+/// Returns `None` when infeasible (a reading on the open segment between the drones or at the
+/// midpoint). For fixed `k1` the best `k2` is the largest of the lower bounds, a convex
+/// piecewise-linear function of `k1`; the solver walks its breakpoints from the smallest
+/// feasible `k1` while the objective decreases. Exact up to rounding (no tolerance); `O(n)` per
+/// breakpoint, a handful of breakpoints in practice. Allocates one buffer of `n` lines.
+pub fn solve_ellipse_lp(
+    local: &[Vec2],
+    half_length: f64,
+    q: f64,
+    k_min: f64,
+) -> Option<LpSolution> {
+    lp_exact(local, half_length, q, k_min, &mut LpScratch::default())
+}
+
+pub(super) fn lp_exact(
+    local: &[Vec2],
+    half_length: f64,
+    q: f64,
+    k_min: f64,
+    scratch: &mut LpScratch,
+) -> Option<LpSolution> {
+    let (lo, hi) = lp_lines(local, half_length, q, k_min, &mut scratch.lines)?;
+    if scratch.lines.len() >= PRUNE_LINES
+        && let Some(sol) = walk_pruned(scratch, lo, hi)
+    {
+        return Some(sol);
+    }
+    Some(walk(&scratch.lines, lo, hi))
+}
+
+/// The LP of [`lp_exact`] as lines `k2 >= c + m k1` (into `lines`, reading order, then the
+/// bounds `k_min` and `q^2 k1`) and the interval `[lo, hi]` of feasible `k1`; `None` when
+/// infeasible.
+pub(super) fn lp_lines(
+    local: &[Vec2],
+    half_length: f64,
+    q: f64,
+    k_min: f64,
+    lines: &mut Vec<(f64, f64)>,
+) -> Option<(f64, f64)> {
+    // Lower bounds of k2 as lines k2 >= c + m k1.
+    lines.clear();
+    let mut lo = k_min;
+    for p in local {
+        let (x2, y2) = (p.x * p.x, p.y * p.y);
+        if y2 > 0.0 {
+            lines.push((1.0 / y2, -x2 / y2));
+        } else if x2 > 0.0 {
+            lo = lo.max(1.0 / x2);
+        } else {
+            return None;
+        }
+    }
+    lines.push((k_min, 0.0));
+    lines.push((0.0, q * q));
+    let hi = if half_length > 0.0 {
+        1.0 / (half_length * half_length)
+    } else {
+        f64::INFINITY
+    };
+    // Also rejects NaN bounds.
+    if lo
+        .partial_cmp(&hi)
+        .is_none_or(|o| o == std::cmp::Ordering::Greater)
+    {
+        return None;
+    }
+    Some((lo, hi))
+}
+
+/// [`lp_exact`] without the pruning: the reference the tests compare it with.
+#[cfg(test)]
+pub(super) fn lp_exact_unpruned(
+    local: &[Vec2],
+    half_length: f64,
+    q: f64,
+    k_min: f64,
+) -> Option<LpSolution> {
+    let mut lines = Vec::new();
+    let (lo, hi) = lp_lines(local, half_length, q, k_min, &mut lines)?;
+    Some(walk(&lines, lo, hi))
+}
+
+/// From this many lines on, [`lp_exact`] first drops the lines that can never be active
+/// ([`walk_pruned`]); below it the walk is cheap anyway.
+pub(super) const PRUNE_LINES: usize = 1024;
+
+/// How much wider the margin at a line's own breakpoints is in [`walk_pruned`].
+pub(super) const OWN_MARGIN: f64 = 1e3;
+
+/// Reused buffers of [`lp_exact`].
+#[derive(Clone, Debug, Default)]
+pub(super) struct LpScratch {
+    /// Every lower bound `k2 >= c + m k1`, in reading order.
+    pub(super) lines: Vec<(f64, f64)>,
+    /// Line indices sorted by slope.
+    pub(super) order: Vec<u32>,
+    /// The upper envelope, by increasing slope.
+    pub(super) env: Vec<(f64, f64)>,
+    /// The lines [`walk_pruned`] keeps, in reading order.
+    pub(super) kept: Vec<(f64, f64)>,
+    /// The envelope's breakpoints: position, value, largest terms.
+    pub(super) bps: Vec<(f64, f64, f64)>,
+    /// Breakpoint indices by decreasing terms.
+    pub(super) by_terms: Vec<u32>,
+}
+
+/// [`walk`] on the lines that can matter, with bit for bit the same answer (issue 23: at 1440
+/// beams a pair has about 1800 lines and the walk about 140 breakpoints, each a pass over
+/// every line). The upper envelope of all lines is built in `O(n log n)` (lines by slope, the
+/// usual hull of lines). A line is dropped only when it lies below the envelope, over the whole
+/// of `[lo, hi]`, by more than 1e-9 of the largest terms `|c| + |m k|` of the envelope lines
+/// there: a million times what rounding can move a value or an intersection with those lines,
+/// so it can never be the walk's active line, its next breakpoint (even where a steep line of
+/// huge terms, from a reading almost on the tether's axis, makes every intersection with it
+/// equal to rounding) nor the final maximum. `envelope - line` is convex, so its minimum is at
+/// the breakpoint where the envelope's slope passes the line's, found by bisection and checked
+/// with a margin a thousand times wider; breakpoints of larger terms than that are checked one
+/// by one, and the ends of the interval always. The answer is then checked against every line
+/// at both ends of the walk (the maximum at `lo` and at the final `k1`); `None` on a mismatch,
+/// and the caller runs the full walk.
+pub(super) fn walk_pruned(s: &mut LpScratch, lo: f64, hi: f64) -> Option<LpSolution> {
+    let LpScratch {
+        lines,
+        order,
+        env,
+        kept,
+        bps,
+        by_terms,
+    } = s;
+    order.clear();
+    order.extend(0..lines.len() as u32);
+    order.sort_unstable_by(|&a, &b| {
+        let (la, lb) = (lines[a as usize], lines[b as usize]);
+        la.1.total_cmp(&lb.1).then(la.0.total_cmp(&lb.0))
+    });
+    // Upper envelope (max) of the lines: increasing slope; of equal slopes the highest.
+    env.clear();
+    let cross = |a: (f64, f64), b: (f64, f64)| (a.0 - b.0) / (b.1 - a.1);
+    for (n, &i) in order.iter().enumerate() {
+        let l = lines[i as usize];
+        if let Some(&nx) = order.get(n + 1)
+            && lines[nx as usize].1 == l.1
+        {
+            continue; // a higher line of the same slope follows
+        }
+        while env.len() >= 2 {
+            let (a, b) = (env[env.len() - 2], env[env.len() - 1]);
+            if cross(a, l) <= cross(a, b) {
+                env.pop();
+            } else {
+                break;
+            }
+        }
+        env.push(l);
+    }
+    if env.is_empty() || !lo.is_finite() {
+        return None;
+    }
+    let h = env.len();
+    let at = |l: (f64, f64), x: f64| l.0 + l.1 * x;
+    let terms = |l: (f64, f64), x: f64| l.0.abs() + (l.1 * x).abs();
+    // Breakpoint u, where env[u] hands over to env[u + 1], clipped to [lo, hi], with the
+    // envelope's value there and the largest terms of the two lines.
+    bps.clear();
+    for u in 0..h.saturating_sub(1) {
+        let (a, b) = (env[u], env[u + 1]);
+        let x = (a.0 - b.0) / (b.1 - a.1);
+        let x = if x.is_nan() { lo } else { x.clamp(lo, hi) };
+        if x.is_finite() {
+            bps.push((x, at(a, x).max(at(b, x)), terms(a, x).max(terms(b, x))));
+        }
+    }
+    // The breakpoints by decreasing terms: the few with large terms (near-axis readings make
+    // lines of huge coefficients) are checked against every line.
+    by_terms.clear();
+    by_terms.extend(0..bps.len() as u32);
+    by_terms.sort_unstable_by(|&a, &b| bps[b as usize].2.total_cmp(&bps[a as usize].2));
+    let ends = [lo, hi].map(|x| {
+        let (v, m) = env.iter().fold((f64::NEG_INFINITY, 0.0_f64), |(v, m), &e| {
+            (v.max(at(e, x)), m.max(terms(e, x)))
+        });
+        (x, v, m)
+    });
+    let near = |l: (f64, f64), &(x, env_v, env_m): &(f64, f64, f64)| {
+        at(l, x) >= env_v - (1e-9 * (env_m + terms(l, x)) + f64::MIN_POSITIVE)
+    };
+    kept.clear();
+    for &l in lines.iter() {
+        // `envelope - l` is convex: its minimum is at the breakpoint where the envelope's
+        // slope passes l's (the first envelope line at least as steep is env[t]).
+        let t = env.partition_point(|e| e.1 < l.1);
+        let own = t.saturating_sub(2)..(t + 1).min(bps.len());
+        // There the margin is taken a thousand times larger, so that it covers the margin of
+        // every breakpoint whose terms are up to a thousand times those near the minimum
+        // (`g` is nowhere below its minimum); breakpoints of larger terms still are checked
+        // one by one (the few of near-axis lines).
+        let own_terms = bps[own.clone()].iter().fold(0.0_f64, |m, p| m.max(p.2));
+        let wide = |p: &(f64, f64, f64)| near(l, &(p.0, p.1, OWN_MARGIN * p.2.max(own_terms)));
+        let mut keep =
+            ends.iter().any(|p| p.0.is_finite() && near(l, p)) || bps[own].iter().any(wide);
+        if !keep {
+            for &b in by_terms.iter() {
+                let p = &bps[b as usize];
+                if p.2 <= OWN_MARGIN * own_terms {
+                    break;
+                }
+                if near(l, p) {
+                    keep = true;
+                    break;
+                }
+            }
+        }
+        if keep {
+            kept.push(l);
+        }
+    }
+    let sol = walk(kept, lo, hi);
+    // Both ends of the walk against every line.
+    let max_at = |ls: &[(f64, f64)], x: f64| {
+        ls.iter()
+            .map(|&l| at(l, x))
+            .fold(f64::NEG_INFINITY, f64::max)
+    };
+    (max_at(lines, sol.k1) == sol.k2 && max_at(lines, lo) == max_at(kept, lo)).then_some(sol)
+}
+
+/// The breakpoint walk of [`lp_exact`] on `lines` over `[lo, hi]`.
+pub(super) fn walk(lines: &[(f64, f64)], lo: f64, hi: f64) -> LpSolution {
+    // The active line at lo (ties: the steeper one, which stays active to the right).
+    let mut k = lo;
+    let (mut ca, mut ma) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
+    let mut best = f64::NEG_INFINITY;
+    for &(c, m) in lines.iter() {
+        let v = c + m * k;
+        if v > best || (v == best && m > ma) {
+            best = v;
+            ca = c;
+            ma = m;
+        }
+    }
+    // Walk right while the objective's slope 1 + ma is negative. Every step strictly increases
+    // the active slope, so at most n steps.
+    while 1.0 + ma < 0.0 && k < hi {
+        let va = ca + ma * k;
+        let mut next_k = f64::INFINITY;
+        let mut next = (ca, ma);
+        for &(c, m) in lines.iter() {
+            if m <= ma {
+                continue;
+            }
+            let kj = if c + m * k >= va {
+                k
+            } else {
+                (ca - c) / (m - ma)
+            };
+            if kj < next_k || (kj == next_k && m > next.1) {
+                next_k = kj;
+                next = (c, m);
+            }
+        }
+        if next_k >= hi {
+            k = hi;
+            break;
+        }
+        k = next_k.max(k);
+        (ca, ma) = next;
+    }
+    let k2 = lines
+        .iter()
+        .map(|&(c, m)| c + m * k)
+        .fold(f64::NEG_INFINITY, f64::max);
+    LpSolution { k1: k, k2 }
+}
+
+/// Result of [`solve_ellipse_lp_clarabel`].
+#[derive(Clone, Debug, PartialEq)]
+pub enum ClarabelLp {
+    /// Solved (or almost solved) to the tightened tolerances.
+    Solved(LpSolution),
+    /// Clarabel found a certificate of primal infeasibility.
+    Infeasible,
+    /// Any other status, or a setup error, as text.
+    Failed(String),
+}
+
+/// The same LP as [`solve_ellipse_lp`] in the matrix form of (3.26), `A k <= b`, solved by
+/// Clarabel with tolerances tightened to 1e-12 (no warm start). Kept to cross-check the exact
+/// solver; about two orders of magnitude slower.
+pub fn solve_ellipse_lp_clarabel(
+    local: &[Vec2],
+    half_length: f64,
+    q: f64,
+    k_min: f64,
+) -> ClarabelLp {
+    use clarabel::algebra::CscMatrix;
+    use clarabel::solver::{
+        DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,
+    };
+    let n_r = local.len();
+    let m = n_r + 5;
+    // Column-major A: rows 0..n_r readings (A1), 2 drones (A2), 3 rows of A3.
+    let mut colptr = vec![0usize];
+    let mut rowval = Vec::with_capacity(2 * m);
+    let mut nzval = Vec::with_capacity(2 * m);
+    let h2 = half_length * half_length;
+    let push = |row: usize, v: f64, rowval: &mut Vec<usize>, nzval: &mut Vec<f64>| {
+        if v != 0.0 {
+            rowval.push(row);
+            nzval.push(v);
+        }
+    };
+    for (i, p) in local.iter().enumerate() {
+        push(i, -p.x * p.x, &mut rowval, &mut nzval);
+    }
+    push(n_r, h2, &mut rowval, &mut nzval);
+    push(n_r + 1, h2, &mut rowval, &mut nzval);
+    push(n_r + 2, -1.0, &mut rowval, &mut nzval);
+    push(n_r + 4, q * q, &mut rowval, &mut nzval);
+    colptr.push(rowval.len());
+    for (i, p) in local.iter().enumerate() {
+        push(i, -p.y * p.y, &mut rowval, &mut nzval);
+    }
+    push(n_r + 3, -1.0, &mut rowval, &mut nzval);
+    push(n_r + 4, -1.0, &mut rowval, &mut nzval);
+    colptr.push(rowval.len());
+    let a = CscMatrix::new(m, 2, colptr, rowval, nzval);
+    let mut b = vec![-1.0; n_r];
+    b.extend_from_slice(&[1.0, 1.0, -k_min, -k_min, 0.0]);
+    let p = CscMatrix::<f64>::zeros((2, 2));
+    let cost = [1.0, 1.0];
+    let cones = [NonnegativeConeT(m)];
+    let settings = match DefaultSettingsBuilder::default()
+        .verbose(false)
+        .tol_gap_abs(1e-12)
+        .tol_gap_rel(1e-12)
+        .tol_feas(1e-12)
+        .max_iter(200)
+        .build()
+    {
+        Ok(s) => s,
+        Err(e) => return ClarabelLp::Failed(e.to_string()),
+    };
+    let mut solver = match DefaultSolver::new(&p, &cost, &a, &b, &cones, settings) {
+        Ok(s) => s,
+        Err(e) => return ClarabelLp::Failed(e.to_string()),
+    };
+    solver.solve();
+    let sol = &solver.solution;
+    match sol.status {
+        SolverStatus::Solved | SolverStatus::AlmostSolved => ClarabelLp::Solved(LpSolution {
+            k1: sol.x[0],
+            k2: sol.x[1],
+        }),
+        SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+            ClarabelLp::Infeasible
+        }
+        s => ClarabelLp::Failed(format!("{s:?}")),
+    }
+}
