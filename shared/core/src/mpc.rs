@@ -675,6 +675,41 @@ const PAD_SLACK: usize = 6;
 /// Solves with more than [`PAD_SLACK`] unused rows before a reservation shrinks.
 const PAD_PATIENCE: usize = 10;
 
+/// The triplets `(rows, columns, values)` of a sparse matrix.
+type Triplets = (Vec<usize>, Vec<usize>, Vec<f64>);
+
+/// The program being built (the workspace's row buffers) and what every block of rows needs.
+struct Build<'a> {
+    lay: Layout,
+    x0: &'a [DroneState],
+    /// The margin every bound keeps (`MpcConfig::margin`).
+    m: f64,
+    /// Record the distance rows for an exported program.
+    capture: bool,
+    eq: &'a mut Rows,
+    ineq: &'a mut Rows,
+    soc: &'a mut Rows,
+    soc_dims: &'a mut Vec<usize>,
+    caps: &'a mut Vec<[Reservation; 3]>,
+    min_rows: &'a mut Vec<MinDistanceRow>,
+}
+
+/// What the rows of every predicted sample share ([`Mpc::samples`]).
+struct Samples {
+    /// Substep indices of the inner instants of a predicted interval.
+    inner: Vec<usize>,
+    /// Per drone: the polygon edges its largest reach box can touch, with margin and inset.
+    pred_hs: Vec<Vec<(Halfspace, f64, f64)>>,
+    /// Per drone: the reserved count of those rows.
+    pred_rows: Vec<usize>,
+    /// Pairs of drones (not consecutive) the reach boxes can bring together: `(i, k, now)`.
+    near_pairs: Vec<(usize, usize, f64)>,
+    /// Drones other than Nd the reach box can bring near the GS: `(i, now)`.
+    gs_pairs: Vec<(usize, f64)>,
+    /// The reach box of the first sample.
+    first_r: f64,
+}
+
 /// Variable layout of the conic program.
 struct Layout {
     nd: usize,
@@ -1773,55 +1808,13 @@ impl Mpc {
         let lay = Layout { nd, n };
         let nz = lay.len();
         let m = cfg.margin;
-        let (kp, kv) = (cfg.model.k_pos, cfg.model.k_vel);
         let x0 = input.states;
         let u_prev: Vec<Vec2> = match &self.last_u {
             Some(u) if u.len() == nd => u.clone(),
             _ => x0.iter().map(|s| s.p).collect(),
         };
 
-        // Cost.
-        let mut pi = Vec::new();
-        let mut pj = Vec::new();
-        let mut pv = Vec::new();
-        let mut q = vec![0.0; nz];
-        let qw = cfg.q_weight;
-        let tu = cfg.tu_weight;
-        for j in 1..=n {
-            for i in 0..nd {
-                for c in 0..2 {
-                    let k = lay.x(j, i, c);
-                    pi.push(k);
-                    pj.push(k);
-                    pv.push(2.0 * qw);
-                    q[k] -= 2.0 * qw * input.goals[i][c];
-                }
-            }
-        }
-        for j in 0..n {
-            for i in 0..nd {
-                for c in 0..2 {
-                    let k = lay.u(j, i, c);
-                    // Diagonal: one rate term with the previous input, one with the next.
-                    let mut diag = 2.0 * tu;
-                    if j + 1 < n {
-                        diag += 2.0 * tu;
-                    }
-                    pi.push(k);
-                    pj.push(k);
-                    pv.push(diag);
-                    if j == 0 {
-                        q[k] -= 2.0 * tu * u_prev[i][c];
-                    } else {
-                        let kprev = lay.u(j - 1, i, c);
-                        pi.push(kprev);
-                        pj.push(k);
-                        pv.push(-2.0 * tu);
-                    }
-                }
-            }
-        }
-        let p_tri = (pi, pj, pv);
+        let (p_tri, q) = self.cost_terms(&lay, input, &u_prev);
 
         let Workspace {
             eq,
@@ -1846,445 +1839,50 @@ impl Mpc {
         soc_dims.clear();
         caps.resize(nd, [Reservation::default(); 3]);
 
-        // Dynamics (3.32b): x(j+1) = F x(j) + G u(j).
-        let f = &self.tick_f;
-        let g = &self.tick_g;
-        for j in 0..if cfg.condensed { 0 } else { n } {
-            for i in 0..nd {
-                let xi = x0[i].to_vector();
-                // The structural zeros of F and G (the axes are decoupled) are left out; they
-                // are the same at every tick.
-                for r in 0..4 {
-                    eq.add(lay.x(j + 1, i, r), 1.0);
-                    for c in 0..2 {
-                        if g[(r, c)] != 0.0 {
-                            eq.add(lay.u(j, i, c), -g[(r, c)]);
-                        }
-                    }
-                    let mut rhs = 0.0;
-                    if j == 0 {
-                        rhs = (f.row(r) * xi)[0];
-                    } else {
-                        for c in 0..4 {
-                            if f[(r, c)] != 0.0 {
-                                eq.add(lay.x(j, i, c), -f[(r, c)]);
-                            }
-                        }
-                    }
-                    eq.end(rhs);
-                }
-            }
-        }
-        // Terminal rest (3.32j).
-        for i in 0..nd {
-            for c in 2..4 {
-                eq.push(&[(lay.x(n, i, c), 1.0)], 0.0);
-            }
-        }
-
+        let mut rows = Build {
+            lay: Layout { nd, n },
+            x0,
+            m,
+            capture,
+            eq,
+            ineq,
+            soc,
+            soc_dims,
+            caps,
+            min_rows,
+        };
+        self.dynamics_rows(&mut rows);
         // Each drone's constraint set: the non-redundant edges of the polygons of its tethers.
         let drone_hs: Vec<Vec<Halfspace>> =
             (0..nd).map(|i| drone_halfspaces(polys, i, nd)).collect();
-
-        // The applied interval, exactly at every substep.
-        for i in 0..nd {
-            let xi = x0[i].to_vector();
-            for c in 0..2 {
-                let (lo, hi) = self.applied_interval(&x0[i], c);
-                ineq.push(&[(lay.u(0, i, c), 1.0)], hi);
-                ineq.push(&[(lay.u(0, i, c), -1.0)], -lo);
-            }
-            // Polygons of both tethers of drone i over the applied interval.
-            {
-                let first = ineq.len();
-                for h in &drone_hs[i] {
-                    // The margin applies to u itself: dividing it by the small gains of the
-                    // first substeps would demand centimetres of room from a drone at rest on
-                    // an edge.
-                    if let Some(best) = self.applied_edge_bound(&xi, h) {
-                        ineq.push(
-                            &[(lay.u(0, i, 0), h.n.x), (lay.u(0, i, 1), h.n.y)],
-                            best - m,
-                        );
-                    }
-                }
-                let rows = reserve_rows(&mut caps[i][0], ineq.len() - first);
-                while ineq.len() < first + rows {
-                    ineq.push(&[(lay.u(0, i, 0), 0.0), (lay.u(0, i, 1), 0.0)], 1.0);
-                }
-            }
-        }
-        // The tether cones of the applied interval (see `applied_tether_cones`).
-        for (i, other, t, d, _) in self.applied_tether_cones(x0) {
-            // |fa - fb + gain (ua - ub)| <= L   <=>   [L/gain; (ua - ub) + (fa - fb)/gain] in SOC.
-            soc.push(&[], t);
-            for c in 0..2 {
-                soc.add(lay.u(0, i, c), -1.0);
-                if let Some(o) = other {
-                    soc.add(lay.u(0, o, c), 1.0);
-                }
-                soc.end(d[c]);
-            }
-            soc_dims.push(3);
-        }
-
+        self.applied_rows(&mut rows, &drone_hs);
         // Predicted samples j = 1..N.
-        let k_in = cfg.inner_samples;
-        let inner: Vec<usize> = (1..=k_in)
-            .map(|r| r * cfg.substeps / (k_in + 1))
-            .filter(|&s| s > 0)
-            .collect();
-        // The polygon rows of the predicted samples: the edges the largest reach box (j = N)
-        // can touch, each with its margin, at every sample (at an earlier sample, with a smaller
-        // box, an edge the box cannot touch is redundant: the same rows at every sample keep the
-        // sparsity pattern fixed at no cost in exactness), padded to the reserved count.
-        let last_box = reach_box(cfg, n as f64 * cfg.ts);
-        let pred_hs: Vec<Vec<(Halfspace, f64, f64)>> = (0..nd)
-            .map(|i| {
-                let p0 = x0[i].p;
-                drone_hs[i]
-                    .iter()
-                    .filter_map(|h| {
-                        // The predicted margin never asks for more than half the room the drone
-                        // has now: a drone near an edge may still close in on it (halving its
-                        // distance each tick at most), one farther away keeps the whole margin.
-                        let room = (h.b - h.n.dot(&p0)).max(0.0);
-                        let pm = m + cfg.predicted_margin.min(0.5 * room);
-                        let inset = self.inset_of(polys, i, h);
-                        let l1 = h.n.x.abs() + h.n.y.abs();
-                        (h.n.dot(&p0) + last_box * l1 > h.b - pm - inset).then_some((*h, pm, inset))
-                    })
-                    .collect()
-            })
-            .collect();
-        let pred_rows: Vec<usize> = (0..nd)
-            .map(|i| reserve_rows(&mut caps[i][1], pred_hs[i].len()))
-            .collect();
-        let near_pairs = self.other_pairs(x0, 2.0 * SQRT_2 * last_box);
-        let gs_pairs: Vec<(usize, f64)> = (0..nd.saturating_sub(1))
-            .map(|i| (i, (x0[i].p - cfg.ground_station).norm()))
-            .filter(|&(_, d)| d < cfg.gs_keep_out + m + SQRT_2 * last_box)
-            .collect();
-        let first_r = reach_box(cfg, cfg.ts);
+        let samples = self.samples(&mut rows, polys, &drone_hs);
         for j in 1..=n {
-            let t = j as f64 * cfg.ts;
-            let box_r = reach_box(cfg, t);
             for i in 0..nd {
-                let p0 = x0[i].p;
-                // Velocity bounds (3.48); at j = N the terminal rest fixes them.
-                if j < n {
-                    for c in 2..4 {
-                        ineq.push(&[(lay.x(j, i, c), 1.0)], cfg.v_max - m);
-                        ineq.push(&[(lay.x(j, i, c), -1.0)], cfg.v_max - m);
-                    }
-                    // Acceleration at the start of interval j (3.47).
-                    for c in 0..2 {
-                        let coeffs = [
-                            (lay.u(j, i, c), kv * kp),
-                            (lay.x(j, i, c), -kv * kp),
-                            (lay.x(j, i, c + 2), -kv),
-                        ];
-                        ineq.push(&coeffs, cfg.a_max - m);
-                        let neg: Vec<(usize, f64)> = coeffs.iter().map(|&(k, v)| (k, -v)).collect();
-                        ineq.push(&neg, cfg.a_max - m);
-                    }
-                }
-                // Reach box (makes pruning exact).
-                for c in 0..2 {
-                    ineq.push(&[(lay.x(j, i, c), 1.0)], p0[c] + box_r);
-                    ineq.push(&[(lay.x(j, i, c), -1.0)], -(p0[c] - box_r));
-                }
-                // Polygons (visibility rule), pruned to the edges the box can reach, at the
-                // sample and at instants inside the interval that starts there.
-                let first = ineq.len();
-                for (h, pm, inset) in &pred_hs[i] {
-                    ineq.push(
-                        &[(lay.x(j, i, 0), h.n.x), (lay.x(j, i, 1), h.n.y)],
-                        self.inset_bound(h, *pm, *inset, p0, j),
-                    );
-                }
-                while ineq.len() < first + pred_rows[i] {
-                    ineq.push(&[(lay.x(j, i, 0), 0.0), (lay.x(j, i, 1), 0.0)], 1.0);
-                }
-                let next_r = reach_box(cfg, t + cfg.ts);
-                if !inner.is_empty() {
-                    for h in &drone_hs[i] {
-                        let room = (h.b - h.n.dot(&p0)).max(0.0);
-                        let pm = m + cfg.predicted_margin.min(0.5 * room);
-                        let l1 = h.n.x.abs() + h.n.y.abs();
-                        // Inner instants of every predicted interval: a plan constrained only at
-                        // the samples could commit to a speed towards an edge that no input can
-                        // stop within the edge once the interval becomes the applied one.
-                        if j == n || h.n.dot(&p0) + next_r * l1 <= h.b - pm {
-                            continue;
-                        }
-                        for &sidx in &inner {
-                            let (fs, gs) = &self.sub[sidx];
-                            ineq.push(
-                                &[
-                                    (lay.x(j, i, 0), h.n.x * fs[(0, 0)]),
-                                    (lay.x(j, i, 2), h.n.x * fs[(0, 2)]),
-                                    (lay.x(j, i, 1), h.n.y * fs[(1, 1)]),
-                                    (lay.x(j, i, 3), h.n.y * fs[(1, 3)]),
-                                    (lay.u(j, i, 0), h.n.x * gs[(0, 0)]),
-                                    (lay.u(j, i, 1), h.n.y * gs[(1, 1)]),
-                                ],
-                                h.b - pm,
-                            );
-                        }
-                    }
-                }
-                // The end of the applied interval, where the tail would start: the drone can
-                // still brake within each edge near it, `n . p + c sum_c (n_c v_c)+ <= b - m`
-                // with `c` = [`Mpc::brake`] (each axis brakes on its own and overshoots by at
-                // most `c |v_c|`; the positive parts are one row per sign pattern). A plan
-                // constrained only at the samples could end the tick heading out of an edge
-                // faster than any reference can stop (sweep-s13-d16-0000: 1.5 mm inside at
-                // 0.13 m/s; the last feasible set was infeasible the next tick, and so was
-                // every branch of the filter). Never asked beyond what the drone needs now.
-                if j == 1 && n > 1 {
-                    let first = ineq.len();
-                    let c = self.brake;
-                    let v0 = x0[i].v;
-                    for h in &drone_hs[i] {
-                        let l1 = h.n.x.abs() + h.n.y.abs();
-                        if h.n.dot(&p0) + (first_r + c * cfg.v_max) * l1 <= h.b - m {
-                            continue;
-                        }
-                        let need_now =
-                            h.n.dot(&p0) + c * ((h.n.x * v0.x).max(0.0) + (h.n.y * v0.y).max(0.0));
-                        let bound = (h.b - m).max(need_now);
-                        for (wx, wy) in [(1.0, 0.0), (0.0, 1.0), (1.0, 1.0)] {
-                            ineq.push(
-                                &[
-                                    (lay.x(j, i, 0), h.n.x),
-                                    (lay.x(j, i, 1), h.n.y),
-                                    (lay.x(j, i, 2), wx * c * h.n.x),
-                                    (lay.x(j, i, 3), wy * c * h.n.y),
-                                ],
-                                bound,
-                            );
-                        }
-                    }
-                    let rows = reserve_rows(&mut caps[i][2], ineq.len() - first);
-                    while ineq.len() < first + rows {
-                        ineq.push(
-                            &[
-                                (lay.x(j, i, 0), 0.0),
-                                (lay.x(j, i, 1), 0.0),
-                                (lay.x(j, i, 2), 0.0),
-                                (lay.x(j, i, 3), 0.0),
-                            ],
-                            1.0,
-                        );
-                    }
-                }
+                self.drone_sample_rows(&mut rows, &drone_hs, &samples, j, i);
             }
-            // Drone Nd keeps d_min from the GS as from a drone (beyond the thesis: a drone
-            // parked on the GS would sit on its winch), linearised the same way.
-            {
-                let i = nd - 1;
-                let dir =
-                    lin_direction(lin[j][i] - cfg.ground_station, x0[i].p - cfg.ground_station);
-                if capture {
-                    min_rows.push(MinDistanceRow {
-                        row: eq.len() + ineq.len(),
-                        a: [lay.x(j, i, 0), lay.x(j, i, 1)],
-                        b: None,
-                        point: [cfg.ground_station.x, cfg.ground_station.y],
-                        distance: cfg.d_min + m,
-                    });
-                }
-                let dmin = self.d_min_at(j, (x0[i].p - cfg.ground_station).norm());
-                ineq.push(
-                    &[(lay.x(j, i, 0), -dir.x), (lay.x(j, i, 1), -dir.y)],
-                    -(dmin + m) - dir.dot(&cfg.ground_station),
-                );
-            }
-            // Minimum distance between consecutive drones (3.32h), linearised.
-            for i in 0..nd.saturating_sub(1) {
-                let dir = lin_direction(lin[j][i] - lin[j][i + 1], x0[i].p - x0[i + 1].p);
-                if capture {
-                    min_rows.push(MinDistanceRow {
-                        row: eq.len() + ineq.len(),
-                        a: [lay.x(j, i, 0), lay.x(j, i, 1)],
-                        b: Some([lay.x(j, i + 1, 0), lay.x(j, i + 1, 1)]),
-                        point: [0.0; 2],
-                        distance: cfg.d_min + m,
-                    });
-                }
-                // dir . (p_i - p_{i+1}) >= d_min (+ the robust margin).
-                let dmin = self.d_min_at(j, (x0[i].p - x0[i + 1].p).norm());
-                ineq.push(
-                    &[
-                        (lay.x(j, i, 0), -dir.x),
-                        (lay.x(j, i, 1), -dir.y),
-                        (lay.x(j, i + 1, 0), dir.x),
-                        (lay.x(j, i + 1, 1), dir.y),
-                    ],
-                    -(dmin + m),
-                );
-            }
-            // Every other pair of drones (beyond the thesis, which constrains consecutive
-            // drones only: two drones of a folded chain must not meet either), linearised the
-            // same way. A pair that the reach boxes cannot bring within d_min by sample j keeps
-            // a zero row there (the pattern stays the same); pairs they cannot bring together
-            // within the horizon have no rows.
-            // Every drone but Nd keeps `gs_keep_out` from the GS (never asked to be farther
-            // than it is now plus the phase-in rate per sample), where the reach box can bring
-            // it that near by sample j.
-            for &(i, d_now) in &gs_pairs {
-                let keep = cfg.gs_keep_out.min(d_now + j as f64 * self.phase_rate());
-                if d_now >= keep + m + SQRT_2 * box_r {
-                    ineq.push(&[(lay.x(j, i, 0), 0.0), (lay.x(j, i, 1), 0.0)], 1.0);
-                    continue;
-                }
-                let gs = cfg.ground_station;
-                let dir = lin_direction(lin[j][i] - gs, x0[i].p - gs);
-                ineq.push(
-                    &[(lay.x(j, i, 0), -dir.x), (lay.x(j, i, 1), -dir.y)],
-                    -(keep + m) - dir.dot(&gs),
-                );
-            }
-            for &(i, k, d_now) in &near_pairs {
-                let dmin = self.d_min_at(j, d_now);
-                if d_now >= dmin + m + 2.0 * SQRT_2 * box_r {
-                    let zero = [
-                        (lay.x(j, i, 0), 0.0),
-                        (lay.x(j, i, 1), 0.0),
-                        (lay.x(j, k, 0), 0.0),
-                        (lay.x(j, k, 1), 0.0),
-                    ];
-                    ineq.push(&zero, 1.0);
-                    continue;
-                }
-                let dir = lin_direction(lin[j][i] - lin[j][k], x0[i].p - x0[k].p);
-                if capture {
-                    min_rows.push(MinDistanceRow {
-                        row: eq.len() + ineq.len(),
-                        a: [lay.x(j, i, 0), lay.x(j, i, 1)],
-                        b: Some([lay.x(j, k, 0), lay.x(j, k, 1)]),
-                        point: [0.0; 2],
-                        distance: cfg.d_min + m,
-                    });
-                }
-                ineq.push(
-                    &[
-                        (lay.x(j, i, 0), -dir.x),
-                        (lay.x(j, i, 1), -dir.y),
-                        (lay.x(j, k, 0), dir.x),
-                        (lay.x(j, k, 1), dir.y),
-                    ],
-                    -(dmin + m),
-                );
-            }
-            // Tether length (beyond the thesis), with braking room at the predicted samples:
-            // both ends may leave their chord by the predicted margin between samples, so a
-            // tether keeps twice that below its limit (never more than half the room it has now),
-            // and the next tick's exactly constrained interval, or the tail of this plan, stays
-            // below.
-            for i in 0..nd {
-                let other = if i + 1 < nd {
-                    x0[i + 1].p
-                } else {
-                    cfg.ground_station
-                };
-                let now = (x0[i].p - other).norm();
-                let limit = self.tether_limit_at(j, now);
-                let room = (limit - now).max(0.0);
-                let keep = (2.0 * cfg.predicted_margin).min(0.5 * room);
-                soc.push(&[], limit - m - keep);
-                for c in 0..2 {
-                    if i + 1 < nd {
-                        soc.push(&[(lay.x(j, i, c), -1.0), (lay.x(j, i + 1, c), 1.0)], 0.0);
-                    } else {
-                        soc.push(&[(lay.x(j, i, c), -1.0)], -cfg.ground_station[c]);
-                    }
-                }
-                soc_dims.push(3);
-            }
+            self.distance_rows(&mut rows, lin, &samples, j);
+            self.tether_sample_rows(&mut rows, j);
         }
+        let Build {
+            eq,
+            ineq,
+            soc,
+            soc_dims,
+            min_rows,
+            ..
+        } = rows;
 
         // The condensed program: inputs only; the dynamics are built into every row.
         let condensed_rows: (Rows, Rows, Rows);
         let (nz, p_mat, q, eq, ineq, soc): (usize, CscMatrix<f64>, Vec<f64>, &Rows, &Rows, &Rows) =
             if cfg.condensed {
-                let mut free = Vec::with_capacity(n + 1);
-                let mut fpow = nalgebra::Matrix4::<f64>::identity();
-                for _ in 0..=n {
-                    free.push(x0.iter().map(|s| fpow * s.to_vector()).collect());
-                    fpow = f * fpow;
-                }
-                let mut fg = Vec::with_capacity(n);
-                let mut m = *g;
-                for _ in 0..n {
-                    fg.push(m);
-                    m = f * m;
-                }
-                let cond = Condenser {
-                    lay: &lay,
-                    free,
-                    fg,
-                };
-                let nu = lay.inputs();
-                // Cost: every state entry of P is diagonal (the tracking terms).
-                let mut dense = nalgebra::DMatrix::<f64>::zeros(nu, nu);
-                let mut qu = vec![0.0; nu];
-                let mut buf = Vec::new();
-                for ((&r, &c), &v) in p_tri.0.iter().zip(&p_tri.1).zip(&p_tri.2) {
-                    if r < nu && c < nu {
-                        dense[(r, c)] += v;
-                        if r != c {
-                            dense[(c, r)] += v;
-                        }
-                    } else {
-                        // 0.5 v x^2 with x = k + a.u: 0.5 v (a.u)^2 + v k a.u.
-                        let k = -cond.lower(&[(r, 1.0)], 0.0, &mut buf);
-                        for &(a_idx, a) in &buf {
-                            qu[a_idx] += v * k * a;
-                            for &(b_idx, bb) in &buf {
-                                dense[(a_idx, b_idx)] += v * a * bb;
-                            }
-                        }
-                    }
-                }
-                for (k, &qk) in q.iter().enumerate() {
-                    if qk == 0.0 {
-                        continue;
-                    }
-                    if k < nu {
-                        qu[k] += qk;
-                    } else {
-                        cond.lower(&[(k, 1.0)], 0.0, &mut buf);
-                        for &(a_idx, a) in &buf {
-                            qu[a_idx] += qk * a;
-                        }
-                    }
-                }
-                let (mut ti, mut tj, mut tv) = (Vec::new(), Vec::new(), Vec::new());
-                for c in 0..nu {
-                    for r in 0..=c {
-                        if dense[(r, c)] != 0.0 {
-                            ti.push(r);
-                            tj.push(c);
-                            tv.push(dense[(r, c)]);
-                        }
-                    }
-                }
-                // Only the terminal rest remains as equalities.
-                let mut eq_c = Rows::default();
-                for i in 0..nd {
-                    for c in 2..4 {
-                        let rhs = cond.lower(&[(lay.x(n, i, c), 1.0)], 0.0, &mut buf);
-                        eq_c.push(&buf, rhs);
-                    }
-                }
-                let ineq_c = cond.lower_rows(ineq);
-                let soc_c = cond.lower_rows(soc);
-                condensed_rows = (eq_c, ineq_c, soc_c);
+                let (nu, p_mat, qu, c) = self.condense(&lay, x0, &p_tri, &q, ineq, soc);
+                condensed_rows = c;
                 (
                     nu,
-                    CscMatrix::new_from_triplets(nu, nu, ti, tj, tv),
+                    p_mat,
                     qu,
                     &condensed_rows.0,
                     &condensed_rows.1,
@@ -2405,6 +2003,597 @@ impl Mpc {
         if z.iter().any(|v| !v.is_finite()) {
             return (None, "non-finite solution".into());
         }
+        (Some(self.decode(&lay, x0, z)), name)
+    }
+
+    /// The cost (3.32a): tracking of the goals at every sample and the input rate, as the
+    /// triplets of `P` and the vector `q`.
+    fn cost_terms(
+        &self,
+        lay: &Layout,
+        input: &MpcInput<'_>,
+        u_prev: &[Vec2],
+    ) -> (Triplets, Vec<f64>) {
+        let cfg = &self.cfg;
+        let (nd, n) = (lay.nd, lay.n);
+        let nz = lay.len();
+        let mut pi = Vec::new();
+        let mut pj = Vec::new();
+        let mut pv = Vec::new();
+        let mut q = vec![0.0; nz];
+        let qw = cfg.q_weight;
+        let tu = cfg.tu_weight;
+        for j in 1..=n {
+            for i in 0..nd {
+                for c in 0..2 {
+                    let k = lay.x(j, i, c);
+                    pi.push(k);
+                    pj.push(k);
+                    pv.push(2.0 * qw);
+                    q[k] -= 2.0 * qw * input.goals[i][c];
+                }
+            }
+        }
+        for j in 0..n {
+            for i in 0..nd {
+                for c in 0..2 {
+                    let k = lay.u(j, i, c);
+                    // Diagonal: one rate term with the previous input, one with the next.
+                    let mut diag = 2.0 * tu;
+                    if j + 1 < n {
+                        diag += 2.0 * tu;
+                    }
+                    pi.push(k);
+                    pj.push(k);
+                    pv.push(diag);
+                    if j == 0 {
+                        q[k] -= 2.0 * tu * u_prev[i][c];
+                    } else {
+                        let kprev = lay.u(j - 1, i, c);
+                        pi.push(kprev);
+                        pj.push(k);
+                        pv.push(-2.0 * tu);
+                    }
+                }
+            }
+        }
+        ((pi, pj, pv), q)
+    }
+
+    /// The dynamics (3.32b) (none when condensed) and the terminal rest (3.32j).
+    fn dynamics_rows(&self, rows: &mut Build<'_>) {
+        let cfg = &self.cfg;
+        let (nd, n) = (rows.lay.nd, rows.lay.n);
+        let (lay, x0) = (&rows.lay, rows.x0);
+        let eq = &mut *rows.eq;
+        // Dynamics (3.32b): x(j+1) = F x(j) + G u(j).
+        let f = &self.tick_f;
+        let g = &self.tick_g;
+        for j in 0..if cfg.condensed { 0 } else { n } {
+            for i in 0..nd {
+                let xi = x0[i].to_vector();
+                // The structural zeros of F and G (the axes are decoupled) are left out; they
+                // are the same at every tick.
+                for r in 0..4 {
+                    eq.add(lay.x(j + 1, i, r), 1.0);
+                    for c in 0..2 {
+                        if g[(r, c)] != 0.0 {
+                            eq.add(lay.u(j, i, c), -g[(r, c)]);
+                        }
+                    }
+                    let mut rhs = 0.0;
+                    if j == 0 {
+                        rhs = (f.row(r) * xi)[0];
+                    } else {
+                        for c in 0..4 {
+                            if f[(r, c)] != 0.0 {
+                                eq.add(lay.x(j, i, c), -f[(r, c)]);
+                            }
+                        }
+                    }
+                    eq.end(rhs);
+                }
+            }
+        }
+        // Terminal rest (3.32j).
+        for i in 0..nd {
+            for c in 2..4 {
+                eq.push(&[(lay.x(n, i, c), 1.0)], 0.0);
+            }
+        }
+    }
+
+    /// The applied interval's rows: input bounds, the polygons over every substep, the tether
+    /// cones.
+    fn applied_rows(&self, rows: &mut Build<'_>, drone_hs: &[Vec<Halfspace>]) {
+        let nd = rows.lay.nd;
+        let m = rows.m;
+        let (lay, x0) = (&rows.lay, rows.x0);
+        let (ineq, soc, soc_dims, caps) = (
+            &mut *rows.ineq,
+            &mut *rows.soc,
+            &mut *rows.soc_dims,
+            &mut *rows.caps,
+        );
+        // The applied interval, exactly at every substep.
+        for i in 0..nd {
+            let xi = x0[i].to_vector();
+            for c in 0..2 {
+                let (lo, hi) = self.applied_interval(&x0[i], c);
+                ineq.push(&[(lay.u(0, i, c), 1.0)], hi);
+                ineq.push(&[(lay.u(0, i, c), -1.0)], -lo);
+            }
+            // Polygons of both tethers of drone i over the applied interval.
+            {
+                let first = ineq.len();
+                for h in &drone_hs[i] {
+                    // The margin applies to u itself: dividing it by the small gains of the
+                    // first substeps would demand centimetres of room from a drone at rest on
+                    // an edge.
+                    if let Some(best) = self.applied_edge_bound(&xi, h) {
+                        ineq.push(
+                            &[(lay.u(0, i, 0), h.n.x), (lay.u(0, i, 1), h.n.y)],
+                            best - m,
+                        );
+                    }
+                }
+                let rows = reserve_rows(&mut caps[i][0], ineq.len() - first);
+                while ineq.len() < first + rows {
+                    ineq.push(&[(lay.u(0, i, 0), 0.0), (lay.u(0, i, 1), 0.0)], 1.0);
+                }
+            }
+        }
+        // The tether cones of the applied interval (see `applied_tether_cones`).
+        for (i, other, t, d, _) in self.applied_tether_cones(x0) {
+            // |fa - fb + gain (ua - ub)| <= L   <=>   [L/gain; (ua - ub) + (fa - fb)/gain] in SOC.
+            soc.push(&[], t);
+            for c in 0..2 {
+                soc.add(lay.u(0, i, c), -1.0);
+                if let Some(o) = other {
+                    soc.add(lay.u(0, o, c), 1.0);
+                }
+                soc.end(d[c]);
+            }
+            soc_dims.push(3);
+        }
+    }
+
+    /// What the rows of every predicted sample share: the inner instants, the polygon edges
+    /// each drone's reach box can touch (with their margins and insets) and their reserved
+    /// counts, the pairs near enough for a distance row.
+    fn samples(
+        &self,
+        rows: &mut Build<'_>,
+        polys: &[ConvexPolygon],
+        drone_hs: &[Vec<Halfspace>],
+    ) -> Samples {
+        let cfg = &self.cfg;
+        let (nd, n) = (rows.lay.nd, rows.lay.n);
+        let m = rows.m;
+        let x0 = rows.x0;
+        let caps = &mut *rows.caps;
+        let k_in = cfg.inner_samples;
+        let inner: Vec<usize> = (1..=k_in)
+            .map(|r| r * cfg.substeps / (k_in + 1))
+            .filter(|&s| s > 0)
+            .collect();
+        // The polygon rows of the predicted samples: the edges the largest reach box (j = N)
+        // can touch, each with its margin, at every sample (at an earlier sample, with a smaller
+        // box, an edge the box cannot touch is redundant: the same rows at every sample keep the
+        // sparsity pattern fixed at no cost in exactness), padded to the reserved count.
+        let last_box = reach_box(cfg, n as f64 * cfg.ts);
+        let pred_hs: Vec<Vec<(Halfspace, f64, f64)>> = (0..nd)
+            .map(|i| {
+                let p0 = x0[i].p;
+                drone_hs[i]
+                    .iter()
+                    .filter_map(|h| {
+                        // The predicted margin never asks for more than half the room the drone
+                        // has now: a drone near an edge may still close in on it (halving its
+                        // distance each tick at most), one farther away keeps the whole margin.
+                        let room = (h.b - h.n.dot(&p0)).max(0.0);
+                        let pm = m + cfg.predicted_margin.min(0.5 * room);
+                        let inset = self.inset_of(polys, i, h);
+                        let l1 = h.n.x.abs() + h.n.y.abs();
+                        (h.n.dot(&p0) + last_box * l1 > h.b - pm - inset).then_some((*h, pm, inset))
+                    })
+                    .collect()
+            })
+            .collect();
+        let pred_rows: Vec<usize> = (0..nd)
+            .map(|i| reserve_rows(&mut caps[i][1], pred_hs[i].len()))
+            .collect();
+        let near_pairs = self.other_pairs(x0, 2.0 * SQRT_2 * last_box);
+        let gs_pairs: Vec<(usize, f64)> = (0..nd.saturating_sub(1))
+            .map(|i| (i, (x0[i].p - cfg.ground_station).norm()))
+            .filter(|&(_, d)| d < cfg.gs_keep_out + m + SQRT_2 * last_box)
+            .collect();
+        let first_r = reach_box(cfg, cfg.ts);
+        Samples {
+            inner,
+            pred_hs,
+            pred_rows,
+            near_pairs,
+            gs_pairs,
+            first_r,
+        }
+    }
+
+    /// Drone `i`'s rows at predicted sample `j`: velocity and acceleration bounds, the reach
+    /// box, its polygons at the sample and inside the interval, and at `j = 1` the braking
+    /// room.
+    fn drone_sample_rows(
+        &self,
+        rows: &mut Build<'_>,
+        drone_hs: &[Vec<Halfspace>],
+        s: &Samples,
+        j: usize,
+        i: usize,
+    ) {
+        let cfg = &self.cfg;
+        let n = rows.lay.n;
+        let m = rows.m;
+        let (kp, kv) = (cfg.model.k_pos, cfg.model.k_vel);
+        let (lay, x0) = (&rows.lay, rows.x0);
+        let (ineq, caps) = (&mut *rows.ineq, &mut *rows.caps);
+        let (inner, pred_hs, pred_rows, first_r) = (&s.inner, &s.pred_hs, &s.pred_rows, s.first_r);
+        let t = j as f64 * cfg.ts;
+        let box_r = reach_box(cfg, t);
+        let p0 = x0[i].p;
+        // Velocity bounds (3.48); at j = N the terminal rest fixes them.
+        if j < n {
+            for c in 2..4 {
+                ineq.push(&[(lay.x(j, i, c), 1.0)], cfg.v_max - m);
+                ineq.push(&[(lay.x(j, i, c), -1.0)], cfg.v_max - m);
+            }
+            // Acceleration at the start of interval j (3.47).
+            for c in 0..2 {
+                let coeffs = [
+                    (lay.u(j, i, c), kv * kp),
+                    (lay.x(j, i, c), -kv * kp),
+                    (lay.x(j, i, c + 2), -kv),
+                ];
+                ineq.push(&coeffs, cfg.a_max - m);
+                let neg: Vec<(usize, f64)> = coeffs.iter().map(|&(k, v)| (k, -v)).collect();
+                ineq.push(&neg, cfg.a_max - m);
+            }
+        }
+        // Reach box (makes pruning exact).
+        for c in 0..2 {
+            ineq.push(&[(lay.x(j, i, c), 1.0)], p0[c] + box_r);
+            ineq.push(&[(lay.x(j, i, c), -1.0)], -(p0[c] - box_r));
+        }
+        // Polygons (visibility rule), pruned to the edges the box can reach, at the
+        // sample and at instants inside the interval that starts there.
+        let first = ineq.len();
+        for (h, pm, inset) in &pred_hs[i] {
+            ineq.push(
+                &[(lay.x(j, i, 0), h.n.x), (lay.x(j, i, 1), h.n.y)],
+                self.inset_bound(h, *pm, *inset, p0, j),
+            );
+        }
+        while ineq.len() < first + pred_rows[i] {
+            ineq.push(&[(lay.x(j, i, 0), 0.0), (lay.x(j, i, 1), 0.0)], 1.0);
+        }
+        let next_r = reach_box(cfg, t + cfg.ts);
+        if !inner.is_empty() {
+            for h in &drone_hs[i] {
+                let room = (h.b - h.n.dot(&p0)).max(0.0);
+                let pm = m + cfg.predicted_margin.min(0.5 * room);
+                let l1 = h.n.x.abs() + h.n.y.abs();
+                // Inner instants of every predicted interval: a plan constrained only at
+                // the samples could commit to a speed towards an edge that no input can
+                // stop within the edge once the interval becomes the applied one.
+                if j == n || h.n.dot(&p0) + next_r * l1 <= h.b - pm {
+                    continue;
+                }
+                for &sidx in inner {
+                    let (fs, gs) = &self.sub[sidx];
+                    ineq.push(
+                        &[
+                            (lay.x(j, i, 0), h.n.x * fs[(0, 0)]),
+                            (lay.x(j, i, 2), h.n.x * fs[(0, 2)]),
+                            (lay.x(j, i, 1), h.n.y * fs[(1, 1)]),
+                            (lay.x(j, i, 3), h.n.y * fs[(1, 3)]),
+                            (lay.u(j, i, 0), h.n.x * gs[(0, 0)]),
+                            (lay.u(j, i, 1), h.n.y * gs[(1, 1)]),
+                        ],
+                        h.b - pm,
+                    );
+                }
+            }
+        }
+        // The end of the applied interval, where the tail would start: the drone can
+        // still brake within each edge near it, `n . p + c sum_c (n_c v_c)+ <= b - m`
+        // with `c` = [`Mpc::brake`] (each axis brakes on its own and overshoots by at
+        // most `c |v_c|`; the positive parts are one row per sign pattern). A plan
+        // constrained only at the samples could end the tick heading out of an edge
+        // faster than any reference can stop (sweep-s13-d16-0000: 1.5 mm inside at
+        // 0.13 m/s; the last feasible set was infeasible the next tick, and so was
+        // every branch of the filter). Never asked beyond what the drone needs now.
+        if j == 1 && n > 1 {
+            let first = ineq.len();
+            let c = self.brake;
+            let v0 = x0[i].v;
+            for h in &drone_hs[i] {
+                let l1 = h.n.x.abs() + h.n.y.abs();
+                if h.n.dot(&p0) + (first_r + c * cfg.v_max) * l1 <= h.b - m {
+                    continue;
+                }
+                let need_now =
+                    h.n.dot(&p0) + c * ((h.n.x * v0.x).max(0.0) + (h.n.y * v0.y).max(0.0));
+                let bound = (h.b - m).max(need_now);
+                for (wx, wy) in [(1.0, 0.0), (0.0, 1.0), (1.0, 1.0)] {
+                    ineq.push(
+                        &[
+                            (lay.x(j, i, 0), h.n.x),
+                            (lay.x(j, i, 1), h.n.y),
+                            (lay.x(j, i, 2), wx * c * h.n.x),
+                            (lay.x(j, i, 3), wy * c * h.n.y),
+                        ],
+                        bound,
+                    );
+                }
+            }
+            let rows = reserve_rows(&mut caps[i][2], ineq.len() - first);
+            while ineq.len() < first + rows {
+                ineq.push(
+                    &[
+                        (lay.x(j, i, 0), 0.0),
+                        (lay.x(j, i, 1), 0.0),
+                        (lay.x(j, i, 2), 0.0),
+                        (lay.x(j, i, 3), 0.0),
+                    ],
+                    1.0,
+                );
+            }
+        }
+    }
+
+    /// The distance rows of predicted sample `j`: drone Nd from the GS, consecutive drones
+    /// (3.32h), every other drone from the GS, every other near pair; linearised.
+    fn distance_rows(&self, rows: &mut Build<'_>, lin: &[Vec<Vec2>], s: &Samples, j: usize) {
+        let cfg = &self.cfg;
+        let nd = rows.lay.nd;
+        let m = rows.m;
+        let capture = rows.capture;
+        let (lay, x0) = (&rows.lay, rows.x0);
+        let (eq, ineq, min_rows) = (&*rows.eq, &mut *rows.ineq, &mut *rows.min_rows);
+        let (gs_pairs, near_pairs) = (&s.gs_pairs, &s.near_pairs);
+        let box_r = reach_box(cfg, j as f64 * cfg.ts);
+        // Drone Nd keeps d_min from the GS as from a drone (beyond the thesis: a drone
+        // parked on the GS would sit on its winch), linearised the same way.
+        {
+            let i = nd - 1;
+            let dir = lin_direction(lin[j][i] - cfg.ground_station, x0[i].p - cfg.ground_station);
+            if capture {
+                min_rows.push(MinDistanceRow {
+                    row: eq.len() + ineq.len(),
+                    a: [lay.x(j, i, 0), lay.x(j, i, 1)],
+                    b: None,
+                    point: [cfg.ground_station.x, cfg.ground_station.y],
+                    distance: cfg.d_min + m,
+                });
+            }
+            let dmin = self.d_min_at(j, (x0[i].p - cfg.ground_station).norm());
+            ineq.push(
+                &[(lay.x(j, i, 0), -dir.x), (lay.x(j, i, 1), -dir.y)],
+                -(dmin + m) - dir.dot(&cfg.ground_station),
+            );
+        }
+        // Minimum distance between consecutive drones (3.32h), linearised.
+        for i in 0..nd.saturating_sub(1) {
+            let dir = lin_direction(lin[j][i] - lin[j][i + 1], x0[i].p - x0[i + 1].p);
+            if capture {
+                min_rows.push(MinDistanceRow {
+                    row: eq.len() + ineq.len(),
+                    a: [lay.x(j, i, 0), lay.x(j, i, 1)],
+                    b: Some([lay.x(j, i + 1, 0), lay.x(j, i + 1, 1)]),
+                    point: [0.0; 2],
+                    distance: cfg.d_min + m,
+                });
+            }
+            // dir . (p_i - p_{i+1}) >= d_min (+ the robust margin).
+            let dmin = self.d_min_at(j, (x0[i].p - x0[i + 1].p).norm());
+            ineq.push(
+                &[
+                    (lay.x(j, i, 0), -dir.x),
+                    (lay.x(j, i, 1), -dir.y),
+                    (lay.x(j, i + 1, 0), dir.x),
+                    (lay.x(j, i + 1, 1), dir.y),
+                ],
+                -(dmin + m),
+            );
+        }
+        // Every other pair of drones (beyond the thesis, which constrains consecutive
+        // drones only: two drones of a folded chain must not meet either), linearised the
+        // same way. A pair that the reach boxes cannot bring within d_min by sample j keeps
+        // a zero row there (the pattern stays the same); pairs they cannot bring together
+        // within the horizon have no rows.
+        // Every drone but Nd keeps `gs_keep_out` from the GS (never asked to be farther
+        // than it is now plus the phase-in rate per sample), where the reach box can bring
+        // it that near by sample j.
+        for &(i, d_now) in gs_pairs {
+            let keep = cfg.gs_keep_out.min(d_now + j as f64 * self.phase_rate());
+            if d_now >= keep + m + SQRT_2 * box_r {
+                ineq.push(&[(lay.x(j, i, 0), 0.0), (lay.x(j, i, 1), 0.0)], 1.0);
+                continue;
+            }
+            let gs = cfg.ground_station;
+            let dir = lin_direction(lin[j][i] - gs, x0[i].p - gs);
+            ineq.push(
+                &[(lay.x(j, i, 0), -dir.x), (lay.x(j, i, 1), -dir.y)],
+                -(keep + m) - dir.dot(&gs),
+            );
+        }
+        for &(i, k, d_now) in near_pairs {
+            let dmin = self.d_min_at(j, d_now);
+            if d_now >= dmin + m + 2.0 * SQRT_2 * box_r {
+                let zero = [
+                    (lay.x(j, i, 0), 0.0),
+                    (lay.x(j, i, 1), 0.0),
+                    (lay.x(j, k, 0), 0.0),
+                    (lay.x(j, k, 1), 0.0),
+                ];
+                ineq.push(&zero, 1.0);
+                continue;
+            }
+            let dir = lin_direction(lin[j][i] - lin[j][k], x0[i].p - x0[k].p);
+            if capture {
+                min_rows.push(MinDistanceRow {
+                    row: eq.len() + ineq.len(),
+                    a: [lay.x(j, i, 0), lay.x(j, i, 1)],
+                    b: Some([lay.x(j, k, 0), lay.x(j, k, 1)]),
+                    point: [0.0; 2],
+                    distance: cfg.d_min + m,
+                });
+            }
+            ineq.push(
+                &[
+                    (lay.x(j, i, 0), -dir.x),
+                    (lay.x(j, i, 1), -dir.y),
+                    (lay.x(j, k, 0), dir.x),
+                    (lay.x(j, k, 1), dir.y),
+                ],
+                -(dmin + m),
+            );
+        }
+    }
+
+    /// The tether cones of predicted sample `j`.
+    fn tether_sample_rows(&self, rows: &mut Build<'_>, j: usize) {
+        let cfg = &self.cfg;
+        let nd = rows.lay.nd;
+        let m = rows.m;
+        let (lay, x0) = (&rows.lay, rows.x0);
+        let (soc, soc_dims) = (&mut *rows.soc, &mut *rows.soc_dims);
+        // Tether length (beyond the thesis), with braking room at the predicted samples:
+        // both ends may leave their chord by the predicted margin between samples, so a
+        // tether keeps twice that below its limit (never more than half the room it has now),
+        // and the next tick's exactly constrained interval, or the tail of this plan, stays
+        // below.
+        for i in 0..nd {
+            let other = if i + 1 < nd {
+                x0[i + 1].p
+            } else {
+                cfg.ground_station
+            };
+            let now = (x0[i].p - other).norm();
+            let limit = self.tether_limit_at(j, now);
+            let room = (limit - now).max(0.0);
+            let keep = (2.0 * cfg.predicted_margin).min(0.5 * room);
+            soc.push(&[], limit - m - keep);
+            for c in 0..2 {
+                if i + 1 < nd {
+                    soc.push(&[(lay.x(j, i, c), -1.0), (lay.x(j, i + 1, c), 1.0)], 0.0);
+                } else {
+                    soc.push(&[(lay.x(j, i, c), -1.0)], -cfg.ground_station[c]);
+                }
+            }
+            soc_dims.push(3);
+        }
+    }
+
+    /// The condensed program (inputs only, the dynamics built into every row): its size, `P`,
+    /// `q`, and the equality, inequality and cone rows.
+    fn condense(
+        &self,
+        lay: &Layout,
+        x0: &[DroneState],
+        p_tri: &Triplets,
+        q: &[f64],
+        ineq: &Rows,
+        soc: &Rows,
+    ) -> (usize, CscMatrix<f64>, Vec<f64>, (Rows, Rows, Rows)) {
+        let (nd, n) = (lay.nd, lay.n);
+        let f = &self.tick_f;
+        let g = &self.tick_g;
+        let mut free = Vec::with_capacity(n + 1);
+        let mut fpow = nalgebra::Matrix4::<f64>::identity();
+        for _ in 0..=n {
+            free.push(x0.iter().map(|s| fpow * s.to_vector()).collect());
+            fpow = f * fpow;
+        }
+        let mut fg = Vec::with_capacity(n);
+        let mut m = *g;
+        for _ in 0..n {
+            fg.push(m);
+            m = f * m;
+        }
+        let cond = Condenser {
+            lay,
+            free,
+            fg,
+        };
+        let nu = lay.inputs();
+        // Cost: every state entry of P is diagonal (the tracking terms).
+        let mut dense = nalgebra::DMatrix::<f64>::zeros(nu, nu);
+        let mut qu = vec![0.0; nu];
+        let mut buf = Vec::new();
+        for ((&r, &c), &v) in p_tri.0.iter().zip(&p_tri.1).zip(&p_tri.2) {
+            if r < nu && c < nu {
+                dense[(r, c)] += v;
+                if r != c {
+                    dense[(c, r)] += v;
+                }
+            } else {
+                // 0.5 v x^2 with x = k + a.u: 0.5 v (a.u)^2 + v k a.u.
+                let k = -cond.lower(&[(r, 1.0)], 0.0, &mut buf);
+                for &(a_idx, a) in &buf {
+                    qu[a_idx] += v * k * a;
+                    for &(b_idx, bb) in &buf {
+                        dense[(a_idx, b_idx)] += v * a * bb;
+                    }
+                }
+            }
+        }
+        for (k, &qk) in q.iter().enumerate() {
+            if qk == 0.0 {
+                continue;
+            }
+            if k < nu {
+                qu[k] += qk;
+            } else {
+                cond.lower(&[(k, 1.0)], 0.0, &mut buf);
+                for &(a_idx, a) in &buf {
+                    qu[a_idx] += qk * a;
+                }
+            }
+        }
+        let (mut ti, mut tj, mut tv) = (Vec::new(), Vec::new(), Vec::new());
+        for c in 0..nu {
+            for r in 0..=c {
+                if dense[(r, c)] != 0.0 {
+                    ti.push(r);
+                    tj.push(c);
+                    tv.push(dense[(r, c)]);
+                }
+            }
+        }
+        // Only the terminal rest remains as equalities.
+        let mut eq_c = Rows::default();
+        for i in 0..nd {
+            for c in 2..4 {
+                let rhs = cond.lower(&[(lay.x(n, i, c), 1.0)], 0.0, &mut buf);
+                eq_c.push(&buf, rhs);
+            }
+        }
+        let ineq_c = cond.lower_rows(ineq);
+        let soc_c = cond.lower_rows(soc);
+        (
+            nu,
+            CscMatrix::new_from_triplets(nu, nu, ti, tj, tv),
+            qu,
+            (eq_c, ineq_c, soc_c),
+        )
+    }
+
+    /// The plan of the solution `z`: the inputs and the predicted states.
+    fn decode(&self, lay: &Layout, x0: &[DroneState], z: &[f64]) -> Plan {
+        let cfg = &self.cfg;
+        let (nd, n) = (lay.nd, lay.n);
+        let f = &self.tick_f;
+        let g = &self.tick_g;
         let inputs: Vec<Vec<[f64; 2]>> = (0..n)
             .map(|j| {
                 (0..nd)
@@ -2437,7 +2626,7 @@ impl Mpc {
                 );
             }
         }
-        (Some(Plan { inputs, states }), name)
+        Plan { inputs, states }
     }
 }
 
