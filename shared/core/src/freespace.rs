@@ -549,29 +549,7 @@ fn build_pair(
     };
 
     // 1. Merge (3.14-3.15), straight into the tether frame.
-    w.all.clear();
-    let mut any_hit = false;
-    for (scan, other) in [(scan_a, scan_b), (scan_b, scan_a)] {
-        let Some(s) = scan else { continue };
-        let n = s.len();
-        if beams.len() != n {
-            beams.clear();
-            beams.extend((0..n).map(|i| {
-                let t = Scan::angle(i, n);
-                Vec2::new(t.cos(), t.sin())
-            }));
-        }
-        for (i, (&range, &dir)) in s.ranges.iter().zip(beams.iter()).enumerate() {
-            // Bit for bit `s.point(i)`, without its cos and sin.
-            let p = s.origin + dir * range;
-            let at_max = s.is_max(i);
-            if p.x.is_finite() && p.y.is_finite() && keeps(p, at_max, other) {
-                any_hit |= !at_max;
-                w.all.push(frame.to_local(p));
-            }
-        }
-    }
-    flags.all_max_range = !any_hit;
+    flags.all_max_range = !merge_in_frame(w, beams, &frame, scan_a, scan_b);
 
     // 2. The LP on every merged reading (thesis), for the plotted ellipse.
     let lp_all = match params.lp {
@@ -642,6 +620,141 @@ fn build_pair(
     } else {
         1e6_f64.max(half).max(floor_all)
     };
+    let shape = SeedShape {
+        half,
+        floor_all,
+        r,
+        k1,
+        k2,
+        cap,
+        seg_clear2,
+    };
+    let seed_valid = seed_polygon(rays, w, &shape, &mut flags);
+
+    // 6. Expansion.
+    w.steps.clear();
+    w.steps.resize(np, 0);
+    w.frozen.clear();
+    w.frozen.resize(np, false);
+    w.rad.clear();
+    w.rad.extend_from_slice(&w.seed);
+    w.base.clear();
+    w.base.extend_from_slice(&w.seed);
+    w.tent_frozen.clear();
+    w.tent_frozen.resize(np, false);
+    let eps = params.epsilon;
+    if seed_valid && eps.is_finite() && eps > 0.0 {
+        expander(rays, w, eps, cap, r);
+        while unlock(rays, w, eps, cap, r) {
+            expander(rays, w, eps, cap, r);
+        }
+    }
+
+    // 7. World polygon, shrink.
+    let vertices: Vec<Vec2> = (0..np)
+        .map(|i| frame.to_world(rays[i] * w.rad[i]))
+        .collect();
+    let mut polygon = ConvexPolygon::from_ccw(vertices);
+    if shrink && params.d_emergency.is_finite() && params.d_emergency > 0.0 {
+        let (p, limited) = shrink_with(
+            &polygon,
+            params.d_emergency,
+            a,
+            b,
+            &mut w.clip,
+            &mut w.clip_tmp,
+        );
+        polygon = p;
+        flags.shrunk = true;
+        flags.shrink_limited = limited;
+    }
+    if !(polygon.contains(a, 1e-9) && polygon.contains(b, 1e-9)) {
+        flags.blocked = true;
+    }
+    // 8. The exact check of the result against every merged reading (issue 16): a polygon
+    // that comes nearer a reading than the clearance it was built for is never used as safe.
+    let reading_clearance = w.all.iter().fold(f64::INFINITY, |m, &q| {
+        m.min(polygon_distance(&polygon, frame.to_world(q), r))
+    });
+    if reading_clearance < r * (1.0 - 1e-6) - 1e-9 && !flags.blocked {
+        flags.reading_violation = true;
+    }
+    let area = polygon.area();
+    PairPolygon {
+        polygon,
+        ellipse,
+        flags,
+        area,
+        clearance: r,
+        reading_clearance,
+    }
+}
+
+/// Step 1 of [`build_pair`]: the two scans merged (3.14-3.15) into `w.all`, in the tether
+/// frame. True when any reading is a hit (not at maximum range).
+fn merge_in_frame(
+    w: &mut Work,
+    beams: &mut Vec<Vec2>,
+    frame: &Frame,
+    scan_a: Option<&Scan>,
+    scan_b: Option<&Scan>,
+) -> bool {
+    w.all.clear();
+    let mut any_hit = false;
+    for (scan, other) in [(scan_a, scan_b), (scan_b, scan_a)] {
+        let Some(s) = scan else { continue };
+        let n = s.len();
+        if beams.len() != n {
+            beams.clear();
+            beams.extend((0..n).map(|i| {
+                let t = Scan::angle(i, n);
+                Vec2::new(t.cos(), t.sin())
+            }));
+        }
+        for (i, (&range, &dir)) in s.ranges.iter().zip(beams.iter()).enumerate() {
+            // Bit for bit `s.point(i)`, without its cos and sin.
+            let p = s.origin + dir * range;
+            let at_max = s.is_max(i);
+            if p.x.is_finite() && p.y.is_finite() && keeps(p, at_max, other) {
+                any_hit |= !at_max;
+                w.all.push(frame.to_local(p));
+            }
+        }
+    }
+    any_hit
+}
+
+/// The ellipse of a pair and what its seed must keep ([`seed_polygon`]).
+struct SeedShape {
+    /// Half the tether length.
+    half: f64,
+    /// Radius every vertex keeps (degenerate pairs only).
+    floor_all: f64,
+    /// Clearance from every reading.
+    r: f64,
+    /// The ellipse, `k1 x^2 + k2 y^2 = 1`.
+    k1: f64,
+    k2: f64,
+    /// Largest vertex radius.
+    cap: f64,
+    /// Squared distance of the tether to the nearest reading it keeps.
+    seg_clear2: f64,
+}
+
+/// Step 5 of [`build_pair`]: the seed in `w.seed`, the ellipse polygon on the rays, capped,
+/// scaled about the centre to clear the readings, or else the convex hull with the tether's
+/// room halved until it does. False when no seed clears them (the pair is then blocked).
+fn seed_polygon(rays: &[Vec2], w: &mut Work, shape: &SeedShape, flags: &mut PolygonFlags) -> bool {
+    let SeedShape {
+        half,
+        floor_all,
+        r,
+        k1,
+        k2,
+        cap,
+        seg_clear2,
+    } = *shape;
+    let np = rays.len();
     w.ellipse_radii.clear();
     for u in rays {
         let rho = 1.0 / (k1 * u.x * u.x + k2 * u.y * u.y).sqrt();
@@ -711,64 +824,7 @@ fn build_pair(
             flags.blocked = true;
         }
     }
-
-    // 6. Expansion.
-    w.steps.clear();
-    w.steps.resize(np, 0);
-    w.frozen.clear();
-    w.frozen.resize(np, false);
-    w.rad.clear();
-    w.rad.extend_from_slice(&w.seed);
-    w.base.clear();
-    w.base.extend_from_slice(&w.seed);
-    w.tent_frozen.clear();
-    w.tent_frozen.resize(np, false);
-    let eps = params.epsilon;
-    if seed_valid && eps.is_finite() && eps > 0.0 {
-        expander(rays, w, eps, cap, r);
-        while unlock(rays, w, eps, cap, r) {
-            expander(rays, w, eps, cap, r);
-        }
-    }
-
-    // 7. World polygon, shrink.
-    let vertices: Vec<Vec2> = (0..np)
-        .map(|i| frame.to_world(rays[i] * w.rad[i]))
-        .collect();
-    let mut polygon = ConvexPolygon::from_ccw(vertices);
-    if shrink && params.d_emergency.is_finite() && params.d_emergency > 0.0 {
-        let (p, limited) = shrink_with(
-            &polygon,
-            params.d_emergency,
-            a,
-            b,
-            &mut w.clip,
-            &mut w.clip_tmp,
-        );
-        polygon = p;
-        flags.shrunk = true;
-        flags.shrink_limited = limited;
-    }
-    if !(polygon.contains(a, 1e-9) && polygon.contains(b, 1e-9)) {
-        flags.blocked = true;
-    }
-    // 8. The exact check of the result against every merged reading (issue 16): a polygon
-    // that comes nearer a reading than the clearance it was built for is never used as safe.
-    let reading_clearance = w.all.iter().fold(f64::INFINITY, |m, &q| {
-        m.min(polygon_distance(&polygon, frame.to_world(q), r))
-    });
-    if reading_clearance < r * (1.0 - 1e-6) - 1e-9 && !flags.blocked {
-        flags.reading_violation = true;
-    }
-    let area = polygon.area();
-    PairPolygon {
-        polygon,
-        ellipse,
-        flags,
-        area,
-        clearance: r,
-        reading_clearance,
-    }
+    seed_valid
 }
 
 /// Exact signed distance from `p` to the convex `poly` (negative inside: minus the depth),

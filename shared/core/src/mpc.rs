@@ -2520,11 +2520,7 @@ impl Mpc {
             fg.push(m);
             m = f * m;
         }
-        let cond = Condenser {
-            lay,
-            free,
-            fg,
-        };
+        let cond = Condenser { lay, free, fg };
         let nu = lay.inputs();
         // Cost: every state entry of P is diagonal (the tracking terms).
         let mut dense = nalgebra::DMatrix::<f64>::zeros(nu, nu);
