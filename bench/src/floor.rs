@@ -193,7 +193,7 @@ impl HopStats {
                 ..Self::default()
             };
         }
-        let rank = |p: f64| v[((p * n as f64).ceil() as usize).clamp(1, n) - 1];
+        let rank = |p: f64| stem_core::sim::Percentiles::rank_sorted(&v, p);
         Self {
             samples: n,
             lost,

@@ -112,7 +112,8 @@ impl Percentiles {
         Self::rank_sorted(&v, q)
     }
 
-    fn rank_sorted(v: &[f64], q: f64) -> f64 {
+    /// The nearest-rank `q` quantile (0..=1) of a non-empty sample sorted ascending.
+    pub fn rank_sorted(v: &[f64], q: f64) -> f64 {
         v[((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1]
     }
 

@@ -1706,16 +1706,16 @@ impl Latency {
     }
 }
 
-/// n, p50, p90, p99 and max of nanosecond samples, in µs (nearest rank).
+/// n, p50, p90, p99 and max of nanosecond samples, in µs (nearest rank, as
+/// [`stem_core::sim::Percentiles`]).
 pub fn percentiles_us(ns: &[u64]) -> serde_json::Value {
-    let mut v = ns.to_vec();
-    v.sort_unstable();
+    let mut v: Vec<f64> = ns.iter().map(|&x| x as f64).collect();
+    v.sort_by(f64::total_cmp);
     let rank = |q: f64| -> f64 {
         if v.is_empty() {
             return 0.0;
         }
-        let i = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
-        v[i] as f64 * 1e-3
+        stem_core::sim::Percentiles::rank_sorted(&v, q) * 1e-3
     };
     serde_json::json!({
         "n": v.len(),
