@@ -391,7 +391,7 @@ pub fn cone_violation(p: &ConicProgram, z: &[f64]) -> f64 {
 /// second-order cones (`cones`) or without them. Status, objective, solution.
 pub fn clarabel_solve(p: &ConicProgram, cones: bool) -> Result<(String, f64, Vec<f64>), String> {
     use clarabel::algebra::CscMatrix;
-    use clarabel::solver::{DefaultSettingsBuilder, DefaultSolver, IPSolver, SupportedConeT};
+    use clarabel::solver::{DefaultSolver, IPSolver, SupportedConeT};
     let rows = if cones { p.m } else { p.zero + p.nonneg };
     let (mut ai, mut aj, mut av) = (Vec::new(), Vec::new(), Vec::new());
     for &(r, c, v) in &p.a {
@@ -419,17 +419,7 @@ pub fn clarabel_solve(p: &ConicProgram, cones: bool) -> Result<(String, f64, Vec
     if cones {
         k.extend(p.soc.iter().map(|&d| SupportedConeT::SecondOrderConeT(d)));
     }
-    let settings = DefaultSettingsBuilder::default()
-        .verbose(false)
-        .max_iter(100)
-        .tol_gap_abs(1e-6)
-        .tol_gap_rel(1e-6)
-        .tol_feas(1e-6)
-        .equilibrate_enable(false)
-        .iterative_refinement_enable(false)
-        .presolve_enable(false)
-        .build()
-        .map_err(|e| format!("settings: {e:?}"))?;
+    let settings = stem_core::mpc::solver_settings().map_err(|e| format!("settings: {e}"))?;
     let mut s = DefaultSolver::new(&pm, &p.q, &a, &p.b[..rows], &k, settings)
         .map_err(|e| format!("setup: {e}"))?;
     s.solve();

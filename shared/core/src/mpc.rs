@@ -32,7 +32,7 @@ use crate::model::{DroneModel, DroneState};
 use crate::scenario::Scenario;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
-    DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+    DefaultSettings, DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
 };
 use nalgebra::{Matrix4, Matrix4x2};
 use serde::{Deserialize, Serialize};
@@ -1950,19 +1950,7 @@ impl Mpc {
         }
         if !updated {
             *cached = None;
-            // Presolve off: it only drops rows with infinite bounds (there are none), and a
-            // presolved solver refuses data updates.
-            let Ok(settings) = DefaultSettingsBuilder::default()
-                .verbose(false)
-                .max_iter(100)
-                .tol_gap_abs(1e-6)
-                .tol_gap_rel(1e-6)
-                .tol_feas(1e-6)
-                .equilibrate_enable(false)
-                .iterative_refinement_enable(false)
-                .presolve_enable(false)
-                .build()
-            else {
+            let Ok(settings) = solver_settings() else {
                 return (None, "invalid settings".into());
             };
             let a_mat = a.to_clarabel();
@@ -2624,6 +2612,23 @@ impl Mpc {
         }
         Plan { inputs, states }
     }
+}
+
+/// Clarabel's settings for the MPC's conic program (also what the peer comparison hands it):
+/// tolerances 1e-6, no equilibration, no iterative refinement, no presolve (it only drops rows
+/// with infinite bounds, there are none, and a presolved solver refuses data updates).
+pub fn solver_settings() -> Result<DefaultSettings<f64>, String> {
+    DefaultSettingsBuilder::default()
+        .verbose(false)
+        .max_iter(100)
+        .tol_gap_abs(1e-6)
+        .tol_gap_rel(1e-6)
+        .tol_feas(1e-6)
+        .equilibrate_enable(false)
+        .iterative_refinement_enable(false)
+        .presolve_enable(false)
+        .build()
+        .map_err(|e| format!("{e:?}"))
 }
 
 /// Half-width per axis of the box each drone's predicted position stays in, around its
