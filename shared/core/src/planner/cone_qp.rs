@@ -7,11 +7,11 @@
 //!
 //! with few variables (`2 NF + 1`, at most 21) and a hundred or so sparse rows. It reduces
 //! every Newton system to the `n x n` matrix `P + G' W^-2 G` (Nesterov-Todd scaling `W`) and
-//! factors it densely, so an iteration costs about ten microseconds where a general sparse conic
-//! solver spends most of its time on set-up, ordering and refinement of a KKT system of
+//! factors it densely, so an iteration costs about ten microseconds where a general sparse
+//! conic solver spends most of its time on set-up, ordering and refinement of a KKT system of
 //! `n + m` rows. The method is Mehrotra's predictor-corrector as in Vandenberghe's CVXOPT
-//! `coneqp` (its initial point and step rules), with ECOS's form of the cones' scaling. The planner falls back to Clarabel
-//! when this returns `None`.
+//! `coneqp` (its initial point and step rules), with ECOS's form of the cones' scaling. The
+//! planner falls back to Clarabel when this returns `None`.
 
 /// The program: `P` dense `n x n` row-major (symmetric, positive semidefinite), `G` by rows
 /// (compressed: row `r` is `cols/vals[start[r]..start[r + 1]]`), the first `nonneg` rows the
