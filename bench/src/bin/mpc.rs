@@ -50,8 +50,15 @@ fn fly(scenario: &Scenario, clock: &dyn Clock) -> (Summary, Vec<f64>, Stack) {
     (stack.summary(), mpc, stack)
 }
 
+#[derive(clap::Parser, Debug)]
+#[command(name = "mpc", about = "MPC time per tick on scenario files")]
+struct Cli {
+    /// Scenario files (default: the thesis scenarios and chain-10).
+    scenarios: Vec<PathBuf>,
+}
+
 fn main() {
-    let mut paths: Vec<PathBuf> = std::env::args().skip(1).map(PathBuf::from).collect();
+    let mut paths = <Cli as clap::Parser>::parse().scenarios;
     if paths.is_empty() {
         paths = [
             "thesis-known",

@@ -12,82 +12,69 @@
 //! Prints a table (start, after warm-up, end) and the problems; exit 0 when flat, 1 when not
 //! (or the run ended early), 2 on a bad flag.
 
+use clap::Parser;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use stem_bench::soak::{Config, default_stem, run};
 
-fn usage(msg: &str) -> ExitCode {
-    eprintln!(
-        "error: {msg}\nusage: soak --ticks N [--drones K] [--seed S] [--every M] [--warmup W] [--out DIR] [--json FILE] [--stem PATH] [--rss-tolerance-kb KB] [--rss-tolerance-pct PCT]"
-    );
-    ExitCode::from(2)
+#[derive(Parser, Debug)]
+#[command(
+    name = "soak",
+    about = "Soak of the process graph: memory and descriptors stay flat"
+)]
+struct Cli {
+    /// Ticks of the mission.
+    #[arg(long, default_value_t = 10_000, value_parser = clap::value_parser!(u64).range(1..))]
+    ticks: u64,
+    /// Chain length.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=16))]
+    drones: u64,
+    /// Seed of the random targets.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Sample every M ticks (default: a twentieth of the ticks).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+    every: Option<u64>,
+    /// Ticks of warm-up before the baseline (default: a tenth of the ticks).
+    #[arg(long)]
+    warmup: Option<u64>,
+    /// Run directory.
+    #[arg(long, default_value = "runs/soak")]
+    out: PathBuf,
+    /// Also write the report as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// The `stem` binary (default: next to this one).
+    #[arg(long)]
+    stem: Option<PathBuf>,
+    /// Resident-memory growth allowed, kB (the larger of this and the percentage).
+    #[arg(long = "rss-tolerance-kb", default_value_t = 5120)]
+    rss_tolerance_kb: u64,
+    /// Resident-memory growth allowed, per cent.
+    #[arg(long = "rss-tolerance-pct", default_value_t = 10.0, value_parser = non_negative)]
+    rss_tolerance_pct: f64,
+}
+
+fn non_negative(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        _ => Err(format!("{s}: not a finite number >= 0")),
+    }
 }
 
 fn main() -> ExitCode {
-    let mut ticks: u64 = 10_000;
-    let mut drones: usize = 3;
-    let mut seed: u64 = 1;
-    let mut every: Option<u64> = None;
-    let mut warmup: Option<u64> = None;
-    let mut out = PathBuf::from("runs/soak");
-    let mut json: Option<PathBuf> = None;
-    let mut stem = default_stem();
-    let mut tol_kb: u64 = 5120;
-    let mut tol_pct: f64 = 10.0;
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let mut i = 0;
-    while i < args.len() {
-        let flag = args[i].as_str();
-        let Some(value) = args.get(i + 1) else {
-            return usage(&format!("{flag} needs a value"));
-        };
-        let bad = || usage(&format!("{flag} {value}: not a valid value"));
-        match flag {
-            "--ticks" => match value.parse() {
-                Ok(v) if v > 0 => ticks = v,
-                _ => return bad(),
-            },
-            "--drones" => match value.parse() {
-                Ok(v) if (1..=16).contains(&v) => drones = v,
-                _ => return bad(),
-            },
-            "--seed" => match value.parse() {
-                Ok(v) => seed = v,
-                _ => return bad(),
-            },
-            "--every" => match value.parse() {
-                Ok(v) if v > 0 => every = Some(v),
-                _ => return bad(),
-            },
-            "--warmup" => match value.parse() {
-                Ok(v) => warmup = Some(v),
-                _ => return bad(),
-            },
-            "--rss-tolerance-kb" => match value.parse() {
-                Ok(v) => tol_kb = v,
-                _ => return bad(),
-            },
-            "--rss-tolerance-pct" => match value.parse::<f64>() {
-                Ok(v) if v.is_finite() && v >= 0.0 => tol_pct = v,
-                _ => return bad(),
-            },
-            "--out" => out = PathBuf::from(value),
-            "--json" => json = Some(PathBuf::from(value)),
-            "--stem" => stem = PathBuf::from(value),
-            _ => return usage(&format!("unknown flag {flag}")),
-        }
-        i += 2;
-    }
+    let cli = Cli::parse();
+    let ticks = cli.ticks;
     let cfg = Config {
         ticks,
-        drones,
-        seed,
-        every: every.unwrap_or((ticks / 20).max(1)),
-        warmup: warmup.unwrap_or(ticks / 10),
-        out,
-        stem,
-        rss_tolerance_kb: tol_kb,
-        rss_tolerance_pct: tol_pct,
+        drones: cli.drones as usize,
+        seed: cli.seed,
+        every: cli.every.unwrap_or((ticks / 20).max(1)),
+        warmup: cli.warmup.unwrap_or(ticks / 10),
+        out: cli.out,
+        stem: cli.stem.unwrap_or_else(default_stem),
+        rss_tolerance_kb: cli.rss_tolerance_kb,
+        rss_tolerance_pct: cli.rss_tolerance_pct,
     };
     eprintln!(
         "soak: {} ticks, {} drones, seed {}, sampling every {} ticks, warm-up {} ticks, run directory {}",
@@ -106,7 +93,7 @@ fn main() -> ExitCode {
         }
     };
     print!("{}", report.table());
-    if let Some(path) = json
+    if let Some(path) = cli.json
         && let Err(e) = std::fs::write(&path, report.json())
     {
         eprintln!("error: {}: {e}", path.display());
