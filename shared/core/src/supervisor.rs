@@ -642,7 +642,7 @@ impl Supervisor {
                 }
                 Some(goals)
             }
-            Stage::Plan => self.advance_plan(obs, pos, planner),
+            Stage::Plan => self.advance_plan(obs, pos, planner, &p),
             Stage::Follow(f) => {
                 let cstar = self.config_star.clone().unwrap_or_else(|| pos.to_vec());
                 // Gathering: from the leader inward, a drone heads for its goal only once every
@@ -930,8 +930,8 @@ impl Supervisor {
         obs: &Observation<'_>,
         pos: &[Vec2],
         planner: &mut dyn FnMut(&PlanQuery) -> Option<PlanAnswer>,
+        p: &Params,
     ) -> Option<Vec<Vec2>> {
-        let p = self.cfg.params.clone();
         let nd = pos.len();
         let Some(&target) = self.cfg.targets.get(self.mission_index) else {
             self.outcome = Some(self.given_up.unwrap_or(Outcome::Completed));

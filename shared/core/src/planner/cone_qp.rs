@@ -103,10 +103,10 @@ impl Program {
     }
 
     /// `out = P x`.
-    fn p_times(&self, x: &[f64], out: &mut [f64]) {
+    fn p_times(&self, p: &[f64], x: &[f64], out: &mut [f64]) {
         let n = self.n;
         for (i, o) in out.iter_mut().enumerate() {
-            let row = &self.p[i * n..(i + 1) * n];
+            let row = &p[i * n..(i + 1) * n];
             *o = row.iter().zip(x).map(|(a, b)| a * b).sum();
         }
     }
@@ -122,36 +122,30 @@ impl Program {
             .chain(&self.p)
             .fold(1.0_f64, |a, v| a.max(v.abs()));
         if c == 1.0 {
-            return self.solve_scaled(1.0);
+            return self.solve_with(&self.p, &self.q, 1.0);
         }
-        let scaled = Program {
-            p: self.p.iter().map(|v| v / c).collect(),
-            q: self.q.iter().map(|v| v / c).collect(),
-            start: self.start.clone(),
-            cols: self.cols.clone(),
-            vals: self.vals.clone(),
-            h: self.h.clone(),
-            ..*self
-        };
-        let mut sol = scaled.solve_scaled(1.0 / c)?;
+        let p: Vec<f64> = self.p.iter().map(|v| v / c).collect();
+        let q: Vec<f64> = self.q.iter().map(|v| v / c).collect();
+        let mut sol = self.solve_with(&p, &q, 1.0 / c)?;
         for z in &mut sol.z {
             *z *= c;
         }
         Some(sol)
     }
 
-    /// [`Program::solve`] of a program whose cost was divided by `1 / unit`: the duality gap
-    /// is measured relative to the cost, or to `unit` (1 before the scaling) when smaller.
-    fn solve_scaled(&self, unit: f64) -> Option<Solution> {
+    /// [`Program::solve`] with the cost `(p, q)` in place of the program's (the program's
+    /// divided by `1 / unit`): the duality gap is measured relative to the cost, or to `unit`
+    /// (1 before the scaling) when smaller.
+    fn solve_with(&self, p: &[f64], q: &[f64], unit: f64) -> Option<Solution> {
         let n = self.n;
         let m = self.rows();
         let l = self.nonneg;
-        if m != l + 3 * self.socs || self.p.len() != n * n || self.q.len() != n {
+        if m != l + 3 * self.socs || p.len() != n * n || q.len() != n {
             return None;
         }
         let nu = (l + self.socs) as f64;
         let h_norm = self.h.iter().fold(1.0_f64, |a, v| a.max(v.abs()));
-        let q_norm = self.q.iter().fold(1.0_f64, |a, v| a.max(v.abs()));
+        let q_norm = q.iter().fold(1.0_f64, |a, v| a.max(v.abs()));
 
         // Initial point (coneqp): the least-squares point of the KKT system with W = I, its
         // slack and dual shifted into the cones.
@@ -160,8 +154,8 @@ impl Program {
         let mut z = vec![0.0; m];
         {
             let ones = Scaling::identity(l, self.socs);
-            let chol = self.newton_matrix(&ones)?;
-            let mut rhs: Vec<f64> = self.q.iter().map(|v| -v).collect();
+            let chol = self.newton_matrix(p, &ones)?;
+            let mut rhs: Vec<f64> = q.iter().map(|v| -v).collect();
             self.gt_add(&self.h, &mut rhs);
             x = chol.solve(&rhs);
             let mut gx = vec![0.0; m];
@@ -194,12 +188,12 @@ impl Program {
         };
         for it in 0..MAX_ITER {
             // Residuals.
-            self.p_times(&x, &mut rx);
-            for (r, qv) in rx.iter_mut().zip(&self.q) {
+            self.p_times(p, &x, &mut rx);
+            for (r, qv) in rx.iter_mut().zip(q) {
                 *r += qv;
             }
             let px_q: f64 = x.iter().zip(&rx).map(|(a, b)| a * b).sum::<f64>();
-            let pcost = 0.5 * (px_q + x.iter().zip(&self.q).map(|(a, b)| a * b).sum::<f64>());
+            let pcost = 0.5 * (px_q + x.iter().zip(q).map(|(a, b)| a * b).sum::<f64>());
             self.gt_add(&z, &mut rx);
             self.g_times(&x, &mut gx);
             for r in 0..m {
@@ -233,7 +227,7 @@ impl Program {
             let Some(w) = Scaling::new(&s, &z, l, self.socs) else {
                 return give_up(best);
             };
-            let Some(chol) = self.newton_matrix(&w) else {
+            let Some(chol) = self.newton_matrix(p, &w) else {
                 return give_up(best);
             };
 
@@ -296,10 +290,10 @@ impl Program {
     }
 
     /// The Cholesky factor of `P + G' W^-2 G`.
-    fn newton_matrix(&self, w: &Scaling) -> Option<Cholesky> {
+    fn newton_matrix(&self, p: &[f64], w: &Scaling) -> Option<Cholesky> {
         let n = self.n;
         let l = self.nonneg;
-        let mut mat = self.p.clone();
+        let mut mat = p.to_vec();
         for r in 0..l {
             let d = w.inv2[r];
             let span = self.start[r]..self.start[r + 1];
@@ -732,17 +726,14 @@ impl Cholesky {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
 
     /// `λ = W z = W^-1 s` and `W W^-1 = I` on random interior points.
     #[test]
     fn nesterov_todd_scaling_maps_z_and_s_to_the_same_point() {
-        let mut seed = 7_u64;
-        let mut rnd = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-        };
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let mut rnd = || rng.random_range(-1.0_f64..1.0);
         for _ in 0..200 {
             let (s1, s2, z1, z2) = (rnd(), rnd(), rnd(), rnd());
             let s = [s1.hypot(s2) + 0.01 + rnd().abs(), s1, s2];
@@ -793,13 +784,8 @@ mod tests {
     /// cheaper), every row within 1e-7 of feasible.
     #[test]
     fn random_planner_shaped_programs_agree_with_clarabel() {
-        let mut seed = 11_u64;
-        let mut rnd = || {
-            seed = seed
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut rnd = || rng.random::<f64>();
         let mut solved = 0;
         for case in 0..300 {
             let drones = 1 + case % 8;
