@@ -3,8 +3,8 @@
 //! - `one_pair`: pair 1 of thesis-known's initial chain, drones (3, 0) and (1.5, 0), 2 x 360
 //!   readings, with the `d_emergency` shrink (target: median <= 50 us);
 //! - `thesis_known_chain`: the three pairs of the initial chain, GS LiDAR on (target <= 200 us);
-//! - `seeded_worlds`: the 200 pairs of `benchmark_worlds(1, 200)`, one iteration computes all of
-//!   them (divide the median by 200 for the time per pair);
+//! - `seeded_worlds`: the 200 pairs of `benchmark_worlds(1, 200)` at 360 and at 1440 beams per
+//!   scan, one iteration computes all of them (divide the median by 200 for the time per pair);
 //! - `lp_exact` / `lp_clarabel`: the ellipse LP alone on pair 1's 720 merged readings.
 //!
 //! Before the timings, the mean polygon area over the seeded set is printed.
@@ -97,9 +97,13 @@ fn thesis_known_chain(bencher: Bencher) {
     });
 }
 
-#[divan::bench]
-fn seeded_worlds(bencher: Bencher) {
-    let (mut fs, lidar) = stage();
+#[divan::bench(args = [360, 1440])]
+fn seeded_worlds(bencher: Bencher, rays: usize) {
+    let lp = LidarParams {
+        rays,
+        ..LidarParams::default()
+    };
+    let (mut fs, lidar) = (FreeSpace::new(&Params::default(), &lp), Lidar::new(&lp));
     let worlds = benchmark_worlds(1, 200);
     let scans: Vec<(Scan, Scan)> = worlds
         .iter()

@@ -201,7 +201,9 @@ pub struct PairPolygon {
     /// or less for a [`PolygonFlags::reduced`] pair.
     pub clearance: f64,
     /// m, the exact distance from the polygon to the nearest merged reading (negative: a
-    /// reading inside), checked after the build; infinite without readings.
+    /// reading inside), checked after the build, when it is below [`PairPolygon::clearance`];
+    /// otherwise some value of at least that clearance (readings that far are not measured
+    /// exactly); infinite without readings near the polygon.
     pub reading_clearance: f64,
 }
 
@@ -386,6 +388,16 @@ struct Work {
     hull: Vec<usize>,
     clip: Vec<Vec2>,
     clip_tmp: Vec<Vec2>,
+    /// Build without the shortcuts that leave readings out (the far readings, the dominated
+    /// LP lines): the reference the tests compare the stage with. Never set outside tests.
+    reference: bool,
+}
+
+/// Squared radius beyond which a reading is farther than `r` from every polygon within `cap`
+/// of the centre, with a relative margin of 1e-9 over rounding.
+fn far_radius2(cap: f64, r: f64) -> f64 {
+    let f = (cap + r) * (1.0 + 1e-9) + 1e-9;
+    f * f
 }
 
 /// The free-space stage: a plain struct with a step function ([`FreeSpace::compute`]).
@@ -553,7 +565,7 @@ fn build_pair(
 
     // 2. The LP on every merged reading (thesis), for the plotted ellipse.
     let lp_all = match params.lp {
-        LpMethod::Exact => lp_exact(&w.all, half, params.q, K_MIN, &mut w.lp),
+        LpMethod::Exact => lp_exact_with(&w.all, half, params.q, K_MIN, &mut w.lp, !w.reference),
         LpMethod::Clarabel => match solve_ellipse_lp_clarabel(&w.all, half, params.q, K_MIN) {
             ClarabelLp::Solved(s) => Some(s),
             _ => None,
@@ -588,6 +600,18 @@ fn build_pair(
             physical
         }
     };
+    // Every polygon the growth tries has its vertices on the rays within `cap` of the centre:
+    // it lies in the disc of radius `cap`, and a reading farther than `cap + r` from the
+    // centre never comes within `r` of it (issue 23: half the readings of a 1440-beam pair).
+    // The growth leaves them out, with the same polygon; a blocked pair keeps them all, for
+    // the LP of its seed.
+    let cap = if params.expansion_limit.is_finite() && params.expansion_limit > 0.0 {
+        params.expansion_limit.max(half).max(floor_all)
+    } else {
+        1e6_f64.max(half).max(floor_all)
+    };
+    let far2 = far_radius2(cap, r);
+    let keep_far = w.reference || flags.blocked;
     w.pts.clear();
     w.n2.clear();
     let r2 = r * r;
@@ -596,12 +620,15 @@ fn build_pair(
         let d2 = seg_dist2(p, la, lb);
         if d2 >= r2 {
             seg_clear2 = seg_clear2.min(d2);
-            w.pts.push(p);
-            w.n2.push(p.norm_squared());
+            let n2 = p.norm_squared();
+            if keep_far || n2 < far2 {
+                w.pts.push(p);
+                w.n2.push(n2);
+            }
         }
     }
     let seed_lp = if flags.blocked {
-        lp_exact(&w.pts, half, params.q, K_MIN, &mut w.lp)
+        lp_exact_with(&w.pts, half, params.q, K_MIN, &mut w.lp, !w.reference)
     } else {
         lp_all
     };
@@ -615,11 +642,6 @@ fn build_pair(
     build_sectors(rays, w, r);
 
     // 5. Seed: the ellipse polygon on the rays, capped, scaled to clear the readings.
-    let cap = if params.expansion_limit.is_finite() && params.expansion_limit > 0.0 {
-        params.expansion_limit.max(half).max(floor_all)
-    } else {
-        1e6_f64.max(half).max(floor_all)
-    };
     let shape = SeedShape {
         half,
         floor_all,
@@ -673,7 +695,12 @@ fn build_pair(
     }
     // 8. The exact check of the result against every merged reading (issue 16): a polygon
     // that comes nearer a reading than the clearance it was built for is never used as safe.
+    // The polygon lies within `cap` of the centre, so a reading farther than `cap + r` is
+    // farther than `r` from it and the check passes it without a look.
     let reading_clearance = w.all.iter().fold(f64::INFINITY, |m, &q| {
+        if !w.reference && q.norm_squared() >= far2 {
+            return m;
+        }
         m.min(polygon_distance(&polygon, frame.to_world(q), r))
     });
     if reading_clearance < r * (1.0 - 1e-6) - 1e-9 && !flags.blocked {

@@ -50,7 +50,26 @@ pub(super) fn lp_exact(
     k_min: f64,
     scratch: &mut LpScratch,
 ) -> Option<LpSolution> {
+    lp_exact_with(local, half_length, q, k_min, scratch, true)
+}
+
+/// [`lp_exact`], with the dominance filter ([`walk_undominated`]) or without it (the
+/// reference the tests compare it with).
+pub(super) fn lp_exact_with(
+    local: &[Vec2],
+    half_length: f64,
+    q: f64,
+    k_min: f64,
+    scratch: &mut LpScratch,
+    dominance: bool,
+) -> Option<LpSolution> {
     let (lo, hi) = lp_lines(local, half_length, q, k_min, &mut scratch.lines)?;
+    if dominance
+        && scratch.lines.len() >= FILTER_LINES
+        && let Some(sol) = walk_undominated(local, scratch, lo, hi)
+    {
+        return Some(sol);
+    }
     if scratch.lines.len() >= PRUNE_LINES
         && let Some(sol) = walk_pruned(scratch, lo, hi)
     {
@@ -116,14 +135,40 @@ pub(super) fn lp_exact_unpruned(
 /// ([`walk_pruned`]); below it the walk is cheap anyway.
 pub(super) const PRUNE_LINES: usize = 1024;
 
+/// From this many lines on, [`lp_exact`] first drops the dominated ones
+/// ([`walk_undominated`]).
+pub(super) const FILTER_LINES: usize = 128;
+
 /// How much wider the margin at a line's own breakpoints is in [`walk_pruned`].
 pub(super) const OWN_MARGIN: f64 = 1e3;
+
+/// Relative margin of the dominance filter of [`walk_undominated`].
+pub(super) const DOMINANCE: f64 = 1e-6;
+
+/// From this many undominated lines on, [`walk_undominated`] prunes them before the walk
+/// (measured: 300-800 lines remain of a 1440-beam pair, and the walk's ~100 breakpoints each
+/// pass over all of them).
+const PRUNE_UNDOMINATED: usize = 64;
+
+/// Bins of `|x|` in [`walk_undominated`].
+const DOMINANCE_BINS: usize = 256;
 
 /// Reused buffers of [`lp_exact`].
 #[derive(Clone, Debug, Default)]
 pub(super) struct LpScratch {
     /// Every lower bound `k2 >= c + m k1`, in reading order.
     pub(super) lines: Vec<(f64, f64)>,
+    /// The lines no other reading dominates ([`walk_undominated`]), in reading order.
+    pub(super) undominated: Vec<(f64, f64)>,
+    /// Smallest `y^2` per bin of `|x|`, then its prefix minimum ([`walk_undominated`]).
+    bins: Vec<f64>,
+    /// The buffers of [`prune_walk`].
+    pub(super) prune: Prune,
+}
+
+/// Reused buffers of [`prune_walk`].
+#[derive(Clone, Debug, Default)]
+pub(super) struct Prune {
     /// Line indices sorted by slope.
     pub(super) order: Vec<u32>,
     /// The upper envelope, by increasing slope.
@@ -151,14 +196,24 @@ pub(super) struct LpScratch {
 /// at both ends of the walk (the maximum at `lo` and at the final `k1`); `None` on a mismatch,
 /// and the caller runs the full walk.
 pub(super) fn walk_pruned(s: &mut LpScratch, lo: f64, hi: f64) -> Option<LpSolution> {
-    let LpScratch {
-        lines,
+    prune_walk(&s.lines, &mut s.prune, lo, hi)
+}
+
+/// [`walk_pruned`] on any set of lines: the walk on the lines of `lines` that can matter,
+/// checked at both ends against every line of `lines`.
+pub(super) fn prune_walk(
+    lines: &[(f64, f64)],
+    p: &mut Prune,
+    lo: f64,
+    hi: f64,
+) -> Option<LpSolution> {
+    let Prune {
         order,
         env,
         kept,
         bps,
         by_terms,
-    } = s;
+    } = p;
     order.clear();
     order.extend(0..lines.len() as u32);
     order.sort_unstable_by(|&a, &b| {
@@ -246,20 +301,171 @@ pub(super) fn walk_pruned(s: &mut LpScratch, lo: f64, hi: f64) -> Option<LpSolut
             kept.push(l);
         }
     }
-    let sol = walk(kept, lo, hi);
-    // Both ends of the walk against every line.
+    let k0 = start_near_optimum(kept, env, bps, lo, hi);
+    let sol = walk_from(kept, k0, hi);
+    checked(sol, lines, kept, lo)
+}
+
+/// Where the walk of [`prune_walk`] may start instead of `lo`: inside the segment of the
+/// envelope that ends at the optimum (the last line whose slope is below -1), so that the walk
+/// takes one step instead of one per breakpoint (issue 23: about 100 at 1440 beams). The walk
+/// from `lo` reaches that segment with the segment's line active and takes the same last step
+/// from it (the next breakpoint is the smallest intersection of the active line with a
+/// steeper one, whatever point of the segment it starts from): the same bits. Used only where
+/// that is clear of rounding: a segment wider than 1e-6 of its ends, its middle strictly
+/// right of `lo`, the line active there above every other kept line by more than 1e-9 of its
+/// terms, and steeper than -1 (the walk moves), on an envelope whose breakpoints increase and
+/// whose values left of the segment are not cancellations (terms within 1e6 of the value: a
+/// reading almost on the tether's axis makes a line of huge terms whose rounding can stop the
+/// walk from `lo` early, measured on chain-4); otherwise `lo`.
+fn start_near_optimum(
+    kept: &[(f64, f64)],
+    env: &[(f64, f64)],
+    bps: &[(f64, f64, f64)],
+    lo: f64,
+    hi: f64,
+) -> f64 {
+    let h = env.len();
+    let t = env.partition_point(|e| 1.0 + e.1 < 0.0);
+    if t == 0 || bps.len() + 1 != h || !hi.is_finite() {
+        return lo;
+    }
+    use std::cmp::Ordering::{Greater, Less};
+    if bps
+        .windows(2)
+        .any(|b| b[0].0.partial_cmp(&b[1].0) != Some(Less))
+        || bps[..t - 1].iter().any(|b| {
+            b.2.partial_cmp(&(1e6 * b.1.abs()))
+                .is_none_or(|o| o == Greater)
+        })
+    {
+        return lo;
+    }
+    let left = if t >= 2 { bps[t - 2].0 } else { lo };
+    let right = if t - 1 < bps.len() { bps[t - 1].0 } else { hi };
+    let width = right - left;
+    if width.is_nan() || width <= 1e-6 * left.abs().max(right.abs()) {
+        return lo;
+    }
+    let k0 = 0.5 * (left + right);
+    if !(k0 > lo && k0 < right) {
+        return lo;
+    }
+    let (mut best, mut second, mut line) = (f64::NEG_INFINITY, f64::NEG_INFINITY, (0.0, 0.0));
+    for &l in kept {
+        let v = l.0 + l.1 * k0;
+        if v > best {
+            second = best;
+            best = v;
+            line = l;
+        } else if v > second {
+            second = v;
+        }
+    }
+    let terms = line.0.abs() + (line.1 * k0).abs();
+    if best - second > 1e-9 * terms && 1.0 + line.1 < 0.0 {
+        k0
+    } else {
+        lo
+    }
+}
+
+/// `sol`, the walk on `kept` (a subset of `lines`) from `lo`, if both ends of the walk agree
+/// with every line of `lines`: the maximum at the final `k1` is `sol.k2`, and the maximum at
+/// `lo` is the kept lines' one.
+fn checked(
+    sol: LpSolution,
+    lines: &[(f64, f64)],
+    kept: &[(f64, f64)],
+    lo: f64,
+) -> Option<LpSolution> {
     let max_at = |ls: &[(f64, f64)], x: f64| {
         ls.iter()
-            .map(|&l| at(l, x))
+            .map(|&(c, m)| c + m * x)
             .fold(f64::NEG_INFINITY, f64::max)
     };
     (max_at(lines, sol.k1) == sol.k2 && max_at(lines, lo) == max_at(kept, lo)).then_some(sol)
 }
 
+/// [`walk_pruned`] on the lines of the readings that no other reading dominates, with bit for
+/// bit the same answer, in `O(n)` before the pruning's sort (which then sorts only those).
+///
+/// Reading `p` dominates reading `q` when `|x_p| <= (1 - DOMINANCE) |x_q|` and
+/// `y_p^2 <= (1 - DOMINANCE) y_q^2`: every ellipse `k1 x^2 + k2 y^2 < 1` (`k1, k2 >= 0`) that
+/// holds `q` holds `p`, so `q`'s bound is implied by `p`'s. With the margin, `p`'s line lies
+/// above `q`'s by at least `DOMINANCE c_p` wherever `q`'s line is positive, and `q`'s line is
+/// below the `k_min` bound by at least a quarter of that, relative to its terms, elsewhere
+/// (`c = 1/y^2`; the terms of both lines are at most `2 c_p` there): so `q`'s line is never
+/// within rounding of the maximum, never the walk's active or next line. The dominating
+/// readings are found per bin of `|x|` (the smallest `y^2` of every bin wholly below `q`'s
+/// `(1 - DOMINANCE) |x_q|`), which misses some dominated readings but never calls one
+/// dominated that is not. A reading whose line is not finite is kept and dominates none. The
+/// answer is checked at both ends of the walk against every line (`None` on a mismatch).
+pub(super) fn walk_undominated(
+    local: &[Vec2],
+    s: &mut LpScratch,
+    lo: f64,
+    hi: f64,
+) -> Option<LpSolution> {
+    let LpScratch {
+        lines,
+        undominated,
+        bins,
+        prune,
+    } = s;
+    let finite = |l: &(f64, f64)| l.0.is_finite() && l.1.is_finite();
+    // The readings of the lines, in the order of `lp_lines` (those with y^2 > 0).
+    let with_lines = || local.iter().filter(|p| p.y * p.y > 0.0);
+    let xmax = with_lines()
+        .zip(lines.iter())
+        .filter(|(_, l)| finite(l))
+        .fold(0.0_f64, |m, (p, _)| m.max(p.x.abs()));
+    let scale = if xmax > 0.0 && xmax.is_finite() {
+        DOMINANCE_BINS as f64 / xmax
+    } else {
+        0.0
+    };
+    let bin = |ax: f64| ((ax * scale) as usize).min(DOMINANCE_BINS);
+    bins.clear();
+    bins.resize(DOMINANCE_BINS + 2, f64::INFINITY);
+    for (p, l) in with_lines().zip(lines.iter()) {
+        if finite(l) {
+            let b = bin(p.x.abs()) + 1;
+            bins[b] = bins[b].min(p.y * p.y);
+        }
+    }
+    // bins[b]: the smallest y^2 of every reading of a bin below b.
+    for b in 1..bins.len() {
+        bins[b] = bins[b].min(bins[b - 1]);
+    }
+    undominated.clear();
+    let n_lines = lines.len() - 2;
+    for (p, l) in with_lines().zip(lines[..n_lines].iter()) {
+        let dominated =
+            finite(l) && bins[bin(p.x.abs() * (1.0 - DOMINANCE))] <= p.y * p.y * (1.0 - DOMINANCE);
+        if !dominated {
+            undominated.push(*l);
+        }
+    }
+    // The bounds k2 >= k_min and k2 >= q^2 k1.
+    undominated.extend_from_slice(&lines[n_lines..]);
+    let sol = if undominated.len() >= PRUNE_UNDOMINATED {
+        prune_walk(undominated, prune, lo, hi)?
+    } else {
+        walk(undominated, lo, hi)
+    };
+    checked(sol, lines, undominated, lo)
+}
+
 /// The breakpoint walk of [`lp_exact`] on `lines` over `[lo, hi]`.
 pub(super) fn walk(lines: &[(f64, f64)], lo: f64, hi: f64) -> LpSolution {
-    // The active line at lo (ties: the steeper one, which stays active to the right).
-    let mut k = lo;
+    walk_from(lines, lo, hi)
+}
+
+/// [`walk`] from `k0` in `[lo, hi]` instead of `lo` (see [`start_near_optimum`]) up to `hi`.
+fn walk_from(lines: &[(f64, f64)], k0: f64, hi: f64) -> LpSolution {
+    // The active line at k0 (ties: the steeper one, which stays active to the right).
+    let mut k = k0;
     let (mut ca, mut ma) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
     let mut best = f64::NEG_INFINITY;
     for &(c, m) in lines.iter() {

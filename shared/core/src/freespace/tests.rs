@@ -960,6 +960,12 @@ proptest! {
             }
             match rng.random_range(0..10) {
                 0 => pts.push(Vec2::new(p.x, 0.0).map(|v| if v.abs() <= half { half + 0.5 } else { v })),
+                // Almost on the axis beyond a drone: lines of huge terms (chain-4's pair 2).
+                4 if rng.random_range(0..4) == 0 => {
+                    let x = if p.x.abs() <= half { half + 0.5 } else { p.x.abs() };
+                    let y = 10f64.powf(rng.random_range(-10.0..-3.0));
+                    pts.push(Vec2::new(x * p.x.signum(), y * p.y.signum()));
+                }
                 1 => { pts.push(p); pts.push(p); }
                 2 => { pts.push(p); pts.push(Vec2::new(-p.x, p.y)); pts.push(Vec2::new(p.x, -p.y)); }
                 // A ring of readings at one distance (a round obstacle all around).
@@ -970,13 +976,139 @@ proptest! {
         let mut scratch = LpScratch::default();
         let pruned = lp_exact(&pts, half, q, K_MIN, &mut scratch);
         let full = lp_exact_unpruned(&pts, half, q, K_MIN);
+        let no_dominance = lp_exact_with(&pts, half, q, K_MIN, &mut scratch, false);
+        prop_assert_eq!(no_dominance, full);
         prop_assert_eq!(pruned.map(|s| (s.k1.to_bits(), s.k2.to_bits())), full.map(|s| (s.k1.to_bits(), s.k2.to_bits())));
         // And the pruned walk itself answered (no fallback), whatever the line count.
         if let Some((lo, hi)) = lp_lines(&pts, half, q, K_MIN, &mut scratch.lines) {
             let direct = walk_pruned(&mut scratch, lo, hi);
             prop_assert!(direct.is_some(), "the pruned walk fell back");
             prop_assert_eq!(direct, full);
-            prop_assert!(scratch.kept.len() <= scratch.lines.len());
+            prop_assert!(scratch.prune.kept.len() <= scratch.lines.len());
+            // The dominance filter answers too, with the same bits, from fewer lines.
+            let undominated = walk_undominated(&pts, &mut scratch, lo, hi);
+            prop_assert!(undominated.is_some(), "the dominance filter fell back");
+            prop_assert_eq!(undominated, full);
+            prop_assert!(scratch.undominated.len() <= scratch.lines.len());
         }
     }
+}
+
+/// The stage with every reading and every LP line: the reference of the shortcuts.
+fn reference_stage(params: FreeSpaceParams, pairs: usize) -> FreeSpace {
+    let mut fs = FreeSpace::with_params(params);
+    fs.pool.resize_with(pairs, Default::default);
+    for (_, w) in &mut fs.pool {
+        w.reference = true;
+    }
+    fs
+}
+
+/// The shortcuts leave every polygon of the scenario files' flights as it was: each tick's
+/// scans of the first 150 ticks of every `launch/scenarios/*.toml`, the stage against its
+/// reference, every pair, bit for bit (issue 23; chain-4's pair 2 on tick 1 has a reading
+/// 4e-9 m off the tether's axis, whose LP line of huge terms once misled a shortcut).
+#[test]
+fn the_shortcuts_leave_the_scenario_files_polygons_as_they_were() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../launch/scenarios");
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .expect("launch/scenarios")
+        .map(|e| e.expect("a directory entry").path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    files.sort();
+    assert!(files.len() >= 11, "{dir:?}");
+    let mut compared = 0usize;
+    for f in &files {
+        let sc = crate::scenario::Scenario::load(f).expect("a scenario file");
+        let mut stack = crate::sim::Stack::new(&sc);
+        let mut fast = FreeSpace::for_scenario(&sc);
+        let mut slow = reference_stage(fast.params().clone(), sc.nd());
+        for _ in 0..150 {
+            if stack.finished().is_some() {
+                break;
+            }
+            stack.tick(&crate::sim::NoClock, &mut |_, _| {});
+            let (scans, gs) = stack.last_scans();
+            let pos: Vec<Vec2> = scans.iter().map(|s| s.origin).collect();
+            if pos.len() != sc.nd() {
+                continue;
+            }
+            let shrink: Vec<bool> = (0..sc.nd()).map(|j| j % 2 == 0).collect();
+            let gsp = sc.ground_station;
+            let a = fast.compute(&pos, gsp, scans, gs, &shrink);
+            let b = slow.compute(&pos, gsp, scans, gs, &shrink);
+            for (x, y) in a.iter().zip(&b) {
+                assert_eq!(x.polygon.vertices, y.polygon.vertices, "{f:?}");
+                assert_eq!((x.ellipse, x.flags), (y.ellipse, y.flags), "{f:?}");
+                compared += 1;
+            }
+        }
+    }
+    assert!(compared > 3000, "{compared}");
+}
+
+/// The stage equals its reference (every reading in the growth and the final check, every
+/// LP line) on every pair of the seeded worlds and of worlds drawn tighter (blocked, reduced
+/// and hull-seeded pairs), at 360, 720 and 1440 beams, with and without the shrink (issue 23):
+/// the same vertices bit for bit, the same ellipse, flags, area and clearance, and the same
+/// reading clearance wherever it is below the clearance.
+#[test]
+fn the_shortcuts_leave_every_polygon_as_it_was() {
+    let mut rng = ChaCha8Rng::seed_from_u64(23);
+    let tight = WorldSpec {
+        obstacles: 14,
+        clearance: 0.26,
+        ..WorldSpec::default()
+    };
+    let touching = WorldSpec {
+        clearance: 0.02,
+        ..tight.clone()
+    };
+    let mut worlds = benchmark_worlds(1, 60);
+    worlds.extend((0..40).map(|_| random_world(&mut rng, &tight)));
+    worlds.extend((0..40).map(|_| random_world(&mut rng, &touching)));
+    let mut seen = PolygonFlags::default();
+    let mut undominated = 0usize;
+    for rays in [360usize, 720, 1440] {
+        let lp = LidarParams {
+            rays,
+            ..LidarParams::default()
+        };
+        let lidar = Lidar::new(&lp);
+        let mut prm = FreeSpaceParams::new(&Params::default(), &lp);
+        prm.clearance_margin = 0.05;
+        let mut fast = FreeSpace::with_params(prm.clone());
+        let mut slow = FreeSpace::with_params(prm.clone());
+        slow.pool.push(Default::default());
+        slow.pool[0].1.reference = true;
+        for w in &worlds {
+            let sa = lidar.scan(w.a, &w.obstacles, 0, 1);
+            let sb = lidar.scan(w.b, &w.obstacles, 0, 2);
+            for shrink in [false, true] {
+                let f = fast.compute_pair(w.a, w.b, Some(&sa), Some(&sb), shrink);
+                let s = slow.compute_pair(w.a, w.b, Some(&sa), Some(&sb), shrink);
+                assert_eq!(
+                    f.polygon.vertices, s.polygon.vertices,
+                    "{rays} beams, {w:?}"
+                );
+                assert_eq!(f.ellipse, s.ellipse);
+                assert_eq!(f.flags, s.flags);
+                assert_eq!(f.area.to_bits(), s.area.to_bits());
+                assert_eq!(f.clearance.to_bits(), s.clearance.to_bits());
+                if s.reading_clearance < s.clearance || f.reading_clearance < f.clearance {
+                    assert_eq!(f.reading_clearance.to_bits(), s.reading_clearance.to_bits());
+                } else {
+                    assert!(f.reading_clearance >= s.reading_clearance);
+                }
+                seen.blocked |= s.flags.blocked;
+                seen.reduced |= s.flags.reduced;
+                seen.hull_seed |= s.flags.hull_seed;
+            }
+            undominated += fast.pool[0].1.lp.undominated.len();
+        }
+    }
+    // The worlds reach the stage's rarer paths, and the LP filter had work to do.
+    assert!(seen.blocked && seen.reduced && seen.hull_seed, "{seen:?}");
+    assert!(undominated > 0);
 }
