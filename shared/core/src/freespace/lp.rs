@@ -143,12 +143,18 @@ pub(super) const FILTER_LINES: usize = 128;
 pub(super) const OWN_MARGIN: f64 = 1e3;
 
 /// Relative margin of the dominance filter of [`walk_undominated`].
-pub(super) const DOMINANCE: f64 = 1e-6;
+pub(super) const DOMINANCE: f64 = 1e-4;
 
 /// From this many undominated lines on, [`walk_undominated`] prunes them before the walk
 /// (measured: 300-800 lines remain of a 1440-beam pair, and the walk's ~100 breakpoints each
 /// pass over all of them).
 const PRUNE_UNDOMINATED: usize = 64;
+
+/// Largest terms `|c| + |m| hi` of a line (1/m^2) that [`walk_undominated`] works with: a
+/// rounding error of them (2e-8) stays far below the margin of a dominated line (`DOMINANCE
+/// c`, at least 1e-6 for readings within 10 m). Lines of larger terms come from readings
+/// within about a millimetre of the tether's axis line.
+pub(super) const TAME_TERMS: f64 = 1e8;
 
 /// Bins of `|x|` in [`walk_undominated`].
 const DOMINANCE_BINS: usize = 256;
@@ -399,8 +405,10 @@ fn checked(
 /// within rounding of the maximum, never the walk's active or next line. The dominating
 /// readings are found per bin of `|x|` (the smallest `y^2` of every bin wholly below `q`'s
 /// `(1 - DOMINANCE) |x_q|`), which misses some dominated readings but never calls one
-/// dominated that is not. A reading whose line is not finite is kept and dominates none. The
-/// answer is checked at both ends of the walk against every line (`None` on a mismatch).
+/// dominated that is not. A reading whose line is not finite is kept and dominates none. Used
+/// only when every line is tame ([`TAME_TERMS`]; `None` otherwise, the caller prunes them
+/// all). The answer is checked at both ends of the walk against every line (`None` on a
+/// mismatch).
 pub(super) fn walk_undominated(
     local: &[Vec2],
     s: &mut LpScratch,
@@ -413,6 +421,13 @@ pub(super) fn walk_undominated(
         bins,
         prune,
     } = s;
+    // Only where every line is tame: a reading almost on the tether's axis makes a line of
+    // huge terms, whose rounding decides the walk's ties (measured: two readings of the same
+    // intersection with such a line, to the last bit, and the steeper one taken).
+    let tame = |&(c, m): &(f64, f64)| c.abs() + (m * hi).abs() <= TAME_TERMS;
+    if !lines.iter().all(tame) {
+        return None;
+    }
     let finite = |l: &(f64, f64)| l.0.is_finite() && l.1.is_finite();
     // The readings of the lines, in the order of `lp_lines` (those with y^2 > 0).
     let with_lines = || local.iter().filter(|p| p.y * p.y > 0.0);

@@ -963,7 +963,7 @@ proptest! {
                 // Almost on the axis beyond a drone: lines of huge terms (chain-4's pair 2).
                 4 if rng.random_range(0..4) == 0 => {
                     let x = if p.x.abs() <= half { half + 0.5 } else { p.x.abs() };
-                    let y = 10f64.powf(rng.random_range(-10.0..-3.0));
+                    let y = 10f64.powf(rng.random_range(-10.0..-1.0));
                     pts.push(Vec2::new(x * p.x.signum(), y * p.y.signum()));
                 }
                 1 => { pts.push(p); pts.push(p); }
@@ -985,11 +985,32 @@ proptest! {
             prop_assert!(direct.is_some(), "the pruned walk fell back");
             prop_assert_eq!(direct, full);
             prop_assert!(scratch.prune.kept.len() <= scratch.lines.len());
-            // The dominance filter answers too, with the same bits, from fewer lines.
+            // The dominance filter answers too when every line is tame, with the same bits,
+            // from fewer lines.
+            let tame = scratch.lines.iter().all(|&(c, m)| c.abs() + (m * hi).abs() <= lp::TAME_TERMS);
             let undominated = walk_undominated(&pts, &mut scratch, lo, hi);
-            prop_assert!(undominated.is_some(), "the dominance filter fell back");
-            prop_assert_eq!(undominated, full);
-            prop_assert!(scratch.undominated.len() <= scratch.lines.len());
+            prop_assert_eq!(undominated.is_some(), tame, "the dominance filter fell back");
+            if tame {
+                prop_assert_eq!(undominated, full);
+                prop_assert!(scratch.undominated.len() <= scratch.lines.len());
+            }
+        }
+        // And on the tame readings alone (most of the sets above have a near-axis one).
+        let h2 = if half > 0.0 { 1.0 / (half * half) } else { f64::INFINITY };
+        let tame_pts: Vec<Vec2> = pts
+            .iter()
+            .copied()
+            .filter(|p| p.y == 0.0 || (1.0 + p.x * p.x * h2) / (p.y * p.y) <= lp::TAME_TERMS)
+            .collect();
+        if let Some((lo, hi)) = lp_lines(&tame_pts, half, q, K_MIN, &mut scratch.lines) {
+            let reference = lp_exact_unpruned(&tame_pts, half, q, K_MIN);
+            // The bound k2 >= q^2 k1 is tame unless the tether is shorter than about 1 mm.
+            let tame = scratch.lines.iter().all(|&(c, m)| c.abs() + (m * hi).abs() <= lp::TAME_TERMS);
+            let undominated = walk_undominated(&tame_pts, &mut scratch, lo, hi);
+            prop_assert_eq!(undominated.is_some(), tame, "the dominance filter fell back");
+            if tame {
+                prop_assert_eq!(undominated, reference);
+            }
         }
     }
 }
