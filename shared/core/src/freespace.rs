@@ -360,6 +360,8 @@ impl Frame {
 struct Work {
     /// Every merged reading, tether frame (the LP's readings).
     all: Vec<Vec2>,
+    /// Squared distance of each of `all` to the tether segment.
+    seg2: Vec<f64>,
     /// The readings the polygon keeps clear of, tether frame.
     pts: Vec<Vec2>,
     /// `|p|^2` of `pts`.
@@ -388,9 +390,69 @@ struct Work {
     hull: Vec<usize>,
     clip: Vec<Vec2>,
     clip_tmp: Vec<Vec2>,
+    /// The readings nearer the tether than the clearance (a blocked pair's polygon ignores
+    /// them), tether frame.
+    near: Vec<Vec2>,
+    /// Per sector: the fan triangle's vertices, its outer edge's unit normal and offset
+    /// ([`screened_check`]).
+    fans: Vec<(Vec2, Vec2, Vec2, f64)>,
     /// Build without the shortcuts that leave readings out (the far readings, the dominated
     /// LP lines): the reference the tests compare the stage with. Never set outside tests.
     reference: bool,
+}
+
+/// Step 8 of [`build_pair`] with the readings that cannot fail it passed over: the smallest
+/// [`polygon_distance`] from `polygon` (the result, after any shrink) to a merged reading,
+/// exact whenever it is below `r`.
+///
+/// The polygon lies inside the grown star polygon `w.rad` on the rays, which lies within `cap`
+/// of the centre: a far reading (left out of `w.pts`) is farther than `r` from it. A reading
+/// of `w.pts` whose disc of radius `r` misses every fan triangle of the star in the sectors it
+/// meets (its span) by a relative 1e-6 is farther than `r` too (the star is the union of its
+/// fan triangles). Every other reading, and every reading nearer the tether than the
+/// clearance (`w.near`), is measured exactly. A reading farther than `r` only counts with a
+/// value of at least `r` (so a minimum below `r` is the exact one, and `r` or more means no
+/// reading is nearer than `r`).
+fn screened_check(
+    rays: &[Vec2],
+    w: &mut Work,
+    polygon: &ConvexPolygon,
+    frame: &Frame,
+    r: f64,
+) -> f64 {
+    let np = rays.len();
+    let clear2 = r * r * (1.0 + 1e-6);
+    let clear = r * (1.0 + 1e-6);
+    let exact = |q: Vec2| polygon_distance(polygon, frame.to_world(q), r);
+    // Per sector: the fan triangle's vertices and its outer edge's unit normal and offset (a
+    // reading beyond that line by more than r is clear without the exact distance).
+    let mut fans = std::mem::take(&mut w.fans);
+    fans.clear();
+    fans.extend((0..np).map(|j| {
+        let jn = wrap(j + 1, np);
+        let (v1, v2) = (rays[j] * w.rad[j], rays[jn] * w.rad[jn]);
+        let e = v2 - v1;
+        let n = Vec2::new(e.y, -e.x);
+        let nl = n.norm();
+        if nl > 0.0 {
+            (v1, v2, n / nl, (n / nl).dot(&v1))
+        } else {
+            (v1, v2, Vec2::zeros(), f64::INFINITY)
+        }
+    }));
+    let mut best = w.near.iter().fold(f64::INFINITY, |m, &q| m.min(exact(q)));
+    for (i, &q) in w.pts.iter().enumerate() {
+        let (first, count) = w.span[i];
+        let clear = (0..count as usize).all(|k| {
+            let (v1, v2, n, off) = fans[wrap(first as usize + k, np)];
+            n.dot(&q) - off > clear || fan_triangle_dist2(q, v1, v2) > clear2
+        });
+        if !clear {
+            best = best.min(exact(q));
+        }
+    }
+    w.fans = fans;
+    best
 }
 
 /// Squared radius beyond which a reading is farther than `r` from every polygon within `cap`
@@ -582,10 +644,9 @@ fn build_pair(
     // when the tether has it; else the clearance the tether has now (a reduced pair), never
     // less than `drone_radius`. A reading nearer than that makes the pair blocked: no safe
     // polygon exists, and the polygon (for the plots) ignores those readings.
-    let seg_all2 = w
-        .all
-        .iter()
-        .fold(f64::INFINITY, |m, &p| m.min(seg_dist2(p, la, lb)));
+    w.seg2.clear();
+    w.seg2.extend(w.all.iter().map(|&p| seg_dist2(p, la, lb)));
+    let seg_all2 = w.seg2.iter().fold(f64::INFINITY, |m, &d2| m.min(d2));
     let r = if seg_all2 >= full * full {
         full
     } else {
@@ -614,10 +675,10 @@ fn build_pair(
     let keep_far = w.reference || flags.blocked;
     w.pts.clear();
     w.n2.clear();
+    w.near.clear();
     let r2 = r * r;
     let mut seg_clear2 = f64::INFINITY;
-    for &p in &w.all {
-        let d2 = seg_dist2(p, la, lb);
+    for (&p, &d2) in w.all.iter().zip(&w.seg2) {
         if d2 >= r2 {
             seg_clear2 = seg_clear2.min(d2);
             let n2 = p.norm_squared();
@@ -625,6 +686,8 @@ fn build_pair(
                 w.pts.push(p);
                 w.n2.push(n2);
             }
+        } else {
+            w.near.push(p);
         }
     }
     let seed_lp = if flags.blocked {
@@ -695,14 +758,13 @@ fn build_pair(
     }
     // 8. The exact check of the result against every merged reading (issue 16): a polygon
     // that comes nearer a reading than the clearance it was built for is never used as safe.
-    // The polygon lies within `cap` of the centre, so a reading farther than `cap + r` is
-    // farther than `r` from it and the check passes it without a look.
-    let reading_clearance = w.all.iter().fold(f64::INFINITY, |m, &q| {
-        if !w.reference && q.norm_squared() >= far2 {
-            return m;
-        }
-        m.min(polygon_distance(&polygon, frame.to_world(q), r))
-    });
+    let reading_clearance = if w.reference {
+        w.all.iter().fold(f64::INFINITY, |m, &q| {
+            m.min(polygon_distance(&polygon, frame.to_world(q), r))
+        })
+    } else {
+        screened_check(rays, w, &polygon, &frame, r)
+    };
     if reading_clearance < r * (1.0 - 1e-6) - 1e-9 && !flags.blocked {
         flags.reading_violation = true;
     }

@@ -320,7 +320,8 @@ pub(super) fn prune_walk(
 /// steeper one, whatever point of the segment it starts from): the same bits. Used only where
 /// that is clear of rounding: a segment wider than 1e-6 of its ends, its middle strictly
 /// right of `lo`, the line active there above every other kept line by more than 1e-9 of its
-/// terms, and steeper than -1 (the walk moves), on an envelope whose breakpoints increase and
+/// terms, and steeper than -1 (the walk moves), on an envelope whose breakpoints (clipped to
+/// `[lo, hi]`) never decrease and
 /// whose values left of the segment are not cancellations (terms within 1e6 of the value: a
 /// reading almost on the tether's axis makes a line of huge terms whose rounding can stop the
 /// walk from `lo` early, measured on chain-4); otherwise `lo`.
@@ -336,10 +337,10 @@ fn start_near_optimum(
     if t == 0 || bps.len() + 1 != h || !hi.is_finite() {
         return lo;
     }
-    use std::cmp::Ordering::{Greater, Less};
+    use std::cmp::Ordering::Greater;
     if bps
         .windows(2)
-        .any(|b| b[0].0.partial_cmp(&b[1].0) != Some(Less))
+        .any(|b| b[0].0.partial_cmp(&b[1].0).is_none_or(|o| o == Greater))
         || bps[..t - 1].iter().any(|b| {
             b.2.partial_cmp(&(1e6 * b.1.abs()))
                 .is_none_or(|o| o == Greater)
