@@ -312,19 +312,20 @@ pub(super) fn prune_walk(
     checked(sol, lines, kept, lo)
 }
 
-/// Where the walk of [`prune_walk`] may start instead of `lo`: inside the segment of the
-/// envelope that ends at the optimum (the last line whose slope is below -1), so that the walk
-/// takes one step instead of one per breakpoint (issue 23: about 100 at 1440 beams). The walk
-/// from `lo` reaches that segment with the segment's line active and takes the same last step
-/// from it (the next breakpoint is the smallest intersection of the active line with a
-/// steeper one, whatever point of the segment it starts from): the same bits. Used only where
-/// that is clear of rounding: a segment wider than 1e-6 of its ends, its middle strictly
-/// right of `lo`, the line active there above every other kept line by more than 1e-9 of its
-/// terms, and steeper than -1 (the walk moves), on an envelope whose breakpoints (clipped to
-/// `[lo, hi]`) never decrease and
-/// whose values left of the segment are not cancellations (terms within 1e6 of the value: a
-/// reading almost on the tether's axis makes a line of huge terms whose rounding can stop the
-/// walk from `lo` early, measured on chain-4); otherwise `lo`.
+/// Where the walk of [`prune_walk`] may start instead of `lo`: inside a segment of the
+/// envelope at or just before the one that ends at the optimum (the last line whose slope is
+/// below -1), so that the walk takes a step or a few instead of one per breakpoint (issue 23:
+/// about 100 at 1440 beams). At a point `k0` where one kept line is above every other by more
+/// than 1e-9 of its terms (far beyond rounding) and steeper than -1, the walk from `lo` has
+/// that line active (its active line is the maximum up to rounding) and the objective still
+/// decreases, so the optimum lies to the right; from there the walk from `k0` takes the same
+/// steps (each next breakpoint is the smallest intersection of the active line with a steeper
+/// one, whatever point of the segment it starts from): the same bits. Also required: no
+/// breakpoint left of `k0` is a cancellation (terms within 1e6 of the value: a reading almost
+/// on the tether's axis makes a line of huge terms whose rounding can stop the walk from `lo`
+/// early, measured on chain-4's tick 1), and a segment wider than 1e-6 of its ends. Mirror
+/// images of the two drones' readings make near-duplicate lines that fail the gap test; then
+/// the segments before are tried (up to 8), else `lo`.
 fn start_near_optimum(
     kept: &[(f64, f64)],
     env: &[(f64, f64)],
@@ -337,44 +338,39 @@ fn start_near_optimum(
     if t == 0 || bps.len() + 1 != h || !hi.is_finite() {
         return lo;
     }
-    use std::cmp::Ordering::Greater;
-    if bps
-        .windows(2)
-        .any(|b| b[0].0.partial_cmp(&b[1].0).is_none_or(|o| o == Greater))
-        || bps[..t - 1].iter().any(|b| {
-            b.2.partial_cmp(&(1e6 * b.1.abs()))
-                .is_none_or(|o| o == Greater)
-        })
-    {
-        return lo;
-    }
-    let left = if t >= 2 { bps[t - 2].0 } else { lo };
-    let right = if t - 1 < bps.len() { bps[t - 1].0 } else { hi };
-    let width = right - left;
-    if width.is_nan() || width <= 1e-6 * left.abs().max(right.abs()) {
-        return lo;
-    }
-    let k0 = 0.5 * (left + right);
-    if !(k0 > lo && k0 < right) {
-        return lo;
-    }
-    let (mut best, mut second, mut line) = (f64::NEG_INFINITY, f64::NEG_INFINITY, (0.0, 0.0));
-    for &l in kept {
-        let v = l.0 + l.1 * k0;
-        if v > best {
-            second = best;
-            best = v;
-            line = l;
-        } else if v > second {
-            second = v;
+    let cancels = |b: &(f64, f64, f64)| {
+        b.2.partial_cmp(&(1e6 * b.1.abs()))
+            .is_none_or(|o| o == std::cmp::Ordering::Greater)
+    };
+    for u in (1..=t).rev().take(8) {
+        // The segment of env[u - 1].
+        let left = if u >= 2 { bps[u - 2].0 } else { lo };
+        let right = if u - 1 < bps.len() { bps[u - 1].0 } else { hi };
+        let width = right - left;
+        if width.is_nan() || width <= 1e-6 * left.abs().max(right.abs()) {
+            continue;
+        }
+        let k0 = 0.5 * (left + right);
+        if !(k0 > lo && k0 < right) || bps.iter().any(|b| b.0 <= k0 && cancels(b)) {
+            continue;
+        }
+        let (mut best, mut second, mut line) = (f64::NEG_INFINITY, f64::NEG_INFINITY, (0.0, 0.0));
+        for &l in kept {
+            let v = l.0 + l.1 * k0;
+            if v > best {
+                second = best;
+                best = v;
+                line = l;
+            } else if v > second {
+                second = v;
+            }
+        }
+        let terms = line.0.abs() + (line.1 * k0).abs();
+        if best - second > 1e-9 * terms && 1.0 + line.1 < 0.0 {
+            return k0;
         }
     }
-    let terms = line.0.abs() + (line.1 * k0).abs();
-    if best - second > 1e-9 * terms && 1.0 + line.1 < 0.0 {
-        k0
-    } else {
-        lo
-    }
+    lo
 }
 
 /// `sol`, the walk on `kept` (a subset of `lines`) from `lo`, if both ends of the walk agree
