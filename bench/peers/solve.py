@@ -304,7 +304,7 @@ def main():
     print(f"Planner NLP, {planner['scenario']} first target, {len(planner['starts'])} starts")
     print("| solver | time ms | objective | admissible (exact check) |")
     print("|---|---:|---:|---|")
-    print(f"| ours (SQP over Clarabel, Rust) | {ours['time_us'] / 1e3:.2f} | {ours['cost']:.4f} | {ours['status']} |")
+    print(f"| ours (SQP, Rust: dense QP solver, Clarabel fallback) | {ours['time_us'] / 1e3:.2f} | {ours['cost']:.4f} | {ours['status']} |")
     for name, t, x in prow:
         if x is None:
             print(f"| {name} | {t * 1e3:.2f} | no admissible end point | - |")
