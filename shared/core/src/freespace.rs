@@ -589,8 +589,6 @@ fn build_pair(
 ) -> PairPolygon {
     let mut flags = PolygonFlags::default();
     let np = rays.len();
-    let full = params.clearance();
-    let physical = params.physical_clearance();
 
     // Tether frame.
     let d = b - a;
@@ -610,14 +608,8 @@ fn build_pair(
     } else {
         (Vec2::new(-half, 0.0), Vec2::new(half, 0.0))
     };
-    // Radius every vertex keeps so that coincident drones stay inside (degenerate pairs only).
     let floor_all = if flags.degenerate_pair {
-        let h = 0.5 * (lb - la).norm();
-        if h.is_finite() {
-            h / (std::f64::consts::PI / np as f64).cos() * (1.0 + 1e-9) + 1e-12
-        } else {
-            0.0
-        }
+        degenerate_floor(la, lb, np)
     } else {
         0.0
     };
@@ -640,56 +632,9 @@ fn build_pair(
         Ellipse::new(frame.c, ea, eb, angle)
     });
 
-    // 3. Encumbrance and clearance. The polygon keeps the full clearance from every reading
-    // when the tether has it; else the clearance the tether has now (a reduced pair), never
-    // less than `drone_radius`. A reading nearer than that makes the pair blocked: no safe
-    // polygon exists, and the polygon (for the plots) ignores those readings.
-    w.seg2.clear();
-    w.seg2.extend(w.all.iter().map(|&p| seg_dist2(p, la, lb)));
-    let seg_all2 = w.seg2.iter().fold(f64::INFINITY, |m, &d2| m.min(d2));
-    let r = if seg_all2 >= full * full {
-        full
-    } else {
-        let have = seg_all2.sqrt();
-        if have > physical {
-            flags.reduced = true;
-            // The tether gets a little room towards the reading, so the drones are inside
-            // their polygon, not on its boundary.
-            (have - REDUCED_ROOM).max(physical)
-        } else {
-            flags.blocked = true;
-            physical
-        }
-    };
-    // Every polygon the growth tries has its vertices on the rays within `cap` of the centre:
-    // it lies in the disc of radius `cap`, and a reading farther than `cap + r` from the
-    // centre never comes within `r` of it (issue 23: half the readings of a 1440-beam pair).
-    // The growth leaves them out, with the same polygon; a blocked pair keeps them all, for
-    // the LP of its seed.
-    let cap = if params.expansion_limit.is_finite() && params.expansion_limit > 0.0 {
-        params.expansion_limit.max(half).max(floor_all)
-    } else {
-        1e6_f64.max(half).max(floor_all)
-    };
-    let far2 = far_radius2(cap, r);
-    let keep_far = w.reference || flags.blocked;
-    w.pts.clear();
-    w.n2.clear();
-    w.near.clear();
-    let r2 = r * r;
-    let mut seg_clear2 = f64::INFINITY;
-    for (&p, &d2) in w.all.iter().zip(&w.seg2) {
-        if d2 >= r2 {
-            seg_clear2 = seg_clear2.min(d2);
-            let n2 = p.norm_squared();
-            if keep_far || n2 < far2 {
-                w.pts.push(p);
-                w.n2.push(n2);
-            }
-        } else {
-            w.near.push(p);
-        }
-    }
+    // 3. Encumbrance and clearance, and the readings the growth keeps clear of.
+    let cap = growth_cap(params, half, floor_all);
+    let (r, seg_clear2) = select_readings(params, w, la, lb, cap, &mut flags);
     let seed_lp = if flags.blocked {
         lp_exact_with(&w.pts, half, params.q, K_MIN, &mut w.lp, !w.reference)
     } else {
@@ -777,6 +722,91 @@ fn build_pair(
         clearance: r,
         reading_clearance,
     }
+}
+
+/// Radius every vertex of a degenerate pair's polygon keeps so that its coincident drones
+/// (`la`, `lb`, tether frame) stay inside the `np`-gon.
+fn degenerate_floor(la: Vec2, lb: Vec2, np: usize) -> f64 {
+    let h = 0.5 * (lb - la).norm();
+    if h.is_finite() {
+        h / (std::f64::consts::PI / np as f64).cos() * (1.0 + 1e-9) + 1e-12
+    } else {
+        0.0
+    }
+}
+
+/// The largest vertex radius of the growth: the expansion limit (1e6 m without one), at least
+/// half the tether and the degenerate pairs' floor. Every polygon the growth tries lies within
+/// it of the centre.
+fn growth_cap(params: &FreeSpaceParams, half: f64, floor_all: f64) -> f64 {
+    if params.expansion_limit.is_finite() && params.expansion_limit > 0.0 {
+        params.expansion_limit.max(half).max(floor_all)
+    } else {
+        1e6_f64.max(half).max(floor_all)
+    }
+}
+
+/// Step 3 of [`build_pair`]: the clearance `r` the polygon keeps from the readings and the
+/// squared distance of the tether to the nearest reading it keeps clear of; fills `w.pts` (with
+/// `w.n2`) and `w.near` from `w.all`.
+///
+/// The polygon keeps the full clearance from every reading when the tether has it; else the
+/// clearance the tether has now (a reduced pair), never less than `drone_radius`. A reading
+/// nearer than that makes the pair blocked: no safe polygon exists, and the polygon (for the
+/// plots) ignores those readings (`w.near`).
+///
+/// Every polygon the growth tries has its vertices on the rays within `cap` of the centre: it
+/// lies in the disc of radius `cap`, and a reading farther than `cap + r` from the centre never
+/// comes within `r` of it (issue 23: half the readings of a 1440-beam pair). The growth leaves
+/// them out of `w.pts`, with the same polygon; a blocked pair keeps them all, for the LP of its
+/// seed.
+fn select_readings(
+    params: &FreeSpaceParams,
+    w: &mut Work,
+    la: Vec2,
+    lb: Vec2,
+    cap: f64,
+    flags: &mut PolygonFlags,
+) -> (f64, f64) {
+    let full = params.clearance();
+    let physical = params.physical_clearance();
+    w.seg2.clear();
+    w.seg2.extend(w.all.iter().map(|&p| seg_dist2(p, la, lb)));
+    let seg_all2 = w.seg2.iter().fold(f64::INFINITY, |m, &d2| m.min(d2));
+    let r = if seg_all2 >= full * full {
+        full
+    } else {
+        let have = seg_all2.sqrt();
+        if have > physical {
+            flags.reduced = true;
+            // The tether gets a little room towards the reading, so the drones are inside
+            // their polygon, not on its boundary.
+            (have - REDUCED_ROOM).max(physical)
+        } else {
+            flags.blocked = true;
+            physical
+        }
+    };
+    let far2 = far_radius2(cap, r);
+    let keep_far = w.reference || flags.blocked;
+    w.pts.clear();
+    w.n2.clear();
+    w.near.clear();
+    let r2 = r * r;
+    let mut seg_clear2 = f64::INFINITY;
+    for (&p, &d2) in w.all.iter().zip(&w.seg2) {
+        if d2 >= r2 {
+            seg_clear2 = seg_clear2.min(d2);
+            let n2 = p.norm_squared();
+            if keep_far || n2 < far2 {
+                w.pts.push(p);
+                w.n2.push(n2);
+            }
+        } else {
+            w.near.push(p);
+        }
+    }
+    (r, seg_clear2)
 }
 
 /// Step 1 of [`build_pair`]: the two scans merged (3.14-3.15) into `w.all`, in the tether
