@@ -396,8 +396,10 @@ struct Work {
     /// Per sector: the fan triangle's vertices, its outer edge's unit normal and offset
     /// ([`screened_check`]).
     fans: Vec<(Vec2, Vec2, Vec2, f64)>,
-    /// Build without the shortcuts that leave readings out (the far readings, the dominated
-    /// LP lines): the reference the tests compare the stage with. Never set outside tests.
+    /// Build without the shortcuts (the far readings left out, the final check's screen, and in
+    /// the LP the dominance filter, the pruning and the start near the optimum: the plain walk
+    /// over every line): the reference the tests compare the stage with. Never set outside
+    /// tests.
     reference: bool,
 }
 
@@ -619,7 +621,7 @@ fn build_pair(
 
     // 2. The LP on every merged reading (thesis), for the plotted ellipse.
     let lp_all = match params.lp {
-        LpMethod::Exact => lp_exact_with(&w.all, half, params.q, K_MIN, &mut w.lp, !w.reference),
+        LpMethod::Exact => lp_of(&w.all, half, params.q, w.reference, &mut w.lp),
         LpMethod::Clarabel => match solve_ellipse_lp_clarabel(&w.all, half, params.q, K_MIN) {
             ClarabelLp::Solved(s) => Some(s),
             _ => None,
@@ -636,7 +638,7 @@ fn build_pair(
     let cap = growth_cap(params, half, floor_all);
     let (r, seg_clear2) = select_readings(params, w, la, lb, cap, &mut flags);
     let seed_lp = if flags.blocked {
-        lp_exact_with(&w.pts, half, params.q, K_MIN, &mut w.lp, !w.reference)
+        lp_of(&w.pts, half, params.q, w.reference, &mut w.lp)
     } else {
         lp_all
     };
@@ -721,6 +723,22 @@ fn build_pair(
         area,
         clearance: r,
         reading_clearance,
+    }
+}
+
+/// The exact ellipse LP of `local` ([`lp_exact`]), or in the reference mode of the tests the
+/// plain walk over every line ([`lp_exact_unpruned`]).
+fn lp_of(
+    local: &[Vec2],
+    half: f64,
+    q: f64,
+    reference: bool,
+    scratch: &mut LpScratch,
+) -> Option<LpSolution> {
+    if reference {
+        lp_exact_unpruned(local, half, q, K_MIN)
+    } else {
+        lp_exact(local, half, q, K_MIN, scratch)
     }
 }
 

@@ -118,8 +118,9 @@ pub(super) fn lp_lines(
     Some((lo, hi))
 }
 
-/// [`lp_exact`] without the pruning: the reference the tests compare it with.
-#[cfg(test)]
+/// [`lp_exact`] without the pruning, the dominance filter or the start near the optimum: the
+/// thesis's walk from the smallest feasible `k1` over every line, the reference the tests
+/// compare the stage with.
 pub(super) fn lp_exact_unpruned(
     local: &[Vec2],
     half_length: f64,
