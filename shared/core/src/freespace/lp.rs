@@ -147,8 +147,8 @@ pub(super) const OWN_MARGIN: f64 = 1e3;
 pub(super) const DOMINANCE: f64 = 1e-4;
 
 /// From this many undominated lines on, [`walk_undominated`] prunes them before the walk
-/// (measured: 300-800 lines remain of a 1440-beam pair, and the walk's ~100 breakpoints each
-/// pass over all of them).
+/// (measured on the seeded set: about 400 lines remain of a 1440-beam pair, 100 of a 360-beam
+/// one, and the walk's ~100 breakpoints each pass over all of them).
 const PRUNE_UNDOMINATED: usize = 64;
 
 /// Largest terms `|c| + |m| hi` of a line (1/m^2) that [`walk_undominated`] works with: a
