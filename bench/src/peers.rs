@@ -85,7 +85,7 @@ pub fn mpc_case(scenario: &Scenario, min_tick: u64) -> Option<MpcCase> {
     let mut stack = Stack::new(scenario);
     let mut last: Option<(Mpc, TickInput, bool)> = None;
     while stack.finished().is_none() {
-        let before = stack.mpc().clone();
+        let before = stack.thesis_mpc()?.clone();
         let states = stack.states().to_vec();
         let r = stack.tick(&NoClock, &mut |_, _| {});
         let v = |a: &[f64; 2]| Vec2::new(a[0], a[1]);
@@ -99,7 +99,7 @@ pub fn mpc_case(scenario: &Scenario, min_tick: u64) -> Option<MpcCase> {
                 .map(|p| ConvexPolygon::from_ccw(p.iter().map(v).collect()))
                 .collect(),
         };
-        let ok = r.mpc == MpcOutcome::Solved && r.phase == "path_follow";
+        let ok = r.mpc == MpcOutcome::Solved && r.phase == stem_core::supervisor::Phase::PathFollow;
         if let Some((mpc, prev, prev_ok)) = last.take()
             && ok
             && prev_ok

@@ -31,7 +31,7 @@ use crate::plot::{
 use plotters::style::RGBColor;
 use std::path::Path;
 use stem_core::Vec2;
-use stem_core::freespace::{FreeSpace, MergedReading, PairPolygon, merged_readings};
+use stem_core::freespace::{MergedReading, PairPolygon, merged_readings};
 use stem_core::geometry::ConvexPolygon;
 use stem_core::lidar::{Lidar, Scan};
 use stem_core::model::DroneState;
@@ -79,7 +79,7 @@ fn free_space_at(
         previous.as_deref(),
         scenario.params.shrink_distance,
     );
-    let pairs = FreeSpace::for_scenario(scenario).compute(
+    let pairs = stem_core::freespace::estimator(scenario).compute(
         &positions,
         scenario.ground_station,
         &scans,
@@ -213,11 +213,16 @@ fn snapshot(
     // The path being followed: Γ while following along it, the backtrack path while
     // backtracking (and Γ, followed once the backtrack ends).
     let phase = phase_of(summary, rec.tick);
-    let along_gamma = rec.strategy == "path_follow" || rec.strategy.starts_with("backtrack");
+    let along_gamma = matches!(
+        stem_core::strategy::Strategy::from_name(&rec.strategy),
+        Some(
+            stem_core::strategy::Strategy::PathFollow | stem_core::strategy::Strategy::Backtrack(_)
+        )
+    );
     if cstar.len() == nd && along_gamma {
         map.path(&gamma(scenario, &cstar));
     }
-    if rec.phase == "backtrack"
+    if rec.phase == stem_core::supervisor::Phase::Backtrack
         && let Some((_, ph)) = phase
         && let Some(start) = records.iter().find(|r| r.tick == ph.start_tick)
     {
@@ -231,7 +236,7 @@ fn snapshot(
     // The exit triangle, on the tick a backtrack ended by it (figure 3.26, 4.8 right).
     if let Some((_, ph)) = phase
         && ph.backtrack_exit_tick == Some(rec.tick)
-        && ph.backtrack_exit.as_deref() == Some("triangle")
+        && ph.backtrack_exit == Some(stem_core::supervisor::BacktrackExit::Triangle)
         && let Some((j, tri)) = exit_triangle_at(scenario, rec, ph.free_drones)
     {
         map.polygon(&tri, EXIT_COLOR);
@@ -392,7 +397,7 @@ pub fn write_all(
         {
             let title = format!(
                 "target {n}: backtrack ends ({})",
-                ph.backtrack_exit.as_deref().unwrap_or("")
+                ph.backtrack_exit.map_or("", |e| e.name())
             );
             snapshot(
                 scenario,

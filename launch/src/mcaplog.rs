@@ -504,7 +504,7 @@ impl Writer {
         self.directive.log_with_meta(
             &json(&DirectiveOut {
                 tick,
-                phase: &rec.phase,
+                phase: rec.phase.name(),
                 strategy: &rec.strategy,
                 goals: &rec.goals,
                 targets: &rec.targets,

@@ -602,7 +602,9 @@ impl Recorder {
         Some(TickRecord {
             tick,
             t,
-            phase: d.as_ref().map_or(String::new(), |d| d.phase.clone()),
+            phase: d
+                .as_ref()
+                .map_or(stem_core::supervisor::Phase::Missing, |d| d.phase),
             strategy: d.as_ref().map_or(String::new(), |d| d.strategy.clone()),
             positions,
             velocities,

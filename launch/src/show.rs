@@ -19,7 +19,7 @@ use crate::CliError;
 use crate::plot::{FigureStyle, PlotErrorKind, SIZE_RANGE, WorldMap};
 use std::path::PathBuf;
 use stem_core::Vec2;
-use stem_core::freespace::{FreeSpace, MergedReading, PairPolygon, merged_readings};
+use stem_core::freespace::{MergedReading, PairPolygon, merged_readings};
 use stem_core::lidar::{GROUND_STATION_SENSOR, Lidar};
 use stem_core::model::DroneState;
 use stem_core::scenario::Scenario;
@@ -151,7 +151,7 @@ pub fn initial_free_space(scenario: &Scenario) -> (Vec<PairPolygon>, Vec<Vec<Mer
     let world = scenario.all_obstacles();
     let (scans, gs_scan) = scan_all(&lidar, scenario, &states, &world, 0);
     let shrink = shrink_flags(&scenario.initial, None, scenario.params.shrink_distance);
-    let pairs = FreeSpace::for_scenario(scenario).compute(
+    let pairs = stem_core::freespace::estimator(scenario).compute(
         &scenario.initial,
         scenario.ground_station,
         &scans,
@@ -423,6 +423,7 @@ mod tests {
             params: Params::default(),
             lidar: LidarParams::default(),
             plant: stem_core::scenario::PlantParams::default(),
+            methods: Default::default(),
             source: String::new(),
             param_rows: vec![],
         }

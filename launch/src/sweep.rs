@@ -64,6 +64,11 @@ pub struct SweepArgs {
     /// ends blocked). Written into each generated scenario's `[mission] on_unknown`.
     #[arg(long, value_enum)]
     pub on_unknown: Option<SweepOnUnknown>,
+    /// The free-space estimator: `thesis` (default) or `corridor` (ours, the largest
+    /// reading-free rectangle along each tether). Written into each generated scenario's
+    /// `[freespace] method`.
+    #[arg(long, value_enum)]
+    pub freespace: Option<SweepFreeSpace>,
     /// Write each run's `trajectory.csv` too (large: every physics substep; `stem sim` on the
     /// scenario file writes the same one again).
     #[arg(long)]
@@ -80,6 +85,15 @@ pub enum SweepOnUnknown {
     Stop,
     /// Map what the LiDARs have seen and replan around it.
     Replan,
+}
+
+/// `stem sweep --freespace`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SweepFreeSpace {
+    /// The thesis's estimator (3.14-3.31).
+    Thesis,
+    /// The corridor baseline (`docs/freespace.md`).
+    Corridor,
 }
 
 /// The plant a sweep flies its worlds on.
@@ -602,7 +616,7 @@ fn stuck(ticks: &Path, params: &Params, ground_station: Vec2) -> Result<Stuck, S
     let active = window
         .iter()
         .rev()
-        .find(|r| r.phase != "done")
+        .find(|r| r.phase != stem_core::supervisor::Phase::Done)
         .unwrap_or(last);
     let v = |q: &[f64; 2]| Vec2::new(q[0], q[1]);
     let nd = active.positions.len();
@@ -653,7 +667,7 @@ fn stuck(ticks: &Path, params: &Params, ground_station: Vec2) -> Result<Stuck, S
         goal_outside,
         goal_too_far,
         goal_too_close,
-        phase: active.phase.clone(),
+        phase: active.phase.to_string(),
         strategy: active.strategy.clone(),
         leader_moved: (p(last) - p(first)).norm(),
         mpc_fallback: window
@@ -1458,12 +1472,16 @@ fn generated_row(
     nd: usize,
     index: usize,
     plant: SweepPlant,
-    on_unknown: Option<SweepOnUnknown>,
+    args: &SweepArgs,
 ) -> Result<(Row, Option<RunResult>), CliError> {
     let mut g = generate(seed, index, nd);
-    g.raw.mission.on_unknown = on_unknown.map(|o| match o {
+    g.raw.mission.on_unknown = args.on_unknown.map(|o| match o {
         SweepOnUnknown::Stop => stem_core::scenario::OnUnknown::Stop,
         SweepOnUnknown::Replan => stem_core::scenario::OnUnknown::Replan,
+    });
+    g.raw.freespace.method = args.freespace.map(|m| match m {
+        SweepFreeSpace::Thesis => stem_core::scenario::FreeSpaceMethod::Thesis,
+        SweepFreeSpace::Corridor => stem_core::scenario::FreeSpaceMethod::Corridor,
     });
     if plant == SweepPlant::Tethered {
         // Noise seeds differ between scenarios and do not depend on the order of the sweep.
@@ -1539,7 +1557,7 @@ pub fn run(args: &SweepArgs) -> Result<u8, CliError> {
         for &seed in &seeds {
             for &(nd, count) in &counts {
                 for i in 0..count {
-                    rows.push(generated_row(&dir, seed, nd, i, plant, args.on_unknown)?);
+                    rows.push(generated_row(&dir, seed, nd, i, plant, args)?);
                 }
             }
         }

@@ -91,6 +91,39 @@ fn a_replan_around_a_mapped_wall_is_the_same_in_the_graph() {
     );
 }
 
+/// A stage method chosen in the scenario file (issue 19: `[freespace] method = "corridor"`,
+/// the second free-space estimator) runs in the process graph as in `stem sim`: the same
+/// ticks, and the polygons are the corridor's rectangles (four vertices), not the thesis's.
+#[test]
+fn a_second_free_space_method_flies_the_same_in_the_graph() {
+    let dir = scratch_dir("graph-corridor");
+    // The first 60 ticks of thesis-known are enough to compare.
+    let text = std::fs::read_to_string(workspace_path("launch/scenarios/thesis-known.toml"))
+        .expect("scenario");
+    assert!(text.contains("max_ticks = 3000"));
+    let text = format!(
+        "{}\n[freespace]\nmethod = \"corridor\"\n",
+        text.replace("max_ticks = 3000", "max_ticks = 60")
+    );
+    let sc = dir.join("corridor.toml");
+    std::fs::write(&sc, text).expect("write");
+    let sc = sc.display().to_string();
+    let (a, b) = (dir.join("sim"), dir.join("launch"));
+    sim_to(&sc, &a, &[]);
+    let r = launch(&sc, &b, &["--rate", "lockstep"]);
+    assert!(matches!(r.code, Some(0 | 3)), "{}\n{}", r.stdout, r.stderr);
+    assert_same_run(&a, &b);
+    let ticks = ticks_without_times(&b);
+    assert!(ticks.len() > 50);
+    for t in &ticks {
+        for poly in t["polytopes"].as_array().into_iter().flatten() {
+            assert_eq!(poly.as_array().map(Vec::len), Some(4), "{t}");
+        }
+    }
+    let s = summary_without_timing(&b);
+    assert_eq!(s["safety"]["collisions"], 0);
+}
+
 /// The largest chain (Nd = 16: 22 processes, 17 of them LiDARs) comes up and flies the same
 /// ticks as `stem sim`. Every stage notifies `report` at the end, 21 of them here.
 #[test]

@@ -93,7 +93,10 @@ fn main() {
         }
         let m = Percentiles::of(&wall);
         let c = Percentiles::of(&cpu);
-        let w = stack.mpc().solver_counters();
+        let w = stack
+            .thesis_mpc()
+            .map(|m| m.solver_counters())
+            .unwrap_or_default();
         println!(
             "| {} | {} | {} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} | {} | {} | {:.1} |",
             s.scenario,

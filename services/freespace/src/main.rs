@@ -2,8 +2,8 @@
 //!
 //! Subscribes to `state`, every `scan/<sensor>` and `directive`; for tick k, once the state
 //! and every scan of tick k are in (and, in lockstep, the directive of tick k-1, whose C*
-//! decides the `d_emergency` shrink as in `stem sim`), runs [`stem_core::freespace::FreeSpace`]
-//! and publishes `polytopes`. In a real-time mode, a tick whose scans are not all in by half a
+//! decides the `d_emergency` shrink as in `stem sim`), runs the estimator `[freespace] method`
+//! names ([`stem_core::freespace::estimator`]) and publishes `polytopes`. In a real-time mode, a tick whose scans are not all in by half a
 //! period after its state is skipped and counted: the MPC then falls back (3.4.4).
 
 use clap::Parser;
@@ -70,7 +70,7 @@ fn run(cli: &Cli) -> Result<()> {
         guards.push(ws.attach_notification(s.listener()).map_err(attach_err)?);
     }
     let lockstep = cli.stage.rate == Rate::Lockstep;
-    let mut fs = stem_core::freespace::FreeSpace::for_scenario(&sc);
+    let mut fs = stem_core::freespace::estimator(&sc);
     // The C* of the latest directives by tick (the supervisor runs beside this stage, so the
     // directive of tick k may be in before the polygons of tick k are computed: those use
     // the one of tick k-1, as in `stem sim`).

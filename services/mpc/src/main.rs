@@ -1,9 +1,10 @@
 //! `stem-mpc`: the MPC path follower with its recursive-feasibility fallback (3.32-3.52).
 //!
 //! Subscribes to `state`, `polytopes` and `directive`; for tick k, once all three are in, runs
-//! [`stem_core::mpc::Mpc::step`] and publishes `reference` (u(0|k) and the whole plan). In a
+//! the path follower `[mpc] method` names ([`stem_core::mpc::path_follower`]; the thesis's
+//! [`stem_core::mpc::Mpc`]) and publishes `reference` (u(0|k) and the whole plan). In a
 //! real-time mode, when the polytopes or the directive of tick k are not in by 60 % of a
-//! period after the state, the MPC falls back on the data it has ([`Mpc::fallback`]: the
+//! period after the state, the MPC falls back on the data it has ([`stem_core::mpc::Mpc::fallback`]: the
 //! shifted tail of its last plan, which ends at rest inside its polygons) and counts a
 //! deadline miss. At the end it publishes its counters on `report`.
 
@@ -11,7 +12,7 @@ use clap::Parser;
 use stem_core::Vec2;
 use stem_core::geometry::ConvexPolygon;
 use stem_core::model::DroneState;
-use stem_core::mpc::{Mpc, MpcConfig, MpcInput};
+use stem_core::mpc::MpcInput;
 use stem_msgs::{DirectiveMsg, PolytopesMsg, ReferenceMsg, ReportMsg, StateMsg, topic};
 use stem_runtime::{
     Bus, Gather, POLL, Result, RuntimeError, StageArgs, Wake, now_ns, wait, waitset,
@@ -64,7 +65,7 @@ fn run(cli: &Cli) -> Result<()> {
     let _g3 = ws
         .attach_notification(directive.listener())
         .map_err(attach_err)?;
-    let mut mpc = Mpc::new(MpcConfig::from_scenario(&sc));
+    let mut mpc = stem_core::mpc::path_follower(&sc);
     let mut gather: Gather<Slot> = Gather::default();
     let mut next_tick = 0u64;
     let mut deadline_misses = 0u64;

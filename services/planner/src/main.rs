@@ -1,7 +1,7 @@
 //! `stem-planner`: the offline problems (3.3-3.13) and replanning with the fewest free drones
 //! (3.53-3.58), served over iceoryx2 request-response (`plan`). It does not tick: it answers
-//! each request of the supervisor with [`stem_core::sim::answer`], the function `stem sim`
-//! calls, and exits when the run ends (the physics' end-of-run report). It does not
+//! each request of the supervisor with the planner `[planner] method` names
+//! ([`stem_core::planner::for_scenario`], the one `stem sim` calls), and exits when the run ends (the physics' end-of-run report). It does not
 //! subscribe to `state`: a state wake-up every tick would take a core from the LiDARs.
 
 use clap::Parser;
@@ -23,7 +23,7 @@ fn run(cli: &Cli) -> Result<()> {
     bus.expect(sc.nd())?;
     let server = bus.plan_server()?;
     let report = bus.subscriber::<ReportMsg>(topic::REPORT)?;
-    let cfg = stem_core::sim::planner_config(&sc);
+    let planner = stem_core::planner::for_scenario(&sc);
     let ws = waitset()?;
     let attach_err = |e| RuntimeError::Ipc(format!("{role}: attach: {e:?}"));
     let _g1 = ws
@@ -48,7 +48,7 @@ fn run(cli: &Cli) -> Result<()> {
                 stalled = true;
                 cli.stage.maybe_stall(s.tick);
             }
-            stem_core::sim::answer(&cfg, q)
+            planner.answer(q)
         })?;
         if ended {
             return Ok(());

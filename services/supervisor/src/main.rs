@@ -224,7 +224,7 @@ fn run(cli: &Cli) -> Result<()> {
             }
             let compute = now_ns().saturating_sub(t0).saturating_sub(planner_ns);
             lat.compute(compute);
-            let called = planner_ns > 0 || d.phase == "planning";
+            let called = planner_ns > 0 || d.phase == stem_core::supervisor::Phase::Planning;
             if let Some(p) = &cli.checkpoint {
                 save(p, &sup.checkpoint())?;
             }

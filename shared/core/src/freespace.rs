@@ -191,7 +191,8 @@ impl PolygonFlags {
 pub struct PairPolygon {
     /// The polygon, counter-clockwise vertices and one unit-normal half-plane per edge.
     pub polygon: ConvexPolygon,
-    /// The optimal LP ellipse (3.16-3.26), for plots; `None` when the LP is infeasible.
+    /// The optimal LP ellipse (3.16-3.26), for plots; `None` when the LP is infeasible or the
+    /// method has none.
     pub ellipse: Option<Ellipse>,
     /// What happened.
     pub flags: PolygonFlags,
@@ -464,7 +465,65 @@ fn far_radius2(cap: f64, r: f64) -> f64 {
     f * f
 }
 
-/// The free-space stage: a plain struct with a step function ([`FreeSpace::compute`]).
+/// A free-space estimator, the seam `[freespace] method` selects ([`estimator`]): one convex
+/// polygon per tether on every tick, containing its pair, keeping its
+/// [`PairPolygon::clearance`] from every merged reading of the pair, or flagged
+/// ([`PolygonFlags::is_safe`]). The thesis's is [`FreeSpace`]; [`corridor::Corridor`] is a
+/// second, simple one. A new method is one file implementing this and one `method` value
+/// (`scenario::FreeSpaceMethod`).
+pub trait Estimator: Send {
+    /// The parameters in force (the clearances the insets count from).
+    fn params(&self) -> &FreeSpaceParams;
+
+    /// One polygon per tether, tether 1 first (see [`pair_input`] for the numbering):
+    /// `positions` are the drones, leader first; `drone_scans[i]` is drone `i+1`'s scan;
+    /// `gs_scan` the ground station's, if it carries a LiDAR; `shrink[j]` asks for the
+    /// `d_emergency` shrink of pair `j` (a missing entry counts as `true`).
+    fn compute(
+        &mut self,
+        positions: &[Vec2],
+        ground_station: Vec2,
+        drone_scans: &[Scan],
+        gs_scan: Option<&Scan>,
+        shrink: &[bool],
+    ) -> Vec<PairPolygon>;
+}
+
+/// The estimator a scenario's `[freespace] method` names, with the scenario's parameters.
+pub fn estimator(s: &crate::scenario::Scenario) -> Box<dyn Estimator> {
+    use crate::scenario::FreeSpaceMethod;
+    match s.methods.freespace {
+        FreeSpaceMethod::Thesis => Box::new(FreeSpace::for_scenario(s)),
+        FreeSpaceMethod::Corridor => Box::new(corridor::Corridor::for_scenario(s)),
+    }
+}
+
+impl Estimator for FreeSpace {
+    fn params(&self) -> &FreeSpaceParams {
+        FreeSpace::params(self)
+    }
+
+    fn compute(
+        &mut self,
+        positions: &[Vec2],
+        ground_station: Vec2,
+        drone_scans: &[Scan],
+        gs_scan: Option<&Scan>,
+        shrink: &[bool],
+    ) -> Vec<PairPolygon> {
+        FreeSpace::compute(
+            self,
+            positions,
+            ground_station,
+            drone_scans,
+            gs_scan,
+            shrink,
+        )
+    }
+}
+
+/// The free-space stage of the thesis (3.14-3.31): a plain struct with a step function
+/// ([`FreeSpace::compute`]).
 #[derive(Clone, Debug)]
 pub struct FreeSpace {
     params: FreeSpaceParams,
@@ -1031,6 +1090,7 @@ fn approx_angle(p: Vec2) -> f64 {
 }
 
 mod area;
+pub mod corridor;
 mod grow;
 mod lp;
 mod shrink;

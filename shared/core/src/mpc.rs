@@ -325,8 +325,43 @@ pub struct MpcOutput {
     pub outcome: MpcOutcome,
     /// Conic programs solved this tick.
     pub solves: usize,
-    /// Clarabel status of the first solve.
-    pub status: String,
+    /// How the tick's first conic program ended.
+    pub status: SolveStatus,
+}
+
+/// How the first conic program of a tick ended ([`MpcOutput::status`]; its text is the
+/// `Display`).
+#[derive(Clone, Debug, PartialEq)]
+pub enum SolveStatus {
+    /// Clarabel's own status (`Solved`, `AlmostSolved`, `PrimalInfeasible`, `MaxIterations`,
+    /// ...).
+    Solver(SolverStatus),
+    /// Infeasible with the full `d_min` margin, solved with the margin phased in.
+    MarginPhased,
+    /// Not solved: a polygon of S(k) is not safe.
+    UnsafeSet,
+    /// Not solved: the tick had no fresh data ([`Mpc::fallback`]).
+    NoData,
+    /// Clarabel refused the settings.
+    InvalidSettings,
+    /// Clarabel refused the program (its message).
+    SetupFailed(String),
+    /// The solver reported success with a non-finite solution.
+    NonFinite,
+}
+
+impl std::fmt::Display for SolveStatus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            SolveStatus::Solver(s) => write!(f, "{s:?}"),
+            SolveStatus::MarginPhased => f.write_str("solved with the d_min margin phased in"),
+            SolveStatus::UnsafeSet => f.write_str("not solved: a polygon of S(k) is not safe"),
+            SolveStatus::NoData => f.write_str("not solved"),
+            SolveStatus::InvalidSettings => f.write_str("invalid settings"),
+            SolveStatus::SetupFailed(e) => write!(f, "setup failed: {e}"),
+            SolveStatus::NonFinite => f.write_str("non-finite solution"),
+        }
+    }
 }
 
 /// Counters over a run.
@@ -844,6 +879,52 @@ pub fn incident_tethers(i: usize) -> std::ops::RangeInclusive<usize> {
     i.saturating_sub(1)..=i
 }
 
+/// A path follower, the seam `[mpc] method` selects ([`path_follower`]): on every tick, the
+/// references of every drone towards its goal within the tick's safe set S(k), or a fallback
+/// when S(k) is unsafe or infeasible (3.4.4). The thesis's is [`Mpc`]. A new method is one
+/// file implementing this and one `method` value (`scenario::MpcMethod`).
+pub trait PathFollower: Send {
+    /// One tick: `safe` says whether every polygon of S(k) passed the free space's checks
+    /// (see [`Mpc::step_checked`]).
+    fn step_checked(&mut self, input: &MpcInput<'_>, safe: bool) -> MpcOutput;
+
+    /// A tick without fresh data in time: the tail of the last plan, or hold (see
+    /// [`Mpc::fallback`]).
+    fn fallback(&mut self, states: &[DroneState]) -> MpcOutput;
+
+    /// The counters of the run so far (the summary's `mpc`).
+    fn stats(&self) -> MpcStats;
+
+    /// The concrete follower, for tools that read a method's internals (the benches
+    /// downcast to [`Mpc`]).
+    fn as_any(&self) -> &dyn std::any::Any;
+}
+
+/// The path follower a scenario's `[mpc] method` names, with the scenario's parameters.
+pub fn path_follower(s: &Scenario) -> Box<dyn PathFollower> {
+    match s.methods.mpc {
+        crate::scenario::MpcMethod::Thesis => Box::new(Mpc::new(MpcConfig::from_scenario(s))),
+    }
+}
+
+impl PathFollower for Mpc {
+    fn step_checked(&mut self, input: &MpcInput<'_>, safe: bool) -> MpcOutput {
+        Mpc::step_checked(self, input, safe)
+    }
+
+    fn fallback(&mut self, states: &[DroneState]) -> MpcOutput {
+        Mpc::fallback(self, states)
+    }
+
+    fn stats(&self) -> MpcStats {
+        Mpc::stats(self)
+    }
+
+    fn as_any(&self) -> &dyn std::any::Any {
+        self
+    }
+}
+
 impl Mpc {
     /// A new MPC with no history.
     pub fn new(cfg: MpcConfig) -> Self {
@@ -975,7 +1056,7 @@ impl Mpc {
         let lin = self.linearisation_points(input.states);
         let tight = self.margin_violated(input.states);
         let mut solves = 0;
-        let mut status = String::from("not solved: a polygon of S(k) is not safe");
+        let mut status = SolveStatus::UnsafeSet;
         if safe {
             self.solve_insets = input.insets.to_vec();
             let (first, st) = self.solve(input, input.polygons, &lin);
@@ -997,7 +1078,7 @@ impl Mpc {
                     self.stats.first_margin_phased_tick.get_or_insert(tick);
                     self.last_feasible = Some(input.polygons.to_vec());
                     self.last_insets = input.insets.to_vec();
-                    status = "solved with the d_min margin phased in".into();
+                    status = SolveStatus::MarginPhased;
                     let plan = self.clamped(plan, input.states);
                     return self.apply(plan, MpcOutcome::Solved, solves, status);
                 }
@@ -1064,7 +1145,7 @@ impl Mpc {
         } else {
             MpcOutcome::Hold
         };
-        self.apply(plan, outcome, 0, "not solved".into())
+        self.apply(plan, outcome, 0, SolveStatus::NoData)
     }
 
     fn apply(
@@ -1072,7 +1153,7 @@ impl Mpc {
         plan: Plan,
         outcome: MpcOutcome,
         solves: usize,
-        status: String,
+        status: SolveStatus,
     ) -> MpcOutput {
         let references: Vec<Vec2> = plan
             .inputs
@@ -1787,7 +1868,7 @@ impl Mpc {
         input: &MpcInput<'_>,
         polys: &[ConvexPolygon],
         lin: &[Vec<Vec2>],
-    ) -> (Option<Plan>, String) {
+    ) -> (Option<Plan>, SolveStatus) {
         let mut ws = std::mem::take(&mut self.ws);
         let out = self.solve_in(&mut ws, input, polys, lin);
         self.ws = ws;
@@ -1801,7 +1882,7 @@ impl Mpc {
         input: &MpcInput<'_>,
         polys: &[ConvexPolygon],
         lin: &[Vec<Vec2>],
-    ) -> (Option<Plan>, String) {
+    ) -> (Option<Plan>, SolveStatus) {
         let cfg = &self.cfg;
         let nd = cfg.nd;
         let n = cfg.horizon;
@@ -1951,7 +2032,7 @@ impl Mpc {
         if !updated {
             *cached = None;
             let Ok(settings) = solver_settings() else {
-                return (None, "invalid settings".into());
+                return (None, SolveStatus::InvalidSettings);
             };
             let a_mat = a.to_clarabel();
             match DefaultSolver::new(&p_mat, &q, &a_mat, b, cones, settings) {
@@ -1964,20 +2045,19 @@ impl Mpc {
                         cones: cones.clone(),
                     });
                 }
-                Err(e) => return (None, format!("setup failed: {e}")),
+                Err(e) => return (None, SolveStatus::SetupFailed(e.to_string())),
             }
             counters.setups += 1;
         }
         let Some(c) = cached.as_mut() else {
-            return (None, "no solver".into());
+            return (None, SolveStatus::SetupFailed("no solver".into()));
         };
         let solver = &mut c.solver;
         solver.solve();
         counters.iterations += u64::from(solver.solution.iterations);
         let status = solver.solution.status;
-        let name = format!("{status:?}");
         if let Some(mut p) = program.take() {
-            p.status.clone_from(&name);
+            p.status = format!("{status:?}");
             p.objective = solver.solution.obj_val;
             p.solution.clone_from(&solver.solution.x);
             captured.push(p);
@@ -1985,13 +2065,13 @@ impl Mpc {
         if !matches!(status, SolverStatus::Solved | SolverStatus::AlmostSolved) {
             // A solver that failed is not reused: the next program gets a fresh setup.
             *cached = None;
-            return (None, name);
+            return (None, SolveStatus::Solver(status));
         }
         let z = &solver.solution.x;
         if z.iter().any(|v| !v.is_finite()) {
-            return (None, "non-finite solution".into());
+            return (None, SolveStatus::NonFinite);
         }
-        (Some(self.decode(&lay, x0, z)), name)
+        (Some(self.decode(&lay, x0, z)), SolveStatus::Solver(status))
     }
 
     /// The cost (3.32a): tracking of the goals at every sample and the input rate, as the

@@ -621,6 +621,37 @@ pub fn plan_replan(cfg: &PlannerConfig, current: &[Vec2], target: Vec2) -> PlanR
     }
 }
 
+/// A planner, the seam `[planner] method` selects ([`for_scenario`]): answers the supervisor's
+/// queries (the first problem of a target, or a replan with the fewest drones moved) with a
+/// configuration C* or the reason there is none. The thesis's is [`ThesisPlanner`]. A new
+/// method is one file implementing this and one `method` value (`scenario::PlannerMethod`).
+pub trait Planner: Send {
+    /// The answer to one query (its mapped obstacles join the known ones).
+    fn answer(&self, q: &crate::supervisor::PlanQuery) -> crate::supervisor::PlanAnswer;
+}
+
+/// The thesis's planner (3.2-3.13, 3.53): [`plan`] and [`plan_replan`] with a configuration.
+#[derive(Clone, Debug)]
+pub struct ThesisPlanner {
+    /// Weights, bounds and the known map ([`crate::sim::planner_config`]).
+    pub cfg: PlannerConfig,
+}
+
+impl Planner for ThesisPlanner {
+    fn answer(&self, q: &crate::supervisor::PlanQuery) -> crate::supervisor::PlanAnswer {
+        crate::sim::answer(&self.cfg, q)
+    }
+}
+
+/// The planner a scenario's `[planner] method` names, with the scenario's parameters.
+pub fn for_scenario(s: &Scenario) -> Box<dyn Planner> {
+    match s.methods.planner {
+        crate::scenario::PlannerMethod::Thesis => Box::new(ThesisPlanner {
+            cfg: crate::sim::planner_config(s),
+        }),
+    }
+}
+
 mod check;
 mod cone_qp;
 mod sqp;

@@ -81,6 +81,11 @@ macro_rules! param_struct {
                 (v, rows)
             }
 
+            /// True when the section sets no field (it is then left out of a written file).
+            pub fn is_unset(&self) -> bool {
+                true $( && self.$field.is_none() )*
+            }
+
             /// Names of the fields written with a NaN or infinite value, in declaration order.
             pub fn non_finite_fields(&self) -> Vec<&'static str> {
                 let mut out = Vec::new();
@@ -127,6 +132,87 @@ impl FiniteValue for bool {
 impl FiniteValue for PlantModel {
     fn is_finite_value(&self) -> bool {
         true
+    }
+}
+
+impl FiniteValue for FreeSpaceMethod {
+    fn is_finite_value(&self) -> bool {
+        true
+    }
+}
+
+impl FiniteValue for MpcMethod {
+    fn is_finite_value(&self) -> bool {
+        true
+    }
+}
+
+impl FiniteValue for PlannerMethod {
+    fn is_finite_value(&self) -> bool {
+        true
+    }
+}
+
+/// Writes a method's name as its `Debug` (the parameter table shows `"thesis"`).
+macro_rules! method_enum {
+    (
+        $(#[$meta:meta])* $name:ident {
+            $( $(#[$vmeta:meta])* $variant:ident = $text:literal, )*
+        }
+    ) => {
+        $(#[$meta])*
+        #[derive(Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+        pub enum $name {
+            $( $(#[$vmeta])* #[serde(rename = $text)] $variant, )*
+        }
+
+        impl $name {
+            /// The name written in scenario files.
+            pub fn name(self) -> &'static str {
+                match self {
+                    $( Self::$variant => $text, )*
+                }
+            }
+        }
+
+        impl std::fmt::Debug for $name {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                write!(f, "{:?}", self.name())
+            }
+        }
+    };
+}
+
+method_enum! {
+    /// Which free-space estimator builds the polygons (`[freespace] method`).
+    FreeSpaceMethod {
+        /// The thesis's (3.14-3.31): the ellipse LP, its polygon expanded vertex by vertex,
+        /// the `d_emergency` shrink (`crate::freespace::FreeSpace`).
+        #[default]
+        Thesis = "thesis",
+        /// Ours, a simple baseline: the largest rectangle along the tether clear of every
+        /// reading, grown one side at a time (`crate::freespace::corridor`).
+        Corridor = "corridor",
+    }
+}
+
+method_enum! {
+    /// Which path follower computes the references (`[mpc] method`).
+    MpcMethod {
+        /// The thesis's FHOCP (3.32-3.33) with the recursive-feasibility fallback (3.4.4)
+        /// (`crate::mpc::Mpc`).
+        #[default]
+        Thesis = "thesis",
+    }
+}
+
+method_enum! {
+    /// Which planner computes the configurations C* (`[planner] method`).
+    PlannerMethod {
+        /// The thesis's NLP (3.2-3.13, 3.53) solved by SQP from several starts
+        /// (`crate::planner`).
+        #[default]
+        Thesis = "thesis",
     }
 }
 
@@ -245,6 +331,38 @@ param_struct! {
     }
 }
 
+param_struct! {
+    /// The free-space stage (`[freespace]`).
+    FreeSpaceSection, RawFreeSpace, "freespace" {
+        method: FreeSpaceMethod = FreeSpaceMethod::Thesis, "\"thesis\" (3.14-3.31: ellipse LP, expansion, shrink) or \"corridor\" (ours: the largest reading-free rectangle along the tether; docs/freespace.md)";
+    }
+}
+
+param_struct! {
+    /// The path follower (`[mpc]`).
+    MpcSection, RawMpc, "mpc" {
+        method: MpcMethod = MpcMethod::Thesis, "\"thesis\" (the FHOCP 3.32-3.33 with the fallback of 3.4.4)";
+    }
+}
+
+param_struct! {
+    /// The planner (`[planner]`).
+    PlannerSection, RawPlanner, "planner" {
+        method: PlannerMethod = PlannerMethod::Thesis, "\"thesis\" (the NLP 3.2-3.13 by SQP, the fewest drones moved first 3.53)";
+    }
+}
+
+/// The method chosen for each replaceable stage (`[freespace]`, `[mpc]`, `[planner]`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Methods {
+    /// `[freespace] method`.
+    pub freespace: FreeSpaceMethod,
+    /// `[mpc] method`.
+    pub mpc: MpcMethod,
+    /// `[planner] method`.
+    pub planner: PlannerMethod,
+}
+
 /// Largest RK4 step of the tethered plant, s (issue 9: 1 ms or finer).
 pub const MAX_TETHERED_SUBSTEP: f64 = 0.001;
 
@@ -359,6 +477,15 @@ pub struct RawScenario {
     /// `[plant]`.
     #[serde(default)]
     pub plant: RawPlant,
+    /// `[freespace]`.
+    #[serde(default, skip_serializing_if = "RawFreeSpace::is_unset")]
+    pub freespace: RawFreeSpace,
+    /// `[mpc]`.
+    #[serde(default, skip_serializing_if = "RawMpc::is_unset")]
+    pub mpc: RawMpc,
+    /// `[planner]`.
+    #[serde(default, skip_serializing_if = "RawPlanner::is_unset")]
+    pub planner: RawPlanner,
 }
 
 /// An obstacle of the world.
@@ -425,6 +552,8 @@ pub struct Scenario {
     pub lidar: LidarParams,
     /// Plant and state-estimate parameters in force.
     pub plant: PlantParams,
+    /// The method of each replaceable stage.
+    pub methods: Methods,
     /// Every parameter with its source.
     pub param_rows: Vec<ParamRow>,
     /// The TOML text the scenario was read from (recordings carry it, so that a replay
@@ -452,7 +581,8 @@ impl Scenario {
         self.obstacles.iter().map(|o| o.ellipse).collect()
     }
 
-    /// Every parameter in force with its source, `[params]`, `[lidar]` then `[plant]`.
+    /// Every parameter in force with its source: `[params]`, `[lidar]`, `[plant]`, then the
+    /// stage methods (`[freespace]`, `[mpc]`, `[planner]`).
     pub fn param_table(&self) -> &[ParamRow] {
         &self.param_rows
     }
@@ -1291,6 +1421,17 @@ fn validate(raw: &RawScenario, file: &str, loc: &Locator<'_>) -> Result<Scenario
     param_rows.extend(lidar_rows);
     let (plant, plant_rows) = raw.plant.resolve();
     param_rows.extend(plant_rows);
+    let (freespace, rows) = raw.freespace.resolve();
+    param_rows.extend(rows);
+    let (mpc, rows) = raw.mpc.resolve();
+    param_rows.extend(rows);
+    let (planner, rows) = raw.planner.resolve();
+    param_rows.extend(rows);
+    let methods = Methods {
+        freespace: freespace.method,
+        mpc: mpc.method,
+        planner: planner.method,
+    };
     if c.issues.is_empty() {
         check_params(&mut c, &params, &lidar, &plant);
     }
@@ -1326,6 +1467,7 @@ fn validate(raw: &RawScenario, file: &str, loc: &Locator<'_>) -> Result<Scenario
         params,
         lidar,
         plant,
+        methods,
         param_rows,
         source: String::new(),
     };

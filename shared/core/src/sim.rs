@@ -6,13 +6,13 @@
 //! its readings (a test can pass a clock that always says 0).
 
 use crate::Vec2;
-use crate::freespace::{FreeSpace, PairPolygon};
+use crate::freespace::{Estimator, PairPolygon};
 use crate::geometry::{ConvexPolygon, Ellipse};
 use crate::lidar::{GROUND_STATION_SENSOR, Lidar, Scan};
 use crate::model::DroneState;
-use crate::mpc::{Mpc, MpcConfig, MpcOutcome, MpcStats};
+use crate::mpc::{Mpc, MpcOutcome, MpcStats, PathFollower};
 use crate::offset::OffsetObserver;
-use crate::planner::{self, PlanRequest, PlannerConfig};
+use crate::planner::{self, PlanRequest, Planner, PlannerConfig};
 use crate::plant::{Audit, Plant, PolygonAudit, PolygonCheck, SafetySummary, StateNoise, Substep};
 use crate::scenario::Scenario;
 use crate::supervisor::{
@@ -64,7 +64,7 @@ pub struct TickRecord {
     /// Simulated time at the start of the tick, s.
     pub t: f64,
     /// Supervisor phase.
-    pub phase: String,
+    pub phase: crate::supervisor::Phase,
     /// Strategy of the phase.
     pub strategy: String,
     /// Drone positions at the start of the tick, leader first.
@@ -330,10 +330,10 @@ pub struct Stack {
     estimator: StateNoise,
     observer: OffsetObserver,
     lidar: Lidar,
-    freespace: FreeSpace,
-    mpc: Mpc,
+    freespace: Box<dyn Estimator>,
+    mpc: Box<dyn PathFollower>,
     supervisor: Supervisor,
-    planner: PlannerConfig,
+    planner: Box<dyn Planner>,
     fallback_watch: FallbackWatch,
     last_directive: Option<Directive>,
     times: Vec<StageTimes>,
@@ -401,10 +401,10 @@ impl Stack {
             estimator: StateNoise::new(&scenario.plant),
             observer: OffsetObserver::new(&scenario.params, scenario.nd()),
             lidar: Lidar::new(&scenario.lidar),
-            freespace: FreeSpace::for_scenario(scenario),
-            mpc: Mpc::new(MpcConfig::from_scenario(scenario)),
+            freespace: crate::freespace::estimator(scenario),
+            mpc: crate::mpc::path_follower(scenario),
             supervisor: Supervisor::new(SupervisorConfig::from_scenario(scenario)),
-            planner: planner_config(scenario),
+            planner: crate::planner::for_scenario(scenario),
             fallback_watch: FallbackWatch::default(),
             scenario: scenario.clone(),
             last_directive: None,
@@ -422,9 +422,14 @@ impl Stack {
         self.finished
     }
 
-    /// The MPC stage (its counters and solver work).
-    pub fn mpc(&self) -> &Mpc {
-        &self.mpc
+    /// The path follower (its counters).
+    pub fn mpc(&self) -> &dyn PathFollower {
+        &*self.mpc
+    }
+
+    /// The thesis's MPC, when `[mpc] method` is it (its solver work, for the benches).
+    pub fn thesis_mpc(&self) -> Option<&Mpc> {
+        self.mpc.as_any().downcast_ref::<Mpc>()
     }
 
     /// The phases completed so far (one per leader target), oldest first.
@@ -506,7 +511,7 @@ impl Stack {
         let initial: Vec<Vec2> = truth.iter().map(|s| s.p).collect();
         if let Some(q) = self.supervisor.offline_query(&initial) {
             let a = clock.now_ns();
-            let ans = answer(&self.planner, &q);
+            let ans = self.planner.answer(&q);
             self.planner_times
                 .push(clock.now_ns().saturating_sub(a) as f64 * 1e-6);
             self.supervisor.set_offline(ans);
@@ -559,16 +564,16 @@ impl Stack {
             hits: &hits,
         };
         let mut planner_ns = 0u64;
-        let planner_cfg = &self.planner;
+        let planner = &*self.planner;
         let mut ask = |q: &PlanQuery| {
             let a = clock.now_ns();
-            let ans = answer(planner_cfg, q);
+            let ans = planner.answer(q);
             planner_ns += clock.now_ns().saturating_sub(a);
             ans
         };
         let directive = self.supervisor.step(&obs, &mut ask);
         let t3 = clock.now_ns();
-        if planner_ns > 0 || directive.phase == "planning" {
+        if planner_ns > 0 || directive.phase == crate::supervisor::Phase::Planning {
             self.planner_times.push(planner_ns as f64 * 1e-6);
         }
 
@@ -617,7 +622,7 @@ impl Stack {
         let record = TickRecord {
             tick: k,
             t: k as f64 * self.scenario.params.ts,
-            phase: directive.phase.clone(),
+            phase: directive.phase,
             strategy: directive.strategy.clone(),
             positions: truth.iter().map(|s| v2(&s.p)).collect(),
             velocities: truth.iter().map(|s| v2(&s.v)).collect(),

@@ -64,6 +64,30 @@ impl Strategy {
                 .join("-"),
         }
     }
+
+    /// The strategy a name ([`Strategy::name`]) stands for; `None` for any other text (the
+    /// records and messages carry the name; `none`, a target without a plan, is no strategy).
+    pub fn from_name(name: &str) -> Option<Strategy> {
+        let number = |t: &str| t.parse::<usize>().ok().filter(|n| *n >= 1);
+        if name == "path_follow" {
+            return Some(Strategy::PathFollow);
+        }
+        if let Some(n) = name.strip_prefix("direct_follow_") {
+            return number(n).map(Strategy::DirectFollow);
+        }
+        if let Some(n) = name.strip_prefix("backtrack_") {
+            return number(n).map(Strategy::Backtrack);
+        }
+        let moves = name
+            .split('-')
+            .map(|m| {
+                let (d, t) = m.strip_prefix('d')?.split_once('t')?;
+                (d == t).then_some(())?;
+                number(d).map(|d| Move(d - 1))
+            })
+            .collect::<Option<Vec<Move>>>()?;
+        Some(Strategy::Sequence(moves))
+    }
 }
 
 /// The triangles of direct follow for `nf` free drones: the groups `G_1 .. G_{nf-1}` (four
@@ -268,6 +292,38 @@ pub fn exit_triangle(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every strategy's name reads back as the strategy; other text reads as none.
+    #[test]
+    fn strategy_names_read_back() {
+        let all = [
+            Strategy::PathFollow,
+            Strategy::DirectFollow(3),
+            Strategy::Backtrack(12),
+            Strategy::Sequence(vec![Move(1), Move(0)]),
+            Strategy::Sequence(vec![Move(9)]),
+        ];
+        for s in all {
+            assert_eq!(
+                Strategy::from_name(&s.name()),
+                Some(s.clone()),
+                "{}",
+                s.name()
+            );
+        }
+        for bad in [
+            "none",
+            "",
+            "backtrack_",
+            "backtrack_0",
+            "d2t1",
+            "d2t2-",
+            "follow",
+            "d0t0",
+        ] {
+            assert_eq!(Strategy::from_name(bad), None, "{bad}");
+        }
+    }
     use Vertex::{C, P};
     use std::collections::BTreeSet;
 

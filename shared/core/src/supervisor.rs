@@ -74,6 +74,89 @@ impl Outcome {
     }
 }
 
+/// What the chain is doing on a tick (the directive's and `ticks.jsonl`'s `phase`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// Waiting for the planner's C*.
+    #[default]
+    Planning,
+    /// The first target's path following (3.34-3.36).
+    PathFollow,
+    /// Following towards a later target (a follow strategy, or a sequence of moves).
+    Follow,
+    /// A backtrack strategy reeling the chain in (3.65-3.70).
+    Backtrack,
+    /// Stopped: the obstacle check fired (`on_unknown = "stop"`) or the chain stalled.
+    Blocked,
+    /// The mission has ended.
+    Done,
+    /// No directive of the tick reached a recorder of the process graph (written `""`).
+    #[serde(rename = "")]
+    Missing,
+}
+
+impl Phase {
+    /// Every phase, in declaration order.
+    pub const ALL: [Phase; 7] = [
+        Phase::Planning,
+        Phase::PathFollow,
+        Phase::Follow,
+        Phase::Backtrack,
+        Phase::Blocked,
+        Phase::Done,
+        Phase::Missing,
+    ];
+
+    /// The name written in directives and `ticks.jsonl`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::Planning => "planning",
+            Phase::PathFollow => "path_follow",
+            Phase::Follow => "follow",
+            Phase::Backtrack => "backtrack",
+            Phase::Blocked => "blocked",
+            Phase::Done => "done",
+            Phase::Missing => "",
+        }
+    }
+
+    /// The phase of a name ([`Phase::name`]); `None` for any other text.
+    pub fn from_name(name: &str) -> Option<Phase> {
+        Phase::ALL.into_iter().find(|p| p.name() == name)
+    }
+}
+
+impl std::fmt::Display for Phase {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// How a backtrack ended (the summary's `backtrack_exit`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BacktrackExit {
+    /// The leader came within `backtrack_exit_distance` of the end of its backtrack path
+    /// (figure 3.25).
+    Distance,
+    /// An exit triangle held no reading (table 3.4).
+    Triangle,
+    /// The chain stood still for `stall_ticks` (ours).
+    Stall,
+}
+
+impl BacktrackExit {
+    /// The name written in the summary.
+    pub fn name(self) -> &'static str {
+        match self {
+            BacktrackExit::Distance => "distance",
+            BacktrackExit::Triangle => "triangle",
+            BacktrackExit::Stall => "stall",
+        }
+    }
+}
+
 /// One phase of the summary (design 3.3).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PhaseRecord {
@@ -94,7 +177,7 @@ pub struct PhaseRecord {
     /// Tick at which a backtrack ended and its second path following started, if any.
     pub backtrack_exit_tick: Option<u64>,
     /// How the backtrack ended: `distance`, `triangle` or `stall`.
-    pub backtrack_exit: Option<String>,
+    pub backtrack_exit: Option<BacktrackExit>,
     /// Free-text note (why a phase failed).
     pub note: String,
     /// The mapped obstacles the planner avoided when it planned this phase, as `[cx, cy, a, b,
@@ -131,8 +214,8 @@ pub struct Directive {
     pub goals: Vec<Vec2>,
     /// Current C* (targets), for the free-space shrink rule; `None` before the first plan.
     pub targets: Option<Vec<Vec2>>,
-    /// Phase name: `planning`, `path_follow`, `follow`, `backtrack`, `blocked`, `done`.
-    pub phase: String,
+    /// What the chain is doing.
+    pub phase: Phase,
     /// Strategy of the current phase.
     pub strategy: String,
     /// Set once the mission has ended.
@@ -493,7 +576,7 @@ impl Supervisor {
         Directive {
             goals: self.steer(&positions, goals),
             targets: self.config_star.clone(),
-            phase: self.phase_name().into(),
+            phase: self.phase(),
             strategy: self.strategy.name(),
             outcome: self.outcome,
             mapped: std::mem::take(&mut self.tick_mapped),
@@ -582,14 +665,14 @@ impl Supervisor {
         }
     }
 
-    fn phase_name(&self) -> &'static str {
+    fn phase(&self) -> Phase {
         match &self.stage {
-            Stage::Plan => "planning",
-            Stage::Follow(_) if self.mission_index == 0 => "path_follow",
-            Stage::Follow(_) | Stage::Sequence { .. } => "follow",
-            Stage::Backtrack { .. } => "backtrack",
-            Stage::Blocked { .. } => "blocked",
-            Stage::Done => "done",
+            Stage::Plan => Phase::Planning,
+            Stage::Follow(_) if self.mission_index == 0 => Phase::PathFollow,
+            Stage::Follow(_) | Stage::Sequence { .. } => Phase::Follow,
+            Stage::Backtrack { .. } => Phase::Backtrack,
+            Stage::Blocked { .. } => Phase::Blocked,
+            Stage::Done => Phase::Done,
         }
     }
 
@@ -892,15 +975,15 @@ impl Supervisor {
                 let by_stall = p.stall_ticks > 0 && *stall >= p.stall_ticks;
                 if by_triangle.is_some() || by_distance || by_stall {
                     let how = if by_triangle.is_some() {
-                        "triangle"
+                        BacktrackExit::Triangle
                     } else if by_distance {
-                        "distance"
+                        BacktrackExit::Distance
                     } else {
-                        "stall"
+                        BacktrackExit::Stall
                     };
                     if let Some(rec) = self.phases.last_mut() {
                         rec.backtrack_exit_tick = Some(obs.tick);
-                        rec.backtrack_exit = Some(how.into());
+                        rec.backtrack_exit = Some(how);
                     }
                     // Second path following (3.68-3.70) of the free drones from the anchor; the
                     // held drones keep their targets (C*_i = P_i).

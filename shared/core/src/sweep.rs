@@ -223,6 +223,9 @@ pub fn generate(seed: u64, index: usize, nd: usize) -> Generated {
         params: RawParams::default(),
         lidar: RawLidar::default(),
         plant: crate::scenario::RawPlant::default(),
+        freespace: Default::default(),
+        mpc: Default::default(),
+        planner: Default::default(),
     };
     Generated { raw, kinds }
 }

@@ -22,7 +22,7 @@ use stem_core::geometry::{ConvexPolygon, Halfspace};
 use stem_core::lidar::Scan;
 use stem_core::model::DroneState;
 use stem_core::mpc::{MpcOutcome, MpcStats, Plan};
-use stem_core::supervisor::{Directive, Outcome, PlanAnswer, PlanQuery};
+use stem_core::supervisor::{Directive, Outcome, Phase, PlanAnswer, PlanQuery};
 
 pub mod bindings;
 
@@ -667,7 +667,7 @@ impl DirectiveMsg {
             }
         }
         self.outcome = outcome_code(d.outcome);
-        put_text(&mut self.phase, &d.phase);
+        put_text(&mut self.phase, d.phase.name());
         put_text(&mut self.strategy, &d.strategy);
         check("mapped obstacles", d.mapped.len(), MAX_MAPPED)?;
         self.n_mapped = d.mapped.len() as u32;
@@ -684,7 +684,8 @@ impl DirectiveMsg {
             goals: self.goals[..nd].iter().map(|a| v2(*a)).collect(),
             targets: (self.has_targets != 0)
                 .then(|| self.targets[..nd].iter().map(|a| v2(*a)).collect()),
-            phase: get_text(&self.phase),
+            // A text that names no phase reads as missing.
+            phase: Phase::from_name(&get_text(&self.phase)).unwrap_or(Phase::Missing),
             strategy: get_text(&self.strategy),
             outcome: outcome_of(self.outcome),
             mapped: self.mapped[..(self.n_mapped as usize).min(MAX_MAPPED)].to_vec(),

@@ -51,9 +51,9 @@ fn valid_file_reports_every_default() {
     assert_eq!(s.obstacles[0].ellipse.angle(), 0.0);
     assert_eq!(s.params, Params::default());
     assert_eq!(s.lidar, LidarParams::default());
-    // 41 [params] fields, 6 [lidar] fields and 17 [plant] fields, all defaults, in that
-    // order.
-    assert_eq!(s.param_table().len(), 64);
+    // 41 [params] fields, 6 [lidar] fields, 17 [plant] fields and the three stage methods,
+    // all defaults, in that order.
+    assert_eq!(s.param_table().len(), 67);
     assert!(s.param_table().iter().all(|r| r.source == Source::Default));
     assert!(
         s.param_table()[..41]
@@ -66,10 +66,23 @@ fn valid_file_reports_every_default() {
             .all(|r| r.key.starts_with("lidar."))
     );
     assert!(
-        s.param_table()[47..]
+        s.param_table()[47..64]
             .iter()
             .all(|r| r.key.starts_with("plant."))
     );
+    let methods: Vec<_> = s.param_table()[64..]
+        .iter()
+        .map(|r| (r.key.as_str(), r.value.as_str()))
+        .collect();
+    assert_eq!(
+        methods,
+        [
+            ("freespace.method", "\"thesis\""),
+            ("mpc.method", "\"thesis\""),
+            ("planner.method", "\"thesis\"")
+        ]
+    );
+    assert_eq!(s.methods, Methods::default());
     assert_eq!(s.plant, PlantParams::default());
     assert_eq!(s.plant.model, PlantModel::ControlOriented);
     let ts = &s.param_table()[0];
@@ -760,5 +773,50 @@ fn from_raw_validates_without_places() {
     assert!(
         e.to_string().starts_with("generated: drone 1 position"),
         "{e}"
+    );
+}
+
+/// `[freespace]`, `[mpc]` and `[planner]` choose each stage's method; the thesis's is the
+/// default, a file may name it, an unknown method is an error naming the key and the choices.
+#[test]
+fn stage_methods_are_chosen_by_name() {
+    let s = parse(&format!("{BASE}[freespace]\nmethod = \"corridor\"\n")).expect("corridor");
+    assert_eq!(s.methods.freespace, FreeSpaceMethod::Corridor);
+    assert_eq!(s.methods.mpc, MpcMethod::Thesis);
+    let row = s
+        .param_table()
+        .iter()
+        .find(|r| r.key == "freespace.method")
+        .expect("row");
+    assert_eq!(
+        (row.value.as_str(), row.source),
+        ("\"corridor\"", Source::File)
+    );
+    let text = format!(
+        "{BASE}[freespace]\nmethod = \"thesis\"\n[mpc]\nmethod = \"thesis\"\n[planner]\nmethod = \"thesis\"\n"
+    );
+    assert_eq!(parse(&text).expect("thesis").methods, Methods::default());
+    let e = error(
+        &format!("{BASE}[mpc]\nmethod = \"pid\"\n"),
+        ErrorKind::Syntax,
+    );
+    let shown = e.to_string();
+    assert!(
+        shown.contains("mpc.method")
+            && shown.contains("unknown variant `pid`")
+            && shown.contains("thesis"),
+        "{shown}"
+    );
+    let e = error(
+        &format!("{BASE}[freespace]\nmetod = \"corridor\"\n"),
+        ErrorKind::Syntax,
+    );
+    assert!(e.to_string().contains("metod"), "{e}");
+    // A generated file leaves the sections out when nothing is set.
+    let raw: RawScenario = toml::from_str(BASE).expect("raw");
+    let written = toml::to_string(&raw).expect("write");
+    assert!(
+        !written.contains("[freespace]") && !written.contains("[mpc]"),
+        "{written}"
     );
 }

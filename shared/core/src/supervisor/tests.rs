@@ -186,7 +186,7 @@ fn a_plan_not_answered_yet_holds_the_chain_and_asks_the_same_query_again() {
             queries.push(q.clone());
             None
         });
-        assert_eq!(d.phase, "planning");
+        assert_eq!(d.phase, Phase::Planning);
         assert_eq!(d.goals, initial.to_vec(), "holds where it stood");
         assert!(lazy.phases().is_empty());
     }
@@ -231,7 +231,7 @@ fn a_phase_without_progress_is_stalled_by_the_watch() {
                 hits: &[],
             };
             let d = sup.step(&obs, &mut |q| planner(q));
-            if d.phase == "blocked" && blocked_at.is_none() {
+            if d.phase == Phase::Blocked && blocked_at.is_none() {
                 blocked_at = Some(tick);
             }
         }
@@ -680,7 +680,7 @@ fn a_stalled_backtrack_ends_by_stall() {
             assert_eq!(exit_tick, None);
             assert_eq!(ph[1].backtrack_exit, None);
         } else {
-            assert_eq!(ph[1].backtrack_exit.as_deref(), Some("stall"));
+            assert_eq!(ph[1].backtrack_exit, Some(BacktrackExit::Stall));
             let start = ph[1].start_tick;
             let exit = exit_tick.expect("the backtrack ended");
             assert!(exit >= start + 5 && exit <= start + 7, "{start} {exit}");
