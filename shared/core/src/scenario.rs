@@ -111,49 +111,29 @@ impl FiniteValue for f64 {
     }
 }
 
-impl FiniteValue for usize {
-    fn is_finite_value(&self) -> bool {
-        true
-    }
+/// Field types that are always finite.
+macro_rules! always_finite {
+    ($($t:ty),*) => {
+        $(impl FiniteValue for $t {
+            fn is_finite_value(&self) -> bool {
+                true
+            }
+        })*
+    };
 }
 
-impl FiniteValue for u64 {
-    fn is_finite_value(&self) -> bool {
-        true
-    }
-}
+always_finite!(
+    usize,
+    u64,
+    bool,
+    PlantModel,
+    FreeSpaceMethod,
+    MpcMethod,
+    PlannerMethod
+);
 
-impl FiniteValue for bool {
-    fn is_finite_value(&self) -> bool {
-        true
-    }
-}
-
-impl FiniteValue for PlantModel {
-    fn is_finite_value(&self) -> bool {
-        true
-    }
-}
-
-impl FiniteValue for FreeSpaceMethod {
-    fn is_finite_value(&self) -> bool {
-        true
-    }
-}
-
-impl FiniteValue for MpcMethod {
-    fn is_finite_value(&self) -> bool {
-        true
-    }
-}
-
-impl FiniteValue for PlannerMethod {
-    fn is_finite_value(&self) -> bool {
-        true
-    }
-}
-
-/// Writes a method's name as its `Debug` (the parameter table shows `"thesis"`).
+/// An enum of a stage's methods: each variant's name in files (`name`, serde), and a `Debug`
+/// that writes the name (the parameter table shows `"thesis"`).
 macro_rules! method_enum {
     (
         $(#[$meta:meta])* $name:ident {

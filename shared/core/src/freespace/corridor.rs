@@ -57,6 +57,27 @@ struct Rect {
 }
 
 impl Rect {
+    /// The coordinate of a side: across the tether (`y1` for `dir` > 0, `y0` otherwise) or
+    /// along it (`x1`, `x0`).
+    fn side(&self, across: bool, dir: f64) -> f64 {
+        match (across, dir > 0.0) {
+            (true, true) => self.y1,
+            (true, false) => self.y0,
+            (false, true) => self.x1,
+            (false, false) => self.x0,
+        }
+    }
+
+    /// Moves that side outwards by `by`.
+    fn push_side(&mut self, across: bool, dir: f64, by: f64) {
+        match (across, dir > 0.0) {
+            (true, true) => self.y1 += by,
+            (true, false) => self.y0 -= by,
+            (false, true) => self.x1 += by,
+            (false, false) => self.x0 -= by,
+        }
+    }
+
     /// Distance from `p` to the rectangle (0 inside).
     fn distance(&self, p: Vec2) -> f64 {
         let dx = (self.x0 - p.x).max(p.x - self.x1).max(0.0);
@@ -216,44 +237,26 @@ fn grow(start: Rect, pts: &[Vec2], r: f64, eps: f64, cap: f64) -> Rect {
     };
     for _ in 0..MAX_PASSES {
         let mut moved = false;
-        // +y, -y: readings beside the x extent.
-        for dir in [1.0, -1.0] {
-            let at = if dir > 0.0 { rect.y1 } else { rect.y0 };
+        // +y, -y (the readings beside the x extent), then +x, -x (beside the y extent).
+        for (across, dir) in [(true, 1.0), (true, -1.0), (false, 1.0), (false, -1.0)] {
+            let at = rect.side(across, dir);
             let room = (cap - at * dir).max(0.0);
             let lim = side_limit(
                 at,
                 dir,
                 r,
-                pts.iter().map(|p| (p.y, outside(p.x, rect.x0, rect.x1))),
+                pts.iter().map(|p| {
+                    if across {
+                        (p.y, outside(p.x, rect.x0, rect.x1))
+                    } else {
+                        (p.x, outside(p.y, rect.y0, rect.y1))
+                    }
+                }),
             );
             let mv = lim.min(room).min(step);
             if mv >= MIN_MOVE {
                 moved = true;
-                if dir > 0.0 {
-                    rect.y1 += mv;
-                } else {
-                    rect.y0 -= mv;
-                }
-            }
-        }
-        // +x, -x: readings beside the y extent.
-        for dir in [1.0, -1.0] {
-            let at = if dir > 0.0 { rect.x1 } else { rect.x0 };
-            let room = (cap - at * dir).max(0.0);
-            let lim = side_limit(
-                at,
-                dir,
-                r,
-                pts.iter().map(|p| (p.x, outside(p.y, rect.y0, rect.y1))),
-            );
-            let mv = lim.min(room).min(step);
-            if mv >= MIN_MOVE {
-                moved = true;
-                if dir > 0.0 {
-                    rect.x1 += mv;
-                } else {
-                    rect.x0 -= mv;
-                }
+                rect.push_side(across, dir, mv);
             }
         }
         if !moved {
@@ -305,11 +308,9 @@ impl Estimator for Corridor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::freespace::{FreeSpace, WorldSpec, benchmark_worlds, random_world};
+    use crate::freespace::FreeSpace;
     use crate::lidar::Lidar;
     use crate::scenario::{LidarParams, Params};
-    use rand::SeedableRng;
-    use rand_chacha::ChaCha8Rng;
 
     fn params() -> FreeSpaceParams {
         FreeSpaceParams::new(&Params::default(), &LidarParams::default())
@@ -347,19 +348,7 @@ mod tests {
     /// the time (rectangles lose the room along the diagonals).
     #[test]
     fn corridor_polygons_are_safe_on_random_worlds() {
-        let mut rng = ChaCha8Rng::seed_from_u64(19);
-        let tight = WorldSpec {
-            obstacles: 14,
-            clearance: 0.26,
-            ..WorldSpec::default()
-        };
-        let touching = WorldSpec {
-            clearance: 0.02,
-            ..tight.clone()
-        };
-        let mut worlds = benchmark_worlds(2, 60);
-        worlds.extend((0..40).map(|_| random_world(&mut rng, &tight)));
-        worlds.extend((0..40).map(|_| random_world(&mut rng, &touching)));
+        let worlds = crate::freespace::tests::varied_worlds(2, 19);
         let p = params();
         let lidar = Lidar::new(&LidarParams::default());
         let mut corridor = Corridor::with_params(p.clone());

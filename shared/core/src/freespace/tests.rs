@@ -1069,14 +1069,10 @@ fn the_shortcuts_leave_the_scenario_files_polygons_as_they_were() {
     assert!(compared > 3000, "{compared}");
 }
 
-/// The stage equals its reference (every reading in the growth and the final check, every
-/// LP line) on every pair of the seeded worlds and of worlds drawn tighter (blocked, reduced
-/// and hull-seeded pairs), at 360, 720 and 1440 beams, with and without the shrink (issue 23):
-/// the same vertices bit for bit, the same ellipse, flags, area and clearance, and the same
-/// reading clearance wherever it is below the clearance.
-#[test]
-fn the_shortcuts_leave_every_polygon_as_it_was() {
-    let mut rng = ChaCha8Rng::seed_from_u64(23);
+/// 140 worlds for the stage's rarer paths: 60 of the benchmark set (`bench_seed`), 40 tight
+/// (14 ellipses, the pair 0.26 m clear) and 40 touching (0.02 m clear) drawn from `seed`.
+pub(in crate::freespace) fn varied_worlds(bench_seed: u64, seed: u64) -> Vec<BenchWorld> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let tight = WorldSpec {
         obstacles: 14,
         clearance: 0.26,
@@ -1086,9 +1082,20 @@ fn the_shortcuts_leave_every_polygon_as_it_was() {
         clearance: 0.02,
         ..tight.clone()
     };
-    let mut worlds = benchmark_worlds(1, 60);
+    let mut worlds = benchmark_worlds(bench_seed, 60);
     worlds.extend((0..40).map(|_| random_world(&mut rng, &tight)));
     worlds.extend((0..40).map(|_| random_world(&mut rng, &touching)));
+    worlds
+}
+
+/// The stage equals its reference (every reading in the growth and the final check, every
+/// LP line) on every pair of the seeded worlds and of worlds drawn tighter (blocked, reduced
+/// and hull-seeded pairs), at 360, 720 and 1440 beams, with and without the shrink (issue 23):
+/// the same vertices bit for bit, the same ellipse, flags, area and clearance, and the same
+/// reading clearance wherever it is below the clearance.
+#[test]
+fn the_shortcuts_leave_every_polygon_as_it_was() {
+    let worlds = varied_worlds(1, 23);
     let mut seen = PolygonFlags::default();
     let mut undominated = 0usize;
     for rays in [360usize, 720, 1440] {
