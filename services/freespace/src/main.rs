@@ -3,8 +3,9 @@
 //! Subscribes to `state`, every `scan/<sensor>` and `directive`; for tick k, once the state
 //! and every scan of tick k are in (and, in lockstep, the directive of tick k-1, whose C*
 //! decides the `d_emergency` shrink as in `stem sim`), runs the estimator `[freespace] method`
-//! names ([`stem_core::freespace::estimator`]) and publishes `polytopes`. In a real-time mode, a tick whose scans are not all in by half a
-//! period after its state is skipped and counted: the MPC then falls back (3.4.4).
+//! names ([`stem_core::freespace::estimator`]) and publishes `polytopes`. In a real-time mode,
+//! a tick whose scans are not all in by half a period after its state is skipped and counted:
+//! the MPC then falls back (3.4.4).
 
 use clap::Parser;
 use stem_core::Vec2;

@@ -4,9 +4,9 @@
 //! the path follower `[mpc] method` names ([`stem_core::mpc::path_follower`]; the thesis's
 //! [`stem_core::mpc::Mpc`]) and publishes `reference` (u(0|k) and the whole plan). In a
 //! real-time mode, when the polytopes or the directive of tick k are not in by 60 % of a
-//! period after the state, the MPC falls back on the data it has ([`stem_core::mpc::Mpc::fallback`]: the
-//! shifted tail of its last plan, which ends at rest inside its polygons) and counts a
-//! deadline miss. At the end it publishes its counters on `report`.
+//! period after the state, the MPC falls back on the data it has
+//! ([`stem_core::mpc::Mpc::fallback`]: the shifted tail of its last plan, which ends at rest
+//! inside its polygons) and counts a deadline miss. At the end it publishes its counters on `report`.
 
 use clap::Parser;
 use stem_core::Vec2;

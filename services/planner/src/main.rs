@@ -1,8 +1,9 @@
 //! `stem-planner`: the offline problems (3.3-3.13) and replanning with the fewest free drones
 //! (3.53-3.58), served over iceoryx2 request-response (`plan`). It does not tick: it answers
 //! each request of the supervisor with the planner `[planner] method` names
-//! ([`stem_core::planner::for_scenario`], the one `stem sim` calls), and exits when the run ends (the physics' end-of-run report). It does not
-//! subscribe to `state`: a state wake-up every tick would take a core from the LiDARs.
+//! ([`stem_core::planner::for_scenario`], the one `stem sim` calls), and exits when the run
+//! ends (the physics' end-of-run report). It does not subscribe to `state`: a state wake-up
+//! every tick would take a core from the LiDARs.
 
 use clap::Parser;
 use stem_msgs::{ReportMsg, topic};
