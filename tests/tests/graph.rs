@@ -33,6 +33,20 @@ fn launch_env(
     r
 }
 
+/// Writes `text` as a scenario under `dir`, flies it with `stem sim` and with the lockstep
+/// graph, checks the two runs are the same, and returns the graph's run directory.
+fn same_in_lockstep_graph(dir: &Path, text: &str) -> PathBuf {
+    let sc = dir.join("scenario.toml");
+    std::fs::write(&sc, text).expect("scenario");
+    let sc = sc.display().to_string();
+    let (a, b) = (dir.join("sim"), dir.join("launch"));
+    sim_to(&sc, &a, &[]);
+    let r = launch(&sc, &b, &["--rate", "lockstep"]);
+    assert!(matches!(r.code, Some(0 | 3)), "{}\n{}", r.stdout, r.stderr);
+    assert_same_run(&a, &b);
+    b
+}
+
 #[test]
 fn lockstep_launch_writes_the_same_run_as_sim() {
     let dir = scratch_dir("graph-lockstep");
@@ -105,14 +119,7 @@ fn a_second_free_space_method_flies_the_same_in_the_graph() {
         "{}\n[freespace]\nmethod = \"corridor\"\n",
         text.replace("max_ticks = 3000", "max_ticks = 60")
     );
-    let sc = dir.join("corridor.toml");
-    std::fs::write(&sc, text).expect("write");
-    let sc = sc.display().to_string();
-    let (a, b) = (dir.join("sim"), dir.join("launch"));
-    sim_to(&sc, &a, &[]);
-    let r = launch(&sc, &b, &["--rate", "lockstep"]);
-    assert!(matches!(r.code, Some(0 | 3)), "{}\n{}", r.stdout, r.stderr);
-    assert_same_run(&a, &b);
+    let b = same_in_lockstep_graph(&dir, &text);
     let ticks = ticks_without_times(&b);
     assert!(ticks.len() > 50);
     for t in &ticks {
@@ -136,14 +143,7 @@ fn a_sixteen_drone_graph_writes_the_same_run_as_sim() {
         "name = \"chain-16\"\n\n[chain]\ninitial = [{}]\n\n[mission]\ntargets = [[26.0, 4.0]]\nmax_ticks = 12\n\n[[obstacle]]\ncenter = [12.0, 5.0]\nsemi_axes = [2.0, 1.0]\nangle = 0.0\n",
         initial.join(", ")
     );
-    let sc = dir.join("chain-16.toml");
-    std::fs::write(&sc, text).expect("scenario");
-    let sc = sc.display().to_string();
-    let (a, b) = (dir.join("sim"), dir.join("launch"));
-    sim_to(&sc, &a, &[]);
-    let r = launch(&sc, &b, &["--rate", "lockstep"]);
-    assert!(matches!(r.code, Some(0 | 3)), "{}\n{}", r.stdout, r.stderr);
-    assert_same_run(&a, &b);
+    let b = same_in_lockstep_graph(&dir, &text);
     let s = summary_without_timing(&b);
     assert_eq!(s["drones"], 16);
     assert_eq!(s["ticks"], 13, "{s}");

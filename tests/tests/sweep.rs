@@ -292,3 +292,49 @@ fn on_unknown_is_written_into_the_generated_scenarios() {
             .unwrap_or_default();
     assert!(!text.is_empty() && !text.contains("on_unknown"), "{text}");
 }
+
+/// `--freespace corridor` writes `[freespace] method = "corridor"` into every generated file
+/// (which the runs read back); without the flag the files leave the section out. An unknown
+/// method exits 2.
+#[test]
+fn freespace_method_is_written_into_the_generated_scenarios() {
+    let dir = scratch_dir("sweep-freespace");
+    let run = stem([
+        OsString::from("sweep"),
+        "--seed".into(),
+        SEED.into(),
+        "--count".into(),
+        "1".into(),
+        "--drones".into(),
+        DRONES.into(),
+        "--freespace".into(),
+        "corridor".into(),
+        "--out".into(),
+        dir.clone().into_os_string(),
+    ]);
+    assert_ran(&run);
+    let file = dir.join(format!("scenarios/sweep-s{SEED}-d{DRONES}-0000.toml"));
+    let text = std::fs::read_to_string(&file).unwrap_or_default();
+    assert!(
+        text.contains("[freespace]") && text.contains("method = \"corridor\""),
+        "{}:\n{text}",
+        file.display()
+    );
+    let (run, first_dir) = first();
+    assert_ran(run);
+    let text = std::fs::read_to_string(
+        first_dir.join(format!("scenarios/sweep-s{SEED}-d{DRONES}-0000.toml")),
+    )
+    .unwrap_or_default();
+    assert!(!text.is_empty() && !text.contains("[freespace]"), "{text}");
+    let bad = stem([
+        OsString::from("sweep"),
+        "--seed".into(),
+        SEED.into(),
+        "--count".into(),
+        "1".into(),
+        "--freespace".into(),
+        "voronoi".into(),
+    ]);
+    assert_eq!(bad.code, Some(2), "{}", bad.stderr);
+}

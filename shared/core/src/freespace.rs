@@ -344,6 +344,24 @@ struct Frame {
 }
 
 impl Frame {
+    /// The frame of the pair `a`, `b` and half the tether's length; a pair closer than
+    /// [`DEGENERATE_LENGTH`] (or not finite) takes the world x axis and half-length 0, and
+    /// `true` says so.
+    fn of_pair(a: Vec2, b: Vec2) -> (Frame, f64, bool) {
+        let d = b - a;
+        let len = d.norm();
+        let (e1, half, degenerate) = if len.is_finite() && len >= DEGENERATE_LENGTH {
+            (d / len, 0.5 * len, false)
+        } else {
+            (Vec2::new(1.0, 0.0), 0.0, true)
+        };
+        let frame = Frame {
+            c: (a + b) * 0.5,
+            e1,
+        };
+        (frame, half, degenerate)
+    }
+
     #[inline]
     fn to_local(self, p: Vec2) -> Vec2 {
         let d = p - self.c;
@@ -652,18 +670,8 @@ fn build_pair(
     let np = rays.len();
 
     // Tether frame.
-    let d = b - a;
-    let len = d.norm();
-    let (e1, half) = if len.is_finite() && len >= DEGENERATE_LENGTH {
-        (d / len, 0.5 * len)
-    } else {
-        flags.degenerate_pair = true;
-        (Vec2::new(1.0, 0.0), 0.0)
-    };
-    let frame = Frame {
-        c: (a + b) * 0.5,
-        e1,
-    };
+    let (frame, half, degenerate) = Frame::of_pair(a, b);
+    flags.degenerate_pair = degenerate;
     let (la, lb) = if flags.degenerate_pair {
         (frame.to_local(a), frame.to_local(b))
     } else {
@@ -687,7 +695,7 @@ fn build_pair(
         },
     };
     flags.lp_infeasible = lp_all.is_none();
-    let angle = e1.y.atan2(e1.x);
+    let angle = frame.e1.y.atan2(frame.e1.x);
     let ellipse = lp_all.map(|s| {
         let (ea, eb) = s.semi_axes();
         Ellipse::new(frame.c, ea, eb, angle)

@@ -211,8 +211,8 @@ pub fn robust_margins(s: &Scenario) -> RobustMargins {
         a: pick(p.a_margin, auto.a, p.a_max),
         d: pick(p.d_margin, auto.d, f64::INFINITY),
         // Never within 5 cm of what the planner keeps below tether_max at its configurations
-        // ([`crate::sim::PLANNER_TETHER_MARGIN`]), so that goals stay reachable.
-        tether: auto.d.min(crate::sim::PLANNER_TETHER_MARGIN - 0.05),
+        // ([`crate::planner::PLANNER_TETHER_MARGIN`]), so that goals stay reachable.
+        tether: auto.d.min(crate::planner::PLANNER_TETHER_MARGIN - 0.05),
         clearance: if reading.is_finite() { reading } else { 0.0 },
     }
 }

@@ -621,6 +621,80 @@ pub fn plan_replan(cfg: &PlannerConfig, current: &[Vec2], target: Vec2) -> PlanR
     }
 }
 
+/// Margin, m, below `tether_max` the planner plans with, so the configurations the MPC tracks
+/// never sit on the tether limit: the MPC keeps `a_max ts^2 / 4` (12.5 cm) of braking room on
+/// every predicted tether length, so a C* closer to the limit could not be reached.
+pub const PLANNER_TETHER_MARGIN: f64 = 0.15;
+
+/// The planner configuration of a scenario as the stack uses it.
+pub fn planner_config(scenario: &Scenario) -> PlannerConfig {
+    let mut cfg = PlannerConfig::from_scenario(scenario);
+    cfg.tether_max -= PLANNER_TETHER_MARGIN;
+    cfg
+}
+
+/// Mapped obstacles are numbered from this plus one in the planner's messages (the known ones
+/// by their place in the scenario file).
+pub const MAPPED_ID_BASE: usize = 1000;
+
+/// `cfg` with the mapped obstacles (`[cx, cy, a, b, angle]` rows) joining the known ones,
+/// numbered from [`MAPPED_ID_BASE`] + 1 in the planner's messages; `cfg` itself without any.
+pub fn with_mapped<'a>(
+    cfg: &'a PlannerConfig,
+    mapped: &[[f64; 5]],
+) -> std::borrow::Cow<'a, PlannerConfig> {
+    if mapped.is_empty() {
+        return std::borrow::Cow::Borrowed(cfg);
+    }
+    let mut c = cfg.clone();
+    for (j, e) in mapped
+        .iter()
+        .filter_map(crate::map::row_ellipse)
+        .enumerate()
+    {
+        c.obstacles.push(e);
+        c.obstacle_ids.push(MAPPED_ID_BASE + j + 1);
+    }
+    std::borrow::Cow::Owned(c)
+}
+
+/// Answers a supervisor's query with the planner (the first problem, or replanning).
+pub fn answer(
+    cfg: &PlannerConfig,
+    q: &crate::supervisor::PlanQuery,
+) -> crate::supervisor::PlanAnswer {
+    let cfg = &*with_mapped(cfg, &q.mapped);
+    let result = if q.replan {
+        plan_replan(cfg, &q.current, q.target)
+    } else {
+        plan(
+            cfg,
+            &PlanRequest {
+                current: q.current.clone(),
+                target: q.target,
+                free: q.current.len(),
+            },
+        )
+    };
+    let solved = result.solved_on_target();
+    crate::supervisor::PlanAnswer {
+        solved,
+        configuration: result.configuration.clone(),
+        free: result.free,
+        message: if solved {
+            String::new()
+        } else if let Some(leader) = result.configuration.first() {
+            format!(
+                "planner: {:?}, the leader {:.2} m from the target at best",
+                result.status,
+                (leader - q.target).norm()
+            )
+        } else {
+            format!("planner: {:?}", result.status)
+        },
+    }
+}
+
 /// A planner, the seam `[planner] method` selects ([`for_scenario`]): answers the supervisor's
 /// queries (the first problem of a target, or a replan with the fewest drones moved) with a
 /// configuration C* or the reason there is none. The thesis's is [`ThesisPlanner`]. A new
@@ -633,13 +707,13 @@ pub trait Planner: Send {
 /// The thesis's planner (3.2-3.13, 3.53): [`plan`] and [`plan_replan`] with a configuration.
 #[derive(Clone, Debug)]
 pub struct ThesisPlanner {
-    /// Weights, bounds and the known map ([`crate::sim::planner_config`]).
+    /// Weights, bounds and the known map ([`planner_config`]).
     pub cfg: PlannerConfig,
 }
 
 impl Planner for ThesisPlanner {
     fn answer(&self, q: &crate::supervisor::PlanQuery) -> crate::supervisor::PlanAnswer {
-        crate::sim::answer(&self.cfg, q)
+        answer(&self.cfg, q)
     }
 }
 
@@ -647,7 +721,7 @@ impl Planner for ThesisPlanner {
 pub fn for_scenario(s: &Scenario) -> Box<dyn Planner> {
     match s.methods.planner {
         crate::scenario::PlannerMethod::Thesis => Box::new(ThesisPlanner {
-            cfg: crate::sim::planner_config(s),
+            cfg: planner_config(s),
         }),
     }
 }

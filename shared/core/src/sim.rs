@@ -12,12 +12,11 @@ use crate::lidar::{GROUND_STATION_SENSOR, Lidar, Scan};
 use crate::model::DroneState;
 use crate::mpc::{Mpc, MpcOutcome, MpcStats, PathFollower};
 use crate::offset::OffsetObserver;
-use crate::planner::{self, PlanRequest, Planner, PlannerConfig};
+use crate::planner::Planner;
 use crate::plant::{Audit, Plant, PolygonAudit, PolygonCheck, SafetySummary, StateNoise, Substep};
 use crate::scenario::Scenario;
 use crate::supervisor::{
-    Directive, Observation, Outcome, PhaseRecord, PlanAnswer, PlanQuery, Supervisor,
-    SupervisorConfig,
+    Directive, Observation, Outcome, PhaseRecord, PlanQuery, Supervisor, SupervisorConfig,
 };
 use crate::tethered::PlantSummary;
 use serde::{Deserialize, Serialize};
@@ -819,76 +818,9 @@ pub fn shrink_flags(positions: &[Vec2], targets: Option<&[Vec2]>, distance: f64)
         .collect()
 }
 
-/// Margin, m, below `tether_max` the planner plans with, so the configurations the MPC tracks
-/// never sit on the tether limit: the MPC keeps `a_max ts^2 / 4` (12.5 cm) of braking room on
-/// every predicted tether length, so a C* closer to the limit could not be reached.
-pub const PLANNER_TETHER_MARGIN: f64 = 0.15;
-
-/// The planner configuration of a scenario as the stack uses it.
-pub fn planner_config(scenario: &Scenario) -> PlannerConfig {
-    let mut cfg = PlannerConfig::from_scenario(scenario);
-    cfg.tether_max -= PLANNER_TETHER_MARGIN;
-    cfg
-}
-
-/// Mapped obstacles are numbered from this plus one in the planner's messages (the known ones
-/// by their place in the scenario file).
-pub const MAPPED_ID_BASE: usize = 1000;
-
-/// `cfg` with the mapped obstacles (`[cx, cy, a, b, angle]` rows) joining the known ones,
-/// numbered from [`MAPPED_ID_BASE`] + 1 in the planner's messages; `cfg` itself without any.
-pub fn with_mapped<'a>(
-    cfg: &'a PlannerConfig,
-    mapped: &[[f64; 5]],
-) -> std::borrow::Cow<'a, PlannerConfig> {
-    if mapped.is_empty() {
-        return std::borrow::Cow::Borrowed(cfg);
-    }
-    let mut c = cfg.clone();
-    for (j, e) in mapped
-        .iter()
-        .filter_map(crate::map::row_ellipse)
-        .enumerate()
-    {
-        c.obstacles.push(e);
-        c.obstacle_ids.push(MAPPED_ID_BASE + j + 1);
-    }
-    std::borrow::Cow::Owned(c)
-}
-
-/// Answers a supervisor's query with the planner (the first problem, or replanning).
-pub fn answer(cfg: &PlannerConfig, q: &PlanQuery) -> PlanAnswer {
-    let cfg = &*with_mapped(cfg, &q.mapped);
-    let result = if q.replan {
-        planner::plan_replan(cfg, &q.current, q.target)
-    } else {
-        planner::plan(
-            cfg,
-            &PlanRequest {
-                current: q.current.clone(),
-                target: q.target,
-                free: q.current.len(),
-            },
-        )
-    };
-    let solved = result.solved_on_target();
-    PlanAnswer {
-        solved,
-        configuration: result.configuration.clone(),
-        free: result.free,
-        message: if solved {
-            String::new()
-        } else if let Some(leader) = result.configuration.first() {
-            format!(
-                "planner: {:?}, the leader {:.2} m from the target at best",
-                result.status,
-                (leader - q.target).norm()
-            )
-        } else {
-            format!("planner: {:?}", result.status)
-        },
-    }
-}
+pub use crate::planner::{
+    MAPPED_ID_BASE, PLANNER_TETHER_MARGIN, answer, planner_config, with_mapped,
+};
 
 #[cfg(test)]
 mod tests {

@@ -19,8 +19,8 @@
 //! smaller, and the room along the tether's diagonals is lost.
 
 use super::{
-    DEGENERATE_LENGTH, Estimator, Frame, FreeSpaceParams, MergedReading, PairPolygon, PolygonFlags,
-    REDUCED_ROOM, growth_cap, merge_scans, pair_input, polygon_distance,
+    Estimator, Frame, FreeSpaceParams, MergedReading, PairPolygon, PolygonFlags, REDUCED_ROOM,
+    growth_cap, merge_scans, pair_input, polygon_distance,
 };
 use crate::Vec2;
 use crate::geometry::ConvexPolygon;
@@ -133,18 +133,8 @@ impl Corridor {
     ) -> PairPolygon {
         let params = &self.params;
         let mut flags = PolygonFlags::default();
-        let d = b - a;
-        let len = d.norm();
-        let e1 = if len.is_finite() && len >= DEGENERATE_LENGTH {
-            d / len
-        } else {
-            flags.degenerate_pair = true;
-            Vec2::new(1.0, 0.0)
-        };
-        let frame = Frame {
-            c: (a + b) * 0.5,
-            e1,
-        };
+        let (frame, half, degenerate) = Frame::of_pair(a, b);
+        flags.degenerate_pair = degenerate;
         let (la, lb) = (frame.to_local(a), frame.to_local(b));
         let pair = Rect {
             x0: la.x.min(lb.x),
@@ -183,7 +173,7 @@ impl Corridor {
                 y1: pair.y1 + BLOCKED_WIDTH,
             }
         } else {
-            let cap = growth_cap(params, 0.5 * len.min(1e6), 0.0);
+            let cap = growth_cap(params, half, 0.0);
             // A reading beyond `cap + r` of the midpoint along either axis is farther than `r`
             // from every rectangle the growth tries.
             let reach = cap + r;
