@@ -8,12 +8,15 @@
 //! the MPC then falls back (3.4.4).
 
 use clap::Parser;
+use std::collections::BTreeMap;
 use stem_core::Vec2;
-use stem_core::lidar::Scan;
+use stem_core::freespace::Estimator;
+use stem_core::scenario::Scenario;
 use stem_core::sim::shrink_flags;
-use stem_msgs::{DirectiveMsg, FLAG_HELD, PolytopesMsg, ReportMsg, StateMsg, topic};
+use stem_msgs::{DirectiveMsg, FLAG_HELD, PolytopesMsg, ScanMsg, StateMsg, topic};
+use stem_runtime::stage::{ScanSet, drain_scans, drain_state};
 use stem_runtime::{
-    Bus, Gather, POLL, Rate, Result, RuntimeError, StageArgs, Wake, now_ns, wait, waitset,
+    Bus, Due, End, In, Late, Latency, Out, Policy, Result, StageArgs, Ticks, Wakeup, now_ns,
 };
 
 /// Free-space stage of the STEM process graph.
@@ -24,174 +27,178 @@ struct Cli {
     stage: StageArgs,
 }
 
+/// The inputs of one tick.
 #[derive(Default)]
 struct Slot {
+    /// Time and the drones' positions.
     state: Option<(f64, Vec<Vec2>, u64)>,
     /// The previous tick was held: its directive may never come.
     held: bool,
-    scans: Vec<Option<Scan>>,
+    scans: ScanSet,
+}
+
+/// The subscribers.
+struct Inputs {
+    state: In<StateMsg>,
+    directive: In<DirectiveMsg>,
+    scans: Vec<In<ScanMsg>>,
+}
+
+/// The stage: the estimator and the C* of the latest directives.
+struct FreeSpace {
+    sc: Scenario,
+    args: StageArgs,
+    fs: Box<dyn Estimator>,
+    /// How many scans a tick needs.
+    sensors: usize,
+    out: Out<PolytopesMsg>,
+    /// The graph runs on a clock (in lockstep the polygons wait for the directive).
+    realtime: bool,
+    /// The C* of the latest directives by tick (the supervisor runs beside this stage, so
+    /// the directive of tick k may be in before the polygons of tick k are computed: those
+    /// use the one of tick k-1, as in `stem sim`).
+    directives: BTreeMap<u64, Option<Vec<Vec2>>>,
+}
+
+impl stem_runtime::Stage for FreeSpace {
+    type Slot = Slot;
+    type Inputs = Inputs;
+    const ROLE: &'static str = "freespace";
+
+    fn wake_on(i: &Inputs, realtime: bool) -> Vec<&Wakeup> {
+        // In lockstep the scans of tick k, which follow its state, wake this stage: the
+        // directive it needs (that of tick k - 1) is in before the state of tick k is
+        // published, so one wake-up fewer per tick while the LiDARs need the cores. In real
+        // time the state's arrival starts the deadline, and the directive wakes it too.
+        let mut l = Vec::new();
+        if realtime {
+            l.push(i.state.listener());
+            l.push(i.directive.listener());
+        }
+        l.extend(i.scans.iter().map(In::listener));
+        l
+    }
+
+    fn drain(
+        &mut self,
+        i: &Inputs,
+        ticks: &mut Ticks<Slot>,
+        lat: &mut Latency,
+    ) -> Result<Option<End>> {
+        let role = Self::ROLE;
+        i.directive.drain(|m, recv| {
+            if self.realtime {
+                lat.hop(m, role, recv);
+            }
+            self.directives.insert(m.header.tick, m.directive().targets);
+        })?;
+        drain_scans(&i.scans, ticks, lat, role, |s| &mut s.scans)?;
+        drain_state(
+            &i.state,
+            ticks,
+            lat,
+            role,
+            self.realtime,
+            |slot, m, recv| {
+                let positions = m.states().iter().map(|s| s.p).collect();
+                slot.state = Some((m.header.t, positions, recv));
+                slot.held = m.flags & FLAG_HELD != 0;
+            },
+        )
+    }
+
+    fn complete(&self, tick: u64, s: &Slot) -> bool {
+        // In lockstep the polygons of tick k wait for the directive of tick k - 1, whose C*
+        // decides the shrink (unless tick k - 1 was held: its directive may never come).
+        let directive_tick = self.directives.keys().next_back().copied();
+        s.state.is_some()
+            && s.scans.all_in(self.sensors)
+            && (self.realtime
+                || tick == 0
+                || s.held
+                || directive_tick.is_some_and(|d| d + 1 >= tick))
+    }
+
+    fn arrived(s: &Slot) -> Option<u64> {
+        s.state.as_ref().map(|(_, _, recv)| *recv)
+    }
+
+    fn step(&mut self, due: Due<Slot>) -> Result<Option<u64>> {
+        let (Due::Ready(tick, slot) | Due::Late(tick, slot)) = due;
+        let Some((t, positions, _)) = slot.state else {
+            return Ok(None);
+        };
+        let (drone_scans, gs_scan) = slot.scans.split(self.sc.nd());
+        let t0 = now_ns();
+        // Directives older than the one of tick k-1 are no longer needed.
+        while self.directives.len() > 1
+            && self
+                .directives
+                .keys()
+                .nth(1)
+                .is_some_and(|&second| second < tick)
+        {
+            self.directives.pop_first();
+        }
+        let targets = self
+            .directives
+            .range(..tick)
+            .next_back()
+            .and_then(|(_, t)| t.as_deref());
+        let shrink = shrink_flags(&positions, targets, self.sc.params.shrink_distance);
+        let pairs = self.fs.compute(
+            &positions,
+            self.sc.ground_station,
+            &drone_scans,
+            gs_scan.as_ref(),
+            &shrink,
+        );
+        let flags: Vec<_> = pairs.iter().map(|p| p.flags).collect();
+        let insets: Vec<f64> = pairs.iter().map(|p| p.inset(self.fs.params())).collect();
+        let polygons: Vec<_> = pairs.into_iter().map(|p| p.polygon).collect();
+        let compute = now_ns().saturating_sub(t0);
+        self.args.maybe_stall(tick);
+        self.out.publish(tick, t, compute, |m| {
+            m.set(&polygons).map(|()| {
+                for (j, f) in flags.iter().enumerate() {
+                    m.set_flags(j, f.blocked, f.reduced, f.reading_violation);
+                }
+                for (j, d) in insets.iter().enumerate() {
+                    m.set_inset(j, *d);
+                }
+            })
+        })?;
+        Ok(Some(compute))
+    }
+
+    fn report(&mut self, _: End, ticks: &Ticks<Slot>) -> (u64, serde_json::Value) {
+        let v = serde_json::json!({ "deadline_misses": ticks.misses() });
+        (ticks.next_tick(), v)
+    }
 }
 
 fn run(cli: &Cli) -> Result<()> {
     let sc = cli.stage.scenario()?;
-    let nd = sc.nd();
-    let role = "freespace";
-    let bus = Bus::new(&cli.stage.run, role)?;
-    bus.expect(nd)?;
-    let state = bus.subscriber::<StateMsg>(topic::STATE)?;
-    let directive = bus.subscriber::<DirectiveMsg>(topic::DIRECTIVE)?;
-    let sensors = stem_runtime::sensors(&sc);
-    let scans = stem_runtime::scan_inputs(&bus, &sensors)?;
-    let out = bus.publisher::<PolytopesMsg>(topic::POLYTOPES)?;
-    let report = bus.publisher::<ReportMsg>(topic::REPORT)?;
-    let ws = waitset()?;
-    let mut lat = stem_runtime::Latency::default();
-    let attach_err = |e| RuntimeError::Ipc(format!("{role}: attach: {e:?}"));
+    let bus = Bus::new(&cli.stage.run, "freespace")?;
+    bus.expect(sc.nd())?;
+    let inputs = Inputs {
+        state: bus.subscriber(topic::STATE)?,
+        directive: bus.subscriber(topic::DIRECTIVE)?,
+        scans: stem_runtime::scan_inputs(&bus, &stem_runtime::sensors(&sc))?,
+    };
     let period = cli.stage.rate.period(sc.params.ts);
-    // In lockstep the scans, which follow the state, wake this stage (the state is in by
-    // then): one wake-up fewer per tick while the LiDARs need the cores. In real time the
-    // state's arrival starts the deadline.
-    let mut guards = Vec::new();
-    if period.is_some() {
-        guards.push(
-            ws.attach_notification(state.listener())
-                .map_err(attach_err)?,
-        );
-    }
-    // In lockstep the scans of tick k wake this stage: the directive it needs (that of tick
-    // k - 1) is in before the state of tick k is published. In real time the directive and
-    // the state wake it too.
-    if period.is_some() {
-        guards.push(
-            ws.attach_notification(directive.listener())
-                .map_err(attach_err)?,
-        );
-    }
-    for s in &scans {
-        guards.push(ws.attach_notification(s.listener()).map_err(attach_err)?);
-    }
-    let lockstep = cli.stage.rate == Rate::Lockstep;
-    let mut fs = stem_core::freespace::estimator(&sc);
-    // The C* of the latest directives by tick (the supervisor runs beside this stage, so the
-    // directive of tick k may be in before the polygons of tick k are computed: those use
-    // the one of tick k-1, as in `stem sim`).
-    let mut directives: std::collections::BTreeMap<u64, Option<Vec<Vec2>>> =
-        std::collections::BTreeMap::new();
-    let mut gather: Gather<Slot> = Gather::default();
-    let mut next_tick = 0u64;
-    let mut missed = 0u64;
-    let slots = sensors.len();
-    loop {
-        let timeout = period.map_or(POLL, |p| (p / 4).min(POLL));
-        if wait(&ws, timeout)? == Wake::Stop {
-            return Ok(());
-        }
-        directive.drain(|m, recv| {
-            if period.is_some() {
-                lat.hop(m, role, recv);
-            }
-            directives.insert(m.header.tick, m.directive().targets);
-        })?;
-        for (idx, s) in scans.iter().enumerate() {
-            s.drain(|m, recv| {
-                lat.hop(m, role, recv);
-                if m.header.tick >= next_tick {
-                    let slot = gather.slot(m.header.tick);
-                    slot.scans.resize(slots, None);
-                    slot.scans[idx] = Some(m.scan());
-                }
-            })?;
-        }
-        let mut done = false;
-        state.drain(|m, recv| {
-            if period.is_some() {
-                lat.hop(m, role, recv);
-            }
-            if m.done() {
-                done = true;
-            } else if m.header.tick >= next_tick {
-                let positions = m.states().iter().map(|s| s.p).collect();
-                let slot = gather.slot(m.header.tick);
-                slot.state = Some((m.header.t, positions, recv));
-                slot.held = m.flags & FLAG_HELD != 0;
-            }
-        })?;
-        if done {
-            let text = serde_json::json!({ "role": role, "deadline_misses": missed, "latency": lat.to_json() });
-            bus.report(&report, next_tick, text)?;
-            stem_runtime::linger(&bus, topic::REPORT);
-            return Ok(());
-        }
-        let directive_tick = directives.keys().next_back().copied();
-        while let Some((tick, slot)) = gather.take_ready(|tick, s| {
-            s.state.is_some()
-                && s.scans.len() == slots
-                && s.scans.iter().all(Option::is_some)
-                && (!lockstep
-                    || tick == 0
-                    || s.held
-                    || directive_tick.is_some_and(|d| d + 1 >= tick))
-        }) {
-            missed += gather.drop_before(tick) as u64;
-            next_tick = tick + 1;
-            let Some((t, positions, _)) = slot.state else {
-                continue;
-            };
-            let all: Vec<Scan> = slot.scans.into_iter().flatten().collect();
-            let (drone_scans, gs_scan) = all.split_at(nd);
-            let t0 = now_ns();
-            // Directives older than the one of tick k-1 are no longer needed.
-            while directives.len() > 1
-                && directives
-                    .keys()
-                    .nth(1)
-                    .is_some_and(|&second| second < tick)
-            {
-                directives.pop_first();
-            }
-            let targets = directives
-                .range(..tick)
-                .next_back()
-                .and_then(|(_, t)| t.as_deref());
-            let shrink = shrink_flags(&positions, targets, sc.params.shrink_distance);
-            let pairs = fs.compute(
-                &positions,
-                sc.ground_station,
-                drone_scans,
-                gs_scan.first(),
-                &shrink,
-            );
-            let flags: Vec<_> = pairs.iter().map(|p| p.flags).collect();
-            let insets: Vec<f64> = pairs.iter().map(|p| p.inset(fs.params())).collect();
-            let polygons: Vec<_> = pairs.into_iter().map(|p| p.polygon).collect();
-            let compute = now_ns().saturating_sub(t0);
-            lat.compute(compute);
-            cli.stage.maybe_stall(tick);
-            out.publish(tick, t, compute, |m| {
-                m.set(&polygons).map(|()| {
-                    for (j, f) in flags.iter().enumerate() {
-                        m.set_flags(j, f.blocked, f.reduced, f.reading_violation);
-                    }
-                    for (j, d) in insets.iter().enumerate() {
-                        m.set_inset(j, *d);
-                    }
-                })
-            })?;
-        }
-        // Real time: a tick whose inputs are not all in by half a period is given up.
-        if let Some(p) = period {
-            let late = (p / 2).as_nanos() as u64;
-            let now = now_ns();
-            while let Some((tick, _)) = gather.take_ready(|_, s| {
-                s.state
-                    .as_ref()
-                    .is_some_and(|(_, _, recv)| now.saturating_sub(*recv) > late)
-            }) {
-                missed += 1;
-                next_tick = next_tick.max(tick + 1);
-            }
-        }
-    }
+    // In real time a tick whose scans are not all in by half a period is given up.
+    let policy = Policy::paced(period, Late::Skip, |p| p / 2, |p| p / 4);
+    let mut stage = FreeSpace {
+        fs: stem_core::freespace::estimator(&sc),
+        sensors: inputs.scans.len(),
+        out: bus.publisher(topic::POLYTOPES)?,
+        realtime: policy.realtime,
+        directives: BTreeMap::new(),
+        args: cli.stage.clone(),
+        sc,
+    };
+    stem_runtime::drive(&bus, &inputs, &mut stage, policy)
 }
 
 fn main() -> std::process::ExitCode {

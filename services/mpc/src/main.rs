@@ -12,10 +12,11 @@ use clap::Parser;
 use stem_core::Vec2;
 use stem_core::geometry::ConvexPolygon;
 use stem_core::model::DroneState;
-use stem_core::mpc::MpcInput;
-use stem_msgs::{DirectiveMsg, PolytopesMsg, ReferenceMsg, ReportMsg, StateMsg, topic};
+use stem_core::mpc::{MpcInput, PathFollower};
+use stem_msgs::{DirectiveMsg, PolytopesMsg, ReferenceMsg, StateMsg, topic};
+use stem_runtime::stage::drain_state;
 use stem_runtime::{
-    Bus, Gather, POLL, Result, RuntimeError, StageArgs, Wake, now_ns, wait, waitset,
+    Bus, Due, End, In, Late, Latency, Out, Policy, Result, StageArgs, Ticks, Wakeup, now_ns,
 };
 
 /// MPC stage of the STEM process graph.
@@ -26,6 +27,7 @@ struct Cli {
     stage: StageArgs,
 }
 
+/// The inputs of one tick.
 #[derive(Default)]
 struct Slot {
     state: Option<(f64, Vec<DroneState>, u64)>,
@@ -34,130 +36,137 @@ struct Slot {
     goals: Option<Vec<Vec2>>,
 }
 
+/// The subscribers.
+struct Inputs {
+    state: In<StateMsg>,
+    polytopes: In<PolytopesMsg>,
+    directive: In<DirectiveMsg>,
+}
+
+/// The stage: the path follower.
+struct Mpc {
+    args: StageArgs,
+    mpc: Box<dyn PathFollower>,
+    out: Out<ReferenceMsg>,
+    realtime: bool,
+}
+
+impl stem_runtime::Stage for Mpc {
+    type Slot = Slot;
+    type Inputs = Inputs;
+    const ROLE: &'static str = "mpc";
+
+    fn wake_on(i: &Inputs, realtime: bool) -> Vec<&Wakeup> {
+        // In lockstep the state is always in before the polygons and the directive that
+        // follow from it, so only those wake this stage: one wake-up fewer per tick while the
+        // LiDARs, woken by the same state, need the cores. In real time the state's arrival
+        // starts the deadline.
+        let mut l = Vec::new();
+        if realtime {
+            l.push(i.state.listener());
+        }
+        l.push(i.polytopes.listener());
+        l.push(i.directive.listener());
+        l
+    }
+
+    fn drain(
+        &mut self,
+        i: &Inputs,
+        ticks: &mut Ticks<Slot>,
+        lat: &mut Latency,
+    ) -> Result<Option<End>> {
+        let role = Self::ROLE;
+        i.polytopes.drain(|m, recv| {
+            lat.hop(m, role, recv);
+            if let Some(slot) = ticks.slot(m.header.tick) {
+                slot.polygons = Some((m.polygons(), m.all_safe(), m.insets().to_vec()));
+            }
+        })?;
+        i.directive.drain(|m, recv| {
+            lat.hop(m, role, recv);
+            if let Some(slot) = ticks.slot(m.header.tick) {
+                slot.goals = Some(m.directive().goals);
+            }
+        })?;
+        drain_state(
+            &i.state,
+            ticks,
+            lat,
+            role,
+            self.realtime,
+            |slot, m, recv| {
+                slot.state = Some((m.header.t, m.states(), recv));
+            },
+        )
+    }
+
+    fn complete(&self, _: u64, s: &Slot) -> bool {
+        s.state.is_some() && s.polygons.is_some() && s.goals.is_some()
+    }
+
+    fn arrived(s: &Slot) -> Option<u64> {
+        s.state.as_ref().map(|(_, _, recv)| *recv)
+    }
+
+    fn step(&mut self, due: Due<Slot>) -> Result<Option<u64>> {
+        let (Due::Ready(tick, slot) | Due::Late(tick, slot)) = due;
+        let Some((t, states, _)) = slot.state else {
+            return Ok(None);
+        };
+        let t0 = now_ns();
+        let output = match (&slot.polygons, &slot.goals) {
+            (Some((polygons, safe, insets)), Some(goals)) => self.mpc.step_checked(
+                &MpcInput {
+                    states: &states,
+                    goals,
+                    polygons,
+                    insets,
+                },
+                *safe,
+            ),
+            // Late with inputs missing (counted by the driver): the shifted tail of the last
+            // plan, which ends at rest inside its polygons.
+            _ => self.mpc.fallback(&states),
+        };
+        let compute = now_ns().saturating_sub(t0);
+        self.args.maybe_stall(tick);
+        let stats = self.mpc.stats();
+        self.out.publish(tick, t, compute, |m| {
+            m.set(&output.references, &output.plan, output.outcome, stats)
+        })?;
+        Ok(Some(compute))
+    }
+
+    fn report(&mut self, _: End, ticks: &Ticks<Slot>) -> (u64, serde_json::Value) {
+        let v = serde_json::json!({
+            "mpc": self.mpc.stats(),
+            "deadline_misses": ticks.misses(),
+        });
+        (ticks.last_stepped().unwrap_or(0), v)
+    }
+}
+
 fn run(cli: &Cli) -> Result<()> {
     let sc = cli.stage.scenario()?;
-    let role = "mpc";
-    let bus = Bus::new(&cli.stage.run, role)?;
+    let bus = Bus::new(&cli.stage.run, "mpc")?;
     bus.expect(sc.nd())?;
-    let state = bus.subscriber::<StateMsg>(topic::STATE)?;
-    let polytopes = bus.subscriber::<PolytopesMsg>(topic::POLYTOPES)?;
-    let directive = bus.subscriber::<DirectiveMsg>(topic::DIRECTIVE)?;
-    let out = bus.publisher::<ReferenceMsg>(topic::REFERENCE)?;
-    let report = bus.publisher::<ReportMsg>(topic::REPORT)?;
-    let ws = waitset()?;
-    let mut lat = stem_runtime::Latency::default();
-    let attach_err = |e| RuntimeError::Ipc(format!("{role}: attach: {e:?}"));
-    let period = cli.stage.rate.period(sc.params.ts);
-    // In lockstep the state is always in before the polygons and the directive that follow
-    // from it, so only those wake this stage: one wake-up fewer per tick while the LiDARs,
-    // woken by the same state, need the cores. In real time the state's arrival starts the
-    // deadline.
-    let _g1 = match period {
-        Some(_) => Some(
-            ws.attach_notification(state.listener())
-                .map_err(attach_err)?,
-        ),
-        None => None,
+    let inputs = Inputs {
+        state: bus.subscriber(topic::STATE)?,
+        polytopes: bus.subscriber(topic::POLYTOPES)?,
+        directive: bus.subscriber(topic::DIRECTIVE)?,
     };
-    let _g2 = ws
-        .attach_notification(polytopes.listener())
-        .map_err(attach_err)?;
-    let _g3 = ws
-        .attach_notification(directive.listener())
-        .map_err(attach_err)?;
-    let mut mpc = stem_core::mpc::path_follower(&sc);
-    let mut gather: Gather<Slot> = Gather::default();
-    let mut next_tick = 0u64;
-    let mut deadline_misses = 0u64;
-    let mut last_tick = 0u64;
-    loop {
-        let timeout = period.map_or(POLL, |p| (p / 8).min(POLL));
-        if wait(&ws, timeout)? == Wake::Stop {
-            return Ok(());
-        }
-        polytopes.drain(|m, recv| {
-            lat.hop(m, role, recv);
-            if m.header.tick >= next_tick {
-                gather.slot(m.header.tick).polygons =
-                    Some((m.polygons(), m.all_safe(), m.insets().to_vec()));
-            }
-        })?;
-        directive.drain(|m, recv| {
-            lat.hop(m, role, recv);
-            if m.header.tick >= next_tick {
-                gather.slot(m.header.tick).goals = Some(m.directive().goals);
-            }
-        })?;
-        let mut done = false;
-        state.drain(|m, recv| {
-            if period.is_some() {
-                lat.hop(m, role, recv);
-            }
-            if m.done() {
-                done = true;
-            } else if m.header.tick >= next_tick {
-                gather.slot(m.header.tick).state = Some((m.header.t, m.states(), recv));
-            }
-        })?;
-        if done {
-            let text = serde_json::json!({
-                "role": role,
-                "latency": lat.to_json(),
-                "mpc": mpc.stats(),
-                "deadline_misses": deadline_misses,
-            });
-            bus.report(&report, last_tick, text)?;
-            stem_runtime::linger(&bus, topic::REPORT);
-            return Ok(());
-        }
-        let now = now_ns();
-        let late = period.map(|p| (p.as_nanos() as u64) * 6 / 10);
-        if late.is_some() {
-            // Real time: only the newest tick with a state matters; older ones are past.
-            if let Some(newest) = gather.newest(|_, s| s.state.is_some()) {
-                deadline_misses += gather.drop_before(newest) as u64;
-            }
-        }
-        while let Some((tick, slot)) = gather.take_ready(|_, s| {
-            s.state.is_some()
-                && ((s.polygons.is_some() && s.goals.is_some())
-                    || late.is_some_and(|l| {
-                        s.state
-                            .as_ref()
-                            .is_some_and(|(_, _, recv)| now.saturating_sub(*recv) > l)
-                    }))
-        }) {
-            gather.drop_before(tick);
-            next_tick = tick + 1;
-            last_tick = tick;
-            let Some((t, states, _)) = slot.state else {
-                continue;
-            };
-            let t0 = now_ns();
-            let output = match (&slot.polygons, &slot.goals) {
-                (Some((polygons, safe, insets)), Some(goals)) => mpc.step_checked(
-                    &MpcInput {
-                        states: &states,
-                        goals,
-                        polygons,
-                        insets,
-                    },
-                    *safe,
-                ),
-                _ => {
-                    deadline_misses += 1;
-                    mpc.fallback(&states)
-                }
-            };
-            let compute = now_ns().saturating_sub(t0);
-            lat.compute(compute);
-            cli.stage.maybe_stall(tick);
-            let stats = mpc.stats();
-            out.publish(tick, t, compute, |m| {
-                m.set(&output.references, &output.plan, output.outcome, stats)
-            })?;
-        }
-    }
+    // In real time, when the polytopes or the directive of a tick are not in by 60 % of a
+    // period after its state, the MPC falls back on the data it has.
+    let period = cli.stage.rate.period(sc.params.ts);
+    let policy = Policy::paced(period, Late::Fallback, |p| p * 6 / 10, |p| p / 8);
+    let mut stage = Mpc {
+        args: cli.stage.clone(),
+        mpc: stem_core::mpc::path_follower(&sc),
+        out: bus.publisher(topic::REFERENCE)?,
+        realtime: policy.realtime,
+    };
+    stem_runtime::drive(&bus, &inputs, &mut stage, policy)
 }
 
 fn main() -> std::process::ExitCode {

@@ -6,6 +6,9 @@
 //! move its inputs and outputs through these ports.
 
 pub mod relay;
+pub mod stage;
+
+pub use stage::{Due, End, Late, Policy, ScanSet, Stage, Ticks, Wakeup, drive};
 
 use clap::Args;
 use iceoryx2::port::listener::Listener;
@@ -1596,64 +1599,6 @@ mod tests {
         let a = now_ns();
         let b = now_ns();
         assert!(b >= a && a > 0);
-    }
-}
-
-/// Inputs of several topics gathered per tick until a stage has all it needs for one tick.
-#[derive(Debug)]
-pub struct Gather<S> {
-    slots: std::collections::BTreeMap<u64, S>,
-}
-
-impl<S: Default> Default for Gather<S> {
-    fn default() -> Self {
-        Self {
-            slots: std::collections::BTreeMap::new(),
-        }
-    }
-}
-
-impl<S: Default> Gather<S> {
-    /// The slot of tick `tick`, created empty.
-    pub fn slot(&mut self, tick: u64) -> &mut S {
-        self.slots.entry(tick).or_default()
-    }
-
-    /// Removes and returns the earliest slot for which `ready` holds, with its tick.
-    pub fn take_ready(&mut self, mut ready: impl FnMut(u64, &S) -> bool) -> Option<(u64, S)> {
-        let tick = self
-            .slots
-            .iter()
-            .find(|(t, s)| ready(**t, s))
-            .map(|(t, _)| *t)?;
-        self.slots.remove(&tick).map(|s| (tick, s))
-    }
-
-    /// The latest tick whose slot satisfies `pred`.
-    pub fn newest(&self, mut pred: impl FnMut(u64, &S) -> bool) -> Option<u64> {
-        self.slots
-            .iter()
-            .rev()
-            .find(|(t, s)| pred(**t, s))
-            .map(|(t, _)| *t)
-    }
-
-    /// Drops every slot before `tick` (inputs that came too late to be used).
-    pub fn drop_before(&mut self, tick: u64) -> usize {
-        let keep = self.slots.split_off(&tick);
-        let dropped = self.slots.len();
-        self.slots = keep;
-        dropped
-    }
-
-    /// Slots held.
-    pub fn len(&self) -> usize {
-        self.slots.len()
-    }
-
-    /// Whether no slot is held.
-    pub fn is_empty(&self) -> bool {
-        self.slots.is_empty()
     }
 }
 
