@@ -833,20 +833,38 @@ const HEADER: [&str; 40] = [
     "oracle",
 ];
 
-/// One CSV field, quoted when it holds a comma, a quote or a line break (RFC 4180).
-fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n', '\r']) {
-        format!("\"{}\"", s.replace('"', "\"\""))
-    } else {
-        s.to_string()
+/// The CSV writer of `DIR/table.csv`: fields separated by commas and quoted only when they
+/// hold a comma, a quote or a line break, quotes doubled (RFC 4180), every record ended by
+/// `\n`. Flexible: it does not check that every record has as many fields as the header.
+fn table_writer<W: std::io::Write>(out: W) -> csv::Writer<W> {
+    csv::WriterBuilder::new()
+        .delimiter(b',')
+        .quote(b'"')
+        .double_quote(true)
+        .quote_style(csv::QuoteStyle::Necessary)
+        .terminator(csv::Terminator::Any(b'\n'))
+        .flexible(true)
+        .from_writer(out)
+}
+
+/// The text of `DIR/table.csv`: the header, then one record per row.
+fn table_csv(rows: &[Row]) -> Result<Vec<u8>, String> {
+    let mut table = table_writer(Vec::new());
+    table.write_record(HEADER).map_err(|e| e.to_string())?;
+    for row in rows {
+        table
+            .write_record(csv_fields(row))
+            .map_err(|e| e.to_string())?;
     }
+    table.into_inner().map_err(|e| e.to_string())
 }
 
 fn opt(v: Option<f64>) -> String {
     v.map_or_else(String::new, |x| x.to_string())
 }
 
-fn csv_row(row: &Row) -> String {
+/// The fields of `row`'s record in the table, in [`HEADER`] order, unquoted.
+fn csv_fields(row: &Row) -> Vec<String> {
     let kinds: Vec<&str> = row.kinds.iter().map(|k| k.name()).collect();
     let reached: Vec<&str> = (0..row.targets.len())
         .map(|i| if row.reached(i) { "yes" } else { "no" })
@@ -943,8 +961,7 @@ fn csv_row(row: &Row) -> String {
             ]);
         }
     }
-    let fields: Vec<String> = f.iter().map(|x| csv_field(x)).collect();
-    fields.join(",")
+    f
 }
 
 /// Targets of one kind: how many, how many reached.
@@ -1608,12 +1625,8 @@ pub fn run(args: &SweepArgs) -> Result<u8, CliError> {
     bar.finish_and_clear();
 
     let table_path = dir.join("table.csv");
-    let mut table = HEADER.join(",");
-    table.push('\n');
-    for row in &rows {
-        table.push_str(&csv_row(row));
-        table.push('\n');
-    }
+    let table = table_csv(&rows)
+        .map_err(|e| CliError::Internal(format!("{}: {e}", table_path.display())))?;
     std::fs::write(&table_path, table).map_err(|e| io_err(&table_path, e))?;
 
     let summary = summarise(args, &rows, start.elapsed().as_secs_f64());
@@ -1671,9 +1684,17 @@ mod tests {
 
     #[test]
     fn csv_fields_are_quoted_when_needed() {
-        assert_eq!(csv_field("plain"), "plain");
-        assert_eq!(csv_field("a, b"), "\"a, b\"");
-        assert_eq!(csv_field("say \"hi\""), "\"say \"\"hi\"\"\"");
+        let mut table = table_writer(Vec::new());
+        let record = ["plain", "a, b", "say \"hi\"", "two\nlines", "cr\r", ""];
+        table.write_record(record).expect("writes");
+        table
+            .write_record(["x", "y"])
+            .expect("a shorter record too");
+        let text = String::from_utf8(table.into_inner().expect("flushes")).expect("UTF-8");
+        assert_eq!(
+            text,
+            "plain,\"a, b\",\"say \"\"hi\"\"\",\"two\nlines\",\"cr\r\",\nx,y\n"
+        );
     }
 
     #[test]
