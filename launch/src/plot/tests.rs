@@ -1,4 +1,7 @@
+use super::legend::boxes_overlap;
 use super::*;
+use stem_core::freespace::MergedReading;
+use stem_core::geometry::ConvexPolygon;
 
 /// A run message longer than the figure is cut at a word with an ellipsis; a short title
 /// stays whole (thesis-unknown-blocked with replan ran off both sides before).
