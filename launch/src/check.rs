@@ -141,13 +141,35 @@ fn table(out: &mut String, headers: &[&str], rows: &[Vec<String>]) -> std::fmt::
     Ok(())
 }
 
-/// The whole report of `stem check`.
+/// The whole report of `stem check`: the scenario, its chain, its obstacles, its targets and
+/// the parameters in force, each a section.
 fn describe(s: &Scenario, raw: &RawScenario, file: &str) -> Result<String, std::fmt::Error> {
     let mut out = String::new();
-    let nd = s.nd();
-    let known = s.obstacles.iter().filter(|o| o.known).count();
-    let unknown = s.obstacles.len() - known;
+    describe_scenario(&mut out, s, raw, file)?;
+    describe_chain(&mut out, s, raw)?;
+    describe_obstacles(&mut out, s)?;
+    describe_targets(&mut out, s)?;
+    describe_parameters(&mut out, s)?;
+    writeln!(out, "\nok: {file} is a valid scenario")?;
+    Ok(out)
+}
 
+/// The numbers of known and of unknown obstacles.
+fn obstacle_counts(s: &Scenario) -> (usize, usize) {
+    let known = s.obstacles.iter().filter(|o| o.known).count();
+    (known, s.obstacles.len() - known)
+}
+
+/// The first section: name, description, file, chain length, obstacle and target counts, and
+/// the length of the mission.
+fn describe_scenario(
+    out: &mut String,
+    s: &Scenario,
+    raw: &RawScenario,
+    file: &str,
+) -> std::fmt::Result {
+    let nd = s.nd();
+    let (known, unknown) = obstacle_counts(s);
     let summary = vec![
         vec!["scenario".to_string(), s.name.clone()],
         vec![
@@ -182,8 +204,12 @@ fn describe(s: &Scenario, raw: &RawScenario, file: &str) -> Result<String, std::
         ],
     ];
     writeln!(out, "scenario")?;
-    table(&mut out, &["field", "value"], &summary)?;
+    table(out, &["field", "value"], &summary)
+}
 
+/// The chain: every drone and the ground station, with its clearance and its tether.
+fn describe_chain(out: &mut String, s: &Scenario, raw: &RawScenario) -> std::fmt::Result {
+    let nd = s.nd();
     writeln!(
         out,
         "\nchain (leader first; clearance = distance to the nearest obstacle boundary, known or not)"
@@ -216,7 +242,7 @@ fn describe(s: &Scenario, raw: &RawScenario, file: &str) -> Result<String, std::
         "-".to_string(),
     ]);
     table(
-        &mut out,
+        out,
         &[
             "vehicle",
             "x [m]",
@@ -226,50 +252,56 @@ fn describe(s: &Scenario, raw: &RawScenario, file: &str) -> Result<String, std::
             "length [m]",
         ],
         &rows,
-    )?;
+    )
+}
 
+/// The obstacles, one row each (or "none").
+fn describe_obstacles(out: &mut String, s: &Scenario) -> std::fmt::Result {
+    let (known, unknown) = obstacle_counts(s);
     writeln!(
         out,
         "\nobstacles ({known} known, {unknown} unknown; known = in the planner's map, unknown = seen only by LiDAR)"
     )?;
     if s.obstacles.is_empty() {
-        writeln!(out, "  none")?;
-    } else {
-        let rows: Vec<Vec<String>> = s
-            .obstacles
-            .iter()
-            .enumerate()
-            .map(|(j, o)| {
-                let e = &o.ellipse;
-                let (a, b) = e.semi_axes();
-                vec![
-                    (j + 1).to_string(),
-                    e.center().x.to_string(),
-                    e.center().y.to_string(),
-                    a.to_string(),
-                    b.to_string(),
-                    e.angle().to_string(),
-                    format!("{:.1}", e.angle().to_degrees()),
-                    if o.known { "known" } else { "unknown" }.to_string(),
-                ]
-            })
-            .collect();
-        table(
-            &mut out,
-            &[
-                "#",
-                "center x",
-                "center y",
-                "a_e",
-                "b_e",
-                "angle [rad]",
-                "angle [deg]",
-                "map",
-            ],
-            &rows,
-        )?;
+        return writeln!(out, "  none");
     }
+    let rows: Vec<Vec<String>> = s
+        .obstacles
+        .iter()
+        .enumerate()
+        .map(|(j, o)| {
+            let e = &o.ellipse;
+            let (a, b) = e.semi_axes();
+            vec![
+                (j + 1).to_string(),
+                e.center().x.to_string(),
+                e.center().y.to_string(),
+                a.to_string(),
+                b.to_string(),
+                e.angle().to_string(),
+                format!("{:.1}", e.angle().to_degrees()),
+                if o.known { "known" } else { "unknown" }.to_string(),
+            ]
+        })
+        .collect();
+    table(
+        out,
+        &[
+            "#",
+            "center x",
+            "center y",
+            "a_e",
+            "b_e",
+            "angle [rad]",
+            "angle [deg]",
+            "map",
+        ],
+        &rows,
+    )
+}
 
+/// The leader's targets in order, with their clearance and distance to the ground station.
+fn describe_targets(out: &mut String, s: &Scenario) -> std::fmt::Result {
     writeln!(
         out,
         "\ntargets (of the leader, visited in order; clearance to the known obstacles)"
@@ -289,7 +321,7 @@ fn describe(s: &Scenario, raw: &RawScenario, file: &str) -> Result<String, std::
         })
         .collect();
     table(
-        &mut out,
+        out,
         &[
             "#",
             "x [m]",
@@ -298,8 +330,11 @@ fn describe(s: &Scenario, raw: &RawScenario, file: &str) -> Result<String, std::
             "from ground station [m]",
         ],
         &rows,
-    )?;
+    )
+}
 
+/// Every parameter in force with its source and meaning, and how many the file wrote.
+fn describe_parameters(out: &mut String, s: &Scenario) -> std::fmt::Result {
     writeln!(out, "\nparameters in force")?;
     let rows: Vec<Vec<String>> = s
         .param_table()
@@ -313,11 +348,7 @@ fn describe(s: &Scenario, raw: &RawScenario, file: &str) -> Result<String, std::
             ]
         })
         .collect();
-    table(
-        &mut out,
-        &["key", "value", "source", "unit and meaning"],
-        &rows,
-    )?;
+    table(out, &["key", "value", "source", "unit and meaning"], &rows)?;
     let written = s
         .param_table()
         .iter()
@@ -327,10 +358,7 @@ fn describe(s: &Scenario, raw: &RawScenario, file: &str) -> Result<String, std::
         out,
         "  ({written} written in the file, {} defaults; see docs/parameters.md)",
         s.param_table().len() - written
-    )?;
-
-    writeln!(out, "\nok: {file} is a valid scenario")?;
-    Ok(out)
+    )
 }
 
 #[cfg(test)]
