@@ -17,9 +17,12 @@
 
 use crate::CliError;
 use crate::plot::{FigureStyle, PlotErrorKind, SIZE_RANGE, WorldMap};
+use foxglove::Decode;
+use foxglove::messages::{CylinderPrimitive, LaserScan, Pose, SceneEntity, SceneUpdate};
 use std::path::PathBuf;
 use stem_core::Vec2;
 use stem_core::freespace::{MergedReading, PairPolygon, merged_readings};
+use stem_core::geometry::{ConvexPolygon, Ellipse};
 use stem_core::lidar::{GROUND_STATION_SENSOR, Lidar};
 use stem_core::model::DroneState;
 use stem_core::scenario::Scenario;
@@ -212,21 +215,92 @@ pub fn mcap_map(
     style: FigureStyle,
     lidar: LidarDrawing,
 ) -> Result<WorldMap, CliError> {
-    use foxglove::Decode;
-    use foxglove::messages::{LaserScan, SceneUpdate};
     let bad = |m: String| CliError::Input(format!("{}: {m}", path.display()));
     let bytes = std::fs::read(path).map_err(|e| bad(e.to_string()))?;
-    if !bytes.starts_with(mcap::MAGIC) {
-        return Err(bad("not an MCAP file (no MCAP magic at its start)".into()));
+    let recording = Recording::read(&bytes).map_err(bad)?;
+    let Some(last) = recording.scenes.len().checked_sub(1) else {
+        return Err(bad("no /scene message".into()));
+    };
+    let k = tick.map_or(last, |t| t as usize);
+    let Some(scene) = recording.scenes.get(k) else {
+        return Err(bad(format!("tick {k} not recorded (ticks 0 to {last})")));
+    };
+    let scene =
+        SceneUpdate::decode(&scene[..]).map_err(|e| bad(format!("/scene of tick {k}: {e}")))?;
+    let title = format!("{} tick {k}, read back from run.mcap", recording.name);
+    let mut map = WorldMap::with_style(title, style);
+    scene_world(&mut map, &scene);
+    let drones = scene_chain(&mut map, &scene);
+    scene_plan(&mut map, &scene);
+    recorded_trajectories(&mut map, &recording.states, k, drones);
+    scene_predictions(&mut map, &scene);
+    if lidar != LidarDrawing::None {
+        recorded_scans(&mut map, &scene, &recording, lidar);
     }
-    let stream =
-        mcap::MessageStream::new(&bytes).map_err(|e| bad(format!("not an MCAP file: {e}")))?;
-    let mut scenes: Vec<Vec<u8>> = Vec::new();
-    let mut states: Vec<serde_json::Value> = Vec::new();
-    let mut scans: Vec<(usize, u64, LaserScan)> = Vec::new();
+    Ok(map)
+}
+
+/// What `stem show` reads back from a recording.
+struct Recording {
+    /// The `/scene` message of every tick, encoded, tick 0 first.
+    scenes: Vec<Vec<u8>>,
+    /// The `/state` message of every tick (JSON; `null` where it did not parse).
+    states: Vec<serde_json::Value>,
+    /// The `/lidar/*` scans: sensor, log time (ns), scan.
+    scans: Vec<(usize, u64, LaserScan)>,
+    /// `R_L` from the run's metadata (infinite without it).
+    range_max: f64,
+    /// The scenario's name from the run's metadata (empty without it).
+    name: String,
+}
+
+impl Recording {
+    /// Reads the MCAP file `bytes` up to its last complete chunk; an error names what is wrong
+    /// with the file.
+    fn read(bytes: &[u8]) -> Result<Recording, String> {
+        if !bytes.starts_with(mcap::MAGIC) {
+            return Err("not an MCAP file (no MCAP magic at its start)".into());
+        }
+        let stream =
+            mcap::MessageStream::new(bytes).map_err(|e| format!("not an MCAP file: {e}"))?;
+        let (range_max, name) = run_metadata(bytes);
+        let mut recording = Recording {
+            scenes: Vec::new(),
+            states: Vec::new(),
+            scans: Vec::new(),
+            range_max,
+            name,
+        };
+        for m in stream {
+            // A truncated file (a killed run) ends at its last complete chunk.
+            let Ok(m) = m else { break };
+            match m.channel.topic.as_str() {
+                "/scene" => recording.scenes.push(m.data.into_owned()),
+                "/state" => recording
+                    .states
+                    .push(serde_json::from_slice(&m.data).unwrap_or_default()),
+                t if t.starts_with("/lidar/") => {
+                    let sensor = t
+                        .strip_prefix("/lidar/drone-")
+                        .and_then(|n| n.parse().ok())
+                        .unwrap_or(GROUND_STATION_SENSOR);
+                    if let Ok(s) = LaserScan::decode(&m.data[..]) {
+                        recording.scans.push((sensor, m.log_time, s));
+                    }
+                }
+                _ => {}
+            }
+        }
+        Ok(recording)
+    }
+}
+
+/// `R_L` and the scenario's name from the run's metadata record (infinite and empty when the
+/// file has none).
+fn run_metadata(bytes: &[u8]) -> (f64, String) {
     let mut range_max = f64::INFINITY;
     let mut name = String::new();
-    if let Ok(records) = mcap::read::LinearReader::new(&bytes) {
+    if let Ok(records) = mcap::read::LinearReader::new(bytes) {
         for r in records {
             let Ok(r) = r else { break };
             if let mcap::records::Record::Metadata(m) = r
@@ -242,108 +316,122 @@ pub fn mcap_map(
             }
         }
     }
-    for m in stream {
-        // A truncated file (a killed run) ends at its last complete chunk.
-        let Ok(m) = m else { break };
-        match m.channel.topic.as_str() {
-            "/scene" => scenes.push(m.data.into_owned()),
-            "/state" => states.push(serde_json::from_slice(&m.data).unwrap_or_default()),
-            t if t.starts_with("/lidar/") => {
-                let sensor = t
-                    .strip_prefix("/lidar/drone-")
-                    .and_then(|n| n.parse().ok())
-                    .unwrap_or(GROUND_STATION_SENSOR);
-                if let Ok(s) = LaserScan::decode(&m.data[..]) {
-                    scans.push((sensor, m.log_time, s));
-                }
-            }
-            _ => {}
-        }
-    }
-    let Some(last) = scenes.len().checked_sub(1) else {
-        return Err(bad("no /scene message".into()));
-    };
-    let k = tick.map_or(last, |t| t as usize);
-    let Some(scene) = scenes.get(k) else {
-        return Err(bad(format!("tick {k} not recorded (ticks 0 to {last})")));
-    };
-    let scene =
-        SceneUpdate::decode(&scene[..]).map_err(|e| bad(format!("/scene of tick {k}: {e}")))?;
-    let at = |p: &Option<foxglove::messages::Pose>| {
-        let q = p.as_ref().and_then(|p| p.position.as_ref());
-        Vec2::new(q.map_or(0.0, |q| q.x), q.map_or(0.0, |q| q.y))
-    };
-    let yaw = |p: &Option<foxglove::messages::Pose>| {
-        p.as_ref()
-            .and_then(|p| p.orientation.as_ref())
-            .map_or(0.0, |q| 2.0 * q.z.atan2(q.w))
-    };
-    let ellipse = |c: &foxglove::messages::CylinderPrimitive| {
-        let s = c.size.as_ref();
-        stem_core::geometry::Ellipse::new(
-            at(&c.pose),
-            s.map_or(1.0, |s| 0.5 * s.x).max(1e-6),
-            s.map_or(1.0, |s| 0.5 * s.y).max(1e-6),
-            yaw(&c.pose),
-        )
-    };
-    let line = |e: &foxglove::messages::SceneEntity, i: usize| -> Vec<Vec2> {
-        e.lines.get(i).map_or(Vec::new(), |l| {
-            l.points.iter().map(|p| Vec2::new(p.x, p.y)).collect()
-        })
-    };
-    let ent = |id: &str| scene.entities.iter().find(|e| e.id == id);
-    let mut map = WorldMap::with_style(format!("{name} tick {k}, read back from run.mcap"), style);
+    (range_max, name)
+}
+
+/// The position of a pose in the plane (the origin without one).
+fn pose_position(p: &Option<Pose>) -> Vec2 {
+    let q = p.as_ref().and_then(|p| p.position.as_ref());
+    Vec2::new(q.map_or(0.0, |q| q.x), q.map_or(0.0, |q| q.y))
+}
+
+/// The heading of a pose, rad (0 without one).
+fn pose_yaw(p: &Option<Pose>) -> f64 {
+    p.as_ref()
+        .and_then(|p| p.orientation.as_ref())
+        .map_or(0.0, |q| 2.0 * q.z.atan2(q.w))
+}
+
+/// The ellipse a cylinder of the scene stands for (an obstacle).
+fn cylinder_ellipse(c: &CylinderPrimitive) -> Ellipse {
+    let s = c.size.as_ref();
+    Ellipse::new(
+        pose_position(&c.pose),
+        s.map_or(1.0, |s| 0.5 * s.x).max(1e-6),
+        s.map_or(1.0, |s| 0.5 * s.y).max(1e-6),
+        pose_yaw(&c.pose),
+    )
+}
+
+/// The points of line `i` of entity `e` (none if it has no such line).
+fn entity_line(e: &SceneEntity, i: usize) -> Vec<Vec2> {
+    e.lines.get(i).map_or(Vec::new(), |l| {
+        l.points.iter().map(|p| Vec2::new(p.x, p.y)).collect()
+    })
+}
+
+/// The entity `id` of the scene.
+fn entity<'a>(scene: &'a SceneUpdate, id: &str) -> Option<&'a SceneEntity> {
+    scene.entities.iter().find(|e| e.id == id)
+}
+
+/// The world of a scene: its obstacles (known or not by their id) and the obstacles the
+/// planner mapped.
+fn scene_world(map: &mut WorldMap, scene: &SceneUpdate) {
     for e in &scene.entities {
         if let Some(kind) = e.id.strip_prefix("obstacle/")
             && let Some(c) = e.cylinders.first()
         {
-            map.obstacle(&ellipse(c), kind.starts_with("known"));
+            map.obstacle(&cylinder_ellipse(c), kind.starts_with("known"));
         }
     }
-    if let Some(m) = ent("mapped") {
+    if let Some(m) = entity(scene, "mapped") {
         let rows: Vec<[f64; 5]> = m
             .cylinders
             .iter()
             .map(|c| {
-                let e = ellipse(c);
+                let e = cylinder_ellipse(c);
                 let (a, b) = e.semi_axes();
                 [e.center().x, e.center().y, a, b, e.angle()]
             })
             .collect();
         map.mapped_obstacles(&rows);
     }
-    let gs = ent("ground_station")
+}
+
+/// The chain of a scene: the ground station, the drones and the tethers; returns the number of
+/// drones.
+fn scene_chain(map: &mut WorldMap, scene: &SceneUpdate) -> usize {
+    let gs = entity(scene, "ground_station")
         .and_then(|e| e.cubes.first())
-        .map_or(Vec2::zeros(), |c| at(&c.pose));
-    let drones: Vec<Vec2> = ent("drones").map_or(Vec::new(), |e| {
-        e.spheres.iter().map(|s| at(&s.pose)).collect()
+        .map_or(Vec2::zeros(), |c| pose_position(&c.pose));
+    let drones: Vec<Vec2> = entity(scene, "drones").map_or(Vec::new(), |e| {
+        e.spheres.iter().map(|s| pose_position(&s.pose)).collect()
     });
     map.ground_station(gs);
     map.drones(&drones);
     map.tethers(gs, &drones);
-    if let Some(t) = ent("targets") {
-        let c: Vec<Vec2> = t.spheres.iter().map(|s| at(&s.pose)).collect();
+    drones.len()
+}
+
+/// The plan of a scene: the targets C*, the goals, the polygons and the path.
+fn scene_plan(map: &mut WorldMap, scene: &SceneUpdate) {
+    if let Some(t) = entity(scene, "targets") {
+        let c: Vec<Vec2> = t.spheres.iter().map(|s| pose_position(&s.pose)).collect();
         if !c.is_empty() {
             map.configuration(&c, crate::plot::Marker::Star, "targets C*");
         }
     }
-    if let Some(g) = ent("goals") {
-        map.goals(&g.spheres.iter().map(|s| at(&s.pose)).collect::<Vec<_>>());
+    if let Some(g) = entity(scene, "goals") {
+        map.goals(
+            &g.spheres
+                .iter()
+                .map(|s| pose_position(&s.pose))
+                .collect::<Vec<_>>(),
+        );
     }
-    if let Some(p) = ent("polygons") {
-        let polys: Vec<stem_core::geometry::ConvexPolygon> = (0..p.lines.len())
-            .map(|i| stem_core::geometry::ConvexPolygon::from_ccw(line(p, i)))
+    if let Some(p) = entity(scene, "polygons") {
+        let polys: Vec<ConvexPolygon> = (0..p.lines.len())
+            .map(|i| ConvexPolygon::from_ccw(entity_line(p, i)))
             .collect();
         map.polytopes(&polys);
     }
-    if let Some(p) = ent("path") {
-        let pts = line(p, 0);
+    if let Some(p) = entity(scene, "path") {
+        let pts = entity_line(p, 0);
         if pts.len() >= 2 {
             map.path(&pts);
         }
     }
-    for i in 0..drones.len() {
+}
+
+/// The trajectory of each of the `drones` drones up to tick `k`, from the `/state` messages.
+fn recorded_trajectories(
+    map: &mut WorldMap,
+    states: &[serde_json::Value],
+    k: usize,
+    drones: usize,
+) {
+    for i in 0..drones {
         let traj: Vec<Vec2> = states
             .iter()
             .take(k + 1)
@@ -354,36 +442,46 @@ pub fn mcap_map(
             map.trajectory(i + 1, &traj);
         }
     }
-    if let Some(p) = ent("mpc_prediction") {
+}
+
+/// The MPC's predicted trajectories of a scene, one line per drone.
+fn scene_predictions(map: &mut WorldMap, scene: &SceneUpdate) {
+    if let Some(p) = entity(scene, "mpc_prediction") {
         for i in 0..p.lines.len() {
-            let pts = line(p, i);
+            let pts = entity_line(p, i);
             if pts.len() >= 2 {
                 map.predicted(i + 1, &pts);
             }
         }
     }
-    if lidar != LidarDrawing::None {
-        let t = scene
-            .entities
-            .first()
-            .and_then(|e| e.timestamp)
-            .map_or(0, |s| {
-                u64::from(s.sec()) * 1_000_000_000 + u64::from(s.nsec())
-            });
-        for (sensor, _, s) in scans.iter().filter(|(_, lt, _)| *lt == t) {
-            let scan = stem_core::lidar::Scan {
-                origin: at(&s.pose),
-                ranges: s.ranges.clone(),
-                range_max,
-            };
-            if lidar == LidarDrawing::All {
-                map.lidar(*sensor, &scan);
-            } else {
-                map.lidar_hits(*sensor, &scan);
-            }
+}
+
+/// The LiDAR readings selected by `lidar` of the scans taken at the scene's time.
+fn recorded_scans(
+    map: &mut WorldMap,
+    scene: &SceneUpdate,
+    recording: &Recording,
+    lidar: LidarDrawing,
+) {
+    let t = scene
+        .entities
+        .first()
+        .and_then(|e| e.timestamp)
+        .map_or(0, |s| {
+            u64::from(s.sec()) * 1_000_000_000 + u64::from(s.nsec())
+        });
+    for (sensor, _, s) in recording.scans.iter().filter(|(_, lt, _)| *lt == t) {
+        let scan = stem_core::lidar::Scan {
+            origin: pose_position(&s.pose),
+            ranges: s.ranges.clone(),
+            range_max: recording.range_max,
+        };
+        if lidar == LidarDrawing::All {
+            map.lidar(*sensor, &scan);
+        } else {
+            map.lidar_hits(*sensor, &scan);
         }
     }
-    Ok(map)
 }
 
 #[cfg(test)]
