@@ -341,9 +341,49 @@ pub fn write_all(
     let Some(first) = records.first() else {
         return Ok(());
     };
-    let nd = scenario.nd();
-    let p = &scenario.params;
+    write_snapshots(scenario, records, summary, first, dir)?;
+    write_map_end(scenario, records, summary, &dir.join("map_end.png"))?;
+    let style = FigureStyle::sized(1400, 1000);
+    let lines = events(records, summary, scenario.params.ts);
+    write_positions(
+        records,
+        scenario.nd(),
+        &lines,
+        &style,
+        &dir.join("positions.png"),
+    )?;
+    write_velocities(
+        scenario,
+        records,
+        &lines,
+        &style,
+        &dir.join("velocities.png"),
+    )?;
+    write_distances(scenario, records, &lines, &dir.join("distances.png"))?;
+    write_compute(records, summary, &lines, &dir.join("compute.png"))
+}
+
+/// The map snapshots: `map_start.png` (tick 0, record `first`), and for every phase
+/// `phase<k>_start.png` (its first tick, from phase 2 on), `phase<k>_mid.png` (halfway) and
+/// `phase<k>_exit.png` (the tick its backtrack ended), each when its tick was recorded.
+fn write_snapshots(
+    scenario: &Scenario,
+    records: &[TickRecord],
+    summary: &Summary,
+    first: &TickRecord,
+    dir: &Path,
+) -> Result<(), CliError> {
     let index_of = |tick: u64| records.iter().position(|r| r.tick == tick);
+    let snap = |i: usize, what: &str, file: String| {
+        snapshot(
+            scenario,
+            records,
+            summary,
+            i,
+            &titled(what, &records[i]),
+            &dir.join(file),
+        )
+    };
     let first_strategy = summary
         .phases
         .first()
@@ -369,28 +409,14 @@ pub fn write_all(
                 "target {n} ({}, {}): {}, NF = {}",
                 ph.target[0], ph.target[1], ph.strategy, ph.free_drones
             );
-            snapshot(
-                scenario,
-                records,
-                summary,
-                i,
-                &titled(&title, &records[i]),
-                &dir.join(format!("phase{n}_start.png")),
-            )?;
+            snap(i, &title, format!("phase{n}_start.png"))?;
         }
         let mid = ph.start_tick + ph.end_tick.saturating_sub(ph.start_tick) / 2;
         if mid > ph.start_tick
             && let Some(i) = index_of(mid)
         {
             let title = format!("target {n}: {}, halfway", ph.strategy);
-            snapshot(
-                scenario,
-                records,
-                summary,
-                i,
-                &titled(&title, &records[i]),
-                &dir.join(format!("phase{n}_mid.png")),
-            )?;
+            snap(i, &title, format!("phase{n}_mid.png"))?;
         }
         if let Some(exit) = ph.backtrack_exit_tick
             && let Some(i) = index_of(exit)
@@ -399,19 +425,24 @@ pub fn write_all(
                 "target {n}: backtrack ends ({})",
                 ph.backtrack_exit.map_or("", |e| e.name())
             );
-            snapshot(
-                scenario,
-                records,
-                summary,
-                i,
-                &titled(&title, &records[i]),
-                &dir.join(format!("phase{n}_exit.png")),
-            )?;
+            snap(i, &title, format!("phase{n}_exit.png"))?;
         }
     }
+    Ok(())
+}
 
-    // Trajectories and final configuration.
-    let last = records.last().unwrap_or(first);
+/// `map_end.png`: the trajectories of the whole run, the configurations C* of every phase and
+/// the chain at the last tick.
+fn write_map_end(
+    scenario: &Scenario,
+    records: &[TickRecord],
+    summary: &Summary,
+    path: &Path,
+) -> Result<(), CliError> {
+    let Some(last) = records.last() else {
+        return Ok(());
+    };
+    let nd = scenario.nd();
     let mut map = WorldMap::new(format!(
         "{}: {} after {} ticks ({})",
         scenario.name,
@@ -438,23 +469,45 @@ pub fn write_all(
     }
     map.leader_targets_as(&scenario.targets, Marker::Cross);
     map.drones(&pos);
-    map.save(&dir.join("map_end.png")).map_err(err)?;
+    map.save(path).map(|_| ()).map_err(err)
+}
 
-    let style = FigureStyle::sized(1400, 1000);
-    let lines = events(records, summary, p.ts);
-    let series_of = |f: &dyn Fn(&TickRecord, usize) -> f64| -> Vec<Series> {
-        (0..nd)
-            .map(|i| {
-                Series::line(
-                    format!("drone {}", i + 1),
-                    records.iter().map(|r| (r.t, f(r, i))).collect(),
-                    drone_color(i + 1),
-                )
-            })
-            .collect()
-    };
-    // Positions with references (dots) and targets (dashed); the legend names the drones once
-    // and the three line styles once.
+/// One solid line per drone (in its colour, named `drone i`) of `f(record, drone index)`
+/// over time.
+fn drone_series(
+    records: &[TickRecord],
+    nd: usize,
+    f: &dyn Fn(&TickRecord, usize) -> f64,
+) -> Vec<Series> {
+    (0..nd)
+        .map(|i| {
+            Series::line(
+                format!("drone {}", i + 1),
+                records.iter().map(|r| (r.t, f(r, i))).collect(),
+                drone_color(i + 1),
+            )
+        })
+        .collect()
+}
+
+/// The event lines of panel `c` of a stacked figure: labelled on the top panel only.
+fn panel_events(lines: &[VLine], c: usize) -> Vec<VLine> {
+    if c == 0 {
+        lines.to_vec()
+    } else {
+        unlabelled(lines)
+    }
+}
+
+/// `positions.png`: x and y of every drone over time, with its references `u*` (dots) and its
+/// targets C* (dashed); the legend names the drones once and the three line styles once.
+fn write_positions(
+    records: &[TickRecord],
+    nd: usize,
+    lines: &[VLine],
+    style: &FigureStyle,
+    path: &Path,
+) -> Result<(), CliError> {
     let mut legend = drone_rows(nd);
     legend.push(style_row(
         "position",
@@ -474,7 +527,7 @@ pub fn write_all(
     legend.push(style_row("target C*", Swatch::Dashed { color: KEY }));
     let mut panels = Vec::new();
     for (c, axis) in ["x", "y"].iter().enumerate() {
-        let mut s = series_of(&|r, i| r.positions[i][c]);
+        let mut s = drone_series(records, nd, &|r, i| r.positions[i][c]);
         for i in 0..nd {
             s.push(Series::dots(
                 format!("u*_{}", i + 1),
@@ -497,24 +550,30 @@ pub fn write_all(
         panels.push(Panel {
             y_label: format!("{axis} [m]"),
             series: s,
-            vlines: if c == 0 {
-                lines.clone()
-            } else {
-                unlabelled(&lines)
-            },
+            vlines: panel_events(lines, c),
             legend: Some(if c == 0 { legend.clone() } else { Vec::new() }),
             ..Panel::default()
         });
     }
     time_series_panels(
-        &dir.join("positions.png"),
+        path,
         "positions: x and y of every drone",
         "t [s]",
         &panels,
-        &style,
+        style,
     )
-    .map_err(err)?;
+    .map_err(err)
+}
 
+/// `velocities.png`: vx and vy of every drone over time, with the bounds `±v_max`.
+fn write_velocities(
+    scenario: &Scenario,
+    records: &[TickRecord],
+    lines: &[VLine],
+    style: &FigureStyle,
+    path: &Path,
+) -> Result<(), CliError> {
+    let (nd, p) = (scenario.nd(), &scenario.params);
     let vbounds = vec![
         HLine::new("±v_max", p.v_max),
         HLine::new("±v_max", -p.v_max),
@@ -526,28 +585,26 @@ pub fn write_all(
         .enumerate()
         .map(|(c, axis)| Panel {
             y_label: format!("v_{axis} [m/s]"),
-            series: series_of(&|r, i| r.velocities[i][c]),
+            series: drone_series(records, nd, &|r, i| r.velocities[i][c]),
             hlines: vbounds.clone(),
-            vlines: if c == 0 {
-                lines.clone()
-            } else {
-                unlabelled(&lines)
-            },
+            vlines: panel_events(lines, c),
             legend: Some(if c == 0 { legend.clone() } else { Vec::new() }),
             ..Panel::default()
         })
         .collect();
-    time_series_panels(
-        &dir.join("velocities.png"),
-        "velocities of every drone",
-        "t [s]",
-        &panels,
-        &style,
-    )
-    .map_err(err)?;
+    time_series_panels(path, "velocities of every drone", "t [s]", &panels, style).map_err(err)
+}
 
-    // Tether j joins drone j to drone j+1 (the GS for j = Nd): its length is the distance the
-    // MPC keeps above d_min between drones, and the physics keeps below tether_max.
+/// `distances.png`: the length of every tether over time, with `d_min` and `tether_max`.
+/// Tether j joins drone j to drone j+1 (the GS for j = Nd): its length is the distance the MPC
+/// keeps above d_min between drones, and the physics keeps below tether_max.
+fn write_distances(
+    scenario: &Scenario,
+    records: &[TickRecord],
+    lines: &[VLine],
+    path: &Path,
+) -> Result<(), CliError> {
+    let (nd, p) = (scenario.nd(), &scenario.params);
     let mut tethers = Vec::new();
     for i in 0..nd {
         let (other, name) = if i + 1 < nd {
@@ -577,19 +634,17 @@ pub fn write_all(
             HLine::new(format!("d_min = {} m", p.d_min), p.d_min),
             HLine::new(format!("tether_max = {} m", p.tether_max), p.tether_max),
         ],
-        vlines: lines.clone(),
+        vlines: lines.to_vec(),
         ..Panel::default()
     }];
     time_series_panels(
-        &dir.join("distances.png"),
+        path,
         "tether lengths: distances between consecutive drones and to the GS",
         "t [s]",
         &panels,
         &FigureStyle::sized(1400, 750),
     )
-    .map_err(err)?;
-
-    write_compute(records, summary, &lines, &dir.join("compute.png"))
+    .map_err(err)
 }
 
 /// `compute.png`: the whole tick, the MPC and the free-space stage per tick, the planner on
