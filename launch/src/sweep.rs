@@ -1323,10 +1323,41 @@ fn fmt_m(v: Option<f64>) -> String {
     v.map_or_else(|| "-".into(), |x| format!("{x:.3} m"))
 }
 
-/// The short table printed to stdout.
+/// The short table printed to stdout: what ran, the outcomes, the targets, the safety
+/// margins, one row per group of runs (with several plants or chain lengths) and the extremes.
 fn report(s: &SweepSummary, dir: &Path) -> String {
     let mut o = String::new();
-    let seeds = match s.seeds.as_slice() {
+    let drones: Vec<String> = s.drones.iter().map(usize::to_string).collect();
+    let _ = writeln!(
+        o,
+        "sweep {} drones {} plant {}: {} scenarios in {:.1} s on {} threads -> {}",
+        seeds_text(&s.seeds),
+        drones.join(","),
+        s.plants.join(","),
+        s.count,
+        s.wall_time_s,
+        s.threads,
+        dir.display()
+    );
+    report_outcomes(&mut o, s);
+    report_targets(&mut o, s);
+    report_safety(&mut o, s);
+    if s.groups.len() > 1 {
+        report_groups(&mut o, s);
+    }
+    let _ = writeln!(
+        o,
+        "  max |v| {:.3} m/s, max |a| {:.3} m/s^2; table {}",
+        s.extremes.max_abs_velocity,
+        s.extremes.max_abs_acceleration,
+        dir.join("table.csv").display()
+    );
+    o
+}
+
+/// The seeds of a sweep in words: `seed 7`, `seeds 1..5` (a range) or `seeds 1,5,9`.
+fn seeds_text(seeds: &[u64]) -> String {
+    match seeds {
         [one] => format!("seed {one}"),
         many if many.windows(2).all(|w| w[1] == w[0] + 1) => {
             format!("seeds {}..{}", many[0], many[many.len() - 1])
@@ -1338,18 +1369,12 @@ fn report(s: &SweepSummary, dir: &Path) -> String {
                 .collect::<Vec<_>>()
                 .join(",")
         ),
-    };
-    let drones: Vec<String> = s.drones.iter().map(usize::to_string).collect();
-    let _ = writeln!(
-        o,
-        "sweep {seeds} drones {} plant {}: {} scenarios in {:.1} s on {} threads -> {}",
-        drones.join(","),
-        s.plants.join(","),
-        s.count,
-        s.wall_time_s,
-        s.threads,
-        dir.display()
-    );
+    }
+}
+
+/// The outcome counts (the five outcomes of a mission always, errors and invalid files when
+/// there are any) and the collisions.
+fn report_outcomes(o: &mut String, s: &SweepSummary) {
     let _ = writeln!(o, "  {:<12} {:>6}", "outcome", "count");
     for name in OUTCOMES {
         let n = s.outcomes.get(name).copied().unwrap_or(0);
@@ -1364,6 +1389,10 @@ fn report(s: &SweepSummary, dir: &Path) -> String {
         s.scenarios_with_collisions.len(),
         s.tether_overlength_total
     );
+}
+
+/// The targets by kind, the admissible ones reached, and the causes of those not reached.
+fn report_targets(o: &mut String, s: &SweepSummary) {
     let _ = writeln!(
         o,
         "  {:<16} {:>6} {:>8} {:>7}",
@@ -1400,6 +1429,10 @@ fn report(s: &SweepSummary, dir: &Path) -> String {
             let _ = writeln!(o, "  {:>6}  {}", r.count, r.reason);
         }
     }
+}
+
+/// The polygon checks, the safety invariants, and the clearances and distances.
+fn report_safety(o: &mut String, s: &SweepSummary) {
     // Worded so that a clean sweep's report never contains the word a log search for
     // failures looks for; a failing one says "violation" on stderr.
     let _ = writeln!(
@@ -1426,59 +1459,53 @@ fn report(s: &SweepSummary, dir: &Path) -> String {
         fmt_m(s.extremes.min_inter_drone_distance_ticks),
         s.extremes.max_tether_length
     );
-    if s.groups.len() > 1 {
-        let _ = writeln!(
-            o,
-            "  {:<16} {:>3} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>5} {:>5} {:>15} {:>15} {:>9} {:>8}",
-            "plant",
-            "Nd",
-            "runs",
-            "compl",
-            "block",
-            "infeas",
-            "tmout",
-            "abort",
-            "coll",
-            "broke",
-            "drone p1/min",
-            "tether p1/min",
-            "admissible",
-            "run s"
-        );
-        for g in &s.groups {
-            let n = |k: &str| g.outcomes.get(k).copied().unwrap_or(0);
-            let pair = |a: Option<f64>, b: Option<f64>| match (a, b) {
-                (Some(a), Some(b)) => format!("{a:.3}/{b:.3}"),
-                _ => "-".into(),
-            };
-            let _ = writeln!(
-                o,
-                "  {:<16} {:>3} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>5} {:>5} {:>15} {:>15} {:>9} {:>8.0}",
-                g.plant,
-                g.drones,
-                g.scenarios,
-                n("completed"),
-                n("blocked"),
-                n("infeasible"),
-                n("timeout"),
-                n("aborted") + n("error") + n("invalid"),
-                g.collisions,
-                g.scenarios_with_violations,
-                pair(g.drone_clearance_p1, g.drone_clearance_min),
-                pair(g.tether_clearance_p1, g.tether_clearance_min),
-                format!("{}/{}", g.admissible_reached, g.admissible_targets),
-                g.run_time_s
-            );
-        }
-    }
+}
+
+/// One row per group of runs (plant and chain length).
+fn report_groups(o: &mut String, s: &SweepSummary) {
     let _ = writeln!(
         o,
-        "  max |v| {:.3} m/s, max |a| {:.3} m/s^2; table {}",
-        s.extremes.max_abs_velocity,
-        s.extremes.max_abs_acceleration,
-        dir.join("table.csv").display()
+        "  {:<16} {:>3} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>5} {:>5} {:>15} {:>15} {:>9} {:>8}",
+        "plant",
+        "Nd",
+        "runs",
+        "compl",
+        "block",
+        "infeas",
+        "tmout",
+        "abort",
+        "coll",
+        "broke",
+        "drone p1/min",
+        "tether p1/min",
+        "admissible",
+        "run s"
     );
-    o
+    for g in &s.groups {
+        let n = |k: &str| g.outcomes.get(k).copied().unwrap_or(0);
+        let pair = |a: Option<f64>, b: Option<f64>| match (a, b) {
+            (Some(a), Some(b)) => format!("{a:.3}/{b:.3}"),
+            _ => "-".into(),
+        };
+        let _ = writeln!(
+            o,
+            "  {:<16} {:>3} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>5} {:>5} {:>15} {:>15} {:>9} {:>8.0}",
+            g.plant,
+            g.drones,
+            g.scenarios,
+            n("completed"),
+            n("blocked"),
+            n("infeasible"),
+            n("timeout"),
+            n("aborted") + n("error") + n("invalid"),
+            g.collisions,
+            g.scenarios_with_violations,
+            pair(g.drone_clearance_p1, g.drone_clearance_min),
+            pair(g.tether_clearance_p1, g.tether_clearance_min),
+            format!("{}/{}", g.admissible_reached, g.admissible_targets),
+            g.run_time_s
+        );
+    }
 }
 
 /// Generates scenario `index` of `seed` with `nd` drones on `plant`, writes its file under
