@@ -118,6 +118,17 @@ struct Running {
 }
 
 impl Running {
+    /// Process `spec`, just started as `child`.
+    fn started(spec: Process, child: Child) -> Self {
+        Running {
+            spec,
+            child: Some(child),
+            restarts: 0,
+            down_since: None,
+            restart_at: None,
+        }
+    }
+
     /// After an exit with `status`: schedules the restart the graph's policy allows (the
     /// backoff doubled each time; never for exit 2, bad input) and returns its wait in ms, or
     /// `None` when the process stays down.
@@ -400,13 +411,7 @@ fn supervise_host(procs: Vec<Process>, logs: &Path, run: &str, host: &str) -> Re
     let mut children: Vec<Running> = Vec::new();
     for p in procs {
         let c = spawn(&p, logs, run)?;
-        children.push(Running {
-            spec: p,
-            child: Some(c),
-            restarts: 0,
-            down_since: None,
-            restart_at: None,
-        });
+        children.push(Running::started(p, c));
     }
     eprintln!(
         "stem launch: host `{host}` of run `{run}`: {} ({}), logs in {}",
@@ -466,41 +471,13 @@ fn supervise_host(procs: Vec<Process>, logs: &Path, run: &str, host: &str) -> Re
 
 /// Runs `stem launch`; returns the exit code (0 completed, 3 otherwise).
 pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
-    let scenario_path = args.scenario.clone().unwrap_or_else(default_scenario);
-    let scenario = Scenario::load(&scenario_path).map_err(|e| CliError::Input(e.to_string()))?;
-    if scenario.nd() > stem_msgs::MAX_DRONES || scenario.lidar.rays > stem_msgs::MAX_RAYS {
-        return Err(CliError::Input(format!(
-            "{}: the process graph carries at most {} drones and {} rays",
-            scenario_path.display(),
-            stem_msgs::MAX_DRONES,
-            stem_msgs::MAX_RAYS
-        )));
-    }
+    let (scenario_path, scenario) = load_scenario(args)?;
     let graph = match &args.graph {
         Some(p) => Graph::load(p),
         None => Graph::default_graph(),
     }
     .map_err(CliError::Input)?;
-    let run_name = args.run.clone().unwrap_or_else(|| {
-        let clean: String = scenario
-            .name
-            .chars()
-            .map(|c| {
-                if c.is_ascii_alphanumeric() || c == '-' {
-                    c
-                } else {
-                    '_'
-                }
-            })
-            .collect();
-        // Every host of a run started one by one (`--host`) must name the same run: its
-        // default is then the scenario's name alone.
-        if args.host.is_some() {
-            clean
-        } else {
-            format!("{clean}-{}", std::process::id())
-        }
-    });
+    let run_name = run_name(args, &scenario);
     // One run, one name (issue 17): a second launch with the name of a live run would share
     // its topics and mix the two runs' data. Held until this function returns.
     // With `--host`, one computer's share of the run: claimed per host (several hosts of one
@@ -523,6 +500,143 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
     );
     let primary = hosts_of(&graph, &mut procs, args, &scenario_path, &run_name)?;
     let roles: Vec<String> = procs.iter().map(|p| p.role.clone()).collect();
+    let kills = apply_command_line(&mut procs, args, &graph, &roles)?;
+    check_commands(&procs)?;
+    let logs = out.join("logs");
+    // A checkpoint left by an earlier run in the same directory is not this run's.
+    let _ = std::fs::remove_file(out.join("supervisor.checkpoint.json"));
+    std::fs::create_dir_all(&logs)
+        .map_err(|e| CliError::Input(format!("{}: {e}", logs.display())))?;
+
+    if let (Some(primary), Some(here)) = (&primary, &args.host)
+        && primary != here
+    {
+        // A host without the physics records nothing: it runs its processes and its bridge.
+        return supervise_host(procs, &logs, &run_name, here);
+    }
+    if let Some(primary) = &primary {
+        // The recorder is in the domain of the physics' host.
+        stem_runtime::set_domain(primary).map_err(|e| CliError::Input(e.to_string()))?;
+    }
+    let mut recorder = start_recorder(&scenario, &run_name, &out, args, &procs, &primary)?;
+    let children = spawn_all(procs, &logs, &run_name)?;
+    eprintln!(
+        "stem launch: run `{run_name}`, {} processes ({}), rate {}, logs in {}",
+        children.len(),
+        roles.join(" "),
+        args.rate,
+        logs.display()
+    );
+    let bar = ProgressBar::new(scenario.max_ticks);
+    if let Ok(style) =
+        ProgressStyle::with_template("{spinner} [{elapsed_precise}] tick {pos} {msg}")
+    {
+        bar.set_style(style);
+    }
+    let mut watch = Watch {
+        children,
+        kills,
+        faults: Vec::new(),
+        failure: None,
+        input_failure: false,
+        bar: &bar,
+        logs: &logs,
+        run: &run_name,
+    };
+    let result = {
+        let mut progress = |p: crate::record::Progress| {
+            bar.set_position(p.tick);
+            bar.set_message(p.phase);
+        };
+        recorder.run(Duration::from_secs(10), &mut progress, &mut |rec| {
+            watch.check(rec)
+        })
+    };
+    bar.finish_and_clear();
+    let Watch {
+        mut children,
+        faults,
+        failure,
+        input_failure,
+        ..
+    } = watch;
+    let ended = match result {
+        Ok(e) => e,
+        Err(e) => {
+            terminate(&mut children, Duration::from_secs(2));
+            return Err(e);
+        }
+    };
+    recorder.faults = faults;
+    let summary = recorder.finish(!args.no_plots)?;
+    stop_at_end(&mut children, ended);
+    if let Some(f) = &failure {
+        eprintln!("stem launch: {f}");
+        if input_failure && summary.ticks == 0 {
+            return Err(CliError::Input(format!("the graph could not start: {f}")));
+        }
+    }
+    let code = crate::sim::print_result(&summary, &scenario, &out);
+    // An aborted run is not a mission outcome (design 3.2, issue 17): 1 when a stage failed
+    // for good, 130 when a signal stopped the launcher (the recorder saw the termination
+    // request before the end).
+    if summary.outcome == stem_core::supervisor::Outcome::Aborted {
+        return Ok(if failure.is_none() && !ended { 130 } else { 1 });
+    }
+    Ok(code)
+}
+
+/// The scenario of `stem launch` (the default one without `SCENARIO`), with its path; an
+/// error when it is larger than the process graph's messages carry.
+fn load_scenario(args: &LaunchArgs) -> Result<(PathBuf, Scenario), CliError> {
+    let scenario_path = args.scenario.clone().unwrap_or_else(default_scenario);
+    let scenario = Scenario::load(&scenario_path).map_err(|e| CliError::Input(e.to_string()))?;
+    if scenario.nd() > stem_msgs::MAX_DRONES || scenario.lidar.rays > stem_msgs::MAX_RAYS {
+        return Err(CliError::Input(format!(
+            "{}: the process graph carries at most {} drones and {} rays",
+            scenario_path.display(),
+            stem_msgs::MAX_DRONES,
+            stem_msgs::MAX_RAYS
+        )));
+    }
+    Ok((scenario_path, scenario))
+}
+
+/// The run's name: `--run`, else the scenario's name made safe for service names (letters,
+/// digits and `-`; anything else `_`), followed by `-<pid>` unless `--host` is given.
+fn run_name(args: &LaunchArgs, scenario: &Scenario) -> String {
+    args.run.clone().unwrap_or_else(|| {
+        let clean: String = scenario
+            .name
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '-' {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect();
+        // Every host of a run started one by one (`--host`) must name the same run: its
+        // default is then the scenario's name alone.
+        if args.host.is_some() {
+            clean
+        } else {
+            format!("{clean}-{}", std::process::id())
+        }
+    })
+}
+
+/// Applies the command line to the processes of the graph, in this order: `--swap` (another
+/// command for a role), `--kill` (checked here, injected while the run goes: returned as
+/// `(role, tick)`), `--stall` (an argument of the role) and `--watchdog` (an argument of the
+/// physics). Every role named must be one of `roles`.
+fn apply_command_line(
+    procs: &mut [Process],
+    args: &LaunchArgs,
+    graph: &Graph,
+    roles: &[String],
+) -> Result<Vec<(String, u64)>, CliError> {
     let unknown_role = |r: &str| {
         CliError::Input(format!(
             "role `{r}` is not in the graph {} (roles: {})",
@@ -569,8 +683,12 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
             p.args.push(w.to_string());
         }
     }
-    // Every command must be found before anything starts: a graph problem stops nothing.
-    for p in &procs {
+    Ok(kills)
+}
+
+/// Every command must be found before anything starts: a graph problem stops nothing.
+fn check_commands(procs: &[Process]) -> Result<(), CliError> {
+    for p in procs {
         let words = command_words(&p.command)
             .map_err(|e| CliError::Input(format!("role {}: {e}", p.role)))?;
         let program = words[0].as_str();
@@ -581,26 +699,24 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
             )));
         }
     }
-    let logs = out.join("logs");
-    // A checkpoint left by an earlier run in the same directory is not this run's.
-    let _ = std::fs::remove_file(out.join("supervisor.checkpoint.json"));
-    std::fs::create_dir_all(&logs)
-        .map_err(|e| CliError::Input(format!("{}: {e}", logs.display())))?;
+    Ok(())
+}
 
-    if let (Some(primary), Some(here)) = (&primary, &args.host)
-        && primary != here
-    {
-        // A host without the physics records nothing: it runs its processes and its bridge.
-        return supervise_host(procs, &logs, &run_name, here);
-    }
-    if let Some(primary) = &primary {
-        // The recorder is in the domain of the physics' host.
-        stem_runtime::set_domain(primary).map_err(|e| CliError::Input(e.to_string()))?;
-    }
-    // The recorder subscribes first: every topic then exists with its contract payload type.
-    let mut recorder = Recorder::new(&scenario, &run_name, &out, args.record_scans)?;
+/// The recorder of the run, subscribed before any process starts (every topic then exists
+/// with its contract payload type), with the processes of other hosts (and the bridges) as
+/// remote roles when the graph has hosts (`primary`: the physics' host), and `run.mcap` or the
+/// live view when asked for.
+fn start_recorder(
+    scenario: &Scenario,
+    run_name: &str,
+    out: &Path,
+    args: &LaunchArgs,
+    procs: &[Process],
+    primary: &Option<String>,
+) -> Result<Recorder, CliError> {
+    let mut recorder = Recorder::new(scenario, run_name, out, args.record_scans)?;
     recorder.with_latency = args.latency;
-    if let Some(primary) = &primary {
+    if let Some(primary) = primary {
         recorder.remote_roles = procs
             .iter()
             .filter(|p| p.role.starts_with("bridge-") || p.host.as_ref() != Some(primary))
@@ -611,7 +727,7 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
     if !args.no_mcap || args.live.is_some() {
         let mcap = out.join("run.mcap");
         let (log, bound) = RunLog::create(
-            &scenario,
+            scenario,
             (!args.no_mcap).then_some(mcap.as_path()),
             args.live.as_deref(),
         )?;
@@ -622,167 +738,27 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
         }
         recorder.log_to(log);
     }
+    Ok(recorder)
+}
+
+/// Starts every process of the graph; when one cannot start, stops those already started.
+fn spawn_all(procs: Vec<Process>, logs: &Path, run: &str) -> Result<Vec<Running>, CliError> {
     let mut children: Vec<Running> = Vec::new();
     for p in procs {
-        match spawn(&p, &logs, &run_name) {
-            Ok(c) => children.push(Running {
-                spec: p,
-                child: Some(c),
-                restarts: 0,
-                down_since: None,
-                restart_at: None,
-            }),
+        match spawn(&p, logs, run) {
+            Ok(c) => children.push(Running::started(p, c)),
             Err(e) => {
                 terminate(&mut children, Duration::from_secs(2));
                 return Err(e);
             }
         }
     }
-    eprintln!(
-        "stem launch: run `{run_name}`, {} processes ({}), rate {}, logs in {}",
-        children.len(),
-        roles.join(" "),
-        args.rate,
-        logs.display()
-    );
-    let bar = ProgressBar::new(scenario.max_ticks);
-    if let Ok(style) =
-        ProgressStyle::with_template("{spinner} [{elapsed_precise}] tick {pos} {msg}")
-    {
-        bar.set_style(style);
-    }
-    let mut failure: Option<String> = None;
-    let mut faults: Vec<FaultRecord> = Vec::new();
-    let mut input_failure = false;
-    let result = {
-        let mut progress = |p: crate::record::Progress| {
-            bar.set_position(p.tick);
-            bar.set_message(p.phase);
-        };
-        let mut stop = |rec: &mut Recorder| -> bool {
-            let ticks = rec.ticks();
-            // After the end: no restart; a process that dies now (not by exiting 0 at the
-            // end) is still a fault, and its report is not waited for.
-            let ended = rec.done();
-            // Injected kills.
-            kills.retain(|(role, tick)| {
-                if ticks < *tick {
-                    return true;
-                }
-                if let Some(r) = children.iter_mut().find(|r| &r.spec.role == role)
-                    && let Some(c) = r.child.as_mut()
-                {
-                    let _ = c.kill();
-                }
-                false
-            });
-            for r in children.iter_mut() {
-                if ended {
-                    r.restart_at = None;
-                    let Some(c) = r.child.as_mut() else { continue };
-                    let Ok(Some(status)) = c.try_wait() else {
-                        continue;
-                    };
-                    r.child = None;
-                    if !status.success() {
-                        notice(
-                            &bar,
-                            &logs,
-                            &r.spec.role,
-                            &format!("exited ({status}) at tick {ticks}, after the end"),
-                        );
-                        faults.push(FaultRecord {
-                            role: r.spec.role.clone(),
-                            detected_tick: ticks,
-                            recovered_tick: None,
-                            held_ticks: 0,
-                            cause: format!("exited ({status}) after the mission's end"),
-                            ..Default::default()
-                        });
-                    }
-                    continue;
-                }
-                // Recovered: a restarted process is up and ticks move again.
-                if let (Some(since), None) = (r.down_since, r.restart_at)
-                    && r.child.is_some()
-                    && ticks > since + 1
-                {
-                    if let Some(f) = faults
-                        .iter_mut()
-                        .rev()
-                        .find(|f| f.role == r.spec.role && f.recovered_tick.is_none())
-                    {
-                        f.recovered_tick = Some(ticks);
-                        f.held_ticks = ticks - f.detected_tick;
-                    }
-                    r.down_since = None;
-                }
-                if let Some(at) = r.restart_at
-                    && Instant::now() >= at
-                {
-                    r.restart_at = None;
-                    match spawn(&r.spec, &logs, &run_name) {
-                        Ok(c) => r.child = Some(c),
-                        Err(e) => {
-                            failure = Some(e.to_string());
-                            return true;
-                        }
-                    }
-                }
-                let Some(c) = r.child.as_mut() else { continue };
-                let Ok(Some(status)) = c.try_wait() else {
-                    continue;
-                };
-                r.child = None;
-                faults.push(FaultRecord {
-                    role: r.spec.role.clone(),
-                    detected_tick: ticks,
-                    recovered_tick: None,
-                    held_ticks: 0,
-                    cause: format!("exited ({status})"),
-                    ..Default::default()
-                });
-                r.down_since = Some(ticks);
-                if let Some(wait) = r.schedule_restart(status) {
-                    notice(
-                        &bar,
-                        &logs,
-                        &r.spec.role,
-                        &format!(
-                            "exited ({status}) at tick {ticks}; restart {} of {} in {wait} ms",
-                            r.restarts, r.spec.restart.max
-                        ),
-                    );
-                } else {
-                    input_failure |= status.code() == Some(2);
-                    failure = Some(format!(
-                        "{} exited ({status}) at tick {ticks}; last lines of its log:\n{}",
-                        r.spec.role,
-                        log_tail(&logs, &r.spec.role, 15)
-                    ));
-                    return true;
-                }
-            }
-            rec.absent = children
-                .iter()
-                .filter(|r| r.child.is_none())
-                .map(|r| r.spec.role.clone())
-                .collect();
-            false
-        };
-        recorder.run(Duration::from_secs(10), &mut progress, &mut stop)
-    };
-    bar.finish_and_clear();
-    let ended = match result {
-        Ok(e) => e,
-        Err(e) => {
-            terminate(&mut children, Duration::from_secs(2));
-            return Err(e);
-        }
-    };
-    recorder.faults = faults;
-    let summary = recorder.finish(!args.no_plots)?;
-    // At the end every stage exits by itself; stragglers get SIGTERM, then SIGKILL.
+    Ok(children)
+}
+
+/// After the recording: at the end (`ended`) every stage exits by itself and gets 5 s for it;
+/// then stragglers get SIGTERM, then SIGKILL.
+fn stop_at_end(children: &mut [Running], ended: bool) {
     let grace = if ended {
         Duration::from_secs(5)
     } else {
@@ -798,19 +774,179 @@ pub fn run(args: &LaunchArgs) -> Result<u8, CliError> {
             }
         }
     }
-    terminate(&mut children, Duration::from_secs(2));
-    if let Some(f) = &failure {
-        eprintln!("stem launch: {f}");
-        if input_failure && summary.ticks == 0 {
-            return Err(CliError::Input(format!("the graph could not start: {f}")));
+    terminate(children, Duration::from_secs(2));
+}
+
+/// The launcher's watch over the processes of the graph while the recorder runs: it injects
+/// the `--kill` faults, restarts what exits per the graph's policy, and records the faults and
+/// the failure that ends the run.
+struct Watch<'a> {
+    /// The processes.
+    children: Vec<Running>,
+    /// Kills still to inject: role, tick.
+    kills: Vec<(String, u64)>,
+    /// Every process exit seen, with its recovery.
+    faults: Vec<FaultRecord>,
+    /// Why the run was stopped: a process down for good, or one that could not restart.
+    failure: Option<String>,
+    /// The process down for good exited with 2 (invalid input).
+    input_failure: bool,
+    /// The progress bar (notices go above it).
+    bar: &'a ProgressBar,
+    /// The directory of the processes' logs.
+    logs: &'a Path,
+    /// The run's name.
+    run: &'a str,
+}
+
+impl Watch<'_> {
+    /// One look at the processes, after every step of the recorder; true stops the run.
+    fn check(&mut self, rec: &mut Recorder) -> bool {
+        let ticks = rec.ticks();
+        // After the end: no restart; a process that dies now (not by exiting 0 at the
+        // end) is still a fault, and its report is not waited for.
+        let ended = rec.done();
+        self.inject_kills(ticks);
+        for k in 0..self.children.len() {
+            if ended {
+                self.reap_after_end(k, ticks);
+                continue;
+            }
+            self.note_recovery(k, ticks);
+            if self.restart_if_due(k) || self.reap(k, ticks) {
+                return true;
+            }
+        }
+        rec.absent = self
+            .children
+            .iter()
+            .filter(|r| r.child.is_none())
+            .map(|r| r.spec.role.clone())
+            .collect();
+        false
+    }
+
+    /// Kills (SIGKILL) the roles whose `--kill` tick has been recorded.
+    fn inject_kills(&mut self, ticks: u64) {
+        let children = &mut self.children;
+        self.kills.retain(|(role, tick)| {
+            if ticks < *tick {
+                return true;
+            }
+            if let Some(r) = children.iter_mut().find(|r| &r.spec.role == role)
+                && let Some(c) = r.child.as_mut()
+            {
+                let _ = c.kill();
+            }
+            false
+        });
+    }
+
+    /// After the mission's end: process `k` is not restarted; if it exited other than with
+    /// success, that is a fault.
+    fn reap_after_end(&mut self, k: usize, ticks: u64) {
+        let r = &mut self.children[k];
+        r.restart_at = None;
+        let Some(c) = r.child.as_mut() else { return };
+        let Ok(Some(status)) = c.try_wait() else {
+            return;
+        };
+        r.child = None;
+        if !status.success() {
+            notice(
+                self.bar,
+                self.logs,
+                &r.spec.role,
+                &format!("exited ({status}) at tick {ticks}, after the end"),
+            );
+            self.faults.push(FaultRecord {
+                role: r.spec.role.clone(),
+                detected_tick: ticks,
+                recovered_tick: None,
+                held_ticks: 0,
+                cause: format!("exited ({status}) after the mission's end"),
+                ..Default::default()
+            });
         }
     }
-    let code = crate::sim::print_result(&summary, &scenario, &out);
-    // An aborted run is not a mission outcome (design 3.2, issue 17): 1 when a stage failed
-    // for good, 130 when a signal stopped the launcher (the recorder saw the termination
-    // request before the end).
-    if summary.outcome == stem_core::supervisor::Outcome::Aborted {
-        return Ok(if failure.is_none() && !ended { 130 } else { 1 });
+
+    /// Recovered: a restarted process `k` is up and ticks move again; its fault records when.
+    fn note_recovery(&mut self, k: usize, ticks: u64) {
+        let r = &mut self.children[k];
+        if let (Some(since), None) = (r.down_since, r.restart_at)
+            && r.child.is_some()
+            && ticks > since + 1
+        {
+            if let Some(f) = self
+                .faults
+                .iter_mut()
+                .rev()
+                .find(|f| f.role == r.spec.role && f.recovered_tick.is_none())
+            {
+                f.recovered_tick = Some(ticks);
+                f.held_ticks = ticks - f.detected_tick;
+            }
+            r.down_since = None;
+        }
     }
-    Ok(code)
+
+    /// Starts process `k` again when its restart is due; true (stop the run) if it cannot.
+    fn restart_if_due(&mut self, k: usize) -> bool {
+        let r = &mut self.children[k];
+        if let Some(at) = r.restart_at
+            && Instant::now() >= at
+        {
+            r.restart_at = None;
+            match spawn(&r.spec, self.logs, self.run) {
+                Ok(c) => r.child = Some(c),
+                Err(e) => {
+                    self.failure = Some(e.to_string());
+                    return true;
+                }
+            }
+        }
+        false
+    }
+
+    /// If process `k` has exited: records the fault and schedules its restart, or, when the
+    /// policy allows none, records the failure and returns true (stop the run).
+    fn reap(&mut self, k: usize, ticks: u64) -> bool {
+        let r = &mut self.children[k];
+        let Some(c) = r.child.as_mut() else {
+            return false;
+        };
+        let Ok(Some(status)) = c.try_wait() else {
+            return false;
+        };
+        r.child = None;
+        self.faults.push(FaultRecord {
+            role: r.spec.role.clone(),
+            detected_tick: ticks,
+            recovered_tick: None,
+            held_ticks: 0,
+            cause: format!("exited ({status})"),
+            ..Default::default()
+        });
+        r.down_since = Some(ticks);
+        if let Some(wait) = r.schedule_restart(status) {
+            notice(
+                self.bar,
+                self.logs,
+                &r.spec.role,
+                &format!(
+                    "exited ({status}) at tick {ticks}; restart {} of {} in {wait} ms",
+                    r.restarts, r.spec.restart.max
+                ),
+            );
+            false
+        } else {
+            self.input_failure |= status.code() == Some(2);
+            self.failure = Some(format!(
+                "{} exited ({status}) at tick {ticks}; last lines of its log:\n{}",
+                r.spec.role,
+                log_tail(self.logs, &r.spec.role, 15)
+            ));
+            true
+        }
+    }
 }
