@@ -833,20 +833,38 @@ const HEADER: [&str; 40] = [
     "oracle",
 ];
 
-/// One CSV field, quoted when it holds a comma, a quote or a line break (RFC 4180).
-fn csv_field(s: &str) -> String {
-    if s.contains([',', '"', '\n', '\r']) {
-        format!("\"{}\"", s.replace('"', "\"\""))
-    } else {
-        s.to_string()
+/// The CSV writer of `DIR/table.csv`: fields separated by commas and quoted only when they
+/// hold a comma, a quote or a line break, quotes doubled (RFC 4180), every record ended by
+/// `\n`. Flexible: it does not check that every record has as many fields as the header.
+fn table_writer<W: std::io::Write>(out: W) -> csv::Writer<W> {
+    csv::WriterBuilder::new()
+        .delimiter(b',')
+        .quote(b'"')
+        .double_quote(true)
+        .quote_style(csv::QuoteStyle::Necessary)
+        .terminator(csv::Terminator::Any(b'\n'))
+        .flexible(true)
+        .from_writer(out)
+}
+
+/// The text of `DIR/table.csv`: the header, then one record per row.
+fn table_csv(rows: &[Row]) -> Result<Vec<u8>, String> {
+    let mut table = table_writer(Vec::new());
+    table.write_record(HEADER).map_err(|e| e.to_string())?;
+    for row in rows {
+        table
+            .write_record(csv_fields(row))
+            .map_err(|e| e.to_string())?;
     }
+    table.into_inner().map_err(|e| e.to_string())
 }
 
 fn opt(v: Option<f64>) -> String {
     v.map_or_else(String::new, |x| x.to_string())
 }
 
-fn csv_row(row: &Row) -> String {
+/// The fields of `row`'s record in the table, in [`HEADER`] order, unquoted.
+fn csv_fields(row: &Row) -> Vec<String> {
     let kinds: Vec<&str> = row.kinds.iter().map(|k| k.name()).collect();
     let reached: Vec<&str> = (0..row.targets.len())
         .map(|i| if row.reached(i) { "yes" } else { "no" })
@@ -943,8 +961,7 @@ fn csv_row(row: &Row) -> String {
             ]);
         }
     }
-    let fields: Vec<String> = f.iter().map(|x| csv_field(x)).collect();
-    fields.join(",")
+    f
 }
 
 /// Targets of one kind: how many, how many reached.
@@ -1306,10 +1323,41 @@ fn fmt_m(v: Option<f64>) -> String {
     v.map_or_else(|| "-".into(), |x| format!("{x:.3} m"))
 }
 
-/// The short table printed to stdout.
+/// The short table printed to stdout: what ran, the outcomes, the targets, the safety
+/// margins, one row per group of runs (with several plants or chain lengths) and the extremes.
 fn report(s: &SweepSummary, dir: &Path) -> String {
     let mut o = String::new();
-    let seeds = match s.seeds.as_slice() {
+    let drones: Vec<String> = s.drones.iter().map(usize::to_string).collect();
+    let _ = writeln!(
+        o,
+        "sweep {} drones {} plant {}: {} scenarios in {:.1} s on {} threads -> {}",
+        seeds_text(&s.seeds),
+        drones.join(","),
+        s.plants.join(","),
+        s.count,
+        s.wall_time_s,
+        s.threads,
+        dir.display()
+    );
+    report_outcomes(&mut o, s);
+    report_targets(&mut o, s);
+    report_safety(&mut o, s);
+    if s.groups.len() > 1 {
+        report_groups(&mut o, s);
+    }
+    let _ = writeln!(
+        o,
+        "  max |v| {:.3} m/s, max |a| {:.3} m/s^2; table {}",
+        s.extremes.max_abs_velocity,
+        s.extremes.max_abs_acceleration,
+        dir.join("table.csv").display()
+    );
+    o
+}
+
+/// The seeds of a sweep in words: `seed 7`, `seeds 1..5` (a range) or `seeds 1,5,9`.
+fn seeds_text(seeds: &[u64]) -> String {
+    match seeds {
         [one] => format!("seed {one}"),
         many if many.windows(2).all(|w| w[1] == w[0] + 1) => {
             format!("seeds {}..{}", many[0], many[many.len() - 1])
@@ -1321,18 +1369,12 @@ fn report(s: &SweepSummary, dir: &Path) -> String {
                 .collect::<Vec<_>>()
                 .join(",")
         ),
-    };
-    let drones: Vec<String> = s.drones.iter().map(usize::to_string).collect();
-    let _ = writeln!(
-        o,
-        "sweep {seeds} drones {} plant {}: {} scenarios in {:.1} s on {} threads -> {}",
-        drones.join(","),
-        s.plants.join(","),
-        s.count,
-        s.wall_time_s,
-        s.threads,
-        dir.display()
-    );
+    }
+}
+
+/// The outcome counts (the five outcomes of a mission always, errors and invalid files when
+/// there are any) and the collisions.
+fn report_outcomes(o: &mut String, s: &SweepSummary) {
     let _ = writeln!(o, "  {:<12} {:>6}", "outcome", "count");
     for name in OUTCOMES {
         let n = s.outcomes.get(name).copied().unwrap_or(0);
@@ -1347,6 +1389,10 @@ fn report(s: &SweepSummary, dir: &Path) -> String {
         s.scenarios_with_collisions.len(),
         s.tether_overlength_total
     );
+}
+
+/// The targets by kind, the admissible ones reached, and the causes of those not reached.
+fn report_targets(o: &mut String, s: &SweepSummary) {
     let _ = writeln!(
         o,
         "  {:<16} {:>6} {:>8} {:>7}",
@@ -1383,6 +1429,10 @@ fn report(s: &SweepSummary, dir: &Path) -> String {
             let _ = writeln!(o, "  {:>6}  {}", r.count, r.reason);
         }
     }
+}
+
+/// The polygon checks, the safety invariants, and the clearances and distances.
+fn report_safety(o: &mut String, s: &SweepSummary) {
     // Worded so that a clean sweep's report never contains the word a log search for
     // failures looks for; a failing one says "violation" on stderr.
     let _ = writeln!(
@@ -1409,59 +1459,53 @@ fn report(s: &SweepSummary, dir: &Path) -> String {
         fmt_m(s.extremes.min_inter_drone_distance_ticks),
         s.extremes.max_tether_length
     );
-    if s.groups.len() > 1 {
-        let _ = writeln!(
-            o,
-            "  {:<16} {:>3} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>5} {:>5} {:>15} {:>15} {:>9} {:>8}",
-            "plant",
-            "Nd",
-            "runs",
-            "compl",
-            "block",
-            "infeas",
-            "tmout",
-            "abort",
-            "coll",
-            "broke",
-            "drone p1/min",
-            "tether p1/min",
-            "admissible",
-            "run s"
-        );
-        for g in &s.groups {
-            let n = |k: &str| g.outcomes.get(k).copied().unwrap_or(0);
-            let pair = |a: Option<f64>, b: Option<f64>| match (a, b) {
-                (Some(a), Some(b)) => format!("{a:.3}/{b:.3}"),
-                _ => "-".into(),
-            };
-            let _ = writeln!(
-                o,
-                "  {:<16} {:>3} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>5} {:>5} {:>15} {:>15} {:>9} {:>8.0}",
-                g.plant,
-                g.drones,
-                g.scenarios,
-                n("completed"),
-                n("blocked"),
-                n("infeasible"),
-                n("timeout"),
-                n("aborted") + n("error") + n("invalid"),
-                g.collisions,
-                g.scenarios_with_violations,
-                pair(g.drone_clearance_p1, g.drone_clearance_min),
-                pair(g.tether_clearance_p1, g.tether_clearance_min),
-                format!("{}/{}", g.admissible_reached, g.admissible_targets),
-                g.run_time_s
-            );
-        }
-    }
+}
+
+/// One row per group of runs (plant and chain length).
+fn report_groups(o: &mut String, s: &SweepSummary) {
     let _ = writeln!(
         o,
-        "  max |v| {:.3} m/s, max |a| {:.3} m/s^2; table {}",
-        s.extremes.max_abs_velocity,
-        s.extremes.max_abs_acceleration,
-        dir.join("table.csv").display()
+        "  {:<16} {:>3} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>5} {:>5} {:>15} {:>15} {:>9} {:>8}",
+        "plant",
+        "Nd",
+        "runs",
+        "compl",
+        "block",
+        "infeas",
+        "tmout",
+        "abort",
+        "coll",
+        "broke",
+        "drone p1/min",
+        "tether p1/min",
+        "admissible",
+        "run s"
     );
-    o
+    for g in &s.groups {
+        let n = |k: &str| g.outcomes.get(k).copied().unwrap_or(0);
+        let pair = |a: Option<f64>, b: Option<f64>| match (a, b) {
+            (Some(a), Some(b)) => format!("{a:.3}/{b:.3}"),
+            _ => "-".into(),
+        };
+        let _ = writeln!(
+            o,
+            "  {:<16} {:>3} {:>6} {:>6} {:>6} {:>6} {:>6} {:>6} {:>5} {:>5} {:>15} {:>15} {:>9} {:>8.0}",
+            g.plant,
+            g.drones,
+            g.scenarios,
+            n("completed"),
+            n("blocked"),
+            n("infeasible"),
+            n("timeout"),
+            n("aborted") + n("error") + n("invalid"),
+            g.collisions,
+            g.scenarios_with_violations,
+            pair(g.drone_clearance_p1, g.drone_clearance_min),
+            pair(g.tether_clearance_p1, g.tether_clearance_min),
+            format!("{}/{}", g.admissible_reached, g.admissible_targets),
+            g.run_time_s
+        );
+    }
 }
 
 /// Generates scenario `index` of `seed` with `nd` drones on `plant`, writes its file under
@@ -1608,12 +1652,8 @@ pub fn run(args: &SweepArgs) -> Result<u8, CliError> {
     bar.finish_and_clear();
 
     let table_path = dir.join("table.csv");
-    let mut table = HEADER.join(",");
-    table.push('\n');
-    for row in &rows {
-        table.push_str(&csv_row(row));
-        table.push('\n');
-    }
+    let table = table_csv(&rows)
+        .map_err(|e| CliError::Internal(format!("{}: {e}", table_path.display())))?;
     std::fs::write(&table_path, table).map_err(|e| io_err(&table_path, e))?;
 
     let summary = summarise(args, &rows, start.elapsed().as_secs_f64());
@@ -1671,9 +1711,17 @@ mod tests {
 
     #[test]
     fn csv_fields_are_quoted_when_needed() {
-        assert_eq!(csv_field("plain"), "plain");
-        assert_eq!(csv_field("a, b"), "\"a, b\"");
-        assert_eq!(csv_field("say \"hi\""), "\"say \"\"hi\"\"\"");
+        let mut table = table_writer(Vec::new());
+        let record = ["plain", "a, b", "say \"hi\"", "two\nlines", "cr\r", ""];
+        table.write_record(record).expect("writes");
+        table
+            .write_record(["x", "y"])
+            .expect("a shorter record too");
+        let text = String::from_utf8(table.into_inner().expect("flushes")).expect("UTF-8");
+        assert_eq!(
+            text,
+            "plain,\"a, b\",\"say \"\"hi\"\"\",\"two\nlines\",\"cr\r\",\nx,y\n"
+        );
     }
 
     #[test]
