@@ -835,7 +835,7 @@ const HEADER: [&str; 40] = [
 
 /// The CSV writer of `DIR/table.csv`: fields separated by commas and quoted only when they
 /// hold a comma, a quote or a line break, quotes doubled (RFC 4180), every record ended by
-/// `\n`. Flexible: it does not check that every record has as many fields as the header.
+/// `\n`. Every record has as many fields as the header (the writer refuses one that does not).
 fn table_writer<W: std::io::Write>(out: W) -> csv::Writer<W> {
     csv::WriterBuilder::new()
         .delimiter(b',')
@@ -843,7 +843,6 @@ fn table_writer<W: std::io::Write>(out: W) -> csv::Writer<W> {
         .double_quote(true)
         .quote_style(csv::QuoteStyle::Necessary)
         .terminator(csv::Terminator::Any(b'\n'))
-        .flexible(true)
         .from_writer(out)
 }
 
@@ -895,9 +894,10 @@ fn csv_fields(row: &Row) -> Vec<String> {
             f.push(reached.join(";"));
             f.push(reason);
             f.push(detail);
+            // Empty up to the tail's columns (`seed`, `drones`, `plant` and the 4 after them).
             f.extend(std::iter::repeat_n(
                 String::new(),
-                HEADER.len() - 6 - f.len(),
+                HEADER.len() - 7 - f.len(),
             ));
             f.extend(tail);
             f.extend([
@@ -1715,13 +1715,50 @@ mod tests {
         let record = ["plain", "a, b", "say \"hi\"", "two\nlines", "cr\r", ""];
         table.write_record(record).expect("writes");
         table
-            .write_record(["x", "y"])
-            .expect("a shorter record too");
+            .write_record(["x", "y", "", "", "", "z"])
+            .expect("writes");
         let text = String::from_utf8(table.into_inner().expect("flushes")).expect("UTF-8");
         assert_eq!(
             text,
-            "plain,\"a, b\",\"say \"\"hi\"\"\",\"two\nlines\",\"cr\r\",\nx,y\n"
+            "plain,\"a, b\",\"say \"\"hi\"\"\",\"two\nlines\",\"cr\r\",\nx,y,,,,z\n"
         );
+        let mut strict = table_writer(Vec::new());
+        strict.write_record(["a", "b"]).expect("writes");
+        assert!(
+            strict.write_record(["short"]).is_err(),
+            "a record shorter than the first is refused"
+        );
+    }
+
+    #[test]
+    fn a_scenario_that_did_not_run_has_a_field_per_column() {
+        for result in [
+            RunResult::Invalid("bad, file".into()),
+            RunResult::Error("panicked".into()),
+        ] {
+            let row = Row {
+                name: "s".into(),
+                file: PathBuf::from("scenarios/s.toml"),
+                kinds: Vec::new(),
+                targets: Vec::new(),
+                scenario: None,
+                result,
+                seed: 42,
+                drones: 3,
+                plant: SweepPlant::ControlOriented,
+                run_s: 0.5,
+            };
+            let f = csv_fields(&row);
+            assert_eq!(f.len(), HEADER.len());
+            let col = |name: &str| {
+                let i = HEADER.iter().position(|h| *h == name).expect("a column");
+                f[i].as_str()
+            };
+            assert_eq!((col("seed"), col("drones")), ("42", "3"));
+            assert_eq!(col("run_s"), "0.500");
+            let text = String::from_utf8(table_csv(&[row]).expect("writes")).expect("UTF-8");
+            assert_eq!(text.lines().count(), 2);
+        }
     }
 
     #[test]
