@@ -329,6 +329,9 @@ enum Stage {
     },
     /// Every drone holds; the mission is over.
     Done,
+    /// Only while [`Supervisor::advance`] has the stage out of the supervisor; never kept.
+    #[serde(skip)]
+    Taken,
 }
 
 /// The supervisor stage.
@@ -672,11 +675,14 @@ impl Supervisor {
             Stage::Follow(_) | Stage::Sequence { .. } => Phase::Follow,
             Stage::Backtrack { .. } => Phase::Backtrack,
             Stage::Blocked { .. } => Phase::Blocked,
-            Stage::Done => Phase::Done,
+            Stage::Done | Stage::Taken => Phase::Done,
         }
     }
 
-    /// Runs the current stage; `None` means "the stage changed, run again".
+    /// Advances the mission by one tick from `obs` (`pos` the drones' positions): the goals of
+    /// this tick, or `None` when the stage changed (the caller advances again). Each stage has
+    /// its method; the stage is taken out of `self` while it advances and put back unless the
+    /// method moved the mission to another stage.
     fn advance(
         &mut self,
         obs: &Observation<'_>,
@@ -684,239 +690,22 @@ impl Supervisor {
         planner: &mut dyn FnMut(&PlanQuery) -> Option<PlanAnswer>,
     ) -> Option<Vec<Vec2>> {
         let p = self.cfg.params.clone();
-        let nd = pos.len();
-        match &mut self.stage {
-            Stage::Done => Some(self.last_goals.clone()),
+        let mut stage = std::mem::replace(&mut self.stage, Stage::Taken);
+        let goals = match &mut stage {
+            Stage::Done | Stage::Taken => Some(self.last_goals.clone()),
             Stage::Blocked { goals, stalled } => {
-                let goals = goals.clone();
-                let why = if *stalled {
-                    "stalled short of its goals"
-                } else {
-                    "blocked by an obstacle on the path"
-                };
-                if at_rest(obs.states, p.rest_speed) {
-                    let replan = self.map.is_some() && self.replans < self.cfg.max_replans;
-                    if replan {
-                        // Beyond the thesis: plan again for the same target, around what the
-                        // LiDARs have seen, from the chain at rest.
-                        self.replans += 1;
-                        self.replans_total += 1;
-                        let note = format!(
-                            "{why}: replan {} of {} around the map",
-                            self.replans, self.cfg.max_replans
-                        );
-                        self.close_phase(obs.tick, false, &note);
-                        self.replanning = true;
-                        self.stage = Stage::Plan;
-                        return None;
-                    }
-                    let note = if self.map.is_some() {
-                        format!(
-                            "{why} after {} replans ([mission] max_replans)",
-                            self.replans
-                        )
-                    } else {
-                        "blocked by an obstacle on the path".to_string()
-                    };
-                    self.close_phase(obs.tick, false, &note);
-                    self.give_up(Outcome::Blocked, pos);
-                    // The mission goes on to the next target (run again) unless it has ended.
-                    self.outcome?;
-                }
-                Some(goals)
+                self.advance_blocked(obs, pos, goals, *stalled, &p)
             }
-            Stage::Plan => self.advance_plan(obs, pos, planner, &p),
-            Stage::Follow(f) => {
-                let cstar = self.config_star.clone().unwrap_or_else(|| pos.to_vec());
-                // Gathering: from the leader inward, a drone heads for its goal only once every
-                // moving drone ahead of it has reached its own (judged on the previous tick's
-                // goals), so that no two drones converge onto the path at once and push each
-                // other past their goals: in the plane two tethered drones cannot swap order.
-                // A drone holds only while the goal of the drone ahead stays within tether reach
-                // of its held position: otherwise the leader could never get there.
-                let reach = p.tether_max - GATHER_TETHER_MARGIN;
-                let holding: Vec<bool> = match (&f.gather, &f.last_goals) {
-                    (Some(hold_at), Some(last)) => {
-                        let mut ahead_settled = true;
-                        (0..nd)
-                            .map(|i| {
-                                let within = i == 0 || (last[i - 1] - hold_at[i]).norm() < reach;
-                                let hold = f.moving[i] && !ahead_settled && within;
-                                if f.moving[i] {
-                                    ahead_settled &= (pos[i] - last[i]).norm() < p.goal_tolerance;
-                                }
-                                hold
-                            })
-                            .collect()
-                    }
-                    (Some(_), None) => (0..nd).map(|i| i > 0 && f.moving[i]).collect(),
-                    (None, _) => vec![false; nd],
-                };
-                let mut goals = vec![Vec2::zeros(); nd];
-                // From the anchor end forward, so each goal can keep clear of the final goal
-                // of the drone behind it.
-                for i in (0..nd).rev() {
-                    goals[i] = if !f.moving[i] {
-                        self.held[i]
-                    } else if holding[i] {
-                        f.gather.as_ref().map_or(pos[i], |h| h[i])
-                    } else if f.t[i] >= f.caps[i] || (pos[i] - cstar[i]).norm() < p.near_target {
-                        cstar[i]
-                    } else {
-                        // Clear of the goal of every drone behind (the MPC keeps every pair
-                        // d_min apart, not only neighbours), or of the GS for drone Nd.
-                        let behind: Vec<Vec2> = if i + 1 < nd {
-                            goals[i + 1..].to_vec()
-                        } else {
-                            vec![self.cfg.ground_station]
-                        };
-                        separate_all(
-                            &f.path,
-                            &mut f.t[i],
-                            f.caps[i],
-                            &behind,
-                            p.d_min + GOAL_SEPARATION,
-                        );
-                        if f.t[i] >= f.caps[i] {
-                            cstar[i]
-                        } else {
-                            f.path.at(f.t[i])
-                        }
-                    };
-                }
-                let on_goals = (0..nd).all(|i| (pos[i] - goals[i]).norm() < p.goal_tolerance);
-                // A stall: every drone at rest, some drone short of its goal, the goals as they
-                // were. A drone that waits at a polygon edge, short of a goal outside the
-                // polygon, waits for good: the goals only advance once every drone is on its
-                // goal. After `stall_ticks` the goals advance as if reached (or the gathering
-                // ends), so the chain moves on along the path, whose later samples may lie in
-                // the polygons the new positions give.
-                let unchanged = f.last_goals.as_ref().is_some_and(|g| *g == goals);
-                let at_caps = (0..nd).all(|i| !f.moving[i] || f.t[i] >= f.caps[i]);
-                // With a map, a chain at rest on its final goals but not on C* (within
-                // `goal_tolerance`, not `target_tolerance`: a tether held off an obstacle seen
-                // near C*) stalls too, so it is replanned around what was seen.
-                let short = self.map.is_some()
-                    && on_goals
-                    && at_caps
-                    && !reached(pos, &cstar, obs.states, &p);
-                if unchanged && (!on_goals || short) && at_rest(obs.states, p.rest_speed) {
-                    f.stall += 1;
-                } else {
-                    f.stall = 0;
-                }
-                let stalled = p.stall_ticks > 0 && f.stall >= p.stall_ticks;
-                if stalled {
-                    f.stall = 0;
-                }
-                // With a map, a path following that stalls for good (its goals at their caps, or
-                // stalled `STALLS_BEFORE_REPLAN` times) is replanned from where the chain stands,
-                // as after a fired obstacle check: the goal it waits for lies where its polygons
-                // never reach (behind an obstacle, seen or not).
-                if stalled && self.map.is_some() && f.gather.is_none() {
-                    f.stalls += 1;
-                    if at_caps || f.stalls >= STALLS_BEFORE_REPLAN {
-                        self.stage = Stage::Blocked {
-                            goals: pos.to_vec(),
-                            stalled: true,
-                        };
-                        return None;
-                    }
-                }
-                if f.gather.is_some() && ((!holding.iter().any(|&h| h) && on_goals) || stalled) {
-                    f.gather = None;
-                } else if f.gather.is_none() && stalled {
-                    for i in 0..nd {
-                        f.t[i] = (f.t[i] + p.v_follow).min(f.caps[i]);
-                    }
-                }
-                f.last_goals = Some(goals.clone());
-                if obstacle_check(pos, &goals, self.cfg.ground_station, obs.hits, &p) {
-                    self.stage = Stage::Blocked {
-                        goals: pos.to_vec(),
-                        stalled: false,
-                    };
-                    return None;
-                }
-                if f.gather.is_none()
-                    && (0..nd).all(|i| (pos[i] - goals[i]).norm() < p.goal_tolerance)
-                {
-                    for i in 0..nd {
-                        f.t[i] = (f.t[i] + p.v_follow).min(f.caps[i]);
-                    }
-                }
-                if reached(pos, &cstar, obs.states, &p) {
-                    self.finish_phase(obs.tick);
-                    return None;
-                }
-                Some(goals)
+            Stage::Plan => {
+                self.stage = Stage::Plan;
+                self.advance_plan(obs, pos, planner, &p)
             }
+            Stage::Follow(f) => self.advance_follow(f, obs, pos, &p),
             Stage::Sequence {
                 order,
                 current,
                 stall,
-            } => {
-                let cstar = self.config_star.clone().unwrap_or_else(|| pos.to_vec());
-                let mut goals = self.held.clone();
-                // With a map, a move that stands at rest short of its targets for
-                // `STALLS_BEFORE_REPLAN` stalls is replanned from where the chain stands.
-                if at_rest(obs.states, p.rest_speed) && !reached(pos, &cstar, obs.states, &p) {
-                    *stall += 1;
-                } else {
-                    *stall = 0;
-                }
-                if self.map.is_some()
-                    && p.stall_ticks > 0
-                    && *stall >= p.stall_ticks * STALLS_BEFORE_REPLAN
-                {
-                    self.stage = Stage::Blocked {
-                        goals: pos.to_vec(),
-                        stalled: true,
-                    };
-                    return None;
-                }
-                if *current == usize::MAX {
-                    // Direct follow: every free drone at once.
-                    for &d in order.iter() {
-                        goals[d] = cstar[d];
-                    }
-                    if obstacle_check(pos, &goals, self.cfg.ground_station, obs.hits, &p) {
-                        self.stage = Stage::Blocked {
-                            goals: pos.to_vec(),
-                            stalled: false,
-                        };
-                        return None;
-                    }
-                    if reached(pos, &cstar, obs.states, &p) {
-                        self.finish_phase(obs.tick);
-                        return None;
-                    }
-                    return Some(goals);
-                }
-                // Drones earlier in the order hold their targets; the current one moves.
-                for &d in order.iter().take(*current + 1) {
-                    goals[d] = cstar[d];
-                }
-                if obstacle_check(pos, &goals, self.cfg.ground_station, obs.hits, &p) {
-                    self.stage = Stage::Blocked {
-                        goals: pos.to_vec(),
-                        stalled: false,
-                    };
-                    return None;
-                }
-                let d = order[*current];
-                if (pos[d] - cstar[d]).norm() < p.target_tolerance
-                    && obs.states[d].v.amax() < p.rest_speed
-                {
-                    self.held[d] = cstar[d];
-                    *current += 1;
-                    if *current >= order.len() {
-                        self.finish_phase(obs.tick);
-                        return None;
-                    }
-                }
-                Some(goals)
-            }
+            } => self.advance_sequence(order, current, stall, obs, pos, &p),
             Stage::Backtrack {
                 path,
                 t,
@@ -924,286 +713,60 @@ impl Supervisor {
                 free,
                 advanced,
                 stall,
-            } => {
-                let cstar = self.config_star.clone().unwrap_or_else(|| pos.to_vec());
-                let free = (*free).min(nd);
-                // Goals: drones 1..free walk back along the path; the others hold.
-                let mut goals = self.held.clone();
-                for i in 0..free {
-                    if i > 0 {
-                        separate_all(
-                            path,
-                            &mut t[i],
-                            caps[i],
-                            &goals[..i],
-                            p.d_min + GOAL_SEPARATION,
-                        );
-                    }
-                    goals[i] = path.at(t[i]);
-                }
-                // Exit by distance (figure 3.25, generalised from backtrack_1's |P1 - P2| < eps):
-                // the chain has reeled in, the leader within eps of the end of its backtrack path
-                // (one goal spacing per drone short of the anchor), so the second path following
-                // starts, as the first one does, with the chain gathered at the anchor.
-                let leader_end = path.at(caps[0]);
-                let by_distance = (t[0] >= caps[0]
-                    && (pos[0] - leader_end).norm() < p.backtrack_exit_distance)
-                    || ((0..free).all(|i| t[i] >= caps[i]) && at_rest(obs.states, p.rest_speed));
-                // Exit by triangle (figure 3.26), once the chain has moved back and the leader is
-                // near the point where the second path following resumes.
-                let resume = following(&self.cfg, pos, &cstar, free, None);
-                let by_triangle = if *advanced && free >= 2 {
-                    strategy::exit_triangle(pos, &cstar, free, obs.hits).filter(|&j| {
-                        let f = following(&self.cfg, pos, &cstar, free, Some(j));
-                        (pos[0] - f.path.at(f.t[0])).norm() < p.backtrack_resume_distance
-                    })
-                } else {
-                    None
-                };
-                // Exit by stall (ours): every drone at rest, some free drone short of its goal,
-                // for `stall_ticks`. On a folded backtrack path (the chain bent back on itself)
-                // goals one arc spacing apart can lie closer than d_min: the MPC holds the two
-                // drones d_min apart and neither reaches its goal, so the goals never advance.
-                // The chain has then reeled in as far as it can and the second path following
-                // starts from where it stands.
-                let on_goals = (0..free).all(|i| (pos[i] - goals[i]).norm() < p.goal_tolerance);
-                if !on_goals && at_rest(obs.states, p.rest_speed) {
-                    *stall += 1;
-                } else {
-                    *stall = 0;
-                }
-                let by_stall = p.stall_ticks > 0 && *stall >= p.stall_ticks;
-                if by_triangle.is_some() || by_distance || by_stall {
-                    let how = if by_triangle.is_some() {
-                        BacktrackExit::Triangle
-                    } else if by_distance {
-                        BacktrackExit::Distance
-                    } else {
-                        BacktrackExit::Stall
-                    };
-                    if let Some(rec) = self.phases.last_mut() {
-                        rec.backtrack_exit_tick = Some(obs.tick);
-                        rec.backtrack_exit = Some(how);
-                    }
-                    // Second path following (3.68-3.70) of the free drones from the anchor; the
-                    // held drones keep their targets (C*_i = P_i).
-                    self.held = pos.to_vec();
-                    self.held[free..].copy_from_slice(&cstar[free..]);
-                    self.stage = Stage::Follow(match by_triangle {
-                        Some(j) => following(&self.cfg, pos, &cstar, free, Some(j)),
-                        None => resume,
-                    });
-                    return None;
-                }
-                if on_goals {
-                    for i in 0..free {
-                        t[i] = (t[i] + p.v_backtrack).min(caps[i]);
-                    }
-                    *advanced = true;
-                }
-                Some(goals)
-            }
+            } => self.advance_backtrack(path, t, caps, *free, advanced, stall, obs, pos, &p),
+        };
+        if matches!(self.stage, Stage::Taken) {
+            self.stage = stage;
         }
+        goals
     }
 
-    /// The `Plan` stage: the next target planned (asynchronously in real time), and the
-    /// strategy chosen; `None` when the stage changed.
-    fn advance_plan(
+    /// The `Blocked` stage: hold `goals` until at rest, then replan around the map (within
+    /// `max_replans`) or give the target up.
+    fn advance_blocked(
         &mut self,
         obs: &Observation<'_>,
         pos: &[Vec2],
-        planner: &mut dyn FnMut(&PlanQuery) -> Option<PlanAnswer>,
+        goals: &[Vec2],
+        stalled: bool,
         p: &Params,
     ) -> Option<Vec<Vec2>> {
-        let nd = pos.len();
-        let Some(&target) = self.cfg.targets.get(self.mission_index) else {
-            self.outcome = Some(self.given_up.unwrap_or(Outcome::Completed));
-            self.stage = Stage::Done;
-            return Some(pos.to_vec());
-        };
-        let around = self.replanning;
-        // Beyond the thesis, with a map, the first target is planned as every later
-        // one (3.53: the fewest free drones from where the chain stands, the strategy
-        // by the triangle method) rather than by the first problem (every drone free,
-        // path following along Γ from the GS): a chain that starts anywhere moves only
-        // the drones it must (issue 18's first approach).
-        let first = self.mission_index == 0 && !around;
-        let replan = !first || self.map.is_some();
-        // The answer solved before tick 0 stands in for the first plan (made from the
-        // initial chain, with no map yet).
-        let offline = if first { self.offline.take() } else { None };
-        // The query is made once; while its answer is not in, it is asked again as it
-        // was, and the chain holds where it stood.
-        let mut pending = match self.pending.take() {
-            Some(w) => w,
-            None => {
-                let mapped: Vec<[f64; 5]> = match (&self.map, replan) {
-                    (Some(map), true) if offline.is_none() => map
-                        .obstacles_near(
-                            &Chain {
-                                drones: pos,
-                                ground_station: self.cfg.ground_station,
-                            },
-                            &[pos[0], target],
-                            MAX_MAPPED,
-                        )
-                        .iter()
-                        .map(ellipse_row)
-                        .collect(),
-                    _ => Vec::new(),
-                };
-                Pending {
-                    query: PlanQuery {
-                        current: pos.to_vec(),
-                        target,
-                        replan,
-                        mapped,
-                    },
-                    hold: pos.to_vec(),
-                    answer: offline,
-                }
-            }
-        };
-        let Some(answer) = pending.answer.clone().or_else(|| planner(&pending.query)) else {
-            return Some(self.wait_for(pending));
-        };
-        pending.answer = Some(answer.clone());
-        let failed = |a: &PlanAnswer| !a.solved || a.configuration.len() != nd;
-        // Not admissible around what has been seen: is it without the map (the known
-        // obstacles only)? Asked as a second query, answered asynchronously too.
-        let without_map = if failed(&answer) && !pending.query.mapped.is_empty() {
-            let q = PlanQuery {
-                mapped: Vec::new(),
-                ..pending.query.clone()
-            };
-            match planner(&q) {
-                Some(a) => Some(a),
-                None => return Some(self.wait_for(pending)),
-            }
+        let goals = goals.to_vec();
+        let why = if stalled {
+            "stalled short of its goals"
         } else {
-            None
+            "blocked by an obstacle on the path"
         };
-        self.replanning = false;
-        let mapped = pending.query.mapped;
-        let pos = pending.hold.as_slice();
-        if !mapped.is_empty() {
-            self.tick_mapped = mapped.clone();
-        }
-        if failed(&answer) {
-            // Not admissible around what has been seen but admissible without it (the
-            // known map only): the seen obstacles block the target, the run ends
-            // `blocked` with the planner's statement. Not even then: beyond reach.
-            let in_map = without_map.as_ref().is_some_and(|a| !failed(a));
-            let (outcome, note) = if in_map {
+        if at_rest(obs.states, p.rest_speed) {
+            let replan = self.map.is_some() && self.replans < self.cfg.max_replans;
+            if replan {
+                // Beyond the thesis: plan again for the same target, around what the
+                // LiDARs have seen, from the chain at rest.
+                self.replans += 1;
+                self.replans_total += 1;
                 let note = format!(
-                    "blocked: no admissible configuration in the map ({} mapped obstacles; {})",
-                    mapped.len(),
-                    answer.message
+                    "{why}: replan {} of {} around the map",
+                    self.replans, self.cfg.max_replans
                 );
-                (Outcome::Blocked, note)
-            } else {
-                (Outcome::Infeasible, answer.message)
-            };
-            self.phases.push(PhaseRecord {
-                target: [target.x, target.y],
-                free_drones: answer.free,
-                strategy: "none".into(),
-                reached: false,
-                end_tick: obs.tick,
-                configuration: answer.configuration.iter().map(|c| [c.x, c.y]).collect(),
-                start_tick: obs.tick,
-                backtrack_exit_tick: None,
-                backtrack_exit: None,
-                note,
-                mapped,
-                target_index: self.mission_index,
-                outcome: None,
-            });
-            self.give_up(outcome, pos);
-            return self.outcome.is_some().then(|| pos.to_vec());
-        }
-        let cstar = answer.configuration.clone();
-        let free = answer.free.clamp(1, nd);
-        self.held = pos.to_vec();
-        self.config_star = Some(cstar.clone());
-        // The triangle method against the map too: a triangle with a reading seen on
-        // an earlier tick is not free either.
-        let seen: Vec<Vec2> = match &self.map {
-            Some(map) => obs.hits.iter().chain(map.points()).copied().collect(),
-            None => obs.hits.to_vec(),
-        };
-        self.strategy = if replan {
-            strategy::choose(&strategy::ChoiceInput {
-                positions: pos,
-                targets: &cstar,
-                ground_station: self.cfg.ground_station,
-                free,
-                hits: &seen,
-                tether_max: p.tether_max,
-            })
-        } else {
-            Strategy::PathFollow
-        };
-        self.phases.push(PhaseRecord {
-            target: [target.x, target.y],
-            free_drones: free,
-            strategy: self.strategy.name(),
-            reached: false,
-            end_tick: obs.tick,
-            configuration: cstar.iter().map(|c| [c.x, c.y]).collect(),
-            start_tick: obs.tick,
-            backtrack_exit_tick: None,
-            backtrack_exit: None,
-            note: String::new(),
-            mapped,
-            target_index: self.mission_index,
-            outcome: None,
-        });
-        self.stage = match self.strategy.clone() {
-            Strategy::PathFollow => Stage::Follow(following(&self.cfg, pos, &cstar, free, None)),
-            Strategy::DirectFollow(_) => Stage::Sequence {
-                order: (0..free).collect(),
-                current: usize::MAX,
-                stall: 0,
-            },
-            Strategy::Sequence(moves) => Stage::Sequence {
-                order: moves.iter().map(|Move(d)| *d).collect(),
-                current: 0,
-                stall: 0,
-            },
-            Strategy::Backtrack(nf) => {
-                let nf = nf.clamp(1, nd);
-                let path = backtrack_path(
-                    &pos[..nf],
-                    if nf < nd {
-                        pos[nf]
-                    } else {
-                        self.cfg.ground_station
-                    },
-                    p.tau,
-                );
-                // Each free drone starts at its own vertex of the path and the chain reels
-                // in along itself: arc spacing is kept, so no tether lengthens, and the
-                // path is the current tether line, inside the current polygons. Caps keep
-                // one goal spacing between drones at the anchor end.
-                let t: Vec<usize> = (0..nf).map(|i| path.vertex_index[i]).collect();
-                let mut caps = vec![0; nf];
-                let mut cap = path.last_index();
-                for i in (0..nf).rev() {
-                    cap = cap.saturating_sub(p.goal_spacing).max(t[i]);
-                    caps[i] = cap;
-                }
-                Stage::Backtrack {
-                    path,
-                    t,
-                    caps,
-                    free: nf,
-                    advanced: false,
-                    stall: 0,
-                }
+                self.close_phase(obs.tick, false, &note);
+                self.replanning = true;
+                self.stage = Stage::Plan;
+                return None;
             }
-        };
-        None
+            let note = if self.map.is_some() {
+                format!(
+                    "{why} after {} replans ([mission] max_replans)",
+                    self.replans
+                )
+            } else {
+                "blocked by an obstacle on the path".to_string()
+            };
+            self.close_phase(obs.tick, false, &note);
+            self.give_up(Outcome::Blocked, pos);
+            // The mission goes on to the next target (run again) unless it has ended.
+            self.outcome?;
+        }
+        Some(goals)
     }
 
     fn finish_phase(&mut self, tick: u64) {
@@ -1268,95 +831,6 @@ impl Supervisor {
     }
 }
 
-/// Path following of the first `free` drones (3.36 / 3.68) along the path from `start` (the
-/// GS, or the held drone `free + 1` after a `backtrack_free`) through C*_free .. C*_1; the
-/// other drones hold. With `reachable = Some(j)` (a backtrack ended because the leader can
-/// reach C*_j, 3.69) the leader's goal starts at the sample before C*_j and the others behind
-/// it; otherwise the indices best match the current positions (3.36, 3.70).
-fn following(
-    cfg: &SupervisorConfig,
-    pos: &[Vec2],
-    cstar: &[Vec2],
-    free: usize,
-    reachable: Option<usize>,
-) -> Following {
-    let nd = pos.len();
-    let free = free.clamp(1, nd);
-    let start = if free < nd {
-        cstar[free]
-    } else {
-        cfg.ground_station
-    };
-    let mut vertices = vec![start];
-    vertices.extend(cstar[..free].iter().rev());
-    let path = Path::sample(&vertices, cfg.params.tau);
-    // Drone i's target C*_i is vertex free - i; held drones are capped at their own target.
-    let caps: Vec<usize> = (0..nd)
-        .map(|i| {
-            if i < free {
-                path.vertex_index[free - i]
-            } else {
-                0
-            }
-        })
-        .collect();
-    let spacing = cfg.params.goal_spacing;
-    let mut t = match reachable {
-        Some(j) if j < free => {
-            let before = caps[j].saturating_sub(1);
-            (0..nd)
-                .map(|i| before.saturating_sub(spacing * i).min(caps[i]))
-                .collect()
-        }
-        _ => {
-            let mut t = initial_indices(&path, &pos[..free], &caps[..free], spacing);
-            t.resize(nd, 0);
-            t
-        }
-    };
-    t.truncate(nd);
-    Following {
-        path,
-        t,
-        caps,
-        moving: (0..nd).map(|i| i < free).collect(),
-        gather: Some(pos.to_vec()),
-        last_goals: None,
-        stall: 0,
-        stalls: 0,
-    }
-}
-
-/// Margin, m, below `tether_max` within which a gathering drone may hold while the drone ahead
-/// goes to its goal.
-pub const GATHER_TETHER_MARGIN: f64 = 0.5;
-
-/// Extra distance, m, beyond `d_min` kept between the goals of consecutive drones.
-pub const GOAL_SEPARATION: f64 = 0.2;
-
-/// Advances the goal index `t` (up to `cap`) until its sample is at least `min_dist` from
-/// `other`: goals of consecutive drones closer than `d_min` could never both be reached (the
-/// MPC keeps the drones `d_min` apart) and would stall the path following.
-fn separate(path: &Path, t: &mut usize, cap: usize, other: Vec2, min_dist: f64) {
-    while *t < cap && (path.at(*t) - other).norm() < min_dist {
-        *t += 1;
-    }
-}
-
-/// [`separate`] from every point of `others`: advances `t` (up to `cap`) until its sample is
-/// at least `min_dist` from each of them.
-fn separate_all(path: &Path, t: &mut usize, cap: usize, others: &[Vec2], min_dist: f64) {
-    loop {
-        let before = *t;
-        for &o in others {
-            separate(path, t, cap, o, min_dist);
-        }
-        if *t == before {
-            return;
-        }
-    }
-}
-
 /// Every drone within `target_tolerance` of its C* and slower than `rest_speed` per axis.
 fn reached(pos: &[Vec2], cstar: &[Vec2], states: &[DroneState], p: &Params) -> bool {
     pos.iter()
@@ -1384,13 +858,13 @@ pub fn obstacle_check(pos: &[Vec2], goals: &[Vec2], gs: Vec2, hits: &[Vec2], p: 
     hits.iter().any(|&h| point_in_triangle(h, g1, p1p, p2))
 }
 
-/// The backtrack path (3.65): from P1 through the free drones' positions to `anchor` (drone
-/// NF+1, or the GS for backtrack_Nd), sampled every `tau`.
-pub fn backtrack_path(free_positions: &[Vec2], anchor: Vec2, tau: f64) -> Path {
-    let mut vertices: Vec<Vec2> = free_positions.to_vec();
-    vertices.push(anchor);
-    Path::sample(&vertices, tau)
-}
+mod backtrack;
+mod follow;
+mod plan;
+
+pub use backtrack::backtrack_path;
+use follow::{following, separate_all};
+pub use follow::{GATHER_TETHER_MARGIN, GOAL_SEPARATION};
 
 #[cfg(test)]
 mod tests;

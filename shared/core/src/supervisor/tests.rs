@@ -1,4 +1,5 @@
 use super::*;
+use crate::supervisor::follow::separate;
 
 fn params() -> Params {
     Params::default()
