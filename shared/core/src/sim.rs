@@ -386,6 +386,52 @@ impl PairOutput {
     }
 }
 
+/// The record of tick `k` at time `t` (design 3.3): the true states, the directive, the
+/// references, the polygons, the MPC's outcome and plan, and the stage times.
+#[allow(clippy::too_many_arguments)] // the tick's parts, each from a different stage
+fn tick_record(
+    k: u64,
+    t: f64,
+    truth: &[DroneState],
+    directive: &Directive,
+    references: &[Vec2],
+    polygons: &[ConvexPolygon],
+    out: &crate::mpc::MpcOutput,
+    times: StageTimes,
+) -> TickRecord {
+    let v2 = |v: &Vec2| [v.x, v.y];
+    TickRecord {
+        tick: k,
+        t,
+        phase: directive.phase,
+        strategy: directive.strategy.clone(),
+        positions: truth.iter().map(|s| v2(&s.p)).collect(),
+        velocities: truth.iter().map(|s| v2(&s.v)).collect(),
+        references: references.iter().map(v2).collect(),
+        goals: directive.goals.iter().map(v2).collect(),
+        targets: directive
+            .targets
+            .as_deref()
+            .unwrap_or(&[])
+            .iter()
+            .map(v2)
+            .collect(),
+        polytopes: polygons
+            .iter()
+            .map(|p| p.vertices.iter().map(v2).collect())
+            .collect(),
+        mpc: out.outcome,
+        predicted: out
+            .plan
+            .states
+            .iter()
+            .map(|st| st.iter().map(|s| [s[0], s[1]]).collect())
+            .collect(),
+        times_ms: times,
+        mapped: directive.mapped.clone(),
+    }
+}
+
 impl Stack {
     /// A stack for a validated scenario, nothing run yet.
     pub fn new(scenario: &Scenario) -> Self {
@@ -617,37 +663,16 @@ impl Stack {
             tick: ms(t_start, t5),
         };
         self.times.push(times);
-        let v2 = |v: &Vec2| [v.x, v.y];
-        let record = TickRecord {
-            tick: k,
-            t: k as f64 * self.scenario.params.ts,
-            phase: directive.phase,
-            strategy: directive.strategy.clone(),
-            positions: truth.iter().map(|s| v2(&s.p)).collect(),
-            velocities: truth.iter().map(|s| v2(&s.v)).collect(),
-            references: references.iter().map(v2).collect(),
-            goals: directive.goals.iter().map(v2).collect(),
-            targets: directive
-                .targets
-                .as_deref()
-                .unwrap_or(&[])
-                .iter()
-                .map(v2)
-                .collect(),
-            polytopes: polygons
-                .iter()
-                .map(|p| p.vertices.iter().map(v2).collect())
-                .collect(),
-            mpc: out.outcome,
-            predicted: out
-                .plan
-                .states
-                .iter()
-                .map(|st| st.iter().map(|s| [s[0], s[1]]).collect())
-                .collect(),
-            times_ms: times,
-            mapped: directive.mapped.clone(),
-        };
+        let record = tick_record(
+            k,
+            k as f64 * self.scenario.params.ts,
+            &truth,
+            &directive,
+            &references,
+            &polygons,
+            &out,
+            times,
+        );
         self.last_directive = Some(directive);
         if self.finished.is_none() {
             self.tick += 1;

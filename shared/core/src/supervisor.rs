@@ -863,8 +863,8 @@ mod follow;
 mod plan;
 
 pub use backtrack::backtrack_path;
-use follow::{following, separate_all};
 pub use follow::{GATHER_TETHER_MARGIN, GOAL_SEPARATION};
+use follow::{following, separate_all};
 
 #[cfg(test)]
 mod tests;

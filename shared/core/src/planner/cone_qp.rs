@@ -133,6 +133,29 @@ impl Program {
         Some(sol)
     }
 
+    /// The initial point (coneqp): the least-squares point of the KKT system with W = I, its
+    /// slack and dual shifted into the cones; `(x, s, z)`, `None` when the Newton matrix does
+    /// not factorise.
+    fn initial_point(&self, p: &[f64], q: &[f64]) -> Option<(Vec<f64>, Vec<f64>, Vec<f64>)> {
+        let (m, l) = (self.rows(), self.nonneg);
+        let mut s = vec![0.0; m];
+        let mut z = vec![0.0; m];
+        let ones = Scaling::identity(l, self.socs);
+        let chol = self.newton_matrix(p, &ones)?;
+        let mut rhs: Vec<f64> = q.iter().map(|v| -v).collect();
+        self.gt_add(&self.h, &mut rhs);
+        let x = chol.solve(&rhs);
+        let mut gx = vec![0.0; m];
+        self.g_times(&x, &mut gx);
+        for r in 0..m {
+            s[r] = self.h[r] - gx[r];
+            z[r] = gx[r] - self.h[r];
+        }
+        shift_into_cone(&mut s, l, self.socs);
+        shift_into_cone(&mut z, l, self.socs);
+        Some((x, s, z))
+    }
+
     /// [`Program::solve`] with the cost `(p, q)` in place of the program's (the program's
     /// divided by `1 / unit`): the duality gap is measured relative to the cost, or to `unit`
     /// (1 before the scaling) when smaller.
@@ -147,26 +170,7 @@ impl Program {
         let h_norm = self.h.iter().fold(1.0_f64, |a, v| a.max(v.abs()));
         let q_norm = q.iter().fold(1.0_f64, |a, v| a.max(v.abs()));
 
-        // Initial point (coneqp): the least-squares point of the KKT system with W = I, its
-        // slack and dual shifted into the cones.
-        let mut x;
-        let mut s = vec![0.0; m];
-        let mut z = vec![0.0; m];
-        {
-            let ones = Scaling::identity(l, self.socs);
-            let chol = self.newton_matrix(p, &ones)?;
-            let mut rhs: Vec<f64> = q.iter().map(|v| -v).collect();
-            self.gt_add(&self.h, &mut rhs);
-            x = chol.solve(&rhs);
-            let mut gx = vec![0.0; m];
-            self.g_times(&x, &mut gx);
-            for r in 0..m {
-                s[r] = self.h[r] - gx[r];
-                z[r] = gx[r] - self.h[r];
-            }
-            shift_into_cone(&mut s, l, self.socs);
-            shift_into_cone(&mut z, l, self.socs);
-        }
+        let (mut x, mut s, mut z) = self.initial_point(p, q)?;
 
         let mut rx = vec![0.0; n];
         let mut rz = vec![0.0; m];
