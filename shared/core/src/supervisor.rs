@@ -293,8 +293,10 @@ struct Following {
 /// "replan"`) replans from where the chain stands, as after a fired obstacle check (ours).
 pub const STALLS_BEFORE_REPLAN: usize = 3;
 
+/// What the mission is doing now (the supervisor's state machine; the record's [`Phase`] names
+/// it for the outside). Not a stage of the pipeline: the whole supervisor is one.
 #[derive(Clone, Debug, Serialize, Deserialize)]
-enum Stage {
+enum Task {
     /// Waiting to plan for the target `mission_index`.
     Plan,
     /// Path following to C* with the drones in `Following.moving`.
@@ -329,7 +331,7 @@ enum Stage {
     },
     /// Every drone holds; the mission is over.
     Done,
-    /// Only while [`Supervisor::advance`] has the stage out of the supervisor; never kept.
+    /// Only while [`Supervisor::advance`] has the task out of the supervisor; never kept.
     #[serde(skip)]
     Taken,
 }
@@ -344,7 +346,8 @@ pub struct Supervisor {
     #[serde(skip)]
     cfg: SupervisorConfig,
     mission_index: usize,
-    stage: Stage,
+    #[serde(rename = "stage")]
+    task: Task,
     strategy: Strategy,
     config_star: Option<Vec<Vec2>>,
     /// Positions held by drones that do not move in the current phase.
@@ -416,7 +419,7 @@ impl Supervisor {
         Self {
             cfg,
             mission_index: 0,
-            stage: Stage::Plan,
+            task: Task::Plan,
             strategy: Strategy::PathFollow,
             config_star: None,
             held: Vec::new(),
@@ -464,7 +467,7 @@ impl Supervisor {
     /// does not call the planner, so the control loop never waits for the offline planner.
     pub fn offline_query(&self, initial: &[Vec2]) -> Option<PlanQuery> {
         let target = *self.cfg.targets.first()?;
-        let fresh = matches!(self.stage, Stage::Plan)
+        let fresh = matches!(self.task, Task::Plan)
             && self.mission_index == 0
             && self.phases.is_empty()
             && self.offline.is_none();
@@ -527,7 +530,7 @@ impl Supervisor {
             self.close_phase(tick, false, outcome.name());
             self.end_target(outcome);
             self.outcome = Some(outcome);
-            self.stage = Stage::Done;
+            self.task = Task::Done;
         }
     }
 
@@ -561,7 +564,7 @@ impl Supervisor {
         if self.outcome.is_none() && obs.tick >= self.cfg.max_ticks {
             self.stop(Outcome::Timeout, obs.tick);
         }
-        // A stage may hand over to another within the same tick (plan -> follow, ...); the loop
+        // A task may hand over to another within the same tick (plan -> follow, ...); the loop
         // is bounded because every hand-over moves forward in the mission.
         self.watch(obs.tick, &positions);
         let mut goals = None;
@@ -595,8 +598,8 @@ impl Supervisor {
             return goals;
         };
         if !matches!(
-            self.stage,
-            Stage::Follow(_) | Stage::Sequence { .. } | Stage::Backtrack { .. }
+            self.task,
+            Task::Follow(_) | Task::Sequence { .. } | Task::Backtrack { .. }
         ) || goals.len() != pos.len()
             || pos.is_empty()
         {
@@ -640,10 +643,10 @@ impl Supervisor {
         };
         let to_cstar: f64 = pos.iter().zip(cstar).map(|(a, b)| (a - b).norm()).sum();
         // A backtrack moves away from C* on purpose: its progress is its goal indices alone.
-        let (nearest, furthest) = match &self.stage {
-            Stage::Follow(f) => (to_cstar, f.t.iter().sum()),
-            Stage::Sequence { .. } => (to_cstar, 0),
-            Stage::Backtrack { t, .. } => (f64::MAX, t.iter().sum()),
+        let (nearest, furthest) = match &self.task {
+            Task::Follow(f) => (to_cstar, f.t.iter().sum()),
+            Task::Sequence { .. } => (to_cstar, 0),
+            Task::Backtrack { t, .. } => (f64::MAX, t.iter().sum()),
             _ => return,
         };
         let w = &mut self.watch;
@@ -661,7 +664,7 @@ impl Supervisor {
             w.furthest = w.furthest.max(furthest);
             w.since = tick;
         } else if tick.saturating_sub(w.since) >= WATCH_TICKS {
-            self.stage = Stage::Blocked {
+            self.task = Task::Blocked {
                 goals: pos.to_vec(),
                 stalled: true,
             };
@@ -669,20 +672,20 @@ impl Supervisor {
     }
 
     fn phase(&self) -> Phase {
-        match &self.stage {
-            Stage::Plan => Phase::Planning,
-            Stage::Follow(_) if self.mission_index == 0 => Phase::PathFollow,
-            Stage::Follow(_) | Stage::Sequence { .. } => Phase::Follow,
-            Stage::Backtrack { .. } => Phase::Backtrack,
-            Stage::Blocked { .. } => Phase::Blocked,
-            Stage::Done | Stage::Taken => Phase::Done,
+        match &self.task {
+            Task::Plan => Phase::Planning,
+            Task::Follow(_) if self.mission_index == 0 => Phase::PathFollow,
+            Task::Follow(_) | Task::Sequence { .. } => Phase::Follow,
+            Task::Backtrack { .. } => Phase::Backtrack,
+            Task::Blocked { .. } => Phase::Blocked,
+            Task::Done | Task::Taken => Phase::Done,
         }
     }
 
     /// Advances the mission by one tick from `obs` (`pos` the drones' positions): the goals of
-    /// this tick, or `None` when the stage changed (the caller advances again). Each stage has
-    /// its method; the stage is taken out of `self` while it advances and put back unless the
-    /// method moved the mission to another stage.
+    /// this tick, or `None` when the task changed (the caller advances again). Each task has
+    /// its method; the task is taken out of `self` while it advances and put back unless the
+    /// method moved the mission to another task.
     fn advance(
         &mut self,
         obs: &Observation<'_>,
@@ -690,23 +693,21 @@ impl Supervisor {
         planner: &mut dyn FnMut(&PlanQuery) -> Option<PlanAnswer>,
     ) -> Option<Vec<Vec2>> {
         let p = self.cfg.params.clone();
-        let mut stage = std::mem::replace(&mut self.stage, Stage::Taken);
-        let goals = match &mut stage {
-            Stage::Done | Stage::Taken => Some(self.last_goals.clone()),
-            Stage::Blocked { goals, stalled } => {
-                self.advance_blocked(obs, pos, goals, *stalled, &p)
-            }
-            Stage::Plan => {
-                self.stage = Stage::Plan;
+        let mut task = std::mem::replace(&mut self.task, Task::Taken);
+        let goals = match &mut task {
+            Task::Done | Task::Taken => Some(self.last_goals.clone()),
+            Task::Blocked { goals, stalled } => self.advance_blocked(obs, pos, goals, *stalled, &p),
+            Task::Plan => {
+                self.task = Task::Plan;
                 self.advance_plan(obs, pos, planner, &p)
             }
-            Stage::Follow(f) => self.advance_follow(f, obs, pos, &p),
-            Stage::Sequence {
+            Task::Follow(f) => self.advance_follow(f, obs, pos, &p),
+            Task::Sequence {
                 order,
                 current,
                 stall,
             } => self.advance_sequence(order, current, stall, obs, pos, &p),
-            Stage::Backtrack {
+            Task::Backtrack {
                 path,
                 t,
                 caps,
@@ -715,13 +716,13 @@ impl Supervisor {
                 stall,
             } => self.advance_backtrack(path, t, caps, *free, advanced, stall, obs, pos, &p),
         };
-        if matches!(self.stage, Stage::Taken) {
-            self.stage = stage;
+        if matches!(self.task, Task::Taken) {
+            self.task = task;
         }
         goals
     }
 
-    /// The `Blocked` stage: hold `goals` until at rest, then replan around the map (within
+    /// The `Blocked` task: hold `goals` until at rest, then replan around the map (within
     /// `max_replans`) or give the target up.
     fn advance_blocked(
         &mut self,
@@ -750,7 +751,7 @@ impl Supervisor {
                 );
                 self.close_phase(obs.tick, false, &note);
                 self.replanning = true;
-                self.stage = Stage::Plan;
+                self.task = Task::Plan;
                 return None;
             }
             let note = if self.map.is_some() {
@@ -775,7 +776,7 @@ impl Supervisor {
         self.replans = 0;
         self.held = self.config_star.clone().unwrap_or_default();
         self.mission_index += 1;
-        self.stage = Stage::Plan;
+        self.task = Task::Plan;
     }
 
     /// Keeps `pending` for the next tick (its answer is not in) and returns the positions the
@@ -794,7 +795,7 @@ impl Supervisor {
         match self.cfg.on_unreachable {
             OnUnreachable::End => {
                 self.outcome = Some(outcome);
-                self.stage = Stage::Done;
+                self.task = Task::Done;
             }
             OnUnreachable::Next => {
                 self.given_up.get_or_insert(outcome);
@@ -802,7 +803,7 @@ impl Supervisor {
                 self.replanning = false;
                 self.held = pos.to_vec();
                 self.mission_index += 1;
-                self.stage = Stage::Plan;
+                self.task = Task::Plan;
             }
         }
     }

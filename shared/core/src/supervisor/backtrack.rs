@@ -1,12 +1,12 @@
-//! The `Backtrack` stage (3.65-3.66): the free drones reel in along the tether line and the
+//! The `Backtrack` task (3.65-3.66): the free drones reel in along the tether line and the
 //! exits by distance, triangle or stall start the second path following.
 
 use super::*;
 
 impl Supervisor {
-    /// The `Backtrack` stage (3.65-3.66): the free drones reel in along `path`; it ends by
+    /// The `Backtrack` task (3.65-3.66): the free drones reel in along `path`; it ends by
     /// distance, by triangle or by stall, and the second path following starts.
-    #[allow(clippy::too_many_arguments)] // the stage's fields, borrowed apart from `self`
+    #[allow(clippy::too_many_arguments)] // the task's fields, borrowed apart from `self`
     pub(super) fn advance_backtrack(
         &mut self,
         path: &Path,
@@ -84,7 +84,7 @@ impl Supervisor {
             // held drones keep their targets (C*_i = P_i).
             self.held = pos.to_vec();
             self.held[free..].copy_from_slice(&cstar[free..]);
-            self.stage = Stage::Follow(match by_triangle {
+            self.task = Task::Follow(match by_triangle {
                 Some(j) => following(&self.cfg, pos, &cstar, free, Some(j)),
                 None => resume,
             });

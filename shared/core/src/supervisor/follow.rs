@@ -1,10 +1,10 @@
-//! The `Follow` and `Sequence` stages: path following towards C* (the gathering, the goals
+//! The `Follow` and `Sequence` tasks: path following towards C* (the gathering, the goals
 //! kept clear of each other, the stalls) and the moves of the follow strategies.
 
 use super::*;
 
 impl Supervisor {
-    /// The `Follow` stage: path following towards C* (the gathering first), the stalls, the
+    /// The `Follow` task: path following towards C* (the gathering first), the stalls, the
     /// obstacle check, and the phase's end on C*.
     pub(super) fn advance_follow(
         &mut self,
@@ -101,7 +101,7 @@ impl Supervisor {
         if stalled && self.map.is_some() && f.gather.is_none() {
             f.stalls += 1;
             if at_caps || f.stalls >= STALLS_BEFORE_REPLAN {
-                self.stage = Stage::Blocked {
+                self.task = Task::Blocked {
                     goals: pos.to_vec(),
                     stalled: true,
                 };
@@ -117,7 +117,7 @@ impl Supervisor {
         }
         f.last_goals = Some(goals.clone());
         if obstacle_check(pos, &goals, self.cfg.ground_station, obs.hits, p) {
-            self.stage = Stage::Blocked {
+            self.task = Task::Blocked {
                 goals: pos.to_vec(),
                 stalled: false,
             };
@@ -135,7 +135,7 @@ impl Supervisor {
         Some(goals)
     }
 
-    /// The `Sequence` stage: each move of a sequence strategy in order (or every free drone at
+    /// The `Sequence` task: each move of a sequence strategy in order (or every free drone at
     /// once for a direct follow).
     pub(super) fn advance_sequence(
         &mut self,
@@ -157,7 +157,7 @@ impl Supervisor {
         }
         if self.map.is_some() && p.stall_ticks > 0 && *stall >= p.stall_ticks * STALLS_BEFORE_REPLAN
         {
-            self.stage = Stage::Blocked {
+            self.task = Task::Blocked {
                 goals: pos.to_vec(),
                 stalled: true,
             };
@@ -169,7 +169,7 @@ impl Supervisor {
                 goals[d] = cstar[d];
             }
             if obstacle_check(pos, &goals, self.cfg.ground_station, obs.hits, p) {
-                self.stage = Stage::Blocked {
+                self.task = Task::Blocked {
                     goals: pos.to_vec(),
                     stalled: false,
                 };
@@ -186,7 +186,7 @@ impl Supervisor {
             goals[d] = cstar[d];
         }
         if obstacle_check(pos, &goals, self.cfg.ground_station, obs.hits, p) {
-            self.stage = Stage::Blocked {
+            self.task = Task::Blocked {
                 goals: pos.to_vec(),
                 stalled: false,
             };

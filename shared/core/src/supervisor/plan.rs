@@ -1,11 +1,11 @@
-//! The `Plan` stage: the next target's query (with the mapped obstacles), its answer, the
-//! strategy by the triangle method, and the stage it starts.
+//! The `Plan` task: the next target's query (with the mapped obstacles), its answer, the
+//! strategy by the triangle method, and the task it starts.
 
 use super::*;
 
 impl Supervisor {
-    /// The `Plan` stage: the next target planned (asynchronously in real time), and the
-    /// strategy chosen; `None` when the stage changed.
+    /// The `Plan` task: the next target planned (asynchronously in real time), and the
+    /// strategy chosen; `None` when the task changed.
     pub(super) fn advance_plan(
         &mut self,
         obs: &Observation<'_>,
@@ -16,7 +16,7 @@ impl Supervisor {
         let nd = pos.len();
         let Some(&target) = self.cfg.targets.get(self.mission_index) else {
             self.outcome = Some(self.given_up.unwrap_or(Outcome::Completed));
-            self.stage = Stage::Done;
+            self.task = Task::Done;
             return Some(pos.to_vec());
         };
         let around = self.replanning;
@@ -131,7 +131,7 @@ impl Supervisor {
             target_index: self.mission_index,
             outcome: None,
         });
-        self.stage = self.stage_of(pos, &cstar, free, p);
+        self.task = self.task_of(pos, &cstar, free, p);
         None
     }
 
@@ -171,18 +171,18 @@ impl Supervisor {
         }
     }
 
-    /// The first stage of the strategy just chosen (`self.strategy`) from `pos` towards
+    /// The first task of the strategy just chosen (`self.strategy`) from `pos` towards
     /// `cstar` with `free` free drones.
-    pub(super) fn stage_of(&self, pos: &[Vec2], cstar: &[Vec2], free: usize, p: &Params) -> Stage {
+    pub(super) fn task_of(&self, pos: &[Vec2], cstar: &[Vec2], free: usize, p: &Params) -> Task {
         let nd = pos.len();
         match self.strategy.clone() {
-            Strategy::PathFollow => Stage::Follow(following(&self.cfg, pos, cstar, free, None)),
-            Strategy::DirectFollow(_) => Stage::Sequence {
+            Strategy::PathFollow => Task::Follow(following(&self.cfg, pos, cstar, free, None)),
+            Strategy::DirectFollow(_) => Task::Sequence {
                 order: (0..free).collect(),
                 current: usize::MAX,
                 stall: 0,
             },
-            Strategy::Sequence(moves) => Stage::Sequence {
+            Strategy::Sequence(moves) => Task::Sequence {
                 order: moves.iter().map(|Move(d)| *d).collect(),
                 current: 0,
                 stall: 0,
@@ -209,7 +209,7 @@ impl Supervisor {
                     cap = cap.saturating_sub(p.goal_spacing).max(t[i]);
                     caps[i] = cap;
                 }
-                Stage::Backtrack {
+                Task::Backtrack {
                     path,
                     t,
                     caps,
