@@ -16,6 +16,7 @@
 use clap::Parser;
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 use stem_core::sim::FaultRecord;
 use stem_msgs::{
@@ -26,7 +27,7 @@ use stem_runtime::relay::{
     ANNOUNCE_EVERY_MS, Announce, HOST_TIMEOUT_MS, PublisherId, RawIn, RawOut, TopicCounts,
     TopicWatch, announce_key, data_key, from_bytes, parse_key, plan, plan_key, to_bytes,
 };
-use stem_runtime::{Bus, Ipc, Result, RuntimeError, StageArgs, Wake, wait, waitset};
+use stem_runtime::{Bus, Ipc, Result, RuntimeError, StageArgs, Waiter, Wake, wait, waitset};
 use zenoh::Wait;
 
 /// Bridge of one host of a multi-host STEM process graph, over Zenoh.
@@ -537,78 +538,142 @@ fn planner_side(run: &str, host: &str, shared: &Mutex<Shared>) -> Result<()> {
         })?;
     }
 }
+/// Starts the thread `name` running `side` on the shared state; an error of it, prefixed with
+/// `what`, is left in [`Shared::failed`] and stops the bridge.
+fn spawn_side(
+    name: &str,
+    role: &str,
+    shared: &Arc<Mutex<Shared>>,
+    what: &'static str,
+    side: impl FnOnce(&Mutex<Shared>) -> Result<()> + Send + 'static,
+) -> Result<JoinHandle<()>> {
+    let shared = Arc::clone(shared);
+    std::thread::Builder::new()
+        .name(name.into())
+        .spawn(move || {
+            if let Err(e) = side(&shared) {
+                let mut s = lock(&shared);
+                s.failed = Some(format!("{what}{e}"));
+                s.stop = true;
+            }
+        })
+        .map_err(|e| RuntimeError::Ipc(format!("{role}: thread: {e}")))
+}
 
-fn run(cli: &Cli) -> Result<()> {
-    let sc = cli.stage.scenario()?;
-    let host = cli.host.as_str();
-    stem_runtime::set_domain(host)?;
-    let run = cli.stage.run.as_str();
-    let role = format!("bridge-{host}");
-    let bus = Bus::new(run, &role)?;
-    let topics = topics(&sc);
-    let mut ports: Vec<Box<dyn Proxies>> = topics
+/// How a round of the main thread's loop (one wait set over the proxies) ended.
+enum Round {
+    /// The proxies are to be resized to these counts per topic (then a new round).
+    Resize(BTreeMap<String, usize>),
+    /// The bridge leaves, with this result (after its goodbye).
+    Leave(Result<()>),
+}
+
+/// The proxy subscribers' counts per topic, `pl.proxies`, when they differ from those of
+/// `ports`.
+fn resize_to(
+    ports: &[Box<dyn Proxies>],
+    pl: &stem_runtime::relay::Plan,
+) -> Option<BTreeMap<String, usize>> {
+    let want: BTreeMap<String, usize> = ports
         .iter()
-        .map(|t| typed!(t.as_str(), proxies_of(&bus, t)))
-        .collect::<Result<_>>()?;
-    let (mut link, sub) = Link::open(cli, run, host, &topics)?;
-    let shared = Arc::new(Mutex::new(Shared {
-        session: Some(link.session.clone()),
-        generation: 1,
-        ..Shared::default()
-    }));
-    let mut cut = cli.stage.stall;
-    let inbound_thread = {
-        let shared = Arc::clone(&shared);
-        let (run, host) = (run.to_string(), host.to_string());
-        std::thread::Builder::new()
-            .name("inbound".into())
-            .spawn(move || {
-                if let Err(e) = inbound(&run, &host, sub, &shared) {
-                    let mut s = lock(&shared);
-                    s.failed = Some(e.to_string());
-                    s.stop = true;
-                }
-            })
-            .map_err(|e| RuntimeError::Ipc(format!("{role}: thread: {e}")))?
-    };
-    let plan_thread = {
-        let shared = Arc::clone(&shared);
-        let (run, host) = (run.to_string(), host.to_string());
-        std::thread::Builder::new()
-            .name("planner".into())
-            .spawn(move || {
-                if let Err(e) = planner_side(&run, &host, &shared) {
-                    let mut s = lock(&shared);
-                    s.failed = Some(format!("planner side: {e}"));
-                    s.stop = true;
-                }
-            })
-            .map_err(|e| RuntimeError::Ipc(format!("{role}: thread: {e}")))?
-    };
-    // The links that went silent (heard of no more for HOST_TIMEOUT_MS): host -> the tick
-    // it went silent at; and the closed events. The physics' host reports each once it is
-    // over, and those still open with the run's end.
-    let mut silent: BTreeMap<String, u64> = BTreeMap::new();
-    let mut link_faults: Vec<FaultRecord> = Vec::new();
-    let mut final_seen = false;
-    // The physics runs on this host (it publishes `state` here): this bridge reports the links.
-    let mut physics_here = false;
-    let mut report_out: Option<stem_runtime::Out<ReportMsg>> = None;
-    let mut reported = false;
-    let mut seq = 0u64;
-    let mut last: Option<(BTreeMap<String, TopicCounts>, bool, Instant)> = None;
-    let mut had_stages = false;
-    let mut last_care = Instant::now() - Duration::from_secs(1);
-    let mut last_nodes = Instant::now() - Duration::from_secs(1);
-    let mut alone_since: Option<Instant> = None;
-    let result: Result<()> = 'outer: loop {
+        .map(|p| {
+            (
+                p.topic().to_string(),
+                pl.proxies.get(p.topic()).copied().unwrap_or(0),
+            )
+        })
+        .collect();
+    ports
+        .iter()
+        .any(|p| want.get(p.topic()) != Some(&p.len()))
+        .then_some(want)
+}
+
+/// This host's counts of every topic, the bridge's own ports left out (`opened`: the topics
+/// re-published here).
+fn local_counts(
+    ports: &[Box<dyn Proxies>],
+    opened: &BTreeMap<String, PublisherId>,
+) -> BTreeMap<String, TopicCounts> {
+    let mut local = BTreeMap::new();
+    for p in ports {
+        let (np, ns) = p.counts();
+        let own = usize::from(opened.contains_key(p.topic()));
+        local.insert(
+            p.topic().to_string(),
+            TopicCounts {
+                pubs: np.saturating_sub(own),
+                subs: ns.saturating_sub(p.len()),
+                cover: Default::default(),
+            },
+        );
+    }
+    local
+}
+
+/// The main thread's side: this domain to Zenoh (the proxies' samples), the host's
+/// announcements, the links' faults, and when to leave.
+struct Outbound<'a> {
+    /// The command line.
+    cli: &'a Cli,
+    /// The bus of this host.
+    bus: &'a Bus,
+    /// The run.
+    run: &'a str,
+    /// The host this bridge serves.
+    host: &'a str,
+    /// `bridge-HOST`.
+    role: &'a str,
+    /// The topics of the run.
+    topics: &'a [String],
+    /// What the threads share.
+    shared: &'a Mutex<Shared>,
+    /// The Zenoh session in use.
+    link: Link,
+    /// `--stall TICK:MS`: the cut still to come.
+    cut: Option<stem_runtime::Stall>,
+    /// The links that went silent (heard of no more for HOST_TIMEOUT_MS): host -> the tick
+    /// it went silent at.
+    silent: BTreeMap<String, u64>,
+    /// The closed link faults not reported yet. The physics' host reports each once it is
+    /// over, and those still open with the run's end.
+    link_faults: Vec<FaultRecord>,
+    /// The physics' final state has gone through.
+    final_seen: bool,
+    /// The physics runs on this host (it publishes `state` here): this bridge reports the
+    /// links.
+    physics_here: bool,
+    /// The report publisher, opened on the first link report.
+    report_out: Option<stem_runtime::Out<ReportMsg>>,
+    /// The links have been reported with the run's end.
+    reported: bool,
+    /// The sequence number of the next announcement.
+    seq: u64,
+    /// The last announcement's counts and planner flag, and when it went.
+    last: Option<(BTreeMap<String, TopicCounts>, bool, Instant)>,
+    /// The host has had stages of the run.
+    had_stages: bool,
+    /// The last housekeeping.
+    last_care: Instant,
+    /// The last look at the host's stages.
+    last_nodes: Instant,
+    /// Since when the host has had no stage left.
+    alone_since: Option<Instant>,
+}
+
+impl Outbound<'_> {
+    /// One round: a wait set over the wake-ups of `ports` (and a 20 ms interval), waited on
+    /// until the proxies are to be resized or the bridge leaves. An error here ends the
+    /// bridge at once (no goodbye).
+    fn round(&mut self, ports: &[Box<dyn Proxies>]) -> Result<Round> {
+        let role = self.role;
         let ws = waitset()?;
         let mut guards = Vec::new();
         // Housekeeping (counts, announcements) every 20 ms, and a wait set never empty.
         let _tick = ws
             .attach_interval(Duration::from_millis(20))
             .map_err(|e| RuntimeError::Ipc(format!("{role}: attach: {e:?}")))?;
-        for p in &ports {
+        for p in ports {
             for l in p.listeners() {
                 guards.push(
                     ws.attach_notification(l)
@@ -616,239 +681,297 @@ fn run(cli: &Cli) -> Result<()> {
                 );
             }
         }
-        let resize: BTreeMap<String, usize> = loop {
-            if wait(&ws, Duration::from_millis(20))? == Wake::Stop {
-                break 'outer Ok(());
+        loop {
+            if let Some(r) = self.wake(&ws, ports)? {
+                return Ok(r);
             }
-            let (skip, failed) = {
-                let s = lock(&shared);
-                (s.opened.clone(), s.failed.clone())
-            };
-            if let Some(f) = failed {
-                break 'outer Err(RuntimeError::Ipc(format!("{role}: inbound: {f}")));
-            }
-            for (p, z) in ports.iter().zip(&link.zpubs) {
-                if p.len() == 0 {
-                    continue;
-                }
-                let mut err = None;
-                let clocked = p.topic() == topic::STATE || p.topic() == topic::TICK;
-                let is_state = p.topic() == topic::STATE;
-                let mut newest = None;
-                let n = p.forward(skip.get(p.topic()).copied(), &mut |b| {
-                    if clocked {
-                        newest = tick_of(b).max(newest);
-                    }
-                    if is_state && from_bytes::<StateMsg>(b).is_some_and(|m| m.done()) {
-                        final_seen = true;
-                    }
-                    if err.is_none()
-                        && let Err(e) = z.put(b.to_vec()).wait()
-                    {
-                        err = Some(zerr("put", e));
-                    }
-                })?;
-                if let Some(e) = err {
-                    break 'outer Err(e);
-                }
-                if n > 0 {
-                    let mut s = lock(&shared);
-                    *s.sent.entry(p.topic().to_string()).or_default() += n as u64;
-                    if let Some(k) = newest {
-                        s.tick = s.tick.max(k);
-                    }
-                }
-            }
-            // `--stall TICK:MS`: the link is cut at TICK for MS ms (the session closed, what
-            // comes meanwhile lost), then a new session is opened.
-            if let Some(c) = cut
-                && lock(&shared).tick >= c.tick
-            {
-                cut = None;
-                eprintln!(
-                    "{role}: the link is cut at tick {} for {} ms (--stall): Zenoh session closed",
-                    lock(&shared).tick,
-                    c.ms
-                );
-                {
-                    let mut s = lock(&shared);
-                    s.session = None;
-                }
-                link.close();
-                let until = Instant::now() + Duration::from_millis(c.ms);
-                while Instant::now() < until {
-                    if bus.termination_requested() {
-                        break 'outer Ok(());
-                    }
-                    std::thread::sleep(Duration::from_millis(10));
-                }
-                let (l, sub) = Link::open(cli, run, host, &topics)?;
-                link = l;
-                let mut s = lock(&shared);
-                s.session = Some(link.session.clone());
-                s.new_sub = Some(sub);
-                s.generation += 1;
-                drop(s);
-                eprintln!("{role}: the link is back (a new Zenoh session)");
-                last = None;
-            }
-            // The physics' host reports the links that went silent, with the run's end.
-            if final_seen && !reported {
-                reported = true;
-                let tick = lock(&shared).tick;
-                for (h, at) in std::mem::take(&mut silent) {
-                    link_faults.push(link_fault(&h, at, None));
-                }
-                if !link_faults.is_empty() {
-                    let v = serde_json::json!({ "role": role, "faults": std::mem::take(&mut link_faults) });
-                    if report_out.is_none() {
-                        report_out = Some(bus.publisher::<ReportMsg>(topic::REPORT)?);
-                    }
-                    if let Some(out) = &report_out {
-                        out.publish_report(tick, &v.to_string())?;
-                    }
-                }
-            }
-            // Housekeeping at most every 20 ms (a sample's wake-up only forwards).
-            if last_care.elapsed() < Duration::from_millis(20) {
-                continue;
-            }
-            last_care = Instant::now();
-            // The host's own counts, the bridge's ports left out (read under the lock, so a
-            // re-publisher being opened is never counted as a stage's).
-            let mut s = lock(&shared);
-            let mut local = BTreeMap::new();
-            for p in &ports {
-                let (np, ns) = p.counts();
-                let own = usize::from(s.opened.contains_key(p.topic()));
-                local.insert(
-                    p.topic().to_string(),
-                    TopicCounts {
-                        pubs: np.saturating_sub(own),
-                        subs: ns.saturating_sub(p.len()),
-                        cover: Default::default(),
-                    },
-                );
-            }
-            // Links gone silent, and back.
-            let tick = s.tick;
-            for (h, (a, at)) in &s.remotes {
-                let quiet = !a.bye && at.elapsed() >= Duration::from_millis(HOST_TIMEOUT_MS);
-                if quiet && !silent.contains_key(h) && !reported {
-                    eprintln!(
-                        "{role}: no word from host `{h}` for {} ms at tick {tick} (link cut or bridge down)",
-                        HOST_TIMEOUT_MS
-                    );
-                    silent.insert(h.clone(), tick);
-                } else if !quiet && let Some(from) = silent.remove(h) {
-                    eprintln!("{role}: host `{h}` heard again at tick {tick}");
-                    link_faults.push(link_fault(h, from, Some(tick)));
-                }
-            }
-            // The physics' host reports each link fault to the recorder once it is over
-            // (the ones still open, with the run's end).
-            let link_report = (physics_here && !link_faults.is_empty() && !reported).then(
-                || serde_json::json!({ "role": role, "faults": std::mem::take(&mut link_faults) }),
-            );
-            let pl = plan(host, &local, &s.live_remotes());
-            for (t, c) in local.iter_mut() {
-                if let Some(cv) = pl.cover.get(t) {
-                    c.cover = cv.clone();
-                }
-            }
-            physics_here = local.get(topic::STATE).is_some_and(|c| c.pubs > 0);
-            s.local = local.clone();
-            let planner = s.planner_here;
-            drop(s);
-            if let Some(v) = link_report {
-                if report_out.is_none() {
-                    report_out = Some(bus.publisher::<ReportMsg>(topic::REPORT)?);
-                }
-                if let Some(out) = &report_out {
-                    out.publish_report(tick, &v.to_string())?;
-                }
-            }
-            let due = last.as_ref().is_none_or(|(l, p, at)| {
-                *l != local
-                    || *p != planner
-                    || at.elapsed() >= Duration::from_millis(ANNOUNCE_EVERY_MS)
-            });
-            if due {
-                let a = Announce {
-                    host: host.to_string(),
-                    seq,
-                    bye: false,
-                    topics: local.clone(),
-                    planner,
-                };
-                seq += 1;
-                let text = serde_json::to_vec(&a).unwrap_or_default();
-                if let Err(e) = link.announcer.put(text).wait() {
-                    break 'outer Err(zerr("announce", e));
-                }
-                last = Some((local, planner, Instant::now()));
-            }
-            let want: BTreeMap<String, usize> = ports
-                .iter()
-                .map(|p| {
-                    (
-                        p.topic().to_string(),
-                        pl.proxies.get(p.topic()).copied().unwrap_or(0),
-                    )
-                })
-                .collect();
-            if ports.iter().any(|p| want.get(p.topic()) != Some(&p.len())) {
-                break want;
-            }
-            // Leave once the host's stages have all gone (looked at every 250 ms).
-            if last_nodes.elapsed() < Duration::from_millis(250) {
-                continue;
-            }
-            last_nodes = Instant::now();
-            let stages = stem_runtime::nodes()
-                .unwrap_or_default()
-                .into_iter()
-                .filter(|n| n.run == run && n.state == "alive" && !n.role.starts_with("bridge-"))
-                .count();
-            if stages > 0 {
-                had_stages = true;
-                alone_since = None;
-            } else if had_stages {
-                let since = *alone_since.get_or_insert_with(Instant::now);
-                if since.elapsed() >= Duration::from_secs(1) {
-                    break 'outer Ok(());
-                }
-            }
-        };
-        drop(_tick);
-        drop(guards);
-        drop(ws);
-        for p in ports.iter_mut() {
-            let n = resize.get(p.topic()).copied().unwrap_or(0);
-            if n != p.len() {
-                eprintln!(
-                    "bridge-{host}: `{}` forwarded to {n} remote subscribers",
-                    p.topic()
-                );
-            }
-            p.resize(&bus, n)?;
         }
-    };
-    let bye = Announce {
-        host: host.to_string(),
-        seq,
-        bye: true,
-        topics: BTreeMap::new(),
-        planner: false,
-    };
-    let _ = link
-        .announcer
-        .put(serde_json::to_vec(&bye).unwrap_or_default())
-        .wait();
-    lock(&shared).stop = true;
-    let _ = inbound_thread.join();
-    let _ = plan_thread.join();
-    let s = lock(&shared);
+    }
+
+    /// One wake-up of a round: forwards what came, cuts the link when `--stall` says so,
+    /// reports the links with the run's end, and at most every 20 ms does the housekeeping.
+    /// `None`: wait again.
+    fn wake(&mut self, ws: &Waiter, ports: &[Box<dyn Proxies>]) -> Result<Option<Round>> {
+        if wait(ws, Duration::from_millis(20))? == Wake::Stop {
+            return Ok(Some(Round::Leave(Ok(()))));
+        }
+        let (skip, failed) = {
+            let s = lock(self.shared);
+            (s.opened.clone(), s.failed.clone())
+        };
+        if let Some(f) = failed {
+            return Ok(Some(Round::Leave(Err(RuntimeError::Ipc(format!(
+                "{}: inbound: {f}",
+                self.role
+            ))))));
+        }
+        if let Some(r) = self.forward(ports, &skip)? {
+            return Ok(Some(r));
+        }
+        if let Some(r) = self.cut_if_due()? {
+            return Ok(Some(r));
+        }
+        // The physics' host reports the links that went silent, with the run's end.
+        if self.final_seen && !self.reported {
+            self.reported = true;
+            let tick = lock(self.shared).tick;
+            for (h, at) in std::mem::take(&mut self.silent) {
+                self.link_faults.push(link_fault(&h, at, None));
+            }
+            if !self.link_faults.is_empty() {
+                self.report_links(tick)?;
+            }
+        }
+        // Housekeeping at most every 20 ms (a sample's wake-up only forwards).
+        if self.last_care.elapsed() < Duration::from_millis(20) {
+            return Ok(None);
+        }
+        self.last_care = Instant::now();
+        if let Some(r) = self.housekeeping(ports)? {
+            return Ok(Some(r));
+        }
+        // Leave once the host's stages have all gone (looked at every 250 ms).
+        if self.last_nodes.elapsed() < Duration::from_millis(250) {
+            return Ok(None);
+        }
+        self.last_nodes = Instant::now();
+        Ok(self.alone_for_a_second().then_some(Round::Leave(Ok(()))))
+    }
+
+    /// Sends every sample waiting at the proxies of `ports` to Zenoh (but those of the
+    /// re-publishers `skip`), noting the newest tick of the clock and the physics' final
+    /// state. `Some` when a sample could not go.
+    fn forward(
+        &mut self,
+        ports: &[Box<dyn Proxies>],
+        skip: &BTreeMap<String, PublisherId>,
+    ) -> Result<Option<Round>> {
+        for (p, z) in ports.iter().zip(&self.link.zpubs) {
+            if p.len() == 0 {
+                continue;
+            }
+            let mut err = None;
+            let clocked = p.topic() == topic::STATE || p.topic() == topic::TICK;
+            let is_state = p.topic() == topic::STATE;
+            let mut newest = None;
+            let final_seen = &mut self.final_seen;
+            let n = p.forward(skip.get(p.topic()).copied(), &mut |b| {
+                if clocked {
+                    newest = tick_of(b).max(newest);
+                }
+                if is_state && from_bytes::<StateMsg>(b).is_some_and(|m| m.done()) {
+                    *final_seen = true;
+                }
+                if err.is_none()
+                    && let Err(e) = z.put(b.to_vec()).wait()
+                {
+                    err = Some(zerr("put", e));
+                }
+            })?;
+            if let Some(e) = err {
+                return Ok(Some(Round::Leave(Err(e))));
+            }
+            if n > 0 {
+                let mut s = lock(self.shared);
+                *s.sent.entry(p.topic().to_string()).or_default() += n as u64;
+                if let Some(k) = newest {
+                    s.tick = s.tick.max(k);
+                }
+            }
+        }
+        Ok(None)
+    }
+
+    /// `--stall TICK:MS`: once the clock has reached TICK, the link is cut for MS ms (the
+    /// session closed, what comes meanwhile lost), then a new session is opened. `Some` when
+    /// termination is asked for during the cut.
+    fn cut_if_due(&mut self) -> Result<Option<Round>> {
+        let Some(c) = self.cut else {
+            return Ok(None);
+        };
+        if lock(self.shared).tick < c.tick {
+            return Ok(None);
+        }
+        self.cut = None;
+        eprintln!(
+            "{}: the link is cut at tick {} for {} ms (--stall): Zenoh session closed",
+            self.role,
+            lock(self.shared).tick,
+            c.ms
+        );
+        {
+            let mut s = lock(self.shared);
+            s.session = None;
+        }
+        self.link.close();
+        let until = Instant::now() + Duration::from_millis(c.ms);
+        while Instant::now() < until {
+            if self.bus.termination_requested() {
+                return Ok(Some(Round::Leave(Ok(()))));
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let (l, sub) = Link::open(self.cli, self.run, self.host, self.topics)?;
+        self.link = l;
+        let mut s = lock(self.shared);
+        s.session = Some(self.link.session.clone());
+        s.new_sub = Some(sub);
+        s.generation += 1;
+        drop(s);
+        eprintln!("{}: the link is back (a new Zenoh session)", self.role);
+        self.last = None;
+        Ok(None)
+    }
+
+    /// Publishes the link faults not reported yet on `report` (the publisher opened on the
+    /// first report), at tick `tick`.
+    fn report_links(&mut self, tick: u64) -> Result<()> {
+        let v = serde_json::json!({ "role": self.role, "faults": std::mem::take(&mut self.link_faults) });
+        if self.report_out.is_none() {
+            self.report_out = Some(self.bus.publisher::<ReportMsg>(topic::REPORT)?);
+        }
+        if let Some(out) = &self.report_out {
+            out.publish_report(tick, &v.to_string())?;
+        }
+        Ok(())
+    }
+
+    /// Notes the remote hosts that went silent, and those heard again (a link fault closed),
+    /// at tick `tick`.
+    fn watch_links(&mut self, remotes: &BTreeMap<String, (Announce, Instant)>, tick: u64) {
+        for (h, (a, at)) in remotes {
+            let quiet = !a.bye && at.elapsed() >= Duration::from_millis(HOST_TIMEOUT_MS);
+            if quiet && !self.silent.contains_key(h) && !self.reported {
+                eprintln!(
+                    "{}: no word from host `{h}` for {} ms at tick {tick} (link cut or bridge down)",
+                    self.role, HOST_TIMEOUT_MS
+                );
+                self.silent.insert(h.clone(), tick);
+            } else if !quiet && let Some(from) = self.silent.remove(h) {
+                eprintln!("{}: host `{h}` heard again at tick {tick}", self.role);
+                self.link_faults.push(link_fault(h, from, Some(tick)));
+            }
+        }
+    }
+
+    /// The housekeeping: this host's counts, the links gone silent and back (reported on the
+    /// physics' host), the plan of what to carry, the announcement when due. `Some` when the
+    /// proxies are to be resized, or the announcement could not go.
+    fn housekeeping(&mut self, ports: &[Box<dyn Proxies>]) -> Result<Option<Round>> {
+        // The host's own counts, the bridge's ports left out (read under the lock, so a
+        // re-publisher being opened is never counted as a stage's).
+        let mut s = lock(self.shared);
+        let mut local = local_counts(ports, &s.opened);
+        let tick = s.tick;
+        self.watch_links(&s.remotes, tick);
+        // The physics' host reports each link fault to the recorder once it is over
+        // (the ones still open, with the run's end).
+        let link_report = self.physics_here && !self.link_faults.is_empty() && !self.reported;
+        let pl = plan(self.host, &local, &s.live_remotes());
+        for (t, c) in local.iter_mut() {
+            if let Some(cv) = pl.cover.get(t) {
+                c.cover = cv.clone();
+            }
+        }
+        self.physics_here = local.get(topic::STATE).is_some_and(|c| c.pubs > 0);
+        s.local = local.clone();
+        let planner = s.planner_here;
+        drop(s);
+        if link_report {
+            self.report_links(tick)?;
+        }
+        if let Some(r) = self.announce_if_due(local, planner) {
+            return Ok(Some(r));
+        }
+        Ok(resize_to(ports, &pl).map(Round::Resize))
+    }
+
+    /// Announces the host (its counts `local` and whether a planner runs here) when they
+    /// changed or every [`ANNOUNCE_EVERY_MS`]. `Some` when the announcement could not go.
+    fn announce_if_due(
+        &mut self,
+        local: BTreeMap<String, TopicCounts>,
+        planner: bool,
+    ) -> Option<Round> {
+        let due = self.last.as_ref().is_none_or(|(l, p, at)| {
+            *l != local || *p != planner || at.elapsed() >= Duration::from_millis(ANNOUNCE_EVERY_MS)
+        });
+        if due {
+            let a = Announce {
+                host: self.host.to_string(),
+                seq: self.seq,
+                bye: false,
+                topics: local.clone(),
+                planner,
+            };
+            self.seq += 1;
+            let text = serde_json::to_vec(&a).unwrap_or_default();
+            if let Err(e) = self.link.announcer.put(text).wait() {
+                return Some(Round::Leave(Err(zerr("announce", e))));
+            }
+            self.last = Some((local, planner, Instant::now()));
+        }
+        None
+    }
+
+    /// Whether the host, once it has had stages of the run, has had none for 1 s.
+    fn alone_for_a_second(&mut self) -> bool {
+        let stages = stem_runtime::nodes()
+            .unwrap_or_default()
+            .into_iter()
+            .filter(|n| n.run == self.run && n.state == "alive" && !n.role.starts_with("bridge-"))
+            .count();
+        if stages > 0 {
+            self.had_stages = true;
+            self.alone_since = None;
+        } else if self.had_stages {
+            let since = *self.alone_since.get_or_insert_with(Instant::now);
+            if since.elapsed() >= Duration::from_secs(1) {
+                return true;
+            }
+        }
+        false
+    }
+
+    /// The goodbye announcement (errors ignored: the bridge is leaving).
+    fn say_goodbye(&self) {
+        let bye = Announce {
+            host: self.host.to_string(),
+            seq: self.seq,
+            bye: true,
+            topics: BTreeMap::new(),
+            planner: false,
+        };
+        let _ = self
+            .link
+            .announcer
+            .put(serde_json::to_vec(&bye).unwrap_or_default())
+            .wait();
+    }
+}
+
+/// Resizes each proxy set of `ports` to its count in `want` (none when absent).
+fn resize_ports(
+    bus: &Bus,
+    host: &str,
+    ports: &mut [Box<dyn Proxies>],
+    want: &BTreeMap<String, usize>,
+) -> Result<()> {
+    for p in ports.iter_mut() {
+        let n = want.get(p.topic()).copied().unwrap_or(0);
+        if n != p.len() {
+            eprintln!(
+                "bridge-{host}: `{}` forwarded to {n} remote subscribers",
+                p.topic()
+            );
+        }
+        p.resize(bus, n)?;
+    }
+    Ok(())
+}
+
+/// Prints the samples relayed each way, per topic.
+fn print_relayed(role: &str, s: &Shared) {
     let relayed: BTreeSet<&String> = s.sent.keys().chain(s.received.keys()).collect();
     eprintln!(
         "{role}: relayed {}",
@@ -862,8 +985,73 @@ fn run(cli: &Cli) -> Result<()> {
             .collect::<Vec<_>>()
             .join(", ")
     );
-    drop(s);
-    link.close();
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let sc = cli.stage.scenario()?;
+    let host = cli.host.as_str();
+    stem_runtime::set_domain(host)?;
+    let run = cli.stage.run.as_str();
+    let role = format!("bridge-{host}");
+    let bus = Bus::new(run, &role)?;
+    let topics = topics(&sc);
+    let mut ports: Vec<Box<dyn Proxies>> = topics
+        .iter()
+        .map(|t| typed!(t.as_str(), proxies_of(&bus, t)))
+        .collect::<Result<_>>()?;
+    let (link, sub) = Link::open(cli, run, host, &topics)?;
+    let shared = Arc::new(Mutex::new(Shared {
+        session: Some(link.session.clone()),
+        generation: 1,
+        ..Shared::default()
+    }));
+    let inbound_thread = {
+        let (run, host) = (run.to_string(), host.to_string());
+        spawn_side("inbound", &role, &shared, "", move |s| {
+            inbound(&run, &host, sub, s)
+        })?
+    };
+    let plan_thread = {
+        let (run, host) = (run.to_string(), host.to_string());
+        spawn_side("planner", &role, &shared, "planner side: ", move |s| {
+            planner_side(&run, &host, s)
+        })?
+    };
+    let mut out = Outbound {
+        cli,
+        bus: &bus,
+        run,
+        host,
+        role: &role,
+        topics: &topics,
+        shared: &shared,
+        link,
+        cut: cli.stage.stall,
+        silent: BTreeMap::new(),
+        link_faults: Vec::new(),
+        final_seen: false,
+        physics_here: false,
+        report_out: None,
+        reported: false,
+        seq: 0,
+        last: None,
+        had_stages: false,
+        last_care: Instant::now() - Duration::from_secs(1),
+        last_nodes: Instant::now() - Duration::from_secs(1),
+        alone_since: None,
+    };
+    let result = loop {
+        match out.round(&ports)? {
+            Round::Resize(want) => resize_ports(&bus, host, &mut ports, &want)?,
+            Round::Leave(result) => break result,
+        }
+    };
+    out.say_goodbye();
+    lock(&shared).stop = true;
+    let _ = inbound_thread.join();
+    let _ = plan_thread.join();
+    print_relayed(&role, &lock(&shared));
+    out.link.close();
     result
 }
 
