@@ -557,6 +557,26 @@ fn ping_uds(bytes: usize, run: &str, opts: Options) -> Result<HopStats> {
     Ok(HopStats::of_ns(&hops, 0))
 }
 
+/// The pong's command line, after [`PONG_FLAG`]: `MODE BYTES RUN [SOCKET]`.
+#[derive(clap::Parser, Debug)]
+#[command(name = PONG_FLAG)]
+struct PongArgs {
+    /// Transport and wake-up mode: event, busy or uds.
+    #[arg(value_parser = parse_mode)]
+    mode: Mode,
+    /// Payload size, bytes.
+    bytes: usize,
+    /// The measurement's run name (its iceoryx2 services).
+    run: String,
+    /// The ping's Unix-domain socket (mode uds).
+    socket: Option<PathBuf>,
+}
+
+/// A [`Mode`] by its name, for the pong's command line.
+fn parse_mode(s: &str) -> std::result::Result<Mode, String> {
+    Mode::parse(s).ok_or_else(|| format!("unknown mode `{s}`"))
+}
+
 /// When this process was started as a pong ([`PONG_FLAG`] first), serves the ping and returns
 /// the exit code; otherwise `None`. Call it first in `main` of every binary that measures.
 pub fn serve_pong_if_asked() -> Option<ExitCode> {
@@ -565,19 +585,15 @@ pub fn serve_pong_if_asked() -> Option<ExitCode> {
         return None;
     }
     stem_runtime::exit_with_parent();
-    let parsed = (
-        args.get(1).and_then(|m| Mode::parse(m)),
-        args.get(2).and_then(|b| b.parse::<usize>().ok()),
-        args.get(3),
-    );
-    let (Some(mode), Some(bytes), Some(run)) = parsed else {
+    // The flag stands where clap expects the binary's name.
+    let Ok(pong) = <PongArgs as clap::Parser>::try_parse_from(&args) else {
         eprintln!("{PONG_FLAG} MODE BYTES RUN [SOCKET]: bad arguments {args:?}");
         return Some(ExitCode::from(2));
     };
-    let result = match mode {
-        Mode::Event | Mode::Busy => pong_iceoryx2(mode, bytes, run),
-        Mode::Uds => match args.get(4) {
-            Some(p) => pong_uds(bytes, Path::new(p)),
+    let result = match pong.mode {
+        Mode::Event | Mode::Busy => pong_iceoryx2(pong.mode, pong.bytes, &pong.run),
+        Mode::Uds => match &pong.socket {
+            Some(p) => pong_uds(pong.bytes, p),
             None => Err(FloorError("no socket path".into())),
         },
     };

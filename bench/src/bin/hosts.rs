@@ -186,40 +186,41 @@ fn host_of(stage: &str) -> String {
     }
 }
 
-fn run(cli: &Cli) -> Result<(), String> {
-    let stem = soak::default_stem();
-    if !stem.is_file() {
-        return Err(format!(
-            "{} is missing: run `cargo build --release --workspace --bins` first",
-            stem.display()
-        ));
-    }
-    std::fs::create_dir_all(&cli.work).map_err(|e| format!("{}: {e}", cli.work.display()))?;
-    let sc = cli.work.join("hosts.toml");
-    std::fs::write(&sc, soak::mission_text(cli.ticks, cli.drones, "")?)
-        .map_err(|e| format!("{}: {e}", sc.display()))?;
-    let parsed = stem_core::scenario::Scenario::load(&sc).map_err(|e| e.to_string())?;
-    // The workspace's graph file (the bench runs from the workspace root, or finds it from
-    // the binary's place in `target/release`).
-    let graph = [
+/// The two graphs compared, in the order each run flies them.
+const GRAPHS: [&str; 2] = ["one host", "hosts"];
+
+/// The workspace's graph file of the hosts (the bench runs from the workspace root, or finds
+/// it from the binary's place in `target/release`).
+fn hosts_graph() -> Result<PathBuf, String> {
+    [
         PathBuf::from("launch/graphs/hosts.toml"),
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../launch/graphs/hosts.toml"),
     ]
     .into_iter()
     .find(|p| p.is_file())
-    .ok_or("launch/graphs/hosts.toml not found: run from the workspace root")?;
+    .ok_or_else(|| "launch/graphs/hosts.toml not found: run from the workspace root".into())
+}
+
+/// Flies scenario `sc` (Nd `nd`) with the one-host graph and with `graph` (the hosts),
+/// alternating, `--runs` times each: the summaries per graph.
+fn launch_all(
+    cli: &Cli,
+    stem: &std::path::Path,
+    sc: &std::path::Path,
+    graph: &std::path::Path,
+    nd: usize,
+) -> Result<BTreeMap<&'static str, Vec<Value>>, String> {
     let mut results: BTreeMap<&str, Vec<Value>> = BTreeMap::new();
     for r in 0..cli.runs.max(1) {
         for (name, extra) in [
-            ("one host", Vec::<String>::new()),
+            (GRAPHS[0], Vec::<String>::new()),
             (
-                "hosts",
+                GRAPHS[1],
                 vec!["--graph".to_string(), graph.display().to_string()],
             ),
         ] {
             eprintln!(
-                "hosts: {name}, Nd = {}, {} ticks (run {} of {}) ...",
-                parsed.nd(),
+                "hosts: {name}, Nd = {nd}, {} ticks (run {} of {}) ...",
                 cli.ticks,
                 r + 1,
                 cli.runs.max(1)
@@ -227,9 +228,9 @@ fn run(cli: &Cli) -> Result<(), String> {
             let out = cli
                 .work
                 .join(format!("{}-{}", name.replace(' ', "-"), r + 1));
-            let o = Command::new(&stem)
+            let o = Command::new(stem)
                 .arg("launch")
-                .arg(&sc)
+                .arg(sc)
                 .args(["--latency", "--no-plots", "--no-mcap", "--out"])
                 .arg(&out)
                 .args(&extra)
@@ -248,25 +249,38 @@ fn run(cli: &Cli) -> Result<(), String> {
             results.entry(name).or_default().push(v);
         }
     }
-    // Edges of the hosts graph whose stages sit on different hosts, with their payload.
-    let edges_of = |v: &Value| -> Vec<(String, usize, f64, f64)> {
-        v["latency"]["edges"]
-            .as_array()
-            .cloned()
-            .unwrap_or_default()
-            .iter()
-            .map(|e| {
-                (
-                    e["name"].as_str().unwrap_or("").to_string(),
-                    e["bytes"].as_u64().unwrap_or(0) as usize,
-                    f(e, "p50_us"),
-                    f(e, "p99_us"),
-                )
-            })
-            .collect()
-    };
-    let mut bridged: BTreeMap<String, (usize, Vec<f64>, Vec<f64>)> = BTreeMap::new();
-    let mut local: BTreeMap<String, (Vec<f64>, Vec<f64>)> = BTreeMap::new();
+    Ok(results)
+}
+
+/// The edges of a run's summary: name, payload bytes, p50 and p99 µs.
+fn edges_of(v: &Value) -> Vec<(String, usize, f64, f64)> {
+    v["latency"]["edges"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default()
+        .iter()
+        .map(|e| {
+            (
+                e["name"].as_str().unwrap_or("").to_string(),
+                e["bytes"].as_u64().unwrap_or(0) as usize,
+                f(e, "p50_us"),
+                f(e, "p99_us"),
+            )
+        })
+        .collect()
+}
+
+/// Per edge: its payload and its p50s and p99s over the runs.
+type BridgedEdges = BTreeMap<String, (usize, Vec<f64>, Vec<f64>)>;
+
+/// Per edge: its p50s and p99s over the runs.
+type LocalEdges = BTreeMap<String, (Vec<f64>, Vec<f64>)>;
+
+/// The edges of the hosts graph whose stages sit on different hosts, and every edge of the
+/// one-host graph, with their percentiles over the runs.
+fn split_edges(results: &BTreeMap<&str, Vec<Value>>) -> (BridgedEdges, LocalEdges) {
+    let mut bridged = BridgedEdges::new();
+    let mut local = LocalEdges::new();
     for v in &results["hosts"] {
         for (name, bytes, p50, p99) in edges_of(v) {
             let Some((a, b)) = name.split_once("->") else {
@@ -288,16 +302,18 @@ fn run(cli: &Cli) -> Result<(), String> {
             e.1.push(p99);
         }
     }
-    let mut sizes: Vec<usize> = bridged.values().map(|(b, _, _)| *b).collect();
-    sizes.sort_unstable();
-    sizes.dedup();
-    eprintln!("hosts: a Zenoh ping-pong at {sizes:?} bytes ...");
-    let pp = ping_pong(&sizes, cli.samples)?;
+    (bridged, local)
+}
 
-    println!(
-        "\nbridged edges (medians over {} runs; µs):",
-        cli.runs.max(1)
-    );
+/// Prints the bridged edges against the same edges on one host and the Zenoh ping-pong `pp`
+/// at their size (medians over `runs` runs); their rows as JSON.
+fn print_bridged(
+    bridged: &BridgedEdges,
+    local: &LocalEdges,
+    pp: &BTreeMap<usize, (f64, f64)>,
+    runs: usize,
+) -> Vec<Value> {
+    println!("\nbridged edges (medians over {runs} runs; µs):");
     println!(
         "{:<22} {:>7} {:>10} {:>10} {:>12} {:>12} {:>12} {:>12}",
         "edge",
@@ -310,7 +326,7 @@ fn run(cli: &Cli) -> Result<(), String> {
         "zenoh p99"
     );
     let mut edge_json = Vec::new();
-    for (name, (bytes, p50, p99)) in &bridged {
+    for (name, (bytes, p50, p99)) in bridged {
         let (l50, l99) = local.get(name).map_or((f64::NAN, f64::NAN), |(a, b)| {
             (median(a.clone()), median(b.clone()))
         });
@@ -325,6 +341,12 @@ fn run(cli: &Cli) -> Result<(), String> {
             "zenoh_pingpong_p50_us": z50, "zenoh_pingpong_p99_us": z99,
         }));
     }
+    edge_json
+}
+
+/// Prints the tick of each graph (medians over the runs; tick period `ts`); the rows as
+/// JSON.
+fn print_ticks(results: &BTreeMap<&str, Vec<Value>>, ts: f64) -> serde_json::Map<String, Value> {
     let tick = |name: &str, k: &str| -> f64 {
         median(
             results[name]
@@ -333,14 +355,14 @@ fn run(cli: &Cli) -> Result<(), String> {
                 .collect(),
         )
     };
-    let rtf = |name: &str| tick(name, "ticks_per_s") * parsed.params.ts;
+    let rtf = |name: &str| tick(name, "ticks_per_s") * ts;
     println!("\ntick (medians over runs):");
     println!(
         "{:<10} {:>10} {:>10} {:>16}",
         "graph", "p50 µs", "p99 µs", "real-time factor"
     );
     let mut tick_json = serde_json::Map::new();
-    for name in ["one host", "hosts"] {
+    for name in GRAPHS {
         println!(
             "{name:<10} {:>10.0} {:>10.0} {:>16.1}",
             tick(name, "p50_us"),
@@ -352,6 +374,33 @@ fn run(cli: &Cli) -> Result<(), String> {
             json!({"p50_us": tick(name, "p50_us"), "p99_us": tick(name, "p99_us"), "real_time_factor": rtf(name)}),
         );
     }
+    tick_json
+}
+
+fn run(cli: &Cli) -> Result<(), String> {
+    let stem = soak::default_stem();
+    if !stem.is_file() {
+        return Err(format!(
+            "{} is missing: run `cargo build --release --workspace --bins` first",
+            stem.display()
+        ));
+    }
+    std::fs::create_dir_all(&cli.work).map_err(|e| format!("{}: {e}", cli.work.display()))?;
+    let sc = cli.work.join("hosts.toml");
+    std::fs::write(&sc, soak::mission_text(cli.ticks, cli.drones, "")?)
+        .map_err(|e| format!("{}: {e}", sc.display()))?;
+    let parsed = stem_core::scenario::Scenario::load(&sc).map_err(|e| e.to_string())?;
+    let graph = hosts_graph()?;
+    let results = launch_all(cli, &stem, &sc, &graph, parsed.nd())?;
+    let (bridged, local) = split_edges(&results);
+    let mut sizes: Vec<usize> = bridged.values().map(|(b, _, _)| *b).collect();
+    sizes.sort_unstable();
+    sizes.dedup();
+    eprintln!("hosts: a Zenoh ping-pong at {sizes:?} bytes ...");
+    let pp = ping_pong(&sizes, cli.samples)?;
+
+    let edge_json = print_bridged(&bridged, &local, &pp, cli.runs.max(1));
+    let tick_json = print_ticks(&results, parsed.params.ts);
     let outcomes: Vec<String> = results
         .iter()
         .flat_map(|(n, v)| {
@@ -374,7 +423,6 @@ fn run(cli: &Cli) -> Result<(), String> {
     }
     Ok(())
 }
-
 fn main() -> ExitCode {
     let cli = Cli::parse();
     if let Some(ep) = &cli.pong {
