@@ -984,18 +984,14 @@ enum Parent {
 
 /// The state of process `pid` from `/proc/PID/stat` and the count of `/proc/PID/task`.
 fn parent_state(pid: i32) -> Parent {
-    let dir = std::path::PathBuf::from(format!("/proc/{pid}"));
-    let Ok(stat) = std::fs::read_to_string(dir.join("stat")) else {
+    let Ok(stat) = procfs::process::Process::new(pid).and_then(|p| p.stat().map(|s| (p, s))) else {
         return Parent::Gone;
     };
-    // The state follows the command name's closing parenthesis.
-    let state = stat
-        .rsplit_once(')')
-        .and_then(|(_, r)| r.trim_start().chars().next());
-    if !matches!(state, Some('Z' | 'X')) {
+    let (process, stat) = stat;
+    if !matches!(stat.state, 'Z' | 'X') {
         return Parent::Running;
     }
-    let threads = std::fs::read_dir(dir.join("task")).map_or(0, |d| d.count());
+    let threads = process.tasks().map_or(0, |t| t.count());
     if threads <= 1 {
         Parent::Gone
     } else {
