@@ -14,7 +14,7 @@ use stem_core::freespace::Estimator;
 use stem_core::scenario::Scenario;
 use stem_core::sim::shrink_flags;
 use stem_msgs::{DirectiveMsg, FLAG_HELD, PolytopesMsg, ScanMsg, StateMsg, topic};
-use stem_runtime::stage::{ScanSet, drain_scans, drain_state};
+use stem_runtime::stage::{ScanSet, drain_scans};
 use stem_runtime::{
     Bus, Due, End, In, Late, Latency, Out, Policy, Result, StageArgs, Ticks, Wakeup, now_ns,
 };
@@ -70,21 +70,24 @@ impl stem_runtime::Stage for FreeSpace {
         // directive it needs (that of tick k - 1) is in before the state of tick k is
         // published, so one wake-up fewer per tick while the LiDARs need the cores. In real
         // time the state's arrival starts the deadline, and the directive wakes it too.
-        let mut l = Vec::new();
+        let mut l: Vec<&Wakeup> = i.scans.iter().map(In::listener).collect();
         if realtime {
-            l.push(i.state.listener());
             l.push(i.directive.listener());
         }
-        l.extend(i.scans.iter().map(In::listener));
         l
     }
 
-    fn drain(
-        &mut self,
-        i: &Inputs,
-        ticks: &mut Ticks<Slot>,
-        lat: &mut Latency,
-    ) -> Result<Option<End>> {
+    fn state(i: &Inputs) -> &In<StateMsg> {
+        &i.state
+    }
+
+    fn put_state(slot: &mut Slot, m: &StateMsg, recv: u64) {
+        let positions = m.states().iter().map(|s| s.p).collect();
+        slot.state = Some((m.header.t, positions, recv));
+        slot.held = m.flags & FLAG_HELD != 0;
+    }
+
+    fn drain(&mut self, i: &Inputs, ticks: &mut Ticks<Slot>, lat: &mut Latency) -> Result<()> {
         let role = Self::ROLE;
         i.directive.drain(|m, recv| {
             if self.realtime {
@@ -92,19 +95,7 @@ impl stem_runtime::Stage for FreeSpace {
             }
             self.directives.insert(m.header.tick, m.directive().targets);
         })?;
-        drain_scans(&i.scans, ticks, lat, role, |s| &mut s.scans)?;
-        drain_state(
-            &i.state,
-            ticks,
-            lat,
-            role,
-            self.realtime,
-            |slot, m, recv| {
-                let positions = m.states().iter().map(|s| s.p).collect();
-                slot.state = Some((m.header.t, positions, recv));
-                slot.held = m.flags & FLAG_HELD != 0;
-            },
-        )
+        drain_scans(&i.scans, ticks, lat, role, |s| &mut s.scans)
     }
 
     fn complete(&self, tick: u64, s: &Slot) -> bool {

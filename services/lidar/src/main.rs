@@ -26,22 +26,13 @@ struct Cli {
 
 fn run(cli: &Cli) -> Result<()> {
     let sc = cli.stage.scenario()?;
-    let sensor = match cli.drone {
-        Some(i) if (1..=sc.nd()).contains(&i) => i,
-        Some(i) => {
-            return Err(RuntimeError::Input(format!(
-                "--drone {i}: the scenario has drones 1..={}",
-                sc.nd()
-            )));
-        }
-        None if sc.lidar.ground_station => GROUND_STATION_SENSOR,
-        None => {
-            return Err(RuntimeError::Input(
-                "--gs: the scenario's ground station has no LiDAR ([lidar] ground_station = false)"
-                    .into(),
-            ));
-        }
-    };
+    let sensor = stem_runtime::lidar_sensor(&sc, cli.drone)?;
+    if sensor == GROUND_STATION_SENSOR && !sc.lidar.ground_station {
+        return Err(RuntimeError::Input(
+            "--gs: the scenario's ground station has no LiDAR ([lidar] ground_station = false)"
+                .into(),
+        ));
+    }
     let role = topic::lidar_role(sensor);
     let bus = Bus::new(&cli.stage.run, &role)?;
     bus.expect(sc.nd())?;

@@ -14,7 +14,6 @@ use stem_core::geometry::ConvexPolygon;
 use stem_core::model::DroneState;
 use stem_core::mpc::{MpcInput, PathFollower};
 use stem_msgs::{DirectiveMsg, PolytopesMsg, ReferenceMsg, StateMsg, topic};
-use stem_runtime::stage::drain_state;
 use stem_runtime::{
     Bus, Due, End, In, Late, Latency, Out, Policy, Result, StageArgs, Ticks, Wakeup, now_ns,
 };
@@ -48,7 +47,6 @@ struct Mpc {
     args: StageArgs,
     mpc: Box<dyn PathFollower>,
     out: Out<ReferenceMsg>,
-    realtime: bool,
 }
 
 impl stem_runtime::Stage for Mpc {
@@ -56,26 +54,23 @@ impl stem_runtime::Stage for Mpc {
     type Inputs = Inputs;
     const ROLE: &'static str = "mpc";
 
-    fn wake_on(i: &Inputs, realtime: bool) -> Vec<&Wakeup> {
+    fn wake_on(i: &Inputs, _realtime: bool) -> Vec<&Wakeup> {
         // In lockstep the state is always in before the polygons and the directive that
         // follow from it, so only those wake this stage: one wake-up fewer per tick while the
         // LiDARs, woken by the same state, need the cores. In real time the state's arrival
         // starts the deadline.
-        let mut l = Vec::new();
-        if realtime {
-            l.push(i.state.listener());
-        }
-        l.push(i.polytopes.listener());
-        l.push(i.directive.listener());
-        l
+        vec![i.polytopes.listener(), i.directive.listener()]
     }
 
-    fn drain(
-        &mut self,
-        i: &Inputs,
-        ticks: &mut Ticks<Slot>,
-        lat: &mut Latency,
-    ) -> Result<Option<End>> {
+    fn state(i: &Inputs) -> &In<StateMsg> {
+        &i.state
+    }
+
+    fn put_state(slot: &mut Slot, m: &StateMsg, recv: u64) {
+        slot.state = Some((m.header.t, m.states(), recv));
+    }
+
+    fn drain(&mut self, i: &Inputs, ticks: &mut Ticks<Slot>, lat: &mut Latency) -> Result<()> {
         let role = Self::ROLE;
         i.polytopes.drain(|m, recv| {
             lat.hop(m, role, recv);
@@ -89,16 +84,7 @@ impl stem_runtime::Stage for Mpc {
                 slot.goals = Some(m.directive().goals);
             }
         })?;
-        drain_state(
-            &i.state,
-            ticks,
-            lat,
-            role,
-            self.realtime,
-            |slot, m, recv| {
-                slot.state = Some((m.header.t, m.states(), recv));
-            },
-        )
+        Ok(())
     }
 
     fn complete(&self, _: u64, s: &Slot) -> bool {
@@ -164,7 +150,6 @@ fn run(cli: &Cli) -> Result<()> {
         args: cli.stage.clone(),
         mpc: stem_core::mpc::path_follower(&sc),
         out: bus.publisher(topic::REFERENCE)?,
-        realtime: policy.realtime,
     };
     stem_runtime::drive(&bus, &inputs, &mut stage, policy)
 }

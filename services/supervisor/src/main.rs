@@ -15,7 +15,7 @@ use stem_core::supervisor::{
     Observation, Outcome, PlanAnswer, PlanQuery, Supervisor, SupervisorConfig,
 };
 use stem_msgs::{DirectiveMsg, FLAG_ABORTED, ScanMsg, StateMsg, topic};
-use stem_runtime::stage::{ScanSet, drain_scans, drain_state};
+use stem_runtime::stage::{ScanSet, drain_scans};
 use stem_runtime::{
     Bus, Due, End, In, Late, Latency, Out, PlanClient, Policy, Result, RuntimeError, StageArgs,
     Ticks, Wakeup, now_ns,
@@ -66,7 +66,6 @@ struct Mission<'a> {
     sup: Supervisor,
     planner: PlanClient,
     out: Out<DirectiveMsg>,
-    realtime: bool,
     /// The offline problem's time, ms (when it was solved here, not restored).
     offline_ms: Option<f64>,
 }
@@ -76,28 +75,22 @@ impl stem_runtime::Stage for Mission<'_> {
     type Inputs = Inputs;
     const ROLE: &'static str = "supervisor";
 
-    fn wake_on(i: &Inputs, realtime: bool) -> Vec<&Wakeup> {
+    fn wake_on(i: &Inputs, _realtime: bool) -> Vec<&Wakeup> {
         // In lockstep the scans, which follow the state, wake this stage (the state is in by
         // then): one wake-up fewer per tick while the LiDARs need the cores.
-        let mut l = Vec::new();
-        if realtime {
-            l.push(i.state.listener());
-        }
-        l.extend(i.scans.iter().map(In::listener));
-        l
+        i.scans.iter().map(In::listener).collect()
     }
 
-    fn drain(
-        &mut self,
-        i: &Inputs,
-        ticks: &mut Ticks<Slot>,
-        lat: &mut Latency,
-    ) -> Result<Option<End>> {
-        let role = Self::ROLE;
-        drain_scans(&i.scans, ticks, lat, role, |s| &mut s.scans)?;
-        drain_state(&i.state, ticks, lat, role, self.realtime, |slot, m, _| {
-            slot.state = Some((m.header.t, m.states()));
-        })
+    fn state(i: &Inputs) -> &In<StateMsg> {
+        &i.state
+    }
+
+    fn put_state(slot: &mut Slot, m: &StateMsg, _: u64) {
+        slot.state = Some((m.header.t, m.states()));
+    }
+
+    fn drain(&mut self, i: &Inputs, ticks: &mut Ticks<Slot>, lat: &mut Latency) -> Result<()> {
+        drain_scans(&i.scans, ticks, lat, Self::ROLE, |s| &mut s.scans)
     }
 
     fn complete(&self, _: u64, s: &Slot) -> bool {
@@ -300,7 +293,6 @@ fn run(cli: &Cli) -> Result<()> {
         sup,
         planner,
         out: bus.publisher(topic::DIRECTIVE)?,
-        realtime: policy.realtime,
         offline_ms,
     };
     stem_runtime::drive(&bus, &inputs, &mut stage, policy)

@@ -1677,6 +1677,19 @@ pub fn sensors(sc: &stem_core::scenario::Scenario) -> Vec<usize> {
     s
 }
 
+/// The sensor a LiDAR process stands for: drone `i` (`--drone i`, one of the scenario's) or,
+/// without `--drone`, the ground station's (sensor 0).
+pub fn lidar_sensor(sc: &stem_core::scenario::Scenario, drone: Option<usize>) -> Result<usize> {
+    match drone {
+        Some(i) if (1..=sc.nd()).contains(&i) => Ok(i),
+        Some(i) => Err(RuntimeError::Input(format!(
+            "--drone {i}: the scenario has drones 1..={}",
+            sc.nd()
+        ))),
+        None => Ok(stem_core::lidar::GROUND_STATION_SENSOR),
+    }
+}
+
 /// One subscriber to the scan topic of each sensor.
 pub fn scan_inputs(bus: &Bus, sensors: &[usize]) -> Result<Vec<In<stem_msgs::ScanMsg>>> {
     sensors

@@ -226,16 +226,24 @@ pub trait Stage {
     /// The role on the bus (`freespace`, `mpc`, `supervisor`).
     const ROLE: &'static str;
 
-    /// The listeners that wake the stage (`realtime`: the graph runs on a clock).
+    /// The physics' `state` among the inputs. [`drive`] drains it after the others (its
+    /// last one ends the run) and, in real time, is woken by it: its arrival starts a tick's
+    /// deadline.
+    fn state(inputs: &Self::Inputs) -> &In<StateMsg>;
+
+    /// The other listeners that wake the stage (`realtime`: the graph runs on a clock).
     fn wake_on(inputs: &Self::Inputs, realtime: bool) -> Vec<&Wakeup>;
 
-    /// Moves every waiting message into its tick's slot; the physics' last state ends the run.
+    /// Moves every waiting message of the inputs other than the state into its tick's slot.
     fn drain(
         &mut self,
         inputs: &Self::Inputs,
         ticks: &mut Ticks<Self::Slot>,
         lat: &mut Latency,
-    ) -> Result<Option<End>>;
+    ) -> Result<()>;
+
+    /// Puts the state `m` of the slot's tick (received at `recv`, ns) into the slot.
+    fn put_state(slot: &mut Self::Slot, m: &StateMsg, recv: u64);
 
     /// Whether `slot` holds every input of `tick`.
     fn complete(&self, tick: u64, slot: &Self::Slot) -> bool;
@@ -255,7 +263,11 @@ pub trait Stage {
 pub fn drive<S: Stage>(bus: &Bus, inputs: &S::Inputs, stage: &mut S, policy: Policy) -> Result<()> {
     let report = bus.publisher::<ReportMsg>(topic::REPORT)?;
     let ws = crate::waitset()?;
-    let _guards = S::wake_on(inputs, policy.realtime)
+    let mut wake = S::wake_on(inputs, policy.realtime);
+    if policy.realtime {
+        wake.insert(0, S::state(inputs).listener());
+    }
+    let _guards = wake
         .into_iter()
         .map(|l| {
             ws.attach_notification(l)
@@ -268,7 +280,16 @@ pub fn drive<S: Stage>(bus: &Bus, inputs: &S::Inputs, stage: &mut S, policy: Pol
         if wait(&ws, policy.poll)? == Wake::Stop {
             return Ok(());
         }
-        if let Some(end) = stage.drain(inputs, &mut ticks, &mut lat)? {
+        stage.drain(inputs, &mut ticks, &mut lat)?;
+        let end = drain_state(
+            S::state(inputs),
+            &mut ticks,
+            &mut lat,
+            S::ROLE,
+            policy.realtime,
+            S::put_state,
+        )?;
+        if let Some(end) = end {
             let (tick, mut v) = stage.report(end, &ticks);
             if let Some(o) = v.as_object_mut() {
                 o.insert("role".into(), S::ROLE.into());
@@ -289,7 +310,7 @@ pub fn drive<S: Stage>(bus: &Bus, inputs: &S::Inputs, stage: &mut S, policy: Pol
 /// Drains the physics' `state` into the slots (`put`, with the receive time); returns the end
 /// of the run when its last state came. `hop`: record the edge's latency (in real time; in
 /// lockstep the state only starts a tick).
-pub fn drain_state<S: Default>(
+fn drain_state<S: Default>(
     input: &In<StateMsg>,
     ticks: &mut Ticks<S>,
     lat: &mut Latency,

@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 use std::io::BufRead;
 use std::path::PathBuf;
 use stem_core::Vec2;
-use stem_core::lidar::{GROUND_STATION_SENSOR, Scan};
+use stem_core::lidar::Scan;
 use stem_msgs::{ReportMsg, ScanMsg, StateMsg, topic};
 use stem_runtime::{Bus, POLL, Result, RuntimeError, StageArgs, Wake, now_ns, wait, waitset};
 
@@ -77,16 +77,7 @@ fn load(path: &std::path::Path, sensor: usize) -> Result<BTreeMap<u64, Scan>> {
 
 fn run(cli: &Cli) -> Result<()> {
     let sc = cli.stage.scenario()?;
-    let sensor = match cli.drone {
-        Some(i) if (1..=sc.nd()).contains(&i) => i,
-        Some(i) => {
-            return Err(RuntimeError::Input(format!(
-                "--drone {i}: the scenario has drones 1..={}",
-                sc.nd()
-            )));
-        }
-        None => GROUND_STATION_SENSOR,
-    };
+    let sensor = stem_runtime::lidar_sensor(&sc, cli.drone)?;
     let role = topic::lidar_role(sensor);
     let scans = load(&cli.from.join("scans.jsonl"), sensor)?;
     let bus = Bus::new(&cli.stage.run, &role)?;
