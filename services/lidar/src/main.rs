@@ -66,9 +66,7 @@ fn run(cli: &Cli) -> Result<()> {
         for (tick, t, done, p, e) in ticks {
             if done {
                 let text = serde_json::json!({ "role": role, "latency": lat.to_json() });
-                bus.report(&report, tick, text)?;
-                stem_runtime::linger(&bus, topic::REPORT);
-                return Ok(());
+                return stem_runtime::finish(&bus, &report, tick, text);
             }
             let t0 = now_ns();
             // Cast from where the drone is; place the readings where the stack thinks it is

@@ -198,9 +198,7 @@ fn run(cli: &Cli) -> Result<()> {
                     }),
                     Role::Lidar(_) => serde_json::json!({ "role": name, "latency": lat.to_json() }),
                 };
-                bus.report(&report, tick, text)?;
-                stem_runtime::linger(&bus, topic::REPORT);
-                return Ok(());
+                return stem_runtime::finish(&bus, &report, tick, text);
             }
             let t0 = now_ns();
             let Some(data) = recorded.get(&tick) else {

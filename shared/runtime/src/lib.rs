@@ -1417,6 +1417,19 @@ impl PlanServer {
     }
 }
 
+/// The end of a stage's run: publishes its report `v` on `out` ([`Bus::report`]) and waits for
+/// the recorder to take it ([`linger`]).
+pub fn finish(
+    bus: &Bus,
+    out: &Out<stem_msgs::ReportMsg>,
+    tick: u64,
+    v: serde_json::Value,
+) -> Result<()> {
+    bus.report(out, tick, v)?;
+    linger(bus, topic::REPORT);
+    Ok(())
+}
+
 /// After a stage's last message: waits (at most 5 s) until `topic` has no subscriber left,
 /// i.e. the recorder has taken what it needs and left, so the last samples are not torn down
 /// with this process before they are read.

@@ -10,7 +10,7 @@
 //! waits for the recorder to take it. [`Ticks`] is pure (no IPC, no clock: the time is an
 //! argument), so the gather, deadline and fallback rules are tested here with synthetic slots.
 
-use crate::{Bus, In, Ipc, Latency, POLL, Result, RuntimeError, Wake, linger, now_ns, wait};
+use crate::{Bus, In, Ipc, Latency, POLL, Result, RuntimeError, Wake, now_ns, wait};
 use std::time::Duration;
 use stem_core::lidar::Scan;
 use stem_msgs::{ReportMsg, ScanMsg, StateMsg, topic};
@@ -295,9 +295,7 @@ pub fn drive<S: Stage>(bus: &Bus, inputs: &S::Inputs, stage: &mut S, policy: Pol
                 o.insert("role".into(), S::ROLE.into());
                 o.insert("latency".into(), lat.to_json());
             }
-            bus.report(&report, tick, v)?;
-            linger(bus, topic::REPORT);
-            return Ok(());
+            return crate::finish(bus, &report, tick, v);
         }
         while let Some(due) = ticks.due(now_ns(), |t, s| stage.complete(t, s), S::arrived) {
             if let Some(ns) = stage.step(due)? {
