@@ -664,10 +664,7 @@ impl Supervisor {
             w.furthest = w.furthest.max(furthest);
             w.since = tick;
         } else if tick.saturating_sub(w.since) >= WATCH_TICKS {
-            self.task = Task::Blocked {
-                goals: pos.to_vec(),
-                stalled: true,
-            };
+            self.hold_blocked(pos, true);
         }
     }
 
@@ -768,6 +765,17 @@ impl Supervisor {
             self.outcome?;
         }
         Some(goals)
+    }
+
+    /// Moves the mission to the `Blocked` task, holding `pos` (`stalled`: the path following
+    /// stalled for good rather than the obstacle check firing); `None`, as a task that changed
+    /// returns.
+    fn hold_blocked(&mut self, pos: &[Vec2], stalled: bool) -> Option<Vec<Vec2>> {
+        self.task = Task::Blocked {
+            goals: pos.to_vec(),
+            stalled,
+        };
+        None
     }
 
     fn finish_phase(&mut self, tick: u64) {

@@ -101,11 +101,7 @@ impl Supervisor {
         if stalled && self.map.is_some() && f.gather.is_none() {
             f.stalls += 1;
             if at_caps || f.stalls >= STALLS_BEFORE_REPLAN {
-                self.task = Task::Blocked {
-                    goals: pos.to_vec(),
-                    stalled: true,
-                };
-                return None;
+                return self.hold_blocked(pos, true);
             }
         }
         if f.gather.is_some() && ((!holding.iter().any(|&h| h) && on_goals) || stalled) {
@@ -117,11 +113,7 @@ impl Supervisor {
         }
         f.last_goals = Some(goals.clone());
         if obstacle_check(pos, &goals, self.cfg.ground_station, obs.hits, p) {
-            self.task = Task::Blocked {
-                goals: pos.to_vec(),
-                stalled: false,
-            };
-            return None;
+            return self.hold_blocked(pos, false);
         }
         if f.gather.is_none() && (0..nd).all(|i| (pos[i] - goals[i]).norm() < p.goal_tolerance) {
             for i in 0..nd {
@@ -157,40 +149,24 @@ impl Supervisor {
         }
         if self.map.is_some() && p.stall_ticks > 0 && *stall >= p.stall_ticks * STALLS_BEFORE_REPLAN
         {
-            self.task = Task::Blocked {
-                goals: pos.to_vec(),
-                stalled: true,
-            };
-            return None;
+            return self.hold_blocked(pos, true);
         }
-        if *current == usize::MAX {
-            // Direct follow: every free drone at once.
-            for &d in order.iter() {
-                goals[d] = cstar[d];
-            }
-            if obstacle_check(pos, &goals, self.cfg.ground_station, obs.hits, p) {
-                self.task = Task::Blocked {
-                    goals: pos.to_vec(),
-                    stalled: false,
-                };
-                return None;
-            }
+        // Direct follow (`current == usize::MAX`): every free drone at once. A sequence: the
+        // drones earlier in the order hold their targets; the current one moves.
+        let direct = *current == usize::MAX;
+        let moving = if direct { order.len() } else { *current + 1 };
+        for &d in order.iter().take(moving) {
+            goals[d] = cstar[d];
+        }
+        if obstacle_check(pos, &goals, self.cfg.ground_station, obs.hits, p) {
+            return self.hold_blocked(pos, false);
+        }
+        if direct {
             if reached(pos, &cstar, obs.states, p) {
                 self.finish_phase(obs.tick);
                 return None;
             }
             return Some(goals);
-        }
-        // Drones earlier in the order hold their targets; the current one moves.
-        for &d in order.iter().take(*current + 1) {
-            goals[d] = cstar[d];
-        }
-        if obstacle_check(pos, &goals, self.cfg.ground_station, obs.hits, p) {
-            self.task = Task::Blocked {
-                goals: pos.to_vec(),
-                stalled: false,
-            };
-            return None;
         }
         let d = order[*current];
         if (pos[d] - cstar[d]).norm() < p.target_tolerance && obs.states[d].v.amax() < p.rest_speed
