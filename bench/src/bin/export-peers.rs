@@ -81,7 +81,7 @@ fn run(cli: &Cli) -> Result<(), String> {
                 solver: a.solver,
                 cost: configuration_cost(&cfg, &c, req.target),
                 admissible: v.is_empty(),
-                violations: v,
+                violations: v.iter().map(ToString::to_string).collect(),
             });
         }
         println!(

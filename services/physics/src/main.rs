@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 use stem_core::Vec2;
 use stem_core::geometry::Ellipse;
 use stem_core::model::DroneState;
-use stem_core::mpc::{Mpc, MpcConfig, Plan};
+use stem_core::mpc::{Mpc, MpcConfig, Prediction};
 use stem_core::offset::OffsetObserver;
 use stem_core::plant::{Audit, Plant, StateNoise, Substep};
 use stem_core::sim::FaultRecord;
@@ -489,7 +489,7 @@ impl TickTimes {
 #[derive(Default)]
 struct Inputs {
     /// The MPC's references and plan of the tick.
-    refs: Option<(Vec<Vec2>, Plan)>,
+    refs: Option<(Vec<Vec2>, Prediction)>,
     /// The mission's outcome, once the directive says it has ended.
     outcome: Option<stem_core::supervisor::Outcome>,
     /// The supervisor's directive of the tick is in.

@@ -237,25 +237,26 @@ pub struct MpcInput<'a> {
     pub insets: &'a [f64],
 }
 
-/// A predicted plan: `inputs[j][i]` is `u_i(j|k)`, `states[j][i]` is `x_i(j|k)`, j = 0..N.
+/// The MPC's prediction over the horizon (its plan of the tick): `inputs[j][i]` is `u_i(j|k)`,
+/// `states[j][i]` is `x_i(j|k)`, j = 0..N.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Plan {
+pub struct Prediction {
     /// N inputs per drone.
     pub inputs: Vec<Vec<[f64; 2]>>,
     /// N + 1 states per drone (`[px, py, vx, vy]`), the first the measured one.
     pub states: Vec<Vec<[f64; 4]>>,
 }
 
-impl Plan {
+impl Prediction {
     /// The plan one tick later: drop the first step and append rest at the last position.
-    pub fn shifted(&self) -> Plan {
+    pub fn shifted(&self) -> Prediction {
         let mut inputs: Vec<Vec<[f64; 2]>> = self.inputs.iter().skip(1).cloned().collect();
         let mut states: Vec<Vec<[f64; 4]>> = self.states.iter().skip(1).cloned().collect();
         if let Some(last) = states.last().cloned() {
             inputs.push(last.iter().map(|s| [s[0], s[1]]).collect());
             states.push(last.iter().map(|s| [s[0], s[1], 0.0, 0.0]).collect());
         }
-        Plan { inputs, states }
+        Prediction { inputs, states }
     }
 
     /// Predicted position of drone `i` at step `j`.
@@ -285,7 +286,7 @@ pub struct MpcOutput {
     /// `u(0|k)` of every drone: the position references applied to the plant.
     pub references: Vec<Vec2>,
     /// The whole predicted plan.
-    pub plan: Plan,
+    pub plan: Prediction,
     /// Which branch produced it.
     pub outcome: MpcOutcome,
     /// Conic programs solved this tick.
@@ -374,7 +375,7 @@ pub struct Mpc {
     last_insets: Vec<f64>,
     /// The insets of the polygons the next solve uses.
     solve_insets: Vec<f64>,
-    last_plan: Option<Plan>,
+    last_plan: Option<Prediction>,
     last_u: Option<Vec<Vec2>>,
     stats: MpcStats,
     ws: Workspace,
@@ -631,7 +632,7 @@ impl Mpc {
     }
 
     /// The last plan applied, if any.
-    pub fn last_plan(&self) -> Option<&Plan> {
+    pub fn last_plan(&self) -> Option<&Prediction> {
         self.last_plan.as_ref()
     }
 
@@ -730,7 +731,7 @@ impl Mpc {
 
     /// Makes `plan` (applied this tick) the last plan: the next [`Mpc::fallback`] applies its
     /// tail. For a scheduler that holds the chain when the MPC's reference is missing.
-    pub fn hold_on(&mut self, plan: Plan) {
+    pub fn hold_on(&mut self, plan: Prediction) {
         self.last_plan = Some(plan);
     }
 
@@ -762,7 +763,7 @@ impl Mpc {
 
     fn apply(
         &mut self,
-        plan: Plan,
+        plan: Prediction,
         outcome: MpcOutcome,
         solves: usize,
         status: SolveStatus,
@@ -952,13 +953,13 @@ impl Mpc {
 const TETHER_CURVATURE_MARGIN: f64 = 0.008;
 
 /// A plan that holds every drone where it is (used before any plan exists).
-fn hold_plan(states: &[DroneState], n: usize) -> Plan {
+fn hold_plan(states: &[DroneState], n: usize) -> Prediction {
     let u: Vec<[f64; 2]> = states.iter().map(|s| [s.p.x, s.p.y]).collect();
     let x: Vec<[f64; 4]> = states
         .iter()
         .map(|s| [s.p.x, s.p.y, s.v.x, s.v.y])
         .collect();
-    Plan {
+    Prediction {
         inputs: vec![u; n],
         states: vec![x; n + 1],
     }

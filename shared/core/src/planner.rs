@@ -146,17 +146,36 @@ pub enum PlanStatus {
     /// exact geometry ([`violations`], 1e-6). Whether the leader is on the target is
     /// [`PlanResult::reached`].
     Solved,
-    /// No admissible configuration was found or none can exist; each string names a violated
-    /// constraint or the reason, e.g. `"tether 2 length 8.700 > 8"`,
-    /// `"drone 1 within 0.400 m of obstacle 3 (need 1)"`,
-    /// `"target (30, 0) is 30.000 m from the ground station, beyond 3 x 8 = 24 m"`.
+    /// No admissible configuration was found or none can exist; each [`Violation`] names a
+    /// violated constraint or the reason, shown as e.g. `tether 2 length 8.700 > 8`,
+    /// `drone 1 within 0.400 m of obstacle 3 (need 1)`,
+    /// `target (30, 0) is 30.000 m from the ground station, beyond 3 x 8 = 24 m`.
     Infeasible {
         /// The violated constraints or reasons.
-        violated: Vec<String>,
+        violated: Vec<Violation>,
     },
     /// The best configuration satisfies every constraint (exact check) but its SQP hit
     /// `max_iterations` before stopping.
     IterationLimit,
+}
+
+/// The text the planner's messages give: the same as the status's form in Rust source, with
+/// each violation as its quoted text (`Infeasible { violated: ["tether 2 length 8.700 > 8"] }`).
+impl std::fmt::Display for PlanStatus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            PlanStatus::Solved => f.write_str("Solved"),
+            PlanStatus::IterationLimit => f.write_str("IterationLimit"),
+            PlanStatus::Infeasible { violated } => {
+                f.write_str("Infeasible { violated: [")?;
+                for (k, v) in violated.iter().enumerate() {
+                    let sep = if k == 0 { "" } else { ", " };
+                    write!(f, "{sep}{:?}", v.to_string())?;
+                }
+                f.write_str("] }")
+            }
+        }
+    }
 }
 
 /// Result of a plan.
@@ -339,7 +358,7 @@ pub fn configuration_cost(cfg: &PlannerConfig, configuration: &[Vec2], target: V
 /// the drones `1..=free` are checked with `check_tolerance`, those among held drones only
 /// (drones `free+1..`, tethers `free+1..`) with `held_tolerance` and marked `(held)`.
 /// A non-finite coordinate is reported alone. Empty when the configuration is admissible.
-pub fn violations(cfg: &PlannerConfig, configuration: &[Vec2], free: usize) -> Vec<String> {
+pub fn violations(cfg: &PlannerConfig, configuration: &[Vec2], free: usize) -> Vec<Violation> {
     let mut out = Vec::new();
     let nd = configuration.len();
     let tol = |held: bool| {
@@ -349,14 +368,12 @@ pub fn violations(cfg: &PlannerConfig, configuration: &[Vec2], free: usize) -> V
             cfg.check_tolerance
         }
     };
-    let tag = |held: bool| if held { " (held)" } else { "" };
     for (i, p) in configuration.iter().enumerate() {
         if !(p.x.is_finite() && p.y.is_finite()) {
-            out.push(format!(
-                "drone {} has non-finite coordinates{}",
-                i + 1,
-                tag(i >= free)
-            ));
+            out.push(Violation::NonFinite {
+                drone: i + 1,
+                held: i >= free,
+            });
         }
     }
     if !out.is_empty() {
@@ -369,24 +386,23 @@ pub fn violations(cfg: &PlannerConfig, configuration: &[Vec2], free: usize) -> V
             .get(i + 1)
             .copied()
             .unwrap_or(cfg.ground_station);
-        let len = (p - q).norm();
-        if len > cfg.tether_max + tol(held) {
-            out.push(format!(
-                "tether {} length {:.3} > {}{}",
-                i + 1,
-                len,
-                cfg.tether_max,
-                tag(held)
-            ));
+        let length = (p - q).norm();
+        let tether = i + 1;
+        if length > cfg.tether_max + tol(held) {
+            out.push(Violation::TetherLong {
+                tether,
+                length,
+                max: cfg.tether_max,
+                held,
+            });
         }
-        if len < cfg.tether_min - tol(held) {
-            out.push(format!(
-                "tether {} length {:.3} < {}{}",
-                i + 1,
-                len,
-                cfg.tether_min,
-                tag(held)
-            ));
+        if length < cfg.tether_min - tol(held) {
+            out.push(Violation::TetherShort {
+                tether,
+                length,
+                min: cfg.tether_min,
+                held,
+            });
         }
     }
     for (i, &p) in configuration.iter().enumerate() {
@@ -394,17 +410,21 @@ pub fn violations(cfg: &PlannerConfig, configuration: &[Vec2], free: usize) -> V
         for (k, e) in cfg.obstacles.iter().enumerate() {
             let sd = e.signed_distance(p);
             if sd < cfg.delta - tol(held) {
+                let (drone, obstacle) = (i + 1, cfg.id(k));
                 out.push(if sd < 0.0 {
-                    format!("drone {} inside obstacle {}{}", i + 1, cfg.id(k), tag(held))
+                    Violation::DroneInside {
+                        drone,
+                        obstacle,
+                        held,
+                    }
                 } else {
-                    format!(
-                        "drone {} within {:.3} m of obstacle {} (need {}){}",
-                        i + 1,
-                        sd,
-                        cfg.id(k),
-                        cfg.delta,
-                        tag(held)
-                    )
+                    Violation::DroneNear {
+                        drone,
+                        obstacle,
+                        distance: sd,
+                        need: cfg.delta,
+                        held,
+                    }
                 });
             }
         }
@@ -419,22 +439,21 @@ pub fn violations(cfg: &PlannerConfig, configuration: &[Vec2], free: usize) -> V
         for (k, e) in cfg.obstacles.iter().enumerate() {
             let d = e.segment_distance(p, q);
             if d < cfg.sigma - tol(held) {
+                let (tether, obstacle) = (i + 1, cfg.id(k));
                 out.push(if d <= 0.0 {
-                    format!(
-                        "tether {} crosses obstacle {}{}",
-                        i + 1,
-                        cfg.id(k),
-                        tag(held)
-                    )
+                    Violation::TetherCrosses {
+                        tether,
+                        obstacle,
+                        held,
+                    }
                 } else {
-                    format!(
-                        "tether {} within {:.3} m of obstacle {} (need {}){}",
-                        i + 1,
-                        d,
-                        cfg.id(k),
-                        cfg.sigma,
-                        tag(held)
-                    )
+                    Violation::TetherNear {
+                        tether,
+                        obstacle,
+                        distance: d,
+                        need: cfg.sigma,
+                        held,
+                    }
                 });
             }
         }
@@ -616,7 +635,7 @@ pub fn plan_replan(cfg: &PlannerConfig, current: &[Vec2], target: Vec2) -> PlanR
                 target,
                 free: 0,
             },
-            vec!["no drones".to_string()],
+            vec![Violation::NoDrones],
         ),
     }
 }
@@ -685,12 +704,12 @@ pub fn answer(
             String::new()
         } else if let Some(leader) = result.configuration.first() {
             format!(
-                "planner: {:?}, the leader {:.2} m from the target at best",
+                "planner: {}, the leader {:.2} m from the target at best",
                 result.status,
                 (leader - q.target).norm()
             )
         } else {
-            format!("planner: {:?}", result.status)
+            format!("planner: {}", result.status)
         },
     }
 }
@@ -730,11 +749,13 @@ mod check;
 mod cone_qp;
 mod sqp;
 mod starts;
+mod violation;
 
 pub use check::leader_cannot_reach;
 use check::*;
 use sqp::*;
 use starts::*;
+pub use violation::{Anchor, Violation};
 
 // ---------------------------------------------------------------------------------------------
 // serde helpers: `Vec2` as `[x, y]`

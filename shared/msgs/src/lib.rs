@@ -21,7 +21,7 @@ use stem_core::Vec2;
 use stem_core::geometry::{ConvexPolygon, Halfspace};
 use stem_core::lidar::Scan;
 use stem_core::model::DroneState;
-use stem_core::mpc::{MpcOutcome, MpcStats, Plan};
+use stem_core::mpc::{MpcOutcome, MpcStats, Prediction};
 use stem_core::supervisor::{Directive, Outcome, Phase, PlanAnswer, PlanQuery};
 
 pub mod bindings;
@@ -749,7 +749,7 @@ impl ReferenceMsg {
     pub fn set(
         &mut self,
         references: &[Vec2],
-        plan: &Plan,
+        plan: &Prediction,
         outcome: MpcOutcome,
         stats: MpcStats,
     ) -> Result<(), MsgError> {
@@ -788,10 +788,10 @@ impl ReferenceMsg {
     }
 
     /// The plan carried.
-    pub fn plan(&self) -> Plan {
+    pub fn plan(&self) -> Prediction {
         let nd = (self.nd as usize).min(MAX_DRONES);
         let n = (self.steps as usize).min(MAX_HORIZON);
-        Plan {
+        Prediction {
             inputs: self.inputs[..n].iter().map(|s| s[..nd].to_vec()).collect(),
             states: self.states[..n + 1]
                 .iter()

@@ -69,7 +69,7 @@ impl Mpc {
     /// intervals of the current state: the tail's intervals were only checked at the samples,
     /// and a solved plan meets them only to the solver's tolerance (an `AlmostSolved` program
     /// of 16 drones overshot `a_max - margin` by 1.7e-5 m/s^2; sweep seed 11, Nd 16).
-    pub(super) fn clamped(&self, mut plan: Plan, states: &[DroneState]) -> Plan {
+    pub(super) fn clamped(&self, mut plan: Prediction, states: &[DroneState]) -> Prediction {
         if let Some(u0) = plan.inputs.first_mut() {
             for (u, s) in u0.iter_mut().zip(states) {
                 for c in 0..2 {
@@ -92,10 +92,10 @@ impl Mpc {
     /// the polygons. The rest of the plan is propagated from the new first reference.
     pub(super) fn filtered(
         &mut self,
-        mut plan: Plan,
+        mut plan: Prediction,
         states: &[DroneState],
         polys: Option<&[ConvexPolygon]>,
-    ) -> Plan {
+    ) -> Prediction {
         let Some(u0) = plan.inputs.first() else {
             return plan;
         };

@@ -1000,7 +1000,7 @@ impl Mpc {
     }
 
     /// The plan of the solution `z`: the inputs and the predicted states.
-    pub(super) fn decode(&self, lay: &Layout, x0: &[DroneState], z: &[f64]) -> Plan {
+    pub(super) fn decode(&self, lay: &Layout, x0: &[DroneState], z: &[f64]) -> Prediction {
         let cfg = &self.cfg;
         let (nd, n) = (lay.nd, lay.n);
         let f = &self.tick_f;
@@ -1037,6 +1037,6 @@ impl Mpc {
                 );
             }
         }
-        Plan { inputs, states }
+        Prediction { inputs, states }
     }
 }

@@ -80,7 +80,7 @@ impl Mpc {
         input: &MpcInput<'_>,
         polys: &[ConvexPolygon],
         lin: &[Vec<Vec2>],
-    ) -> (Option<Plan>, SolveStatus) {
+    ) -> (Option<Prediction>, SolveStatus) {
         let mut ws = std::mem::take(&mut self.ws);
         let out = self.solve_in(&mut ws, input, polys, lin);
         self.ws = ws;
@@ -114,7 +114,7 @@ impl Mpc {
         input: &MpcInput<'_>,
         polys: &[ConvexPolygon],
         lin: &[Vec<Vec2>],
-    ) -> (Option<Plan>, SolveStatus) {
+    ) -> (Option<Prediction>, SolveStatus) {
         let cfg = &self.cfg;
         let nd = cfg.nd;
         let n = cfg.horizon;

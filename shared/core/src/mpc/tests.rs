@@ -486,7 +486,7 @@ fn a_tail_that_would_bring_two_drones_within_d_min_is_filtered() {
         let (a, b) = (at(0), at(1));
         (a[0] - b[0]).hypot(a[1] - b[1])
     };
-    let first_reference = |plan: &Plan| -> Vec<Vec2> {
+    let first_reference = |plan: &Prediction| -> Vec<Vec2> {
         plan.inputs[0]
             .iter()
             .map(|r| Vec2::new(r[0], r[1]))

@@ -22,57 +22,60 @@ pub fn leader_cannot_reach(cfg: &PlannerConfig, req: &PlanRequest) -> bool {
 
 /// Reasons that make the request unsolvable before any solve: malformed input, a target no
 /// admissible leader position within `target_tolerance` can reach, held constraints violated.
-pub(super) fn reject(cfg: &PlannerConfig, req: &PlanRequest) -> Option<Vec<String>> {
+pub(super) fn reject(cfg: &PlannerConfig, req: &PlanRequest) -> Option<Vec<Violation>> {
     let nd = req.current.len();
-    let mut out = Vec::new();
     if nd == 0 || nd > MAX_DRONES {
-        out.push(format!("Nd = {nd} outside 1..={MAX_DRONES}"));
-        return Some(out);
+        return Some(vec![Violation::Drones {
+            nd,
+            max: MAX_DRONES,
+        }]);
     }
     if req.free == 0 || req.free > nd {
-        out.push(format!("free = {} outside 1..={nd}", req.free));
-        return Some(out);
+        return Some(vec![Violation::Free { free: req.free, nd }]);
     }
     let finite = |p: &Vec2| p.x.is_finite() && p.y.is_finite();
     if !req.current.iter().all(finite) || !finite(&req.target) || !finite(&cfg.ground_station) {
-        out.push("non-finite coordinates in the request".to_string());
-        return Some(out);
+        return Some(vec![Violation::NonFiniteRequest]);
     }
-    let t = req.target;
+    let mut out = Vec::new();
+    let target = req.target;
     let tt = cfg.target_tolerance;
-    let (anchor, anchor_name) = if req.free < nd {
-        (req.current[req.free], format!("drone {}", req.free + 1))
+    let (anchor_at, anchor) = if req.free < nd {
+        (req.current[req.free], Anchor::Drone(req.free + 1))
     } else {
-        (cfg.ground_station, "the ground station".to_string())
+        (cfg.ground_station, Anchor::GroundStation)
     };
-    let reach = req.free as f64 * cfg.tether_max;
-    let dist = (t - anchor).norm();
-    if dist > reach + tt {
-        out.push(format!(
-            "target ({}, {}) is {:.3} m from {}, beyond {} x {} = {} m",
-            t.x, t.y, dist, anchor_name, req.free, cfg.tether_max, reach
-        ));
+    let distance = (target - anchor_at).norm();
+    if distance > req.free as f64 * cfg.tether_max + tt {
+        out.push(Violation::TargetBeyond {
+            target,
+            distance,
+            anchor,
+            free: req.free,
+            tether_max: cfg.tether_max,
+        });
     }
-    if req.free == 1 && dist < cfg.tether_min - tt {
-        out.push(format!(
-            "target ({}, {}) is {:.3} m from {}, within the minimum tether length {} m",
-            t.x, t.y, dist, anchor_name, cfg.tether_min
-        ));
+    if req.free == 1 && distance < cfg.tether_min - tt {
+        out.push(Violation::TargetWithinMinimum {
+            target,
+            distance,
+            anchor,
+            tether_min: cfg.tether_min,
+        });
     }
     for (k, e) in cfg.obstacles.iter().enumerate() {
-        let sd = e.signed_distance(t);
+        let sd = e.signed_distance(target);
+        let obstacle = cfg.id(k);
         if sd < cfg.delta - tt {
             out.push(if sd < 0.0 {
-                format!("target ({}, {}) is inside obstacle {}", t.x, t.y, cfg.id(k))
+                Violation::TargetInside { target, obstacle }
             } else {
-                format!(
-                    "target ({}, {}) is within {:.3} m of obstacle {} (need {})",
-                    t.x,
-                    t.y,
-                    sd,
-                    cfg.id(k),
-                    cfg.delta
-                )
+                Violation::TargetNear {
+                    target,
+                    distance: sd,
+                    obstacle,
+                    need: cfg.delta,
+                }
             });
         }
     }
@@ -81,13 +84,17 @@ pub(super) fn reject(cfg: &PlannerConfig, req: &PlanRequest) -> Option<Vec<Strin
         out.extend(
             violations(cfg, &req.current, req.free)
                 .into_iter()
-                .filter(|v| v.ends_with("(held)")),
+                .filter(Violation::held),
         );
     }
     if out.is_empty() { None } else { Some(out) }
 }
 
-pub(super) fn rejected(cfg: &PlannerConfig, req: &PlanRequest, reasons: Vec<String>) -> PlanResult {
+pub(super) fn rejected(
+    cfg: &PlannerConfig,
+    req: &PlanRequest,
+    reasons: Vec<Violation>,
+) -> PlanResult {
     let leader_error = req
         .current
         .first()
@@ -168,6 +175,6 @@ pub(super) fn select(
             leader_error: r.leader_error,
             reached: false,
         },
-        None => rejected(cfg, req, vec!["no start could be built".to_string()]),
+        None => rejected(cfg, req, vec![Violation::NoStart]),
     }
 }

@@ -6,6 +6,11 @@ fn v(x: f64, y: f64) -> Vec2 {
 }
 
 /// Table 4.1, all known.
+/// The texts of violations, as the messages show them.
+fn texts(violated: &[Violation]) -> Vec<String> {
+    violated.iter().map(ToString::to_string).collect()
+}
+
 fn thesis_world() -> Vec<Ellipse> {
     vec![
         Ellipse::new(v(3.5, 3.0), 1.5, 1.0, 0.0),
@@ -229,7 +234,9 @@ fn target_beyond_reach_is_infeasible() {
         panic!("{r:?}")
     };
     assert!(
-        violated.iter().any(|m| m.contains("beyond 3 x 8 = 24 m")),
+        violated
+            .iter()
+            .any(|m| m.to_string().contains("beyond 3 x 8 = 24 m")),
         "{violated:?}"
     );
     assert!(!r.reached);
@@ -253,8 +260,15 @@ fn target_inside_a_known_obstacle_is_infeasible() {
     assert_eq!(
         r.status,
         PlanStatus::Infeasible {
-            violated: vec!["target (3.5, 3) is inside obstacle 1".to_string()]
+            violated: vec![Violation::TargetInside {
+                target: v(3.5, 3.0),
+                obstacle: 1
+            }]
         }
+    );
+    assert_eq!(
+        r.status.to_string(),
+        r#"Infeasible { violated: ["target (3.5, 3) is inside obstacle 1"] }"#
     );
     // Too close, not inside: 0.5 m from obstacle 1's right vertex (5, 3).
     let r = plan(
@@ -269,8 +283,8 @@ fn target_inside_a_known_obstacle_is_infeasible() {
         panic!("{r:?}")
     };
     assert_eq!(
-        violated,
-        &vec!["target (5.5, 3) is within 0.500 m of obstacle 1 (need 1)".to_string()]
+        texts(violated),
+        vec!["target (5.5, 3) is within 0.500 m of obstacle 1 (need 1)"]
     );
 }
 
@@ -412,7 +426,8 @@ fn held_drones_that_violate_a_constraint_are_reported() {
     assert!(
         violated
             .iter()
-            .any(|m| m == "drone 2 within 0.300 m of obstacle 1 (need 1) (held)"),
+            .any(|m| m.held()
+                && m.to_string() == "drone 2 within 0.300 m of obstacle 1 (need 1) (held)"),
         "{violated:?}"
     );
     // With every drone free the planner moves it away.
@@ -441,7 +456,7 @@ fn malformed_requests_are_rejected_with_a_reason() {
     assert_eq!(
         r.status,
         PlanStatus::Infeasible {
-            violated: vec!["free = 0 outside 1..=3".to_string()]
+            violated: vec![Violation::Free { free: 0, nd: 3 }]
         }
     );
     let r = plan(
@@ -453,7 +468,7 @@ fn malformed_requests_are_rejected_with_a_reason() {
         },
     );
     assert!(
-        matches!(&r.status, PlanStatus::Infeasible { violated } if violated[0].starts_with("Nd = 0"))
+        matches!(&r.status, PlanStatus::Infeasible { violated } if violated[0].to_string() == format!("Nd = 0 outside 1..={MAX_DRONES}"))
     );
     let r = plan(
         &cfg,
@@ -464,7 +479,7 @@ fn malformed_requests_are_rejected_with_a_reason() {
         },
     );
     assert!(
-        matches!(&r.status, PlanStatus::Infeasible { violated } if violated[0].contains("non-finite"))
+        matches!(&r.status, PlanStatus::Infeasible { violated } if violated == &[Violation::NonFiniteRequest])
     );
 }
 
@@ -475,8 +490,8 @@ fn non_finite_configurations_fail_the_check() {
     assert!(violations(&cfg, &c, 3).is_empty());
     c[1].y = f64::NAN;
     assert_eq!(
-        violations(&cfg, &c, 3),
-        vec!["drone 2 has non-finite coordinates".to_string()]
+        texts(&violations(&cfg, &c, 3)),
+        vec!["drone 2 has non-finite coordinates"]
     );
 }
 
@@ -693,7 +708,10 @@ fn from_scenario_numbers_obstacles_by_file_position() {
     assert_eq!(
         r.status,
         PlanStatus::Infeasible {
-            violated: vec!["target (3.5, 3) is inside obstacle 2".to_string()]
+            violated: vec![Violation::TargetInside {
+                target: v(3.5, 3.0),
+                obstacle: 2
+            }]
         }
     );
 }
