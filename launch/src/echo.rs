@@ -76,7 +76,8 @@ impl Echo for DirectiveMsg {
         let d = self.directive();
         let v = |p: &stem_core::Vec2| [p.x, p.y];
         serde_json::json!({
-            "header": header(self), "phase": d.phase, "strategy": d.strategy,
+            "header": header(self), "phase": d.phase,
+            "strategy": stem_core::strategy::name_or_empty(&d.strategy),
             "outcome": self.outcome, "goals": d.goals.iter().map(v).collect::<Vec<_>>(),
             "targets": d.targets.map(|t| t.iter().map(v).collect::<Vec<_>>()),
             "mapped": d.mapped.len(),

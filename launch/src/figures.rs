@@ -38,7 +38,7 @@ use stem_core::model::DroneState;
 use stem_core::path::Path as SampledPath;
 use stem_core::scenario::Scenario;
 use stem_core::sim::{Summary, TickRecord, collect_hits, scan_all, shrink_flags};
-use stem_core::strategy::exit_triangle;
+use stem_core::strategy::{exit_triangle, name_or_none};
 use stem_core::supervisor::PhaseRecord;
 
 fn v(p: &[f64; 2]) -> Vec2 {
@@ -214,7 +214,7 @@ fn snapshot(
     // backtracking (and Γ, followed once the backtrack ends).
     let phase = phase_of(summary, rec.tick);
     let along_gamma = matches!(
-        stem_core::strategy::Strategy::from_name(&rec.strategy),
+        rec.strategy,
         Some(
             stem_core::strategy::Strategy::PathFollow | stem_core::strategy::Strategy::Backtrack(_)
         )
@@ -276,7 +276,7 @@ fn events(records: &[TickRecord], summary: &Summary, ts: f64) -> Vec<VLine> {
         if ph.start_tick > 0 {
             out.push(VLine::new(
                 ph.start_tick as f64 * ts,
-                format!("T{}: {}", k + 1, ph.strategy),
+                format!("T{}: {}", k + 1, name_or_none(&ph.strategy)),
             ));
         }
         if let Some(exit) = ph.backtrack_exit_tick {
@@ -387,7 +387,7 @@ fn write_snapshots(
     let first_strategy = summary
         .phases
         .first()
-        .map(|ph| format!(": target 1, {}", ph.strategy))
+        .map(|ph| format!(": target 1, {}", name_or_none(&ph.strategy)))
         .unwrap_or_default();
     snapshot(
         scenario,
@@ -407,7 +407,10 @@ fn write_snapshots(
         {
             let title = format!(
                 "target {n} ({}, {}): {}, NF = {}",
-                ph.target[0], ph.target[1], ph.strategy, ph.free_drones
+                ph.target[0],
+                ph.target[1],
+                name_or_none(&ph.strategy),
+                ph.free_drones
             );
             snap(i, &title, format!("phase{n}_start.png"))?;
         }
@@ -415,7 +418,7 @@ fn write_snapshots(
         if mid > ph.start_tick
             && let Some(i) = index_of(mid)
         {
-            let title = format!("target {n}: {}, halfway", ph.strategy);
+            let title = format!("target {n}: {}, halfway", name_or_none(&ph.strategy));
             snap(i, &title, format!("phase{n}_mid.png"))?;
         }
         if let Some(exit) = ph.backtrack_exit_tick
@@ -828,7 +831,7 @@ mod tests {
         let (records, mut summary) = run(&s, 4);
         let mut second = summary.phases[0].clone();
         second.start_tick = 2;
-        second.strategy = "backtrack_2".into();
+        second.strategy = Some(stem_core::strategy::Strategy::Backtrack(2));
         second.backtrack_exit_tick = Some(3);
         summary.phases.push(second);
         let lines = events(&records, &summary, s.params.ts);

@@ -505,7 +505,7 @@ impl Writer {
             &json(&DirectiveOut {
                 tick,
                 phase: rec.phase.name(),
-                strategy: &rec.strategy,
+                strategy: &stem_core::strategy::name_or_empty(&rec.strategy),
                 goals: &rec.goals,
                 targets: &rec.targets,
                 mapped: &rec.mapped,

@@ -542,7 +542,11 @@ impl Recorder {
             self.last_t = rec.t;
             progress(Progress {
                 tick,
-                phase: format!("{} {}", rec.phase, rec.strategy),
+                phase: format!(
+                    "{} {}",
+                    rec.phase,
+                    stem_core::strategy::name_or_empty(&rec.strategy)
+                ),
             });
             self.times.push(rec.times_ms);
             self.written += 1;
@@ -605,7 +609,7 @@ impl Recorder {
             phase: d
                 .as_ref()
                 .map_or(stem_core::supervisor::Phase::Missing, |d| d.phase),
-            strategy: d.as_ref().map_or(String::new(), |d| d.strategy.clone()),
+            strategy: d.as_ref().and_then(|d| d.strategy.clone()),
             positions,
             velocities,
             references,

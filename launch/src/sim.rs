@@ -314,7 +314,11 @@ fn run_with(
             std::thread::sleep(due.saturating_duration_since(Instant::now()));
         }
         bar.set_position(rec.tick);
-        bar.set_message(format!("{} {}", rec.phase, rec.strategy));
+        bar.set_message(format!(
+            "{} {}",
+            rec.phase,
+            stem_core::strategy::name_or_empty(&rec.strategy)
+        ));
         records.push(rec);
     }
     bar.finish_and_clear();

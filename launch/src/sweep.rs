@@ -35,6 +35,7 @@ use stem_core::Vec2;
 use stem_core::geometry::ConvexPolygon;
 use stem_core::scenario::{MAX_DRONES, Params, Scenario};
 use stem_core::sim::{Summary, TickRecord};
+use stem_core::strategy::{Strategy, name_or_none};
 use stem_core::supervisor::{Outcome, PhaseRecord};
 use stem_core::sweep::{TargetKind, generate};
 
@@ -234,7 +235,7 @@ struct Stuck {
     /// Supervisor phase at the last tick (`path_follow`, `follow`, `backtrack`, ...).
     phase: String,
     /// Strategy at the last tick.
-    strategy: String,
+    strategy: Option<Strategy>,
     /// Leader displacement over the window, m.
     leader_moved: f64,
     /// Ticks of the window whose MPC reference did not come from the FHOCP with S(k).
@@ -270,7 +271,7 @@ impl Stuck {
         } else {
             ""
         };
-        let family = family(&self.strategy);
+        let family = self.strategy.as_ref().map_or("", Strategy::family);
         let after = if family == self.phase {
             String::new()
         } else {
@@ -316,19 +317,6 @@ impl Stuck {
             self.goal_too_close
         )
     }
-}
-
-/// A strategy name without its drone numbers (`backtrack_2` -> `backtrack`, `d2t2-d1t1` ->
-/// `sequence`), to group reasons.
-fn family(strategy: &str) -> String {
-    let mut chars = strategy.chars();
-    if chars.next() == Some('d') && chars.next().is_some_and(|c| c.is_ascii_digit()) {
-        return "sequence".into();
-    }
-    strategy
-        .trim_end_matches(|c: char| c.is_ascii_digit())
-        .trim_end_matches('_')
-        .to_string()
 }
 
 /// Why a target was not reached.
@@ -912,7 +900,8 @@ fn csv_fields(row: &Row) -> Vec<String> {
             stuck,
             oracle,
         } => {
-            let strategies: Vec<&str> = s.phases.iter().map(|p| p.strategy.as_str()).collect();
+            let strategies: Vec<String> =
+                s.phases.iter().map(|p| name_or_none(&p.strategy)).collect();
             let nf: Vec<String> = s.phases.iter().map(|p| p.free_drones.to_string()).collect();
             let sf = &s.safety;
             f.extend([
@@ -1767,13 +1756,5 @@ mod tests {
             generalise("target (31.5, -2e3) is inside obstacle 4"),
             "target (#, -#) is inside obstacle #"
         );
-    }
-
-    #[test]
-    fn strategy_families() {
-        assert_eq!(family("backtrack_2"), "backtrack");
-        assert_eq!(family("direct_follow_3"), "direct_follow");
-        assert_eq!(family("path_follow"), "path_follow");
-        assert_eq!(family("d2t2-d1t1"), "sequence");
     }
 }

@@ -64,8 +64,9 @@ pub struct TickRecord {
     pub t: f64,
     /// Supervisor phase.
     pub phase: crate::supervisor::Phase,
-    /// Strategy of the phase.
-    pub strategy: String,
+    /// Strategy of the phase (`None` on a tick without a directive); its name in the JSON.
+    #[serde(with = "crate::strategy::by_name")]
+    pub strategy: Option<crate::strategy::Strategy>,
     /// Drone positions at the start of the tick, leader first.
     pub positions: Vec<[f64; 2]>,
     /// Drone velocities at the start of the tick.

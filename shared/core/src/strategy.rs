@@ -65,6 +65,17 @@ impl Strategy {
         }
     }
 
+    /// The name without its drone numbers (`backtrack_2` -> `backtrack`, `d2t2-d1t1` ->
+    /// `sequence`), to group runs by.
+    pub fn family(&self) -> &'static str {
+        match self {
+            Strategy::PathFollow => "path_follow",
+            Strategy::DirectFollow(_) => "direct_follow",
+            Strategy::Sequence(_) => "sequence",
+            Strategy::Backtrack(_) => "backtrack",
+        }
+    }
+
     /// The strategy a name ([`Strategy::name`]) stands for; `None` for any other text (the
     /// records and messages carry the name; `none`, a target without a plan, is no strategy).
     pub fn from_name(name: &str) -> Option<Strategy> {
@@ -87,6 +98,68 @@ impl Strategy {
             })
             .collect::<Option<Vec<Move>>>()?;
         Some(Strategy::Sequence(moves))
+    }
+}
+
+impl std::fmt::Display for Strategy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.name())
+    }
+}
+
+/// The name a phase record gives a strategy: its [`Strategy::name`], or `none` for a target
+/// without a plan.
+pub fn name_or_none(strategy: &Option<Strategy>) -> String {
+    strategy
+        .as_ref()
+        .map_or_else(|| "none".into(), Strategy::name)
+}
+
+/// The name a tick record gives a strategy: its [`Strategy::name`], or `""` on a tick without
+/// a directive.
+pub fn name_or_empty(strategy: &Option<Strategy>) -> String {
+    strategy.as_ref().map_or_else(String::new, Strategy::name)
+}
+
+/// Serde of an optional strategy as its name in the records and messages (`with =
+/// "crate::strategy::by_name"`): a [`Strategy::name`], `""` for `None` (a tick without a
+/// directive), reading `none` (a phase without a plan) as `None` too.
+pub mod by_name {
+    use super::Strategy;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    /// Writes the name, `""` for `None`.
+    pub fn serialize<S: Serializer>(s: &Option<Strategy>, out: S) -> Result<S::Ok, S::Error> {
+        out.serialize_str(&super::name_or_empty(s))
+    }
+
+    /// Reads a name; `""` and `none` are `None`, any other text that names no strategy is an
+    /// error.
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<Strategy>, D::Error> {
+        let name = String::deserialize(d)?;
+        if name.is_empty() || name == "none" {
+            return Ok(None);
+        }
+        Strategy::from_name(&name)
+            .map(Some)
+            .ok_or_else(|| serde::de::Error::custom(format!("`{name}` names no strategy")))
+    }
+}
+
+/// Serde of a phase record's strategy (`with = "crate::strategy::none_by_name"`): as
+/// [`by_name`], with `None` written `none`.
+pub mod none_by_name {
+    use super::Strategy;
+    use serde::{Deserializer, Serializer};
+
+    /// Writes the name, `none` for `None`.
+    pub fn serialize<S: Serializer>(s: &Option<Strategy>, out: S) -> Result<S::Ok, S::Error> {
+        out.serialize_str(&super::name_or_none(s))
+    }
+
+    /// As [`super::by_name::deserialize`].
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Option<Strategy>, D::Error> {
+        super::by_name::deserialize(d)
     }
 }
 
@@ -294,6 +367,38 @@ mod tests {
     use super::*;
 
     /// Every strategy's name reads back as the strategy; other text reads as none.
+    #[test]
+    fn families_and_record_names() {
+        let family = |n: &str| Strategy::from_name(n).map(|s| s.family());
+        assert_eq!(family("backtrack_2"), Some("backtrack"));
+        assert_eq!(family("direct_follow_3"), Some("direct_follow"));
+        assert_eq!(family("path_follow"), Some("path_follow"));
+        assert_eq!(family("d2t2-d1t1"), Some("sequence"));
+        #[derive(Serialize, Deserialize, PartialEq, Debug)]
+        struct Rec {
+            #[serde(with = "by_name")]
+            tick: Option<Strategy>,
+            #[serde(with = "none_by_name")]
+            phase: Option<Strategy>,
+        }
+        let r = Rec {
+            tick: Some(Strategy::Sequence(vec![Move(1), Move(0)])),
+            phase: None,
+        };
+        let text = serde_json::to_string(&r).unwrap_or_default();
+        assert_eq!(text, r#"{"tick":"d2t2-d1t1","phase":"none"}"#);
+        assert_eq!(serde_json::from_str::<Rec>(&text).ok(), Some(r));
+        let empty: Option<Rec> = serde_json::from_str(r#"{"tick":"","phase":"backtrack_3"}"#).ok();
+        assert_eq!(
+            empty,
+            Some(Rec {
+                tick: None,
+                phase: Some(Strategy::Backtrack(3))
+            })
+        );
+        assert!(serde_json::from_str::<Rec>(r#"{"tick":"fly","phase":"none"}"#).is_err());
+    }
+
     #[test]
     fn strategy_names_read_back() {
         let all = [

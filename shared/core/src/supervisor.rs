@@ -164,8 +164,10 @@ pub struct PhaseRecord {
     pub target: [f64; 2],
     /// Free drones NF.
     pub free_drones: usize,
-    /// Strategy name (`path_follow`, `direct_follow_N`, `backtrack_N`, `d2t2-d1t1`, ...).
-    pub strategy: String,
+    /// Strategy of the phase, `None` for a target without a plan; in the summary its name
+    /// (`path_follow`, `direct_follow_N`, `backtrack_N`, `d2t2-d1t1`, ..., `none`).
+    #[serde(with = "crate::strategy::none_by_name")]
+    pub strategy: Option<Strategy>,
     /// Whether every drone reached its C*.
     pub reached: bool,
     /// Tick at which the phase ended (or the run stopped).
@@ -216,8 +218,10 @@ pub struct Directive {
     pub targets: Option<Vec<Vec2>>,
     /// What the chain is doing.
     pub phase: Phase,
-    /// Strategy of the current phase.
-    pub strategy: String,
+    /// Strategy of the current phase (`None` only when a message named none); its name in the
+    /// JSON.
+    #[serde(with = "crate::strategy::by_name")]
+    pub strategy: Option<Strategy>,
     /// Set once the mission has ended.
     pub outcome: Option<Outcome>,
     /// The mapped obstacles the planner was given on this tick (`[cx, cy, a, b, angle]`;
@@ -583,7 +587,7 @@ impl Supervisor {
             goals: self.steer(&positions, goals),
             targets: self.config_star.clone(),
             phase: self.phase(),
-            strategy: self.strategy.name(),
+            strategy: Some(self.strategy.clone()),
             outcome: self.outcome,
             mapped: std::mem::take(&mut self.tick_mapped),
         }

@@ -22,6 +22,7 @@ use stem_core::geometry::{ConvexPolygon, Halfspace};
 use stem_core::lidar::Scan;
 use stem_core::model::DroneState;
 use stem_core::mpc::{MpcOutcome, MpcStats, Prediction};
+use stem_core::strategy::Strategy;
 use stem_core::supervisor::{Directive, Outcome, Phase, PlanAnswer, PlanQuery};
 
 pub mod bindings;
@@ -256,6 +257,10 @@ fn validate_directive(m: &DirectiveMsg, nd: usize) -> Result<(), String> {
         ));
     }
     finite("mapped", m.mapped[..m.n_mapped as usize].iter().flatten())?;
+    let strategy = get_text(&m.strategy);
+    if !strategy.is_empty() && Strategy::from_name(&strategy).is_none() {
+        return Err(format!("strategy `{strategy}` names no strategy"));
+    }
     Ok(())
 }
 
@@ -668,7 +673,10 @@ impl DirectiveMsg {
         }
         self.outcome = outcome_code(d.outcome);
         put_text(&mut self.phase, d.phase.name());
-        put_text(&mut self.strategy, &d.strategy);
+        put_text(
+            &mut self.strategy,
+            &stem_core::strategy::name_or_empty(&d.strategy),
+        );
         check("mapped obstacles", d.mapped.len(), MAX_MAPPED)?;
         self.n_mapped = d.mapped.len() as u32;
         for (i, r) in d.mapped.iter().enumerate() {
@@ -686,7 +694,9 @@ impl DirectiveMsg {
                 .then(|| self.targets[..nd].iter().map(|a| v2(*a)).collect()),
             // A text that names no phase reads as missing.
             phase: Phase::from_name(&get_text(&self.phase)).unwrap_or(Phase::Missing),
-            strategy: get_text(&self.strategy),
+            // A text that names no strategy reads as none ([`validate_directive`] drops such
+            // a message).
+            strategy: Strategy::from_name(&get_text(&self.strategy)),
             outcome: outcome_of(self.outcome),
             mapped: self.mapped[..(self.n_mapped as usize).min(MAX_MAPPED)].to_vec(),
         }

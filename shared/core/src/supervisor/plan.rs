@@ -79,7 +79,7 @@ impl Supervisor {
             self.phases.push(PhaseRecord {
                 target: [target.x, target.y],
                 free_drones: answer.free,
-                strategy: "none".into(),
+                strategy: None,
                 reached: false,
                 end_tick: obs.tick,
                 configuration: answer.configuration.iter().map(|c| [c.x, c.y]).collect(),
@@ -119,7 +119,7 @@ impl Supervisor {
         self.phases.push(PhaseRecord {
             target: [target.x, target.y],
             free_drones: free,
-            strategy: self.strategy.name(),
+            strategy: Some(self.strategy.clone()),
             reached: false,
             end_tick: obs.tick,
             configuration: cstar.iter().map(|c| [c.x, c.y]).collect(),

@@ -337,7 +337,7 @@ fn a_mission_runs_its_phases_in_order() {
     assert_eq!(last, Some(Outcome::Completed));
     let ph = sup.phases();
     assert_eq!(ph.len(), 1);
-    assert_eq!(ph[0].strategy, "path_follow");
+    assert_eq!(ph[0].strategy, Some(Strategy::PathFollow));
     assert!(ph[0].reached);
     assert_eq!(ph[0].configuration, vec![[6.0, 0.0]]);
 }
@@ -676,7 +676,7 @@ fn a_stalled_backtrack_ends_by_stall() {
         }
         let ph = sup.phases();
         assert_eq!(ph.len(), 2);
-        assert_eq!(ph[1].strategy, "backtrack_2");
+        assert_eq!(ph[1].strategy, Some(Strategy::Backtrack(2)));
         if stall_ticks == 0 {
             assert_eq!(exit_tick, None);
             assert_eq!(ph[1].backtrack_exit, None);
