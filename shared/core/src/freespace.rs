@@ -31,7 +31,7 @@
 //! is their only user so far.
 
 use crate::Vec2;
-use crate::geometry::{ConvexPolygon, Ellipse, Halfspace, cross};
+use crate::geometry::{ConvexPolygon, Ellipse, Halfspace, cross, point_segment_distance};
 use crate::lidar::Scan;
 use crate::scenario::{LidarParams, Params};
 use std::f64::consts::TAU;
@@ -1034,6 +1034,10 @@ fn seed_polygon(rays: &[Vec2], w: &mut Work, shape: &SeedShape, flags: &mut Poly
 /// Exact signed distance from `p` to the convex `poly` (negative inside: minus the depth),
 /// or any value of at least `enough` when it is that far out (the half-plane test alone
 /// shows it: the distance to a convex polygon is at least the largest edge violation).
+///
+/// Outside, the distance is the smallest of parry2d's point-segment distances to the edges
+/// ([`point_segment_distance`]); parry's own `ConvexPolygon` query is an iterative GJK, and
+/// the half-plane test above comes first.
 pub fn polygon_distance(poly: &ConvexPolygon, p: Vec2, enough: f64) -> f64 {
     let viol = poly.max_violation(p);
     if viol >= enough {
@@ -1046,10 +1050,12 @@ pub fn polygon_distance(poly: &ConvexPolygon, p: Vec2, enough: f64) -> f64 {
     let v = &poly.vertices;
     let n = v.len();
     (0..n).fold(f64::INFINITY, |m, i| {
-        m.min(seg_dist2(p, v[i], v[wrap(i + 1, n)]).sqrt())
+        m.min(point_segment_distance(p, v[i], v[wrap(i + 1, n)]))
     })
 }
 
+/// Squared distance from `p` to the closed segment `a-b`. Ours, not parry's: the growth
+/// compares it with `r^2` at contact, where its last bit decides.
 #[inline]
 fn seg_dist2(p: Vec2, a: Vec2, b: Vec2) -> f64 {
     let d = b - a;
@@ -1063,7 +1069,7 @@ fn seg_dist2(p: Vec2, a: Vec2, b: Vec2) -> f64 {
 }
 
 /// Squared distance from `p` to the triangle `(0, v1, v2)` (counter-clockwise, cone angle below
-/// pi).
+/// pi). Ours, as [`seg_dist2`]: the growth's contact tests compare it with `r^2`.
 #[inline]
 fn fan_triangle_dist2(p: Vec2, v1: Vec2, v2: Vec2) -> f64 {
     if cross(v1, p) >= 0.0 && cross(p, v2) >= 0.0 && cross(v2 - v1, p - v1) >= 0.0 {

@@ -3,8 +3,23 @@
 //!
 //! Every function here is exact up to floating-point rounding (no sampling), and allocation-free
 //! unless it returns a collection.
+//!
+//! The point-segment distance and the point-in-triangle test are parry2d's
+//! ([`parry2d_f64::shape::Segment`], [`parry2d_f64::utils::point_in_triangle`]); the ellipse
+//! code is ours, as parry has no ellipse shape. The convex polygon keeps its own half-planes
+//! (parry's `ConvexPolygon` has no per-edge tolerance, and its clipping and area give other
+//! bits than the free space's polygons were built with).
 
 use crate::Vec2;
+use parry2d_f64::query::PointQuery;
+use parry2d_f64::shape::Segment;
+use parry2d_f64::utils::point_in_triangle::is_point_in_triangle;
+
+/// `p` as parry2d's point type (a glam vector; the core's points are nalgebra's).
+#[inline]
+pub fn to_parry(p: Vec2) -> parry2d_f64::math::Vector {
+    parry2d_f64::math::Vector::new(p.x, p.y)
+}
 
 /// A rotated ellipse `{x : (X/a)^2 + (Y/b)^2 <= 1}` with `X, Y` the coordinates of (3.8):
 /// `X = (x-x0) cos(angle) + (y-y0) sin(angle)`, `Y = (y-y0) cos(angle) - (x-x0) sin(angle)`.
@@ -257,28 +272,30 @@ pub fn cross(a: Vec2, b: Vec2) -> f64 {
     a.x * b.y - a.y * b.x
 }
 
-/// Distance from `p` to the closed segment `a-b`.
+/// Distance from `p` to the closed segment `a-b` (parry2d's segment projection).
 #[inline]
 pub fn point_segment_distance(p: Vec2, a: Vec2, b: Vec2) -> f64 {
-    let d = b - a;
-    let len2 = d.norm_squared();
-    let t = if len2 > 0.0 {
-        ((p - a).dot(&d) / len2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    (a + d * t - p).norm()
+    if a == b {
+        // A point; parry asserts a segment of positive length when `p` is NaN.
+        return (a - p).norm();
+    }
+    Segment::new(to_parry(a), to_parry(b)).distance_to_local_point(to_parry(p), true)
 }
 
-/// True if `p` lies in the closed triangle `a, b, c` (either orientation). A degenerate
-/// (collinear) triangle contains exactly the points of its longest side.
+/// True if `p` lies in the closed triangle `a, b, c` (either orientation; parry2d's
+/// orientation test). A degenerate (collinear) triangle contains exactly the points of its
+/// longest side. A non-finite coordinate counts as inside (parry's test panics on the NaN it
+/// makes; a reading of unknown position blocks the triangle).
 pub fn point_in_triangle(p: Vec2, a: Vec2, b: Vec2, c: Vec2) -> bool {
-    let d1 = cross(b - a, p - a);
-    let d2 = cross(c - b, p - b);
-    let d3 = cross(a - c, p - c);
-    let has_neg = d1 < 0.0 || d2 < 0.0 || d3 < 0.0;
-    let has_pos = d1 > 0.0 || d2 > 0.0 || d3 > 0.0;
-    if has_neg && has_pos {
+    if ![p, a, b, c]
+        .iter()
+        .all(|v| v.x.is_finite() && v.y.is_finite())
+    {
+        return true;
+    }
+    // `None` when every orientation is zero; then the triangle is degenerate as well.
+    let inside = is_point_in_triangle(to_parry(p), to_parry(a), to_parry(b), to_parry(c));
+    if inside == Some(false) {
         return false;
     }
     if cross(b - a, c - a) != 0.0 {
@@ -587,6 +604,9 @@ pub fn segment_ellipse_closest(e: &Ellipse, p0: Vec2, p1: Vec2) -> SegmentEllips
 }
 
 #[cfg(test)]
+mod parry_check;
+
+#[cfg(test)]
 mod tests {
     use super::*;
     use proptest::prelude::*;
@@ -622,6 +642,44 @@ mod tests {
         let c = Vec2::new(2.0, 2.0);
         assert!(point_in_triangle(Vec2::new(1.5, 1.5), a, b, c));
         assert!(!point_in_triangle(Vec2::new(1.5, 1.4), a, b, c));
+    }
+
+    #[test]
+    fn triangle_is_closed_in_either_orientation() {
+        let (a, b, c) = (
+            Vec2::new(0.0, 0.0),
+            Vec2::new(2.0, 0.0),
+            Vec2::new(0.0, 2.0),
+        );
+        for (a, b, c) in [(a, b, c), (a, c, b)] {
+            for p in [a, b, c, (a + b) / 2.0, (b + c) / 2.0, Vec2::new(0.5, 0.5)] {
+                assert!(point_in_triangle(p, a, b, c), "{p:?}");
+            }
+            for p in [
+                Vec2::new(1.0, -1e-12),
+                Vec2::new(1.0 + 1e-12, 1.0),
+                Vec2::new(3.0, 3.0),
+            ] {
+                assert!(!point_in_triangle(p, a, b, c), "{p:?}");
+            }
+        }
+        // A point triangle contains its point only; a non-finite point counts as inside.
+        assert!(point_in_triangle(a, a, a, a));
+        assert!(!point_in_triangle(b, a, a, a));
+        assert!(point_in_triangle(Vec2::new(f64::NAN, 0.0), a, b, c));
+    }
+
+    #[test]
+    fn segment_distance_by_region() {
+        let (a, b) = (Vec2::new(1.0, 1.0), Vec2::new(4.0, 1.0));
+        assert_eq!(point_segment_distance(Vec2::new(0.0, 1.0), a, b), 1.0);
+        assert_eq!(point_segment_distance(Vec2::new(6.0, 1.0), a, b), 2.0);
+        assert_eq!(point_segment_distance(Vec2::new(2.5, -2.0), a, b), 3.0);
+        assert_eq!(point_segment_distance(Vec2::new(2.5, 1.0), a, b), 0.0);
+        assert_eq!(point_segment_distance(Vec2::new(1.0, 4.0), a, a), 3.0);
+        // A NaN point on a point segment is NaN, not a panic.
+        assert!(point_segment_distance(Vec2::new(f64::NAN, 0.0), a, a).is_nan());
+        assert!(point_segment_distance(Vec2::new(f64::NAN, 0.0), a, b).is_nan());
     }
 
     fn arb_ellipse() -> impl Strategy<Value = Ellipse> {

@@ -16,10 +16,13 @@
 //! the same as a brute-force check of every pair.
 
 use crate::Vec2;
-use crate::geometry::{Ellipse, point_segment_distance};
+use crate::geometry::{Ellipse, point_segment_distance, to_parry};
 use crate::model::{Discrete, DroneModel, DroneState};
 use crate::scenario::{MAX_TETHERED_SUBSTEP, Params, PlantModel, PlantParams, Scenario};
 use crate::tethered::{PlantSummary, TetherSample, TetheredChain};
+use parry2d_f64::bounding_volume::Aabb;
+use parry2d_f64::query::PointQuery;
+use parry2d_f64::shape::Ball;
 use serde::{Deserialize, Serialize};
 
 /// Largest physics substep, s (design: "10 ms or finer").
@@ -570,19 +573,13 @@ impl PolygonAudit {
 }
 
 /// False when the polygon's bounding box is farther from the ellipse's centre than its
-/// bounding radius (they cannot meet).
+/// bounding radius (they cannot meet). The box and its distance are parry2d's.
 fn bbox_may_meet(vertices: &[Vec2], e: &Ellipse) -> bool {
-    let (mut lo, mut hi) = (
-        Vec2::new(f64::INFINITY, f64::INFINITY),
-        Vec2::new(f64::NEG_INFINITY, f64::NEG_INFINITY),
-    );
-    for v in vertices {
-        lo = lo.inf(v);
-        hi = hi.sup(v);
+    if vertices.is_empty() {
+        return false;
     }
-    let c = e.center();
-    let nearest = Vec2::new(c.x.clamp(lo.x, hi.x), c.y.clamp(lo.y, hi.y));
-    (nearest - c).norm() <= e.bounding_radius()
+    let bbox = Aabb::from_points(vertices.iter().map(|&v| to_parry(v)));
+    bbox.distance_to_local_point(to_parry(e.center()), true) <= e.bounding_radius()
 }
 
 /// m, the smallest distance between two drones of `states` (every pair; infinite for fewer
@@ -664,8 +661,11 @@ impl Audit {
         let mut collided = false;
         for s in states {
             for e in world {
-                // signed_distance >= |p - c| - R (the ellipse lies in its bounding circle).
-                let lower = (s.p - e.center()).norm() - e.bounding_radius() - self.drone_radius;
+                // signed_distance >= |p - c| - R (the ellipse lies in its bounding circle,
+                // parry2d's ball; the exact distance to the ellipse is ours: parry has none).
+                let bound = Ball::new(e.bounding_radius());
+                let lower = bound.distance_to_local_point(to_parry(s.p - e.center()), false)
+                    - self.drone_radius;
                 if lower < 0.0 || lower < self.min_drone_clearance {
                     let c = e.signed_distance(s.p) - self.drone_radius;
                     collided |= c < 0.0;
@@ -683,7 +683,7 @@ impl Audit {
             self.min_tether = self.min_tether.min(len);
             over |= len > self.tether_max + TETHER_OVERLENGTH_TOL;
             for e in world {
-                // segment_distance >= dist(c, segment) - R.
+                // segment_distance >= dist(c, segment) - R (parry2d's point-segment distance).
                 let lower = point_segment_distance(e.center(), p0, p1) - e.bounding_radius();
                 if lower <= 0.0 || lower < self.min_tether_clearance {
                     let c = e.segment_distance(p0, p1);
