@@ -74,7 +74,7 @@ _Static_assert(offsetof(stem_ScanMsg, origin) == 56, "stem_ScanMsg.origin offset
 _Static_assert(offsetof(stem_ScanMsg, range_max) == 72, "stem_ScanMsg.range_max offset");
 _Static_assert(offsetof(stem_ScanMsg, ranges) == 80, "stem_ScanMsg.ranges offset");
 
-/* stem::PolytopesMsg (41336 bytes, align 8) */
+/* stem::PolytopesMsg (42040 bytes, align 8) */
 typedef struct stem_PolytopesMsg {
     stem_Header header; /* Header */
     uint32_t count; /* u32 */
@@ -85,8 +85,10 @@ typedef struct stem_PolytopesMsg {
     double insets[16]; /* f64[16] (m, depth the drones keep inside a reduced pair's polygon) */
     double vertices[16][64][2]; /* f64[16][64][2] */
     double halfspaces[16][64][3]; /* f64[16][64][3] (nx, ny, b) */
+    uint32_t has_ellipse[16]; /* u32[16] (1 when ellipses[j] holds polygon j's LP ellipse) */
+    double ellipses[16][5]; /* f64[16][5] (LP ellipse cx, cy, a, b, angle; zero without one) */
 } stem_PolytopesMsg;
-_Static_assert(sizeof(stem_PolytopesMsg) == 41336, "stem_PolytopesMsg size");
+_Static_assert(sizeof(stem_PolytopesMsg) == 42040, "stem_PolytopesMsg size");
 _Static_assert(_Alignof(stem_PolytopesMsg) == 8, "stem_PolytopesMsg align");
 _Static_assert(offsetof(stem_PolytopesMsg, header) == 0, "stem_PolytopesMsg.header offset");
 _Static_assert(offsetof(stem_PolytopesMsg, count) == 48, "stem_PolytopesMsg.count offset");
@@ -97,6 +99,8 @@ _Static_assert(offsetof(stem_PolytopesMsg, pair_flags) == 184, "stem_PolytopesMs
 _Static_assert(offsetof(stem_PolytopesMsg, insets) == 248, "stem_PolytopesMsg.insets offset");
 _Static_assert(offsetof(stem_PolytopesMsg, vertices) == 376, "stem_PolytopesMsg.vertices offset");
 _Static_assert(offsetof(stem_PolytopesMsg, halfspaces) == 16760, "stem_PolytopesMsg.halfspaces offset");
+_Static_assert(offsetof(stem_PolytopesMsg, has_ellipse) == 41336, "stem_PolytopesMsg.has_ellipse offset");
+_Static_assert(offsetof(stem_PolytopesMsg, ellipses) == 41400, "stem_PolytopesMsg.ellipses offset");
 
 /* stem::DirectiveMsg (2680 bytes, align 8) */
 typedef struct stem_DirectiveMsg {

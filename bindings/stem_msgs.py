@@ -77,7 +77,7 @@ class ScanMsg(ctypes.Structure):
 
 
 class PolytopesMsg(ctypes.Structure):
-    """`stem::PolytopesMsg`: 41336 bytes, align 8."""
+    """`stem::PolytopesMsg`: 42040 bytes, align 8."""
 
     @staticmethod
     def type_name():
@@ -94,6 +94,8 @@ class PolytopesMsg(ctypes.Structure):
         ("insets", (ctypes.c_double * 16)),  # f64[16] (m, depth the drones keep inside a reduced pair's polygon)
         ("vertices", (((ctypes.c_double * 2) * 64) * 16)),  # f64[16][64][2]
         ("halfspaces", (((ctypes.c_double * 3) * 64) * 16)),  # f64[16][64][3] (nx, ny, b)
+        ("has_ellipse", (ctypes.c_uint32 * 16)),  # u32[16] (1 when ellipses[j] holds polygon j's LP ellipse)
+        ("ellipses", ((ctypes.c_double * 5) * 16)),  # f64[16][5] (LP ellipse cx, cy, a, b, angle; zero without one)
     ]
 
 
@@ -246,7 +248,7 @@ LAYOUT = {
     Header: (48, [("tick", 0, 8), ("t", 8, 8), ("stamp_ns", 16, 8), ("compute_ns", 24, 8), ("role", 32, 16)]),
     StateMsg: (1080, [("header", 0, 48), ("nd", 48, 4), ("flags", 52, 4), ("positions", 56, 256), ("velocities", 312, 256), ("true_positions", 568, 256), ("true_velocities", 824, 256)]),
     ScanMsg: (11600, [("header", 0, 48), ("sensor", 48, 4), ("rays", 52, 4), ("origin", 56, 16), ("range_max", 72, 8), ("ranges", 80, 11520)]),
-    PolytopesMsg: (41336, [("header", 0, 48), ("count", 48, 4), ("reserved", 52, 4), ("vertex_counts", 56, 64), ("halfspace_counts", 120, 64), ("pair_flags", 184, 64), ("insets", 248, 128), ("vertices", 376, 16384), ("halfspaces", 16760, 24576)]),
+    PolytopesMsg: (42040, [("header", 0, 48), ("count", 48, 4), ("reserved", 52, 4), ("vertex_counts", 56, 64), ("halfspace_counts", 120, 64), ("pair_flags", 184, 64), ("insets", 248, 128), ("vertices", 376, 16384), ("halfspaces", 16760, 24576), ("has_ellipse", 41336, 64), ("ellipses", 41400, 640)]),
     DirectiveMsg: (2680, [("header", 0, 48), ("nd", 48, 4), ("has_targets", 52, 4), ("outcome", 56, 4), ("reserved", 60, 4), ("planner_ns", 64, 8), ("planner_called", 72, 4), ("reserved2", 76, 4), ("goals", 80, 256), ("targets", 336, 256), ("phase", 592, 32), ("strategy", 624, 128), ("n_mapped", 752, 4), ("reserved3", 756, 4), ("mapped", 760, 1920)]),
     ReferenceMsg: (25440, [("header", 0, 48), ("nd", 48, 4), ("outcome", 52, 4), ("steps", 56, 4), ("reserved", 60, 4), ("stats", 64, 32), ("references", 96, 256), ("inputs", 352, 8192), ("states", 8544, 16896)]),
     TickMsg: (48, [("header", 0, 48)]),

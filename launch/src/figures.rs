@@ -14,14 +14,14 @@
 //!
 //! Phase 1 starts at tick 0, so its start is `map_start.png` (no `phase1_start.png`).
 //!
-//! Every map snapshot of tick k shows the obstacles, the polygons `D_j` the MPC used at tick k,
-//! the optimal LP ellipses and the merged readings that hit something (recomputed from the
-//! record: the same scans and shrink rule as the run, drawn only if the recomputed polygons are
-//! the recorded ones), the path being followed (`Γ`: GS -> C*_Nd -> ... -> C*_1 sampled every
-//! `tau`; during a backtrack also the backtrack path), the targets C* (stars), the goals x_g
-//! (small dots), the MPC's predicted trajectories (lines with crosses), the leader's mission
-//! targets (crosses T1, T2, ...) and the chain. The time series carry dotted event lines:
-//! each replanning (`T<k>: strategy`), the end of a backtrack, the end of the run (its outcome).
+//! Every map snapshot of tick k shows the obstacles, the polygons `D_j` the MPC used at tick k
+//! and the free space's optimal LP ellipses (both read from the record), the merged readings
+//! that hit something (the LiDAR re-cast from the record, [`scans_at`]), the path being
+//! followed (`Γ`: GS -> C*_Nd -> ... -> C*_1 sampled every `tau`; during a backtrack also the
+//! backtrack path), the targets C* (stars), the goals x_g (small dots), the MPC's predicted
+//! trajectories (lines with crosses), the leader's mission targets (crosses T1, T2, ...) and
+//! the chain. The time series carry dotted event lines: each replanning (`T<k>: strategy`), the
+//! end of a backtrack, the end of the run (its outcome).
 
 use crate::CliError;
 use crate::plot::{
@@ -31,13 +31,15 @@ use crate::plot::{
 use plotters::style::RGBColor;
 use std::path::Path;
 use stem_core::Vec2;
-use stem_core::freespace::{MergedReading, PairPolygon, merged_readings};
-use stem_core::geometry::ConvexPolygon;
+use stem_core::freespace::{MergedReading, merged_readings};
+use stem_core::geometry::{ConvexPolygon, Ellipse};
 use stem_core::lidar::{Lidar, Scan};
+use stem_core::map::row_ellipse;
 use stem_core::model::DroneState;
 use stem_core::path::Path as SampledPath;
+use stem_core::plant::StateNoise;
 use stem_core::scenario::Scenario;
-use stem_core::sim::{Summary, TickRecord, collect_hits, scan_all, shrink_flags};
+use stem_core::sim::{Summary, TickRecord, collect_hits, scan_all_estimated};
 use stem_core::strategy::exit_triangle;
 use stem_core::supervisor::PhaseRecord;
 
@@ -53,71 +55,38 @@ fn err(e: impl std::fmt::Display) -> CliError {
     CliError::Internal(format!("plot: {e}"))
 }
 
-/// Largest vertex distance, m, between recomputed and recorded polygons that still counts as
-/// the same polygon.
-const SAME_POLYGON: f64 = 1e-6;
-
-/// The free space of tick `records[idx]` recomputed as the run computed it: the scans of the
-/// recorded positions against the true world, the shrink rule with the previous tick's C*.
-/// Returns the pairs (polygon, LP ellipse) and the merged readings, or `None` when the
-/// recomputed polygons differ from the recorded ones (then only the recorded ones are drawn).
-fn free_space_at(
-    scenario: &Scenario,
-    records: &[TickRecord],
-    idx: usize,
-) -> Option<(Vec<PairPolygon>, Vec<Vec<MergedReading>>)> {
-    let r = records.get(idx)?;
-    let positions = vs(&r.positions);
-    let (scans, gs_scan) = scans_at(scenario, r);
-    let previous = idx
-        .checked_sub(1)
-        .and_then(|k| records.get(k))
-        .filter(|p| p.tick + 1 == r.tick && p.targets.len() == positions.len())
-        .map(|p| vs(&p.targets));
-    let shrink = shrink_flags(
-        &positions,
-        previous.as_deref(),
-        scenario.params.shrink_distance,
-    );
-    let pairs = stem_core::freespace::estimator(scenario).compute(
+/// The merged readings `L_{j,j+1}` of every pair at tick `r` (3.14-3.15), of the scans as the
+/// run took them ([`scans_at`]), placed at the tick's state estimate as the free space placed
+/// them.
+fn merged_at(scenario: &Scenario, r: &TickRecord) -> Vec<Vec<MergedReading>> {
+    let (states, scans, gs_scan) = scans_at(scenario, r);
+    let positions: Vec<Vec2> = states.iter().map(|s| s.p).collect();
+    merged_readings(
         &positions,
         scenario.ground_station,
         &scans,
         gs_scan.as_ref(),
-        &shrink,
-    );
-    let same = pairs.len() == r.polytopes.len()
-        && pairs.iter().zip(&r.polytopes).all(|(p, rec)| {
-            p.polygon.vertices.len() == rec.len()
-                && p.polygon
-                    .vertices
-                    .iter()
-                    .zip(rec)
-                    .all(|(a, b)| (a - v(b)).norm() <= SAME_POLYGON)
-        });
-    if !same {
-        return None;
-    }
-    let merged = merged_readings(
-        &positions,
-        scenario.ground_station,
-        &scans,
-        gs_scan.as_ref(),
-    );
-    Some((pairs, merged))
+    )
 }
 
-/// The scans of every sensor at tick `r`, as the run took them (true world, the tick's noise).
-fn scans_at(scenario: &Scenario, r: &TickRecord) -> (Vec<Scan>, Option<Scan>) {
-    let states: Vec<DroneState> = r
+/// The state estimate and the scans of every sensor at tick `r`, as the run had them. The
+/// figures read the free space's polygons and LP ellipses from the record and re-cast only
+/// the LiDAR: the scans are a pure function of the recorded true states, the true world and
+/// the tick (its seeded noise and dropouts), and so is the state estimate they are placed at
+/// (`[plant]` estimate noise, seeded per tick), while recording every reading would take
+/// several times the rest of `ticks.jsonl`.
+fn scans_at(scenario: &Scenario, r: &TickRecord) -> (Vec<DroneState>, Vec<Scan>, Option<Scan>) {
+    let truth: Vec<DroneState> = r
         .positions
         .iter()
         .zip(&r.velocities)
         .map(|(p, vel)| DroneState { p: v(p), v: v(vel) })
         .collect();
+    let estimate = StateNoise::new(&scenario.plant).observe(&truth, r.tick);
     let lidar = Lidar::new(&scenario.lidar);
     let world = scenario.all_obstacles();
-    scan_all(&lidar, scenario, &states, &world, r.tick)
+    let (scans, gs) = scan_all_estimated(&lidar, scenario, &truth, &estimate, &world, r.tick);
+    (estimate, scans, gs)
 }
 
 /// The exit triangle `T_E = (P1, P_j, C*_j)` (table 3.4) that ended a backtrack at tick `r`:
@@ -132,7 +101,7 @@ fn exit_triangle_at(
     if cstar.len() != pos.len() {
         return None;
     }
-    let (scans, gs_scan) = scans_at(scenario, r);
+    let (_, scans, gs_scan) = scans_at(scenario, r);
     let hits = collect_hits(&scans, gs_scan.as_ref());
     let j = exit_triangle(&pos, &cstar, free, &hits)?;
     Some((j + 1, [pos[0], pos[j], cstar[j]]))
@@ -197,18 +166,21 @@ fn snapshot(
             }
         }
     }
-    match free_space_at(scenario, records, idx) {
-        Some((pairs, merged)) => {
-            map.free_space(&pairs, &merged, false);
-        }
-        None => {
-            let polys: Vec<ConvexPolygon> = rec
-                .polytopes
-                .iter()
-                .map(|p| ConvexPolygon::from_ccw(vs(p)))
-                .collect();
-            map.polytopes(&polys);
-        }
+    // The free space as recorded: the polygons, the LP ellipses, and the merged readings that
+    // hit something (as `WorldMap::free_space` draws them).
+    let polys: Vec<ConvexPolygon> = rec
+        .polytopes
+        .iter()
+        .map(|p| ConvexPolygon::from_ccw(vs(p)))
+        .collect();
+    let ellipses: Vec<Option<Ellipse>> = rec
+        .ellipses
+        .iter()
+        .map(|e| e.as_ref().and_then(row_ellipse))
+        .collect();
+    map.polytopes(&polys).optimal_ellipses(&ellipses);
+    for (k, m) in merged_at(scenario, rec).iter().enumerate() {
+        map.merged_readings(k + 1, m, false);
     }
     // The path being followed: Γ while following along it, the backtrack path while
     // backtracking (and Γ, followed once the backtrack ends).
@@ -781,21 +753,65 @@ mod tests {
         (records, stack.summary())
     }
 
+    /// The ellipses the figures draw are the record's, and they are the estimator's: re-run
+    /// on each recorded tick (the scans as the run took them, the shrink rule with the previous
+    /// tick's C*), the free space gives the recorded polygons and LP ellipses, bit for bit.
     #[test]
-    fn recomputed_free_space_is_the_one_the_run_used() {
+    fn recorded_ellipses_are_the_estimators_on_the_recorded_tick() {
         let s = thesis_known();
         let (records, _) = run(&s, 6);
         assert_eq!(records.len(), 6);
-        for k in 0..records.len() {
-            let (pairs, merged) = free_space_at(&s, &records, k).expect("same polygons");
-            assert_eq!(pairs.len(), s.nd());
-            assert_eq!(merged.len(), s.nd());
-            assert!(pairs.iter().all(|p| p.ellipse.is_some()), "tick {k}");
+        for (k, r) in records.iter().enumerate() {
+            let (states, scans, gs_scan) = scans_at(&s, r);
+            let positions: Vec<Vec2> = states.iter().map(|x| x.p).collect();
+            let previous = k.checked_sub(1).map(|p| vs(&records[p].targets));
+            let shrink = stem_core::sim::shrink_flags(
+                &positions,
+                previous.as_deref().filter(|t| !t.is_empty()),
+                s.params.shrink_distance,
+            );
+            let pairs = stem_core::freespace::estimator(&s).compute(
+                &positions,
+                s.ground_station,
+                &scans,
+                gs_scan.as_ref(),
+                &shrink,
+            );
+            assert_eq!(r.ellipses, stem_core::sim::ellipse_rows(&pairs), "tick {k}");
+            assert_eq!(r.ellipses.len(), s.nd());
+            assert!(r.ellipses.iter().all(Option::is_some), "tick {k}");
+            let polygons: Vec<Vec<[f64; 2]>> = pairs
+                .iter()
+                .map(|p| p.polygon.vertices.iter().map(|v| [v.x, v.y]).collect())
+                .collect();
+            assert_eq!(r.polytopes, polygons, "tick {k}");
+            // Read back as the figures read them.
+            for (row, pair) in r.ellipses.iter().zip(&pairs) {
+                assert_eq!(row.as_ref().and_then(row_ellipse), pair.ellipse);
+            }
         }
-        // A record whose polygons are not the recomputed ones draws no ellipse.
-        let mut forged = records.clone();
-        forged[2].polytopes[0][0][0] += 0.5;
-        assert!(free_space_at(&s, &forged, 2).is_none());
+    }
+
+    /// The readings the figures draw are those of the scans the run used: with LiDAR noise,
+    /// dropouts and state-estimate noise (thesis-known-tethered), the scans re-cast from a
+    /// record are the stack's own, bit for bit, and so are the merged readings.
+    #[test]
+    fn the_figures_recast_the_scans_the_run_used() {
+        let path =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/thesis-known-tethered.toml");
+        let s = Scenario::load(&path).expect("thesis-known-tethered loads");
+        assert!(s.plant.state_noise_std > 0.0 && s.lidar.noise_std > 0.0);
+        let mut stack = Stack::new(&s);
+        for _ in 0..4 {
+            let rec = stack.tick(&NoClock, &mut |_, _| {});
+            let (states, scans, gs) = scans_at(&s, &rec);
+            let (used, used_gs) = stack.last_scans();
+            assert_eq!(scans, used, "tick {}", rec.tick);
+            assert_eq!(gs.as_ref(), used_gs, "tick {}", rec.tick);
+            let truth = vs(&rec.positions);
+            assert!(states.iter().zip(&truth).all(|(e, t)| e.p != *t));
+            assert_eq!(merged_at(&s, &rec).len(), s.nd());
+        }
     }
 
     #[test]

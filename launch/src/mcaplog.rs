@@ -9,7 +9,7 @@
 //!
 //! | topic | schema | per tick |
 //! |---|---|---|
-//! | `/scene` | `foxglove.SceneUpdate` (protobuf) | obstacles (known, unknown, mapped), GS, drones, tethers, polygons, path Γ, goals, C*, MPC prediction |
+//! | `/scene` | `foxglove.SceneUpdate` (protobuf) | obstacles (known, unknown, mapped), GS, drones, tethers, polygons, the free space's LP ellipses, path Γ, goals, C*, MPC prediction |
 //! | `/lidar/drone-N`, `/lidar/gs` | `foxglove.LaserScan` (protobuf) | one per sensor |
 //! | `/state` | `stem.State` (JSON) | tick, t, positions, velocities |
 //! | `/reference` | `stem.Reference` (JSON) | MPC branch and counters, references, predicted positions |
@@ -709,8 +709,8 @@ fn world_entities(scenario: &Scenario) -> Vec<SceneEntity> {
     out
 }
 
-/// What a tick shows: drones, tethers, polygons, the path, goals, C*, the MPC prediction
-/// and the mapped obstacles.
+/// What a tick shows: drones, tethers, polygons, the LP ellipses (`ellipse/J`, J the tether
+/// from 1), the path, goals, C*, the MPC prediction and the mapped obstacles.
 fn tick_entities(
     scenario: &Scenario,
     rec: &TickRecord,
@@ -739,6 +739,14 @@ fn tick_entities(
             rgba(0.1, 0.65, 0.25, 1.0),
         ));
     }
+    // The LP ellipse of tether J as `ellipse/J` (a flat translucent cylinder), when it has one.
+    let ellipses = rec.ellipses.iter().enumerate().filter_map(|(j, row)| {
+        let e = row.as_ref().and_then(stem_core::map::row_ellipse)?;
+        let mut ent = entity(format!("ellipse/{}", j + 1));
+        ent.cylinders
+            .push(cylinder(&e, rgba(0.1, 0.65, 0.25, 0.15)));
+        Some(ent)
+    });
     let mut path = entity("path");
     if !rec.targets.is_empty() {
         let mut pts = vec![point(gs)];
@@ -780,7 +788,8 @@ fn tick_entities(
             .cylinders
             .push(cylinder(&e, rgba(0.85, 0.15, 0.15, 0.35)));
     }
-    vec![
-        drones, tethers, polygons, path, goals, targets, predicted, mapped,
-    ]
+    let mut out = vec![drones, tethers, polygons];
+    out.extend(ellipses);
+    out.extend([path, goals, targets, predicted, mapped]);
+    out
 }

@@ -46,21 +46,23 @@ struct Sub {
     masses: Vec<f64>,
 }
 
-/// The polygons, flags and insets of a `polytopes` message, as `stem sim` records them.
+/// The polygons, flags, insets and LP ellipses of a `polytopes` message, as `stem sim`
+/// records them.
 fn pair_outputs(m: &PolytopesMsg) -> Vec<stem_core::sim::PairOutput> {
     use stem_msgs::{PAIR_BLOCKED, PAIR_READING_VIOLATION, PAIR_REDUCED};
     m.polygons()
         .iter()
         .zip(m.flags())
         .zip(m.insets())
-        .map(|((p, f), inset)| {
+        .zip(m.ellipses())
+        .map(|(((p, f), inset), ellipse)| {
             let flags = stem_core::freespace::PolygonFlags {
                 blocked: f & PAIR_BLOCKED != 0,
                 reduced: f & PAIR_REDUCED != 0,
                 reading_violation: f & PAIR_READING_VIOLATION != 0,
                 ..Default::default()
             };
-            stem_core::sim::PairOutput::of(p, flags, *inset)
+            stem_core::sim::PairOutput::of(p, flags, *inset, ellipse)
         })
         .collect()
 }
@@ -98,8 +100,9 @@ fn subs_of(m: &PhysicsMsg) -> Vec<Sub> {
         .collect()
 }
 
-/// Vertices of every polygon, the free space's compute time and its flags per polygon.
-type PolygonsPart = (Vec<Vec<[f64; 2]>>, u64, Vec<u32>);
+/// Vertices of every polygon, the free space's compute time, its flags and LP ellipse per
+/// polygon.
+type PolygonsPart = (Vec<Vec<[f64; 2]>>, u64, Vec<u32>, Vec<Option<[f64; 5]>>);
 
 /// Everything of one tick that has arrived so far.
 #[derive(Default)]
@@ -419,7 +422,8 @@ impl Recorder {
                 if for_log {
                     slot.free_space = pair_outputs(m);
                 }
-                slot.polygons = Some((polys, m.header.compute_ns, m.flags().to_vec()));
+                slot.polygons =
+                    Some((polys, m.header.compute_ns, m.flags().to_vec(), m.ellipses()));
             })
             .map_err(rt)?;
         self.directive
@@ -556,7 +560,7 @@ impl Recorder {
     fn assemble(&mut self, tick: u64, slot: &Slot) -> Option<TickRecord> {
         let (t, positions, velocities, state_stamp) = slot.state.clone()?;
         let (applied, physics_ns, physics_stamp, missed) = slot.physics_done.clone()?;
-        if let Some((polys, _, flags)) = &slot.polygons {
+        if let Some((polys, _, flags, _)) = &slot.polygons {
             use stem_msgs::{PAIR_BLOCKED, PAIR_READING_VIOLATION, PAIR_REDUCED};
             let vertices: Vec<Vec<Vec2>> = polys
                 .iter()
@@ -617,6 +621,7 @@ impl Recorder {
                 .and_then(|d| d.targets.as_ref())
                 .map_or(Vec::new(), |t| t.iter().map(|g| [g.x, g.y]).collect()),
             polytopes: slot.polygons.as_ref().map_or(Vec::new(), |p| p.0.clone()),
+            ellipses: slot.polygons.as_ref().map_or(Vec::new(), |p| p.3.clone()),
             mpc,
             predicted,
             times_ms: times,

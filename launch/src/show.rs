@@ -206,9 +206,9 @@ pub fn free_space_map(scenario: &Scenario, style: FigureStyle, lidar: LidarDrawi
 /// `stem show RUN.mcap [--tick K]`: the map of tick `K` (default the last) drawn from the
 /// recording alone, read back with the `mcap` crate's streaming reader (so a killed run's file
 /// draws up to its last complete tick): the `/scene` message of that tick (obstacles, GS,
-/// drones, tethers, polygons, path, goals, C*, MPC prediction, mapped obstacles), the
-/// trajectories from the `/state` messages up to it and the LiDAR hits of its
-/// `/lidar/*` scans. The same picture as the run's own map figures, from another source.
+/// drones, tethers, polygons, the free space's LP ellipses, path, goals, C*, MPC prediction,
+/// mapped obstacles), the trajectories from the `/state` messages up to it and the LiDAR hits
+/// of its `/lidar/*` scans. The same picture as the run's own map figures, from another source.
 pub fn mcap_map(
     path: &std::path::Path,
     tick: Option<u64>,
@@ -415,6 +415,7 @@ fn scene_plan(map: &mut WorldMap, scene: &SceneUpdate) {
             .map(|i| ConvexPolygon::from_ccw(entity_line(p, i)))
             .collect();
         map.polytopes(&polys);
+        map.optimal_ellipses(&scene_ellipses(scene, polys.len()));
     }
     if let Some(p) = entity(scene, "path") {
         let pts = entity_line(p, 0);
@@ -422,6 +423,18 @@ fn scene_plan(map: &mut WorldMap, scene: &SceneUpdate) {
             map.path(&pts);
         }
     }
+}
+
+/// The LP ellipses of a scene's `n` tethers (entities `ellipse/J`, J from 1; none where the
+/// scene has no such entity).
+fn scene_ellipses(scene: &SceneUpdate, n: usize) -> Vec<Option<Ellipse>> {
+    (1..=n)
+        .map(|j| {
+            entity(scene, &format!("ellipse/{j}"))
+                .and_then(|e| e.cylinders.first())
+                .map(cylinder_ellipse)
+        })
+        .collect()
 }
 
 /// The trajectory of each of the `drones` drones up to tick `k`, from the `/state` messages.

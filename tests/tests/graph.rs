@@ -59,6 +59,12 @@ fn lockstep_launch_writes_the_same_run_as_sim() {
     );
     assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
     assert_same_run(&a, &b);
+    // The free space's LP ellipses crossed the graph: one per tether on every tick, the same
+    // numbers as in process (`assert_same_run` compared them).
+    for t in ticks_without_times(&b) {
+        let e = t["ellipses"].as_array().cloned().unwrap_or_default();
+        assert!(e.len() == 3 && e.iter().all(|x| x.is_array()), "{t}");
+    }
     let s = summary_without_timing(&b);
     assert_eq!(s["outcome"], "completed");
     assert_eq!(s["safety"]["collisions"], 0);
@@ -107,7 +113,8 @@ fn a_replan_around_a_mapped_wall_is_the_same_in_the_graph() {
 
 /// A stage method chosen in the scenario file (issue 19: `[freespace] method = "corridor"`,
 /// the second free-space estimator) runs in the process graph as in `stem sim`: the same
-/// ticks, and the polygons are the corridor's rectangles (four vertices), not the thesis's.
+/// ticks, and the polygons are the corridor's rectangles (four vertices), not the thesis's,
+/// with no LP ellipse.
 #[test]
 fn a_second_free_space_method_flies_the_same_in_the_graph() {
     let dir = scratch_dir("graph-corridor");
@@ -126,6 +133,9 @@ fn a_second_free_space_method_flies_the_same_in_the_graph() {
         for poly in t["polytopes"].as_array().into_iter().flatten() {
             assert_eq!(poly.as_array().map(Vec::len), Some(4), "{t}");
         }
+        // The corridor has no LP ellipse: `null` for every tether, in both runs.
+        let e = t["ellipses"].as_array().cloned().unwrap_or_default();
+        assert!(e.len() == 3 && e.iter().all(Value::is_null), "{t}");
     }
     let s = summary_without_timing(&b);
     assert_eq!(s["safety"]["collisions"], 0);

@@ -144,6 +144,26 @@ fn sim_writes_a_run_mcap_with_every_channel_one_message_per_tick_and_the_scene()
     let gs = chain.last().expect("points");
     assert!((gs.x - scenario.ground_station.x).abs() < 1e-12);
     assert_eq!(chain.len(), scenario.nd() + 1);
+    // The free space's LP ellipse of every tether, `ellipse/J`, as the tick's record holds it.
+    let rows = recs[0]["ellipses"].as_array().expect("ellipses");
+    assert_eq!(rows.len(), scenario.nd());
+    for (j, row) in rows.iter().enumerate() {
+        let row: Vec<f64> = row
+            .as_array()
+            .expect("an ellipse")
+            .iter()
+            .filter_map(Value::as_f64)
+            .collect();
+        let c = &by_id[format!("ellipse/{}", j + 1).as_str()].cylinders[0];
+        let size = c.size.as_ref().expect("size");
+        let at = c
+            .pose
+            .as_ref()
+            .and_then(|p| p.position.as_ref())
+            .expect("pose");
+        assert_eq!([at.x, at.y], [row[0], row[1]], "tether {}", j + 1);
+        assert_eq!([size.x, size.y], [2.0 * row[2], 2.0 * row[3]]);
+    }
     // `stem show RUN.mcap` draws a tick from the file alone; a tick not recorded, and a file
     // that is no MCAP, exit 2 with one message.
     let png = dir.join("tick-3.png");

@@ -3,9 +3,9 @@
 //! Subscribes to `state`, every `scan/<sensor>` and `directive`; for tick k, once the state
 //! and every scan of tick k are in (and, in lockstep, the directive of tick k-1, whose C*
 //! decides the `d_emergency` shrink as in `stem sim`), runs the estimator `[freespace] method`
-//! names ([`stem_core::freespace::estimator`]) and publishes `polytopes`. In a real-time mode,
-//! a tick whose scans are not all in by half a period after its state is skipped and counted:
-//! the MPC then falls back (3.4.4).
+//! names ([`stem_core::freespace::estimator`]) and publishes `polytopes` (with each pair's LP
+//! ellipse, for the record). In a real-time mode, a tick whose scans are not all in by half a
+//! period after its state is skipped and counted: the MPC then falls back (3.4.4).
 
 use clap::Parser;
 use std::collections::BTreeMap;
@@ -146,6 +146,7 @@ impl stem_runtime::Stage for FreeSpace {
         );
         let flags: Vec<_> = pairs.iter().map(|p| p.flags).collect();
         let insets: Vec<f64> = pairs.iter().map(|p| p.inset(self.fs.params())).collect();
+        let ellipses = stem_core::sim::ellipse_rows(&pairs);
         let polygons: Vec<_> = pairs.into_iter().map(|p| p.polygon).collect();
         let compute = now_ns().saturating_sub(t0);
         self.args.maybe_stall(tick);
@@ -156,6 +157,9 @@ impl stem_runtime::Stage for FreeSpace {
                 }
                 for (j, d) in insets.iter().enumerate() {
                     m.set_inset(j, *d);
+                }
+                for (j, e) in ellipses.iter().enumerate() {
+                    m.set_ellipse(j, *e);
                 }
             })
         })?;

@@ -6,8 +6,8 @@
 //! of `state` publishes what the role published at tick k of the recording:
 //!
 //! - `lidar-N`, `lidar-gs`: the scan of `/lidar/drone-N` (`/lidar/gs`) on `scan/<sensor>`;
-//! - `freespace` (`--role freespace`): the polygons, half-planes, flags and insets of
-//!   `/freespace` on `polytopes`.
+//! - `freespace` (`--role freespace`): the polygons, half-planes, flags, insets and LP
+//!   ellipses of `/freespace` on `polytopes`.
 //!
 //! So a stage can be re-run against recorded inputs: `stem launch SCENARIO --swap
 //! "freespace=stem-replay --from runs/a/run.mcap --role freespace"`, or `stem replay
@@ -225,6 +225,7 @@ fn run(cli: &Cli) -> Result<()> {
                             for (j, p) in pairs.iter().enumerate() {
                                 m.set_flags(j, p.blocked, p.reduced, p.reading_violation);
                                 m.set_inset(j, p.inset);
+                                m.set_ellipse(j, p.ellipse);
                             }
                         })
                     })?;

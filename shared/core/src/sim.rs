@@ -78,6 +78,12 @@ pub struct TickRecord {
     pub targets: Vec<[f64; 2]>,
     /// One vertex list per tether (the polygon D_j).
     pub polytopes: Vec<Vec<[f64; 2]>>,
+    /// The free space's optimal LP ellipse of every tether (3.16-3.26), `[cx, cy, a, b,
+    /// angle]` as [`crate::map::ellipse_row`] writes it, `null` where the LP had no solution
+    /// or the method has none ([`PairPolygon::ellipse`]); one per polygon, empty when the
+    /// tick has no polygons. Drawn by the figures; absent in records written before it.
+    #[serde(default)]
+    pub ellipses: Vec<Option<[f64; 5]>>,
     /// MPC branch.
     pub mpc: MpcOutcome,
     /// Predicted positions of the MPC plan, `[step][drone]`.
@@ -344,7 +350,8 @@ pub struct Stack {
 }
 
 /// What the free space hands on for one tether on a tick (the graph's `polytopes` message
-/// carries the same): the polygon `D_j`, the flags the MPC reads and the inset. Serialised in
+/// carries the same): the polygon `D_j`, the flags the MPC reads, the inset and the LP ellipse
+/// (for the record). Serialised in
 /// `run.mcap` (`/freespace`), from which a replay republishes it. The half-planes are not
 /// kept: every polygon of the free space is [`ConvexPolygon::from_ccw`] of its vertices, so
 /// [`PairOutput::polygon`] rebuilds them bit for bit (the replay test checks it).
@@ -360,17 +367,27 @@ pub struct PairOutput {
     pub reading_violation: bool,
     /// m, how much deeper than its edges the drones keep ([`PairPolygon::inset`]).
     pub inset: f64,
+    /// The LP ellipse `[cx, cy, a, b, angle]` ([`TickRecord::ellipses`]); absent where there
+    /// is none and in recordings made before it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ellipse: Option<[f64; 5]>,
 }
 
 impl PairOutput {
-    /// Of a polygon, its flags and its inset.
-    pub fn of(polygon: &ConvexPolygon, flags: crate::freespace::PolygonFlags, inset: f64) -> Self {
+    /// Of a polygon, its flags, its inset and its LP ellipse.
+    pub fn of(
+        polygon: &ConvexPolygon,
+        flags: crate::freespace::PolygonFlags,
+        inset: f64,
+        ellipse: Option<[f64; 5]>,
+    ) -> Self {
         Self {
             vertices: polygon.vertices.iter().map(|v| [v.x, v.y]).collect(),
             blocked: flags.blocked,
             reduced: flags.reduced,
             reading_violation: flags.reading_violation,
             inset,
+            ellipse,
         }
     }
 
@@ -396,6 +413,7 @@ fn tick_record(
     directive: &Directive,
     references: &[Vec2],
     polygons: &[ConvexPolygon],
+    ellipses: Vec<Option<[f64; 5]>>,
     out: &crate::mpc::MpcOutput,
     times: StageTimes,
 ) -> TickRecord {
@@ -420,6 +438,7 @@ fn tick_record(
             .iter()
             .map(|p| p.vertices.iter().map(v2).collect())
             .collect(),
+        ellipses,
         mpc: out.outcome,
         predicted: out
             .plan
@@ -524,7 +543,11 @@ impl Stack {
     pub fn last_free_space(&self) -> Vec<PairOutput> {
         self.last_pairs
             .iter()
-            .map(|p| PairOutput::of(&p.polygon, p.flags, p.inset(self.freespace.params())))
+            .map(|p| {
+                let inset = p.inset(self.freespace.params());
+                let ellipse = p.ellipse.as_ref().map(crate::map::ellipse_row);
+                PairOutput::of(&p.polygon, p.flags, inset, ellipse)
+            })
             .collect()
     }
 
@@ -601,6 +624,7 @@ impl Stack {
             .record(k, &polygon_checks(&pairs), &self.world);
 
         let hits = collect_hits(&drone_scans, gs_scan.as_ref());
+        let ellipses = ellipse_rows(&pairs);
         self.last_scans = (drone_scans, gs_scan);
         self.last_pairs = pairs;
         let obs = Observation {
@@ -670,6 +694,7 @@ impl Stack {
             &directive,
             &references,
             &polygons,
+            ellipses,
             &out,
             times,
         );
@@ -712,6 +737,14 @@ impl Stack {
             map: self.supervisor.map_summary(),
         }
     }
+}
+
+/// The LP ellipse of every pair as [`TickRecord::ellipses`] records it.
+pub fn ellipse_rows(pairs: &[PairPolygon]) -> Vec<Option<[f64; 5]>> {
+    pairs
+        .iter()
+        .map(|p| p.ellipse.as_ref().map(crate::map::ellipse_row))
+        .collect()
 }
 
 /// What the audit checks of each pair's polygon ([`PolygonAudit::record`]).
@@ -850,6 +883,38 @@ pub use crate::planner::{
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A tick's record crosses `ticks.jsonl` whole, its LP ellipses included (one per tether,
+    /// the estimator's); a record written before the field loads with none.
+    #[test]
+    fn a_record_with_its_ellipses_round_trips_and_an_older_one_loads() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../launch/scenarios/thesis-known.toml"
+        );
+        let scenario = Scenario::load(std::path::Path::new(path)).expect("thesis-known");
+        let mut stack = Stack::new(&scenario);
+        for _ in 0..3 {
+            let rec = stack.tick(&NoClock, &mut |_, _| {});
+            assert_eq!(rec.ellipses, ellipse_rows(&stack.last_pairs));
+            assert_eq!(rec.ellipses.len(), scenario.nd());
+            assert!(rec.ellipses.iter().all(Option::is_some));
+            let line = serde_json::to_string(&rec).expect("serialises");
+            let back: TickRecord = serde_json::from_str(&line).expect("parses");
+            assert_eq!(back, rec);
+            let mut old: serde_json::Value = serde_json::from_str(&line).expect("JSON");
+            old.as_object_mut().expect("object").remove("ellipses");
+            let old: TickRecord = serde_json::from_value(old).expect("an older record loads");
+            assert!(old.ellipses.is_empty());
+            assert_eq!(
+                old,
+                TickRecord {
+                    ellipses: Vec::new(),
+                    ..rec
+                }
+            );
+        }
+    }
 
     /// One forged message dropped by two stages is one fault naming both; other faults stay as
     /// they are, in order.

@@ -238,6 +238,11 @@ fn validate_polytopes(m: &PolytopesMsg, nd: usize) -> Result<(), String> {
                 .chain(m.halfspaces[j][..nh].iter().flatten())
                 .chain([&m.insets[j]]),
         )?;
+        match m.has_ellipse[j] {
+            0 => {}
+            1 => finite("ellipse", m.ellipses[j].iter())?,
+            f => return Err(format!("polygon {j}: has_ellipse {f}, expected 0 or 1")),
+        }
     }
     Ok(())
 }
@@ -461,6 +466,13 @@ pub struct PolytopesMsg {
     pub vertices: [[[f64; 2]; MAX_VERTICES]; MAX_DRONES],
     /// Half-planes `[nx, ny, b]`: `nx x + ny y <= b` inside.
     pub halfspaces: [[[f64; 3]; MAX_VERTICES]; MAX_DRONES],
+    /// 1 when `ellipses[j]` holds the LP ellipse of polygon j, 0 when the LP had none (or
+    /// the method has none).
+    pub has_ellipse: [u32; MAX_DRONES],
+    /// The free space's optimal LP ellipse of polygon j, `[cx, cy, a, b, angle]` (centre, m;
+    /// semi-axes, m; angle of the `a` axis, rad), for the record and the figures; zero
+    /// without one.
+    pub ellipses: [[f64; 5]; MAX_DRONES],
 }
 message!(PolytopesMsg, validate_polytopes);
 
@@ -476,6 +488,8 @@ impl Default for PolytopesMsg {
             halfspace_counts: [0; MAX_DRONES],
             vertices: [[[0.0; 2]; MAX_VERTICES]; MAX_DRONES],
             halfspaces: [[[0.0; 3]; MAX_VERTICES]; MAX_DRONES],
+            has_ellipse: [0; MAX_DRONES],
+            ellipses: [[0.0; 5]; MAX_DRONES],
         }
     }
 }
@@ -488,6 +502,8 @@ impl PolytopesMsg {
         self.count = polygons.len() as u32;
         self.pair_flags = [0; MAX_DRONES];
         self.insets = [0.0; MAX_DRONES];
+        self.has_ellipse = [0; MAX_DRONES];
+        self.ellipses = [[0.0; 5]; MAX_DRONES];
         for (j, p) in polygons.iter().enumerate() {
             check("polygon vertices", p.vertices.len(), MAX_VERTICES)?;
             check("polygon half-planes", p.halfspaces.len(), MAX_VERTICES)?;
@@ -522,6 +538,22 @@ impl PolytopesMsg {
         if let Some(d) = self.insets.get_mut(j) {
             *d = inset;
         }
+    }
+
+    /// Sets the LP ellipse of polygon `j`, `[cx, cy, a, b, angle]`, or none (after
+    /// [`PolytopesMsg::set`]).
+    pub fn set_ellipse(&mut self, j: usize, ellipse: Option<[f64; 5]>) {
+        if let (Some(has), Some(e)) = (self.has_ellipse.get_mut(j), self.ellipses.get_mut(j)) {
+            *has = u32::from(ellipse.is_some());
+            *e = ellipse.unwrap_or_default();
+        }
+    }
+
+    /// The LP ellipse of every polygon, `[cx, cy, a, b, angle]` (`None` where there is none).
+    pub fn ellipses(&self) -> Vec<Option<[f64; 5]>> {
+        (0..(self.count as usize).min(MAX_DRONES))
+            .map(|j| (self.has_ellipse[j] != 0).then_some(self.ellipses[j]))
+            .collect()
     }
 
     /// The insets of every polygon.
@@ -1417,7 +1449,21 @@ mod tests {
         ]);
         let mut m = PolytopesMsg::default();
         m.set(&[p.clone(), p.clone()]).expect("fits");
-        assert_eq!(m.polygons(), vec![p.clone(), p]);
+        assert_eq!(m.polygons(), vec![p.clone(), p.clone()]);
+        // The LP ellipses cross bit for bit, and a polygon without one has none.
+        let e = [1.0 / 3.0, -2.5e-7, 4.0 / 7.0, 0.1, -1.2];
+        m.set_ellipse(0, Some(e));
+        assert_eq!(m.ellipses(), vec![Some(e), None]);
+        assert_eq!(m.validate(2), Ok(()));
+        m.set_ellipse(0, None);
+        assert_eq!(m.ellipses(), vec![None, None]);
+        assert_eq!(m.ellipses[0], [0.0; 5]);
+        m.set_ellipse(1, Some([0.0, f64::NAN, 1.0, 1.0, 0.0]));
+        assert!(m.validate(2).is_err_and(|e| e.contains("ellipse")));
+        // `set` clears the ellipses of the previous polygons.
+        m.set(&[p]).expect("fits");
+        assert_eq!(m.ellipses(), vec![None]);
+        assert_eq!(m.validate(1), Ok(()));
     }
 }
 
@@ -1499,6 +1545,8 @@ pub fn layouts() -> Vec<MsgLayout> {
         header: "Header", count: "u32", reserved: "u32", vertex_counts: "u32[16]",
         halfspace_counts: "u32[16]", pair_flags: "u32[16] (1 blocked, 2 reduced, 4 reading violation)",
         insets: "f64[16] (m, depth the drones keep inside a reduced pair's polygon)", vertices: "f64[16][64][2]", halfspaces: "f64[16][64][3] (nx, ny, b)",
+        has_ellipse: "u32[16] (1 when ellipses[j] holds polygon j's LP ellipse)",
+        ellipses: "f64[16][5] (LP ellipse cx, cy, a, b, angle; zero without one)",
     ]);
     layout_of!(s, DirectiveMsg, "stem::DirectiveMsg", [
         header: "Header", nd: "u32", has_targets: "u32", outcome: "i32 (-1 running, 0..4)",
