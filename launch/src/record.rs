@@ -209,7 +209,7 @@ pub struct Recorder {
 fn rt(e: RuntimeError) -> CliError {
     match e {
         RuntimeError::Input(m) => CliError::Input(m),
-        RuntimeError::Ipc(m) => CliError::Internal(m),
+        e => CliError::Internal(e.to_string()),
     }
 }
 

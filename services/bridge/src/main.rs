@@ -205,8 +205,8 @@ impl Shared {
     }
 }
 
-fn zerr(what: &str, e: impl std::fmt::Display) -> RuntimeError {
-    RuntimeError::Ipc(format!("zenoh: {what}: {e}"))
+fn zerr(what: &str, e: impl Into<stem_runtime::BoxError>) -> RuntimeError {
+    RuntimeError::ipc(format!("zenoh: {what}"), e)
 }
 
 fn session(cli: &Cli) -> Result<zenoh::Session> {
@@ -507,10 +507,10 @@ fn planner_side(run: &str, host: &str, shared: &Mutex<Shared>) -> Result<()> {
     let ws = waitset()?;
     let _g = ws
         .attach_notification(server.listener())
-        .map_err(|e| RuntimeError::Ipc(format!("bridge-{host}: attach: {e:?}")))?;
+        .map_err(|e| RuntimeError::ipc(format!("bridge-{host}: attach"), e))?;
     let _t = ws
         .attach_interval(Duration::from_millis(50))
-        .map_err(|e| RuntimeError::Ipc(format!("bridge-{host}: attach: {e:?}")))?;
+        .map_err(|e| RuntimeError::ipc(format!("bridge-{host}: attach"), e))?;
     loop {
         if wait(&ws, Duration::from_millis(50))? == Wake::Stop || stopped() {
             return Ok(());
@@ -557,7 +557,7 @@ fn spawn_side(
                 s.stop = true;
             }
         })
-        .map_err(|e| RuntimeError::Ipc(format!("{role}: thread: {e}")))
+        .map_err(|e| RuntimeError::ipc(format!("{role}: thread"), e))
 }
 
 /// How a round of the main thread's loop (one wait set over the proxies) ended.
@@ -672,12 +672,12 @@ impl Outbound<'_> {
         // Housekeeping (counts, announcements) every 20 ms, and a wait set never empty.
         let _tick = ws
             .attach_interval(Duration::from_millis(20))
-            .map_err(|e| RuntimeError::Ipc(format!("{role}: attach: {e:?}")))?;
+            .map_err(|e| RuntimeError::ipc(format!("{role}: attach"), e))?;
         for p in ports {
             for l in p.listeners() {
                 guards.push(
                     ws.attach_notification(l)
-                        .map_err(|e| RuntimeError::Ipc(format!("{role}: attach: {e:?}")))?,
+                        .map_err(|e| RuntimeError::ipc(format!("{role}: attach"), e))?,
                 );
             }
         }
@@ -700,7 +700,7 @@ impl Outbound<'_> {
             (s.opened.clone(), s.failed.clone())
         };
         if let Some(f) = failed {
-            return Ok(Some(Round::Leave(Err(RuntimeError::Ipc(format!(
+            return Ok(Some(Round::Leave(Err(RuntimeError::Failed(format!(
                 "{}: inbound: {f}",
                 self.role
             ))))));

@@ -45,7 +45,7 @@ fn run(cli: &Cli) -> Result<()> {
     let mut lat = stem_runtime::Latency::default();
     let _guard = ws
         .attach_notification(state.listener())
-        .map_err(|e| RuntimeError::Ipc(format!("{role}: attach: {e:?}")))?;
+        .map_err(|e| RuntimeError::ipc(format!("{role}: attach"), e))?;
     loop {
         if wait(&ws, POLL)? == Wake::Stop {
             return Ok(());

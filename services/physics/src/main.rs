@@ -381,7 +381,7 @@ fn wait_for_graph(cli: &Cli, bus: &Bus, sensors: &[usize]) -> Result<bool> {
             return Ok(false);
         }
         if started.elapsed().as_secs_f64() > cli.ready_timeout {
-            return Err(RuntimeError::Ipc(format!(
+            return Err(RuntimeError::Failed(format!(
                 "the graph did not come up within {} s: {}{}",
                 cli.ready_timeout,
                 m.join("; "),
@@ -941,7 +941,7 @@ fn run(cli: &Cli) -> Result<()> {
     bus.expect(sc.nd())?;
     let ports = Ports::open(&bus)?;
     let ws = waitset()?;
-    let attach_err = |e| RuntimeError::Ipc(format!("{ROLE}: attach: {e:?}"));
+    let attach_err = |e| RuntimeError::ipc(format!("{ROLE}: attach"), e);
     let _reference_wakes = ws
         .attach_notification(ports.reference.listener())
         .map_err(attach_err)?;

@@ -26,7 +26,7 @@ fn run(cli: &Cli) -> Result<()> {
     let report = bus.subscriber::<ReportMsg>(topic::REPORT)?;
     let planner = stem_core::planner::for_scenario(&sc);
     let ws = waitset()?;
-    let attach_err = |e| RuntimeError::Ipc(format!("{role}: attach: {e:?}"));
+    let attach_err = |e| RuntimeError::ipc(format!("{role}: attach"), e);
     let _g1 = ws
         .attach_notification(server.listener())
         .map_err(attach_err)?;

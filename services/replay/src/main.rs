@@ -180,7 +180,7 @@ fn run(cli: &Cli) -> Result<()> {
     let ws = waitset()?;
     let _guard = ws
         .attach_notification(state.listener())
-        .map_err(|e| RuntimeError::Ipc(format!("{name}: attach: {e:?}")))?;
+        .map_err(|e| RuntimeError::ipc(format!("{name}: attach"), e))?;
     loop {
         if wait(&ws, POLL)? == Wake::Stop {
             return Ok(());

@@ -231,7 +231,7 @@ fn solve_offline(
             return Ok(Offline::Stopped);
         }
         if waiting.elapsed() > Duration::from_secs(30) {
-            return Err(RuntimeError::Ipc(
+            return Err(RuntimeError::Failed(
                 "supervisor: no planner server after 30 s".into(),
             ));
         }

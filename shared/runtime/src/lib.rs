@@ -28,13 +28,29 @@ use stem_msgs::{Header, Message, PlanRequestMsg, PlanResponseMsg, TickMsg, topic
 /// The iceoryx2 service flavour: inter-process, single-threaded ports.
 pub type Ipc = ipc::Service;
 
+/// The error a call beneath the runtime returned (iceoryx2, the operating system, Zenoh,
+/// serde_json), kept as it is for [`std::error::Error::source`].
+pub type BoxError = Box<dyn std::error::Error + Send + Sync + 'static>;
+
 /// A failure of the runtime, with the exit code a service should end with.
-#[derive(Debug)]
+#[derive(Debug, thiserror::Error)]
 pub enum RuntimeError {
     /// Invalid input (a flag, a scenario): exit 2.
+    #[error("{0}")]
     Input(String),
-    /// Shared memory or transport failure: exit 1.
-    Ipc(String),
+    /// A shared-memory or transport call failed: exit 1. Shown as `what: source` (the
+    /// services print only the top error), with `source` also kept as the error's source.
+    #[error("{what}: {source}")]
+    Ipc {
+        /// What was being done, with the role when it is known (`mpc: publisher of ...`).
+        what: String,
+        /// The error the call returned.
+        source: BoxError,
+    },
+    /// A failure the runtime found itself, with no error beneath it (a peer that never came
+    /// up, a shared file of another user): exit 1.
+    #[error("{0}")]
+    Failed(String),
 }
 
 impl RuntimeError {
@@ -42,23 +58,17 @@ impl RuntimeError {
     pub fn exit_code(&self) -> u8 {
         match self {
             RuntimeError::Input(_) => 2,
-            RuntimeError::Ipc(_) => 1,
+            RuntimeError::Ipc { .. } | RuntimeError::Failed(_) => 1,
         }
     }
-}
 
-impl std::fmt::Display for RuntimeError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            RuntimeError::Input(m) | RuntimeError::Ipc(m) => f.write_str(m),
+    /// A failed call: `what` was being done, `source` is the error it returned.
+    pub fn ipc(what: impl std::fmt::Display, source: impl Into<BoxError>) -> Self {
+        RuntimeError::Ipc {
+            what: what.to_string(),
+            source: source.into(),
         }
     }
-}
-
-impl std::error::Error for RuntimeError {}
-
-fn ipc_err(what: impl std::fmt::Display, e: impl std::fmt::Debug) -> RuntimeError {
-    RuntimeError::Ipc(format!("{what}: {e:?}"))
 }
 
 /// Result of the runtime.
@@ -218,10 +228,10 @@ pub fn config_in(domain: Option<&str>) -> Result<Config> {
         Some(d) => format!("iceoryx2/{d}"),
         None => "iceoryx2".to_string(),
     };
-    let root = user_dir(&sub).map_err(RuntimeError::Ipc)?;
+    let root = user_dir(&sub).map_err(RuntimeError::Failed)?;
     let text = format!("{}/", root.display());
     let path = Path::new(text.as_bytes())
-        .map_err(|e| RuntimeError::Ipc(format!("iceoryx2 root `{text}`: {e:?}")))?;
+        .map_err(|e| RuntimeError::ipc(format!("iceoryx2 root `{text}`"), e))?;
     cfg.global.set_root_path(&path);
     Ok(cfg)
 }
@@ -322,7 +332,7 @@ fn secure_node_counter(cfg: &Config) -> Result<()> {
             continue;
         };
         if meta.uid() != uid {
-            return Err(RuntimeError::Ipc(format!(
+            return Err(RuntimeError::Failed(format!(
                 "{} belongs to user {}, not to this user ({uid}): remove it, or set \
                  STEM_IPC_PREFIX to a prefix of your own",
                 path.display(),
@@ -331,7 +341,7 @@ fn secure_node_counter(cfg: &Config) -> Result<()> {
         }
         if meta.mode() & 0o077 != 0 {
             std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).map_err(
-                |e| RuntimeError::Ipc(format!("cannot make {} private: {e}", path.display())),
+                |e| RuntimeError::ipc(format!("cannot make {} private", path.display()), e),
             )?;
         }
     }
@@ -525,7 +535,7 @@ impl Bus {
             .config(&cfg)
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<Ipc>()
-            .map_err(|e| ipc_err(format!("{role}: creating the iceoryx2 node"), e))?;
+            .map_err(|e| RuntimeError::ipc(format!("{role}: creating the iceoryx2 node"), e))?;
         secure_node_counter(&cfg)?;
         // What dead processes of other runs left (a run killed with SIGKILL). The dead
         // processes of this run are left to the physics, which records each as a fault.
@@ -552,10 +562,9 @@ impl Bus {
     pub fn expect(&self, nd: usize) -> Result<()> {
         self.guard.nd.set(Some(nd));
         let factory = self.pubsub::<TickMsg>(topic::TICK)?;
-        let subscriber = factory
-            .subscriber_builder()
-            .create()
-            .map_err(|e| ipc_err(format!("{}: subscriber of `{}`", self.role, topic::TICK), e))?;
+        let subscriber = factory.subscriber_builder().create().map_err(|e| {
+            RuntimeError::ipc(format!("{}: subscriber of `{}`", self.role, topic::TICK), e)
+        })?;
         *self.guard.clock_in.borrow_mut() = Some(ClockIn {
             subscriber,
             pinned: Cell::new(None),
@@ -575,7 +584,7 @@ impl Bus {
     ) -> Result<()> {
         if let Some(o) = v.as_object_mut() {
             let rejected = serde_json::to_value(self.rejected_faults())
-                .map_err(|e| RuntimeError::Ipc(format!("{}: report: {e}", self.role)))?;
+                .map_err(|e| RuntimeError::ipc(format!("{}: report", self.role), e))?;
             o.insert("rejected".into(), rejected);
         }
         out.publish_report(tick, &v.to_string())
@@ -645,7 +654,7 @@ impl Bus {
             // deadlines keep running. The recorder's topics (physics, report) stay lossless.
             .enable_safe_overflow(q.safe_overflow)
             .open_or_create()
-            .map_err(|e| ipc_err(format!("{}: opening topic `{topic}`", self.role), e))
+            .map_err(|e| RuntimeError::ipc(format!("{}: opening topic `{topic}`", self.role), e))
     }
 
     fn event(
@@ -661,7 +670,7 @@ impl Bus {
             .max_notifiers(topic::qos(topic).max_notifiers)
             .max_nodes(topic::MAX_NODES)
             .open_or_create()
-            .map_err(|e| ipc_err(format!("{}: opening event `{topic}`", self.role), e))
+            .map_err(|e| RuntimeError::ipc(format!("{}: opening event `{topic}`", self.role), e))
     }
 
     /// The iceoryx2 publisher of `topic` (the graph's settings) and its notifier.
@@ -675,12 +684,12 @@ impl Bus {
             .max_loaned_samples(topic::LOANED_SAMPLES)
             .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
             .create()
-            .map_err(|e| ipc_err(format!("{}: publisher of `{topic}`", self.role), e))?;
+            .map_err(|e| RuntimeError::ipc(format!("{}: publisher of `{topic}`", self.role), e))?;
         let notifier = self
             .event(topic)?
             .notifier_builder()
             .create()
-            .map_err(|e| ipc_err(format!("{}: notifier of `{topic}`", self.role), e))?;
+            .map_err(|e| RuntimeError::ipc(format!("{}: notifier of `{topic}`", self.role), e))?;
         Ok((publisher, notifier))
     }
 
@@ -693,12 +702,12 @@ impl Bus {
             .pubsub::<T>(topic)?
             .subscriber_builder()
             .create()
-            .map_err(|e| ipc_err(format!("{}: subscriber of `{topic}`", self.role), e))?;
+            .map_err(|e| RuntimeError::ipc(format!("{}: subscriber of `{topic}`", self.role), e))?;
         let listener = self
             .event(topic)?
             .listener_builder()
             .create()
-            .map_err(|e| ipc_err(format!("{}: listener of `{topic}`", self.role), e))?;
+            .map_err(|e| RuntimeError::ipc(format!("{}: listener of `{topic}`", self.role), e))?;
         Ok((subscriber, listener))
     }
 
@@ -761,7 +770,9 @@ impl Bus {
             .max_servers(2)
             .max_nodes(64)
             .open_or_create()
-            .map_err(|e| ipc_err(format!("{}: opening the planner service", self.role), e))
+            .map_err(|e| {
+                RuntimeError::ipc(format!("{}: opening the planner service", self.role), e)
+            })
     }
 
     /// The supervisor's side of the planner service.
@@ -770,17 +781,17 @@ impl Bus {
             .plan_service()?
             .client_builder()
             .create()
-            .map_err(|e| ipc_err("plan client", e))?;
+            .map_err(|e| RuntimeError::ipc("plan client", e))?;
         let notify_request = self
             .event("plan/request")?
             .notifier_builder()
             .create()
-            .map_err(|e| ipc_err("plan request notifier", e))?;
+            .map_err(|e| RuntimeError::ipc("plan request notifier", e))?;
         let response = self
             .event("plan/response")?
             .listener_builder()
             .create()
-            .map_err(|e| ipc_err("plan response listener", e))?;
+            .map_err(|e| RuntimeError::ipc("plan response listener", e))?;
         Ok(PlanClient {
             client,
             notify_request,
@@ -797,17 +808,17 @@ impl Bus {
             .plan_service()?
             .server_builder()
             .create()
-            .map_err(|e| ipc_err("plan server", e))?;
+            .map_err(|e| RuntimeError::ipc("plan server", e))?;
         let request = self
             .event("plan/request")?
             .listener_builder()
             .create()
-            .map_err(|e| ipc_err("plan request listener", e))?;
+            .map_err(|e| RuntimeError::ipc("plan request listener", e))?;
         let notify_response = self
             .event("plan/response")?
             .notifier_builder()
             .create()
-            .map_err(|e| ipc_err("plan response notifier", e))?;
+            .map_err(|e| RuntimeError::ipc("plan response notifier", e))?;
         Ok(PlanServer {
             server,
             request,
@@ -902,7 +913,7 @@ pub fn nodes_in(domain: Option<&str>) -> Result<Vec<NodeInfo>> {
         });
         CallbackProgression::Continue
     })
-    .map_err(|e| ipc_err("listing the nodes", e))?;
+    .map_err(|e| RuntimeError::ipc("listing the nodes", e))?;
     out.sort_by(|a, b| (&a.run, &a.role, a.pid).cmp(&(&b.run, &b.role, b.pid)));
     Ok(out)
 }
@@ -916,12 +927,12 @@ pub fn clean_dead_nodes() -> Result<usize> {
 /// [`clean_dead_nodes`] of domain `domain`.
 pub fn clean_dead_nodes_in(domain: Option<&str>) -> Result<usize> {
     let cfg = config_in(domain)?;
-    let name = NodeName::new("stem:clean").map_err(|e| ipc_err("node name", e))?;
+    let name = NodeName::new("stem:clean").map_err(|e| RuntimeError::ipc("node name", e))?;
     let node = NodeBuilder::new()
         .name(&name)
         .config(&cfg)
         .create::<Ipc>()
-        .map_err(|e| ipc_err("creating the cleaning node", e))?;
+        .map_err(|e| RuntimeError::ipc("creating the cleaning node", e))?;
     Ok(node.try_cleanup_dead_nodes().cleanups as usize)
 }
 
@@ -1021,22 +1032,21 @@ impl<T: Message> Out<T> {
         compute_ns: u64,
         fill: impl FnOnce(&mut T) -> std::result::Result<(), stem_msgs::MsgError>,
     ) -> Result<()> {
-        let mut sample = self
-            .publisher
-            .loan()
-            .map_err(|e| ipc_err(format!("{}: loan on `{}`", self.role, self.topic), e))?;
+        let mut sample = self.publisher.loan().map_err(|e| {
+            RuntimeError::ipc(format!("{}: loan on `{}`", self.role, self.topic), e)
+        })?;
         fill(sample.payload_mut())
             .map_err(|e| RuntimeError::Input(format!("{}: {e}", self.role)))?;
         let h: &mut Header = sample.payload_mut().header_mut();
         *h = Header::new(tick, t, &self.role);
         h.compute_ns = compute_ns;
         h.stamp_ns = now_ns();
-        sample
-            .send()
-            .map_err(|e| ipc_err(format!("{}: send on `{}`", self.role, self.topic), e))?;
-        self.notifier
-            .notify()
-            .map_err(|e| ipc_err(format!("{}: notify on `{}`", self.role, self.topic), e))?;
+        sample.send().map_err(|e| {
+            RuntimeError::ipc(format!("{}: send on `{}`", self.role, self.topic), e)
+        })?;
+        self.notifier.notify().map_err(|e| {
+            RuntimeError::ipc(format!("{}: notify on `{}`", self.role, self.topic), e)
+        })?;
         Ok(())
     }
 }
@@ -1110,7 +1120,7 @@ impl<T: Message> In<T> {
                     }
                 }
                 Ok(None) => return Ok(n),
-                Err(e) => return Err(ipc_err(format!("receive on `{}`", self.topic), e)),
+                Err(e) => return Err(RuntimeError::ipc(format!("receive on `{}`", self.topic), e)),
             }
         }
     }
@@ -1179,7 +1189,7 @@ pub fn waitset() -> Result<WaitSet<Ipc>> {
     WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
         .create::<Ipc>()
-        .map_err(|e| ipc_err("creating a wait set", e))
+        .map_err(|e| RuntimeError::ipc("creating a wait set", e))
 }
 
 /// Waits until an attached listener fires or `timeout` passes (no busy loop).
@@ -1187,7 +1197,7 @@ pub fn wait(ws: &WaitSet<Ipc>, timeout: Duration) -> Result<Wake> {
     match ws.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout) {
         Ok(WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt) => Ok(Wake::Stop),
         Ok(_) => Ok(Wake::Ready),
-        Err(e) => Err(ipc_err("waiting", e)),
+        Err(e) => Err(RuntimeError::ipc("waiting", e)),
     }
 }
 
@@ -1224,7 +1234,10 @@ impl PlanClient {
     ) -> Result<(u64, PendingPlan)> {
         let id = self.next_id;
         self.next_id += 1;
-        let mut req = self.client.loan().map_err(|e| ipc_err("plan request", e))?;
+        let mut req = self
+            .client
+            .loan()
+            .map_err(|e| RuntimeError::ipc("plan request", e))?;
         req.payload_mut()
             .set(query)
             .map_err(|e| RuntimeError::Input(e.to_string()))?;
@@ -1232,10 +1245,12 @@ impl PlanClient {
         let mut h = Header::new(tick, 0.0, "supervisor");
         h.stamp_ns = now_ns();
         req.payload_mut().header = h;
-        let pending = req.send().map_err(|e| ipc_err("plan request send", e))?;
+        let pending = req
+            .send()
+            .map_err(|e| RuntimeError::ipc("plan request send", e))?;
         self.notify_request
             .notify()
-            .map_err(|e| ipc_err("plan request notify", e))?;
+            .map_err(|e| RuntimeError::ipc("plan request notify", e))?;
         Ok((id, pending))
     }
 
@@ -1268,7 +1283,7 @@ impl PlanClient {
                 while let Some(r) = o
                     .pending
                     .receive()
-                    .map_err(|e| ipc_err("plan response", e))?
+                    .map_err(|e| RuntimeError::ipc("plan response", e))?
                 {
                     if r.payload().id == o.id {
                         let answer = r.payload().answer();
@@ -1303,7 +1318,10 @@ impl PlanClient {
             let sent = std::time::Instant::now();
             let mut lost = false;
             while sent.elapsed() < resend {
-                while let Some(r) = pending.receive().map_err(|e| ipc_err("plan response", e))? {
+                while let Some(r) = pending
+                    .receive()
+                    .map_err(|e| RuntimeError::ipc("plan response", e))?
+                {
                     if r.payload().id == id {
                         self.lost_announced = false;
                         return Ok(Some(r.payload().answer()));
@@ -1313,8 +1331,9 @@ impl PlanClient {
                 // was up): ask again at once, so that a restarted planner gets it (issue 17:
                 // the 5 s resend after a restart once cost a mission).
                 if !pending.is_connected() {
-                    while let Some(r) =
-                        pending.receive().map_err(|e| ipc_err("plan response", e))?
+                    while let Some(r) = pending
+                        .receive()
+                        .map_err(|e| RuntimeError::ipc("plan response", e))?
                     {
                         if r.payload().id == id {
                             self.lost_announced = false;
@@ -1399,7 +1418,7 @@ impl PlanServer {
         while let Some(active) = self
             .server
             .receive()
-            .map_err(|e| ipc_err("plan server receive", e))?
+            .map_err(|e| RuntimeError::ipc("plan server receive", e))?
         {
             let Some(mut r) = answer(active.payload()) else {
                 continue;
@@ -1407,10 +1426,10 @@ impl PlanServer {
             r.id = active.payload().id;
             active
                 .send_copy(r)
-                .map_err(|e| ipc_err("plan response send", e))?;
+                .map_err(|e| RuntimeError::ipc("plan response send", e))?;
             self.notify_response
                 .notify()
-                .map_err(|e| ipc_err("plan response notify", e))?;
+                .map_err(|e| RuntimeError::ipc("plan response notify", e))?;
             n += 1;
         }
         Ok(n)
@@ -1564,6 +1583,33 @@ pub fn main_of(role: &str, f: impl FnOnce() -> Result<()>) -> std::process::Exit
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A failed call keeps iceoryx2's error as its source; the text a user sees names the call
+    /// and the error once.
+    #[test]
+    fn an_ipc_error_keeps_the_error_beneath_it() {
+        use std::error::Error;
+        let e = RuntimeError::ipc(
+            "mpc: notify on `ref`",
+            iceoryx2::port::notifier::NotifierNotifyError::EventIdOutOfBounds,
+        );
+        assert_eq!(e.exit_code(), 1);
+        assert_eq!(
+            e.to_string(),
+            "mpc: notify on `ref`: NotifierNotifyError::EventIdOutOfBounds"
+        );
+        let source = e.source().expect("a source");
+        assert!(
+            source
+                .downcast_ref::<iceoryx2::port::notifier::NotifierNotifyError>()
+                .is_some(),
+            "{source:?}"
+        );
+        let failed = RuntimeError::Failed("supervisor: no planner server after 30 s".into());
+        assert_eq!(failed.exit_code(), 1);
+        assert!(failed.source().is_none());
+        assert_eq!(RuntimeError::Input("bad".into()).exit_code(), 2);
+    }
 
     #[test]
     fn a_run_name_is_claimed_once_at_a_time() {

@@ -22,7 +22,7 @@
 //! edge latency of a bridged hop is measured from the original publish. Both hosts must share
 //! the architecture (the `#[repr(C)]` layouts are compared by size and type name).
 
-use crate::{Bus, Ipc, Result, RuntimeError, ipc_err};
+use crate::{Bus, Ipc, Result, RuntimeError};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -93,7 +93,7 @@ impl<T: Message> RawIn<T> {
                     n += 1;
                 }
                 Ok(None) => return Ok(n),
-                Err(e) => return Err(ipc_err(format!("receive on `{}`", self.topic), e)),
+                Err(e) => return Err(RuntimeError::ipc(format!("receive on `{}`", self.topic), e)),
             }
         }
     }
@@ -127,7 +127,7 @@ impl<T: Message> RawOut<T> {
         let mut sample = self
             .publisher
             .loan_uninit()
-            .map_err(|e| ipc_err(format!("loan on `{}`", self.topic), e))?;
+            .map_err(|e| RuntimeError::ipc(format!("loan on `{}`", self.topic), e))?;
         let dst = sample.payload_mut().as_mut_ptr().cast::<u8>();
         // SAFETY: `dst` is the sample's `size` bytes; `bytes` is a message of the same type
         // (same size, checked; the topic's type, by its key) whose every field is a plain
@@ -138,10 +138,10 @@ impl<T: Message> RawOut<T> {
         };
         sample
             .send()
-            .map_err(|e| ipc_err(format!("send on `{}`", self.topic), e))?;
+            .map_err(|e| RuntimeError::ipc(format!("send on `{}`", self.topic), e))?;
         self.notifier
             .notify()
-            .map_err(|e| ipc_err(format!("notify on `{}`", self.topic), e))?;
+            .map_err(|e| RuntimeError::ipc(format!("notify on `{}`", self.topic), e))?;
         Ok(())
     }
 }
@@ -206,13 +206,16 @@ impl crate::PlanClient {
         let pending = self
             .client
             .send_copy(r)
-            .map_err(|e| ipc_err("plan request send", e))?;
+            .map_err(|e| RuntimeError::ipc("plan request send", e))?;
         self.notify_request
             .notify()
-            .map_err(|e| ipc_err("plan request notify", e))?;
+            .map_err(|e| RuntimeError::ipc("plan request notify", e))?;
         let sent = std::time::Instant::now();
         while sent.elapsed() < wait {
-            while let Some(resp) = pending.receive().map_err(|e| ipc_err("plan response", e))? {
+            while let Some(resp) = pending
+                .receive()
+                .map_err(|e| RuntimeError::ipc("plan response", e))?
+            {
                 if resp.payload().id == id {
                     return Ok(Some(*resp.payload()));
                 }

@@ -271,7 +271,7 @@ pub fn drive<S: Stage>(bus: &Bus, inputs: &S::Inputs, stage: &mut S, policy: Pol
         .into_iter()
         .map(|l| {
             ws.attach_notification(l)
-                .map_err(|e| RuntimeError::Ipc(format!("{}: attach: {e:?}", S::ROLE)))
+                .map_err(|e| RuntimeError::ipc(format!("{}: attach", S::ROLE), e))
         })
         .collect::<Result<Vec<_>>>()?;
     let mut ticks = Ticks::new(policy.late, policy.deadline);

@@ -89,7 +89,7 @@ fn run(cli: &Cli) -> Result<()> {
     let ws = waitset()?;
     let _guard = ws
         .attach_notification(state.listener())
-        .map_err(|e| RuntimeError::Ipc(format!("{role}: attach: {e:?}")))?;
+        .map_err(|e| RuntimeError::ipc(format!("{role}: attach"), e))?;
     let mut warned = false;
     loop {
         if wait(&ws, POLL)? == Wake::Stop {
