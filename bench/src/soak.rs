@@ -1,12 +1,16 @@
 //! Soak of the process graph (issue 8, item 7): a long lockstep run of `stem launch` with random
 //! targets one after another, sampling the resident memory (`VmRSS` of `/proc/PID/status`) and
 //! the open file descriptors (entries of `/proc/PID/fd`) of the launcher and of every process it
-//! started, every few ticks (watching `DIR/ticks.jsonl` grow). Linux only (`/proc`).
+//! started, every few ticks (watching `DIR/ticks.jsonl` grow). Linux only (`/proc`, read with
+//! the `procfs` crate).
 //!
 //! [`scenario_text`] writes the scenario, [`run`] runs and samples it, [`Report::check`] says
 //! whether memory and descriptors stayed flat after the warm-up. The `soak` binary
 //! (`bench/src/bin/soak.rs`) and the end-to-end test `tests/tests/soak.rs` use them.
 
+use procfs::process::Process;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -42,24 +46,6 @@ pub struct Config {
     pub rss_tolerance_kb: u64,
     /// See `rss_tolerance_kb`.
     pub rss_tolerance_pct: f64,
-}
-
-/// A small deterministic generator (SplitMix64).
-struct Rng(u64);
-
-impl Rng {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in `[lo, hi)`.
-    fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
 }
 
 /// The soak scenario: the world of thesis table 4.1, `drones` drones on the x axis, and more
@@ -109,7 +95,7 @@ pub fn mission_text(ticks: u64, drones: usize, extra: &str) -> Result<String, St
 /// As [`scenario_text`].
 pub fn scenario_text_with(cfg: &Config, extra: &str) -> Result<String, String> {
     let nd = cfg.drones;
-    let mut rng = Rng(cfg.seed);
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let obstacles = thesis_table_4_1();
     // A phase lasts at least 6 ticks (3 m at 1 m/s per axis, ts = 0.5 s): never run out.
     let count = (cfg.ticks / 6 + 2) as usize;
@@ -131,7 +117,7 @@ pub fn scenario_text_with(cfg: &Config, extra: &str) -> Result<String, String> {
                 last = targets.last().copied().unwrap_or(start);
                 since = 0;
             }
-            let p = Vec2::new(rng.uniform(0.5, reach), rng.uniform(0.5, reach));
+            let p = Vec2::new(rng.random_range(0.5..reach), rng.random_range(0.5..reach));
             let clear = obstacles.iter().all(|o| o.signed_distance(p) >= 1.5);
             // The straight leg from the last target clear of every obstacle too: a leg past an
             // obstacle makes the obstacle check stop the chain (a reading in the triangle ahead
@@ -272,34 +258,18 @@ pub struct Report {
     pub exit_code: Option<i32>,
 }
 
-fn read_rss_kb(pid: u32) -> Option<u64> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.split_whitespace().next())
-        .and_then(|v| v.parse().ok())
-}
-
-fn count_fds(pid: u32) -> Option<u64> {
-    Some(std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count() as u64)
-}
-
-/// The parent pid of `pid` (field 4 of `/proc/PID/stat`, after the parenthesised name).
-fn parent_of(pid: u32) -> Option<u32> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    let rest = &stat[stat.rfind(')')? + 1..];
-    rest.split_whitespace().nth(1)?.parse().ok()
+/// Resident memory (`VmRSS`, kB) and open descriptors of `pid`; `None` once it is gone.
+fn usage(pid: u32) -> Option<(u64, u64)> {
+    let p = Process::new(i32::try_from(pid).ok()?).ok()?;
+    let rss_kb = p.status().ok()?.vmrss?;
+    let fds = p.fd_count().ok()? as u64;
+    Some((rss_kb, fds))
 }
 
 /// The role a service process plays, from its command line: `stem-lidar ... --drone 2` is
 /// `lidar-2`, `... --gs` is `lidar-gs`, `stem-mpc` is `mpc`.
-fn role_of(pid: u32) -> String {
-    let raw = std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default();
-    let args: Vec<String> = raw
-        .split(|b| *b == 0)
-        .map(|a| String::from_utf8_lossy(a).into_owned())
-        .collect();
+fn role_of(p: &Process) -> String {
+    let args = p.cmdline().unwrap_or_default();
     let exe = args
         .first()
         .map_or("?", |a| a.rsplit('/').next().unwrap_or(a));
@@ -315,19 +285,20 @@ fn role_of(pid: u32) -> String {
     base
 }
 
-fn children_of(parent: u32) -> Vec<u32> {
-    let Ok(dir) = std::fs::read_dir("/proc") else {
+/// The processes whose parent is `parent` (`ppid` of `/proc/PID/stat`).
+fn children_of(parent: u32) -> Vec<Process> {
+    let Ok(all) = procfs::process::all_processes() else {
         return Vec::new();
     };
-    dir.filter_map(|e| e.ok()?.file_name().to_str()?.parse::<u32>().ok())
-        .filter(|&pid| parent_of(pid) == Some(parent))
+    all.flatten()
+        .filter(|p| p.stat().is_ok_and(|s| u32::try_from(s.ppid) == Ok(parent)))
         .collect()
 }
 
 fn sample(launcher: u32, tick: u64) -> Sample {
     let mut procs = Vec::new();
     let mut push = |name: String, pid: u32| {
-        if let (Some(rss_kb), Some(fds)) = (read_rss_kb(pid), count_fds(pid)) {
+        if let Some((rss_kb, fds)) = usage(pid) {
             procs.push(ProcSample {
                 name,
                 pid,
@@ -339,7 +310,7 @@ fn sample(launcher: u32, tick: u64) -> Sample {
     push("launcher".into(), launcher);
     let mut kids: Vec<(String, u32)> = children_of(launcher)
         .into_iter()
-        .map(|p| (role_of(p), p))
+        .filter_map(|p| Some((role_of(&p), u32::try_from(p.pid()).ok()?)))
         .collect();
     kids.sort();
     for (name, pid) in kids {
