@@ -3,8 +3,9 @@
 //! - `one_pair`: pair 1 of thesis-known's initial chain, drones (3, 0) and (1.5, 0), 2 x 360
 //!   readings, with the `d_emergency` shrink (target: median <= 50 us);
 //! - `thesis_known_chain`: the three pairs of the initial chain, GS LiDAR on (target <= 200 us);
-//! - `seeded_worlds`: the 200 pairs of `benchmark_worlds(1, 200)` at 360 and at 1440 beams per
-//!   scan, one iteration computes all of them (divide the median by 200 for the time per pair);
+//! - `seeded_worlds`: the 200 pairs of `benchmark_worlds(1, 200)` ([`stem_bench::worlds`]) at
+//!   360 and at 1440 beams per scan, one iteration computes all of them (divide the median by
+//!   200 for the time per pair);
 //! - `lp_exact` / `lp_clarabel`: the ellipse LP alone on pair 1's 720 merged readings.
 //!
 //! Before the timings, the mean polygon area over the seeded set is printed.
@@ -12,10 +13,10 @@
 //! `cargo bench -p stem-bench --bench freespace`
 
 use divan::{Bencher, black_box};
+use stem_bench::worlds::{BenchWorld, benchmark_worlds};
 use stem_core::Vec2;
 use stem_core::freespace::{
-    BenchWorld, FreeSpace, K_MIN, benchmark_worlds, merge_scans, solve_ellipse_lp,
-    solve_ellipse_lp_clarabel,
+    FreeSpace, K_MIN, merge_scans, solve_ellipse_lp, solve_ellipse_lp_clarabel,
 };
 use stem_core::geometry::Ellipse;
 use stem_core::lidar::{Lidar, Scan};

@@ -1,10 +1,12 @@
 //! Benchmarks of the STEM stack: the kernel benches in `benches/`, the MPC benchmark
-//! (`bin/mpc.rs`), the transport floor ([`floor`], `bin/floor.rs`) and the exports for the
-//! peer comparison ([`peers`], `bin/export-peers.rs`, `peers/run.sh`).
+//! (`bin/mpc.rs`), the transport floor ([`floor`], `bin/floor.rs`), the exports for the
+//! peer comparison ([`peers`], `bin/export-peers.rs`, `peers/run.sh`), the soak ([`soak`])
+//! and the free space's seeded random worlds ([`worlds`]).
 
 pub mod floor;
 pub mod peers;
 pub mod soak;
+pub mod worlds;
 
 use serde::Serialize;
 

@@ -1102,12 +1102,10 @@ pub mod corridor;
 mod grow;
 mod lp;
 mod shrink;
-mod worlds;
 pub use area::*;
 use grow::*;
 pub use lp::*;
 pub use shrink::*;
-pub use worlds::{BenchWorld, WorldSpec, benchmark_worlds, random_world};
 
 #[cfg(test)]
 mod tests;

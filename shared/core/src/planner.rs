@@ -540,13 +540,25 @@ pub fn solve_from(cfg: &PlannerConfig, req: &PlanRequest, start: &[Vec2]) -> Sta
 /// The initial guesses [`plan`] may solve for `req` (primary, then fallback), each with all
 /// `Nd` drones (held ones copied). Empty when the request is rejected before solving.
 pub fn starts_for(cfg: &PlannerConfig, req: &PlanRequest) -> Vec<(StartKind, Vec<Vec2>)> {
+    let mut all = PRIMARY_STARTS.to_vec();
+    all.extend(FALLBACK_STARTS);
+    starts_of(cfg, req, &all)
+}
+
+/// The initial guesses of `kinds` for `req`, in that order, a guess identical to an earlier
+/// one (within 1e-9 m) dropped, each with all `Nd` drones (held ones copied): [`starts_for`]
+/// for any kinds, for studies of the starts ([`ALL_STARTS`]). Empty when the request is
+/// rejected before solving.
+pub fn starts_of(
+    cfg: &PlannerConfig,
+    req: &PlanRequest,
+    kinds: &[StartKind],
+) -> Vec<(StartKind, Vec<Vec2>)> {
     if reject(cfg, req).is_some() {
         return Vec::new();
     }
     let problem = Problem::new(cfg, req, false);
-    let mut all = PRIMARY_STARTS.to_vec();
-    all.extend(FALLBACK_STARTS);
-    start_set_of(&problem, &req.current[..req.free], &all)
+    start_set_of(&problem, &req.current[..req.free], kinds)
         .into_iter()
         .map(|(k, s)| (k, problem.full(&s, req)))
         .collect()

@@ -298,8 +298,6 @@ impl Estimator for Corridor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::freespace::FreeSpace;
-    use crate::lidar::Lidar;
     use crate::scenario::{LidarParams, Params};
 
     fn params() -> FreeSpaceParams {
@@ -330,53 +328,6 @@ mod tests {
         assert!((rect.y0 - (-1.5 + r)).abs() < 1e-6, "{rect:?}");
         assert!((rect.x1 - 8.0).abs() < 1e-9 && (rect.x0 + 8.0).abs() < 1e-9);
         assert!(pts.iter().all(|&q| rect.distance(q) >= r - 1e-9));
-    }
-
-    /// On random worlds (the benchmark set and tight ones), every polygon contains its pair,
-    /// keeps its clearance from every merged reading (never less than `drone_radius`), and
-    /// blocks exactly when the thesis's method does; the thesis's polygons are larger most of
-    /// the time (rectangles lose the room along the diagonals).
-    #[test]
-    fn corridor_polygons_are_safe_on_random_worlds() {
-        let worlds = crate::freespace::tests::varied_worlds(2, 19);
-        let p = params();
-        let lidar = Lidar::new(&LidarParams::default());
-        let mut corridor = Corridor::with_params(p.clone());
-        let mut thesis = FreeSpace::with_params(p.clone());
-        let (mut safe, mut smaller, mut seen) = (0usize, 0usize, PolygonFlags::default());
-        for w in &worlds {
-            let sa = lidar.scan(w.a, &w.obstacles, 0, 1);
-            let sb = lidar.scan(w.b, &w.obstacles, 0, 2);
-            for shrink in [false, true] {
-                let c = corridor.compute_pair(w.a, w.b, Some(&sa), Some(&sb), shrink);
-                let t = thesis.compute_pair(w.a, w.b, Some(&sa), Some(&sb), shrink);
-                assert_eq!(c.polygon.vertices.len(), 4);
-                assert!(c.polygon.contains(w.a, 1e-9) && c.polygon.contains(w.b, 1e-9));
-                assert!(!c.flags.reading_violation, "{w:?}");
-                assert_eq!(c.flags.blocked, t.flags.blocked, "{w:?}");
-                assert_eq!(c.flags.reduced, t.flags.reduced, "{w:?}");
-                seen.blocked |= c.flags.blocked;
-                seen.reduced |= c.flags.reduced;
-                seen.shrink_limited |= c.flags.shrink_limited;
-                if c.flags.is_safe() {
-                    safe += 1;
-                    assert!(c.clearance >= p.physical_clearance());
-                    // Every merged reading, in the world, by the exact distance.
-                    let mut merged = Vec::new();
-                    merge_scans(Some(&sa), Some(&sb), &mut merged);
-                    for q in &merged {
-                        let d = polygon_distance(&c.polygon, q.point, 1.0);
-                        assert!(d >= c.clearance * (1.0 - 1e-6) - 1e-9, "{w:?}");
-                    }
-                    smaller += usize::from(c.area < t.area);
-                }
-            }
-        }
-        assert!(
-            safe > 250 && seen.blocked && seen.reduced && seen.shrink_limited,
-            "{safe} {seen:?}"
-        );
-        assert!(smaller * 3 > safe * 2, "{smaller} of {safe}");
     }
 
     /// The shrink keeps the pair inside and moves each side by `d_emergency` or half its room.

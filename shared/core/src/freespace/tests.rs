@@ -561,9 +561,66 @@ fn expand_reference(rays: &[Vec2], w: &mut Work, eps: f64, cap: f64, r: f64) {
     }
 }
 
+/// A world of the comparisons of the stage with its references below: ellipses, all seen by
+/// the LiDAR, and a pair clear of them.
+#[derive(Clone, Debug)]
+struct World {
+    obstacles: Vec<Ellipse>,
+    a: Vec2,
+    b: Vec2,
+}
+
+/// [`World`]s of `n` ellipses (centres in `[0, size]^2`, semi-axes in `semi`, any angle) and
+/// a pair drawn in them until one fits: both drones in the box, the tether `len` long, the
+/// nearest ellipse to the drones and the tether farther than `clear.0` and nearer than
+/// `clear.1` (infinite: no bound). The free space's seeded benchmark worlds are stem-bench's
+/// (`stem_bench::worlds`, which stem-core cannot depend on); the tests of the stage's public
+/// guarantees on them are in `bench/tests/freespace.rs`.
+fn arb_world(
+    n: usize,
+    size: f64,
+    semi: (f64, f64),
+    clear: (f64, f64),
+    len: (f64, f64),
+) -> impl Strategy<Value = World> {
+    let ellipse = (
+        0.0..size,
+        0.0..size,
+        semi.0..semi.1,
+        semi.0..semi.1,
+        -PI..PI,
+    )
+        .prop_map(|(x, y, ea, eb, angle)| Ellipse::new(Vec2::new(x, y), ea, eb, angle));
+    prop::collection::vec(ellipse, n).prop_flat_map(move |obstacles| {
+        let pair = (0.0..size, 0.0..size, 0.0..TAU, len.0..len.1).prop_map(|(x, y, th, l)| {
+            let a = Vec2::new(x, y);
+            (a, a + Vec2::new(th.cos(), th.sin()) * l)
+        });
+        let fits = obstacles.clone();
+        let fit = move |&(a, b): &(Vec2, Vec2)| {
+            let inside = |p: Vec2| p.x >= 0.0 && p.y >= 0.0 && p.x <= size && p.y <= size;
+            let near = fits
+                .iter()
+                .map(|e| {
+                    e.signed_distance(a)
+                        .min(e.signed_distance(b))
+                        .min(e.segment_distance(a, b))
+                })
+                .fold(f64::INFINITY, f64::min);
+            inside(b) && near > clear.0 && near < clear.1
+        };
+        pair.prop_filter("a pair in the box at its distance from the ellipses", fit)
+            .prop_map(move |(a, b)| World {
+                obstacles: obstacles.clone(),
+                a,
+                b,
+            })
+    })
+}
+
 fn run_with(
     fs: &mut FreeSpace,
-    world: &BenchWorld,
+    world: &World,
     lidar: &Lidar,
     shrink: bool,
     e: Expander,
@@ -596,176 +653,13 @@ proptest! {
     /// The fast expansion (exact contact radii, one evaluation per vertex and pass) takes
     /// exactly the steps of the literal epsilon stepping.
     #[test]
-    fn fast_expansion_equals_literal_stepping(seed in any::<u64>(), np in 4usize..12, eps in 0.15..0.4f64) {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let spec = WorldSpec { obstacles: 6, size: 12.0, semi_axes: (0.3, 1.5), clearance: 0.3, length: (1.0, 4.0) };
-        let world = random_world(&mut rng, &spec);
+    fn fast_expansion_equals_literal_stepping(world in arb_world(6, 12.0, (0.3, 1.5), (0.3, f64::INFINITY), (1.0, 4.0)), np in 4usize..12, eps in 0.15..0.4f64) {
         let lidar = Lidar::new(&LidarParams { rays: 90, range: 5.0, ..LidarParams::default() });
         let mut fs = FreeSpace::with_params(FreeSpaceParams { np, epsilon: eps, expansion_limit: 5.0, ..params(0.25) });
         let (fast, fast_steps) = run_with(&mut fs, &world, &lidar, false, expand);
         let (slow, slow_steps) = run_with(&mut fs, &world, &lidar, false, expand_reference);
         prop_assert_eq!(&fast_steps, &slow_steps);
         prop_assert!((fast.area - slow.area).abs() < 1e-12);
-    }
-}
-
-// ---- invariants on random worlds with the real LiDAR ----
-
-#[derive(Clone, Debug)]
-struct Case {
-    seed: u64,
-    obstacles: usize,
-    np: usize,
-    eps: f64,
-    q: f64,
-    drone_radius: f64,
-    d_emergency: f64,
-    rays: usize,
-    range: f64,
-    b_scans: bool,
-    noise_std: f64,
-}
-
-fn arb_case() -> impl Strategy<Value = Case> {
-    (
-        any::<u64>(),
-        0usize..14,
-        3usize..25,
-        0.05..0.3f64,
-        0.5..2.0f64,
-        0.05..0.4f64,
-        0.0..0.8f64,
-        prop::sample::select(vec![120usize, 360, 720]),
-        6.0..10.0f64,
-        any::<bool>(),
-        prop::sample::select(vec![0.0, 0.0, 0.03]),
-    )
-        .prop_map(
-            |(
-                seed,
-                obstacles,
-                np,
-                eps,
-                q,
-                drone_radius,
-                d_emergency,
-                rays,
-                range,
-                b_scans,
-                noise_std,
-            )| {
-                Case {
-                    noise_std,
-                    seed,
-                    obstacles,
-                    np,
-                    eps,
-                    q,
-                    drone_radius,
-                    d_emergency,
-                    rays,
-                    range,
-                    b_scans,
-                }
-            },
-        )
-}
-
-/// Checks every guarantee of one pair; returns the area.
-fn check_pair(
-    fs: &mut FreeSpace,
-    a: Vec2,
-    b: Vec2,
-    sa: &Scan,
-    sb: Option<&Scan>,
-) -> Result<f64, TestCaseError> {
-    let p = fs.params().clone();
-    let r = p.clearance();
-    let full = fs.compute_pair(a, b, Some(sa), sb, false);
-    let shrunk = fs.compute_pair(a, b, Some(sa), sb, true);
-    let mut merged = Vec::new();
-    merge_scans(Some(sa), sb, &mut merged);
-    prop_assert!(!full.flags.blocked, "safe pair blocked: {:?}", full.flags);
-    let centre = (a + b) * 0.5;
-    let cap = p.expansion_limit.max(0.5 * (b - a).norm());
-    for out in [&full, &shrunk] {
-        let poly = &out.polygon;
-        prop_assert!(poly.is_convex(1e-9), "not convex: {:?}", poly.vertices);
-        prop_assert_eq!(poly.halfspaces.len(), poly.vertices.len());
-        for t in [0.0, 0.1, 0.25, 0.5, 0.75, 0.9, 1.0] {
-            let s = a + (b - a) * t;
-            prop_assert!(
-                poly.contains(s, 1e-9),
-                "segment point {} outside: {}",
-                t,
-                poly.max_violation(s)
-            );
-        }
-        for v in &poly.vertices {
-            prop_assert!((v - centre).norm() <= cap + 1e-9);
-        }
-        prop_assert!(out.area > 0.0 && (out.area - poly.area()).abs() < 1e-12);
-    }
-    // Encumbrance: every merged reading at least drone_radius from the polygon; after a
-    // complete shrink, drone_radius + d_emergency.
-    let extra = if shrunk.flags.shrunk && !shrunk.flags.shrink_limited {
-        p.d_emergency
-    } else {
-        0.0
-    };
-    for m in &merged {
-        let d = poly_dist(&full.polygon, m.point);
-        prop_assert!(d >= r - 1e-9, "reading {:?} at {} < {}", m, d, r);
-        let d = poly_dist(&shrunk.polygon, m.point);
-        prop_assert!(
-            d >= r + extra - 1e-9,
-            "shrunk: reading {:?} at {} < {}",
-            m,
-            d,
-            r + extra
-        );
-    }
-    prop_assert!(shrunk.area <= full.area + 1e-9);
-    Ok(full.area)
-}
-
-proptest! {
-    #![proptest_config(ProptestConfig::with_cases(500))]
-
-    /// Convex, contains the pair and its tether, every merged reading at least drone_radius
-    /// outside (plus d_emergency after a complete shrink), within the expansion limit.
-    #[test]
-    fn polygon_invariants(c in arb_case()) {
-        let mut rng = ChaCha8Rng::seed_from_u64(c.seed);
-        let spec = WorldSpec {
-            obstacles: c.obstacles,
-            size: 16.0,
-            semi_axes: (0.2, 2.5),
-            // Noisy hits come closer than the obstacles: 8 sigma.
-            clearance: c.drone_radius + 0.02 + 8.0 * c.noise_std,
-            length: (0.5, 6.0f64.min(c.range - 1.0)),
-        };
-        let world = random_world(&mut rng, &spec);
-        let lidar = Lidar::new(&LidarParams {
-            rays: c.rays,
-            range: c.range,
-            noise_std: c.noise_std,
-            seed: c.seed,
-            ..LidarParams::default()
-        });
-        let mut fs = FreeSpace::with_params(FreeSpaceParams {
-            drone_radius: c.drone_radius,
-            clearance_margin: 0.0,
-            d_emergency: c.d_emergency,
-            q: c.q,
-            np: c.np,
-            epsilon: c.eps,
-            expansion_limit: c.range,
-            lp: LpMethod::Exact,
-        });
-        let sa = lidar.scan(world.a, &world.obstacles, 0, 1);
-        let sb = lidar.scan(world.b, &world.obstacles, 0, 2);
-        check_pair(&mut fs, world.a, world.b, &sa, c.b_scans.then_some(&sb))?;
     }
 }
 
@@ -894,45 +788,6 @@ fn ground_station_without_lidar() {
     for e in &world {
         assert!(polygon_ellipse_overlap_area(&last.polygon.vertices, e) <= 1e-12);
     }
-}
-
-/// The seeded benchmark set: every polygon valid; prints the mean area (compare methods
-/// with `cargo test -p stem-core --lib freespace::tests::benchmark_set -- --nocapture`).
-#[test]
-fn benchmark_set_mean_area() {
-    let worlds = benchmark_worlds(1, 200);
-    assert_eq!(worlds, benchmark_worlds(1, 200), "the set is deterministic");
-    let lp = LidarParams::default();
-    let lidar = Lidar::new(&lp);
-    let mut fs = FreeSpace::new(&Params::default(), &lp);
-    let (mut full_sum, mut shrunk_sum, mut hull, mut limited) = (0.0, 0.0, 0, 0);
-    for w in &worlds {
-        let sa = lidar.scan(w.a, &w.obstacles, 0, 1);
-        let sb = lidar.scan(w.b, &w.obstacles, 0, 2);
-        let full = fs.compute_pair(w.a, w.b, Some(&sa), Some(&sb), false);
-        let shrunk = fs.compute_pair(w.a, w.b, Some(&sa), Some(&sb), true);
-        assert!(
-            !full.flags.blocked
-                && full.polygon.contains(w.a, 1e-9)
-                && full.polygon.contains(w.b, 1e-9)
-        );
-        for e in &w.obstacles {
-            assert!(polygon_ellipse_overlap_area(&full.polygon.vertices, e) <= 1e-12);
-        }
-        full_sum += full.area;
-        shrunk_sum += shrunk.area;
-        hull += full.flags.hull_seed as usize;
-        limited += shrunk.flags.shrink_limited as usize;
-    }
-    let n = worlds.len() as f64;
-    println!(
-        "benchmark_worlds(1, 200): mean area {:.3} m^2 (after the d_emergency shrink {:.3} m^2); hull seeds {hull}, limited shrinks {limited}",
-        full_sum / n,
-        shrunk_sum / n
-    );
-    assert!(full_sum / n > 10.0);
-    // Both seed paths are exercised by the set.
-    assert!(hull > 0 && hull < worlds.len());
 }
 
 proptest! {
@@ -1069,33 +924,32 @@ fn the_shortcuts_leave_the_scenario_files_polygons_as_they_were() {
     assert!(compared > 3000, "{compared}");
 }
 
-/// 140 worlds for the stage's rarer paths: 60 of the benchmark set (`bench_seed`), 40 tight
-/// (14 ellipses, the pair 0.26 m clear) and 40 touching (0.02 m clear) drawn from `seed`.
-pub(in crate::freespace) fn varied_worlds(bench_seed: u64, seed: u64) -> Vec<BenchWorld> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let tight = WorldSpec {
-        obstacles: 14,
-        clearance: 0.26,
-        ..WorldSpec::default()
-    };
-    let touching = WorldSpec {
-        clearance: 0.02,
-        ..tight.clone()
-    };
-    let mut worlds = benchmark_worlds(bench_seed, 60);
-    worlds.extend((0..40).map(|_| random_world(&mut rng, &tight)));
-    worlds.extend((0..40).map(|_| random_world(&mut rng, &touching)));
-    worlds
-}
-
 /// The stage equals its reference (every reading in the growth and the final check, every
-/// LP line) on every pair of the seeded worlds and of worlds drawn tighter (blocked, reduced
-/// and hull-seeded pairs), at 360, 720 and 1440 beams, with and without the shrink (issue 23):
-/// the same vertices bit for bit, the same ellipse, flags, area and clearance, and the same
-/// reading clearance wherever it is below the clearance.
+/// LP line) on every pair of 150 random worlds, 60 like the benchmark set and 90 drawn tighter
+/// (blocked, reduced and hull-seeded pairs), at 360, 720 and 1440 beams, with and without the
+/// shrink (issue 23): the same vertices bit for bit, the same ellipse, flags, area and
+/// clearance, and the same reading clearance wherever it is below the clearance.
 #[test]
 fn the_shortcuts_leave_every_polygon_as_it_was() {
-    let worlds = varied_worlds(1, 23);
+    use proptest::strategy::ValueTree;
+    // 8 ellipses in 20 m, the pair 0.3 m clear (the benchmark set's kind); 14 ellipses, 0.26 m
+    // clear (tight); 14, 0.02 m clear (touching); 14, the pair 0.26-0.3 m from the nearest
+    // (grazing: reduced pairs with the clearance margin of 0.05 m, rare in the others).
+    let mut runner = proptest::test_runner::TestRunner::deterministic();
+    let mut worlds = Vec::new();
+    let kinds = [
+        (8, (0.3, f64::INFINITY), 60),
+        (14, (0.26, f64::INFINITY), 40),
+        (14, (0.02, f64::INFINITY), 40),
+        (14, (0.26, 0.3), 10),
+    ];
+    for (n, clear, count) in kinds {
+        let strategy = arb_world(n, 20.0, (0.3, 2.0), clear, (1.0, 6.0));
+        for _ in 0..count {
+            let tree = strategy.new_tree(&mut runner).expect("a world");
+            worlds.push(tree.current());
+        }
+    }
     let mut seen = PolygonFlags::default();
     let mut undominated = 0usize;
     for rays in [360usize, 720, 1440] {

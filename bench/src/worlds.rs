@@ -1,11 +1,13 @@
 //! The seeded benchmark set of the free space: random worlds with a safe pair in each
-//! (`cargo bench -p stem-bench --bench freespace` and the free-space tests use
-//! `benchmark_worlds(1, 200)`).
+//! (`cargo bench -p stem-bench --bench freespace` and the free-space tests of
+//! `bench/tests/freespace.rs` use `benchmark_worlds(1, 200)`), and [`varied_worlds`], the
+//! set with tighter worlds that reaches the stage's rarer paths.
 
-use crate::Vec2;
-use crate::geometry::Ellipse;
 use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use std::f64::consts::TAU;
+use stem_core::Vec2;
+use stem_core::geometry::Ellipse;
 
 /// A random world and a safe pair in it.
 #[derive(Clone, Debug, PartialEq)]
@@ -94,7 +96,27 @@ pub fn random_world<R: Rng>(rng: &mut R, spec: &WorldSpec) -> BenchWorld {
 /// The seeded benchmark set: `count` worlds of [`WorldSpec::default`] drawn from ChaCha8
 /// seeded with `seed`. The bench and later methods use `benchmark_worlds(1, 200)`.
 pub fn benchmark_worlds(seed: u64, count: usize) -> Vec<BenchWorld> {
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let spec = WorldSpec::default();
     (0..count).map(|_| random_world(&mut rng, &spec)).collect()
+}
+
+/// 140 worlds for the stage's rarer paths (blocked, reduced and hull-seeded pairs, limited
+/// shrinks): 60 of the benchmark set (`bench_seed`), 40 tight (14 ellipses, the pair 0.26 m
+/// clear) and 40 touching (0.02 m clear) drawn from `seed`.
+pub fn varied_worlds(bench_seed: u64, seed: u64) -> Vec<BenchWorld> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let tight = WorldSpec {
+        obstacles: 14,
+        clearance: 0.26,
+        ..WorldSpec::default()
+    };
+    let touching = WorldSpec {
+        clearance: 0.02,
+        ..tight.clone()
+    };
+    let mut worlds = benchmark_worlds(bench_seed, 60);
+    worlds.extend((0..40).map(|_| random_world(&mut rng, &tight)));
+    worlds.extend((0..40).map(|_| random_world(&mut rng, &touching)));
+    worlds
 }
