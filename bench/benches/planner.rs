@@ -2,9 +2,8 @@
 //!
 //! Run: `cargo bench -p stem-bench --bench planner`.
 
-use std::f64::consts::PI;
+use stem_bench::worlds::{folded_chain, lattice_world, thesis_world};
 use stem_core::Vec2;
-use stem_core::geometry::Ellipse;
 use stem_core::planner::{PlanRequest, PlannerConfig, plan};
 use stem_core::scenario::Params;
 
@@ -14,42 +13,6 @@ fn main() {
 
 fn v(x: f64, y: f64) -> Vec2 {
     Vec2::new(x, y)
-}
-
-/// Table 4.1, all known.
-fn thesis_world() -> Vec<Ellipse> {
-    vec![
-        Ellipse::new(v(3.5, 3.0), 1.5, 1.0, 0.0),
-        Ellipse::new(v(12.0, 11.0), 2.0, 1.0, 0.0),
-        Ellipse::new(v(11.5, 4.0), 2.5, 1.0, PI / 2.0),
-        Ellipse::new(v(7.0, 5.0), 1.0, 1.25, PI / 2.0),
-        Ellipse::new(v(6.5, 9.0), 2.0, 1.0, PI / 4.0),
-        Ellipse::new(v(1.0, 9.0), 1.0, 2.5, PI),
-    ]
-}
-
-/// A lattice of rotated ellipses (7 m pitch) covering `[0, extent]^2`, for the synthetic cases.
-fn lattice_world(extent: f64) -> Vec<Ellipse> {
-    let mut out = Vec::new();
-    let k = (extent / 7.0).ceil() as usize;
-    for i in 0..k {
-        for j in 0..k {
-            let c = v(3.5 + 7.0 * i as f64, 3.5 + 7.0 * j as f64);
-            let angle = ((i * 3 + j * 5) % 7) as f64 * PI / 7.0;
-            out.push(Ellipse::new(c, 1.6, 0.9, angle));
-        }
-    }
-    out
-}
-
-/// A chain of `nd` drones folded near the ground station (tethers 2.5 m, zig-zag).
-fn folded_chain(nd: usize) -> Vec<Vec2> {
-    (0..nd)
-        .map(|k| {
-            let i = (nd - k) as f64;
-            v(-1.5 * (k % 2) as f64 - 0.5, 2.0 * i)
-        })
-        .collect()
 }
 
 fn thesis_cfg() -> PlannerConfig {

@@ -120,3 +120,39 @@ pub fn varied_worlds(bench_seed: u64, seed: u64) -> Vec<BenchWorld> {
     worlds.extend((0..40).map(|_| random_world(&mut rng, &touching)));
     worlds
 }
+
+/// The planner's test worlds (the planner bench and its start study): table 4.1, all known.
+pub fn thesis_world() -> Vec<Ellipse> {
+    let v = Vec2::new;
+    use std::f64::consts::PI;
+    vec![
+        Ellipse::new(v(3.5, 3.0), 1.5, 1.0, 0.0),
+        Ellipse::new(v(12.0, 11.0), 2.0, 1.0, 0.0),
+        Ellipse::new(v(11.5, 4.0), 2.5, 1.0, PI / 2.0),
+        Ellipse::new(v(7.0, 5.0), 1.0, 1.25, PI / 2.0),
+        Ellipse::new(v(6.5, 9.0), 2.0, 1.0, PI / 4.0),
+        Ellipse::new(v(1.0, 9.0), 1.0, 2.5, PI),
+    ]
+}
+
+/// A lattice of rotated ellipses (7 m pitch) covering `[0, extent]^2`, for the planner's
+/// synthetic cases.
+pub fn lattice_world(extent: f64) -> Vec<Ellipse> {
+    let mut out = Vec::new();
+    let k = (extent / 7.0).ceil() as usize;
+    for i in 0..k {
+        for j in 0..k {
+            let c = Vec2::new(3.5 + 7.0 * i as f64, 3.5 + 7.0 * j as f64);
+            let angle = ((i * 3 + j * 5) % 7) as f64 * std::f64::consts::PI / 7.0;
+            out.push(Ellipse::new(c, 1.6, 0.9, angle));
+        }
+    }
+    out
+}
+
+/// A chain of `nd` drones folded near the ground station (tethers 2.5 m, zig-zag).
+pub fn folded_chain(nd: usize) -> Vec<Vec2> {
+    (0..nd)
+        .map(|k| Vec2::new(-1.5 * (k % 2) as f64 - 0.5, 2.0 * (nd - k) as f64))
+        .collect()
+}

@@ -3,9 +3,8 @@
 //! ([`starts_of`], [`solve_from`]). Ignored: it is a measurement, not a check.
 
 use rand::{Rng, SeedableRng};
-use std::f64::consts::PI;
+use stem_bench::worlds::{folded_chain, lattice_world, thesis_world};
 use stem_core::Vec2;
-use stem_core::geometry::Ellipse;
 use stem_core::planner::{
     ALL_STARTS, FALLBACK_STARTS, PRIMARY_STARTS, PlanRequest, PlanResult, PlannerConfig, StartKind,
     StartReport, plan, solve_from, starts_of,
@@ -16,18 +15,6 @@ fn v(x: f64, y: f64) -> Vec2 {
     Vec2::new(x, y)
 }
 
-/// Table 4.1, all known.
-fn thesis_world() -> Vec<Ellipse> {
-    vec![
-        Ellipse::new(v(3.5, 3.0), 1.5, 1.0, 0.0),
-        Ellipse::new(v(12.0, 11.0), 2.0, 1.0, 0.0),
-        Ellipse::new(v(11.5, 4.0), 2.5, 1.0, PI / 2.0),
-        Ellipse::new(v(7.0, 5.0), 1.0, 1.25, PI / 2.0),
-        Ellipse::new(v(6.5, 9.0), 2.0, 1.0, PI / 4.0),
-        Ellipse::new(v(1.0, 9.0), 1.0, 2.5, PI),
-    ]
-}
-
 fn thesis_cfg() -> PlannerConfig {
     PlannerConfig::new(&Params::default(), Vec2::zeros(), thesis_world())
 }
@@ -35,27 +22,6 @@ fn thesis_cfg() -> PlannerConfig {
 /// Section 4.1 initial chain.
 fn initial() -> Vec<Vec2> {
     vec![v(3.0, 0.0), v(1.5, 0.0), v(0.5, 1.5)]
-}
-
-/// Lattice of rotated ellipses (7 m pitch) over `[0, extent]^2`, as in the bench.
-fn lattice_world(extent: f64) -> Vec<Ellipse> {
-    let mut out = Vec::new();
-    let k = (extent / 7.0).ceil() as usize;
-    for i in 0..k {
-        for j in 0..k {
-            let c = v(3.5 + 7.0 * i as f64, 3.5 + 7.0 * j as f64);
-            let angle = ((i * 3 + j * 5) % 7) as f64 * PI / 7.0;
-            out.push(Ellipse::new(c, 1.6, 0.9, angle));
-        }
-    }
-    out
-}
-
-/// `nd` drones folded near the ground station, 2.5 m tethers.
-fn folded_chain(nd: usize) -> Vec<Vec2> {
-    (0..nd)
-        .map(|k| v(-1.5 * (k % 2) as f64 - 0.5, 2.0 * (nd - k) as f64))
-        .collect()
 }
 
 /// The plan to (11.5, 8.5) from the initial chain (section 4.1's first target).
