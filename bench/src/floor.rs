@@ -40,7 +40,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode, Stdio};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
-use stem_runtime::{Ipc, Wake, now_ns};
+use stem_runtime::{BoxError, Ipc, RuntimeError, Wake, now_ns};
 
 /// Hidden first argument that turns a binary into the pong of a measurement.
 pub const PONG_FLAG: &str = "--floor-pong";
@@ -61,30 +61,14 @@ const REPLY_TIMEOUT: Duration = Duration::from_millis(50);
 /// How long the ping waits for the pong to come up.
 const HANDSHAKE: Duration = Duration::from_secs(10);
 
-/// A failure of a measurement.
-#[derive(Debug)]
-pub struct FloorError(pub String);
-
-impl std::fmt::Display for FloorError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl std::error::Error for FloorError {}
-
-impl From<stem_runtime::RuntimeError> for FloorError {
-    fn from(e: stem_runtime::RuntimeError) -> Self {
-        FloorError(e.to_string())
-    }
-}
-
-fn err(what: impl std::fmt::Display, e: impl std::fmt::Debug) -> FloorError {
-    FloorError(format!("{what}: {e:?}"))
+/// A failed call of a measurement: `what` was being done, `e` the error the call returned
+/// (kept as the error's source).
+fn err(what: impl std::fmt::Display, e: impl Into<BoxError>) -> RuntimeError {
+    RuntimeError::ipc(what, e)
 }
 
 /// Result of a measurement.
-pub type Result<T> = std::result::Result<T, FloorError>;
+pub type Result<T> = std::result::Result<T, RuntimeError>;
 
 /// Transport and wake-up mode of a ping-pong.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -232,7 +216,7 @@ impl Default for Options {
 /// One ping-pong of `bytes` per message in `mode` with a fresh pong process.
 pub fn measure(mode: Mode, bytes: usize, opts: Options) -> Result<HopStats> {
     if bytes < MIN_BYTES {
-        return Err(FloorError(format!(
+        return Err(RuntimeError::Failed(format!(
             "payload of {bytes} bytes: at least {MIN_BYTES}"
         )));
     }
@@ -439,7 +423,7 @@ fn ping_iceoryx2(mode: Mode, bytes: usize, run: &str, opts: Options) -> Result<H
             }
             if event {
                 if stem_runtime::wait(&ws, Duration::from_nanos(deadline - now))? == Wake::Stop {
-                    return Err(FloorError("interrupted".into()));
+                    return Err(RuntimeError::Failed("interrupted".into()));
                 }
             } else {
                 std::hint::spin_loop();
@@ -456,10 +440,14 @@ fn ping_iceoryx2(mode: Mode, bytes: usize, run: &str, opts: Options) -> Result<H
             break;
         }
         if let Ok(Some(status)) = pong.0.try_wait() {
-            return Err(FloorError(format!("the pong process ended: {status}")));
+            return Err(RuntimeError::Failed(format!(
+                "the pong process ended: {status}"
+            )));
         }
         if start.elapsed() > HANDSHAKE {
-            return Err(FloorError("the pong process did not answer".into()));
+            return Err(RuntimeError::Failed(
+                "the pong process did not answer".into(),
+            ));
         }
     }
     for _ in 0..opts.warmup {
@@ -511,10 +499,14 @@ fn ping_uds(bytes: usize, run: &str, opts: Options) -> Result<HopStats> {
             Ok((s, _)) => break s,
             Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
                 if let Ok(Some(status)) = pong.0.try_wait() {
-                    return Err(FloorError(format!("the pong process ended: {status}")));
+                    return Err(RuntimeError::Failed(format!(
+                        "the pong process ended: {status}"
+                    )));
                 }
                 if start.elapsed() > HANDSHAKE {
-                    return Err(FloorError("the pong process did not connect".into()));
+                    return Err(RuntimeError::Failed(
+                        "the pong process did not connect".into(),
+                    ));
                 }
                 std::thread::sleep(Duration::from_millis(1));
             }
@@ -538,7 +530,7 @@ fn ping_uds(bytes: usize, run: &str, opts: Options) -> Result<HopStats> {
         stream.read_exact(&mut back).map_err(|e| err("read", e))?;
         let t1 = now_ns();
         if get_u64(&back, 0) != seq {
-            return Err(FloorError("reply out of sequence".into()));
+            return Err(RuntimeError::Failed("reply out of sequence".into()));
         }
         Ok(t1.saturating_sub(t0).saturating_sub(get_u64(&back, 8)) / 2)
     };
@@ -594,7 +586,7 @@ pub fn serve_pong_if_asked() -> Option<ExitCode> {
         Mode::Event | Mode::Busy => pong_iceoryx2(pong.mode, pong.bytes, &pong.run),
         Mode::Uds => match &pong.socket {
             Some(p) => pong_uds(pong.bytes, p),
-            None => Err(FloorError("no socket path".into())),
+            None => Err(RuntimeError::Failed("no socket path".into())),
         },
     };
     Some(match result {
@@ -653,7 +645,9 @@ fn pong_iceoryx2(mode: Mode, bytes: usize, run: &str) -> Result<()> {
             }
         }
         if last.elapsed() > PONG_IDLE {
-            return Err(FloorError(format!("no message for {PONG_IDLE:?}")));
+            return Err(RuntimeError::Failed(format!(
+                "no message for {PONG_IDLE:?}"
+            )));
         }
     }
 }

@@ -250,7 +250,7 @@ impl Floors {
             let bytes = e["bytes"].as_u64().unwrap_or(0) as usize;
             if let std::collections::btree_map::Entry::Vacant(v) = by_bytes.entry(bytes) {
                 eprintln!("latency: the floor at {bytes} bytes ...");
-                v.insert(floor::measure_all(bytes, opts).map_err(|e| e.0)?);
+                v.insert(floor::measure_all(bytes, opts).map_err(|e| e.to_string())?);
             }
         }
         // The event floor with both processes asleep between hops for the graph's mean
@@ -280,7 +280,8 @@ impl Floors {
             })
             .and_then(|e| e["bytes"].as_u64())
             .unwrap_or(1080) as usize;
-        let idle = floor::measure(Mode::Event, state_bytes, idle_opts).map_err(|e| e.0)?;
+        let idle =
+            floor::measure(Mode::Event, state_bytes, idle_opts).map_err(|e| e.to_string())?;
         Ok(Self {
             edges,
             by_bytes,

@@ -1056,8 +1056,5 @@ fn run(cli: &Cli) -> Result<()> {
 }
 
 fn main() -> std::process::ExitCode {
-    stem_runtime::exit_with_parent();
-    let cli = Cli::parse();
-    let role = format!("bridge-{}", cli.host);
-    stem_runtime::main_of(&role, || run(&cli))
+    stem_runtime::service(|cli: &Cli| format!("bridge-{}", cli.host), run)
 }

@@ -16,7 +16,7 @@ use stem_core::sim::shrink_flags;
 use stem_msgs::{DirectiveMsg, FLAG_HELD, PolytopesMsg, ScanMsg, StateMsg, topic};
 use stem_runtime::stage::{ScanSet, drain_scans};
 use stem_runtime::{
-    Bus, Due, End, In, Late, Latency, Out, Policy, Result, StageArgs, Ticks, Wakeup, now_ns,
+    Due, End, In, Late, Latency, Out, Policy, Result, StageArgs, Ticks, Wakeup, now_ns,
 };
 
 /// Free-space stage of the STEM process graph.
@@ -31,7 +31,7 @@ struct Cli {
 #[derive(Default)]
 struct Slot {
     /// Time and the drones' positions.
-    state: Option<(f64, Vec<Vec2>, u64)>,
+    state: Option<(f64, Vec<Vec2>)>,
     /// The previous tick was held: its directive may never come.
     held: bool,
     scans: ScanSet,
@@ -81,9 +81,9 @@ impl stem_runtime::Stage for FreeSpace {
         &i.state
     }
 
-    fn put_state(slot: &mut Slot, m: &StateMsg, recv: u64) {
+    fn put_state(slot: &mut Slot, m: &StateMsg) {
         let positions = m.states().iter().map(|s| s.p).collect();
-        slot.state = Some((m.header.t, positions, recv));
+        slot.state = Some((m.header.t, positions));
         slot.held = m.flags & FLAG_HELD != 0;
     }
 
@@ -110,13 +110,9 @@ impl stem_runtime::Stage for FreeSpace {
                 || directive_tick.is_some_and(|d| d + 1 >= tick))
     }
 
-    fn arrived(s: &Slot) -> Option<u64> {
-        s.state.as_ref().map(|(_, _, recv)| *recv)
-    }
-
     fn step(&mut self, due: Due<Slot>) -> Result<Option<u64>> {
-        let (Due::Ready(tick, slot) | Due::Late(tick, slot)) = due;
-        let Some((t, positions, _)) = slot.state else {
+        let (tick, slot) = due.into_parts();
+        let Some((t, positions)) = slot.state else {
             return Ok(None);
         };
         let (drone_scans, gs_scan) = slot.scans.split(self.sc.nd());
@@ -173,9 +169,7 @@ impl stem_runtime::Stage for FreeSpace {
 }
 
 fn run(cli: &Cli) -> Result<()> {
-    let sc = cli.stage.scenario()?;
-    let bus = Bus::new(&cli.stage.run, "freespace")?;
-    bus.expect(sc.nd())?;
+    let (sc, bus) = cli.stage.open("freespace")?;
     let inputs = Inputs {
         state: bus.subscriber(topic::STATE)?,
         directive: bus.subscriber(topic::DIRECTIVE)?,
@@ -197,7 +191,5 @@ fn run(cli: &Cli) -> Result<()> {
 }
 
 fn main() -> std::process::ExitCode {
-    stem_runtime::exit_with_parent();
-    let cli = Cli::parse();
-    stem_runtime::main_of("freespace", || run(&cli))
+    stem_runtime::service(|_: &Cli| "freespace", run)
 }

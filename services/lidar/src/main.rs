@@ -7,8 +7,8 @@
 use clap::Parser;
 use stem_core::Vec2;
 use stem_core::lidar::{GROUND_STATION_SENSOR, Lidar};
-use stem_msgs::{ReportMsg, ScanMsg, StateMsg, topic};
-use stem_runtime::{Bus, POLL, Result, RuntimeError, StageArgs, Wake, now_ns, wait, waitset};
+use stem_msgs::{ScanMsg, StateMsg, topic};
+use stem_runtime::{Bus, Latency, Result, RuntimeError, StageArgs, now_ns};
 
 /// LiDAR stage of the STEM process graph.
 #[derive(Parser, Debug)]
@@ -38,55 +38,31 @@ fn run(cli: &Cli) -> Result<()> {
     bus.expect(sc.nd())?;
     let state = bus.subscriber::<StateMsg>(topic::STATE)?;
     let out = bus.publisher::<ScanMsg>(&topic::scan(sensor))?;
-    let report = bus.publisher::<ReportMsg>(topic::REPORT)?;
     let world = sc.all_obstacles();
     let lidar = Lidar::new(&sc.lidar);
-    let ws = waitset()?;
-    let mut lat = stem_runtime::Latency::default();
-    let _guard = ws
-        .attach_notification(state.listener())
-        .map_err(|e| RuntimeError::ipc(format!("{role}: attach"), e))?;
-    loop {
-        if wait(&ws, POLL)? == Wake::Stop {
-            return Ok(());
+    // The true position (cast from where the drone is) and the estimated one (where the stack
+    // thinks it is: the readings are placed there, as `stem_core::sim::scan_all_estimated`).
+    let pick = |m: &StateMsg| {
+        if sensor == GROUND_STATION_SENSOR {
+            (sc.ground_station, sc.ground_station)
+        } else {
+            let a = m.true_positions[sensor - 1];
+            let b = m.positions[sensor - 1];
+            (Vec2::new(a[0], a[1]), Vec2::new(b[0], b[1]))
         }
-        // (tick, time, done, true position, estimated position)
-        let mut ticks: Vec<(u64, f64, bool, Vec2, Vec2)> = Vec::new();
-        state.drain(|m, recv| {
-            lat.hop(m, &role, recv);
-            let (p, e) = if sensor == GROUND_STATION_SENSOR {
-                (sc.ground_station, sc.ground_station)
-            } else {
-                let a = m.true_positions[sensor - 1];
-                let b = m.positions[sensor - 1];
-                (Vec2::new(a[0], a[1]), Vec2::new(b[0], b[1]))
-            };
-            ticks.push((m.header.tick, m.header.t, m.done(), p, e));
-        })?;
-        for (tick, t, done, p, e) in ticks {
-            if done {
-                let text = serde_json::json!({ "role": role, "latency": lat.to_json() });
-                return stem_runtime::finish(&bus, &report, tick, text);
-            }
-            let t0 = now_ns();
-            // Cast from where the drone is; place the readings where the stack thinks it is
-            // (as `stem_core::sim::scan_all_estimated`).
-            let mut scan = lidar.scan(p, &world, tick, sensor);
-            scan.origin = e;
-            let compute = now_ns().saturating_sub(t0);
-            lat.compute(compute);
-            cli.stage.maybe_stall(tick);
-            out.publish(tick, t, compute, |m| m.set(sensor, &scan))?;
-        }
-    }
+    };
+    let answer = |tick: u64, t: f64, (p, e): (Vec2, Vec2), lat: &mut Latency| {
+        let t0 = now_ns();
+        let mut scan = lidar.scan(p, &world, tick, sensor);
+        scan.origin = e;
+        let compute = now_ns().saturating_sub(t0);
+        lat.compute(compute);
+        cli.stage.maybe_stall(tick);
+        out.publish(tick, t, compute, |m| m.set(sensor, &scan))
+    };
+    stem_runtime::follow_states(&bus, &role, &state, pick, answer, serde_json::json!({}))
 }
 
 fn main() -> std::process::ExitCode {
-    stem_runtime::exit_with_parent();
-    let cli = Cli::parse();
-    let role = match cli.drone {
-        Some(i) => topic::lidar_role(i),
-        None => topic::lidar_role(0),
-    };
-    stem_runtime::main_of(&role, || run(&cli))
+    stem_runtime::service(|cli: &Cli| topic::lidar_role(cli.drone.unwrap_or(0)), run)
 }

@@ -15,7 +15,7 @@ use stem_core::model::DroneState;
 use stem_core::mpc::{MpcInput, PathFollower};
 use stem_msgs::{DirectiveMsg, PolytopesMsg, ReferenceMsg, StateMsg, topic};
 use stem_runtime::{
-    Bus, Due, End, In, Late, Latency, Out, Policy, Result, StageArgs, Ticks, Wakeup, now_ns,
+    Due, End, In, Late, Latency, Out, Policy, Result, StageArgs, Ticks, Wakeup, now_ns,
 };
 
 /// MPC stage of the STEM process graph.
@@ -29,7 +29,7 @@ struct Cli {
 /// The inputs of one tick.
 #[derive(Default)]
 struct Slot {
-    state: Option<(f64, Vec<DroneState>, u64)>,
+    state: Option<(f64, Vec<DroneState>)>,
     /// The polygons, whether every one is safe, and their insets.
     polygons: Option<(Vec<ConvexPolygon>, bool, Vec<f64>)>,
     goals: Option<Vec<Vec2>>,
@@ -66,8 +66,8 @@ impl stem_runtime::Stage for Mpc {
         &i.state
     }
 
-    fn put_state(slot: &mut Slot, m: &StateMsg, recv: u64) {
-        slot.state = Some((m.header.t, m.states(), recv));
+    fn put_state(slot: &mut Slot, m: &StateMsg) {
+        slot.state = Some((m.header.t, m.states()));
     }
 
     fn drain(&mut self, i: &Inputs, ticks: &mut Ticks<Slot>, lat: &mut Latency) -> Result<()> {
@@ -91,13 +91,9 @@ impl stem_runtime::Stage for Mpc {
         s.state.is_some() && s.polygons.is_some() && s.goals.is_some()
     }
 
-    fn arrived(s: &Slot) -> Option<u64> {
-        s.state.as_ref().map(|(_, _, recv)| *recv)
-    }
-
     fn step(&mut self, due: Due<Slot>) -> Result<Option<u64>> {
-        let (Due::Ready(tick, slot) | Due::Late(tick, slot)) = due;
-        let Some((t, states, _)) = slot.state else {
+        let (tick, slot) = due.into_parts();
+        let Some((t, states)) = slot.state else {
             return Ok(None);
         };
         let t0 = now_ns();
@@ -134,9 +130,7 @@ impl stem_runtime::Stage for Mpc {
 }
 
 fn run(cli: &Cli) -> Result<()> {
-    let sc = cli.stage.scenario()?;
-    let bus = Bus::new(&cli.stage.run, "mpc")?;
-    bus.expect(sc.nd())?;
+    let (sc, bus) = cli.stage.open("mpc")?;
     let inputs = Inputs {
         state: bus.subscriber(topic::STATE)?,
         polytopes: bus.subscriber(topic::POLYTOPES)?,
@@ -155,7 +149,5 @@ fn run(cli: &Cli) -> Result<()> {
 }
 
 fn main() -> std::process::ExitCode {
-    stem_runtime::exit_with_parent();
-    let cli = Cli::parse();
-    stem_runtime::main_of("mpc", || run(&cli))
+    stem_runtime::service(|_: &Cli| "mpc", run)
 }

@@ -286,36 +286,38 @@ fn missing(bus: &Bus, sensors: &[usize]) -> Result<Vec<String>> {
         let name = format!("{t} (from {})", topic::lidar_role(s));
         need(&name, bus.topic_counts::<ScanMsg>(&t)?, 1, 3);
     }
-    need(
-        topic::STATE,
-        bus.topic_counts::<StateMsg>(topic::STATE)?,
-        1,
-        sensors.len() + 4,
-    );
-    need(
-        topic::POLYTOPES,
-        bus.topic_counts::<PolytopesMsg>(topic::POLYTOPES)?,
-        1,
-        2,
-    );
-    need(
-        topic::DIRECTIVE,
-        bus.topic_counts::<DirectiveMsg>(topic::DIRECTIVE)?,
-        1,
-        3,
-    );
-    need(
-        topic::REFERENCE,
-        bus.topic_counts::<ReferenceMsg>(topic::REFERENCE)?,
-        1,
-        1,
-    );
-    need(
-        topic::PHYSICS,
-        bus.topic_counts::<PhysicsMsg>(topic::PHYSICS)?,
-        1,
-        1,
-    );
+    // One publisher each; the subscribers: every stage of the state, two of the polytopes
+    // (MPC, recorder), three of the directive (free space, MPC, recorder).
+    let topics = [
+        (
+            topic::STATE,
+            bus.topic_counts::<StateMsg>(topic::STATE)?,
+            sensors.len() + 4,
+        ),
+        (
+            topic::POLYTOPES,
+            bus.topic_counts::<PolytopesMsg>(topic::POLYTOPES)?,
+            2,
+        ),
+        (
+            topic::DIRECTIVE,
+            bus.topic_counts::<DirectiveMsg>(topic::DIRECTIVE)?,
+            3,
+        ),
+        (
+            topic::REFERENCE,
+            bus.topic_counts::<ReferenceMsg>(topic::REFERENCE)?,
+            1,
+        ),
+        (
+            topic::PHYSICS,
+            bus.topic_counts::<PhysicsMsg>(topic::PHYSICS)?,
+            1,
+        ),
+    ];
+    for (name, counts, ns) in topics {
+        need(name, counts, 1, ns);
+    }
     let servers = bus.plan_servers()?;
     if servers < 1 {
         out.push("plan: no planner server".into());
@@ -974,7 +976,5 @@ fn run(cli: &Cli) -> Result<()> {
 }
 
 fn main() -> std::process::ExitCode {
-    stem_runtime::exit_with_parent();
-    let cli = Cli::parse();
-    stem_runtime::main_of(ROLE, || run(&cli))
+    stem_runtime::service(|_: &Cli| ROLE, run)
 }

@@ -7,7 +7,7 @@
 
 use clap::Parser;
 use stem_msgs::{ReportMsg, topic};
-use stem_runtime::{Bus, POLL, Result, RuntimeError, StageArgs, Wake, wait, waitset};
+use stem_runtime::{POLL, Result, RuntimeError, StageArgs, Wake, wait, waitset};
 
 /// Planner stage of the STEM process graph.
 #[derive(Parser, Debug)]
@@ -18,10 +18,8 @@ struct Cli {
 }
 
 fn run(cli: &Cli) -> Result<()> {
-    let sc = cli.stage.scenario()?;
     let role = "planner";
-    let bus = Bus::new(&cli.stage.run, role)?;
-    bus.expect(sc.nd())?;
+    let (sc, bus) = cli.stage.open(role)?;
     let server = bus.plan_server()?;
     let report = bus.subscriber::<ReportMsg>(topic::REPORT)?;
     let planner = stem_core::planner::for_scenario(&sc);
@@ -58,7 +56,5 @@ fn run(cli: &Cli) -> Result<()> {
 }
 
 fn main() -> std::process::ExitCode {
-    stem_runtime::exit_with_parent();
-    let cli = Cli::parse();
-    stem_runtime::main_of("planner", || run(&cli))
+    stem_runtime::service(|_: &Cli| "planner", run)
 }

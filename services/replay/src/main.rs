@@ -23,8 +23,8 @@ use std::path::{Path, PathBuf};
 use stem_core::Vec2;
 use stem_core::lidar::{GROUND_STATION_SENSOR, Scan};
 use stem_core::sim::PairOutput;
-use stem_msgs::{PolytopesMsg, ReportMsg, ScanMsg, StateMsg, topic};
-use stem_runtime::{Bus, POLL, Result, RuntimeError, StageArgs, Wake, now_ns, wait, waitset};
+use stem_msgs::{PolytopesMsg, ScanMsg, StateMsg, topic};
+use stem_runtime::{Bus, Latency, Result, RuntimeError, StageArgs, now_ns};
 
 /// Plays back a recorded role.
 #[derive(Parser, Debug)]
@@ -175,73 +175,55 @@ fn run(cli: &Cli) -> Result<()> {
         Role::FreeSpace => Some(bus.publisher::<PolytopesMsg>(topic::POLYTOPES)?),
         Role::Lidar(_) => None,
     };
-    let report = bus.publisher::<ReportMsg>(topic::REPORT)?;
-    let mut lat = stem_runtime::Latency::default();
-    let ws = waitset()?;
-    let _guard = ws
-        .attach_notification(state.listener())
-        .map_err(|e| RuntimeError::ipc(format!("{name}: attach"), e))?;
-    loop {
-        if wait(&ws, POLL)? == Wake::Stop {
-            return Ok(());
-        }
-        let mut ticks: Vec<(u64, f64, bool)> = Vec::new();
-        state.drain(|m, recv| {
-            lat.hop(m, &name, recv);
-            ticks.push((m.header.tick, m.header.t, m.done()));
-        })?;
-        for (tick, t, done) in ticks {
-            if done {
-                let text = match role {
-                    Role::FreeSpace => serde_json::json!({
-                        "role": name, "deadline_misses": 0, "latency": lat.to_json()
-                    }),
-                    Role::Lidar(_) => serde_json::json!({ "role": name, "latency": lat.to_json() }),
-                };
-                return stem_runtime::finish(&bus, &report, tick, text);
+    let answer = |tick: u64, t: f64, (): (), lat: &mut Latency| {
+        let t0 = now_ns();
+        let Some(data) = recorded.get(&tick) else {
+            return Err(RuntimeError::Input(format!(
+                "{}: the recording has no tick {tick} of {name} (it ends at tick {})",
+                cli.from.display(),
+                recorded.keys().next_back().copied().unwrap_or(0)
+            )));
+        };
+        cli.stage.maybe_stall(tick);
+        match (role, &scan_out, &poly_out) {
+            (Role::Lidar(sensor), Some(out), _) => {
+                let scan = scan_of(data, sc.lidar.range)?;
+                let compute = now_ns().saturating_sub(t0);
+                out.publish(tick, t, compute, |m| m.set(sensor, &scan))?;
             }
-            let t0 = now_ns();
-            let Some(data) = recorded.get(&tick) else {
-                return Err(RuntimeError::Input(format!(
-                    "{}: the recording has no tick {tick} of {name} (it ends at tick {})",
-                    cli.from.display(),
-                    recorded.keys().next_back().copied().unwrap_or(0)
-                )));
-            };
-            cli.stage.maybe_stall(tick);
-            match (role, &scan_out, &poly_out) {
-                (Role::Lidar(sensor), Some(out), _) => {
-                    let scan = scan_of(data, sc.lidar.range)?;
-                    let compute = now_ns().saturating_sub(t0);
-                    out.publish(tick, t, compute, |m| m.set(sensor, &scan))?;
-                }
-                (Role::FreeSpace, _, Some(out)) => {
-                    let pairs = pairs_of(data)?;
-                    let polygons: Vec<_> = pairs.iter().map(PairOutput::polygon).collect();
-                    let compute = now_ns().saturating_sub(t0);
-                    lat.compute(compute);
-                    out.publish(tick, t, compute, |m| {
-                        m.set(&polygons).map(|()| {
-                            for (j, p) in pairs.iter().enumerate() {
-                                m.set_flags(j, p.blocked, p.reduced, p.reading_violation);
-                                m.set_inset(j, p.inset);
-                                m.set_ellipse(j, p.ellipse);
-                            }
-                        })
-                    })?;
-                }
-                _ => {}
+            (Role::FreeSpace, _, Some(out)) => {
+                let pairs = pairs_of(data)?;
+                let polygons: Vec<_> = pairs.iter().map(PairOutput::polygon).collect();
+                let compute = now_ns().saturating_sub(t0);
+                lat.compute(compute);
+                out.publish(tick, t, compute, |m| {
+                    m.set(&polygons).map(|()| {
+                        for (j, p) in pairs.iter().enumerate() {
+                            m.set_flags(j, p.blocked, p.reduced, p.reading_violation);
+                            m.set_inset(j, p.inset);
+                            m.set_ellipse(j, p.ellipse);
+                        }
+                    })
+                })?;
             }
+            _ => {}
         }
-    }
+        Ok(())
+    };
+    let extra = match role {
+        Role::FreeSpace => serde_json::json!({ "deadline_misses": 0 }),
+        Role::Lidar(_) => serde_json::json!({}),
+    };
+    stem_runtime::follow_states(&bus, &name, &state, |_| (), answer, extra)
 }
 
 fn main() -> std::process::ExitCode {
-    stem_runtime::exit_with_parent();
-    let cli = Cli::parse();
-    let role = cli
-        .role
-        .clone()
-        .unwrap_or_else(|| topic::lidar_role(cli.drone.unwrap_or(GROUND_STATION_SENSOR)));
-    stem_runtime::main_of(&role, || run(&cli))
+    stem_runtime::service(
+        |cli: &Cli| {
+            cli.role
+                .clone()
+                .unwrap_or_else(|| topic::lidar_role(cli.drone.unwrap_or(GROUND_STATION_SENSOR)))
+        },
+        run,
+    )
 }

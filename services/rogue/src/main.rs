@@ -41,47 +41,39 @@ struct Cli {
 fn round(buses: &Buses, k: u64, nd: usize) -> Result<()> {
     let t = k as f64 * 0.1;
     let n = nd as u32;
-    // A stranger stamping its own role on the references.
-    buses
-        .stranger_reference
-        .publish(k, t, 0, |m: &mut ReferenceMsg| {
+    // A stranger stamping its own role on the references; the MPC's role: a tick far ahead,
+    // NaN, and a well-formed reference from a second MPC.
+    let references = [
+        (&buses.stranger_reference, k, false),
+        (&buses.reference, k + 1_000_000, false),
+        (&buses.reference, k, true),
+        (&buses.reference, k, false),
+    ];
+    for (out, tick, nan) in references {
+        out.publish(tick, t, 0, |m: &mut ReferenceMsg| {
             m.nd = n;
+            if nan {
+                m.references[0] = [f64::NAN, 0.0];
+            }
             Ok(())
         })?;
-    // The MPC's role: a tick far ahead, NaN, and a well-formed reference from a second MPC.
-    buses.reference.publish(k + 1_000_000, t, 0, |m| {
-        m.nd = n;
-        Ok(())
-    })?;
-    buses.reference.publish(k, t, 0, |m| {
-        m.nd = n;
-        m.references[0] = [f64::NAN, 0.0];
-        Ok(())
-    })?;
-    buses.reference.publish(k, t, 0, |m| {
-        m.nd = n;
-        Ok(())
-    })?;
+    }
     // The supervisor's role with the wrong Nd, and from a second supervisor.
-    buses.directive.publish(k, t, 0, |m: &mut DirectiveMsg| {
-        m.nd = n + 1;
-        Ok(())
-    })?;
-    buses.directive.publish(k, t, 0, |m| {
-        m.nd = n;
-        Ok(())
-    })?;
-    // The free space's role: far ahead, and more polygons than the run has.
-    buses
-        .polytopes
-        .publish(k + 1_000_000, t, 0, |m: &mut PolytopesMsg| {
-            m.count = n;
+    for nd in [n + 1, n] {
+        buses.directive.publish(k, t, 0, |m: &mut DirectiveMsg| {
+            m.nd = nd;
             Ok(())
         })?;
-    buses.polytopes.publish(k, t, 0, |m| {
-        m.count = n + 5;
-        Ok(())
-    })?;
+    }
+    // The free space's role: far ahead, and more polygons than the run has.
+    for (tick, count) in [(k + 1_000_000, n), (k, n + 5)] {
+        buses
+            .polytopes
+            .publish(tick, t, 0, |m: &mut PolytopesMsg| {
+                m.count = count;
+                Ok(())
+            })?;
+    }
     // The physics' role: a clock far ahead and a state from a second physics.
     buses
         .clock

@@ -85,7 +85,7 @@ impl stem_runtime::Stage for Mission<'_> {
         &i.state
     }
 
-    fn put_state(slot: &mut Slot, m: &StateMsg, _: u64) {
+    fn put_state(slot: &mut Slot, m: &StateMsg) {
         slot.state = Some((m.header.t, m.states()));
     }
 
@@ -97,12 +97,8 @@ impl stem_runtime::Stage for Mission<'_> {
         s.state.is_some() && s.scans.all_in(self.sensors)
     }
 
-    fn arrived(_: &Slot) -> Option<u64> {
-        None
-    }
-
     fn step(&mut self, due: Due<Slot>) -> Result<Option<u64>> {
-        let (Due::Ready(tick, slot) | Due::Late(tick, slot)) = due;
+        let (tick, slot) = due.into_parts();
         let Some((t, states)) = slot.state else {
             return Ok(None);
         };
@@ -262,9 +258,7 @@ enum Offline {
 }
 
 fn run(cli: &Cli) -> Result<()> {
-    let sc = cli.stage.scenario()?;
-    let bus = Bus::new(&cli.stage.run, "supervisor")?;
-    bus.expect(sc.nd())?;
+    let (sc, bus) = cli.stage.open("supervisor")?;
     let inputs = Inputs {
         state: bus.subscriber(topic::STATE)?,
         scans: stem_runtime::scan_inputs(&bus, &stem_runtime::sensors(&sc))?,
@@ -299,7 +293,5 @@ fn run(cli: &Cli) -> Result<()> {
 }
 
 fn main() -> std::process::ExitCode {
-    stem_runtime::exit_with_parent();
-    let cli = Cli::parse();
-    stem_runtime::main_of("supervisor", || run(&cli))
+    stem_runtime::service(|_: &Cli| "supervisor", run)
 }

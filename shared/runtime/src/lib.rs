@@ -5,9 +5,11 @@
 //! Nothing here knows an algorithm: the services in `services/<role>` build a core stage and
 //! move its inputs and outputs through these ports.
 
+mod follow;
 pub mod relay;
 pub mod stage;
 
+pub use follow::follow_states;
 pub use stage::{Due, End, Late, Policy, ScanSet, Stage, Ticks, Wakeup, drive};
 
 use clap::Args;
@@ -51,14 +53,31 @@ pub enum RuntimeError {
     /// up, a shared file of another user): exit 1.
     #[error("{0}")]
     Failed(String),
+    /// A name made from the input (a role, a run, a prefix) that iceoryx2 refuses: exit 2.
+    /// Shown as `what: source`, with iceoryx2's error kept as the source.
+    #[error("{what}: {source}")]
+    Name {
+        /// The name and what it names (`role `m p c``).
+        what: String,
+        /// iceoryx2's reason (`SemanticStringError`, `ServiceNameError`).
+        source: BoxError,
+    },
 }
 
 impl RuntimeError {
     /// Exit code (design 3.2): 2 invalid input, 1 internal failure.
     pub fn exit_code(&self) -> u8 {
         match self {
-            RuntimeError::Input(_) => 2,
+            RuntimeError::Input(_) | RuntimeError::Name { .. } => 2,
             RuntimeError::Ipc { .. } | RuntimeError::Failed(_) => 1,
+        }
+    }
+
+    /// A name iceoryx2 refuses: `what` names it, `source` is iceoryx2's reason.
+    pub fn name(what: impl std::fmt::Display, source: impl Into<BoxError>) -> Self {
+        RuntimeError::Name {
+            what: what.to_string(),
+            source: source.into(),
         }
     }
 
@@ -189,6 +208,15 @@ impl StageArgs {
         Ok(s)
     }
 
+    /// Loads the scenario and joins the run as `role`, with the scenario's Nd expected
+    /// ([`Bus::expect`]): the preamble of every stage.
+    pub fn open(&self, role: &str) -> Result<(stem_core::scenario::Scenario, Bus)> {
+        let sc = self.scenario()?;
+        let bus = Bus::new(&self.run, role)?;
+        bus.expect(sc.nd())?;
+        Ok((sc, bus))
+    }
+
     /// Sleeps if a stall is configured for `tick`.
     pub fn maybe_stall(&self, tick: u64) {
         if let Some(s) = self.stall
@@ -223,7 +251,7 @@ pub fn config_in(domain: Option<&str>) -> Result<Config> {
     }
     let mut cfg = Config::global_config().clone();
     cfg.global.prefix = FileName::new(prefix.as_bytes())
-        .map_err(|e| RuntimeError::Input(format!("STEM_IPC_PREFIX `{prefix}`: {e:?}")))?;
+        .map_err(|e| RuntimeError::name(format!("STEM_IPC_PREFIX `{prefix}`"), e))?;
     let sub = match domain {
         Some(d) => format!("iceoryx2/{d}"),
         None => "iceoryx2".to_string(),
@@ -528,8 +556,8 @@ impl Bus {
         secure_node_counter(&cfg)?;
         // The node is named `<run>:<role>`, so a stage can tell which role of its run died.
         let full = format!("{run}:{role}");
-        let name = NodeName::new(&full)
-            .map_err(|e| RuntimeError::Input(format!("role `{role}`: {e:?}")))?;
+        let name =
+            NodeName::new(&full).map_err(|e| RuntimeError::name(format!("role `{role}`"), e))?;
         let node = NodeBuilder::new()
             .name(&name)
             .config(&cfg)
@@ -631,7 +659,7 @@ impl Bus {
     /// The full service name of a topic.
     pub fn service_name(&self, topic: &str) -> Result<ServiceName> {
         let s = format!("stem/{}/{}", self.run, topic);
-        ServiceName::new(&s).map_err(|e| RuntimeError::Input(format!("service name `{s}`: {e:?}")))
+        ServiceName::new(&s).map_err(|e| RuntimeError::name(format!("service name `{s}`"), e))
     }
 
     fn pubsub<T: Message>(
@@ -1569,6 +1597,19 @@ pub fn exit_with_parent() {
     let _ = rustix::process::set_parent_process_death_signal(Some(rustix::process::Signal::TERM));
 }
 
+/// A service's `main`: ends with the parent process ([`exit_with_parent`]), parses the flags
+/// `C`, runs `run` and returns its exit code, an error printed as `<role>: error: ...`
+/// (`role` named from the flags).
+pub fn service<C: clap::Parser, R: AsRef<str>>(
+    role: impl FnOnce(&C) -> R,
+    run: impl FnOnce(&C) -> Result<()>,
+) -> std::process::ExitCode {
+    exit_with_parent();
+    let cli = C::parse();
+    let role = role(&cli);
+    main_of(role.as_ref(), || run(&cli))
+}
+
 /// Runs a service's main: prints an error and returns its exit code.
 pub fn main_of(role: &str, f: impl FnOnce() -> Result<()>) -> std::process::ExitCode {
     match f() {
@@ -1609,6 +1650,21 @@ mod tests {
         assert_eq!(failed.exit_code(), 1);
         assert!(failed.source().is_none());
         assert_eq!(RuntimeError::Input("bad".into()).exit_code(), 2);
+    }
+
+    /// A name iceoryx2 refuses is invalid input (exit 2) and keeps iceoryx2's reason.
+    #[test]
+    fn a_refused_name_is_input_and_keeps_the_reason() {
+        use std::error::Error;
+        let source = NodeName::new(&"x".repeat(100_000)).expect_err("too long");
+        let e = RuntimeError::name("role `xx`", source);
+        assert_eq!(e.exit_code(), 2);
+        assert_eq!(
+            e.to_string(),
+            "role `xx`: SemanticStringError::ExceedsMaximumLength"
+        );
+        let beneath = e.source().expect("a source");
+        assert!(beneath.downcast_ref::<SemanticStringError>().is_some());
     }
 
     #[test]

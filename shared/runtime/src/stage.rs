@@ -84,16 +84,31 @@ pub enum Due<S> {
     Late(u64, S),
 }
 
+impl<S> Due<S> {
+    /// The tick and its slot, ready or late.
+    pub fn into_parts(self) -> (u64, S) {
+        let (Due::Ready(tick, slot) | Due::Late(tick, slot)) = self;
+        (tick, slot)
+    }
+}
+
 /// The inputs of the ticks not yet stepped, one slot per tick, and the rules that decide which
 /// tick is due. Pure: the time is an argument.
 #[derive(Debug)]
 pub struct Ticks<S> {
-    slots: std::collections::BTreeMap<u64, S>,
+    slots: std::collections::BTreeMap<u64, Entry<S>>,
     next: u64,
     misses: u64,
     last: Option<u64>,
     late: Late,
     deadline_ns: u64,
+}
+
+/// A slot and when its deadline clock started (its state's receive time, ns).
+#[derive(Debug, Default)]
+struct Entry<S> {
+    slot: S,
+    arrived: Option<u64>,
 }
 
 impl<S: Default> Ticks<S> {
@@ -112,7 +127,15 @@ impl<S: Default> Ticks<S> {
     /// The slot of `tick`, created empty; `None` for a tick already stepped or given up (its
     /// inputs came too late to be used).
     pub fn slot(&mut self, tick: u64) -> Option<&mut S> {
-        (tick >= self.next).then(|| self.slots.entry(tick).or_default())
+        (tick >= self.next).then(|| &mut self.slots.entry(tick).or_default().slot)
+    }
+
+    /// Starts the deadline clock of `tick` at `recv` (ns; its state's receive time), unless
+    /// the tick was already stepped or given up.
+    pub fn arrive(&mut self, tick: u64, recv: u64) {
+        if tick >= self.next {
+            self.slots.entry(tick).or_default().arrived = Some(recv);
+        }
     }
 
     /// The earliest tick not yet stepped or given up.
@@ -136,7 +159,7 @@ impl<S: Default> Ticks<S> {
     }
 
     /// Removes and returns the earliest slot for which `ready` holds.
-    fn take(&mut self, mut ready: impl FnMut(u64, &S) -> bool) -> Option<(u64, S)> {
+    fn take(&mut self, mut ready: impl FnMut(u64, &Entry<S>) -> bool) -> Option<(u64, Entry<S>)> {
         let tick = self
             .slots
             .iter()
@@ -155,28 +178,23 @@ impl<S: Default> Ticks<S> {
     }
 
     /// The next tick to step at time `now` (ns), earliest first, or `None`. `complete` says
-    /// whether a slot holds every input of its tick; `arrived` when its deadline clock started
-    /// (its state's receive time), `None` before. A complete tick gives up the incomplete ones
+    /// whether a slot holds every input of its tick; its deadline clock starts when its state
+    /// arrives ([`Ticks::arrive`]). A complete tick gives up the incomplete ones
     /// before it (counted as misses). In real time ([`Late::Skip`], [`Late::Fallback`]) a tick
     /// whose state arrived more than the deadline ago is given up or handed on as
     /// [`Due::Late`].
-    pub fn due(
-        &mut self,
-        now: u64,
-        mut complete: impl FnMut(u64, &S) -> bool,
-        arrived: impl Fn(&S) -> Option<u64>,
-    ) -> Option<Due<S>> {
+    pub fn due(&mut self, now: u64, mut complete: impl FnMut(u64, &S) -> bool) -> Option<Due<S>> {
         let deadline = self.deadline_ns;
-        let past = |s: &S| arrived(s).is_some_and(|r| now.saturating_sub(r) > deadline);
+        let past = |e: &Entry<S>| e.arrived.is_some_and(|r| now.saturating_sub(r) > deadline);
         match self.late {
-            Late::Wait => self.take(complete).map(|(tick, s)| {
+            Late::Wait => self.take(|t, e| complete(t, &e.slot)).map(|(tick, e)| {
                 self.step_to(tick);
-                Due::Ready(tick, s)
+                Due::Ready(tick, e.slot)
             }),
             Late::Skip => loop {
-                if let Some((tick, s)) = self.take(&mut complete) {
+                if let Some((tick, e)) = self.take(|t, e| complete(t, &e.slot)) {
                     self.step_to(tick);
-                    return Some(Due::Ready(tick, s));
+                    return Some(Due::Ready(tick, e.slot));
                 }
                 let (tick, _) = self.take(|_, s| past(s))?;
                 self.misses += 1;
@@ -187,19 +205,19 @@ impl<S: Default> Ticks<S> {
                     .slots
                     .iter()
                     .rev()
-                    .find(|(_, s)| arrived(s).is_some())
+                    .find(|(_, e)| e.arrived.is_some())
                     .map(|(t, _)| *t)?;
                 let before = self.slots.len();
                 self.slots = self.slots.split_off(&newest);
                 self.misses += (before - self.slots.len()) as u64;
-                let (tick, s) =
-                    self.take(|t, s| arrived(s).is_some() && (complete(t, s) || past(s)))?;
+                let (tick, e) =
+                    self.take(|t, e| e.arrived.is_some() && (complete(t, &e.slot) || past(e)))?;
                 self.step_to(tick);
-                if complete(tick, &s) {
-                    Some(Due::Ready(tick, s))
+                if complete(tick, &e.slot) {
+                    Some(Due::Ready(tick, e.slot))
                 } else {
                     self.misses += 1;
-                    Some(Due::Late(tick, s))
+                    Some(Due::Late(tick, e.slot))
                 }
             }
         }
@@ -242,14 +260,12 @@ pub trait Stage {
         lat: &mut Latency,
     ) -> Result<()>;
 
-    /// Puts the state `m` of the slot's tick (received at `recv`, ns) into the slot.
-    fn put_state(slot: &mut Self::Slot, m: &StateMsg, recv: u64);
+    /// Puts the state `m` of the slot's tick into the slot (its receive time starts the
+    /// tick's deadline clock, [`Ticks::arrive`]).
+    fn put_state(slot: &mut Self::Slot, m: &StateMsg);
 
     /// Whether `slot` holds every input of `tick`.
     fn complete(&self, tick: u64, slot: &Self::Slot) -> bool;
-
-    /// When the slot's deadline clock started (its state's receive time, ns).
-    fn arrived(slot: &Self::Slot) -> Option<u64>;
 
     /// Computes and publishes one tick; returns its compute time (ns) to record, if any.
     fn step(&mut self, due: Due<Self::Slot>) -> Result<Option<u64>>;
@@ -297,7 +313,7 @@ pub fn drive<S: Stage>(bus: &Bus, inputs: &S::Inputs, stage: &mut S, policy: Pol
             }
             return crate::finish(bus, &report, tick, v);
         }
-        while let Some(due) = ticks.due(now_ns(), |t, s| stage.complete(t, s), S::arrived) {
+        while let Some(due) = ticks.due(now_ns(), |t, s| stage.complete(t, s)) {
             if let Some(ns) = stage.step(due)? {
                 lat.compute(ns);
             }
@@ -305,7 +321,8 @@ pub fn drive<S: Stage>(bus: &Bus, inputs: &S::Inputs, stage: &mut S, policy: Pol
     }
 }
 
-/// Drains the physics' `state` into the slots (`put`, with the receive time); returns the end
+/// Drains the physics' `state` into the slots (`put`; its receive time starts the tick's
+/// deadline clock); returns the end
 /// of the run when its last state came. `hop`: record the edge's latency (in real time; in
 /// lockstep the state only starts a tick).
 fn drain_state<S: Default>(
@@ -314,7 +331,7 @@ fn drain_state<S: Default>(
     lat: &mut Latency,
     role: &str,
     hop: bool,
-    mut put: impl FnMut(&mut S, &StateMsg, u64),
+    mut put: impl FnMut(&mut S, &StateMsg),
 ) -> Result<Option<End>> {
     let mut end = None;
     input.drain(|m, recv| {
@@ -327,7 +344,8 @@ fn drain_state<S: Default>(
                 flags: m.flags,
             });
         } else if let Some(slot) = ticks.slot(m.header.tick) {
-            put(slot, m, recv);
+            put(slot, m);
+            ticks.arrive(m.header.tick, recv);
         }
     })?;
     Ok(end)
@@ -388,19 +406,18 @@ mod tests {
         s.state.is_some() && s.rest
     }
 
-    fn arrived(s: &Slot) -> Option<u64> {
-        s.state
-    }
-
     fn put(t: &mut Ticks<Slot>, tick: u64, state: Option<u64>, rest: bool) -> bool {
-        match t.slot(tick) {
-            Some(s) => {
-                s.state = s.state.or(state);
-                s.rest |= rest;
-                true
-            }
-            None => false,
+        let Some(s) = t.slot(tick) else {
+            return false;
+        };
+        s.rest |= rest;
+        if s.state.is_none()
+            && let Some(r) = state
+        {
+            s.state = Some(r);
+            t.arrive(tick, r);
         }
+        true
     }
 
     fn tick_of(d: Option<Due<Slot>>) -> Option<(u64, bool)> {
@@ -416,7 +433,7 @@ mod tests {
         put(&mut t, 1, Some(10), true);
         put(&mut t, 0, Some(5), false);
         // Tick 0 is not complete, but tick 1 is: tick 0 is given up, tick 1 stepped.
-        assert_eq!(tick_of(t.due(1_000, complete, arrived)), Some((1, true)));
+        assert_eq!(tick_of(t.due(1_000, complete)), Some((1, true)));
         assert_eq!(t.misses(), 1);
         assert_eq!(t.next_tick(), 2);
         assert_eq!(t.last_stepped(), Some(1));
@@ -425,9 +442,9 @@ mod tests {
         assert!(!put(&mut t, 1, None, true));
         // However late, a waiting stage never gives up an incomplete tick on its own.
         put(&mut t, 2, Some(20), false);
-        assert_eq!(tick_of(t.due(u64::MAX, complete, arrived)), None);
+        assert_eq!(tick_of(t.due(u64::MAX, complete)), None);
         put(&mut t, 2, None, true);
-        assert_eq!(tick_of(t.due(0, complete, arrived)), Some((2, true)));
+        assert_eq!(tick_of(t.due(0, complete)), Some((2, true)));
         assert_eq!(t.misses(), 1);
         assert_eq!(t.pending(), 0);
     }
@@ -437,18 +454,18 @@ mod tests {
         let mut t = Ticks::new(Late::Skip, Duration::from_nanos(100));
         put(&mut t, 0, Some(1_000), false);
         // Within the deadline: wait.
-        assert_eq!(tick_of(t.due(1_050, complete, arrived)), None);
+        assert_eq!(tick_of(t.due(1_050, complete)), None);
         assert_eq!(t.misses(), 0);
         // Past it: given up, counted, and nothing to step.
-        assert_eq!(tick_of(t.due(1_101, complete, arrived)), None);
+        assert_eq!(tick_of(t.due(1_101, complete)), None);
         assert_eq!((t.misses(), t.next_tick()), (1, 1));
         // Its late inputs are refused; the next tick steps when complete.
         assert!(!put(&mut t, 0, None, true));
         put(&mut t, 1, Some(1_200), true);
-        assert_eq!(tick_of(t.due(1_201, complete, arrived)), Some((1, true)));
+        assert_eq!(tick_of(t.due(1_201, complete)), Some((1, true)));
         // A tick without its state has no deadline yet.
         put(&mut t, 2, None, true);
-        assert_eq!(tick_of(t.due(u64::MAX, complete, arrived)), None);
+        assert_eq!(tick_of(t.due(u64::MAX, complete)), None);
         assert_eq!(t.misses(), 1);
     }
 
@@ -458,12 +475,12 @@ mod tests {
         put(&mut t, 3, Some(0), false);
         put(&mut t, 4, Some(50), true);
         // Tick 4 is complete: tick 3 is given up as it is stepped.
-        assert_eq!(tick_of(t.due(60, complete, arrived)), Some((4, true)));
+        assert_eq!(tick_of(t.due(60, complete)), Some((4, true)));
         assert_eq!((t.misses(), t.next_tick()), (1, 5));
         put(&mut t, 5, Some(100), false);
         put(&mut t, 6, Some(150), true);
         // Tick 6 complete steps; tick 5 is given up with it.
-        assert_eq!(tick_of(t.due(500, complete, arrived)), Some((6, true)));
+        assert_eq!(tick_of(t.due(500, complete)), Some((6, true)));
         assert_eq!(t.misses(), 2);
     }
 
@@ -475,23 +492,23 @@ mod tests {
         // Inputs without a state (a polygon ahead of its state) do not start a deadline.
         put(&mut t, 2, None, true);
         // Tick 1 is the newest with its state: tick 0 is given up; tick 1 is not late yet.
-        assert_eq!(tick_of(t.due(50, complete, arrived)), None);
+        assert_eq!(tick_of(t.due(50, complete)), None);
         assert_eq!((t.misses(), t.pending()), (1, 2));
         // Past its deadline with inputs missing: handed on late, counted.
-        assert_eq!(tick_of(t.due(111, complete, arrived)), Some((1, false)));
+        assert_eq!(tick_of(t.due(111, complete)), Some((1, false)));
         assert_eq!((t.misses(), t.next_tick()), (2, 2));
         // A complete tick is ready however late.
         put(&mut t, 2, Some(200), false);
-        assert_eq!(tick_of(t.due(10_000, complete, arrived)), Some((2, true)));
+        assert_eq!(tick_of(t.due(10_000, complete)), Some((2, true)));
         assert_eq!(t.misses(), 2);
-        assert_eq!(tick_of(t.due(10_000, complete, arrived)), None);
+        assert_eq!(tick_of(t.due(10_000, complete)), None);
     }
 
     #[test]
     fn a_late_tick_keeps_the_inputs_that_are_in() {
         let mut t = Ticks::new(Late::Fallback, Duration::from_nanos(10));
         put(&mut t, 7, Some(0), false);
-        match t.due(100, complete, arrived) {
+        match t.due(100, complete) {
             Some(Due::Late(7, s)) => assert_eq!(
                 s,
                 Slot {

@@ -13,8 +13,8 @@ use std::io::BufRead;
 use std::path::PathBuf;
 use stem_core::Vec2;
 use stem_core::lidar::Scan;
-use stem_msgs::{ReportMsg, ScanMsg, StateMsg, topic};
-use stem_runtime::{Bus, POLL, Result, RuntimeError, StageArgs, Wake, now_ns, wait, waitset};
+use stem_msgs::{ScanMsg, StateMsg, topic};
+use stem_runtime::{Bus, Latency, Result, RuntimeError, StageArgs, now_ns};
 
 /// Replays recorded LiDAR scans in place of a LiDAR stage.
 #[derive(Parser, Debug)]
@@ -84,48 +84,26 @@ fn run(cli: &Cli) -> Result<()> {
     bus.expect(sc.nd())?;
     let state = bus.subscriber::<StateMsg>(topic::STATE)?;
     let out = bus.publisher::<ScanMsg>(&topic::scan(sensor))?;
-    let report = bus.publisher::<ReportMsg>(topic::REPORT)?;
-    let mut lat = stem_runtime::Latency::default();
-    let ws = waitset()?;
-    let _guard = ws
-        .attach_notification(state.listener())
-        .map_err(|e| RuntimeError::ipc(format!("{role}: attach"), e))?;
     let mut warned = false;
-    loop {
-        if wait(&ws, POLL)? == Wake::Stop {
-            return Ok(());
+    let answer = |tick: u64, t: f64, (): (), _: &mut Latency| {
+        let t0 = now_ns();
+        let Some((&at, scan)) = scans.range(..=tick).next_back() else {
+            return Err(RuntimeError::Input(format!(
+                "{}: no scan of sensor {sensor} at or before tick {tick}",
+                cli.from.display()
+            )));
+        };
+        if at != tick && !warned {
+            warned = true;
+            eprintln!("{role}: the recording ends at tick {at}; repeating its last scan");
         }
-        let mut ticks: Vec<(u64, f64, bool)> = Vec::new();
-        state.drain(|m, recv| {
-            lat.hop(m, &role, recv);
-            ticks.push((m.header.tick, m.header.t, m.done()));
-        })?;
-        for (tick, t, done) in ticks {
-            if done {
-                let text = serde_json::json!({ "role": role, "latency": lat.to_json() });
-                return stem_runtime::finish(&bus, &report, tick, text);
-            }
-            let t0 = now_ns();
-            let Some((&at, scan)) = scans.range(..=tick).next_back() else {
-                return Err(RuntimeError::Input(format!(
-                    "{}: no scan of sensor {sensor} at or before tick {tick}",
-                    cli.from.display()
-                )));
-            };
-            if at != tick && !warned {
-                warned = true;
-                eprintln!("{role}: the recording ends at tick {at}; repeating its last scan");
-            }
-            let compute = now_ns().saturating_sub(t0);
-            cli.stage.maybe_stall(tick);
-            out.publish(tick, t, compute, |m| m.set(sensor, scan))?;
-        }
-    }
+        let compute = now_ns().saturating_sub(t0);
+        cli.stage.maybe_stall(tick);
+        out.publish(tick, t, compute, |m| m.set(sensor, scan))
+    };
+    stem_runtime::follow_states(&bus, &role, &state, |_| (), answer, serde_json::json!({}))
 }
 
 fn main() -> std::process::ExitCode {
-    stem_runtime::exit_with_parent();
-    let cli = Cli::parse();
-    let role = topic::lidar_role(cli.drone.unwrap_or(0));
-    stem_runtime::main_of(&role, || run(&cli))
+    stem_runtime::service(|cli: &Cli| topic::lidar_role(cli.drone.unwrap_or(0)), run)
 }
