@@ -713,12 +713,23 @@ impl Bus {
             .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
             .create()
             .map_err(|e| RuntimeError::ipc(format!("{}: publisher of `{topic}`", self.role), e))?;
-        let notifier = self
-            .event(topic)?
+        Ok((publisher, self.notifier(topic)?))
+    }
+
+    /// The notifier of event `topic`.
+    fn notifier(&self, topic: &str) -> Result<Notifier<Ipc>> {
+        self.event(topic)?
             .notifier_builder()
             .create()
-            .map_err(|e| RuntimeError::ipc(format!("{}: notifier of `{topic}`", self.role), e))?;
-        Ok((publisher, notifier))
+            .map_err(|e| RuntimeError::ipc(format!("{}: notifier of `{topic}`", self.role), e))
+    }
+
+    /// The listener of event `topic`.
+    fn listener(&self, topic: &str) -> Result<Listener<Ipc>> {
+        self.event(topic)?
+            .listener_builder()
+            .create()
+            .map_err(|e| RuntimeError::ipc(format!("{}: listener of `{topic}`", self.role), e))
     }
 
     /// The iceoryx2 subscriber of `topic` and its listener.
@@ -731,12 +742,7 @@ impl Bus {
             .subscriber_builder()
             .create()
             .map_err(|e| RuntimeError::ipc(format!("{}: subscriber of `{topic}`", self.role), e))?;
-        let listener = self
-            .event(topic)?
-            .listener_builder()
-            .create()
-            .map_err(|e| RuntimeError::ipc(format!("{}: listener of `{topic}`", self.role), e))?;
-        Ok((subscriber, listener))
+        Ok((subscriber, self.listener(topic)?))
     }
 
     /// A publisher of `topic` with its notifier.
@@ -809,21 +815,11 @@ impl Bus {
             .plan_service()?
             .client_builder()
             .create()
-            .map_err(|e| RuntimeError::ipc("plan client", e))?;
-        let notify_request = self
-            .event("plan/request")?
-            .notifier_builder()
-            .create()
-            .map_err(|e| RuntimeError::ipc("plan request notifier", e))?;
-        let response = self
-            .event("plan/response")?
-            .listener_builder()
-            .create()
-            .map_err(|e| RuntimeError::ipc("plan response listener", e))?;
+            .map_err(|e| RuntimeError::ipc(format!("{}: plan client", self.role), e))?;
         Ok(PlanClient {
             client,
-            notify_request,
-            response,
+            notify_request: self.notifier("plan/request")?,
+            response: self.listener("plan/response")?,
             next_id: 1,
             lost_announced: false,
             outstanding: None,
@@ -836,21 +832,11 @@ impl Bus {
             .plan_service()?
             .server_builder()
             .create()
-            .map_err(|e| RuntimeError::ipc("plan server", e))?;
-        let request = self
-            .event("plan/request")?
-            .listener_builder()
-            .create()
-            .map_err(|e| RuntimeError::ipc("plan request listener", e))?;
-        let notify_response = self
-            .event("plan/response")?
-            .notifier_builder()
-            .create()
-            .map_err(|e| RuntimeError::ipc("plan response notifier", e))?;
+            .map_err(|e| RuntimeError::ipc(format!("{}: plan server", self.role), e))?;
         Ok(PlanServer {
             server,
-            request,
-            notify_response,
+            request: self.listener("plan/request")?,
+            notify_response: self.notifier("plan/response")?,
         })
     }
 
