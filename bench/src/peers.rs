@@ -132,15 +132,14 @@ pub fn planner_case(scenario: &Scenario) -> Option<(PlannerConfig, PlanRequest)>
 /// Median wall time of `f`, microseconds: `reps` runs after one untimed run.
 pub fn median_us(reps: usize, mut f: impl FnMut()) -> f64 {
     f();
-    let mut t: Vec<f64> = (0..reps.max(1))
+    let t: Vec<f64> = (0..reps.max(1))
         .map(|_| {
             let s = Instant::now();
             f();
             s.elapsed().as_secs_f64() * 1e6
         })
         .collect();
-    t.sort_by(f64::total_cmp);
-    t[t.len() / 2]
+    stem_core::sim::Percentiles::rank(&t, 0.5)
 }
 
 /// An ellipse as JSON.
