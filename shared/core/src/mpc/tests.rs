@@ -140,7 +140,7 @@ fn condensed_and_sparse_programs_agree() {
 #[test]
 fn reused_solver_matches_a_fresh_one() {
     // Two drones flying past polygon edges: the solver of the previous tick is reused
-    // whenever the pattern is unchanged, and every plan equals a fresh solver's.
+    // whenever the pattern is unchanged, and every plan equals a fresh solver's, bit for bit.
     let mut c = cfg(2);
     c.condensed = false;
     c.ground_station = Vec2::new(-3.0, 0.0);
@@ -173,14 +173,10 @@ fn reused_solver_matches_a_fresh_one() {
         assert_eq!(a.outcome, MpcOutcome::Solved, "{}", a.status);
         assert_eq!(b.outcome, MpcOutcome::Solved);
         assert_eq!(fresh.solver_counters().setups, before + 1);
-        for (ua, ub) in a.plan.inputs.iter().zip(&b.plan.inputs) {
-            for (x, y) in ua.iter().zip(ub) {
-                assert!(
-                    (x[0] - y[0]).abs() < 1e-9 && (x[1] - y[1]).abs() < 1e-9,
-                    "tick {k}: {x:?} {y:?}"
-                );
-            }
-        }
+        // Bit for bit: the reused solver starts from Clarabel's default point as a fresh one
+        // does, on the same data (the byte-identity of the recorded runs rests on this).
+        assert_eq!(a.plan, b.plan, "tick {k}");
+        assert_eq!(a.references, b.references, "tick {k}");
         for i in 0..2 {
             s[i] = d.step(&s[i], a.references[i]);
         }

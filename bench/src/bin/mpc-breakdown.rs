@@ -1,0 +1,361 @@
+//! Where the MPC's time goes on a mission (issue 23): the MPC replayed alone on the tick inputs
+//! of an in-process flight, and every conic program it solved taken apart.
+//!
+//! `cargo run --release -p stem-bench --bin mpc-breakdown -- SCENARIO [--export FILE]`.
+//! Release build; wall clock, medians over the programs. It prints:
+//!
+//! - the replay (a fresh [`Mpc`] stepped on the recorded inputs: the states, goals and polygons
+//!   of each tick, the polygons rebuilt from the record's vertices, so the programs are those of
+//!   the stack to within the rebuild): step p50, solves, full setups, iterations per solve, and
+//!   at every tick whether the plan of the solver as reused equals, bit for bit, the plan of a
+//!   clone that sets its solver up from scratch;
+//! - the sparsity patterns: how many distinct ones, and how many setups a cache of the `k` last
+//!   solvers (keyed by pattern) would need;
+//! - each program solved by a fresh Clarabel solver: setup and solve time, per iteration, the
+//!   KKT matrix and its LDL factor under Clarabel's AMD ordering (nonzeros, the factor's work
+//!   `sum_j nnz(L_j)^2`, one numeric refactorisation timed) and under two banded orderings
+//!   (every row first, then the variables drone by drone or sample by sample);
+//! - the same programs without their padding rows (`0 . x <= 1`): solve time, iterations and
+//!   the largest relative change of the objective.
+//!
+//! `--export FILE` writes the programs as JSON ([`ConicProgram`]) instead, for solver studies
+//! outside the workspace (docs/benchmarks.md, growth section).
+
+use clap::Parser;
+use clarabel::algebra::CscMatrix;
+use clarabel::qdldl::{QDLDLFactorisation, QDLDLSettingsBuilder};
+use clarabel::solver::{DefaultSolver, IPSolver, SupportedConeT};
+use std::path::PathBuf;
+use std::time::Instant;
+use stem_bench::peers::TickInput;
+use stem_core::Vec2;
+use stem_core::geometry::ConvexPolygon;
+use stem_core::mpc::{ConicProgram, Mpc, MpcConfig};
+use stem_core::scenario::Scenario;
+use stem_core::sim::{NoClock, Stack};
+
+#[derive(Parser, Debug)]
+#[command(name = "mpc-breakdown", about)]
+struct Cli {
+    /// Scenario file.
+    scenario: PathBuf,
+    /// Write the programs solved as JSON to this file and stop.
+    #[arg(long)]
+    export: Option<PathBuf>,
+}
+
+/// The MPC's inputs at every tick of an in-process flight.
+fn inputs(sc: &Scenario) -> Vec<TickInput> {
+    let mut stack = Stack::new(sc);
+    let mut out = Vec::new();
+    while stack.finished().is_none() {
+        let states = stack.states().to_vec();
+        let r = stack.tick(&NoClock, &mut |_, _| {});
+        let v = |a: &[f64; 2]| Vec2::new(a[0], a[1]);
+        out.push(TickInput {
+            tick: r.tick,
+            states,
+            goals: r.goals.iter().map(v).collect(),
+            polygons: r
+                .polytopes
+                .iter()
+                .map(|p| ConvexPolygon::from_ccw(p.iter().map(v).collect()))
+                .collect(),
+        });
+    }
+    out
+}
+
+fn med(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+fn mean(v: impl Iterator<Item = f64>) -> f64 {
+    let (s, n) = v.fold((0.0, 0usize), |(s, n), x| (s + x, n + 1));
+    s / n.max(1) as f64
+}
+
+/// Clarabel's `P` and `A` of a program.
+fn mats(p: &ConicProgram) -> (CscMatrix<f64>, CscMatrix<f64>) {
+    let split = |t: &[(usize, usize, f64)]| {
+        let i = t.iter().map(|e| e.0).collect();
+        let j = t.iter().map(|e| e.1).collect();
+        let v = t.iter().map(|e| e.2).collect();
+        (i, j, v)
+    };
+    let (pi, pj, pv) = split(&p.p);
+    let (ai, aj, av) = split(&p.a);
+    (
+        CscMatrix::new_from_triplets(p.n, p.n, pi, pj, pv),
+        CscMatrix::new_from_triplets(p.m, p.n, ai, aj, av),
+    )
+}
+
+/// One fresh solve.
+struct Run {
+    setup_us: f64,
+    solve_us: f64,
+    iters: u32,
+    obj: f64,
+}
+
+fn run(p: &ConicProgram) -> Run {
+    let (pm, a) = mats(p);
+    let mut k = vec![
+        SupportedConeT::ZeroConeT(p.zero),
+        SupportedConeT::NonnegativeConeT(p.nonneg),
+    ];
+    k.extend(p.soc.iter().map(|&d| SupportedConeT::SecondOrderConeT(d)));
+    let settings = stem_core::mpc::solver_settings().expect("settings");
+    let t = Instant::now();
+    let mut s = DefaultSolver::new(&pm, &p.q, &a, &p.b, &k, settings).expect("setup");
+    let setup_us = t.elapsed().as_secs_f64() * 1e6;
+    let t = Instant::now();
+    s.solve();
+    Run {
+        setup_us,
+        solve_us: t.elapsed().as_secs_f64() * 1e6,
+        iters: s.solution.iterations,
+        obj: s.solution.obj_val,
+    }
+}
+
+/// The pattern of a program: its cones and the positions of its entries (hashed).
+type Pattern = (usize, usize, Vec<usize>, u64);
+
+fn pattern(p: &ConicProgram) -> Pattern {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    p.a.iter().for_each(|&(r, c, _)| (r, c).hash(&mut h));
+    p.p.iter().for_each(|&(r, c, _)| (r, c).hash(&mut h));
+    (p.zero, p.nonneg, p.soc.clone(), h.finish())
+}
+
+/// Setups a cache of the `k` most recently used solvers needs over `keys`.
+fn lru_setups(keys: &[Pattern], k: usize) -> usize {
+    let mut cache: Vec<&Pattern> = Vec::new();
+    let mut setups = 0;
+    for key in keys {
+        if let Some(pos) = cache.iter().position(|c| *c == key) {
+            let c = cache.remove(pos);
+            cache.insert(0, c);
+        } else {
+            setups += 1;
+            cache.insert(0, key);
+            cache.truncate(k);
+        }
+    }
+    setups
+}
+
+/// The upper triangle of a KKT matrix with the pattern Clarabel builds (`[P A'; A -H]`, `H`
+/// diagonal on the linear cones and a dense block per second-order cone; values are stand-ins)
+/// and the signs of its pivots.
+fn kkt(p: &ConicProgram) -> (CscMatrix<f64>, Vec<i8>) {
+    let dim = p.n + p.m;
+    let mut t: Vec<(usize, usize, f64)> = p.p.clone();
+    t.extend((0..p.n).map(|k| (k, k, 1e-8)));
+    t.extend(p.a.iter().map(|&(r, c, x)| (c, p.n + r, x)));
+    t.extend((0..p.zero + p.nonneg).map(|k| (p.n + k, p.n + k, -1.0)));
+    let mut row = p.n + p.zero + p.nonneg;
+    for &d in &p.soc {
+        for a in 0..d {
+            t.extend((a..d).map(|b| (row + a, row + b, if a == b { -1.0 } else { -0.01 })));
+        }
+        row += d;
+    }
+    let (i, j, v) = (
+        t.iter().map(|e| e.0).collect(),
+        t.iter().map(|e| e.1).collect(),
+        t.iter().map(|e| e.2).collect(),
+    );
+    let mut signs = vec![1i8; dim];
+    signs[p.n..].fill(-1);
+    (CscMatrix::new_from_triplets(dim, dim, i, j, v), signs)
+}
+
+/// A banded ordering of the KKT matrix: every row of `A` first, then the variables drone by
+/// drone (`by_drone`) or sample by sample.
+fn banded(p: &ConicProgram, by_drone: bool) -> Vec<usize> {
+    let (nd, n) = (p.layout.nd, p.layout.horizon);
+    let inputs = n * 2 * nd;
+    let key = |k: usize| {
+        let (j, i) = if k < inputs {
+            (k / (2 * nd), (k % (2 * nd)) / 2)
+        } else {
+            let r = k - inputs;
+            (r / (4 * nd), (r % (4 * nd)) / 4)
+        };
+        if by_drone { (i, j, k) } else { (j, i, k) }
+    };
+    let mut vars: Vec<usize> = (0..p.n).collect();
+    vars.sort_by_key(|&k| key(k));
+    (p.n..p.n + p.m).chain(vars).collect()
+}
+
+/// nnz(L), the factor's work `sum_j nnz(L_j)^2` and one numeric refactorisation (µs, best of
+/// 5) of the program's KKT matrix under `perm` (None: AMD as Clarabel calls it).
+fn factor(p: &ConicProgram, perm: Option<Vec<usize>>) -> (usize, usize, f64) {
+    let (m, signs) = kkt(p);
+    let mut b = QDLDLSettingsBuilder::default();
+    b.Dsigns(signs).amd_dense_scale(1.5);
+    if let Some(perm) = perm {
+        b.perm(perm);
+    }
+    let mut f = QDLDLFactorisation::new(&m, Some(b.build().expect("qdldl settings")))
+        .expect("factorisation");
+    let best = (0..5)
+        .map(|_| {
+            let t = Instant::now();
+            f.refactor().expect("refactor");
+            t.elapsed().as_secs_f64() * 1e6
+        })
+        .fold(f64::INFINITY, f64::min);
+    let l = &f.L;
+    let work = (0..l.n)
+        .map(|c| (l.colptr[c + 1] - l.colptr[c]).pow(2))
+        .sum();
+    (l.nzval.len(), work, best)
+}
+
+/// All-zero inequality rows of a program (the padding).
+fn padding(p: &ConicProgram) -> Vec<bool> {
+    let mut pad: Vec<bool> = (0..p.m)
+        .map(|r| r >= p.zero && r < p.zero + p.nonneg)
+        .collect();
+    for &(r, _, x) in &p.a {
+        if x != 0.0 {
+            pad[r] = false;
+        }
+    }
+    pad
+}
+
+/// The program without its padding rows.
+fn unpadded(p: &ConicProgram) -> ConicProgram {
+    let pad = padding(p);
+    let mut new = vec![0; p.m];
+    let mut b = Vec::new();
+    for r in (0..p.m).filter(|&r| !pad[r]) {
+        new[r] = b.len();
+        b.push(p.b[r]);
+    }
+    ConicProgram {
+        m: b.len(),
+        nonneg: p.nonneg - (p.m - b.len()),
+        a: p.a
+            .iter()
+            .filter(|e| !pad[e.0])
+            .map(|&(r, c, x)| (new[r], c, x))
+            .collect(),
+        b,
+        ..p.clone()
+    }
+}
+
+/// Replays the MPC on `ins`: the programs solved, the step times (ms) and the ticks whose
+/// reused-solver plan equals a fresh solver's bit for bit.
+fn replay(sc: &Scenario, ins: &[TickInput]) -> (Vec<ConicProgram>, Vec<f64>, usize, Mpc) {
+    let mut mpc = Mpc::new(MpcConfig::from_scenario(sc));
+    mpc.capture_programs(true);
+    let (mut progs, mut step_ms, mut same) = (Vec::new(), Vec::new(), 0);
+    for inp in ins {
+        let mut fresh = mpc.clone();
+        let t = Instant::now();
+        let a = std::hint::black_box(mpc.step(&inp.input()));
+        step_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        let b = fresh.step(&inp.input());
+        same += usize::from(a.plan == b.plan && a.outcome == b.outcome);
+        progs.extend(mpc.take_captured());
+    }
+    (progs, step_ms, same, mpc)
+}
+
+fn main() -> Result<(), String> {
+    let cli = Cli::parse();
+    let sc = Scenario::load(&cli.scenario).map_err(|e| e.to_string())?;
+    let ins = inputs(&sc);
+    let (progs, step_ms, same, mpc) = replay(&sc, &ins);
+    if let Some(path) = &cli.export {
+        let text = serde_json::to_string(&progs).map_err(|e| e.to_string())?;
+        return std::fs::write(path, text).map_err(|e| e.to_string());
+    }
+    let c = mpc.solver_counters();
+    println!(
+        "{}: Nd {}, {} ticks; replay: MPC step p50 {:.3} ms, {} solves, {} setups, {:.2} iterations per solve; reused solver's plan == fresh solver's, bit for bit: {same} of {} ticks",
+        sc.name,
+        sc.nd(),
+        ins.len(),
+        med(step_ms),
+        c.solves,
+        c.setups,
+        c.iterations as f64 / c.solves.max(1) as f64,
+        ins.len()
+    );
+    let keys: Vec<Pattern> = progs.iter().map(pattern).collect();
+    let mut distinct = keys.clone();
+    distinct.sort();
+    distinct.dedup();
+    let lru: Vec<String> = [1, 2, 4, 8, 16]
+        .iter()
+        .map(|&k| format!("{k}: {}", lru_setups(&keys, k)))
+        .collect();
+    println!(
+        "patterns: {} distinct over {} programs; setups with a cache of the k last solvers, k = {}",
+        distinct.len(),
+        progs.len(),
+        lru.join(", ")
+    );
+    let runs: Vec<Run> = progs.iter().map(run).collect();
+    let exact = progs
+        .iter()
+        .zip(&runs)
+        .filter(|(p, r)| p.objective.to_bits() == r.obj.to_bits())
+        .count();
+    println!(
+        "fresh Clarabel solver per program: setup p50 {:.0} µs, solve p50 {:.0} µs ({:.0} µs per iteration), objective bit-equal to the replay's: {exact} of {}",
+        med(runs.iter().map(|r| r.setup_us).collect()),
+        med(runs.iter().map(|r| r.solve_us).collect()),
+        med(runs
+            .iter()
+            .map(|r| r.solve_us / f64::from(r.iters.max(1)))
+            .collect()),
+        progs.len()
+    );
+    let p0 = &progs[progs.len() / 2];
+    let (kkt0, _) = kkt(p0);
+    println!(
+        "median program: {} variables, {} rows ({} equalities, {} inequalities of which {} padding, {} second-order cones), KKT {} x {} with {} nonzeros (upper)",
+        p0.n,
+        p0.m,
+        p0.zero,
+        p0.nonneg,
+        padding(p0).iter().filter(|&&x| x).count(),
+        p0.soc.len(),
+        kkt0.n,
+        kkt0.n,
+        kkt0.nnz()
+    );
+    for (name, perm) in [
+        ("AMD (Clarabel's)", None),
+        ("banded, drone by drone", Some(banded(p0, true))),
+        ("banded, sample by sample", Some(banded(p0, false))),
+    ] {
+        let (nnz_l, work, us) = factor(p0, perm);
+        println!("  LDL under {name}: nnz(L) {nnz_l}, work {work}, refactorisation {us:.0} µs");
+    }
+    let bare: Vec<Run> = progs.iter().map(|p| run(&unpadded(p))).collect();
+    let dobj = progs
+        .iter()
+        .zip(&bare)
+        .map(|(p, r)| ((r.obj - p.objective) / p.objective.abs().max(1e-9)).abs())
+        .fold(0.0, f64::max);
+    println!(
+        "without the padding rows: solve p50 {:.0} µs, {:.2} iterations per solve (as built {:.2}), largest relative objective change {dobj:.1e}",
+        med(bare.iter().map(|r| r.solve_us).collect()),
+        mean(bare.iter().map(|r| f64::from(r.iters))),
+        mean(runs.iter().map(|r| f64::from(r.iters))),
+    );
+    Ok(())
+}
