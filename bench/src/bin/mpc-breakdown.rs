@@ -16,7 +16,9 @@
 //!   `sum_j nnz(L_j)^2`, one numeric refactorisation timed) and under two banded orderings
 //!   (every row first, then the variables drone by drone or sample by sample);
 //! - the same programs without their padding rows (`0 . x <= 1`): solve time, iterations and
-//!   the largest relative change of the objective.
+//!   the largest relative change of the objective;
+//! - what the distance rows between drones that are not neighbours in the chain cost: the LDL
+//!   work and the solve time without them (not a safe program; a measure only).
 //!
 //! `--export FILE` writes the programs as JSON ([`ConicProgram`]) instead, for solver studies
 //! outside the workspace (docs/benchmarks.md, growth section).
@@ -232,9 +234,38 @@ fn padding(p: &ConicProgram) -> Vec<bool> {
     pad
 }
 
+/// Rows of a program that join two drones that are not neighbours in the chain (the distance
+/// rows of the near pairs of a folded chain).
+fn far_pair_rows(p: &ConicProgram) -> Vec<bool> {
+    let (nd, n) = (p.layout.nd, p.layout.horizon);
+    let inputs = n * 2 * nd;
+    let drone = |k: usize| {
+        if k < inputs {
+            (k % (2 * nd)) / 2
+        } else {
+            ((k - inputs) % (4 * nd)) / 4
+        }
+    };
+    let mut span: Vec<(usize, usize)> = vec![(usize::MAX, 0); p.m];
+    for &(r, c, _) in &p.a {
+        let d = drone(c);
+        span[r] = (span[r].0.min(d), span[r].1.max(d));
+    }
+    span.iter()
+        .map(|&(lo, hi)| lo != usize::MAX && hi > lo + 1)
+        .collect()
+}
+
 /// The program without its padding rows.
 fn unpadded(p: &ConicProgram) -> ConicProgram {
-    let pad = padding(p);
+    without(p, &padding(p))
+}
+
+/// The program without the rows `drop` marks (inequality rows only).
+fn without(p: &ConicProgram, drop: &[bool]) -> ConicProgram {
+    let pad: Vec<bool> = (0..p.m)
+        .map(|r| drop[r] && r >= p.zero && r < p.zero + p.nonneg)
+        .collect();
     let mut new = vec![0; p.m];
     let mut b = Vec::new();
     for r in (0..p.m).filter(|&r| !pad[r]) {
@@ -345,6 +376,14 @@ fn main() -> Result<(), String> {
         let (nnz_l, work, us) = factor(p0, perm);
         println!("  LDL under {name}: nnz(L) {nnz_l}, work {work}, refactorisation {us:.0} µs");
     }
+    let far = far_pair_rows(p0);
+    let (nnz_l, work, us) = factor(&without(p0, &far), None);
+    let pad = padding(p0);
+    println!(
+        "  without its {} rows between drones that are not neighbours ({} of them all zero) (AMD): nnz(L) {nnz_l}, work {work}, refactorisation {us:.0} µs",
+        far.iter().filter(|&&x| x).count(),
+        far.iter().zip(&pad).filter(|(f, z)| **f && **z).count()
+    );
     let bare: Vec<Run> = progs.iter().map(|p| run(&unpadded(p))).collect();
     let dobj = progs
         .iter()
@@ -356,6 +395,22 @@ fn main() -> Result<(), String> {
         med(bare.iter().map(|r| r.solve_us).collect()),
         mean(bare.iter().map(|r| f64::from(r.iters))),
         mean(runs.iter().map(|r| f64::from(r.iters))),
+    );
+    let near: Vec<Run> = progs
+        .iter()
+        .map(|p| run(&without(p, &far_pair_rows(p))))
+        .collect();
+    let moved = progs
+        .iter()
+        .zip(&near)
+        .filter(|(p, r)| ((r.obj - p.objective) / p.objective.abs().max(1e-9)).abs() > 1e-6)
+        .count();
+    println!(
+        "without the rows between drones that are not neighbours (not a safe program: what they cost): solve p50 {:.0} µs, setup p50 {:.0} µs, {:.2} iterations per solve, objective moved by more than 1e-6 relative in {moved} of {} programs",
+        med(near.iter().map(|r| r.solve_us).collect()),
+        med(near.iter().map(|r| r.setup_us).collect()),
+        mean(near.iter().map(|r| f64::from(r.iters))),
+        progs.len()
     );
     Ok(())
 }
