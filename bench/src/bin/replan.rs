@@ -45,6 +45,36 @@ struct Cli {
     /// count solved the time, the starts and the SQP iterations.
     #[arg(long)]
     detail: bool,
+    /// Write every replan's `PlanResult` (the replan of 3.53 with the mapped obstacles, solved
+    /// once more after the timing) to this file, one JSON line per replan with the
+    /// configuration's bits, to compare the planner's answers before and after a change.
+    #[arg(long)]
+    results: Option<std::path::PathBuf>,
+}
+
+/// One line of `--results`: the seed, the chain length and the replan's result, with the
+/// configuration's and the cost's bits so that equal lines mean bit-identical results.
+fn result_line(
+    nd: usize,
+    seed: u64,
+    cfg: &stem_core::planner::PlannerConfig,
+    q: &PlanQuery,
+) -> String {
+    let c = stem_core::sim::with_mapped(cfg, &q.mapped);
+    let r = stem_core::planner::plan_replan(&c, &q.current, q.target);
+    let bits: Vec<String> = r
+        .configuration
+        .iter()
+        .map(|p| format!("{:016x}:{:016x}", p.x.to_bits(), p.y.to_bits()))
+        .collect();
+    serde_json::json!({
+        "nd": nd,
+        "seed": seed,
+        "result": r,
+        "bits": bits,
+        "cost_bits": format!("{:016x}", r.cost.to_bits()),
+    })
+    .to_string()
 }
 
 /// Every count `NF = 1..=Nd` of `q` solved alone: its time, starts and SQP iterations.
@@ -88,6 +118,7 @@ fn main() -> std::process::ExitCode {
         eprintln!("replan: --seeds must be A..B, got {}", cli.seeds);
         return std::process::ExitCode::from(2);
     };
+    let mut results = Vec::new();
     println!(
         "{:>4} {:>8} {:>8} {:>9} {:>9} {:>9} {:>8}",
         "Nd", "replans", "mapped", "p50 ms", "p99 ms", "max ms", "solved"
@@ -161,6 +192,9 @@ fn main() -> std::process::ExitCode {
                     per_count(&cfg, &q)
                 );
             }
+            if cli.results.is_some() {
+                results.push(result_line(nd, seed, &cfg, &q));
+            }
             mapped_total += mapped.len();
             solved += usize::from(ans.solved);
         }
@@ -181,6 +215,14 @@ fn main() -> std::process::ExitCode {
             p.max,
             solved
         );
+    }
+    if let Some(path) = &cli.results {
+        let mut text = results.join("\n");
+        text.push('\n');
+        if let Err(e) = std::fs::write(path, text) {
+            eprintln!("replan: cannot write {}: {e}", path.display());
+            return std::process::ExitCode::FAILURE;
+        }
     }
     std::process::ExitCode::SUCCESS
 }
