@@ -42,7 +42,8 @@ struct Cli {
     #[arg(long)]
     eager_rows: bool,
     /// Print one line per replan to stderr: seed, time, the count that answered, and per
-    /// count solved the time, the starts and the SQP iterations.
+    /// count solved the time, the starts and the SQP iterations (and whether a necessary
+    /// condition defers it: the replan solves it only if no count reaches the target).
     #[arg(long)]
     detail: bool,
     /// Write every replan's `PlanResult` (the replan of 3.53 with the mapped obstacles, solved
@@ -88,13 +89,23 @@ fn per_count(cfg: &stem_core::planner::PlannerConfig, q: &PlanQuery) -> String {
             free,
         };
         let t0 = Instant::now();
+        let cannot = stem_core::planner::leader_cannot_reach(&c, &req)
+            || stem_core::planner::one_bend_cannot_reach(&c, &req)
+            || stem_core::planner::chain_too_short(&c, &req);
+        let test_ms = t0.elapsed().as_secs_f64() * 1e3;
+        let t0 = Instant::now();
         let (r, reports) = stem_core::planner::plan_with_report(&c, &req);
         let ms = t0.elapsed().as_secs_f64() * 1e3;
         let iters: usize = reports.iter().map(|r| r.iterations).sum();
         let pinned = reports.iter().filter(|r| r.pinned).count();
         out.push(format!(
-            "[{free}: {ms:.1} ms, {} starts ({pinned} pinned), {iters} SQP iterations{}]",
+            "[{free}: {ms:.1} ms, {} starts ({pinned} pinned), {iters} SQP iterations{}{}]",
             reports.len(),
+            if cannot {
+                format!(", cannot reach ({test_ms:.2} ms test): deferred")
+            } else {
+                String::new()
+            },
             if r.solved_on_target() {
                 ", on target"
             } else {

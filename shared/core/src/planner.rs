@@ -408,6 +408,12 @@ pub fn violations(cfg: &PlannerConfig, configuration: &[Vec2], free: usize) -> V
     for (i, &p) in configuration.iter().enumerate() {
         let held = i >= free;
         for (k, e) in cfg.obstacles.iter().enumerate() {
+            // The distance to the bounding disc is a lower bound on the signed distance: an
+            // ellipse whose bound clears the need by 1e-9 m (far more than the rounding of
+            // the exact distance) is not violated, and its exact distance is not needed.
+            if (p - e.center()).norm() - e.bounding_radius() >= cfg.delta - tol(held) + 1e-9 {
+                continue;
+            }
             let sd = e.signed_distance(p);
             if sd < cfg.delta - tol(held) {
                 let (drone, obstacle) = (i + 1, cfg.id(k));
@@ -437,6 +443,11 @@ pub fn violations(cfg: &PlannerConfig, configuration: &[Vec2], free: usize) -> V
             .copied()
             .unwrap_or(cfg.ground_station);
         for (k, e) in cfg.obstacles.iter().enumerate() {
+            // As above, with the segment's distance to the bounding disc.
+            let lower = point_segment_distance(e.center(), p, q) - e.bounding_radius();
+            if lower >= cfg.sigma - tol(held) + 1e-9 {
+                continue;
+            }
             let d = e.segment_distance(p, q);
             if d < cfg.sigma - tol(held) {
                 let (tether, obstacle) = (i + 1, cfg.id(k));
@@ -477,6 +488,11 @@ pub fn plan_with_report(cfg: &PlannerConfig, req: &PlanRequest) -> (PlanResult, 
     if let Some(reasons) = reject(cfg, req) {
         return (rejected(cfg, req, reasons), Vec::new());
     }
+    solve_request(cfg, req)
+}
+
+/// [`plan_with_report`] of a request that [`reject`] lets through.
+fn solve_request(cfg: &PlannerConfig, req: &PlanRequest) -> (PlanResult, Vec<StartReport>) {
     let problem = Problem::new(cfg, req, false);
     let current = &req.current[..req.free];
     let mut all = PRIMARY_STARTS.to_vec();
@@ -589,58 +605,51 @@ pub fn starts_of(
 /// (`Solved` or `IterationLimit`, `reached == false`) of lowest cost, with its `NF`; if no
 /// `NF` gives a feasible plan, the `Infeasible` result of `NF = Nd`.
 ///
-/// A count whose leader cannot be on the target ([`leader_cannot_reach`]) is solved only if
-/// no count puts the leader on the target, for the fallback: the result is the same as
-/// solving every count in order, without the cost of a solve that cannot succeed.
+/// A count whose leader cannot be on the target ([`leader_cannot_reach`],
+/// [`one_bend_cannot_reach`], [`chain_too_short`])
+/// is solved only if no count puts the leader on the target, for the fallback: the result is
+/// the same as solving every count in order, without the cost of a solve that cannot succeed.
 pub fn plan_replan(cfg: &PlannerConfig, current: &[Vec2], target: Vec2) -> PlanResult {
     let nd = current.len();
-    let mut best: Option<PlanResult> = None;
-    let mut last: Option<PlanResult> = None;
-    // Only NF = 1 < Nd is ever deferred, so `last` is always the solve of NF = Nd.
+    let mut results: Vec<PlanResult> = Vec::new();
     let mut deferred = Vec::new();
-    let consider = |r: PlanResult, best: &mut Option<PlanResult>| {
-        if !matches!(r.status, PlanStatus::Infeasible { .. })
-            && best.as_ref().is_none_or(|b| r.cost < b.cost)
-        {
-            *best = Some(r.clone());
-        }
-        r
-    };
     for free in 1..=nd.max(1) {
         let req = PlanRequest {
             current: current.to_vec(),
             target,
             free,
         };
-        if leader_cannot_reach(cfg, &req) {
-            deferred.push(req);
-            continue;
-        }
-        let r = plan(cfg, &req);
+        let r = match reject(cfg, &req) {
+            Some(reasons) => rejected(cfg, &req, reasons),
+            None if leader_cannot_reach(cfg, &req)
+                || one_bend_cannot_reach(cfg, &req)
+                || chain_too_short(cfg, &req) =>
+            {
+                deferred.push(req);
+                continue;
+            }
+            None => solve_request(cfg, &req).0,
+        };
         if r.solved_on_target() {
             return r;
         }
-        last = Some(consider(r, &mut best));
+        results.push(r);
     }
-    // Nothing on the target: the deferred counts take part in the fallback, in the order
-    // of the counts (ties in cost go to the lower count, as in the loop above).
-    if !deferred.is_empty() {
-        let mut results: Vec<(usize, PlanResult)> = deferred
-            .iter()
-            .map(|req| (req.free, plan(cfg, req)))
-            .collect();
-        if let Some(b) = best.take() {
-            results.push((b.free, b));
-        }
-        results.sort_by_key(|(free, _)| *free);
-        for (_, r) in results {
-            consider(r, &mut best);
+    // Nothing on the target: the deferred counts take part in the fallback, every count in
+    // order (ties in cost go to the lower count), the last one `NF = Nd`.
+    results.extend(deferred.iter().map(|req| plan(cfg, req)));
+    results.sort_by_key(|r| r.free);
+    let mut best: Option<&PlanResult> = None;
+    for r in &results {
+        if !matches!(r.status, PlanStatus::Infeasible { .. })
+            && best.is_none_or(|b| r.cost < b.cost)
+        {
+            best = Some(r);
         }
     }
-    match (best, last) {
-        (Some(b), _) => b,
-        (None, Some(l)) => l,
-        (None, None) => rejected(
+    match best.or(results.last()) {
+        Some(r) => r.clone(),
+        None => rejected(
             cfg,
             &PlanRequest {
                 current: current.to_vec(),
@@ -759,12 +768,14 @@ pub fn for_scenario(s: &Scenario) -> Box<dyn Planner> {
 
 mod check;
 mod cone_qp;
+mod reach;
 mod sqp;
 mod starts;
 mod violation;
 
 pub use check::leader_cannot_reach;
 use check::*;
+pub use reach::{chain_too_short, one_bend_cannot_reach};
 use sqp::*;
 use starts::*;
 pub use violation::{Anchor, Violation};

@@ -157,6 +157,14 @@ pub(super) fn along(path: &[Vec2], n: usize) -> Vec<Vec2> {
         .collect()
 }
 
+/// The distance from `p` to the box `|x| <= a, |y| <= b` of `e` in its frame (0 inside): a
+/// lower bound on the distance to the ellipse, which the box contains.
+fn box_distance(e: &Ellipse, p: Vec2) -> f64 {
+    let q = e.to_local(p);
+    let (a, b) = e.semi_axes();
+    Vec2::new((q.x.abs() - a).max(0.0), (q.y.abs() - b).max(0.0)).norm()
+}
+
 /// A distance grid over the box around the anchor and the target: the signed distance from
 /// each cell centre to the nearest known ellipse, capped at `cap` (exact below it).
 pub(super) struct Grid {
@@ -199,8 +207,13 @@ impl Grid {
             let mut d = self.cap;
             for e in &cfg.obstacles {
                 // The centre distance less the bounding radius is a lower bound on the signed
-                // distance: an ellipse whose bound is not below `d` cannot lower it.
-                if (p - e.center()).norm() - e.bounding_radius() < d {
+                // distance: an ellipse whose bound is not below `d` cannot lower it. So is the
+                // distance to the ellipse's bounding box (in its frame), tighter for a long
+                // ellipse (with 1e-9 m for the rounding of either distance); both skip only what
+                // cannot change `d`.
+                if (p - e.center()).norm() - e.bounding_radius() < d
+                    && box_distance(e, p) < d + 1e-9
+                {
                     d = d.min(e.signed_distance(p));
                 }
             }
