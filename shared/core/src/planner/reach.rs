@@ -1,50 +1,46 @@
 //! Necessary conditions for a count to put the leader on the target, cheap next to a solve:
-//! [`one_bend_cannot_reach`] (`NF = 2`: no place for drone 2) and [`chain_too_short`]. The
-//! latter: the shortest path from
-//! the target to the anchor that keeps out of polygons inscribed in the inflated ellipses is
-//! no longer than any admissible chain with the leader on the target, so a count `NF` whose
-//! `NF` tethers cannot span it cannot put the leader on the target.
+//! [`one_bend_cannot_reach`] (`NF = 2`: no place for drone 2) and [`chain_too_short`] (the
+//! count's tethers cannot span the shortest way around the obstacles).
 //!
-//! Proof. Let `C` be a configuration that passes the exact check ([`violations`]) with
-//! `|C_1 - target| <= target_tolerance` (`tt`), and `rho = sigma - check_tolerance - tt`.
-//! Every free tether (drones `1..=NF` and the one from drone `NF` to the anchor, drone
-//! `NF + 1` or the ground station) keeps `sigma - check_tolerance` from every ellipse, and so
-//! do its end points; every point of the segment from the target to `C_1` is within `tt` of
-//! `C_1`, hence `rho` from every ellipse. The polyline `target, C_1, ..., C_NF, anchor` thus
-//! avoids the open `rho`-neighbourhood of every ellipse, and its length is at most
-//! `tt + NF (tether_max + check_tolerance)`. A convex polygon whose vertices lie on the
-//! boundary of the (convex) `rho`-neighbourhood of an ellipse is inside it, so the polyline
-//! avoids the polygons' interiors, and it is at least as long as the shortest such path.
-//! That path bends only at polygon vertices, where it is tangent to the vertex's polygon
-//! (the visibility graph). The search below finds a path no longer than it: its nodes are the
-//! target, the anchor and every vertex; an edge is refused only when it crosses the interior
-//! of a polygon shrunk by [`SHRINK`] (a smaller set: a tangent edge of the true polygons keeps
-//! out of it by far more than the rounding) or is not tangent at a vertex end by more than
-//! `1e-9`, and the search stops at [`reach_bound`] (a path longer than that cannot matter; every
-//! comparison with it allows 1e-9 m of rounding).
-//! Any subset of the obstacles gives a shorter or equal path, so the obstacles whose inflated
-//! bounding disc lies outside the ellipse of the points within `bound` of target plus anchor
-//! are left out, and so are the vertices outside it (no path of length `<= bound` uses them).
-//! If even the lower bound is longer than `bound`, no admissible `C` has the leader on the
-//! target. An anchor or a target inside a polygon only shortens nothing: then every
-//! configuration is infeasible anyway (the anchor within `rho` of an ellipse violates a free
-//! tether's clearance; a target that near puts every `C_1` within `sigma - check_tolerance`).
+//! Proof of [`chain_too_short`]. Let `C` be a configuration that passes the exact check
+//! ([`violations`]) with `|C_1 - t| <= tt` (`t` the target, `tt = target_tolerance`), `a` the
+//! anchor (drone `NF + 1` or the ground station) and `rho = sigma - check_tolerance`. Every
+//! free tether (drones `1..=NF` and the one from drone `NF` to `a`) keeps `rho` from every
+//! ellipse, and so do its end points, so the polyline `C_1, ..., C_NF, a` avoids the open
+//! `rho`-neighbourhood of every ellipse; its length is at most
+//! `L = NF (tether_max + check_tolerance)`. A convex polygon `P` whose vertices lie on the
+//! boundary of the (convex) `rho - MARGIN` neighbourhood of an ellipse is inside it, so the
+//! polyline avoids the polygons' interiors and is at least as long as the shortest path from
+//! `C_1` to `a` that does. That path bends only at polygon vertices, where it is tangent to
+//! the vertex's polygon (the visibility graph); its first piece, from `C_1` to a vertex `v` or
+//! to `a`, avoids the interiors too, so the segment from `t` (within `tt` of `C_1`) avoids the
+//! interior of `P` with every edge moved `tt` inwards, and `|t - v| - tt <= |C_1 - v|`.
+//! The search below finds a path no longer than that: its nodes are the vertices and `a`; it
+//! starts from every node `v` whose segment from `t` keeps out of the polygons moved
+//! `tt + SHRINK` inwards, at `|t - v| - tt`; an edge between nodes is refused only when it
+//! crosses the polygons moved [`SHRINK`] inwards (a tangent edge keeps out of those by far more
+//! than the rounding) or is not tangent at a vertex end by more than 1e-9; it stops at `L`
+//! (every comparison with it allows 1e-9 m of rounding). Any subset of the obstacles gives a
+//! shorter or equal path, so the obstacles whose inflated bounding disc lies wholly where
+//! `|x - t| - tt + |x - a| > L` are left out, and so are the vertices there (no path of
+//! length `<= L` from a point within `tt` of `t` uses them). If even this lower bound is
+//! longer than `L`, no admissible `C` has the leader on the target.
 
 use super::*;
 
 /// Vertices of each inscribed polygon.
 const VERTICES: usize = 16;
 
-/// m: the polygons that refuse an edge are inscribed in the `rho - SHRINK` neighbourhood.
+/// m: an edge is refused when it crosses a polygon with its edges moved this far inwards.
 const SHRINK: f64 = 5e-3;
 
 /// m: the vertices lie on the `rho - MARGIN` neighbourhood (rounding of their coordinates).
 const MARGIN: f64 = 1e-6;
 
-/// The longest chain, m, that count `req.free` can make from the target to the anchor:
-/// `tt + NF (tether_max + check_tolerance)`.
+/// The longest chain, m, that count `req.free` can make from the leader to the anchor:
+/// `NF (tether_max + check_tolerance)`.
 pub(super) fn reach_bound(cfg: &PlannerConfig, req: &PlanRequest) -> f64 {
-    cfg.target_tolerance + req.free as f64 * (cfg.tether_max + cfg.check_tolerance)
+    req.free as f64 * (cfg.tether_max + cfg.check_tolerance)
 }
 
 /// The vertices, counter-clockwise, of the polygon inscribed in the `r`-neighbourhood of `e`.
@@ -59,15 +55,16 @@ fn inscribed(e: &Ellipse, r: f64) -> [Vec2; VERTICES] {
 }
 
 /// True when the segment `p-q` crosses the interior of the convex counter-clockwise polygon
-/// `poly` along more than a point (Cyrus-Beck clipping).
-fn crosses(p: Vec2, q: Vec2, poly: &[Vec2]) -> bool {
+/// `poly` with every edge moved `inset` inwards, along more than 1e-9 of its length
+/// (Cyrus-Beck clipping).
+fn crosses(p: Vec2, q: Vec2, poly: &[Vec2], inset: f64) -> bool {
     let d = q - p;
     let (mut t0, mut t1) = (0.0_f64, 1.0_f64);
     for k in 0..poly.len() {
         let (a, b) = (poly[k], poly[(k + 1) % poly.len()]);
         let edge = b - a;
-        // Inside is cross(edge, x - a) > 0.
-        let num = crate::geometry::cross(edge, p - a);
+        // Inside is cross(edge, x - a) > inset |edge|.
+        let num = crate::geometry::cross(edge, p - a) - inset * edge.norm();
         let den = crate::geometry::cross(edge, d);
         if den.abs() <= 1e-15 {
             if num <= 1e-12 {
@@ -96,30 +93,30 @@ pub fn chain_too_short(cfg: &PlannerConfig, req: &PlanRequest) -> bool {
     if req.free == 0 || req.free > nd {
         return false;
     }
-    let target = req.target;
+    let (t, tt) = (req.target, cfg.target_tolerance);
     let anchor = if req.free < nd {
         req.current[req.free]
     } else {
         cfg.ground_station
     };
-    let bound = reach_bound(cfg, req);
-    let rho = cfg.sigma - cfg.check_tolerance - cfg.target_tolerance;
+    let bound = reach_bound(cfg, req) + 1e-9;
+    let rho = cfg.sigma - cfg.check_tolerance;
     let finite = |p: &Vec2| p.x.is_finite() && p.y.is_finite();
-    if !(rho > SHRINK + MARGIN && bound.is_finite() && finite(&target) && finite(&anchor)) {
+    if !(rho > MARGIN && tt >= 0.0 && bound.is_finite() && finite(&t) && finite(&anchor)) {
         return false;
     }
-    let within = |p: Vec2| (p - target).norm() + (p - anchor).norm() <= bound + 1e-9;
-    if !within(target) {
+    let within = |p: Vec2| (p - t).norm() - tt + (p - anchor).norm() <= bound;
+    if !within(anchor) {
         // Beyond the straight reach: `reject` reports it.
         return false;
     }
-    let mut nodes: Vec<(Vec2, Option<(usize, usize)>)> = vec![(target, None), (anchor, None)];
-    let mut walls: Vec<(Vec2, f64, [Vec2; VERTICES])> = Vec::new();
-    let mut rims: Vec<[Vec2; VERTICES]> = Vec::new();
+    // Nodes: the anchor, then the vertices (their polygon and place) within reach.
+    let mut nodes: Vec<(Vec2, Option<(usize, usize)>)> = vec![(anchor, None)];
+    let mut rims: Vec<(Vec2, f64, [Vec2; VERTICES])> = Vec::new();
     for e in &cfg.obstacles {
         let c = e.center();
         let reach = e.bounding_radius() + rho;
-        if (c - target).norm() + (c - anchor).norm() - 2.0 * reach > bound + 1e-9 {
+        if (c - t).norm() - tt + (c - anchor).norm() - 2.0 * reach > bound {
             continue;
         }
         let rim = inscribed(e, rho - MARGIN);
@@ -129,19 +126,18 @@ pub fn chain_too_short(cfg: &PlannerConfig, req: &PlanRequest) -> bool {
                 nodes.push((p, Some((o, k))));
             }
         }
-        rims.push(rim);
-        walls.push((c, reach, inscribed(e, rho - MARGIN - SHRINK)));
+        rims.push((c, reach, rim));
     }
-    let clear = |p: Vec2, q: Vec2| {
-        walls
-            .iter()
-            .all(|(c, r, poly)| point_segment_distance(*c, p, q) >= *r || !crosses(p, q, poly))
+    let clear = |p: Vec2, q: Vec2, inset: f64| {
+        rims.iter().all(|(c, r, poly)| {
+            point_segment_distance(*c, p, q) >= *r || !crosses(p, q, poly, inset)
+        })
     };
-    // The edge enters or leaves vertex `(o, k)` from `from`: its line supports the polygon
-    // there (both neighbours on one side), within 1e-9.
+    // The edge between `from` and vertex `(o, k)` at `v`: its line supports the polygon there
+    // (both neighbours on one side), within 1e-9.
     let tangent = |from: Vec2, v: Vec2, at: Option<(usize, usize)>| {
         let Some((o, k)) = at else { return true };
-        let rim = &rims[o];
+        let rim = &rims[o].2;
         let prev = rim[(k + VERTICES - 1) % VERTICES];
         let next = rim[(k + 1) % VERTICES];
         let (sp, sn) = (
@@ -150,32 +146,38 @@ pub fn chain_too_short(cfg: &PlannerConfig, req: &PlanRequest) -> bool {
         );
         !((sp > 1e-9 && sn < -1e-9) || (sp < -1e-9 && sn > 1e-9))
     };
-    // A* from the target to the anchor, the straight distance to the anchor as heuristic.
+    // A* towards the anchor (node 0), the straight distance to it as heuristic, from every
+    // node the target sees.
     let n = nodes.len();
     let mut dist = vec![f64::INFINITY; n];
     let mut done = vec![false; n];
     let mut heap = BinaryHeap::new();
-    dist[0] = 0.0;
-    heap.push(Reverse(((target - anchor).norm().to_bits(), 0usize)));
+    for (v, &(p, _)) in nodes.iter().enumerate() {
+        let g = ((p - t).norm() - tt).max(0.0);
+        if g + (p - anchor).norm() <= bound && clear(t, p, tt + SHRINK) {
+            dist[v] = g;
+            heap.push(Reverse(((g + (p - anchor).norm()).to_bits(), v)));
+        }
+    }
     while let Some(Reverse((f, u))) = heap.pop() {
         if done[u] {
             continue;
         }
-        if f64::from_bits(f) > bound + 1e-9 {
+        if f64::from_bits(f) > bound {
             return true;
         }
-        if u == 1 {
+        if u == 0 {
             return false;
         }
         done[u] = true;
         let (pu, au) = nodes[u];
-        for v in 1..n {
+        for v in 0..n {
             let (pv, av) = nodes[v];
             let g = dist[u] + (pv - pu).norm();
-            if done[v] || g >= dist[v] || g + (pv - anchor).norm() > bound + 1e-9 {
+            if done[v] || g >= dist[v] || g + (pv - anchor).norm() > bound {
                 continue;
             }
-            if tangent(pv, pu, au) && tangent(pu, pv, av) && clear(pu, pv) {
+            if tangent(pv, pu, au) && tangent(pu, pv, av) && clear(pu, pv, SHRINK) {
                 dist[v] = g;
                 heap.push(Reverse(((g + (pv - anchor).norm()).to_bits(), v)));
             }
