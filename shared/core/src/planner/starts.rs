@@ -157,12 +157,15 @@ pub(super) fn along(path: &[Vec2], n: usize) -> Vec<Vec2> {
         .collect()
 }
 
-/// The distance from `p` to the box `|x| <= a, |y| <= b` of `e` in its frame (0 inside): a
-/// lower bound on the distance to the ellipse, which the box contains.
-fn box_distance(e: &Ellipse, p: Vec2) -> f64 {
+/// True when `p` lies outside the box `|x| <= a, |y| <= b` of `e` (in its frame), at least
+/// `d + 1e-9` from it: the box contains the ellipse, so the signed distance from `p` to the
+/// ellipse is then at least `d` (1e-9 m covers the rounding of either distance). Inside the
+/// box it is false: the signed distance may be negative there.
+fn box_clears(e: &Ellipse, p: Vec2, d: f64) -> bool {
     let q = e.to_local(p);
     let (a, b) = e.semi_axes();
-    Vec2::new((q.x.abs() - a).max(0.0), (q.y.abs() - b).max(0.0)).norm()
+    let gap = Vec2::new((q.x.abs() - a).max(0.0), (q.y.abs() - b).max(0.0)).norm();
+    gap > 0.0 && gap >= d + 1e-9
 }
 
 /// A distance grid over the box around the anchor and the target: the signed distance from
@@ -208,12 +211,9 @@ impl Grid {
             for e in &cfg.obstacles {
                 // The centre distance less the bounding radius is a lower bound on the signed
                 // distance: an ellipse whose bound is not below `d` cannot lower it. So is the
-                // distance to the ellipse's bounding box (in its frame), tighter for a long
-                // ellipse (with 1e-9 m for the rounding of either distance); both skip only what
-                // cannot change `d`.
-                if (p - e.center()).norm() - e.bounding_radius() < d
-                    && box_distance(e, p) < d + 1e-9
-                {
+                // distance to the ellipse's bounding box from outside it ([`box_clears`]),
+                // tighter for a long ellipse; both skip only what cannot change `d`.
+                if (p - e.center()).norm() - e.bounding_radius() < d && !box_clears(e, p, d) {
                     d = d.min(e.signed_distance(p));
                 }
             }
