@@ -42,9 +42,40 @@ struct Cli {
     #[arg(long)]
     eager_rows: bool,
     /// Print one line per replan to stderr: seed, time, the count that answered, and per
-    /// count solved the time, the starts and the SQP iterations.
+    /// count solved the time, the starts and the SQP iterations (and whether a necessary
+    /// condition defers it: the replan solves it only if no count reaches the target).
     #[arg(long)]
     detail: bool,
+    /// Write every replan's `PlanResult` (the replan of 3.53 with the mapped obstacles, solved
+    /// once more after the timing) to this file, one JSON line per replan with the
+    /// configuration's bits, to compare the planner's answers before and after a change.
+    #[arg(long)]
+    results: Option<std::path::PathBuf>,
+}
+
+/// One line of `--results`: the seed, the chain length and the replan's result, with the
+/// configuration's and the cost's bits so that equal lines mean bit-identical results.
+fn result_line(
+    nd: usize,
+    seed: u64,
+    cfg: &stem_core::planner::PlannerConfig,
+    q: &PlanQuery,
+) -> String {
+    let c = stem_core::sim::with_mapped(cfg, &q.mapped);
+    let r = stem_core::planner::plan_replan(&c, &q.current, q.target);
+    let bits: Vec<String> = r
+        .configuration
+        .iter()
+        .map(|p| format!("{:016x}:{:016x}", p.x.to_bits(), p.y.to_bits()))
+        .collect();
+    serde_json::json!({
+        "nd": nd,
+        "seed": seed,
+        "result": r,
+        "bits": bits,
+        "cost_bits": format!("{:016x}", r.cost.to_bits()),
+    })
+    .to_string()
 }
 
 /// Every count `NF = 1..=Nd` of `q` solved alone: its time, starts and SQP iterations.
@@ -58,13 +89,23 @@ fn per_count(cfg: &stem_core::planner::PlannerConfig, q: &PlanQuery) -> String {
             free,
         };
         let t0 = Instant::now();
+        let cannot = stem_core::planner::leader_cannot_reach(&c, &req)
+            || stem_core::planner::one_bend_cannot_reach(&c, &req)
+            || stem_core::planner::chain_too_short(&c, &req);
+        let test_ms = t0.elapsed().as_secs_f64() * 1e3;
+        let t0 = Instant::now();
         let (r, reports) = stem_core::planner::plan_with_report(&c, &req);
         let ms = t0.elapsed().as_secs_f64() * 1e3;
         let iters: usize = reports.iter().map(|r| r.iterations).sum();
         let pinned = reports.iter().filter(|r| r.pinned).count();
         out.push(format!(
-            "[{free}: {ms:.1} ms, {} starts ({pinned} pinned), {iters} SQP iterations{}]",
+            "[{free}: {ms:.1} ms, {} starts ({pinned} pinned), {iters} SQP iterations{}{}]",
             reports.len(),
+            if cannot {
+                format!(", cannot reach ({test_ms:.2} ms test): deferred")
+            } else {
+                String::new()
+            },
             if r.solved_on_target() {
                 ", on target"
             } else {
@@ -88,6 +129,7 @@ fn main() -> std::process::ExitCode {
         eprintln!("replan: --seeds must be A..B, got {}", cli.seeds);
         return std::process::ExitCode::from(2);
     };
+    let mut results = Vec::new();
     println!(
         "{:>4} {:>8} {:>8} {:>9} {:>9} {:>9} {:>8}",
         "Nd", "replans", "mapped", "p50 ms", "p99 ms", "max ms", "solved"
@@ -161,6 +203,9 @@ fn main() -> std::process::ExitCode {
                     per_count(&cfg, &q)
                 );
             }
+            if cli.results.is_some() {
+                results.push(result_line(nd, seed, &cfg, &q));
+            }
             mapped_total += mapped.len();
             solved += usize::from(ans.solved);
         }
@@ -181,6 +226,14 @@ fn main() -> std::process::ExitCode {
             p.max,
             solved
         );
+    }
+    if let Some(path) = &cli.results {
+        let mut text = results.join("\n");
+        text.push('\n');
+        if let Err(e) = std::fs::write(path, text) {
+            eprintln!("replan: cannot write {}: {e}", path.display());
+            return std::process::ExitCode::FAILURE;
+        }
     }
     std::process::ExitCode::SUCCESS
 }
