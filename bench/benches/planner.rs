@@ -4,7 +4,7 @@
 
 use stem_bench::worlds::{folded_chain, lattice_world, thesis_world};
 use stem_core::Vec2;
-use stem_core::planner::{PlanRequest, PlannerConfig, plan};
+use stem_core::planner::{PlannerConfig, SolveRequest, plan};
 use stem_core::scenario::Params;
 
 fn main() {
@@ -22,7 +22,7 @@ fn thesis_cfg() -> PlannerConfig {
 #[divan::bench]
 fn thesis_target1_nd3(bencher: divan::Bencher) {
     let cfg = thesis_cfg();
-    let req = PlanRequest {
+    let req = SolveRequest {
         current: vec![v(3.0, 0.0), v(1.5, 0.0), v(0.5, 1.5)],
         target: v(11.5, 8.5),
         free: 3,
@@ -35,13 +35,13 @@ fn thesis_target2_nd3(bencher: divan::Bencher) {
     let cfg = thesis_cfg();
     let first = plan(
         &cfg,
-        &PlanRequest {
+        &SolveRequest {
             current: vec![v(3.0, 0.0), v(1.5, 0.0), v(0.5, 1.5)],
             target: v(11.5, 8.5),
             free: 3,
         },
     );
-    let req = PlanRequest {
+    let req = SolveRequest {
         current: first.configuration,
         target: v(14.0, 6.0),
         free: 3,
@@ -52,7 +52,7 @@ fn thesis_target2_nd3(bencher: divan::Bencher) {
 #[divan::bench]
 fn synthetic_nd5(bencher: divan::Bencher) {
     let cfg = PlannerConfig::new(&Params::default(), Vec2::zeros(), lattice_world(28.0));
-    let req = PlanRequest {
+    let req = SolveRequest {
         current: folded_chain(5),
         target: v(24.5, 21.0),
         free: 5,
@@ -63,7 +63,7 @@ fn synthetic_nd5(bencher: divan::Bencher) {
 #[divan::bench]
 fn synthetic_nd10(bencher: divan::Bencher) {
     let cfg = PlannerConfig::new(&Params::default(), Vec2::zeros(), lattice_world(49.0));
-    let req = PlanRequest {
+    let req = SolveRequest {
         current: folded_chain(10),
         target: v(42.0, 38.5),
         free: 10,

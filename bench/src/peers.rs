@@ -11,7 +11,7 @@ use stem_core::Vec2;
 use stem_core::geometry::{ConvexPolygon, Ellipse};
 use stem_core::model::DroneState;
 use stem_core::mpc::{ConicProgram, Mpc, MpcInput, MpcOutcome};
-use stem_core::planner::{PlanRequest, PlannerConfig, configuration_cost, plan, starts_for};
+use stem_core::planner::{PlannerConfig, SolveRequest, configuration_cost, plan, starts_for};
 use stem_core::scenario::Scenario;
 use stem_core::sim::{NoClock, Stack};
 
@@ -118,10 +118,10 @@ pub fn mpc_case(scenario: &Scenario, min_tick: u64) -> Option<MpcCase> {
 }
 
 /// The planner problem of a scenario's first target from its initial chain.
-pub fn planner_case(scenario: &Scenario) -> Option<(PlannerConfig, PlanRequest)> {
+pub fn planner_case(scenario: &Scenario) -> Option<(PlannerConfig, SolveRequest)> {
     let cfg = PlannerConfig::from_scenario(scenario);
     let target = *scenario.targets.first()?;
-    let req = PlanRequest {
+    let req = SolveRequest {
         current: scenario.initial.clone(),
         target,
         free: scenario.nd(),

@@ -6,8 +6,8 @@ use rand::{Rng, SeedableRng};
 use stem_bench::worlds::{folded_chain, lattice_world, thesis_world};
 use stem_core::Vec2;
 use stem_core::planner::{
-    ALL_STARTS, FALLBACK_STARTS, PRIMARY_STARTS, PlanRequest, PlanResult, PlannerConfig, StartKind,
-    StartReport, plan, solve_from, starts_of,
+    ALL_STARTS, FALLBACK_STARTS, PRIMARY_STARTS, PlannerConfig, SolveRequest, SolveResult,
+    StartKind, StartReport, plan, solve_from, starts_of,
 };
 use stem_core::scenario::Params;
 
@@ -25,10 +25,10 @@ fn initial() -> Vec<Vec2> {
 }
 
 /// The plan to (11.5, 8.5) from the initial chain (section 4.1's first target).
-fn first_solution() -> PlanResult {
+fn first_solution() -> SolveResult {
     plan(
         &thesis_cfg(),
-        &PlanRequest {
+        &SolveRequest {
             current: initial(),
             target: v(11.5, 8.5),
             free: 3,
@@ -93,7 +93,7 @@ fn start_study() {
                 continue;
             }
             problems += 1;
-            let req = PlanRequest {
+            let req = SolveRequest {
                 current: current.clone(),
                 target: t,
                 free: nd,

@@ -721,7 +721,7 @@ fn oracle(scenario: &Scenario, summary: &Summary, ticks: &Path) -> Vec<bool> {
             };
             stem_core::sim::answer(
                 &cfg,
-                &stem_core::supervisor::PlanQuery {
+                &stem_core::supervisor::PlanRequest {
                     current,
                     target,
                     replan: i > 0,

@@ -3,7 +3,7 @@
 //! section 4.2 are off the planned paths, or across them, as intended.
 
 use stem_core::Vec2;
-use stem_core::planner::{PlanRequest, PlannerConfig, plan};
+use stem_core::planner::{PlannerConfig, SolveRequest, plan};
 use stem_core::scenario::{Obstacle, Scenario};
 
 fn load(name: &str) -> Scenario {
@@ -21,7 +21,7 @@ fn phases(s: &Scenario) -> Vec<(Vec<Vec2>, Vec<Vec2>)> {
     let mut current = s.initial.clone();
     let mut out = Vec::new();
     for target in &s.targets {
-        let req = PlanRequest {
+        let req = SolveRequest {
             current: current.clone(),
             target: *target,
             free: s.nd(),

@@ -19,7 +19,7 @@ use stem_core::Vec2;
 use stem_core::lidar::{GROUND_STATION_SENSOR, Lidar};
 use stem_core::map::{Chain, MAX_MAPPED, MapConfig, SeenMap, ellipse_row};
 use stem_core::sim::{Percentiles, answer, collect_hits, planner_config};
-use stem_core::supervisor::PlanQuery;
+use stem_core::supervisor::PlanRequest;
 use stem_core::sweep::generate;
 
 #[derive(Parser, Debug)]
@@ -46,7 +46,7 @@ struct Cli {
     /// condition defers it: the replan solves it only if no count reaches the target).
     #[arg(long)]
     detail: bool,
-    /// Write every replan's `PlanResult` (the replan of 3.53 with the mapped obstacles, solved
+    /// Write every replan's `SolveResult` (the replan of 3.53 with the mapped obstacles, solved
     /// once more after the timing) to this file, one JSON line per replan with the
     /// configuration's bits, to compare the planner's answers before and after a change.
     #[arg(long)]
@@ -59,7 +59,7 @@ fn result_line(
     nd: usize,
     seed: u64,
     cfg: &stem_core::planner::PlannerConfig,
-    q: &PlanQuery,
+    q: &PlanRequest,
 ) -> String {
     let c = stem_core::sim::with_mapped(cfg, &q.mapped);
     let r = stem_core::planner::plan_replan(&c, &q.current, q.target);
@@ -79,11 +79,11 @@ fn result_line(
 }
 
 /// Every count `NF = 1..=Nd` of `q` solved alone: its time, starts and SQP iterations.
-fn per_count(cfg: &stem_core::planner::PlannerConfig, q: &PlanQuery) -> String {
+fn per_count(cfg: &stem_core::planner::PlannerConfig, q: &PlanRequest) -> String {
     let c = stem_core::sim::with_mapped(cfg, &q.mapped);
     let mut out = Vec::new();
     for free in 1..=q.current.len() {
-        let req = stem_core::planner::PlanRequest {
+        let req = stem_core::planner::SolveRequest {
             current: q.current.clone(),
             target: q.target,
             free,
@@ -184,7 +184,7 @@ fn main() -> std::process::ExitCode {
             }
             let mut cfg = planner_config(&sc);
             cfg.lazy_rows = !cli.eager_rows;
-            let q = PlanQuery {
+            let q = PlanRequest {
                 current: chain,
                 target,
                 replan: true,

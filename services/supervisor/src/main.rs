@@ -12,7 +12,7 @@ use stem_core::Vec2;
 use stem_core::model::DroneState;
 use stem_core::sim::collect_hits;
 use stem_core::supervisor::{
-    Observation, Outcome, PlanAnswer, PlanQuery, Supervisor, SupervisorConfig,
+    Observation, Outcome, PlanRequest, PlanResponse, Supervisor, SupervisorConfig,
 };
 use stem_msgs::{DirectiveMsg, FLAG_ABORTED, ScanMsg, StateMsg, topic};
 use stem_runtime::stage::{ScanSet, drain_scans};
@@ -113,7 +113,7 @@ impl stem_runtime::Stage for Mission<'_> {
         let mut planner_ns = 0u64;
         let mut failure: Option<RuntimeError> = None;
         let (planner, bus, budget) = (&mut self.planner, self.bus, self.budget);
-        let mut ask = |q: &PlanQuery| {
+        let mut ask = |q: &PlanRequest| {
             let a = now_ns();
             let answer = match ask_planner(planner, bus, budget, tick, q) {
                 Ok(a) => a,
@@ -160,8 +160,8 @@ impl stem_runtime::Stage for Mission<'_> {
 }
 
 /// A query the planner did not answer: not solved, the chain where it is.
-fn unanswered(q: &PlanQuery, message: String) -> PlanAnswer {
-    PlanAnswer {
+fn unanswered(q: &PlanRequest, message: String) -> PlanResponse {
+    PlanResponse {
         solved: false,
         configuration: q.current.clone(),
         free: 0,
@@ -178,8 +178,8 @@ fn ask_planner(
     bus: &Bus,
     budget: Option<Duration>,
     tick: u64,
-    q: &PlanQuery,
-) -> Result<Option<PlanAnswer>> {
+    q: &PlanRequest,
+) -> Result<Option<PlanResponse>> {
     match budget {
         Some(wait) => planner.poll(tick, q, wait, Duration::from_secs(5)),
         None => planner
@@ -218,7 +218,7 @@ fn solve_offline(
     sup: &mut Supervisor,
     initial: &[Vec2],
 ) -> Result<Offline> {
-    let Some(q) = sup.offline_query(initial) else {
+    let Some(q) = sup.offline_request(initial) else {
         return Ok(Offline::NotNeeded);
     };
     let waiting = std::time::Instant::now();
@@ -251,7 +251,7 @@ fn solve_offline(
 enum Offline {
     /// Solved, in this many ms.
     Solved(f64),
-    /// The mission asks none ([`Supervisor::offline_query`]).
+    /// The mission asks none ([`Supervisor::offline_request`]).
     NotNeeded,
     /// Stopped (SIGTERM) while waiting.
     Stopped,

@@ -125,9 +125,10 @@ impl PlannerConfig {
     }
 }
 
-/// A planning request.
+/// One solve of the offline problem with `free` free drones (a
+/// [`crate::supervisor::PlanRequest`] is served by one or several).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PlanRequest {
+pub struct SolveRequest {
     /// Current drone positions, leader first (drone 1 .. Nd).
     #[serde(with = "vec2_list")]
     pub current: Vec<Vec2>,
@@ -144,7 +145,7 @@ pub enum PlanStatus {
     /// The SQP stopped because no step improves the merit (small step or predicted decrease,
     /// or a trust region below 1e-9 m) and the configuration satisfies every constraint by
     /// exact geometry ([`violations`], 1e-6). Whether the leader is on the target is
-    /// [`PlanResult::reached`].
+    /// [`SolveResult::reached`].
     Solved,
     /// No admissible configuration was found or none can exist; each [`Violation`] names a
     /// violated constraint or the reason, shown as e.g. `tether 2 length 8.700 > 8`,
@@ -178,9 +179,9 @@ impl std::fmt::Display for PlanStatus {
     }
 }
 
-/// Result of a plan.
+/// The result of one solve.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PlanResult {
+pub struct SolveResult {
     /// Outcome.
     pub status: PlanStatus,
     /// `C*`, leader first, all `Nd` drones; held drones are copied bit for bit from the
@@ -202,7 +203,7 @@ pub struct PlanResult {
     pub reached: bool,
 }
 
-impl PlanResult {
+impl SolveResult {
     /// True when the status is `Solved` and the leader is on the target.
     pub fn solved_on_target(&self) -> bool {
         self.status == PlanStatus::Solved && self.reached
@@ -479,12 +480,15 @@ pub fn violations(cfg: &PlannerConfig, configuration: &[Vec2], free: usize) -> V
 /// penalty form of `C*_1 = P_target` (3.1) and its optimum may leave the leader off). Among the
 /// configurations that pass the exact check it returns one with the leader on the target if
 /// any, the lowest cost first. Pure and deterministic.
-pub fn plan(cfg: &PlannerConfig, req: &PlanRequest) -> PlanResult {
+pub fn plan(cfg: &PlannerConfig, req: &SolveRequest) -> SolveResult {
     plan_with_report(cfg, req).0
 }
 
 /// [`plan`], also returning one [`StartReport`] per start solved.
-pub fn plan_with_report(cfg: &PlannerConfig, req: &PlanRequest) -> (PlanResult, Vec<StartReport>) {
+pub fn plan_with_report(
+    cfg: &PlannerConfig,
+    req: &SolveRequest,
+) -> (SolveResult, Vec<StartReport>) {
     if let Some(reasons) = reject(cfg, req) {
         return (rejected(cfg, req, reasons), Vec::new());
     }
@@ -492,7 +496,7 @@ pub fn plan_with_report(cfg: &PlannerConfig, req: &PlanRequest) -> (PlanResult, 
 }
 
 /// [`plan_with_report`] of a request that [`reject`] lets through.
-fn solve_request(cfg: &PlannerConfig, req: &PlanRequest) -> (PlanResult, Vec<StartReport>) {
+fn solve_request(cfg: &PlannerConfig, req: &SolveRequest) -> (SolveResult, Vec<StartReport>) {
     let problem = Problem::new(cfg, req, false);
     let current = &req.current[..req.free];
     let mut all = PRIMARY_STARTS.to_vec();
@@ -548,7 +552,7 @@ fn solve_request(cfg: &PlannerConfig, req: &PlanRequest) -> (PlanResult, Vec<Sta
 
 /// One local SQP solve of `req` from `start` (the free drones' initial guesses, leader
 /// first, `req.free` of them), without the multi-start. For studies of the starts.
-pub fn solve_from(cfg: &PlannerConfig, req: &PlanRequest, start: &[Vec2]) -> StartReport {
+pub fn solve_from(cfg: &PlannerConfig, req: &SolveRequest, start: &[Vec2]) -> StartReport {
     if let Some(reasons) = reject(cfg, req) {
         let r = rejected(cfg, req, reasons);
         return StartReport {
@@ -574,7 +578,7 @@ pub fn solve_from(cfg: &PlannerConfig, req: &PlanRequest, start: &[Vec2]) -> Sta
 
 /// The initial guesses [`plan`] may solve for `req` (primary, then fallback), each with all
 /// `Nd` drones (held ones copied). Empty when the request is rejected before solving.
-pub fn starts_for(cfg: &PlannerConfig, req: &PlanRequest) -> Vec<(StartKind, Vec<Vec2>)> {
+pub fn starts_for(cfg: &PlannerConfig, req: &SolveRequest) -> Vec<(StartKind, Vec<Vec2>)> {
     let mut all = PRIMARY_STARTS.to_vec();
     all.extend(FALLBACK_STARTS);
     starts_of(cfg, req, &all)
@@ -586,7 +590,7 @@ pub fn starts_for(cfg: &PlannerConfig, req: &PlanRequest) -> Vec<(StartKind, Vec
 /// rejected before solving.
 pub fn starts_of(
     cfg: &PlannerConfig,
-    req: &PlanRequest,
+    req: &SolveRequest,
     kinds: &[StartKind],
 ) -> Vec<(StartKind, Vec<Vec2>)> {
     if reject(cfg, req).is_some() {
@@ -609,12 +613,12 @@ pub fn starts_of(
 /// [`one_bend_cannot_reach`], [`chain_too_short`])
 /// is solved only if no count puts the leader on the target, for the fallback: the result is
 /// the same as solving every count in order, without the cost of a solve that cannot succeed.
-pub fn plan_replan(cfg: &PlannerConfig, current: &[Vec2], target: Vec2) -> PlanResult {
+pub fn plan_replan(cfg: &PlannerConfig, current: &[Vec2], target: Vec2) -> SolveResult {
     let nd = current.len();
-    let mut results: Vec<PlanResult> = Vec::new();
+    let mut results: Vec<SolveResult> = Vec::new();
     let mut deferred = Vec::new();
     for free in 1..=nd.max(1) {
-        let req = PlanRequest {
+        let req = SolveRequest {
             current: current.to_vec(),
             target,
             free,
@@ -639,7 +643,7 @@ pub fn plan_replan(cfg: &PlannerConfig, current: &[Vec2], target: Vec2) -> PlanR
     // order (ties in cost go to the lower count), the last one `NF = Nd`.
     results.extend(deferred.iter().map(|req| plan(cfg, req)));
     results.sort_by_key(|r| r.free);
-    let mut best: Option<&PlanResult> = None;
+    let mut best: Option<&SolveResult> = None;
     for r in &results {
         if !matches!(r.status, PlanStatus::Infeasible { .. })
             && best.is_none_or(|b| r.cost < b.cost)
@@ -651,7 +655,7 @@ pub fn plan_replan(cfg: &PlannerConfig, current: &[Vec2], target: Vec2) -> PlanR
         Some(r) => r.clone(),
         None => rejected(
             cfg,
-            &PlanRequest {
+            &SolveRequest {
                 current: current.to_vec(),
                 target,
                 free: 0,
@@ -701,15 +705,15 @@ pub fn with_mapped<'a>(
 /// Answers a supervisor's query with the planner (the first problem, or replanning).
 pub fn answer(
     cfg: &PlannerConfig,
-    q: &crate::supervisor::PlanQuery,
-) -> crate::supervisor::PlanAnswer {
+    q: &crate::supervisor::PlanRequest,
+) -> crate::supervisor::PlanResponse {
     let cfg = &*with_mapped(cfg, &q.mapped);
     let result = if q.replan {
         plan_replan(cfg, &q.current, q.target)
     } else {
         plan(
             cfg,
-            &PlanRequest {
+            &SolveRequest {
                 current: q.current.clone(),
                 target: q.target,
                 free: q.current.len(),
@@ -717,7 +721,7 @@ pub fn answer(
         )
     };
     let solved = result.solved_on_target();
-    crate::supervisor::PlanAnswer {
+    crate::supervisor::PlanResponse {
         solved,
         configuration: result.configuration.clone(),
         free: result.free,
@@ -741,7 +745,7 @@ pub fn answer(
 /// method is one file implementing this and one `method` value (`scenario::PlannerMethod`).
 pub trait Planner: Send {
     /// The answer to one query (its mapped obstacles join the known ones).
-    fn answer(&self, q: &crate::supervisor::PlanQuery) -> crate::supervisor::PlanAnswer;
+    fn answer(&self, q: &crate::supervisor::PlanRequest) -> crate::supervisor::PlanResponse;
 }
 
 /// The thesis's planner (3.2-3.13, 3.53): [`plan`] and [`plan_replan`] with a configuration.
@@ -752,7 +756,7 @@ pub struct ThesisPlanner {
 }
 
 impl Planner for ThesisPlanner {
-    fn answer(&self, q: &crate::supervisor::PlanQuery) -> crate::supervisor::PlanAnswer {
+    fn answer(&self, q: &crate::supervisor::PlanRequest) -> crate::supervisor::PlanResponse {
         answer(&self.cfg, q)
     }
 }

@@ -16,7 +16,7 @@ use crate::planner::Planner;
 use crate::plant::{Audit, Plant, PolygonAudit, PolygonCheck, SafetySummary, StateNoise, Substep};
 use crate::scenario::Scenario;
 use crate::supervisor::{
-    Directive, Observation, Outcome, PhaseRecord, PlanQuery, Supervisor, SupervisorConfig,
+    Directive, Observation, Outcome, PhaseRecord, PlanRequest, Supervisor, SupervisorConfig,
 };
 use crate::tethered::PlantSummary;
 use serde::{Deserialize, Serialize};
@@ -578,7 +578,7 @@ impl Stack {
         // The first problem is offline (3.3): solved from the initial configuration before
         // tick 0, outside the tick's time.
         let initial: Vec<Vec2> = truth.iter().map(|s| s.p).collect();
-        if let Some(q) = self.supervisor.offline_query(&initial) {
+        if let Some(q) = self.supervisor.offline_request(&initial) {
             let a = clock.now_ns();
             let ans = self.planner.answer(&q);
             self.planner_times
@@ -635,7 +635,7 @@ impl Stack {
         };
         let mut planner_ns = 0u64;
         let planner = &*self.planner;
-        let mut ask = |q: &PlanQuery| {
+        let mut ask = |q: &PlanRequest| {
             let a = clock.now_ns();
             let ans = planner.answer(q);
             planner_ns += clock.now_ns().saturating_sub(a);

@@ -2,7 +2,7 @@
 //! check (3.37-3.42), replanning and the follow/backtrack strategies (3.5), termination.
 //!
 //! The supervisor never calls the planner itself: it asks through a callback
-//! (`&mut dyn FnMut(&PlanQuery) -> PlanAnswer`), which the in-process loop answers by calling
+//! (`&mut dyn FnMut(&PlanRequest) -> PlanResponse`), which the in-process loop answers by calling
 //! the planner directly and the process graph by a request to the planner process.
 
 use crate::Vec2;
@@ -16,9 +16,11 @@ use crate::steer::{Disc, SteerConfig, SteerGrid, clear_of_discs};
 use crate::strategy::{self, Move, Strategy};
 use serde::{Deserialize, Serialize};
 
-/// A request to the planner.
+/// The supervisor's call to the planner: the first plan or a replan, answered by a
+/// [`PlanResponse`] (on the wire `stem::PlanRequestMsg` and `stem::PlanResponseMsg`). The
+/// planner serves it with one or several solves ([`crate::planner::SolveRequest`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PlanQuery {
+pub struct PlanRequest {
     /// Current drone positions, leader first.
     pub current: Vec<Vec2>,
     /// Leader target.
@@ -32,9 +34,9 @@ pub struct PlanQuery {
     pub mapped: Vec<[f64; 5]>,
 }
 
-/// The planner's answer.
+/// The planner's response to a [`PlanRequest`].
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct PlanAnswer {
+pub struct PlanResponse {
     /// An admissible configuration with the leader on the target was found.
     pub solved: bool,
     /// The configuration C*, leader first (meaningful when `solved`).
@@ -359,9 +361,9 @@ pub struct Supervisor {
     phases: Vec<PhaseRecord>,
     outcome: Option<Outcome>,
     last_goals: Vec<Vec2>,
-    /// The answer to the first problem, solved before tick 0 ([`Supervisor::offline_query`]).
+    /// The answer to the first problem, solved before tick 0 ([`Supervisor::offline_request`]).
     #[serde(default)]
-    offline: Option<PlanAnswer>,
+    offline: Option<PlanResponse>,
     /// What the LiDARs have seen (`OnUnknown::Replan`); in the checkpoint as its readings.
     #[serde(skip)]
     map: Option<SeenMap>,
@@ -393,9 +395,9 @@ pub struct Supervisor {
 /// and the first answer when the second query (without the map) is the one waited for.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 struct Pending {
-    query: PlanQuery,
+    query: PlanRequest,
     hold: Vec<Vec2>,
-    answer: Option<PlanAnswer>,
+    answer: Option<PlanResponse>,
 }
 
 /// The progress of one phase (with a map): the least sum of the drones' distances to C* and
@@ -469,13 +471,13 @@ impl Supervisor {
     /// chain's initial configuration `initial`: `Some` until the mission has started or the
     /// answer is in. The answer goes to [`Supervisor::set_offline`]; tick 0 then uses it and
     /// does not call the planner, so the control loop never waits for the offline planner.
-    pub fn offline_query(&self, initial: &[Vec2]) -> Option<PlanQuery> {
+    pub fn offline_request(&self, initial: &[Vec2]) -> Option<PlanRequest> {
         let target = *self.cfg.targets.first()?;
         let fresh = matches!(self.task, Task::Plan)
             && self.mission_index == 0
             && self.phases.is_empty()
             && self.offline.is_none();
-        fresh.then(|| PlanQuery {
+        fresh.then(|| PlanRequest {
             current: initial.to_vec(),
             target,
             replan: self.map.is_some(),
@@ -483,8 +485,8 @@ impl Supervisor {
         })
     }
 
-    /// The planner's answer to [`Supervisor::offline_query`].
-    pub fn set_offline(&mut self, answer: PlanAnswer) {
+    /// The planner's answer to [`Supervisor::offline_request`].
+    pub fn set_offline(&mut self, answer: PlanResponse) {
         self.offline = Some(answer);
     }
 
@@ -543,9 +545,9 @@ impl Supervisor {
     pub fn step(
         &mut self,
         obs: &Observation<'_>,
-        planner: &mut dyn FnMut(&PlanQuery) -> PlanAnswer,
+        planner: &mut dyn FnMut(&PlanRequest) -> PlanResponse,
     ) -> Directive {
-        self.step_async(obs, &mut |q: &PlanQuery| Some(planner(q)))
+        self.step_async(obs, &mut |q: &PlanRequest| Some(planner(q)))
     }
 
     /// One tick with a planner that may not have answered yet (the process graph in real
@@ -556,7 +558,7 @@ impl Supervisor {
     pub fn step_async(
         &mut self,
         obs: &Observation<'_>,
-        planner: &mut dyn FnMut(&PlanQuery) -> Option<PlanAnswer>,
+        planner: &mut dyn FnMut(&PlanRequest) -> Option<PlanResponse>,
     ) -> Directive {
         let positions: Vec<Vec2> = obs.states.iter().map(|s| s.p).collect();
         if let Some(map) = &mut self.map {
@@ -691,7 +693,7 @@ impl Supervisor {
         &mut self,
         obs: &Observation<'_>,
         pos: &[Vec2],
-        planner: &mut dyn FnMut(&PlanQuery) -> Option<PlanAnswer>,
+        planner: &mut dyn FnMut(&PlanRequest) -> Option<PlanResponse>,
     ) -> Option<Vec<Vec2>> {
         let p = self.cfg.params.clone();
         let mut task = std::mem::replace(&mut self.task, Task::Taken);

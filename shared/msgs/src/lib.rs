@@ -23,7 +23,7 @@ use stem_core::lidar::Scan;
 use stem_core::model::DroneState;
 use stem_core::mpc::{MpcOutcome, MpcStats, Prediction};
 use stem_core::strategy::Strategy;
-use stem_core::supervisor::{Directive, Outcome, Phase, PlanAnswer, PlanQuery};
+use stem_core::supervisor::{Directive, Outcome, Phase, PlanRequest, PlanResponse};
 
 pub mod bindings;
 
@@ -1113,8 +1113,8 @@ impl Default for PlanRequestMsg {
 }
 
 impl PlanRequestMsg {
-    /// Fills from a query.
-    pub fn set(&mut self, q: &PlanQuery) -> Result<(), MsgError> {
+    /// Fills from a request.
+    pub fn set(&mut self, q: &PlanRequest) -> Result<(), MsgError> {
         check("drones", q.current.len(), MAX_DRONES)?;
         self.nd = q.current.len() as u32;
         self.replan = u32::from(q.replan);
@@ -1130,9 +1130,9 @@ impl PlanRequestMsg {
         Ok(())
     }
 
-    /// The query.
-    pub fn query(&self) -> PlanQuery {
-        PlanQuery {
+    /// The request.
+    pub fn request(&self) -> PlanRequest {
+        PlanRequest {
             current: self.current[..(self.nd as usize).min(MAX_DRONES)]
                 .iter()
                 .map(|a| v2(*a))
@@ -1184,8 +1184,8 @@ impl Default for PlanResponseMsg {
 }
 
 impl PlanResponseMsg {
-    /// Fills from an answer.
-    pub fn set(&mut self, a: &PlanAnswer) -> Result<(), MsgError> {
+    /// Fills from a response.
+    pub fn set(&mut self, a: &PlanResponse) -> Result<(), MsgError> {
         check("drones", a.configuration.len(), MAX_DRONES)?;
         self.nd = a.configuration.len() as u32;
         self.solved = u32::from(a.solved);
@@ -1197,9 +1197,9 @@ impl PlanResponseMsg {
         Ok(())
     }
 
-    /// The answer.
-    pub fn answer(&self) -> PlanAnswer {
-        PlanAnswer {
+    /// The response.
+    pub fn response(&self) -> PlanResponse {
+        PlanResponse {
             solved: self.solved != 0,
             configuration: self.configuration[..(self.nd as usize).min(MAX_DRONES)]
                 .iter()

@@ -1229,7 +1229,7 @@ pub struct PlanClient {
 
 /// A request sent by [`PlanClient::poll`] and not answered yet.
 struct Outstanding {
-    query: stem_core::supervisor::PlanQuery,
+    query: stem_core::supervisor::PlanRequest,
     id: u64,
     pending: PendingPlan,
     sent: std::time::Instant,
@@ -1244,7 +1244,7 @@ impl PlanClient {
     fn send(
         &mut self,
         tick: u64,
-        query: &stem_core::supervisor::PlanQuery,
+        query: &stem_core::supervisor::PlanRequest,
     ) -> Result<(u64, PendingPlan)> {
         let id = self.next_id;
         self.next_id += 1;
@@ -1275,10 +1275,10 @@ impl PlanClient {
     pub fn poll(
         &mut self,
         tick: u64,
-        query: &stem_core::supervisor::PlanQuery,
+        query: &stem_core::supervisor::PlanRequest,
         wait: Duration,
         resend: Duration,
-    ) -> Result<Option<stem_core::supervisor::PlanAnswer>> {
+    ) -> Result<Option<stem_core::supervisor::PlanResponse>> {
         let start = std::time::Instant::now();
         let keep = self.outstanding.as_ref().is_some_and(|o| {
             o.query == *query && o.sent.elapsed() < resend && o.pending.is_connected()
@@ -1300,7 +1300,7 @@ impl PlanClient {
                     .map_err(|e| RuntimeError::ipc("plan response", e))?
                 {
                     if r.payload().id == o.id {
-                        let answer = r.payload().answer();
+                        let answer = r.payload().response();
                         self.outstanding = None;
                         return Ok(Some(answer));
                     }
@@ -1322,11 +1322,11 @@ impl PlanClient {
     pub fn ask(
         &mut self,
         tick: u64,
-        query: &stem_core::supervisor::PlanQuery,
+        query: &stem_core::supervisor::PlanRequest,
         poll: Duration,
         resend: Duration,
         alive: &mut dyn FnMut() -> bool,
-    ) -> Result<Option<stem_core::supervisor::PlanAnswer>> {
+    ) -> Result<Option<stem_core::supervisor::PlanResponse>> {
         loop {
             let (id, pending) = self.send(tick, query)?;
             let sent = std::time::Instant::now();
@@ -1338,7 +1338,7 @@ impl PlanClient {
                 {
                     if r.payload().id == id {
                         self.lost_announced = false;
-                        return Ok(Some(r.payload().answer()));
+                        return Ok(Some(r.payload().response()));
                     }
                 }
                 // No server holds the request any more (the planner died with it, or none
@@ -1351,7 +1351,7 @@ impl PlanClient {
                     {
                         if r.payload().id == id {
                             self.lost_announced = false;
-                            return Ok(Some(r.payload().answer()));
+                            return Ok(Some(r.payload().response()));
                         }
                     }
                     lost = true;
@@ -1397,14 +1397,14 @@ impl PlanServer {
         &self,
         solve: &mut dyn FnMut(
             u64,
-            &stem_core::supervisor::PlanQuery,
-        ) -> stem_core::supervisor::PlanAnswer,
+            &stem_core::supervisor::PlanRequest,
+        ) -> stem_core::supervisor::PlanResponse,
     ) -> Result<usize> {
         let mut failed = None;
         let n = self.serve_raw(&mut |req| {
             let t0 = now_ns();
             let tick = req.header.tick;
-            let answer = solve(tick, &req.query());
+            let answer = solve(tick, &req.request());
             let mut resp = PlanResponseMsg::default();
             if let Err(e) = resp.set(&answer) {
                 failed = Some(e.to_string());

@@ -9,7 +9,7 @@ use super::*;
 /// an obstacle moves by at most as much as its free end (1-Lipschitz), so if the segment from
 /// the target is nearer an obstacle than `sigma - target_tolerance - check_tolerance`, every
 /// segment from the disc around the target is nearer than `sigma - check_tolerance`.
-pub fn leader_cannot_reach(cfg: &PlannerConfig, req: &PlanRequest) -> bool {
+pub fn leader_cannot_reach(cfg: &PlannerConfig, req: &SolveRequest) -> bool {
     if req.free != 1 || req.current.len() < 2 {
         return false;
     }
@@ -22,7 +22,7 @@ pub fn leader_cannot_reach(cfg: &PlannerConfig, req: &PlanRequest) -> bool {
 
 /// Reasons that make the request unsolvable before any solve: malformed input, a target no
 /// admissible leader position within `target_tolerance` can reach, held constraints violated.
-pub(super) fn reject(cfg: &PlannerConfig, req: &PlanRequest) -> Option<Vec<Violation>> {
+pub(super) fn reject(cfg: &PlannerConfig, req: &SolveRequest) -> Option<Vec<Violation>> {
     let nd = req.current.len();
     if nd == 0 || nd > MAX_DRONES {
         return Some(vec![Violation::Drones {
@@ -92,14 +92,14 @@ pub(super) fn reject(cfg: &PlannerConfig, req: &PlanRequest) -> Option<Vec<Viola
 
 pub(super) fn rejected(
     cfg: &PlannerConfig,
-    req: &PlanRequest,
+    req: &SolveRequest,
     reasons: Vec<Violation>,
-) -> PlanResult {
+) -> SolveResult {
     let leader_error = req
         .current
         .first()
         .map_or(f64::INFINITY, |p| (p - req.target).norm());
-    PlanResult {
+    SolveResult {
         status: PlanStatus::Infeasible { violated: reasons },
         configuration: req.current.clone(),
         cost: configuration_cost(cfg, &req.current, req.target),
@@ -113,9 +113,9 @@ pub(super) fn rejected(
 
 pub(super) fn select(
     cfg: &PlannerConfig,
-    req: &PlanRequest,
+    req: &SolveRequest,
     reports: &[StartReport],
-) -> PlanResult {
+) -> SolveResult {
     let mut best: Option<&StartReport> = None;
     let on = |r: &StartReport| r.leader_error <= cfg.target_tolerance;
     for r in reports.iter().filter(|r| r.feasible) {
@@ -143,7 +143,7 @@ pub(super) fn select(
         } else {
             PlanStatus::Solved
         };
-        return PlanResult {
+        return SolveResult {
             status,
             configuration: b.configuration.clone(),
             cost: b.cost,
@@ -163,7 +163,7 @@ pub(super) fn select(
         }
     }
     match least {
-        Some((_, r)) => PlanResult {
+        Some((_, r)) => SolveResult {
             status: PlanStatus::Infeasible {
                 violated: violations(cfg, &r.configuration, req.free),
             },

@@ -39,7 +39,7 @@ const MARGIN: f64 = 1e-6;
 
 /// The longest chain, m, that count `req.free` can make from the leader to the anchor:
 /// `NF (tether_max + check_tolerance)`.
-pub(super) fn reach_bound(cfg: &PlannerConfig, req: &PlanRequest) -> f64 {
+pub(super) fn reach_bound(cfg: &PlannerConfig, req: &SolveRequest) -> f64 {
     req.free as f64 * (cfg.tether_max + cfg.check_tolerance)
 }
 
@@ -88,7 +88,7 @@ fn crosses(p: Vec2, q: Vec2, poly: &[Vec2], inset: f64) -> bool {
 /// True when no configuration of `req` with the leader on the target can pass the exact
 /// check because the count's tethers cannot span a path around the obstacles (module
 /// documentation). Only a test: it never changes what a solve returns.
-pub fn chain_too_short(cfg: &PlannerConfig, req: &PlanRequest) -> bool {
+pub fn chain_too_short(cfg: &PlannerConfig, req: &SolveRequest) -> bool {
     let nd = req.current.len();
     if req.free == 0 || req.free > nd {
         return false;
@@ -207,7 +207,7 @@ const MIN_HALF_SIDE: f64 = 1.0 / 128.0;
 /// than `h` (and 1e-9 m of rounding). The squares covering both discs' common box are split
 /// until each is ruled out; any cell that is not, once at [`MIN_HALF_SIDE`] or after
 /// [`MAX_CELLS`], or whose centre satisfies every bound, makes the test answer `false`.
-pub fn one_bend_cannot_reach(cfg: &PlannerConfig, req: &PlanRequest) -> bool {
+pub fn one_bend_cannot_reach(cfg: &PlannerConfig, req: &SolveRequest) -> bool {
     let nd = req.current.len();
     if req.free != 2 || nd < 2 {
         return false;
@@ -309,7 +309,7 @@ mod tests {
 
     /// A chain of three drones at the ground station's side of a wall across the straight
     /// route to a target 14 m away (two free drones reach 2 x 7.85 m).
-    fn walled(wall: bool) -> (PlannerConfig, PlanRequest) {
+    fn walled(wall: bool) -> (PlannerConfig, SolveRequest) {
         let mut cfg = PlannerConfig::new(&Params::default(), Vec2::zeros(), Vec::new());
         cfg.tether_max = 7.85;
         if wall {
@@ -317,7 +317,7 @@ mod tests {
                 .push(Ellipse::new(v(7.0, 0.0), 7.0, 0.5, PI / 2.0));
             cfg.obstacle_ids.push(1);
         }
-        let req = PlanRequest {
+        let req = SolveRequest {
             current: vec![v(-2.0, 7.0), v(-1.0, 5.0), v(0.0, 3.0)],
             target: v(14.0, 3.0),
             free: 2,
@@ -333,7 +333,7 @@ mod tests {
         // Sound: the solve it spares does not put the leader on the target.
         assert!(!plan(&cfg, &req).solved_on_target());
         // Three free drones go around it.
-        let three = PlanRequest { free: 3, ..req };
+        let three = SolveRequest { free: 3, ..req };
         assert!(!chain_too_short(&cfg, &three));
         assert!(plan(&cfg, &three).solved_on_target());
         let (open, req) = walled(false);
@@ -359,11 +359,11 @@ mod tests {
     /// many counts the tests rejected.
     fn check_counts(cfg: &PlannerConfig, current: &[Vec2], target: Vec2) -> usize {
         let nd = current.len();
-        let (mut best, mut last, mut answer): (Option<PlanResult>, _, Option<PlanResult>) =
+        let (mut best, mut last, mut answer): (Option<SolveResult>, _, Option<SolveResult>) =
             (None, None, None);
         let mut rejected = 0;
         for free in 1..=nd {
-            let req = PlanRequest {
+            let req = SolveRequest {
                 current: current.to_vec(),
                 target,
                 free,

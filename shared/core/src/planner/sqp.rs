@@ -249,7 +249,7 @@ pub(super) struct Local {
 impl<'a> Problem<'a> {
     /// The problem of `req` with drones `free+1..` held; with `pinned`, the leader too is
     /// held, on the target.
-    pub(super) fn new(cfg: &'a PlannerConfig, req: &PlanRequest, pinned: bool) -> Self {
+    pub(super) fn new(cfg: &'a PlannerConfig, req: &SolveRequest, pinned: bool) -> Self {
         let nd = req.current.len();
         let slots = req.free;
         let anchor = if slots < nd {
@@ -323,7 +323,7 @@ impl<'a> Problem<'a> {
             .to_vec()
     }
 
-    pub(super) fn full(&self, x: &[Vec2], req: &PlanRequest) -> Vec<Vec2> {
+    pub(super) fn full(&self, x: &[Vec2], req: &SolveRequest) -> Vec<Vec2> {
         let mut c: Vec<Vec2> = (0..self.slots).map(|s| self.slot_pos(x, s)).collect();
         c.extend_from_slice(&req.current[self.slots..]);
         c
@@ -843,7 +843,7 @@ impl<'a> Problem<'a> {
         }
     }
 
-    pub(super) fn report(&self, kind: StartKind, req: &PlanRequest, local: &Local) -> StartReport {
+    pub(super) fn report(&self, kind: StartKind, req: &SolveRequest, local: &Local) -> StartReport {
         let configuration = self.full(&local.x, req);
         let feasible = violations(self.cfg, &configuration, req.free).is_empty();
         StartReport {

@@ -88,7 +88,7 @@ fn assert_admissible(cfg: &PlannerConfig, c: &[Vec2]) {
     assert!(violations(cfg, c, c.len()).is_empty());
 }
 
-fn assert_on_target(cfg: &PlannerConfig, r: &PlanResult, target: Vec2) {
+fn assert_on_target(cfg: &PlannerConfig, r: &SolveResult, target: Vec2) {
     assert_eq!(r.status, PlanStatus::Solved, "{r:?}");
     assert!(r.reached, "{r:?}");
     let err = (r.configuration[0] - target).norm();
@@ -102,10 +102,10 @@ fn assert_on_target(cfg: &PlannerConfig, r: &PlanResult, target: Vec2) {
     assert!((cost - r.cost).abs() <= 1e-12 * cost.max(1.0));
 }
 
-fn first_solution() -> PlanResult {
+fn first_solution() -> SolveResult {
     plan(
         &thesis_cfg(),
-        &PlanRequest {
+        &SolveRequest {
             current: initial(),
             target: v(11.5, 8.5),
             free: 3,
@@ -132,7 +132,7 @@ fn lazy_rows_give_the_same_plans() {
     for (cfg, current, target) in cases {
         let mut eager = cfg.clone();
         eager.lazy_rows = false;
-        let req = PlanRequest {
+        let req = SolveRequest {
             current: current.clone(),
             target,
             free: current.len(),
@@ -163,7 +163,7 @@ fn thesis_known_target1_from_the_initial_chain() {
 fn a_local_solve_from_the_initial_chain_stops_short_of_target1() {
     // The multimodality the multi-start exists for (docs/planner.md).
     let cfg = thesis_cfg();
-    let req = PlanRequest {
+    let req = SolveRequest {
         current: initial(),
         target: v(11.5, 8.5),
         free: 3,
@@ -180,7 +180,7 @@ fn thesis_known_target2_from_the_first_solution() {
     let first = first_solution();
     let r = plan(
         &cfg,
-        &PlanRequest {
+        &SolveRequest {
             current: first.configuration.clone(),
             target: v(14.0, 6.0),
             free: 3,
@@ -200,7 +200,7 @@ fn section_4_2_target1() {
     let cfg = thesis_cfg();
     let r = plan(
         &cfg,
-        &PlanRequest {
+        &SolveRequest {
             current: initial_42(),
             target: v(1.0, 14.0),
             free: 3,
@@ -224,7 +224,7 @@ fn target_beyond_reach_is_infeasible() {
     let cfg = thesis_cfg();
     let r = plan(
         &cfg,
-        &PlanRequest {
+        &SolveRequest {
             current: initial(),
             target: v(30.0, 0.0),
             free: 3,
@@ -251,7 +251,7 @@ fn target_inside_a_known_obstacle_is_infeasible() {
     let cfg = thesis_cfg();
     let r = plan(
         &cfg,
-        &PlanRequest {
+        &SolveRequest {
             current: initial(),
             target: v(3.5, 3.0),
             free: 3,
@@ -273,7 +273,7 @@ fn target_inside_a_known_obstacle_is_infeasible() {
     // Too close, not inside: 0.5 m from obstacle 1's right vertex (5, 3).
     let r = plan(
         &cfg,
-        &PlanRequest {
+        &SolveRequest {
             current: initial(),
             target: v(5.5, 3.0),
             free: 3,
@@ -318,7 +318,7 @@ fn replanning_increases_nf_when_the_leader_alone_cannot_reach() {
     assert!((target - first.configuration[1]).norm() > 8.0);
     let one = plan(
         &cfg,
-        &PlanRequest {
+        &SolveRequest {
             current: first.configuration.clone(),
             target,
             free: 1,
@@ -332,13 +332,13 @@ fn replanning_increases_nf_when_the_leader_alone_cannot_reach() {
 }
 
 /// `plan_replan` as it was before counts were deferred: every count solved in order.
-fn replan_every_count(cfg: &PlannerConfig, current: &[Vec2], target: Vec2) -> PlanResult {
-    let mut best: Option<PlanResult> = None;
+fn replan_every_count(cfg: &PlannerConfig, current: &[Vec2], target: Vec2) -> SolveResult {
+    let mut best: Option<SolveResult> = None;
     let mut last = None;
     for free in 1..=current.len() {
         let r = plan(
             cfg,
-            &PlanRequest {
+            &SolveRequest {
                 current: current.to_vec(),
                 target,
                 free,
@@ -367,7 +367,7 @@ fn a_leader_that_cannot_reach_is_not_solved_and_the_replan_is_unchanged() {
     for i in 0..7 {
         for j in 0..6 {
             let target = v(4.0 + 2.0 * i as f64, 2.0 + 2.0 * j as f64);
-            let req = PlanRequest {
+            let req = SolveRequest {
                 current: first.configuration.clone(),
                 target,
                 free: 1,
@@ -399,7 +399,7 @@ fn a_leader_that_cannot_reach_is_not_solved_and_the_replan_is_unchanged() {
         "every target solved: the fallback is not covered"
     );
     // Only NF = 1 with a held drone 2 is ever judged.
-    let lone = PlanRequest {
+    let lone = SolveRequest {
         current: vec![v(2.0, 0.0)],
         target: v(8.0, 0.0),
         free: 1,
@@ -414,7 +414,7 @@ fn held_drones_that_violate_a_constraint_are_reported() {
     let current = vec![v(3.5, 7.0), v(3.5, 4.3), v(1.0, 0.5)];
     let r = plan(
         &cfg,
-        &PlanRequest {
+        &SolveRequest {
             current: current.clone(),
             target: v(4.0, 9.0),
             free: 1,
@@ -433,7 +433,7 @@ fn held_drones_that_violate_a_constraint_are_reported() {
     // With every drone free the planner moves it away.
     let all = plan(
         &cfg,
-        &PlanRequest {
+        &SolveRequest {
             current,
             target: v(4.0, 9.0),
             free: 3,
@@ -447,7 +447,7 @@ fn malformed_requests_are_rejected_with_a_reason() {
     let cfg = thesis_cfg();
     let r = plan(
         &cfg,
-        &PlanRequest {
+        &SolveRequest {
             current: initial(),
             target: v(5.0, 0.0),
             free: 0,
@@ -461,7 +461,7 @@ fn malformed_requests_are_rejected_with_a_reason() {
     );
     let r = plan(
         &cfg,
-        &PlanRequest {
+        &SolveRequest {
             current: Vec::new(),
             target: v(5.0, 0.0),
             free: 1,
@@ -472,7 +472,7 @@ fn malformed_requests_are_rejected_with_a_reason() {
     );
     let r = plan(
         &cfg,
-        &PlanRequest {
+        &SolveRequest {
             current: initial(),
             target: v(f64::NAN, 0.0),
             free: 3,
@@ -502,7 +502,7 @@ fn the_leader_is_pinned_on_the_target_when_the_penalty_optimum_leaves_it_off() {
     let mut cfg = PlannerConfig::new(&Params::default(), Vec2::zeros(), Vec::new());
     cfg.alpha = 1.0;
     cfg.beta = 1.0;
-    let req = PlanRequest {
+    let req = SolveRequest {
         current: vec![v(2.0, 1.0), v(1.0, 2.0)],
         target: v(6.0, 0.0),
         free: 2,
@@ -524,7 +524,7 @@ fn the_leader_is_pinned_on_the_target_when_the_penalty_optimum_leaves_it_off() {
     // One drone: the pinned configuration is the target itself.
     let one = plan(
         &cfg,
-        &PlanRequest {
+        &SolveRequest {
             current: vec![v(2.0, 1.0)],
             target: v(6.0, 0.0),
             free: 1,
@@ -540,7 +540,7 @@ fn section_4_2_occluding_case_target1_is_reached() {
     // start ends 0.15 m short; the shifted-corner fallback finds a cheaper configuration on
     // the target.
     let cfg = thesis_cfg();
-    let req = PlanRequest {
+    let req = SolveRequest {
         current: vec![v(0.5, 1.5), v(1.5, 0.0), v(3.0, 0.0)],
         target: v(11.0, 8.5),
         free: 3,
@@ -561,7 +561,7 @@ fn one_drone() {
     let target = v(-4.0, 3.0);
     let r = plan(
         &cfg,
-        &PlanRequest {
+        &SolveRequest {
             current: vec![v(2.0, 0.0)],
             target,
             free: 1,
@@ -570,7 +570,7 @@ fn one_drone() {
     assert_on_target(&cfg, &r, target);
     let far = plan(
         &cfg,
-        &PlanRequest {
+        &SolveRequest {
             current: vec![v(2.0, 0.0)],
             target: v(-9.0, 0.0),
             free: 1,
@@ -587,7 +587,7 @@ fn five_drones_through_a_lattice() {
     let target = v(24.5, 21.0);
     let r = plan(
         &cfg,
-        &PlanRequest {
+        &SolveRequest {
             current: folded_chain(5),
             target,
             free: 5,
@@ -603,7 +603,7 @@ fn ten_drones_through_a_lattice() {
     let target = v(42.0, 38.5);
     let r = plan(
         &cfg,
-        &PlanRequest {
+        &SolveRequest {
             current: folded_chain(10),
             target,
             free: 10,
@@ -619,7 +619,7 @@ fn folded_chain_for_a_near_target() {
     let target = v(-3.0, 4.0);
     let r = plan(
         &cfg,
-        &PlanRequest {
+        &SolveRequest {
             current: initial(),
             target,
             free: 3,
@@ -631,7 +631,7 @@ fn folded_chain_for_a_near_target() {
 #[test]
 fn plans_are_deterministic() {
     let cfg = thesis_cfg();
-    let req = PlanRequest {
+    let req = SolveRequest {
         current: initial(),
         target: v(11.5, 8.5),
         free: 3,
@@ -653,25 +653,25 @@ fn plans_are_deterministic() {
 
 #[test]
 fn request_and_result_round_trip_through_json() {
-    let req = PlanRequest {
+    let req = SolveRequest {
         current: initial(),
         target: v(11.5, 8.5),
         free: 3,
     };
     let text = serde_json::to_string(&req).unwrap_or_default();
     assert!(text.contains("[3.0,0.0]"), "{text}");
-    let back: Option<PlanRequest> = serde_json::from_str(&text).ok();
+    let back: Option<SolveRequest> = serde_json::from_str(&text).ok();
     assert_eq!(back.as_ref(), Some(&req));
     let r = plan(
         &thesis_cfg(),
-        &PlanRequest {
+        &SolveRequest {
             current: initial(),
             target: v(30.0, 0.0),
             free: 3,
         },
     );
     let text = serde_json::to_string(&r).unwrap_or_default();
-    let back: Option<PlanResult> = serde_json::from_str(&text).ok();
+    let back: Option<SolveResult> = serde_json::from_str(&text).ok();
     assert_eq!(back.as_ref(), Some(&r));
 }
 
@@ -699,7 +699,7 @@ fn from_scenario_numbers_obstacles_by_file_position() {
     assert_eq!(cfg.obstacle_ids, vec![2]);
     let r = plan(
         &cfg,
-        &PlanRequest {
+        &SolveRequest {
             current: s.initial.clone(),
             target: v(3.5, 3.0),
             free: 1,

@@ -10,7 +10,7 @@ impl Supervisor {
         &mut self,
         obs: &Observation<'_>,
         pos: &[Vec2],
-        planner: &mut dyn FnMut(&PlanQuery) -> Option<PlanAnswer>,
+        planner: &mut dyn FnMut(&PlanRequest) -> Option<PlanResponse>,
         p: &Params,
     ) -> Option<Vec<Vec2>> {
         let nd = pos.len();
@@ -40,11 +40,11 @@ impl Supervisor {
             return Some(self.wait_for(pending));
         };
         pending.answer = Some(answer.clone());
-        let failed = |a: &PlanAnswer| !a.solved || a.configuration.len() != nd;
+        let failed = |a: &PlanResponse| !a.solved || a.configuration.len() != nd;
         // Not admissible around what has been seen: is it without the map (the known
         // obstacles only)? Asked as a second query, answered asynchronously too.
         let without_map = if failed(&answer) && !pending.query.mapped.is_empty() {
-            let q = PlanQuery {
+            let q = PlanRequest {
                 mapped: Vec::new(),
                 ..pending.query.clone()
             };
@@ -142,7 +142,7 @@ impl Supervisor {
         pos: &[Vec2],
         target: Vec2,
         replan: bool,
-        offline: Option<PlanAnswer>,
+        offline: Option<PlanResponse>,
     ) -> Pending {
         let mapped: Vec<[f64; 5]> = match (&self.map, replan) {
             (Some(map), true) if offline.is_none() => map
@@ -160,7 +160,7 @@ impl Supervisor {
             _ => Vec::new(),
         };
         Pending {
-            query: PlanQuery {
+            query: PlanRequest {
                 current: pos.to_vec(),
                 target,
                 replan,

@@ -6,10 +6,10 @@ fn params() -> Params {
 }
 
 /// The answer of a planner that always solves: the leader on the target, then `rest`.
-fn solved(q: &PlanQuery, rest: &[Vec2]) -> PlanAnswer {
+fn solved(q: &PlanRequest, rest: &[Vec2]) -> PlanResponse {
     let mut configuration = vec![q.target];
     configuration.extend_from_slice(rest);
-    PlanAnswer {
+    PlanResponse {
         solved: true,
         free: configuration.len(),
         configuration,
@@ -118,7 +118,7 @@ fn the_offline_plan_stands_in_for_the_tick_0_call() {
         OnUnknown::Stop,
         5,
     );
-    let answer = |q: &PlanQuery| solved(q, &[Vec2::new(3.0, 0.0)]);
+    let answer = |q: &PlanRequest| solved(q, &[Vec2::new(3.0, 0.0)]);
     let initial = [Vec2::new(1.0, 0.0), Vec2::new(0.5, 0.0)];
     let state = initial.map(DroneState::at_rest);
     let obs = Observation {
@@ -136,25 +136,25 @@ fn the_offline_plan_stands_in_for_the_tick_0_call() {
 
     let mut offline = Supervisor::new(cfg);
     let q = offline
-        .offline_query(&initial)
+        .offline_request(&initial)
         .expect("a query before tick 0");
     assert_eq!(q.current, initial.to_vec());
     assert_eq!(q.target, Vec2::new(6.0, 0.0));
     assert!(!q.replan);
     offline.set_offline(answer(&q));
-    assert_eq!(offline.offline_query(&initial), None, "asked once");
+    assert_eq!(offline.offline_request(&initial), None, "asked once");
     let d_offline = offline.step(&obs, &mut |_| panic!("tick 0 called the planner"));
     assert_eq!(d_offline, d_asked);
     assert_eq!(offline.phases(), asked.phases());
     assert_eq!(
-        offline.offline_query(&initial),
+        offline.offline_request(&initial),
         None,
         "the mission has started"
     );
     // A supervisor that has started (restored from a checkpoint) asks nothing offline.
     let restored =
         Supervisor::restore(offline.cfg.clone(), &offline.checkpoint()).expect("restore");
-    assert_eq!(restored.offline_query(&initial), None);
+    assert_eq!(restored.offline_request(&initial), None);
 }
 
 /// An asynchronous planner: while the answer is not in, the chain holds where it stood
@@ -170,7 +170,7 @@ fn a_plan_not_answered_yet_holds_the_chain_and_asks_the_same_query_again() {
         OnUnknown::Replan,
         5,
     );
-    let answer = |q: &PlanQuery| solved(q, &[Vec2::new(3.0, 0.0)]);
+    let answer = |q: &PlanRequest| solved(q, &[Vec2::new(3.0, 0.0)]);
     let initial = [Vec2::new(1.0, 0.0), Vec2::new(0.5, 1.2)];
     let state = initial.map(DroneState::at_rest);
     let obs = |tick| Observation {
@@ -181,7 +181,7 @@ fn a_plan_not_answered_yet_holds_the_chain_and_asks_the_same_query_again() {
     let mut sync = Supervisor::new(cfg.clone());
     let d_sync = sync.step(&obs(0), &mut |q| answer(q));
     let mut lazy = Supervisor::new(cfg);
-    let mut queries: Vec<PlanQuery> = Vec::new();
+    let mut queries: Vec<PlanRequest> = Vec::new();
     for tick in 0..3 {
         let d = lazy.step_async(&obs(tick), &mut |q| {
             queries.push(q.clone());
@@ -218,7 +218,7 @@ fn a_phase_without_progress_is_stalled_by_the_watch() {
             5,
         );
         let mut sup = Supervisor::new(cfg);
-        let planner = |q: &PlanQuery| solved(q, &[Vec2::new(3.0, 0.0)]);
+        let planner = |q: &PlanRequest| solved(q, &[Vec2::new(3.0, 0.0)]);
         // Never at rest, never anywhere else.
         let state = [Vec2::new(1.0, 0.0), Vec2::new(0.5, 1.2)].map(|p| DroneState {
             p,
@@ -265,7 +265,7 @@ fn an_unreachable_target_is_given_up_and_the_next_one_planned() {
         } else {
             OnUnreachable::End
         };
-        let planner = |q: &PlanQuery| PlanAnswer {
+        let planner = |q: &PlanRequest| PlanResponse {
             solved: q.target.x < 10.0,
             configuration: vec![q.target, Vec2::new(2.5, 0.0)],
             free: 2,
@@ -315,7 +315,7 @@ fn a_mission_runs_its_phases_in_order() {
         OnUnknown::Stop,
         5,
     ));
-    let mut planner = |q: &PlanQuery| solved(q, &[]);
+    let mut planner = |q: &PlanRequest| solved(q, &[]);
     let mut state = [DroneState::at_rest(Vec2::new(2.0, 0.0))];
     let mut last = None;
     for tick in 0..200 {
@@ -356,7 +356,7 @@ fn a_restored_checkpoint_continues_the_mission_exactly() {
         OnUnknown::Stop,
         5,
     );
-    let mut planner = |q: &PlanQuery| solved(q, &[]);
+    let mut planner = |q: &PlanRequest| solved(q, &[]);
     let mut a = Supervisor::new(cfg.clone());
     let mut state = [DroneState::at_rest(Vec2::new(2.0, 0.0))];
     let mut run =
@@ -412,10 +412,10 @@ fn a_fired_obstacle_check_replans_with_the_map_then_ends_blocked() {
             max_replans,
         ));
         let mut with_map = 0;
-        let mut planner = |q: &PlanQuery| {
+        let mut planner = |q: &PlanRequest| {
             with_map += usize::from(!q.mapped.is_empty());
             let solved = admissible_in_map || q.mapped.is_empty();
-            PlanAnswer {
+            PlanResponse {
                 solved,
                 configuration: vec![q.target],
                 free: 1,
@@ -492,7 +492,7 @@ fn the_map_is_in_the_checkpoint() {
         Vec2::new(4.0, 1.5),
         Vec2::new(-3.0, 2.0),
     ];
-    let mut planner = |q: &PlanQuery| solved(q, &[]);
+    let mut planner = |q: &PlanRequest| solved(q, &[]);
     let state = [DroneState::at_rest(Vec2::new(1.0, 0.0))];
     sup.step(
         &Observation {
@@ -523,7 +523,7 @@ fn a_path_following_stalled_for_good_is_replanned_then_ends_blocked() {
         OnUnknown::Replan,
         2,
     ));
-    let mut planner = |q: &PlanQuery| solved(q, &[]);
+    let mut planner = |q: &PlanRequest| solved(q, &[]);
     let mut state = [DroneState::at_rest(Vec2::new(2.0, 0.0))];
     let mut outcome = None;
     for tick in 0..3000 {
@@ -576,7 +576,7 @@ fn a_stalled_path_following_advances_its_goals() {
             OnUnknown::Stop,
             5,
         ));
-        let mut planner = |q: &PlanQuery| solved(q, &[]);
+        let mut planner = |q: &PlanRequest| solved(q, &[]);
         let mut state = [DroneState::at_rest(Vec2::new(2.0, 0.0))];
         let mut outcome = None;
         let mut goal_changes = 0;
@@ -651,7 +651,7 @@ fn a_stalled_backtrack_ends_by_stall() {
         ));
         // The first target (the leader's position) is passed at once; the second: `tgt`,
         // NF = 2.
-        let mut planner = |q: &PlanQuery| PlanAnswer {
+        let mut planner = |q: &PlanRequest| PlanResponse {
             solved: true,
             configuration: if q.replan { tgt.clone() } else { pos.to_vec() },
             free: 2,
@@ -700,7 +700,7 @@ fn an_unsolvable_target_ends_the_mission_infeasible() {
         OnUnknown::Stop,
         5,
     ));
-    let mut planner = |_: &PlanQuery| PlanAnswer {
+    let mut planner = |_: &PlanRequest| PlanResponse {
         solved: false,
         configuration: vec![],
         free: 1,
