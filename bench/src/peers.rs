@@ -41,6 +41,21 @@ pub struct TickInput {
 }
 
 impl TickInput {
+    /// The MPC's inputs of the tick `r` recorded, whose measured states were `states`.
+    pub fn of(states: Vec<DroneState>, r: &stem_core::sim::TickRecord) -> Self {
+        let v = |a: &[f64; 2]| Vec2::new(a[0], a[1]);
+        Self {
+            tick: r.tick,
+            states,
+            goals: r.goals.iter().map(v).collect(),
+            polygons: r
+                .polytopes
+                .iter()
+                .map(|p| ConvexPolygon::from_ccw(p.iter().map(v).collect()))
+                .collect(),
+        }
+    }
+
     /// As the MPC takes it.
     pub fn input(&self) -> MpcInput<'_> {
         MpcInput {
@@ -88,17 +103,7 @@ pub fn mpc_case(scenario: &Scenario, min_tick: u64) -> Option<MpcCase> {
         let before = stack.thesis_mpc()?.clone();
         let states = stack.states().to_vec();
         let r = stack.tick(&NoClock, &mut |_, _| {});
-        let v = |a: &[f64; 2]| Vec2::new(a[0], a[1]);
-        let input = TickInput {
-            tick: r.tick,
-            states,
-            goals: r.goals.iter().map(v).collect(),
-            polygons: r
-                .polytopes
-                .iter()
-                .map(|p| ConvexPolygon::from_ccw(p.iter().map(v).collect()))
-                .collect(),
-        };
+        let input = TickInput::of(states, &r);
         let ok = r.mpc == MpcOutcome::Solved && r.phase == stem_core::supervisor::Phase::PathFollow;
         if let Some((mpc, prev, prev_ok)) = last.take()
             && ok

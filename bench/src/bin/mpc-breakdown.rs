@@ -30,8 +30,6 @@ use clarabel::solver::{DefaultSolver, IPSolver, SupportedConeT};
 use std::path::PathBuf;
 use std::time::Instant;
 use stem_bench::peers::TickInput;
-use stem_core::Vec2;
-use stem_core::geometry::ConvexPolygon;
 use stem_core::mpc::{ConicProgram, Mpc, MpcConfig};
 use stem_core::scenario::Scenario;
 use stem_core::sim::{NoClock, Stack};
@@ -53,17 +51,7 @@ fn inputs(sc: &Scenario) -> Vec<TickInput> {
     while stack.finished().is_none() {
         let states = stack.states().to_vec();
         let r = stack.tick(&NoClock, &mut |_, _| {});
-        let v = |a: &[f64; 2]| Vec2::new(a[0], a[1]);
-        out.push(TickInput {
-            tick: r.tick,
-            states,
-            goals: r.goals.iter().map(v).collect(),
-            polygons: r
-                .polytopes
-                .iter()
-                .map(|p| ConvexPolygon::from_ccw(p.iter().map(v).collect()))
-                .collect(),
-        });
+        out.push(TickInput::of(states, &r));
     }
     out
 }
