@@ -302,7 +302,9 @@ pub struct MpcExport {
 pub fn mpc_export(scenario: &Scenario, min_tick: u64, reps: usize) -> Result<MpcExport, String> {
     let case = mpc_case(scenario, min_tick)
         .ok_or_else(|| format!("{}: no path-following tick found", scenario.name))?;
+    // The whole program (every far pair's rows), the one the peers solve too.
     let mut m = case.ready();
+    m.set_lazy_far_pairs_from(usize::MAX);
     m.capture_programs(true);
     let out = m.step(&case.at.input());
     let program = m

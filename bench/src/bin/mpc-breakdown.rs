@@ -18,7 +18,10 @@
 //! - the same programs without their padding rows (`0 . x <= 1`): solve time, iterations and
 //!   the largest relative change of the objective;
 //! - what the distance rows between drones that are not neighbours in the chain cost: the LDL
-//!   work and the solve time without them (not a safe program; a measure only).
+//!   work and the solve time without them (not a safe program; a measure only);
+//! - the same programs solved exactly by constraint generation on those rows (solve without the
+//!   pairs, add the pairs the solution breaks, solve again): solves, pairs kept, the objective
+//!   against the recorded one, the time against the whole program's and the bare one's.
 //!
 //! `--export FILE` writes the programs as JSON ([`ConicProgram`]) instead, for solver studies
 //! outside the workspace (docs/benchmarks.md, growth section).
@@ -27,6 +30,7 @@ use clap::Parser;
 use clarabel::algebra::CscMatrix;
 use clarabel::qdldl::{QDLDLFactorisation, QDLDLSettingsBuilder};
 use clarabel::solver::{DefaultSolver, IPSolver, SupportedConeT};
+use std::collections::BTreeSet;
 use std::path::PathBuf;
 use std::time::Instant;
 use stem_bench::peers::TickInput;
@@ -88,6 +92,7 @@ struct Run {
     solve_us: f64,
     iters: u32,
     obj: f64,
+    z: Vec<f64>,
 }
 
 fn run(p: &ConicProgram) -> Run {
@@ -108,6 +113,7 @@ fn run(p: &ConicProgram) -> Run {
         solve_us: t.elapsed().as_secs_f64() * 1e6,
         iters: s.solution.iterations,
         obj: s.solution.obj_val,
+        z: s.solution.x.clone(),
     }
 }
 
@@ -222,9 +228,11 @@ fn padding(p: &ConicProgram) -> Vec<bool> {
     pad
 }
 
-/// Rows of a program that join two drones that are not neighbours in the chain (the distance
-/// rows of the near pairs of a folded chain).
-fn far_pair_rows(p: &ConicProgram) -> Vec<bool> {
+type Pair = (usize, usize);
+
+/// The pair of drones that are not neighbours each row joins (by the row's entries, zero or
+/// not), if any.
+fn far_pair_of(p: &ConicProgram) -> Vec<Option<Pair>> {
     let (nd, n) = (p.layout.nd, p.layout.horizon);
     let inputs = n * 2 * nd;
     let drone = |k: usize| {
@@ -240,8 +248,104 @@ fn far_pair_rows(p: &ConicProgram) -> Vec<bool> {
         span[r] = (span[r].0.min(d), span[r].1.max(d));
     }
     span.iter()
-        .map(|&(lo, hi)| lo != usize::MAX && hi > lo + 1)
+        .map(|&(lo, hi)| (lo != usize::MAX && hi > lo + 1).then_some((lo, hi)))
         .collect()
+}
+
+/// Rows of a program that join two drones that are not neighbours in the chain (the distance
+/// rows of the near pairs of a folded chain).
+fn far_pair_rows(p: &ConicProgram) -> Vec<bool> {
+    far_pair_of(p).iter().map(Option::is_some).collect()
+}
+
+/// `A z` of a program at `z`.
+fn product(p: &ConicProgram, z: &[f64]) -> Vec<f64> {
+    let mut ax = vec![0.0; p.m];
+    for &(row, c, x) in &p.a {
+        ax[row] += x * z[c];
+    }
+    ax
+}
+
+/// The far pairs with a row within `slack` of its bound at `z`.
+fn pairs_within(p: &ConicProgram, z: &[f64], slack: f64) -> BTreeSet<Pair> {
+    let pairs = far_pair_of(p);
+    let ax = product(p, z);
+    (0..p.m)
+        .filter_map(|r| pairs[r].filter(|_| ax[r] > p.b[r] - slack))
+        .collect()
+}
+
+/// One program solved by constraint generation on the far pairs.
+struct Lazy {
+    solves: usize,
+    us: f64,
+    obj: f64,
+    kept: usize,
+    pairs: usize,
+}
+
+/// Constraint generation on the far pairs: the program with the rows of the pairs in `seed`
+/// only, then with every pair whose rows that solution breaks added, until none does. Exact:
+/// the last solution satisfies every row of the whole program and is optimal for a relaxation
+/// of it, so it is optimal for the whole program (the objective is strictly convex).
+fn lazy(p: &ConicProgram, seed: &BTreeSet<Pair>) -> Lazy {
+    let pairs = far_pair_of(p);
+    let all: BTreeSet<Pair> = pairs.iter().flatten().copied().collect();
+    let mut keep: BTreeSet<Pair> = seed.intersection(&all).copied().collect();
+    let (mut solves, mut us) = (0, 0.0);
+    loop {
+        let drop: Vec<bool> = pairs
+            .iter()
+            .map(|q| q.is_some_and(|pr| !keep.contains(&pr)))
+            .collect();
+        let r = run(&without(p, &drop));
+        solves += 1;
+        us += r.setup_us + r.solve_us;
+        let broken: Vec<Pair> = pairs_within(p, &r.z, 0.0)
+            .into_iter()
+            .filter(|pr| !keep.contains(pr))
+            .collect();
+        if broken.is_empty() || solves >= 10 {
+            return Lazy {
+                solves,
+                us,
+                obj: r.obj,
+                kept: keep.len(),
+                pairs: all.len(),
+            };
+        }
+        keep.extend(broken);
+    }
+}
+
+/// Prints constraint generation on the far pairs against the whole program and the program
+/// without them, each program timed all three ways one after the other. Each program is
+/// seeded with the pairs within `SEED_SLACK` of their bound in the recorded solution of the one
+/// before (the MPC would keep them from its previous tick).
+fn lazy_report(progs: &[ConicProgram]) {
+    const SEED_SLACK: f64 = 0.05;
+    let mut seed = BTreeSet::new();
+    let (mut moved, mut solves, mut kept, mut pairs) = (0, 0, 0, 0);
+    let (mut lazy_us, mut full_us, mut bare_us) = (vec![], vec![], vec![]);
+    for p in progs {
+        let l = lazy(p, &seed);
+        seed = pairs_within(p, &p.solution, SEED_SLACK);
+        moved += usize::from(((l.obj - p.objective) / p.objective.abs().max(1e-9)).abs() > 1e-6);
+        (solves, kept, pairs) = (solves + l.solves, kept + l.kept, pairs + l.pairs);
+        lazy_us.push(l.us);
+        let f = run(p);
+        full_us.push(f.setup_us + f.solve_us);
+        let w = run(&without(p, &far_pair_rows(p)));
+        bare_us.push(w.setup_us + w.solve_us);
+    }
+    println!(
+        "far pairs by constraint generation (seeded by the previous program's pairs within {SEED_SLACK} m): {solves} solves for {} programs, {kept} of {pairs} far pairs kept, objective moved by more than 1e-6 relative in {moved}; setup + solve p50 {:.0} µs, against {:.0} µs with every far pair and {:.0} µs with none",
+        progs.len(),
+        med(lazy_us),
+        med(full_us),
+        med(bare_us)
+    );
 }
 
 /// The program without its padding rows.
@@ -275,8 +379,8 @@ fn without(p: &ConicProgram, drop: &[bool]) -> ConicProgram {
 
 /// Replays the MPC on `ins`: the programs solved, the step times (ms) and the ticks whose
 /// reused-solver plan equals a fresh solver's bit for bit.
-fn replay(sc: &Scenario, ins: &[TickInput]) -> (Vec<ConicProgram>, Vec<f64>, usize, Mpc) {
-    let mut mpc = Mpc::new(MpcConfig::from_scenario(sc));
+fn replay(cfg: MpcConfig, ins: &[TickInput]) -> (Vec<ConicProgram>, Vec<f64>, usize, Mpc) {
+    let mut mpc = Mpc::new(cfg);
     mpc.capture_programs(true);
     let (mut progs, mut step_ms, mut same) = (Vec::new(), Vec::new(), 0);
     for inp in ins {
@@ -295,7 +399,10 @@ fn main() -> Result<(), String> {
     let cli = Cli::parse();
     let sc = Scenario::load(&cli.scenario).map_err(|e| e.to_string())?;
     let ins = inputs(&sc);
-    let (progs, step_ms, same, mpc) = replay(&sc, &ins);
+    // The programs with every far pair's rows (the whole programs), for the study below.
+    let mut whole = MpcConfig::from_scenario(&sc);
+    whole.lazy_far_pairs_from = usize::MAX;
+    let (progs, step_ms, same, mpc) = replay(whole, &ins);
     if let Some(path) = &cli.export {
         let text = serde_json::to_string(&progs).map_err(|e| e.to_string())?;
         return std::fs::write(path, text).map_err(|e| e.to_string());
@@ -399,6 +506,16 @@ fn main() -> Result<(), String> {
         med(near.iter().map(|r| r.setup_us).collect()),
         mean(near.iter().map(|r| f64::from(r.iters))),
         progs.len()
+    );
+    lazy_report(&progs);
+    let (_, lazy_ms, _, lazy_mpc) = replay(MpcConfig::from_scenario(&sc), &ins);
+    let c = lazy_mpc.solver_counters();
+    println!(
+        "replay as the stack runs it (constraint generation from {} far pairs on): MPC step p50 {:.3} ms, {} solves, {} setups",
+        lazy_mpc.config().lazy_far_pairs_from,
+        med(lazy_ms),
+        c.solves,
+        c.setups
     );
     Ok(())
 }

@@ -96,6 +96,14 @@ pub struct MpcConfig {
     /// describe the same problem; the sparse one has far fewer nonzeros and solves faster for
     /// N = 5, so it is the default.
     pub condensed: bool,
+    /// Solve the distance rows of the drones that are not neighbours by constraint generation
+    /// on a tick with at least this many such pairs within reach ([`Mpc`]'s far pairs): the
+    /// program with the pairs that were near their bound at the last solve, then with every
+    /// pair its solution breaks added, until none does. The same optimum as the program with
+    /// every pair (a relaxation's optimum that meets every row is the whole program's), found
+    /// with fewer coupling rows. Below it (and with `usize::MAX`) every pair's rows are built
+    /// into one program.
+    pub lazy_far_pairs_from: usize,
 }
 
 impl MpcConfig {
@@ -136,6 +144,11 @@ impl MpcConfig {
                 .hypot(p.v_max * p.ts / SQRT_2),
             // Measured on thesis-known: the sparse program solves faster (fewer nonzeros).
             condensed: false,
+            // 10 pairs: no chain of 5 or fewer drones has as many (their programs are solved
+            // whole, as before), and below it the relaxation saved nothing measurable (chain-10,
+            // 13 pairs per tick: 1.13x; the growth bench's Nd = 10 mission, 33: 1.25x; Nd = 16,
+            // 100: 1.55x; `mpc-breakdown`).
+            lazy_far_pairs_from: 10,
         }
     }
 }
@@ -389,6 +402,9 @@ pub struct Mpc {
     /// The `d_min` rows of the next solve phase their robust margin in
     /// ([`Mpc::d_min_at`]).
     phased: bool,
+    /// The far pairs (sorted) within [`FAR_SEED_SLACK`] of a distance row at the last solve:
+    /// the pairs the next program starts with ([`MpcConfig::lazy_far_pairs`]).
+    far_seed: Vec<(usize, usize)>,
 }
 
 /// Work counters of the conic solver over a run (not part of the summary: they describe the
@@ -565,6 +581,7 @@ impl Mpc {
             brake: 0.0,
             streak: 0,
             phased: false,
+            far_seed: Vec::new(),
         };
         mpc.brake = mpc.brake_coefficient();
         mpc
@@ -603,6 +620,13 @@ impl Mpc {
             }
         }
         top / v
+    }
+
+    /// Solve by constraint generation on the far pairs from `from` pairs on
+    /// ([`MpcConfig::lazy_far_pairs_from`]; `usize::MAX`: every program whole, as an export of
+    /// the whole program needs).
+    pub fn set_lazy_far_pairs_from(&mut self, from: usize) {
+        self.cfg.lazy_far_pairs_from = from;
     }
 
     /// The configuration.
@@ -948,6 +972,12 @@ impl Mpc {
         }
     }
 }
+
+/// Slack, m, under which a far pair's distance rows count as near their bound: the pairs the
+/// next tick's first program keeps ([`MpcConfig::lazy_far_pairs_from`]). Only the number of
+/// programs solved depends on it, never the plan. 0.05 m measured best of 0, 1e-4 and 0.05 on
+/// the growth bench's Nd = 16 mission (`mpc-breakdown`): 1.25 programs per solve.
+const FAR_SEED_SLACK: f64 = 0.05;
 
 /// Margin, m, of the tether-length cones of the applied interval (see the cone sampling).
 const TETHER_CURVATURE_MARGIN: f64 = 0.008;

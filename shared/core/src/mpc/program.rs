@@ -204,6 +204,8 @@ pub(super) struct Build<'a> {
     pub(super) m: f64,
     /// Record the distance rows for an exported program.
     pub(super) capture: bool,
+    /// The far pairs whose rows this program has (`None`: every near pair).
+    pub(super) keep: Option<&'a [(usize, usize)]>,
     pub(super) eq: &'a mut Rows,
     pub(super) ineq: &'a mut Rows,
     pub(super) soc: &'a mut Rows,
@@ -612,7 +614,11 @@ impl Mpc {
         let pred_rows: Vec<usize> = (0..nd)
             .map(|i| reserve_rows(&mut caps[i][1], pred_hs[i].len()))
             .collect();
-        let near_pairs = self.other_pairs(x0, 2.0 * SQRT_2 * last_box);
+        let near_pairs: Vec<(usize, usize, f64)> = self
+            .near_pairs(x0)
+            .into_iter()
+            .filter(|&(i, k, _)| rows.keep.is_none_or(|keep| keep.contains(&(i, k))))
+            .collect();
         let gs_pairs: Vec<(usize, f64)> = (0..nd.saturating_sub(1))
             .map(|i| (i, (x0[i].p - cfg.ground_station).norm()))
             .filter(|&(_, d)| d < cfg.gs_keep_out + m + SQRT_2 * last_box)
@@ -841,9 +847,9 @@ impl Mpc {
                 -(keep + m) - dir.dot(&gs),
             );
         }
-        for &(i, k, d_now) in near_pairs {
-            let dmin = self.d_min_at(j, d_now);
-            if d_now >= dmin + m + 2.0 * SQRT_2 * box_r {
+        for &pair in near_pairs {
+            let (i, k, _) = pair;
+            let Some((dir, bound)) = self.far_row(lin, x0, m, j, pair) else {
                 let zero = [
                     (lay.x(j, i, 0), 0.0),
                     (lay.x(j, i, 1), 0.0),
@@ -852,8 +858,7 @@ impl Mpc {
                 ];
                 ineq.push(&zero, 1.0);
                 continue;
-            }
-            let dir = lin_direction(lin[j][i] - lin[j][k], x0[i].p - x0[k].p);
+            };
             if capture {
                 min_rows.push(MinDistanceRow {
                     row: eq.len() + ineq.len(),
@@ -870,9 +875,36 @@ impl Mpc {
                     (lay.x(j, k, 0), dir.x),
                     (lay.x(j, k, 1), dir.y),
                 ],
-                -(dmin + m),
+                -bound,
             );
         }
+    }
+
+    /// The pairs of drones that are not neighbours the reach boxes of the last sample can bring
+    /// together (`(i, k, now)`): the candidates for distance rows.
+    pub(super) fn near_pairs(&self, x0: &[DroneState]) -> Vec<(usize, usize, f64)> {
+        let last_box = reach_box(&self.cfg, self.cfg.horizon as f64 * self.cfg.ts);
+        self.other_pairs(x0, 2.0 * SQRT_2 * last_box)
+    }
+
+    /// The linearised distance row of the far pair `(i, k, now)` at sample `j`: `dir . (p_i -
+    /// p_k) >= bound`; `None` where the reach boxes cannot bring the pair within `d_min` by
+    /// sample `j` (a zero row keeps the pattern there).
+    pub(super) fn far_row(
+        &self,
+        lin: &[Vec<Vec2>],
+        x0: &[DroneState],
+        m: f64,
+        j: usize,
+        (i, k, d_now): (usize, usize, f64),
+    ) -> Option<(Vec2, f64)> {
+        let dmin = self.d_min_at(j, d_now);
+        let box_r = reach_box(&self.cfg, j as f64 * self.cfg.ts);
+        if d_now >= dmin + m + 2.0 * SQRT_2 * box_r {
+            return None;
+        }
+        let dir = lin_direction(lin[j][i] - lin[j][k], x0[i].p - x0[k].p);
+        Some((dir, dmin + m))
     }
 
     /// The tether cones of predicted sample `j`.

@@ -82,9 +82,90 @@ impl Mpc {
         lin: &[Vec<Vec2>],
     ) -> (Option<Prediction>, SolveStatus) {
         let mut ws = std::mem::take(&mut self.ws);
-        let out = self.solve_in(&mut ws, input, polys, lin);
+        let cands = self.near_pairs(input.states);
+        let out = if cands.len() >= self.cfg.lazy_far_pairs_from {
+            self.solve_lazy(&mut ws, input, polys, lin, &cands)
+        } else {
+            self.solve_in(&mut ws, input, polys, lin, None)
+        };
         self.ws = ws;
         out
+    }
+
+    /// [`Mpc::solve`] by constraint generation on the far pairs `cands`
+    /// ([`MpcConfig::lazy_far_pairs_from`]). The first program has the rows of the near pairs that
+    /// were within [`FAR_SEED_SLACK`] of a row at the last solve; every pair with a row its
+    /// solution breaks (by any amount) is added and the program solved again, until the
+    /// solution meets every row of every near pair. That solution is optimal for a relaxation
+    /// of the whole program (fewer rows) and feasible for the whole program, so it is the
+    /// whole program's optimum (unique: the objective is strictly convex). A relaxation that
+    /// does not solve hands the decision to the whole program (every pair), so infeasibility
+    /// and solver failures are the whole program's. At most one program more than there are
+    /// near pairs.
+    fn solve_lazy(
+        &mut self,
+        ws: &mut Workspace,
+        input: &MpcInput<'_>,
+        polys: &[ConvexPolygon],
+        lin: &[Vec<Vec2>],
+        cands: &[(usize, usize, f64)],
+    ) -> (Option<Prediction>, SolveStatus) {
+        let x0 = input.states;
+        let mut keep: Vec<(usize, usize)> = cands
+            .iter()
+            .map(|&(i, k, _)| (i, k))
+            .filter(|p| self.far_seed.binary_search(p).is_ok())
+            .collect();
+        loop {
+            let whole = keep.len() == cands.len();
+            let (plan, status) = self.solve_in(ws, input, polys, lin, Some(&keep));
+            let Some(plan) = plan else {
+                if whole {
+                    return (None, status);
+                }
+                keep = cands.iter().map(|&(i, k, _)| (i, k)).collect();
+                continue;
+            };
+            let slack: Vec<f64> = cands
+                .iter()
+                .map(|&c| self.far_slack(lin, x0, &plan, c))
+                .collect();
+            let broken: Vec<(usize, usize)> = cands
+                .iter()
+                .zip(&slack)
+                .filter(|&(&(i, k, _), &s)| s < 0.0 && !keep.contains(&(i, k)))
+                .map(|(&(i, k, _), _)| (i, k))
+                .collect();
+            if broken.is_empty() {
+                self.far_seed = cands
+                    .iter()
+                    .zip(&slack)
+                    .filter(|&(_, &s)| s < FAR_SEED_SLACK)
+                    .map(|(&(i, k, _), _)| (i, k))
+                    .collect();
+                self.far_seed.sort_unstable();
+                return (Some(plan), status);
+            }
+            keep.extend(broken);
+        }
+    }
+
+    /// The least slack, m, of the far pair `c`'s distance rows at `plan`'s samples (infinite
+    /// when it has none).
+    fn far_slack(
+        &self,
+        lin: &[Vec<Vec2>],
+        x0: &[DroneState],
+        plan: &Prediction,
+        c: (usize, usize, f64),
+    ) -> f64 {
+        let (i, k, _) = c;
+        (1..=self.cfg.horizon)
+            .filter_map(|j| {
+                let (dir, bound) = self.far_row(lin, x0, self.cfg.margin, j, c)?;
+                Some(dir.dot(&(plan.position(j, i) - plan.position(j, k))) - bound)
+            })
+            .fold(f64::INFINITY, f64::min)
     }
 
     /// Every row of the program into `rows`: the dynamics, the applied interval, and at each
@@ -114,6 +195,7 @@ impl Mpc {
         input: &MpcInput<'_>,
         polys: &[ConvexPolygon],
         lin: &[Vec<Vec2>],
+        keep: Option<&[(usize, usize)]>,
     ) -> (Option<Prediction>, SolveStatus) {
         let cfg = &self.cfg;
         let nd = cfg.nd;
@@ -157,6 +239,7 @@ impl Mpc {
             x0,
             m,
             capture,
+            keep,
             eq,
             ineq,
             soc,

@@ -38,6 +38,7 @@ fn cfg(nd: usize) -> MpcConfig {
         inner_samples: 0,
         gs_keep_out: 0.71,
         condensed: true,
+        lazy_far_pairs_from: 10,
     }
 }
 
@@ -341,6 +342,82 @@ fn drones_that_are_not_tethered_to_each_other_keep_d_min_too() {
         d13 <= 1.5 + 0.05,
         "drone 3 not driven to d_min from drone 1: {d13}"
     );
+}
+
+#[test]
+fn far_pairs_by_constraint_generation_give_the_whole_programs_plan() {
+    // A folded chain of five: drones 3 and 5 sent onto drones 1 and 3, so rows between drones
+    // that are not neighbours bind. At every tick the plan solved by constraint generation on
+    // those pairs has the objective of the program with every pair (to the solver's
+    // tolerance), keeps every pair d_min apart at its samples, and some tick needed a far pair.
+    let gs = Vec2::new(-3.0, 4.0);
+    let mut c = cfg(5);
+    c.ground_station = gs;
+    c.tether_max = 8.0;
+    c.condensed = false;
+    c.lazy_far_pairs_from = 1;
+    let mut mpc = Mpc::new(c);
+    mpc.capture_programs(true);
+    let mut s = vec![
+        DroneState::at_rest(Vec2::new(0.0, 0.0)),
+        DroneState::at_rest(Vec2::new(-1.5, 1.0)),
+        DroneState::at_rest(Vec2::new(0.0, 2.0)),
+        DroneState::at_rest(Vec2::new(-1.5, 3.0)),
+        DroneState::at_rest(Vec2::new(0.0, 4.0)),
+    ];
+    let goal = [
+        Vec2::new(0.0, 0.0),
+        Vec2::new(-1.5, 1.0),
+        Vec2::new(0.0, 0.0),
+        Vec2::new(-1.5, 3.0),
+        Vec2::new(0.0, 2.0),
+    ];
+    let polys: Vec<ConvexPolygon> = (0..5).map(|_| square(Vec2::zeros(), 7.0)).collect();
+    let d = mpc.config().model.discretize(0.5);
+    let (mut seeded, mut extra) = (0, 0);
+    for _ in 0..30 {
+        let input = MpcInput {
+            states: &s,
+            goals: &goal,
+            polygons: &polys,
+            insets: &[],
+        };
+        let mut whole = mpc.clone();
+        whole.cfg.lazy_far_pairs_from = usize::MAX;
+        let before = mpc.solver_counters().solves;
+        let a = mpc.step(&input);
+        extra += mpc.solver_counters().solves - before - 1;
+        seeded += usize::from(!mpc.far_seed.is_empty());
+        let b = whole.step(&input);
+        assert_eq!(a.outcome, MpcOutcome::Solved, "{}", a.status);
+        assert_eq!(b.outcome, MpcOutcome::Solved);
+        let (oa, ob) = (
+            mpc.take_captured().last().expect("captured").objective,
+            whole.take_captured().last().expect("captured").objective,
+        );
+        // The bound for "the same answer": the objective within 1e-6 relative (measured
+        // up to 4e-7 here; the references then agree to 1e-3 m).
+        assert!(
+            ((oa - ob) / ob.abs()).abs() <= 1e-6,
+            "objective {oa} against {ob}"
+        );
+        for j in 1..=5 {
+            for i in 0..5 {
+                for k in i + 2..5 {
+                    let dist = (a.plan.position(j, i) - a.plan.position(j, k)).norm();
+                    assert!(
+                        dist >= 1.5 - 1e-6,
+                        "drones {i} and {k} at sample {j}: {dist}"
+                    );
+                }
+            }
+        }
+        for (x, r) in s.iter_mut().zip(&a.references) {
+            *x = d.step(x, *r);
+        }
+    }
+    assert!(seeded > 0, "no far pair was ever near its bound");
+    println!("far pairs: {seeded} ticks seeded, {extra} programs solved again");
 }
 
 #[test]
