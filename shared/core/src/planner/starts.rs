@@ -1,6 +1,7 @@
 //! The starts of the multi-start SQP: chains along grid A* paths, lines, zig-zags.
 
 use super::*;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// The guesses of `kinds` (free drones only), duplicates (within 1e-9 m) dropped.
 pub(super) fn start_set_of(
@@ -13,17 +14,31 @@ pub(super) fn start_set_of(
     let anchor = problem.anchor;
     let target = problem.target;
     let clear = cfg.delta.max(cfg.sigma);
-    let mut grid: Option<Grid> = None;
-    let mut paths: Vec<(Inflation, Option<Vec<Vec2>>)> = Vec::new();
-    let mut path_for = |inf: Inflation| -> Option<Vec<Vec2>> {
-        if let Some((_, p)) = paths.iter().find(|(i, _)| *i == inf) {
-            return p.clone();
+    // The grid paths of the inflations the kinds use, in order of first use: independent
+    // searches on one shared distance grid, run in parallel (each is deterministic, and the
+    // grid's distances do not depend on which search computes them first).
+    let mut inflations: Vec<Inflation> = Vec::new();
+    for kind in kinds {
+        if let StartKind::GridArc(i) | StartKind::GridCorners(i) | StartKind::GridShifted(i) = *kind
+            && !inflations.contains(&i)
+        {
+            inflations.push(i);
         }
-        let g =
-            grid.get_or_insert_with(|| Grid::new(anchor, target, Inflation::Wide.radius(clear)));
-        let p = g.path(cfg, anchor, target, inf.radius(clear));
-        paths.push((inf, p.clone()));
-        p
+    }
+    let paths: Vec<(Inflation, Option<Vec<Vec2>>)> = if inflations.is_empty() {
+        Vec::new()
+    } else {
+        let grid = Grid::new(cfg, anchor, target, Inflation::Wide.radius(clear));
+        inflations
+            .par_iter()
+            .map(|&inf| (inf, grid.path(cfg, anchor, target, inf.radius(clear))))
+            .collect()
+    };
+    let path_for = |inf: Inflation| -> Option<&Vec<Vec2>> {
+        paths
+            .iter()
+            .find(|(i, _)| *i == inf)
+            .and_then(|(_, p)| p.as_ref())
     };
     let mut out: Vec<(StartKind, Vec<Vec2>)> = Vec::new();
     for &kind in kinds {
@@ -36,9 +51,9 @@ pub(super) fn start_set_of(
             }
             StartKind::StraightLine => Some(along(&[anchor, target], n)),
             StartKind::ZigZag(left) => Some(zigzag(anchor, target, n, 1.1 * cfg.tether_min, left)),
-            StartKind::GridArc(inf) => path_for(inf).map(|p| along(&p, n)),
-            StartKind::GridCorners(inf) => path_for(inf).map(|p| at_corners(&p, n)),
-            StartKind::GridShifted(inf) => path_for(inf).map(|p| corners_shifted(&p, n)),
+            StartKind::GridArc(inf) => path_for(inf).map(|p| along(p, n)),
+            StartKind::GridCorners(inf) => path_for(inf).map(|p| at_corners(p, n)),
+            StartKind::GridShifted(inf) => path_for(inf).map(|p| corners_shifted(p, n)),
         };
         if let Some(s) = guess {
             let dup = out
@@ -168,6 +183,9 @@ fn box_clears(e: &Ellipse, p: Vec2, d: f64) -> bool {
     gap > 0.0 && gap >= d + 1e-9
 }
 
+/// Cells per side of a bucket of [`Grid`]'s obstacle index.
+const BUCKET: usize = 8;
+
 /// A distance grid over the box around the anchor and the target: the signed distance from
 /// each cell centre to the nearest known ellipse, capped at `cap` (exact below it).
 pub(super) struct Grid {
@@ -176,13 +194,19 @@ pub(super) struct Grid {
     pub(super) nx: usize,
     pub(super) ny: usize,
     pub(super) cap: f64,
-    /// Per cell, NaN until computed.
-    pub(super) dist: std::cell::RefCell<Vec<f64>>,
+    /// Per cell, the bits of the distance, NaN until computed (atomic, so that several
+    /// searches share the grid; a cell computed twice gets the same bits).
+    pub(super) dist: Vec<AtomicU64>,
+    /// Buckets of `BUCKET x BUCKET` cells in rows of `bx`.
+    bx: usize,
+    /// Per bucket, the obstacles (ascending) whose bounding disc widened by `cap` reaches one
+    /// of its cell centres: the others cannot lower a distance capped at `cap` there.
+    near: Vec<Vec<usize>>,
 }
 
 impl Grid {
     /// 0.25 m cells (coarser if the box would exceed 40 000 cells), `4 + cap` m of margin.
-    pub(super) fn new(from: Vec2, to: Vec2, cap: f64) -> Self {
+    pub(super) fn new(cfg: &PlannerConfig, from: Vec2, to: Vec2, cap: f64) -> Self {
         let margin = 4.0 + cap;
         let lo = Vec2::new(from.x.min(to.x) - margin, from.y.min(to.y) - margin);
         let hi = Vec2::new(from.x.max(to.x) + margin, from.y.max(to.y) + margin);
@@ -192,34 +216,65 @@ impl Grid {
         }
         let nx = ((hi.x - lo.x) / h).ceil() as usize + 1;
         let ny = ((hi.y - lo.y) / h).ceil() as usize + 1;
+        let (bx, by) = (nx.div_ceil(BUCKET), ny.div_ceil(BUCKET));
+        let mut near = vec![Vec::new(); bx * by];
+        for (k, e) in cfg.obstacles.iter().enumerate() {
+            // 1e-6 m of margin covers the rounding of the centres and of the distances.
+            let reach = e.bounding_radius() + cap + 1e-6;
+            let c = e.center();
+            for bj in 0..by {
+                let y0 = lo.y + (bj * BUCKET) as f64 * h;
+                let y1 = lo.y + ((bj * BUCKET + BUCKET - 1).min(ny - 1)) as f64 * h;
+                let dy = (y0 - c.y).max(c.y - y1).max(0.0);
+                if dy >= reach {
+                    continue;
+                }
+                for bi in 0..bx {
+                    let x0 = lo.x + (bi * BUCKET) as f64 * h;
+                    let x1 = lo.x + ((bi * BUCKET + BUCKET - 1).min(nx - 1)) as f64 * h;
+                    let dx = (x0 - c.x).max(c.x - x1).max(0.0);
+                    if dx.hypot(dy) < reach {
+                        near[bj * bx + bi].push(k);
+                    }
+                }
+            }
+        }
         Self {
             lo,
             h,
             nx,
             ny,
             cap,
-            dist: std::cell::RefCell::new(vec![f64::NAN; nx * ny]),
+            dist: (0..nx * ny)
+                .map(|_| AtomicU64::new(f64::NAN.to_bits()))
+                .collect(),
+            bx,
+            near,
         }
     }
 
     /// The capped distance of cell `c`, computed on first use (A* visits a fraction of the box).
     pub(super) fn dist_at(&self, cfg: &PlannerConfig, c: usize) -> f64 {
-        let mut dist = self.dist.borrow_mut();
-        if dist[c].is_nan() {
-            let p = self.center(c);
-            let mut d = self.cap;
-            for e in &cfg.obstacles {
-                // The centre distance less the bounding radius is a lower bound on the signed
-                // distance: an ellipse whose bound is not below `d` cannot lower it. So is the
-                // distance to the ellipse's bounding box from outside it ([`box_clears`]),
-                // tighter for a long ellipse; both skip only what cannot change `d`.
-                if (p - e.center()).norm() - e.bounding_radius() < d && !box_clears(e, p, d) {
-                    d = d.min(e.signed_distance(p));
-                }
-            }
-            dist[c] = d;
+        let known = f64::from_bits(self.dist[c].load(Ordering::Relaxed));
+        if !known.is_nan() {
+            return known;
         }
-        dist[c]
+        let p = self.center(c);
+        let mut d = self.cap;
+        let bucket = (c / self.nx / BUCKET) * self.bx + (c % self.nx) / BUCKET;
+        for &k in &self.near[bucket] {
+            let e = &cfg.obstacles[k];
+            // The centre distance less the bounding radius is a lower bound on the signed
+            // distance: an ellipse whose bound is not below `d` cannot lower it. So is the
+            // distance to the ellipse's bounding box from outside it ([`box_clears`]),
+            // tighter for a long ellipse; both skip only what cannot change `d` (and so does
+            // the bucket index, for the ellipses it leaves out).
+            if (p - e.center()).norm() - e.bounding_radius() < d && !box_clears(e, p, d) {
+                d = d.min(e.signed_distance(p));
+            }
+        }
+        self.dist[c].store(d.to_bits(), Ordering::Relaxed);
+        d
     }
 
     pub(super) fn center(&self, c: usize) -> Vec2 {
@@ -254,9 +309,15 @@ impl Grid {
         cost[s] = 0.0;
         // Keys: non-negative finite f64 bits order like the values; the cell index breaks ties.
         heap.push(Reverse(((self.center(s) - gpos).norm().to_bits(), s)));
-        while let Some(Reverse((_, c))) = heap.pop() {
+        while let Some(Reverse((key, c))) = heap.pop() {
             if c == g {
                 break;
+            }
+            // An entry pushed before `c`'s cost last fell: `c` was expanded at that cost
+            // already (its later entry has the lower key), and expanding it again would change
+            // nothing.
+            if key != (cost[c] + (self.center(c) - gpos).norm()).to_bits() {
+                continue;
             }
             let (ci, cj) = ((c % nx) as i64, (c / nx) as i64);
             for (di, dj) in [
