@@ -91,6 +91,8 @@ fn per_count(cfg: &stem_core::planner::PlannerConfig, q: &PlanRequest) -> String
         let t0 = Instant::now();
         let cannot = stem_core::planner::leader_cannot_reach(&c, &req)
             || stem_core::planner::one_bend_cannot_reach(&c, &req)
+            || stem_core::planner::end_link_cannot_reach(&c, &req)
+            || stem_core::planner::rest_cannot_go_around(&c, &req)
             || stem_core::planner::chain_too_short(&c, &req);
         let test_ms = t0.elapsed().as_secs_f64() * 1e3;
         let t0 = Instant::now();

@@ -497,57 +497,101 @@ pub fn plan_with_report(
 
 /// [`plan_with_report`] of a request that [`reject`] lets through.
 fn solve_request(cfg: &PlannerConfig, req: &SolveRequest) -> (SolveResult, Vec<StartReport>) {
-    let problem = Problem::new(cfg, req, false);
-    let current = &req.current[..req.free];
-    let mut all = PRIMARY_STARTS.to_vec();
-    all.extend(FALLBACK_STARTS);
-    // Primary guesses come first; a guess identical to an earlier one is dropped.
-    let guesses = start_set_of(&problem, current, &all);
-    let primary = guesses
-        .iter()
-        .take_while(|(k, _)| PRIMARY_STARTS.contains(k))
-        .count();
-    // The starts are independent: they are solved in parallel, and the reports keep the
-    // order of the starts, so the result does not depend on the number of threads.
-    let solve_all = |problem: &Problem, starts: &[(StartKind, Vec<Vec2>)]| -> Vec<StartReport> {
-        starts
-            .par_iter()
-            .map(|(kind, start)| problem.report(*kind, req, &problem.solve(start)))
-            .collect()
-    };
-    let mut reports = solve_all(&problem, &guesses[..primary]);
-    let reached = |r: &StartReport| r.feasible && r.leader_error <= cfg.target_tolerance;
-    if !reports.iter().any(reached) {
-        reports.extend(solve_all(&problem, &guesses[primary..]));
-    }
-    if !reports.iter().any(reached) {
-        // Pinned phase: (3.6) is a penalty form of C*_1 = P_target (3.1); its optimum may
-        // leave the leader off the target (a shorter chain) although an on-target
-        // configuration exists. Hold the leader on the target and optimise the others, from
-        // every guess and every end point so far.
-        let pinned = Problem::new(cfg, req, true);
-        let mut seeds: Vec<(StartKind, Vec<Vec2>)> = guesses
+    Started::new(cfg, req).finish()
+}
+
+/// A solve of [`plan`] after its primary starts: [`Started::finish`] runs the rest, so that a
+/// caller can look at the primary phase (did a start put the leader on the target?) first.
+struct Started<'a> {
+    cfg: &'a PlannerConfig,
+    req: &'a SolveRequest,
+    problem: Problem<'a>,
+    guesses: Vec<(StartKind, Vec<Vec2>)>,
+    primary: usize,
+    reports: Vec<StartReport>,
+}
+
+/// The starts are independent: they are solved in parallel, and the reports keep the order
+/// of the starts, so the result does not depend on the number of threads.
+fn solve_all(
+    problem: &Problem,
+    req: &SolveRequest,
+    starts: &[(StartKind, Vec<Vec2>)],
+) -> Vec<StartReport> {
+    starts
+        .par_iter()
+        .map(|(kind, start)| problem.report(*kind, req, &problem.solve(start)))
+        .collect()
+}
+
+impl<'a> Started<'a> {
+    /// The guesses and the primary phase of `req` (which [`reject`] lets through).
+    fn new(cfg: &'a PlannerConfig, req: &'a SolveRequest) -> Self {
+        let problem = Problem::new(cfg, req, false);
+        let current = &req.current[..req.free];
+        let mut all = PRIMARY_STARTS.to_vec();
+        all.extend(FALLBACK_STARTS);
+        // Primary guesses come first; a guess identical to an earlier one is dropped.
+        let guesses = start_set_of(&problem, current, &all);
+        let primary = guesses
             .iter()
-            .map(|(k, g)| (*k, pinned.vars_of(g)))
-            .collect();
-        for r in &reports {
-            seeds.push((r.kind, pinned.vars_of(&r.configuration[..req.free])));
+            .take_while(|(k, _)| PRIMARY_STARTS.contains(k))
+            .count();
+        let reports = solve_all(&problem, req, &guesses[..primary]);
+        Self {
+            cfg,
+            req,
+            problem,
+            guesses,
+            primary,
+            reports,
         }
-        let mut tried: Vec<(StartKind, Vec<Vec2>)> = Vec::new();
-        for (kind, seed) in seeds {
-            if !tried
+    }
+
+    /// Some start so far ended feasible with the leader on the target.
+    fn reached(&self) -> bool {
+        self.reports
+            .iter()
+            .any(|r| r.feasible && r.leader_error <= self.cfg.target_tolerance)
+    }
+
+    /// The fallback and pinned phases (each only if no start so far reached), the selection.
+    fn finish(mut self) -> (SolveResult, Vec<StartReport>) {
+        let (cfg, req) = (self.cfg, self.req);
+        if !self.reached() {
+            let fallback = solve_all(&self.problem, req, &self.guesses[self.primary..]);
+            self.reports.extend(fallback);
+        }
+        if !self.reached() {
+            // Pinned phase: (3.6) is a penalty form of C*_1 = P_target (3.1); its optimum may
+            // leave the leader off the target (a shorter chain) although an on-target
+            // configuration exists. Hold the leader on the target and optimise the others,
+            // from every guess and every end point so far.
+            let pinned = Problem::new(cfg, req, true);
+            let mut seeds: Vec<(StartKind, Vec<Vec2>)> = self
+                .guesses
                 .iter()
-                .any(|(_, t)| t.iter().zip(&seed).all(|(a, b)| (a - b).norm() <= 1e-9))
-            {
-                tried.push((kind, seed));
+                .map(|(k, g)| (*k, pinned.vars_of(g)))
+                .collect();
+            for r in &self.reports {
+                seeds.push((r.kind, pinned.vars_of(&r.configuration[..req.free])));
+            }
+            let mut tried: Vec<(StartKind, Vec<Vec2>)> = Vec::new();
+            for (kind, seed) in seeds {
+                if !tried
+                    .iter()
+                    .any(|(_, t)| t.iter().zip(&seed).all(|(a, b)| (a - b).norm() <= 1e-9))
+                {
+                    tried.push((kind, seed));
+                }
+            }
+            for mut rep in solve_all(&pinned, req, &tried) {
+                rep.pinned = true;
+                self.reports.push(rep);
             }
         }
-        for mut rep in solve_all(&pinned, &tried) {
-            rep.pinned = true;
-            reports.push(rep);
-        }
+        (select(cfg, req, &self.reports), self.reports)
     }
-    (select(cfg, req, &reports), reports)
 }
 
 /// One local SQP solve of `req` from `start` (the free drones' initial guesses, leader
@@ -610,9 +654,11 @@ pub fn starts_of(
 /// `NF` gives a feasible plan, the `Infeasible` result of `NF = Nd`.
 ///
 /// A count whose leader cannot be on the target ([`leader_cannot_reach`],
-/// [`one_bend_cannot_reach`], [`chain_too_short`])
+/// [`one_bend_cannot_reach`], [`end_link_cannot_reach`], [`chain_too_short`])
 /// is solved only if no count puts the leader on the target, for the fallback: the result is
 /// the same as solving every count in order, without the cost of a solve that cannot succeed.
+/// So is a count whose primary starts all end off the target when [`rest_cannot_go_around`]
+/// (dearer, hence only then) proves that no start can put the leader on it.
 pub fn plan_replan(cfg: &PlannerConfig, current: &[Vec2], target: Vec2) -> SolveResult {
     let nd = current.len();
     let mut results: Vec<SolveResult> = Vec::new();
@@ -627,12 +673,23 @@ pub fn plan_replan(cfg: &PlannerConfig, current: &[Vec2], target: Vec2) -> Solve
             Some(reasons) => rejected(cfg, &req, reasons),
             None if leader_cannot_reach(cfg, &req)
                 || one_bend_cannot_reach(cfg, &req)
+                || end_link_cannot_reach(cfg, &req)
                 || chain_too_short(cfg, &req) =>
             {
                 deferred.push(req);
                 continue;
             }
-            None => solve_request(cfg, &req).0,
+            None => {
+                let started = Started::new(cfg, &req);
+                if !started.reached() && rest_cannot_go_around(cfg, &req) {
+                    // Its primary starts ended off the target, and the dearer test proves no
+                    // start can do better: deferred like the others.
+                    drop(started);
+                    deferred.push(req);
+                    continue;
+                }
+                started.finish().0
+            }
         };
         if r.solved_on_target() {
             return r;
@@ -779,7 +836,9 @@ mod violation;
 
 pub use check::leader_cannot_reach;
 use check::*;
-pub use reach::{chain_too_short, one_bend_cannot_reach};
+pub use reach::{
+    chain_too_short, end_link_cannot_reach, one_bend_cannot_reach, rest_cannot_go_around,
+};
 use sqp::*;
 use starts::*;
 pub use violation::{Anchor, Violation};
