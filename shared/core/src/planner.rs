@@ -657,8 +657,9 @@ pub fn starts_of(
 /// [`one_bend_cannot_reach`], [`end_link_cannot_reach`], [`chain_too_short`])
 /// is solved only if no count puts the leader on the target, for the fallback: the result is
 /// the same as solving every count in order, without the cost of a solve that cannot succeed.
-/// So is a count whose primary starts all end off the target when [`rest_cannot_go_around`]
-/// (dearer, hence only then) proves that no start can put the leader on it.
+/// So is a count that [`rest_cannot_go_around`] proves no start can put the leader on: on few
+/// squares ([`rest_cannot_go_around_quickly`]) before the count's solve, in full (dearer,
+/// hence only then) once its primary starts all end off the target.
 pub fn plan_replan(cfg: &PlannerConfig, current: &[Vec2], target: Vec2) -> SolveResult {
     let nd = current.len();
     let mut results: Vec<SolveResult> = Vec::new();
@@ -676,6 +677,11 @@ pub fn plan_replan(cfg: &PlannerConfig, current: &[Vec2], target: Vec2) -> Solve
                 || end_link_cannot_reach(cfg, &req)
                 || chain_too_short(cfg, &req) =>
             {
+                deferred.push(req);
+                continue;
+            }
+            // The dearer test on few squares first, before any solve.
+            None if rest_cannot_go_around_quickly(cfg, &req) => {
                 deferred.push(req);
                 continue;
             }
@@ -838,6 +844,7 @@ pub use check::leader_cannot_reach;
 use check::*;
 pub use reach::{
     chain_too_short, end_link_cannot_reach, one_bend_cannot_reach, rest_cannot_go_around,
+    rest_cannot_go_around_quickly,
 };
 use sqp::*;
 use starts::*;

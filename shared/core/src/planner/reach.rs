@@ -232,13 +232,18 @@ fn anchor_of(cfg: &PlannerConfig, req: &SolveRequest) -> Vec2 {
 /// check because the count's tethers cannot span a path around the obstacles (module
 /// documentation). Only a test: it never changes what a solve returns.
 pub fn chain_too_short(cfg: &PlannerConfig, req: &SolveRequest) -> bool {
+    way_round_longer_than(cfg, req, reach_bound(cfg, req) + 1e-9)
+}
+
+/// True when every way from the target's tolerance disc to the anchor around the obstacles'
+/// polygons ([`Around`]) is longer than `bound` (and the straight line is within it).
+fn way_round_longer_than(cfg: &PlannerConfig, req: &SolveRequest, bound: f64) -> bool {
     let nd = req.current.len();
     if req.free == 0 || req.free > nd {
         return false;
     }
     let (t, tt) = (req.target, cfg.target_tolerance);
     let anchor = anchor_of(cfg, req);
-    let bound = reach_bound(cfg, req) + 1e-9;
     let Some(graph) = Around::new(cfg, t, tt, anchor, bound) else {
         return false;
     };
@@ -268,7 +273,9 @@ const LEAF: f64 = 1.0 / 8.0;
 /// the exact check because from no place of drone 2 ([`end_link_cannot_reach`]) can the other
 /// `NF - 1` tethers span the way round the obstacles to the anchor. Dearer than the other
 /// tests (the places are split down to [`LEAF`] and each vertex is looked for from them), so
-/// [`plan_replan`] runs it only on a count whose primary starts all ended off the target.
+/// [`plan_replan`] runs it on at most [`QUICK_PLACE_CELLS`] squares before a count's solve
+/// ([`rest_cannot_go_around_quickly`]) and in full only on a count whose primary starts all
+/// ended off the target.
 ///
 /// Proof. Drone 2 of an admissible `C` with `|C_1 - t| <= tt` lies in a square that the split
 /// of [`end_link_cannot_reach`] keeps (it only drops squares that hold no place), say of centre
@@ -282,6 +289,20 @@ const LEAF: f64 = 1.0 / 8.0;
 /// exceeds `(NF - 1) L`, no such `C` exists. (Squares and graph ignore visibility nowhere that
 /// would lengthen a path: fewer polygons or edges only shorten it.)
 pub fn rest_cannot_go_around(cfg: &PlannerConfig, req: &SolveRequest) -> bool {
+    rest_cannot_go_around_within(cfg, req, MAX_PLACE_CELLS)
+}
+
+/// Squares [`rest_cannot_go_around_quickly`] examines at most.
+const QUICK_PLACE_CELLS: usize = 300;
+
+/// [`rest_cannot_go_around`] with at most [`QUICK_PLACE_CELLS`] squares: cheap enough to run
+/// before any solve ([`plan_replan`]); it gives up (false) on more places of drone 2.
+pub fn rest_cannot_go_around_quickly(cfg: &PlannerConfig, req: &SolveRequest) -> bool {
+    rest_cannot_go_around_within(cfg, req, QUICK_PLACE_CELLS)
+}
+
+/// [`rest_cannot_go_around`] giving up after `max_cells` squares.
+fn rest_cannot_go_around_within(cfg: &PlannerConfig, req: &SolveRequest, max_cells: usize) -> bool {
     let nd = req.current.len();
     if req.free < 3 || req.free > nd {
         return false;
@@ -290,7 +311,7 @@ pub fn rest_cannot_go_around(cfg: &PlannerConfig, req: &SolveRequest) -> bool {
     let anchor = anchor_of(cfg, req);
     let link = cfg.tether_max + ctol;
     let rest = (req.free - 1) as f64 * link + 1e-9;
-    let Some((cells, squares)) = place_cells(cfg, &leader_side(cfg, req)) else {
+    let Some((cells, squares)) = place_cells(cfg, &leader_side(cfg, req), max_cells) else {
         return false;
     };
     let leaf_h = LEAF * std::f64::consts::SQRT_2;
@@ -542,18 +563,19 @@ fn no_place(cfg: &PlannerConfig, b: &PlaceBounds) -> bool {
 
 /// The squares of half-side [`LEAF`] that may hold a point meeting `b`, and the first 1 m
 /// squares that hold them (centre, half-diagonal): every such point lies in one of each.
-/// `None` after [`MAX_PLACE_CELLS`] squares.
+/// `None` after `max_cells` squares.
 #[allow(clippy::type_complexity)]
 fn place_cells(
     cfg: &PlannerConfig,
     b: &PlaceBounds,
+    max_cells: usize,
 ) -> Option<(Vec<(Vec2, f64)>, Vec<(Vec2, f64)>)> {
     let mut cells = first_squares(b)?;
     let (mut kept, mut squares) = (Vec::new(), Vec::new());
     let mut examined = 0;
     while let Some((c, s)) = cells.pop() {
         examined += 1;
-        if examined > MAX_PLACE_CELLS {
+        if examined > max_cells {
             return None;
         }
         let h = s * std::f64::consts::SQRT_2;
@@ -687,6 +709,8 @@ mod tests {
                 free,
             };
             let r = plan(cfg, &req);
+            // The quick test is the full one on fewer squares: it never says more.
+            assert!(!rest_cannot_go_around_quickly(cfg, &req) || rest_cannot_go_around(cfg, &req));
             if chain_too_short(cfg, &req)
                 || one_bend_cannot_reach(cfg, &req)
                 || end_link_cannot_reach(cfg, &req)
