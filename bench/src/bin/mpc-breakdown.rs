@@ -321,10 +321,10 @@ fn lazy(p: &ConicProgram, seed: &BTreeSet<Pair>) -> Lazy {
 
 /// Prints constraint generation on the far pairs against the whole program and the program
 /// without them, each program timed all three ways one after the other. Each program is
-/// seeded with the pairs within `SEED_SLACK` of their bound in the recorded solution of the one
-/// before (the MPC would keep them from its previous tick).
+/// seeded with the pairs within the MPC's `FAR_SEED_SLACK` of their bound in the recorded
+/// solution of the one before (the MPC keeps them from its previous tick).
 fn lazy_report(progs: &[ConicProgram]) {
-    const SEED_SLACK: f64 = 0.05;
+    const SEED_SLACK: f64 = stem_core::mpc::FAR_SEED_SLACK;
     let mut seed = BTreeSet::new();
     let (mut moved, mut solves, mut kept, mut pairs) = (0, 0, 0, 0);
     let (mut lazy_us, mut full_us, mut bare_us) = (vec![], vec![], vec![]);

@@ -977,7 +977,7 @@ impl Mpc {
 /// next tick's first program keeps ([`MpcConfig::lazy_far_pairs_from`]). Only the number of
 /// programs solved depends on it, never the plan. 0.05 m measured best of 0, 1e-4 and 0.05 on
 /// the growth bench's Nd = 16 mission (`mpc-breakdown`): 1.25 programs per solve.
-const FAR_SEED_SLACK: f64 = 0.05;
+pub const FAR_SEED_SLACK: f64 = 0.05;
 
 /// Margin, m, of the tether-length cones of the applied interval (see the cone sampling).
 const TETHER_CURVATURE_MARGIN: f64 = 0.008;

@@ -204,8 +204,9 @@ pub(super) struct Build<'a> {
     pub(super) m: f64,
     /// Record the distance rows for an exported program.
     pub(super) capture: bool,
-    /// The far pairs whose rows this program has (`None`: every near pair).
-    pub(super) keep: Option<&'a [(usize, usize)]>,
+    /// The far pairs whose rows this program has, `(i, k, now)` ([`Mpc::near_pairs`], every
+    /// one of them or those constraint generation keeps, in that order).
+    pub(super) pairs: &'a [(usize, usize, f64)],
     pub(super) eq: &'a mut Rows,
     pub(super) ineq: &'a mut Rows,
     pub(super) soc: &'a mut Rows,
@@ -614,11 +615,7 @@ impl Mpc {
         let pred_rows: Vec<usize> = (0..nd)
             .map(|i| reserve_rows(&mut caps[i][1], pred_hs[i].len()))
             .collect();
-        let near_pairs: Vec<(usize, usize, f64)> = self
-            .near_pairs(x0)
-            .into_iter()
-            .filter(|&(i, k, _)| rows.keep.is_none_or(|keep| keep.contains(&(i, k))))
-            .collect();
+        let near_pairs = rows.pairs.to_vec();
         let gs_pairs: Vec<(usize, f64)> = (0..nd.saturating_sub(1))
             .map(|i| (i, (x0[i].p - cfg.ground_station).norm()))
             .filter(|&(_, d)| d < cfg.gs_keep_out + m + SQRT_2 * last_box)

@@ -86,7 +86,7 @@ impl Mpc {
         let out = if cands.len() >= self.cfg.lazy_far_pairs_from {
             self.solve_lazy(&mut ws, input, polys, lin, &cands)
         } else {
-            self.solve_in(&mut ws, input, polys, lin, None)
+            self.solve_in(&mut ws, input, polys, lin, &cands)
         };
         self.ws = ws;
         out
@@ -118,7 +118,12 @@ impl Mpc {
             .collect();
         loop {
             let whole = keep.len() == cands.len();
-            let (plan, status) = self.solve_in(ws, input, polys, lin, Some(&keep));
+            let kept: Vec<(usize, usize, f64)> = cands
+                .iter()
+                .filter(|&&(i, k, _)| keep.contains(&(i, k)))
+                .copied()
+                .collect();
+            let (plan, status) = self.solve_in(ws, input, polys, lin, &kept);
             let Some(plan) = plan else {
                 if whole {
                     return (None, status);
@@ -195,7 +200,7 @@ impl Mpc {
         input: &MpcInput<'_>,
         polys: &[ConvexPolygon],
         lin: &[Vec<Vec2>],
-        keep: Option<&[(usize, usize)]>,
+        pairs: &[(usize, usize, f64)],
     ) -> (Option<Prediction>, SolveStatus) {
         let cfg = &self.cfg;
         let nd = cfg.nd;
@@ -239,7 +244,7 @@ impl Mpc {
             x0,
             m,
             capture,
-            keep,
+            pairs,
             eq,
             ineq,
             soc,
