@@ -282,6 +282,22 @@ pub fn point_segment_distance(p: Vec2, a: Vec2, b: Vec2) -> f64 {
     Segment::new(to_parry(a), to_parry(b)).distance_to_local_point(to_parry(p), true)
 }
 
+/// True if any of `points` lies in the closed triangle `a, b, c` ([`point_in_triangle`]). A
+/// point outside the triangle's bounding box is outside the closed triangle, so only the points
+/// in the box (and every non-finite one, or all when a vertex is not finite) take the exact test.
+pub fn any_in_triangle(points: &[Vec2], a: Vec2, b: Vec2, c: Vec2) -> bool {
+    let lo = a.inf(&b).inf(&c);
+    let hi = a.sup(&b).sup(&c);
+    let boxed = lo.x.is_finite() && lo.y.is_finite() && hi.x.is_finite() && hi.y.is_finite();
+    points.iter().any(|&p| {
+        // A non-finite point takes the exact test (which counts it in).
+        let outside = p.x.is_finite()
+            && p.y.is_finite()
+            && (p.x < lo.x || p.x > hi.x || p.y < lo.y || p.y > hi.y);
+        !(boxed && outside) && point_in_triangle(p, a, b, c)
+    })
+}
+
 /// True if `p` lies in the closed triangle `a, b, c` (either orientation; parry2d's
 /// orientation test). A degenerate (collinear) triangle contains exactly the points of its
 /// longest side. A non-finite coordinate counts as inside (parry's test panics on the NaN it
@@ -633,6 +649,46 @@ mod tests {
         assert!((t.unwrap_or(f64::NAN) - 4.0).abs() < 1e-12);
         assert!(e.ray_hit(Vec2::zeros(), Vec2::new(-1.0, 0.0)).is_none());
         assert!(e.ray_hit(Vec2::zeros(), Vec2::new(0.0, 1.0)).is_none());
+    }
+
+    /// The bounding-box prefilter never changes the answer: random, degenerate and non-finite
+    /// triangles and points, points on the edges' lines and at the vertices.
+    #[test]
+    fn any_in_triangle_is_the_exact_test_on_every_point() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(23);
+        let mut pick = |rng: &mut rand_chacha::ChaCha8Rng| {
+            Vec2::new(
+                f64::from(rng.random_range(-4i32..=4)) * 0.5,
+                f64::from(rng.random_range(-4i32..=4)) * 0.5,
+            )
+        };
+        let mut inside = 0;
+        for k in 0..4000 {
+            let (a, b) = (pick(&mut rng), pick(&mut rng));
+            let c = match k % 4 {
+                0 => a + (b - a) * 2.0,
+                1 => Vec2::new(f64::NAN, 1.0),
+                _ => pick(&mut rng),
+            };
+            let mut points: Vec<Vec2> = (0..6).map(|_| pick(&mut rng)).collect();
+            points.extend([a, b, (a + b) * 0.5, a + (b - a) * 1.5]);
+            if k % 7 == 0 {
+                points.push(Vec2::new(f64::NAN, 0.0));
+            }
+            for p in &points {
+                let one = std::slice::from_ref(p);
+                assert_eq!(
+                    any_in_triangle(one, a, b, c),
+                    point_in_triangle(*p, a, b, c),
+                    "{p:?} in {a:?} {b:?} {c:?}"
+                );
+                inside += usize::from(point_in_triangle(*p, a, b, c));
+            }
+            let exact = points.iter().any(|&p| point_in_triangle(p, a, b, c));
+            assert_eq!(any_in_triangle(&points, a, b, c), exact);
+        }
+        assert!(inside > 1000, "{inside}");
     }
 
     #[test]

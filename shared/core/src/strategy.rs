@@ -18,7 +18,7 @@
 //! plus `d3t3-d2t2-d1t1` for `NF = 3`, which the thesis does not list (see `docs/strategies.md`).
 
 use crate::Vec2;
-use crate::geometry::point_in_triangle;
+use crate::geometry::any_in_triangle;
 use serde::{Deserialize, Serialize};
 
 /// A point of the triangle method.
@@ -271,7 +271,7 @@ pub fn triangle_free(
     let a = point(t[0], positions, targets, gs);
     let b = point(t[1], positions, targets, gs);
     let c = point(t[2], positions, targets, gs);
-    !hits.iter().any(|&h| point_in_triangle(h, a, b, c))
+    !any_in_triangle(hits, a, b, c)
 }
 
 /// Inputs of the strategy choice.
@@ -325,14 +325,22 @@ pub fn order_stretches_no_tether(order: &[usize], input: &ChoiceInput<'_>) -> bo
 pub fn choose(input: &ChoiceInput<'_>) -> Strategy {
     let nd = input.positions.len();
     let nf = input.free.clamp(1, nd.max(1));
+    // The 2^(NF-1) move orders share at most 4 (NF - 1) + 1 distinct triangles: each is
+    // tested against the readings once.
+    let known = std::cell::RefCell::new(std::collections::HashMap::<Tri, bool>::new());
     let free = |t: &Tri| {
-        triangle_free(
+        if let Some(&f) = known.borrow().get(t) {
+            return f;
+        }
+        let f = triangle_free(
             t,
             input.positions,
             input.targets,
             input.ground_station,
             input.hits,
-        )
+        );
+        known.borrow_mut().insert(*t, f);
+        f
     };
     if direct_triangles(nf, nd).iter().all(free) {
         return Strategy::DirectFollow(nf);

@@ -7,7 +7,7 @@
 
 use crate::Vec2;
 use crate::geometry::Ellipse;
-use crate::geometry::point_in_triangle;
+use crate::geometry::any_in_triangle;
 use crate::map::{Chain, MAX_MAPPED, MapConfig, SeenMap, ellipse_row};
 use crate::model::DroneState;
 use crate::path::{Path, initial_indices};
@@ -870,7 +870,7 @@ pub fn obstacle_check(pos: &[Vec2], goals: &[Vec2], gs: Vec2, hits: &[Vec2], p: 
     }
     let p2 = pos.get(1).copied().unwrap_or(gs);
     let p1p = p1 + Vec2::new(p.lambda, p.lambda);
-    hits.iter().any(|&h| point_in_triangle(h, g1, p1p, p2))
+    any_in_triangle(hits, g1, p1p, p2)
 }
 
 mod backtrack;
