@@ -607,7 +607,6 @@ impl FreeSpace {
         gs_scan: Option<&Scan>,
         shrink: &[bool],
     ) -> Vec<PairPolygon> {
-        use rayon::prelude::*;
         let nd = positions.len();
         if self.pool.len() < nd {
             self.pool.resize_with(nd, Default::default);
@@ -621,11 +620,58 @@ impl FreeSpace {
             )
         };
         let beams = drone_scans.first().map_or(0, |s| s.len());
-        if nd * beams >= PARALLEL_WORK {
-            pool[..nd].par_iter_mut().enumerate().map(one).collect()
-        } else {
-            pool[..nd].iter_mut().enumerate().map(one).collect()
+        let helpers = rayon::current_num_threads()
+            .saturating_sub(1)
+            .min(nd.saturating_sub(1));
+        if nd * beams < PARALLEL_WORK || helpers == 0 {
+            return pool[..nd].iter_mut().enumerate().map(one).collect();
         }
+        // The calling thread takes pairs from a shared counter at once, and so do the pool's
+        // helpers as they wake (on a machine whose idle cores sleep, waking one takes a good
+        // part of a millisecond: issue 23). Each pair is built by `one` with its own buffers
+        // whichever thread takes it, so the result does not depend on who did.
+        let slots: Vec<std::sync::Mutex<(usize, &mut (Vec<Vec2>, Work))>> = pool[..nd]
+            .iter_mut()
+            .enumerate()
+            .map(std::sync::Mutex::new)
+            .collect();
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let take = || {
+            let mut out = Vec::new();
+            loop {
+                let j = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some(slot) = slots.get(j) else {
+                    return out;
+                };
+                let mut slot = slot
+                    .lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner);
+                let (i, buffers) = &mut *slot;
+                out.push((*i, one((*i, &mut **buffers))));
+            }
+        };
+        let found = std::sync::Mutex::new(Vec::new());
+        rayon::in_place_scope(|s| {
+            for _ in 0..helpers {
+                s.spawn(|_| {
+                    let theirs = take();
+                    found
+                        .lock()
+                        .unwrap_or_else(std::sync::PoisonError::into_inner)
+                        .extend(theirs);
+                });
+            }
+            let mine = take();
+            found
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .extend(mine);
+        });
+        let mut found = found
+            .into_inner()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        found.sort_unstable_by_key(|&(i, _)| i);
+        found.into_iter().map(|(_, p)| p).collect()
     }
 
     /// The polygon of one pair with drones at `a` and `b`.

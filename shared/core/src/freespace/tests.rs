@@ -671,7 +671,8 @@ fn thesis_known() -> Vec<Ellipse> {
 }
 
 /// Pairs built in parallel (issue 23) are the pairs built one after the other: 16 drones at
-/// 1440 beams (past [`PARALLEL_WORK`]) in a pool of one thread and in one of four.
+/// 1440 beams (past [`PARALLEL_WORK`]) in a pool of one thread, in one of four, and from a
+/// thread outside every pool.
 #[test]
 fn parallel_pairs_do_not_depend_on_the_thread_count() {
     let world = thesis_known();
@@ -702,6 +703,15 @@ fn parallel_pairs_do_not_depend_on_the_thread_count() {
     let one = run(1);
     assert_eq!(one.len(), 16);
     assert_eq!(one, run(4));
+    // Called from a thread outside any pool (the calling thread takes pairs too, the global
+    // pool's helpers as they wake), again and again, whoever takes which pair.
+    let mut fs = FreeSpace::new(&Params::default(), &lp);
+    for _ in 0..4 {
+        assert_eq!(
+            fs.compute(&pos, gs, &scans, Some(&gs_scan), &[true; 16]),
+            one
+        );
+    }
     // And the stage for one pair gives the same polygon as the pair of the chain.
     let mut fs = FreeSpace::new(&Params::default(), &lp);
     let p = pair_input(5, &pos, gs, &scans, Some(&gs_scan));
