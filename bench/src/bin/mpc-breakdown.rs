@@ -23,6 +23,11 @@
 //!   pairs, add the pairs the solution breaks, solve again): solves, pairs kept, the objective
 //!   against the recorded one, the time against the whole program's and the bare one's.
 //!
+//! - the MPC's own interior-point method (`mpc::ipm`, [`ConicProgram::solve_ipm_with`]) on the
+//!   same programs in order: solve time, iterations, objective against Clarabel's and the
+//!   largest row violation of both (`--ipm-only` stops there; `--as-run` studies the programs
+//!   the stack solves, far pairs by constraint generation, instead of the whole programs).
+//!
 //! `--export FILE` writes the programs as JSON ([`ConicProgram`]) instead, for solver studies
 //! outside the workspace (docs/benchmarks.md, growth section).
 
@@ -46,6 +51,48 @@ struct Cli {
     /// Write the programs solved as JSON to this file and stop.
     #[arg(long)]
     export: Option<PathBuf>,
+    /// Stop after the study of the MPC's own interior-point method.
+    #[arg(long)]
+    ipm_only: bool,
+    /// Study the programs the stack solves (far pairs by constraint generation) instead of
+    /// the whole programs.
+    #[arg(long)]
+    as_run: bool,
+}
+
+/// `0.5 z'Pz + q'z` (P as its upper triangle).
+fn objective(p: &ConicProgram, z: &[f64]) -> f64 {
+    let quad: f64 =
+        p.p.iter()
+            .map(|&(i, j, v)| {
+                if i == j {
+                    0.5 * v * z[i] * z[i]
+                } else {
+                    v * z[i] * z[j]
+                }
+            })
+            .sum();
+    quad + p.q.iter().zip(z).map(|(a, b)| a * b).sum::<f64>()
+}
+
+/// The largest violation of `A z + s = b, s in K` by `z` (m).
+fn violation(p: &ConicProgram, z: &[f64]) -> f64 {
+    let mut s = p.b.clone();
+    for &(i, j, v) in &p.a {
+        s[i] -= v * z[j];
+    }
+    let mut worst = s[..p.zero].iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+    for v in &s[p.zero..p.zero + p.nonneg] {
+        worst = worst.max(-v);
+    }
+    let mut o = p.zero + p.nonneg;
+    for &d in &p.soc {
+        let t = s[o];
+        let r = s[o + 1..o + d].iter().map(|v| v * v).sum::<f64>().sqrt();
+        worst = worst.max(r - t);
+        o += d;
+    }
+    worst
 }
 
 /// The MPC's inputs at every tick of an in-process flight.
@@ -401,7 +448,9 @@ fn main() -> Result<(), String> {
     let ins = inputs(&sc);
     // The programs with every far pair's rows (the whole programs), for the study below.
     let mut whole = MpcConfig::from_scenario(&sc);
-    whole.lazy_far_pairs_from = usize::MAX;
+    if !cli.as_run {
+        whole.lazy_far_pairs_from = usize::MAX;
+    }
     let (progs, step_ms, same, mpc) = replay(whole, &ins);
     if let Some(path) = &cli.export {
         let text = serde_json::to_string(&progs).map_err(|e| e.to_string())?;
@@ -449,6 +498,37 @@ fn main() -> Result<(), String> {
             .collect()),
         progs.len()
     );
+    // The MPC's own interior-point method on the same programs.
+    let mut ipm_us = Vec::new();
+    let mut cache = stem_core::mpc::IpmCache::default();
+    let (mut solved, mut iters, mut worst_rel, mut worst_viol, mut beyond) =
+        (0, 0u64, 0.0_f64, 0.0_f64, 0);
+    for (p, r) in progs.iter().zip(&runs) {
+        let a = Instant::now();
+        let out = p.solve_ipm_with(&mut cache);
+        ipm_us.push(a.elapsed().as_secs_f64() * 1e6);
+        if let Some((z, it)) = out {
+            solved += 1;
+            iters += u64::from(it);
+            let rel = (objective(p, &z) - r.obj).abs() / r.obj.abs().max(1.0);
+            worst_rel = worst_rel.max(rel);
+            beyond += usize::from(rel > 1e-6);
+            worst_viol = worst_viol.max(violation(p, &z));
+        }
+    }
+    println!(
+        "the MPC's interior-point method per program: solve p50 {:.0} µs (setup included), solved {solved} of {}, {:.2} iterations per solve, objective against Clarabel's: largest relative difference {worst_rel:.1e}, beyond 1e-6 in {beyond}; largest violation {worst_viol:.1e} m (Clarabel's {:.1e})",
+        med(ipm_us),
+        progs.len(),
+        iters as f64 / f64::from(solved.max(1)),
+        runs.iter()
+            .zip(&progs)
+            .map(|(r, p)| violation(p, &r.z))
+            .fold(0.0_f64, f64::max),
+    );
+    if cli.ipm_only {
+        return Ok(());
+    }
     let p0 = &progs[progs.len() / 2];
     let (kkt0, _) = kkt(p0);
     println!(

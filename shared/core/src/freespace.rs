@@ -630,7 +630,7 @@ impl FreeSpace {
         // helpers as they wake (on a machine whose idle cores sleep, waking one takes a good
         // part of a millisecond: issue 23). Each pair is built by `one` with its own buffers
         // whichever thread takes it, so the result does not depend on who did.
-        let slots: Vec<std::sync::Mutex<(usize, &mut (Vec<Vec2>, Work))>> = pool[..nd]
+        let slots: Vec<PairSlot<'_>> = pool[..nd]
             .iter_mut()
             .enumerate()
             .map(std::sync::Mutex::new)
@@ -693,6 +693,9 @@ impl FreeSpace {
         )
     }
 }
+
+/// A pair's index and buffers, taken by whichever thread builds it ([`FreeSpace::compute`]).
+type PairSlot<'a> = std::sync::Mutex<(usize, &'a mut (Vec<Vec2>, Work))>;
 
 /// The expansion step of [`build_pair`]: `(rays, work, epsilon, cap, clearance)`.
 type Expander = fn(&[Vec2], &mut Work, f64, f64, f64);

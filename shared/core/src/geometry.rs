@@ -657,7 +657,7 @@ mod tests {
     fn any_in_triangle_is_the_exact_test_on_every_point() {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(23);
-        let mut pick = |rng: &mut rand_chacha::ChaCha8Rng| {
+        let pick = |rng: &mut rand_chacha::ChaCha8Rng| {
             Vec2::new(
                 f64::from(rng.random_range(-4i32..=4)) * 0.5,
                 f64::from(rng.random_range(-4i32..=4)) * 0.5,

@@ -104,6 +104,11 @@ pub struct MpcConfig {
     /// with fewer coupling rows. Below it (and with `usize::MAX`) every pair's rows are built
     /// into one program.
     pub lazy_far_pairs_from: usize,
+    /// Solve the sparse program with the MPC's own interior-point method ([`ipm`]: the cone
+    /// rows eliminated, the `n + e` rows of the reduced KKT system factored) on chains of at
+    /// least this many drones, Clarabel deciding every program it does not solve; below it
+    /// (and with `usize::MAX`) Clarabel solves every program.
+    pub own_solver_from: usize,
 }
 
 impl MpcConfig {
@@ -149,6 +154,10 @@ impl MpcConfig {
             // 13 pairs per tick: 1.13x; the growth bench's Nd = 10 mission, 33: 1.25x; Nd = 16,
             // 100: 1.55x; `mpc-breakdown`).
             lazy_far_pairs_from: 10,
+            // Chains of 8 or more: there the reduced system is much smaller than Clarabel's
+            // (Nd = 16: 832 against 4419 rows); the chains of 5 or fewer of the thesis and its
+            // tests keep Clarabel's answers bit for bit.
+            own_solver_from: 8,
         }
     }
 }
@@ -996,8 +1005,52 @@ fn hold_plan(states: &[DroneState], n: usize) -> Prediction {
 }
 
 mod filter;
+mod ipm;
 mod program;
 mod solve;
+
+/// What the MPC's interior-point method keeps from one program to the next.
+#[derive(Default)]
+pub struct IpmCache(ipm::Cache);
+
+impl ConicProgram {
+    /// The program solved by the MPC's own sparse interior-point method (`mpc::ipm`): the
+    /// primal solution and the iterations, `None` when it does not solve it (infeasible, or a
+    /// cone other than the 3-dimensional second-order one).
+    pub fn solve_ipm(&self) -> Option<(Vec<f64>, u32)> {
+        self.solve_ipm_with(&mut IpmCache::default())
+    }
+
+    /// [`ConicProgram::solve_ipm`] with the symbolic factorisation of the last program's
+    /// pattern kept in `cache` (as the MPC keeps it from tick to tick).
+    pub fn solve_ipm_with(&self, cache: &mut IpmCache) -> Option<(Vec<f64>, u32)> {
+        if self.soc.iter().any(|&d| d != 3) {
+            return None;
+        }
+        let csc = |m: usize, n: usize, t: &[(usize, usize, f64)]| {
+            CscMatrix::new_from_triplets(
+                m,
+                n,
+                t.iter().map(|e| e.0).collect(),
+                t.iter().map(|e| e.1).collect(),
+                t.iter().map(|e| e.2).collect(),
+            )
+        };
+        let p = csc(self.n, self.n, &self.p);
+        let a = csc(self.m, self.n, &self.a);
+        let sol = ipm::Program {
+            p: &p,
+            q: &self.q,
+            a: &a,
+            b: &self.b,
+            zero: self.zero,
+            nonneg: self.nonneg,
+            socs: self.soc.len(),
+        }
+        .solve(&mut cache.0)?;
+        Some((sol.x, sol.iterations))
+    }
+}
 
 use filter::*;
 use program::*;

@@ -834,7 +834,7 @@ pub fn for_scenario(s: &Scenario) -> Box<dyn Planner> {
 }
 
 mod check;
-mod cone_qp;
+pub(crate) mod cone_qp;
 mod reach;
 mod sqp;
 mod starts;

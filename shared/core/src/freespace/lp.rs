@@ -176,8 +176,8 @@ pub(super) struct LpScratch {
 /// Reused buffers of [`prune_walk`].
 #[derive(Clone, Debug, Default)]
 pub(super) struct Prune {
-    /// Line indices sorted by slope.
-    pub(super) order: Vec<u32>,
+    /// The lines sorted by slope, then intercept.
+    pub(super) order: Vec<(f64, f64)>,
     /// The upper envelope, by increasing slope.
     pub(super) env: Vec<(f64, f64)>,
     /// The lines [`walk_pruned`] keeps, in reading order.
@@ -221,19 +221,16 @@ pub(super) fn prune_walk(
         bps,
         by_terms,
     } = p;
+    // The lines themselves sorted (equal lines are interchangeable: the envelope is the same).
     order.clear();
-    order.extend(0..lines.len() as u32);
-    order.sort_unstable_by(|&a, &b| {
-        let (la, lb) = (lines[a as usize], lines[b as usize]);
-        la.1.total_cmp(&lb.1).then(la.0.total_cmp(&lb.0))
-    });
+    order.extend_from_slice(lines);
+    order.sort_unstable_by(|la, lb| la.1.total_cmp(&lb.1).then(la.0.total_cmp(&lb.0)));
     // Upper envelope (max) of the lines: increasing slope; of equal slopes the highest.
     env.clear();
     let cross = |a: (f64, f64), b: (f64, f64)| (a.0 - b.0) / (b.1 - a.1);
-    for (n, &i) in order.iter().enumerate() {
-        let l = lines[i as usize];
+    for (n, &l) in order.iter().enumerate() {
         if let Some(&nx) = order.get(n + 1)
-            && lines[nx as usize].1 == l.1
+            && nx.1 == l.1
         {
             continue; // a higher line of the same slope follows
         }
@@ -388,7 +385,13 @@ fn checked(
             .map(|&(c, m)| c + m * x)
             .fold(f64::NEG_INFINITY, f64::max)
     };
-    (max_at(lines, sol.k1) == sol.k2 && max_at(lines, lo) == max_at(kept, lo)).then_some(sol)
+    // Both maxima over `lines` in one pass (the same folds, so the same values).
+    let (at_k1, at_lo) = lines
+        .iter()
+        .fold((f64::NEG_INFINITY, f64::NEG_INFINITY), |(a, b), &(c, m)| {
+            (a.max(c + m * sol.k1), b.max(c + m * lo))
+        });
+    (at_k1 == sol.k2 && at_lo == max_at(kept, lo)).then_some(sol)
 }
 
 /// [`walk_pruned`] on the lines of the readings that no other reading dominates, with bit for

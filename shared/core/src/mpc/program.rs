@@ -38,6 +38,8 @@ pub(super) struct Workspace {
     pub(super) capture: bool,
     /// The captured programs.
     pub(super) captured: Vec<ConicProgram>,
+    /// The symbolic factorisation of the MPC's own solver's last program.
+    pub(super) ipm: super::ipm::Cache,
     /// Minimum-distance rows of the program being built (only while capturing).
     pub(super) min_rows: Vec<MinDistanceRow>,
 }

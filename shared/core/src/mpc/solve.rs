@@ -230,6 +230,7 @@ impl Mpc {
             capture,
             captured,
             min_rows,
+            ipm,
         } = ws;
         let capture = *capture && !cfg.condensed;
         min_rows.clear();
@@ -315,6 +316,37 @@ impl Mpc {
             ..ConicProgram::default()
         });
 
+        if nd >= cfg.own_solver_from && !cfg.condensed && soc_dims.iter().all(|&d| d == 3) {
+            let a_mat = CscMatrix::new(
+                a.m,
+                a.n,
+                a.colptr.clone(),
+                a.rowval.clone(),
+                a.nzval.clone(),
+            );
+            let own = super::ipm::Program {
+                p: &p_mat,
+                q: &q,
+                a: &a_mat,
+                b,
+                zero: eq.len(),
+                nonneg: ineq.len(),
+                socs: soc_dims.len(),
+            }
+            .solve(ipm);
+            if let Some(sol) = own.filter(|s| s.x.iter().all(|v| v.is_finite())) {
+                counters.iterations += u64::from(sol.iterations);
+                if let Some(mut p) = program.take() {
+                    p.status = "Solved (own interior-point method)".into();
+                    p.objective = objective(&p_mat, &q, &sol.x);
+                    p.solution.clone_from(&sol.x);
+                    captured.push(p);
+                }
+                let status = SolveStatus::Solver(SolverStatus::Solved);
+                return (Some(self.decode(&lay, x0, &sol.x)), status);
+            }
+            // Not solved: Clarabel decides (and its counters count the solve once).
+        }
         let solver = match ready_solver(cached, counters, p_mat, &q, a, b, cones) {
             Ok(s) => s,
             Err(status) => return (None, status),
@@ -339,4 +371,17 @@ impl Mpc {
         }
         (Some(self.decode(&lay, x0, z)), SolveStatus::Solver(status))
     }
+}
+
+/// `0.5 z'Pz + q'z` with `P` its upper triangle.
+fn objective(p: &CscMatrix<f64>, q: &[f64], z: &[f64]) -> f64 {
+    let mut quad = 0.0;
+    for c in 0..p.n {
+        for k in p.colptr[c]..p.colptr[c + 1] {
+            let r = p.rowval[k];
+            let v = p.nzval[k] * z[r] * z[c];
+            quad += if r == c { 0.5 * v } else { v };
+        }
+    }
+    quad + q.iter().zip(z).map(|(a, b)| a * b).sum::<f64>()
 }

@@ -39,6 +39,7 @@ fn cfg(nd: usize) -> MpcConfig {
         gs_keep_out: 0.71,
         condensed: true,
         lazy_far_pairs_from: 10,
+        own_solver_from: 8,
     }
 }
 
@@ -418,6 +419,105 @@ fn far_pairs_by_constraint_generation_give_the_whole_programs_plan() {
     }
     assert!(seeded > 0, "no far pair was ever near its bound");
     println!("far pairs: {seeded} ticks seeded, {extra} programs solved again");
+}
+
+#[test]
+fn the_own_solver_gives_clarabels_plan_on_a_folded_chain_of_ten() {
+    // Ten drones in a zigzag whose goals fold the chain (far pairs bind, tethers near
+    // tether_max get their cones): at every tick the MPC's own interior-point method solves
+    // the program (Clarabel only decides what it does not), to Clarabel's objective within
+    // 1e-6 relative, with the same first references to a millimetre, and its plan keeps every
+    // pair d_min apart at its samples.
+    let gs = Vec2::new(-1.0, 9.5);
+    let mut c = cfg(10);
+    c.ground_station = gs;
+    c.tether_max = 1.9;
+    c.condensed = false;
+    assert!(c.nd >= c.own_solver_from);
+    let mut mpc = Mpc::new(c);
+    mpc.capture_programs(true);
+    let mut s: Vec<DroneState> = (0..10)
+        .map(|i| DroneState::at_rest(Vec2::new(if i % 2 == 0 { 0.0 } else { -1.0 }, i as f64)))
+        .collect();
+    let goal: Vec<Vec2> = (0..10)
+        .map(|i| Vec2::new(if i % 2 == 0 { 0.6 } else { -1.6 }, 0.7 * i as f64))
+        .collect();
+    let polys: Vec<ConvexPolygon> = (0..10).map(|_| square(Vec2::new(0.0, 5.0), 8.0)).collect();
+    let d = mpc.config().model.discretize(0.5);
+    let mut own = 0;
+    for _ in 0..25 {
+        let input = MpcInput {
+            states: &s,
+            goals: &goal,
+            polygons: &polys,
+            insets: &[],
+        };
+        let mut reference = mpc.clone();
+        reference.cfg.own_solver_from = usize::MAX;
+        let a = mpc.step(&input);
+        let b = reference.step(&input);
+        assert_eq!(a.outcome, MpcOutcome::Solved, "{}", a.status);
+        assert_eq!(b.outcome, MpcOutcome::Solved, "{}", b.status);
+        let pa = mpc.take_captured().pop().expect("captured");
+        let pb = reference.take_captured().pop().expect("captured");
+        own += usize::from(pa.status.contains("own"));
+        assert!(!pb.status.contains("own"));
+        let (oa, ob) = (pa.objective, pb.objective);
+        assert!(
+            ((oa - ob) / ob.abs().max(1.0)).abs() <= 1e-6,
+            "objective {oa} against Clarabel's {ob}"
+        );
+        for (ra, rb) in a.references.iter().zip(&b.references) {
+            assert!((ra - rb).norm() <= 1e-3, "{ra:?} against {rb:?}");
+        }
+        for j in 1..=5 {
+            for i in 0..10 {
+                for k in i + 1..10 {
+                    let dist = (a.plan.position(j, i) - a.plan.position(j, k)).norm();
+                    assert!(
+                        dist >= 1.5 - 1e-6,
+                        "drones {i} and {k} at sample {j}: {dist}"
+                    );
+                }
+            }
+        }
+        for (x, r) in s.iter_mut().zip(&a.references) {
+            *x = d.step(x, *r);
+        }
+    }
+    assert_eq!(own, 25, "the own solver solved {own} of 25 programs");
+}
+
+#[test]
+fn the_own_solver_hands_an_infeasible_program_to_clarabel() {
+    // x >= 1 and x <= 0: no solution; the own method returns none (it certifies nothing),
+    // and so does a padding row 0 <= -1.
+    let prog = |rows: Vec<(usize, usize, f64)>, b: Vec<f64>| ConicProgram {
+        n: 1,
+        m: b.len(),
+        p: vec![(0, 0, 1.0)],
+        q: vec![0.0],
+        a: rows,
+        b,
+        zero: 0,
+        nonneg: 2,
+        ..ConicProgram::default()
+    };
+    assert!(
+        prog(vec![(0, 0, -1.0), (1, 0, 1.0)], vec![-1.0, 0.0])
+            .solve_ipm()
+            .is_none()
+    );
+    assert!(
+        prog(vec![(0, 0, 1.0)], vec![2.0, -1.0])
+            .solve_ipm()
+            .is_none()
+    );
+    // Feasible: x >= 1 (and a padding row 0 <= 1): x = 1.
+    let (x, _) = prog(vec![(0, 0, -1.0)], vec![-1.0, 1.0])
+        .solve_ipm()
+        .expect("solved");
+    assert!((x[0] - 1.0).abs() <= 1e-6, "{x:?}");
 }
 
 #[test]

@@ -403,7 +403,7 @@ impl Step {
     }
 }
 
-fn inf_norm(v: &[f64]) -> f64 {
+pub(crate) fn inf_norm(v: &[f64]) -> f64 {
     v.iter().fold(0.0_f64, |a, b| a.max(b.abs()))
 }
 
@@ -421,7 +421,7 @@ fn jnorm2(x: &[f64]) -> f64 {
 
 /// Adds `(1 + a) e` when `a`, the largest violation of the cones, is not negative (`e` = 1
 /// on the nonnegative rows and `(1, 0, 0)` on a cone).
-fn shift_into_cone(v: &mut [f64], l: usize, socs: usize) {
+pub(crate) fn shift_into_cone(v: &mut [f64], l: usize, socs: usize) {
     let mut a = f64::NEG_INFINITY;
     for &x in &v[..l] {
         a = a.max(-x);
@@ -442,7 +442,7 @@ fn shift_into_cone(v: &mut [f64], l: usize, socs: usize) {
 }
 
 /// Moves every cone block of `v` to at least a relative `1e-12` inside its cone.
-fn nudge_inside(v: &mut [f64], l: usize, socs: usize) {
+pub(crate) fn nudge_inside(v: &mut [f64], l: usize, socs: usize) {
     for c in 0..socs {
         let o = l + 3 * c;
         let r = (v[o + 1] * v[o + 1] + v[o + 2] * v[o + 2]).sqrt();
@@ -454,7 +454,7 @@ fn nudge_inside(v: &mut [f64], l: usize, socs: usize) {
 }
 
 /// Jordan product `x∘y` cone by cone, into `out`.
-fn jordan(x: &[f64], y: &[f64], l: usize, socs: usize, out: &mut [f64]) {
+pub(crate) fn jordan(x: &[f64], y: &[f64], l: usize, socs: usize, out: &mut [f64]) {
     for r in 0..l {
         out[r] = x[r] * y[r];
     }
@@ -467,7 +467,7 @@ fn jordan(x: &[f64], y: &[f64], l: usize, socs: usize, out: &mut [f64]) {
 }
 
 /// `u` with `λ∘u = r`, cone by cone (`λ` in the interior); false when a cone's `λ` is not.
-fn jordan_div(lambda: &[f64], r: &[f64], l: usize, socs: usize, u: &mut [f64]) -> bool {
+pub(crate) fn jordan_div(lambda: &[f64], r: &[f64], l: usize, socs: usize, u: &mut [f64]) -> bool {
     for k in 0..l {
         u[k] = r[k] / lambda[k];
     }
@@ -487,7 +487,7 @@ fn jordan_div(lambda: &[f64], r: &[f64], l: usize, socs: usize, u: &mut [f64]) -
 }
 
 /// The largest `α` (infinity when unbounded) with `v + α d` in the cones.
-fn max_step(v: &[f64], d: &[f64], l: usize, socs: usize) -> f64 {
+pub(crate) fn max_step(v: &[f64], d: &[f64], l: usize, socs: usize) -> f64 {
     let mut a = f64::INFINITY;
     for r in 0..l {
         if d[r] < 0.0 {
@@ -536,16 +536,16 @@ fn smallest_positive_root(a: f64, b: f64, c: f64) -> f64 {
 
 /// The Nesterov-Todd scaling at `(s, z)`: per nonnegative row `W = sqrt(s/z)`, per cone
 /// `W = η [w0, w1'; w1, I + w1 w1'/(1 + w0)]` (as ECOS); `λ = W z = W^-1 s`.
-struct Scaling {
+pub(crate) struct Scaling {
     l: usize,
     /// Nonnegative rows: `W`, and `W^-2 = z/s`.
     w: Vec<f64>,
-    inv2: Vec<f64>,
+    pub(crate) inv2: Vec<f64>,
     /// Per cone: `W`, `W^-1`, `W^-2`.
     soc_w: Vec<[[f64; 3]; 3]>,
     soc_inv: Vec<[[f64; 3]; 3]>,
-    soc_inv2: Vec<[[f64; 3]; 3]>,
-    lambda: Vec<f64>,
+    pub(crate) soc_inv2: Vec<[[f64; 3]; 3]>,
+    pub(crate) lambda: Vec<f64>,
 }
 
 fn mat3_mul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
@@ -559,7 +559,7 @@ fn mat3_mul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
 }
 
 impl Scaling {
-    fn identity(l: usize, socs: usize) -> Self {
+    pub(crate) fn identity(l: usize, socs: usize) -> Self {
         let eye = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
         Self {
             l,
@@ -572,7 +572,7 @@ impl Scaling {
         }
     }
 
-    fn new(s: &[f64], z: &[f64], l: usize, socs: usize) -> Option<Self> {
+    pub(crate) fn new(s: &[f64], z: &[f64], l: usize, socs: usize) -> Option<Self> {
         let mut w = Vec::with_capacity(l);
         let mut inv2 = Vec::with_capacity(l);
         let mut lambda = vec![0.0; s.len()];
@@ -660,15 +660,15 @@ impl Scaling {
         }
     }
 
-    fn apply(&self, v: &[f64], out: &mut [f64]) {
+    pub(crate) fn apply(&self, v: &[f64], out: &mut [f64]) {
         self.apply_with(v, out, |r| self.w[r], &self.soc_w)
     }
 
-    fn apply_inv(&self, v: &[f64], out: &mut [f64]) {
+    pub(crate) fn apply_inv(&self, v: &[f64], out: &mut [f64]) {
         self.apply_with(v, out, |r| 1.0 / self.w[r], &self.soc_inv)
     }
 
-    fn apply_inv2(&self, v: &[f64], out: &mut [f64]) {
+    pub(crate) fn apply_inv2(&self, v: &[f64], out: &mut [f64]) {
         self.apply_with(v, out, |r| self.inv2[r], &self.soc_inv2)
     }
 }

@@ -1,0 +1,670 @@
+//! A sparse primal-dual interior-point solver for the MPC's conic program (issue 23):
+//!
+//! ```text
+//! minimise ½ x'Px + q'x   subject to   A_e x = b_e,   G x + s = h,   s in R+^l x Q3 x ... x Q3,
+//! ```
+//!
+//! the rows of [`ConicProgram`](super::ConicProgram)'s form in its order (the equalities, the nonnegative rows, then
+//! the 3-dimensional second-order cones). Clarabel factors the `n + m` rows of the whole KKT
+//! system at every iteration (4419 at Nd = 16 with 1440 beams); this one eliminates the cone
+//! rows first, as CVXOPT's `coneqp` does, and factors the quasi-definite
+//!
+//! ```text
+//! [ P + G' W^-2 G + εI   A_e' ]
+//! [ A_e                 -δI   ]
+//! ```
+//!
+//! of `n + e` rows (832 there) with Clarabel's own sparse LDL (QDLDL, AMD ordering; the
+//! ordering and symbolic factorisation are kept while the matrix's pattern stays the same,
+//! which it does when rows come and go on the same variables). Nonnegative rows without a
+//! nonzero entry (the MPC's padding, `0 <= 1`) are left out. The method is the planner's
+//! ([`crate::planner::cone_qp`]: Mehrotra's predictor-corrector with Nesterov-Todd scaling,
+//! coneqp's initial point and step rules) with the equalities added; its tolerances (1e-7
+//! relative on the residuals and the gap) are ten times tighter than the MPC's Clarabel
+//! settings, so its optimum is Clarabel's to within Clarabel's own tolerance (measured on the
+//! growth bench's Nd = 16 mission: 252 of 252 programs solved, objectives within 2.0e-7
+//! relative, rows met to 6e-9 m where Clarabel's meet them to 4e-7; `mpc-breakdown --as-run
+//! --ipm-only`). It certifies nothing about infeasibility: a program it does not solve within
+//! its iterations returns `None`, and the MPC hands it to Clarabel, which decides.
+
+use crate::planner::cone_qp::{
+    Scaling, inf_norm, jordan, jordan_div, max_step, nudge_inside, shift_into_cone,
+};
+use clarabel::algebra::CscMatrix;
+use clarabel::qdldl::{QDLDLFactorisation, QDLDLSettingsBuilder};
+
+/// Relative tolerance of the residuals and of the duality gap.
+const TOL: f64 = 1e-7;
+/// An iterate this good (the MPC's Clarabel tolerance) is returned when the iteration stalls.
+const ALMOST: f64 = 1e-6;
+const MAX_ITER: usize = 40;
+/// Iterations without a better iterate before the solve stops at the best.
+const STALL: usize = 4;
+/// Fraction of the step to the boundary taken.
+const STEP: f64 = 0.99;
+/// Static regularisation of the two diagonal blocks (Clarabel's default constant).
+const REG: f64 = 1e-8;
+
+/// The program, in Clarabel's data: `P` upper triangular, `A` with the equality rows first,
+/// then `nonneg` rows, then `socs` cones of three rows.
+pub(crate) struct Program<'a> {
+    pub(crate) p: &'a CscMatrix<f64>,
+    pub(crate) q: &'a [f64],
+    pub(crate) a: &'a CscMatrix<f64>,
+    pub(crate) b: &'a [f64],
+    pub(crate) zero: usize,
+    pub(crate) nonneg: usize,
+    pub(crate) socs: usize,
+}
+
+/// A solution: the primal `x` and the iterations taken.
+pub(crate) struct Solution {
+    pub(crate) x: Vec<f64>,
+    pub(crate) iterations: u32,
+}
+
+/// The rows of the program as solved (compressed by rows): the equalities, the nonnegative
+/// rows that have an entry, then the cones' rows.
+struct Rows {
+    start: Vec<usize>,
+    cols: Vec<usize>,
+    vals: Vec<f64>,
+}
+
+impl Rows {
+    /// The rows of `a` without the nonnegative rows that have no nonzero entry (`0 <= b`:
+    /// always met, the MPC's padding), with their right-hand sides and the nonnegative rows
+    /// kept; `None` when such a row has `b < 0` (infeasible: Clarabel decides).
+    fn of(a: &CscMatrix<f64>, b: &[f64], e: usize, l: usize) -> Option<(Self, Vec<f64>, usize)> {
+        let m = a.m;
+        let mut count = vec![0usize; m];
+        for (&r, &v) in a.rowval.iter().zip(&a.nzval) {
+            if v != 0.0 {
+                count[r] += 1;
+            }
+        }
+        // New index of each row kept.
+        let mut index = vec![usize::MAX; m];
+        let mut kept_b = Vec::with_capacity(m);
+        let mut start = vec![0usize];
+        let mut l_kept = 0;
+        for r in 0..m {
+            let padding = r >= e && r < e + l && count[r] == 0;
+            if padding {
+                if b[r] < 0.0 || b[r].is_nan() {
+                    return None;
+                }
+                continue;
+            }
+            l_kept += usize::from(r >= e && r < e + l);
+            index[r] = kept_b.len();
+            kept_b.push(b[r]);
+            start.push(start[start.len() - 1] + count[r]);
+        }
+        let nnz = start[start.len() - 1];
+        let mut next = start[..start.len() - 1].to_vec();
+        let (mut cols, mut vals) = (vec![0; nnz], vec![0.0; nnz]);
+        for c in 0..a.n {
+            for k in a.colptr[c]..a.colptr[c + 1] {
+                let (r, v) = (a.rowval[k], a.nzval[k]);
+                if v != 0.0 && index[r] != usize::MAX {
+                    let d = &mut next[index[r]];
+                    cols[*d] = c;
+                    vals[*d] = v;
+                    *d += 1;
+                }
+            }
+        }
+        Some((Self { start, cols, vals }, kept_b, l_kept))
+    }
+
+    fn span(&self, r: usize) -> std::ops::Range<usize> {
+        self.start[r]..self.start[r + 1]
+    }
+
+    /// `out = A[rows] x` for the rows `first..first + out.len()`.
+    fn times(&self, first: usize, x: &[f64], out: &mut [f64]) {
+        for (i, o) in out.iter_mut().enumerate() {
+            let mut acc = 0.0;
+            for k in self.span(first + i) {
+                acc += self.vals[k] * x[self.cols[k]];
+            }
+            *o = acc;
+        }
+    }
+
+    /// `out += A[rows]' z` for the rows `first..first + z.len()`.
+    fn t_add(&self, first: usize, z: &[f64], out: &mut [f64]) {
+        for (i, &zr) in z.iter().enumerate() {
+            if zr != 0.0 {
+                for k in self.span(first + i) {
+                    out[self.cols[k]] += self.vals[k] * zr;
+                }
+            }
+        }
+    }
+}
+
+/// What an entry of the KKT matrix's upper triangle is made of.
+#[derive(Clone, Copy)]
+enum Src {
+    /// Entry `k` of `P`.
+    P(usize),
+    /// The diagonal entry of column `i` (the regularisation).
+    Diag(usize),
+    /// An entry of `A_e'` (constant).
+    Eq(f64),
+    /// `coef` times the `W^-2` of nonnegative row `r`.
+    Row(u32, f64),
+    /// `coef` times entry `(i, j)` of cone `c`'s `W^-2`.
+    Cone(u32, u8, u8, f64),
+}
+
+/// The KKT matrix's pattern (upper triangle, `n + e` columns) and how to fill its values.
+struct Kkt {
+    colptr: Vec<usize>,
+    rowval: Vec<usize>,
+    /// Slot and index of each entry of `P`'s upper triangle.
+    p_slots: Vec<(usize, usize)>,
+    /// Slot of each diagonal entry.
+    diag: Vec<usize>,
+    /// Slot and value of each equality entry.
+    eq: Vec<(usize, f64)>,
+    /// `(slot, row, coef)`: `vals[slot] += W^-2[row] coef`.
+    rows: Vec<(u32, u32, f64)>,
+    /// `(slot, cone, 3 i + j, coef)`: `vals[slot] += W^-2_cone[i][j] coef`.
+    cones: Vec<(u32, u32, u8, f64)>,
+}
+
+impl Kkt {
+    fn new(prog: &Program<'_>, rows: &Rows, l: usize) -> Self {
+        let n = prog.p.n;
+        let e = prog.zero;
+        let dim = n + e;
+        // Every contribution `(row, column)` of the upper triangle with what it is.
+        let mut at: Vec<(u32, u32)> = Vec::new();
+        let mut src: Vec<Src> = Vec::new();
+        let mut push = |i: usize, j: usize, s: Src| {
+            at.push((i.min(j) as u32, i.max(j) as u32));
+            src.push(s);
+        };
+        for c in 0..n {
+            for k in prog.p.colptr[c]..prog.p.colptr[c + 1] {
+                if prog.p.rowval[k] <= c {
+                    push(prog.p.rowval[k], c, Src::P(k));
+                }
+            }
+        }
+        for i in 0..dim {
+            push(i, i, Src::Diag(i));
+        }
+        for r in 0..e {
+            for k in rows.span(r) {
+                push(rows.cols[k], n + r, Src::Eq(rows.vals[k]));
+            }
+        }
+        for r in 0..l {
+            let span = rows.span(e + r);
+            for a in span.clone() {
+                for b in span.clone() {
+                    let (ca, cb) = (rows.cols[a], rows.cols[b]);
+                    if ca <= cb {
+                        push(ca, cb, Src::Row(r as u32, rows.vals[a] * rows.vals[b]));
+                    }
+                }
+            }
+        }
+        let socs = (rows.start.len() - 1 - e - l) / 3;
+        for c in 0..socs {
+            let r0 = e + l + 3 * c;
+            for i in 0..3u8 {
+                for j in 0..3u8 {
+                    for a in rows.span(r0 + usize::from(i)) {
+                        for b in rows.span(r0 + usize::from(j)) {
+                            let (ca, cb) = (rows.cols[a], rows.cols[b]);
+                            if ca <= cb {
+                                let coef = rows.vals[a] * rows.vals[b];
+                                push(ca, cb, Src::Cone(c as u32, i, j, coef));
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        // Bucket the contributions by column, then give each distinct row of a column its
+        // slot (rows sorted within the column).
+        let mut colptr = vec![0usize; dim + 1];
+        for &(_, j) in &at {
+            colptr[j as usize + 1] += 1;
+        }
+        for c in 0..dim {
+            colptr[c + 1] += colptr[c];
+        }
+        let mut order = vec![0u32; at.len()];
+        let mut next = colptr[..dim].to_vec();
+        for (t, &(_, j)) in at.iter().enumerate() {
+            order[next[j as usize]] = t as u32;
+            next[j as usize] += 1;
+        }
+        let mut slot_of_row = vec![0usize; dim];
+        let mut mark = vec![usize::MAX; dim];
+        let mut slot = vec![0usize; at.len()];
+        let mut rowval = Vec::with_capacity(at.len());
+        let mut out_colptr = vec![0usize; dim + 1];
+        let mut uniq = Vec::new();
+        for j in 0..dim {
+            let bucket = &order[colptr[j]..colptr[j + 1]];
+            uniq.clear();
+            for &t in bucket {
+                let i = at[t as usize].0 as usize;
+                if mark[i] != j {
+                    mark[i] = j;
+                    uniq.push(i);
+                }
+            }
+            uniq.sort_unstable();
+            for &i in &uniq {
+                slot_of_row[i] = rowval.len();
+                rowval.push(i);
+            }
+            for &t in bucket {
+                slot[t as usize] = slot_of_row[at[t as usize].0 as usize];
+            }
+            out_colptr[j + 1] = rowval.len();
+        }
+        let mut kkt = Self {
+            colptr: out_colptr,
+            rowval,
+            p_slots: Vec::new(),
+            diag: vec![0; dim],
+            eq: Vec::new(),
+            rows: Vec::new(),
+            cones: Vec::new(),
+        };
+        for (t, s) in src.into_iter().enumerate() {
+            let k = slot[t];
+            match s {
+                Src::P(i) => kkt.p_slots.push((k, i)),
+                Src::Diag(i) => kkt.diag[i] = k,
+                Src::Eq(v) => kkt.eq.push((k, v)),
+                Src::Row(r, coef) => kkt.rows.push((k as u32, r, coef)),
+                Src::Cone(c, i, j, coef) => kkt.cones.push((k as u32, c, 3 * i + j, coef)),
+            }
+        }
+        kkt
+    }
+
+    fn nnz(&self) -> usize {
+        self.rowval.len()
+    }
+
+    /// The values for scaling `w` into `vals` (regularised).
+    fn fill(&self, prog: &Program<'_>, w: &Scaling, vals: &mut [f64]) {
+        vals.fill(0.0);
+        for &(s, k) in &self.p_slots {
+            vals[s] += prog.p.nzval[k];
+        }
+        for &(s, v) in &self.eq {
+            vals[s] += v;
+        }
+        for &(s, r, coef) in &self.rows {
+            vals[s as usize] += w.inv2[r as usize] * coef;
+        }
+        for &(s, c, ij, coef) in &self.cones {
+            let m = &w.soc_inv2[c as usize];
+            vals[s as usize] += m[usize::from(ij / 3)][usize::from(ij % 3)] * coef;
+        }
+        let n = prog.p.n;
+        for (i, &s) in self.diag.iter().enumerate() {
+            vals[s] += if i < n { REG } else { -REG };
+        }
+    }
+}
+
+/// The symbolic factorisation of the last KKT pattern, reused while the pattern stays the same
+/// (it changes less often than the program's: rows come and go on the same variables).
+#[derive(Default)]
+pub(crate) struct Cache {
+    colptr: Vec<usize>,
+    rowval: Vec<usize>,
+    ldl: Option<QDLDLFactorisation<f64>>,
+}
+
+impl Cache {
+    /// The factorisation of `kkt` with values `vals`: the cached one refactored when the
+    /// pattern is the same, else a new one (AMD ordering and symbolic factorisation).
+    fn factor(
+        &mut self,
+        kkt: &Kkt,
+        vals: &[f64],
+        n: usize,
+    ) -> Option<&mut QDLDLFactorisation<f64>> {
+        let same = self.ldl.is_some() && self.colptr == kkt.colptr && self.rowval == kkt.rowval;
+        if same {
+            let ldl = self.ldl.as_mut()?;
+            let all: Vec<usize> = (0..vals.len()).collect();
+            ldl.update_values(&all, vals);
+            if ldl.refactor().is_err() {
+                self.ldl = None;
+                return None;
+            }
+            return self.ldl.as_mut();
+        }
+        self.ldl = None;
+        let dim = kkt.diag.len();
+        let mat = CscMatrix::new(
+            dim,
+            dim,
+            kkt.colptr.clone(),
+            kkt.rowval.clone(),
+            vals.to_vec(),
+        );
+        let signs: Vec<i8> = (0..dim).map(|i| if i < n { 1 } else { -1 }).collect();
+        let settings = QDLDLSettingsBuilder::default().Dsigns(signs).build().ok()?;
+        let ldl = QDLDLFactorisation::new(&mat, Some(settings)).ok()?;
+        self.colptr.clone_from(&kkt.colptr);
+        self.rowval.clone_from(&kkt.rowval);
+        self.ldl = Some(ldl);
+        self.ldl.as_mut()
+    }
+}
+
+/// `out = P x` for `P` stored as its upper triangle.
+fn p_times(p: &CscMatrix<f64>, x: &[f64], out: &mut [f64]) {
+    out.fill(0.0);
+    for c in 0..p.n {
+        for k in p.colptr[c]..p.colptr[c + 1] {
+            let r = p.rowval[k];
+            let v = p.nzval[k];
+            if r < c {
+                out[r] += v * x[c];
+                out[c] += v * x[r];
+            } else if r == c {
+                out[r] += v * x[c];
+            }
+        }
+    }
+}
+
+/// A direction `(dx, dy, ds, dz)`.
+struct Step {
+    x: Vec<f64>,
+    y: Vec<f64>,
+    s: Vec<f64>,
+    z: Vec<f64>,
+}
+
+impl Step {
+    fn new(n: usize, e: usize, m: usize) -> Self {
+        Self {
+            x: vec![0.0; n],
+            y: vec![0.0; e],
+            s: vec![0.0; m],
+            z: vec![0.0; m],
+        }
+    }
+}
+
+/// Scratch vectors of the Newton directions.
+struct Newton {
+    rhs: Vec<f64>,
+    wiu: Vec<f64>,
+    t: Vec<f64>,
+    gdx: Vec<f64>,
+}
+
+impl Program<'_> {
+    /// Solves the program; `None` when it is not solved within the iterations (infeasible,
+    /// or too hard for this method: the caller falls back to Clarabel). `cache` keeps the
+    /// symbolic factorisation for the next program.
+    pub(crate) fn solve(&self, cache: &mut Cache) -> Option<Solution> {
+        // The cost scaled to entries of at most 1: the same minimiser and a better-centred
+        // initial point (as the planner's solver).
+        let c = self
+            .q
+            .iter()
+            .chain(&self.p.nzval)
+            .fold(1.0_f64, |a, v| a.max(v.abs()));
+        if c == 1.0 || !c.is_finite() {
+            return self.solve_with(1.0, cache);
+        }
+        let mut p = self.p.clone();
+        for v in &mut p.nzval {
+            *v /= c;
+        }
+        let q: Vec<f64> = self.q.iter().map(|v| v / c).collect();
+        Program {
+            p: &p,
+            q: &q,
+            ..*self
+        }
+        .solve_with(1.0 / c, cache)
+    }
+
+    /// [`Program::solve`] on the cost as it is, the duality gap measured relative to the cost
+    /// or to `unit` (1 before the scaling) when smaller.
+    fn solve_with(&self, unit: f64, cache: &mut Cache) -> Option<Solution> {
+        let n = self.p.n;
+        let e = self.zero;
+        if self.a.m != e + self.nonneg + 3 * self.socs
+            || self.a.n != n
+            || self.q.len() != n
+            || self.b.len() != self.a.m
+        {
+            return None;
+        }
+        let (rows, b, l) = Rows::of(self.a, self.b, e, self.nonneg)?;
+        let socs = self.socs;
+        let mc = l + 3 * socs;
+        let kkt = Kkt::new(self, &rows, l);
+        let (be, h) = b.split_at(e);
+        let nu = (l + socs) as f64;
+        let h_norm = b.iter().fold(1.0_f64, |a, v| a.max(v.abs()));
+        let q_norm = self.q.iter().fold(1.0_f64, |a, v| a.max(v.abs()));
+
+        // The initial point (coneqp): the KKT system with W = I.
+        let mut vals = vec![0.0; kkt.nnz()];
+        kkt.fill(self, &Scaling::identity(l, socs), &mut vals);
+        let mut nw = Newton {
+            rhs: vec![0.0; n + e],
+            wiu: vec![0.0; mc],
+            t: vec![0.0; mc],
+            gdx: vec![0.0; mc],
+        };
+        let mut x = vec![0.0; n];
+        let mut y = vec![0.0; e];
+        let mut s = vec![0.0; mc];
+        let mut z = vec![0.0; mc];
+        {
+            let ldl = cache.factor(&kkt, &vals, n)?;
+            for (r, v) in nw.rhs[..n].iter_mut().zip(self.q) {
+                *r = -v;
+            }
+            rows.t_add(e, h, &mut nw.rhs[..n]);
+            nw.rhs[n..].copy_from_slice(be);
+            ldl.solve(&mut nw.rhs);
+            x.copy_from_slice(&nw.rhs[..n]);
+            y.copy_from_slice(&nw.rhs[n..]);
+            rows.times(e, &x, &mut nw.gdx);
+            for r in 0..mc {
+                s[r] = h[r] - nw.gdx[r];
+                z[r] = nw.gdx[r] - h[r];
+            }
+            shift_into_cone(&mut s, l, socs);
+            shift_into_cone(&mut z, l, socs);
+        }
+
+        let mut rx = vec![0.0; n];
+        let mut ry = vec![0.0; e];
+        let mut rz = vec![0.0; mc];
+        let (mut bx, mut by, mut bz) = (vec![0.0; n], vec![0.0; e], vec![0.0; mc]);
+        let (mut neg_lambda, mut wi_ds, mut w_dz) = (vec![0.0; mc], vec![0.0; mc], vec![0.0; mc]);
+        let (mut bc, mut corr, mut u) = (vec![0.0; mc], vec![0.0; mc], vec![0.0; mc]);
+        let (mut aff, mut dir) = (Step::new(n, e, mc), Step::new(n, e, mc));
+        let mut px = vec![0.0; n];
+        let mut best: Option<(f64, Vec<f64>, usize)> = None;
+        let give_up = |best: Option<(f64, Vec<f64>, usize)>, it: usize| {
+            best.filter(|b| b.0 <= ALMOST).map(|(_, x, _)| Solution {
+                x,
+                iterations: it as u32,
+            })
+        };
+        for it in 0..MAX_ITER {
+            // Residuals.
+            p_times(self.p, &x, &mut px);
+            let pcost = 0.5 * x.iter().zip(&px).map(|(a, b)| a * b).sum::<f64>()
+                + x.iter().zip(self.q).map(|(a, b)| a * b).sum::<f64>();
+            for i in 0..n {
+                rx[i] = px[i] + self.q[i];
+            }
+            rows.t_add(0, &y, &mut rx);
+            rows.t_add(e, &z, &mut rx);
+            rows.times(0, &x, &mut ry);
+            for (r, v) in ry.iter_mut().zip(be) {
+                *r -= v;
+            }
+            rows.times(e, &x, &mut rz);
+            for r in 0..mc {
+                rz[r] += s[r] - h[r];
+            }
+            let gap: f64 = s.iter().zip(&z).map(|(a, b)| a * b).sum();
+            let pres = inf_norm(&rz).max(inf_norm(&ry)) / h_norm;
+            let dres = inf_norm(&rx) / q_norm;
+            let rel_gap = gap / pcost.abs().max(unit);
+            if !(pres.is_finite() && dres.is_finite() && rel_gap.is_finite()) {
+                return give_up(best, it);
+            }
+            if pres <= TOL && dres <= TOL && rel_gap <= TOL {
+                return Some(Solution {
+                    x,
+                    iterations: it as u32,
+                });
+            }
+            let worst = pres.max(dres).max(rel_gap);
+            if best.as_ref().is_none_or(|b| worst < b.0) {
+                best = Some((worst, x.clone(), it));
+            } else if best
+                .as_ref()
+                .is_some_and(|b| b.0 <= ALMOST && it >= b.2 + STALL)
+            {
+                return give_up(best, it);
+            }
+            let mu = gap / nu.max(1.0);
+            nudge_inside(&mut s, l, socs);
+            nudge_inside(&mut z, l, socs);
+            let Some(w) = Scaling::new(&s, &z, l, socs) else {
+                return give_up(best, it);
+            };
+            kkt.fill(self, &w, &mut vals);
+            let Some(ldl) = cache.factor(&kkt, &vals, n) else {
+                return give_up(best, it);
+            };
+
+            // Affine (predictor) direction.
+            for r in 0..mc {
+                neg_lambda[r] = -w.lambda[r];
+                bz[r] = -rz[r];
+            }
+            for i in 0..n {
+                bx[i] = -rx[i];
+            }
+            for i in 0..e {
+                by[i] = -ry[i];
+            }
+            self.direction(
+                &rows,
+                ldl,
+                &mut nw,
+                &w,
+                (&bx, &by, &bz),
+                &neg_lambda,
+                &mut aff,
+            );
+            w.apply_inv(&aff.s, &mut wi_ds);
+            w.apply(&aff.z, &mut w_dz);
+            let alpha_a = max_step(&w.lambda, &wi_ds, l, socs)
+                .min(max_step(&w.lambda, &w_dz, l, socs))
+                .min(1.0);
+            let mut gap_a = 0.0;
+            for r in 0..mc {
+                gap_a += (s[r] + alpha_a * aff.s[r]) * (z[r] + alpha_a * aff.z[r]);
+            }
+            let sigma = (gap_a / gap).clamp(0.0, 1.0).powi(3);
+
+            // Combined direction.
+            jordan(&w.lambda, &w.lambda, l, socs, &mut bc);
+            jordan(&wi_ds, &w_dz, l, socs, &mut corr);
+            for r in 0..mc {
+                bc[r] = -bc[r] - corr[r];
+            }
+            for v in &mut bc[..l] {
+                *v += sigma * mu;
+            }
+            for c in 0..socs {
+                bc[l + 3 * c] += sigma * mu;
+            }
+            if !jordan_div(&w.lambda, &bc, l, socs, &mut u) {
+                return give_up(best, it);
+            }
+            self.direction(&rows, ldl, &mut nw, &w, (&bx, &by, &bz), &u, &mut dir);
+            w.apply_inv(&dir.s, &mut wi_ds);
+            w.apply(&dir.z, &mut w_dz);
+            let alpha = (STEP
+                * max_step(&w.lambda, &wi_ds, l, socs).min(max_step(&w.lambda, &w_dz, l, socs)))
+            .min(1.0);
+            for (a, b) in x.iter_mut().zip(&dir.x) {
+                *a += alpha * b;
+            }
+            for (a, b) in y.iter_mut().zip(&dir.y) {
+                *a += alpha * b;
+            }
+            for r in 0..mc {
+                s[r] += alpha * dir.s[r];
+                z[r] += alpha * dir.z[r];
+            }
+            if !x.iter().all(|v| v.is_finite()) {
+                return give_up(best, MAX_ITER);
+            }
+        }
+        give_up(best, MAX_ITER)
+    }
+
+    /// Solves `P dx + A_e'dy + G'dz = bx`, `A_e dx = by`, `G dx + ds = bz`,
+    /// `W dz + W^-1 ds = u` into `d`.
+    #[allow(clippy::too_many_arguments)]
+    fn direction(
+        &self,
+        rows: &Rows,
+        ldl: &mut QDLDLFactorisation<f64>,
+        nw: &mut Newton,
+        w: &Scaling,
+        (bx, by, bz): (&[f64], &[f64], &[f64]),
+        u: &[f64],
+        d: &mut Step,
+    ) {
+        let n = self.p.n;
+        let e = self.zero;
+        let mc = bz.len();
+        // dz = W^-2 (G dx - bz) + W^-1 u; H dx + A_e'dy = bx + G' (W^-2 bz - W^-1 u).
+        w.apply_inv(u, &mut nw.wiu);
+        w.apply_inv2(bz, &mut nw.t);
+        for r in 0..mc {
+            nw.t[r] -= nw.wiu[r];
+        }
+        nw.rhs[..n].copy_from_slice(bx);
+        rows.t_add(e, &nw.t, &mut nw.rhs[..n]);
+        nw.rhs[n..].copy_from_slice(by);
+        ldl.solve(&mut nw.rhs);
+        d.x.copy_from_slice(&nw.rhs[..n]);
+        d.y.copy_from_slice(&nw.rhs[n..]);
+        rows.times(e, &d.x, &mut nw.gdx);
+        for r in 0..mc {
+            nw.t[r] = nw.gdx[r] - bz[r];
+            d.s[r] = bz[r] - nw.gdx[r];
+        }
+        w.apply_inv2(&nw.t, &mut d.z);
+        for r in 0..mc {
+            d.z[r] += nw.wiu[r];
+        }
+    }
+}
