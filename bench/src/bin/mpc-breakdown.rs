@@ -140,6 +140,8 @@ struct Run {
     iters: u32,
     obj: f64,
     z: Vec<f64>,
+    /// Clarabel solved it (`Solved` or `AlmostSolved`).
+    solved: bool,
 }
 
 fn run(p: &ConicProgram) -> Run {
@@ -161,6 +163,10 @@ fn run(p: &ConicProgram) -> Run {
         iters: s.solution.iterations,
         obj: s.solution.obj_val,
         z: s.solution.x.clone(),
+        solved: matches!(
+            s.solution.status,
+            clarabel::solver::SolverStatus::Solved | clarabel::solver::SolverStatus::AlmostSolved
+        ),
     }
 }
 
@@ -503,10 +509,17 @@ fn main() -> Result<(), String> {
     let mut cache = stem_core::mpc::IpmCache::default();
     let (mut solved, mut iters, mut worst_rel, mut worst_viol, mut beyond) =
         (0, 0u64, 0.0_f64, 0.0_f64, 0);
+    let (mut both, mut clarabel_only, mut own_only) = (0, 0, 0);
     for (p, r) in progs.iter().zip(&runs) {
         let a = Instant::now();
         let out = p.solve_ipm_with(&mut cache);
         ipm_us.push(a.elapsed().as_secs_f64() * 1e6);
+        match (&out, r.solved) {
+            (Some(_), true) => both += 1,
+            (None, true) => clarabel_only += 1,
+            (Some(_), false) => own_only += 1,
+            (None, false) => {}
+        }
         if let Some((z, it)) = out {
             solved += 1;
             iters += u64::from(it);
@@ -525,6 +538,10 @@ fn main() -> Result<(), String> {
             .zip(&progs)
             .map(|(r, p)| violation(p, &r.z))
             .fold(0.0_f64, f64::max),
+    );
+    println!(
+        "  Clarabel solved {} programs: the own method {both} of them ({clarabel_only} not); it solved {own_only} that Clarabel did not",
+        both + clarabel_only
     );
     if cli.ipm_only {
         return Ok(());

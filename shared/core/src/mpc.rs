@@ -699,6 +699,7 @@ impl Mpc {
     /// ([`Mpc::d_min_at`]): the pair is asked to open by a little each sample instead of by the
     /// whole margin at once.
     fn step_inner(&mut self, input: &MpcInput<'_>, safe: bool, tick: u64) -> MpcOutput {
+        self.ws.own_off = false;
         let lin = self.linearisation_points(input.states);
         let tight = self.margin_violated(input.states);
         let mut solves = 0;

@@ -28,7 +28,7 @@
 //! its iterations returns `None`, and the MPC hands it to Clarabel, which decides.
 
 use crate::planner::cone_qp::{
-    Scaling, inf_norm, jordan, jordan_div, max_step, nudge_inside, shift_into_cone,
+    Scaling, inf_norm, jnorm2, jordan, jordan_div, max_step, nudge_inside, shift_into_cone,
 };
 use clarabel::algebra::CscMatrix;
 use clarabel::qdldl::{QDLDLFactorisation, QDLDLSettingsBuilder};
@@ -37,9 +37,15 @@ use clarabel::qdldl::{QDLDLFactorisation, QDLDLSettingsBuilder};
 const TOL: f64 = 1e-7;
 /// An iterate this good (the MPC's Clarabel tolerance) is returned when the iteration stalls.
 const ALMOST: f64 = 1e-6;
-const MAX_ITER: usize = 40;
+const MAX_ITER: usize = 30;
+/// From this iteration on, a primal residual above [`GIVE_UP_PRES`] ends the solve.
+const GIVE_UP_AT: usize = 10;
+const GIVE_UP_PRES: f64 = 1e-4;
 /// Iterations without a better iterate before the solve stops at the best.
 const STALL: usize = 4;
+/// The initial complementarity of every row and cone (the cost is scaled to entries of at
+/// most 1; 0.5 to 2 measured alike, 0.1 failed 2 programs of 246).
+const MU0: f64 = 1.0;
 /// Fraction of the step to the boundary taken.
 const STEP: f64 = 0.99;
 /// Static regularisation of the two diagonal blocks (Clarabel's default constant).
@@ -491,7 +497,20 @@ impl Program<'_> {
                 z[r] = nw.gdx[r] - h[r];
             }
             shift_into_cone(&mut s, l, socs);
-            shift_into_cone(&mut z, l, socs);
+            // The dual centred on the slack, `s o z = MU0 e`, rather than coneqp's `z = -s`
+            // shifted into the cone: a row with a large slack (a far bound) then starts with a
+            // small dual instead of lifting every dual by its slack (Nd = 16 mission: 18.7 ->
+            // 14.3 iterations per solve).
+            for r in 0..l {
+                z[r] = MU0 / s[r];
+            }
+            for c in 0..socs {
+                let o = l + 3 * c;
+                let det = jnorm2(&s[o..o + 3]);
+                z[o] = MU0 * s[o] / det;
+                z[o + 1] = -MU0 * s[o + 1] / det;
+                z[o + 2] = -MU0 * s[o + 2] / det;
+            }
         }
 
         let mut rx = vec![0.0; n];
@@ -539,6 +558,13 @@ impl Program<'_> {
                     x,
                     iterations: it as u32,
                 });
+            }
+            // A program still this far from feasible after this many iterations is taken for
+            // infeasible (the MPC's fallback ticks: Clarabel decides them); a feasible one is
+            // within 1e-4 by then (`mpc-breakdown --ipm-only`: every program Clarabel solves on
+            // a tethered sixteen-drone mission with 80 tail ticks in 500 is still solved).
+            if it >= GIVE_UP_AT && pres > GIVE_UP_PRES {
+                return None;
             }
             let worst = pres.max(dres).max(rel_gap);
             if best.as_ref().is_none_or(|b| worst < b.0) {

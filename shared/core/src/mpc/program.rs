@@ -40,6 +40,9 @@ pub(super) struct Workspace {
     pub(super) captured: Vec<ConicProgram>,
     /// The symbolic factorisation of the MPC's own solver's last program.
     pub(super) ipm: super::ipm::Cache,
+    /// The own solver gave up on a program of this tick (taken for infeasible): Clarabel
+    /// solves the rest of the tick's programs (the fallback's, which are rarely feasible then).
+    pub(super) own_off: bool,
     /// Minimum-distance rows of the program being built (only while capturing).
     pub(super) min_rows: Vec<MinDistanceRow>,
 }

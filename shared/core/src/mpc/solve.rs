@@ -231,6 +231,7 @@ impl Mpc {
             captured,
             min_rows,
             ipm,
+            own_off,
         } = ws;
         let capture = *capture && !cfg.condensed;
         min_rows.clear();
@@ -316,7 +317,11 @@ impl Mpc {
             ..ConicProgram::default()
         });
 
-        if nd >= cfg.own_solver_from && !cfg.condensed && soc_dims.iter().all(|&d| d == 3) {
+        if nd >= cfg.own_solver_from
+            && !cfg.condensed
+            && !*own_off
+            && soc_dims.iter().all(|&d| d == 3)
+        {
             let a_mat = CscMatrix::new(
                 a.m,
                 a.n,
@@ -346,6 +351,7 @@ impl Mpc {
                 return (Some(self.decode(&lay, x0, &sol.x)), status);
             }
             // Not solved: Clarabel decides (and its counters count the solve once).
+            *own_off = true;
         }
         let solver = match ready_solver(cached, counters, p_mat, &q, a, b, cones) {
             Ok(s) => s,

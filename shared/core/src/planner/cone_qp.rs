@@ -414,7 +414,7 @@ fn jdot(x: &[f64], y: &[f64]) -> f64 {
 
 /// `x'Jx` as `(x0 - |x1|)(x0 + |x1|)`: accurate near the cone's boundary, where the
 /// difference of squares cancels.
-fn jnorm2(x: &[f64]) -> f64 {
+pub(crate) fn jnorm2(x: &[f64]) -> f64 {
     let r = (x[1] * x[1] + x[2] * x[2]).sqrt();
     (x[0] - r) * (x[0] + r)
 }
