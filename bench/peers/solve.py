@@ -325,7 +325,7 @@ def main():
     )
     print("| solver | time ms | objective | status | cone violation |")
     print("|---|---:|---:|---|---:|")
-    print(f"| ours: Mpc::step (Clarabel, solver reused) | {o['step_us'] / 1e3:.3f} | {o['objective']:.6f} | {o['status']} | - |")
+    print(f"| ours: Mpc::step (the own interior-point method from 8 drones on, else Clarabel; reused) | {o['step_us'] / 1e3:.3f} | {o['objective']:.6f} | {o['status']} | - |")
     print(f"| ours: Clarabel, fresh setup, SOCP | {o['fresh_socp_us'] / 1e3:.3f} | {o['objective']:.6f} | {o['status']} | - |")
     print(f"| ours: Clarabel, fresh setup, QP without cones | {o['fresh_qp_us'] / 1e3:.3f} | {o['objective_qp']:.6f} | - | {o['qp_cone_violation']:.3g} |")
     for name, t, obj, status, viol in mrows:
