@@ -334,6 +334,8 @@ pub(crate) struct Cache {
     colptr: Vec<usize>,
     rowval: Vec<usize>,
     ldl: Option<QDLDLFactorisation<f64>>,
+    /// `0..nnz`: every entry's index, for `update_values`.
+    all: Vec<usize>,
 }
 
 impl Cache {
@@ -348,8 +350,7 @@ impl Cache {
         let same = self.ldl.is_some() && self.colptr == kkt.colptr && self.rowval == kkt.rowval;
         if same {
             let ldl = self.ldl.as_mut()?;
-            let all: Vec<usize> = (0..vals.len()).collect();
-            ldl.update_values(&all, vals);
+            ldl.update_values(&self.all, vals);
             if ldl.refactor().is_err() {
                 self.ldl = None;
                 return None;
@@ -370,6 +371,7 @@ impl Cache {
         let ldl = QDLDLFactorisation::new(&mat, Some(settings)).ok()?;
         self.colptr.clone_from(&kkt.colptr);
         self.rowval.clone_from(&kkt.rowval);
+        self.all = (0..vals.len()).collect();
         self.ldl = Some(ldl);
         self.ldl.as_mut()
     }
