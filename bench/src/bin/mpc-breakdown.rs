@@ -58,6 +58,10 @@ struct Cli {
     /// the whole programs.
     #[arg(long)]
     as_run: bool,
+    /// Solve the programs with the own interior-point method this many times over, print its
+    /// solve time per program and stop (a steady target for a profiler).
+    #[arg(long)]
+    ipm_repeat: Option<usize>,
 }
 
 /// `0.5 z'Pz + q'z` (P as its upper triangle).
@@ -461,6 +465,36 @@ fn main() -> Result<(), String> {
     if let Some(path) = &cli.export {
         let text = serde_json::to_string(&progs).map_err(|e| e.to_string())?;
         return std::fs::write(path, text).map_err(|e| e.to_string());
+    }
+    if let Some(k) = cli.ipm_repeat {
+        let mut cache = stem_core::mpc::IpmCache::default();
+        let mut per = vec![f64::INFINITY; progs.len()];
+        let mut iters = 0u64;
+        for _ in 0..k {
+            for (p, best) in progs.iter().zip(&mut per) {
+                let a = Instant::now();
+                let out = std::hint::black_box(p.solve_ipm_with(&mut cache));
+                *best = best.min(a.elapsed().as_secs_f64() * 1e6);
+                iters += out.map_or(0, |(_, it)| u64::from(it));
+            }
+        }
+        let total: f64 = per.iter().sum();
+        let c = mpc.solver_counters();
+        println!(
+            "replay: MPC step p50 {:.3} ms, mean {:.3} ms, {} solves, {:.2} iterations per solve",
+            med(step_ms.clone()),
+            step_ms.iter().sum::<f64>() / step_ms.len() as f64,
+            c.solves,
+            c.iterations as f64 / c.solves.max(1) as f64
+        );
+        println!(
+            "own method, best of {k} per program: p50 {:.0} µs, mean {:.0} µs, {:.2} iterations per solve, {:.1} µs per iteration",
+            med(per.clone()),
+            total / per.len() as f64,
+            iters as f64 / (k * progs.len()) as f64,
+            total / (iters as f64 / k as f64)
+        );
+        return Ok(());
     }
     let c = mpc.solver_counters();
     println!(

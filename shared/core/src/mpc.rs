@@ -1007,6 +1007,7 @@ fn hold_plan(states: &[DroneState], n: usize) -> Prediction {
 
 mod filter;
 mod ipm;
+mod ldl;
 mod program;
 mod solve;
 

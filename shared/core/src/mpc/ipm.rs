@@ -14,9 +14,10 @@
 //! [ A_e                 -δI   ]
 //! ```
 //!
-//! of `n + e` rows (832 there) with Clarabel's own sparse LDL (QDLDL, AMD ordering; the
-//! ordering and symbolic factorisation are kept while the matrix's pattern stays the same,
-//! which it does when rows come and go on the same variables). Nonnegative rows without a
+//! of `n + e` rows (832 there) with a sparse LDL ([`super::ldl`]: Clarabel's QDLDL ordering
+//! (AMD) and pattern, refactored on the kept pattern without QDLDL's symbolic walk; both are
+//! kept while the matrix's pattern stays the same, which it does when rows come and go on the
+//! same variables). Nonnegative rows without a
 //! nonzero entry (the MPC's padding, `0 <= 1`) are left out. The method is the planner's
 //! ([`crate::planner::cone_qp`]: Mehrotra's predictor-corrector with Nesterov-Todd scaling,
 //! coneqp's initial point and step rules) with the equalities added; its tolerances (1e-7
@@ -27,11 +28,11 @@
 //! --ipm-only`). It certifies nothing about infeasibility: a program it does not solve within
 //! its iterations returns `None`, and the MPC hands it to Clarabel, which decides.
 
+use super::ldl::Ldl;
 use crate::planner::cone_qp::{
-    Scaling, inf_norm, jnorm2, jordan, jordan_div, max_step, nudge_inside, shift_into_cone,
+    Scaling, inf_norm, jnorm2, jordan, jordan_div, max_step_cones, nudge_inside, shift_into_cone,
 };
 use clarabel::algebra::CscMatrix;
-use clarabel::qdldl::{QDLDLFactorisation, QDLDLSettingsBuilder};
 
 /// Relative tolerance of the residuals and of the duality gap.
 const TOL: f64 = 1e-7;
@@ -333,48 +334,62 @@ impl Kkt {
 pub(crate) struct Cache {
     colptr: Vec<usize>,
     rowval: Vec<usize>,
-    ldl: Option<QDLDLFactorisation<f64>>,
-    /// `0..nnz`: every entry's index, for `update_values`.
-    all: Vec<usize>,
+    ldl: Option<Ldl>,
 }
 
 impl Cache {
     /// The factorisation of `kkt` with values `vals`: the cached one refactored when the
     /// pattern is the same, else a new one (AMD ordering and symbolic factorisation).
-    fn factor(
-        &mut self,
-        kkt: &Kkt,
-        vals: &[f64],
-        n: usize,
-    ) -> Option<&mut QDLDLFactorisation<f64>> {
+    fn factor(&mut self, kkt: &Kkt, vals: &[f64], n: usize) -> Option<&mut Ldl> {
         let same = self.ldl.is_some() && self.colptr == kkt.colptr && self.rowval == kkt.rowval;
-        if same {
-            let ldl = self.ldl.as_mut()?;
-            ldl.update_values(&self.all, vals);
-            if ldl.refactor().is_err() {
-                self.ldl = None;
-                return None;
-            }
-            return self.ldl.as_mut();
+        if !same {
+            self.ldl = None;
+            let ldl = Ldl::new(&kkt.colptr, &kkt.rowval, n)?;
+            self.colptr.clone_from(&kkt.colptr);
+            self.rowval.clone_from(&kkt.rowval);
+            self.ldl = Some(ldl);
         }
-        self.ldl = None;
-        let dim = kkt.diag.len();
-        let mat = CscMatrix::new(
-            dim,
-            dim,
-            kkt.colptr.clone(),
-            kkt.rowval.clone(),
-            vals.to_vec(),
-        );
-        let signs: Vec<i8> = (0..dim).map(|i| if i < n { 1 } else { -1 }).collect();
-        let settings = QDLDLSettingsBuilder::default().Dsigns(signs).build().ok()?;
-        let ldl = QDLDLFactorisation::new(&mat, Some(settings)).ok()?;
-        self.colptr.clone_from(&kkt.colptr);
-        self.rowval.clone_from(&kkt.rowval);
-        self.all = (0..vals.len()).collect();
-        self.ldl = Some(ldl);
-        self.ldl.as_mut()
+        let ldl = self.ldl.as_mut()?;
+        if ldl.refactor(vals) {
+            self.ldl.as_mut()
+        } else {
+            self.ldl = None;
+            None
+        }
     }
+}
+
+/// The largest `α` (infinity when unbounded) with both `λ + α a` and `λ + α b` in the cones,
+/// `inv` the inverses of `λ`'s nonnegative rows (its length is their count).
+fn max_step_both(lambda: &[f64], inv: &[f64], a: &[f64], b: &[f64], socs: usize) -> f64 {
+    let l = inv.len();
+    // 1/α = the largest -d/λ: no division and no branch, four lanes the compiler vectorises.
+    let mut lanes = [0.0_f64; 4];
+    let (ic, ac, bc) = (
+        inv.chunks_exact(4),
+        a[..l].chunks_exact(4),
+        b[..l].chunks_exact(4),
+    );
+    let tail = ic
+        .remainder()
+        .iter()
+        .zip(ac.remainder())
+        .zip(bc.remainder());
+    for ((i, x), y) in ic.zip(ac).zip(bc) {
+        for k in 0..4 {
+            let t = -x[k] * i[k];
+            let u = -y[k] * i[k];
+            let t = if u > t { u } else { t };
+            lanes[k] = if t > lanes[k] { t } else { lanes[k] };
+        }
+    }
+    let mut m = lanes.iter().fold(0.0_f64, |a, &b| a.max(b));
+    for ((&i, &x), &y) in tail {
+        m = m.max(-x * i).max(-y * i);
+    }
+    let rows = if m > 0.0 { 1.0 / m } else { f64::INFINITY };
+    rows.min(max_step_cones(lambda, a, l, socs))
+        .min(max_step_cones(lambda, b, l, socs))
 }
 
 /// `out = P x` for `P` stored as its upper triangle.
@@ -483,6 +498,8 @@ impl Program<'_> {
         let mut y = vec![0.0; e];
         let mut s = vec![0.0; mc];
         let mut z = vec![0.0; mc];
+        // `G x`, kept up to date with the steps (`G dx` is the direction's).
+        let mut gx = vec![0.0; mc];
         {
             let ldl = cache.factor(&kkt, &vals, n)?;
             for (r, v) in nw.rhs[..n].iter_mut().zip(self.q) {
@@ -494,6 +511,7 @@ impl Program<'_> {
             x.copy_from_slice(&nw.rhs[..n]);
             y.copy_from_slice(&nw.rhs[n..]);
             rows.times(e, &x, &mut nw.gdx);
+            gx.copy_from_slice(&nw.gdx);
             for r in 0..mc {
                 s[r] = h[r] - nw.gdx[r];
                 z[r] = nw.gdx[r] - h[r];
@@ -523,6 +541,8 @@ impl Program<'_> {
         let (mut bc, mut corr, mut u) = (vec![0.0; mc], vec![0.0; mc], vec![0.0; mc]);
         let (mut aff, mut dir) = (Step::new(n, e, mc), Step::new(n, e, mc));
         let mut px = vec![0.0; n];
+        let mut w = Scaling::identity(0, 0);
+        let mut inv_lambda = vec![0.0; l];
         let mut best: Option<(f64, Vec<f64>, usize)> = None;
         let give_up = |best: Option<(f64, Vec<f64>, usize)>, it: usize| {
             best.filter(|b| b.0 <= ALMOST).map(|(_, x, _)| Solution {
@@ -544,9 +564,8 @@ impl Program<'_> {
             for (r, v) in ry.iter_mut().zip(be) {
                 *r -= v;
             }
-            rows.times(e, &x, &mut rz);
             for r in 0..mc {
-                rz[r] += s[r] - h[r];
+                rz[r] = gx[r] + s[r] - h[r];
             }
             let gap: f64 = s.iter().zip(&z).map(|(a, b)| a * b).sum();
             let pres = inf_norm(&rz).max(inf_norm(&ry)) / h_norm;
@@ -580,9 +599,12 @@ impl Program<'_> {
             let mu = gap / nu.max(1.0);
             nudge_inside(&mut s, l, socs);
             nudge_inside(&mut z, l, socs);
-            let Some(w) = Scaling::new(&s, &z, l, socs) else {
+            if !w.update(&s, &z, l, socs) {
                 return give_up(best, it);
-            };
+            }
+            for (i, v) in inv_lambda.iter_mut().zip(&w.lambda) {
+                *i = 1.0 / v;
+            }
             kkt.fill(self, &w, &mut vals);
             let Some(ldl) = cache.factor(&kkt, &vals, n) else {
                 return give_up(best, it);
@@ -610,9 +632,7 @@ impl Program<'_> {
             );
             w.apply_inv(&aff.s, &mut wi_ds);
             w.apply(&aff.z, &mut w_dz);
-            let alpha_a = max_step(&w.lambda, &wi_ds, l, socs)
-                .min(max_step(&w.lambda, &w_dz, l, socs))
-                .min(1.0);
+            let alpha_a = max_step_both(&w.lambda, &inv_lambda, &wi_ds, &w_dz, socs).min(1.0);
             let mut gap_a = 0.0;
             for r in 0..mc {
                 gap_a += (s[r] + alpha_a * aff.s[r]) * (z[r] + alpha_a * aff.z[r]);
@@ -637,9 +657,8 @@ impl Program<'_> {
             self.direction(&rows, ldl, &mut nw, &w, (&bx, &by, &bz), &u, &mut dir);
             w.apply_inv(&dir.s, &mut wi_ds);
             w.apply(&dir.z, &mut w_dz);
-            let alpha = (STEP
-                * max_step(&w.lambda, &wi_ds, l, socs).min(max_step(&w.lambda, &w_dz, l, socs)))
-            .min(1.0);
+            let alpha =
+                (STEP * max_step_both(&w.lambda, &inv_lambda, &wi_ds, &w_dz, socs)).min(1.0);
             for (a, b) in x.iter_mut().zip(&dir.x) {
                 *a += alpha * b;
             }
@@ -649,6 +668,7 @@ impl Program<'_> {
             for r in 0..mc {
                 s[r] += alpha * dir.s[r];
                 z[r] += alpha * dir.z[r];
+                gx[r] += alpha * nw.gdx[r];
             }
             if !x.iter().all(|v| v.is_finite()) {
                 return give_up(best, MAX_ITER);
@@ -663,7 +683,7 @@ impl Program<'_> {
     fn direction(
         &self,
         rows: &Rows,
-        ldl: &mut QDLDLFactorisation<f64>,
+        ldl: &mut Ldl,
         nw: &mut Newton,
         w: &Scaling,
         (bx, by, bz): (&[f64], &[f64], &[f64]),

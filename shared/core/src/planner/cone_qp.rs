@@ -494,6 +494,12 @@ pub(crate) fn max_step(v: &[f64], d: &[f64], l: usize, socs: usize) -> f64 {
             a = a.min(-v[r] / d[r]);
         }
     }
+    a.min(max_step_cones(v, d, l, socs))
+}
+
+/// [`max_step`] on the cones alone.
+pub(crate) fn max_step_cones(v: &[f64], d: &[f64], l: usize, socs: usize) -> f64 {
+    let mut a = f64::INFINITY;
     for c in 0..socs {
         let o = l + 3 * c;
         let (x, dd) = (&v[o..o + 3], &d[o..o + 3]);
@@ -538,8 +544,9 @@ fn smallest_positive_root(a: f64, b: f64, c: f64) -> f64 {
 /// `W = η [w0, w1'; w1, I + w1 w1'/(1 + w0)]` (as ECOS); `λ = W z = W^-1 s`.
 pub(crate) struct Scaling {
     l: usize,
-    /// Nonnegative rows: `W`, and `W^-2 = z/s`.
+    /// Nonnegative rows: `W`, `W^-1` and `W^-2 = z/s`.
     w: Vec<f64>,
+    winv: Vec<f64>,
     pub(crate) inv2: Vec<f64>,
     /// Per cone: `W`, `W^-1`, `W^-2`.
     soc_w: Vec<[[f64; 3]; 3]>,
@@ -564,6 +571,7 @@ impl Scaling {
         Self {
             l,
             w: vec![1.0; l],
+            winv: vec![1.0; l],
             inv2: vec![1.0; l],
             soc_w: vec![eye; socs],
             soc_inv: vec![eye; socs],
@@ -573,24 +581,41 @@ impl Scaling {
     }
 
     pub(crate) fn new(s: &[f64], z: &[f64], l: usize, socs: usize) -> Option<Self> {
-        let mut w = Vec::with_capacity(l);
-        let mut inv2 = Vec::with_capacity(l);
-        let mut lambda = vec![0.0; s.len()];
-        for r in 0..l {
-            if s[r] <= 0.0 || z[r] <= 0.0 {
-                return None;
-            }
-            w.push((s[r] / z[r]).sqrt());
-            inv2.push(z[r] / s[r]);
-            lambda[r] = (s[r] * z[r]).sqrt();
+        let mut w = Self::identity(0, 0);
+        w.update(s, z, l, socs).then_some(w)
+    }
+
+    /// The scaling at `(s, z)` in place (the buffers kept); false when a point is not in the
+    /// interior.
+    pub(crate) fn update(&mut self, s: &[f64], z: &[f64], l: usize, socs: usize) -> bool {
+        self.l = l;
+        self.w.clear();
+        self.winv.clear();
+        self.inv2.clear();
+        self.soc_w.clear();
+        self.soc_inv.clear();
+        self.soc_inv2.clear();
+        self.lambda.clear();
+        self.lambda.resize(s.len(), 0.0);
+        let (sl, zl) = (&s[..l], &z[..l]);
+        if sl.iter().zip(zl).any(|(&a, &b)| a <= 0.0 || b <= 0.0) {
+            return false;
         }
-        let (mut soc_w, mut soc_inv, mut soc_inv2) = (Vec::new(), Vec::new(), Vec::new());
+        // Pass by pass, so that each vectorises.
+        self.w
+            .extend(sl.iter().zip(zl).map(|(a, b)| (a / b).sqrt()));
+        self.winv.extend(self.w.iter().map(|w| 1.0 / w));
+        self.inv2.extend(sl.iter().zip(zl).map(|(a, b)| b / a));
+        let lambda = &mut self.lambda;
+        for ((o, a), b) in lambda.iter_mut().zip(sl).zip(zl) {
+            *o = (a * b).sqrt();
+        }
         for c in 0..socs {
             let o = l + 3 * c;
             let (sc, zc) = (&s[o..o + 3], &z[o..o + 3]);
             let (sn2, zn2) = (jnorm2(sc), jnorm2(zc));
             if sn2 <= 0.0 || zn2 <= 0.0 || sc[0] <= 0.0 || zc[0] <= 0.0 {
-                return None;
+                return false;
             }
             let (sn, zn) = (sn2.sqrt(), zn2.sqrt());
             let sb = [sc[0] / sn, sc[1] / sn, sc[2] / sn];
@@ -625,19 +650,11 @@ impl Scaling {
             for i in 0..3 {
                 lambda[o + i] = (0..3).map(|j| wm[i][j] * zc[j]).sum();
             }
-            soc_inv2.push(mat3_mul(&wi, &wi));
-            soc_w.push(wm);
-            soc_inv.push(wi);
+            self.soc_inv2.push(mat3_mul(&wi, &wi));
+            self.soc_w.push(wm);
+            self.soc_inv.push(wi);
         }
-        Some(Self {
-            l,
-            w,
-            inv2,
-            soc_w,
-            soc_inv,
-            soc_inv2,
-            lambda,
-        })
+        true
     }
 
     fn apply_with(
@@ -665,7 +682,7 @@ impl Scaling {
     }
 
     pub(crate) fn apply_inv(&self, v: &[f64], out: &mut [f64]) {
-        self.apply_with(v, out, |r| 1.0 / self.w[r], &self.soc_inv)
+        self.apply_with(v, out, |r| self.winv[r], &self.soc_inv)
     }
 
     pub(crate) fn apply_inv2(&self, v: &[f64], out: &mut [f64]) {
