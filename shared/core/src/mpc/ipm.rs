@@ -181,6 +181,8 @@ struct Kkt {
     rows: Vec<(u32, u32, f64)>,
     /// `(slot, cone, 3 i + j, coef)`: `vals[slot] += W^-2_cone[i][j] coef`.
     cones: Vec<(u32, u32, u8, f64)>,
+    /// Entries of the matrix factored (its pattern may cover more than this one's).
+    len: usize,
 }
 
 impl Kkt {
@@ -287,7 +289,9 @@ impl Kkt {
             eq: Vec::new(),
             rows: Vec::new(),
             cones: Vec::new(),
+            len: 0,
         };
+        kkt.len = kkt.rowval.len();
         for (t, s) in src.into_iter().enumerate() {
             let k = slot[t];
             match s {
@@ -302,7 +306,27 @@ impl Kkt {
     }
 
     fn nnz(&self) -> usize {
-        self.rowval.len()
+        self.len
+    }
+
+    /// Moves every slot to its place `map[slot]` in a pattern of `len` entries.
+    fn remap(&mut self, map: &[u32], len: usize) {
+        for (s, _) in &mut self.p_slots {
+            *s = map[*s] as usize;
+        }
+        for s in &mut self.diag {
+            *s = map[*s] as usize;
+        }
+        for (s, _) in &mut self.eq {
+            *s = map[*s] as usize;
+        }
+        for (s, _, _) in &mut self.rows {
+            *s = map[*s as usize];
+        }
+        for (s, _, _, _) in &mut self.cones {
+            *s = map[*s as usize];
+        }
+        self.len = len;
     }
 
     /// The values for scaling `w` into `vals` (regularised).
@@ -328,27 +352,69 @@ impl Kkt {
     }
 }
 
-/// The symbolic factorisation of the last KKT pattern, reused while the pattern stays the same
-/// (it changes less often than the program's: rows come and go on the same variables).
+/// The symbolic factorisation of a KKT pattern, reused while the programs' patterns fall
+/// within it (rows come and go on the same variables: a tether's cones near `tether_max`, the
+/// far pairs of the constraint generation), the entries a program does not have factored as
+/// zeros. A union of the last patterns, to be set up less often, cost more in fill than it
+/// saved (growth Nd = 16 mission, 25 % more entries allowed: 2.9 -> 3.3 ms per program).
 #[derive(Default)]
 pub(crate) struct Cache {
     colptr: Vec<usize>,
     rowval: Vec<usize>,
+    n: usize,
     ldl: Option<Ldl>,
 }
 
-impl Cache {
-    /// The factorisation of `kkt` with values `vals`: the cached one refactored when the
-    /// pattern is the same, else a new one (AMD ordering and symbolic factorisation).
-    fn factor(&mut self, kkt: &Kkt, vals: &[f64], n: usize) -> Option<&mut Ldl> {
-        let same = self.ldl.is_some() && self.colptr == kkt.colptr && self.rowval == kkt.rowval;
-        if !same {
-            self.ldl = None;
-            let ldl = Ldl::new(&kkt.colptr, &kkt.rowval, n)?;
-            self.colptr.clone_from(&kkt.colptr);
-            self.rowval.clone_from(&kkt.rowval);
-            self.ldl = Some(ldl);
+/// How many more entries than a program's own the cached pattern may have to be reused.
+const REUSE_SLACK: f64 = 0.1;
+
+/// Where each entry of pattern `b` is in pattern `a` (both by columns, rows sorted); `None`
+/// when `b` has an entry `a` has not.
+fn place_in(a: (&[usize], &[usize]), b: (&[usize], &[usize])) -> Option<Vec<u32>> {
+    let mut map = Vec::with_capacity(b.1.len());
+    for j in 0..b.0.len() - 1 {
+        let (mut p, end) = (a.0[j], a.0[j + 1]);
+        for &r in &b.1[b.0[j]..b.0[j + 1]] {
+            while p < end && a.1[p] < r {
+                p += 1;
+            }
+            if p == end || a.1[p] != r {
+                return None;
+            }
+            map.push(p as u32);
+            p += 1;
         }
+    }
+    Some(map)
+}
+
+impl Cache {
+    /// Makes the cached pattern cover `kkt`'s (a new symbolic factorisation when it does not)
+    /// and moves `kkt`'s slots to their places in it.
+    fn adopt(&mut self, kkt: &mut Kkt, n: usize) -> Option<()> {
+        let own = (&kkt.colptr[..], &kkt.rowval[..]);
+        let same_size = self.ldl.is_some()
+            && self.n == n
+            && self.colptr.len() == own.0.len()
+            && self.rowval.len() as f64 <= (1.0 + REUSE_SLACK) * own.1.len() as f64;
+        let cached = (&self.colptr[..], &self.rowval[..]);
+        let map = match same_size.then(|| place_in(cached, own)).flatten() {
+            Some(map) => map,
+            None => {
+                self.ldl = None;
+                self.ldl = Some(Ldl::new(own.0, own.1, n)?);
+                self.colptr.clone_from(&kkt.colptr);
+                self.rowval.clone_from(&kkt.rowval);
+                self.n = n;
+                (0..kkt.rowval.len() as u32).collect()
+            }
+        };
+        kkt.remap(&map, self.rowval.len());
+        Some(())
+    }
+
+    /// The factorisation of the cached pattern with values `vals`; `None` on a zero pivot.
+    fn factor(&mut self, vals: &[f64]) -> Option<&mut Ldl> {
         let ldl = self.ldl.as_mut()?;
         if ldl.refactor(vals) {
             self.ldl.as_mut()
@@ -479,7 +545,8 @@ impl Program<'_> {
         let (rows, b, l) = Rows::of(self.a, self.b, e, self.nonneg)?;
         let socs = self.socs;
         let mc = l + 3 * socs;
-        let kkt = Kkt::new(self, &rows, l);
+        let mut kkt = Kkt::new(self, &rows, l);
+        cache.adopt(&mut kkt, n)?;
         let (be, h) = b.split_at(e);
         let nu = (l + socs) as f64;
         let h_norm = b.iter().fold(1.0_f64, |a, v| a.max(v.abs()));
@@ -501,7 +568,7 @@ impl Program<'_> {
         // `G x`, kept up to date with the steps (`G dx` is the direction's).
         let mut gx = vec![0.0; mc];
         {
-            let ldl = cache.factor(&kkt, &vals, n)?;
+            let ldl = cache.factor(&vals)?;
             for (r, v) in nw.rhs[..n].iter_mut().zip(self.q) {
                 *r = -v;
             }
@@ -606,7 +673,7 @@ impl Program<'_> {
                 *i = 1.0 / v;
             }
             kkt.fill(self, &w, &mut vals);
-            let Some(ldl) = cache.factor(&kkt, &vals, n) else {
+            let Some(ldl) = cache.factor(&vals) else {
                 return give_up(best, it);
             };
 
@@ -714,5 +781,23 @@ impl Program<'_> {
         for r in 0..mc {
             d.z[r] += nw.wiu[r];
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::place_in;
+
+    #[test]
+    fn a_pattern_is_placed_in_a_pattern_that_covers_it() {
+        // Columns: [0], [0 1], [1 2]; the smaller one lacks entry (0, 1).
+        let big = (&[0usize, 1, 3, 5][..], &[0usize, 0, 1, 1, 2][..]);
+        let small = (&[0usize, 1, 2, 4][..], &[0usize, 1, 1, 2][..]);
+        assert_eq!(place_in(big, small), Some(vec![0, 2, 3, 4]));
+        assert_eq!(place_in(big, big), Some(vec![0, 1, 2, 3, 4]));
+        // An entry the cached pattern has not.
+        assert_eq!(place_in(small, big), None);
+        let other = (&[0usize, 1, 2, 4][..], &[0usize, 1, 0, 2][..]);
+        assert_eq!(place_in(big, other), None);
     }
 }
