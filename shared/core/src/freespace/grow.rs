@@ -31,12 +31,14 @@ pub(super) fn disc_meets_ray(p: Vec2, u: Vec2, r: f64) -> bool {
 /// `j+1`); then the CSR lists per sector.
 pub(super) fn build_sectors(rays: &[Vec2], w: &mut Work, r: f64) {
     let np = rays.len();
-    let step = TAU / np as f64;
+    // Sectors per radian: a product, not a division, per reading (the walk below corrects the
+    // start either way).
+    let per_rad = np as f64 / TAU;
     w.span.clear();
     w.sec_start.clear();
     w.sec_start.resize(np + 1, 0);
     for &p in &w.pts {
-        let mut j = ((approx_angle(p) / step) as usize).min(np - 1);
+        let mut j = ((approx_angle(p) * per_rad) as usize).min(np - 1);
         for _ in 0..np {
             if cross(rays[j], p) < 0.0 {
                 j = wrap(j + np - 1, np);
