@@ -1,7 +1,7 @@
 //! How the stack's time grows with the chain and the LiDAR resolution (issue 23).
 //!
 //! `cargo run --release -p stem-bench --bin growth -- [--nds 1,2,3,5,8,10,12,16]
-//! [--rays 360,720,1440] [--ticks 200] [--json FILE] [--plot FILE.png]`. For every Nd and ray
+//! [--rays 360,720,1440] [--ticks 200] [--repeats K] [--json FILE] [--plot FILE.png]`. For every Nd and ray
 //! count it generates the soak mission (thesis world, Nd drones, targets the chain can reach;
 //! [`stem_bench::soak::scenario_text_with`]), flies it with `stem sim` (the in-process loop,
 //! the same stage code as the graph) and takes the median per tick of each stage's time from
@@ -40,6 +40,10 @@ struct Cli {
     /// Draw tick and free-space time against Nd to this PNG.
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Fly every cell this many times, in rounds over all the cells (so that a slow spell of
+    /// the machine spreads over them), and keep the median of each stage's medians.
+    #[arg(long, default_value_t = 1)]
+    repeats: usize,
 }
 
 /// The stages whose median per tick is taken (`ticks.jsonl` `times_ms` keys).
@@ -166,14 +170,36 @@ fn plot(path: &PathBuf, cli: &Cli, rows: &[Value]) -> Result<(), String> {
     root.present().map_err(|e| e.to_string())
 }
 
-fn run(cli: &Cli) -> Result<(), String> {
-    let mut rows = Vec::new();
-    for &nd in &cli.nds {
-        for &r in &cli.rays {
-            eprintln!("growth: Nd = {nd}, {r} rays ...");
-            rows.push(measure(cli, nd, r)?);
+/// The cell of several runs: each stage's median over the runs.
+fn combine(runs: &[Value]) -> Value {
+    let mut m = runs[0].as_object().cloned().unwrap_or_default();
+    for s in STAGES.iter().map(|s| format!("{s}_ms")).chain(["freespace_pair_us".into()]) {
+        let mut v: Vec<f64> = runs.iter().filter_map(|r| r[&s].as_f64()).collect();
+        v.sort_by(f64::total_cmp);
+        if !v.is_empty() {
+            let mid = v.len() / 2;
+            let med = if v.len() % 2 == 1 { v[mid] } else { 0.5 * (v[mid - 1] + v[mid]) };
+            m.insert(s, med.into());
         }
     }
+    m.insert("repeats".into(), runs.len().into());
+    Value::Object(m)
+}
+
+fn run(cli: &Cli) -> Result<(), String> {
+    let cells: Vec<(usize, usize)> = cli
+        .nds
+        .iter()
+        .flat_map(|&nd| cli.rays.iter().map(move |&r| (nd, r)))
+        .collect();
+    let mut runs: Vec<Vec<Value>> = vec![Vec::new(); cells.len()];
+    for round in 0..cli.repeats.max(1) {
+        for (&(nd, r), cell) in cells.iter().zip(&mut runs) {
+            eprintln!("growth: round {}, Nd = {nd}, {r} rays ...", round + 1);
+            cell.push(measure(cli, nd, r)?);
+        }
+    }
+    let rows: Vec<Value> = runs.iter().map(|c| combine(c)).collect();
     println!(
         "{:>3} {:>5} {:>6} {:>9} {:>9} {:>11} {:>8} {:>9} {:>9} {:>8}",
         "Nd",
