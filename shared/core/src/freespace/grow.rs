@@ -37,8 +37,15 @@ pub(super) fn build_sectors(rays: &[Vec2], w: &mut Work, r: f64) {
     w.span.clear();
     w.sec_start.clear();
     w.sec_start.resize(np + 1, 0);
+    // Consecutive readings of a scan mostly fall in one sector: start from the last one's when
+    // the reading is in it (the walk's own stop test), else from its angle.
+    let mut last = 0usize;
     for &p in &w.pts {
-        let mut j = ((approx_angle(p) * per_rad) as usize).min(np - 1);
+        let mut j = if cross(rays[last], p) >= 0.0 && cross(rays[wrap(last + 1, np)], p) <= 0.0 {
+            last
+        } else {
+            ((approx_angle(p) * per_rad) as usize).min(np - 1)
+        };
         for _ in 0..np {
             if cross(rays[j], p) < 0.0 {
                 j = wrap(j + np - 1, np);
@@ -57,6 +64,7 @@ pub(super) fn build_sectors(rays: &[Vec2], w: &mut Work, r: f64) {
         while lo + hi + 1 < np && disc_meets_ray(p, rays[wrap(j + 1 + hi, np)], r) {
             hi += 1;
         }
+        last = j;
         let first = wrap(j + np - lo, np);
         let count = lo + hi + 1;
         w.span.push((first as u32, count as u32));
