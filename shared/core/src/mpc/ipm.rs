@@ -74,7 +74,7 @@ pub(crate) struct Solution {
 /// rows that have an entry, then the cones' rows.
 struct Rows {
     start: Vec<usize>,
-    cols: Vec<usize>,
+    cols: Vec<u32>,
     vals: Vec<f64>,
 }
 
@@ -116,7 +116,7 @@ impl Rows {
                 let (r, v) = (a.rowval[k], a.nzval[k]);
                 if v != 0.0 && index[r] != usize::MAX {
                     let d = &mut next[index[r]];
-                    cols[*d] = c;
+                    cols[*d] = c as u32;
                     vals[*d] = v;
                     *d += 1;
                 }
@@ -134,7 +134,7 @@ impl Rows {
         for (i, o) in out.iter_mut().enumerate() {
             let mut acc = 0.0;
             for k in self.span(first + i) {
-                acc += self.vals[k] * x[self.cols[k]];
+                acc += self.vals[k] * x[self.cols[k] as usize];
             }
             *o = acc;
         }
@@ -145,7 +145,7 @@ impl Rows {
         for (i, &zr) in z.iter().enumerate() {
             if zr != 0.0 {
                 for k in self.span(first + i) {
-                    out[self.cols[k]] += self.vals[k] * zr;
+                    out[self.cols[k] as usize] += self.vals[k] * zr;
                 }
             }
         }
@@ -209,14 +209,14 @@ impl Kkt {
         }
         for r in 0..e {
             for k in rows.span(r) {
-                push(rows.cols[k], n + r, Src::Eq(rows.vals[k]));
+                push(rows.cols[k] as usize, n + r, Src::Eq(rows.vals[k]));
             }
         }
         for r in 0..l {
             let span = rows.span(e + r);
             for a in span.clone() {
                 for b in span.clone() {
-                    let (ca, cb) = (rows.cols[a], rows.cols[b]);
+                    let (ca, cb) = (rows.cols[a] as usize, rows.cols[b] as usize);
                     if ca <= cb {
                         push(ca, cb, Src::Row(r as u32, rows.vals[a] * rows.vals[b]));
                     }
@@ -230,7 +230,7 @@ impl Kkt {
                 for j in 0..3u8 {
                     for a in rows.span(r0 + usize::from(i)) {
                         for b in rows.span(r0 + usize::from(j)) {
-                            let (ca, cb) = (rows.cols[a], rows.cols[b]);
+                            let (ca, cb) = (rows.cols[a] as usize, rows.cols[b] as usize);
                             if ca <= cb {
                                 let coef = rows.vals[a] * rows.vals[b];
                                 push(ca, cb, Src::Cone(c as u32, i, j, coef));
