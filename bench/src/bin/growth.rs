@@ -173,12 +173,20 @@ fn plot(path: &PathBuf, cli: &Cli, rows: &[Value]) -> Result<(), String> {
 /// The cell of several runs: each stage's median over the runs.
 fn combine(runs: &[Value]) -> Value {
     let mut m = runs[0].as_object().cloned().unwrap_or_default();
-    for s in STAGES.iter().map(|s| format!("{s}_ms")).chain(["freespace_pair_us".into()]) {
+    for s in STAGES
+        .iter()
+        .map(|s| format!("{s}_ms"))
+        .chain(["freespace_pair_us".into()])
+    {
         let mut v: Vec<f64> = runs.iter().filter_map(|r| r[&s].as_f64()).collect();
         v.sort_by(f64::total_cmp);
         if !v.is_empty() {
             let mid = v.len() / 2;
-            let med = if v.len() % 2 == 1 { v[mid] } else { 0.5 * (v[mid - 1] + v[mid]) };
+            let med = if v.len() % 2 == 1 {
+                v[mid]
+            } else {
+                0.5 * (v[mid - 1] + v[mid])
+            };
             m.insert(s, med.into());
         }
     }
