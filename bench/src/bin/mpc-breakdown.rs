@@ -26,7 +26,9 @@
 //! - the MPC's own interior-point method (`mpc::ipm`, [`ConicProgram::solve_ipm_with`]) on the
 //!   same programs in order: solve time, iterations, objective against Clarabel's and the
 //!   largest row violation of both (`--ipm-only` stops there; `--as-run` studies the programs
-//!   the stack solves, far pairs by constraint generation, instead of the whole programs).
+//!   the stack solves, far pairs by constraint generation, instead of the whole programs);
+//! - `--ipm-repeat K`: only the own method, K times over the programs in order (its cache
+//!   carried from one to the next), the best time of each: a steady target for a profiler.
 //!
 //! `--export FILE` writes the programs as JSON ([`ConicProgram`]) instead, for solver studies
 //! outside the workspace (docs/benchmarks.md, growth section).
