@@ -170,7 +170,7 @@ fn plot(path: &PathBuf, cli: &Cli, rows: &[Value]) -> Result<(), String> {
     root.present().map_err(|e| e.to_string())
 }
 
-/// The cell of several runs: each stage's median over the runs.
+/// The cell of several runs: each stage's median (nearest rank) over the runs.
 fn combine(runs: &[Value]) -> Value {
     let mut m = runs[0].as_object().cloned().unwrap_or_default();
     for s in STAGES
@@ -178,16 +178,9 @@ fn combine(runs: &[Value]) -> Value {
         .map(|s| format!("{s}_ms"))
         .chain(["freespace_pair_us".into()])
     {
-        let mut v: Vec<f64> = runs.iter().filter_map(|r| r[&s].as_f64()).collect();
-        v.sort_by(f64::total_cmp);
+        let v: Vec<f64> = runs.iter().filter_map(|r| r[&s].as_f64()).collect();
         if !v.is_empty() {
-            let mid = v.len() / 2;
-            let med = if v.len() % 2 == 1 {
-                v[mid]
-            } else {
-                0.5 * (v[mid - 1] + v[mid])
-            };
-            m.insert(s, med.into());
+            m.insert(s, Percentiles::rank(&v, 0.5).into());
         }
     }
     m.insert("repeats".into(), runs.len().into());

@@ -398,18 +398,16 @@ impl Cache {
             && self.colptr.len() == own.0.len()
             && self.rowval.len() as f64 <= (1.0 + REUSE_SLACK) * own.1.len() as f64;
         let cached = (&self.colptr[..], &self.rowval[..]);
-        let map = match same_size.then(|| place_in(cached, own)).flatten() {
-            Some(map) => map,
-            None => {
-                self.ldl = None;
-                self.ldl = Some(Ldl::new(own.0, own.1, n)?);
-                self.colptr.clone_from(&kkt.colptr);
-                self.rowval.clone_from(&kkt.rowval);
-                self.n = n;
-                (0..kkt.rowval.len() as u32).collect()
-            }
-        };
-        kkt.remap(&map, self.rowval.len());
+        if let Some(map) = same_size.then(|| place_in(cached, own)).flatten() {
+            kkt.remap(&map, self.rowval.len());
+            return Some(());
+        }
+        // A new pattern: `kkt`'s own slots are its places. (The old factorisation goes first.)
+        self.ldl = None;
+        self.ldl = Some(Ldl::new(own.0, own.1, n)?);
+        self.colptr.clone_from(&kkt.colptr);
+        self.rowval.clone_from(&kkt.rowval);
+        self.n = n;
         Some(())
     }
 
