@@ -34,6 +34,10 @@ struct Cli {
     /// physics take the rest of a tick: rayon's workers fall asleep meanwhile).
     #[arg(long, default_value_t = 0.0)]
     gap_ms: f64,
+    /// Wake the pool's helpers before the busy work ([`FreeSpace::wake_helpers`], as the
+    /// stack does before its physics).
+    #[arg(long)]
+    warm: bool,
 }
 
 struct Tick {
@@ -105,6 +109,9 @@ fn main() -> Result<(), String> {
         for t in &ticks {
             let mut best = f64::INFINITY;
             for _ in 0..cli.repeats.max(1) {
+                if cli.warm {
+                    fs.wake_helpers();
+                }
                 let g = Instant::now();
                 let mut x = 0u64;
                 while g.elapsed().as_secs_f64() * 1e3 < cli.gap_ms {

@@ -88,6 +88,8 @@ impl stem_runtime::Stage for FreeSpace {
     }
 
     fn drain(&mut self, i: &Inputs, ticks: &mut Ticks<Slot>, lat: &mut Latency) -> Result<()> {
+        // A tick's scans are coming: the estimator's helper threads wake while the rest come in.
+        self.fs.prepare();
         let role = Self::ROLE;
         i.directive.drain(|m, recv| {
             if self.realtime {

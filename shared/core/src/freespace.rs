@@ -505,6 +505,11 @@ pub trait Estimator: Send {
         gs_scan: Option<&Scan>,
         shrink: &[bool],
     ) -> Vec<PairPolygon>;
+
+    /// Told ahead of the next [`Estimator::compute`] that other work comes first (the
+    /// physics, the LiDARs): an estimator that hands pairs to helper threads wakes them now
+    /// ([`FreeSpace::wake_helpers`]). Changes no result; does nothing by default.
+    fn prepare(&self) {}
 }
 
 /// The estimator a scenario's `[freespace] method` names, with the scenario's parameters.
@@ -519,6 +524,10 @@ pub fn estimator(s: &crate::scenario::Scenario) -> Box<dyn Estimator> {
 impl Estimator for FreeSpace {
     fn params(&self) -> &FreeSpaceParams {
         FreeSpace::params(self)
+    }
+
+    fn prepare(&self) {
+        self.wake_helpers();
     }
 
     fn compute(
@@ -542,14 +551,49 @@ impl Estimator for FreeSpace {
 
 /// The free-space stage of the thesis (3.14-3.31): a plain struct with a step function
 /// ([`FreeSpace::compute`]).
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct FreeSpace {
     params: FreeSpaceParams,
     /// Unit rays of the vertices in the tether frame, angle `2 pi i / Np`.
     rays: Vec<Vec2>,
-    /// Per pair: the beam directions of a scan of `beams.len()` beams, as [`Scan::point`]
-    /// computes them, and the scratch buffers (one each, so that pairs run in parallel).
+    /// Per thread building pairs: the beam directions of a scan of `beams.len()` beams, as
+    /// [`Scan::point`] computes them, and the scratch buffers (one set each, so that pairs run
+    /// in parallel).
     pool: Vec<(Vec<Vec2>, Work)>,
+    /// The pool's helpers kept awake ahead of the next [`FreeSpace::compute`]
+    /// ([`FreeSpace::wake_helpers`]).
+    warm: std::sync::Arc<Warm>,
+    /// Pairs times beams of the last [`FreeSpace::compute`] (0 before the first).
+    last_work: usize,
+}
+
+/// The helpers' wake-up ahead of a [`FreeSpace::compute`]: how many spin, and the word that
+/// ends their spin.
+#[derive(Debug, Default)]
+struct Warm {
+    spinning: std::sync::atomic::AtomicUsize,
+    go: std::sync::atomic::AtomicBool,
+}
+
+/// The most `yield_now` calls a woken helper spins through before it goes back to sleep
+/// ([`FreeSpace::wake_helpers`]): about 3 ms on this machine (0.55 us a yield), more than a
+/// tick's physics and LiDARs at 16 drones. Counted, not timed, so that the stage reads no clock.
+const WARM_SPINS: usize = 5_000;
+
+/// From this much work on, [`FreeSpace::compute`] builds the pairs in parallel when its helpers
+/// were woken ahead ([`FreeSpace::wake_helpers`]): 2 pairs at 1440 beams, 8 at 360.
+pub const WARM_PARALLEL_WORK: usize = 2880;
+
+impl Clone for FreeSpace {
+    fn clone(&self) -> Self {
+        Self {
+            params: self.params.clone(),
+            rays: self.rays.clone(),
+            pool: self.pool.clone(),
+            warm: Default::default(),
+            last_work: self.last_work,
+        }
+    }
 }
 
 /// From this much work on (pairs times beams per scan), [`FreeSpace::compute`] builds the pairs
@@ -584,6 +628,42 @@ impl FreeSpace {
             params,
             rays,
             pool: Vec::new(),
+            warm: Default::default(),
+            last_work: 0,
+        }
+    }
+
+    /// Wakes the thread pool's helpers ahead of the next [`FreeSpace::compute`], when the last
+    /// one ran in parallel: each spins (yielding the core to anything else that wants it) until
+    /// that compute starts, or for at most [`WARM_SPINS`] yields. On a virtual machine whose
+    /// idle cores halt, a sleeping helper takes from a few hundred microseconds to over a
+    /// millisecond to wake, most of the stage at 1440 beams (issue 23); a caller that knows
+    /// other work comes first calls this before it (the stack before its physics: woken before
+    /// the MPC, the helpers' spin slowed the MPC by 4-17 % at 16 drones). Nothing here changes
+    /// a polygon: each pair is built by the same code whichever thread takes it. Does nothing
+    /// on a pool's own thread (a sweep's scenarios keep the pool busy).
+    pub fn wake_helpers(&self) {
+        use std::sync::atomic::Ordering;
+        let helpers = rayon::current_num_threads().saturating_sub(1);
+        if self.last_work < WARM_PARALLEL_WORK
+            || helpers == 0
+            || rayon::current_thread_index().is_some()
+        {
+            return;
+        }
+        self.warm.go.store(false, Ordering::Release);
+        while self.warm.spinning.load(Ordering::Acquire) < helpers {
+            self.warm.spinning.fetch_add(1, Ordering::AcqRel);
+            let warm = std::sync::Arc::clone(&self.warm);
+            rayon::spawn(move || {
+                for _ in 0..WARM_SPINS {
+                    if warm.go.load(Ordering::Acquire) {
+                        break;
+                    }
+                    std::thread::yield_now();
+                }
+                warm.spinning.fetch_sub(1, Ordering::AcqRel);
+            });
         }
     }
 
@@ -607,69 +687,87 @@ impl FreeSpace {
         gs_scan: Option<&Scan>,
         shrink: &[bool],
     ) -> Vec<PairPolygon> {
+        use std::sync::atomic::Ordering;
         let nd = positions.len();
-        if self.pool.len() < nd {
-            self.pool.resize_with(nd, Default::default);
+        let beams = drone_scans.first().map_or(0, |s| s.len());
+        self.last_work = nd * beams;
+        let warmed = self.warm.spinning.load(Ordering::Acquire) > 0;
+        let helpers = rayon::current_num_threads()
+            .saturating_sub(1)
+            .min(nd.saturating_sub(1));
+        let least = if warmed {
+            WARM_PARALLEL_WORK
+        } else {
+            PARALLEL_WORK
+        };
+        let parallel = nd * beams >= least && helpers > 0;
+        let workers = if parallel { helpers + 1 } else { 1 };
+        if self.pool.len() < workers {
+            self.pool.resize_with(workers, Default::default);
         }
-        let Self { params, rays, pool } = self;
-        let one = |(j, (beams, work)): (usize, &mut (Vec<Vec2>, Work))| {
+        let Self {
+            params,
+            rays,
+            pool,
+            warm,
+            ..
+        } = self;
+        let one = |j: usize, buffers: &mut (Vec<Vec2>, Work)| {
             let p = pair_input(j, positions, ground_station, drone_scans, gs_scan);
             let s = shrink.get(j).copied().unwrap_or(true);
+            let (beams, work) = buffers;
             build_pair(
                 params, rays, beams, work, p.a, p.b, p.scan_a, p.scan_b, s, expand,
             )
         };
-        let beams = drone_scans.first().map_or(0, |s| s.len());
-        let helpers = rayon::current_num_threads()
-            .saturating_sub(1)
-            .min(nd.saturating_sub(1));
-        if nd * beams < PARALLEL_WORK || helpers == 0 {
-            return pool[..nd].iter_mut().enumerate().map(one).collect();
+        if !parallel {
+            warm.go.store(true, Ordering::Release);
+            let buffers = &mut pool[0];
+            return (0..nd).map(|j| one(j, buffers)).collect();
         }
         // The calling thread takes pairs from a shared counter at once, and so do the pool's
         // helpers as they wake (on a machine whose idle cores sleep, waking one takes a good
-        // part of a millisecond: issue 23). Each pair is built by `one` with its own buffers
-        // whichever thread takes it, so the result does not depend on who did.
-        let slots: Vec<PairSlot<'_>> = pool[..nd]
-            .iter_mut()
-            .enumerate()
-            .map(std::sync::Mutex::new)
-            .collect();
+        // part of a millisecond: issue 23). Each thread has one set of scratch buffers for all
+        // the pairs it takes (one set per pair made the stage's working set outgrow a core's
+        // cache at 16 drones and 1440 beams); nothing in them outlives a pair, so the result
+        // does not depend on who took which.
         let next = std::sync::atomic::AtomicUsize::new(0);
-        let take = || {
+        let take = |buffers: &mut (Vec<Vec2>, Work)| {
             let mut out = Vec::new();
             loop {
-                let j = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                let Some(slot) = slots.get(j) else {
+                let j = next.fetch_add(1, Ordering::Relaxed);
+                if j >= nd {
                     return out;
-                };
-                let mut slot = slot
-                    .lock()
-                    .unwrap_or_else(std::sync::PoisonError::into_inner);
-                let (i, buffers) = &mut *slot;
-                out.push((*i, one((*i, &mut **buffers))));
+                }
+                out.push((j, one(j, buffers)));
             }
         };
-        let found = std::sync::Mutex::new(Vec::new());
+        let found = std::sync::Mutex::new(Vec::with_capacity(nd));
+        let (mine, theirs) = pool[..workers].split_at_mut(1);
+        let (take, found) = (&take, &found);
         rayon::in_place_scope(|s| {
-            for _ in 0..helpers {
-                s.spawn(|_| {
-                    let theirs = take();
+            for buffers in theirs {
+                s.spawn(move |_| {
+                    let got = take(buffers);
                     found
                         .lock()
                         .unwrap_or_else(std::sync::PoisonError::into_inner)
-                        .extend(theirs);
+                        .extend(got);
                 });
             }
-            let mine = take();
+            // The helpers woken ahead leave their spin for the pairs.
+            warm.go.store(true, Ordering::Release);
+            let got = take(&mut mine[0]);
             found
                 .lock()
                 .unwrap_or_else(std::sync::PoisonError::into_inner)
-                .extend(mine);
+                .extend(got);
         });
-        let mut found = found
-            .into_inner()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let mut found = std::mem::take(
+            &mut *found
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner),
+        );
         found.sort_unstable_by_key(|&(i, _)| i);
         found.into_iter().map(|(_, p)| p).collect()
     }
@@ -686,16 +784,15 @@ impl FreeSpace {
         if self.pool.is_empty() {
             self.pool.push(Default::default());
         }
-        let Self { params, rays, pool } = self;
+        let Self {
+            params, rays, pool, ..
+        } = self;
         let (beams, work) = &mut pool[0];
         build_pair(
             params, rays, beams, work, a, b, scan_a, scan_b, shrink, expand,
         )
     }
 }
-
-/// A pair's index and buffers, taken by whichever thread builds it ([`FreeSpace::compute`]).
-type PairSlot<'a> = std::sync::Mutex<(usize, &'a mut (Vec<Vec2>, Work))>;
 
 /// The expansion step of [`build_pair`]: `(rays, work, epsilon, cap, clearance)`.
 type Expander = fn(&[Vec2], &mut Work, f64, f64, f64);

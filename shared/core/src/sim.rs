@@ -660,6 +660,9 @@ impl Stack {
         self.fallback_watch.observe(k, out.outcome);
 
         let references = out.references.clone();
+        // The physics comes before the next tick's free space: its helper threads wake meanwhile
+        // (no result changes; woken before the MPC instead, their spin slowed the MPC).
+        self.freespace.prepare();
         if directive.outcome.is_none() {
             // The disturbance observer's correction (exactly none without model mismatch).
             let applied = self.observer.apply(&states, &references);

@@ -630,7 +630,9 @@ fn run_with(
     if fs.pool.is_empty() {
         fs.pool.push(Default::default());
     }
-    let FreeSpace { params, rays, pool } = fs;
+    let FreeSpace {
+        params, rays, pool, ..
+    } = fs;
     let (beams, work) = &mut pool[0];
     let out = build_pair(
         params,
@@ -711,6 +713,25 @@ fn parallel_pairs_do_not_depend_on_the_thread_count() {
             fs.compute(&pos, gs, &scans, Some(&gs_scan), &[true; 16]),
             one
         );
+    }
+    // With the helpers woken ahead (the stage then splits from WARM_PARALLEL_WORK on): the
+    // same polygons, and for three pairs (below PARALLEL_WORK) the same as one after another.
+    for _ in 0..4 {
+        fs.wake_helpers();
+        assert_eq!(
+            fs.compute(&pos, gs, &scans, Some(&gs_scan), &[true; 16]),
+            one
+        );
+    }
+    assert!(3 * lp.rays < PARALLEL_WORK && 3 * lp.rays >= WARM_PARALLEL_WORK);
+    let three = |fs: &mut FreeSpace| fs.compute(&pos[..3], gs, &scans[..3], None, &[true; 3]);
+    let in_turn = three(&mut FreeSpace::new(&Params::default(), &lp));
+    assert_eq!(in_turn.len(), 3);
+    let mut fs = FreeSpace::new(&Params::default(), &lp);
+    assert_eq!(three(&mut fs), in_turn);
+    for _ in 0..4 {
+        fs.wake_helpers();
+        assert_eq!(three(&mut fs), in_turn);
     }
     // And the stage for one pair gives the same polygon as the pair of the chain.
     let mut fs = FreeSpace::new(&Params::default(), &lp);
