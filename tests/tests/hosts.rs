@@ -13,6 +13,17 @@ use stem_tests::{
 const HOSTS: &str = "launch/graphs/hosts.toml";
 
 fn launch_hosts(scenario: &str, out: &Path, extra: &[&str], prefix: &str) -> stem_tests::Run {
+    launch_hosts_env(scenario, out, extra, prefix, &[])
+}
+
+/// [`launch_hosts`] with more environment variables for the graph's processes.
+fn launch_hosts_env(
+    scenario: &str,
+    out: &Path,
+    extra: &[&str],
+    prefix: &str,
+    envs: &[(&str, &str)],
+) -> stem_tests::Run {
     let mut args: Vec<String> = vec![
         "launch".into(),
         workspace_path(scenario).display().to_string(),
@@ -23,7 +34,9 @@ fn launch_hosts(scenario: &str, out: &Path, extra: &[&str], prefix: &str) -> ste
         "--no-plots".into(),
     ];
     args.extend(extra.iter().map(|s| s.to_string()));
-    let r = stem_env(&args, &[("STEM_IPC_PREFIX", prefix)]);
+    let mut all = vec![("STEM_IPC_PREFIX", prefix)];
+    all.extend_from_slice(envs);
+    let r = stem_env(&args, &all);
     assert!(!r.panicked(), "{}", r.stderr);
     r
 }
@@ -84,6 +97,34 @@ fn the_hosts_graph_over_zenoh_writes_the_same_run_as_sim() {
     }
     let hosts = ["gs", "drone-1", "drone-2", "drone-3"];
     assert_eq!(ipc_files(&prefix, &hosts), Vec::<PathBuf>::new());
+}
+
+/// A drone host's bridge slow to open its proxies (300 ms before each resize): nothing that
+/// host's LiDAR publishes is lost, because the GS re-publishes its scans, and the physics
+/// starts, only once those proxies are in place. The run is `stem sim`'s, tick for tick (the
+/// bridge once announced that it forwarded the scans before its proxies were open, and a
+/// loaded machine lost drone 1's first scan: one held tick more than `stem sim`).
+#[test]
+fn a_drone_bridge_slow_to_open_its_proxies_loses_no_scan() {
+    let dir = scratch_dir("hosts-slow-proxies");
+    let (a, b) = (dir.join("sim"), dir.join("hosts"));
+    let prefix = format!("stemhosts{}_", std::process::id());
+    sim_to("launch/scenarios/thesis-known.toml", &a, &[]);
+    let r = launch_hosts_env(
+        "launch/scenarios/thesis-known.toml",
+        &b,
+        &[],
+        &prefix,
+        &[("STEM_BRIDGE_RESIZE_DELAY", "drone-1:300")],
+    );
+    assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
+    let physics = read(&b.join("logs/physics.log"));
+    assert!(!physics.contains("is missing at tick"), "{physics}");
+    assert_same_run(&a, &b);
+    let ticks = summary_without_timing(&b)["ticks"].as_u64().expect("ticks");
+    let gs = read(&b.join("logs/bridge-gs.log"));
+    let want = format!("scan/1 0 out / {ticks} in");
+    assert!(gs.contains(&want), "{want} in:\n{gs}");
 }
 
 /// Killing the bridge of a drone host mid-run (its link to the GS gone with it): the chain

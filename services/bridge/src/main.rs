@@ -880,10 +880,13 @@ impl Outbound<'_> {
         if link_report {
             self.report_links(tick)?;
         }
-        if let Some(r) = self.announce_if_due(local, planner) {
-            return Ok(Some(r));
+        // The proxies first: the cover of a topic goes out only once its proxies are in place,
+        // so that no host re-publishes the topic (and no physics starts on it) while a sample
+        // could still be lost here. The announcement waits for the next housekeeping.
+        if let Some(want) = resize_to(ports, &pl) {
+            return Ok(Some(Round::Resize(want)));
         }
-        Ok(resize_to(ports, &pl).map(Round::Resize))
+        Ok(self.announce_if_due(local, planner))
     }
 
     /// Announces the host (its counts `local` and whether a planner runs here) when they
@@ -950,6 +953,15 @@ impl Outbound<'_> {
     }
 }
 
+/// The fault-injection knob of the tests: `STEM_BRIDGE_RESIZE_DELAY=HOST:MS` makes the bridge
+/// of `HOST` wait `MS` ms before each resize of its proxies (a slow start-up, on which a sample
+/// published meanwhile must not be lost). `None` for any other host, or without the variable.
+fn resize_delay_ms(host: &str) -> Option<u64> {
+    let v = std::env::var("STEM_BRIDGE_RESIZE_DELAY").ok()?;
+    let (h, ms) = v.split_once(':')?;
+    (h == host).then(|| ms.parse().ok()).flatten()
+}
+
 /// Resizes each proxy set of `ports` to its count in `want` (none when absent).
 fn resize_ports(
     bus: &Bus,
@@ -957,6 +969,9 @@ fn resize_ports(
     ports: &mut [Box<dyn Proxies>],
     want: &BTreeMap<String, usize>,
 ) -> Result<()> {
+    if let Some(ms) = resize_delay_ms(host) {
+        std::thread::sleep(Duration::from_millis(ms));
+    }
     for p in ports.iter_mut() {
         let n = want.get(p.topic()).copied().unwrap_or(0);
         if n != p.len() {
