@@ -567,11 +567,12 @@ pub struct FreeSpace {
     last_work: usize,
 }
 
-/// The helpers' wake-up ahead of a [`FreeSpace::compute`]: how many spin, and the word that
-/// ends their spin.
+/// The helpers' wake-up ahead of a [`FreeSpace::compute`]: how many were asked to spin, how
+/// many are spinning now (awake), and the word that ends their spin.
 #[derive(Debug, Default)]
 struct Warm {
     spinning: std::sync::atomic::AtomicUsize,
+    awake: std::sync::atomic::AtomicUsize,
     go: std::sync::atomic::AtomicBool,
 }
 
@@ -634,7 +635,7 @@ impl FreeSpace {
     }
 
     /// Wakes the thread pool's helpers ahead of the next [`FreeSpace::compute`], when the last
-    /// one ran in parallel: each spins (yielding the core to anything else that wants it) until
+    /// one had work enough to split ([`WARM_PARALLEL_WORK`]): each spins (yielding the core to anything else that wants it) until
     /// that compute starts, or for at most [`WARM_SPINS`] yields. On a virtual machine whose
     /// idle cores halt, a sleeping helper takes from a few hundred microseconds to over a
     /// millisecond to wake, most of the stage at 1440 beams (issue 23); a caller that knows
@@ -656,12 +657,14 @@ impl FreeSpace {
             self.warm.spinning.fetch_add(1, Ordering::AcqRel);
             let warm = std::sync::Arc::clone(&self.warm);
             rayon::spawn(move || {
+                warm.awake.fetch_add(1, Ordering::AcqRel);
                 for _ in 0..WARM_SPINS {
                     if warm.go.load(Ordering::Acquire) {
                         break;
                     }
                     std::thread::yield_now();
                 }
+                warm.awake.fetch_sub(1, Ordering::AcqRel);
                 warm.spinning.fetch_sub(1, Ordering::AcqRel);
             });
         }
@@ -691,7 +694,10 @@ impl FreeSpace {
         let nd = positions.len();
         let beams = drone_scans.first().map_or(0, |s| s.len());
         self.last_work = nd * beams;
-        let warmed = self.warm.spinning.load(Ordering::Acquire) > 0;
+        // A helper asked to spin but not awake yet would make the calling thread wait for its
+        // wake-up at the end (the scope waits for every job it spawned): only one spinning now
+        // lowers the threshold.
+        let warmed = self.warm.awake.load(Ordering::Acquire) > 0;
         let helpers = rayon::current_num_threads()
             .saturating_sub(1)
             .min(nd.saturating_sub(1));
