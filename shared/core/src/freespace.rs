@@ -635,8 +635,9 @@ impl FreeSpace {
     }
 
     /// Wakes the thread pool's helpers ahead of the next [`FreeSpace::compute`], when the last
-    /// one had work enough to split ([`WARM_PARALLEL_WORK`]): each spins (yielding the core to anything else that wants it) until
-    /// that compute starts, or for at most [`WARM_SPINS`] yields. On a virtual machine whose
+    /// one had work enough to split ([`WARM_PARALLEL_WORK`]): each spins (yielding the core to
+    /// anything else that wants it) until that compute starts, or for at most [`WARM_SPINS`]
+    /// yields. On a virtual machine whose
     /// idle cores halt, a sleeping helper takes from a few hundred microseconds to over a
     /// millisecond to wake, most of the stage at 1440 beams (issue 23); a caller that knows
     /// other work comes first calls this before it (the stack before its physics: woken before
