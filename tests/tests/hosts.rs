@@ -64,18 +64,30 @@ fn ipc_files(prefix: &str, hosts: &[&str]) -> Vec<PathBuf> {
     out
 }
 
+/// thesis-known flown in scratch directory `name` by `stem sim` (`sim`) and by the hosts graph
+/// (`hosts`, under IPC prefix `tag` and the process id, `envs` for its processes), which must
+/// exit 0: the two run directories, the launch and the prefix.
+fn sim_and_hosts(
+    name: &str,
+    tag: &str,
+    envs: &[(&str, &str)],
+) -> (PathBuf, PathBuf, stem_tests::Run, String) {
+    let dir = scratch_dir(name);
+    let (a, b) = (dir.join("sim"), dir.join("hosts"));
+    let prefix = format!("{tag}{}_", std::process::id());
+    sim_to("launch/scenarios/thesis-known.toml", &a, &[]);
+    let r = launch_hosts_env("launch/scenarios/thesis-known.toml", &b, &[], &prefix, envs);
+    assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
+    (a, b, r, prefix)
+}
+
 /// One GS host and one host per drone, bridged over Zenoh on loopback: outcome, phases,
 /// `ticks.jsonl`, `trajectory.csv` and `summary.json` equal `stem sim`'s; every bridged topic
 /// went through the bridges (each LiDAR's scans into the GS host, the state out to each drone),
 /// and no shared memory of any host is left.
 #[test]
 fn the_hosts_graph_over_zenoh_writes_the_same_run_as_sim() {
-    let dir = scratch_dir("hosts-lockstep");
-    let (a, b) = (dir.join("sim"), dir.join("hosts"));
-    let prefix = format!("stemhost{}_", std::process::id());
-    sim_to("launch/scenarios/thesis-known.toml", &a, &[]);
-    let r = launch_hosts("launch/scenarios/thesis-known.toml", &b, &[], &prefix);
-    assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
+    let (a, b, r, prefix) = sim_and_hosts("hosts-lockstep", "stemhost", &[]);
     assert!(
         r.stderr.contains("bridge-gs") && r.stderr.contains("bridge-drone-3"),
         "{}",
@@ -106,18 +118,11 @@ fn the_hosts_graph_over_zenoh_writes_the_same_run_as_sim() {
 /// loaded machine lost drone 1's first scan: one held tick more than `stem sim`).
 #[test]
 fn a_drone_bridge_slow_to_open_its_proxies_loses_no_scan() {
-    let dir = scratch_dir("hosts-slow-proxies");
-    let (a, b) = (dir.join("sim"), dir.join("hosts"));
-    let prefix = format!("stemhosts{}_", std::process::id());
-    sim_to("launch/scenarios/thesis-known.toml", &a, &[]);
-    let r = launch_hosts_env(
-        "launch/scenarios/thesis-known.toml",
-        &b,
-        &[],
-        &prefix,
+    let (a, b, _, _) = sim_and_hosts(
+        "hosts-slow-proxies",
+        "stemhosts",
         &[("STEM_BRIDGE_RESIZE_DELAY", "drone-1:300")],
     );
-    assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
     let physics = read(&b.join("logs/physics.log"));
     assert!(!physics.contains("is missing at tick"), "{physics}");
     assert_same_run(&a, &b);
@@ -284,12 +289,14 @@ fn a_cut_link_is_a_fault_the_chain_holds_through_and_the_run_resumes() {
     let dir = scratch_dir("hosts-cut");
     let prefix = format!("stemhostc{}_", std::process::id());
     let out = dir.join("run");
-    // `stem ps` sees every host's nodes while the link is down.
+    // `stem ps` sees every host's nodes while the run goes on (looked at until the launch
+    // returns, however slow the machine: a 60 s budget once ran out on a loaded one).
+    let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let watcher = {
         let prefix = prefix.clone();
+        let done = std::sync::Arc::clone(&done);
         std::thread::spawn(move || {
-            let t0 = std::time::Instant::now();
-            while t0.elapsed() < std::time::Duration::from_secs(60) {
+            while !done.load(std::sync::atomic::Ordering::Acquire) {
                 let ps = stem_env(["ps", "--json"], &[("STEM_IPC_PREFIX", prefix.as_str())]);
                 let hosts: Vec<String> = ps
                     .stdout
@@ -312,6 +319,7 @@ fn a_cut_link_is_a_fault_the_chain_holds_through_and_the_run_resumes() {
         &["--stall", "bridge-drone-2@40:3000", "--watchdog", "1"],
         &prefix,
     );
+    done.store(true, std::sync::atomic::Ordering::Release);
     assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
     assert!(
         watcher.join().unwrap_or(false),
