@@ -169,6 +169,8 @@ pub(super) struct LpScratch {
     pub(super) undominated: Vec<(f64, f64)>,
     /// Smallest `y^2` per bin of `|x|`, then its prefix minimum ([`walk_undominated`]).
     bins: Vec<f64>,
+    /// `|x|` and `y^2` of the readings of the lines ([`walk_undominated`]).
+    xy: Vec<(f64, f64)>,
     /// The buffers of [`prune_walk`].
     pub(super) prune: Prune,
 }
@@ -176,8 +178,9 @@ pub(super) struct LpScratch {
 /// Reused buffers of [`prune_walk`].
 #[derive(Clone, Debug, Default)]
 pub(super) struct Prune {
-    /// The lines sorted by slope, then intercept.
-    pub(super) order: Vec<(f64, f64)>,
+    /// The lines sorted by slope, then reading order: the slope's key of total order
+    /// ([`total_key`]), the index in `lines`.
+    pub(super) order: Vec<(i64, u32)>,
     /// The upper envelope, by increasing slope.
     pub(super) env: Vec<(f64, f64)>,
     /// The lines [`walk_pruned`] keeps, in reading order.
@@ -221,18 +224,28 @@ pub(super) fn prune_walk(
         bps,
         by_terms,
     } = p;
-    // The lines themselves sorted (equal lines are interchangeable: the envelope is the same).
+    // The lines sorted by slope, and of equal slopes in reading order (so that the walk on the
+    // kept lines in this order breaks its ties as the walk in reading order does:
+    // [`walk_sorted`]).
     order.clear();
-    order.extend_from_slice(lines);
-    order.sort_unstable_by(|la, lb| la.1.total_cmp(&lb.1).then(la.0.total_cmp(&lb.0)));
-    // Upper envelope (max) of the lines: increasing slope; of equal slopes the highest.
+    order.extend(lines.iter().zip(0u32..).map(|(&(_, m), i)| (total_key(m), i)));
+    order.sort_unstable();
+    // Upper envelope (max) of the lines: increasing slope; of equal slopes the highest, the
+    // last by slope then intercept in total order (equal lines are interchangeable: the
+    // envelope is the same).
     env.clear();
     let cross = |a: (f64, f64), b: (f64, f64)| (a.0 - b.0) / (b.1 - a.1);
-    for (n, &l) in order.iter().enumerate() {
-        if let Some(&nx) = order.get(n + 1)
-            && nx.1 == l.1
-        {
-            continue; // a higher line of the same slope follows
+    let line = |&(_, i): &(i64, u32)| lines[i as usize];
+    let mut n = 0;
+    while n < order.len() {
+        let mut l = line(&order[n]);
+        n += 1;
+        while n < order.len() && line(&order[n]).1 == l.1 {
+            let o = line(&order[n]);
+            if o.1.total_cmp(&l.1).then(o.0.total_cmp(&l.0)).is_gt() {
+                l = o;
+            }
+            n += 1;
         }
         while env.len() >= 2 {
             let (a, b) = (env[env.len() - 2], env[env.len() - 1]);
@@ -276,10 +289,22 @@ pub(super) fn prune_walk(
         at(l, x) >= env_v - (1e-9 * (env_m + terms(l, x)) + f64::MIN_POSITIVE)
     };
     kept.clear();
-    for &l in lines.iter() {
+    // The lines come by increasing slope, so the first envelope line at least as steep only
+    // moves forward (unless a slope is NaN: then the search of each line's).
+    let any_nan = env.iter().any(|e| e.1.is_nan());
+    let mut t_next = 0;
+    for o in order.iter() {
+        let l = line(o);
         // `envelope - l` is convex: its minimum is at the breakpoint where the envelope's
         // slope passes l's (the first envelope line at least as steep is env[t]).
-        let t = env.partition_point(|e| e.1 < l.1);
+        let t = if any_nan || l.1.is_nan() {
+            env.partition_point(|e| e.1 < l.1)
+        } else {
+            while t_next < h && env[t_next].1 < l.1 {
+                t_next += 1;
+            }
+            t_next
+        };
         let own = t.saturating_sub(2)..(t + 1).min(bps.len());
         // There the margin is taken a thousand times larger, so that it covers the margin of
         // every breakpoint whose terms are up to a thousand times those near the minimum
@@ -306,8 +331,14 @@ pub(super) fn prune_walk(
         }
     }
     let k0 = start_near_optimum(kept, env, bps, lo, hi);
-    let sol = walk_from(kept, k0, hi);
+    let sol = walk_sorted(kept, k0, hi);
     checked(sol, lines, kept, lo)
+}
+
+/// A key whose integer order is the total order of `x` ([`f64::total_cmp`]'s).
+fn total_key(x: f64) -> i64 {
+    let b = x.to_bits() as i64;
+    b ^ ((((b >> 63) as u64) >> 1) as i64)
 }
 
 /// Where the walk of [`prune_walk`] may start instead of `lo`: inside a segment of the
@@ -406,8 +437,7 @@ fn checked(
 /// within rounding of the maximum, never the walk's active or next line. The dominating
 /// readings are found per bin of `|x|` (the smallest `y^2` of every bin wholly below `q`'s
 /// `(1 - DOMINANCE) |x_q|`), which misses some dominated readings but never calls one
-/// dominated that is not. A reading whose line is not finite is kept and dominates none. Used
-/// only when every line is tame ([`TAME_TERMS`]; `None` otherwise, the caller prunes them
+/// dominated that is not. Used only when every line is tame ([`TAME_TERMS`]; `None` otherwise, the caller prunes them
 /// all). The answer is checked at both ends of the walk against every line (`None` on a
 /// mismatch).
 pub(super) fn walk_undominated(
@@ -420,22 +450,25 @@ pub(super) fn walk_undominated(
         lines,
         undominated,
         bins,
+        xy,
         prune,
     } = s;
     // Only where every line is tame: a reading almost on the tether's axis makes a line of
     // huge terms, whose rounding decides the walk's ties (measured: two readings of the same
-    // intersection with such a line, to the last bit, and the steeper one taken).
+    // intersection with such a line, to the last bit, and the steeper one taken). A line that
+    // is not finite is not tame either: from here on every line is finite.
     let tame = |&(c, m): &(f64, f64)| c.abs() + (m * hi).abs() <= TAME_TERMS;
     if !lines.iter().all(tame) {
         return None;
     }
-    let finite = |l: &(f64, f64)| l.0.is_finite() && l.1.is_finite();
-    // The readings of the lines, in the order of `lp_lines` (those with y^2 > 0).
-    let with_lines = || local.iter().filter(|p| p.y * p.y > 0.0);
-    let xmax = with_lines()
-        .zip(lines.iter())
-        .filter(|(_, l)| finite(l))
-        .fold(0.0_f64, |m, (p, _)| m.max(p.x.abs()));
+    // `|x|` and `y^2` of the readings of the lines, in the order of `lp_lines` (those with
+    // y^2 > 0).
+    xy.clear();
+    xy.extend(local.iter().filter_map(|p| {
+        let y2 = p.y * p.y;
+        (y2 > 0.0).then_some((p.x.abs(), y2))
+    }));
+    let xmax = xy.iter().fold(0.0_f64, |m, &(ax, _)| m.max(ax));
     let scale = if xmax > 0.0 && xmax.is_finite() {
         DOMINANCE_BINS as f64 / xmax
     } else {
@@ -444,11 +477,9 @@ pub(super) fn walk_undominated(
     let bin = |ax: f64| ((ax * scale) as usize).min(DOMINANCE_BINS);
     bins.clear();
     bins.resize(DOMINANCE_BINS + 2, f64::INFINITY);
-    for (p, l) in with_lines().zip(lines.iter()) {
-        if finite(l) {
-            let b = bin(p.x.abs()) + 1;
-            bins[b] = bins[b].min(p.y * p.y);
-        }
+    for &(ax, y2) in xy.iter() {
+        let b = bin(ax) + 1;
+        bins[b] = bins[b].min(y2);
     }
     // bins[b]: the smallest y^2 of every reading of a bin below b.
     for b in 1..bins.len() {
@@ -456,9 +487,8 @@ pub(super) fn walk_undominated(
     }
     undominated.clear();
     let n_lines = lines.len() - 2;
-    for (p, l) in with_lines().zip(lines[..n_lines].iter()) {
-        let dominated =
-            finite(l) && bins[bin(p.x.abs() * (1.0 - DOMINANCE))] <= p.y * p.y * (1.0 - DOMINANCE);
+    for (&(ax, y2), l) in xy.iter().zip(lines[..n_lines].iter()) {
+        let dominated = bins[bin(ax * (1.0 - DOMINANCE))] <= y2 * (1.0 - DOMINANCE);
         if !dominated {
             undominated.push(*l);
         }
@@ -480,6 +510,43 @@ pub(super) fn walk(lines: &[(f64, f64)], lo: f64, hi: f64) -> LpSolution {
 
 /// [`walk`] from `k0` in `[lo, hi]` instead of `lo` (see [`start_near_optimum`]) up to `hi`.
 fn walk_from(lines: &[(f64, f64)], k0: f64, hi: f64) -> LpSolution {
+    walk_steps(lines, k0, hi, |_| 0)
+}
+
+/// [`walk_from`] on lines sorted by slope (and of equal slopes in reading order): each step
+/// looks only at the lines steeper than the active one, where the walk in reading order finds
+/// its next line, and breaks its ties the same way (a tie of both the intersection and the
+/// slope goes to the line first in reading order, a tie of the value and the slope likewise):
+/// the same bits, in about half the passes' length.
+fn walk_sorted(lines: &[(f64, f64)], k0: f64, hi: f64) -> LpSolution {
+    // A negative NaN slope sorts first and would break the partition; the general walk then.
+    if lines.first().is_some_and(|l| l.1.is_nan()) {
+        return walk_from(lines, k0, hi);
+    }
+    walk_steps(lines, k0, hi, |ma| lines.partition_point(|l| l.1 <= ma))
+}
+
+/// 2^-50: the relative widening of the walk's bound on the next intersection.
+const WIDEN: f64 = 1.0 / (1u64 << 50) as f64;
+
+/// `k (1 + 2^-50)` for a normal positive `k` (the walk's bound, [`walk_steps`]); infinite,
+/// so that nothing is skipped, for any other `k`.
+fn widen(k: f64) -> f64 {
+    if k >= f64::MIN_POSITIVE {
+        k * (1.0 + WIDEN)
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// The walk of [`walk_from`]; `steeper(ma)` is an index before which no line is steeper than
+/// `ma` (0 for lines in any order).
+fn walk_steps(
+    lines: &[(f64, f64)],
+    k0: f64,
+    hi: f64,
+    steeper: impl Fn(f64) -> usize,
+) -> LpSolution {
     // The active line at k0 (ties: the steeper one, which stays active to the right).
     let mut k = k0;
     let (mut ca, mut ma) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
@@ -498,18 +565,30 @@ fn walk_from(lines: &[(f64, f64)], k0: f64, hi: f64) -> LpSolution {
         let va = ca + ma * k;
         let mut next_k = f64::INFINITY;
         let mut next = (ca, ma);
-        for &(c, m) in lines.iter() {
+        // `next_k` widened by 2^-50 ([`widen`]): an intersection `num / den` (den > 0) with
+        // `num` above `fl(widened * den)`, a normal number, is above `next_k (1 + 2^-51)`
+        // however the two products round (each by at most 2^-53), so its quotient rounds
+        // above `next_k`: neither a smaller nor an equal one, skipped without the division
+        // (the same bits).
+        let mut widened = widen(next_k);
+        for &(c, m) in lines[steeper(ma)..].iter() {
             if m <= ma {
                 continue;
             }
             let kj = if c + m * k >= va {
                 k
             } else {
-                (ca - c) / (m - ma)
+                let (num, den) = (ca - c, m - ma);
+                let bound = widened * den;
+                if num > bound && bound >= f64::MIN_POSITIVE {
+                    continue;
+                }
+                num / den
             };
             if kj < next_k || (kj == next_k && m > next.1) {
                 next_k = kj;
                 next = (c, m);
+                widened = widen(next_k);
             }
         }
         if next_k >= hi {

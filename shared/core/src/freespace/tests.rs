@@ -856,6 +856,11 @@ proptest! {
                 2 => { pts.push(p); pts.push(Vec2::new(-p.x, p.y)); pts.push(Vec2::new(p.x, -p.y)); }
                 // A ring of readings at one distance (a round obstacle all around).
                 3 => { let a: f64 = rng.random_range(0.0..TAU); pts.push(Vec2::new(a.cos(), a.sin()) * spread); }
+                // Straight across the midpoint: a line of slope -0.0, beside k_min's +0.0.
+                5 if p.y.abs() >= 1e-3 => pts.push(Vec2::new(0.0, p.y)),
+                // Twice as far on the same bearing: the same slope to the last bit, another
+                // intercept (the slope-sorted walk's ties).
+                6 => { pts.push(p); pts.push(p * 2.0); }
                 _ => pts.push(p),
             }
         }
