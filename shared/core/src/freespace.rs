@@ -279,6 +279,13 @@ fn keeps(p: Vec2, at_max: bool, other: Option<&Scan>) -> bool {
     !at_max || other.is_none_or(|o| (p - o.origin).norm_squared() >= o.range_max * o.range_max)
 }
 
+/// [`keeps`] without branches (the same answer).
+#[inline]
+fn keeps_flat(p: Vec2, at_max: bool, other: Option<&Scan>) -> bool {
+    let inside = other.is_some_and(|o| (p - o.origin).norm_squared() < o.range_max * o.range_max);
+    !at_max | !inside
+}
+
 /// Merges the scans of a pair (3.14-3.15) into `out` (cleared first): every hit of either
 /// sensor, and every max-range reading of one sensor that is not strictly inside the range disc
 /// of the other (`||d - P_other|| < R_L`). A sensor without a scan removes nothing. Readings that
@@ -1027,23 +1034,28 @@ fn select_readings(
     };
     let far2 = far_radius2(cap, r);
     let keep_far = w.reference || flags.blocked;
-    w.pts.clear();
-    w.n2.clear();
     w.near.clear();
     let r2 = r * r;
     let mut seg_clear2 = f64::INFINITY;
+    // Every reading is written and the count moves on only for those kept (about half are far
+    // at 1440 beams: a branch on it would be mispredicted half the time).
+    let n_all = w.all.len();
+    w.pts.resize(n_all, Vec2::zeros());
+    w.n2.resize(n_all, 0.0);
+    let mut kept = 0;
     for (&p, &d2) in w.all.iter().zip(&w.seg2) {
         if d2 >= r2 {
             seg_clear2 = seg_clear2.min(d2);
             let n2 = p.norm_squared();
-            if keep_far || n2 < far2 {
-                w.pts.push(p);
-                w.n2.push(n2);
-            }
+            w.pts[kept] = p;
+            w.n2[kept] = n2;
+            kept += usize::from(keep_far || n2 < far2);
         } else {
             w.near.push(p);
         }
     }
+    w.pts.truncate(kept);
+    w.n2.truncate(kept);
     (r, seg_clear2)
 }
 
@@ -1068,15 +1080,21 @@ fn merge_in_frame(
                 Vec2::new(t.cos(), t.sin())
             }));
         }
+        // Every reading is written and the count moves on only for those kept (whether a
+        // beam is at maximum range is no pattern a branch predicts).
+        let start = w.all.len();
+        w.all.resize(start + n, Vec2::zeros());
+        let mut kept = start;
         for (i, (&range, &dir)) in s.ranges.iter().zip(beams.iter()).enumerate() {
             // Bit for bit `s.point(i)`, without its cos and sin.
             let p = s.origin + dir * range;
             let at_max = s.is_max(i);
-            if p.x.is_finite() && p.y.is_finite() && keeps(p, at_max, other) {
-                any_hit |= !at_max;
-                w.all.push(frame.to_local(p));
-            }
+            let keep = p.x.is_finite() & p.y.is_finite() & keeps_flat(p, at_max, other);
+            any_hit |= keep & !at_max;
+            w.all[kept] = frame.to_local(p);
+            kept += usize::from(keep);
         }
+        w.all.truncate(kept);
     }
     any_hit
 }
