@@ -330,8 +330,12 @@ pub(super) fn prune_walk(
             kept.push(l);
         }
     }
-    let k0 = start_near_optimum(kept, env, bps, lo, hi);
-    let sol = walk_sorted(kept, k0, hi);
+    let k0 = start_near_optimum(kept, env, bps, lo, f64::NEG_INFINITY, hi);
+    let sol = if k0 == lo {
+        walk_resuming(kept, env, bps, lo, hi)
+    } else {
+        walk_sorted(kept, k0, hi)
+    };
     checked(sol, lines, kept, lo)
 }
 
@@ -355,11 +359,15 @@ fn total_key(x: f64) -> i64 {
 /// early, measured on chain-4's tick 1), and a segment wider than 1e-6 of its ends. Mirror
 /// images of the two drones' readings make near-duplicate lines that fail the gap test; then
 /// the segments before are tried (up to 8), else `lo`.
+///
+/// [`walk_resuming`] asks again from a point `lo` the walk has reached on the envelope: then
+/// only the breakpoints right of `after` (the walk's point) count for the cancellation.
 fn start_near_optimum(
     kept: &[(f64, f64)],
     env: &[(f64, f64)],
     bps: &[(f64, f64, f64)],
     lo: f64,
+    after: f64,
     hi: f64,
 ) -> f64 {
     let h = env.len();
@@ -380,7 +388,8 @@ fn start_near_optimum(
             continue;
         }
         let k0 = 0.5 * (left + right);
-        if !(k0 > lo && k0 < right) || bps.iter().any(|b| b.0 <= k0 && cancels(b)) {
+        if !(k0 > lo && k0 < right) || bps.iter().any(|b| b.0 > after && b.0 <= k0 && cancels(b))
+        {
             continue;
         }
         let (mut best, mut second, mut line) = (f64::NEG_INFINITY, f64::NEG_INFINITY, (0.0, 0.0));
@@ -510,7 +519,61 @@ pub(super) fn walk(lines: &[(f64, f64)], lo: f64, hi: f64) -> LpSolution {
 
 /// [`walk`] from `k0` in `[lo, hi]` instead of `lo` (see [`start_near_optimum`]) up to `hi`.
 fn walk_from(lines: &[(f64, f64)], k0: f64, hi: f64) -> LpSolution {
-    walk_steps(lines, k0, hi, |_| 0)
+    walk_steps(lines, k0, hi, |_| 0, |_, _| None)
+}
+
+/// [`walk_sorted`] from `lo` on the kept lines of [`prune_walk`] where no start near the optimum
+/// was found there ([`start_near_optimum`]: mostly a cancellation left of it, from a reading
+/// almost on the tether's axis, which the walk from `lo` must step through). Once the walk is
+/// past every cancelling breakpoint, with the envelope's own line active (the same bits), it is
+/// where a walk could start from `lo` without them: the start near the optimum is looked for
+/// again (once) from there, and the walk goes on from it (measured at 16 drones and 1440 beams:
+/// a walk from `lo` of about 60 steps of which one or two before the last cancellation).
+fn walk_resuming(
+    kept: &[(f64, f64)],
+    env: &[(f64, f64)],
+    bps: &[(f64, f64, f64)],
+    lo: f64,
+    hi: f64,
+) -> LpSolution {
+    if kept.first().is_some_and(|l| l.1.is_nan()) || bps.len() + 1 != env.len() {
+        return walk_from(kept, lo, hi);
+    }
+    let cancels = |b: &(f64, f64, f64)| {
+        b.2.partial_cmp(&(1e6 * b.1.abs()))
+            .is_none_or(|o| o == std::cmp::Ordering::Greater)
+    };
+    let last_cancel = bps
+        .iter()
+        .filter(|b| cancels(b))
+        .fold(f64::NEG_INFINITY, |m, b| m.max(b.0));
+    let mut tried = false;
+    let resume = |k: f64, active: (f64, f64)| {
+        if tried || !(k > last_cancel) {
+            return None;
+        }
+        tried = true;
+        // The envelope's line of the segment that holds k, bit for bit.
+        let u = bps.partition_point(|b| b.0 <= k);
+        let left = if u >= 1 { bps[u - 1].0 } else { lo };
+        let right = bps.get(u).map_or(hi, |b| b.0);
+        let e = env[u];
+        if !(left <= k && k <= right)
+            || e.0.to_bits() != active.0.to_bits()
+            || e.1.to_bits() != active.1.to_bits()
+        {
+            return None;
+        }
+        let k0 = start_near_optimum(kept, env, bps, k, k, hi);
+        (k0 > k).then_some(k0)
+    };
+    walk_steps(
+        kept,
+        lo,
+        hi,
+        |ma| kept.partition_point(|l| l.1 <= ma),
+        resume,
+    )
 }
 
 /// [`walk_from`] on lines sorted by slope (and of equal slopes in reading order): each step
@@ -523,7 +586,13 @@ fn walk_sorted(lines: &[(f64, f64)], k0: f64, hi: f64) -> LpSolution {
     if lines.first().is_some_and(|l| l.1.is_nan()) {
         return walk_from(lines, k0, hi);
     }
-    walk_steps(lines, k0, hi, |ma| lines.partition_point(|l| l.1 <= ma))
+    walk_steps(
+        lines,
+        k0,
+        hi,
+        |ma| lines.partition_point(|l| l.1 <= ma),
+        |_, _| None,
+    )
 }
 
 /// 2^-50: the relative widening of the walk's bound on the next intersection.
@@ -540,25 +609,31 @@ fn widen(k: f64) -> f64 {
 }
 
 /// The walk of [`walk_from`]; `steeper(ma)` is an index before which no line is steeper than
-/// `ma` (0 for lines in any order).
+/// `ma` (0 for lines in any order); after each step `resume(k, active)` may move the walk on to
+/// a point of the same walk farther right ([`walk_resuming`]).
 fn walk_steps(
     lines: &[(f64, f64)],
     k0: f64,
     hi: f64,
     steeper: impl Fn(f64) -> usize,
+    mut resume: impl FnMut(f64, (f64, f64)) -> Option<f64>,
 ) -> LpSolution {
-    // The active line at k0 (ties: the steeper one, which stays active to the right).
-    let mut k = k0;
-    let (mut ca, mut ma) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
-    let mut best = f64::NEG_INFINITY;
-    for &(c, m) in lines.iter() {
-        let v = c + m * k;
-        if v > best || (v == best && m > ma) {
-            best = v;
-            ca = c;
-            ma = m;
+    // The active line at k (ties: the steeper one, which stays active to the right).
+    let active_at = |k: f64| {
+        let (mut ca, mut ma) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
+        let mut best = f64::NEG_INFINITY;
+        for &(c, m) in lines.iter() {
+            let v = c + m * k;
+            if v > best || (v == best && m > ma) {
+                best = v;
+                ca = c;
+                ma = m;
+            }
         }
-    }
+        (ca, ma)
+    };
+    let mut k = k0;
+    let (mut ca, mut ma) = active_at(k);
     // Walk right while the objective's slope 1 + ma is negative. Every step strictly increases
     // the active slope, so at most n steps.
     while 1.0 + ma < 0.0 && k < hi {
@@ -597,6 +672,12 @@ fn walk_steps(
         }
         k = next_k.max(k);
         (ca, ma) = next;
+        if 1.0 + ma < 0.0
+            && let Some(k1) = resume(k, (ca, ma))
+        {
+            k = k1;
+            (ca, ma) = active_at(k);
+        }
     }
     let k2 = lines
         .iter()
