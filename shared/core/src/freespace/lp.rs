@@ -228,7 +228,12 @@ pub(super) fn prune_walk(
     // kept lines in this order breaks its ties as the walk in reading order does:
     // [`walk_sorted`]).
     order.clear();
-    order.extend(lines.iter().zip(0u32..).map(|(&(_, m), i)| (total_key(m), i)));
+    order.extend(
+        lines
+            .iter()
+            .zip(0u32..)
+            .map(|(&(_, m), i)| (total_key(m), i)),
+    );
     order.sort_unstable();
     // Upper envelope (max) of the lines: increasing slope; of equal slopes the highest, the
     // last by slope then intercept in total order (equal lines are interchangeable: the
@@ -388,8 +393,7 @@ fn start_near_optimum(
             continue;
         }
         let k0 = 0.5 * (left + right);
-        if !(k0 > lo && k0 < right) || bps.iter().any(|b| b.0 > after && b.0 <= k0 && cancels(b))
-        {
+        if !(k0 > lo && k0 < right) || bps.iter().any(|b| b.0 > after && b.0 <= k0 && cancels(b)) {
             continue;
         }
         let (mut best, mut second, mut line) = (f64::NEG_INFINITY, f64::NEG_INFINITY, (0.0, 0.0));
@@ -549,7 +553,7 @@ fn walk_resuming(
         .fold(f64::NEG_INFINITY, |m, b| m.max(b.0));
     let mut tried = false;
     let resume = |k: f64, active: (f64, f64)| {
-        if tried || !(k > last_cancel) {
+        if tried || k.partial_cmp(&last_cancel) != Some(std::cmp::Ordering::Greater) {
             return None;
         }
         tried = true;
