@@ -376,6 +376,10 @@ pub(super) fn unlock(rays: &[Vec2], w: &mut Work, eps: f64, cap: f64, r: f64) ->
     let mut ok = std::mem::take(&mut w.cand_ok);
     let mut hull = std::mem::take(&mut w.hull);
     let mut moved = false;
+    // The reading that last failed a tent, and its sector: a tent of the same vertex a little
+    // larger or smaller mostly fails on it again, so it is checked first (the answer is the
+    // same: every changed sector is checked in full unless one reading already fails).
+    let mut last_fail: Option<(usize, u32)> = None;
     // The hull of the star with vertex `i` at `rad[i] + k eps`, if it is valid.
     let mut tent = |w: &Work, cand: &mut Vec<f64>, i: usize, k: u32| -> bool {
         let rho = w.base[i] + (w.steps[i] + k) as f64 * eps;
@@ -387,14 +391,15 @@ pub(super) fn unlock(rays: &[Vec2], w: &mut Work, eps: f64, cap: f64, r: f64) ->
         cand[i] = rho;
         convexify_star(rays, cand, &mut hull);
         let r2 = r * r;
-        (0..np).all(|j| {
+        // Sector j's fan triangle, if it changed: its vertices, the disc of its longer side
+        // and its outer edge (readings farther than r from either are clear without the exact
+        // distance).
+        let fan = |j: usize| {
             let jn = wrap(j + 1, np);
             if cand[j] == w.rad[j] && cand[jn] == w.rad[jn] {
-                return true;
+                return None;
             }
             let (v1, v2) = (rays[j] * cand[j], rays[jn] * cand[jn]);
-            // The fan triangle lies in the disc of its longer side and behind its outer edge:
-            // readings farther than r from either are clear without the exact distance.
             let far = cand[j].max(cand[jn]) + r;
             let e = v2 - v1;
             let n = Vec2::new(e.y, -e.x);
@@ -404,12 +409,27 @@ pub(super) fn unlock(rays: &[Vec2], w: &mut Work, eps: f64, cap: f64, r: f64) ->
             } else {
                 (Vec2::zeros(), f64::NEG_INFINITY)
             };
-            sector(w, j).iter().all(|&idx| {
-                let i = idx as usize;
-                let p = w.pts[i];
-                w.n2[i] >= far * far || n.dot(&p) - off >= r || fan_triangle_dist2(p, v1, v2) >= r2
-            })
-        })
+            Some((v1, v2, far * far, n, off))
+        };
+        let clear = |idx: u32, (v1, v2, far2, n, off): (Vec2, Vec2, f64, Vec2, f64)| {
+            let i = idx as usize;
+            let p = w.pts[i];
+            w.n2[i] >= far2 || n.dot(&p) - off >= r || fan_triangle_dist2(p, v1, v2) >= r2
+        };
+        if let Some((j, idx)) = last_fail
+            && let Some(f) = fan(j)
+            && !clear(idx, f)
+        {
+            return false;
+        }
+        for j in 0..np {
+            let Some(f) = fan(j) else { continue };
+            if let Some(&idx) = sector(w, j).iter().find(|&&idx| !clear(idx, f)) {
+                last_fail = Some((j, idx));
+                return false;
+            }
+        }
+        true
     };
     for i in 0..np {
         if w.frozen[i] || w.tent_frozen[i] {
