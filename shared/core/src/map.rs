@@ -21,7 +21,8 @@
 use crate::Vec2;
 use crate::geometry::{Ellipse, point_segment_distance};
 use crate::scenario::Scenario;
-use std::collections::{BTreeMap, HashSet};
+use rustc_hash::FxHashSet;
+use std::collections::BTreeMap;
 
 /// Most mapped obstacles handed to the planner with one request (the nearest to the leader and
 /// its target first); the process graph's request carries as many.
@@ -133,8 +134,9 @@ pub struct SeenMap {
     cfg: MapConfig,
     known: Vec<Ellipse>,
     cells: BTreeMap<(i64, i64), Vec<Vec2>>,
-    /// Every grain a reading fell in, kept or not (membership only).
-    judged: HashSet<(i64, i64)>,
+    /// Every grain a reading fell in, kept or not (membership only; a fast hash, as every
+    /// reading of every tick looks its grain up).
+    judged: FxHashSet<(i64, i64)>,
 }
 
 impl SeenMap {
@@ -144,7 +146,7 @@ impl SeenMap {
             cfg,
             known,
             cells: BTreeMap::new(),
-            judged: HashSet::new(),
+            judged: FxHashSet::default(),
         }
     }
 

@@ -327,7 +327,7 @@ pub fn choose(input: &ChoiceInput<'_>) -> Strategy {
     let nf = input.free.clamp(1, nd.max(1));
     // The 2^(NF-1) move orders share at most 4 (NF - 1) + 1 distinct triangles: each is
     // tested against the readings once.
-    let known = std::cell::RefCell::new(std::collections::HashMap::<Tri, bool>::new());
+    let known = std::cell::RefCell::new(rustc_hash::FxHashMap::<Tri, bool>::default());
     let free = |t: &Tri| {
         if let Some(&f) = known.borrow().get(t) {
             return f;
