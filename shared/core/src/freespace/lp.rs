@@ -183,7 +183,7 @@ pub(super) struct Prune {
     pub(super) order: Vec<(i64, u32)>,
     /// The upper envelope, by increasing slope.
     pub(super) env: Vec<(f64, f64)>,
-    /// The lines [`walk_pruned`] keeps, in reading order.
+    /// The lines [`walk_pruned`] keeps, by slope and of equal slopes in reading order.
     pub(super) kept: Vec<(f64, f64)>,
     /// The envelope's breakpoints: position, value, largest terms.
     pub(super) bps: Vec<(f64, f64, f64)>,
@@ -450,9 +450,9 @@ fn checked(
 /// within rounding of the maximum, never the walk's active or next line. The dominating
 /// readings are found per bin of `|x|` (the smallest `y^2` of every bin wholly below `q`'s
 /// `(1 - DOMINANCE) |x_q|`), which misses some dominated readings but never calls one
-/// dominated that is not. Used only when every line is tame ([`TAME_TERMS`]; `None` otherwise, the caller prunes them
-/// all). The answer is checked at both ends of the walk against every line (`None` on a
-/// mismatch).
+/// dominated that is not. Used only when every line is tame ([`TAME_TERMS`]; `None`
+/// otherwise, the caller prunes them all). The answer is checked at both ends of the walk
+/// against every line (`None` on a mismatch).
 pub(super) fn walk_undominated(
     local: &[Vec2],
     s: &mut LpScratch,
