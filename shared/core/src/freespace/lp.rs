@@ -344,6 +344,13 @@ pub(super) fn prune_walk(
     checked(sol, lines, kept, lo)
 }
 
+/// Whether the envelope's breakpoint `b` (position, value, largest terms) is a cancellation:
+/// terms above 1e6 times the value, or not comparable ([`start_near_optimum`]).
+fn cancels(b: &(f64, f64, f64)) -> bool {
+    b.2.partial_cmp(&(1e6 * b.1.abs()))
+        .is_none_or(|o| o == std::cmp::Ordering::Greater)
+}
+
 /// A key whose integer order is the total order of `x` ([`f64::total_cmp`]'s).
 fn total_key(x: f64) -> i64 {
     let b = x.to_bits() as i64;
@@ -380,10 +387,6 @@ fn start_near_optimum(
     if t == 0 || bps.len() + 1 != h || !hi.is_finite() {
         return lo;
     }
-    let cancels = |b: &(f64, f64, f64)| {
-        b.2.partial_cmp(&(1e6 * b.1.abs()))
-            .is_none_or(|o| o == std::cmp::Ordering::Greater)
-    };
     for u in (1..=t).rev().take(8) {
         // The segment of env[u - 1].
         let left = if u >= 2 { bps[u - 2].0 } else { lo };
@@ -543,13 +546,9 @@ fn walk_resuming(
     if kept.first().is_some_and(|l| l.1.is_nan()) || bps.len() + 1 != env.len() {
         return walk_from(kept, lo, hi);
     }
-    let cancels = |b: &(f64, f64, f64)| {
-        b.2.partial_cmp(&(1e6 * b.1.abs()))
-            .is_none_or(|o| o == std::cmp::Ordering::Greater)
-    };
     let last_cancel = bps
         .iter()
-        .filter(|b| cancels(b))
+        .filter(|&b| cancels(b))
         .fold(f64::NEG_INFINITY, |m, b| m.max(b.0));
     let mut tried = false;
     let resume = |k: f64, active: (f64, f64)| {
