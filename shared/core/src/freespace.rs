@@ -276,12 +276,8 @@ pub fn pair_input<'a>(
 #[inline]
 fn keeps(p: Vec2, at_max: bool, other: Option<&Scan>) -> bool {
     // (3.14): a max-range reading strictly inside the other sensor's range disc is in L_d.
-    !at_max || other.is_none_or(|o| (p - o.origin).norm_squared() >= o.range_max * o.range_max)
-}
-
-/// [`keeps`] without branches (the same answer).
-#[inline]
-fn keeps_flat(p: Vec2, at_max: bool, other: Option<&Scan>) -> bool {
+    // Without branches (the merge's loops): for a finite `p`, the same as `!at_max ||
+    // other.is_none_or(|o| |p - o|^2 >= R^2)`.
     let inside = other.is_some_and(|o| (p - o.origin).norm_squared() < o.range_max * o.range_max);
     !at_max | !inside
 }
@@ -644,11 +640,11 @@ impl FreeSpace {
     /// Wakes the thread pool's helpers ahead of the next [`FreeSpace::compute`], when the last
     /// one had work enough to split ([`WARM_PARALLEL_WORK`]): each spins (yielding the core to
     /// anything else that wants it) until that compute starts, or for at most [`WARM_SPINS`]
-    /// yields. On a virtual machine whose
-    /// idle cores halt, a sleeping helper takes from a few hundred microseconds to over a
-    /// millisecond to wake, most of the stage at 1440 beams (issue 23); a caller that knows
-    /// other work comes first calls this before it (the stack before its physics: woken before
-    /// the MPC, the helpers' spin slowed the MPC by 4-17 % at 16 drones). Nothing here changes
+    /// yields. On a virtual machine whose idle cores halt, a sleeping helper takes from a few
+    /// hundred microseconds to over a millisecond to wake, most of the stage at 1440 beams
+    /// (issue 23); a caller that knows other work comes first calls this before it (the stack
+    /// before its physics: woken before the MPC, the helpers' spin slowed the MPC by 4-17 % at
+    /// 16 drones). Nothing here changes
     /// a polygon: each pair is built by the same code whichever thread takes it. Does nothing
     /// on a pool's own thread (a sweep's scenarios keep the pool busy).
     pub fn wake_helpers(&self) {
@@ -1089,7 +1085,7 @@ fn merge_in_frame(
             // Bit for bit `s.point(i)`, without its cos and sin.
             let p = s.origin + dir * range;
             let at_max = s.is_max(i);
-            let keep = p.x.is_finite() & p.y.is_finite() & keeps_flat(p, at_max, other);
+            let keep = p.x.is_finite() & p.y.is_finite() & keeps(p, at_max, other);
             any_hit |= keep & !at_max;
             w.all[kept] = frame.to_local(p);
             kept += usize::from(keep);

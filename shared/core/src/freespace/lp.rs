@@ -339,7 +339,7 @@ pub(super) fn prune_walk(
     let sol = if k0 == lo {
         walk_resuming(kept, env, bps, lo, hi)
     } else {
-        walk_sorted(kept, k0, hi)
+        walk_sorted(kept, k0, hi, |_, _| None)
     };
     checked(sol, lines, kept, lo)
 }
@@ -543,8 +543,8 @@ fn walk_resuming(
     lo: f64,
     hi: f64,
 ) -> LpSolution {
-    if kept.first().is_some_and(|l| l.1.is_nan()) || bps.len() + 1 != env.len() {
-        return walk_from(kept, lo, hi);
+    if bps.len() + 1 != env.len() {
+        return walk_sorted(kept, lo, hi, |_, _| None);
     }
     let last_cancel = bps
         .iter()
@@ -570,22 +570,22 @@ fn walk_resuming(
         let k0 = start_near_optimum(kept, env, bps, k, k, hi);
         (k0 > k).then_some(k0)
     };
-    walk_steps(
-        kept,
-        lo,
-        hi,
-        |ma| kept.partition_point(|l| l.1 <= ma),
-        resume,
-    )
+    walk_sorted(kept, lo, hi, resume)
 }
 
 /// [`walk_from`] on lines sorted by slope (and of equal slopes in reading order): each step
 /// looks only at the lines steeper than the active one, where the walk in reading order finds
 /// its next line, and breaks its ties the same way (a tie of both the intersection and the
 /// slope goes to the line first in reading order, a tie of the value and the slope likewise):
-/// the same bits, in about half the passes' length.
-fn walk_sorted(lines: &[(f64, f64)], k0: f64, hi: f64) -> LpSolution {
-    // A negative NaN slope sorts first and would break the partition; the general walk then.
+/// the same bits, in about half the passes' length. `resume` as in [`walk_steps`].
+fn walk_sorted(
+    lines: &[(f64, f64)],
+    k0: f64,
+    hi: f64,
+    resume: impl FnMut(f64, (f64, f64)) -> Option<f64>,
+) -> LpSolution {
+    // A negative NaN slope sorts first and would break the partition; the general walk (from
+    // k0, without restarts: the same bits) then.
     if lines.first().is_some_and(|l| l.1.is_nan()) {
         return walk_from(lines, k0, hi);
     }
@@ -594,7 +594,7 @@ fn walk_sorted(lines: &[(f64, f64)], k0: f64, hi: f64) -> LpSolution {
         k0,
         hi,
         |ma| lines.partition_point(|l| l.1 <= ma),
-        |_, _| None,
+        resume,
     )
 }
 
