@@ -6,7 +6,8 @@
 //!
 //! - the replay (a fresh [`Mpc`] stepped on the recorded inputs: the states, goals and polygons
 //!   of each tick, the polygons rebuilt from the record's vertices, so the programs are those of
-//!   the stack to within the rebuild): step p50, solves, full setups, iterations per solve, and
+//!   the stack to within the rebuild; `--replays K`: each tick timed by the fastest of K
+//!   replays): step p50, p90 and p99, solves, full setups, iterations per solve, and
 //!   at every tick whether the plan of the solver as reused equals, bit for bit, the plan of a
 //!   clone that sets its solver up from scratch;
 //! - the sparsity patterns: how many distinct ones, and how many setups a cache of the `k` last
@@ -64,6 +65,10 @@ struct Cli {
     /// solve time per program and stop (a steady target for a profiler).
     #[arg(long)]
     ipm_repeat: Option<usize>,
+    /// Replay the mission this many times and time each tick's step by its fastest replay
+    /// (the replays are the same computation; the minimum damps this machine's noise).
+    #[arg(long, default_value_t = 1)]
+    replays: usize,
 }
 
 /// `0.5 z'Pz + q'z` (P as its upper triangle).
@@ -116,6 +121,13 @@ fn inputs(sc: &Scenario) -> Vec<TickInput> {
 fn med(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+/// The `q` quantile (0..1) of `v`, nearest rank.
+fn pct(mut v: Vec<f64>, q: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let i = ((v.len() as f64 * q).ceil() as usize).clamp(1, v.len().max(1)) - 1;
+    v.get(i).copied().unwrap_or(f64::NAN)
 }
 
 fn mean(v: impl Iterator<Item = f64>) -> f64 {
@@ -380,16 +392,15 @@ fn lazy(p: &ConicProgram, seed: &BTreeSet<Pair>) -> Lazy {
 
 /// Prints constraint generation on the far pairs against the whole program and the program
 /// without them, each program timed all three ways one after the other. Each program is
-/// seeded with the pairs within the MPC's `FAR_SEED_SLACK` of their bound in the recorded
-/// solution of the one before (the MPC keeps them from its previous tick).
-fn lazy_report(progs: &[ConicProgram]) {
-    const SEED_SLACK: f64 = stem_core::mpc::FAR_SEED_SLACK;
+/// seeded with the pairs within `seed_slack` (the MPC's [`MpcConfig::far_seed_slack`]) of their
+/// bound in the recorded solution of the one before (the MPC keeps them from its previous tick).
+fn lazy_report(progs: &[ConicProgram], seed_slack: f64) {
     let mut seed = BTreeSet::new();
     let (mut moved, mut solves, mut kept, mut pairs) = (0, 0, 0, 0);
     let (mut lazy_us, mut full_us, mut bare_us) = (vec![], vec![], vec![]);
     for p in progs {
         let l = lazy(p, &seed);
-        seed = pairs_within(p, &p.solution, SEED_SLACK);
+        seed = pairs_within(p, &p.solution, seed_slack);
         moved += usize::from(((l.obj - p.objective) / p.objective.abs().max(1e-9)).abs() > 1e-6);
         (solves, kept, pairs) = (solves + l.solves, kept + l.kept, pairs + l.pairs);
         lazy_us.push(l.us);
@@ -399,7 +410,7 @@ fn lazy_report(progs: &[ConicProgram]) {
         bare_us.push(w.setup_us + w.solve_us);
     }
     println!(
-        "far pairs by constraint generation (seeded by the previous program's pairs within {SEED_SLACK} m): {solves} solves for {} programs, {kept} of {pairs} far pairs kept, objective moved by more than 1e-6 relative in {moved}; setup + solve p50 {:.0} µs, against {:.0} µs with every far pair and {:.0} µs with none",
+        "far pairs by constraint generation (seeded by the previous program's pairs within {seed_slack} m): {solves} solves for {} programs, {kept} of {pairs} far pairs kept, objective moved by more than 1e-6 relative in {moved}; setup + solve p50 {:.0} µs, against {:.0} µs with every far pair and {:.0} µs with none",
         progs.len(),
         med(lazy_us),
         med(full_us),
@@ -463,7 +474,13 @@ fn main() -> Result<(), String> {
     if !cli.as_run {
         whole.lazy_far_pairs_from = usize::MAX;
     }
-    let (progs, step_ms, same, mpc) = replay(whole, &ins);
+    let (progs, mut step_ms, same, mpc) = replay(whole.clone(), &ins);
+    for _ in 1..cli.replays {
+        let (_, again, _, _) = replay(whole.clone(), &ins);
+        for (t, a) in step_ms.iter_mut().zip(again) {
+            *t = t.min(a);
+        }
+    }
     if let Some(path) = &cli.export {
         let text = serde_json::to_string(&progs).map_err(|e| e.to_string())?;
         return std::fs::write(path, text).map_err(|e| e.to_string());
@@ -483,8 +500,10 @@ fn main() -> Result<(), String> {
         let total: f64 = per.iter().sum();
         let c = mpc.solver_counters();
         println!(
-            "replay: MPC step p50 {:.3} ms, mean {:.3} ms, {} solves, {:.2} iterations per solve",
+            "replay: MPC step p50 {:.3} ms, p90 {:.3}, p99 {:.3}, mean {:.3} ms, {} solves, {:.2} iterations per solve",
             med(step_ms.clone()),
+            pct(step_ms.clone(), 0.9),
+            pct(step_ms.clone(), 0.99),
             step_ms.iter().sum::<f64>() / step_ms.len() as f64,
             c.solves,
             c.iterations as f64 / c.solves.max(1) as f64
@@ -500,11 +519,13 @@ fn main() -> Result<(), String> {
     }
     let c = mpc.solver_counters();
     println!(
-        "{}: Nd {}, {} ticks; replay: MPC step p50 {:.3} ms, {} solves, {} setups, {:.2} iterations per solve; reused solver's plan == fresh solver's, bit for bit: {same} of {} ticks",
+        "{}: Nd {}, {} ticks; replay: MPC step p50 {:.3} ms, p90 {:.3}, p99 {:.3}, {} solves, {} setups, {:.2} iterations per solve; reused solver's plan == fresh solver's, bit for bit: {same} of {} ticks",
         sc.name,
         sc.nd(),
         ins.len(),
-        med(step_ms),
+        med(step_ms.clone()),
+        pct(step_ms.clone(), 0.9),
+        pct(step_ms, 0.99),
         c.solves,
         c.setups,
         c.iterations as f64 / c.solves.max(1) as f64,
@@ -640,7 +661,7 @@ fn main() -> Result<(), String> {
         mean(near.iter().map(|r| f64::from(r.iters))),
         progs.len()
     );
-    lazy_report(&progs);
+    lazy_report(&progs, whole.far_seed_slack());
     let (_, lazy_ms, _, lazy_mpc) = replay(MpcConfig::from_scenario(&sc), &ins);
     let c = lazy_mpc.solver_counters();
     println!(

@@ -112,6 +112,19 @@ pub struct MpcConfig {
 }
 
 impl MpcConfig {
+    /// Slack, m, under which a far pair's distance rows count as near their bound: the pairs
+    /// the next tick's first program keeps ([`MpcConfig::lazy_far_pairs_from`]). One tick of
+    /// two drones closing at full speed along an axis, `2 v_max ts` (1 m with table 4.2): a
+    /// pair farther from its bound than that is rarely reached by the next plan. Only the
+    /// number of programs solved depends on it, and the plan within the solver's tolerance.
+    /// Measured on the growth bench's Nd = 16 mission (`mpc-breakdown --as-run --ipm-repeat 1
+    /// --replays 3`): 203 programs for 201 ticks and a step p99 of 5.1-6.3 ms, against 258 and
+    /// 10.3-10.7 ms with the 0.05 m used before; p50 alike (3.2-4.2 ms); Nd = 12: p99 4.3 ->
+    /// 1.8 ms.
+    pub fn far_seed_slack(&self) -> f64 {
+        2.0 * self.v_max * self.ts
+    }
+
     /// The configuration of a scenario.
     pub fn from_scenario(s: &Scenario) -> Self {
         let p = &s.params;
@@ -411,8 +424,8 @@ pub struct Mpc {
     /// The `d_min` rows of the next solve phase their robust margin in
     /// ([`Mpc::d_min_at`]).
     phased: bool,
-    /// The far pairs (sorted) within [`FAR_SEED_SLACK`] of a distance row at the last solve:
-    /// the pairs the next program starts with ([`MpcConfig::lazy_far_pairs`]).
+    /// The far pairs (sorted) within [`MpcConfig::far_seed_slack`] of a distance row at the
+    /// last solve: the pairs the next program starts with ([`MpcConfig::lazy_far_pairs_from`]).
     far_seed: Vec<(usize, usize)>,
 }
 
@@ -982,12 +995,6 @@ impl Mpc {
         }
     }
 }
-
-/// Slack, m, under which a far pair's distance rows count as near their bound: the pairs the
-/// next tick's first program keeps ([`MpcConfig::lazy_far_pairs_from`]). Only the number of
-/// programs solved depends on it, never the plan. 0.05 m measured best of 0, 1e-4 and 0.05 on
-/// the growth bench's Nd = 16 mission (`mpc-breakdown`): 1.25 programs per solve.
-pub const FAR_SEED_SLACK: f64 = 0.05;
 
 /// Margin, m, of the tether-length cones of the applied interval (see the cone sampling).
 const TETHER_CURVATURE_MARGIN: f64 = 0.008;

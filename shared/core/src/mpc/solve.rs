@@ -94,7 +94,7 @@ impl Mpc {
 
     /// [`Mpc::solve`] by constraint generation on the far pairs `cands`
     /// ([`MpcConfig::lazy_far_pairs_from`]). The first program has the rows of the near pairs that
-    /// were within [`FAR_SEED_SLACK`] of a row at the last solve; every pair with a row its
+    /// were within [`MpcConfig::far_seed_slack`] of a row at the last solve; every pair with a row its
     /// solution breaks (by any amount) is added and the program solved again, until the
     /// solution meets every row of every near pair. That solution is optimal for a relaxation
     /// of the whole program (fewer rows) and feasible for the whole program, so it is the
@@ -111,6 +111,7 @@ impl Mpc {
         cands: &[(usize, usize, f64)],
     ) -> (Option<Prediction>, SolveStatus) {
         let x0 = input.states;
+        let seed_slack = self.cfg.far_seed_slack();
         let mut keep: Vec<(usize, usize)> = cands
             .iter()
             .map(|&(i, k, _)| (i, k))
@@ -145,7 +146,7 @@ impl Mpc {
                 self.far_seed = cands
                     .iter()
                     .zip(&slack)
-                    .filter(|&(_, &s)| s < FAR_SEED_SLACK)
+                    .filter(|&(_, &s)| s < seed_slack)
                     .map(|(&(i, k, _), _)| (i, k))
                     .collect();
                 self.far_seed.sort_unstable();
