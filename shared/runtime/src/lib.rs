@@ -93,6 +93,34 @@ impl RuntimeError {
 /// Result of the runtime.
 pub type Result<T> = std::result::Result<T, RuntimeError>;
 
+/// Puts the calling thread, and every thread it starts from then on, in the kernel's batch
+/// class (`SCHED_BATCH`: the normal class's fair share of the cores, but woken without
+/// preempting the thread that runs). For the stages that take every LiDAR's scan, the free
+/// space and the supervisor: each scan that comes in wakes them, and in the normal class each
+/// wake-up preempted the LiDAR that sent it, so a tick's scans came in one context switch at
+/// a time; batched, a LiDAR finishes and the stage drains the scans that are in when it gets
+/// a core (Nd = 16 x 1440 on 2 cores, `latency --drones 16 --rays 1440`, four interleaved
+/// rounds: tick p50 8.8-9.9 -> 7.6-9.2 ms, p99 without planning 13-22 -> 11-16 ms). The
+/// LiDARs, the MPC and the physics stay in the normal class (batched LiDARs or MPC measured
+/// no gain). A wake-up waits at most for the running thread's slice to end, far below a real
+/// time stage's deadline (half a period). Returns whether the kernel took it (Linux only).
+pub fn batch_class() -> bool {
+    #[cfg(target_os = "linux")]
+    {
+        let param = libc::sched_param { sched_priority: 0 };
+        // SAFETY: `sched_setscheduler` reads `param` (a valid, initialised struct that
+        // outlives the call) and changes only the scheduling class of the calling thread
+        // (pid 0); threads it creates later inherit the class.
+        #[allow(unsafe_code)]
+        let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_BATCH, &param) };
+        rc == 0
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        false
+    }
+}
+
 /// CLOCK_MONOTONIC in nanoseconds: one clock for every process of the machine, so a publish
 /// stamp of one process and a receive time of another can be subtracted.
 pub fn now_ns() -> u64 {
@@ -1610,6 +1638,36 @@ pub fn main_of(role: &str, f: impl FnOnce() -> Result<()>) -> std::process::Exit
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The scheduling policy of the calling thread (field 41 of `/proc/thread-self/stat`).
+    #[cfg(target_os = "linux")]
+    fn policy() -> u32 {
+        let stat = std::fs::read_to_string("/proc/thread-self/stat").expect("stat");
+        let after = &stat[stat.rfind(')').expect("comm") + 2..];
+        after
+            .split(' ')
+            .nth(38)
+            .expect("policy")
+            .parse()
+            .expect("a number")
+    }
+
+    /// `batch_class` puts the thread in `SCHED_BATCH` (3) and the threads it starts later
+    /// inherit it; the other threads stay as they were.
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn the_batch_class_holds_for_the_thread_and_its_children() {
+        let before = policy();
+        let (mine, child) = std::thread::spawn(|| {
+            assert!(batch_class(), "the kernel refused SCHED_BATCH");
+            let child = std::thread::spawn(policy).join().expect("child");
+            (policy(), child)
+        })
+        .join()
+        .expect("thread");
+        assert_eq!((mine, child), (3, 3));
+        assert_eq!(policy(), before);
+    }
 
     /// A failed call keeps iceoryx2's error as its source; the text a user sees names the call
     /// and the error once.
