@@ -118,7 +118,7 @@ impl MpcConfig {
     /// pair farther from its bound than that is rarely reached by the next plan. Only the
     /// number of programs solved depends on it, and the plan within the solver's tolerance.
     /// Measured on the growth bench's Nd = 16 mission (`mpc-breakdown --as-run --ipm-repeat 1
-    /// --replays 3`): 203 programs for 201 ticks and a step p99 of 5.1-6.3 ms, against 258 and
+    /// --replays 3`): 203 programs for 201 ticks and a step p99 of 5.2-6.3 ms, against 258 and
     /// 10.3-10.7 ms with the 0.05 m used before; p50 alike (3.2-4.2 ms); Nd = 12: p99 4.3 ->
     /// 1.8 ms.
     pub fn far_seed_slack(&self) -> f64 {

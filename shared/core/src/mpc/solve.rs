@@ -93,15 +93,15 @@ impl Mpc {
     }
 
     /// [`Mpc::solve`] by constraint generation on the far pairs `cands`
-    /// ([`MpcConfig::lazy_far_pairs_from`]). The first program has the rows of the near pairs that
-    /// were within [`MpcConfig::far_seed_slack`] of a row at the last solve; every pair with a row its
-    /// solution breaks (by any amount) is added and the program solved again, until the
-    /// solution meets every row of every near pair. That solution is optimal for a relaxation
-    /// of the whole program (fewer rows) and feasible for the whole program, so it is the
-    /// whole program's optimum (unique: the objective is strictly convex). A relaxation that
-    /// does not solve hands the decision to the whole program (every pair), so infeasibility
-    /// and solver failures are the whole program's. At most one program more than there are
-    /// near pairs.
+    /// ([`MpcConfig::lazy_far_pairs_from`]). The first program has the rows of the near pairs
+    /// that were within [`MpcConfig::far_seed_slack`] of a row at the last solve; every pair
+    /// with a row its solution breaks (by any amount) is added and the program solved again,
+    /// until the solution meets every row of every near pair. That solution is optimal for a
+    /// relaxation of the whole program (fewer rows) and feasible for the whole program, so it
+    /// is the whole program's optimum (unique: the objective is strictly convex). A relaxation
+    /// that does not solve hands the decision to the whole program (every pair), so
+    /// infeasibility and solver failures are the whole program's. At most one program more
+    /// than there are near pairs.
     fn solve_lazy(
         &mut self,
         ws: &mut Workspace,
