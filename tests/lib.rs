@@ -206,6 +206,34 @@ pub fn ipc_dirs() -> Vec<PathBuf> {
     ]
 }
 
+/// Removes, when dropped (the test's end, or its panic), the iceoryx2 node-id counters that
+/// the graphs of a test's own IPC universe `prefix` leave in `/dev/shm` (one 16-byte
+/// `<prefix>..._global_mgmt` file per domain: iceoryx2 keeps it by design, and a prefix made of
+/// the test's process id is never used again).
+pub struct IdCounters(String);
+
+impl IdCounters {
+    /// The guard of universe `prefix` (e.g. `stemhyg1234_`).
+    pub fn of(prefix: &str) -> Self {
+        Self(prefix.to_string())
+    }
+}
+
+impl Drop for IdCounters {
+    fn drop(&mut self) {
+        for e in std::fs::read_dir("/dev/shm")
+            .into_iter()
+            .flatten()
+            .flatten()
+        {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.starts_with(&self.0) && name.ends_with("global_mgmt") {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+}
+
 /// A scratch directory for one test, emptied first: `<target>/<profile>/e2e/<name>`.
 ///
 /// # Panics

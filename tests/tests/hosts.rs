@@ -75,6 +75,7 @@ fn sim_and_hosts(
     let dir = scratch_dir(name);
     let (a, b) = (dir.join("sim"), dir.join("hosts"));
     let prefix = format!("{tag}{}_", std::process::id());
+    let _counters = stem_tests::IdCounters::of(&prefix);
     sim_to("launch/scenarios/thesis-known.toml", &a, &[]);
     let r = launch_hosts_env("launch/scenarios/thesis-known.toml", &b, &[], &prefix, envs);
     assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
@@ -120,7 +121,7 @@ fn the_hosts_graph_over_zenoh_writes_the_same_run_as_sim() {
 fn a_drone_bridge_slow_to_open_its_proxies_loses_no_scan() {
     let (a, b, _, _) = sim_and_hosts(
         "hosts-slow-proxies",
-        "stemhosts",
+        "stemhostq",
         &[("STEM_BRIDGE_RESIZE_DELAY", "drone-1:300")],
     );
     let physics = read(&b.join("logs/physics.log"));
@@ -139,6 +140,7 @@ fn a_drone_bridge_slow_to_open_its_proxies_loses_no_scan() {
 fn a_killed_drone_bridge_is_a_fault_the_chain_holds_through() {
     let dir = scratch_dir("hosts-kill");
     let prefix = format!("stemhostk{}_", std::process::id());
+    let _counters = stem_tests::IdCounters::of(&prefix);
     let out = dir.join("run");
     let r = launch_hosts(
         "launch/scenarios/thesis-known.toml",
@@ -174,6 +176,7 @@ fn a_killed_drone_bridge_is_a_fault_the_chain_holds_through() {
 fn bad_host_input_is_refused_before_anything_starts() {
     let dir = scratch_dir("hosts-bad");
     let prefix = format!("stemhostb{}_", std::process::id());
+    let _counters = stem_tests::IdCounters::of(&prefix);
     let r = launch_hosts(
         "launch/scenarios/thesis-known.toml",
         &dir.join("a"),
@@ -243,6 +246,7 @@ fn a_planner_on_another_host_answers_across_the_bridges() {
     let sc = "launch/scenarios/unknown-wall.toml";
     sim_to(sc, &a, &[]);
     let prefix = format!("stemhostp{}_", std::process::id());
+    let _counters = stem_tests::IdCounters::of(&prefix);
     let g = g.display().to_string();
     let mut args: Vec<String> = vec![
         "launch".into(),
@@ -288,6 +292,7 @@ fn a_planner_on_another_host_answers_across_the_bridges() {
 fn a_cut_link_is_a_fault_the_chain_holds_through_and_the_run_resumes() {
     let dir = scratch_dir("hosts-cut");
     let prefix = format!("stemhostc{}_", std::process::id());
+    let _counters = stem_tests::IdCounters::of(&prefix);
     let out = dir.join("run");
     // `stem ps` sees every host's nodes while the run goes on (looked at until the launch
     // returns, however slow the machine: a 60 s budget once ran out on a loaded one).
@@ -381,6 +386,7 @@ fn one_launcher_per_host_flies_the_run_of_sim() {
     std::fs::write(&g, text).expect("write graph");
     let sc = workspace_path("launch/scenarios/thesis-known.toml");
     let prefix = format!("stemhosts{}_", std::process::id());
+    let _counters = stem_tests::IdCounters::of(&prefix);
     let run = format!("split{}", std::process::id());
     let start = |host: &str| {
         std::process::Command::new(stem_tests::stem_bin())
