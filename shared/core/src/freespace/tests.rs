@@ -120,26 +120,59 @@ fn arb_lp() -> impl Strategy<Value = (Vec<Vec2>, f64, f64)> {
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(150))]
 
-    /// The exact solver and Clarabel agree to 1e-9 (relative to the objective), and the
-    /// exact optimum is feasible.
+    /// The exact solver and Clarabel agree to 1e-9 (relative to the objective), beyond the
+    /// rounding of the lines' form, and the exact optimum is feasible.
     #[test]
     fn lp_exact_matches_clarabel((pts, half, q) in arb_lp()) {
-        let exact = solve_ellipse_lp(&pts, half, q, K_MIN);
-        let s = exact.expect("feasible by construction");
-        for p in &pts {
-            prop_assert!(s.k1 * p.x * p.x + s.k2 * p.y * p.y >= 1.0 - 1e-12);
-        }
-        prop_assert!(s.k1 * half * half <= 1.0 + 1e-12);
-        prop_assert!(s.k1 * q * q <= s.k2 * (1.0 + 1e-12));
-        match solve_ellipse_lp_clarabel(&pts, half, q, K_MIN) {
-            ClarabelLp::Solved(c) => {
-                let scale = s.objective().max(1.0);
-                prop_assert!((c.objective() - s.objective()).abs() <= 1e-9 * scale,
-                    "exact {:?} clarabel {:?}", s, c);
-            }
-            other => prop_assert!(false, "clarabel: {:?}", other),
-        }
+        lp_matches_clarabel(&pts, half, q)?;
     }
+}
+
+/// [`lp_exact_matches_clarabel`] on one program. The exact walk holds each reading as the line
+/// `k2 >= 1/y^2 - (x^2/y^2) k1`: on a reading `|y|` from the tether's axis, `k2` at the optimum
+/// carries the rounding of `k1` times the slope `x^2/y^2` (2e-7 for `|y|` = 2.4e-5 m, 0.33 m
+/// ahead); the objectives are compared to 1e-9 relative plus that rounding.
+fn lp_matches_clarabel(pts: &[Vec2], half: f64, q: f64) -> Result<(), TestCaseError> {
+    let exact = solve_ellipse_lp(pts, half, q, K_MIN);
+    let s = exact.expect("feasible by construction");
+    for p in pts {
+        prop_assert!(s.k1 * p.x * p.x + s.k2 * p.y * p.y >= 1.0 - 1e-12);
+    }
+    prop_assert!(s.k1 * half * half <= 1.0 + 1e-12);
+    prop_assert!(s.k1 * q * q <= s.k2 * (1.0 + 1e-12));
+    let steepest = pts
+        .iter()
+        .filter(|p| p.y != 0.0)
+        .map(|p| (p.x * p.x) / (p.y * p.y))
+        .fold(0.0_f64, f64::max);
+    let rounding = 8.0 * f64::EPSILON * steepest * s.k1;
+    match solve_ellipse_lp_clarabel(pts, half, q, K_MIN) {
+        ClarabelLp::Solved(c) => {
+            let scale = s.objective().max(1.0);
+            prop_assert!(
+                (c.objective() - s.objective()).abs() <= 1e-9 * scale + rounding,
+                "exact {:?} clarabel {:?}",
+                s,
+                c
+            );
+        }
+        other => prop_assert!(false, "clarabel: {:?}", other),
+    }
+    Ok(())
+}
+
+/// The case a CI run's proptest found (a reading 2.4e-5 m from the axis): the exact optimum's
+/// `k2` is 1.25e-7 above Clarabel's, within its lines' rounding (not within 1e-9 relative).
+#[test]
+fn a_reading_almost_on_the_axis_matches_clarabel_within_the_rounding() {
+    let pts = [Vec2::new(0.3315724869498519, -2.3817758279533225e-5)];
+    lp_matches_clarabel(&pts, 0.05, 0.2).expect("within the rounding");
+    let s = solve_ellipse_lp(&pts, 0.05, 0.2, K_MIN).expect("feasible");
+    let ClarabelLp::Solved(c) = solve_ellipse_lp_clarabel(&pts, 0.05, 0.2, K_MIN) else {
+        panic!("clarabel");
+    };
+    // Not within the plain 1e-9: the rounding is what the tolerance above adds.
+    assert!((c.objective() - s.objective()).abs() > 1e-9 * s.objective());
 }
 
 // ---- merge ----
