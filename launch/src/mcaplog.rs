@@ -113,21 +113,15 @@ pub struct RunLog {
     queued: Arc<AtomicUsize>,
 }
 
-/// Puts the calling thread in the kernel's idle class (`SCHED_IDLE`: it runs only on a core no
-/// other thread wants) when `idle`, else in the normal class (at the nice value it has).
-/// Per thread on Linux. Returns whether the kernel took it.
+/// Puts the calling thread in the kernel's idle class when `idle`, else in the normal class
+/// ([`stem_runtime::set_class`]). Returns whether the kernel took it.
 fn set_idle(idle: bool) -> bool {
-    let param = libc::sched_param { sched_priority: 0 };
-    let policy = if idle {
-        libc::SCHED_IDLE
+    use stem_runtime::SchedClass;
+    stem_runtime::set_class(if idle {
+        SchedClass::Idle
     } else {
-        libc::SCHED_OTHER
-    };
-    // SAFETY: `sched_setscheduler` reads `param` (a valid, initialised struct that outlives
-    // the call) and changes only the scheduling class of the calling thread (pid 0).
-    #[allow(unsafe_code)]
-    let rc = unsafe { libc::sched_setscheduler(0, policy, &param) };
-    rc == 0
+        SchedClass::Normal
+    })
 }
 
 /// Ticks the writing thread may fall behind before [`RunLog::tick`] waits.

@@ -173,7 +173,7 @@ impl stem_runtime::Stage for FreeSpace {
 fn run(cli: &Cli) -> Result<()> {
     // Woken by every LiDAR's scan: batched, it drains several per wake-up instead of
     // preempting each LiDAR as it publishes (before its helper threads start, so they inherit it).
-    stem_runtime::batch_class();
+    stem_runtime::set_class(stem_runtime::SchedClass::Batch);
     let (sc, bus) = cli.stage.open("freespace")?;
     let inputs = Inputs {
         state: bus.subscriber(topic::STATE)?,

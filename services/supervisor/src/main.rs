@@ -260,7 +260,7 @@ enum Offline {
 fn run(cli: &Cli) -> Result<()> {
     // Woken by every LiDAR's scan: batched, it drains several per wake-up instead of
     // preempting each LiDAR as it publishes.
-    stem_runtime::batch_class();
+    stem_runtime::set_class(stem_runtime::SchedClass::Batch);
     let (sc, bus) = cli.stage.open("supervisor")?;
     let inputs = Inputs {
         state: bus.subscriber(topic::STATE)?,

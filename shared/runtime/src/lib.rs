@@ -93,30 +93,48 @@ impl RuntimeError {
 /// Result of the runtime.
 pub type Result<T> = std::result::Result<T, RuntimeError>;
 
-/// Puts the calling thread, and every thread it starts from then on, in the kernel's batch
-/// class (`SCHED_BATCH`: the normal class's fair share of the cores, but woken without
-/// preempting the thread that runs). For the stages that take every LiDAR's scan, the free
-/// space and the supervisor: each scan that comes in wakes them, and in the normal class each
-/// wake-up preempted the LiDAR that sent it, so a tick's scans came in one context switch at
-/// a time; batched, a LiDAR finishes and the stage drains the scans that are in when it gets
-/// a core (Nd = 16 x 1440 on 2 cores, `latency --drones 16 --rays 1440`, four interleaved
-/// rounds: tick p50 8.8-9.9 -> 7.6-9.2 ms, p99 without planning 13-22 -> 11-16 ms). The
-/// LiDARs, the MPC and the physics stay in the normal class (batched LiDARs or MPC measured
-/// no gain). A wake-up waits at most for the running thread's slice to end, far below a real
-/// time stage's deadline (half a period). Returns whether the kernel took it (Linux only).
-pub fn batch_class() -> bool {
+/// A scheduling class of the kernel ([`set_class`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SchedClass {
+    /// The normal class (`SCHED_OTHER`), at the nice value the thread has.
+    Normal,
+    /// `SCHED_BATCH`: the normal class's fair share of the cores, but woken without preempting
+    /// the thread that runs. For the stages that take every LiDAR's scan, the free space and
+    /// the supervisor: each scan that comes in wakes them, and in the normal class each
+    /// wake-up preempted the LiDAR that sent it, so a tick's scans came in one context switch
+    /// at a time; batched, a LiDAR finishes and the stage drains the scans that are in when it
+    /// gets a core (Nd = 16 x 1440 on 2 cores, `latency --drones 16 --rays 1440`, four
+    /// interleaved rounds: tick p50 8.8-9.9 -> 7.6-9.2 ms, p99 without planning 13-22 -> 11-16
+    /// ms). The LiDARs, the MPC and the physics stay in the normal class (batched LiDARs or MPC
+    /// measured no gain). A wake-up waits at most for the running thread's slice to end, far
+    /// below a real-time stage's deadline (half a period).
+    Batch,
+    /// `SCHED_IDLE`: the thread runs only on a core no other thread wants (the launcher's
+    /// `run.mcap` writer).
+    Idle,
+}
+
+/// Puts the calling thread, and every thread it starts from then on, in `class`. Per thread
+/// on Linux; returns whether the kernel took it (always `false` elsewhere).
+pub fn set_class(class: SchedClass) -> bool {
     #[cfg(target_os = "linux")]
     {
+        let policy = match class {
+            SchedClass::Normal => libc::SCHED_OTHER,
+            SchedClass::Batch => libc::SCHED_BATCH,
+            SchedClass::Idle => libc::SCHED_IDLE,
+        };
         let param = libc::sched_param { sched_priority: 0 };
         // SAFETY: `sched_setscheduler` reads `param` (a valid, initialised struct that
         // outlives the call) and changes only the scheduling class of the calling thread
         // (pid 0); threads it creates later inherit the class.
         #[allow(unsafe_code)]
-        let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_BATCH, &param) };
+        let rc = unsafe { libc::sched_setscheduler(0, policy, &param) };
         rc == 0
     }
     #[cfg(not(target_os = "linux"))]
     {
+        let _ = class;
         false
     }
 }
@@ -1652,16 +1670,22 @@ mod tests {
             .expect("a number")
     }
 
-    /// `batch_class` puts the thread in `SCHED_BATCH` (3) and the threads it starts later
-    /// inherit it; the other threads stay as they were.
+    /// `set_class(Batch)` puts the thread in `SCHED_BATCH` (3) and the threads it starts later
+    /// inherit it; the other threads stay as they were; `Normal` puts it back (0).
     #[cfg(target_os = "linux")]
     #[test]
     fn the_batch_class_holds_for_the_thread_and_its_children() {
         let before = policy();
         let (mine, child) = std::thread::spawn(|| {
-            assert!(batch_class(), "the kernel refused SCHED_BATCH");
+            assert!(
+                set_class(SchedClass::Batch),
+                "the kernel refused SCHED_BATCH"
+            );
             let child = std::thread::spawn(policy).join().expect("child");
-            (policy(), child)
+            let batched = policy();
+            assert!(set_class(SchedClass::Normal));
+            assert_eq!(policy(), 0);
+            (batched, child)
         })
         .join()
         .expect("thread");
