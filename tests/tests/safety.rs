@@ -257,6 +257,29 @@ fn a_noisy_drone_on_its_edge_is_braked_gently_not_into_its_neighbour() {
     assert!(d >= 1.5, "inter-drone distance {d} at a tick");
 }
 
+/// Sixteen drones on the tethered plant with noise, a taut chain pulled towards a far target
+/// (`stem sweep --seed 22059 --count 4 --drones 16 --plant tethered`, scenario 3, cut to 1100
+/// ticks). The noisy estimate put tethers beyond `tether_max - tether_margin` again and again,
+/// and the FHOCP then asked each to shorten by the cones' 8 mm curvature margin within the
+/// tick: infeasible on 474 of 1101 ticks, and the tails' check, against `tether_max` itself,
+/// let one stretch a true tether to 8.0051 m (tick 1069, the winch's limit caught it with a
+/// 10 N jerk, |a| 5.88 m/s^2) and two drones end a tick 1.4972 m apart. Now such a tether is
+/// asked to be no longer than now at the end of the tick (75 infeasible ticks) and the tail is
+/// checked against the cones' own limits.
+#[test]
+fn a_taut_noisy_chain_of_sixteen_keeps_its_tethers_and_its_plan() {
+    let s = fly("sweep-s22059-d16-0003-tethered");
+    assert_invariants(&s, "s22059-d16-0003-tethered");
+    let l = num(&s, &["safety", "max_tether_length"]);
+    assert!(l <= 8.0, "max tether {l}");
+    let ticks = num(&s, &["ticks"]);
+    let infeasible = num(&s, &["mpc", "infeasible_ticks"]);
+    assert!(
+        infeasible < 0.15 * ticks,
+        "{infeasible} infeasible ticks of {ticks}"
+    );
+}
+
 /// A sample of the generator's worlds in one `stem sweep` call: five seeds, chain lengths 1,
 /// 2, 3 and 5, and one seed at 10 drones. `stem sweep` exits 3 when any scenario breaks an
 /// invariant; each row is checked too, and the summary has one group per chain length.

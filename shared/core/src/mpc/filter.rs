@@ -185,12 +185,14 @@ impl Mpc {
     }
 
     /// Whether references `u`, applied from `states` for one tick, keep every tether within
-    /// `tether_max` at every physics substep (the exact model).
+    /// its limit ([`Mpc::applied_tether_limits`]; `tether_max` on the noise-free plant) at
+    /// every physics substep (the exact model).
     pub(super) fn tethers_within(&self, u: &[Vec2], states: &[DroneState]) -> bool {
         let nd = states.len();
-        let limit = self.cfg.tether_max - self.cfg.margin;
+        let limits = self.applied_tether_limits(states);
         self.sub.iter().all(|(fs, gs)| {
             (0..nd).all(|i| {
+                let limit = limits[i];
                 let a = self.after(fs, gs, states, u, i);
                 let other = if i + 1 < nd {
                     let b = self.after(fs, gs, states, u, i + 1);
@@ -201,6 +203,22 @@ impl Mpc {
                 (Vec2::new(a[0], a[1]) - other).norm() <= limit
             })
         })
+    }
+
+    /// The longest each tether (drone `i` to drone `i + 1`, drone Nd to the GS) may be over the
+    /// applied interval, less the solver's margin: the limit of the tether cones
+    /// ([`Mpc::applied_tether_limit`]), `tether_max - tether_margin` (when it is longer now, its
+    /// length now plus the cones' curvature margin). With noise the lengths are estimated: a check against `tether_max`
+    /// itself let a tail whose estimate kept 1 cm inside it stretch a true tether 5 mm beyond
+    /// it (sweep-s22059-d16-0003-tethered, tick 1069, the cable's winch limit caught it).
+    pub(super) fn applied_tether_limits(&self, states: &[DroneState]) -> Vec<f64> {
+        let nd = states.len();
+        (0..nd)
+            .map(|i| {
+                let other = states.get(i + 1).map_or(self.cfg.ground_station, |s| s.p);
+                self.applied_tether_limit((states[i].p - other).norm()) - self.cfg.margin
+            })
+            .collect()
     }
 
     /// The state of drone `i` after the substep `(fs, gs)` under reference `u[i]`.
@@ -219,7 +237,7 @@ impl Mpc {
     /// `tether_max`.
     pub(super) fn tethers_can_stop(&self, u: &[Vec2], states: &[DroneState]) -> bool {
         let nd = states.len();
-        let limit = self.cfg.tether_max - self.cfg.margin;
+        let limits = self.applied_tether_limits(states);
         // The length brakes at a_max / 4 (two drones braking apart can do 2 a_max; the rest is
         // for the controller's lag and for the neighbouring tethers that pull the same drones):
         // a tail that ended 4 mm short of tether_max, still lengthening, left no reference the
@@ -230,6 +248,7 @@ impl Mpc {
         };
         let brake = 0.5 * self.cfg.a_max.max(1e-6);
         (0..nd).all(|i| {
+            let limit = limits[i];
             let a = self.after(fs, gs, states, u, i);
             let (pb, vb) = if i + 1 < nd {
                 let b = self.after(fs, gs, states, u, i + 1);

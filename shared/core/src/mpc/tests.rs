@@ -1184,3 +1184,91 @@ fn infeasible_set_falls_back_to_last_feasible_then_tail() {
         .unwrap_or([f64::NAN; 4]);
     assert!(last[2].abs() < 1e-9 && last[3].abs() < 1e-9);
 }
+
+/// Two drones `len` m apart on the x axis, each flying outwards at `v`, with the table-4.2
+/// tick (0.1 s, 10 substeps), `tether_max` = 8 m, and the robust margins of the tethered plant
+/// with the sweeps' noise (0.1 m off `tether_max`), the GS 2 m behind the second drone.
+fn noisy_taut_pair(len: f64, v: f64) -> (Mpc, Vec<DroneState>) {
+    let mut c = cfg(2);
+    c.ts = 0.1;
+    c.substeps = 10;
+    c.predicted_margin = 2.0 * 0.1 * 0.1 / 8.0;
+    c.tether_max = 8.0;
+    c.tether_margin = 0.1;
+    // The bounds less the tethered plant's robust margins with the sweeps' noise.
+    c.v_max = 0.91;
+    c.a_max = 1.35;
+    c.condensed = false;
+    c.ground_station = Vec2::new(-0.5 * len - 2.0, 0.0);
+    let s = [1.0, -1.0]
+        .iter()
+        .map(|sign| DroneState {
+            p: Vec2::new(sign * 0.5 * len, 0.0),
+            v: Vec2::new(sign * v, 0.0),
+        })
+        .collect();
+    (Mpc::new(c), s)
+}
+
+#[test]
+fn a_tether_estimated_beyond_its_robust_limit_is_held_where_it_is_not_given_up() {
+    // The estimate puts tether 1 at 7.95 m, beyond tether_max - tether_margin = 7.9 m, and
+    // lengthening by 4 cm/s; the leader's goal pulls it further. The FHOCP must stay feasible
+    // (the tether no longer than now at the end of the tick, within the cones' curvature
+    // margin of it over the tick, shortening over the horizon): asked for 8 mm less than now
+    // within the tick, it was infeasible and the chain fell back on its tail.
+    let (mut mpc, s) = noisy_taut_pair(7.95, 0.02);
+    let goals = [Vec2::new(10.0, 0.0), s[1].p];
+    let polys = [square(Vec2::zeros(), 20.0), square(Vec2::zeros(), 20.0)];
+    let out = mpc.step(&MpcInput {
+        states: &s,
+        goals: &goals,
+        polygons: &polys,
+        insets: &[],
+    });
+    assert_eq!(out.outcome, MpcOutcome::Solved, "{:?}", out.status);
+    let u = &out.references;
+    let mut longest: f64 = 0.0;
+    let mut end = 0.0;
+    for (fs, gs) in &mpc.sub {
+        let at = |i: usize| fs * s[i].to_vector() + gs * nalgebra::Vector2::new(u[i].x, u[i].y);
+        let (a, b) = (at(0), at(1));
+        end = (a[0] - b[0]).hypot(a[1] - b[1]);
+        longest = longest.max(end);
+    }
+    assert!(longest <= 7.95 + TETHER_CURVATURE_MARGIN, "{longest}");
+    assert!(end <= 7.95 + 1e-6, "{end}");
+    // Over the horizon the tether shortens towards its robust limit.
+    let last = out.plan.states.last().expect("states");
+    let len = (last[0][0] - last[1][0]).hypot(last[0][1] - last[1][1]);
+    assert!(len < 7.95, "{len}");
+}
+
+#[test]
+fn the_tails_tether_check_keeps_the_robust_limit() {
+    // At 7.85 m, inside tether_max - tether_margin = 7.9 m: references that end the tick at
+    // 7.95 m keep tether_max but not the robust limit, and the tail's check must say so (it
+    // checked tether_max itself, and a noisy estimate 1 cm inside it let a true tether pass it).
+    let (mpc, s) = noisy_taut_pair(7.85, 0.0);
+    let (fs, gs) = mpc.sub.last().expect("substeps");
+    // The reference that puts each drone 5 cm further out at the end of the tick.
+    let gain = gs[(0, 0)];
+    let u: Vec<Vec2> = s
+        .iter()
+        .map(|st| {
+            let free = (fs * st.to_vector())[0];
+            let target = st.p.x + 0.05_f64.copysign(st.p.x);
+            Vec2::new((target - free) / gain, 0.0)
+        })
+        .collect();
+    let end = {
+        let at = |i: usize| fs * s[i].to_vector() + gs * nalgebra::Vector2::new(u[i].x, u[i].y);
+        at(0)[0] - at(1)[0]
+    };
+    assert!((end - 7.95).abs() < 1e-9, "{end}");
+    assert!(!mpc.tethers_within(&u, &s));
+    // Without the margin (the noise-free plant) the same references keep tether_max.
+    let mut c = mpc.config().clone();
+    c.tether_margin = 0.0;
+    assert!(Mpc::new(c).tethers_within(&u, &s));
+}
