@@ -260,11 +260,11 @@ fn a_noisy_drone_on_its_edge_is_braked_gently_not_into_its_neighbour() {
 /// Sixteen drones on the tethered plant with noise, a taut chain pulled towards a far target
 /// (`stem sweep --seed 22059 --count 4 --drones 16 --plant tethered`, scenario 3, cut to 400
 /// ticks). The noisy estimate put tethers beyond `tether_max - tether_margin` again and again,
-/// and the FHOCP then asked each to shorten by the cones' 8 mm curvature margin within the
-/// tick: infeasible on 116 of the first 401 ticks (790 of 3598 in all), the tails' check,
+/// and the FHOCP then asked each to be 8 mm shorter (the cones' curvature margin) 0.1 s into
+/// the tick: infeasible on 116 of the first 401 ticks (790 of 3598 in all), the tails' check,
 /// against `tether_max` itself, let two drones end tick 134 1.4972 m apart and, at tick 1069
 /// (beyond the cut), a true tether reach 8.0051 m. Now such a tether is asked to be no longer
-/// than now at the end of the tick (62 infeasible ticks of 401; 98 of 2822 in all) and the
+/// than now over the tick (62 infeasible ticks of 401; 98 of 2822 in all) and the
 /// tail is checked against the cones' own limits.
 #[test]
 fn a_taut_noisy_chain_of_sixteen_keeps_its_tethers_and_its_plan() {

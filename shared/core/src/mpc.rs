@@ -946,10 +946,10 @@ impl Mpc {
 
     /// The longest a tether `now` long may be over the applied interval: `tether_max -
     /// tether_margin`, or, when it is longer now, its length now plus the curvature margin of
-    /// the cones (nor longer than `tether_max`): the cone at the end of the tick then asks for
-    /// no more than now. Asked for `now` less that margin, a tether the noisy estimate put
-    /// beyond `tether_max - tether_margin` had to shorten by 8 mm within the tick, which
-    /// its lag seldom allows: the FHOCP was infeasible, and the chain fell back on its tail
+    /// the cones (nor longer than `tether_max`): the cones then ask for no more than now.
+    /// Asked for `now` less that margin, a tether the noisy estimate put beyond `tether_max -
+    /// tether_margin` had to be 8 mm shorter at the first cone, 0.1 s into the tick, which its
+    /// lag seldom allows: the FHOCP was infeasible, and the chain fell back on its tail
     /// on 790 of 3598 ticks (sweep-s22059-d16-0003-tethered; 98 of 2822 with this rule).
     fn applied_tether_limit(&self, now: f64) -> f64 {
         let cfg = &self.cfg;

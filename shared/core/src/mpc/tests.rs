@@ -1185,14 +1185,11 @@ fn infeasible_set_falls_back_to_last_feasible_then_tail() {
     assert!(last[2].abs() < 1e-9 && last[3].abs() < 1e-9);
 }
 
-/// Two drones `len` m apart on the x axis, each flying outwards at `v`, with the table-4.2
-/// tick (0.1 s, 10 substeps), `tether_max` = 8 m, and the robust margins of the tethered plant
-/// with the sweeps' noise (0.1 m off `tether_max`), the GS 2 m behind the second drone.
+/// Two drones `len` m apart on the x axis, each flying outwards at `v`, with `tether_max` = 8 m
+/// and the robust margins of the tethered plant with the sweeps' noise (0.1 m off
+/// `tether_max`), the GS 2 m behind the second drone.
 fn noisy_taut_pair(len: f64, v: f64) -> (Mpc, Vec<DroneState>) {
     let mut c = cfg(2);
-    c.ts = 0.1;
-    c.substeps = 10;
-    c.predicted_margin = 2.0 * 0.1 * 0.1 / 8.0;
     c.tether_max = 8.0;
     c.tether_margin = 0.1;
     // The bounds less the tethered plant's robust margins with the sweeps' noise.
@@ -1216,7 +1213,7 @@ fn a_tether_estimated_beyond_its_robust_limit_is_held_where_it_is_not_given_up()
     // lengthening by 4 cm/s; the leader's goal pulls it further. The FHOCP must stay feasible
     // (the tether no longer than now at the end of the tick, within the cones' curvature
     // margin of it over the tick, shortening over the horizon): asked for 8 mm less than now
-    // within the tick, it was infeasible and the chain fell back on its tail.
+    // 0.1 s into the tick, it was infeasible and the chain fell back on its tail.
     let (mut mpc, s) = noisy_taut_pair(7.95, 0.02);
     let goals = [Vec2::new(10.0, 0.0), s[1].p];
     let polys = [square(Vec2::zeros(), 20.0), square(Vec2::zeros(), 20.0)];
