@@ -208,9 +208,10 @@ impl Mpc {
     /// The longest each tether (drone `i` to drone `i + 1`, drone Nd to the GS) may be over the
     /// applied interval, less the solver's margin: the limit of the tether cones
     /// ([`Mpc::applied_tether_limit`]), `tether_max - tether_margin` (when it is longer now, its
-    /// length now plus the cones' curvature margin). With noise the lengths are estimated: a check against `tether_max`
-    /// itself let a tail whose estimate kept 1 cm inside it stretch a true tether 5 mm beyond
-    /// it (sweep-s22059-d16-0003-tethered, tick 1069, the cable's winch limit caught it).
+    /// length now plus the cones' curvature margin). With noise the lengths are estimated: a
+    /// check against `tether_max` itself let a tail whose estimate kept 1 cm inside it stretch
+    /// a true tether 5 mm beyond it (sweep-s22059-d16-0003-tethered, tick 1069, the cable's
+    /// winch limit caught it).
     pub(super) fn applied_tether_limits(&self, states: &[DroneState]) -> Vec<f64> {
         let nd = states.len();
         (0..nd)
@@ -233,8 +234,8 @@ impl Mpc {
         fs * states[i].to_vector() + gs * nalgebra::Vector2::new(u[i].x, u[i].y)
     }
 
-    /// Whether every tether that ends the tick under `u` lengthening can still stop within
-    /// `tether_max`.
+    /// Whether every tether that ends the tick under `u` lengthening can still stop within its
+    /// limit ([`Mpc::applied_tether_limits`]; `tether_max` on the noise-free plant).
     pub(super) fn tethers_can_stop(&self, u: &[Vec2], states: &[DroneState]) -> bool {
         let nd = states.len();
         let limits = self.applied_tether_limits(states);
