@@ -212,11 +212,12 @@ pub fn ipc_dirs() -> Vec<PathBuf> {
 /// the test's process id is never used again).
 pub struct IdCounters(String);
 
-impl IdCounters {
-    /// The guard of universe `prefix` (e.g. `stemhyg1234_`).
-    pub fn of(prefix: &str) -> Self {
-        Self(prefix.to_string())
-    }
+/// A test's own IPC universe: the prefix `<tag><process id>_` (for `STEM_IPC_PREFIX`) and the
+/// guard that removes its node-id counters when the test ends ([`IdCounters`]).
+pub fn universe(tag: &str) -> (String, IdCounters) {
+    let prefix = format!("{tag}{}_", std::process::id());
+    let guard = IdCounters(prefix.clone());
+    (prefix, guard)
 }
 
 impl Drop for IdCounters {

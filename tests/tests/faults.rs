@@ -244,8 +244,7 @@ fn wait_for_ticks(out: &Path, n: usize) {
 
 #[test]
 fn ctrl_c_stops_every_process_and_writes_the_summary() {
-    let prefix = format!("stemint{}_", std::process::id());
-    let _counters = stem_tests::IdCounters::of(&prefix);
+    let (prefix, _counters) = stem_tests::universe("stemint");
     let dir = scratch_dir("faults-sigint");
     let out = dir.join("run");
     let child = start_launch(&out, &prefix);
@@ -266,8 +265,7 @@ fn ctrl_c_stops_every_process_and_writes_the_summary() {
 
 #[test]
 fn a_killed_launcher_loses_at_most_the_tick_in_progress() {
-    let prefix = format!("stemkill{}_", std::process::id());
-    let _counters = stem_tests::IdCounters::of(&prefix);
+    let (prefix, _counters) = stem_tests::universe("stemkill");
     let dir = scratch_dir("faults-launcher-killed");
     let out = dir.join("run");
     let mut child = start_launch(&out, &prefix);
@@ -425,8 +423,7 @@ fn a_second_user_runs_beside_the_first_and_cannot_block_it() {
     );
     assert_eq!(summary(&first_out)["outcome"], "completed");
     // A counter planted by the second user under a prefix of the first is refused, named.
-    let prefix = format!("stemplant{}_", std::process::id());
-    let _counters = stem_tests::IdCounters::of(&prefix);
+    let (prefix, _counters) = stem_tests::universe("stemplant");
     let name = counter
         .file_name()
         .map(|n| n.to_string_lossy().replacen("stem0_", &prefix, 1))
@@ -454,8 +451,7 @@ fn a_second_user_runs_beside_the_first_and_cannot_block_it() {
 /// live state and measures the reference's rate (issue 20).
 #[test]
 fn stem_ps_and_stem_echo_see_a_running_graph() {
-    let prefix = format!("stemps{}_", std::process::id());
-    let _counters = stem_tests::IdCounters::of(&prefix);
+    let (prefix, _counters) = stem_tests::universe("stemps");
     let dir = scratch_dir("faults-ps-echo");
     let out = dir.join("run");
     let mut child = start_launch(&out, &prefix);

@@ -384,8 +384,7 @@ fn ipc_files(prefix: &str) -> Vec<PathBuf> {
 
 #[test]
 fn no_shared_memory_is_left_after_a_clean_stop_or_a_killed_run() {
-    let prefix = format!("stemhyg{}_", std::process::id());
-    let _counters = stem_tests::IdCounters::of(&prefix);
+    let (prefix, _counters) = stem_tests::universe("stemhyg");
     let envs = [("STEM_IPC_PREFIX", prefix.as_str())];
     let dir = scratch_dir("graph-hygiene");
     let r = launch_env(

@@ -74,8 +74,7 @@ fn sim_and_hosts(
 ) -> (PathBuf, PathBuf, stem_tests::Run, String) {
     let dir = scratch_dir(name);
     let (a, b) = (dir.join("sim"), dir.join("hosts"));
-    let prefix = format!("{tag}{}_", std::process::id());
-    let _counters = stem_tests::IdCounters::of(&prefix);
+    let (prefix, _counters) = stem_tests::universe(tag);
     sim_to("launch/scenarios/thesis-known.toml", &a, &[]);
     let r = launch_hosts_env("launch/scenarios/thesis-known.toml", &b, &[], &prefix, envs);
     assert_eq!(r.code, Some(0), "{}\n{}", r.stdout, r.stderr);
@@ -139,8 +138,7 @@ fn a_drone_bridge_slow_to_open_its_proxies_loses_no_scan() {
 #[test]
 fn a_killed_drone_bridge_is_a_fault_the_chain_holds_through() {
     let dir = scratch_dir("hosts-kill");
-    let prefix = format!("stemhostk{}_", std::process::id());
-    let _counters = stem_tests::IdCounters::of(&prefix);
+    let (prefix, _counters) = stem_tests::universe("stemhostk");
     let out = dir.join("run");
     let r = launch_hosts(
         "launch/scenarios/thesis-known.toml",
@@ -175,8 +173,7 @@ fn a_killed_drone_bridge_is_a_fault_the_chain_holds_through() {
 #[test]
 fn bad_host_input_is_refused_before_anything_starts() {
     let dir = scratch_dir("hosts-bad");
-    let prefix = format!("stemhostb{}_", std::process::id());
-    let _counters = stem_tests::IdCounters::of(&prefix);
+    let (prefix, _counters) = stem_tests::universe("stemhostb");
     let r = launch_hosts(
         "launch/scenarios/thesis-known.toml",
         &dir.join("a"),
@@ -245,8 +242,7 @@ fn a_planner_on_another_host_answers_across_the_bridges() {
     let (a, b) = (dir.join("sim"), dir.join("hosts"));
     let sc = "launch/scenarios/unknown-wall.toml";
     sim_to(sc, &a, &[]);
-    let prefix = format!("stemhostp{}_", std::process::id());
-    let _counters = stem_tests::IdCounters::of(&prefix);
+    let (prefix, _counters) = stem_tests::universe("stemhostp");
     let g = g.display().to_string();
     let mut args: Vec<String> = vec![
         "launch".into(),
@@ -291,8 +287,7 @@ fn a_planner_on_another_host_answers_across_the_bridges() {
 #[test]
 fn a_cut_link_is_a_fault_the_chain_holds_through_and_the_run_resumes() {
     let dir = scratch_dir("hosts-cut");
-    let prefix = format!("stemhostc{}_", std::process::id());
-    let _counters = stem_tests::IdCounters::of(&prefix);
+    let (prefix, _counters) = stem_tests::universe("stemhostc");
     let out = dir.join("run");
     // `stem ps` sees every host's nodes while the run goes on (looked at until the launch
     // returns, however slow the machine: a 60 s budget once ran out on a loaded one).
@@ -385,8 +380,7 @@ fn one_launcher_per_host_flies_the_run_of_sim() {
     let g = dir.join("hosts-loopback.toml");
     std::fs::write(&g, text).expect("write graph");
     let sc = workspace_path("launch/scenarios/thesis-known.toml");
-    let prefix = format!("stemhosts{}_", std::process::id());
-    let _counters = stem_tests::IdCounters::of(&prefix);
+    let (prefix, _counters) = stem_tests::universe("stemhosts");
     let run = format!("split{}", std::process::id());
     let start = |host: &str| {
         std::process::Command::new(stem_tests::stem_bin())

@@ -588,6 +588,11 @@ fn receding_pair(x: f64, v: f64) -> (Mpc, Vec<DroneState>) {
     let mut c = cfg(2);
     c.tether_max = 8.0;
     c.ground_station = Vec2::new(-6.0, 0.0);
+    pair_on_x(c, x, v)
+}
+
+/// An MPC of `c` and two drones on the x axis at `+-x`, flying apart at `v` each.
+fn pair_on_x(c: MpcConfig, x: f64, v: f64) -> (Mpc, Vec<DroneState>) {
     let s = [1.0, -1.0]
         .iter()
         .map(|sign| DroneState {
@@ -1197,14 +1202,7 @@ fn noisy_taut_pair(len: f64, v: f64) -> (Mpc, Vec<DroneState>) {
     c.a_max = 1.35;
     c.condensed = false;
     c.ground_station = Vec2::new(-0.5 * len - 2.0, 0.0);
-    let s = [1.0, -1.0]
-        .iter()
-        .map(|sign| DroneState {
-            p: Vec2::new(sign * 0.5 * len, 0.0),
-            v: Vec2::new(sign * v, 0.0),
-        })
-        .collect();
-    (Mpc::new(c), s)
+    pair_on_x(c, 0.5 * len, v)
 }
 
 #[test]
