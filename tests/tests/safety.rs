@@ -280,6 +280,37 @@ fn a_taut_noisy_chain_of_sixteen_keeps_its_tethers_and_its_plan() {
     );
 }
 
+/// A taut chain of eight on the tethered plant (a fresh seed, `stem sweep --seed 25502`):
+/// before the estimate's error was in the velocity margin, the FHOCP was infeasible on 448 of
+/// 1915 ticks, and a tail stretched a true tether to 8.0065 m at tick 483 (the winch's hard
+/// stop caught it at 7.99 m/s^2). Kept to 500 ticks.
+#[test]
+fn a_taut_noisy_chain_of_eight_keeps_its_tethers() {
+    let s = fly("sweep-s25502-d8-0004-tethered");
+    assert_invariants(&s, "s25502-d8-0004-tethered");
+    let l = num(&s, &["safety", "max_tether_length"]);
+    assert!(l <= 8.0, "max tether {l}");
+}
+
+/// Twice and three times the sweeps' noise: the margins follow the estimate's error through
+/// the model. A pair the estimate puts inside `d_min` opens from where the truth may be (the
+/// truth moves `1 - F_pp` of the estimate's error towards the prediction by itself; before,
+/// drones started at `d_min` fell to 1.4834 m at tick 1 with 4 cm of noise, and a line of five
+/// to 1.4928 m with 6 cm), and `v_margin` holds the position error's effect on the velocity
+/// (before, |v| 1.0006 m/s with 4 cm of position noise on the control-oriented plant).
+#[test]
+fn twice_the_sweeps_noise_keeps_d_min_and_v_max() {
+    for name in [
+        "occluding-tethered-4cm-noise",
+        "occluding-4cm-position-noise",
+        "line-5-at-d-min-tethered-6cm-noise",
+    ] {
+        let s = fly(name);
+        assert_eq!(s["outcome"], "completed", "{name}: {}", s["message"]);
+        assert_invariants(&s, name);
+    }
+}
+
 /// A sample of the generator's worlds in one `stem sweep` call: five seeds, chain lengths 1,
 /// 2, 3 and 5, and one seed at 10 drones. `stem sweep` exits 3 when any scenario breaks an
 /// invariant; each row is checked too, and the summary has one group per chain length.

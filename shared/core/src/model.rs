@@ -120,6 +120,34 @@ impl DroneModel {
         }
     }
 
+    /// The most the true velocity can differ from the one the model predicts from an estimate
+    /// off by up to `dp` in position and `dv` in velocity (per axis), at any time after the
+    /// estimate: `max_t (|F_vp(t)| dp + |F_vv(t)| dv)`, with `F_vp`, `F_vv` the velocity's free
+    /// response of (2.11) to a unit position and velocity error (the references are the same
+    /// for both, so only the free response differs). With `k_pos = 1`, `k_vel = 4` (critically
+    /// damped, `w = 2`): `F_vp(t) = -4 t e^{-2t}` peaks at `2/e = 0.736` at `t = 0.5` s, and
+    /// `F_vv(t) = (1 - 2t) e^{-2t}` is largest at `t = 0`. Sampled every 5 ms over 10 time
+    /// constants.
+    pub fn velocity_error_bound(&self, dp: f64, dv: f64) -> f64 {
+        let w = (self.k_vel * self.k_pos).abs().sqrt().max(1e-3);
+        let dt = 0.005_f64.min(0.01 / w);
+        let step = self.discretize(dt).f;
+        let steps = (10.0 / w.min(self.k_vel.abs().max(1e-3)) / dt)
+            .ceil()
+            .min(1e5) as usize;
+        let (mut xp, mut xv) = (
+            Vector4::new(1.0, 0.0, 0.0, 0.0),
+            Vector4::new(0.0, 0.0, 1.0, 0.0),
+        );
+        let mut most = dv.abs();
+        for _ in 0..steps {
+            xp = step * xp;
+            xv = step * xv;
+            most = most.max(xp[2].abs() * dp.abs() + xv[2].abs() * dv.abs());
+        }
+        most
+    }
+
     /// The acceleration (3.46) of a drone in state `s` tracking `reference`:
     /// `k_vel (k_pos (reference - p) - v)`.
     #[inline]
@@ -302,6 +330,28 @@ mod tests {
         }
     }
 
+    #[test]
+    fn the_velocity_error_bound_is_the_free_responses_peak() {
+        let m = DroneModel::new(1.0, 4.0);
+        // A position error alone: 4 t e^{-2t} peaks at 2/e (t = 0.5 s).
+        let peak = 2.0 / std::f64::consts::E;
+        assert!((m.velocity_error_bound(1.0, 0.0) - peak).abs() < 1e-6);
+        // A velocity error alone: its own size, at t = 0.
+        assert!((m.velocity_error_bound(0.0, 0.3) - 0.3).abs() < 1e-12);
+        // Both: the largest of the sum over time, below the sum of the peaks and above each.
+        let both = m.velocity_error_bound(0.06, 0.03);
+        let by_hand = (0..=20_000)
+            .map(|k| {
+                let t = k as f64 * 1e-4;
+                4.0 * t * (-2.0 * t).exp() * 0.06
+                    + ((1.0 - 2.0 * t) * (-2.0 * t).exp()).abs() * 0.03
+            })
+            .fold(0.0, f64::max);
+        assert!((both - by_hand).abs() < 1e-5, "{both} {by_hand}");
+        assert!(both > peak * 0.06 && both < peak * 0.06 + 0.03, "{both}");
+        // An underdamped loop overshoots more than the critically damped one.
+        assert!(DroneModel::new(4.0, 1.0).velocity_error_bound(1.0, 0.0) > peak);
+    }
     #[test]
     fn stacked_is_block_diagonal() {
         let d = DroneModel::new(1.0, 4.0).discretize(0.5);

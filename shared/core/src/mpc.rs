@@ -82,7 +82,8 @@ pub struct MpcConfig {
     pub velocity_noise: f64,
     /// m, the position estimate's error at 3 sigma (`3 state_noise_std`; 0 on the noise-free
     /// plant): the tail's filter does not brake hardest a drone whose exit, braked gently, the
-    /// estimate could not tell from noise.
+    /// estimate could not tell from noise; a pair phasing its `d_min` margin in opens from
+    /// where the truth may be ([`Mpc::d_min_at`]).
     pub position_noise: f64,
     /// Instants inside each predicted interval at which the polygons are also imposed.
     pub inner_samples: usize,
@@ -200,9 +201,12 @@ pub struct RobustMargins {
 /// derived from `[plant]` (docs/plant.md, "Margins"):
 ///
 /// - the state estimate: the MPC bounds the velocity and acceleration it predicts from the
-///   estimate, so the true ones differ by the estimate error, taken at 3 sigma (`3 s_v` for the
-///   velocity, `k_v (k_p 3 s_p + 3 s_v)` for the acceleration of (2.11)), and two neighbours'
-///   distance by `3 sqrt(2) s_p`;
+///   estimate, so the true ones differ by the free response of (2.11) to the estimate's error,
+///   taken at 3 sigma: for the velocity its largest over time,
+///   [`DroneModel::velocity_error_bound`] of `3 s_p` and `3 s_v` (`0.736 x 3 s_p` at `t = ts`
+///   with the thesis's gains, as the position error is corrected; `3 s_v` at once), for the
+///   acceleration `k_v (k_p 3 s_p + 3 s_v)` (at once), and two neighbours' distance by `3
+///   sqrt(2) s_p`;
 /// - the tethered plant: the pull of one taut tether that the disturbance observer has not
 ///   yet learnt (a tether coming taut or going slack; the steady pulls it has learnt),
 ///   `tension_ref / drone_mass` (the leader carries no winch), adds to the acceleration and
@@ -217,7 +221,7 @@ pub fn robust_margins(s: &Scenario) -> RobustMargins {
     let sp = pl.state_noise_std.max(0.0);
     let sv = pl.velocity_noise_std.max(0.0);
     let mut auto = RobustMargins {
-        v: 3.0 * sv,
+        v: DroneModel::from_params(p).velocity_error_bound(3.0 * sp, 3.0 * sv),
         a: p.k_vel * (p.k_pos * 3.0 * sp + 3.0 * sv),
         d: 3.0 * SQRT_2 * sp,
         tether: 0.0,
@@ -416,14 +420,18 @@ pub struct Mpc {
     ws: Workspace,
     /// Steps taken (ticks), for [`MpcStats::first_margin_phased_tick`].
     steps: u64,
+    /// `(F_pp(j), F_pv(j))`, j = 0..=N: the position's free response to a unit position and
+    /// velocity error after `j` samples (the `(0, 0)` and `(0, 2)` entries of `F^j`), for
+    /// [`Mpc::d_min_at`].
+    free_response: Vec<(f64, f64)>,
     /// s, the braking coefficient: a drone heading out of an edge at `v` per axis (up to
     /// `v_max`) overshoots by at most `brake |v|` under the hardest reference each tick.
     brake: f64,
     /// Fallback ticks in a row so far.
     streak: u64,
-    /// The `d_min` rows of the next solve phase their robust margin in
+    /// How the `d_min` rows of the next solve phase their robust margin in
     /// ([`Mpc::d_min_at`]).
-    phased: bool,
+    phased: Phasing,
     /// The far pairs (sorted) within [`MpcConfig::far_seed_slack`] of a distance row at the
     /// last solve: the pairs the next program starts with ([`MpcConfig::lazy_far_pairs_from`]).
     far_seed: Vec<(usize, usize)>,
@@ -587,6 +595,10 @@ impl Mpc {
                 (ds.f, ds.g)
             })
             .collect();
+        let free_response = std::iter::successors(Some(Matrix4::identity()), |fj| Some(d.f * fj))
+            .take(cfg.horizon + 1)
+            .map(|fj| (fj[(0, 0)], fj[(0, 2)]))
+            .collect();
         let mut mpc = Self {
             cfg,
             tick_f: d.f,
@@ -600,9 +612,10 @@ impl Mpc {
             stats: MpcStats::default(),
             ws: Workspace::default(),
             steps: 0,
+            free_response,
             brake: 0.0,
             streak: 0,
-            phased: false,
+            phased: Phasing::Off,
             far_seed: Vec::new(),
         };
         mpc.brake = mpc.brake_coefficient();
@@ -729,18 +742,28 @@ impl Mpc {
                 return self.apply(plan, MpcOutcome::Solved, solves, status);
             }
             if tight {
-                self.phased = true;
-                let (phased, _) = self.solve(input, input.polygons, &lin);
-                self.phased = false;
-                solves += 1;
-                if let Some(plan) = phased {
-                    self.stats.margin_phased_ticks += 1;
-                    self.stats.first_margin_phased_tick.get_or_insert(tick);
-                    self.last_feasible = Some(input.polygons.to_vec());
-                    self.last_insets = input.insets.to_vec();
-                    status = SolveStatus::MarginPhased;
-                    let plan = self.clamped(plan, input.states);
-                    return self.apply(plan, MpcOutcome::Solved, solves, status);
+                // Opening from where the truth may be; with noise, if the chain cannot open
+                // that fast, holding where the truth may be (never closer than d_min).
+                let noisy = self.cfg.position_noise > 0.0 || self.cfg.velocity_noise > 0.0;
+                let tries: &[Phasing] = if noisy {
+                    &[Phasing::Opening, Phasing::Holding]
+                } else {
+                    &[Phasing::Opening]
+                };
+                for &how in tries {
+                    self.phased = how;
+                    let (phased, _) = self.solve(input, input.polygons, &lin);
+                    self.phased = Phasing::Off;
+                    solves += 1;
+                    if let Some(plan) = phased {
+                        self.stats.margin_phased_ticks += 1;
+                        self.stats.first_margin_phased_tick.get_or_insert(tick);
+                        self.last_feasible = Some(input.polygons.to_vec());
+                        self.last_insets = input.insets.to_vec();
+                        status = SolveStatus::MarginPhased;
+                        let plan = self.clamped(plan, input.states);
+                        return self.apply(plan, MpcOutcome::Solved, solves, status);
+                    }
                 }
             }
             self.stats.infeasible_ticks += 1;
@@ -749,10 +772,14 @@ impl Mpc {
         }
         self.stats.fallback_ticks += 1;
         if let Some(last) = self.last_feasible.take() {
-            self.phased = tight;
+            self.phased = if tight {
+                Phasing::Opening
+            } else {
+                Phasing::Off
+            };
             self.solve_insets = self.last_insets.clone();
             let (second, _) = self.solve(input, &last, &lin);
-            self.phased = false;
+            self.phased = Phasing::Off;
             solves += 1;
             self.last_feasible = Some(last);
             if let Some(plan) = second {
@@ -988,17 +1015,57 @@ impl Mpc {
         }
     }
 
-    /// The distance a pair `d_now` apart must keep at predicted sample `j`: `d_min + d_margin`;
-    /// when the margin is phased in, `min(d_min + d_margin, d_now + j rate)` (never closer
-    /// than now, opening by [`Mpc::phase_rate`] per sample until the whole margin is back).
+    /// The distance a pair `d_now` apart must keep at predicted sample `j`: `d_min + d_margin`
+    /// (never more). When the margin is phased in ([`Phasing`]), opening: `max(d_now, hold(j))
+    /// + j rate` (by [`Mpc::phase_rate`] per sample until the whole margin is back, from where
+    /// it is now or from where the truth may be), and, where the chain cannot open that fast,
+    /// holding: `hold(j)`, the nearest the estimated pair may come at sample `j` while the
+    /// truth keeps `d_min`.
+    ///
+    /// A prediction from an estimate off by `e` in position and `w` in velocity puts the truth
+    /// `F_pp(j) e + F_pv(j) w` off at sample `j` (the free response of (2.11); `F_pp = (1 + 2t)
+    /// e^{-2t}`, `F_pv = t e^{-2t}` with the thesis's gains, 0.736 and 0.184 at `t = ts`): the
+    /// truth makes up `1 - F_pp` of the estimate's error by itself. With the pair's errors at
+    /// 3 sigma, `E = 3 sqrt(2) s_p` and `W = 3 sqrt(2) s_v`, a pair truly no closer than `d_min`
+    /// keeps `d_min` at sample `j` when its estimate keeps `hold(j) = d_min + F_pp(j) min(E,
+    /// d_now - d_min) + F_pv(j) W`; for a pair estimated closer than `d_min`, `d_now + (1 -
+    /// F_pp(j)) min(d_min - d_now, E) + F_pv(j) W` (the deficit beyond `E` is not the
+    /// estimate's: the truth is then asked not to close). Opening from `d_now` alone, a pair
+    /// truly at `d_min` closed by up to `(1 - F_pp) E - rate` (2.8 cm at 4 cm of noise; the
+    /// thesis-unknown-occluding-tethered mission starts two drones at `d_min`). Without noise
+    /// `hold(j)` is `min(d_now, d_min)` and the pair opens from `d_now`, as before.
     fn d_min_at(&self, j: usize, d_now: f64) -> f64 {
         let full = self.d_min_robust();
-        if self.phased {
-            full.min(d_now + j as f64 * self.phase_rate())
-        } else {
-            full
+        if self.phased == Phasing::Off {
+            return full;
+        }
+        let cfg = &self.cfg;
+        let (pp, pv) = self.free_response.get(j).copied().unwrap_or((0.0, 0.0));
+        let e = SQRT_2 * cfg.position_noise.max(0.0);
+        let w = SQRT_2 * cfg.velocity_noise.max(0.0);
+        let hold = pv * w
+            + if d_now >= cfg.d_min {
+                cfg.d_min + pp * e.min(d_now - cfg.d_min)
+            } else {
+                d_now + (1.0 - pp) * e.min(cfg.d_min - d_now)
+            };
+        match self.phased {
+            Phasing::Holding => full.min(hold),
+            _ => full.min(d_now.max(hold) + j as f64 * self.phase_rate()),
         }
     }
+}
+
+/// How the `d_min` rows of a solve keep the robust margin ([`Mpc::d_min_at`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Phasing {
+    /// The whole margin at every sample.
+    Off,
+    /// A pair inside the margin opens by the phase rate per sample.
+    Opening,
+    /// A pair inside the margin keeps what the truth needs to stay `d_min` apart (with noise,
+    /// when opening is infeasible).
+    Holding,
 }
 
 /// Margin, m, of the tether-length cones of the applied interval (see the cone sampling).

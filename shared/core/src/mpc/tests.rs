@@ -565,7 +565,15 @@ fn robust_margins_follow_the_plant() {
     s.plant.state_noise_std = 0.02;
     s.plant.velocity_noise_std = 0.01;
     let m = robust_margins(&s);
-    assert!((m.v - 0.03).abs() < 1e-12);
+    // The velocity: the largest the free response of (2.11) to both errors gets over time,
+    // above the position error's 0.736 x 0.06 (at t = ts) and below it plus 0.03.
+    let model = DroneModel::from_params(&s.params);
+    assert_eq!(m.v, model.velocity_error_bound(0.06, 0.03));
+    assert!(
+        m.v > 0.06 * 2.0 / std::f64::consts::E && m.v < 0.06 * 0.736 + 0.03,
+        "{}",
+        m.v
+    );
     assert!((m.a - 4.0 * (0.06 + 0.03)).abs() < 1e-12);
     assert!((m.d - 0.06 * SQRT_2).abs() < 1e-12);
     // The tethered plant adds one tether's pull.
@@ -964,7 +972,7 @@ fn a_chain_at_d_min_phases_its_margin_in_instead_of_freezing() {
     let polys: Vec<ConvexPolygon> = (0..5).map(|_| square(Vec2::new(5.0, 0.0), 20.0)).collect();
     // The whole margin at once: infeasible (checked on a copy that is never phased).
     let mut strict = Mpc::new(c.clone());
-    strict.phased = false;
+    strict.phased = Phasing::Off;
     let lin = strict.linearisation_points(&states);
     let input = MpcInput {
         states: &states,
@@ -1000,6 +1008,53 @@ fn a_chain_at_d_min_phases_its_margin_in_instead_of_freezing() {
         last_gap >= c.d_min + c.d_margin - 1e-3,
         "margin not back: {last_gap}"
     );
+}
+
+/// Five drones truly in a line at `d_min`, at rest, with a noisy estimate that puts the leader
+/// 0.1 m nearer drone 2 (4 cm of position noise: `E = 3 sqrt(2) 0.04 = 0.17 m`). The truth
+/// moves `1 - F_pp(ts) = 0.264` of the estimate's error towards the prediction by itself: asked
+/// only to open from the estimate by the phase rate (2.1 cm), the leader's pair truly closed
+/// to about 1.494 m. Now the phased margin asks the estimate for what the truth needs, and the
+/// truth keeps `d_min` at the next tick on every pair.
+#[test]
+fn a_pair_estimated_inside_d_min_keeps_d_min_in_truth() {
+    let mut c = cfg(5);
+    c.ground_station = Vec2::zeros();
+    c.position_noise = 3.0 * 0.04;
+    c.d_margin = SQRT_2 * c.position_noise;
+    let mut mpc = Mpc::new(c.clone());
+    let truth: Vec<DroneState> = (0..5)
+        .map(|i| DroneState::at_rest(Vec2::new(1.5 * (5 - i) as f64, 0.0)))
+        .collect();
+    let mut estimate = truth.clone();
+    estimate[0].p.x -= 0.1;
+    let goals: Vec<Vec2> = truth.iter().map(|s| s.p + Vec2::new(3.0, 0.0)).collect();
+    let polys: Vec<ConvexPolygon> = (0..5).map(|_| square(Vec2::new(5.0, 0.0), 20.0)).collect();
+    let out = mpc.step(&MpcInput {
+        states: &estimate,
+        goals: &goals,
+        polygons: &polys,
+        insets: &[],
+    });
+    assert_eq!(out.outcome, MpcOutcome::Solved, "{}", out.status);
+    assert_eq!(out.status, SolveStatus::MarginPhased);
+    // The estimated pair opens by at least (1 - F_pp(ts)) of its deficit at the first sample.
+    let f_pp = 2.0 * (-1.0_f64).exp();
+    let opened = (out.plan.position(1, 0) - out.plan.position(1, 1)).norm() - 1.4;
+    assert!(opened >= (1.0 - f_pp) * 0.1 - 1e-6, "opened {opened}");
+    let (f, g) = (mpc.tick_f, mpc.tick_g);
+    let next: Vec<Vec2> = truth
+        .iter()
+        .zip(&out.references)
+        .map(|(s, r)| {
+            DroneState::from_vector(&(f * s.to_vector() + g * nalgebra::Vector2::new(r.x, r.y))).p
+        })
+        .collect();
+    for i in 0..5 {
+        let other = next.get(i + 1).copied().unwrap_or(Vec2::zeros());
+        let d = (next[i] - other).norm();
+        assert!(d >= c.d_min - 1e-6, "pair {i}: {d} m apart in truth");
+    }
 }
 
 /// A reduced pair: its polygon keeps only 0.05 m of the clearance from a reading beside
