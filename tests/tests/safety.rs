@@ -281,9 +281,10 @@ fn a_taut_noisy_chain_of_sixteen_keeps_its_tethers_and_its_plan() {
 }
 
 /// A taut chain of eight on the tethered plant (a fresh seed, `stem sweep --seed 25502`):
-/// before the estimate's error was in the velocity margin, the FHOCP was infeasible on 448 of
-/// 1915 ticks, and a tail stretched a true tether to 8.0065 m at tick 483 (the winch's hard
-/// stop caught it at 7.99 m/s^2). Kept to 500 ticks.
+/// before the estimate's error was in the margins, the FHOCP was infeasible on 448 of 1915
+/// ticks, and a tail stretched a true tether to 8.0065 m at tick 483 (the winch's hard stop
+/// caught it at 7.99 m/s^2). Kept to 500 ticks, as a check of that class: the world now flies
+/// another trajectory, and the class is a known limit (docs/safety.md).
 #[test]
 fn a_taut_noisy_chain_of_eight_keeps_its_tethers() {
     let s = fly("sweep-s25502-d8-0004-tethered");
