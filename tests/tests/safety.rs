@@ -287,8 +287,25 @@ fn a_taut_noisy_chain_of_sixteen_keeps_its_tethers_and_its_plan() {
 /// another trajectory, and the class is a known limit (docs/safety.md).
 #[test]
 fn a_taut_noisy_chain_of_eight_keeps_its_tethers() {
-    let s = fly("sweep-s25502-d8-0004-tethered");
+    let (s, dir) = fly_in("sweep-s25502-d8-0004-tethered");
+    // Every physics substep of a long taut chain: about a gigabyte, not kept.
+    let _ = std::fs::remove_file(dir.join("trajectory.csv"));
     assert_invariants(&s, "s25502-d8-0004-tethered");
+    let l = num(&s, &["safety", "max_tether_length"]);
+    assert!(l <= 8.0, "max tether {l}");
+}
+
+/// Sixteen drones pulled taut on the tethered plant (`stem sweep --seed 14192`): the estimate
+/// put a tether 3 cm beyond `tether_max` at tick 873, the FHOCP that asked for it at
+/// `tether_max` 0.1 s into the tick was infeasible, the tail's filter sent references up to
+/// 0.5 m from the drones, and a true tether overran by 4.5 mm. Now such a tether shortens at
+/// the pace the truth needs (it is shorter than estimated). Kept to 880 ticks.
+#[test]
+fn a_tether_estimated_beyond_tether_max_is_not_shed_at_once() {
+    let (s, dir) = fly_in("sweep-s14192-d16-0009-tethered");
+    // Every physics substep of a long taut chain: about a gigabyte, not kept.
+    let _ = std::fs::remove_file(dir.join("trajectory.csv"));
+    assert_invariants(&s, "s14192-d16-0009-tethered");
     let l = num(&s, &["safety", "max_tether_length"]);
     assert!(l <= 8.0, "max tether {l}");
 }

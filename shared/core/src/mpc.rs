@@ -424,6 +424,9 @@ pub struct Mpc {
     /// velocity error after `j` samples (the `(0, 0)` and `(0, 2)` entries of `F^j`), for
     /// [`Mpc::d_min_at`].
     free_response: Vec<(f64, f64)>,
+    /// `F_pp` at each physics substep of the applied interval (the `(0, 0)` entry of each
+    /// substep's transition), for [`Mpc::applied_tether_limit_at`].
+    free_sub: Vec<f64>,
     /// s, the braking coefficient: a drone heading out of an edge at `v` per axis (up to
     /// `v_max`) overshoots by at most `brake |v|` under the hardest reference each tick.
     brake: f64,
@@ -589,7 +592,7 @@ impl Mpc {
     pub fn new(cfg: MpcConfig) -> Self {
         let d = cfg.model.discretize(cfg.ts);
         let h = cfg.ts / cfg.substeps as f64;
-        let sub = (0..=cfg.substeps)
+        let sub: Vec<(Matrix4<f64>, Matrix4x2<f64>)> = (0..=cfg.substeps)
             .map(|s| {
                 let ds = cfg.model.discretize(h * s as f64);
                 (ds.f, ds.g)
@@ -599,6 +602,7 @@ impl Mpc {
             .take(cfg.horizon + 1)
             .map(|fj| (fj[(0, 0)], fj[(0, 2)]))
             .collect();
+        let free_sub = sub.iter().map(|(fs, _)| fs[(0, 0)]).collect();
         let mut mpc = Self {
             cfg,
             tick_f: d.f,
@@ -613,6 +617,7 @@ impl Mpc {
             ws: Workspace::default(),
             steps: 0,
             free_response,
+            free_sub,
             brake: 0.0,
             streak: 0,
             phased: Phasing::Off,
@@ -960,15 +965,21 @@ impl Mpc {
 
     /// The longest a tether `now` long may be at predicted sample `j`: `tether_max -
     /// tether_margin`; when it is longer now, never longer than now (nor than `tether_max`),
-    /// shortening by [`Mpc::phase_rate`] per sample until the margin is back.
+    /// shortening by [`Mpc::phase_rate`] per sample until the margin is back. One the noisy
+    /// estimate puts beyond `tether_max` itself shortens by the larger of the rate and what
+    /// the truth needs ([`Mpc::truth_tether_limit`]), not by the whole excess at once.
     fn tether_limit_at(&self, j: usize, now: f64) -> f64 {
         let cfg = &self.cfg;
         let robust = cfg.tether_max - cfg.tether_margin.max(0.0);
         if now <= robust {
-            robust
-        } else {
-            robust.max(now.min(cfg.tether_max) - j as f64 * self.phase_rate())
+            return robust;
         }
+        let shortening = now.min(cfg.tether_max) - j as f64 * self.phase_rate();
+        let pp = self.free_response.get(j).map_or(0.0, |r| r.0);
+        let truth = self
+            .truth_tether_limit(pp, now)
+            .min(now - j as f64 * self.phase_rate());
+        robust.max(shortening).max(truth)
     }
 
     /// The longest a tether `now` long may be over the applied interval: `tether_max -
@@ -982,6 +993,34 @@ impl Mpc {
         let cfg = &self.cfg;
         let robust = cfg.tether_max - cfg.tether_margin.max(0.0);
         robust.max((now + TETHER_CURVATURE_MARGIN).min(cfg.tether_max))
+    }
+
+    /// [`Mpc::applied_tether_limit`] at substep `s` of the applied interval: a tether the
+    /// noisy estimate puts beyond `tether_max` itself is asked for no more than what the truth
+    /// needs there ([`Mpc::truth_tether_limit`], plus the cones' curvature margin), instead of
+    /// `tether_max` at once: a tail that asked the estimate to shed a 3 cm excess in 0.1 s
+    /// sent a drone's reference 0.56 m away, and the taut chain's swing overran a true tether
+    /// by 4.5 mm (sweep-s14192-d16-0009-tethered, tick 873).
+    pub(super) fn applied_tether_limit_at(&self, now: f64, s: usize) -> f64 {
+        let base = self.applied_tether_limit(now);
+        let pp = self.free_sub.get(s).copied().unwrap_or(0.0);
+        base.max(self.truth_tether_limit(pp, now) + TETHER_CURVATURE_MARGIN)
+    }
+
+    /// With noise, the longest the estimate of a tether `now` long may predict it where the
+    /// position's free response keeps `pp` of an error (`F_pp`): `now - (1 - pp) min(now -
+    /// tether_max, E)` (`E = 3 sqrt(2) s_p`). A tether truly no longer than `tether_max` that
+    /// the estimate puts at `now > tether_max` is `now - tether_max` shorter than estimated,
+    /// and the truth makes up `1 - pp` of that by itself (as for `d_min`, [`Mpc::d_min_at`]);
+    /// an excess beyond `E` is not the estimate's, and the truth is then asked not to grow.
+    /// `-inf` without noise or for a tether estimated within `tether_max`.
+    fn truth_tether_limit(&self, pp: f64, now: f64) -> f64 {
+        let cfg = &self.cfg;
+        let e = SQRT_2 * cfg.position_noise.max(0.0);
+        if e <= 0.0 || now <= cfg.tether_max {
+            return f64::NEG_INFINITY;
+        }
+        now - (1.0 - pp) * (now - cfg.tether_max).min(e)
     }
 
     /// The inset of half-plane `h` of drone `i`'s polygons: the largest inset among its
@@ -1020,7 +1059,10 @@ impl Mpc {
     /// + j rate` (by [`Mpc::phase_rate`] per sample until the whole margin is back, from where
     /// it is now or from where the truth may be), and, where the chain cannot open that fast,
     /// holding: `hold(j)`, the nearest the estimated pair may come at sample `j` while the
-    /// truth keeps `d_min`.
+    /// truth keeps `d_min` (every pair: one outside the margin too, which the truth keeps
+    /// `d_min` for however it is estimated; keeping the whole margin there made the holding
+    /// program infeasible where it served, 115 instead of 67 infeasible ticks of 401 in
+    /// sweep-s22059-d16-0003-tethered).
     ///
     /// A prediction from an estimate off by `e` in position and `w` in velocity puts the truth
     /// `F_pp(j) e + F_pv(j) w` off at sample `j` (the free response of (2.11); `F_pp = (1 + 2t)

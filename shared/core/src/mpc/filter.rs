@@ -189,10 +189,10 @@ impl Mpc {
     /// every physics substep (the exact model).
     pub(super) fn tethers_within(&self, u: &[Vec2], states: &[DroneState]) -> bool {
         let nd = states.len();
-        let limits = self.applied_tether_limits(states);
-        self.sub.iter().all(|(fs, gs)| {
+        let nows = self.tether_lengths(states);
+        self.sub.iter().enumerate().all(|(s, (fs, gs))| {
             (0..nd).all(|i| {
-                let limit = limits[i];
+                let limit = self.applied_tether_limit_at(nows[i], s) - self.cfg.margin;
                 let a = self.after(fs, gs, states, u, i);
                 let other = if i + 1 < nd {
                     let b = self.after(fs, gs, states, u, i + 1);
@@ -213,11 +213,19 @@ impl Mpc {
     /// a true tether 5 mm beyond it (sweep-s22059-d16-0003-tethered, tick 1069, the cable's
     /// winch limit caught it).
     pub(super) fn applied_tether_limits(&self, states: &[DroneState]) -> Vec<f64> {
-        let nd = states.len();
-        (0..nd)
+        let last = self.sub.len().saturating_sub(1);
+        self.tether_lengths(states)
+            .into_iter()
+            .map(|now| self.applied_tether_limit_at(now, last) - self.cfg.margin)
+            .collect()
+    }
+
+    /// The length of every tether now (drone `i` to drone `i + 1`, drone Nd to the GS).
+    pub(super) fn tether_lengths(&self, states: &[DroneState]) -> Vec<f64> {
+        (0..states.len())
             .map(|i| {
                 let other = states.get(i + 1).map_or(self.cfg.ground_station, |s| s.p);
-                self.applied_tether_limit((states[i].p - other).norm()) - self.cfg.margin
+                (states[i].p - other).norm()
             })
             .collect()
     }
@@ -288,8 +296,8 @@ impl Mpc {
         for i in 0..nd {
             let other = (i + 1 < nd).then_some(i + 1);
             let pb = other.map_or(cfg.ground_station, |o| x0[o].p);
-            let limit = self.applied_tether_limit((x0[i].p - pb).norm());
-            if (x0[i].p - pb).norm() + reach < limit {
+            let now = (x0[i].p - pb).norm();
+            if now + reach < self.applied_tether_limit(now) {
                 continue;
             }
             let xa = x0[i].to_vector();
@@ -304,6 +312,7 @@ impl Mpc {
                     Some(xb) => Vec2::new((fs.row(0) * xb)[0], (fs.row(1) * xb)[0]),
                     None => cfg.ground_station,
                 };
+                let limit = self.applied_tether_limit_at(now, s_idx);
                 let t = (limit - TETHER_CURVATURE_MARGIN - cfg.margin) / gain;
                 out.push((i, other, t, (fa - fb) / gain, gain));
             }

@@ -1295,6 +1295,41 @@ fn a_tether_estimated_beyond_its_robust_limit_is_held_where_it_is_not_given_up()
 }
 
 #[test]
+fn a_tether_estimated_beyond_tether_max_is_shortened_at_the_truths_pace() {
+    // The estimate puts tether 1 at 8.03 m, 3 cm beyond tether_max, with 2 cm of position
+    // noise (E = 3 sqrt(2) 0.02 = 8.5 cm): the truth, at 8.0 m, is 3 cm shorter. Asked to
+    // shed the whole excess 0.1 s into the tick, the FHOCP was infeasible and the chain held
+    // or lunged; the truth moves 1 - F_pp of the estimate's error towards the prediction by
+    // itself, so the estimate need only shorten at that pace, and the true tether stays within
+    // tether_max over the tick.
+    let (mut mpc, s) = noisy_taut_pair(8.03, 0.0);
+    mpc.cfg.position_noise = 0.06;
+    let goals = [Vec2::new(10.0, 0.0), s[1].p];
+    let polys = [square(Vec2::zeros(), 20.0), square(Vec2::zeros(), 20.0)];
+    let out = mpc.step(&MpcInput {
+        states: &s,
+        goals: &goals,
+        polygons: &polys,
+        insets: &[],
+    });
+    assert_eq!(out.outcome, MpcOutcome::Solved, "{:?}", out.status);
+    let u = &out.references;
+    let truth: Vec<DroneState> = s
+        .iter()
+        .map(|d| DroneState {
+            p: d.p * (8.0 / 8.03),
+            v: d.v,
+        })
+        .collect();
+    for (fs, gs) in &mpc.sub {
+        let at = |i: usize| fs * truth[i].to_vector() + gs * nalgebra::Vector2::new(u[i].x, u[i].y);
+        let (a, b) = (at(0), at(1));
+        let len = (a[0] - b[0]).hypot(a[1] - b[1]);
+        assert!(len <= 8.0 + 1e-6, "true tether {len}");
+    }
+}
+
+#[test]
 fn the_tails_tether_check_keeps_the_robust_limit() {
     // At 7.85 m, inside tether_max - tether_margin = 7.9 m: references that end the tick at
     // 7.95 m keep tether_max but not the robust limit, and the tail's check must say so (it
