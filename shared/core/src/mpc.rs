@@ -1055,9 +1055,10 @@ impl Mpc {
     }
 
     /// The distance a pair `d_now` apart must keep at predicted sample `j`: `d_min + d_margin`
-    /// (never more). When the margin is phased in ([`Phasing`]), opening: `max(d_now, hold(j))
-    /// + j rate` (by [`Mpc::phase_rate`] per sample until the whole margin is back, from where
-    /// it is now or from where the truth may be), and, where the chain cannot open that fast,
+    /// (never more). When the margin is phased in ([`Phasing`]), opening: `max(d_now,
+    /// hold(j)) + j rate` (by [`Mpc::phase_rate`] per sample until the whole margin is back,
+    /// from where it is now or from where the truth may be), and, where the chain cannot open
+    /// that fast,
     /// holding: `hold(j)`, the nearest the estimated pair may come at sample `j` while the
     /// truth keeps `d_min` (every pair: one outside the margin too, which the truth keeps
     /// `d_min` for however it is estimated; keeping the whole margin there made the holding
