@@ -280,6 +280,16 @@ fn a_taut_noisy_chain_of_sixteen_keeps_its_tethers_and_its_plan() {
     );
 }
 
+/// Flies a long taut chain's fixture: every invariant, every tether within `tether_max`. Its
+/// `trajectory.csv` (every physics substep, about a gigabyte) is not kept.
+fn fly_taut(name: &str) {
+    let (s, dir) = fly_in(name);
+    let _ = std::fs::remove_file(dir.join("trajectory.csv"));
+    assert_invariants(&s, name);
+    let l = num(&s, &["safety", "max_tether_length"]);
+    assert!(l <= 8.0, "{name}: max tether {l}");
+}
+
 /// A taut chain of eight on the tethered plant (a fresh seed, `stem sweep --seed 25502`):
 /// before the estimate's error was in the margins, the FHOCP was infeasible on 448 of 1915
 /// ticks, and a tail stretched a true tether to 8.0065 m at tick 483 (the winch's hard stop
@@ -287,12 +297,7 @@ fn a_taut_noisy_chain_of_sixteen_keeps_its_tethers_and_its_plan() {
 /// another trajectory, and the class is a known limit (docs/safety.md).
 #[test]
 fn a_taut_noisy_chain_of_eight_keeps_its_tethers() {
-    let (s, dir) = fly_in("sweep-s25502-d8-0004-tethered");
-    // Every physics substep of a long taut chain: about a gigabyte, not kept.
-    let _ = std::fs::remove_file(dir.join("trajectory.csv"));
-    assert_invariants(&s, "s25502-d8-0004-tethered");
-    let l = num(&s, &["safety", "max_tether_length"]);
-    assert!(l <= 8.0, "max tether {l}");
+    fly_taut("sweep-s25502-d8-0004-tethered");
 }
 
 /// Sixteen drones pulled taut on the tethered plant (`stem sweep --seed 14192`): the estimate
@@ -302,12 +307,7 @@ fn a_taut_noisy_chain_of_eight_keeps_its_tethers() {
 /// the pace the truth needs (it is shorter than estimated). Kept to 880 ticks.
 #[test]
 fn a_tether_estimated_beyond_tether_max_is_not_shed_at_once() {
-    let (s, dir) = fly_in("sweep-s14192-d16-0009-tethered");
-    // Every physics substep of a long taut chain: about a gigabyte, not kept.
-    let _ = std::fs::remove_file(dir.join("trajectory.csv"));
-    assert_invariants(&s, "s14192-d16-0009-tethered");
-    let l = num(&s, &["safety", "max_tether_length"]);
-    assert!(l <= 8.0, "max tether {l}");
+    fly_taut("sweep-s14192-d16-0009-tethered");
 }
 
 /// Twice and three times the sweeps' noise: the margins follow the estimate's error through

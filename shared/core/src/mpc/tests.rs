@@ -1268,24 +1268,10 @@ fn a_tether_estimated_beyond_its_robust_limit_is_held_where_it_is_not_given_up()
     // margin of it over the tick, shortening over the horizon): asked for 8 mm less than now
     // 0.1 s into the tick, it was infeasible and the chain fell back on its tail.
     let (mut mpc, s) = noisy_taut_pair(7.95, 0.02);
-    let goals = [Vec2::new(10.0, 0.0), s[1].p];
-    let polys = [square(Vec2::zeros(), 20.0), square(Vec2::zeros(), 20.0)];
-    let out = mpc.step(&MpcInput {
-        states: &s,
-        goals: &goals,
-        polygons: &polys,
-        insets: &[],
-    });
-    assert_eq!(out.outcome, MpcOutcome::Solved, "{:?}", out.status);
-    let u = &out.references;
-    let mut longest: f64 = 0.0;
-    let mut end = 0.0;
-    for (fs, gs) in &mpc.sub {
-        let at = |i: usize| fs * s[i].to_vector() + gs * nalgebra::Vector2::new(u[i].x, u[i].y);
-        let (a, b) = (at(0), at(1));
-        end = (a[0] - b[0]).hypot(a[1] - b[1]);
-        longest = longest.max(end);
-    }
+    let out = pulled_apart(&mut mpc, &s);
+    let lengths = tether_over_tick(&mpc, &s, &out.references);
+    let longest = lengths.iter().copied().fold(0.0, f64::max);
+    let end = lengths.last().copied().unwrap_or(0.0);
     assert!(longest <= 7.95 + TETHER_CURVATURE_MARGIN, "{longest}");
     assert!(end <= 7.95 + 1e-6, "{end}");
     // Over the horizon the tether shortens towards its robust limit.
@@ -1304,16 +1290,7 @@ fn a_tether_estimated_beyond_tether_max_is_shortened_at_the_truths_pace() {
     // tether_max over the tick.
     let (mut mpc, s) = noisy_taut_pair(8.03, 0.0);
     mpc.cfg.position_noise = 0.06;
-    let goals = [Vec2::new(10.0, 0.0), s[1].p];
-    let polys = [square(Vec2::zeros(), 20.0), square(Vec2::zeros(), 20.0)];
-    let out = mpc.step(&MpcInput {
-        states: &s,
-        goals: &goals,
-        polygons: &polys,
-        insets: &[],
-    });
-    assert_eq!(out.outcome, MpcOutcome::Solved, "{:?}", out.status);
-    let u = &out.references;
+    let out = pulled_apart(&mut mpc, &s);
     let truth: Vec<DroneState> = s
         .iter()
         .map(|d| DroneState {
@@ -1321,12 +1298,37 @@ fn a_tether_estimated_beyond_tether_max_is_shortened_at_the_truths_pace() {
             v: d.v,
         })
         .collect();
-    for (fs, gs) in &mpc.sub {
-        let at = |i: usize| fs * truth[i].to_vector() + gs * nalgebra::Vector2::new(u[i].x, u[i].y);
-        let (a, b) = (at(0), at(1));
-        let len = (a[0] - b[0]).hypot(a[1] - b[1]);
+    for len in tether_over_tick(&mpc, &truth, &out.references) {
         assert!(len <= 8.0 + 1e-6, "true tether {len}");
     }
+}
+
+/// One solved step of a taut pair whose leader's goal pulls it further out (drone 2 holds).
+fn pulled_apart(mpc: &mut Mpc, s: &[DroneState]) -> MpcOutput {
+    let goals = [Vec2::new(10.0, 0.0), s[1].p];
+    let polys = [square(Vec2::zeros(), 20.0), square(Vec2::zeros(), 20.0)];
+    let out = mpc.step(&MpcInput {
+        states: s,
+        goals: &goals,
+        polygons: &polys,
+        insets: &[],
+    });
+    assert_eq!(out.outcome, MpcOutcome::Solved, "{:?}", out.status);
+    out
+}
+
+/// The length of tether 1 at every physics substep of the tick from `from` under `u` (the
+/// exact model).
+fn tether_over_tick(mpc: &Mpc, from: &[DroneState], u: &[Vec2]) -> Vec<f64> {
+    mpc.sub
+        .iter()
+        .map(|(fs, gs)| {
+            let at =
+                |i: usize| fs * from[i].to_vector() + gs * nalgebra::Vector2::new(u[i].x, u[i].y);
+            let (a, b) = (at(0), at(1));
+            (a[0] - b[0]).hypot(a[1] - b[1])
+        })
+        .collect()
 }
 
 #[test]
