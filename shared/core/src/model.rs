@@ -352,6 +352,7 @@ mod tests {
         // An underdamped loop overshoots more than the critically damped one.
         assert!(DroneModel::new(4.0, 1.0).velocity_error_bound(1.0, 0.0) > peak);
     }
+
     #[test]
     fn stacked_is_block_diagonal() {
         let d = DroneModel::new(1.0, 4.0).discretize(0.5);
