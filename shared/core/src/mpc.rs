@@ -424,9 +424,6 @@ pub struct Mpc {
     /// velocity error after `j` samples (the `(0, 0)` and `(0, 2)` entries of `F^j`), for
     /// [`Mpc::d_min_at`].
     free_response: Vec<(f64, f64)>,
-    /// `F_pp` at each physics substep of the applied interval (the `(0, 0)` entry of each
-    /// substep's transition), for [`Mpc::applied_tether_limit_at`].
-    free_sub: Vec<f64>,
     /// s, the braking coefficient: a drone heading out of an edge at `v` per axis (up to
     /// `v_max`) overshoots by at most `brake |v|` under the hardest reference each tick.
     brake: f64,
@@ -592,7 +589,7 @@ impl Mpc {
     pub fn new(cfg: MpcConfig) -> Self {
         let d = cfg.model.discretize(cfg.ts);
         let h = cfg.ts / cfg.substeps as f64;
-        let sub: Vec<(Matrix4<f64>, Matrix4x2<f64>)> = (0..=cfg.substeps)
+        let sub = (0..=cfg.substeps)
             .map(|s| {
                 let ds = cfg.model.discretize(h * s as f64);
                 (ds.f, ds.g)
@@ -602,7 +599,6 @@ impl Mpc {
             .take(cfg.horizon + 1)
             .map(|fj| (fj[(0, 0)], fj[(0, 2)]))
             .collect();
-        let free_sub = sub.iter().map(|(fs, _)| fs[(0, 0)]).collect();
         let mut mpc = Self {
             cfg,
             tick_f: d.f,
@@ -617,7 +613,6 @@ impl Mpc {
             ws: Workspace::default(),
             steps: 0,
             free_response,
-            free_sub,
             brake: 0.0,
             streak: 0,
             phased: Phasing::Off,
@@ -1003,7 +998,8 @@ impl Mpc {
     /// by 4.5 mm (sweep-s14192-d16-0009-tethered, tick 873).
     pub(super) fn applied_tether_limit_at(&self, now: f64, s: usize) -> f64 {
         let base = self.applied_tether_limit(now);
-        let pp = self.free_sub.get(s).copied().unwrap_or(0.0);
+        // F_pp at substep s: the (0, 0) entry of its transition.
+        let pp = self.sub.get(s).map_or(0.0, |(fs, _)| fs[(0, 0)]);
         base.max(self.truth_tether_limit(pp, now) + TETHER_CURVATURE_MARGIN)
     }
 
