@@ -394,6 +394,13 @@ pub struct SafetySummary {
     /// m, the same minimum over the tick instants only (where the MPC imposes `d_min`: 3.32h
     /// for consecutive drones, ours for the others).
     pub min_inter_drone_distance_ticks: Option<f64>,
+    /// The pair of drones closest to its floor at a tick instant (distance minus floor at
+    /// its least; `None` for a single drone, or a summary that predates the figure): the
+    /// floor is `d_min`, except for a pair that starts the run closer than `d_min`
+    /// (accepted: the MPC opens it), whose floor is its starting distance until a tick finds
+    /// it at `d_min` or more. Below its floor is a violation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub d_min_tightest: Option<DminTightest>,
     /// m, longest tether (GS tether included) over all instants.
     pub max_tether_length: f64,
     /// m, shortest tether (GS tether included) over all instants.
@@ -413,6 +420,19 @@ pub struct SafetySummary {
     /// The free-space invariant, checked every tick ([`PolygonAudit`]).
     #[serde(default)]
     pub polygon_violations: PolygonViolations,
+}
+
+/// The pair closest to its `d_min` floor at a tick ([`SafetySummary::d_min_tightest`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DminTightest {
+    /// Drones of the pair, numbered from 1 (leader first).
+    pub pair: [usize; 2],
+    /// Tick instant: 0 is the start of the run, `k` the end of tick `k`.
+    pub tick: u64,
+    /// m, the pair's distance there.
+    pub distance: f64,
+    /// m, its floor there: `d_min`, or the starting distance of a pair not yet opened to it.
+    pub floor: f64,
 }
 
 impl SafetySummary {
@@ -451,9 +471,22 @@ impl SafetySummary {
                 self.tether_overlength, self.max_tether_length, p.tether_max
             ));
         }
-        if let Some(d) = self.min_inter_drone_distance_ticks
+        if let Some(s) = &self.d_min_tightest {
+            if s.distance < s.floor - 1e-6 {
+                let floor = if s.floor < p.d_min {
+                    format!("the {:.4} m it started at (d_min = {} m)", s.floor, p.d_min)
+                } else {
+                    format!("d_min = {} m", p.d_min)
+                };
+                out.push(format!(
+                    "inter-drone distance {:.4} m at a tick (drones {} and {}, tick {}), below {floor}",
+                    s.distance, s.pair[0], s.pair[1], s.tick
+                ));
+            }
+        } else if let Some(d) = self.min_inter_drone_distance_ticks
             && d < p.d_min - 1e-6
         {
+            // A summary written before the floors were kept.
             out.push(format!(
                 "inter-drone distance {d:.4} m at a tick, below d_min = {} m",
                 p.d_min
@@ -608,6 +641,12 @@ pub struct Audit {
     min_tether_clearance: f64,
     min_inter_drone: f64,
     min_inter_drone_ticks: f64,
+    d_min: f64,
+    /// Per pair `(i, k)`, `i < k`, in row order: its floor at the tick instants (`d_min`, or
+    /// its starting distance until it opens to `d_min`); empty before the first tick instant.
+    pair_floors: Vec<f64>,
+    tick_instants: u64,
+    d_min_tightest: Option<DminTightest>,
     max_tether: f64,
     min_tether: f64,
     max_v: [f64; 2],
@@ -632,6 +671,10 @@ impl Audit {
             min_tether_clearance: f64::INFINITY,
             min_inter_drone: f64::INFINITY,
             min_inter_drone_ticks: f64::INFINITY,
+            d_min: params.d_min,
+            pair_floors: Vec::new(),
+            tick_instants: 0,
+            d_min_tightest: None,
             max_tether: f64::NEG_INFINITY,
             min_tether: f64::INFINITY,
             max_v: [0.0; 2],
@@ -733,9 +776,39 @@ impl Audit {
     }
 
     /// Records a tick instant (the start of the run and the end of every tick): the
-    /// inter-drone distances of every pair, where the MPC imposes `d_min`.
+    /// inter-drone distances of every pair, where the MPC imposes `d_min`, against each
+    /// pair's floor ([`SafetySummary::d_min_tightest`]). A scenario may start a pair inside
+    /// `d_min` (docs/scenarios.md): that start is no violation, a pair closing from it is.
     pub fn record_tick(&mut self, states: &[DroneState]) {
         self.min_inter_drone_ticks = self.min_inter_drone_ticks.min(nearest_pair(states));
+        let nd = states.len();
+        let first = self.pair_floors.is_empty();
+        let mut r = 0;
+        for i in 0..nd {
+            for k in i + 1..nd {
+                let d = (states[i].p - states[k].p).norm();
+                if first {
+                    self.pair_floors.push(d.min(self.d_min));
+                }
+                if let Some(floor) = self.pair_floors.get_mut(r) {
+                    let slack = d - *floor;
+                    let tightest = self.d_min_tightest.as_ref();
+                    if tightest.is_none_or(|s| slack < s.distance - s.floor) {
+                        self.d_min_tightest = Some(DminTightest {
+                            pair: [i + 1, k + 1],
+                            tick: self.tick_instants,
+                            distance: d,
+                            floor: *floor,
+                        });
+                    }
+                    if d >= self.d_min {
+                        *floor = self.d_min;
+                    }
+                }
+                r += 1;
+            }
+        }
+        self.tick_instants += 1;
     }
 
     /// Time of the first instant with a collision, if any.
@@ -758,6 +831,7 @@ impl Audit {
             min_tether_clearance: finite(self.min_tether_clearance),
             min_inter_drone_distance: finite(self.min_inter_drone),
             min_inter_drone_distance_ticks: finite(self.min_inter_drone_ticks),
+            d_min_tightest: self.d_min_tightest.clone(),
             max_tether_length: max_tether,
             min_tether_length: min_tether,
             max_abs_velocity: self.max_v[0].max(self.max_v[1]),
@@ -1111,7 +1185,14 @@ mod tests {
             v.iter().any(|l| l.contains("1 of two drones touching")),
             "{v:?}"
         );
-        assert!(v.iter().any(|l| l.contains("below d_min")), "{v:?}");
+        // Starting inside d_min is accepted (the MPC opens the pair); closing from there is not.
+        assert!(!v.iter().any(|l| l.contains("inter-drone distance")), "{v:?}");
+        a.record_tick(&[at(0.0, 0.45), at(3.0, 0.0), at(0.0, 0.0)]);
+        let v = a.summary().violations(&p);
+        assert!(
+            v.iter().any(|l| l.contains("(drones 1 and 3, tick 1), below the 0.4900 m it started at")),
+            "{v:?}"
+        );
         // 0.51 m apart: closer than d_min (a violation at a tick), but no contact.
         let mut a = Audit::new(gs, &p);
         a.record_state(0.0, &[at(0.0, 0.51), at(3.0, 0.0), at(0.0, 0.0)], &[]);
@@ -1120,6 +1201,34 @@ mod tests {
         let mut a = Audit::new(gs, &p);
         a.record_state(0.0, &[at(0.0, 2.0), at(3.0, 0.0), at(0.0, -2.6)], &[]);
         assert_eq!((a.summary().collisions, a.summary().drone_contacts), (1, 1));
+    }
+
+    /// A pair that starts inside `d_min` has its starting distance as floor until a tick
+    /// finds it at `d_min`; from then on `d_min` is its floor, as for every other pair.
+    #[test]
+    fn a_pair_started_inside_d_min_keeps_d_min_once_opened_to_it() {
+        let p = params();
+        let at = |x: f64, y: f64| DroneState::at_rest(Vec2::new(x, y));
+        let gs = Vec2::new(0.0, -10.0);
+        let pair = |d: f64| [at(0.0, 0.0), at(d, 0.0)];
+        let run = |ds: &[f64]| {
+            let mut a = Audit::new(gs, &p);
+            for &d in ds {
+                a.record_tick(&pair(d));
+            }
+            a.summary().violations(&p)
+        };
+        let dm = p.d_min;
+        assert!(run(&[dm - 0.5, dm - 0.3, dm, dm + 0.2]).is_empty());
+        // Closing from its start.
+        let v = run(&[dm - 0.5, dm - 0.6]);
+        assert!(v.iter().any(|l| l.contains("tick 1), below the")), "{v:?}");
+        // Opened to d_min, then back inside it (though not closer than it started).
+        let v = run(&[dm - 0.5, dm, dm - 0.1]);
+        assert!(v.iter().any(|l| l.contains(&format!("tick 2), below d_min = {dm} m"))), "{v:?}");
+        // A pair that starts at d_min or more keeps d_min at every tick.
+        let v = run(&[dm + 1.0, dm - 0.01]);
+        assert!(v.iter().any(|l| l.contains("below d_min")), "{v:?}");
     }
 
     #[test]
