@@ -518,9 +518,16 @@ pub trait Estimator: Send {
 /// The estimator a scenario's `[freespace] method` names, with the scenario's parameters.
 pub fn estimator(s: &crate::scenario::Scenario) -> Box<dyn Estimator> {
     use crate::scenario::FreeSpaceMethod;
-    match s.methods.freespace {
+    let inner: Box<dyn Estimator> = match s.methods.freespace {
         FreeSpaceMethod::Thesis => Box::new(FreeSpace::for_scenario(s)),
         FreeSpaceMethod::Corridor => Box::new(corridor::Corridor::for_scenario(s)),
+    };
+    // A LiDAR that drops beams so sparse that one dropped beam opens a gap wider than a
+    // drone: the dropped beams read the hits of the last scans (memory.rs).
+    if memory::remembers(s) {
+        Box::new(memory::Remembering::new(inner))
+    } else {
+        inner
     }
 }
 
@@ -1274,6 +1281,7 @@ mod area;
 pub mod corridor;
 mod grow;
 mod lp;
+pub mod memory;
 mod shrink;
 pub use area::*;
 use grow::*;

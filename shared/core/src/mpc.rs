@@ -877,27 +877,66 @@ impl Mpc {
 
     /// The references `u` of component `c` (0 = x, 1 = y) for which the velocity and
     /// acceleration bounds hold at every physics substep of the coming tick from state `s`
-    /// (each bound is affine in `u`). When they cannot all hold, only the thesis's sampled
+    /// (each bound is affine in `u`). A start already faster than the velocity bound (the
+    /// plant or the estimate off the model) keeps the acceleration bound and a velocity bound
+    /// that falls from the start's speed at the steepest rate the acceleration bound allows,
+    /// to the bound itself. When that cannot hold either, only the thesis's sampled
     /// acceleration bound at the start of the interval is kept.
+    ///
+    /// Found with `[params] v_max = 0.5` on the tethered plant (a fresh-seed world of Nd 5): a
+    /// tether's pull took the truth 0.057 m/s past the tightened bound in one tick, the next
+    /// tick's intervals were empty and only the acceleration was kept, so the reference drove
+    /// the speed on to 0.5146 m/s.
     fn applied_interval(&self, s: &DroneState, c: usize) -> (f64, f64) {
         let cfg = &self.cfg;
         let m = cfg.margin;
         let (kp, kv) = (cfg.model.k_pos, cfg.model.k_vel);
         let xi = s.to_vector();
-        let mut lo = f64::NEG_INFINITY;
-        let mut hi = f64::INFINITY;
-        for (k, (fs, gs)) in self.sub.iter().enumerate() {
-            let pos_free = (fs.row(c) * xi)[0];
-            let pos_gain = gs[(c, c)];
-            let vel_free = (fs.row(c + 2) * xi)[0];
-            let vel_gain = gs[(c + 2, c)];
-            if k > 0 {
-                bound_interval(vel_free, vel_gain, cfg.v_max - m, &mut lo, &mut hi);
+        let v_bound = cfg.v_max - m;
+        let dt = cfg.ts / cfg.substeps.max(1) as f64;
+        // The interval with the velocity bound at substep k `v_bound`, or with `Some(rate)`
+        // the start's speed falling at `rate` to it.
+        let within = |fall: Option<f64>| {
+            let mut lo = f64::NEG_INFINITY;
+            let mut hi = f64::INFINITY;
+            for (k, (fs, gs)) in self.sub.iter().enumerate() {
+                let pos_free = (fs.row(c) * xi)[0];
+                let pos_gain = gs[(c, c)];
+                let vel_free = (fs.row(c + 2) * xi)[0];
+                let vel_gain = gs[(c + 2, c)];
+                if k > 0 {
+                    let bound = fall.map_or(v_bound, |rate| {
+                        v_bound.max(s.v[c].abs() - rate * k as f64 * dt)
+                    });
+                    bound_interval(vel_free, vel_gain, bound, &mut lo, &mut hi);
+                }
+                // a = kv kp u - kv kp p - kv v.
+                let acc_free = -kv * kp * pos_free - kv * vel_free;
+                let acc_gain = kv * kp - kv * kp * pos_gain - kv * vel_gain;
+                bound_interval(acc_free, acc_gain, cfg.a_max - m, &mut lo, &mut hi);
             }
-            // a = kv kp u - kv kp p - kv v.
-            let acc_free = -kv * kp * pos_free - kv * vel_free;
-            let acc_gain = kv * kp - kv * kp * pos_gain - kv * vel_gain;
-            bound_interval(acc_free, acc_gain, cfg.a_max - m, &mut lo, &mut hi);
+            (lo, hi)
+        };
+        let (mut lo, mut hi) = within(None);
+        if lo > hi && s.v[c].abs() > v_bound {
+            let steepest = (cfg.a_max - m).max(0.0);
+            let ok = |r: f64| {
+                let (l, h) = within(Some(r));
+                l <= h
+            };
+            if ok(0.0) {
+                let rate = if ok(steepest) {
+                    steepest
+                } else {
+                    let (mut good, mut bad) = (0.0, steepest);
+                    for _ in 0..24 {
+                        let mid = 0.5 * (good + bad);
+                        if ok(mid) { good = mid } else { bad = mid }
+                    }
+                    good
+                };
+                return within(Some(rate));
+            }
         }
         if lo > hi {
             lo = f64::NEG_INFINITY;

@@ -1186,11 +1186,15 @@ mod tests {
             "{v:?}"
         );
         // Starting inside d_min is accepted (the MPC opens the pair); closing from there is not.
-        assert!(!v.iter().any(|l| l.contains("inter-drone distance")), "{v:?}");
+        assert!(
+            !v.iter().any(|l| l.contains("inter-drone distance")),
+            "{v:?}"
+        );
         a.record_tick(&[at(0.0, 0.45), at(3.0, 0.0), at(0.0, 0.0)]);
         let v = a.summary().violations(&p);
         assert!(
-            v.iter().any(|l| l.contains("(drones 1 and 3, tick 1), below the 0.4900 m it started at")),
+            v.iter()
+                .any(|l| l.contains("(drones 1 and 3, tick 1), below the 0.4900 m it started at")),
             "{v:?}"
         );
         // 0.51 m apart: closer than d_min (a violation at a tick), but no contact.
@@ -1225,7 +1229,11 @@ mod tests {
         assert!(v.iter().any(|l| l.contains("tick 1), below the")), "{v:?}");
         // Opened to d_min, then back inside it (though not closer than it started).
         let v = run(&[dm - 0.5, dm, dm - 0.1]);
-        assert!(v.iter().any(|l| l.contains(&format!("tick 2), below d_min = {dm} m"))), "{v:?}");
+        assert!(
+            v.iter()
+                .any(|l| l.contains(&format!("tick 2), below d_min = {dm} m"))),
+            "{v:?}"
+        );
         // A pair that starts at d_min or more keeps d_min at every tick.
         let v = run(&[dm + 1.0, dm - 0.01]);
         assert!(v.iter().any(|l| l.contains("below d_min")), "{v:?}");

@@ -546,6 +546,57 @@ fn every_drone_keeps_out_of_the_ground_station() {
     assert!((s[0].p - gs).norm() <= keep + 0.05, "{:?}", s[0].p);
 }
 
+/// A start faster than the velocity bound (the tethered plant's pull took the truth past it):
+/// the interval keeps the acceleration bound and brings the speed down, instead of keeping the
+/// acceleration alone (with `v_max = 0.5` on the tethered plant a reference then drove a
+/// drone from 0.451 to 0.5146 m/s).
+#[test]
+fn a_start_beyond_the_velocity_bound_is_slowed_not_left_free() {
+    let mpc = Mpc::new(cfg(1));
+    let v_bound = mpc.cfg.v_max - mpc.cfg.margin;
+    let s = DroneState {
+        p: Vec2::zeros(),
+        v: Vec2::new(v_bound + 0.06, 0.0),
+    };
+    let (lo, hi) = mpc.applied_interval(&s, 0);
+    assert!(lo <= hi && lo.is_finite() && hi.is_finite(), "({lo}, {hi})");
+    for u in [lo, 0.5 * (lo + hi), hi] {
+        let mut last = f64::INFINITY;
+        for (k, (fs, gs)) in mpc.sub.iter().enumerate() {
+            let x = fs * s.to_vector() + gs * nalgebra::Vector2::new(u, 0.0);
+            let at = DroneState {
+                p: Vec2::new(x[0], x[1]),
+                v: Vec2::new(x[2], x[3]),
+            };
+            let a = mpc.cfg.model.acceleration(&at, Vec2::new(u, 0.0));
+            assert!(
+                a.x.abs() <= mpc.cfg.a_max + 1e-9,
+                "u {u}, substep {k}: a {}",
+                a.x
+            );
+            assert!(
+                x[2] <= s.v.x + 1e-9,
+                "u {u}, substep {k}: v {} above the start's",
+                x[2]
+            );
+            last = x[2];
+        }
+        assert!(
+            last <= v_bound + 1e-9,
+            "u {u}: the tick ends at {last}, above the bound"
+        );
+    }
+    // The upper end is what the old fallback allowed: faster at the end of the tick.
+    let free_hi = {
+        let kvkp = mpc.cfg.model.k_vel * mpc.cfg.model.k_pos;
+        (mpc.cfg.a_max - mpc.cfg.margin + mpc.cfg.model.k_vel * s.v.x) / kvkp
+    };
+    assert!(
+        hi < free_hi - 0.1,
+        "hi {hi} against the acceleration-only {free_hi}"
+    );
+}
+
 #[test]
 fn robust_margins_follow_the_plant() {
     use crate::scenario::{PlantModel, Scenario};
