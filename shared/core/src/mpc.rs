@@ -138,7 +138,7 @@ impl MpcConfig {
             substeps: (p.ts / p.substep).ceil().max(1.0) as usize,
             v_max: p.v_max - rm.v,
             a_max: p.a_max - rm.a,
-            d_min: p.d_min,
+            d_min: p.d_min.max(pair_contact_floor(p)),
             d_margin: rm.d,
             tether_margin: rm.tether,
             velocity_noise: 3.0 * s.plant.velocity_noise_std.max(0.0),
@@ -254,6 +254,20 @@ pub fn robust_margins(s: &Scenario) -> RobustMargins {
         tether: auto.d.min(crate::planner::PLANNER_TETHER_MARGIN - 0.05),
         clearance: if reading.is_finite() { reading } else { 0.0 },
     }
+}
+
+/// The least distance, m, two drones keep at the predicted samples whatever `d_min` says, so
+/// that their discs stay apart at every instant between two samples: `R` with `R^2 = (2 r +
+/// clearance_margin + 2 a_max ts^2 / 8)^2 + (sqrt 2 v_max ts)^2` (their relative position moves
+/// at most `2 sqrt 2 v_max ts` in a tick, a chord between two samples at `R` passes no nearer
+/// than its half-length allows, and the relative trajectory leaves the chord by at most `2
+/// a_max ts^2 / 8`): 0.98 m with table 4.2, below its `d_min` of 1.5 m. The GS keep-out
+/// (`MpcConfig::gs_keep_out`) is the same rule for a vehicle at rest. Found with `[params]
+/// d_min = 0.6`: two drones that are not neighbours kept 0.60 m at ticks 44 and 45 and passed
+/// 0.48 m apart between them, their discs touching.
+pub fn pair_contact_floor(p: &crate::scenario::Params) -> f64 {
+    (2.0 * p.drone_radius + p.clearance_margin + 2.0 * p.a_max * p.ts * p.ts / 8.0)
+        .hypot(SQRT_2 * p.v_max * p.ts)
 }
 
 /// m/s off `v_max` on the tethered plant: the low-level controller overshoots the velocity

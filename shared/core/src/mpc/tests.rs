@@ -597,6 +597,26 @@ fn a_start_beyond_the_velocity_bound_is_slowed_not_left_free() {
     );
 }
 
+/// A `d_min` below the distance at which two drones' discs can meet between two samples is
+/// raised to it; the default is kept.
+#[test]
+fn a_d_min_that_lets_discs_meet_between_samples_is_raised_to_the_contact_floor() {
+    use crate::scenario::Scenario;
+    let text = "name = \"m\"\n[chain]\ninitial = [[1.0, 0.0], [3.0, 0.0]]\n[mission]\ntargets = [[2.0, 5.0]]\n";
+    let Ok(mut s) = Scenario::from_toml_str(text, "m.toml") else {
+        panic!("the scenario does not parse");
+    };
+    let floor = pair_contact_floor(&s.params);
+    assert!(floor > 0.9 && floor < 1.0, "{floor}");
+    assert_eq!(MpcConfig::from_scenario(&s).d_min, 1.5);
+    s.params.d_min = 0.6;
+    assert_eq!(MpcConfig::from_scenario(&s).d_min, floor);
+    // A one-second tick: the floor passes the thesis's 1.5 m.
+    s.params.d_min = 1.5;
+    s.params.ts = 1.0;
+    assert!(MpcConfig::from_scenario(&s).d_min > 1.7);
+}
+
 #[test]
 fn robust_margins_follow_the_plant() {
     use crate::scenario::{PlantModel, Scenario};
