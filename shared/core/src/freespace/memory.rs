@@ -86,6 +86,15 @@ pub fn filled(scan: &Scan, remembered: &VecDeque<Vec<Vec2>>, out: &mut Scan) {
     }
 }
 
+/// A scan buffer to fill.
+fn empty_scan() -> Scan {
+    Scan {
+        origin: Vec2::zeros(),
+        ranges: Vec::new(),
+        range_max: 0.0,
+    }
+}
+
 /// The hits of `scan` as world points.
 fn hits_of(scan: &Scan) -> Vec<Vec2> {
     (0..scan.len())
@@ -115,21 +124,12 @@ impl Estimator for Remembering {
         if self.hits.len() < drone_scans.len() {
             self.hits.resize_with(drone_scans.len(), VecDeque::new);
         }
-        self.drones.resize_with(drone_scans.len(), || Scan {
-            origin: Vec2::zeros(),
-            ranges: Vec::new(),
-            range_max: 0.0,
-        });
-        self.drones.truncate(drone_scans.len());
+        self.drones.resize_with(drone_scans.len(), empty_scan);
         for (i, s) in drone_scans.iter().enumerate() {
             filled(s, &self.hits[i], &mut self.drones[i]);
         }
         let gs = gs_scan.map(|s| {
-            let mut out = self.gs.take().unwrap_or(Scan {
-                origin: Vec2::zeros(),
-                ranges: Vec::new(),
-                range_max: 0.0,
-            });
+            let mut out = self.gs.take().unwrap_or_else(empty_scan);
             filled(s, &self.gs_hits, &mut out);
             out
         });
