@@ -154,13 +154,8 @@ impl MpcConfig {
             // inside too, without constraining instants between the samples.
             predicted_margin: p.a_max * p.ts * p.ts / 8.0,
             inner_samples: 0,
-            // The two discs apart by clearance_margin at every instant: the predicted samples
-            // keep R with R^2 = (2 r + margin + a_max ts^2 / 8)^2 + (v ts / sqrt 2)^2 (a chord
-            // of at most |v| ts = sqrt 2 v_max ts between two samples at R passes no nearer
-            // than its half-length allows, and the trajectory leaves the chord by at most
-            // a_max ts^2 / 8): 0.71 m with table 4.2.
-            gs_keep_out: (2.0 * p.drone_radius + p.clearance_margin + p.a_max * p.ts * p.ts / 8.0)
-                .hypot(p.v_max * p.ts / SQRT_2),
+            // A drone and the GS at rest: 0.71 m with table 4.2.
+            gs_keep_out: keep_out_between_samples(p, 1.0),
             // Measured on thesis-known: the sparse program solves faster (fewer nonzeros).
             condensed: false,
             // 10 pairs: no chain of 5 or fewer drones has as many (their programs are solved
@@ -256,18 +251,25 @@ pub fn robust_margins(s: &Scenario) -> RobustMargins {
     }
 }
 
-/// The least distance, m, two drones keep at the predicted samples whatever `d_min` says, so
-/// that their discs stay apart at every instant between two samples: `R` with `R^2 = (2 r +
-/// clearance_margin + 2 a_max ts^2 / 8)^2 + (sqrt 2 v_max ts)^2` (their relative position moves
-/// at most `2 sqrt 2 v_max ts` in a tick, a chord between two samples at `R` passes no nearer
-/// than its half-length allows, and the relative trajectory leaves the chord by at most `2
-/// a_max ts^2 / 8`): 0.98 m with table 4.2, below its `d_min` of 1.5 m. The GS keep-out
-/// (`MpcConfig::gs_keep_out`) is the same rule for a vehicle at rest. Found with `[params]
-/// d_min = 0.6`: two drones that are not neighbours kept 0.60 m at ticks 44 and 45 and passed
-/// 0.48 m apart between them, their discs touching.
+/// The distance, m, two vehicles must keep at the predicted samples for their discs to stay
+/// `clearance_margin` apart at every instant between two samples, when `moving` of them (1:
+/// a drone and the GS, 2: two drones) move: `R` with `R^2 = (2 r + clearance_margin + moving
+/// a_max ts^2 / 8)^2 + (moving v_max ts / sqrt 2)^2`. Their relative position moves at most
+/// `moving sqrt 2 v_max ts` in a tick, a chord between two samples at `R` passes no nearer
+/// than its half-length allows, and the relative trajectory leaves the chord by at most
+/// `moving a_max ts^2 / 8`.
+pub fn keep_out_between_samples(p: &crate::scenario::Params, moving: f64) -> f64 {
+    (2.0 * p.drone_radius + p.clearance_margin + moving * p.a_max * p.ts * p.ts / 8.0)
+        .hypot(moving * p.v_max * p.ts / SQRT_2)
+}
+
+/// The least distance, m, two drones keep at the predicted samples whatever `d_min` says
+/// ([`keep_out_between_samples`] of two moving drones): 0.98 m with table 4.2, below its
+/// `d_min` of 1.5 m (`MpcConfig::gs_keep_out` is the rule for a drone and the GS at rest).
+/// Found with `[params] d_min = 0.6`: two drones that are not neighbours kept 0.60 m at ticks
+/// 44 and 45 and passed 0.48 m apart between them, their discs touching.
 pub fn pair_contact_floor(p: &crate::scenario::Params) -> f64 {
-    (2.0 * p.drone_radius + p.clearance_margin + 2.0 * p.a_max * p.ts * p.ts / 8.0)
-        .hypot(SQRT_2 * p.v_max * p.ts)
+    keep_out_between_samples(p, 2.0)
 }
 
 /// m/s off `v_max` on the tethered plant: the low-level controller overshoots the velocity
@@ -1107,12 +1109,11 @@ impl Mpc {
     /// (never more). When the margin is phased in ([`Phasing`]), opening: `max(d_now,
     /// hold(j)) + j rate` (by [`Mpc::phase_rate`] per sample until the whole margin is back,
     /// from where it is now or from where the truth may be), and, where the chain cannot open
-    /// that fast,
-    /// holding: `hold(j)`, the nearest the estimated pair may come at sample `j` while the
-    /// truth keeps `d_min` (every pair: one outside the margin too, which the truth keeps
-    /// `d_min` for however it is estimated; keeping the whole margin there made the holding
-    /// program infeasible where it served, 115 instead of 67 infeasible ticks of 401 in
-    /// sweep-s22059-d16-0003-tethered).
+    /// that fast, holding: `hold(j)`, the nearest the estimated pair may come at sample `j`
+    /// while the truth keeps `d_min` (every pair: one outside the margin too, which the truth
+    /// keeps `d_min` for however it is estimated; keeping the whole margin there made the
+    /// holding program infeasible where it served, 115 instead of 67 infeasible ticks of 401
+    /// in sweep-s22059-d16-0003-tethered).
     ///
     /// A prediction from an estimate off by `e` in position and `w` in velocity puts the truth
     /// `F_pp(j) e + F_pv(j) w` off at sample `j` (the free response of (2.11); `F_pp = (1 + 2t)

@@ -208,10 +208,10 @@ impl Mpc {
     /// The longest each tether (drone `i` to drone `i + 1`, drone Nd to the GS) may be at the
     /// end of the applied interval, less the solver's margin: the limit of the tether cones
     /// ([`Mpc::applied_tether_limit_at`] at the last substep), `tether_max - tether_margin`
-    /// (when it is longer now, its length now plus the cones' curvature margin). With noise the lengths are estimated: a
-    /// check against `tether_max` itself let a tail whose estimate kept 1 cm inside it stretch
-    /// a true tether 5 mm beyond it (sweep-s22059-d16-0003-tethered, tick 1069, the cable's
-    /// winch limit caught it).
+    /// (when it is longer now, its length now plus the cones' curvature margin). With noise the
+    /// lengths are estimated: a check against `tether_max` itself let a tail whose estimate kept
+    /// 1 cm inside it stretch a true tether 5 mm beyond it (sweep-s22059-d16-0003-tethered,
+    /// tick 1069, the cable's winch limit caught it).
     pub(super) fn applied_tether_limits(&self, states: &[DroneState]) -> Vec<f64> {
         let last = self.sub.len().saturating_sub(1);
         self.tether_lengths(states)
