@@ -522,12 +522,20 @@ pub fn estimator(s: &crate::scenario::Scenario) -> Box<dyn Estimator> {
         FreeSpaceMethod::Thesis => Box::new(FreeSpace::for_scenario(s)),
         FreeSpaceMethod::Corridor => Box::new(corridor::Corridor::for_scenario(s)),
     };
-    // A LiDAR that drops beams so sparse that one dropped beam opens a gap wider than a
-    // drone: the dropped beams read the hits of the last scans (memory.rs).
-    if memory::remembers(s) {
-        Box::new(memory::Remembering::new(inner))
+    // A LiDAR that drops beams: the dropped beams read the hits of the last scans (the
+    // narrow runs', and every hit where the beams are sparse: memory.rs).
+    let remembering: Box<dyn Estimator> = if memory::remembers(s) {
+        Box::new(memory::Remembering::for_scenario(inner, s))
     } else {
         inner
+    };
+    // The known obstacles bound the polygons too: one that overlaps a known obstacle (one
+    // narrower than the beam spacing, between two beams) is cut off it (known.rs).
+    let known = s.known_obstacles();
+    if known.is_empty() {
+        remembering
+    } else {
+        Box::new(known::KnownMap::new(remembering, known))
     }
 }
 
@@ -1280,6 +1288,7 @@ fn approx_angle(p: Vec2) -> f64 {
 mod area;
 pub mod corridor;
 mod grow;
+pub mod known;
 mod lp;
 pub mod memory;
 mod shrink;
