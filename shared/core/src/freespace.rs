@@ -522,13 +522,10 @@ pub fn estimator(s: &crate::scenario::Scenario) -> Box<dyn Estimator> {
         FreeSpaceMethod::Thesis => Box::new(FreeSpace::for_scenario(s)),
         FreeSpaceMethod::Corridor => Box::new(corridor::Corridor::for_scenario(s)),
     };
-    // A LiDAR that drops beams: the dropped beams read the hits of the last scans (the
-    // narrow runs', and every hit where the beams are sparse: memory.rs).
-    let remembering: Box<dyn Estimator> = if memory::remembers(s) {
-        Box::new(memory::Remembering::for_scenario(inner, s))
-    } else {
-        inner
-    };
+    // A beam that read nothing takes an obstacle point in its wedge that some sensor saw in
+    // a narrow run now or in its last scans, where nearer than both its neighbours' readings;
+    // with dropouts, also its own sensor's recent hits (memory.rs).
+    let remembering: Box<dyn Estimator> = Box::new(memory::Remembering::for_scenario(inner, s));
     // The known obstacles bound the polygons too: one that overlaps a known obstacle (one
     // narrower than the beam spacing, between two beams) is cut off it (known.rs).
     let known = s.known_obstacles();

@@ -1,39 +1,44 @@
-//! Hits remembered over a few ticks for a LiDAR that drops beams (`[lidar] dropout > 0`).
+//! Beams that read nothing filled with obstacle points that some sensor saw: its own earlier
+//! hits, and other sensors' views of small obstacles.
 //!
-//! A dropped beam reads `R_L`, as a beam that hit nothing: one tick's scans then hold no trace
-//! of an obstacle whose every beam dropped, and the free space grows into it. With 90 beams an
-//! unknown ellipse 1 m across, 4.5 m from a drone, is hit by two beams; both dropped (and the
-//! ground station's third) in `sweep-s29842-d5-0002-tethered` flown with `[lidar] rays = 90`,
-//! and the pair's polygon overlapped it by 0.81 m^2 (tick 735). At the default 360 beams the
-//! same happens to an obstacle narrower than a few beams: a known ellipse 0.2 m across, 4.2 m
-//! from drone 8 and hit by two beams, both dropped at tick 379 of a generated tethered world with
-//! small obstacles added, and pair 8's polygon overlapped it by 0.025 m^2.
+//! A beam that read nothing reads `R_L`, whether it dropped (`[lidar] dropout`) or passed an
+//! obstacle narrower than the beam spacing. One tick's scans then can hold no trace of an
+//! obstacle, and the free space grows into it. With 90 beams an unknown ellipse 1 m across, 4.5
+//! m from a drone, is hit by two beams; both dropped (and the ground station's third) in
+//! `sweep-s29842-d5-0002-tethered` flown with `[lidar] rays = 90`, and the pair's polygon
+//! overlapped it by 0.81 m^2 (tick 735). At the default 360 beams the same happens to an
+//! obstacle narrower than a few beams: a known ellipse 0.2 m across, 4.2 m from drone 8 and hit
+//! by two beams, both dropped at tick 379 of a generated tethered world with small obstacles
+//! added, and pair 8's polygon overlapped it by 0.025 m^2; and without dropouts, a post 0.1 m
+//! across between two beams of a drone 6 m away, which another drone saw from 0.4 m.
 //!
-//! The world is static, so a hit of an earlier scan of the same sensor is an obstacle point
-//! still: a beam of the current scan that read nothing takes the nearest remembered hit within
-//! its wedge (`+-` half a beam step about its direction) and within `R_L` as its reading. A
-//! beam that hit something keeps its reading. Only nearer readings are added, so every polygon
-//! keeps its clearance from every reading of the raw scans too. Every hit is remembered for
-//! [`REMEMBERED_TICKS`] scans, and the hits of **narrow runs** (at most [`NARROW_BEAMS`] beams
-//! in a row on one surface, [`narrow_hits`]: the obstacles that vanish when their few beams
-//! drop) for [`NARROW_REMEMBERED_TICKS`]. Which dropped beams take one:
+//! The world is static, so a hit of any sensor, now or in its last scans, is an obstacle point
+//! still: a beam of the current scan that read nothing takes the nearest such point within its
+//! wedge (`+-` half a beam step about its direction) and within `R_L` as its reading. A beam
+//! that hit something keeps its reading. Only nearer readings are added, so every polygon keeps
+//! its clearance from every reading of the raw scans too. Each sensor's **narrow runs** ([`narrow_runs`]: at most
+//! [`NARROW_BEAMS`] beams in a row on one surface, or at most `drone_radius` from end to end) are
+//! kept for [`NARROW_REMEMBERED_TICKS`] scans; the **small** ones (`drone_radius` from end to
+//! end) are shared with every other sensor, which takes one only farther than `drone_radius`
+//! from its own hits ([`filled`]); with dropouts ([`remembers`]) every hit of the sensor's own
+//! is kept for [`REMEMBERED_TICKS`] scans. Which beams take one:
 //!
-//! - where the beams are so sparse that one dropped beam opens a gap wider than a drone
-//!   ([`one_drop_opens_a_gap`]; 90 or 180 beams at 8 m), every dropped beam;
-//! - at denser beams, a dropped beam whose remembered hit is nearer than both neighbouring
-//!   beams' readings by more than the clearance margin ([`filled`]'s `nearer_by`). Elsewhere
-//!   the neighbours' readings already keep the polygon off the surface the beam missed: a
-//!   dropped beam inside a wide obstacle's silhouette leaves a gap narrower than a drone. What
-//!   the rule catches is the obstacle whose few beams all dropped (its neighbours read
-//!   nothing) and the nearest beam of a surface seen at a grazing angle: a thin wall 0.16 m
-//!   across, seen end-on from 6.8 m by four beams of the default 360, lost its nearest beam,
-//!   and the polygon reached over its tip.
+//! - with dropouts and beams so sparse that one dropped beam opens a gap wider than a drone
+//!   ([`one_drop_opens_a_gap`]; 90 or 180 beams at 8 m), every beam that read nothing;
+//! - otherwise, a beam whose point is nearer than both neighbouring beams' readings by more
+//!   than the clearance margin ([`filled`]'s `nearer_by`). Elsewhere the neighbours' readings
+//!   already keep the polygon off the surface the beam missed: a dropped beam inside a wide
+//!   obstacle's silhouette leaves a gap narrower than a drone. What the rule catches is the
+//!   obstacle whose few beams all dropped or missed (its neighbours read nothing) and the
+//!   nearest beam of a surface seen at a grazing angle: a thin wall 0.16 m across, seen end-on
+//!   from 6.8 m by four beams of the default 360, lost its nearest beam, and the polygon reached
+//!   over its tip.
 //!
 //! Taking every remembered hit at dense beams, as at sparse ones, costs the polygons up to half
 //! a beam step near every obstacle's silhouette (a remembered hit off the beam that takes it):
 //! that made a taut sixteen-drone chain's FHOCP infeasible on 128 of 401 ticks instead of 67 at
-//! 360 beams. Without dropouts nothing is remembered and the estimator sees the raw scans (the
-//! thesis's setting).
+//! 360 beams. The shipped control-oriented scenarios (the thesis's) fly the raw scans' ticks:
+//! none of their beams takes a point.
 
 use super::{Estimator, FreeSpaceParams, PairPolygon};
 use crate::Vec2;
@@ -46,7 +51,7 @@ use std::f64::consts::TAU;
 pub const REMEMBERED_TICKS: usize = 3;
 
 /// A run of at most this many beams in a row on one surface is narrow: its hits are
-/// remembered longer ([`narrow_hits`], [`NARROW_REMEMBERED_TICKS`]). An obstacle hit by `n` beams vanishes
+/// remembered longer ([`narrow_runs`], [`NARROW_REMEMBERED_TICKS`]). An obstacle hit by `n` beams vanishes
 /// from a scan with the chance `dropout^n`: 1.3e-4 for three beams at the tethered twins' 5 %,
 /// against 6e-6 for four.
 pub const NARROW_BEAMS: usize = 3;
@@ -59,8 +64,8 @@ pub const BRIDGED_BEAMS: usize = 2;
 /// each of them is a chance of `0.05^8 = 4e-11` at 5 % dropouts.
 pub const NARROW_REMEMBERED_TICKS: usize = 8;
 
-/// Whether the estimator of scenario `s` remembers hits: its LiDAR drops beams (see the
-/// module's comment).
+/// Whether the estimator of scenario `s` remembers every hit of a sensor's own last scans, not
+/// only its narrow runs: its LiDAR drops beams (see the module's comment).
 pub fn remembers(s: &crate::scenario::Scenario) -> bool {
     s.lidar.dropout > 0.0
 }
@@ -79,8 +84,19 @@ pub fn one_drop_opens_a_gap(s: &crate::scenario::Scenario) -> bool {
 struct Remembered {
     /// Every hit.
     all: Vec<Vec2>,
-    /// The hits of the narrow runs.
-    narrow: Vec<Vec2>,
+    /// The hits of the narrow runs: few beams ([`Narrow::few`]), small ([`Narrow::small`]).
+    narrow: Narrow,
+}
+
+/// The hits of a scan's narrow runs ([`narrow_runs`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Narrow {
+    /// Of runs of at most [`NARROW_BEAMS`] beams that are not small: kept for the sensor that saw
+    /// them (a far silhouette's few beams are not another sensor's business).
+    pub few: Vec<Vec2>,
+    /// Of runs at most `join / 2` from end to end: obstacles narrower than a drone's radius,
+    /// shared with every sensor (one farther away may see them between two of its beams).
+    pub small: Vec<Vec2>,
 }
 
 /// An estimator fed each sensor's scan with the dropped beams filled from the hits of its
@@ -92,6 +108,8 @@ pub struct Remembering {
     every_dropped: bool,
     /// Hits nearer each other than this are on one surface ([`narrow_hits`]).
     join: f64,
+    /// Every hit is remembered (the LiDAR drops beams), not only the narrow runs'.
+    remember_all: bool,
     /// Per drone (`i` for drone `i + 1`), the hits of its latest scans, newest last.
     hits: Vec<VecDeque<Remembered>>,
     /// The same for the ground station's LiDAR.
@@ -102,6 +120,8 @@ pub struct Remembering {
     /// runs'.
     wide: Vec<Vec2>,
     narrow: Vec<Vec2>,
+    /// Every sensor's small runs, now and remembered (scratch).
+    shared: Vec<Vec2>,
 }
 
 impl Remembering {
@@ -113,69 +133,111 @@ impl Remembering {
             inner,
             every_dropped,
             join,
+            remember_all: true,
             hits: Vec::new(),
             gs_hits: VecDeque::new(),
             drones: Vec::new(),
             gs: None,
             wide: Vec::new(),
             narrow: Vec::new(),
+            shared: Vec::new(),
         }
     }
 
     /// The estimator scenario `s` flies with `inner`: see [`one_drop_opens_a_gap`]; two hits
     /// are on one surface when a drone cannot pass between them (`2 drone_radius`).
     pub fn for_scenario(inner: Box<dyn Estimator>, s: &crate::scenario::Scenario) -> Self {
-        Self::new(inner, one_drop_opens_a_gap(s), 2.0 * s.params.drone_radius)
+        let mut r = Self::new(
+            inner,
+            remembers(s) && one_drop_opens_a_gap(s),
+            2.0 * s.params.drone_radius,
+        );
+        r.remember_all = remembers(s);
+        r
     }
 }
 
-/// The points of `remembered` in force now: into `wide`, every hit of the newest
-/// [`REMEMBERED_TICKS`] scans; into `narrow`, the narrow runs' of all of them.
+/// The sensor's own points in force: into `wide`, every hit of the newest
+/// [`REMEMBERED_TICKS`] scans of `remembered`; into `narrow`, the narrow runs of all of them.
 fn in_force(remembered: &VecDeque<Remembered>, wide: &mut Vec<Vec2>, narrow: &mut Vec<Vec2>) {
     wide.clear();
+    for r in remembered.iter().rev().take(REMEMBERED_TICKS) {
+        wide.extend_from_slice(&r.all);
+    }
     narrow.clear();
-    for (age, r) in remembered.iter().rev().enumerate() {
-        if age < REMEMBERED_TICKS {
-            wide.extend_from_slice(&r.all);
-        }
-        narrow.extend_from_slice(&r.narrow);
+    for r in remembered {
+        narrow.extend_from_slice(&r.narrow.few);
+        narrow.extend_from_slice(&r.narrow.small);
     }
 }
 
 /// The hits of `scan` in narrow runs: hits on one surface spanning at most [`NARROW_BEAMS`]
-/// beams. Two hits `k` beams apart are on one surface when at most [`BRIDGED_BEAMS`] beams
-/// between them read nothing and they lie within `k join` of each other: a dropped beam does
+/// beams, or at most `join / 2` from end to end (an obstacle narrower than a drone's radius,
+/// which another sensor farther away may see between two of its beams). Two hits `k` beams
+/// apart are on one surface when at most [`BRIDGED_BEAMS`] beams between them read nothing and
+/// they lie within `k join` of each other: a dropped beam does
 /// not cut a wide obstacle's run into narrow ones. A run may wrap past beam 0; a scan whose
 /// hits all lie on one surface round the sensor has no narrow run.
 pub fn narrow_hits(scan: &Scan, join: f64) -> Vec<Vec2> {
+    let Narrow { mut few, small } = narrow_runs(scan, join);
+    few.extend(small);
+    few
+}
+
+/// [`narrow_hits`], the small runs apart from the runs of few beams.
+pub fn narrow_runs(scan: &Scan, join: f64) -> Narrow {
     let n = scan.len();
-    let hits: Vec<(usize, Vec2)> = (0..n)
-        .filter(|&i| !scan.is_max(i))
-        .map(|i| (i, scan.point(i)))
-        .filter(|(_, p)| p.x.is_finite() && p.y.is_finite())
+    // In polar form (beam, range): the distance of two readings `k` beams apart is
+    // `sqrt(r1^2 + r2^2 - 2 r1 r2 cos(k step))`, no trigonometry per reading.
+    let hits: Vec<(usize, f64)> = (0..n)
+        .filter(|&i| !scan.is_max(i) && scan.ranges[i].is_finite())
+        .map(|i| (i, scan.ranges[i]))
         .collect();
     let m = hits.len();
+    if m == 0 {
+        return Narrow::default();
+    }
+    let step = TAU / n as f64;
+    let apart = |r1: f64, r2: f64, beams: usize| {
+        let c = (beams as f64 * step).cos();
+        (r1 * r1 + r2 * r2 - 2.0 * r1 * r2 * c).max(0.0).sqrt()
+    };
+    let cos_gap: Vec<f64> = (0..=1 + BRIDGED_BEAMS)
+        .map(|k| (k as f64 * step).cos())
+        .collect();
     // Whether hit `k` and the next hit (round the scan) are on one surface.
     let linked = |k: usize| {
-        let (i, p) = hits[k];
-        let (i2, p2) = hits[(k + 1) % m];
+        let (i, r1) = hits[k];
+        let (i2, r2) = hits[(k + 1) % m];
         let gap = (i2 + n - i) % n;
         let gap = if gap == 0 { n } else { gap };
-        gap <= 1 + BRIDGED_BEAMS && (p - p2).norm() <= gap as f64 * join
+        if gap > 1 + BRIDGED_BEAMS {
+            return false;
+        }
+        let d2 = r1 * r1 + r2 * r2 - 2.0 * r1 * r2 * cos_gap[gap];
+        let lim = gap as f64 * join;
+        d2 <= lim * lim
     };
     // Start just after a break, so that no run is cut in two by the wrap.
     let Some(start) = (0..m).find(|&k| !linked(k)).map(|k| (k + 1) % m) else {
-        return Vec::new();
+        return Narrow::default();
     };
-    let mut out = Vec::new();
+    let mut out = Narrow::default();
     let mut first = start;
-    for step in 0..m {
-        let k = (start + step) % m;
+    for step_k in 0..m {
+        let k = (start + step_k) % m;
         if !linked(k) {
             let span = (hits[k].0 + n - hits[first].0) % n + 1;
-            if span <= NARROW_BEAMS {
+            let into = if apart(hits[first].1, hits[k].1, span - 1) <= 0.5 * join {
+                Some(&mut out.small)
+            } else if span <= NARROW_BEAMS {
+                Some(&mut out.few)
+            } else {
+                None
+            };
+            if let Some(into) = into {
                 let len = (k + m - first) % m + 1;
-                out.extend((0..len).map(|t| hits[(first + t) % m].1));
+                into.extend((0..len).map(|t| scan.point(hits[(first + t) % m].0)));
             }
             first = (k + 1) % m;
         }
@@ -183,14 +245,28 @@ pub fn narrow_hits(scan: &Scan, join: f64) -> Vec<Vec2> {
     out
 }
 
-/// `scan` with every beam that read nothing given the nearest remembered hit in its wedge
-/// within `R_L` (of `wide` or `narrow`), written into `out`. With `nearer_by = None`, every
-/// such beam takes one. With `Some(t)`, a beam takes a hit nearer than both neighbouring beams'
-/// raw readings by more than `t`, and a hit of `wide` only beside a neighbour that hit: where
-/// both neighbours read nothing too, only a narrow run's hit (an obstacle that can hide between
-/// two beams) is taken, not one on the silhouette of a wide obstacle that the sensor's motion or
-/// its position error moved by a beam or two.
-pub fn filled(scan: &Scan, wide: &[Vec2], narrow: &[Vec2], nearer_by: Option<f64>, out: &mut Scan) {
+/// The points that may fill a scan's beams that read nothing ([`filled`]).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Fill<'a> {
+    /// The sensor's own recent hits (with dropouts).
+    pub wide: &'a [Vec2],
+    /// The sensor's own narrow runs.
+    pub narrow: &'a [Vec2],
+    /// Every sensor's small runs.
+    pub shared: &'a [Vec2],
+}
+
+/// `scan` with every beam that read nothing given the nearest point of `fill` in its wedge
+/// within `R_L`, written into `out`. With `nearer_by = None`, every such beam takes one. With
+/// `Some(t)`, a beam takes a point nearer than both neighbouring beams' raw readings by more
+/// than `t`, and a point of `fill.wide` only beside a neighbour that hit: where both neighbours
+/// read nothing too, only a narrow run's point (an obstacle that can hide between two beams) is
+/// taken, not one on the silhouette of a wide obstacle that the sensor's motion or its position
+/// error moved by a beam or two. A point of `fill.shared` is taken only farther than `near` from
+/// every hit of `scan`: another sensor's view of a surface this one sees, moved off it by the
+/// two position errors, is not a new obstacle (it was a ground station's silhouette, one beam
+/// over, on 1008 beams of a taut noisy sixteen-drone run).
+pub fn filled(scan: &Scan, fill: Fill<'_>, nearer_by: Option<f64>, near: f64, out: &mut Scan) {
     out.origin = scan.origin;
     out.range_max = scan.range_max;
     out.ranges.clear();
@@ -200,8 +276,13 @@ pub fn filled(scan: &Scan, wide: &[Vec2], narrow: &[Vec2], nearer_by: Option<f64
         return;
     }
     let per_rad = n as f64 / TAU;
-    let lists = [(wide, false), (narrow, true)];
-    for (p, is_narrow) in lists
+    let step = TAU / n as f64;
+    let lists = [
+        (fill.wide, Kind::Wide),
+        (fill.narrow, Kind::Narrow),
+        (fill.shared, Kind::Shared),
+    ];
+    for (p, kind) in lists
         .iter()
         .flat_map(|(l, k)| l.iter().map(move |p| (p, *k)))
     {
@@ -216,12 +297,43 @@ pub fn filled(scan: &Scan, wide: &[Vec2], narrow: &[Vec2], nearer_by: Option<f64
         }
         if let Some(t) = nearer_by {
             let beside = scan.ranges[(j + n - 1) % n].min(scan.ranges[(j + 1) % n]);
-            if r >= beside - t || (!is_narrow && beside >= scan.range_max) {
+            if r >= beside - t || (kind == Kind::Wide && beside >= scan.range_max) {
                 continue;
             }
         }
+        if kind == Kind::Shared && hit_within(scan, j, r, near, step) {
+            continue;
+        }
         out.ranges[j] = r;
     }
+}
+
+/// Which list of [`Fill`] a point is of.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    Wide,
+    Narrow,
+    Shared,
+}
+
+/// Whether a hit of `scan` lies within `near` of the point at range `r` along beam `j` (the
+/// beams within `near` of it by angle; polar distances, no trigonometry per beam).
+fn hit_within(scan: &Scan, j: usize, r: f64, near: f64, step: f64) -> bool {
+    let n = scan.len();
+    let reach = if near >= r {
+        n / 2
+    } else {
+        (((near / r).asin() / step).ceil() as usize + 1).min(n / 2)
+    };
+    (0..=2 * reach).any(|k| {
+        let i = (j + n + k - reach) % n;
+        if scan.is_max(i) {
+            return false;
+        }
+        let ri = scan.ranges[i];
+        let c = ((k as f64 - reach as f64) * step).cos();
+        ri * ri + r * r - 2.0 * ri * r * c <= near * near
+    })
 }
 
 /// A scan buffer to fill.
@@ -264,14 +376,45 @@ impl Estimator for Remembering {
         }
         self.drones.resize_with(drone_scans.len(), empty_scan);
         let nearer_by = (!self.every_dropped).then_some(self.inner.params().clearance_margin);
+        let join = self.join;
+        // The small runs every sensor sees now and saw in its last scans: a post between two
+        // beams of one drone is often on the beams of another (the world is static).
+        let now_narrow: Vec<Narrow> = drone_scans
+            .iter()
+            .chain(gs_scan)
+            .map(|s| narrow_runs(s, join))
+            .collect();
+        self.shared.clear();
+        for v in &now_narrow {
+            self.shared.extend_from_slice(&v.small);
+        }
+        for r in self
+            .hits
+            .iter()
+            .chain(std::iter::once(&self.gs_hits))
+            .flatten()
+        {
+            self.shared.extend_from_slice(&r.narrow.small);
+        }
+        let near = 0.5 * join;
         for (i, s) in drone_scans.iter().enumerate() {
             in_force(&self.hits[i], &mut self.wide, &mut self.narrow);
-            filled(s, &self.wide, &self.narrow, nearer_by, &mut self.drones[i]);
+            let fill = Fill {
+                wide: &self.wide,
+                narrow: &self.narrow,
+                shared: &self.shared,
+            };
+            filled(s, fill, nearer_by, near, &mut self.drones[i]);
         }
         let gs = gs_scan.map(|s| {
             let mut out = self.gs.take().unwrap_or_else(empty_scan);
             in_force(&self.gs_hits, &mut self.wide, &mut self.narrow);
-            filled(s, &self.wide, &self.narrow, nearer_by, &mut out);
+            let fill = Fill {
+                wide: &self.wide,
+                narrow: &self.narrow,
+                shared: &self.shared,
+            };
+            filled(s, fill, nearer_by, near, &mut out);
             out
         });
         let out = self
@@ -279,21 +422,22 @@ impl Estimator for Remembering {
             .compute(positions, ground_station, &self.drones, gs.as_ref(), shrink);
         self.gs = gs;
         // Remember the raw hits only: a filled reading is not seen again by itself.
-        let join = self.join;
-        let remember = |slot: &mut VecDeque<Remembered>, s: &Scan| {
+        let all = self.remember_all;
+        let remember = |slot: &mut VecDeque<Remembered>, s: &Scan, narrow: Narrow| {
             if slot.len() == NARROW_REMEMBERED_TICKS.max(REMEMBERED_TICKS) {
                 slot.pop_front();
             }
             slot.push_back(Remembered {
-                all: hits_of(s),
-                narrow: narrow_hits(s, join),
+                all: if all { hits_of(s) } else { Vec::new() },
+                narrow,
             });
         };
+        let mut now_narrow = now_narrow.into_iter();
         for (i, s) in drone_scans.iter().enumerate() {
-            remember(&mut self.hits[i], s);
+            remember(&mut self.hits[i], s, now_narrow.next().unwrap_or_default());
         }
         if let Some(s) = gs_scan {
-            remember(&mut self.gs_hits, s);
+            remember(&mut self.gs_hits, s, now_narrow.next().unwrap_or_default());
         }
         out
     }
@@ -419,6 +563,76 @@ mod tests {
         assert_eq!(a[0].polygon.vertices, b[0].polygon.vertices);
     }
 
+    /// A post 0.08 m across that the pair's beams missed and a third drone saw from 1.1 m (on
+    /// 4 beams, 0.08 m from end to end: narrow by its extent): its hits fill the pair's beams
+    /// that read nothing, without dropouts, and the pair's polygon keeps off it.
+    #[test]
+    fn a_post_seen_by_another_drone_stays_out_of_the_pairs_polygon() {
+        let lp = LidarParams::default();
+        let lidar = Lidar::new(&lp);
+        let pos = [
+            Vec2::new(0.0, 0.0),
+            Vec2::new(3.0, 0.0),
+            Vec2::new(0.5, 2.5),
+        ];
+        let gs = Vec2::new(3.0, -6.0);
+        let post = Ellipse::new(Vec2::new(1.5, 3.0), 0.04, 0.04, 0.0);
+        let wall = Ellipse::new(Vec2::new(1.5, -3.0), 2.0, 0.5, 0.0);
+        let scans = vec![
+            lidar.scan(pos[0], &[wall], 0, 1),
+            lidar.scan(pos[1], &[wall], 0, 2),
+            lidar.scan(pos[2], &[post, wall], 0, 3),
+        ];
+        let on_post = (0..scans[2].len())
+            .filter(|&i| !scans[2].is_max(i) && post.signed_distance(scans[2].point(i)) < 1e-6)
+            .count();
+        assert!(
+            on_post > NARROW_BEAMS,
+            "narrow by its extent, not its beams: {on_post}"
+        );
+        let overlap = |est: &mut dyn Estimator| {
+            let out = est.compute(&pos, gs, &scans, None, &[false; 3]);
+            polygon_ellipse_overlap_area(&out[0].polygon.vertices, &post)
+        };
+        let mut plain = FreeSpace::new(&Params::default(), &lp);
+        assert!(
+            overlap(&mut plain) > 1e-3,
+            "the test needs the polygon over the post"
+        );
+        let inner = Box::new(FreeSpace::new(&Params::default(), &lp));
+        let mut shared = Remembering::new(inner, false, 0.5);
+        assert!(overlap(&mut shared) <= 1e-12);
+    }
+
+    /// Another sensor's point is taken only farther than `near` from every hit of the scan: one
+    /// 0.15 m from a hit two beams over (the same surface, moved by position errors) is not.
+    #[test]
+    fn a_shared_point_beside_a_hit_of_the_scan_is_not_taken() {
+        let mut r = vec![8.0; 360];
+        r[13] = 3.0;
+        let now = scan(Vec2::zeros(), r);
+        let at = |beam: usize, range: f64| {
+            let a = (beam as f64).to_radians();
+            Vec2::new(a.cos(), a.sin()) * range
+        };
+        let shared = [at(11, 2.9), at(100, 2.9)];
+        let fill = Fill {
+            shared: &shared,
+            ..Fill::default()
+        };
+        let mut out = scan(Vec2::zeros(), Vec::new());
+        filled(&now, fill, Some(0.05), 0.25, &mut out);
+        assert_eq!(out.ranges[11], 8.0, "0.15 m from the hit of beam 13");
+        assert!((out.ranges[100] - 2.9).abs() < 1e-9);
+        // As the sensor's own narrow run, the point beside the hit is taken.
+        let fill = Fill {
+            narrow: &shared,
+            ..Fill::default()
+        };
+        filled(&now, fill, Some(0.05), 0.25, &mut out);
+        assert!((out.ranges[11] - 2.9).abs() < 1e-9);
+    }
+
     /// Narrow runs: hits on one surface spanning at most NARROW_BEAMS beams; a jump in range
     /// or more than BRIDGED_BEAMS beams that read nothing end a run; runs wrap past beam 0.
     #[test]
@@ -428,9 +642,13 @@ mod tests {
         // Beams 10-11: a run of 2 at 3 m (narrow).
         r[10] = 3.0;
         r[11] = 3.0;
-        // Beams 20-23: a run of 4 (not narrow).
+        // Beams 20-23: a run of 4 at 7 m, 0.37 m from end to end (not narrow).
         for x in &mut r[20..24] {
-            *x = 3.0;
+            *x = 7.0;
+        }
+        // Beams 80-85: a run of 6 at 1 m, 0.087 m from end to end (narrow).
+        for x in &mut r[80..86] {
+            *x = 1.0;
         }
         // Beams 30-33 at 3 m, but 32-33 jump to 6 m: two runs of 2 (both narrow).
         for x in &mut r[30..32] {
@@ -450,12 +668,21 @@ mod tests {
         // Beams 60 and 64: three beams between them read nothing (two narrow runs).
         r[60] = 3.0;
         r[64] = 3.0;
+        // Beams 120-122 at 7.5 m: 3 beams, 0.26 m from end to end (narrow, not small).
+        for x in &mut r[120..123] {
+            *x = 7.5;
+        }
         let s = scan(Vec2::new(1.0, 2.0), r);
+        let split = narrow_runs(&s, 0.5);
+        let few: Vec<Vec2> = (120..123).map(|i| s.point(i)).collect();
+        assert_eq!(split.few, few, "only the far run of three is not small");
         let got = narrow_hits(&s, 0.5);
-        let mut want: Vec<Vec2> = [10, 11, 30, 31, 32, 33, 358, 359, 0, 60, 64]
-            .iter()
-            .map(|&i| s.point(i))
-            .collect();
+        let mut want: Vec<Vec2> = [
+            10, 11, 30, 31, 32, 33, 358, 359, 0, 60, 64, 80, 81, 82, 83, 84, 85, 120, 121, 122,
+        ]
+        .iter()
+        .map(|&i| s.point(i))
+        .collect();
         let key = |p: &Vec2| (p.x.to_bits(), p.y.to_bits());
         let mut got_sorted = got.clone();
         got_sorted.sort_by_key(key);
@@ -505,19 +732,27 @@ mod tests {
             Vec2::new(0.3, -6.0), // beam 3's, at 6.01 m
         ];
         let mut out = scan(Vec2::zeros(), Vec::new());
-        filled(&now, &mem, &[], None, &mut out);
+        let wide = Fill {
+            wide: &mem,
+            ..Fill::default()
+        };
+        filled(&now, wide, None, 0.25, &mut out);
         assert!((out.ranges[0] - Vec2::new(4.0, 0.5).norm()).abs() < 1e-12);
         assert_eq!(out.ranges[1], 3.0);
         assert_eq!(out.ranges[2], 8.0);
         assert!((out.ranges[3] - Vec2::new(0.3, -6.0).norm()).abs() < 1e-12);
         // Dense beams: only a hit nearer than both neighbours' readings by more than 0.1 m.
         // Beam 0's neighbours read 3 (beam 1) and 8 (beam 3): 4.03 is not nearer than 3.
-        filled(&now, &mem, &[], Some(0.1), &mut out);
+        filled(&now, wide, Some(0.1), 0.25, &mut out);
         assert_eq!(out.ranges[0], 8.0);
         // Beam 3's neighbours read 8 and 8: a wide obstacle's hit is not taken there, a
         // narrow run's is.
         assert_eq!(out.ranges[3], 8.0);
-        filled(&now, &[], &mem, Some(0.1), &mut out);
+        let narrow = Fill {
+            narrow: &mem,
+            ..Fill::default()
+        };
+        filled(&now, narrow, Some(0.1), 0.25, &mut out);
         assert!((out.ranges[3] - Vec2::new(0.3, -6.0).norm()).abs() < 1e-12);
         assert_eq!(
             out.ranges[0], 8.0,
@@ -525,9 +760,19 @@ mod tests {
         );
         // Beside a neighbour that hit: a hit nearer than it by more than 0.1 m is taken.
         let grazing = scan(Vec2::zeros(), vec![8.0, 6.05, 8.0, 6.5]);
-        filled(&grazing, &[Vec2::new(6.0, 0.0)], &[], Some(0.1), &mut out);
+        let at = [Vec2::new(6.0, 0.0)];
+        let fill = Fill {
+            wide: &at,
+            ..Fill::default()
+        };
+        filled(&grazing, fill, Some(0.1), 0.25, &mut out);
         assert_eq!(out.ranges[0], 8.0, "6.0 is not nearer than 6.05 by 0.1");
-        filled(&grazing, &[Vec2::new(5.9, 0.0)], &[], Some(0.1), &mut out);
+        let at = [Vec2::new(5.9, 0.0)];
+        let fill = Fill {
+            wide: &at,
+            ..Fill::default()
+        };
+        filled(&grazing, fill, Some(0.1), 0.25, &mut out);
         assert_eq!(out.ranges[0], 5.9);
     }
 }
