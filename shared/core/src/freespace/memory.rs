@@ -70,8 +70,8 @@ pub fn remembers(s: &crate::scenario::Scenario) -> bool {
     s.lidar.dropout > 0.0
 }
 
-/// Whether one dropped beam opens a gap wider than a drone at the range, `2 (2 pi / rays) R_L
-/// >= 2 drone_radius` (the free space is obstacle-free when the beams are closer than that:
+/// Whether one dropped beam opens a gap wider than a drone at the range,
+/// `2 (2 pi / rays) R_L >= 2 drone_radius` (the free space is obstacle-free when the beams are closer than that:
 /// docs/freespace.md), so that every dropped beam takes a remembered hit. With the default 360
 /// beams, 8 m and 0.25 m that is 0.28 m against 0.5 m: no; with 90 or 180 beams, yes.
 pub fn one_drop_opens_a_gap(s: &crate::scenario::Scenario) -> bool {
@@ -187,60 +187,73 @@ pub fn narrow_hits(scan: &Scan, join: f64) -> Vec<Vec2> {
 /// [`narrow_hits`], the small runs apart from the runs of few beams.
 pub fn narrow_runs(scan: &Scan, join: f64) -> Narrow {
     let n = scan.len();
-    // In polar form (beam, range): the distance of two readings `k` beams apart is
-    // `sqrt(r1^2 + r2^2 - 2 r1 r2 cos(k step))`, no trigonometry per reading.
-    let hits: Vec<(usize, f64)> = (0..n)
-        .filter(|&i| !scan.is_max(i) && scan.ranges[i].is_finite())
-        .map(|i| (i, scan.ranges[i]))
-        .collect();
-    let m = hits.len();
-    if m == 0 {
-        return Narrow::default();
+    let mut out = Narrow::default();
+    if n == 0 {
+        return out;
     }
+    // In polar form (beam, range): the distance of two readings `k` beams apart is
+    // `sqrt(r1^2 + r2^2 - 2 r1 r2 cos(k step))`, no trigonometry per reading; one pass over the
+    // beams, no division in it (the stage runs it on every scan of every tick).
     let step = TAU / n as f64;
-    let apart = |r1: f64, r2: f64, beams: usize| {
-        let c = (beams as f64 * step).cos();
-        (r1 * r1 + r2 * r2 - 2.0 * r1 * r2 * c).max(0.0).sqrt()
-    };
-    let cos_gap: Vec<f64> = (0..=1 + BRIDGED_BEAMS)
-        .map(|k| (k as f64 * step).cos())
-        .collect();
-    // Whether hit `k` and the next hit (round the scan) are on one surface.
-    let linked = |k: usize| {
-        let (i, r1) = hits[k];
-        let (i2, r2) = hits[(k + 1) % m];
-        let gap = (i2 + n - i) % n;
-        let gap = if gap == 0 { n } else { gap };
-        if gap > 1 + BRIDGED_BEAMS {
+    let mut cos_gap = [0.0; 2 + BRIDGED_BEAMS];
+    for (k, c) in cos_gap.iter_mut().enumerate() {
+        *c = (k as f64 * step).cos();
+    }
+    // Whether hits `gap` beams apart at ranges `r1`, `r2` are on one surface.
+    let linked = |gap: usize, r1: f64, r2: f64| {
+        if gap == 0 || gap > 1 + BRIDGED_BEAMS {
             return false;
         }
         let d2 = r1 * r1 + r2 * r2 - 2.0 * r1 * r2 * cos_gap[gap];
         let lim = gap as f64 * join;
         d2 <= lim * lim
     };
-    // Start just after a break, so that no run is cut in two by the wrap.
-    let Some(start) = (0..m).find(|&k| !linked(k)).map(|k| (k + 1) % m) else {
-        return Narrow::default();
-    };
-    let mut out = Narrow::default();
-    let mut first = start;
-    for step_k in 0..m {
-        let k = (start + step_k) % m;
-        if !linked(k) {
-            let span = (hits[k].0 + n - hits[first].0) % n + 1;
-            let into = if apart(hits[first].1, hits[k].1, span - 1) <= 0.5 * join {
-                Some(&mut out.small)
-            } else if span <= NARROW_BEAMS {
-                Some(&mut out.few)
-            } else {
-                None
-            };
-            if let Some(into) = into {
-                let len = (k + m - first) % m + 1;
-                into.extend((0..len).map(|t| scan.point(hits[(first + t) % m].0)));
-            }
-            first = (k + 1) % m;
+    // Runs in beam order, as (first beam, last beam, first range, last range).
+    let mut runs: Vec<(usize, usize, f64, f64)> = Vec::new();
+    for (i, &r) in scan.ranges.iter().enumerate() {
+        if r >= scan.range_max || !r.is_finite() {
+            continue;
         }
+        match runs.last_mut() {
+            Some(run) if linked(i - run.1, run.3, r) => {
+                run.1 = i;
+                run.3 = r;
+            }
+            _ => runs.push((i, i, r, r)),
+        }
+    }
+    let (Some(&first), Some(&last)) = (runs.first(), runs.last()) else {
+        return out;
+    };
+    // A run that goes on past beam 0 is the last one and the first together.
+    if linked(first.0 + n - last.1, last.3, first.2) {
+        if runs.len() == 1 {
+            // One surface all round the sensor: no narrow run.
+            return out;
+        }
+        runs.pop();
+        runs[0] = (last.0, first.1, last.2, first.3);
+    }
+    let apart = |r1: f64, r2: f64, beams: usize| {
+        let c = (beams as f64 * step).cos();
+        (r1 * r1 + r2 * r2 - 2.0 * r1 * r2 * c).max(0.0).sqrt()
+    };
+    for &(b0, b1, r0, r1) in &runs {
+        let span = if b1 >= b0 {
+            b1 - b0 + 1
+        } else {
+            b1 + n - b0 + 1
+        };
+        let into = if apart(r0, r1, span - 1) <= 0.5 * join {
+            &mut out.small
+        } else if span <= NARROW_BEAMS {
+            &mut out.few
+        } else {
+            continue;
+        };
+        let beams = (b0..b0 + span).map(|i| if i >= n { i - n } else { i });
+        let hit = |i: &usize| !scan.is_max(*i) && scan.ranges[*i].is_finite();
+        into.extend(beams.filter(hit).map(|i| scan.point(i)));
     }
     out
 }
