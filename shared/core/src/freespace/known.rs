@@ -12,16 +12,17 @@
 //! a known ellipse ([`overlaps`], exact) is clipped by
 //! the half-plane that separates the ellipse from the pair's tether: its line is parallel to the
 //! tangent at the ellipse point nearest the tether, moved off the ellipse by the polygon's
-//! clearance (at most half the tether's distance to the ellipse, so that the pair stays inside).
+//! clearance (at most half the tether's distance to the ellipse, so that the pair stays inside),
+//! and keeps the estimator's vertex count (a vertex that the pair does not need goes).
 //! A polygon that does not overlap a known obstacle is left as it is (the thesis scenarios'
 //! polygons never do: their ticks are unchanged). An unknown obstacle has no such bound; the
-//! dropped beams' memory (memory.rs) keeps what the LiDARs have seen of it.
+//! memory of memory.rs fills the beams that missed it with what any sensor has seen of it.
 
 use super::{Estimator, FreeSpaceParams, PairPolygon, pair_input};
 use crate::Vec2;
 use crate::geometry::{
-    ConvexPolygon, Ellipse, Halfspace, clip_by_halfspace, cross, point_segment_distance,
-    polygon_area, segment_ellipse_closest,
+    ConvexPolygon, Ellipse, Halfspace, clip_by_halfspace, cross, point_in_triangle,
+    point_segment_distance, polygon_area, segment_ellipse_closest,
 };
 use crate::lidar::Scan;
 
@@ -42,6 +43,9 @@ impl KnownMap {
 /// returns how many cuts were made.
 pub fn cut_off_known(pp: &mut PairPolygon, a: Vec2, b: Vec2, known: &[Ellipse]) -> usize {
     let mut cuts = 0;
+    // A cut adds at most one vertex; the polygon keeps the estimator's count (the graph's
+    // messages hold a bounded number).
+    let most = pp.polygon.vertices.len();
     for e in known {
         let v = &pp.polygon.vertices;
         if v.len() < 3 || !near(v, e) || !overlaps(v, e) {
@@ -60,15 +64,39 @@ pub fn cut_off_known(pp: &mut PairPolygon, a: Vec2, b: Vec2, known: &[Ellipse]) 
             n: -n,
             b: -n.dot(&c.ellipse_point) - offset,
         };
-        let clipped = clip_by_halfspace(v, &h);
+        let mut clipped = clip_by_halfspace(v, &h);
         if clipped.len() < 3 {
             continue;
         }
+        while clipped.len() > most.max(3) && drop_a_vertex(&mut clipped, a, b) {}
         pp.area = polygon_area(&clipped);
         pp.polygon = ConvexPolygon::from_ccw(clipped);
         cuts += 1;
     }
     cuts
+}
+
+/// Drops the vertex of the convex polygon `v` whose removal loses the least area and keeps
+/// `a` and `b` inside (the rest is a convex polygon inside the old one); false if none can go.
+fn drop_a_vertex(v: &mut Vec<Vec2>, a: Vec2, b: Vec2) -> bool {
+    let n = v.len();
+    let mut best: Option<(usize, f64)> = None;
+    for k in 0..n {
+        let (p, q, r) = (v[(k + n - 1) % n], v[k], v[(k + 1) % n]);
+        // Either end on the chord p-r or beyond it (inside the triangle p, q, r) would be lost.
+        let keeps = |x: Vec2| cross(r - p, x - p) >= 0.0 || !point_in_triangle(x, p, q, r);
+        let area = cross(q - p, r - p).abs();
+        if keeps(a) && keeps(b) && best.is_none_or(|(_, s)| area < s) {
+            best = Some((k, area));
+        }
+    }
+    match best {
+        Some((k, _)) => {
+            v.remove(k);
+            true
+        }
+        None => false,
+    }
 }
 
 /// Whether the convex polygon of counter-clockwise `v` and `e` share interior points: mapped
@@ -92,7 +120,7 @@ pub fn overlaps(v: &[Vec2], e: &Ellipse) -> bool {
     inside
 }
 
-/// Whether the bounding boxes of `v` and `e` meet (the cheap test before the exact area).
+/// Whether the bounding boxes of `v` and `e` meet (the cheap test before [`overlaps`]).
 fn near(v: &[Vec2], e: &Ellipse) -> bool {
     let r = e.bounding_radius();
     let c = e.center();
@@ -180,6 +208,7 @@ mod tests {
         }
         let p = &after[0].polygon;
         assert!(p.contains(pos[0], 1e-9) && p.contains(pos[1], 1e-9));
+        assert!(p.vertices.len() <= before[0].polygon.vertices.len());
         // The cut keeps the polygon's clearance from the post along the cut: no polygon
         // point nearer the post than that.
         let clearance = after[0].clearance;
@@ -212,6 +241,38 @@ mod tests {
         let mut cut = KnownMap::new(inner, vec![wall]);
         let after = cut.compute(&pos, gs, &scans, None, &[false; 2]);
         assert_eq!(before, after);
+    }
+
+    /// A cut across a corner of a square adds a vertex; the least-area vertex that keeps the
+    /// pair inside goes, and the polygon keeps the estimator's count.
+    #[test]
+    fn a_cut_keeps_the_vertex_count() {
+        let a = Vec2::new(-0.5, 0.0);
+        let b = Vec2::new(0.5, 0.0);
+        let square = vec![
+            Vec2::new(-1.0, -1.0),
+            Vec2::new(1.0, -1.0),
+            Vec2::new(1.0, 1.0),
+            Vec2::new(-1.0, 1.0),
+        ];
+        let mut pp = PairPolygon {
+            area: polygon_area(&square),
+            polygon: ConvexPolygon::from_ccw(square),
+            ellipse: None,
+            flags: Default::default(),
+            clearance: 0.1,
+            reading_clearance: f64::INFINITY,
+        };
+        // A small post at the upper right corner, off the diagonal.
+        let e = Ellipse::new(Vec2::new(0.95, 0.9), 0.05, 0.05, 0.0);
+        assert!(overlaps(&pp.polygon.vertices, &e));
+        assert_eq!(cut_off_known(&mut pp, a, b, &[e]), 1);
+        let v = &pp.polygon.vertices;
+        assert_eq!(v.len(), 4, "{v:?}");
+        assert!(!overlaps(v, &e));
+        assert!(pp.polygon.contains(a, 1e-12) && pp.polygon.contains(b, 1e-12));
+        assert!(pp.polygon.is_convex(1e-12));
+        assert!((pp.area - polygon_area(v)).abs() < 1e-12);
     }
 
     /// A tether through a known obstacle: no half-plane keeps the pair off it, the polygon is

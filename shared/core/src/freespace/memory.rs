@@ -99,8 +99,9 @@ pub struct Narrow {
     pub small: Vec<Vec2>,
 }
 
-/// An estimator fed each sensor's scan with the dropped beams filled from the hits of its
-/// latest scans (see the module's comment).
+/// An estimator fed each sensor's scan with the beams that read nothing filled from points
+/// some sensor saw: its own latest scans' and every sensor's small runs (see the module's
+/// comment).
 pub struct Remembering {
     inner: Box<dyn Estimator>,
     /// Every dropped beam takes a remembered hit, not only one nearer than its neighbours'
