@@ -56,7 +56,7 @@ pub const REMEMBERED_TICKS: usize = 3;
 /// against 6e-6 for four.
 pub const NARROW_BEAMS: usize = 3;
 
-/// Beams in a row that may read nothing inside one surface's run ([`narrow_hits`]): two
+/// Beams in a row that may read nothing inside one surface's run ([`narrow_runs`]): two
 /// neighbouring dropped beams at 5 % dropouts are a chance of 2.5e-3 per pair of beams.
 pub const BRIDGED_BEAMS: usize = 2;
 
@@ -107,7 +107,7 @@ pub struct Remembering {
     /// Every dropped beam takes a remembered hit, not only one nearer than its neighbours'
     /// readings ([`one_drop_opens_a_gap`]).
     every_dropped: bool,
-    /// Hits nearer each other than this are on one surface ([`narrow_hits`]).
+    /// Hits nearer each other than this are on one surface ([`narrow_runs`]).
     join: f64,
     /// Every hit is remembered (the LiDAR drops beams), not only the narrow runs'.
     remember_all: bool,
@@ -126,15 +126,21 @@ pub struct Remembering {
 }
 
 impl Remembering {
-    /// `inner` fed remembered hits (the narrow runs' are hits nearer each other than `join`):
-    /// into every dropped beam if `every_dropped`, else only where nearer than the beam's
-    /// neighbours by more than `inner`'s clearance margin.
-    pub fn new(inner: Box<dyn Estimator>, every_dropped: bool, join: f64) -> Self {
+    /// `inner` fed remembered hits (the narrow runs' are hits nearer each other than `join`;
+    /// every own hit too if `remember_all`): into every beam that read nothing if
+    /// `every_dropped`, else only where nearer than the beam's neighbours by more than
+    /// `inner`'s clearance margin.
+    pub fn new(
+        inner: Box<dyn Estimator>,
+        every_dropped: bool,
+        remember_all: bool,
+        join: f64,
+    ) -> Self {
         Self {
             inner,
             every_dropped,
             join,
-            remember_all: true,
+            remember_all,
             hits: Vec::new(),
             gs_hits: VecDeque::new(),
             drones: Vec::new(),
@@ -148,13 +154,13 @@ impl Remembering {
     /// The estimator scenario `s` flies with `inner`: see [`one_drop_opens_a_gap`]; two hits
     /// are on one surface when a drone cannot pass between them (`2 drone_radius`).
     pub fn for_scenario(inner: Box<dyn Estimator>, s: &crate::scenario::Scenario) -> Self {
-        let mut r = Self::new(
+        let all = remembers(s);
+        Self::new(
             inner,
-            remembers(s) && one_drop_opens_a_gap(s),
+            all && one_drop_opens_a_gap(s),
+            all,
             2.0 * s.params.drone_radius,
-        );
-        r.remember_all = remembers(s);
-        r
+        )
     }
 }
 
@@ -178,14 +184,8 @@ fn in_force(remembered: &VecDeque<Remembered>, wide: &mut Vec<Vec2>, narrow: &mu
 /// apart are on one surface when at most [`BRIDGED_BEAMS`] beams between them read nothing and
 /// they lie within `k join` of each other: a dropped beam does
 /// not cut a wide obstacle's run into narrow ones. A run may wrap past beam 0; a scan whose
-/// hits all lie on one surface round the sensor has no narrow run.
-pub fn narrow_hits(scan: &Scan, join: f64) -> Vec<Vec2> {
-    let Narrow { mut few, small } = narrow_runs(scan, join);
-    few.extend(small);
-    few
-}
-
-/// [`narrow_hits`], the small runs apart from the runs of few beams.
+/// hits all lie on one surface round the sensor has no narrow run. The small runs are kept apart
+/// from the runs of few beams ([`Narrow`]).
 pub fn narrow_runs(scan: &Scan, join: f64) -> Narrow {
     let n = scan.len();
     let mut out = Narrow::default();
@@ -501,7 +501,7 @@ mod tests {
             "the test needs the polygon to grow"
         );
         let inner = Box::new(FreeSpace::new(&Params::default(), &lp));
-        let mut remembering = Remembering::new(inner, true, 0.5);
+        let mut remembering = Remembering::new(inner, true, true, 0.5);
         assert!(overlap(&mut remembering, &seen) <= 1e-12);
         for _ in 0..REMEMBERED_TICKS {
             assert!(overlap(&mut remembering, &dropped) <= 1e-12);
@@ -562,7 +562,7 @@ mod tests {
             "the test needs the polygon to grow over the small obstacle"
         );
         let inner = Box::new(FreeSpace::new(&Params::default(), &lp));
-        let mut remembering = Remembering::new(inner, false, 0.5);
+        let mut remembering = Remembering::new(inner, false, true, 0.5);
         // Seen once, the small obstacle is remembered for NARROW_REMEMBERED_TICKS scans.
         assert!(overlap(&mut remembering, &seen) <= 1e-12);
         for _ in 0..NARROW_REMEMBERED_TICKS {
@@ -614,7 +614,7 @@ mod tests {
             "the test needs the polygon over the post"
         );
         let inner = Box::new(FreeSpace::new(&Params::default(), &lp));
-        let mut shared = Remembering::new(inner, false, 0.5);
+        let mut shared = Remembering::new(inner, false, true, 0.5);
         assert!(overlap(&mut shared) <= 1e-12);
     }
 
@@ -690,7 +690,12 @@ mod tests {
         let split = narrow_runs(&s, 0.5);
         let few: Vec<Vec2> = (120..123).map(|i| s.point(i)).collect();
         assert_eq!(split.few, few, "only the far run of three is not small");
-        let got = narrow_hits(&s, 0.5);
+        let all = |s: &Scan| {
+            let Narrow { mut few, small } = narrow_runs(s, 0.5);
+            few.extend(small);
+            few
+        };
+        let got = all(&s);
         let mut want: Vec<Vec2> = [
             10, 11, 30, 31, 32, 33, 358, 359, 0, 60, 64, 80, 81, 82, 83, 84, 85, 120, 121, 122,
         ]
@@ -703,8 +708,8 @@ mod tests {
         want.sort_by_key(key);
         assert_eq!(got_sorted, want);
         // A scan that hits one surface all round has no narrow run; one without hits neither.
-        assert!(narrow_hits(&scan(Vec2::zeros(), vec![3.0; n]), 0.5).is_empty());
-        assert!(narrow_hits(&scan(Vec2::zeros(), vec![8.0; n]), 0.5).is_empty());
+        assert!(all(&scan(Vec2::zeros(), vec![3.0; n])).is_empty());
+        assert!(all(&scan(Vec2::zeros(), vec![8.0; n])).is_empty());
     }
 
     fn scan(origin: Vec2, ranges: Vec<f64>) -> Scan {
